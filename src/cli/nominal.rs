@@ -1,0 +1,211 @@
+//! `pam-station nominal`: the nominal states and inputs of a trajectory as CSV.
+
+use super::{check_flag, load_trajectory, load_vehicle, push_num, Fail};
+use pam_station::flatness::{sweep, FeedForwardMode, Plan, PlanParams, Pose, Workspace};
+use pam_station::vehicle::Vehicle;
+use std::io::Write;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct NominalArgs {
+    /// Trajectory: a preset name (a, b, c of the paper's Table I) or a trajectory file.
+    #[arg(long, short = 't', value_name = "T")]
+    pub trajectory: String,
+    /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub vehicle: Option<PathBuf>,
+    /// Feed-forward mode of the input columns (the state columns are always the dynamic nominal).
+    #[arg(long, value_enum, default_value = "dynamic", value_name = "M")]
+    pub feedforward: Mode,
+    /// Sample rate [Hz].
+    #[arg(long, default_value_t = 1000.0, value_name = "HZ")]
+    pub rate: f64,
+    /// Ramp-in/ramp-out time [s], overriding the trajectory file's; 0 is the pure sine.
+    #[arg(long, value_name = "S")]
+    pub ramp: Option<f64>,
+    /// Oscillation time at full amplitude [s], overriding the trajectory file's.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Print the whole flight from the ground (take-off, unfold, task, hover, fold, land)
+    /// instead of the task alone.
+    #[arg(long)]
+    pub plan: bool,
+    /// Write the CSV here instead of standard output.
+    #[arg(long, value_name = "F.csv")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub enum Mode {
+    Minimal,
+    Static,
+    Dynamic,
+}
+
+impl From<Mode> for FeedForwardMode {
+    fn from(m: Mode) -> Self {
+        match m {
+            Mode::Minimal => FeedForwardMode::Minimal,
+            Mode::Static => FeedForwardMode::Static,
+            Mode::Dynamic => FeedForwardMode::Dynamic,
+        }
+    }
+}
+
+/// The CSV header of CONVENTIONS §4.
+pub fn header(vehicle: &Vehicle) -> String {
+    let mut h = String::from("t,x0,z0,dx0,dz0,ddx0,ddz0,theta0,dtheta0,ddtheta0,u_t,u_r");
+    for (i, j) in vehicle.link_indices() {
+        let l = Vehicle::link_label(i, j);
+        for c in ["q", "theta", "dtheta", "ddtheta", "tau"] {
+            h.push_str(&format!(",{c}_{l}"));
+        }
+    }
+    for r in 0..vehicle.rotors.count() {
+        h.push_str(&format!(",f_{}", r + 1));
+    }
+    h
+}
+
+pub fn run(args: NominalArgs) -> Result<(), Fail> {
+    let rate = check_flag("rate", args.rate, 0.0, true)?;
+    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
+    let (mut task, tsource) = load_trajectory(&args.trajectory, &vehicle)?;
+    if let Some(r) = args.ramp {
+        task = task
+            .with_ramp(check_flag("ramp", r, 0.0, false)?)
+            .map_err(|e| Fail::BadInput(format!("--ramp: {e}")))?;
+    }
+    if let Some(d) = args.duration {
+        task = task
+            .with_duration(check_flag("duration", d, 0.0, false)?)
+            .map_err(|e| Fail::BadInput(format!("--duration: {e}")))?;
+    }
+    let plan = if args.plan {
+        let start_x = task.x.offset;
+        let ground = Pose::rest(&vehicle, start_x);
+        Plan::flight(&vehicle, task, &ground, &PlanParams::default())
+            .map_err(|e| Fail::BadInput(format!("{}: --plan: {e}", tsource.name)))?
+    } else {
+        Plan::task_only(task)
+    };
+    if !vehicle.is_protocentric() {
+        eprintln!(
+            "note: {}: the arms are not attached at P0; the nominal uses the protocentric model (attachment ignored), as Sec. IV requires",
+            vsource.name
+        );
+    }
+
+    let mode = FeedForwardMode::from(args.feedforward);
+    let mut ws = Workspace::new(&vehicle);
+    let mut out = Output::open(args.out.as_ref())?;
+    let mut line = header(&vehicle);
+    line.push('\n');
+    out.write(line.as_bytes())?;
+    let mut io_error = None;
+    let report = sweep(&vehicle, &plan, mode, rate, &mut ws, |n, ws| {
+        if io_error.is_some() {
+            return;
+        }
+        line.clear();
+        for v in [
+            n.t, n.p0[0], n.p0[1], n.dp0[0], n.dp0[1], n.ddp0[0], n.ddp0[1], n.theta0, n.dtheta0,
+            n.ddtheta0, n.u_t_ff, n.u_r_ff,
+        ] {
+            push_num(&mut line, v);
+            line.push(',');
+        }
+        for l in &ws.links {
+            for v in [l.q, l.theta, l.dtheta, l.ddtheta, l.tau_ff] {
+                push_num(&mut line, v);
+                line.push(',');
+            }
+        }
+        for f in &ws.thrusts {
+            push_num(&mut line, *f);
+            line.push(',');
+        }
+        line.pop();
+        line.push('\n');
+        if let Err(e) = out.write(line.as_bytes()) {
+            io_error = Some(e);
+        }
+    })
+    .map_err(|e| Fail::BadInput(format!("{}: {e}", tsource.name)))?;
+    if let Some(e) = io_error {
+        return Err(e);
+    }
+    out.finish()?;
+    eprint!("{report}");
+    Ok(())
+}
+
+/// Standard output, or a file written beside its final name and renamed when complete.
+enum Output {
+    Stdout(std::io::BufWriter<std::io::Stdout>),
+    File {
+        w: std::io::BufWriter<std::fs::File>,
+        partial: PathBuf,
+        path: PathBuf,
+    },
+    /// The reader went away (`| head`): stop writing, quietly.
+    Closed,
+}
+
+impl Output {
+    fn open(path: Option<&PathBuf>) -> Result<Self, Fail> {
+        match path {
+            None => Ok(Output::Stdout(std::io::BufWriter::new(std::io::stdout()))),
+            Some(p) => {
+                let mut partial = p.clone().into_os_string();
+                partial.push(".partial");
+                let partial = PathBuf::from(partial);
+                let f = std::fs::File::create(&partial).map_err(|e| {
+                    Fail::BadInput(format!("--out {}: cannot create: {e}", p.display()))
+                })?;
+                Ok(Output::File {
+                    w: std::io::BufWriter::new(f),
+                    partial,
+                    path: p.clone(),
+                })
+            }
+        }
+    }
+
+    fn write(&mut self, bytes: &[u8]) -> Result<(), Fail> {
+        let r = match self {
+            Output::Stdout(w) => w.write_all(bytes),
+            Output::File { w, .. } => w.write_all(bytes),
+            Output::Closed => return Ok(()),
+        };
+        self.check(r)
+    }
+
+    fn check(&mut self, r: std::io::Result<()>) -> Result<(), Fail> {
+        match r {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {
+                *self = Output::Closed;
+                Ok(())
+            }
+            Err(e) => Err(Fail::Runtime(format!("writing the CSV: {e}"))),
+        }
+    }
+
+    fn finish(mut self) -> Result<(), Fail> {
+        match &mut self {
+            Output::Stdout(w) => {
+                let r = w.flush();
+                self.check(r)
+            }
+            Output::File { w, partial, path } => {
+                w.flush()
+                    .and_then(|()| w.get_ref().sync_all())
+                    .map_err(|e| Fail::Runtime(format!("{}: {e}", partial.display())))?;
+                std::fs::rename(&*partial, &*path)
+                    .map_err(|e| Fail::Runtime(format!("{}: {e}", path.display())))
+            }
+            Output::Closed => Ok(()),
+        }
+    }
+}

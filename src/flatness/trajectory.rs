@@ -1,0 +1,290 @@
+//! Sinusoidal flat-output trajectories with a C⁴ envelope (CONVENTIONS §3).
+//!
+//! The flat outputs are `y = [x, z, q_r]` (Sec. IV, Fact 1): a position in the x–z plane (P0's,
+//! or arm 1's end effector's) and the absolute link angles q from z_W. Each is
+//! `offset + amplitude · e(t) · sin(ω t + phase)`.
+
+use super::jet::Jet;
+use crate::vehicle::{finite_field as finite, parse_toml, DescError, Vehicle};
+use serde::Deserialize;
+
+/// Which point the position outputs describe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Form {
+    /// y = [p0_xz, q_r]: the VTOL CoM.
+    Base,
+    /// y_e = [p_e_xz, q_r]: the tip of arm 1's last link (Fact 1). P0 follows from the geometry.
+    EndEffector,
+}
+
+/// One flat output: `offset + amplitude · e(t) · sin(omega t + phase)`. SI units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sinusoid {
+    /// [m] or [rad].
+    pub offset: f64,
+    /// [m] or [rad].
+    pub amplitude: f64,
+    /// [rad/s].
+    pub omega: f64,
+    /// [rad].
+    pub phase: f64,
+}
+
+/// The C⁴ envelope: a degree-9 smoothstep ramp-in over `ramp`, a hold of `duration`, a ramp-out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Envelope {
+    /// Ramp time [s]; 0 gives the pure sine (e ≡ 1).
+    pub ramp: f64,
+    /// Hold time at full amplitude [s].
+    pub duration: f64,
+}
+
+/// Degree-9 smoothstep `s(x) = 126x⁵ − 420x⁶ + 540x⁷ − 315x⁸ + 70x⁹`, whose derivatives 1–4
+/// vanish at x = 0 and x = 1, applied to the jet `x`. Outside [0, 1] it is clamped to 0 or 1.
+///
+/// ```
+/// # use pam_station::flatness::{smoothstep9, Jet};
+/// let s = smoothstep9(Jet::affine(0.5, 1.0));
+/// assert!((s.v() - 0.5).abs() < 1e-15);
+/// assert!((s.d(1) - 630.0 / 256.0).abs() < 1e-12); // peak rate 2.46 at mid-way
+/// ```
+pub fn smoothstep9(x: Jet) -> Jet {
+    if x.v() <= 0.0 {
+        return Jet::ZERO;
+    }
+    if x.v() >= 1.0 {
+        return Jet::constant(1.0);
+    }
+    // Horner: x⁵ (126 + x(−420 + x(540 + x(−315 + 70x)))).
+    let mut p = Jet::constant(70.0);
+    for c in [-315.0, 540.0, -420.0, 126.0] {
+        p = p * x + Jet::constant(c);
+    }
+    let x2 = x * x;
+    x2 * x2 * x * p
+}
+
+/// Peak of s'(x) for the degree-9 smoothstep: 630/256. A transition of size Δ over T seconds
+/// peaks at the rate 2.46 Δ/T.
+pub const SMOOTHSTEP9_PEAK_RATE: f64 = 630.0 / 256.0;
+
+impl Envelope {
+    /// Total length of the task: ramp-in + hold + ramp-out [s].
+    pub fn total(&self) -> f64 {
+        2.0 * self.ramp + self.duration
+    }
+
+    /// e(t) as a jet at task time `t`.
+    pub fn eval(&self, t: f64) -> Jet {
+        if self.ramp <= 0.0 {
+            return Jet::constant(1.0);
+        }
+        let r = self.ramp;
+        let end = self.total();
+        if t < r {
+            smoothstep9(Jet::affine(t / r, 1.0 / r))
+        } else if t <= r + self.duration {
+            Jet::constant(1.0)
+        } else {
+            smoothstep9(Jet::affine((end - t) / r, -1.0 / r))
+        }
+    }
+}
+
+impl Sinusoid {
+    /// The output at time `t` with envelope value `e`, exact to the 4th derivative.
+    pub fn eval(&self, t: f64, e: Jet) -> Jet {
+        let (s, _) = Jet::affine(self.omega * t + self.phase, self.omega).sin_cos();
+        Jet::constant(self.offset) + (e * s).scale(self.amplitude)
+    }
+}
+
+/// A whole task: the flat outputs of every link, and the envelope.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    pub name: String,
+    pub form: Form,
+    pub envelope: Envelope,
+    pub x: Sinusoid,
+    pub z: Sinusoid,
+    /// Absolute link angles, in the vehicle's order (arms, then links).
+    pub q: Vec<Sinusoid>,
+}
+
+/// Flat outputs at one instant, as jets.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlatOutputs {
+    pub form: Form,
+    /// Position (x, z) [m] of P0 or of the end effector, per `form`.
+    pub p: [Jet; 2],
+    /// Absolute link angles [rad].
+    pub q: Vec<Jet>,
+}
+
+impl FlatOutputs {
+    pub fn new(link_count: usize) -> Self {
+        Self {
+            form: Form::Base,
+            p: [Jet::ZERO; 2],
+            q: vec![Jet::ZERO; link_count],
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrajectoryFile {
+    name: String,
+    #[serde(default = "base_form")]
+    form: Form,
+    omega: f64,
+    ramp: f64,
+    duration: f64,
+    x: PositionFile,
+    z: PositionFile,
+    arms: Vec<ArmFile>,
+}
+
+fn base_form() -> Form {
+    Form::Base
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PositionFile {
+    offset: f64,
+    amplitude: f64,
+    omega: Option<f64>,
+    #[serde(default)]
+    phase_deg: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ArmFile {
+    links: Vec<AngleFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AngleFile {
+    offset_deg: f64,
+    amplitude_deg: f64,
+    omega: Option<f64>,
+    #[serde(default)]
+    phase_deg: f64,
+}
+
+impl Trajectory {
+    /// Parses a trajectory and checks that it has one output per link of `vehicle`.
+    pub fn from_toml(text: &str, vehicle: &Vehicle) -> Result<Self, DescError> {
+        let f: TrajectoryFile = parse_toml(text)?;
+        let omega = finite("omega", f.omega)?;
+        let envelope = Envelope {
+            ramp: finite("ramp", f.ramp)?,
+            duration: finite("duration", f.duration)?,
+        };
+        envelope.check()?;
+        let pos = |name: &str, p: &PositionFile| -> Result<Sinusoid, DescError> {
+            Ok(Sinusoid {
+                offset: finite(&format!("{name}.offset"), p.offset)?,
+                amplitude: finite(&format!("{name}.amplitude"), p.amplitude)?,
+                omega: finite(&format!("{name}.omega"), p.omega.unwrap_or(omega))?,
+                phase: finite(&format!("{name}.phase_deg"), p.phase_deg)?.to_radians(),
+            })
+        };
+        let x = pos("x", &f.x)?;
+        let z = pos("z", &f.z)?;
+        if f.arms.len() != vehicle.arms.len() {
+            return Err(DescError::new(
+                "arms",
+                format!(
+                    "outputs for {} arms, but vehicle `{}` has {}",
+                    f.arms.len(),
+                    vehicle.name,
+                    vehicle.arms.len()
+                ),
+            ));
+        }
+        let mut q = Vec::with_capacity(vehicle.link_count());
+        for (i, (arm, varm)) in f.arms.iter().zip(&vehicle.arms).enumerate() {
+            if arm.links.len() != varm.links.len() {
+                return Err(DescError::new(
+                    format!("arms[{i}].links"),
+                    format!(
+                        "{} link outputs, but arm {} of vehicle `{}` has {} links",
+                        arm.links.len(),
+                        i + 1,
+                        vehicle.name,
+                        varm.links.len()
+                    ),
+                ));
+            }
+            for (j, l) in arm.links.iter().enumerate() {
+                let at = |k: &str| format!("arms[{i}].links[{j}].{k}");
+                q.push(Sinusoid {
+                    offset: finite(&at("offset_deg"), l.offset_deg)?.to_radians(),
+                    amplitude: finite(&at("amplitude_deg"), l.amplitude_deg)?.to_radians(),
+                    omega: finite(&at("omega"), l.omega.unwrap_or(omega))?,
+                    phase: finite(&at("phase_deg"), l.phase_deg)?.to_radians(),
+                });
+            }
+        }
+        Ok(Self {
+            name: f.name,
+            form: f.form,
+            envelope,
+            x,
+            z,
+            q,
+        })
+    }
+
+    /// Replaces the ramp [s] (CLI `--ramp`).
+    pub fn with_ramp(mut self, ramp: f64) -> Result<Self, DescError> {
+        self.envelope.ramp = ramp;
+        self.envelope.check()?;
+        Ok(self)
+    }
+
+    /// Replaces the hold time [s] (CLI `--duration`).
+    pub fn with_duration(mut self, duration: f64) -> Result<Self, DescError> {
+        self.envelope.duration = duration;
+        self.envelope.check()?;
+        Ok(self)
+    }
+
+    /// Task length [s].
+    pub fn total(&self) -> f64 {
+        self.envelope.total()
+    }
+
+    /// Evaluates every flat output at task time `t` into `out` (allocation-free).
+    pub fn eval(&self, t: f64, out: &mut FlatOutputs) {
+        let e = self.envelope.eval(t);
+        out.form = self.form;
+        out.p = [self.x.eval(t, e), self.z.eval(t, e)];
+        for (o, s) in out.q.iter_mut().zip(&self.q) {
+            *o = s.eval(t, e);
+        }
+    }
+}
+
+impl Envelope {
+    fn check(&self) -> Result<(), DescError> {
+        if !(self.ramp.is_finite() && self.ramp >= 0.0) {
+            return Err(DescError::new(
+                "ramp",
+                format!("must be zero or positive seconds (got {})", self.ramp),
+            ));
+        }
+        if !(self.duration.is_finite() && self.duration >= 0.0) {
+            return Err(DescError::new(
+                "duration",
+                format!("must be zero or positive seconds (got {})", self.duration),
+            ));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,61 @@
+//! `pam-station`: command-line entry point. See `pam-station --help`.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+/// Ground station for protocentric aerial manipulators (PAMs): a multirotor with robot arms
+/// attached at its centre of mass, after "Dynamic Decentralized Control for Protocentric Aerial
+/// Manipulators".
+///
+/// Units are SI and radians; only names ending in `_deg` are in degrees. Frames are NED.
+/// Exit codes: 0 success, 1 runtime failure, 2 bad input (flag, file or field).
+#[derive(Parser, Debug)]
+#[command(name = "pam-station", version, about, long_about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Nominal states and inputs of a trajectory (Sec. IV, eq. 9–17) as CSV, with a
+    /// feasibility report on standard error.
+    ///
+    /// Columns: t, x0, z0, dx0, dz0, ddx0, ddz0, theta0, dtheta0, ddtheta0, u_t, u_r, then per
+    /// arm i and link j: q_i_j (absolute), theta_i_j, dtheta_i_j, ddtheta_i_j (relative), tau_i_j,
+    /// then the rotor thrusts f_1 … f_R [N]. The state columns are the dynamic nominal; the input
+    /// columns (u_t, u_r, tau, f) are the chosen feed-forward mode's.
+    Nominal(cli::nominal::NominalArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Some(Command::Nominal(args)) => cli::nominal::run(args),
+        None => {
+            print!("{}", GUIDE);
+            Ok(())
+        }
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e}");
+        std::process::exit(e.code());
+    }
+}
+
+/// What a bare `pam-station` prints until the GUI lands.
+const GUIDE: &str = "\
+pam-station: ground station for protocentric aerial manipulators.
+
+The GUI is not built yet. Today the command line computes the flatness-based nominal
+(Sec. IV of the paper) and checks it against the vehicle's limits:
+
+  pam-station nominal --trajectory c                  preset (c), task alone, CSV on stdout
+  pam-station nominal -t b --ramp 0 --out b.csv       the paper's pure sine, to a file
+  pam-station nominal -t a --plan --feedforward static
+                                                      the whole flight from the ground
+  pam-station nominal -t my.toml --vehicle assets/vehicles/dual-3dof.toml
+
+Presets a, b, c are Table I's trajectories. Run `pam-station nominal --help` for every flag.
+";

@@ -1,0 +1,190 @@
+use super::*;
+
+const PAPER: &str = include_str!("../../assets/vehicles/paper-2dof.toml");
+const DUAL: &str = include_str!("../../assets/vehicles/dual-3dof.toml");
+const PAPER_GAINS: &str = include_str!("../../assets/gains/paper.toml");
+const DUAL_GAINS: &str = include_str!("../../assets/gains/dual-3dof.toml");
+
+fn paper() -> Vehicle {
+    Vehicle::from_toml(PAPER).expect("paper vehicle")
+}
+
+/// The paper file with `from` replaced by `to` (exactly once).
+fn edited(from: &str, to: &str) -> String {
+    assert_eq!(
+        PAPER.matches(from).count(),
+        1,
+        "edit target `{from}` must be unique"
+    );
+    PAPER.replace(from, to)
+}
+
+fn rejects(text: &str) -> DescError {
+    match Vehicle::from_toml(text) {
+        Ok(_) => panic!("accepted a bad vehicle file"),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn paper_vehicle_matches_table_one() {
+    let v = paper();
+    assert_eq!(v.arms.len(), 1);
+    assert_eq!(v.link_count(), 2);
+    assert!((v.total_mass() - 1.568).abs() < 1e-12);
+    assert_eq!(v.j0(), 0.03);
+    assert_eq!(v.arms[0].links[0].d_bar(), [0.0, 0.29]);
+    assert_eq!(v.arms[0].links[1].d_bar(), [0.0, 0.25]);
+    assert_eq!(
+        v.arms[0].links[1].actuator.transmission,
+        Transmission::Belt {
+            ratio: 1.0,
+            sign: 1.0
+        }
+    );
+    assert!(v.is_protocentric());
+    // × layout: every rotor 0.2 m from P_G, none on the x axis.
+    for p in &v.rotors.positions {
+        assert!((p.xy().norm() - 0.2).abs() < 1e-12);
+        assert!(p.y.abs() > 0.1);
+    }
+    assert_eq!(v.rotors.spins, vec![1.0, -1.0, 1.0, -1.0]);
+}
+
+#[test]
+fn dual_vehicle_has_two_arms_of_three_links() {
+    let v = Vehicle::from_toml(DUAL).expect("dual vehicle");
+    assert_eq!(v.arms.len(), 2);
+    assert!(v.arms.iter().all(|a| a.links.len() == 3));
+    assert_eq!(v.rotors.count(), 6);
+    Gains::from_toml(DUAL_GAINS, &v).expect("dual gains");
+}
+
+#[test]
+fn allocation_round_trip_is_identity() {
+    for text in [PAPER, DUAL] {
+        let v = Vehicle::from_toml(text).unwrap();
+        let a = v.allocation();
+        let mut f = vec![0.0; a.count()];
+        // Seeded pseudo-random wrenches (xorshift), no external crate.
+        let mut s = 0x9E37_79B9_7F4A_7C15u64;
+        let mut rnd = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for _ in 0..200 {
+            let w = [15.0 + 4.0 * rnd(), rnd(), rnd(), 0.1 * rnd()];
+            a.thrusts_from_wrench(w, &mut f);
+            let back = a.wrench_from_thrusts(&f);
+            for k in 0..4 {
+                assert!((back[k] - w[k]).abs() < 1e-12, "{k}: {back:?} vs {w:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn pitch_torque_loads_front_rotors() {
+    // +u_ry (nose up, about +y) must come from the rotors ahead of P_G (x > 0).
+    let v = paper();
+    let mut f = [0.0; 4];
+    v.allocation()
+        .thrusts_from_wrench([0.0, 0.0, 1.0, 0.0], &mut f);
+    for (p, fi) in v.rotors.positions.iter().zip(f) {
+        assert_eq!(p.x > 0.0, fi > 0.0);
+    }
+}
+
+#[test]
+fn unknown_key_is_named() {
+    let e = rejects(&edited("mass = 1.3 ", "mass = 1.3\nmas = 2.0 "));
+    assert!(e.reason.contains("unknown field `mas`"), "{e}");
+    assert_eq!(e.field, "base.mas");
+    assert!(e.location.is_some());
+}
+
+#[test]
+fn missing_field_is_named() {
+    let e = rejects(&edited("k_f = 1.2e-5 ", "# no k_f "));
+    assert!(e.reason.contains("missing field `k_f`"), "{e}");
+    assert_eq!(e.field, "rotors");
+}
+
+#[test]
+fn non_positive_mass_is_rejected() {
+    let e = rejects(&edited("mass = 0.145 ", "mass = -0.145 "));
+    assert_eq!(e.field, "arms[0].links[0].mass");
+    assert!(e.reason.contains("positive"), "{e}");
+}
+
+#[test]
+fn nan_is_rejected() {
+    let e = rejects(&edited("inertia = 0.9e-3", "inertia = nan"));
+    assert_eq!(e.field, "arms[0].links[1].inertia");
+    assert!(e.reason.contains("finite"), "{e}");
+}
+
+#[test]
+fn limits_out_of_order_are_rejected() {
+    let e = rejects(&edited("thrust_max = 5.26 ", "thrust_max = 0.1 "));
+    assert_eq!(e.field, "rotors.thrust_min");
+    assert!(e.reason.contains("out of order"), "{e}");
+    let e = rejects(&edited("joint_min_deg = -150.0", "joint_min_deg = 170.0"));
+    assert_eq!(e.field, "arms[0].links[1].joint_min_deg");
+}
+
+#[test]
+fn rest_pose_must_clear_the_ground() {
+    // Link 1 straight down from 0.36 m: the elbow at 0.07 m is fine, but with link 2 pointing
+    // down too the tip is 0.18 m below ground.
+    let e = rejects(&edited("q_deg = [[12.0, -130.0]]", "q_deg = [[0.0, 0.0]]"));
+    assert_eq!(e.field, "rest.q_deg[0][1]");
+    assert!(e.reason.contains("clear"), "{e}");
+}
+
+#[test]
+fn rest_pose_must_stand_on_the_feet() {
+    let e = rejects(&edited("z0 = -0.36 ", "z0 = -0.5 "));
+    assert_eq!(e.field, "rest.z0");
+}
+
+#[test]
+fn belt_on_first_joint_is_rejected() {
+    let e = rejects(&edited(
+        "transmission = \"direct\"",
+        "transmission = \"belt\"",
+    ));
+    assert_eq!(e.field, "arms[0].links[0].actuator.transmission");
+}
+
+#[test]
+fn gains_joint_count_must_match() {
+    let v = paper();
+    Gains::from_toml(PAPER_GAINS, &v).expect("paper gains");
+    let bad = PAPER_GAINS.replace("k_p = [1.8, 1.6]", "k_p = [1.8, 1.6, 1.0]");
+    let e = Gains::from_toml(&bad, &v).unwrap_err();
+    assert_eq!(e.field, "arms[0].k_p");
+    assert!(e.reason.contains("3 joint gains"), "{e}");
+    let e = Gains::from_toml(DUAL_GAINS, &v).unwrap_err();
+    assert_eq!(e.field, "arms");
+}
+
+#[test]
+fn gains_table_one() {
+    let g = Gains::from_toml(PAPER_GAINS, &paper()).unwrap();
+    assert_eq!(g.vtol.k_p0_p, [12.0; 3]);
+    assert_eq!(g.vtol.k_p0_d, [7.0; 3]);
+    assert_eq!(g.vtol.k_r0_p, [3.0; 3]);
+    assert_eq!(g.vtol.k_r0_d, [0.3; 3]);
+    assert_eq!(g.arms[0].k_p, vec![1.8, 1.6]);
+}
+
+#[test]
+fn error_is_one_line() {
+    let e = rejects(&edited("[rotors]", "[rotors\n"));
+    let line = e.to_string();
+    assert!(!line.contains('\n'), "{line}");
+    assert!(line.starts_with("line "), "{line}");
+}

@@ -1,0 +1,35 @@
+//! Shared fixtures for the integration tests.
+#![allow(dead_code)]
+
+use pam_station::flatness::{Plan, Trajectory};
+use pam_station::vehicle::Vehicle;
+
+pub const PAPER: &str = include_str!("../../assets/vehicles/paper-2dof.toml");
+pub const DUAL: &str = include_str!("../../assets/vehicles/dual-3dof.toml");
+pub const PAPER_GAINS: &str = include_str!("../../assets/gains/paper.toml");
+pub const DUAL_GAINS: &str = include_str!("../../assets/gains/dual-3dof.toml");
+
+pub fn paper() -> Vehicle {
+    Vehicle::from_toml(PAPER).expect("paper vehicle parses")
+}
+
+pub fn dual() -> Vehicle {
+    Vehicle::from_toml(DUAL).expect("dual vehicle parses")
+}
+
+pub fn preset(name: &str) -> &'static str {
+    match name {
+        "a" => include_str!("../../assets/trajectories/a.toml"),
+        "b" => include_str!("../../assets/trajectories/b.toml"),
+        "c" => include_str!("../../assets/trajectories/c.toml"),
+        _ => panic!("no preset {name}"),
+    }
+}
+
+pub fn task(vehicle: &Vehicle, name: &str, ramp: Option<f64>) -> Plan {
+    let mut t = Trajectory::from_toml(preset(name), vehicle).expect("preset parses");
+    if let Some(r) = ramp {
+        t = t.with_ramp(r).expect("ramp");
+    }
+    Plan::task_only(t)
+}
