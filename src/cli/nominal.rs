@@ -7,6 +7,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct NominalArgs {
     /// Trajectory: a preset name (a, b, c of the paper's Table I) or a trajectory file.
     #[arg(long, short = 't', value_name = "T")]

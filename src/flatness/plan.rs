@@ -311,5 +311,10 @@ fn transition_time(a: &Pose, b: &Pose, p: &PlanParams) -> f64 {
             .zip(&b.q)
             .map(|(x, y)| (y - x).abs() / p.arm_rate)
             .fold(0.0, f64::max);
-    (SMOOTHSTEP9_PEAK_RATE * vertical.max(horizontal).max(arm)).max(p.min_segment)
+    let t = (SMOOTHSTEP9_PEAK_RATE * vertical.max(horizontal).max(arm)).max(p.min_segment);
+    // Whole tenths of a second, so that samples at the usual rates land on segment joins.
+    (t / SEGMENT_QUANTUM).ceil() * SEGMENT_QUANTUM
 }
+
+/// Transitions last a whole number of these [s].
+const SEGMENT_QUANTUM: f64 = 0.1;

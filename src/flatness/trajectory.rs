@@ -95,8 +95,55 @@ impl Envelope {
 impl Sinusoid {
     /// The output at time `t` with envelope value `e`, exact to the 4th derivative.
     pub fn eval(&self, t: f64, e: Jet) -> Jet {
-        let (s, _) = Jet::affine(self.omega * t + self.phase, self.omega).sin_cos();
-        Jet::constant(self.offset) + (e * s).scale(self.amplitude)
+        self.eval_with(t, e, (self.omega * t).sin_cos())
+    }
+
+    /// As [`Sinusoid::eval`], given `(sin ωt, cos ωt)`: outputs that share ω and have no phase
+    /// share one sin/cos.
+    fn eval_with(&self, t: f64, e: Jet, (s_wt, c_wt): (f64, f64)) -> Jet {
+        if self.amplitude == 0.0 {
+            return Jet::constant(self.offset);
+        }
+        // sin(u), u = ωt + φ; its derivatives are ω^k sin(u + kπ/2).
+        let (s, c) = if self.phase == 0.0 {
+            (s_wt, c_wt)
+        } else {
+            (self.omega * t + self.phase).sin_cos()
+        };
+        let w = self.omega;
+        let w2 = w * w;
+        let sine = Jet([
+            s,
+            w * c,
+            -w2 * s / 2.0,
+            -w2 * w * c / 6.0,
+            w2 * w2 * s / 24.0,
+        ]);
+        Jet::constant(self.offset) + (e * sine).scale(self.amplitude)
+    }
+}
+
+/// sin/cos of ωt, recomputed only when ω changes from one output to the next.
+struct SharedClock {
+    t: f64,
+    omega: f64,
+    sc: (f64, f64),
+}
+
+impl SharedClock {
+    fn new(t: f64) -> Self {
+        Self {
+            t,
+            omega: f64::NAN,
+            sc: (0.0, 1.0),
+        }
+    }
+    fn eval(&mut self, s: &Sinusoid, e: Jet) -> Jet {
+        if s.omega != self.omega {
+            self.omega = s.omega;
+            self.sc = (s.omega * self.t).sin_cos();
+        }
+        s.eval_with(self.t, e, self.sc)
     }
 }
 
@@ -263,10 +310,11 @@ impl Trajectory {
     /// Evaluates every flat output at task time `t` into `out` (allocation-free).
     pub fn eval(&self, t: f64, out: &mut FlatOutputs) {
         let e = self.envelope.eval(t);
+        let mut clock = SharedClock::new(t);
         out.form = self.form;
-        out.p = [self.x.eval(t, e), self.z.eval(t, e)];
+        out.p = [clock.eval(&self.x, e), clock.eval(&self.z, e)];
         for (o, s) in out.q.iter_mut().zip(&self.q) {
-            *o = s.eval(t, e);
+            *o = clock.eval(s, e);
         }
     }
 }
