@@ -5,4 +5,5 @@
 //! with their issues.
 
 pub mod flatness;
+pub mod sim;
 pub mod vehicle;

@@ -1,0 +1,360 @@
+//! The aerial manipulator as a floating-base multibody: RNEA, CRBA and forward dynamics by
+//! Cholesky, all in body coordinates (Featherstone, RBDA ch. 5–6).
+//!
+//! Body 0 is the VTOL base (6 DoF). Every other body is a link on a revolute joint about its
+//! parent's y axis. Generalized velocities are `[ω_b (3), v_b (3), θ̇ (n)]`: the base's spatial
+//! velocity in its own frame, then the relative joint rates.
+
+use super::spatial::{rot_y, Force, Inertia, Motion, Xform};
+use nalgebra::{Matrix3, Vector3};
+
+/// One body of the tree.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Body {
+    /// Parent body (the base has none).
+    pub parent: Option<usize>,
+    /// The joint's position in the parent frame [m] (its axis is the parent's y).
+    pub joint_in_parent: Vector3<f64>,
+    /// Spatial inertia in the body's own frame (origin at its joint).
+    pub inertia: Inertia,
+    /// The body's distal point (next joint or tip) in its own frame [m].
+    pub tip: Vector3<f64>,
+}
+
+/// The tree: constant after construction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Multibody {
+    pub bodies: Vec<Body>,
+}
+
+/// Per-body kinematics, recomputed for each state.
+#[derive(Debug, Clone)]
+pub struct Kinematics {
+    /// Parent → body transform.
+    pub x: Vec<Xform>,
+    /// World orientation and origin of each body.
+    pub world_from_body: Vec<Matrix3<f64>>,
+    pub origin_in_world: Vec<Vector3<f64>>,
+    /// Spatial velocity in body coordinates.
+    pub v: Vec<Motion>,
+    /// Joint rates θ̇ (copied from the state).
+    pub dtheta: Vec<f64>,
+}
+
+/// Preallocated scratch for the algorithms.
+#[derive(Debug, Clone)]
+pub struct Scratch {
+    pub kin: Kinematics,
+    a: Vec<Motion>,
+    f: Vec<Force>,
+    composite: Vec<Inertia>,
+    /// Mass matrix, row-major dofs × dofs.
+    pub mass: Vec<f64>,
+    /// Bias forces C(q, q̇) incl. gravity and external forces.
+    pub bias: Vec<f64>,
+    sys: Vec<f64>,
+    rhs: Vec<f64>,
+    dd: Vec<f64>,
+    free: Vec<usize>,
+}
+
+impl Multibody {
+    pub fn dofs(&self) -> usize {
+        6 + self.bodies.len() - 1
+    }
+    pub fn joints(&self) -> usize {
+        self.bodies.len() - 1
+    }
+
+    pub fn scratch(&self) -> Scratch {
+        let nb = self.bodies.len();
+        let d = self.dofs();
+        Scratch {
+            kin: Kinematics {
+                x: vec![Xform::identity(); nb],
+                world_from_body: vec![Matrix3::identity(); nb],
+                origin_in_world: vec![Vector3::zeros(); nb],
+                v: vec![Motion::ZERO; nb],
+                dtheta: vec![0.0; nb - 1],
+            },
+            dd: vec![0.0; nb - 1],
+            a: vec![Motion::ZERO; nb],
+            f: vec![Force::ZERO; nb],
+            composite: vec![Inertia::zero(); nb],
+            mass: vec![0.0; d * d],
+            bias: vec![0.0; d],
+            sys: vec![0.0; d * d],
+            rhs: vec![0.0; d],
+            free: Vec::with_capacity(d),
+        }
+    }
+
+    /// Positions, orientations and velocities of every body.
+    pub fn kinematics(
+        &self,
+        world_from_base: &Matrix3<f64>,
+        base_in_world: &Vector3<f64>,
+        base_velocity: &Motion,
+        theta: &[f64],
+        dtheta: &[f64],
+        kin: &mut Kinematics,
+    ) {
+        kin.world_from_body[0] = *world_from_base;
+        kin.origin_in_world[0] = *base_in_world;
+        kin.v[0] = *base_velocity;
+        for i in 1..self.bodies.len() {
+            let b = &self.bodies[i];
+            let p = b.parent.unwrap_or(0);
+            let x = Xform {
+                parent_from_child: rot_y(theta[i - 1]),
+                r: b.joint_in_parent,
+            };
+            kin.world_from_body[i] = kin.world_from_body[p] * x.parent_from_child;
+            kin.origin_in_world[i] =
+                kin.origin_in_world[p] + kin.world_from_body[p] * b.joint_in_parent;
+            kin.v[i] = x.motion_to_child(&kin.v[p]) + joint_motion(dtheta[i - 1]);
+            kin.x[i] = x;
+        }
+        kin.dtheta.copy_from_slice(dtheta);
+    }
+
+    /// Inverse dynamics (RNEA): generalized forces `tau` (dofs) that give the generalized
+    /// accelerations `[a_b; θ̈]` against gravity `g_in_base` and external forces `f_ext` (one per
+    /// body, body coordinates). Needs [`Multibody::kinematics`] first.
+    pub fn rnea(
+        &self,
+        s: &mut Scratch,
+        g_in_base: &Vector3<f64>,
+        base_accel: &Motion,
+        ddtheta: &[f64],
+        f_ext: &[Force],
+        tau: &mut [f64],
+    ) {
+        let kin = &s.kin;
+        // Gravity as a fictitious upward acceleration of the base (RBDA §5.3).
+        s.a[0] = Motion::new(base_accel.w, base_accel.v - g_in_base);
+        for i in 0..self.bodies.len() {
+            if i > 0 {
+                let p = self.bodies[i].parent.unwrap_or(0);
+                let qd = joint_motion(kin.dtheta[i - 1]);
+                s.a[i] = kin.x[i].motion_to_child(&s.a[p])
+                    + joint_motion(ddtheta[i - 1])
+                    + kin.v[i].cross_motion(&qd);
+            }
+            let inertia = &self.bodies[i].inertia;
+            s.f[i] = inertia.mul_motion(&s.a[i])
+                + kin.v[i].cross_force(&inertia.mul_motion(&kin.v[i]))
+                - f_ext[i];
+        }
+        for i in (1..self.bodies.len()).rev() {
+            tau[6 + i - 1] = s.f[i].n.y;
+            let p = self.bodies[i].parent.unwrap_or(0);
+            let up = kin.x[i].force_to_parent(&s.f[i]);
+            s.f[p] += up;
+        }
+        let f0 = s.f[0];
+        tau[..3].copy_from_slice(f0.n.as_slice());
+        tau[3..6].copy_from_slice(f0.f.as_slice());
+    }
+
+    /// The joint-space mass matrix by the composite-rigid-body algorithm, into `s.mass`.
+    pub fn crba(&self, s: &mut Scratch) {
+        let d = self.dofs();
+        let nb = self.bodies.len();
+        for (c, b) in s.composite.iter_mut().zip(&self.bodies) {
+            *c = b.inertia;
+        }
+        for i in (1..nb).rev() {
+            let p = self.bodies[i].parent.unwrap_or(0);
+            let up = s.composite[i].to_parent(&s.kin.x[i]);
+            s.composite[p] += up;
+        }
+        let m = &mut s.mass;
+        m.iter_mut().for_each(|v| *v = 0.0);
+        // Base block: [[I_o, [h]×], [−[h]×, m 1]].
+        let c0 = &s.composite[0];
+        let hx = super::spatial::skew(&c0.h);
+        for r in 0..3 {
+            for c in 0..3 {
+                m[r * d + c] = c0.i_o[(r, c)];
+                m[r * d + 3 + c] = hx[(r, c)];
+                m[(3 + r) * d + c] = -hx[(r, c)];
+            }
+            m[(3 + r) * d + 3 + r] = c0.m;
+        }
+        for i in 1..nb {
+            let di = 6 + i - 1;
+            let mut f = s.composite[i].mul_motion(&joint_motion(1.0));
+            m[di * d + di] = f.n.y;
+            let mut j = i;
+            while let Some(p) = self.bodies[j].parent {
+                f = s.kin.x[j].force_to_parent(&f);
+                j = p;
+                if j == 0 {
+                    let col = [f.n.x, f.n.y, f.n.z, f.f.x, f.f.y, f.f.z];
+                    for (r, v) in col.iter().enumerate() {
+                        m[r * d + di] = *v;
+                        m[di * d + r] = *v;
+                    }
+                    break;
+                }
+                let dj = 6 + j - 1;
+                m[dj * d + di] = f.n.y;
+                m[di * d + dj] = f.n.y;
+            }
+        }
+    }
+
+    /// Forward dynamics: generalized accelerations `ddq` from joint forces `tau_joint` and
+    /// external forces, with the joints flagged in `prescribed` held at the accelerations
+    /// already in `ddq` (hybrid dynamics). Needs [`Multibody::kinematics`] first.
+    /// Returns false when the mass matrix is not positive definite (never for valid bodies).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        s: &mut Scratch,
+        g_in_base: &Vector3<f64>,
+        tau_joint: &[f64],
+        f_ext: &[Force],
+        prescribed: &[bool],
+        ddq: &mut [f64],
+    ) -> bool {
+        let d = self.dofs();
+        let zero = Motion::ZERO;
+        let mut bias = std::mem::take(&mut s.bias);
+        // Prescribed accelerations enter the bias: C' = RNEA with q̈_P and the rest zero.
+        let mut dd = std::mem::take(&mut s.dd);
+        for k in 0..self.joints() {
+            dd[k] = if prescribed[k] { ddq[6 + k] } else { 0.0 };
+        }
+        self.rnea(s, g_in_base, &zero, &dd, f_ext, &mut bias);
+        s.dd = dd;
+        self.crba(s);
+        s.free.clear();
+        s.free.extend(0..6);
+        s.free.extend((0..self.joints()).filter(|k| !prescribed[*k]).map(|k| 6 + k));
+        let nf = s.free.len();
+        for (a, &r) in s.free.iter().enumerate() {
+            let tau = if r < 6 { 0.0 } else { tau_joint[r - 6] };
+            s.rhs[a] = tau - bias[r];
+            for (b, &c) in s.free.iter().enumerate() {
+                s.sys[a * nf + b] = s.mass[r * d + c];
+            }
+        }
+        s.bias = bias;
+        if !cholesky_solve(&mut s.sys[..nf * nf], &mut s.rhs[..nf], nf) {
+            return false;
+        }
+        for (a, &r) in s.free.iter().enumerate() {
+            ddq[r] = s.rhs[a];
+        }
+        true
+    }
+
+    /// The momentum-conserving change of the free generalized velocities when the prescribed
+    /// joint rates jump by `jump` (an impulse through the joints): `M_FF Δq̇_F = −M_FP Δq̇_P`.
+    /// Adds Δq̇_F to `dq` (dofs). Needs [`Multibody::kinematics`] first.
+    pub fn velocity_jump(
+        &self,
+        s: &mut Scratch,
+        prescribed: &[bool],
+        jump: &[f64],
+        dq: &mut [f64],
+    ) -> bool {
+        let d = self.dofs();
+        self.crba(s);
+        s.free.clear();
+        s.free.extend(0..6);
+        s.free.extend((0..self.joints()).filter(|k| !prescribed[*k]).map(|k| 6 + k));
+        let nf = s.free.len();
+        for (a, &r) in s.free.iter().enumerate() {
+            let mut rhs = 0.0;
+            for k in (0..self.joints()).filter(|k| prescribed[*k]) {
+                rhs -= s.mass[r * d + 6 + k] * jump[k];
+            }
+            s.rhs[a] = rhs;
+            for (b, &c) in s.free.iter().enumerate() {
+                s.sys[a * nf + b] = s.mass[r * d + c];
+            }
+        }
+        if !cholesky_solve(&mut s.sys[..nf * nf], &mut s.rhs[..nf], nf) {
+            return false;
+        }
+        for (a, &r) in s.free.iter().enumerate() {
+            dq[r] += s.rhs[a];
+        }
+        true
+    }
+
+    /// Kinetic and potential energy [J] (gravity `g` along +z_W).
+    pub fn energy(&self, kin: &Kinematics, g: f64) -> (f64, f64) {
+        let mut kinetic = 0.0;
+        let mut potential = 0.0;
+        for (i, b) in self.bodies.iter().enumerate() {
+            kinetic += b.inertia.kinetic_energy(&kin.v[i]);
+            if b.inertia.m > 0.0 {
+                let com = kin.origin_in_world[i] + kin.world_from_body[i] * (b.inertia.h / b.inertia.m);
+                potential -= b.inertia.m * g * com.z;
+            }
+        }
+        (kinetic, potential)
+    }
+
+    /// Total linear momentum and angular momentum about the world origin, in world coordinates.
+    pub fn momentum(&self, kin: &Kinematics) -> (Vector3<f64>, Vector3<f64>) {
+        let mut lin = Vector3::zeros();
+        let mut ang = Vector3::zeros();
+        for (i, b) in self.bodies.iter().enumerate() {
+            let h = b.inertia.mul_motion(&kin.v[i]);
+            let r = &kin.world_from_body[i];
+            let f = r * h.f;
+            lin += f;
+            ang += r * h.n + kin.origin_in_world[i].cross(&f);
+        }
+        (lin, ang)
+    }
+}
+
+/// `S θ̇` for a joint about y.
+#[inline]
+fn joint_motion(rate: f64) -> Motion {
+    Motion::new(Vector3::new(0.0, rate, 0.0), Vector3::zeros())
+}
+
+/// Solves `A x = b` in place for a symmetric positive-definite `A` (row-major n × n): `b`
+/// becomes x. Returns false if A is not positive definite.
+pub fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
+    for j in 0..n {
+        let mut diag = a[j * n + j];
+        for k in 0..j {
+            diag -= a[j * n + k] * a[j * n + k];
+        }
+        if !(diag > 0.0) {
+            return false;
+        }
+        let l = diag.sqrt();
+        a[j * n + j] = l;
+        for i in j + 1..n {
+            let mut v = a[i * n + j];
+            for k in 0..j {
+                v -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = v / l;
+        }
+    }
+    for i in 0..n {
+        let mut v = b[i];
+        for k in 0..i {
+            v -= a[i * n + k] * b[k];
+        }
+        b[i] = v / a[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut v = b[i];
+        for k in i + 1..n {
+            v -= a[k * n + i] * b[k];
+        }
+        b[i] = v / a[i * n + i];
+    }
+    true
+}

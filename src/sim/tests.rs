@@ -1,0 +1,468 @@
+use super::*;
+use crate::vehicle::Vehicle;
+
+const PAPER: &str = include_str!("../../assets/vehicles/paper-2dof.toml");
+const DUAL: &str = include_str!("../../assets/vehicles/dual-3dof.toml");
+
+fn vehicle(text: &str) -> Vehicle {
+    Vehicle::from_toml(text).expect("vehicle")
+}
+
+fn sim(text: &str, model: ModelKind, gravity: f64) -> (Vehicle, Sim) {
+    let v = vehicle(text);
+    let s = Sim::new(
+        &v,
+        SimConfig {
+            model,
+            gravity,
+            ..SimConfig::default()
+        },
+    );
+    (v, s)
+}
+
+/// Puts the vehicle in the air at `z`, with some motion everywhere.
+fn tumble(s: &mut Sim, n: usize, z: f64) {
+    let theta: Vec<f64> = (0..n).map(|k| 0.3 - 0.2 * k as f64).collect();
+    let dtheta: Vec<f64> = (0..n).map(|k| 0.8 - 0.5 * k as f64).collect();
+    s.set_state(
+        Vector3::new(0.1, -0.2, z),
+        Vector3::new(0.3, -0.1, 0.2),
+        UnitQuaternion::from_euler_angles(0.2, -0.1, 0.4),
+        Vector3::new(0.5, -0.3, 0.7),
+        &theta,
+        &dtheta,
+    );
+}
+
+fn passive(v: &Vehicle) -> Commands {
+    let mut c = Commands::idle(v);
+    c.joints = JointInput::JointTorques;
+    c
+}
+
+#[test]
+fn rnea_inverts_forward_dynamics() {
+    for (text, model) in [
+        (PAPER, ModelKind::Ideal),
+        (PAPER, ModelKind::Realistic),
+        (DUAL, ModelKind::Ideal),
+    ] {
+        let (v, mut s) = sim(text, model, GRAVITY);
+        let n = v.link_count();
+        tumble(&mut s, n, -2.0);
+        let x = s.x.clone();
+        s.plant.kinematics(&x, &s.layout);
+        let mb = s.plant.mb.clone();
+        let sc = &mut s.plant.scratch;
+        let g = Vector3::new(0.3, -0.2, 9.7);
+        let tau: Vec<f64> = (0..n).map(|k| 0.4 * (k as f64 + 1.0) - 1.0).collect();
+        // External forces on every body, e.g. contacts and rotors.
+        let f_ext: Vec<Force> = (0..mb.bodies.len())
+            .map(|i| Force {
+                n: Vector3::new(0.1 * i as f64, -0.2, 0.05),
+                f: Vector3::new(1.0, 0.5 * i as f64, -3.0),
+            })
+            .collect();
+        let mut ddq = vec![0.0; mb.dofs()];
+        assert!(mb.forward(sc, &g, &tau, &f_ext, &vec![false; n], &mut ddq));
+        let mut back = vec![0.0; mb.dofs()];
+        let a = Motion::new(
+            Vector3::new(ddq[0], ddq[1], ddq[2]),
+            Vector3::new(ddq[3], ddq[4], ddq[5]),
+        );
+        mb.rnea(sc, &g, &a, &ddq[6..], &f_ext, &mut back);
+        for k in 0..6 {
+            assert!(back[k].abs() < 1e-10, "{model}: base residual {}", back[k]);
+        }
+        for k in 0..n {
+            assert!((back[6 + k] - tau[k]).abs() < 1e-10, "{model}: joint {k}");
+        }
+        // The mass matrix is symmetric and its quadratic form is the kinetic energy.
+        mb.crba(sc);
+        let d = mb.dofs();
+        let mut qd = vec![0.0; d];
+        for k in 0..3 {
+            qd[k] = x[Layout::W + k];
+            qd[3 + k] = x[Layout::V + k];
+        }
+        qd[6..].copy_from_slice(&x[13 + n..13 + 2 * n]);
+        let mut e = 0.0;
+        for r in 0..d {
+            for c in 0..d {
+                assert!((sc.mass[r * d + c] - sc.mass[c * d + r]).abs() < 1e-12);
+                e += 0.5 * qd[r] * sc.mass[r * d + c] * qd[c];
+            }
+        }
+        let (kin, _) = mb.energy(&sc.kin, 0.0);
+        assert!((e - kin).abs() < 1e-12 * kin.max(1.0), "{e} vs {kin}");
+    }
+}
+
+#[test]
+fn energy_and_momentum_are_conserved_without_gravity() {
+    for text in [PAPER, DUAL] {
+        let (v, mut s) = sim(text, ModelKind::Ideal, 0.0);
+        tumble(&mut s, v.link_count(), -5.0);
+        s.set_commands(&passive(&v));
+        let (k0, _, l0, a0) = s.energy_and_momentum();
+        s.run_until(10.0);
+        let (k1, _, l1, a1) = s.energy_and_momentum();
+        assert!((k1 - k0).abs() < 1e-9 * k0, "energy {k0} → {k1}");
+        assert!((l1 - l0).norm() < 1e-9 * l0.norm(), "linear momentum");
+        assert!((a1 - a0).norm() < 1e-9 * a0.norm(), "angular momentum");
+    }
+}
+
+#[test]
+fn energy_drift_with_gravity_is_below_a_millionth() {
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
+    tumble(&mut s, 2, -200.0);
+    s.set_commands(&passive(&v));
+    let (k0, p0, _, _) = s.energy_and_momentum();
+    let mut worst: f64 = 0.0;
+    let mut k_max = k0;
+    for i in 1..=50 {
+        s.run_until(0.1 * i as f64);
+        let (k, p, _, _) = s.energy_and_momentum();
+        k_max = k_max.max(k);
+        worst = worst.max(((k + p) - (k0 + p0)).abs());
+    }
+    // Relative to the largest kinetic energy reached (the fall makes it grow to ~190 J).
+    assert!(worst < 1e-6 * k_max, "drift {worst} J of {k_max} J");
+}
+
+#[test]
+fn free_fall_accelerates_at_g_and_leaves_the_arm_alone() {
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
+    let th = [0.4, -0.7];
+    s.set_state(
+        Vector3::new(0.0, 0.0, -50.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &th,
+        &[0.0, 0.0],
+    );
+    s.set_commands(&passive(&v));
+    s.run_until(1.0);
+    let t = s.truth();
+    assert!((t.p0_in_world.z - (-50.0 + 0.5 * GRAVITY)).abs() < 1e-9, "{}", t.p0_in_world.z);
+    assert!((t.v0_in_world.z - GRAVITY).abs() < 1e-9);
+    assert!(t.world_from_body.angle() < 1e-12);
+    assert!((t.theta[0] - th[0]).abs() < 1e-12 && (t.theta[1] - th[1]).abs() < 1e-12);
+}
+
+/// Rotor speeds that produce `wrench` through the vehicle's allocation.
+fn speeds_for(v: &Vehicle, wrench: [f64; 4]) -> Vec<f64> {
+    let mut f = vec![0.0; v.rotors.count()];
+    v.allocation().thrusts_from_wrench(wrench, &mut f);
+    f.iter().map(|fi| v.rotors.speed_for_thrust(*fi)).collect()
+}
+
+#[test]
+fn hover_at_weight_stays_put() {
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
+    s.set_state(
+        Vector3::new(0.0, 0.0, -1.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+    );
+    let mut c = Commands::idle(&v);
+    c.rotor_speed = speeds_for(&v, [v.total_mass() * GRAVITY, 0.0, 0.0, 0.0]);
+    s.set_commands(&c);
+    s.run_until(3.0);
+    let t = s.truth();
+    assert!((t.p0_in_world - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9);
+    assert!(t.world_from_body.angle() < 1e-9);
+}
+
+#[test]
+fn resting_on_the_ground_stays_put_then_lifts_off() {
+    for model in [ModelKind::Ideal, ModelKind::Realistic] {
+        let (v, mut s) = sim(PAPER, model, GRAVITY);
+        s.run_until(0.5);
+        let settled = s.truth().p0_in_world;
+        s.run_until(5.0);
+        let t = s.truth();
+        assert!((t.p0_in_world - settled).norm() < 5e-4, "{model}: drifted to {:?}", t.p0_in_world);
+        assert!(t.v0_in_world.norm() < 1e-3);
+        assert!(s.measurement().unwrap().contacts[..4].iter().all(|c| *c), "feet on the ground");
+        assert_eq!(s.event_count(), 0, "{model}: {:?}", s.events().collect::<Vec<_>>());
+        // 20 % above the weight: it lifts off.
+        let mut c = Commands::idle(&v);
+        c.rotor_speed = speeds_for(&v, [1.2 * s.total_mass() * GRAVITY, 0.0, 0.0, 0.0]);
+        s.set_commands(&c);
+        s.run_until(6.0);
+        assert!(s.truth().p0_in_world.z < v.rest.z0 - 0.2, "{model}: did not climb");
+        assert!(s.events().any(|e| matches!(e, SimEvent::LiftOff { .. })));
+        assert!(s.measurement().unwrap().contacts.iter().all(|c| !c));
+    }
+}
+
+#[test]
+fn dropped_from_a_metre_is_a_hard_landing() {
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
+    s.set_state(
+        Vector3::new(0.0, 0.0, v.rest.z0 - 1.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.21, -2.48],
+        &[0.0, 0.0],
+    );
+    s.run_until(1.0);
+    assert!(s.events().any(|e| matches!(e, SimEvent::HardLanding { speed, .. } if *speed > 4.0)));
+}
+
+#[test]
+fn arm_strike_is_reported() {
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
+    // Arm straight down from 0.4 m: the tip at 0.14 m below ground level when it lands.
+    s.set_state(
+        Vector3::new(0.0, 0.0, -0.6),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+    );
+    s.set_commands(&passive(&v));
+    s.run_until(1.0);
+    assert!(
+        s.events().any(|e| matches!(e, SimEvent::ArmStrike { link: 1, .. })),
+        "{:?}",
+        s.events().collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn velocity_servo_has_its_time_constant_and_torque_limit() {
+    let (v, mut s) = sim(PAPER, ModelKind::Realistic, 0.0);
+    s.set_state(
+        Vector3::new(0.0, 0.0, -5.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+    );
+    let mut c = Commands::idle(&v);
+    c.joint = vec![0.0, 1.0]; // motor 2 at 1 rad/s, motor 1 held
+    s.set_commands(&c);
+    let motor2 = |s: &Sim| s.truth().dtheta[0] + s.truth().dtheta[1];
+    s.run_until(realistic::SERVO_TIME_CONSTANT);
+    let at_tau = motor2(&s);
+    assert!(
+        (at_tau - (1.0 - (-1.0f64).exp())).abs() < 0.08,
+        "63 % at one time constant, got {at_tau}"
+    );
+    s.run_until(0.3);
+    assert!((motor2(&s) - 1.0).abs() < 0.05, "reached {}", motor2(&s));
+    s.run_until(1.5);
+    assert!((motor2(&s) - 1.0).abs() < 0.005, "settled at {}", motor2(&s));
+    assert!(s.truth().dtheta[0].abs() < 0.02, "motor 1 held");
+
+    // A large step saturates at the stall torque, and never exceeds it (a weak motor, so that
+    // the light arm can load it).
+    let weak = PAPER.replace("torque_limit = 6.0", "torque_limit = 0.5");
+    let (v, mut s) = sim(&weak, ModelKind::Realistic, GRAVITY);
+    let mut c = Commands::idle(&v);
+    c.joint = vec![6.0, 0.0];
+    s.set_state(
+        Vector3::new(0.0, 0.0, -5.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+    );
+    s.set_commands(&c);
+    let mut peak: f64 = 0.0;
+    for _ in 0..20 {
+        s.step();
+        peak = peak.max(s.motor_torques()[0].abs());
+    }
+    let limit = v.arms[0].links[0].actuator.torque_limit;
+    assert!(peak <= limit + 1e-12 && peak > 0.95 * limit, "peak {peak} of {limit}");
+}
+
+#[test]
+fn belt_joint_sign_regression() {
+    // Motor 2 drives φ2 = θ1 + θ2. Turning both motors together swings the whole arm with the
+    // elbow fixed; turning motor 1 alone counter-rotates link 2 relative to link 1.
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, 0.0);
+    s.set_state(
+        Vector3::new(0.0, 0.0, -5.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+    );
+    let mut c = Commands::idle(&v);
+    c.joint = vec![0.5, 0.5];
+    s.set_commands(&c);
+    assert!((s.truth().dtheta[0] - 0.5).abs() < 1e-12 || s.x[13 + 2] == 0.5);
+    s.run_until(0.2);
+    let t = s.truth();
+    assert!((t.dtheta[0] - 0.5).abs() < 1e-12 && t.dtheta[1].abs() < 1e-12, "{:?}", t.dtheta);
+    c.joint = vec![0.5, 0.0];
+    s.set_commands(&c);
+    s.run_until(0.4);
+    let t = s.truth();
+    assert!((t.dtheta[1] + 0.5).abs() < 1e-12, "{:?}", t.dtheta);
+    // Encoders read the motors: φ2 = θ1 + θ2.
+    let m = s.measurement().unwrap();
+    assert!((m.motor_angle[1] - (t.theta[0] + t.theta[1])).abs() < 1e-12);
+
+    // Torques: a torque on motor 2 alone acts on both joints, τ1 = m1 + m2 and τ2 = m2.
+    let (v, mut s) = sim(&PAPER.replace("kind = \"velocity\"", "kind = \"torque\""), ModelKind::Ideal, 0.0);
+    s.set_state(
+        Vector3::new(0.0, 0.0, -5.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+    );
+    let mut c = Commands::idle(&v);
+    c.joint = vec![0.0, 0.2];
+    s.set_commands(&c);
+    s.step();
+    let mut direct = passive(&v);
+    direct.joint = vec![0.2, 0.2];
+    let (_, mut s2) = sim(PAPER, ModelKind::Ideal, 0.0);
+    s2.set_state(
+        Vector3::new(0.0, 0.0, -5.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+    );
+    s2.set_commands(&direct);
+    s2.step();
+    assert_eq!(s.truth().dtheta, s2.truth().dtheta);
+}
+
+#[test]
+fn velocity_jump_conserves_momentum() {
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, 0.0);
+    tumble(&mut s, 2, -5.0);
+    let (_, _, l0, a0) = s.energy_and_momentum();
+    let mut c = Commands::idle(&v);
+    c.joint = vec![1.5, -0.5];
+    s.set_commands(&c);
+    let (_, _, l1, a1) = s.energy_and_momentum();
+    assert!((l1 - l0).norm() < 1e-12 && (a1 - a0).norm() < 1e-12);
+    assert_eq!(s.truth().dtheta[0], 0.8); // not yet observed; truth updates on step
+    s.step();
+    assert!((s.truth().dtheta[0] - 1.5).abs() < 1e-12);
+}
+
+#[test]
+fn measurements_follow_the_model() {
+    // Ideal: exact and undelayed.
+    let (_, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
+    tumble(&mut s, 2, -3.0);
+    s.run_until(0.05);
+    let (m, t) = (s.measurement().unwrap().clone(), s.truth().clone());
+    assert_eq!(m.stamp, t.t);
+    assert_eq!(m.p0_in_world, t.p0_in_world);
+    assert_eq!(m.theta, t.theta);
+
+    // Realistic: 5 ms old, noisy with the documented σ, encoders quantised.
+    let (_, mut s) = sim(PAPER, ModelKind::Realistic, 0.0);
+    s.set_state(
+        Vector3::new(0.0, 0.0, -3.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.1, 0.2],
+        &[0.0, 0.0],
+    );
+    let mut sum2 = 0.0;
+    let mut att2 = 0.0;
+    let n = 4000;
+    s.run_until(0.01);
+    for _ in 0..n {
+        s.step();
+        let m = s.measurement().unwrap();
+        assert!((s.time() - m.stamp - realistic::STATE_LATENCY).abs() < 1e-9);
+        sum2 += (m.p0_in_world.x - 0.0).powi(2);
+        att2 += m.world_from_body.angle().powi(2) / 3.0;
+        let tick = std::f64::consts::TAU / realistic::ENCODER_TICKS;
+        assert!(((m.motor_angle[0] / tick).round() * tick - m.motor_angle[0]).abs() < 1e-12);
+    }
+    let sigma = (sum2 / n as f64).sqrt();
+    assert!((sigma / realistic::NOISE_POSITION - 1.0).abs() < 0.1, "σ_x = {sigma}");
+    let sigma_att = (att2 / n as f64).sqrt();
+    assert!((sigma_att / realistic::NOISE_ATTITUDE - 1.0).abs() < 0.1, "σ_att = {sigma_att}");
+}
+
+#[test]
+fn realistic_model_has_offset_and_mismatch_per_seed() {
+    let v = vehicle(PAPER);
+    let make = |seed| Sim::new(&v, SimConfig { model: ModelKind::Realistic, seed, ..Default::default() });
+    let (a, b, c) = (make(1), make(1), make(2));
+    assert_eq!(a.total_mass(), b.total_mass(), "same seed, same vehicle");
+    assert_ne!(a.total_mass(), c.total_mass());
+    assert!((a.total_mass() / v.total_mass() - 1.0).abs() <= realistic::MASS_MISMATCH);
+    assert_eq!(a.plant.mb.bodies[1].joint_in_parent, Vector3::new(0.0, 0.0, 0.06));
+    let ideal = Sim::new(&v, SimConfig::default());
+    assert_eq!(ideal.total_mass(), v.total_mass());
+    assert_eq!(ideal.plant.mb.bodies[1].joint_in_parent, Vector3::zeros());
+}
+
+#[test]
+fn faults_act_as_specified() {
+    let (v, mut s) = sim(PAPER, ModelKind::Realistic, GRAVITY);
+    let mut c = Commands::idle(&v);
+    c.rotor_speed = vec![500.0; 4];
+    s.set_commands(&c);
+    s.run_until(0.3);
+    // Freeze: the same sample again and again.
+    s.set_faults(Faults { state_freeze: true, ..Default::default() });
+    let stamp = s.measurement().unwrap().stamp;
+    s.run_until(0.4);
+    assert_eq!(s.measurement().unwrap().stamp, stamp);
+    // Drop: nothing at all.
+    s.set_faults(Faults { state_drop: true, ..Default::default() });
+    s.step();
+    assert!(s.measurement().is_none());
+    // Stuck rotor: rotor 2 keeps its speed while the others follow the command.
+    s.set_faults(Faults { stuck_rotor: Some(1), ..Default::default() });
+    let stuck = s.truth().rotor_speed[1];
+    c.rotor_speed = vec![300.0; 4];
+    s.set_commands(&c);
+    s.run_until(0.8);
+    assert!((s.truth().rotor_speed[1] - stuck).abs() < 1e-6);
+    assert!((s.truth().rotor_speed[0] - 300.0).abs() < 1.0);
+    // Battery cut: everything spins down, the measurement shows 0 V.
+    s.set_faults(Faults { battery_cut: true, ..Default::default() });
+    s.run_until(1.2);
+    assert!(s.truth().rotor_speed[0] < 1.0);
+    assert_eq!(s.measurement().unwrap().battery_voltage, 0.0);
+}
+
+#[test]
+fn stalled_joint_goes_limp() {
+    let (v, mut s) = sim(PAPER, ModelKind::Realistic, GRAVITY);
+    s.set_state(
+        Vector3::new(0.0, 0.0, -5.0),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        &[0.5, 0.0],
+        &[0.0, 0.0],
+    );
+    s.set_faults(Faults { stalled_joint: Some(0), ..Default::default() });
+    s.set_commands(&Commands::idle(&v));
+    s.step();
+    assert_eq!(s.motor_torques()[0], 0.0);
+}
+
