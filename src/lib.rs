@@ -4,6 +4,10 @@
 //! inputs, Sec. IV of the paper) → control → link → telemetry → app. The later stages arrive
 //! with their issues.
 
+// `!(x > 0.0)` is how the math rejects NaN along with the bad values; index loops mirror the
+// equations' subscripts.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
+
 pub mod flatness;
 pub mod sim;
 pub mod vehicle;

@@ -27,12 +27,20 @@ enum Command {
     /// then the rotor thrusts f_1 … f_R [N]. The state columns are the dynamic nominal; the input
     /// columns (u_t, u_r, tau, f) are the chosen feed-forward mode's.
     Nominal(cli::nominal::NominalArgs),
+    /// Open-loop replay of a nominal CSV into the simulator, to see the flatness and the
+    /// simulator agree.
+    ///
+    /// Output columns: t, x0, y0, z0, phi0, theta0, psi0 (roll, pitch, yaw), dx0, dy0, dz0
+    /// (world), wx, wy, wz (body rates), then theta_i_j, dtheta_i_j per link. The open loop is
+    /// unstable: expect agreement over the first half second or so, not more.
+    Sim(cli::sim::SimArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Nominal(args)) => cli::nominal::run(args),
+        Some(Command::Sim(args)) => cli::sim::run(args),
         None => {
             print!("{}", GUIDE);
             Ok(())

@@ -150,6 +150,9 @@ fn fd(f: &mut dyn FnMut(f64) -> f64, t: f64, h: f64) -> f64 {
         / h
 }
 
+/// Picks a (value, derivative) pair from a nominal sample.
+type Pick = Box<dyn Fn(&Nominal, &Workspace) -> (f64, f64)>;
+
 /// The exact derivatives agree with high-order finite differences of the lower derivative.
 #[test]
 fn derivatives_match_finite_differences() {
@@ -163,8 +166,8 @@ fn derivatives_match_finite_differences() {
         let mut ws = Workspace::new(&vehicle);
         let n_links = vehicle.link_count();
         // (value, derivative) pairs picked from the nominal.
-        let picks: Vec<(&str, Box<dyn Fn(&Nominal, &Workspace) -> (f64, f64)>)> = {
-            let mut p: Vec<(&str, Box<dyn Fn(&Nominal, &Workspace) -> (f64, f64)>)> = vec![
+        let picks: Vec<(&str, Pick)> = {
+            let mut p: Vec<(&str, Pick)> = vec![
                 ("x0", Box::new(|n, _| (n.p0[0], n.dp0[0]))),
                 ("dx0", Box::new(|n, _| (n.dp0[0], n.ddp0[0]))),
                 ("dz0", Box::new(|n, _| (n.dp0[1], n.ddp0[1]))),

@@ -2,10 +2,12 @@
 //! (CONVENTIONS §4: 0 success, 1 runtime failure, 2 bad input).
 
 pub mod nominal;
+pub mod sim;
 
 use pam_station::flatness::Trajectory;
 use pam_station::vehicle::{DescError, Gains, Vehicle};
 use std::fmt;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The default vehicle file, relative to the working directory.
@@ -179,4 +181,74 @@ pub fn check_flag(flag: &str, v: f64, min: f64, strict: bool) -> Result<f64, Fai
 pub fn push_num(out: &mut String, v: f64) {
     use std::fmt::Write;
     let _ = write!(out, "{v:?}");
+}
+
+/// Standard output, or a file written beside its final name and renamed when complete.
+pub enum Output {
+    Stdout(std::io::BufWriter<std::io::Stdout>),
+    File {
+        w: std::io::BufWriter<std::fs::File>,
+        partial: PathBuf,
+        path: PathBuf,
+    },
+    /// The reader went away (`| head`): stop writing, quietly.
+    Closed,
+}
+
+impl Output {
+    pub fn open(path: Option<&PathBuf>) -> Result<Self, Fail> {
+        match path {
+            None => Ok(Output::Stdout(std::io::BufWriter::new(std::io::stdout()))),
+            Some(p) => {
+                let mut partial = p.clone().into_os_string();
+                partial.push(".partial");
+                let partial = PathBuf::from(partial);
+                let f = std::fs::File::create(&partial).map_err(|e| {
+                    Fail::BadInput(format!("--out {}: cannot create: {e}", p.display()))
+                })?;
+                Ok(Output::File {
+                    w: std::io::BufWriter::new(f),
+                    partial,
+                    path: p.clone(),
+                })
+            }
+        }
+    }
+
+    pub fn write(&mut self, bytes: &[u8]) -> Result<(), Fail> {
+        let r = match self {
+            Output::Stdout(w) => w.write_all(bytes),
+            Output::File { w, .. } => w.write_all(bytes),
+            Output::Closed => return Ok(()),
+        };
+        self.check(r)
+    }
+
+    fn check(&mut self, r: std::io::Result<()>) -> Result<(), Fail> {
+        match r {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {
+                *self = Output::Closed;
+                Ok(())
+            }
+            Err(e) => Err(Fail::Runtime(format!("writing the CSV: {e}"))),
+        }
+    }
+
+    pub fn finish(mut self) -> Result<(), Fail> {
+        match &mut self {
+            Output::Stdout(w) => {
+                let r = w.flush();
+                self.check(r)
+            }
+            Output::File { w, partial, path } => {
+                w.flush()
+                    .and_then(|()| w.get_ref().sync_all())
+                    .map_err(|e| Fail::Runtime(format!("{}: {e}", partial.display())))?;
+                std::fs::rename(&*partial, &*path)
+                    .map_err(|e| Fail::Runtime(format!("{}: {e}", path.display())))
+            }
+            Output::Closed => Ok(()),
+        }
+    }
 }

@@ -1,9 +1,8 @@
 //! `pam-station nominal`: the nominal states and inputs of a trajectory as CSV.
 
-use super::{check_flag, load_trajectory, load_vehicle, push_num, Fail};
+use super::{check_flag, load_trajectory, load_vehicle, push_num, Fail, Output};
 use pam_station::flatness::{sweep, FeedForwardMode, Plan, PlanParams, Pose, Workspace};
 use pam_station::vehicle::Vehicle;
-use std::io::Write;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -139,74 +138,4 @@ pub fn run(args: NominalArgs) -> Result<(), Fail> {
     out.finish()?;
     eprint!("{report}");
     Ok(())
-}
-
-/// Standard output, or a file written beside its final name and renamed when complete.
-enum Output {
-    Stdout(std::io::BufWriter<std::io::Stdout>),
-    File {
-        w: std::io::BufWriter<std::fs::File>,
-        partial: PathBuf,
-        path: PathBuf,
-    },
-    /// The reader went away (`| head`): stop writing, quietly.
-    Closed,
-}
-
-impl Output {
-    fn open(path: Option<&PathBuf>) -> Result<Self, Fail> {
-        match path {
-            None => Ok(Output::Stdout(std::io::BufWriter::new(std::io::stdout()))),
-            Some(p) => {
-                let mut partial = p.clone().into_os_string();
-                partial.push(".partial");
-                let partial = PathBuf::from(partial);
-                let f = std::fs::File::create(&partial).map_err(|e| {
-                    Fail::BadInput(format!("--out {}: cannot create: {e}", p.display()))
-                })?;
-                Ok(Output::File {
-                    w: std::io::BufWriter::new(f),
-                    partial,
-                    path: p.clone(),
-                })
-            }
-        }
-    }
-
-    fn write(&mut self, bytes: &[u8]) -> Result<(), Fail> {
-        let r = match self {
-            Output::Stdout(w) => w.write_all(bytes),
-            Output::File { w, .. } => w.write_all(bytes),
-            Output::Closed => return Ok(()),
-        };
-        self.check(r)
-    }
-
-    fn check(&mut self, r: std::io::Result<()>) -> Result<(), Fail> {
-        match r {
-            Ok(()) => Ok(()),
-            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {
-                *self = Output::Closed;
-                Ok(())
-            }
-            Err(e) => Err(Fail::Runtime(format!("writing the CSV: {e}"))),
-        }
-    }
-
-    fn finish(mut self) -> Result<(), Fail> {
-        match &mut self {
-            Output::Stdout(w) => {
-                let r = w.flush();
-                self.check(r)
-            }
-            Output::File { w, partial, path } => {
-                w.flush()
-                    .and_then(|()| w.get_ref().sync_all())
-                    .map_err(|e| Fail::Runtime(format!("{}: {e}", partial.display())))?;
-                std::fs::rename(&*partial, &*path)
-                    .map_err(|e| Fail::Runtime(format!("{}: {e}", path.display())))
-            }
-            Output::Closed => Ok(()),
-        }
-    }
 }

@@ -182,6 +182,8 @@ pub enum SimEvent {
     LiftOff { t: f64 },
     /// An arm link's end touched the ground.
     ArmStrike { t: f64, link: usize, speed: f64 },
+    /// A rotor hub touched the ground: the vehicle has crashed.
+    Crash { t: f64, rotor: usize, speed: f64 },
 }
 
 /// The state as the controller sees it (CONVENTIONS §5).
@@ -203,7 +205,8 @@ pub struct Measurement {
     pub motor_velocity: Vec<f64>,
     /// Rotor speeds [rad/s].
     pub rotor_speed: Vec<f64>,
-    /// Contact flags: the feet, then each link's end, in the vehicle's order.
+    /// Contact flags: the feet, then each link's end in the vehicle's order, then each rotor
+    /// hub.
     pub contacts: Vec<bool>,
     /// Battery voltage [V].
     pub battery_voltage: f64,
@@ -239,14 +242,23 @@ struct Servo {
     k_i: f64,
 }
 
+/// What a ground-contact point is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ContactKind {
+    Foot,
+    LinkEnd,
+    /// A rotor hub: only touches the ground in a crash.
+    Rotor,
+}
+
 /// A ground-contact point on a body.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct ContactPoint {
     body: usize,
     point: Vector3<f64>,
-    /// Foot index or link index.
+    /// Foot, link or rotor index.
     index: usize,
-    foot: bool,
+    kind: ContactKind,
 }
 
 /// The plant: constant model plus preallocated scratch.
@@ -367,7 +379,7 @@ impl Sim {
                 body: 0,
                 point: *f,
                 index: i,
-                foot: true,
+                kind: ContactKind::Foot,
             })
             .collect();
         let offset_z = if realistic {
@@ -423,7 +435,7 @@ impl Sim {
                     body: bodies.len(),
                     point: d_bar,
                     index: link_index,
-                    foot: false,
+                    kind: ContactKind::LinkEnd,
                 });
                 parent = bodies.len();
                 joint = d_bar;
@@ -448,6 +460,14 @@ impl Sim {
             if *p > 0 {
                 all[*p].inertia += Inertia::point(*m, *at);
             }
+        }
+        for (i, p) in vehicle.rotors.positions.iter().enumerate() {
+            contacts.push(ContactPoint {
+                body: 0,
+                point: p + vehicle.base.d_g,
+                index: i,
+                kind: ContactKind::Rotor,
+            });
         }
         let mb = Multibody { bodies: all };
         let n = mb.joints();
@@ -545,7 +565,12 @@ impl Sim {
             h,
             t: 0.0,
             x,
-            k: [vec![0.0; len], vec![0.0; len], vec![0.0; len], vec![0.0; len]],
+            k: [
+                vec![0.0; len],
+                vec![0.0; len],
+                vec![0.0; len],
+                vec![0.0; len],
+            ],
             xt: vec![0.0; len],
             cmd: Commands::idle(vehicle),
             faults: Faults::default(),
@@ -662,7 +687,10 @@ impl Sim {
         let x = std::mem::take(&mut self.x);
         self.plant.kinematics(&x, &self.layout);
         self.x = x;
-        let (kin, pot) = self.plant.mb.energy(&self.plant.scratch.kin, self.config.gravity);
+        let (kin, pot) = self
+            .plant
+            .mb
+            .energy(&self.plant.scratch.kin, self.config.gravity);
         let (l, a) = self.plant.mb.momentum(&self.plant.scratch.kin);
         (kin, pot, l, a)
     }
@@ -692,7 +720,11 @@ impl Sim {
             if self.faults.stuck_rotor == Some(i) {
                 continue;
             }
-            let w = if powered { self.cmd.rotor_speed[i] } else { 0.0 };
+            let w = if powered {
+                self.cmd.rotor_speed[i]
+            } else {
+                0.0
+            };
             self.x[l.rotor() + i] = w.clamp(0.0, self.plant.rotor_speed_max);
         }
         if self.cmd.joints != JointInput::Motors {
@@ -730,7 +762,9 @@ impl Sim {
         for v in p.ddq.iter_mut() {
             *v = 0.0;
         }
-        if p.mb.velocity_jump(&mut p.scratch, &p.ideal_velocity, &p.jump, &mut p.ddq) {
+        if p.mb
+            .velocity_jump(&mut p.scratch, &p.ideal_velocity, &p.jump, &mut p.ddq)
+        {
             for k in 0..3 {
                 self.x[Layout::W + k] += p.ddq[k];
                 self.x[Layout::V + k] += p.ddq[3 + k];
@@ -812,17 +846,29 @@ impl Sim {
         let x = std::mem::take(&mut self.x);
         self.plant.kinematics(&x, &self.layout);
         self.x = x;
-        let was_on_ground = self.in_contact.iter().zip(&self.plant.contacts).any(|(c, p)| *c && p.foot);
+        let feet_down = |s: &Sim| {
+            s.in_contact
+                .iter()
+                .zip(&s.plant.contacts)
+                .any(|(c, p)| *c && p.kind == ContactKind::Foot)
+        };
+        let was_on_ground = feet_down(self);
         for i in 0..self.plant.contacts.len() {
             let cp = self.plant.contacts[i];
             let (pos, vel) = self.plant.point_state(&cp);
             let touching = pos.z > 0.0;
             if report && touching && !self.in_contact[i] {
                 let speed = vel.z.max(0.0);
-                let e = if !cp.foot {
+                let e = if cp.kind == ContactKind::LinkEnd {
                     SimEvent::ArmStrike {
                         t: self.t,
                         link: cp.index,
+                        speed,
+                    }
+                } else if cp.kind == ContactKind::Rotor {
+                    SimEvent::Crash {
+                        t: self.t,
+                        rotor: cp.index,
                         speed,
                     }
                 } else if speed > contact::HARD_LANDING_SPEED {
@@ -842,7 +888,7 @@ impl Sim {
             }
             self.in_contact[i] = touching;
         }
-        let on_ground = self.in_contact.iter().zip(&self.plant.contacts).any(|(c, p)| *c && p.foot);
+        let on_ground = feet_down(self);
         if report && was_on_ground && !on_ground {
             self.push_event(SimEvent::LiftOff { t: self.t });
         }
@@ -867,7 +913,8 @@ impl Sim {
         tr.omega_in_body = Vector3::new(x[Layout::W], x[Layout::W + 1], x[Layout::W + 2]);
         tr.theta.copy_from_slice(&x[Layout::TH..Layout::TH + l.n]);
         tr.dtheta.copy_from_slice(&x[l.dth()..l.dth() + l.n]);
-        tr.rotor_speed.copy_from_slice(&x[l.rotor()..l.rotor() + l.r]);
+        tr.rotor_speed
+            .copy_from_slice(&x[l.rotor()..l.rotor() + l.r]);
         let kin = &self.plant.scratch.kin;
         for k in 0..l.n {
             let b = &self.plant.mb.bodies[k + 1];
@@ -1060,10 +1107,8 @@ impl Plant {
                 for i in 0..l.r {
                     let w = x[l.rotor() + i];
                     let thrust = self.k_f * w * w;
-                    let mut f = Force::at_point(
-                        Vector3::new(0.0, 0.0, -thrust),
-                        &self.rotor_positions[i],
-                    );
+                    let mut f =
+                        Force::at_point(Vector3::new(0.0, 0.0, -thrust), &self.rotor_positions[i]);
                     // Drag torque opposes the propeller's spin.
                     f.n.z -= self.spins[i] * self.drag_ratio * thrust;
                     self.f_ext[0] += f;
@@ -1124,11 +1169,13 @@ impl Plant {
                             ActuatorKind::Velocity => {
                                 // The servo's PI velocity loop, with the motor's speed–torque
                                 // line: no torque is left at the no-load speed.
-                                let target = cmd.joint[k].clamp(-s.velocity_limit, s.velocity_limit);
+                                let target =
+                                    cmd.joint[k].clamp(-s.velocity_limit, s.velocity_limit);
                                 let e = target - dphi;
                                 let raw = s.k_p * e + s.k_i * x[l.integ() + k];
                                 let avail = |dir: f64| {
-                                    s.torque_limit * (1.0 - dir * dphi / s.velocity_limit).clamp(0.0, 1.0)
+                                    s.torque_limit
+                                        * (1.0 - dir * dphi / s.velocity_limit).clamp(0.0, 1.0)
                                 };
                                 m = raw.clamp(-avail(-1.0), avail(1.0));
                                 // Anti-windup: integrate only while unsaturated.
@@ -1175,7 +1222,12 @@ impl Plant {
         let v_b = Vector3::new(x[Layout::V], x[Layout::V + 1], x[Layout::V + 2]);
         let p_dot = r0 * v_b;
         dx[..3].copy_from_slice(p_dot.as_slice());
-        let (qw, qx, qy, qz) = (x[Layout::Q], x[Layout::Q + 1], x[Layout::Q + 2], x[Layout::Q + 3]);
+        let (qw, qx, qy, qz) = (
+            x[Layout::Q],
+            x[Layout::Q + 1],
+            x[Layout::Q + 2],
+            x[Layout::Q + 3],
+        );
         let (wx, wy, wz) = (x[Layout::W], x[Layout::W + 1], x[Layout::W + 2]);
         dx[Layout::Q] = 0.5 * (-qx * wx - qy * wy - qz * wz);
         dx[Layout::Q + 1] = 0.5 * (qw * wx + qy * wz - qz * wy);

@@ -5,7 +5,7 @@
 //! parent's y axis. Generalized velocities are `[ω_b (3), v_b (3), θ̇ (n)]`: the base's spatial
 //! velocity in its own frame, then the relative joint rates.
 
-use super::spatial::{rot_y, Force, Inertia, Motion, Xform};
+use super::spatial::{Force, Inertia, Motion, Xform};
 use nalgebra::{Matrix3, Vector3};
 
 /// One body of the tree.
@@ -56,6 +56,8 @@ pub struct Scratch {
     rhs: Vec<f64>,
     dd: Vec<f64>,
     free: Vec<usize>,
+    /// A⁻¹ B, 6 × (free joints), column-major.
+    y: Vec<[f64; 6]>,
 }
 
 impl Multibody {
@@ -86,6 +88,7 @@ impl Multibody {
             sys: vec![0.0; d * d],
             rhs: vec![0.0; d],
             free: Vec::with_capacity(d),
+            y: vec![[0.0; 6]; nb - 1],
         }
     }
 
@@ -105,11 +108,8 @@ impl Multibody {
         for i in 1..self.bodies.len() {
             let b = &self.bodies[i];
             let p = b.parent.unwrap_or(0);
-            let x = Xform {
-                parent_from_child: rot_y(theta[i - 1]),
-                r: b.joint_in_parent,
-            };
-            kin.world_from_body[i] = kin.world_from_body[p] * x.parent_from_child;
+            let x = Xform::revolute_y(theta[i - 1], b.joint_in_parent);
+            kin.world_from_body[i] = kin.world_from_body[p] * x.parent_from_child();
             kin.origin_in_world[i] =
                 kin.origin_in_world[p] + kin.world_from_body[p] * b.joint_in_parent;
             kin.v[i] = x.motion_to_child(&kin.v[p]) + joint_motion(dtheta[i - 1]);
@@ -230,24 +230,89 @@ impl Multibody {
         self.rnea(s, g_in_base, &zero, &dd, f_ext, &mut bias);
         s.dd = dd;
         self.crba(s);
-        s.free.clear();
-        s.free.extend(0..6);
-        s.free.extend((0..self.joints()).filter(|k| !prescribed[*k]).map(|k| 6 + k));
-        let nf = s.free.len();
-        for (a, &r) in s.free.iter().enumerate() {
+        for r in 0..d {
             let tau = if r < 6 { 0.0 } else { tau_joint[r - 6] };
-            s.rhs[a] = tau - bias[r];
-            for (b, &c) in s.free.iter().enumerate() {
-                s.sys[a * nf + b] = s.mass[r * d + c];
-            }
+            s.rhs[r] = tau - bias[r];
         }
         s.bias = bias;
-        if !cholesky_solve(&mut s.sys[..nf * nf], &mut s.rhs[..nf], nf) {
+        let ok = self.solve_free(s, prescribed);
+        if ok {
+            ddq[..6].copy_from_slice(&s.rhs[..6]);
+            for k in 0..self.joints() {
+                if !prescribed[k] {
+                    ddq[6 + k] = s.rhs[6 + k];
+                }
+            }
+        }
+        ok
+    }
+
+    /// Solves `M_FF x_F = rhs_F` in place in `s.rhs` (dofs long; the prescribed joints' entries
+    /// are ignored), with F the base and the free joints, using the mass matrix in `s.mass`.
+    ///
+    /// The base block A is the composite rigid-body inertia of the whole vehicle, so A⁻¹ is
+    /// analytic (a 3×3 inverse about the CoM); the joints are eliminated by the Schur
+    /// complement S = D − Bᵀ A⁻¹ B, only (free joints)² large. Cheaper than a dense Cholesky of
+    /// M_FF, and exact.
+    fn solve_free(&self, s: &mut Scratch, prescribed: &[bool]) -> bool {
+        let d = self.dofs();
+        let c0 = s.composite[0];
+        if !(c0.m > 0.0) {
             return false;
         }
-        for (a, &r) in s.free.iter().enumerate() {
-            ddq[r] = s.rhs[a];
+        let hx = super::spatial::skew(&c0.h);
+        let i_c = c0.i_o + hx * hx / c0.m;
+        let Some(i_c_inv) = i_c.try_inverse() else {
+            return false;
+        };
+        // A⁻¹ [u; w] = [x; (w + H x)/m] with x = I_c⁻¹ (u − H w / m).
+        let a_inv = |v: &[f64; 6]| -> [f64; 6] {
+            let u = Vector3::new(v[0], v[1], v[2]);
+            let w = Vector3::new(v[3], v[4], v[5]);
+            let x = i_c_inv * (u - hx * w / c0.m);
+            let y = (w + hx * x) / c0.m;
+            [x.x, x.y, x.z, y.x, y.y, y.z]
+        };
+        s.free.clear();
+        s.free
+            .extend((0..self.joints()).filter(|k| !prescribed[*k]));
+        let f = s.free.len();
+        for (a, &k) in s.free.iter().enumerate() {
+            let mut col = [0.0; 6];
+            for (r, c) in col.iter_mut().enumerate() {
+                *c = s.mass[r * d + 6 + k];
+            }
+            s.y[a] = a_inv(&col);
         }
+        let rb = [s.rhs[0], s.rhs[1], s.rhs[2], s.rhs[3], s.rhs[4], s.rhs[5]];
+        let z = a_inv(&rb);
+        // S = D − Bᵀ Y and t = r_J − Bᵀ z.
+        for (a, &k) in s.free.iter().enumerate() {
+            let mut t = s.rhs[6 + k];
+            for r in 0..6 {
+                t -= s.mass[r * d + 6 + k] * z[r];
+            }
+            s.dd[a] = t;
+            for (b, &l) in s.free.iter().enumerate() {
+                let mut v = s.mass[(6 + k) * d + 6 + l];
+                for r in 0..6 {
+                    v -= s.mass[r * d + 6 + k] * s.y[b][r];
+                }
+                s.sys[a * f + b] = v;
+            }
+        }
+        if !cholesky_solve(&mut s.sys[..f * f], &mut s.dd[..f], f) {
+            return false;
+        }
+        let mut base = z;
+        for (a, &k) in s.free.iter().enumerate() {
+            let qdd = s.dd[a];
+            s.rhs[6 + k] = qdd;
+            for r in 0..6 {
+                base[r] -= s.y[a][r] * qdd;
+            }
+        }
+        s.rhs[..6].copy_from_slice(&base);
         true
     }
 
@@ -263,25 +328,23 @@ impl Multibody {
     ) -> bool {
         let d = self.dofs();
         self.crba(s);
-        s.free.clear();
-        s.free.extend(0..6);
-        s.free.extend((0..self.joints()).filter(|k| !prescribed[*k]).map(|k| 6 + k));
-        let nf = s.free.len();
-        for (a, &r) in s.free.iter().enumerate() {
+        for r in 0..d {
             let mut rhs = 0.0;
             for k in (0..self.joints()).filter(|k| prescribed[*k]) {
                 rhs -= s.mass[r * d + 6 + k] * jump[k];
             }
-            s.rhs[a] = rhs;
-            for (b, &c) in s.free.iter().enumerate() {
-                s.sys[a * nf + b] = s.mass[r * d + c];
-            }
+            s.rhs[r] = rhs;
         }
-        if !cholesky_solve(&mut s.sys[..nf * nf], &mut s.rhs[..nf], nf) {
+        if !self.solve_free(s, prescribed) {
             return false;
         }
-        for (a, &r) in s.free.iter().enumerate() {
-            dq[r] += s.rhs[a];
+        for r in 0..6 {
+            dq[r] += s.rhs[r];
+        }
+        for k in 0..self.joints() {
+            if !prescribed[k] {
+                dq[6 + k] += s.rhs[6 + k];
+            }
         }
         true
     }
@@ -293,7 +356,8 @@ impl Multibody {
         for (i, b) in self.bodies.iter().enumerate() {
             kinetic += b.inertia.kinetic_energy(&kin.v[i]);
             if b.inertia.m > 0.0 {
-                let com = kin.origin_in_world[i] + kin.world_from_body[i] * (b.inertia.h / b.inertia.m);
+                let com =
+                    kin.origin_in_world[i] + kin.world_from_body[i] * (b.inertia.h / b.inertia.m);
                 potential -= b.inertia.m * g * com.z;
             }
         }
@@ -322,39 +386,38 @@ fn joint_motion(rate: f64) -> Motion {
 }
 
 /// Solves `A x = b` in place for a symmetric positive-definite `A` (row-major n × n): `b`
-/// becomes x. Returns false if A is not positive definite.
+/// becomes x. Returns false if A is not positive definite. Only the lower triangle is read; it
+/// is overwritten with L (and the diagonal with 1/L_jj).
 pub fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
+    #[inline]
+    fn dot(x: &[f64], y: &[f64]) -> f64 {
+        x.iter().zip(y).map(|(p, q)| p * q).sum()
+    }
     for j in 0..n {
-        let mut diag = a[j * n + j];
+        let (done, rest) = a.split_at_mut(j * n);
+        let row_j = &mut rest[..n];
+        // L_jk for k < j, then the diagonal.
         for k in 0..j {
-            diag -= a[j * n + k] * a[j * n + k];
+            let row_k = &done[k * n..k * n + n];
+            row_j[k] = (row_j[k] - dot(&row_j[..k], &row_k[..k])) * row_k[k];
         }
+        let diag = row_j[j] - dot(&row_j[..j], &row_j[..j]);
         if !(diag > 0.0) {
             return false;
         }
-        let l = diag.sqrt();
-        a[j * n + j] = l;
-        for i in j + 1..n {
-            let mut v = a[i * n + j];
-            for k in 0..j {
-                v -= a[i * n + k] * a[j * n + k];
-            }
-            a[i * n + j] = v / l;
-        }
+        row_j[j] = 1.0 / diag.sqrt();
     }
+    // L y = b, then Lᵀ x = y.
     for i in 0..n {
-        let mut v = b[i];
-        for k in 0..i {
-            v -= a[i * n + k] * b[k];
-        }
-        b[i] = v / a[i * n + i];
+        let row = &a[i * n..i * n + n];
+        b[i] = (b[i] - dot(&row[..i], &b[..i])) * row[i];
     }
     for i in (0..n).rev() {
         let mut v = b[i];
         for k in i + 1..n {
             v -= a[k * n + i] * b[k];
         }
-        b[i] = v / a[i * n + i];
+        b[i] = v * a[i * n + i];
     }
     true
 }

@@ -1,4 +1,4 @@
-//! A small seeded generator (SplitMix64) with Gaussian samples (Box–Muller), so that every run
+//! A small seeded generator (SplitMix64) with Gaussian samples (polar method), so that every run
 //! of a seed is reproducible without an external crate.
 
 #[derive(Debug, Clone)]
@@ -33,17 +33,21 @@ impl Rng {
         a * (2.0 * self.uniform() - 1.0)
     }
 
-    /// Standard normal.
+    /// Standard normal (Marsaglia's polar method: no sin/cos).
     pub fn gauss(&mut self) -> f64 {
         if let Some(s) = self.spare.take() {
             return s;
         }
-        let u1 = self.uniform().max(f64::MIN_POSITIVE);
-        let u2 = self.uniform();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-        self.spare = Some(r * s);
-        r * c
+        loop {
+            let u = 2.0 * self.uniform() - 1.0;
+            let v = 2.0 * self.uniform() - 1.0;
+            let s = u * u + v * v;
+            if s > 0.0 && s < 1.0 {
+                let k = (-2.0 * s.ln() / s).sqrt();
+                self.spare = Some(v * k);
+                return u * k;
+            }
+        }
     }
 }
 
@@ -63,6 +67,9 @@ mod tests {
         }
         m /= n as f64;
         v = v / n as f64 - m * m;
-        assert!(m.abs() < 0.01 && (v - 1.0).abs() < 0.01, "mean {m}, var {v}");
+        assert!(
+            m.abs() < 0.01 && (v - 1.0).abs() < 0.01,
+            "mean {m}, var {v}"
+        );
     }
 }

@@ -100,36 +100,67 @@ impl AddAssign for Force {
     }
 }
 
-/// A Plücker transform from a parent frame to a child frame: the child sits at `r` (parent
-/// coordinates) with orientation `parent_from_child`.
+/// A Plücker transform from a parent frame to a child frame across a revolute joint about y:
+/// the child sits at `r` (parent coordinates) with orientation `parent_from_child = R_y(θ)`,
+/// stored as (cos θ, sin θ) so that applying it costs a planar rotation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Xform {
-    pub parent_from_child: Matrix3<f64>,
+    pub cos: f64,
+    pub sin: f64,
     pub r: Vector3<f64>,
 }
 
 impl Xform {
     pub fn identity() -> Self {
         Self {
-            parent_from_child: Matrix3::identity(),
+            cos: 1.0,
+            sin: 0.0,
             r: Vector3::zeros(),
         }
+    }
+    /// A joint at `r` turned by `theta` about y.
+    pub fn revolute_y(theta: f64, r: Vector3<f64>) -> Self {
+        let (sin, cos) = theta.sin_cos();
+        Self { cos, sin, r }
+    }
+    /// `R_y(θ) v`.
+    #[inline]
+    pub fn rotate(&self, v: &Vector3<f64>) -> Vector3<f64> {
+        Vector3::new(
+            self.cos * v.x + self.sin * v.z,
+            v.y,
+            -self.sin * v.x + self.cos * v.z,
+        )
+    }
+    /// `R_y(θ)ᵀ v`.
+    #[inline]
+    pub fn unrotate(&self, v: &Vector3<f64>) -> Vector3<f64> {
+        Vector3::new(
+            self.cos * v.x - self.sin * v.z,
+            v.y,
+            self.sin * v.x + self.cos * v.z,
+        )
+    }
+    /// parent_from_child as a matrix.
+    pub fn parent_from_child(&self) -> Matrix3<f64> {
+        Matrix3::new(
+            self.cos, 0.0, self.sin, 0.0, 1.0, 0.0, -self.sin, 0.0, self.cos,
+        )
     }
     /// Motion from parent to child coordinates: `ω_c = Eω`, `v_c = E(v − r × ω)`, E = Pᵀ.
     #[inline]
     pub fn motion_to_child(&self, m: &Motion) -> Motion {
-        let e = self.parent_from_child.transpose();
         Motion {
-            w: e * m.w,
-            v: e * (m.v - self.r.cross(&m.w)),
+            w: self.unrotate(&m.w),
+            v: self.unrotate(&(m.v - self.r.cross(&m.w))),
         }
     }
     /// Force from child to parent coordinates (Xᵀ f): `f_p = P f`, `n_p = P n + r × f_p`.
     #[inline]
     pub fn force_to_parent(&self, f: &Force) -> Force {
-        let fp = self.parent_from_child * f.f;
+        let fp = self.rotate(&f.f);
         Force {
-            n: self.parent_from_child * f.n + self.r.cross(&fp),
+            n: self.rotate(&f.n) + self.r.cross(&fp),
             f: fp,
         }
     }
@@ -181,8 +212,8 @@ impl Inertia {
     }
     /// The same body expressed in the parent frame of `x` (Xᵀ I X).
     pub fn to_parent(&self, x: &Xform) -> Inertia {
-        let p = &x.parent_from_child;
-        let ph = p * self.h;
+        let p = x.parent_from_child();
+        let ph = x.rotate(&self.h);
         let sr = skew(&x.r);
         let sph = skew(&ph);
         Inertia {
@@ -203,11 +234,4 @@ impl AddAssign for Inertia {
         self.h += o.h;
         self.i_o += o.i_o;
     }
-}
-
-/// `R_y(θ)`: parent_from_child for a revolute joint about y.
-#[inline]
-pub fn rot_y(theta: f64) -> Matrix3<f64> {
-    let (s, c) = theta.sin_cos();
-    Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }

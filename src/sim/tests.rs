@@ -82,10 +82,8 @@ fn rnea_inverts_forward_dynamics() {
         mb.crba(sc);
         let d = mb.dofs();
         let mut qd = vec![0.0; d];
-        for k in 0..3 {
-            qd[k] = x[Layout::W + k];
-            qd[3 + k] = x[Layout::V + k];
-        }
+        qd[..3].copy_from_slice(&x[Layout::W..Layout::W + 3]);
+        qd[3..6].copy_from_slice(&x[Layout::V..Layout::V + 3]);
         qd[6..].copy_from_slice(&x[13 + n..13 + 2 * n]);
         let mut e = 0.0;
         for r in 0..d {
@@ -147,7 +145,11 @@ fn free_fall_accelerates_at_g_and_leaves_the_arm_alone() {
     s.set_commands(&passive(&v));
     s.run_until(1.0);
     let t = s.truth();
-    assert!((t.p0_in_world.z - (-50.0 + 0.5 * GRAVITY)).abs() < 1e-9, "{}", t.p0_in_world.z);
+    assert!(
+        (t.p0_in_world.z - (-50.0 + 0.5 * GRAVITY)).abs() < 1e-9,
+        "{}",
+        t.p0_in_world.z
+    );
     assert!((t.v0_in_world.z - GRAVITY).abs() < 1e-9);
     assert!(t.world_from_body.angle() < 1e-12);
     assert!((t.theta[0] - th[0]).abs() < 1e-12 && (t.theta[1] - th[1]).abs() < 1e-12);
@@ -188,16 +190,31 @@ fn resting_on_the_ground_stays_put_then_lifts_off() {
         let settled = s.truth().p0_in_world;
         s.run_until(5.0);
         let t = s.truth();
-        assert!((t.p0_in_world - settled).norm() < 5e-4, "{model}: drifted to {:?}", t.p0_in_world);
+        assert!(
+            (t.p0_in_world - settled).norm() < 5e-4,
+            "{model}: drifted to {:?}",
+            t.p0_in_world
+        );
         assert!(t.v0_in_world.norm() < 1e-3);
-        assert!(s.measurement().unwrap().contacts[..4].iter().all(|c| *c), "feet on the ground");
-        assert_eq!(s.event_count(), 0, "{model}: {:?}", s.events().collect::<Vec<_>>());
+        assert!(
+            s.measurement().unwrap().contacts[..4].iter().all(|c| *c),
+            "feet on the ground"
+        );
+        assert_eq!(
+            s.event_count(),
+            0,
+            "{model}: {:?}",
+            s.events().collect::<Vec<_>>()
+        );
         // 20 % above the weight: it lifts off.
         let mut c = Commands::idle(&v);
         c.rotor_speed = speeds_for(&v, [1.2 * s.total_mass() * GRAVITY, 0.0, 0.0, 0.0]);
         s.set_commands(&c);
         s.run_until(6.0);
-        assert!(s.truth().p0_in_world.z < v.rest.z0 - 0.2, "{model}: did not climb");
+        assert!(
+            s.truth().p0_in_world.z < v.rest.z0 - 0.2,
+            "{model}: did not climb"
+        );
         assert!(s.events().any(|e| matches!(e, SimEvent::LiftOff { .. })));
         assert!(s.measurement().unwrap().contacts.iter().all(|c| !c));
     }
@@ -215,7 +232,9 @@ fn dropped_from_a_metre_is_a_hard_landing() {
         &[0.0, 0.0],
     );
     s.run_until(1.0);
-    assert!(s.events().any(|e| matches!(e, SimEvent::HardLanding { speed, .. } if *speed > 4.0)));
+    assert!(s
+        .events()
+        .any(|e| matches!(e, SimEvent::HardLanding { speed, .. } if *speed > 4.0)));
 }
 
 #[test]
@@ -233,7 +252,8 @@ fn arm_strike_is_reported() {
     s.set_commands(&passive(&v));
     s.run_until(1.0);
     assert!(
-        s.events().any(|e| matches!(e, SimEvent::ArmStrike { link: 1, .. })),
+        s.events()
+            .any(|e| matches!(e, SimEvent::ArmStrike { link: 1, .. })),
         "{:?}",
         s.events().collect::<Vec<_>>()
     );
@@ -263,7 +283,11 @@ fn velocity_servo_has_its_time_constant_and_torque_limit() {
     s.run_until(0.3);
     assert!((motor2(&s) - 1.0).abs() < 0.05, "reached {}", motor2(&s));
     s.run_until(1.5);
-    assert!((motor2(&s) - 1.0).abs() < 0.005, "settled at {}", motor2(&s));
+    assert!(
+        (motor2(&s) - 1.0).abs() < 0.005,
+        "settled at {}",
+        motor2(&s)
+    );
     assert!(s.truth().dtheta[0].abs() < 0.02, "motor 1 held");
 
     // A large step saturates at the stall torque, and never exceeds it (a weak motor, so that
@@ -287,7 +311,10 @@ fn velocity_servo_has_its_time_constant_and_torque_limit() {
         peak = peak.max(s.motor_torques()[0].abs());
     }
     let limit = v.arms[0].links[0].actuator.torque_limit;
-    assert!(peak <= limit + 1e-12 && peak > 0.95 * limit, "peak {peak} of {limit}");
+    assert!(
+        peak <= limit + 1e-12 && peak > 0.95 * limit,
+        "peak {peak} of {limit}"
+    );
 }
 
 #[test]
@@ -309,7 +336,11 @@ fn belt_joint_sign_regression() {
     assert!((s.truth().dtheta[0] - 0.5).abs() < 1e-12 || s.x[13 + 2] == 0.5);
     s.run_until(0.2);
     let t = s.truth();
-    assert!((t.dtheta[0] - 0.5).abs() < 1e-12 && t.dtheta[1].abs() < 1e-12, "{:?}", t.dtheta);
+    assert!(
+        (t.dtheta[0] - 0.5).abs() < 1e-12 && t.dtheta[1].abs() < 1e-12,
+        "{:?}",
+        t.dtheta
+    );
     c.joint = vec![0.5, 0.0];
     s.set_commands(&c);
     s.run_until(0.4);
@@ -320,7 +351,11 @@ fn belt_joint_sign_regression() {
     assert!((m.motor_angle[1] - (t.theta[0] + t.theta[1])).abs() < 1e-12);
 
     // Torques: a torque on motor 2 alone acts on both joints, τ1 = m1 + m2 and τ2 = m2.
-    let (v, mut s) = sim(&PAPER.replace("kind = \"velocity\"", "kind = \"torque\""), ModelKind::Ideal, 0.0);
+    let (v, mut s) = sim(
+        &PAPER.replace("kind = \"velocity\"", "kind = \"torque\""),
+        ModelKind::Ideal,
+        0.0,
+    );
     s.set_state(
         Vector3::new(0.0, 0.0, -5.0),
         Vector3::zeros(),
@@ -399,20 +434,38 @@ fn measurements_follow_the_model() {
         assert!(((m.motor_angle[0] / tick).round() * tick - m.motor_angle[0]).abs() < 1e-12);
     }
     let sigma = (sum2 / n as f64).sqrt();
-    assert!((sigma / realistic::NOISE_POSITION - 1.0).abs() < 0.1, "σ_x = {sigma}");
+    assert!(
+        (sigma / realistic::NOISE_POSITION - 1.0).abs() < 0.1,
+        "σ_x = {sigma}"
+    );
     let sigma_att = (att2 / n as f64).sqrt();
-    assert!((sigma_att / realistic::NOISE_ATTITUDE - 1.0).abs() < 0.1, "σ_att = {sigma_att}");
+    assert!(
+        (sigma_att / realistic::NOISE_ATTITUDE - 1.0).abs() < 0.1,
+        "σ_att = {sigma_att}"
+    );
 }
 
 #[test]
 fn realistic_model_has_offset_and_mismatch_per_seed() {
     let v = vehicle(PAPER);
-    let make = |seed| Sim::new(&v, SimConfig { model: ModelKind::Realistic, seed, ..Default::default() });
+    let make = |seed| {
+        Sim::new(
+            &v,
+            SimConfig {
+                model: ModelKind::Realistic,
+                seed,
+                ..Default::default()
+            },
+        )
+    };
     let (a, b, c) = (make(1), make(1), make(2));
     assert_eq!(a.total_mass(), b.total_mass(), "same seed, same vehicle");
     assert_ne!(a.total_mass(), c.total_mass());
     assert!((a.total_mass() / v.total_mass() - 1.0).abs() <= realistic::MASS_MISMATCH);
-    assert_eq!(a.plant.mb.bodies[1].joint_in_parent, Vector3::new(0.0, 0.0, 0.06));
+    assert_eq!(
+        a.plant.mb.bodies[1].joint_in_parent,
+        Vector3::new(0.0, 0.0, 0.06)
+    );
     let ideal = Sim::new(&v, SimConfig::default());
     assert_eq!(ideal.total_mass(), v.total_mass());
     assert_eq!(ideal.plant.mb.bodies[1].joint_in_parent, Vector3::zeros());
@@ -426,16 +479,25 @@ fn faults_act_as_specified() {
     s.set_commands(&c);
     s.run_until(0.3);
     // Freeze: the same sample again and again.
-    s.set_faults(Faults { state_freeze: true, ..Default::default() });
+    s.set_faults(Faults {
+        state_freeze: true,
+        ..Default::default()
+    });
     let stamp = s.measurement().unwrap().stamp;
     s.run_until(0.4);
     assert_eq!(s.measurement().unwrap().stamp, stamp);
     // Drop: nothing at all.
-    s.set_faults(Faults { state_drop: true, ..Default::default() });
+    s.set_faults(Faults {
+        state_drop: true,
+        ..Default::default()
+    });
     s.step();
     assert!(s.measurement().is_none());
     // Stuck rotor: rotor 2 keeps its speed while the others follow the command.
-    s.set_faults(Faults { stuck_rotor: Some(1), ..Default::default() });
+    s.set_faults(Faults {
+        stuck_rotor: Some(1),
+        ..Default::default()
+    });
     let stuck = s.truth().rotor_speed[1];
     c.rotor_speed = vec![300.0; 4];
     s.set_commands(&c);
@@ -443,7 +505,10 @@ fn faults_act_as_specified() {
     assert!((s.truth().rotor_speed[1] - stuck).abs() < 1e-6);
     assert!((s.truth().rotor_speed[0] - 300.0).abs() < 1.0);
     // Battery cut: everything spins down, the measurement shows 0 V.
-    s.set_faults(Faults { battery_cut: true, ..Default::default() });
+    s.set_faults(Faults {
+        battery_cut: true,
+        ..Default::default()
+    });
     s.run_until(1.2);
     assert!(s.truth().rotor_speed[0] < 1.0);
     assert_eq!(s.measurement().unwrap().battery_voltage, 0.0);
@@ -460,9 +525,31 @@ fn stalled_joint_goes_limp() {
         &[0.5, 0.0],
         &[0.0, 0.0],
     );
-    s.set_faults(Faults { stalled_joint: Some(0), ..Default::default() });
+    s.set_faults(Faults {
+        stalled_joint: Some(0),
+        ..Default::default()
+    });
     s.set_commands(&Commands::idle(&v));
     s.step();
     assert_eq!(s.motor_torques()[0], 0.0);
 }
 
+#[test]
+fn upside_down_on_the_ground_is_a_crash() {
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
+    s.set_state(
+        Vector3::new(0.0, 0.0, -0.3),
+        Vector3::zeros(),
+        UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        Vector3::zeros(),
+        &[0.21, -2.48],
+        &[0.0, 0.0],
+    );
+    s.set_commands(&passive(&v));
+    s.run_until(1.0);
+    assert!(s.events().any(|e| matches!(e, SimEvent::Crash { .. })));
+    assert!(
+        s.truth().p0_in_world.z < 0.0,
+        "the frame does not sink through the ground"
+    );
+}

@@ -1,0 +1,87 @@
+//! The simulator allocates nothing per step, and neither does the nominal, counted per thread
+//! by a counting global allocator (parallel tests do not disturb each other's tally).
+
+use pam_station::flatness::{evaluate, FeedForwardMode, Plan, Trajectory, Workspace};
+use pam_station::sim::{Commands, ModelKind, Sim, SimConfig};
+use pam_station::vehicle::Vehicle;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+const PAPER: &str = include_str!("../assets/vehicles/paper-2dof.toml");
+const DUAL: &str = include_str!("../assets/vehicles/dual-3dof.toml");
+
+#[test]
+fn sim_step_allocates_nothing() {
+    for text in [PAPER, DUAL] {
+        for model in [ModelKind::Ideal, ModelKind::Realistic] {
+            let v = Vehicle::from_toml(text).unwrap();
+            let mut sim = Sim::new(
+                &v,
+                SimConfig {
+                    model,
+                    ..Default::default()
+                },
+            );
+            let mut cmd = Commands::idle(&v);
+            cmd.rotor_speed.iter_mut().for_each(|w| *w = 600.0);
+            cmd.joint.iter_mut().for_each(|j| *j = 0.5);
+            sim.step();
+            let before = allocations();
+            for i in 0..2000 {
+                if i % 2 == 0 {
+                    cmd.joint[0] = -cmd.joint[0]; // command changes, with ideal velocity jumps
+                    sim.set_commands(&cmd);
+                }
+                sim.step();
+                std::hint::black_box(sim.measurement());
+            }
+            assert_eq!(allocations() - before, 0, "{} {model}", v.name);
+            // Open loop it tumbles, but it ran: the state is finite and stays above ground.
+            let t = sim.truth();
+            assert!(t.p0_in_world.iter().all(|x| x.is_finite()));
+            assert!(t.p0_in_world.z < 0.0, "{} {model}", v.name);
+        }
+    }
+}
+
+#[test]
+fn nominal_allocates_nothing() {
+    let v = Vehicle::from_toml(PAPER).unwrap();
+    let t = Trajectory::from_toml(include_str!("../assets/trajectories/c.toml"), &v).unwrap();
+    let plan = Plan::task_only(t);
+    let mut ws = Workspace::new(&v);
+    let before = allocations();
+    for i in 0..3000 {
+        for mode in FeedForwardMode::ALL {
+            std::hint::black_box(evaluate(&v, &plan, i as f64 * 0.013, mode, &mut ws).unwrap());
+        }
+    }
+    assert_eq!(allocations() - before, 0);
+}
