@@ -8,6 +8,7 @@
 // equations' subscripts.
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 
+pub mod control;
 pub mod flatness;
 pub mod sim;
 pub mod vehicle;
