@@ -8,7 +8,10 @@
 // equations' subscripts.
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 
+pub mod alloc_count;
 pub mod control;
 pub mod flatness;
+pub mod flight;
+pub mod link;
 pub mod sim;
 pub mod vehicle;

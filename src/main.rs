@@ -4,6 +4,18 @@ mod cli;
 
 use clap::{Parser, Subcommand};
 
+/// Counts allocations per thread, so that `fly --json` can prove the real-time thread makes none.
+#[global_allocator]
+static ALLOCATOR: pam_station::alloc_count::CountingAllocator =
+    pam_station::alloc_count::CountingAllocator;
+
+/// Exits with `code` when it is not 0 (4: the flight ended in a failsafe).
+fn exit_with(code: i32) {
+    if code != 0 {
+        std::process::exit(code);
+    }
+}
+
 /// Ground station for protocentric aerial manipulators (PAMs): a multirotor with robot arms
 /// attached at its centre of mass, after "Dynamic Decentralized Control for Protocentric Aerial
 /// Manipulators".
@@ -34,6 +46,15 @@ enum Command {
     /// (world), wx, wy, wz (body rates), then theta_i_j, dtheta_i_j per link. The open loop is
     /// unstable: expect agreement over the first half second or so, not more.
     Sim(cli::sim::SimArgs),
+    /// Fly a whole flight of the simulated vehicle under the decentralized controller:
+    /// spool-up, take-off, unfold, the task, hover, fold, land, disarm.
+    ///
+    /// Reports the end-effector tracking error over the steady oscillation (ground truth), the
+    /// loop's statistics and any failsafe. Exit code 4 when the flight ended in a failsafe.
+    Fly(cli::fly::FlyArgs),
+    /// The paper's Table II in simulation: trajectories (a), (b), (c) × the three feed-forward
+    /// modes, 30 s of oscillation each with a 3 s ramp; the realistic model averages seeds 1–5.
+    Compare(cli::fly::CompareArgs),
 }
 
 fn main() {
@@ -41,6 +62,8 @@ fn main() {
     let result = match cli.command {
         Some(Command::Nominal(args)) => cli::nominal::run(args),
         Some(Command::Sim(args)) => cli::sim::run(args),
+        Some(Command::Fly(args)) => cli::fly::run_fly(args).map(exit_with),
+        Some(Command::Compare(args)) => cli::fly::run_compare(args).map(exit_with),
         None => {
             print!("{}", GUIDE);
             Ok(())

@@ -1,6 +1,7 @@
 //! The command-line edge: reads files, parses flags, writes outputs, maps errors to exit codes
 //! (CONVENTIONS §4: 0 success, 1 runtime failure, 2 bad input).
 
+pub mod fly;
 pub mod nominal;
 pub mod sim;
 
@@ -134,7 +135,6 @@ pub fn load_vehicle(path: Option<&Path>) -> Result<(Vehicle, Source), Fail> {
 }
 
 /// Loads gains: `path`, or the file the vehicle names, relative to the vehicle file.
-#[allow(dead_code)] // used by the commands that fly; checked here so that bad files fail early
 pub fn load_gains(
     path: Option<&Path>,
     vehicle: &Vehicle,

@@ -47,8 +47,12 @@ pub mod realistic {
     pub const MASS_MISMATCH: f64 = 0.05;
     /// The testbed's first joint sits this far below the VTOL CoM, along +z0 [m].
     pub const ATTACHMENT_OFFSET_Z: f64 = 0.06;
-    /// Servo speed-response time constant [s].
+    /// Servo speed-response time constant [s]: the command is followed through a first-order
+    /// filter with this time constant.
     pub const SERVO_TIME_CONSTANT: f64 = 0.02;
+    /// Time constant of the servo's inner PI velocity loop on its load [s]: stiff, as a geared
+    /// servo whose reflected rotor inertia dwarfs the link's.
+    pub const SERVO_INNER_TIME_CONSTANT: f64 = 0.002;
     /// Integral corner of the servo's PI velocity loop [1/s].
     pub const SERVO_INTEGRAL_RATE: f64 = 5.0;
     /// Encoder resolution [ticks/rev].
@@ -311,8 +315,12 @@ impl Layout {
     fn integ(&self) -> usize {
         13 + 2 * self.n + self.r
     }
-    fn len(&self) -> usize {
+    /// The servos' filtered velocity references.
+    fn vref(&self) -> usize {
         13 + 3 * self.n + self.r
+    }
+    fn len(&self) -> usize {
+        13 + 4 * self.n + self.r
     }
 }
 
@@ -653,6 +661,21 @@ impl Sim {
     /// The true state (ground truth).
     pub fn truth(&self) -> &TrueState {
         &self.truth
+    }
+
+    /// The true attachment of arm `arm`'s first joint in F0, as (x, z) [m] (the realistic model
+    /// adds its offset).
+    pub fn attachment(&self, arm: usize) -> [f64; 2] {
+        let mut seen = 0;
+        for b in &self.plant.mb.bodies[1..] {
+            if b.parent == Some(0) {
+                if seen == arm {
+                    return [b.joint_in_parent.x, b.joint_in_parent.z];
+                }
+                seen += 1;
+            }
+        }
+        [0.0, 0.0]
     }
 
     /// Motor torques [N m] of the last derivative evaluation (joint-motor mode).
@@ -1032,8 +1055,8 @@ impl Plant {
         )
     }
 
-    /// Servo PI gains for a 0.02 s response on the load each motor sees at the rest pose with a
-    /// free base: J_k = 1 / (T M⁻¹ Tᵀ)_kk.
+    /// Servo inner-loop PI gains for a 2 ms response on the load each motor sees at the rest pose
+    /// with a free base: J_k = 1 / (T M⁻¹ Tᵀ)_kk.
     fn tune_servos(&mut self, x: &[f64], l: &Layout) {
         self.kinematics(x, l);
         self.mb.crba(&mut self.scratch);
@@ -1068,7 +1091,7 @@ impl Plant {
                 }
             }
             let j_eff = if g > 0.0 { 1.0 / g } else { 1e-3 };
-            let k_p = j_eff / realistic::SERVO_TIME_CONSTANT;
+            let k_p = j_eff / realistic::SERVO_INNER_TIME_CONSTANT;
             self.servos[k].k_p = k_p;
             self.servos[k].k_i = k_p * realistic::SERVO_INTEGRAL_RATE;
         }
@@ -1149,6 +1172,7 @@ impl Plant {
                 for k in 0..n {
                     self.tau[k] = cmd.joint[k] + cmd.joint_slope[k] * dt;
                     dx[l.integ() + k] = 0.0;
+                    dx[l.vref() + k] = 0.0;
                 }
             }
             JointInput::Motors => {
@@ -1161,17 +1185,21 @@ impl Plant {
                     let alive = powered && faults.stalled_joint != Some(k);
                     let mut m = 0.0;
                     let mut di = 0.0;
+                    let mut dv = 0.0;
                     if alive && !self.prescribed[k] {
                         match s.kind {
                             ActuatorKind::Torque => {
                                 m = cmd.joint[k].clamp(-s.torque_limit, s.torque_limit);
                             }
                             ActuatorKind::Velocity => {
-                                // The servo's PI velocity loop, with the motor's speed–torque
-                                // line: no torque is left at the no-load speed.
+                                // The command through the servo's first-order response, then its
+                                // stiff PI velocity loop, with the motor's speed–torque line: no
+                                // torque is left at the no-load speed.
                                 let target =
                                     cmd.joint[k].clamp(-s.velocity_limit, s.velocity_limit);
-                                let e = target - dphi;
+                                let v_ref = x[l.vref() + k];
+                                dv = (target - v_ref) / realistic::SERVO_TIME_CONSTANT;
+                                let e = v_ref - dphi;
                                 let raw = s.k_p * e + s.k_i * x[l.integ() + k];
                                 let avail = |dir: f64| {
                                     s.torque_limit
@@ -1182,7 +1210,11 @@ impl Plant {
                                 di = if m == raw { e } else { 0.0 };
                             }
                         }
+                    } else {
+                        // A dead servo's reference decays with it.
+                        dv = -x[l.vref() + k] / realistic::SERVO_TIME_CONSTANT;
                     }
+                    dx[l.vref() + k] = dv;
                     self.motor_torque[k] = m;
                     dx[l.integ() + k] = di;
                 }

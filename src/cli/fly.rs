@@ -1,0 +1,468 @@
+//! `pam-station fly` and `pam-station compare`: closed-loop flights of the simulated vehicle.
+
+use super::{check_flag, load_gains, load_trajectory, load_vehicle, Fail};
+use pam_station::flatness::{
+    sweep, FeedForwardMode, Plan, PlanParams, Pose, Trajectory, Workspace,
+};
+use pam_station::flight::runner::{self, Clock, FaultKind, RunReport, RunSpec};
+use pam_station::flight::{Flight, FlightConfig};
+use pam_station::link::sim::SimLink;
+use pam_station::sim::{ModelKind, Sim, SimConfig};
+use pam_station::vehicle::{Gains, Vehicle};
+use std::path::PathBuf;
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ClockArg {
+    Virtual,
+    Wall,
+}
+
+#[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
+pub struct FlyArgs {
+    /// Trajectory: a preset name (a, b, c) or a trajectory file.
+    #[arg(long, short = 't', value_name = "T")]
+    pub trajectory: String,
+    /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub vehicle: Option<PathBuf>,
+    /// Gains file [default: the one the vehicle file names].
+    #[arg(long, value_name = "G")]
+    pub gains: Option<PathBuf>,
+    /// Feed-forward mode (Sec. V): minimal, static or dynamic.
+    #[arg(long, value_enum, default_value = "dynamic", value_name = "M")]
+    pub feedforward: super::nominal::Mode,
+    /// Simulation model.
+    #[arg(long, value_enum, default_value = "ideal")]
+    pub model: super::sim::Model,
+    /// Oscillation time at full amplitude [s], overriding the trajectory file's.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// `virtual`: lock-step with the simulator, as fast as possible; `wall`: real time.
+    #[arg(long, value_enum, default_value = "virtual")]
+    pub clock: ClockArg,
+    /// Seed of the realistic model's mismatch and noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print the summary as JSON (CONVENTIONS §4).
+    #[arg(long)]
+    pub json: bool,
+    /// Inject a fault at T seconds after the start: state-freeze@T, state-drop@T,
+    /// stuck-rotor[:N]@T, stall-joint[:N]@T, battery-cut@T, kill@T. Repeatable.
+    #[arg(long, value_name = "KIND@T")]
+    pub fault: Vec<String>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CompareArgs {
+    /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub vehicle: Option<PathBuf>,
+    /// Gains file [default: the one the vehicle file names].
+    #[arg(long, value_name = "G")]
+    pub gains: Option<PathBuf>,
+    /// Simulation model; `realistic` averages over seeds 1–5.
+    #[arg(long, value_enum, default_value = "ideal")]
+    pub model: super::sim::Model,
+    /// Print the table as JSON (CONVENTIONS §4).
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_fault(spec: &str, vehicle: &Vehicle) -> Result<(f64, FaultKind), Fail> {
+    let bad = |why: &str| Fail::BadInput(format!("--fault {spec}: {why}"));
+    let (kind, at) = spec
+        .split_once('@')
+        .ok_or_else(|| bad("expected KIND@T, e.g. state-freeze@5"))?;
+    let t: f64 = at.parse().map_err(|_| bad("T must be a time in seconds"))?;
+    if !(t.is_finite() && t >= 0.0) {
+        return Err(bad("T must be a time in seconds, at least 0"));
+    }
+    let (name, index) = match kind.split_once(':') {
+        Some((n, i)) => (
+            n,
+            Some(
+                i.parse::<usize>()
+                    .map_err(|_| bad("the index after `:` must be a whole number from 1"))?,
+            ),
+        ),
+        None => (kind, None),
+    };
+    let one_based = |i: Option<usize>, count: usize, what: &str| -> Result<usize, Fail> {
+        let i = i.unwrap_or(1);
+        if i == 0 || i > count {
+            Err(bad(&format!("{what} {i} does not exist (1 to {count})")))
+        } else {
+            Ok(i - 1)
+        }
+    };
+    let k = match name {
+        "state-freeze" => FaultKind::StateFreeze,
+        "state-drop" => FaultKind::StateDrop,
+        "stuck-rotor" => FaultKind::StuckRotor(one_based(index, vehicle.rotors.count(), "rotor")?),
+        "stall-joint" => FaultKind::StallJoint(one_based(index, vehicle.link_count(), "joint")?),
+        "battery-cut" => FaultKind::BatteryCut,
+        "kill" => FaultKind::Kill,
+        _ => return Err(bad(
+            "unknown kind (state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, kill)",
+        )),
+    };
+    Ok((t, k))
+}
+
+/// One simulated flight of a whole plan.
+pub struct FlightSetup {
+    pub vehicle: Vehicle,
+    pub gains: Gains,
+    pub task: Trajectory,
+}
+
+pub fn fly_once(
+    setup: &FlightSetup,
+    mode: FeedForwardMode,
+    model: ModelKind,
+    seed: u64,
+    clock: Clock,
+    faults: Vec<(f64, FaultKind)>,
+) -> Result<RunReport, Fail> {
+    let v = &setup.vehicle;
+    let sim = Sim::new(
+        v,
+        SimConfig {
+            model,
+            seed,
+            ..SimConfig::default()
+        },
+    );
+    // The plan is anchored at the measured ground pose.
+    let m = sim
+        .measurement()
+        .ok_or_else(|| Fail::Runtime("the simulator gave no state".into()))?;
+    let mut ground = Pose::rest(v, m.p0_in_world.x);
+    ground.z0 = v.rest.z0;
+    let plan = Plan::flight(v, setup.task.clone(), &ground, &PlanParams::default())
+        .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
+    // Arming check: the whole plan must be feasible.
+    let mut ws = Workspace::new(v);
+    let report = sweep(
+        v,
+        &plan,
+        FeedForwardMode::Dynamic,
+        100.0,
+        &mut ws,
+        |_, _| {},
+    )
+    .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
+    if !report.is_feasible() {
+        return Err(Fail::BadInput(format!(
+            "not ready because the plan is infeasible: {}",
+            report
+                .violations()
+                .map(|c| c.to_string())
+                .collect::<Vec<_>>()
+                .join("; ")
+        )));
+    }
+    let config = FlightConfig {
+        mode,
+        ..FlightConfig::default()
+    };
+    let flight = Flight::new(v.clone(), setup.gains.clone(), plan.clone(), config)
+        .map_err(|e| Fail::BadInput(e.to_string()))?;
+    let link = SimLink::new(v, sim);
+    let (_cmd_tx, cmd_rx) = crossbeam_channel::bounded(16);
+    // Ten seconds of telemetry at 500 Hz: the record path loses nothing in practice.
+    let (tel_tx, tel_rx) = crossbeam_channel::bounded(5000);
+    let drain = std::thread::spawn(move || {
+        let mut n = 0u64;
+        while tel_rx.recv().is_ok() {
+            n += 1;
+        }
+        n
+    });
+    let spec = RunSpec {
+        clock,
+        max_time: plan.duration() + 30.0,
+        faults,
+        autostart: true,
+    };
+    let handle = runner::spawn(flight, link, spec, cmd_rx, tel_tx)
+        .map_err(|e| Fail::Runtime(format!("cannot start the real-time thread: {e}")))?;
+    let report = handle
+        .join()
+        .map_err(|_| Fail::Runtime("the real-time thread panicked; motors were cut".into()))?;
+    let _ = drain.join();
+    Ok(report)
+}
+
+fn setup(
+    vehicle: Option<&std::path::Path>,
+    gains: Option<&std::path::Path>,
+    trajectory: Option<(&str, Option<f64>)>,
+) -> Result<(Vehicle, Gains, Option<Trajectory>), Fail> {
+    let (vehicle, vsource) = load_vehicle(vehicle)?;
+    let (gains, _) = load_gains(gains, &vehicle, &vsource)?;
+    let task = match trajectory {
+        Some((t, duration)) => {
+            let (mut task, _) = load_trajectory(t, &vehicle)?;
+            if let Some(d) = duration {
+                task = task
+                    .with_duration(check_flag("duration", d, 0.0, false)?)
+                    .map_err(|e| Fail::BadInput(format!("--duration: {e}")))?;
+            }
+            Some(task)
+        }
+        None => None,
+    };
+    Ok((vehicle, gains, task))
+}
+
+fn json_num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:?}")
+    } else {
+        "null".into()
+    }
+}
+
+pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
+    let (vehicle, gains, task) = setup(
+        args.vehicle.as_deref(),
+        args.gains.as_deref(),
+        Some((&args.trajectory, args.duration)),
+    )?;
+    let faults = args
+        .fault
+        .iter()
+        .map(|f| parse_fault(f, &vehicle))
+        .collect::<Result<Vec<_>, _>>()?;
+    let task = task.ok_or_else(|| Fail::Runtime("no trajectory".into()))?;
+    let name = task.name.clone();
+    let s = FlightSetup {
+        vehicle,
+        gains,
+        task,
+    };
+    let mode = FeedForwardMode::from(args.feedforward);
+    let model = ModelKind::from(args.model);
+    let clock = match args.clock {
+        ClockArg::Virtual => Clock::Virtual,
+        ClockArg::Wall => Clock::Wall,
+    };
+    let r = fly_once(&s, mode, model, args.seed, clock, faults)?;
+    let ee = r.tracking.ee.first().copied().unwrap_or_default();
+    if args.json {
+        let failsafe = match r.failsafe {
+            Some(f) => format!(
+                "{{\"reason\": \"{}\", \"t_s\": {}}}",
+                f.reason.as_str(),
+                json_num(f.t)
+            ),
+            None => "null".into(),
+        };
+        println!(
+            "{{\"trajectory\": \"{name}\", \"feedforward\": \"{mode}\", \"model\": \"{model}\", \"duration_s\": {}, \
+\"ee_error_mean_m\": {}, \"ee_error_std_m\": {}, \"com_error_mean_m\": {}, \"joint_error_mean_rad\": {}, \
+\"loop\": {{\"ticks\": {}, \"period_error_p50_us\": {}, \"period_error_p99_us\": {}, \"period_error_max_us\": {}, \
+\"overruns\": {}, \"allocations\": {}}}, \"telemetry\": {{\"sent\": {}, \"dropped\": {}}}, \"failsafe\": {failsafe}}}",
+            json_num(r.duration),
+            json_num(ee.mean()),
+            json_num(ee.std()),
+            json_num(r.tracking.com.mean()),
+            json_num(r.tracking.joint.mean()),
+            r.ticks,
+            json_num(r.period_error.quantile(0.5)),
+            json_num(r.period_error.quantile(0.99)),
+            json_num(r.period_error.max()),
+            r.overruns,
+            r.allocations.map_or("null".into(), |a| a.to_string()),
+            r.telemetry_sent,
+            r.telemetry_dropped,
+        );
+    } else {
+        println!(
+            "flight of `{name}` ({mode} feed-forward, {model} model): {:.1} s, ended {}",
+            r.duration, r.end_phase
+        );
+        println!(
+            "  end-effector error: mean {:.2} mm, std {:.2} mm; P0 error {:.2} mm; joint error {:.3} deg",
+            ee.mean() * 1e3,
+            ee.std() * 1e3,
+            r.tracking.com.mean() * 1e3,
+            r.tracking.joint.mean().to_degrees()
+        );
+        println!(
+            "  loop: {} ticks, period error p50 {} µs, p99 {} µs, max {:.0} µs, {} overruns, {} allocations ({})",
+            r.ticks,
+            r.period_error.quantile(0.5),
+            r.period_error.quantile(0.99),
+            r.period_error.max(),
+            r.overruns,
+            r.allocations.map_or("not counted".into(), |a| a.to_string()),
+            r.realtime
+        );
+        println!(
+            "  telemetry: {} sent, {} dropped",
+            r.telemetry_sent, r.telemetry_dropped
+        );
+        for e in &r.events {
+            println!("  event: {e}");
+        }
+        if let Some(f) = r.failsafe {
+            println!("  FAILSAFE: {} at t = {:.3} s", f.reason.as_str(), f.t);
+        }
+    }
+    Ok(if r.failsafe.is_some() { 4 } else { 0 })
+}
+
+/// The paper's Table II: mean and σ of the tracking error [m], methods 1–3 per trajectory.
+const PAPER_TABLE: [(&str, [(f64, f64); 3]); 3] = [
+    ("a", [(0.058, 0.021), (0.033, 0.012), (0.014, 0.005)]),
+    ("b", [(0.056, 0.023), (0.174, 0.085), (0.054, 0.023)]),
+    ("c", [(0.171, 0.078), (0.209, 0.106), (0.066, 0.034)]),
+];
+
+pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
+    let (vehicle, gains, _) = setup(args.vehicle.as_deref(), args.gains.as_deref(), None)?;
+    let model = ModelKind::from(args.model);
+    let seeds: Vec<u64> = match model {
+        ModelKind::Ideal => vec![1],
+        ModelKind::Realistic => (1..=5).collect(),
+    };
+    let mut jobs = Vec::new();
+    for (traj, _) in PAPER_TABLE {
+        let (task, _) = load_trajectory(traj, &vehicle)?;
+        // CONVENTIONS §3: 10 periods (30 s) of oscillation with a 3 s ramp.
+        let task = task
+            .with_ramp(3.0)
+            .and_then(|t| t.with_duration(30.0))
+            .map_err(|e| Fail::BadInput(e.to_string()))?;
+        for mode in FeedForwardMode::ALL {
+            for &seed in &seeds {
+                jobs.push((traj, mode, seed, task.clone()));
+            }
+        }
+    }
+    let total = jobs.len();
+    let results = std::sync::Mutex::new(Vec::with_capacity(total));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(4);
+    let failure = std::sync::Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((traj, mode, seed, task)) = jobs.get(i) else {
+                    break;
+                };
+                let s = FlightSetup {
+                    vehicle: vehicle.clone(),
+                    gains: gains.clone(),
+                    task: task.clone(),
+                };
+                match fly_once(&s, *mode, model, *seed, Clock::Virtual, Vec::new()) {
+                    Ok(r) => {
+                        let mut res = results.lock().unwrap_or_else(|p| p.into_inner());
+                        res.push((*traj, *mode, *seed, r));
+                        eprintln!("[{}/{total}] ({traj}) {mode} seed {seed}", res.len());
+                    }
+                    Err(e) => {
+                        *failure.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                        break;
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e);
+    }
+    let results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    let mut rows = Vec::new();
+    let mut any_failsafe = false;
+    for (traj, paper) in PAPER_TABLE {
+        for (m, mode) in FeedForwardMode::ALL.iter().enumerate() {
+            let runs: Vec<&RunReport> = results
+                .iter()
+                .filter(|(t, md, _, _)| *t == traj && md == mode)
+                .map(|(_, _, _, r)| r)
+                .collect();
+            any_failsafe |= runs.iter().any(|r| r.failsafe.is_some());
+            let means: Vec<f64> = runs.iter().map(|r| r.tracking.ee[0].mean()).collect();
+            let stds: Vec<f64> = runs.iter().map(|r| r.tracking.ee[0].std()).collect();
+            let coms: Vec<f64> = runs.iter().map(|r| r.tracking.com.mean()).collect();
+            let avg = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+            let spread = |v: &[f64]| {
+                let (lo, hi) = v
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                        (a.min(*x), b.max(*x))
+                    });
+                hi - lo
+            };
+            rows.push((
+                traj,
+                *mode,
+                avg(&means),
+                avg(&stds),
+                avg(&coms),
+                spread(&means),
+                paper[m],
+            ));
+        }
+    }
+    if args.json {
+        let body: Vec<String> = rows
+            .iter()
+            .map(|(t, m, mean, std, com, _, _)| {
+                format!(
+                    "{{\"trajectory\": \"{t}\", \"feedforward\": \"{m}\", \"ee_error_mean_m\": {}, \"ee_error_std_m\": {}, \"com_error_mean_m\": {}}}",
+                    json_num(*mean),
+                    json_num(*std),
+                    json_num(*com)
+                )
+            })
+            .collect();
+        println!(
+            "{{\"model\": \"{model}\", \"rows\": [{}]}}",
+            body.join(", ")
+        );
+    } else {
+        println!(
+            "Table II, {model} model{}: end-effector tracking error [mm], mean (std); paper's in brackets",
+            if seeds.len() > 1 { ", mean over seeds 1-5 (spread of the mean across seeds)" } else { "" }
+        );
+        println!(
+            "{:<6}{:>28}{:>28}{:>28}",
+            "traj", "1 minimal", "2 static", "3 dynamic"
+        );
+        for traj in ["a", "b", "c"] {
+            let mut line = format!("({traj})  ");
+            for (_, _, mean, std, _, spread, paper) in rows.iter().filter(|r| r.0 == traj) {
+                let cell = if seeds.len() > 1 {
+                    format!(
+                        "{:.1} ({:.1}) ±{:.1} [{:.0} ({:.0})]",
+                        mean * 1e3,
+                        std * 1e3,
+                        spread * 1e3 / 2.0,
+                        paper.0 * 1e3,
+                        paper.1 * 1e3
+                    )
+                } else {
+                    format!(
+                        "{:.1} ({:.1}) [{:.0} ({:.0})]",
+                        mean * 1e3,
+                        std * 1e3,
+                        paper.0 * 1e3,
+                        paper.1 * 1e3
+                    )
+                };
+                line.push_str(&format!("{cell:>28}"));
+            }
+            println!("{line}");
+        }
+    }
+    Ok(if any_failsafe { 4 } else { 0 })
+}

@@ -1,0 +1,707 @@
+//! The flight: phases along the flight plan, safety, and one control tick.
+//!
+//! [`Flight::tick`] is what the real-time thread calls at the VTOL rate: it reads the latest
+//! measurements, decides the phase and any failsafe, runs the nominal (flatness), the controller
+//! and the mixer, and returns the commands and a fixed-size telemetry sample. It allocates
+//! nothing, does no I/O and never panics on bad data: an error becomes a safe command and a flag.
+
+pub mod runner;
+pub mod stats;
+
+use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer, Saturation};
+use crate::flatness::{
+    evaluate, joint_references, FeedForwardMode, Nominal, Plan, SegmentKind, Workspace,
+};
+use crate::link::{ActuatorCommand, BaseState, LinkMeasurement, MAX_LINKS, MAX_ROTORS};
+use crate::vehicle::{ActuatorKind, Gains, Vehicle, GRAVITY};
+use nalgebra::Vector3;
+use std::fmt;
+
+/// Loop and safety settings. Defaults are CONVENTIONS §2 and the failsafe table of
+/// `docs/safety.md`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlightConfig {
+    pub mode: FeedForwardMode,
+    /// Propeller command rate [Hz], default 500; the loop ticks at this rate.
+    pub vtol_rate: f64,
+    /// Arm command rate [Hz], default 250 (every other tick).
+    pub arm_rate: f64,
+    /// Rotors idle after arming before take-off [s], default 1.
+    pub spool_up: f64,
+    /// Disarm this long after touchdown [s], default 2.
+    pub auto_disarm: f64,
+    /// The state is stale after [s], default 0.05.
+    pub stale_state: f64,
+    /// Largest tolerated |roll| or |pitch| [rad], default 60°.
+    pub max_tilt: f64,
+    /// Blind descent: fraction of hover thrust [-] and longest duration [s], defaults 0.9 and 2.
+    pub blind_thrust: f64,
+    pub blind_time: f64,
+    /// Emergency descent rate once the state is back [m/s], default 0.3.
+    pub descent_rate: f64,
+    /// Battery below this is low [V], default 13.6 (4S at 3.4 V per cell).
+    pub battery_low: f64,
+}
+
+impl Default for FlightConfig {
+    fn default() -> Self {
+        Self {
+            mode: FeedForwardMode::Dynamic,
+            vtol_rate: 500.0,
+            arm_rate: 250.0,
+            spool_up: 1.0,
+            auto_disarm: 2.0,
+            stale_state: 0.05,
+            max_tilt: 60f64.to_radians(),
+            blind_thrust: 0.9,
+            blind_time: 2.0,
+            descent_rate: 0.3,
+            battery_low: 13.6,
+        }
+    }
+}
+
+/// Where the flight is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    Disarmed,
+    SpoolUp,
+    /// Following the plan: take-off, unfold, task, hover, fold, land.
+    Plan(SegmentKind),
+    /// On the ground after the plan, waiting to disarm.
+    Landed,
+    /// Failsafe: equal rotor speeds, arm held, waiting for state.
+    BlindDescent,
+    /// Failsafe: controlled vertical descent to the ground, arm held.
+    EmergencyLand,
+    /// Motors off.
+    Cut,
+}
+
+impl Phase {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Phase::Disarmed => "disarmed",
+            Phase::SpoolUp => "spool-up",
+            Phase::Plan(k) => k.as_str(),
+            Phase::Landed => "landed",
+            Phase::BlindDescent => "blind-descent",
+            Phase::EmergencyLand => "emergency-land",
+            Phase::Cut => "cut",
+        }
+    }
+    pub fn airborne_control(&self) -> bool {
+        matches!(self, Phase::Plan(_) | Phase::Landed | Phase::EmergencyLand)
+    }
+}
+
+impl fmt::Display for Phase {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Why a failsafe fired.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailsafeReason {
+    StateStale,
+    VtolLinkLost,
+    ArmLinkLost,
+    Tilt,
+    NotANumber,
+    Kill,
+    LowBattery,
+}
+
+impl FailsafeReason {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::StateStale => "state-stale",
+            Self::VtolLinkLost => "vtol-link-lost",
+            Self::ArmLinkLost => "arm-link-lost",
+            Self::Tilt => "tilt",
+            Self::NotANumber => "nan",
+            Self::Kill => "kill",
+            Self::LowBattery => "low-battery",
+        }
+    }
+}
+
+/// A failsafe and when it fired [s since the start of the flight].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FailsafeEvent {
+    pub reason: FailsafeReason,
+    pub t: f64,
+}
+
+/// Commands from the operator to the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OperatorCommand {
+    /// Arm and fly the whole plan: spool up, take off, the task, land, disarm.
+    Fly,
+    Disarm,
+    Kill,
+    Gains(Box<Gains>),
+    FeedForward(FeedForwardMode),
+}
+
+/// One tick's telemetry: fixed size, no heap.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t: f64,
+    pub tick: u64,
+    pub phase: Phase,
+    pub mode: FeedForwardMode,
+    /// Plan time [s] (NaN outside the plan).
+    pub plan_t: f64,
+    /// Desired and measured P0 [m], world.
+    pub p0_d: [f64; 3],
+    pub p0: [f64; 3],
+    /// Desired (eq. 10) and measured pitch [rad].
+    pub theta0_d: f64,
+    pub theta0: f64,
+    pub roll: f64,
+    /// Desired absolute link angles q^d, desired and measured relative joint angles [rad].
+    pub q_d: [f64; MAX_LINKS],
+    pub theta_d: [f64; MAX_LINKS],
+    pub theta: [f64; MAX_LINKS],
+    /// Nominal (mode's feed-forward) and commanded inputs.
+    pub u_t_d: f64,
+    pub u_r_d: f64,
+    pub u_t: f64,
+    pub u_r: [f64; 3],
+    pub tau_d: [f64; MAX_LINKS],
+    pub motor_cmd: [f64; MAX_LINKS],
+    pub thrust: [f64; MAX_ROTORS],
+    pub rotor_speed: [f64; MAX_ROTORS],
+    pub saturation: Saturation,
+    pub failsafe: Option<FailsafeEvent>,
+    /// This tick's compute time [µs] and period error [µs], filled by the runner.
+    pub compute_us: f64,
+    pub period_error_us: f64,
+}
+
+/// The flight: constant vehicle and plan, preallocated workspaces.
+pub struct Flight {
+    vehicle: Vehicle,
+    plan: Plan,
+    config: FlightConfig,
+    ws: Workspace,
+    controller: Controller,
+    mixer: Mixer,
+    out: ControlOutput,
+    state: ControlState,
+    joints: JointReference,
+    thrusts: Vec<f64>,
+    speeds: Vec<f64>,
+    phase: Phase,
+    phase_start: f64,
+    plan_start: f64,
+    touchdown: Option<f64>,
+    failsafe: Option<FailsafeEvent>,
+    /// Emergency landing start (x, z) [m].
+    descent_from: [f64; 2],
+    tick: u64,
+    arm_every: u64,
+    last_t: f64,
+    /// The last nominal, for telemetry.
+    nominal: Option<Nominal>,
+    idle_speed: f64,
+}
+
+/// Why a flight cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FlightError {
+    #[error("the loop supports at most {MAX_ROTORS} rotors and {MAX_LINKS} links (vehicle has {0} and {1})")]
+    TooLarge(usize, usize),
+    #[error("the arm rate must divide the VTOL rate (got {0} Hz and {1} Hz)")]
+    Rates(f64, f64),
+}
+
+impl Flight {
+    pub fn new(
+        vehicle: Vehicle,
+        gains: Gains,
+        plan: Plan,
+        config: FlightConfig,
+    ) -> Result<Self, FlightError> {
+        let (r, n) = (vehicle.rotors.count(), vehicle.link_count());
+        if r > MAX_ROTORS || n > MAX_LINKS {
+            return Err(FlightError::TooLarge(r, n));
+        }
+        let ratio = config.vtol_rate / config.arm_rate;
+        if !(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
+            return Err(FlightError::Rates(config.vtol_rate, config.arm_rate));
+        }
+        let idle_speed = vehicle.rotors.speed_for_thrust(vehicle.rotors.thrust_min);
+        Ok(Self {
+            ws: Workspace::new(&vehicle),
+            controller: Controller::new(&vehicle, gains),
+            mixer: Mixer::new(&vehicle),
+            out: ControlOutput::new(&vehicle),
+            state: ControlState {
+                p0: Vector3::zeros(),
+                v0: Vector3::zeros(),
+                r0: nalgebra::Matrix3::identity(),
+                omega0: Vector3::zeros(),
+                theta: vec![0.0; n],
+                dtheta: vec![0.0; n],
+            },
+            joints: JointReference {
+                theta_d: vec![0.0; n],
+                dtheta_d: vec![0.0; n],
+                tau_d: vec![0.0; n],
+            },
+            thrusts: vec![0.0; r],
+            speeds: vec![0.0; r],
+            phase: Phase::Disarmed,
+            phase_start: 0.0,
+            plan_start: 0.0,
+            touchdown: None,
+            failsafe: None,
+            descent_from: [0.0; 2],
+            tick: 0,
+            arm_every: ratio.round() as u64,
+            last_t: 0.0,
+            nominal: None,
+            idle_speed,
+            vehicle,
+            plan,
+            config,
+        })
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+    pub fn failsafe(&self) -> Option<FailsafeEvent> {
+        self.failsafe
+    }
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+    pub fn config(&self) -> &FlightConfig {
+        &self.config
+    }
+    /// Plan start on the loop's clock [s].
+    pub fn plan_start(&self) -> f64 {
+        self.plan_start
+    }
+    /// The last nominal evaluated (dynamic state, mode's inputs) and its links.
+    pub fn nominal(&self) -> Option<(&Nominal, &Workspace)> {
+        self.nominal.as_ref().map(|n| (n, &self.ws))
+    }
+
+    fn enter(&mut self, phase: Phase, t: f64) {
+        self.phase = phase;
+        self.phase_start = t;
+    }
+
+    fn fire(&mut self, reason: FailsafeReason, t: f64) {
+        if self.failsafe.is_none() {
+            self.failsafe = Some(FailsafeEvent { reason, t });
+        }
+        let next = match reason {
+            FailsafeReason::Kill | FailsafeReason::Tilt | FailsafeReason::NotANumber => Phase::Cut,
+            FailsafeReason::StateStale => Phase::BlindDescent,
+            // Nothing can be commanded: the vehicle's own watchdog stops it; we record it and
+            // stop the arm.
+            FailsafeReason::VtolLinkLost => Phase::Cut,
+            FailsafeReason::ArmLinkLost | FailsafeReason::LowBattery => Phase::EmergencyLand,
+        };
+        if next == Phase::EmergencyLand {
+            self.descent_from = [self.state.p0.x, self.state.p0.z];
+        }
+        self.enter(next, t);
+    }
+
+    /// An operator command, between ticks.
+    pub fn command(&mut self, cmd: OperatorCommand, t: f64) {
+        match cmd {
+            OperatorCommand::Fly => {
+                if self.phase == Phase::Disarmed {
+                    self.controller.reset();
+                    self.enter(Phase::SpoolUp, t);
+                }
+            }
+            OperatorCommand::Disarm => {
+                if matches!(self.phase, Phase::Landed | Phase::SpoolUp | Phase::Cut) {
+                    self.enter(Phase::Disarmed, t);
+                }
+            }
+            OperatorCommand::Kill => self.fire(FailsafeReason::Kill, t),
+            OperatorCommand::Gains(g) => self.controller.set_gains(*g),
+            OperatorCommand::FeedForward(m) => {
+                if m != self.config.mode {
+                    self.config.mode = m;
+                    self.controller.mode_changed();
+                }
+            }
+        }
+    }
+
+    /// One tick at time `t` [s] with the latest measurements (`None` when absent).
+    /// Allocation-free.
+    pub fn tick(
+        &mut self,
+        t: f64,
+        link: Option<&LinkMeasurement>,
+        base: Option<&BaseState>,
+        cmd: &mut ActuatorCommand,
+        sample: &mut Sample,
+    ) {
+        let dt = (t - self.last_t).max(0.0);
+        self.last_t = t;
+        let n = self.vehicle.link_count();
+        let r = self.vehicle.rotors.count();
+        let arm_due = self.tick % self.arm_every == 0;
+        self.tick += 1;
+
+        // Measurements into the controller's state; note freshness and NaN.
+        let fresh = base.is_some_and(|b| t - b.stamp <= self.config.stale_state);
+        let mut finite = true;
+        if let Some(b) = base {
+            self.state.p0 = b.p0_in_world;
+            self.state.v0 = b.v0_in_world;
+            self.state.r0 = b.world_from_body.to_rotation_matrix().into_inner();
+            self.state.omega0 = b.omega_in_body;
+            finite &= b
+                .p0_in_world
+                .iter()
+                .chain(b.v0_in_world.iter())
+                .all(|v| v.is_finite())
+                && b.omega_in_body.iter().all(|v| v.is_finite())
+                && b.world_from_body.coords.iter().all(|v| v.is_finite());
+        }
+        let mut on_ground = false;
+        let mut battery = f64::INFINITY;
+        if let Some(l) = link {
+            self.state.theta.copy_from_slice(&l.theta[..n]);
+            self.state.dtheta.copy_from_slice(&l.dtheta[..n]);
+            finite &= l.theta[..n]
+                .iter()
+                .chain(&l.dtheta[..n])
+                .all(|v| v.is_finite());
+            on_ground = l.on_ground;
+            battery = l.battery_voltage;
+        }
+        let (roll, pitch, _) =
+            nalgebra::Rotation3::from_matrix_unchecked(self.state.r0).euler_angles();
+
+        // Safety decides; the controller only computes.
+        let flying = !matches!(self.phase, Phase::Disarmed | Phase::Cut);
+        if flying {
+            if !finite {
+                self.fire(FailsafeReason::NotANumber, t);
+            } else if roll.abs() > self.config.max_tilt || pitch.abs() > self.config.max_tilt {
+                self.fire(FailsafeReason::Tilt, t);
+            } else if !fresh && self.phase != Phase::BlindDescent && self.phase != Phase::SpoolUp {
+                self.fire(FailsafeReason::StateStale, t);
+            } else if battery < self.config.battery_low
+                && matches!(self.phase, Phase::Plan(SegmentKind::Task))
+            {
+                self.fire(FailsafeReason::LowBattery, t);
+            }
+        }
+
+        // Phase transitions.
+        match self.phase {
+            Phase::SpoolUp if t - self.phase_start >= self.config.spool_up => {
+                self.plan_start = t;
+                self.touchdown = None;
+                self.enter(Phase::Plan(SegmentKind::Takeoff), t);
+            }
+            Phase::Plan(_) => {
+                let tau = t - self.plan_start;
+                if tau >= self.plan.duration() {
+                    self.enter(Phase::Landed, t);
+                } else {
+                    self.phase = Phase::Plan(self.plan.segment_at(tau).kind);
+                }
+            }
+            Phase::BlindDescent => {
+                if fresh && finite {
+                    self.descent_from = [self.state.p0.x, self.state.p0.z];
+                    self.enter(Phase::EmergencyLand, t);
+                } else if t - self.phase_start > self.config.blind_time {
+                    self.enter(Phase::Cut, t);
+                }
+            }
+            _ => {}
+        }
+        if matches!(self.phase, Phase::Landed | Phase::EmergencyLand) {
+            match (on_ground, self.touchdown) {
+                (true, None) => self.touchdown = Some(t),
+                (false, _) if self.phase == Phase::EmergencyLand => self.touchdown = None,
+                _ => {}
+            }
+            if self
+                .touchdown
+                .is_some_and(|t0| t - t0 >= self.config.auto_disarm)
+            {
+                self.enter(Phase::Disarmed, t);
+            }
+        }
+
+        // Commands for the phase.
+        cmd.vtol_due = true;
+        cmd.arm_due = arm_due;
+        cmd.rotor_speed = [0.0; MAX_ROTORS];
+        cmd.motor = [0.0; MAX_LINKS];
+        let mut saturation = Saturation::default();
+        let mut plan_t = f64::NAN;
+        self.nominal = None;
+        match self.phase {
+            Phase::Disarmed | Phase::Cut => {
+                cmd.armed = false;
+            }
+            Phase::SpoolUp => {
+                cmd.armed = true;
+                cmd.rotor_speed[..r]
+                    .iter_mut()
+                    .for_each(|w| *w = self.idle_speed);
+                self.hold_arm(cmd);
+            }
+            Phase::BlindDescent => {
+                cmd.armed = true;
+                let f = self.config.blind_thrust * self.vehicle.total_mass() * GRAVITY / r as f64;
+                let w = self.vehicle.rotors.speed_for_thrust(f);
+                cmd.rotor_speed[..r].iter_mut().for_each(|s| *s = w);
+                self.hold_arm(cmd);
+            }
+            Phase::Landed if self.touchdown.is_some() => {
+                // On the ground: spin down to idle until the disarm.
+                cmd.armed = true;
+                cmd.rotor_speed[..r]
+                    .iter_mut()
+                    .for_each(|w| *w = self.idle_speed);
+                self.hold_arm(cmd);
+            }
+            Phase::Plan(_) | Phase::Landed => {
+                cmd.armed = true;
+                let tau = (t - self.plan_start).min(self.plan.duration());
+                plan_t = tau;
+                match evaluate(
+                    &self.vehicle,
+                    &self.plan,
+                    tau,
+                    self.config.mode,
+                    &mut self.ws,
+                ) {
+                    Ok(nominal) => {
+                        saturation = self.control(&nominal, dt, arm_due, cmd);
+                        self.nominal = Some(nominal);
+                    }
+                    // A plan that passed its checks cannot fail here; if it does, land blind.
+                    Err(_) => self.fire(FailsafeReason::NotANumber, t),
+                }
+            }
+            Phase::EmergencyLand => {
+                cmd.armed = true;
+                saturation = self.emergency_land(t, dt, arm_due, cmd);
+            }
+        }
+        if cmd
+            .rotor_speed
+            .iter()
+            .chain(cmd.motor.iter())
+            .any(|v| !v.is_finite())
+        {
+            self.fire(FailsafeReason::NotANumber, t);
+            cmd.armed = false;
+            cmd.rotor_speed = [0.0; MAX_ROTORS];
+            cmd.motor = [0.0; MAX_LINKS];
+        }
+        self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
+    }
+
+    /// Servos hold still: zero velocity, zero torque.
+    fn hold_arm(&self, cmd: &mut ActuatorCommand) {
+        cmd.motor = [0.0; MAX_LINKS];
+    }
+
+    fn control(
+        &mut self,
+        nominal: &Nominal,
+        dt: f64,
+        arm_due: bool,
+        cmd: &mut ActuatorCommand,
+    ) -> Saturation {
+        let ff = nominal.lift(&self.vehicle);
+        // Minimal mode turns the absolute link references into relative ones with the measured
+        // base pitch (CONVENTIONS §3).
+        let measured = (
+            nalgebra::Rotation3::from_matrix_unchecked(self.state.r0)
+                .euler_angles()
+                .1,
+            self.state.omega0.y,
+        );
+        joint_references(
+            &self.vehicle,
+            nominal,
+            &self.ws.links,
+            measured,
+            &mut self.joints.theta_d,
+            &mut self.joints.dtheta_d,
+        );
+        for (t, l) in self.joints.tau_d.iter_mut().zip(&self.ws.links) {
+            *t = l.tau_ff;
+        }
+        self.controller.update(
+            &self.vehicle,
+            &self.state,
+            &ff,
+            &self.joints,
+            dt,
+            &mut self.out,
+        );
+        self.actuate(arm_due, cmd)
+    }
+
+    /// Mixes the controller's output into rotor speeds, and passes the motor commands.
+    fn actuate(&mut self, arm_due: bool, cmd: &mut ActuatorCommand) -> Saturation {
+        let o = &self.out;
+        let sat = self.mixer.mix(
+            &self.vehicle,
+            [o.u_t.max(0.0), o.u_r.x, o.u_r.y, o.u_r.z],
+            &mut self.thrusts,
+            &mut self.speeds,
+        );
+        let r = self.thrusts.len();
+        cmd.rotor_speed[..r].copy_from_slice(&self.speeds);
+        if arm_due {
+            let n = o.motor.len();
+            cmd.motor[..n].copy_from_slice(&o.motor);
+        }
+        sat
+    }
+
+    /// Vertical descent at the descent rate from where the failsafe fired, arm held.
+    fn emergency_land(
+        &mut self,
+        t: f64,
+        dt: f64,
+        arm_due: bool,
+        cmd: &mut ActuatorCommand,
+    ) -> Saturation {
+        let m_s = self.vehicle.total_mass();
+        let z = (self.descent_from[1] + self.config.descent_rate * (t - self.phase_start))
+            .min(self.vehicle.rest.z0 + 0.05);
+        let ff = crate::flatness::FeedForward3d {
+            p0_d: Vector3::new(self.descent_from[0], 0.0, z),
+            dp0_d: Vector3::new(0.0, 0.0, self.config.descent_rate),
+            f0_d: -m_s * GRAVITY * Vector3::z(),
+            r0_d: nalgebra::Matrix3::identity(),
+            omega0_d: Vector3::zeros(),
+            u_r_d: Vector3::zeros(),
+        };
+        // Hold the arm where it is.
+        self.joints.theta_d.copy_from_slice(&self.state.theta);
+        self.joints.dtheta_d.iter_mut().for_each(|v| *v = 0.0);
+        self.joints.tau_d.iter_mut().for_each(|v| *v = 0.0);
+        self.controller.update(
+            &self.vehicle,
+            &self.state,
+            &ff,
+            &self.joints,
+            dt,
+            &mut self.out,
+        );
+        let sat = self.actuate(arm_due, cmd);
+        // Servos in velocity mode hold still; torque joints keep their PD output.
+        for (k, link) in self
+            .vehicle
+            .arms
+            .iter()
+            .flat_map(|a| a.links.iter())
+            .enumerate()
+        {
+            if link.actuator.kind == ActuatorKind::Velocity {
+                cmd.motor[k] = 0.0;
+            }
+        }
+        sat
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn fill_sample(
+        &self,
+        t: f64,
+        plan_t: f64,
+        roll: f64,
+        pitch: f64,
+        saturation: Saturation,
+        cmd: &ActuatorCommand,
+        s: &mut Sample,
+    ) {
+        let n = self.vehicle.link_count();
+        let r = self.vehicle.rotors.count();
+        s.t = t;
+        s.tick = self.tick - 1;
+        s.phase = self.phase;
+        s.mode = self.config.mode;
+        s.plan_t = plan_t;
+        s.p0 = [self.state.p0.x, self.state.p0.y, self.state.p0.z];
+        s.theta0 = pitch;
+        s.roll = roll;
+        s.theta[..n].copy_from_slice(&self.state.theta);
+        if let Some(nom) = &self.nominal {
+            s.p0_d = [nom.p0[0], 0.0, nom.p0[1]];
+            s.theta0_d = nom.theta0;
+            for (k, l) in self.ws.links.iter().enumerate() {
+                s.q_d[k] = l.q;
+                s.tau_d[k] = l.tau_ff;
+            }
+            s.theta_d[..n].copy_from_slice(&self.joints.theta_d);
+            s.u_t_d = nom.u_t_ff;
+            s.u_r_d = nom.u_r_ff;
+        } else {
+            s.p0_d = [f64::NAN; 3];
+            s.theta0_d = f64::NAN;
+            s.u_t_d = f64::NAN;
+            s.u_r_d = f64::NAN;
+        }
+        s.u_t = self.out.u_t;
+        s.u_r = [self.out.u_r.x, self.out.u_r.y, self.out.u_r.z];
+        s.motor_cmd = cmd.motor;
+        s.thrust[..r].copy_from_slice(&self.thrusts);
+        s.rotor_speed = cmd.rotor_speed;
+        s.saturation = saturation;
+        s.failsafe = self.failsafe;
+    }
+}
+
+impl Sample {
+    pub fn empty() -> Self {
+        Self {
+            t: 0.0,
+            tick: 0,
+            phase: Phase::Disarmed,
+            mode: FeedForwardMode::Dynamic,
+            plan_t: f64::NAN,
+            p0_d: [0.0; 3],
+            p0: [0.0; 3],
+            theta0_d: 0.0,
+            theta0: 0.0,
+            roll: 0.0,
+            q_d: [0.0; MAX_LINKS],
+            theta_d: [0.0; MAX_LINKS],
+            theta: [0.0; MAX_LINKS],
+            u_t_d: 0.0,
+            u_r_d: 0.0,
+            u_t: 0.0,
+            u_r: [0.0; 3],
+            tau_d: [0.0; MAX_LINKS],
+            motor_cmd: [0.0; MAX_LINKS],
+            thrust: [0.0; MAX_ROTORS],
+            rotor_speed: [0.0; MAX_ROTORS],
+            saturation: Saturation::default(),
+            failsafe: None,
+            compute_us: 0.0,
+            period_error_us: 0.0,
+        }
+    }
+}

@@ -1,0 +1,319 @@
+//! The real-time thread: the same loop under a virtual clock (lock-step with the simulator, as
+//! fast as the CPU allows) or the wall clock (absolute deadlines).
+//!
+//! The loop talks to the vehicle only through [`Link`] and [`StateSource`]; operator commands
+//! come in and telemetry goes out through crossbeam channels. The telemetry queue is bounded and
+//! never blocks: a full queue drops the sample and counts it.
+
+use super::stats::{Histogram, Running};
+use super::{FailsafeEvent, Flight, OperatorCommand, Phase, Sample};
+use crate::flatness::SegmentKind;
+use crate::link::sim::SimLink;
+use crate::link::{ActuatorCommand, BaseState, Link, LinkMeasurement, StateSource};
+use crate::sim::Faults;
+use crossbeam_channel::{Receiver, Sender, TrySendError};
+use std::time::{Duration, Instant};
+
+/// Which clock drives the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Clock {
+    /// Lock-step with the simulator, as fast as the CPU allows (tests, `compare`).
+    Virtual,
+    /// Real time with absolute deadlines (the GUI, `fly --clock wall`).
+    Wall,
+}
+
+/// A fault to inject at a time [s since the start of the flight].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultKind {
+    StateFreeze,
+    StateDrop,
+    StuckRotor(usize),
+    StallJoint(usize),
+    BatteryCut,
+    /// The operator's kill switch.
+    Kill,
+}
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunSpec {
+    pub clock: Clock,
+    /// Stop after this much time whatever happens [s].
+    pub max_time: f64,
+    pub faults: Vec<(f64, FaultKind)>,
+    /// Fly the plan as soon as the loop starts.
+    pub autostart: bool,
+}
+
+/// Tracking errors against ground truth over the task's steady oscillation (CONVENTIONS §3).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Tracking {
+    /// End-effector position error in the x–z plane [m], per arm.
+    pub ee: Vec<Running>,
+    /// P0 position error in the x–z plane [m].
+    pub com: Running,
+    /// Mean absolute relative-joint-angle error [rad].
+    pub joint: Running,
+}
+
+/// What a run reports (the fields of `fly --json`).
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    pub ticks: u64,
+    pub period_error: Histogram,
+    pub compute: Histogram,
+    pub overruns: u64,
+    /// Allocations by the real-time thread after start-up; `None` when the counting allocator is
+    /// not installed.
+    pub allocations: Option<u64>,
+    pub telemetry_sent: u64,
+    pub telemetry_dropped: u64,
+    pub failsafe: Option<FailsafeEvent>,
+    pub tracking: Tracking,
+    pub end_phase: Phase,
+    /// Whether SCHED_FIFO and memory locking were granted (wall clock only).
+    pub realtime: String,
+    /// Flight time [s].
+    pub duration: f64,
+    /// Simulator events (touchdowns, strikes…), as text.
+    pub events: Vec<String>,
+}
+
+/// Starts the loop on its own thread. The returned handle joins it.
+pub fn spawn(
+    flight: Flight,
+    link: SimLink,
+    spec: RunSpec,
+    commands: Receiver<OperatorCommand>,
+    telemetry: Sender<Sample>,
+) -> std::io::Result<std::thread::JoinHandle<RunReport>> {
+    std::thread::Builder::new()
+        .name("pam-rt".into())
+        .spawn(move || run(flight, link, spec, commands, telemetry))
+}
+
+/// Asks for SCHED_FIFO and locked memory; says what was granted.
+fn request_realtime() -> String {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: plain syscalls on the calling thread with valid arguments.
+        let fifo = unsafe {
+            let param = libc::sched_param { sched_priority: 50 };
+            libc::sched_setscheduler(0, libc::SCHED_FIFO, &param)
+        };
+        let fifo = if fifo == 0 {
+            "SCHED_FIFO 50".to_string()
+        } else {
+            format!("SCHED_FIFO refused ({})", std::io::Error::last_os_error())
+        };
+        // SAFETY: as above.
+        let lock = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        let lock = if lock == 0 {
+            "memory locked".to_string()
+        } else {
+            format!("mlockall refused ({})", std::io::Error::last_os_error())
+        };
+        format!("{fifo}, {lock}")
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        "no real-time scheduling on this platform".to_string()
+    }
+}
+
+/// The loop itself.
+pub fn run(
+    mut flight: Flight,
+    mut link: SimLink,
+    spec: RunSpec,
+    commands: Receiver<OperatorCommand>,
+    telemetry: Sender<Sample>,
+) -> RunReport {
+    let realtime = match spec.clock {
+        Clock::Wall => request_realtime(),
+        Clock::Virtual => "virtual clock".to_string(),
+    };
+    let vehicle = flight.vehicle().clone();
+    let period = 1.0 / flight.config().vtol_rate;
+    let n_arms = vehicle.arms.len();
+    let mut report = RunReport {
+        ticks: 0,
+        period_error: Histogram::new(),
+        compute: Histogram::new(),
+        overruns: 0,
+        allocations: None,
+        telemetry_sent: 0,
+        telemetry_dropped: 0,
+        failsafe: None,
+        tracking: Tracking {
+            ee: vec![Running::default(); n_arms],
+            ..Default::default()
+        },
+        end_phase: Phase::Disarmed,
+        realtime,
+        duration: 0.0,
+        events: Vec::new(),
+    };
+    // Attachments of the true geometry, for the desired end effector (CONVENTIONS §3).
+    let attachments: Vec<[f64; 2]> = (0..n_arms).map(|i| link.sim().attachment(i)).collect();
+    let task_start = flight.plan().task_start();
+    let env = flight.plan().task().envelope;
+    let (steady_from, steady_to) = if env.ramp > 0.0 {
+        (task_start + env.ramp, task_start + env.ramp + env.duration)
+    } else {
+        (task_start, task_start + env.total())
+    };
+    let mut faults = spec.faults.clone();
+    faults.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut next_fault = 0;
+    let mut sim_faults = Faults::default();
+    let mut cmd = ActuatorCommand::default();
+    let mut meas = LinkMeasurement::default();
+    let mut base = BaseState::default();
+    let mut sample = Sample::empty();
+    let mut started = !spec.autostart;
+    let mut flew = false;
+    let mut alloc_base = 0u64;
+    let wall_start = Instant::now();
+    let mut tick: u64 = 0;
+    loop {
+        let t = tick as f64 * period;
+        // Pace: virtual time advances the simulator; wall time waits for the deadline.
+        let mut period_error = 0.0;
+        if spec.clock == Clock::Wall {
+            let deadline = wall_start + Duration::from_secs_f64(t);
+            sleep_until(deadline);
+            period_error = Instant::now()
+                .saturating_duration_since(deadline)
+                .as_secs_f64()
+                * 1e6;
+        }
+        let t_compute = Instant::now();
+        link.advance_to(t);
+        while next_fault < faults.len() && faults[next_fault].0 <= t {
+            match faults[next_fault].1 {
+                FaultKind::Kill => flight.command(OperatorCommand::Kill, t),
+                FaultKind::StateFreeze => sim_faults.state_freeze = true,
+                FaultKind::StateDrop => sim_faults.state_drop = true,
+                FaultKind::StuckRotor(i) => sim_faults.stuck_rotor = Some(i),
+                FaultKind::StallJoint(k) => sim_faults.stalled_joint = Some(k),
+                FaultKind::BatteryCut => sim_faults.battery_cut = true,
+            }
+            link.sim_mut().set_faults(sim_faults);
+            next_fault += 1;
+        }
+        while let Ok(c) = commands.try_recv() {
+            flight.command(c, t);
+        }
+        if !started {
+            flight.command(OperatorCommand::Fly, t);
+            started = true;
+        }
+        let have_link = link.receive(&mut meas);
+        let have_state = link.latest(&mut base);
+        flight.tick(
+            t,
+            have_link.then_some(&meas),
+            have_state.then_some(&base),
+            &mut cmd,
+            &mut sample,
+        );
+        link.send(&cmd);
+
+        // Ground-truth tracking over the steady oscillation.
+        if let Phase::Plan(SegmentKind::Task) = flight.phase() {
+            let tau = t - flight.plan_start();
+            if tau >= steady_from - 1e-9 && tau <= steady_to + 1e-9 {
+                if let Some((nom, ws)) = flight.nominal() {
+                    accumulate(
+                        &vehicle,
+                        &attachments,
+                        nom,
+                        ws,
+                        link.truth(),
+                        &mut report.tracking,
+                    );
+                }
+            }
+        }
+        let compute_us = t_compute.elapsed().as_secs_f64() * 1e6;
+        sample.compute_us = compute_us;
+        sample.period_error_us = period_error;
+        match telemetry.try_send(sample) {
+            Ok(()) => report.telemetry_sent += 1,
+            Err(TrySendError::Full(_)) => report.telemetry_dropped += 1,
+            Err(TrySendError::Disconnected(_)) => {}
+        }
+        if tick == 0 {
+            alloc_base = crate::alloc_count::thread_allocations();
+        } else {
+            report.period_error.record(period_error);
+            report.compute.record(compute_us);
+            if spec.clock == Clock::Wall && compute_us + period_error > period * 1e6 {
+                report.overruns += 1;
+            }
+        }
+        tick += 1;
+        report.ticks = tick;
+        flew |= flight.phase() != Phase::Disarmed;
+        let done = flew && matches!(flight.phase(), Phase::Disarmed);
+        let cut_and_down = flight.phase() == Phase::Cut && link.truth().v0_in_world.norm() < 1e-3;
+        if done || cut_and_down || t >= spec.max_time {
+            break;
+        }
+    }
+    let allocs = crate::alloc_count::thread_allocations() - alloc_base;
+    report.allocations = crate::alloc_count::installed().then_some(allocs);
+    report.failsafe = flight.failsafe();
+    report.end_phase = flight.phase();
+    report.duration = report.ticks as f64 * period;
+    report.events = link.sim().events().map(|e| format!("{e:?}")).collect();
+    report
+}
+
+/// Sleeps to just before `deadline`, then spins: sub-100 µs wake-ups without a busy core.
+fn sleep_until(deadline: Instant) {
+    const SPIN: Duration = Duration::from_micros(200);
+    let now = Instant::now();
+    if deadline > now + SPIN {
+        std::thread::sleep(deadline - now - SPIN);
+    }
+    while Instant::now() < deadline {
+        std::hint::spin_loop();
+    }
+}
+
+/// Adds one tick's errors: the desired end effector is the forward kinematics of p0^d, θ0^d of
+/// eq. (10) and q^d with the true geometry, the same for every mode.
+fn accumulate(
+    vehicle: &crate::vehicle::Vehicle,
+    attachments: &[[f64; 2]],
+    nom: &crate::flatness::Nominal,
+    ws: &crate::flatness::Workspace,
+    truth: &crate::sim::TrueState,
+    tracking: &mut Tracking,
+) {
+    let mut k = 0;
+    for (i, arm) in vehicle.arms.iter().enumerate() {
+        let a = crate::vehicle::rotate_xz(nom.theta0, attachments[i]);
+        let mut p = [nom.p0[0] + a[0], nom.p0[1] + a[1]];
+        for link in &arm.links {
+            let d = crate::vehicle::rotate_xz(ws.links[k].q, link.d_bar());
+            p = [p[0] + d[0], p[1] + d[1]];
+            k += 1;
+        }
+        let end = truth.link_ends[k - 1];
+        tracking.ee[i].push(((end.x - p[0]).powi(2) + (end.z - p[1]).powi(2)).sqrt());
+    }
+    let p0 = truth.p0_in_world;
+    tracking
+        .com
+        .push(((p0.x - nom.p0[0]).powi(2) + (p0.z - nom.p0[1]).powi(2)).sqrt());
+    let n = ws.links.len();
+    let mut e = 0.0;
+    for (l, th) in ws.links.iter().zip(&truth.theta) {
+        e += (th - l.theta).abs();
+    }
+    tracking.joint.push(e / n as f64);
+}

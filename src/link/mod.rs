@@ -1,0 +1,120 @@
+//! The seams between the real-time loop and the vehicle: [`Link`] (actuator commands out, the
+//! vehicle's own sensors in) and [`StateSource`] (the base's pose and twist, from the simulator
+//! today, from the mocap + IMU estimator later).
+//!
+//! The loop never does I/O itself: a hardware link runs its own I/O thread and exchanges
+//! preallocated latest-value slots with the loop. The in-process simulator is the first
+//! implementation; the simulator itself never imports this module.
+
+pub mod sim;
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+/// Most rotors and links a vehicle may have for the loop's fixed-size buffers.
+pub const MAX_ROTORS: usize = 8;
+pub const MAX_LINKS: usize = 12;
+
+/// One tick's commands to the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActuatorCommand {
+    /// Motors may turn. When false, rotors are commanded to stop and servos to hold still.
+    pub armed: bool,
+    /// New rotor speeds this tick (VTOL rate) [rad/s].
+    pub vtol_due: bool,
+    pub rotor_speed: [f64; MAX_ROTORS],
+    /// New arm commands this tick (arm rate): per motor, a velocity [rad/s] or a torque [N m]
+    /// by actuator kind.
+    pub arm_due: bool,
+    pub motor: [f64; MAX_LINKS],
+}
+
+impl Default for ActuatorCommand {
+    fn default() -> Self {
+        Self {
+            armed: false,
+            vtol_due: true,
+            rotor_speed: [0.0; MAX_ROTORS],
+            arm_due: true,
+            motor: [0.0; MAX_LINKS],
+        }
+    }
+}
+
+/// The vehicle's own sensors, as the link last received them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkMeasurement {
+    /// Time of the reading on the loop's clock [s].
+    pub stamp: f64,
+    /// Relative joint angles [rad] and rates [rad/s] from the motor encoders.
+    pub theta: [f64; MAX_LINKS],
+    pub dtheta: [f64; MAX_LINKS],
+    pub rotor_speed: [f64; MAX_ROTORS],
+    pub battery_voltage: f64,
+    /// Any landing-gear foot on the ground.
+    pub on_ground: bool,
+}
+
+impl Default for LinkMeasurement {
+    fn default() -> Self {
+        Self {
+            stamp: f64::NEG_INFINITY,
+            theta: [0.0; MAX_LINKS],
+            dtheta: [0.0; MAX_LINKS],
+            rotor_speed: [0.0; MAX_ROTORS],
+            battery_voltage: 0.0,
+            on_ground: false,
+        }
+    }
+}
+
+/// The base's state as the estimator (or the simulator) gives it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BaseState {
+    /// Time of the state on the loop's clock [s].
+    pub stamp: f64,
+    pub p0_in_world: Vector3<f64>,
+    pub v0_in_world: Vector3<f64>,
+    pub world_from_body: UnitQuaternion<f64>,
+    pub omega_in_body: Vector3<f64>,
+}
+
+impl Default for BaseState {
+    fn default() -> Self {
+        Self {
+            stamp: f64::NEG_INFINITY,
+            p0_in_world: Vector3::zeros(),
+            v0_in_world: Vector3::zeros(),
+            world_from_body: UnitQuaternion::identity(),
+            omega_in_body: Vector3::zeros(),
+        }
+    }
+}
+
+/// Health of a link.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LinkHealth {
+    /// Time of the last frame received [s].
+    pub last_rx: f64,
+    pub frames: u64,
+    pub errors: u64,
+    /// The port is gone.
+    pub lost: bool,
+}
+
+/// Actuator commands out, the vehicle's sensors in. Implementations never block.
+pub trait Link {
+    /// Hands over this tick's commands (latest value wins).
+    fn send(&mut self, cmd: &ActuatorCommand);
+    /// Copies the latest measurement; false if none has arrived yet.
+    fn receive(&mut self, out: &mut LinkMeasurement) -> bool;
+    fn vtol_health(&self) -> LinkHealth;
+    fn arm_health(&self) -> LinkHealth;
+    /// A simulated vehicle under the virtual clock steps to `t` [s]; real links ignore it.
+    fn advance_to(&mut self, _t: f64) {}
+}
+
+/// The base's pose and twist. Never blocks.
+pub trait StateSource {
+    /// Copies the latest state; false if none is available (never, or dropped).
+    fn latest(&mut self, out: &mut BaseState) -> bool;
+}
