@@ -381,7 +381,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     }
     let results = results.into_inner().unwrap_or_else(|p| p.into_inner());
     let mut rows = Vec::new();
-    let mut any_failsafe = false;
+    let mut any_failsafe = false; // reported per row
     for (traj, paper) in PAPER_TABLE {
         for (m, mode) in FeedForwardMode::ALL.iter().enumerate() {
             let runs: Vec<&RunReport> = results
@@ -402,6 +402,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                     });
                 hi - lo
             };
+            let failsafes = runs.iter().filter(|r| r.failsafe.is_some()).count();
             rows.push((
                 traj,
                 *mode,
@@ -410,15 +411,16 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                 avg(&coms),
                 spread(&means),
                 paper[m],
+                failsafes,
             ));
         }
     }
     if args.json {
         let body: Vec<String> = rows
             .iter()
-            .map(|(t, m, mean, std, com, _, _)| {
+            .map(|(t, m, mean, std, com, _, _, failsafes)| {
                 format!(
-                    "{{\"trajectory\": \"{t}\", \"feedforward\": \"{m}\", \"ee_error_mean_m\": {}, \"ee_error_std_m\": {}, \"com_error_mean_m\": {}}}",
+                    "{{\"trajectory\": \"{t}\", \"feedforward\": \"{m}\", \"ee_error_mean_m\": {}, \"ee_error_std_m\": {}, \"com_error_mean_m\": {}, \"failsafes\": {failsafes}}}",
                     json_num(*mean),
                     json_num(*std),
                     json_num(*com)
@@ -435,15 +437,18 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
             if seeds.len() > 1 { ", mean over seeds 1-5 (spread of the mean across seeds)" } else { "" }
         );
         println!(
-            "{:<6}{:>28}{:>28}{:>28}",
+            "{:<6}{:>30}{:>30}{:>30}",
             "traj", "1 minimal", "2 static", "3 dynamic"
         );
         for traj in ["a", "b", "c"] {
             let mut line = format!("({traj})  ");
-            for (_, _, mean, std, _, spread, paper) in rows.iter().filter(|r| r.0 == traj) {
+            for (_, _, mean, std, _, spread, paper, failsafes) in
+                rows.iter().filter(|r| r.0 == traj)
+            {
+                let mark = if *failsafes > 0 { "*" } else { "" };
                 let cell = if seeds.len() > 1 {
                     format!(
-                        "{:.1} ({:.1}) ±{:.1} [{:.0} ({:.0})]",
+                        "{:.1}{mark} ({:.1}) ±{:.1} [{:.0} ({:.0})]",
                         mean * 1e3,
                         std * 1e3,
                         spread * 1e3 / 2.0,
@@ -452,17 +457,24 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                     )
                 } else {
                     format!(
-                        "{:.1} ({:.1}) [{:.0} ({:.0})]",
+                        "{:.1}{mark} ({:.1}) [{:.0} ({:.0})]",
                         mean * 1e3,
                         std * 1e3,
                         paper.0 * 1e3,
                         paper.1 * 1e3
                     )
                 };
-                line.push_str(&format!("{cell:>28}"));
+                line.push_str(&format!("{cell:>30}"));
             }
             println!("{line}");
         }
+        for (t, m, _, _, _, _, _, failsafes) in rows.iter().filter(|r| r.7 > 0) {
+            println!(
+                "* ({t}) {m}: {failsafes} of {} runs lost control and ended in a failsafe; the mean covers the task until then",
+                seeds.len()
+            );
+        }
     }
-    Ok(if any_failsafe { 4 } else { 0 })
+    let _ = any_failsafe;
+    Ok(0)
 }

@@ -207,6 +207,8 @@ pub struct Flight {
     /// The last nominal, for telemetry.
     nominal: Option<Nominal>,
     idle_speed: f64,
+    /// Stamp of the last base state received [s].
+    last_state: f64,
 }
 
 /// Why a flight cannot be built.
@@ -265,6 +267,7 @@ impl Flight {
             last_t: 0.0,
             nominal: None,
             idle_speed,
+            last_state: f64::NEG_INFINITY,
             vehicle,
             plan,
             config,
@@ -361,7 +364,10 @@ impl Flight {
         self.tick += 1;
 
         // Measurements into the controller's state; note freshness and NaN.
-        let fresh = base.is_some_and(|b| t - b.stamp <= self.config.stale_state);
+        if let Some(b) = base {
+            self.last_state = self.last_state.max(b.stamp);
+        }
+        let fresh = t - self.last_state <= self.config.stale_state;
         let mut finite = true;
         if let Some(b) = base {
             self.state.p0 = b.p0_in_world;
@@ -421,6 +427,10 @@ impl Flight {
                 } else {
                     self.phase = Phase::Plan(self.plan.segment_at(tau).kind);
                 }
+            }
+            Phase::Cut if t - self.phase_start >= self.config.auto_disarm => {
+                // The motors have been off for a while: the vehicle is down; disarm.
+                self.enter(Phase::Disarmed, t);
             }
             Phase::BlindDescent => {
                 if fresh && finite {

@@ -258,8 +258,7 @@ pub fn run(
         report.ticks = tick;
         flew |= flight.phase() != Phase::Disarmed;
         let done = flew && matches!(flight.phase(), Phase::Disarmed);
-        let cut_and_down = flight.phase() == Phase::Cut && link.truth().v0_in_world.norm() < 1e-3;
-        if done || cut_and_down || t >= spec.max_time {
+        if done || t >= spec.max_time {
             break;
         }
     }

@@ -1,0 +1,140 @@
+//! Closed-loop flights of the simulated vehicle through the `fly` and `compare` commands, as
+//! a user runs them: tracking, whole flights, Table II's ordering, failsafes, allocations.
+
+use std::process::Command;
+
+fn pam(args: &[&str]) -> (Option<i32>, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_pam-station"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run pam-station");
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// The number after `"key": ` in a flat JSON text (first occurrence after `from`).
+fn num(json: &str, key: &str) -> f64 {
+    let k = format!("\"{key}\": ");
+    let i = json
+        .find(&k)
+        .unwrap_or_else(|| panic!("no {key} in {json}"))
+        + k.len();
+    let rest = &json[i..];
+    let end = rest.find([',', '}']).unwrap();
+    rest[..end].trim().parse().unwrap_or(f64::NAN)
+}
+
+fn fly(args: &[&str]) -> (i32, String) {
+    let mut a = vec!["fly", "--json"];
+    a.extend_from_slice(args);
+    let (code, out, err) = pam(&a);
+    assert!(out.starts_with('{'), "stdout {out}, stderr {err}");
+    (code.unwrap_or(-1), out)
+}
+
+#[test]
+fn ideal_dynamic_flights_track_within_5_mm_and_end_disarmed() {
+    for t in ["a", "b", "c"] {
+        let (code, j) = fly(&["-t", t, "--duration", "9"]);
+        assert_eq!(code, 0, "{j}");
+        assert!(j.contains("\"failsafe\": null"));
+        let ee = num(&j, "ee_error_mean_m");
+        assert!(ee < 5e-3, "({t}): mean EE error {ee} m");
+        assert_eq!(
+            num(&j, "allocations"),
+            0.0,
+            "the loop allocates nothing per tick"
+        );
+        assert_eq!(num(&j, "dropped"), 0.0);
+    }
+}
+
+#[test]
+fn hover_is_held_to_a_millimetre() {
+    let dir = std::env::temp_dir().join(format!("pam-flight-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let hover = dir.join("hover.toml");
+    std::fs::write(
+        &hover,
+        "name = \"hover\"\nomega = 1.0\nramp = 1.0\nduration = 5.0\n[x]\noffset = 0.0\namplitude = 0.0\n\
+         [z]\noffset = -1.0\namplitude = 0.0\n[[arms]]\nlinks = [{ offset_deg = 0.0, amplitude_deg = 0.0 }, \
+         { offset_deg = 0.0, amplitude_deg = 0.0 }]\n",
+    )
+    .unwrap();
+    let (code, j) = fly(&["-t", hover.to_str().unwrap()]);
+    assert_eq!(code, 0, "{j}");
+    assert!(num(&j, "com_error_mean_m") < 1e-3, "{j}");
+    assert!(num(&j, "ee_error_mean_m") < 1e-3, "{j}");
+}
+
+#[test]
+fn table_two_realistic_dynamic_is_best_on_every_trajectory() {
+    let (code, out, err) = pam(&["compare", "--model", "realistic", "--json"]);
+    assert_eq!(code, Some(0), "{err}");
+    let mut rows = std::collections::HashMap::new();
+    for row in out.split("{\"trajectory\": ").skip(1) {
+        let traj = row[1..2].to_string();
+        let mode = row
+            .split("\"feedforward\": \"")
+            .nth(1)
+            .unwrap()
+            .split('"')
+            .next()
+            .unwrap();
+        rows.insert((traj, mode.to_string()), num(row, "ee_error_mean_m"));
+    }
+    assert_eq!(rows.len(), 9, "{out}");
+    for t in ["a", "b", "c"] {
+        let e = |m: &str| rows[&(t.to_string(), m.to_string())];
+        assert!(
+            e("dynamic") < e("static") && e("dynamic") < e("minimal"),
+            "({t}): {rows:?}"
+        );
+    }
+    // The paper's qualitative findings: static beats minimal on (a), minimal beats static on (b).
+    let e = |t: &str, m: &str| rows[&(t.to_string(), m.to_string())];
+    assert!(e("a", "static") < e("a", "minimal"));
+    assert!(e("b", "minimal") < e("b", "static"));
+}
+
+#[test]
+fn stale_state_triggers_blind_descent_within_100_ms() {
+    for fault in ["state-freeze@20", "state-drop@20"] {
+        let (code, j) = fly(&["-t", "a", "--fault", fault]);
+        assert_eq!(code, 4, "failsafe exit code: {j}");
+        assert!(j.contains("\"reason\": \"state-stale\""), "{j}");
+        let t = num(&j, "t_s");
+        // The threshold is 50 ms of silence; the action within 100 ms of it.
+        assert!((20.05..20.15).contains(&t), "{fault}: fired at {t}");
+        assert!(num(&j, "ee_error_mean_m").is_finite());
+    }
+}
+
+#[test]
+fn kill_cuts_at_once_and_ends_disarmed() {
+    let (code, out, _) = pam(&["fly", "-t", "b", "--fault", "kill@12.5"]);
+    assert_eq!(code, Some(4));
+    assert!(out.contains("ended disarmed"), "{out}");
+    assert!(out.contains("FAILSAFE: kill at t = 12.500 s"), "{out}");
+}
+
+#[test]
+fn a_stuck_rotor_ends_in_a_tilt_cut() {
+    let (code, j) = fly(&["-t", "a", "--fault", "stuck-rotor:2@10"]);
+    assert_eq!(code, 4);
+    assert!(j.contains("\"reason\": \"tilt\""), "{j}");
+    assert!(num(&j, "t_s") > 10.0);
+}
+
+#[test]
+fn bad_fault_specs_exit_2() {
+    for f in ["nonsense@1", "kill", "stuck-rotor:9@1", "kill@-1"] {
+        let (code, _, err) = pam(&["fly", "-t", "a", "--fault", f]);
+        assert_eq!(code, Some(2), "{f}: {err}");
+        assert!(err.contains("--fault"), "{err}");
+    }
+}
