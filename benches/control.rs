@@ -4,7 +4,9 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{Matrix3, Vector3};
 use pam_station::control::{ControlOutput, ControlState, Controller, JointReference, Mixer};
-use pam_station::flatness::{evaluate, joint_references, FeedForwardMode, Plan, Trajectory, Workspace};
+use pam_station::flatness::{
+    evaluate, joint_references, FeedForwardMode, Plan, Trajectory, Workspace,
+};
 use pam_station::vehicle::{Gains, Vehicle};
 use std::hint::black_box;
 
@@ -32,20 +34,42 @@ fn tick(c: &mut Criterion) {
     };
     let (mut f, mut w) = ([0.0; 4], [0.0; 4]);
     let mut time = 3.0;
-    c.bench_function("control tick: nominal + controller + mixer (paper-2dof)", |b| {
-        b.iter(|| {
-            time += 0.002;
-            let n = evaluate(&v, &plan, time % 30.0 + 3.0, FeedForwardMode::Dynamic, &mut ws).unwrap();
-            let ff = n.lift(&v);
-            joint_references(&v, &n, &ws.links, (0.0, 0.0), &mut j.theta_d, &mut j.dtheta_d);
-            for (t, l) in j.tau_d.iter_mut().zip(&ws.links) {
-                *t = l.tau_ff;
-            }
-            ctrl.update(&v, &state, &ff, &j, 0.002, &mut out);
-            let s = mixer.mix(&v, [out.u_t, out.u_r.x, out.u_r.y, out.u_r.z], &mut f, &mut w);
-            black_box((w, s))
-        })
-    });
+    c.bench_function(
+        "control tick: nominal + controller + mixer (paper-2dof)",
+        |b| {
+            b.iter(|| {
+                time += 0.002;
+                let n = evaluate(
+                    &v,
+                    &plan,
+                    time % 30.0 + 3.0,
+                    FeedForwardMode::Dynamic,
+                    &mut ws,
+                )
+                .unwrap();
+                let ff = n.lift(&v);
+                joint_references(
+                    &v,
+                    &n,
+                    &ws.links,
+                    (0.0, 0.0),
+                    &mut j.theta_d,
+                    &mut j.dtheta_d,
+                );
+                for (t, l) in j.tau_d.iter_mut().zip(&ws.links) {
+                    *t = l.tau_ff;
+                }
+                ctrl.update(&v, &state, &ff, &j, 0.002, &mut out);
+                let s = mixer.mix(
+                    &v,
+                    [out.u_t, out.u_r.x, out.u_r.y, out.u_r.z],
+                    &mut f,
+                    &mut w,
+                );
+                black_box((w, s))
+            })
+        },
+    );
 }
 
 criterion_group!(benches, tick);

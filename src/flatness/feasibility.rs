@@ -251,6 +251,24 @@ impl Feasibility {
         self.checks[self.pitch].sample(t, nominal.theta0);
     }
 
+    /// Forgets every sample (allocation-free), to check another trajectory.
+    pub fn reset(&mut self) {
+        for c in &mut self.checks {
+            c.worst_value = f64::NAN;
+            c.worst_t = f64::NAN;
+            c.margin = f64::INFINITY;
+            c.first_violation_t = None;
+        }
+        self.samples = 0;
+    }
+
+    /// True when no hard limit has been exceeded so far.
+    pub fn is_feasible(&self) -> bool {
+        self.checks
+            .iter()
+            .all(|c| c.limit == Limit::ThrustHeadroom || !c.violated())
+    }
+
     /// The report over all samples so far.
     pub fn report(&self) -> FeasibilityReport {
         FeasibilityReport {

@@ -7,6 +7,7 @@
 
 pub mod runner;
 pub mod stats;
+mod stop;
 
 use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer, Saturation};
 use crate::flatness::{
@@ -66,6 +67,11 @@ impl Default for FlightConfig {
 pub enum Phase {
     Disarmed,
     SpoolUp,
+    /// Armed on the ground, rotors idle, waiting for take-off.
+    Armed,
+    /// The operator stopped the task: a C⁴ transition from the current reference back to the
+    /// task's rest pose, then the plan's hover.
+    Stopping,
     /// Following the plan: take-off, unfold, task, hover, fold, land.
     Plan(SegmentKind),
     /// On the ground after the plan, waiting to disarm.
@@ -83,6 +89,8 @@ impl Phase {
         match self {
             Phase::Disarmed => "disarmed",
             Phase::SpoolUp => "spool-up",
+            Phase::Armed => "armed",
+            Phase::Stopping => "stopping",
             Phase::Plan(k) => k.as_str(),
             Phase::Landed => "landed",
             Phase::BlindDescent => "blind-descent",
@@ -91,7 +99,10 @@ impl Phase {
         }
     }
     pub fn airborne_control(&self) -> bool {
-        matches!(self, Phase::Plan(_) | Phase::Landed | Phase::EmergencyLand)
+        matches!(
+            self,
+            Phase::Plan(_) | Phase::Stopping | Phase::Landed | Phase::EmergencyLand
+        )
     }
 }
 
@@ -137,8 +148,18 @@ pub struct FailsafeEvent {
 /// Commands from the operator to the loop.
 #[derive(Debug, Clone, PartialEq)]
 pub enum OperatorCommand {
-    /// Arm and fly the whole plan: spool up, take off, the task, land, disarm.
+    /// Arm and fly the whole plan without pauses: spool up, take off, the task, land, disarm.
     Fly,
+    /// Arm on the ground: the rotors spool up to idle.
+    Arm,
+    /// Take off and unfold, then hold at the task's start pose.
+    TakeOff,
+    /// Start the task from its start pose.
+    StartTask,
+    /// Stop the task: return to its rest pose through a C⁴ transition, then hover.
+    Stop,
+    /// Fold and land (stopping the task first if it runs).
+    Land,
     Disarm,
     Kill,
     Gains(Box<Gains>),
@@ -196,7 +217,18 @@ pub struct Flight {
     speeds: Vec<f64>,
     phase: Phase,
     phase_start: f64,
-    plan_start: f64,
+    /// Plan time [s]: advances with the loop's clock, except while holding.
+    plan_t: f64,
+    /// Fly the plan without pauses (OperatorCommand::Fly).
+    auto: bool,
+    task_started: bool,
+    land_requested: bool,
+    /// Plan times of the task's start, the hover after it and the fold.
+    task_t0: f64,
+    hover_t0: f64,
+    fold_t0: f64,
+    stop: stop::Transition,
+    feasibility: crate::flatness::Feasibility,
     touchdown: Option<f64>,
     failsafe: Option<FailsafeEvent>,
     /// Emergency landing start (x, z) [m].
@@ -258,7 +290,16 @@ impl Flight {
             speeds: vec![0.0; r],
             phase: Phase::Disarmed,
             phase_start: 0.0,
-            plan_start: 0.0,
+            plan_t: 0.0,
+            auto: false,
+            task_started: false,
+            land_requested: false,
+            task_t0: plan.task_start(),
+            hover_t0: segment_start(&plan, SegmentKind::Hover)
+                .unwrap_or(plan.task_start() + plan.task().total()),
+            fold_t0: segment_start(&plan, SegmentKind::Fold).unwrap_or(plan.duration()),
+            stop: stop::Transition::new(),
+            feasibility: crate::flatness::Feasibility::new(&vehicle),
             touchdown: None,
             failsafe: None,
             descent_from: [0.0; 2],
@@ -289,9 +330,9 @@ impl Flight {
     pub fn config(&self) -> &FlightConfig {
         &self.config
     }
-    /// Plan start on the loop's clock [s].
-    pub fn plan_start(&self) -> f64 {
-        self.plan_start
+    /// Plan time [s] (where along the flight plan the reference is).
+    pub fn plan_time(&self) -> f64 {
+        self.plan_t
     }
     /// The last nominal evaluated (dynamic state, mode's inputs) and its links.
     pub fn nominal(&self) -> Option<(&Nominal, &Workspace)> {
@@ -321,17 +362,105 @@ impl Flight {
         self.enter(next, t);
     }
 
+    fn start_plan(&mut self, t: f64) {
+        self.plan_t = 0.0;
+        self.touchdown = None;
+        self.enter(Phase::Plan(SegmentKind::Takeoff), t);
+    }
+
+    /// Starts the C⁴ return from the current reference to the task's rest pose; checks it for
+    /// feasibility, lengthening it up to twice if needed.
+    fn begin_stop(&mut self, t: f64) {
+        self.plan.eval(self.plan_t, &mut self.ws.flat);
+        self.stop.set_start(&self.ws.flat);
+        let mut duration = stop::DURATION;
+        for _ in 0..3 {
+            self.stop.plan(t, duration, self.plan.task());
+            if self.stop_is_feasible() {
+                break;
+            }
+            duration *= 1.5;
+        }
+        self.enter(Phase::Stopping, t);
+    }
+
+    fn stop_is_feasible(&mut self) -> bool {
+        self.feasibility.reset();
+        let steps = 100;
+        let mut ok = true;
+        for i in 0..=steps {
+            let ts = self.stop.t0 + self.stop.duration * i as f64 / steps as f64;
+            self.stop.eval(ts, &mut self.ws.flat);
+            match crate::flatness::from_flat_outputs(
+                &self.vehicle,
+                ts,
+                FeedForwardMode::Dynamic,
+                &mut self.ws,
+            ) {
+                Ok(n) => self.feasibility.sample(
+                    &self.vehicle,
+                    &n,
+                    &self.ws.links,
+                    &self.ws.thrusts_dynamic,
+                ),
+                Err(_) => ok = false,
+            }
+        }
+        ok && self.feasibility.is_feasible()
+    }
+
     /// An operator command, between ticks.
     pub fn command(&mut self, cmd: OperatorCommand, t: f64) {
         match cmd {
-            OperatorCommand::Fly => {
+            OperatorCommand::Fly | OperatorCommand::Arm => {
                 if self.phase == Phase::Disarmed {
                     self.controller.reset();
+                    self.auto = cmd == OperatorCommand::Fly;
+                    self.task_started = false;
+                    self.land_requested = false;
+                    self.failsafe = None;
                     self.enter(Phase::SpoolUp, t);
                 }
             }
+            OperatorCommand::TakeOff => {
+                if self.phase == Phase::Armed {
+                    self.start_plan(t);
+                }
+            }
+            OperatorCommand::StartTask => {
+                if self.phase == Phase::Plan(SegmentKind::Unfold) && !self.task_started {
+                    self.task_started = true;
+                }
+            }
+            OperatorCommand::Stop => {
+                if self.phase == Phase::Plan(SegmentKind::Task) {
+                    self.begin_stop(t);
+                }
+            }
+            OperatorCommand::Land => match self.phase {
+                Phase::Plan(SegmentKind::Task) => {
+                    self.land_requested = true;
+                    self.begin_stop(t);
+                }
+                Phase::Plan(SegmentKind::Unfold) if !self.task_started => {
+                    // Holding at the task's start pose, which is also its end pose: fold.
+                    self.land_requested = true;
+                    self.plan_t = self.fold_t0;
+                }
+                Phase::Plan(SegmentKind::Takeoff)
+                | Phase::Plan(SegmentKind::Unfold)
+                | Phase::Stopping
+                | Phase::Plan(SegmentKind::Hover) => {
+                    self.land_requested = true;
+                }
+                Phase::Armed | Phase::SpoolUp => self.enter(Phase::Disarmed, t),
+                _ => {}
+            },
             OperatorCommand::Disarm => {
-                if matches!(self.phase, Phase::Landed | Phase::SpoolUp | Phase::Cut) {
+                if matches!(
+                    self.phase,
+                    Phase::Landed | Phase::SpoolUp | Phase::Armed | Phase::Cut
+                ) {
                     self.enter(Phase::Disarmed, t);
                 }
             }
@@ -404,7 +533,12 @@ impl Flight {
                 self.fire(FailsafeReason::NotANumber, t);
             } else if roll.abs() > self.config.max_tilt || pitch.abs() > self.config.max_tilt {
                 self.fire(FailsafeReason::Tilt, t);
-            } else if !fresh && self.phase != Phase::BlindDescent && self.phase != Phase::SpoolUp {
+            } else if !fresh
+                && !matches!(
+                    self.phase,
+                    Phase::BlindDescent | Phase::SpoolUp | Phase::Armed
+                )
+            {
                 self.fire(FailsafeReason::StateStale, t);
             } else if battery < self.config.battery_low
                 && matches!(self.phase, Phase::Plan(SegmentKind::Task))
@@ -416,17 +550,44 @@ impl Flight {
         // Phase transitions.
         match self.phase {
             Phase::SpoolUp if t - self.phase_start >= self.config.spool_up => {
-                self.plan_start = t;
-                self.touchdown = None;
-                self.enter(Phase::Plan(SegmentKind::Takeoff), t);
+                if self.auto {
+                    self.start_plan(t);
+                } else {
+                    self.enter(Phase::Armed, t);
+                }
             }
             Phase::Plan(_) => {
-                let tau = t - self.plan_start;
-                if tau >= self.plan.duration() {
-                    self.enter(Phase::Landed, t);
-                } else {
-                    self.phase = Phase::Plan(self.plan.segment_at(tau).kind);
+                let mut next = self.plan_t + dt;
+                // Manual flights hold at the task's start until StartTask, and before folding
+                // until Land.
+                if !self.auto && !self.task_started && !self.land_requested {
+                    next = next.min(self.task_t0);
                 }
+                if !self.auto && !self.land_requested && self.plan_t <= self.fold_t0 {
+                    next = next.min(self.fold_t0);
+                }
+                self.plan_t = next;
+                if self.plan_t >= self.plan.duration() {
+                    self.plan_t = self.plan.duration();
+                    self.enter(Phase::Landed, t);
+                } else if !self.auto
+                    && !self.task_started
+                    && !self.land_requested
+                    && self.plan_t >= self.task_t0
+                {
+                    // Holding at the end of the unfold, at the task's start pose.
+                    self.phase = Phase::Plan(SegmentKind::Unfold);
+                } else if !self.auto && !self.land_requested && self.plan_t >= self.fold_t0 {
+                    // Holding in hover before folding.
+                    self.phase = Phase::Plan(SegmentKind::Hover);
+                } else {
+                    self.phase = Phase::Plan(self.plan.segment_at(self.plan_t).kind);
+                }
+            }
+            Phase::Stopping if t >= self.stop.t0 + self.stop.duration => {
+                // Back at the task's rest pose: go on with the plan's hover.
+                self.plan_t = self.hover_t0;
+                self.phase = Phase::Plan(self.plan.segment_at(self.plan_t).kind);
             }
             Phase::Cut if t - self.phase_start >= self.config.auto_disarm => {
                 // The motors have been off for a while: the vehicle is down; disarm.
@@ -468,12 +629,28 @@ impl Flight {
             Phase::Disarmed | Phase::Cut => {
                 cmd.armed = false;
             }
-            Phase::SpoolUp => {
+            Phase::SpoolUp | Phase::Armed => {
                 cmd.armed = true;
                 cmd.rotor_speed[..r]
                     .iter_mut()
                     .for_each(|w| *w = self.idle_speed);
                 self.hold_arm(cmd);
+            }
+            Phase::Stopping => {
+                cmd.armed = true;
+                self.stop.eval(t, &mut self.ws.flat);
+                match crate::flatness::from_flat_outputs(
+                    &self.vehicle,
+                    t,
+                    self.config.mode,
+                    &mut self.ws,
+                ) {
+                    Ok(nominal) => {
+                        saturation = self.control(&nominal, dt, arm_due, cmd);
+                        self.nominal = Some(nominal);
+                    }
+                    Err(_) => self.fire(FailsafeReason::NotANumber, t),
+                }
             }
             Phase::BlindDescent => {
                 cmd.armed = true;
@@ -492,7 +669,7 @@ impl Flight {
             }
             Phase::Plan(_) | Phase::Landed => {
                 cmd.armed = true;
-                let tau = (t - self.plan_start).min(self.plan.duration());
+                let tau = self.plan_t.min(self.plan.duration());
                 plan_t = tau;
                 match evaluate(
                     &self.vehicle,
@@ -715,3 +892,14 @@ impl Sample {
         }
     }
 }
+
+/// Start of the first segment of `kind` on the plan's clock.
+fn segment_start(plan: &Plan, kind: SegmentKind) -> Option<f64> {
+    plan.segments()
+        .iter()
+        .find(|s| s.kind == kind)
+        .map(|s| s.t0)
+}
+
+#[cfg(test)]
+mod tests;

@@ -223,7 +223,7 @@ pub fn run(
 
         // Ground-truth tracking over the steady oscillation.
         if let Phase::Plan(SegmentKind::Task) = flight.phase() {
-            let tau = t - flight.plan_start();
+            let tau = flight.plan_time();
             if tau >= steady_from - 1e-9 && tau <= steady_to + 1e-9 {
                 if let Some((nom, ws)) = flight.nominal() {
                     accumulate(

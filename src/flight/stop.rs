@@ -1,0 +1,190 @@
+//! The operator's stop: a C⁴ return from wherever the reference is (moving) to the task's rest
+//! pose, as one degree-9 polynomial per flat output that matches the value and derivatives 1–4
+//! at the start and comes to rest (derivatives 1–4 zero) at the end. Allocation-free.
+
+use crate::flatness::{FlatOutputs, Form, Jet, Trajectory};
+use crate::link::MAX_LINKS;
+
+/// Default length of the stop transition [s].
+pub const DURATION: f64 = 3.0;
+
+const OUTPUTS: usize = 2 + MAX_LINKS;
+
+#[derive(Debug, Clone)]
+pub struct Transition {
+    pub t0: f64,
+    pub duration: f64,
+    form: Form,
+    count: usize,
+    /// Start jets (derivatives with respect to time) of each output.
+    start: [[f64; 5]; OUTPUTS],
+    /// Polynomial coefficients in s = (t − t0)/duration.
+    coeffs: [[f64; 10]; OUTPUTS],
+}
+
+impl Default for Transition {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Falling factorial i (i−1) … (i−k+1).
+fn falling(i: usize, k: usize) -> f64 {
+    (0..k).map(|j| (i - j) as f64).product()
+}
+
+impl Transition {
+    pub fn new() -> Self {
+        Self {
+            t0: 0.0,
+            duration: DURATION,
+            form: Form::Base,
+            count: 0,
+            start: [[0.0; 5]; OUTPUTS],
+            coeffs: [[0.0; 10]; OUTPUTS],
+        }
+    }
+
+    /// Remembers where the reference is now: every output's value and derivatives 1–4.
+    pub fn set_start(&mut self, from: &FlatOutputs) {
+        self.form = from.form;
+        self.count = 2 + from.q.len().min(MAX_LINKS);
+        for (k, jet) in from
+            .p
+            .iter()
+            .chain(from.q.iter())
+            .take(self.count)
+            .enumerate()
+        {
+            for d in 0..5 {
+                self.start[k][d] = jet.d(d);
+            }
+        }
+    }
+
+    /// Plans the transition from the remembered start to `task`'s rest pose (every output at its
+    /// offset), starting at `t0` [s] and lasting `duration` [s].
+    pub fn plan(&mut self, t0: f64, duration: f64, task: &Trajectory) {
+        self.t0 = t0;
+        self.duration = duration;
+        for k in 0..self.count {
+            let target = match k {
+                0 => task.x.offset,
+                1 => task.z.offset,
+                _ => task.q[k - 2].offset,
+            };
+            let c = &mut self.coeffs[k];
+            // At s = 0: c_d = T^d y^(d)(t0) / d!.
+            let mut fact = 1.0;
+            for d in 0..5 {
+                if d > 0 {
+                    fact *= d as f64;
+                }
+                c[d] = self.start[k][d] * duration.powi(d as i32) / fact;
+            }
+            // At s = 1: p(1) = target, p^(d)(1) = 0 for d = 1..4. Solve for c_5..c_9 by
+            // Gaussian elimination on the 5 × 5 falling-factorial system.
+            let mut a = [[0.0; 6]; 5];
+            for d in 0..5 {
+                for (j, i) in (5..10).enumerate() {
+                    a[d][j] = falling(i, d);
+                }
+                let known: f64 = (0..5)
+                    .filter(|&i| i >= d)
+                    .map(|i| falling(i, d) * c[i])
+                    .sum();
+                a[d][5] = if d == 0 { target } else { 0.0 } - known;
+            }
+            for col in 0..5 {
+                let piv = (col..5)
+                    .max_by(|x, y| a[*x][col].abs().total_cmp(&a[*y][col].abs()))
+                    .unwrap_or(col);
+                a.swap(col, piv);
+                let p = a[col][col];
+                for r in 0..5 {
+                    if r != col {
+                        let f = a[r][col] / p;
+                        for j in col..6 {
+                            a[r][j] -= f * a[col][j];
+                        }
+                    }
+                }
+            }
+            for j in 0..5 {
+                c[5 + j] = a[j][5] / a[j][j];
+            }
+        }
+    }
+
+    /// The flat outputs at time `t` into `out`.
+    pub fn eval(&self, t: f64, out: &mut FlatOutputs) {
+        let s = ((t - self.t0) / self.duration).clamp(0.0, 1.0);
+        let sj = if t - self.t0 >= self.duration {
+            Jet::constant(1.0)
+        } else {
+            Jet::affine(s, 1.0 / self.duration)
+        };
+        out.form = self.form;
+        for k in 0..self.count {
+            let c = &self.coeffs[k];
+            let mut p = Jet::constant(c[9]);
+            for i in (0..9).rev() {
+                p = p * sj + Jet::constant(c[i]);
+            }
+            if k < 2 {
+                out.p[k] = p;
+            } else {
+                out.q[k - 2] = p;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flatness::{Envelope, Sinusoid};
+
+    #[test]
+    fn matches_the_start_to_fourth_order_and_ends_at_rest() {
+        let s = |o: f64, a: f64| Sinusoid {
+            offset: o,
+            amplitude: a,
+            omega: 2.0,
+            phase: 0.3,
+        };
+        let task = Trajectory {
+            name: "t".into(),
+            form: Form::Base,
+            envelope: Envelope {
+                ramp: 1.0,
+                duration: 5.0,
+            },
+            x: s(0.1, 0.5),
+            z: s(-1.0, 0.1),
+            q: vec![s(0.2, 0.6), s(-0.1, 0.9)],
+        };
+        let mut from = FlatOutputs::new(2);
+        task.eval(3.3, &mut from);
+        let mut tr = Transition::new();
+        tr.set_start(&from);
+        tr.plan(10.0, 2.5, &task);
+        let mut out = FlatOutputs::new(2);
+        tr.eval(10.0, &mut out);
+        for (a, b) in from.p.iter().chain(&from.q).zip(out.p.iter().chain(&out.q)) {
+            for d in 0..5 {
+                assert!(
+                    (a.d(d) - b.d(d)).abs() < 1e-9 * (1.0 + a.d(d).abs()),
+                    "d{d}"
+                );
+            }
+        }
+        tr.eval(12.5 - 1e-12, &mut out);
+        assert!((out.p[0].v() - 0.1).abs() < 1e-9 && (out.q[1].v() + 0.1).abs() < 1e-9);
+        for j in out.p.iter().chain(&out.q) {
+            for d in 1..5 {
+                assert!(j.d(d).abs() < 1e-6, "derivative {d} = {}", j.d(d));
+            }
+        }
+    }
+}
