@@ -123,10 +123,14 @@ fn kill_cuts_at_once_and_ends_disarmed() {
 }
 
 #[test]
-fn a_stuck_rotor_ends_in_a_tilt_cut() {
+fn a_stuck_rotor_ends_in_a_failsafe() {
+    // The vehicle drifts away on three rotors: the geofence or the tilt limit catches it.
     let (code, j) = fly(&["-t", "a", "--fault", "stuck-rotor:2@10"]);
     assert_eq!(code, 4);
-    assert!(j.contains("\"reason\": \"tilt\""), "{j}");
+    assert!(
+        j.contains("\"reason\": \"tilt\"") || j.contains("\"reason\": \"geofence\""),
+        "{j}"
+    );
     assert!(num(&j, "t_s") > 10.0);
 }
 
@@ -137,4 +141,64 @@ fn bad_fault_specs_exit_2() {
         assert_eq!(code, Some(2), "{f}: {err}");
         assert!(err.contains("--fault"), "{err}");
     }
+}
+
+/// Every cause of the failsafe table (`docs/safety.md`) that the simulator can produce: the
+/// right reason, within 100 ms of its threshold, and the flight ends disarmed.
+#[test]
+fn each_failsafe_fires_in_time_and_ends_disarmed() {
+    // (fault, reason, threshold after the fault [s])
+    let cases = [
+        ("state-freeze@20", "state-stale", 0.05),
+        ("state-drop@20", "state-stale", 0.05),
+        ("vtol-link-loss@20", "vtol-link-lost", 0.1),
+        ("arm-link-loss@20", "arm-link-lost", 0.1),
+        ("nan-state@20", "nan", 0.0),
+        ("kill@20", "kill", 0.0),
+        ("battery-low@20", "low-battery", 0.0),
+    ];
+    for (fault, reason, threshold) in cases {
+        let (code, out, err) = pam(&["fly", "-t", "a", "--fault", fault]);
+        assert_eq!(code, Some(4), "{fault}: {out} {err}");
+        assert!(out.contains("ended disarmed"), "{fault}: {out}");
+        let line = out.lines().find(|l| l.contains("FAILSAFE")).unwrap();
+        assert!(line.contains(reason), "{fault}: {line}");
+        let t: f64 = line
+            .rsplit("t = ")
+            .next()
+            .unwrap()
+            .trim_end_matches(" s")
+            .parse()
+            .unwrap();
+        let due = 20.0 + threshold;
+        assert!(
+            t >= due - 1e-9 && t <= due + 0.1,
+            "{fault}: fired at {t}, due {due}"
+        );
+        assert!(!out.contains("NaN"), "{fault}: {out}");
+    }
+    // Low battery stops the task, folds and lands: no strike, no crash.
+    let (_, out, _) = pam(&["fly", "-t", "a", "--fault", "battery-low@20"]);
+    assert!(
+        !out.contains("Crash") && !out.contains("ArmStrike"),
+        "{out}"
+    );
+}
+
+#[test]
+fn a_plan_outside_the_geofence_is_refused() {
+    let dir = std::env::temp_dir().join(format!("pam-fence-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let site = dir.join("small.toml");
+    std::fs::write(
+        &site,
+        "name = \"small\"\ngeofence_min = [-0.3, -1.0, -2.0]\ngeofence_max = [1.0, 1.0, 0.1]\n",
+    )
+    .unwrap();
+    let (code, _, err) = pam(&["fly", "-t", "b", "--site", site.to_str().unwrap()]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("not ready because the plan leaves the geofence"),
+        "{err}"
+    );
 }

@@ -47,8 +47,12 @@ pub struct FlyArgs {
     /// Print the summary as JSON (CONVENTIONS §4).
     #[arg(long)]
     pub json: bool,
+    /// Site file with the geofence [default: assets/sites/lab.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub site: Option<PathBuf>,
     /// Inject a fault at T seconds after the start: state-freeze@T, state-drop@T,
-    /// stuck-rotor[:N]@T, stall-joint[:N]@T, battery-cut@T, kill@T. Repeatable.
+    /// stuck-rotor[:N]@T, stall-joint[:N]@T, battery-cut@T, battery-low@T, vtol-link-loss@T,
+    /// arm-link-loss@T, nan-state@T, kill@T (N counts from 1). Repeatable.
     #[arg(long, value_name = "KIND@T")]
     pub fault: Vec<String>,
 }
@@ -102,9 +106,13 @@ fn parse_fault(spec: &str, vehicle: &Vehicle) -> Result<(f64, FaultKind), Fail> 
         "stuck-rotor" => FaultKind::StuckRotor(one_based(index, vehicle.rotors.count(), "rotor")?),
         "stall-joint" => FaultKind::StallJoint(one_based(index, vehicle.link_count(), "joint")?),
         "battery-cut" => FaultKind::BatteryCut,
+        "battery-low" => FaultKind::BatteryLow,
+        "vtol-link-loss" => FaultKind::VtolLinkLoss,
+        "arm-link-loss" => FaultKind::ArmLinkLoss,
+        "nan-state" => FaultKind::NanState,
         "kill" => FaultKind::Kill,
         _ => return Err(bad(
-            "unknown kind (state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, kill)",
+            "unknown kind (state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, battery-low, vtol-link-loss, arm-link-loss, nan-state, kill)",
         )),
     };
     Ok((t, k))
@@ -115,6 +123,7 @@ pub struct FlightSetup {
     pub vehicle: Vehicle,
     pub gains: Gains,
     pub task: Trajectory,
+    pub site: pam_station::vehicle::Site,
 }
 
 pub fn fly_once(
@@ -142,17 +151,28 @@ pub fn fly_once(
     ground.z0 = v.rest.z0;
     let plan = Plan::flight(v, setup.task.clone(), &ground, &PlanParams::default())
         .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
-    // Arming check: the whole plan must be feasible.
+    // Arming checks: the whole plan must be feasible and stay inside the geofence.
     let mut ws = Workspace::new(v);
+    let mut outside = None;
     let report = sweep(
         v,
         &plan,
         FeedForwardMode::Dynamic,
         100.0,
         &mut ws,
-        |_, _| {},
+        |n, _| {
+            if outside.is_none() && !setup.site.contains([n.p0[0], 0.0, n.p0[1]]) {
+                outside = Some(n.t);
+            }
+        },
     )
     .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
+    if let Some(t) = outside {
+        return Err(Fail::BadInput(format!(
+            "not ready because the plan leaves the geofence of site `{}` at t = {t:.2} s",
+            setup.site.name
+        )));
+    }
     if !report.is_feasible() {
         return Err(Fail::BadInput(format!(
             "not ready because the plan is infeasible: {}",
@@ -165,6 +185,10 @@ pub fn fly_once(
     }
     let config = FlightConfig {
         mode,
+        geofence: Some(pam_station::flight::Geofence {
+            min: setup.site.geofence_min,
+            max: setup.site.geofence_max,
+        }),
         ..FlightConfig::default()
     };
     let flight = Flight::new(v.clone(), setup.gains.clone(), plan.clone(), config)
@@ -238,10 +262,12 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         .collect::<Result<Vec<_>, _>>()?;
     let task = task.ok_or_else(|| Fail::Runtime("no trajectory".into()))?;
     let name = task.name.clone();
+    let site = super::load_site(args.site.as_deref())?;
     let s = FlightSetup {
         vehicle,
         gains,
         task,
+        site,
     };
     let mode = FeedForwardMode::from(args.feedforward);
     let model = ModelKind::from(args.model);
@@ -284,13 +310,17 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             "flight of `{name}` ({mode} feed-forward, {model} model): {:.1} s, ended {}",
             r.duration, r.end_phase
         );
-        println!(
-            "  end-effector error: mean {:.2} mm, std {:.2} mm; P0 error {:.2} mm; joint error {:.3} deg",
-            ee.mean() * 1e3,
-            ee.std() * 1e3,
-            r.tracking.com.mean() * 1e3,
-            r.tracking.joint.mean().to_degrees()
-        );
+        if ee.count() > 0 {
+            println!(
+                "  end-effector error: mean {:.2} mm, std {:.2} mm; P0 error {:.2} mm; joint error {:.3} deg",
+                ee.mean() * 1e3,
+                ee.std() * 1e3,
+                r.tracking.com.mean() * 1e3,
+                r.tracking.joint.mean().to_degrees()
+            );
+        } else {
+            println!("  tracking: the flight never reached the task's steady oscillation");
+        }
         println!(
             "  loop: {} ticks, period error p50 {} µs, p99 {} µs, max {:.0} µs, {} overruns, {} allocations ({})",
             r.ticks,
@@ -324,6 +354,7 @@ const PAPER_TABLE: [(&str, [(f64, f64); 3]); 3] = [
 
 pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     let (vehicle, gains, _) = setup(args.vehicle.as_deref(), args.gains.as_deref(), None)?;
+    let site = super::load_site(None)?;
     let model = ModelKind::from(args.model);
     let seeds: Vec<u64> = match model {
         ModelKind::Ideal => vec![1],
@@ -361,6 +392,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                     vehicle: vehicle.clone(),
                     gains: gains.clone(),
                     task: task.clone(),
+                    site: site.clone(),
                 };
                 match fly_once(&s, *mode, model, *seed, Clock::Virtual, Vec::new()) {
                     Ok(r) => {

@@ -33,6 +33,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../assets/gains/dual-3dof.toml"),
     ),
     (
+        "assets/sites/lab.toml",
+        include_str!("../../assets/sites/lab.toml"),
+    ),
+    (
         "assets/trajectories/a.toml",
         include_str!("../../assets/trajectories/a.toml"),
     ),
@@ -151,6 +155,15 @@ pub fn load_gains(
     let source = read_source(&path)?;
     let gains = Gains::from_toml(&source.text, vehicle).map_err(|e| desc_fail(&source, e))?;
     Ok((gains, source))
+}
+
+/// The default site file.
+pub const DEFAULT_SITE: &str = "assets/sites/lab.toml";
+
+/// Loads a site file (default: the lab).
+pub fn load_site(path: Option<&Path>) -> Result<pam_station::vehicle::Site, Fail> {
+    let source = read_source(path.unwrap_or(Path::new(DEFAULT_SITE)))?;
+    pam_station::vehicle::Site::from_toml(&source.text).map_err(|e| desc_fail(&source, e))
 }
 
 /// Loads a trajectory: a preset name (`a`, `b`, `c`) or a path.

@@ -42,6 +42,37 @@ pub struct FlightConfig {
     pub descent_rate: f64,
     /// Battery below this is low [V], default 13.6 (4S at 3.4 V per cell).
     pub battery_low: f64,
+    /// A link is lost after this much silence [s], default 0.1.
+    pub link_timeout: f64,
+    /// The box P0 must stay in (the site's), if any.
+    pub geofence: Option<Geofence>,
+}
+
+/// An axis-aligned box in the world frame [m] (NED).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Geofence {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+impl Geofence {
+    pub fn contains(&self, p: &Vector3<f64>) -> bool {
+        (0..3).all(|k| p[k] >= self.min[k] && p[k] <= self.max[k])
+    }
+}
+
+/// Whether each link is alive, as the runner sees it from the links' health.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkStatus {
+    pub vtol_ok: bool,
+    pub arm_ok: bool,
+}
+
+impl LinkStatus {
+    pub const OK: LinkStatus = LinkStatus {
+        vtol_ok: true,
+        arm_ok: true,
+    };
 }
 
 impl Default for FlightConfig {
@@ -58,6 +89,8 @@ impl Default for FlightConfig {
             blind_time: 2.0,
             descent_rate: 0.3,
             battery_low: 13.6,
+            link_timeout: 0.1,
+            geofence: None,
         }
     }
 }
@@ -121,6 +154,7 @@ pub enum FailsafeReason {
     Tilt,
     NotANumber,
     Kill,
+    Geofence,
     LowBattery,
 }
 
@@ -133,6 +167,7 @@ impl FailsafeReason {
             Self::Tilt => "tilt",
             Self::NotANumber => "nan",
             Self::Kill => "kill",
+            Self::Geofence => "geofence",
             Self::LowBattery => "low-battery",
         }
     }
@@ -354,7 +389,20 @@ impl Flight {
             // Nothing can be commanded: the vehicle's own watchdog stops it; we record it and
             // stop the arm.
             FailsafeReason::VtolLinkLost => Phase::Cut,
-            FailsafeReason::ArmLinkLost | FailsafeReason::LowBattery => Phase::EmergencyLand,
+            // Land without folding: the arm cannot be commanded.
+            FailsafeReason::ArmLinkLost => Phase::EmergencyLand,
+            // Stop the task, hover back at its rest pose (inside the fence: the whole plan was
+            // checked against it), fold and land, along the plan.
+            FailsafeReason::Geofence | FailsafeReason::LowBattery => {
+                self.land_requested = true;
+                self.auto = true;
+                if self.phase == Phase::Plan(SegmentKind::Task) {
+                    self.begin_stop(t);
+                } else if self.phase == Phase::Plan(SegmentKind::Unfold) && !self.task_started {
+                    self.plan_t = self.fold_t0;
+                }
+                return;
+            }
         };
         if next == Phase::EmergencyLand {
             self.descent_from = [self.state.p0.x, self.state.p0.z];
@@ -482,6 +530,7 @@ impl Flight {
         t: f64,
         link: Option<&LinkMeasurement>,
         base: Option<&BaseState>,
+        links: LinkStatus,
         cmd: &mut ActuatorCommand,
         sample: &mut Sample,
     ) {
@@ -533,6 +582,8 @@ impl Flight {
                 self.fire(FailsafeReason::NotANumber, t);
             } else if roll.abs() > self.config.max_tilt || pitch.abs() > self.config.max_tilt {
                 self.fire(FailsafeReason::Tilt, t);
+            } else if !links.vtol_ok {
+                self.fire(FailsafeReason::VtolLinkLost, t);
             } else if !fresh
                 && !matches!(
                     self.phase,
@@ -540,10 +591,18 @@ impl Flight {
                 )
             {
                 self.fire(FailsafeReason::StateStale, t);
-            } else if battery < self.config.battery_low
-                && matches!(self.phase, Phase::Plan(SegmentKind::Task))
-            {
-                self.fire(FailsafeReason::LowBattery, t);
+            } else if !links.arm_ok && self.phase != Phase::EmergencyLand {
+                self.fire(FailsafeReason::ArmLinkLost, t);
+            } else if self.failsafe.is_none() && self.phase.airborne_control() {
+                if self
+                    .config
+                    .geofence
+                    .is_some_and(|g| !g.contains(&self.state.p0))
+                {
+                    self.fire(FailsafeReason::Geofence, t);
+                } else if battery < self.config.battery_low {
+                    self.fire(FailsafeReason::LowBattery, t);
+                }
             }
         }
 

@@ -31,6 +31,11 @@ pub enum FaultKind {
     StuckRotor(usize),
     StallJoint(usize),
     BatteryCut,
+    /// The battery reads low (13.0 V) but still powers the vehicle.
+    BatteryLow,
+    VtolLinkLoss,
+    ArmLinkLoss,
+    NanState,
     /// The operator's kill switch.
     Kill,
 }
@@ -168,6 +173,7 @@ pub fn run(
     faults.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut next_fault = 0;
     let mut sim_faults = Faults::default();
+    let mut link_faults = crate::link::sim::LinkFaults::default();
     let mut cmd = ActuatorCommand::default();
     let mut meas = LinkMeasurement::default();
     let mut base = BaseState::default();
@@ -199,8 +205,13 @@ pub fn run(
                 FaultKind::StuckRotor(i) => sim_faults.stuck_rotor = Some(i),
                 FaultKind::StallJoint(k) => sim_faults.stalled_joint = Some(k),
                 FaultKind::BatteryCut => sim_faults.battery_cut = true,
+                FaultKind::BatteryLow => link_faults.battery_override = Some(13.0),
+                FaultKind::VtolLinkLoss => link_faults.vtol_lost = true,
+                FaultKind::ArmLinkLoss => link_faults.arm_lost = true,
+                FaultKind::NanState => link_faults.nan_state = true,
             }
             link.sim_mut().set_faults(sim_faults);
+            link.set_faults(link_faults);
             next_fault += 1;
         }
         while let Ok(c) = commands.try_recv() {
@@ -212,10 +223,22 @@ pub fn run(
         }
         let have_link = link.receive(&mut meas);
         let have_state = link.latest(&mut base);
+        let timeout = flight.config().link_timeout;
+        let status = super::LinkStatus {
+            vtol_ok: {
+                let h = link.vtol_health();
+                !h.lost && t - h.last_rx <= timeout
+            },
+            arm_ok: {
+                let h = link.arm_health();
+                !h.lost && t - h.last_rx <= timeout
+            },
+        };
         flight.tick(
             t,
             have_link.then_some(&meas),
             have_state.then_some(&base),
+            status,
             &mut cmd,
             &mut sample,
         );

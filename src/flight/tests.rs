@@ -62,6 +62,7 @@ impl Rig {
                 t,
                 l.then_some(&self.meas),
                 b.then_some(&self.base),
+                LinkStatus::OK,
                 &mut self.cmd,
                 &mut self.sample,
             );
@@ -155,8 +156,14 @@ fn nan_in_the_state_cuts() {
     let mut bad = r.base;
     bad.stamp = t;
     bad.p0_in_world.x = f64::NAN;
-    r.flight
-        .tick(t, Some(&r.meas), Some(&bad), &mut r.cmd, &mut r.sample);
+    r.flight.tick(
+        t,
+        Some(&r.meas),
+        Some(&bad),
+        LinkStatus::OK,
+        &mut r.cmd,
+        &mut r.sample,
+    );
     assert_eq!(r.flight.phase(), Phase::Cut);
     assert!(!r.cmd.armed);
     assert_eq!(
@@ -164,4 +171,28 @@ fn nan_in_the_state_cuts() {
         FailsafeReason::NotANumber
     );
     assert!(r.cmd.rotor_speed.iter().all(|w| *w == 0.0));
+}
+
+#[test]
+fn geofence_breach_stops_the_task_and_lands() {
+    let mut r = Rig::new(ModelKind::Ideal);
+    // Preset (c) sways ±0.5 m in x: a fence at x = −0.3 m is crossed during the task.
+    let mut config = *r.flight.config();
+    config.geofence = Some(Geofence {
+        min: [-0.3, -3.0, -3.0],
+        max: [3.0, 3.0, 0.1],
+    });
+    let v = r.flight.vehicle().clone();
+    let g = Gains::from_toml(GAINS, &v).unwrap();
+    r.flight = Flight::new(v, g, r.flight.plan().clone(), config).unwrap();
+    r.command(OperatorCommand::Fly);
+    r.run(80.0);
+    let f = r.flight.failsafe().expect("a breach");
+    assert_eq!(f.reason, FailsafeReason::Geofence);
+    assert_eq!(r.flight.phase(), Phase::Disarmed);
+    assert!(r
+        .link
+        .sim()
+        .events()
+        .all(|e| !matches!(e, crate::sim::SimEvent::Crash { .. })));
 }

@@ -9,6 +9,25 @@ use super::{
 use crate::sim::{Commands, Sim, TrueState};
 use crate::vehicle::Vehicle;
 
+/// Faults of the link itself (the simulator's own faults are in [`crate::sim::Faults`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LinkFaults {
+    /// The VTOL link goes silent both ways.
+    pub vtol_lost: bool,
+    /// The arm bus goes silent both ways.
+    pub arm_lost: bool,
+    /// The state source hands out NaN.
+    pub nan_state: bool,
+    /// The battery reads this voltage instead [V].
+    pub battery_override: Option<f64>,
+}
+
+/// The VTOL's own watchdog stops the motors after this long without commands [s]
+/// (CONVENTIONS §6).
+pub const VTOL_WATCHDOG: f64 = 0.5;
+/// The servos' bus watchdog stops them after this long without commands [s].
+pub const ARM_WATCHDOG: f64 = 0.1;
+
 /// The simulator as a vehicle link and a state source at once.
 #[derive(Debug, Clone)]
 pub struct SimLink {
@@ -18,6 +37,11 @@ pub struct SimLink {
     r: usize,
     feet: usize,
     frames: u64,
+    faults: LinkFaults,
+    last_vtol_rx: f64,
+    last_arm_rx: f64,
+    last_vtol_cmd: f64,
+    last_arm_cmd: f64,
 }
 
 impl SimLink {
@@ -29,7 +53,16 @@ impl SimLink {
             feet: vehicle.base.feet.len(),
             sim,
             frames: 0,
+            faults: LinkFaults::default(),
+            last_vtol_rx: 0.0,
+            last_arm_rx: 0.0,
+            last_vtol_cmd: 0.0,
+            last_arm_cmd: 0.0,
         }
+    }
+
+    pub fn set_faults(&mut self, faults: LinkFaults) {
+        self.faults = faults;
     }
 
     pub fn sim(&self) -> &Sim {
@@ -46,12 +79,28 @@ impl SimLink {
 
 impl Link for SimLink {
     fn send(&mut self, cmd: &ActuatorCommand) {
-        if cmd.vtol_due || !cmd.armed {
+        let now = self.sim.time();
+        if !self.faults.vtol_lost {
+            self.last_vtol_cmd = now;
+        }
+        if !self.faults.arm_lost {
+            self.last_arm_cmd = now;
+        }
+        if self.faults.vtol_lost {
+            // The vehicle's watchdog: no commands for 0.5 s, motors stop.
+            if now - self.last_vtol_cmd >= VTOL_WATCHDOG {
+                self.cmd.rotor_speed.iter_mut().for_each(|w| *w = 0.0);
+            }
+        } else if cmd.vtol_due || !cmd.armed {
             for i in 0..self.r {
                 self.cmd.rotor_speed[i] = if cmd.armed { cmd.rotor_speed[i] } else { 0.0 };
             }
         }
-        if cmd.arm_due || !cmd.armed {
+        if self.faults.arm_lost {
+            if now - self.last_arm_cmd >= ARM_WATCHDOG {
+                self.cmd.joint.iter_mut().for_each(|w| *w = 0.0);
+            }
+        } else if cmd.arm_due || !cmd.armed {
             for k in 0..self.n {
                 self.cmd.joint[k] = if cmd.armed { cmd.motor[k] } else { 0.0 };
             }
@@ -63,11 +112,20 @@ impl Link for SimLink {
         let Some(m) = self.sim.measurement() else {
             return false;
         };
+        if self.faults.vtol_lost && self.faults.arm_lost {
+            return false;
+        }
+        if !self.faults.vtol_lost {
+            self.last_vtol_rx = self.sim.time();
+        }
+        if !self.faults.arm_lost {
+            self.last_arm_rx = self.sim.time();
+        }
         out.stamp = m.stamp;
         out.theta[..self.n].copy_from_slice(&m.theta[..self.n]);
         out.dtheta[..self.n].copy_from_slice(&m.dtheta[..self.n]);
         out.rotor_speed[..self.r].copy_from_slice(&m.rotor_speed);
-        out.battery_voltage = m.battery_voltage;
+        out.battery_voltage = self.faults.battery_override.unwrap_or(m.battery_voltage);
         out.on_ground = m.contacts[..self.feet].iter().any(|c| *c);
         self.frames += 1;
         true
@@ -75,7 +133,7 @@ impl Link for SimLink {
 
     fn vtol_health(&self) -> LinkHealth {
         LinkHealth {
-            last_rx: self.sim.time(),
+            last_rx: self.last_vtol_rx,
             frames: self.frames,
             errors: 0,
             lost: false,
@@ -83,7 +141,12 @@ impl Link for SimLink {
     }
 
     fn arm_health(&self) -> LinkHealth {
-        self.vtol_health()
+        LinkHealth {
+            last_rx: self.last_arm_rx,
+            frames: self.frames,
+            errors: 0,
+            lost: false,
+        }
     }
 
     /// Steps the simulator until its clock reaches `t` [s].
@@ -102,6 +165,9 @@ impl StateSource for SimLink {
         out.v0_in_world = m.v0_in_world;
         out.world_from_body = m.world_from_body;
         out.omega_in_body = m.omega_in_body;
+        if self.faults.nan_state {
+            out.p0_in_world.x = f64::NAN;
+        }
         true
     }
 }

@@ -9,11 +9,13 @@ mod allocation;
 mod error;
 mod file;
 mod gains;
+mod site;
 
 pub use allocation::Allocation;
 pub(crate) use error::finite as finite_field;
 pub use error::{parse_toml, DescError};
 pub use gains::{ArmGains, Gains, VtolGains};
+pub use site::Site;
 
 use nalgebra::{Matrix3, Vector3};
 
