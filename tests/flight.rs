@@ -202,3 +202,26 @@ fn a_plan_outside_the_geofence_is_refused() {
         "{err}"
     );
 }
+
+#[test]
+fn realistic_whole_flights_end_disarmed_on_the_ground() {
+    for t in ["a", "b", "c"] {
+        let (code, out, err) = pam(&[
+            "fly",
+            "-t",
+            t,
+            "--model",
+            "realistic",
+            "--seed",
+            "2",
+            "--duration",
+            "6",
+        ]);
+        assert_eq!(code, Some(0), "({t}): {out} {err}");
+        assert!(out.contains("ended disarmed"), "({t}): {out}");
+        assert!(
+            !out.contains("Crash") && !out.contains("HardLanding") && !out.contains("ArmStrike"),
+            "{out}"
+        );
+    }
+}

@@ -7,6 +7,7 @@ use pam_station::flatness::{
 use pam_station::flight::runner::{self, Clock, FaultKind, RunReport, RunSpec};
 use pam_station::flight::{Flight, FlightConfig};
 use pam_station::link::sim::SimLink;
+use pam_station::link::{BaseState, Link, LinkMeasurement, StateSource};
 use pam_station::sim::{ModelKind, Sim, SimConfig};
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
@@ -167,22 +168,6 @@ pub fn fly_once(
         },
     )
     .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
-    if let Some(t) = outside {
-        return Err(Fail::BadInput(format!(
-            "not ready because the plan leaves the geofence of site `{}` at t = {t:.2} s",
-            setup.site.name
-        )));
-    }
-    if !report.is_feasible() {
-        return Err(Fail::BadInput(format!(
-            "not ready because the plan is infeasible: {}",
-            report
-                .violations()
-                .map(|c| c.to_string())
-                .collect::<Vec<_>>()
-                .join("; ")
-        )));
-    }
     let config = FlightConfig {
         mode,
         geofence: Some(pam_station::flight::Geofence {
@@ -191,9 +176,29 @@ pub fn fly_once(
         }),
         ..FlightConfig::default()
     };
+    let mut link = SimLink::new(v, sim);
+    let (mut meas, mut base) = (LinkMeasurement::default(), BaseState::default());
+    let have_link = link.receive(&mut meas);
+    let have_state = link.latest(&mut base);
+    let why = pam_station::flight::arming::not_ready(&pam_station::flight::arming::ArmingInput {
+        vehicle: v,
+        config: &config,
+        plan: &plan,
+        feasibility: &report,
+        leaves_geofence_at: outside,
+        status: pam_station::flight::LinkStatus::OK,
+        base: have_state.then_some(&base),
+        link: have_link.then_some(&meas),
+        now: 0.0,
+    });
+    if !why.is_empty() {
+        return Err(Fail::BadInput(format!(
+            "not ready because {}",
+            why.join("; ")
+        )));
+    }
     let flight = Flight::new(v.clone(), setup.gains.clone(), plan.clone(), config)
         .map_err(|e| Fail::BadInput(e.to_string()))?;
-    let link = SimLink::new(v, sim);
     let (_cmd_tx, cmd_rx) = crossbeam_channel::bounded(16);
     // Ten seconds of telemetry at 500 Hz: the record path loses nothing in practice.
     let (tel_tx, tel_rx) = crossbeam_channel::bounded(5000);
@@ -330,6 +335,12 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             r.overruns,
             r.allocations.map_or("not counted".into(), |a| a.to_string()),
             r.realtime
+        );
+        println!(
+            "  tick compute time: p50 {} µs, p99 {} µs, max {:.0} µs",
+            r.compute.quantile(0.5),
+            r.compute.quantile(0.99),
+            r.compute.max()
         );
         println!(
             "  telemetry: {} sent, {} dropped",

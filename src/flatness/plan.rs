@@ -256,6 +256,14 @@ impl Plan {
         self.task_start
     }
 
+    /// P0's altitude at the end of the plan [m].
+    pub fn eval_z_end(&self) -> f64 {
+        match self.segments.last().map(|s| &s.motion) {
+            Some(Motion::Transition { to, .. }) => to.z0,
+            _ => self.task.z.offset,
+        }
+    }
+
     /// The segment active at `t` (clamped to the first and last).
     pub fn segment_at(&self, t: f64) -> &Segment {
         let i = self

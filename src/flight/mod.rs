@@ -5,6 +5,7 @@
 //! and the mixer, and returns the commands and a fixed-size telemetry sample. It allocates
 //! nothing, does no I/O and never panics on bad data: an error becomes a safe command and a flag.
 
+pub mod arming;
 pub mod runner;
 pub mod stats;
 mod stop;
@@ -156,6 +157,8 @@ pub enum FailsafeReason {
     Kill,
     Geofence,
     LowBattery,
+    /// The real-time code panicked: the motors were cut.
+    Panic,
 }
 
 impl FailsafeReason {
@@ -169,6 +172,7 @@ impl FailsafeReason {
             Self::Kill => "kill",
             Self::Geofence => "geofence",
             Self::LowBattery => "low-battery",
+            Self::Panic => "panic",
         }
     }
 }
@@ -384,7 +388,10 @@ impl Flight {
             self.failsafe = Some(FailsafeEvent { reason, t });
         }
         let next = match reason {
-            FailsafeReason::Kill | FailsafeReason::Tilt | FailsafeReason::NotANumber => Phase::Cut,
+            FailsafeReason::Kill
+            | FailsafeReason::Tilt
+            | FailsafeReason::NotANumber
+            | FailsafeReason::Panic => Phase::Cut,
             FailsafeReason::StateStale => Phase::BlindDescent,
             // Nothing can be commanded: the vehicle's own watchdog stops it; we record it and
             // stop the arm.
@@ -455,6 +462,11 @@ impl Flight {
             }
         }
         ok && self.feasibility.is_feasible()
+    }
+
+    /// Records that the real-time code panicked: the motors are cut (the caller sends the cut).
+    pub fn panicked(&mut self, t: f64) {
+        self.fire(FailsafeReason::Panic, t);
     }
 
     /// An operator command, between ticks.
@@ -628,6 +640,9 @@ impl Flight {
                 self.plan_t = next;
                 if self.plan_t >= self.plan.duration() {
                     self.plan_t = self.plan.duration();
+                    // Keep descending gently from the plan's end until the feet are down: the
+                    // model's ground pose is never exact.
+                    self.descent_from = [self.state.p0.x, self.plan.eval_z_end()];
                     self.enter(Phase::Landed, t);
                 } else if !self.auto
                     && !self.task_started
@@ -726,7 +741,14 @@ impl Flight {
                     .for_each(|w| *w = self.idle_speed);
                 self.hold_arm(cmd);
             }
-            Phase::Plan(_) | Phase::Landed => {
+            Phase::Landed => {
+                cmd.armed = true;
+                let rate = self.config.descent_rate;
+                self.config.descent_rate = LANDING_SETTLE_RATE;
+                saturation = self.emergency_land(t, dt, arm_due, cmd);
+                self.config.descent_rate = rate;
+            }
+            Phase::Plan(_) => {
                 cmd.armed = true;
                 let tau = self.plan_t.min(self.plan.duration());
                 plan_t = tau;
@@ -951,6 +973,9 @@ impl Sample {
         }
     }
 }
+
+/// Descent rate after the plan's end until touchdown [m/s].
+const LANDING_SETTLE_RATE: f64 = 0.1;
 
 /// Start of the first segment of `kind` on the plan's clock.
 fn segment_start(plan: &Plan, kind: SegmentKind) -> Option<f64> {

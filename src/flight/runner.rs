@@ -179,6 +179,7 @@ pub fn run(
     let mut base = BaseState::default();
     let mut sample = Sample::empty();
     let mut started = !spec.autostart;
+    let mut operator_gone = false;
     let mut flew = false;
     let mut alloc_base = 0u64;
     let wall_start = Instant::now();
@@ -214,8 +215,19 @@ pub fn run(
             link.set_faults(link_faults);
             next_fault += 1;
         }
-        while let Ok(c) = commands.try_recv() {
-            flight.command(c, t);
+        loop {
+            match commands.try_recv() {
+                Ok(c) => flight.command(c, t),
+                Err(crossbeam_channel::TryRecvError::Empty) => break,
+                Err(crossbeam_channel::TryRecvError::Disconnected) => {
+                    // The operator's side is gone (its thread ended or panicked): land.
+                    if !operator_gone {
+                        operator_gone = true;
+                        flight.command(OperatorCommand::Land, t);
+                    }
+                    break;
+                }
+            }
         }
         if !started {
             flight.command(OperatorCommand::Fly, t);
@@ -234,14 +246,23 @@ pub fn run(
                 !h.lost && t - h.last_rx <= timeout
             },
         };
-        flight.tick(
-            t,
-            have_link.then_some(&meas),
-            have_state.then_some(&base),
-            status,
-            &mut cmd,
-            &mut sample,
-        );
+        // A panic in the flight code must not leave the motors running: cut them.
+        let ticked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            flight.tick(
+                t,
+                have_link.then_some(&meas),
+                have_state.then_some(&base),
+                status,
+                &mut cmd,
+                &mut sample,
+            )
+        }));
+        if ticked.is_err() {
+            flight.panicked(t);
+            cmd.armed = false;
+            cmd.rotor_speed = [0.0; crate::link::MAX_ROTORS];
+            cmd.motor = [0.0; crate::link::MAX_LINKS];
+        }
         link.send(&cmd);
 
         // Ground-truth tracking over the steady oscillation.

@@ -593,12 +593,20 @@ impl Sim {
             battery_voltage: BATTERY_VOLTAGE,
             stuck_speed: 0.0,
         };
-        sim.update_contacts(false);
-        sim.observe();
-        for i in 0..sim.ring.len() {
-            sim.ring[i] = sim.measurement.clone();
-        }
+        sim.reset_history();
         sim
+    }
+
+    /// Fills the latency history with the current true state, so that the first measurements
+    /// describe it (and not an empty buffer).
+    fn reset_history(&mut self) {
+        self.update_contacts(false);
+        self.observe();
+        let newest = self.ring[self.ring_head].clone();
+        for i in 0..self.ring.len() {
+            self.ring[i].clone_from(&newest);
+        }
+        self.measurement.clone_from(&newest);
     }
 
     /// Overrides the initial state: P0 position [m] and velocity [m/s] in the world, attitude,
@@ -622,11 +630,7 @@ impl Sim {
         self.x[Layout::V..Layout::V + 3].copy_from_slice(v_body.as_slice());
         self.x[Layout::TH..Layout::TH + l.n].copy_from_slice(theta);
         self.x[l.dth()..l.dth() + l.n].copy_from_slice(dtheta);
-        self.update_contacts(false);
-        self.observe();
-        for i in 0..self.ring.len() {
-            self.ring[i] = self.measurement.clone();
-        }
+        self.reset_history();
     }
 
     /// Time [s].
