@@ -156,6 +156,7 @@ fn each_failsafe_fires_in_time_and_ends_disarmed() {
         ("nan-state@20", "nan", 0.0),
         ("kill@20", "kill", 0.0),
         ("battery-low@20", "low-battery", 0.0),
+        ("loop-panic@20", "panic", 0.0),
     ];
     for (fault, reason, threshold) in cases {
         let (code, out, err) = pam(&["fly", "-t", "a", "--fault", fault]);

@@ -51,9 +51,15 @@ pub struct FlyArgs {
     /// Site file with the geofence [default: assets/sites/lab.toml, built in if absent].
     #[arg(long, value_name = "F")]
     pub site: Option<PathBuf>,
+    /// Propeller command rate [Hz]; the loop ticks at this rate.
+    #[arg(long, default_value_t = 500.0, value_name = "HZ")]
+    pub vtol_rate: f64,
+    /// Arm command rate [Hz]; must divide the propeller rate.
+    #[arg(long, default_value_t = 250.0, value_name = "HZ")]
+    pub arm_rate: f64,
     /// Inject a fault at T seconds after the start: state-freeze@T, state-drop@T,
     /// stuck-rotor[:N]@T, stall-joint[:N]@T, battery-cut@T, battery-low@T, vtol-link-loss@T,
-    /// arm-link-loss@T, nan-state@T, kill@T (N counts from 1). Repeatable.
+    /// arm-link-loss@T, nan-state@T, loop-panic@T, kill@T (N counts from 1). Repeatable.
     #[arg(long, value_name = "KIND@T")]
     pub fault: Vec<String>,
 }
@@ -111,9 +117,10 @@ fn parse_fault(spec: &str, vehicle: &Vehicle) -> Result<(f64, FaultKind), Fail> 
         "vtol-link-loss" => FaultKind::VtolLinkLoss,
         "arm-link-loss" => FaultKind::ArmLinkLoss,
         "nan-state" => FaultKind::NanState,
+        "loop-panic" => FaultKind::LoopPanic,
         "kill" => FaultKind::Kill,
         _ => return Err(bad(
-            "unknown kind (state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, battery-low, vtol-link-loss, arm-link-loss, nan-state, kill)",
+            "unknown kind (state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, battery-low, vtol-link-loss, arm-link-loss, nan-state, loop-panic, kill)",
         )),
     };
     Ok((t, k))
@@ -125,6 +132,8 @@ pub struct FlightSetup {
     pub gains: Gains,
     pub task: Trajectory,
     pub site: pam_station::vehicle::Site,
+    /// Propeller and arm command rates [Hz].
+    pub rates: (f64, f64),
 }
 
 pub fn fly_once(
@@ -170,6 +179,8 @@ pub fn fly_once(
     .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
     let config = FlightConfig {
         mode,
+        vtol_rate: setup.rates.0,
+        arm_rate: setup.rates.1,
         geofence: Some(pam_station::flight::Geofence {
             min: setup.site.geofence_min,
             max: setup.site.geofence_max,
@@ -198,8 +209,7 @@ pub fn fly_once(
         )));
     }
     let flight = Flight::new(v.clone(), setup.gains.clone(), plan.clone(), config)
-        .map_err(|e| Fail::BadInput(e.to_string()))?;
-    let (_cmd_tx, cmd_rx) = crossbeam_channel::bounded(16);
+        .map_err(|e| Fail::BadInput(format!("--vtol-rate/--arm-rate: {e}")))?;
     // Ten seconds of telemetry at 500 Hz: the record path loses nothing in practice.
     let (tel_tx, tel_rx) = crossbeam_channel::bounded(5000);
     let drain = std::thread::spawn(move || {
@@ -215,11 +225,11 @@ pub fn fly_once(
         faults,
         autostart: true,
     };
-    let handle = runner::spawn(flight, link, spec, cmd_rx, tel_tx)
+    let handle = runner::LoopHandle::start(flight, link, spec, tel_tx)
         .map_err(|e| Fail::Runtime(format!("cannot start the real-time thread: {e}")))?;
     let report = handle
-        .join()
-        .map_err(|_| Fail::Runtime("the real-time thread panicked; motors were cut".into()))?;
+        .finish()
+        .ok_or_else(|| Fail::Runtime("the real-time thread panicked; motors were cut".into()))?;
     let _ = drain.join();
     Ok(report)
 }
@@ -268,11 +278,16 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
     let task = task.ok_or_else(|| Fail::Runtime("no trajectory".into()))?;
     let name = task.name.clone();
     let site = super::load_site(args.site.as_deref())?;
+    let rates = (
+        check_flag("vtol-rate", args.vtol_rate, 0.0, true)?,
+        check_flag("arm-rate", args.arm_rate, 0.0, true)?,
+    );
     let s = FlightSetup {
         vehicle,
         gains,
         task,
         site,
+        rates,
     };
     let mode = FeedForwardMode::from(args.feedforward);
     let model = ModelKind::from(args.model);
@@ -404,6 +419,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                     gains: gains.clone(),
                     task: task.clone(),
                     site: site.clone(),
+                    rates: (500.0, 250.0),
                 };
                 match fly_once(&s, *mode, model, *seed, Clock::Virtual, Vec::new()) {
                     Ok(r) => {

@@ -36,6 +36,8 @@ pub enum FaultKind {
     VtolLinkLoss,
     ArmLinkLoss,
     NanState,
+    /// The flight code panics inside the tick (tests the panic cut).
+    LoopPanic,
     /// The operator's kill switch.
     Kill,
 }
@@ -96,6 +98,67 @@ pub fn spawn(
     std::thread::Builder::new()
         .name("pam-rt".into())
         .spawn(move || run(flight, link, spec, commands, telemetry))
+}
+
+/// The operator's handle on a running loop. Dropping it, also while the owner's thread unwinds
+/// from a panic, closes the command channel, so the loop lands and disarms, and waits for it
+/// for up to [`SHUTDOWN_WAIT`].
+pub struct LoopHandle {
+    commands: Option<Sender<OperatorCommand>>,
+    join: Option<std::thread::JoinHandle<RunReport>>,
+}
+
+/// How long a dropped [`LoopHandle`] waits for the loop to land and disarm.
+pub const SHUTDOWN_WAIT: Duration = Duration::from_secs(10);
+
+impl LoopHandle {
+    /// Spawns the loop with a command channel of its own.
+    pub fn start(
+        flight: Flight,
+        link: SimLink,
+        spec: RunSpec,
+        telemetry: Sender<Sample>,
+    ) -> std::io::Result<Self> {
+        let (tx, rx) = crossbeam_channel::bounded(64);
+        let join = spawn(flight, link, spec, rx, telemetry)?;
+        Ok(Self {
+            commands: Some(tx),
+            join: Some(join),
+        })
+    }
+
+    /// Sends a command; false if the loop has ended or its queue is full.
+    pub fn send(&self, cmd: OperatorCommand) -> bool {
+        self.commands
+            .as_ref()
+            .is_some_and(|c| c.try_send(cmd).is_ok())
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.join.as_ref().is_none_or(|j| j.is_finished())
+    }
+
+    /// Waits for the loop to end and returns its report; `None` if it panicked outside the
+    /// tick's own guard.
+    pub fn finish(mut self) -> Option<RunReport> {
+        self.join.take().and_then(|j| j.join().ok())
+    }
+}
+
+impl Drop for LoopHandle {
+    fn drop(&mut self) {
+        // Closing the channel tells the loop the operator is gone: it lands.
+        self.commands.take();
+        if let Some(j) = self.join.take() {
+            let deadline = Instant::now() + SHUTDOWN_WAIT;
+            while !j.is_finished() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            if j.is_finished() {
+                let _ = j.join();
+            }
+        }
+    }
 }
 
 /// Asks for SCHED_FIFO and locked memory; says what was granted.
@@ -180,6 +243,7 @@ pub fn run(
     let mut sample = Sample::empty();
     let mut started = !spec.autostart;
     let mut operator_gone = false;
+    let mut panic_armed = false;
     let mut flew = false;
     let mut alloc_base = 0u64;
     let wall_start = Instant::now();
@@ -210,6 +274,7 @@ pub fn run(
                 FaultKind::VtolLinkLoss => link_faults.vtol_lost = true,
                 FaultKind::ArmLinkLoss => link_faults.arm_lost = true,
                 FaultKind::NanState => link_faults.nan_state = true,
+                FaultKind::LoopPanic => panic_armed = true,
             }
             link.sim_mut().set_faults(sim_faults);
             link.set_faults(link_faults);
@@ -248,6 +313,9 @@ pub fn run(
         };
         // A panic in the flight code must not leave the motors running: cut them.
         let ticked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            if std::mem::take(&mut panic_armed) {
+                panic!("injected fault: loop-panic");
+            }
             flight.tick(
                 t,
                 have_link.then_some(&meas),

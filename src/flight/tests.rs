@@ -196,3 +196,42 @@ fn geofence_breach_stops_the_task_and_lands() {
         .events()
         .all(|e| !matches!(e, crate::sim::SimEvent::Crash { .. })));
 }
+
+#[test]
+fn dropping_the_operator_handle_lands_and_disarms() {
+    use super::runner::{Clock, LoopHandle, RunSpec};
+    let r = Rig::new(ModelKind::Ideal);
+    let (tx, rx) = crossbeam_channel::bounded(100_000);
+    let spec = RunSpec {
+        clock: Clock::Virtual,
+        max_time: 300.0,
+        faults: Vec::new(),
+        autostart: false,
+    };
+    let handle = LoopHandle::start(r.flight, r.link, spec, tx).unwrap();
+    assert!(handle.send(OperatorCommand::Arm));
+    // Wait until it is armed, then take off; a manual flight then holds before the task.
+    let mut last = Sample::empty();
+    while last.phase != Phase::Armed {
+        last = rx.recv().unwrap();
+    }
+    assert!(handle.send(OperatorCommand::TakeOff));
+    while last.phase != Phase::Plan(SegmentKind::Unfold) {
+        last = rx.recv().unwrap();
+    }
+    // The operator's side goes away (as when its thread panics and unwinds).
+    drop(handle);
+    let mut phases = Vec::new();
+    while let Ok(s) = rx.try_recv() {
+        if phases.last() != Some(&s.phase) {
+            phases.push(s.phase);
+        }
+        last = s;
+    }
+    assert_eq!(last.phase, Phase::Disarmed, "{phases:?}");
+    assert!(
+        phases.contains(&Phase::Plan(SegmentKind::Land)),
+        "{phases:?}"
+    );
+    assert!(last.failsafe.is_none());
+}
