@@ -6,7 +6,9 @@
 //! preallocated latest-value slots with the loop. The in-process simulator is the first
 //! implementation; the simulator itself never imports this module.
 
+pub mod dxl;
 pub mod sim;
+pub mod vtol_proto;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
