@@ -8,9 +8,7 @@
 use super::stats::{Histogram, Running};
 use super::{FailsafeEvent, Flight, OperatorCommand, Phase, Sample};
 use crate::flatness::SegmentKind;
-use crate::link::sim::SimLink;
-use crate::link::{ActuatorCommand, BaseState, Link, LinkMeasurement, StateSource};
-use crate::sim::Faults;
+use crate::link::{ActuatorCommand, BaseState, LinkMeasurement, Plant};
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use std::time::{Duration, Instant};
 
@@ -23,24 +21,7 @@ pub enum Clock {
     Wall,
 }
 
-/// A fault to inject at a time [s since the start of the flight].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum FaultKind {
-    StateFreeze,
-    StateDrop,
-    StuckRotor(usize),
-    StallJoint(usize),
-    BatteryCut,
-    /// The battery reads low (13.0 V) but still powers the vehicle.
-    BatteryLow,
-    VtolLinkLoss,
-    ArmLinkLoss,
-    NanState,
-    /// The flight code panics inside the tick (tests the panic cut).
-    LoopPanic,
-    /// The operator's kill switch.
-    Kill,
-}
+pub use crate::link::FaultKind;
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -88,9 +69,9 @@ pub struct RunReport {
 }
 
 /// Starts the loop on its own thread. The returned handle joins it.
-pub fn spawn(
+pub fn spawn<P: Plant + 'static>(
     flight: Flight,
-    link: SimLink,
+    link: P,
     spec: RunSpec,
     commands: Receiver<OperatorCommand>,
     telemetry: Sender<Sample>,
@@ -113,9 +94,9 @@ pub const SHUTDOWN_WAIT: Duration = Duration::from_secs(10);
 
 impl LoopHandle {
     /// Spawns the loop with a command channel of its own.
-    pub fn start(
+    pub fn start<P: Plant + 'static>(
         flight: Flight,
-        link: SimLink,
+        link: P,
         spec: RunSpec,
         telemetry: Sender<Sample>,
     ) -> std::io::Result<Self> {
@@ -191,9 +172,9 @@ fn request_realtime() -> String {
 }
 
 /// The loop itself.
-pub fn run(
+pub fn run<P: Plant>(
     mut flight: Flight,
-    mut link: SimLink,
+    mut link: P,
     spec: RunSpec,
     commands: Receiver<OperatorCommand>,
     telemetry: Sender<Sample>,
@@ -224,7 +205,7 @@ pub fn run(
         events: Vec::new(),
     };
     // Attachments of the true geometry, for the desired end effector (CONVENTIONS §3).
-    let attachments: Vec<[f64; 2]> = (0..n_arms).map(|i| link.sim().attachment(i)).collect();
+    let attachments: Vec<[f64; 2]> = (0..n_arms).map(|i| link.attachment(i)).collect();
     let task_start = flight.plan().task_start();
     let env = flight.plan().task().envelope;
     let (steady_from, steady_to) = if env.ramp > 0.0 {
@@ -235,8 +216,6 @@ pub fn run(
     let mut faults = spec.faults.clone();
     faults.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut next_fault = 0;
-    let mut sim_faults = Faults::default();
-    let mut link_faults = crate::link::sim::LinkFaults::default();
     let mut cmd = ActuatorCommand::default();
     let mut meas = LinkMeasurement::default();
     let mut base = BaseState::default();
@@ -265,19 +244,11 @@ pub fn run(
         while next_fault < faults.len() && faults[next_fault].0 <= t {
             match faults[next_fault].1 {
                 FaultKind::Kill => flight.command(OperatorCommand::Kill, t),
-                FaultKind::StateFreeze => sim_faults.state_freeze = true,
-                FaultKind::StateDrop => sim_faults.state_drop = true,
-                FaultKind::StuckRotor(i) => sim_faults.stuck_rotor = Some(i),
-                FaultKind::StallJoint(k) => sim_faults.stalled_joint = Some(k),
-                FaultKind::BatteryCut => sim_faults.battery_cut = true,
-                FaultKind::BatteryLow => link_faults.battery_override = Some(13.0),
-                FaultKind::VtolLinkLoss => link_faults.vtol_lost = true,
-                FaultKind::ArmLinkLoss => link_faults.arm_lost = true,
-                FaultKind::NanState => link_faults.nan_state = true,
                 FaultKind::LoopPanic => panic_armed = true,
+                other => {
+                    let _ = link.inject(other);
+                }
             }
-            link.sim_mut().set_faults(sim_faults);
-            link.set_faults(link_faults);
             next_fault += 1;
         }
         loop {
@@ -337,15 +308,8 @@ pub fn run(
         if let Phase::Plan(SegmentKind::Task) = flight.phase() {
             let tau = flight.plan_time();
             if tau >= steady_from - 1e-9 && tau <= steady_to + 1e-9 {
-                if let Some((nom, ws)) = flight.nominal() {
-                    accumulate(
-                        &vehicle,
-                        &attachments,
-                        nom,
-                        ws,
-                        link.truth(),
-                        &mut report.tracking,
-                    );
+                if let (Some((nom, ws)), Some(truth)) = (flight.nominal(), link.truth()) {
+                    accumulate(&vehicle, &attachments, nom, ws, truth, &mut report.tracking);
                 }
             }
         }
@@ -379,7 +343,7 @@ pub fn run(
     report.failsafe = flight.failsafe();
     report.end_phase = flight.phase();
     report.duration = report.ticks as f64 * period;
-    report.events = link.sim().events().map(|e| format!("{e:?}")).collect();
+    report.events = link.events();
     report
 }
 

@@ -120,3 +120,42 @@ pub trait StateSource {
     /// Copies the latest state; false if none is available (never, or dropped).
     fn latest(&mut self, out: &mut BaseState) -> bool;
 }
+
+/// A fault to inject into a plant at a time [s since the start of the flight].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultKind {
+    StateFreeze,
+    StateDrop,
+    StuckRotor(usize),
+    StallJoint(usize),
+    BatteryCut,
+    /// The battery reads low (13.0 V) but still powers the vehicle.
+    BatteryLow,
+    VtolLinkLoss,
+    ArmLinkLoss,
+    NanState,
+    /// The flight code panics inside the tick (tests the panic cut; the loop handles it).
+    LoopPanic,
+    /// The operator's kill switch (the loop handles it).
+    Kill,
+}
+
+/// A vehicle the loop can fly: a link and a state source, plus what a simulator adds.
+pub trait Plant: Link + StateSource + Send {
+    /// Ground truth, when the vehicle is simulated (for the tracking metrics).
+    fn truth(&mut self) -> Option<&crate::sim::TrueState> {
+        None
+    }
+    /// The true attachment of arm `arm`'s first joint in F0, as (x, z) [m].
+    fn attachment(&self, _arm: usize) -> [f64; 2] {
+        [0.0, 0.0]
+    }
+    /// Injects a fault; false if this plant cannot produce it.
+    fn inject(&mut self, _fault: FaultKind) -> bool {
+        false
+    }
+    /// What happened to the vehicle (touchdowns, strikes…), as text, when known.
+    fn events(&self) -> Vec<String> {
+        Vec::new()
+    }
+}

@@ -4,9 +4,10 @@
 //! allows; nothing is shared with another thread.
 
 use super::{
-    ActuatorCommand, BaseState, Link, LinkHealth, LinkMeasurement, StateSource, MAX_LINKS,
+    ActuatorCommand, BaseState, FaultKind, Link, LinkHealth, LinkMeasurement, Plant, StateSource,
+    MAX_LINKS,
 };
-use crate::sim::{Commands, Sim, TrueState};
+use crate::sim::{Commands, Faults, Sim, TrueState};
 use crate::vehicle::Vehicle;
 
 /// Faults of the link itself (the simulator's own faults are in [`crate::sim::Faults`]).
@@ -42,6 +43,7 @@ pub struct SimLink {
     last_arm_rx: f64,
     last_vtol_cmd: f64,
     last_arm_cmd: f64,
+    sim_faults: Faults,
 }
 
 impl SimLink {
@@ -58,6 +60,7 @@ impl SimLink {
             last_arm_rx: 0.0,
             last_vtol_cmd: 0.0,
             last_arm_cmd: 0.0,
+            sim_faults: Faults::default(),
         }
     }
 
@@ -169,5 +172,38 @@ impl StateSource for SimLink {
             out.p0_in_world.x = f64::NAN;
         }
         true
+    }
+}
+
+impl Plant for SimLink {
+    fn truth(&mut self) -> Option<&TrueState> {
+        Some(self.sim.truth())
+    }
+
+    fn attachment(&self, arm: usize) -> [f64; 2] {
+        self.sim.attachment(arm)
+    }
+
+    fn inject(&mut self, fault: FaultKind) -> bool {
+        let f = &mut self.sim_faults;
+        match fault {
+            FaultKind::StateFreeze => f.state_freeze = true,
+            FaultKind::StateDrop => f.state_drop = true,
+            FaultKind::StuckRotor(i) => f.stuck_rotor = Some(i),
+            FaultKind::StallJoint(k) => f.stalled_joint = Some(k),
+            FaultKind::BatteryCut => f.battery_cut = true,
+            FaultKind::BatteryLow => self.faults.battery_override = Some(13.0),
+            FaultKind::VtolLinkLoss => self.faults.vtol_lost = true,
+            FaultKind::ArmLinkLoss => self.faults.arm_lost = true,
+            FaultKind::NanState => self.faults.nan_state = true,
+            FaultKind::LoopPanic | FaultKind::Kill => return false,
+        }
+        let sf = self.sim_faults;
+        self.sim.set_faults(sf);
+        true
+    }
+
+    fn events(&self) -> Vec<String> {
+        self.sim.events().map(|e| format!("{e:?}")).collect()
     }
 }
