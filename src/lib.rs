@@ -12,6 +12,7 @@ pub mod alloc_count;
 pub mod control;
 pub mod flatness;
 pub mod flight;
+pub mod hil;
 pub mod link;
 pub mod sim;
 pub mod vehicle;

@@ -55,6 +55,11 @@ enum Command {
     /// The paper's Table II in simulation: trajectories (a), (b), (c) × the three feed-forward
     /// modes, 30 s of oscillation each with a 3 s ramp; the realistic model averages seeds 1–5.
     Compare(cli::fly::CompareArgs),
+    /// Hardware-in-the-loop simulator: the simulated vehicle behind two pseudo-terminals that
+    /// answer as the MikroKopter and the Dynamixel servos would. Prints `vtol: PATH` and
+    /// `arm: PATH`, then runs in real time until stopped (Ctrl-C). Fly it with
+    /// `pam-station fly --link serial --vtol PATH --arm PATH`.
+    Hil(cli::hil::HilArgs),
 }
 
 fn main() {
@@ -64,6 +69,7 @@ fn main() {
         Some(Command::Sim(args)) => cli::sim::run(args),
         Some(Command::Fly(args)) => cli::fly::run_fly(args).map(exit_with),
         Some(Command::Compare(args)) => cli::fly::run_compare(args).map(exit_with),
+        Some(Command::Hil(args)) => cli::hil::run(args),
         None => {
             print!("{}", GUIDE);
             Ok(())

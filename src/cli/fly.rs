@@ -7,7 +7,7 @@ use pam_station::flatness::{
 use pam_station::flight::runner::{self, Clock, FaultKind, RunReport, RunSpec};
 use pam_station::flight::{Flight, FlightConfig};
 use pam_station::link::sim::SimLink;
-use pam_station::link::{BaseState, Link, LinkMeasurement, StateSource};
+use pam_station::link::{BaseState, LinkMeasurement, Plant};
 use pam_station::sim::{ModelKind, Sim, SimConfig};
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
@@ -16,6 +16,22 @@ use std::path::PathBuf;
 pub enum ClockArg {
     Virtual,
     Wall,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LinkArg {
+    /// The in-process simulated vehicle.
+    Sim,
+    /// Serial ports: the VTOL (`--vtol`) and the arm bus (`--arm`), e.g. from `pam-station hil`.
+    Serial,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StateArg {
+    /// The pose and twist the vehicle streams (the HIL's stand-in for mocap + estimator).
+    Sim,
+    /// Motion capture + IMU fusion (not yet available).
+    Mocap,
 }
 
 #[derive(clap::Args, Debug)]
@@ -40,8 +56,21 @@ pub struct FlyArgs {
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
     /// `virtual`: lock-step with the simulator, as fast as possible; `wall`: real time.
-    #[arg(long, value_enum, default_value = "virtual")]
-    pub clock: ClockArg,
+    /// Default: virtual with `--link sim`, wall with `--link serial` (the only one it allows).
+    #[arg(long, value_enum)]
+    pub clock: Option<ClockArg>,
+    /// Which vehicle to fly.
+    #[arg(long, value_enum, default_value = "sim")]
+    pub link: LinkArg,
+    /// The VTOL's serial port (with `--link serial`).
+    #[arg(long, value_name = "PATH")]
+    pub vtol: Option<String>,
+    /// The arm bus's serial port (with `--link serial`).
+    #[arg(long, value_name = "PATH")]
+    pub arm: Option<String>,
+    /// Where the base's state comes from (with `--link serial`).
+    #[arg(long, value_enum, default_value = "sim")]
+    pub state: StateArg,
     /// Seed of the realistic model's mismatch and noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -153,11 +182,34 @@ pub fn fly_once(
             ..SimConfig::default()
         },
     );
-    // The plan is anchored at the measured ground pose.
-    let m = sim
-        .measurement()
-        .ok_or_else(|| Fail::Runtime("the simulator gave no state".into()))?;
-    let mut ground = Pose::rest(v, m.p0_in_world.x);
+    fly_plant(setup, mode, SimLink::new(v, sim), clock, faults)
+}
+
+/// Flies a whole plan on any vehicle behind the `Plant` seam.
+pub fn fly_plant<P: Plant + 'static>(
+    setup: &FlightSetup,
+    mode: FeedForwardMode,
+    mut link: P,
+    clock: Clock,
+    faults: Vec<(f64, FaultKind)>,
+) -> Result<RunReport, Fail> {
+    let v = &setup.vehicle;
+    // The plan is anchored at the measured ground pose: wait for the vehicle's first readings.
+    let (mut meas, mut base) = (LinkMeasurement::default(), BaseState::default());
+    let waiting = std::time::Instant::now();
+    let (have_link, have_state) = loop {
+        link.advance_to(0.0);
+        let l = link.receive(&mut meas);
+        let b = link.latest(&mut base);
+        if l && b {
+            break (true, true);
+        }
+        if waiting.elapsed() > std::time::Duration::from_secs(3) {
+            break (l, b);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    let mut ground = Pose::rest(v, base.p0_in_world.x);
     ground.z0 = v.rest.z0;
     let plan = Plan::flight(v, setup.task.clone(), &ground, &PlanParams::default())
         .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
@@ -187,17 +239,19 @@ pub fn fly_once(
         }),
         ..FlightConfig::default()
     };
-    let mut link = SimLink::new(v, sim);
-    let (mut meas, mut base) = (LinkMeasurement::default(), BaseState::default());
-    let have_link = link.receive(&mut meas);
-    let have_state = link.latest(&mut base);
+    let timeout = config.link_timeout;
+    let healthy = |h: pam_station::link::LinkHealth| !h.lost && -h.last_rx <= timeout;
+    let status = pam_station::flight::LinkStatus {
+        vtol_ok: healthy(link.vtol_health()),
+        arm_ok: healthy(link.arm_health()),
+    };
     let why = pam_station::flight::arming::not_ready(&pam_station::flight::arming::ArmingInput {
         vehicle: v,
         config: &config,
         plan: &plan,
         feasibility: &report,
         leaves_geofence_at: outside,
-        status: pam_station::flight::LinkStatus::OK,
+        status,
         base: have_state.then_some(&base),
         link: have_link.then_some(&meas),
         now: 0.0,
@@ -291,11 +345,47 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
     };
     let mode = FeedForwardMode::from(args.feedforward);
     let model = ModelKind::from(args.model);
-    let clock = match args.clock {
-        ClockArg::Virtual => Clock::Virtual,
-        ClockArg::Wall => Clock::Wall,
+    let r = match args.link {
+        LinkArg::Sim => {
+            let clock = match args.clock {
+                Some(ClockArg::Wall) => Clock::Wall,
+                _ => Clock::Virtual,
+            };
+            fly_once(&s, mode, model, args.seed, clock, faults)?
+        }
+        LinkArg::Serial => {
+            if args.clock == Some(ClockArg::Virtual) {
+                return Err(Fail::BadInput(
+                    "--clock virtual: a serial vehicle runs in real time; use --clock wall".into(),
+                ));
+            }
+            if args.state == StateArg::Mocap {
+                return Err(Fail::BadInput(
+                    "--state mocap: the motion-capture estimator is not available yet; use --state sim".into(),
+                ));
+            }
+            let (Some(vtol), Some(arm)) = (args.vtol.as_deref(), args.arm.as_deref()) else {
+                return Err(Fail::BadInput(
+                    "--link serial needs --vtol PATH and --arm PATH".into(),
+                ));
+            };
+            if faults
+                .iter()
+                .any(|(_, k)| !matches!(k, FaultKind::Kill | FaultKind::LoopPanic))
+            {
+                return Err(Fail::BadInput(
+                    "--fault: over a serial link only kill and loop-panic can be injected here"
+                        .into(),
+                ));
+            }
+            let link = pam_station::link::serial::SerialLink::open(&s.vehicle, vtol, arm, &[])
+                .map_err(|e| Fail::Runtime(e.to_string()))?;
+            for w in &link.warnings {
+                eprintln!("warning: {w}");
+            }
+            fly_plant(&s, mode, link, Clock::Wall, faults)?
+        }
     };
-    let r = fly_once(&s, mode, model, args.seed, clock, faults)?;
     let ee = r.tracking.ee.first().copied().unwrap_or_default();
     if args.json {
         let failsafe = match r.failsafe {

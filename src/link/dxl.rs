@@ -194,10 +194,9 @@ impl Decoder {
             let v = self.raw[i];
             self.params[n] = v;
             n += 1;
-            if v == 0xFD && n >= 3 && self.params[n - 3] == 0xFF && self.params[n - 2] == 0xFF {
-                if i + 1 < total - 2 && self.raw[i + 1] == 0xFD {
-                    i += 1; // the stuffed FD
-                }
+            let after_ff_ff = n >= 3 && self.params[n - 3] == 0xFF && self.params[n - 2] == 0xFF;
+            if v == 0xFD && after_ff_ff && i + 1 < total - 2 && self.raw[i + 1] == 0xFD {
+                i += 1; // the stuffed FD
             }
             i += 1;
         }

@@ -12,7 +12,7 @@ pub const ABORT: u8 = b'!';
 pub const ESCAPE: u8 = b'\\';
 
 /// Longest unescaped frame body (type + payload + CRC) [bytes].
-pub const MAX_BODY: usize = 96;
+pub const MAX_BODY: usize = 192;
 /// Longest escaped frame on the wire [bytes].
 pub const MAX_WIRE: usize = 2 + 2 * MAX_BODY;
 
@@ -192,6 +192,97 @@ pub mod kind {
     pub const BATTERY: u8 = b'B';
     /// The HIL's stand-in for mocap + estimator: pose and twist.
     pub const POSE: u8 = b'P';
+    /// HIL only: ground truth, for measuring tracking over the serial path (period 't').
+    pub const TRUTH: u8 = b'T';
+    pub const TRUTH_PERIOD: u8 = b't';
+}
+
+/// Ground truth from the HIL: P0 [m], attitude (w, x, y, z), relative joint angles [rad], each
+/// link's distal end [m] (world), and each arm's true attachment (x, z) in F0 [m].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Truth {
+    pub stamp_us: u32,
+    pub p0: [f32; 3],
+    pub quaternion: [f32; 4],
+    pub theta: Vec<f32>,
+    pub link_ends: Vec<[f32; 3]>,
+    pub attachments: Vec<[f32; 2]>,
+}
+
+/// TRUTH payload: stamp, counts (links, arms), then the values as big-endian f32.
+pub fn truth_payload(
+    stamp_us: u32,
+    p0: [f32; 3],
+    quaternion: [f32; 4],
+    theta: &[f32],
+    link_ends: &[[f32; 3]],
+    attachments: &[[f32; 2]],
+    out: &mut [u8],
+) -> Option<usize> {
+    let n = theta.len();
+    let need = 6 + 4 * (7 + n + 3 * n + 2 * attachments.len());
+    if need + 3 > MAX_BODY || link_ends.len() != n || out.len() < need {
+        return None;
+    }
+    out[..4].copy_from_slice(&stamp_us.to_be_bytes());
+    out[4] = n as u8;
+    out[5] = attachments.len() as u8;
+    let mut i = 6;
+    let mut put = |v: f32, i: &mut usize| {
+        out[*i..*i + 4].copy_from_slice(&v.to_be_bytes());
+        *i += 4;
+    };
+    for v in p0.iter().chain(&quaternion).chain(theta) {
+        put(*v, &mut i);
+    }
+    for e in link_ends {
+        for v in e {
+            put(*v, &mut i);
+        }
+    }
+    for a in attachments {
+        for v in a {
+            put(*v, &mut i);
+        }
+    }
+    Some(i)
+}
+
+/// Parses TRUTH into `out` (reusing its vectors).
+pub fn parse_truth(p: &[u8], out: &mut Truth) -> Option<()> {
+    if p.len() < 6 {
+        return None;
+    }
+    let (n, arms) = (p[4] as usize, p[5] as usize);
+    if p.len() != 6 + 4 * (7 + n + 3 * n + 2 * arms) {
+        return None;
+    }
+    out.stamp_us = u32_at(p, 0);
+    let mut i = 6;
+    let get = |i: &mut usize| {
+        let v = f32_at(p, *i);
+        *i += 4;
+        v
+    };
+    for k in 0..3 {
+        out.p0[k] = get(&mut i);
+    }
+    for k in 0..4 {
+        out.quaternion[k] = get(&mut i);
+    }
+    out.theta.resize(n, 0.0);
+    for k in 0..n {
+        out.theta[k] = get(&mut i);
+    }
+    out.link_ends.resize(n, [0.0; 3]);
+    for k in 0..n {
+        out.link_ends[k] = [get(&mut i), get(&mut i), get(&mut i)];
+    }
+    out.attachments.resize(arms, [0.0; 2]);
+    for k in 0..arms {
+        out.attachments[k] = [get(&mut i), get(&mut i)];
+    }
+    Some(())
 }
 
 /// IMU telemetry: time [µs, vehicle clock], specific force [m/s²] and rates [rad/s], body frame.

@@ -1,0 +1,47 @@
+//! `pam-station hil`: the hardware-in-the-loop simulator on pseudo-terminals.
+
+use super::{load_vehicle, Fail};
+use pam_station::hil::Hil;
+use pam_station::sim::ModelKind;
+use std::io::Write;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct HilArgs {
+    /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub vehicle: Option<PathBuf>,
+    /// Simulation model.
+    #[arg(long, value_enum, default_value = "realistic")]
+    pub model: super::sim::Model,
+    /// Seed of the realistic model's mismatch and noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Corrupt this fraction of the bytes it sends [0–1], for fault tests.
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub corrupt: f64,
+}
+
+pub fn run(args: HilArgs) -> Result<(), Fail> {
+    let corrupt = super::check_flag("corrupt", args.corrupt, 0.0, false)?;
+    if corrupt > 1.0 {
+        return Err(Fail::BadInput(format!(
+            "--corrupt: a fraction from 0 to 1 (got {corrupt})"
+        )));
+    }
+    let (vehicle, _) = load_vehicle(args.vehicle.as_deref())?;
+    let hil = Hil::start(&vehicle, ModelKind::from(args.model), args.seed)
+        .map_err(|e| Fail::Runtime(format!("cannot open pseudo-terminals: {e}")))?;
+    hil.faults.corrupt_ppm.store(
+        (corrupt * 1e6).round() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+    let mut out = std::io::stdout();
+    let _ = writeln!(out, "vtol: {}", hil.vtol_path);
+    let _ = writeln!(out, "arm: {}", hil.arm_path);
+    let _ = out.flush();
+    // Run until the process is stopped.
+    loop {
+        std::thread::sleep(std::time::Duration::from_secs(3600));
+    }
+}

@@ -1,0 +1,583 @@
+//! The hardware-in-the-loop simulator: the simulated vehicle behind two pseudo-terminals that
+//! answer exactly as the hardware would. The VTOL side emulates the MikroKopter controller (its
+//! framing, streams and 0.5 s command watchdog); the arm side emulates each Dynamixel MX(2.0)
+//! servo (control table, ping, read, write, sync read/write, status packets, bus watchdog). Until
+//! the estimator exists, the VTOL side also streams the base's pose and twist (the model's
+//! measured state), as a mocap + estimator would.
+//!
+//! It runs the simulator in real time, driven only by the bytes it receives.
+
+use crate::link::dxl::{self, inst, reg};
+use crate::link::vtol_proto::{self as vp, kind};
+use crate::sim::{Commands, ModelKind, Sim, SimConfig, TrueState};
+use crate::vehicle::Vehicle;
+use serialport::{SerialPort, TTYPort};
+use std::io::{Read, Write};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Encoder zero of every emulated servo [ticks]: the station's default calibration.
+pub const ZERO_OFFSET_TICKS: i32 = 2048;
+/// Model numbers of the MX-64(2.0) and MX-28(2.0).
+const MODEL_MX64: u16 = 311;
+const MODEL_MX28: u16 = 30;
+
+/// What to break, for fault tests. Settable while running.
+#[derive(Debug, Default)]
+pub struct HilFaults {
+    /// Corrupt this fraction of outgoing bytes, in parts per million.
+    pub corrupt_ppm: AtomicU64,
+    /// The servos stop answering.
+    pub stall_servos: AtomicBool,
+}
+
+/// A running HIL simulator.
+pub struct Hil {
+    pub vtol_path: String,
+    pub arm_path: String,
+    stop: Arc<AtomicBool>,
+    pub faults: Arc<HilFaults>,
+    /// The latest ground truth, for tests that measure tracking over the serial path.
+    pub truth: Arc<Mutex<TrueState>>,
+    join: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Hil {
+    /// Opens the pseudo-terminals and starts the simulator thread.
+    pub fn start(vehicle: &Vehicle, model: ModelKind, seed: u64) -> std::io::Result<Self> {
+        let (vtol_master, vtol_slave) = TTYPort::pair().map_err(io_err)?;
+        let (arm_master, arm_slave) = TTYPort::pair().map_err(io_err)?;
+        let vtol_path = vtol_slave.name().unwrap_or_default();
+        let arm_path = arm_slave.name().unwrap_or_default();
+        // Close our side of the slaves: the station opens them exclusively. Until it does, the
+        // masters read nothing (a hang-up), which the emulators tolerate.
+        drop(vtol_slave);
+        drop(arm_slave);
+        let sim = Sim::new(
+            vehicle,
+            SimConfig {
+                model,
+                seed,
+                ..SimConfig::default()
+            },
+        );
+        let truth = Arc::new(Mutex::new(sim.truth().clone()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let faults = Arc::new(HilFaults::default());
+        let mut state = State::new(vehicle, sim, vtol_master, arm_master);
+        let (stop2, faults2, truth2) = (stop.clone(), faults.clone(), truth.clone());
+        let join = std::thread::Builder::new()
+            .name("pam-hil".into())
+            .spawn(move || state.run(&stop2, &faults2, &truth2))?;
+        Ok(Self {
+            vtol_path,
+            arm_path,
+            stop,
+            faults,
+            truth,
+            join: Some(join),
+        })
+    }
+
+    /// Stops the simulator: the ports go silent (as when the HIL is killed).
+    pub fn stop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(j) = self.join.take() {
+            let _ = j.join();
+        }
+    }
+}
+
+impl Drop for Hil {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+fn io_err(e: serialport::Error) -> std::io::Error {
+    std::io::Error::other(e.to_string())
+}
+
+/// One emulated servo.
+struct Servo {
+    id: u8,
+    table: [u8; reg::TABLE_SIZE],
+    last_rx: Instant,
+}
+
+impl Servo {
+    fn read_u8(&self, a: u16) -> u8 {
+        self.table[a as usize]
+    }
+    fn read_i32(&self, a: u16) -> i32 {
+        let a = a as usize;
+        i32::from_le_bytes([
+            self.table[a],
+            self.table[a + 1],
+            self.table[a + 2],
+            self.table[a + 3],
+        ])
+    }
+    fn write_i32(&mut self, a: u16, v: i32) {
+        let a = a as usize;
+        self.table[a..a + 4].copy_from_slice(&v.to_le_bytes());
+    }
+}
+
+struct State {
+    sim: Sim,
+    cmd: Commands,
+    vtol: TTYPort,
+    arm: TTYPort,
+    vtol_rx: vp::Decoder,
+    arm_rx: dxl::Decoder,
+    servos: Vec<Servo>,
+    started: bool,
+    last_speeds: Instant,
+    periods_us: [u32; 5],
+    next_due: [f64; 5],
+    arms: usize,
+    wire: [u8; vp::MAX_WIRE],
+    payload: [u8; vp::MAX_BODY],
+    packet: [u8; dxl::MAX_PACKET],
+    rx: [u8; 512],
+    prev_v: nalgebra::Vector3<f64>,
+    rng: crate::sim::Rng,
+    rotors: usize,
+}
+
+impl State {
+    fn new(vehicle: &Vehicle, sim: Sim, vtol: TTYPort, arm: TTYPort) -> Self {
+        let mut servos = Vec::new();
+        for (k, (i, j)) in vehicle.link_indices().enumerate() {
+            let link = &vehicle.arms[i].links[j];
+            let id = link.actuator.bus_id.unwrap_or(k as u8 + 1);
+            let mut table = [0u8; reg::TABLE_SIZE];
+            let model = if link.actuator.model.contains("28") {
+                MODEL_MX28
+            } else {
+                MODEL_MX64
+            };
+            table[0..2].copy_from_slice(&model.to_le_bytes());
+            table[reg::RETURN_DELAY as usize] = 250;
+            table[reg::OPERATING_MODE as usize] = 3; // position mode, as shipped
+            let limit = (link.actuator.velocity_limit / dxl::VELOCITY_UNIT).round() as i32;
+            let mut s = Servo {
+                id,
+                table,
+                last_rx: Instant::now(),
+            };
+            s.write_i32(reg::VELOCITY_LIMIT, limit);
+            servos.push(s);
+        }
+        let _ = (vehicle.rotors.count(),);
+        Self {
+            cmd: Commands::idle(vehicle),
+            rotors: vehicle.rotors.count(),
+            sim,
+            vtol,
+            arm,
+            vtol_rx: vp::Decoder::new(),
+            arm_rx: dxl::Decoder::new(),
+            servos,
+            started: false,
+            last_speeds: Instant::now(),
+            periods_us: [0; 5],
+            next_due: [0.0; 5],
+            arms: vehicle.arms.len(),
+            wire: [0; vp::MAX_WIRE],
+            payload: [0; vp::MAX_BODY],
+            packet: [0; dxl::MAX_PACKET],
+            rx: [0; 512],
+            prev_v: nalgebra::Vector3::zeros(),
+            rng: crate::sim::Rng::new(0xC0FFEE),
+        }
+    }
+
+    fn run(&mut self, stop: &AtomicBool, faults: &HilFaults, truth: &Mutex<TrueState>) {
+        let _ = self.vtol.set_timeout(Duration::ZERO);
+        let _ = self.arm.set_timeout(Duration::ZERO);
+        let start = Instant::now();
+        let h = self.sim.step_size();
+        let mut k: u64 = 0;
+        while !stop.load(Ordering::Relaxed) {
+            let deadline = start + Duration::from_secs_f64(k as f64 * h);
+            let now = Instant::now();
+            if deadline > now {
+                std::thread::sleep(deadline - now);
+            }
+            let corrupt = faults.corrupt_ppm.load(Ordering::Relaxed);
+            self.service_vtol(corrupt);
+            self.service_arm(corrupt, faults.stall_servos.load(Ordering::Relaxed));
+            self.apply_commands();
+            self.sim.step();
+            self.stream(corrupt);
+            if let Ok(mut t) = truth.try_lock() {
+                t.clone_from(self.sim.truth());
+            }
+            k += 1;
+        }
+    }
+
+    /// Writes `bytes` to a port, corrupting each with probability `ppm`/1e6.
+    fn send(port: &mut TTYPort, bytes: &mut [u8], ppm: u64, rng: &mut crate::sim::Rng) {
+        if ppm > 0 {
+            for b in bytes.iter_mut() {
+                if rng.uniform() * 1e6 < ppm as f64 {
+                    *b ^= 1 << (rng.next_u64() % 8);
+                }
+            }
+        }
+        let _ = port.write_all(bytes);
+    }
+
+    fn service_vtol(&mut self, ppm: u64) {
+        let n = self.vtol.read(&mut self.rx).unwrap_or_default();
+        let mut speeds = [0.0f64; crate::link::MAX_ROTORS];
+        for i in 0..n {
+            let b = self.rx[i];
+            let Some((kd, payload)) = self.vtol_rx.push(b) else {
+                continue;
+            };
+            match kd {
+                kind::SPEEDS if vp::parse_speeds(payload, &mut speeds[..self.rotors]).is_some() => {
+                    self.last_speeds = Instant::now();
+                    if self.started {
+                        self.cmd.rotor_speed.copy_from_slice(&speeds[..self.rotors]);
+                    }
+                }
+                kind::GO => {
+                    self.started = true;
+                    self.last_speeds = Instant::now();
+                }
+                kind::STOP => {
+                    self.started = false;
+                    self.cmd.rotor_speed.iter_mut().for_each(|w| *w = 0.0);
+                }
+                kind::IMU_PERIOD
+                | kind::MOTOR_PERIOD
+                | kind::BATTERY_PERIOD
+                | kind::POSE_PERIOD
+                | kind::TRUTH_PERIOD
+                    if payload.len() == 4 =>
+                {
+                    let p = u32::from_be_bytes([payload[0], payload[1], payload[2], payload[3]]);
+                    let slot = match kd {
+                        kind::IMU_PERIOD => 0,
+                        kind::MOTOR_PERIOD => 1,
+                        kind::BATTERY_PERIOD => 2,
+                        kind::POSE_PERIOD => 3,
+                        _ => 4,
+                    };
+                    self.periods_us[slot] = p;
+                    self.next_due[slot] = self.sim.time();
+                }
+                _ => {}
+            }
+        }
+        // The MikroKopter's watchdog: no speed command for 0.5 s ramps the motors down.
+        if self.last_speeds.elapsed() > Duration::from_millis(500) {
+            self.cmd.rotor_speed.iter_mut().for_each(|w| *w = 0.0);
+        }
+        let _ = ppm;
+    }
+
+    fn status(&mut self, id: u8, error: u8, data: &[u8], ppm: u64) {
+        let mut params = [0u8; 64];
+        params[0] = error;
+        params[1..1 + data.len()].copy_from_slice(data);
+        if let Some(n) = dxl::encode(
+            id,
+            inst::STATUS,
+            &params[..1 + data.len()],
+            &mut self.packet,
+        ) {
+            let mut out = self.packet;
+            Self::send(&mut self.arm, &mut out[..n], ppm, &mut self.rng);
+        }
+    }
+
+    fn service_arm(&mut self, ppm: u64, stalled: bool) {
+        let n = self.arm.read(&mut self.rx).unwrap_or_default();
+        let mut requests: [(u8, u8, [u8; 64], usize); 4] = [(0, 0, [0; 64], 0); 4];
+        let mut count = 0;
+        for i in 0..n {
+            let b = self.rx[i];
+            if let Some(p) = self.arm_rx.push(b) {
+                if count < requests.len() && p.params.len() <= 64 {
+                    let mut buf = [0u8; 64];
+                    buf[..p.params.len()].copy_from_slice(p.params);
+                    requests[count] = (p.id, p.instruction, buf, p.params.len());
+                    count += 1;
+                }
+            }
+        }
+        for r in requests.iter().take(count) {
+            let (id, instr, buf, len) = *r;
+            self.handle(id, instr, &buf[..len], ppm, stalled);
+        }
+        // Bus watchdog: no instruction for its period stops the motor.
+        for s in &mut self.servos {
+            let wd = s.read_u8(reg::BUS_WATCHDOG);
+            if wd > 0
+                && wd != 0xFF
+                && s.last_rx.elapsed().as_secs_f64() > wd as f64 * dxl::WATCHDOG_UNIT
+            {
+                s.write_i32(reg::GOAL_VELOCITY, 0);
+                s.table[reg::BUS_WATCHDOG as usize] = 0xFF; // tripped: Goal Velocity ignored
+            }
+        }
+    }
+
+    fn handle(&mut self, id: u8, instr: u8, params: &[u8], ppm: u64, stalled: bool) {
+        let now = Instant::now();
+        match instr {
+            inst::SYNC_WRITE if params.len() >= 4 => {
+                let addr = u16::from_le_bytes([params[0], params[1]]);
+                let len = u16::from_le_bytes([params[2], params[3]]) as usize;
+                let mut i = 4;
+                while i + 1 + len <= params.len() {
+                    let sid = params[i];
+                    if let Some(s) = self.servos.iter_mut().find(|s| s.id == sid) {
+                        s.last_rx = now;
+                        let a = addr as usize;
+                        if a + len <= reg::TABLE_SIZE && s.read_u8(reg::BUS_WATCHDOG) != 0xFF {
+                            s.table[a..a + len].copy_from_slice(&params[i + 1..i + 1 + len]);
+                        }
+                    }
+                    i += 1 + len;
+                }
+            }
+            inst::SYNC_READ if params.len() >= 4 => {
+                if stalled {
+                    return;
+                }
+                let addr = u16::from_le_bytes([params[0], params[1]]) as usize;
+                let len = u16::from_le_bytes([params[2], params[3]]) as usize;
+                for &sid in &params[4..] {
+                    if let Some(k) = self.servos.iter().position(|s| s.id == sid) {
+                        self.servos[k].last_rx = now;
+                        if addr + len <= reg::TABLE_SIZE {
+                            let data: [u8; 64] = {
+                                let mut d = [0u8; 64];
+                                d[..len.min(64)].copy_from_slice(
+                                    &self.servos[k].table[addr..addr + len.min(64)],
+                                );
+                                d
+                            };
+                            self.status(sid, 0, &data[..len.min(64)], ppm);
+                        }
+                    }
+                }
+            }
+            _ => {
+                let Some(k) = self.servos.iter().position(|s| s.id == id) else {
+                    return;
+                };
+                if stalled {
+                    return;
+                }
+                self.servos[k].last_rx = now;
+                match instr {
+                    inst::PING => {
+                        let m = [self.servos[k].table[0], self.servos[k].table[1], 0x2C];
+                        self.status(id, 0, &m, ppm);
+                    }
+                    inst::READ if params.len() == 4 => {
+                        let addr = u16::from_le_bytes([params[0], params[1]]) as usize;
+                        let len = u16::from_le_bytes([params[2], params[3]]) as usize;
+                        if addr + len <= reg::TABLE_SIZE && len <= 32 {
+                            let mut d = [0u8; 32];
+                            d[..len].copy_from_slice(&self.servos[k].table[addr..addr + len]);
+                            self.status(id, 0, &d[..len], ppm);
+                        } else {
+                            self.status(id, 7, &[], ppm); // access error
+                        }
+                    }
+                    inst::WRITE if params.len() >= 3 => {
+                        let addr = u16::from_le_bytes([params[0], params[1]]) as usize;
+                        let data = &params[2..];
+                        let torque_on = self.servos[k].read_u8(reg::TORQUE_ENABLE) == 1;
+                        let eeprom = addr < reg::TORQUE_ENABLE as usize;
+                        if addr + data.len() > reg::TABLE_SIZE {
+                            self.status(id, 7, &[], ppm);
+                        } else if eeprom && torque_on {
+                            // EEPROM (mode, limits) is locked while the torque is on.
+                            self.status(id, 7, &[], ppm);
+                        } else {
+                            self.servos[k].table[addr..addr + data.len()].copy_from_slice(data);
+                            if addr == reg::BUS_WATCHDOG as usize {
+                                self.servos[k].last_rx = now;
+                            }
+                            self.status(id, 0, &[], ppm);
+                        }
+                    }
+                    _ => self.status(id, 2, &[], ppm), // instruction error
+                }
+            }
+        }
+    }
+
+    fn apply_commands(&mut self) {
+        for (k, s) in self.servos.iter().enumerate() {
+            let on = s.read_u8(reg::TORQUE_ENABLE) == 1
+                && s.read_u8(reg::OPERATING_MODE) == dxl::MODE_VELOCITY;
+            let limit = s.read_i32(reg::VELOCITY_LIMIT);
+            let goal = s
+                .read_i32(reg::GOAL_VELOCITY)
+                .clamp(-limit.abs(), limit.abs());
+            // A servo without torque, or not in velocity mode, holds still here.
+            self.cmd.joint[k] = if on {
+                goal as f64 * dxl::VELOCITY_UNIT
+            } else {
+                0.0
+            };
+        }
+        self.sim.set_commands(&self.cmd);
+        // Present values from the encoders.
+        if let Some(m) = self.sim.measurement() {
+            for (k, s) in self.servos.iter_mut().enumerate() {
+                let pos =
+                    (m.motor_angle[k] / dxl::POSITION_UNIT).round() as i32 + ZERO_OFFSET_TICKS;
+                let vel = (m.motor_velocity[k] / dxl::VELOCITY_UNIT).round() as i32;
+                s.write_i32(reg::PRESENT_POSITION, pos);
+                s.write_i32(reg::PRESENT_VELOCITY, vel);
+            }
+        }
+    }
+
+    fn frame(&mut self, kd: u8, len: usize, ppm: u64) {
+        if let Some(n) = vp::encode(kd, &self.payload[..len], &mut self.wire) {
+            let mut w = self.wire;
+            Self::send(&mut self.vtol, &mut w[..n], ppm, &mut self.rng);
+        }
+    }
+
+    fn stream(&mut self, ppm: u64) {
+        let t = self.sim.time();
+        let stamp_us = (t * 1e6) as u32;
+        for slot in 0..5 {
+            let p = self.periods_us[slot];
+            if p == 0 || t + 1e-9 < self.next_due[slot] {
+                continue;
+            }
+            self.next_due[slot] += p as f64 * 1e-6;
+            let tr = self.sim.truth();
+            match slot {
+                0 => {
+                    // Specific force in the body frame from the true acceleration.
+                    let v = tr.v0_in_world;
+                    let a = (v - self.prev_v) / self.sim.step_size();
+                    self.prev_v = v;
+                    let g = nalgebra::Vector3::new(0.0, 0.0, crate::vehicle::GRAVITY);
+                    let f = tr.world_from_body.inverse() * (a - g);
+                    let imu = vp::Imu {
+                        stamp_us,
+                        accel: [f.x, f.y, f.z],
+                        gyro: [tr.omega_in_body.x, tr.omega_in_body.y, tr.omega_in_body.z],
+                    };
+                    let n = vp::imu_payload(&imu, &mut self.payload);
+                    self.frame(kind::IMU, n, ppm);
+                }
+                1 => {
+                    let speeds = self.sim.truth().rotor_speed.clone_into_array();
+                    let n = vp::motors_payload(
+                        stamp_us,
+                        self.started,
+                        &speeds[..self.rotors],
+                        &mut self.payload,
+                    );
+                    self.frame(kind::MOTORS, n, ppm);
+                }
+                2 => {
+                    let v = self.sim.measurement().map_or(0.0, |m| m.battery_voltage);
+                    let b = vp::Battery {
+                        stamp_us,
+                        voltage: v,
+                        current: 0.0,
+                    };
+                    let n = vp::battery_payload(&b, &mut self.payload);
+                    self.frame(kind::BATTERY, n, ppm);
+                }
+                4 => {
+                    let tr = self.sim.truth();
+                    let q = tr.world_from_body.quaternion();
+                    let mut theta = [0f32; crate::link::MAX_LINKS];
+                    let mut ends = [[0f32; 3]; crate::link::MAX_LINKS];
+                    let n = tr.theta.len().min(crate::link::MAX_LINKS);
+                    for k in 0..n {
+                        theta[k] = tr.theta[k] as f32;
+                        let e = tr.link_ends[k];
+                        ends[k] = [e.x as f32, e.y as f32, e.z as f32];
+                    }
+                    let mut att = [[0f32; 2]; 4];
+                    let arms = self.arms.min(4);
+                    for (i, a) in att.iter_mut().enumerate().take(arms) {
+                        let x = self.sim.attachment(i);
+                        *a = [x[0] as f32, x[1] as f32];
+                    }
+                    let p0 = [
+                        tr.p0_in_world.x as f32,
+                        tr.p0_in_world.y as f32,
+                        tr.p0_in_world.z as f32,
+                    ];
+                    let quat = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
+                    if let Some(len) = vp::truth_payload(
+                        stamp_us,
+                        p0,
+                        quat,
+                        &theta[..n],
+                        &ends[..n],
+                        &att[..arms],
+                        &mut self.payload,
+                    ) {
+                        self.frame(kind::TRUTH, len, ppm);
+                    }
+                }
+                _ => {
+                    let Some(m) = self.sim.measurement() else {
+                        continue;
+                    };
+                    let q = m.world_from_body.quaternion();
+                    let pose = vp::Pose {
+                        stamp_us,
+                        position: [
+                            m.p0_in_world.x as f32,
+                            m.p0_in_world.y as f32,
+                            m.p0_in_world.z as f32,
+                        ],
+                        quaternion: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+                        velocity: [
+                            m.v0_in_world.x as f32,
+                            m.v0_in_world.y as f32,
+                            m.v0_in_world.z as f32,
+                        ],
+                        omega: [
+                            m.omega_in_body.x as f32,
+                            m.omega_in_body.y as f32,
+                            m.omega_in_body.z as f32,
+                        ],
+                    };
+                    let n = vp::pose_payload(&pose, &mut self.payload);
+                    self.frame(kind::POSE, n, ppm);
+                }
+            }
+        }
+    }
+}
+
+/// A fixed-size copy of up to `MAX_ROTORS` values.
+trait IntoArray {
+    fn clone_into_array(&self) -> [f64; crate::link::MAX_ROTORS];
+}
+
+impl IntoArray for Vec<f64> {
+    fn clone_into_array(&self) -> [f64; crate::link::MAX_ROTORS] {
+        let mut a = [0.0; crate::link::MAX_ROTORS];
+        for (d, s) in a.iter_mut().zip(self) {
+            *d = *s;
+        }
+        a
+    }
+}

@@ -1,0 +1,801 @@
+//! The hardware links over serial ports: the VTOL (rotor speeds out; IMU, motors, battery and,
+//! from the HIL, pose in) and the Dynamixel arm bus (velocity commands out; positions and
+//! velocities in).
+//!
+//! Each link runs its own I/O thread. The loop only copies latest-value slots under `try_lock`,
+//! so a slow port can never delay a tick: if a slot is busy, the loop keeps its previous copy.
+
+use super::dxl::{self, inst, reg};
+use super::vtol_proto::{self as vp, kind};
+use super::{
+    ActuatorCommand, BaseState, Link, LinkHealth, LinkMeasurement, Plant, StateSource, MAX_LINKS,
+    MAX_ROTORS,
+};
+use crate::vehicle::{Transmission, Vehicle};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serialport::{SerialPort, TTYPort};
+use std::io::{Read, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Default arm-bus baud rate.
+pub const ARM_BAUD: u32 = 1_000_000;
+/// How long the arm thread waits for the servos' status packets [s].
+const ARM_REPLY_TIMEOUT: Duration = Duration::from_millis(3);
+/// Longest time between arm-bus cycles without a new command.
+const ARM_IDLE_PERIOD: Duration = Duration::from_millis(4);
+/// Bus Watchdog setting: 100 ms (5 × 20 ms).
+const BUS_WATCHDOG: u8 = 5;
+
+/// Why a serial link cannot be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum SerialError {
+    #[error("{port}: cannot open: {reason}")]
+    Open { port: String, reason: String },
+    #[error("{port}: servo {id} {what}")]
+    Servo { port: String, id: u8, what: String },
+}
+
+/// Per-joint calibration: motor zero [ticks] and direction (±1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointCalibration {
+    pub zero_ticks: i32,
+    pub direction: f64,
+}
+
+impl Default for JointCalibration {
+    fn default() -> Self {
+        Self {
+            zero_ticks: crate::hil::ZERO_OFFSET_TICKS,
+            direction: 1.0,
+        }
+    }
+}
+
+/// What the I/O threads publish.
+#[derive(Debug, Clone, Copy)]
+struct Shared {
+    meas: LinkMeasurement,
+    base: BaseState,
+    have_base: bool,
+    /// Instants of the last good frame on each link, and of the last base state.
+    vtol_rx: Option<Instant>,
+    arm_rx: Option<Instant>,
+    base_rx: Option<Instant>,
+    vtol_counters: vp::Counters,
+    arm_counters: dxl::Counters,
+    vtol_lost: bool,
+    arm_lost: bool,
+    /// Servo alerts seen (hardware error status bits), by joint.
+    arm_alerts: [u8; MAX_LINKS],
+    /// Arm round-trip time of the last cycle [s].
+    arm_rtt: f64,
+    /// Ground truth, when the vehicle is the HIL.
+    truth: Option<TruthFixed>,
+}
+
+/// The HIL's ground truth in fixed-size form.
+#[derive(Debug, Clone, Copy)]
+struct TruthFixed {
+    p0: Vector3<f64>,
+    q: UnitQuaternion<f64>,
+    theta: [f64; MAX_LINKS],
+    ends: [Vector3<f64>; MAX_LINKS],
+    attachments: [[f64; 2]; 4],
+}
+
+/// Commands for the I/O threads, with a sequence number per link.
+#[derive(Debug, Clone, Copy, Default)]
+struct Outbox {
+    cmd: ActuatorCommand,
+    vtol_seq: u64,
+    arm_seq: u64,
+}
+
+/// The serial vehicle.
+pub struct SerialLink {
+    shared: Arc<Mutex<Shared>>,
+    outbox: Arc<Mutex<Outbox>>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    cache: Shared,
+    pending: Option<ActuatorCommand>,
+    /// Loop time 0 on the wall clock.
+    epoch: Option<Instant>,
+    n: usize,
+    /// Ground truth rebuilt from the HIL's stream (preallocated).
+    truth: crate::sim::TrueState,
+    /// P0's altitude resting on the ground [m] (touchdown detection from the state).
+    rest_z0: f64,
+    /// Warnings found while opening (FTDI latency timer).
+    pub warnings: Vec<String>,
+}
+
+/// On Linux, the FTDI latency timer of a USB serial port [ms], if it has one.
+pub fn latency_timer_ms(port: &str) -> Option<u32> {
+    let name = std::path::Path::new(port).file_name()?.to_str()?;
+    let path = format!("/sys/bus/usb-serial/devices/{name}/latency_timer");
+    std::fs::read_to_string(path).ok()?.trim().parse().ok()
+}
+
+fn latency_warning(port: &str) -> Option<String> {
+    let ms = latency_timer_ms(port)?;
+    (ms > 1).then(|| {
+        let name = std::path::Path::new(port)
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("ttyUSB0");
+        format!(
+            "{port}: FTDI latency timer is {ms} ms, which makes 250 Hz impossible; fix: echo 1 | sudo tee /sys/bus/usb-serial/devices/{name}/latency_timer"
+        )
+    })
+}
+
+/// The serial ports of this machine, for the GUI.
+pub fn available_ports() -> Vec<String> {
+    serialport::available_ports()
+        .map(|v| v.into_iter().map(|p| p.port_name).collect())
+        .unwrap_or_default()
+}
+
+fn open(port: &str, baud: u32) -> Result<TTYPort, SerialError> {
+    // Exclusive by default: a second station cannot open a vehicle that is being flown.
+    serialport::new(port, baud)
+        .timeout(Duration::from_millis(1))
+        .open_native()
+        .map_err(|e| SerialError::Open {
+            port: port.to_string(),
+            reason: match e.kind() {
+                serialport::ErrorKind::NoDevice => {
+                    format!("{e} (unplugged, or already in use by another program)")
+                }
+                _ => e.to_string(),
+            },
+        })
+}
+
+impl SerialLink {
+    /// Opens both ports, sets the servos up (ping, torque off, velocity mode, return delay 0,
+    /// velocity limit, bus watchdog, torque on) and starts the I/O threads.
+    pub fn open(
+        vehicle: &Vehicle,
+        vtol_port: &str,
+        arm_port: &str,
+        calibration: &[JointCalibration],
+    ) -> Result<Self, SerialError> {
+        let mut warnings = Vec::new();
+        warnings.extend(latency_warning(vtol_port));
+        warnings.extend(latency_warning(arm_port));
+        let vtol = open(vtol_port, vp::BAUD)?;
+        let mut arm = open(arm_port, ARM_BAUD)?;
+        let n = vehicle.link_count();
+        let ids: Vec<u8> = vehicle
+            .link_indices()
+            .enumerate()
+            .map(|(k, (i, j))| {
+                vehicle.arms[i].links[j]
+                    .actuator
+                    .bus_id
+                    .unwrap_or(k as u8 + 1)
+            })
+            .collect();
+        let limits: Vec<i32> = vehicle
+            .link_indices()
+            .map(|(i, j)| {
+                (vehicle.arms[i].links[j].actuator.velocity_limit / dxl::VELOCITY_UNIT).round()
+                    as i32
+            })
+            .collect();
+        setup_servos(&mut arm, arm_port, &ids, &limits)?;
+        let shared = Arc::new(Mutex::new(Shared {
+            meas: LinkMeasurement::default(),
+            base: BaseState::default(),
+            have_base: false,
+            vtol_rx: None,
+            arm_rx: None,
+            base_rx: None,
+            vtol_counters: vp::Counters::default(),
+            arm_counters: dxl::Counters::default(),
+            vtol_lost: false,
+            arm_lost: false,
+            arm_alerts: [0; MAX_LINKS],
+            arm_rtt: 0.0,
+            truth: None,
+        }));
+        let outbox = Arc::new(Mutex::new(Outbox::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut threads = Vec::new();
+        {
+            let (shared, outbox, stop) = (shared.clone(), outbox.clone(), stop.clone());
+            let rotors = vehicle.rotors.count();
+            threads.push(
+                std::thread::Builder::new()
+                    .name("pam-vtol-io".into())
+                    .spawn(move || vtol_thread(vtol, rotors, &shared, &outbox, &stop))
+                    .map_err(|e| SerialError::Open {
+                        port: vtol_port.to_string(),
+                        reason: e.to_string(),
+                    })?,
+            );
+        }
+        {
+            let (shared, outbox, stop) = (shared.clone(), outbox.clone(), stop.clone());
+            let transmissions: Vec<(bool, Transmission)> = vehicle
+                .arms
+                .iter()
+                .flat_map(|a| {
+                    a.links
+                        .iter()
+                        .enumerate()
+                        .map(|(j, l)| (j == 0, l.actuator.transmission))
+                })
+                .collect();
+            let cal: Vec<JointCalibration> = (0..n)
+                .map(|k| calibration.get(k).copied().unwrap_or_default())
+                .collect();
+            threads.push(
+                std::thread::Builder::new()
+                    .name("pam-arm-io".into())
+                    .spawn(move || {
+                        arm_thread(arm, ids, transmissions, cal, &shared, &outbox, &stop)
+                    })
+                    .map_err(|e| SerialError::Open {
+                        port: arm_port.to_string(),
+                        reason: e.to_string(),
+                    })?,
+            );
+        }
+        let cache = shared
+            .lock()
+            .map(|g| *g)
+            .unwrap_or_else(|p| *p.into_inner());
+        Ok(Self {
+            shared,
+            outbox,
+            stop,
+            threads,
+            cache,
+            pending: None,
+            epoch: None,
+            n,
+            truth: crate::sim::TrueState {
+                t: 0.0,
+                p0_in_world: Vector3::zeros(),
+                world_from_body: UnitQuaternion::identity(),
+                v0_in_world: Vector3::zeros(),
+                omega_in_body: Vector3::zeros(),
+                theta: vec![0.0; n],
+                dtheta: vec![0.0; n],
+                rotor_speed: vec![0.0; vehicle.rotors.count()],
+                link_ends: vec![Vector3::zeros(); n],
+            },
+            rest_z0: vehicle.rest.z0,
+            warnings,
+        })
+    }
+
+    /// Decoder counters of both links.
+    pub fn counters(&self) -> (vp::Counters, dxl::Counters) {
+        (self.cache.vtol_counters, self.cache.arm_counters)
+    }
+
+    fn refresh(&mut self) {
+        if let Ok(g) = self.shared.try_lock() {
+            self.cache = *g;
+        }
+    }
+
+    fn loop_time(&self, at: Option<Instant>) -> f64 {
+        match (at, self.epoch) {
+            (Some(a), Some(e)) => {
+                if a >= e {
+                    (a - e).as_secs_f64()
+                } else {
+                    -(e - a).as_secs_f64()
+                }
+            }
+            _ => f64::NEG_INFINITY,
+        }
+    }
+}
+
+impl Drop for SerialLink {
+    fn drop(&mut self) {
+        // Stop the motors first, then the threads.
+        if let Ok(mut o) = self.outbox.lock() {
+            o.cmd.armed = false;
+            o.vtol_seq += 1;
+            o.arm_seq += 1;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+fn setup_servos(
+    arm: &mut TTYPort,
+    port: &str,
+    ids: &[u8],
+    limits: &[i32],
+) -> Result<(), SerialError> {
+    let mut rx = dxl::Decoder::new();
+    let mut out = [0u8; dxl::MAX_PACKET];
+    let servo_err = |id: u8, what: String| SerialError::Servo {
+        port: port.to_string(),
+        id,
+        what,
+    };
+    let mut request =
+        |id: u8, instruction: u8, params: &[u8], rx: &mut dxl::Decoder| -> Result<u8, String> {
+            let n = dxl::encode(id, instruction, params, &mut out).ok_or("packet too long")?;
+            let _ = arm.clear(serialport::ClearBuffer::Input);
+            arm.write_all(&out[..n]).map_err(|e| e.to_string())?;
+            let deadline = Instant::now() + Duration::from_millis(100);
+            let mut buf = [0u8; 64];
+            while Instant::now() < deadline {
+                let k = arm.read(&mut buf).unwrap_or(0);
+                for &b in &buf[..k] {
+                    if let Some(p) = rx.push(b) {
+                        if p.id == id && p.instruction == inst::STATUS && !p.params.is_empty() {
+                            return Ok(p.params[0]);
+                        }
+                    }
+                }
+            }
+            Err("did not answer within 100 ms".into())
+        };
+    for (&id, &limit) in ids.iter().zip(limits) {
+        let steps: [(&str, u8, Vec<u8>); 7] = [
+            ("ping", inst::PING, vec![]),
+            (
+                "torque off",
+                inst::WRITE,
+                [&reg::TORQUE_ENABLE.to_le_bytes()[..], &[0]].concat(),
+            ),
+            (
+                "velocity mode",
+                inst::WRITE,
+                [
+                    &reg::OPERATING_MODE.to_le_bytes()[..],
+                    &[dxl::MODE_VELOCITY],
+                ]
+                .concat(),
+            ),
+            (
+                "return delay 0",
+                inst::WRITE,
+                [&reg::RETURN_DELAY.to_le_bytes()[..], &[0]].concat(),
+            ),
+            (
+                "velocity limit",
+                inst::WRITE,
+                [&reg::VELOCITY_LIMIT.to_le_bytes()[..], &limit.to_le_bytes()].concat(),
+            ),
+            (
+                "bus watchdog",
+                inst::WRITE,
+                [&reg::BUS_WATCHDOG.to_le_bytes()[..], &[BUS_WATCHDOG]].concat(),
+            ),
+            (
+                "torque on",
+                inst::WRITE,
+                [&reg::TORQUE_ENABLE.to_le_bytes()[..], &[1]].concat(),
+            ),
+        ];
+        for (what, instruction, params) in steps.iter() {
+            let e = request(id, *instruction, params, &mut rx)
+                .map_err(|e| servo_err(id, format!("{what}: {e}")))?;
+            let err = dxl::StatusError::from_byte(e);
+            if !err.is_ok() {
+                return Err(servo_err(
+                    id,
+                    format!(
+                        "{what}: {}{}",
+                        err.name(),
+                        if err.alert { " (hardware alert)" } else { "" }
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+#[allow(clippy::collapsible_match)]
+fn vtol_thread(
+    mut port: TTYPort,
+    rotors: usize,
+    shared: &Mutex<Shared>,
+    outbox: &Mutex<Outbox>,
+    stop: &AtomicBool,
+) {
+    let mut rx = vp::Decoder::new();
+    let mut wire = [0u8; vp::MAX_WIRE];
+    let mut payload = [0u8; 64];
+    let mut buf = [0u8; 512];
+    // Streams: IMU at 1 kHz, motors at 500 Hz, battery at 10 Hz, pose at 1 kHz.
+    // Ground truth at 500 Hz: only the HIL answers it.
+    for (k, p) in [
+        (kind::IMU_PERIOD, 1000u32),
+        (kind::MOTOR_PERIOD, 2000),
+        (kind::BATTERY_PERIOD, 100_000),
+        (kind::POSE_PERIOD, 1000),
+        (kind::TRUTH_PERIOD, 2000),
+    ] {
+        if let Some(n) = vp::encode(k, &p.to_be_bytes(), &mut wire) {
+            let _ = port.write_all(&wire[..n]);
+        }
+    }
+    let mut seq = 0;
+    let mut started = false;
+    let mut speeds = [0.0f64; MAX_ROTORS];
+    let mut truth = vp::Truth::default();
+    while !stop.load(Ordering::Relaxed) {
+        // Outgoing: the newest command, if any.
+        let cmd = outbox
+            .lock()
+            .ok()
+            .and_then(|o| (o.vtol_seq != seq).then(|| (o.vtol_seq, o.cmd)));
+        if let Some((s, c)) = cmd {
+            seq = s;
+            if c.armed != started {
+                started = c.armed;
+                let k = if started { kind::GO } else { kind::STOP };
+                if let Some(n) = vp::encode(k, &[], &mut wire) {
+                    let _ = port.write_all(&wire[..n]);
+                }
+            }
+            if started && c.vtol_due {
+                let len = vp::speeds_payload(&c.rotor_speed[..rotors], &mut payload);
+                if let Some(n) = vp::encode(kind::SPEEDS, &payload[..len], &mut wire) {
+                    let _ = port.write_all(&wire[..n]);
+                }
+            }
+        }
+        // Incoming.
+        let n = match port.read(&mut buf) {
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
+            Err(_) => {
+                if let Ok(mut s) = shared.lock() {
+                    s.vtol_lost = true;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+                continue;
+            }
+        };
+        let now = Instant::now();
+        let update = |f: &mut dyn FnMut(&mut Shared)| {
+            if let Ok(mut s) = shared.lock() {
+                f(&mut s);
+            }
+        };
+        for &b in &buf[..n] {
+            let Some((k, p)) = rx.push(b) else { continue };
+            match k {
+                kind::MOTORS => {
+                    if vp::parse_motors(p, &mut speeds[..rotors]).is_some() {
+                        update(&mut |s| {
+                            s.meas.rotor_speed[..rotors].copy_from_slice(&speeds[..rotors]);
+                            s.vtol_rx = Some(now);
+                        });
+                    }
+                }
+                kind::BATTERY => {
+                    if let Some(bat) = vp::parse_battery(p) {
+                        update(&mut |s| {
+                            s.meas.battery_voltage = bat.voltage;
+                            s.vtol_rx = Some(now);
+                        });
+                    }
+                }
+                kind::IMU => {
+                    if vp::parse_imu(p).is_some() {
+                        update(&mut |s| s.vtol_rx = Some(now));
+                    }
+                }
+                kind::TRUTH => {
+                    if vp::parse_truth(p, &mut truth).is_some() {
+                        let t = &truth;
+                        let mut f = TruthFixed {
+                            p0: Vector3::new(t.p0[0] as f64, t.p0[1] as f64, t.p0[2] as f64),
+                            q: UnitQuaternion::from_quaternion(Quaternion::new(
+                                t.quaternion[0] as f64,
+                                t.quaternion[1] as f64,
+                                t.quaternion[2] as f64,
+                                t.quaternion[3] as f64,
+                            )),
+                            theta: [0.0; MAX_LINKS],
+                            ends: [Vector3::zeros(); MAX_LINKS],
+                            attachments: [[0.0; 2]; 4],
+                        };
+                        for (k, v) in t.theta.iter().enumerate().take(MAX_LINKS) {
+                            f.theta[k] = *v as f64;
+                            let e = t.link_ends[k];
+                            f.ends[k] = Vector3::new(e[0] as f64, e[1] as f64, e[2] as f64);
+                        }
+                        for (k, a) in t.attachments.iter().enumerate().take(4) {
+                            f.attachments[k] = [a[0] as f64, a[1] as f64];
+                        }
+                        update(&mut |s| s.truth = Some(f));
+                    }
+                }
+                kind::POSE => {
+                    if let Some(m) = vp::parse_pose(p) {
+                        update(&mut |s| {
+                            let q = UnitQuaternion::from_quaternion(Quaternion::new(
+                                m.quaternion[0] as f64,
+                                m.quaternion[1] as f64,
+                                m.quaternion[2] as f64,
+                                m.quaternion[3] as f64,
+                            ));
+                            s.base.p0_in_world = Vector3::new(
+                                m.position[0] as f64,
+                                m.position[1] as f64,
+                                m.position[2] as f64,
+                            );
+                            s.base.v0_in_world = Vector3::new(
+                                m.velocity[0] as f64,
+                                m.velocity[1] as f64,
+                                m.velocity[2] as f64,
+                            );
+                            s.base.world_from_body = q;
+                            s.base.omega_in_body = Vector3::new(
+                                m.omega[0] as f64,
+                                m.omega[1] as f64,
+                                m.omega[2] as f64,
+                            );
+                            s.have_base = true;
+                            s.base_rx = Some(now);
+                            s.vtol_rx = Some(now);
+                        });
+                    }
+                }
+                _ => {}
+            }
+        }
+        let c = rx.counters;
+        update(&mut |s| s.vtol_counters = c);
+    }
+    // Leaving: stop the motors.
+    if let Some(n) = vp::encode(kind::STOP, &[], &mut wire) {
+        let _ = port.write_all(&wire[..n]);
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn arm_thread(
+    mut port: TTYPort,
+    ids: Vec<u8>,
+    transmissions: Vec<(bool, Transmission)>,
+    cal: Vec<JointCalibration>,
+    shared: &Mutex<Shared>,
+    outbox: &Mutex<Outbox>,
+    stop: &AtomicBool,
+) {
+    let n = ids.len();
+    let mut rx = dxl::Decoder::new();
+    let mut out = [0u8; dxl::MAX_PACKET];
+    let mut params = [0u8; 128];
+    let mut buf = [0u8; 256];
+    let mut seq = 0;
+    let mut phi = [0.0f64; MAX_LINKS];
+    let mut dphi = [0.0f64; MAX_LINKS];
+    let mut got = [false; MAX_LINKS];
+    let mut last_cycle = Instant::now() - ARM_IDLE_PERIOD;
+    let mut current = ActuatorCommand::default();
+    while !stop.load(Ordering::Relaxed) {
+        // A cycle per new arm command (250 Hz from the loop), and at least every 4 ms without
+        // one, so that the readings stay fresh and the bus watchdog stays fed while disarmed.
+        let cmd = outbox
+            .lock()
+            .ok()
+            .and_then(|o| (o.arm_seq != seq).then(|| (o.arm_seq, o.cmd)));
+        match cmd {
+            Some((s, c)) => {
+                seq = s;
+                current = c;
+            }
+            None if last_cycle.elapsed() < ARM_IDLE_PERIOD => {
+                std::thread::sleep(Duration::from_micros(200));
+                continue;
+            }
+            None => {}
+        }
+        last_cycle = Instant::now();
+        let c = current;
+        // One Sync Write of Goal Velocity (motor frame, through each joint's calibration).
+        let addr = reg::GOAL_VELOCITY.to_le_bytes();
+        params[..4].copy_from_slice(&[addr[0], addr[1], 4, 0]);
+        let mut len = 4;
+        for k in 0..n {
+            let v = if c.armed {
+                c.motor[k] * cal[k].direction
+            } else {
+                0.0
+            };
+            let raw = (v / dxl::VELOCITY_UNIT)
+                .round()
+                .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+            params[len] = ids[k];
+            params[len + 1..len + 5].copy_from_slice(&raw.to_le_bytes());
+            len += 5;
+        }
+        let t_sent = Instant::now();
+        if let Some(m) = dxl::encode(dxl::BROADCAST, inst::SYNC_WRITE, &params[..len], &mut out) {
+            if port.write_all(&out[..m]).is_err() {
+                if let Ok(mut s) = shared.lock() {
+                    s.arm_lost = true;
+                }
+                continue;
+            }
+        }
+        // One Sync Read of Present Velocity + Position (8 bytes at 128).
+        let p = dxl::addr_len(reg::PRESENT_VELOCITY, 8);
+        params[..4].copy_from_slice(&p);
+        params[4..4 + n].copy_from_slice(&ids);
+        if let Some(m) = dxl::encode(dxl::BROADCAST, inst::SYNC_READ, &params[..4 + n], &mut out) {
+            let _ = port.write_all(&out[..m]);
+        }
+        got[..n].iter_mut().for_each(|g| *g = false);
+        let mut alerts = [0u8; MAX_LINKS];
+        let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
+        while got[..n].iter().any(|g| !g) && Instant::now() < deadline {
+            let k = match port.read(&mut buf) {
+                Ok(k) => k,
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
+                Err(_) => {
+                    if let Ok(mut s) = shared.lock() {
+                        s.arm_lost = true;
+                    }
+                    break;
+                }
+            };
+            for &b in &buf[..k] {
+                let Some(pk) = rx.push(b) else { continue };
+                let Some(j) = ids.iter().position(|id| *id == pk.id) else {
+                    continue;
+                };
+                if pk.instruction != inst::STATUS || pk.params.len() != 9 {
+                    continue;
+                }
+                let err = dxl::StatusError::from_byte(pk.params[0]);
+                if err.alert {
+                    alerts[j] = 0x80;
+                }
+                let d = &pk.params[1..];
+                let vel = i32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+                let pos = i32::from_le_bytes([d[4], d[5], d[6], d[7]]);
+                phi[j] = cal[j].direction * (pos - cal[j].zero_ticks) as f64 * dxl::POSITION_UNIT;
+                dphi[j] = cal[j].direction * vel as f64 * dxl::VELOCITY_UNIT;
+                got[j] = true;
+            }
+        }
+        if got[..n].iter().all(|g| *g) {
+            // θ = T⁻¹ φ along each arm (CONVENTIONS §1).
+            let mut theta = [0.0; MAX_LINKS];
+            let mut dtheta = [0.0; MAX_LINKS];
+            for k in 0..n {
+                let (first, tr) = transmissions[k];
+                let (a, b) = tr.coefficients();
+                let a = if first { 0.0 } else { a };
+                let (pt, pd) = if k > 0 {
+                    (theta[k - 1], dtheta[k - 1])
+                } else {
+                    (0.0, 0.0)
+                };
+                theta[k] = (phi[k] - a * pt) / b;
+                dtheta[k] = (dphi[k] - a * pd) / b;
+            }
+            let now = Instant::now();
+            let rtt = (now - t_sent).as_secs_f64();
+            let c = rx.counters;
+            if let Ok(mut s) = shared.lock() {
+                s.meas.theta[..n].copy_from_slice(&theta[..n]);
+                s.meas.dtheta[..n].copy_from_slice(&dtheta[..n]);
+                s.arm_rx = Some(now);
+                s.arm_rtt = rtt;
+                s.arm_counters = c;
+                for k in 0..n {
+                    s.arm_alerts[k] |= alerts[k];
+                }
+            }
+        }
+    }
+}
+
+impl Link for SerialLink {
+    fn send(&mut self, cmd: &ActuatorCommand) {
+        let c = self.pending.take().map_or(*cmd, |_| *cmd);
+        match self.outbox.try_lock() {
+            Ok(mut o) => {
+                o.cmd = c;
+                o.vtol_seq += 1;
+                if c.arm_due || !c.armed {
+                    o.arm_seq += 1;
+                }
+            }
+            // An I/O thread holds it for a copy: keep the command for the next tick.
+            Err(_) => self.pending = Some(c),
+        }
+    }
+
+    fn receive(&mut self, out: &mut LinkMeasurement) -> bool {
+        self.refresh();
+        if self.cache.arm_rx.is_none() && self.cache.vtol_rx.is_none() {
+            return false;
+        }
+        let n = self.n;
+        out.theta[..n].copy_from_slice(&self.cache.meas.theta[..n]);
+        out.dtheta[..n].copy_from_slice(&self.cache.meas.dtheta[..n]);
+        out.rotor_speed = self.cache.meas.rotor_speed;
+        out.battery_voltage = self.cache.meas.battery_voltage;
+        // No contact sensor on the wire: down when resting at the ground altitude.
+        let b = &self.cache.base;
+        out.on_ground = self.cache.have_base
+            && b.p0_in_world.z > self.rest_z0 - 0.02
+            && b.v0_in_world.norm() < 0.05;
+        out.stamp = self.loop_time(self.cache.arm_rx);
+        true
+    }
+
+    fn vtol_health(&self) -> LinkHealth {
+        LinkHealth {
+            last_rx: self.loop_time(self.cache.vtol_rx),
+            frames: self.cache.vtol_counters.frames,
+            errors: self.cache.vtol_counters.crc_errors + self.cache.vtol_counters.format_errors,
+            lost: self.cache.vtol_lost,
+        }
+    }
+
+    fn arm_health(&self) -> LinkHealth {
+        LinkHealth {
+            last_rx: self.loop_time(self.cache.arm_rx),
+            frames: self.cache.arm_counters.packets,
+            errors: self.cache.arm_counters.crc_errors + self.cache.arm_counters.format_errors,
+            lost: self.cache.arm_lost,
+        }
+    }
+
+    fn advance_to(&mut self, t: f64) {
+        // The loop's clock starts now (t = 0): align the I/O threads' instants to it.
+        if self.epoch.is_none() || t == 0.0 {
+            self.epoch = Some(Instant::now() - Duration::from_secs_f64(t.max(0.0)));
+        }
+    }
+}
+
+impl StateSource for SerialLink {
+    fn latest(&mut self, out: &mut BaseState) -> bool {
+        self.refresh();
+        if !self.cache.have_base {
+            return false;
+        }
+        *out = self.cache.base;
+        out.stamp = self.loop_time(self.cache.base_rx);
+        true
+    }
+}
+
+impl Plant for SerialLink {
+    /// Ground truth, when the vehicle is the HIL (it streams it); real hardware has none.
+    fn truth(&mut self) -> Option<&crate::sim::TrueState> {
+        let f = self.cache.truth?;
+        let tr = &mut self.truth;
+        tr.p0_in_world = f.p0;
+        tr.world_from_body = f.q;
+        tr.theta.copy_from_slice(&f.theta[..self.n]);
+        tr.link_ends.copy_from_slice(&f.ends[..self.n]);
+        Some(tr)
+    }
+
+    fn attachment(&self, arm: usize) -> [f64; 2] {
+        self.cache
+            .truth
+            .map_or([0.0, 0.0], |t| t.attachments[arm.min(3)])
+    }
+}
