@@ -387,6 +387,10 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         }
     };
     let ee = r.tracking.ee.first().copied().unwrap_or_default();
+    let model_name = match args.link {
+        LinkArg::Sim => model.as_str(),
+        LinkArg::Serial => "serial",
+    };
     if args.json {
         let failsafe = match r.failsafe {
             Some(f) => format!(
@@ -397,10 +401,10 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             None => "null".into(),
         };
         println!(
-            "{{\"trajectory\": \"{name}\", \"feedforward\": \"{mode}\", \"model\": \"{model}\", \"duration_s\": {}, \
+            "{{\"trajectory\": \"{name}\", \"feedforward\": \"{mode}\", \"model\": \"{model_name}\", \"duration_s\": {}, \
 \"ee_error_mean_m\": {}, \"ee_error_std_m\": {}, \"com_error_mean_m\": {}, \"joint_error_mean_rad\": {}, \
 \"loop\": {{\"ticks\": {}, \"period_error_p50_us\": {}, \"period_error_p99_us\": {}, \"period_error_max_us\": {}, \
-\"overruns\": {}, \"allocations\": {}}}, \"telemetry\": {{\"sent\": {}, \"dropped\": {}}}, \"failsafe\": {failsafe}}}",
+\"overruns\": {}, \"allocations\": {}}}, \"telemetry\": {{\"sent\": {}, \"dropped\": {}}}, \"failsafe\": {failsafe}, \"links\": {{\"vtol_frames\": {}, \"vtol_errors\": {}, \"arm_frames\": {}, \"arm_errors\": {}}}}}",
             json_num(r.duration),
             json_num(ee.mean()),
             json_num(ee.std()),
@@ -414,10 +418,18 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             r.allocations.map_or("null".into(), |a| a.to_string()),
             r.telemetry_sent,
             r.telemetry_dropped,
+            r.vtol_health.frames,
+            r.vtol_health.errors,
+            r.arm_health.frames,
+            r.arm_health.errors,
         );
     } else {
+        let vehicle = match args.link {
+            LinkArg::Sim => format!("{model} model"),
+            LinkArg::Serial => "serial link".to_string(),
+        };
         println!(
-            "flight of `{name}` ({mode} feed-forward, {model} model): {:.1} s, ended {}",
+            "flight of `{name}` ({mode} feed-forward, {vehicle}): {:.1} s, ended {}",
             r.duration, r.end_phase
         );
         if ee.count() > 0 {
@@ -451,6 +463,15 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             "  telemetry: {} sent, {} dropped",
             r.telemetry_sent, r.telemetry_dropped
         );
+        if args.link == LinkArg::Serial {
+            println!(
+                "  links: VTOL {} frames, {} rejected; arm {} packets, {} rejected",
+                r.vtol_health.frames,
+                r.vtol_health.errors,
+                r.arm_health.frames,
+                r.arm_health.errors
+            );
+        }
         for e in &r.events {
             println!("  event: {e}");
         }

@@ -20,6 +20,9 @@ pub struct HilArgs {
     /// Corrupt this fraction of the bytes it sends [0–1], for fault tests.
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     pub corrupt: f64,
+    /// The servos stop answering this many seconds after the start, for fault tests.
+    #[arg(long, value_name = "S")]
+    pub stall_servos_after: Option<f64>,
 }
 
 pub fn run(args: HilArgs) -> Result<(), Fail> {
@@ -36,6 +39,16 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
         (corrupt * 1e6).round() as u64,
         std::sync::atomic::Ordering::Relaxed,
     );
+    if let Some(after) = args.stall_servos_after {
+        let after = super::check_flag("stall-servos-after", after, 0.0, false)?;
+        let faults = hil.faults.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_secs_f64(after));
+            faults
+                .stall_servos
+                .store(true, std::sync::atomic::Ordering::Relaxed);
+        });
+    }
     let mut out = std::io::stdout();
     let _ = writeln!(out, "vtol: {}", hil.vtol_path);
     let _ = writeln!(out, "arm: {}", hil.arm_path);

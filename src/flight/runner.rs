@@ -66,6 +66,9 @@ pub struct RunReport {
     pub duration: f64,
     /// Simulator events (touchdowns, strikes…), as text.
     pub events: Vec<String>,
+    /// The links' health at the end: frames and errors.
+    pub vtol_health: crate::link::LinkHealth,
+    pub arm_health: crate::link::LinkHealth,
 }
 
 /// Starts the loop on its own thread. The returned handle joins it.
@@ -203,6 +206,8 @@ pub fn run<P: Plant>(
         realtime,
         duration: 0.0,
         events: Vec::new(),
+        vtol_health: Default::default(),
+        arm_health: Default::default(),
     };
     // Attachments of the true geometry, for the desired end effector (CONVENTIONS §3).
     let attachments: Vec<[f64; 2]> = (0..n_arms).map(|i| link.attachment(i)).collect();
@@ -344,6 +349,8 @@ pub fn run<P: Plant>(
     report.end_phase = flight.phase();
     report.duration = report.ticks as f64 * period;
     report.events = link.events();
+    report.vtol_health = link.vtol_health();
+    report.arm_health = link.arm_health();
     report
 }
 

@@ -67,6 +67,10 @@ struct Shared {
     arm_counters: dxl::Counters,
     vtol_lost: bool,
     arm_lost: bool,
+    /// When each I/O thread last ran: a station that was not scheduled cannot have heard the
+    /// vehicle, so silence is measured from here, not from the loop's clock.
+    vtol_poll: Option<Instant>,
+    arm_poll: Option<Instant>,
     /// Servo alerts seen (hardware error status bits), by joint.
     arm_alerts: [u8; MAX_LINKS],
     /// Arm round-trip time of the last cycle [s].
@@ -199,6 +203,8 @@ impl SerialLink {
             arm_counters: dxl::Counters::default(),
             vtol_lost: false,
             arm_lost: false,
+            vtol_poll: None,
+            arm_poll: None,
             arm_alerts: [0; MAX_LINKS],
             arm_rtt: 0.0,
             truth: None,
@@ -284,6 +290,11 @@ impl SerialLink {
         if let Ok(g) = self.shared.try_lock() {
             self.cache = *g;
         }
+    }
+
+    /// How long an I/O thread has not run [s]: time the station, not the vehicle, was silent.
+    fn stall(poll: Option<Instant>) -> f64 {
+        poll.map_or(0.0, |p| p.elapsed().as_secs_f64())
     }
 
     fn loop_time(&self, at: Option<Instant>) -> f64 {
@@ -461,8 +472,10 @@ fn vtol_thread(
             Ok(n) => n,
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
             Err(_) => {
+                // The port is gone (unplugged, or the HIL died).
                 if let Ok(mut s) = shared.lock() {
                     s.vtol_lost = true;
+                    s.vtol_poll = Some(Instant::now());
                 }
                 std::thread::sleep(Duration::from_millis(1));
                 continue;
@@ -559,7 +572,10 @@ fn vtol_thread(
             }
         }
         let c = rx.counters;
-        update(&mut |s| s.vtol_counters = c);
+        update(&mut |s| {
+            s.vtol_counters = c;
+            s.vtol_poll = Some(now);
+        });
     }
     // Leaving: stop the motors.
     if let Some(n) = vp::encode(kind::STOP, &[], &mut wire) {
@@ -607,6 +623,9 @@ fn arm_thread(
             None => {}
         }
         last_cycle = Instant::now();
+        if let Ok(mut s) = shared.lock() {
+            s.arm_poll = Some(last_cycle);
+        }
         let c = current;
         // One Sync Write of Goal Velocity (motor frame, through each joint's calibration).
         let addr = reg::GOAL_VELOCITY.to_le_bytes();
@@ -739,13 +758,13 @@ impl Link for SerialLink {
         out.on_ground = self.cache.have_base
             && b.p0_in_world.z > self.rest_z0 - 0.02
             && b.v0_in_world.norm() < 0.05;
-        out.stamp = self.loop_time(self.cache.arm_rx);
+        out.stamp = self.loop_time(self.cache.arm_rx) + Self::stall(self.cache.arm_poll);
         true
     }
 
     fn vtol_health(&self) -> LinkHealth {
         LinkHealth {
-            last_rx: self.loop_time(self.cache.vtol_rx),
+            last_rx: self.loop_time(self.cache.vtol_rx) + Self::stall(self.cache.vtol_poll),
             frames: self.cache.vtol_counters.frames,
             errors: self.cache.vtol_counters.crc_errors + self.cache.vtol_counters.format_errors,
             lost: self.cache.vtol_lost,
@@ -754,7 +773,7 @@ impl Link for SerialLink {
 
     fn arm_health(&self) -> LinkHealth {
         LinkHealth {
-            last_rx: self.loop_time(self.cache.arm_rx),
+            last_rx: self.loop_time(self.cache.arm_rx) + Self::stall(self.cache.arm_poll),
             frames: self.cache.arm_counters.packets,
             errors: self.cache.arm_counters.crc_errors + self.cache.arm_counters.format_errors,
             lost: self.cache.arm_lost,
@@ -776,7 +795,7 @@ impl StateSource for SerialLink {
             return false;
         }
         *out = self.cache.base;
-        out.stamp = self.loop_time(self.cache.base_rx);
+        out.stamp = self.loop_time(self.cache.base_rx) + Self::stall(self.cache.vtol_poll);
         true
     }
 }

@@ -1,0 +1,191 @@
+//! The serial path end to end: `pam-station hil` on pseudo-terminals, flown by
+//! `pam-station fly --link serial`, in real time. One test, sequential scenarios, so that the
+//! real-time runs never share the two cores with each other.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_pam-station"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+struct Hil {
+    child: Child,
+    vtol: String,
+    arm: String,
+}
+
+impl Hil {
+    fn start(extra: &[&str]) -> Self {
+        let mut child = bin()
+            .args(["hil", "--model", "realistic"])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start the HIL");
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let mut path = |prefix: &str| {
+            let l = lines.next().unwrap().unwrap();
+            l.strip_prefix(prefix)
+                .unwrap_or_else(|| panic!("{l}"))
+                .to_string()
+        };
+        let vtol = path("vtol: ");
+        let arm = path("arm: ");
+        Self { child, vtol, arm }
+    }
+}
+
+impl Drop for Hil {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn num(json: &str, key: &str) -> f64 {
+    let k = format!("\"{key}\": ");
+    let i = json
+        .find(&k)
+        .unwrap_or_else(|| panic!("no {key} in {json}"))
+        + k.len();
+    let rest = &json[i..];
+    let end = rest.find([',', '}']).unwrap();
+    rest[..end].trim().parse().unwrap_or(f64::NAN)
+}
+
+fn fly_serial(hil: &Hil, extra: &[&str]) -> std::process::Child {
+    bin()
+        .args([
+            "fly",
+            "-t",
+            "b",
+            "--duration",
+            "3",
+            "--json",
+            "--link",
+            "serial",
+        ])
+        .args(["--vtol", &hil.vtol, "--arm", &hil.arm])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("fly")
+}
+
+fn finish(child: std::process::Child) -> (Option<i32>, String, String) {
+    let o = child.wait_with_output().unwrap();
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn serial_path_end_to_end() {
+    // The in-process reference on the same model and seed.
+    let o = bin()
+        .args([
+            "fly",
+            "-t",
+            "b",
+            "--duration",
+            "3",
+            "--json",
+            "--model",
+            "realistic",
+        ])
+        .output()
+        .unwrap();
+    let reference = num(&String::from_utf8_lossy(&o.stdout), "ee_error_mean_m");
+    assert!(reference.is_finite());
+
+    // 1. A whole flight over the serial path.
+    {
+        let hil = Hil::start(&[]);
+        let (code, out, err) = finish(fly_serial(&hil, &[]));
+        assert_eq!(code, Some(0), "{out} {err}");
+        assert!(out.contains("\"failsafe\": null"), "{out}");
+        let ee = num(&out, "ee_error_mean_m");
+        assert!(
+            ee < 2.0 * reference,
+            "serial {ee} m against in-process {reference} m"
+        );
+        // The loop kept 500 Hz: one tick per 2 ms of flight, no allocation.
+        let ticks = num(&out, "ticks");
+        let duration = num(&out, "duration_s");
+        assert!((ticks * 0.002 - duration).abs() < 0.01, "{out}");
+        assert_eq!(num(&out, "allocations"), 0.0);
+        assert!(
+            num(&out, "vtol_frames") > 1000.0 && num(&out, "arm_frames") > 1000.0,
+            "{out}"
+        );
+        drop(hil);
+    }
+
+    // 2. Corrupted bytes at 1 %: rejected by the CRC, the flight completes, the counters say so.
+    {
+        let hil = Hil::start(&["--corrupt", "0.01"]);
+        let (code, out, err) = finish(fly_serial(&hil, &[]));
+        assert_eq!(code, Some(0), "{out} {err}");
+        assert!(num(&out, "vtol_errors") > 0.0, "{out}");
+        assert!(out.contains("\"failsafe\": null"), "{out}");
+    }
+
+    // 3. The HIL dies mid-flight: a failsafe within 100 ms of the silence, and the loop ends.
+    {
+        let mut hil = Hil::start(&[]);
+        let fly = fly_serial(&hil, &[]);
+        let started = Instant::now();
+        std::thread::sleep(Duration::from_secs(6));
+        // A second station cannot take a vehicle that is being flown.
+        let (code, _, err) = finish(fly_serial(&hil, &[]));
+        assert_eq!(code, Some(1), "{err}");
+        assert!(
+            err.contains("cannot open") && err.contains(&hil.vtol),
+            "{err}"
+        );
+        std::thread::sleep(Duration::from_secs(6));
+        let _ = hil.child.kill();
+        let killed = started.elapsed().as_secs_f64();
+        let (code, out, err) = finish(fly);
+        assert_eq!(code, Some(4), "{out} {err}");
+        let t = num(&out, "t_s");
+        // The loop starts a moment after the process; the failsafe follows the kill at once.
+        assert!(
+            t > killed - 1.5 && t < killed + 0.1,
+            "failsafe at {t} s, killed at {killed} s: {out}"
+        );
+    }
+}
+
+#[test]
+fn serial_link_refuses_a_missing_port() {
+    let o = bin()
+        .args([
+            "fly",
+            "-t",
+            "b",
+            "--link",
+            "serial",
+            "--vtol",
+            "/dev/does-not-exist",
+            "--arm",
+            "/dev/null",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("/dev/does-not-exist: cannot open"), "{e}");
+    let o = bin()
+        .args(["fly", "-t", "b", "--link", "serial"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+}
