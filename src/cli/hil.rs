@@ -23,6 +23,9 @@ pub struct HilArgs {
     /// The servos stop answering this many seconds after the start, for fault tests.
     #[arg(long, value_name = "S")]
     pub stall_servos_after: Option<f64>,
+    /// The servo with this bus ID reports an overload (hardware alert) from the start.
+    #[arg(long, value_name = "ID")]
+    pub overload_servo: Option<u8>,
 }
 
 pub fn run(args: HilArgs) -> Result<(), Fail> {
@@ -48,6 +51,11 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
                 .stall_servos
                 .store(true, std::sync::atomic::Ordering::Relaxed);
         });
+    }
+    if let Some(id) = args.overload_servo {
+        hil.faults
+            .overload_id
+            .store(id as u64, std::sync::atomic::Ordering::Relaxed);
     }
     let mut out = std::io::stdout();
     let _ = writeln!(out, "vtol: {}", hil.vtol_path);

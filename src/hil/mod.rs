@@ -30,6 +30,9 @@ pub struct HilFaults {
     pub corrupt_ppm: AtomicU64,
     /// The servos stop answering.
     pub stall_servos: AtomicBool,
+    /// This servo (bus ID) reports an overload: alert bit in its status, Hardware Error Status
+    /// bit 5, torque off. 0 = none.
+    pub overload_id: AtomicU64,
 }
 
 /// A running HIL simulator.
@@ -209,6 +212,13 @@ impl State {
             }
             let corrupt = faults.corrupt_ppm.load(Ordering::Relaxed);
             self.service_vtol(corrupt);
+            let overload = faults.overload_id.load(Ordering::Relaxed) as u8;
+            if overload != 0 {
+                if let Some(s) = self.servos.iter_mut().find(|s| s.id == overload) {
+                    s.table[reg::HARDWARE_ERROR as usize] = 0x20;
+                    s.table[reg::TORQUE_ENABLE as usize] = 0;
+                }
+            }
             self.service_arm(corrupt, faults.stall_servos.load(Ordering::Relaxed));
             self.apply_commands();
             self.sim.step();
@@ -285,7 +295,11 @@ impl State {
 
     fn status(&mut self, id: u8, error: u8, data: &[u8], ppm: u64) {
         let mut params = [0u8; 64];
-        params[0] = error;
+        let alert = self
+            .servos
+            .iter()
+            .any(|s| s.id == id && s.table[reg::HARDWARE_ERROR as usize] != 0);
+        params[0] = error | if alert { 0x80 } else { 0 };
         params[1..1 + data.len()].copy_from_slice(data);
         if let Some(n) = dxl::encode(
             id,

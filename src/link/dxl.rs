@@ -346,6 +346,37 @@ mod tests {
     }
 
     #[test]
+    fn decoder_never_panics_on_ten_million_random_bytes() {
+        let mut d = Decoder::new();
+        let mut s = 99u64;
+        for _ in 0..10_000_000 {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let b = (s >> 56) as u8;
+            // Bias toward header bytes, and lengths that fit, so every path is taken.
+            let b = match b % 6 {
+                0 => 0xFF,
+                1 => 0xFD,
+                2 => 0x00,
+                _ => b,
+            };
+            let _ = d.push(b);
+        }
+        // After the garbage, the next valid packet decodes (two tries: the garbage may end
+        // inside a header that swallows the first one's bytes).
+        let mut out = [0u8; MAX_PACKET];
+        let n = encode(1, inst::PING, &[], &mut out).unwrap();
+        let mut ok = 0;
+        for _ in 0..2 {
+            for &b in &out[..n] {
+                ok += d.push(b).is_some() as usize;
+            }
+        }
+        assert!(ok >= 1, "{:?}", d.counters);
+    }
+
+    #[test]
     fn status_errors_by_name() {
         let e = StatusError::from_byte(0x80 | 6);
         assert!(e.alert && e.name() == "data limit error");

@@ -340,25 +340,28 @@ fn setup_servos(
         id,
         what,
     };
-    let mut request =
-        |id: u8, instruction: u8, params: &[u8], rx: &mut dxl::Decoder| -> Result<u8, String> {
-            let n = dxl::encode(id, instruction, params, &mut out).ok_or("packet too long")?;
-            let _ = arm.clear(serialport::ClearBuffer::Input);
-            arm.write_all(&out[..n]).map_err(|e| e.to_string())?;
-            let deadline = Instant::now() + Duration::from_millis(100);
-            let mut buf = [0u8; 64];
-            while Instant::now() < deadline {
-                let k = arm.read(&mut buf).unwrap_or(0);
-                for &b in &buf[..k] {
-                    if let Some(p) = rx.push(b) {
-                        if p.id == id && p.instruction == inst::STATUS && !p.params.is_empty() {
-                            return Ok(p.params[0]);
-                        }
+    let mut request = |id: u8,
+                       instruction: u8,
+                       params: &[u8],
+                       rx: &mut dxl::Decoder|
+     -> Result<(u8, u8), String> {
+        let n = dxl::encode(id, instruction, params, &mut out).ok_or("packet too long")?;
+        let _ = arm.clear(serialport::ClearBuffer::Input);
+        arm.write_all(&out[..n]).map_err(|e| e.to_string())?;
+        let deadline = Instant::now() + Duration::from_millis(100);
+        let mut buf = [0u8; 64];
+        while Instant::now() < deadline {
+            let k = arm.read(&mut buf).unwrap_or(0);
+            for &b in &buf[..k] {
+                if let Some(p) = rx.push(b) {
+                    if p.id == id && p.instruction == inst::STATUS && !p.params.is_empty() {
+                        return Ok((p.params[0], p.params.get(1).copied().unwrap_or(0)));
                     }
                 }
             }
-            Err("did not answer within 100 ms".into())
-        };
+        }
+        Err("did not answer within 100 ms".into())
+    };
     for (&id, &limit) in ids.iter().zip(limits) {
         let steps: [(&str, u8, Vec<u8>); 7] = [
             ("ping", inst::PING, vec![]),
@@ -398,18 +401,33 @@ fn setup_servos(
             ),
         ];
         for (what, instruction, params) in steps.iter() {
-            let e = request(id, *instruction, params, &mut rx)
+            let (e, _) = request(id, *instruction, params, &mut rx)
                 .map_err(|e| servo_err(id, format!("{what}: {e}")))?;
             let err = dxl::StatusError::from_byte(e);
-            if !err.is_ok() {
+            if err.alert {
+                // Say what the alert is: Hardware Error Status (address 70), by name.
+                let bits = request(
+                    id,
+                    inst::READ,
+                    &dxl::addr_len(reg::HARDWARE_ERROR, 1),
+                    &mut rx,
+                )
+                .map_or(0, |(_, b)| b);
+                let names: Vec<&str> = dxl::hardware_error_names(bits).collect();
                 return Err(servo_err(
                     id,
                     format!(
-                        "{what}: {}{}",
-                        err.name(),
-                        if err.alert { " (hardware alert)" } else { "" }
+                        "{what}: hardware alert: {}",
+                        if names.is_empty() {
+                            "unknown".to_string()
+                        } else {
+                            names.join(", ")
+                        }
                     ),
                 ));
+            }
+            if !err.is_ok() {
+                return Err(servo_err(id, format!("{what}: {}", err.name())));
             }
         }
     }
@@ -694,6 +712,30 @@ fn arm_thread(
                 got[j] = true;
             }
         }
+        // A hardware alert: read Hardware Error Status once to say what it is.
+        for j in 0..n {
+            if alerts[j] != 0 {
+                let p = dxl::addr_len(reg::HARDWARE_ERROR, 1);
+                if let Some(m) = dxl::encode(ids[j], inst::READ, &p, &mut out) {
+                    let _ = port.write_all(&out[..m]);
+                }
+                let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
+                'reply: while Instant::now() < deadline {
+                    let k = port.read(&mut buf).unwrap_or_default();
+                    for &b in &buf[..k] {
+                        if let Some(pk) = rx.push(b) {
+                            if pk.id == ids[j]
+                                && pk.instruction == inst::STATUS
+                                && pk.params.len() == 2
+                            {
+                                alerts[j] = 0x80 | (pk.params[1] & 0x7F);
+                                break 'reply;
+                            }
+                        }
+                    }
+                }
+            }
+        }
         if got[..n].iter().all(|g| *g) {
             // θ = T⁻¹ φ along each arm (CONVENTIONS §1).
             let mut theta = [0.0; MAX_LINKS];
@@ -816,5 +858,29 @@ impl Plant for SerialLink {
         self.cache
             .truth
             .map_or([0.0, 0.0], |t| t.attachments[arm.min(3)])
+    }
+
+    /// Servo hardware alerts, by name.
+    fn events(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for (k, a) in self.cache.arm_alerts.iter().enumerate().take(self.n) {
+            if *a != 0 {
+                let names: Vec<&str> = dxl::hardware_error_names(*a & 0x7F).collect();
+                out.push(format!(
+                    "servo of joint {}: hardware alert: {}",
+                    k + 1,
+                    if names.is_empty() {
+                        "unknown".to_string()
+                    } else {
+                        names.join(", ")
+                    }
+                ));
+            }
+        }
+        out.push(format!(
+            "arm bus round trip (last cycle): {:.2} ms",
+            self.cache.arm_rtt * 1e3
+        ));
+        out
     }
 }

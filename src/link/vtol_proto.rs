@@ -573,7 +573,7 @@ mod tests {
     }
 
     #[test]
-    fn decoder_never_panics_on_random_bytes() {
+    fn decoder_never_panics_on_ten_million_random_bytes() {
         let mut d = Decoder::new();
         let mut s = 42u64;
         for _ in 0..1_000_000 {
