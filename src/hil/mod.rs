@@ -18,7 +18,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// Encoder zero of every emulated servo [ticks]: the station's default calibration.
-pub const ZERO_OFFSET_TICKS: i32 = 2048;
+pub const ZERO_OFFSET_TICKS: i32 = crate::vehicle::DEFAULT_ZERO_TICKS;
 /// Model numbers of the MX-64(2.0) and MX-28(2.0).
 const MODEL_MX64: u16 = 311;
 const MODEL_MX28: u16 = 30;

@@ -37,21 +37,7 @@ pub enum SerialError {
     Servo { port: String, id: u8, what: String },
 }
 
-/// Per-joint calibration: motor zero [ticks] and direction (±1).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct JointCalibration {
-    pub zero_ticks: i32,
-    pub direction: f64,
-}
-
-impl Default for JointCalibration {
-    fn default() -> Self {
-        Self {
-            zero_ticks: crate::hil::ZERO_OFFSET_TICKS,
-            direction: 1.0,
-        }
-    }
-}
+pub use crate::vehicle::JointCalibration;
 
 /// What the I/O threads publish.
 #[derive(Debug, Clone, Copy)]
@@ -136,6 +122,32 @@ fn latency_warning(port: &str) -> Option<String> {
     })
 }
 
+/// Bus IDs (the vehicle file's, or 1, 2, … in order) and motor speed limits [rad/s] of the joints.
+pub fn bus_ids_and_limits(vehicle: &Vehicle) -> (Vec<u8>, Vec<f64>) {
+    vehicle
+        .link_indices()
+        .enumerate()
+        .map(|(k, (i, j))| {
+            let a = &vehicle.arms[i].links[j].actuator;
+            (a.bus_id.unwrap_or(k as u8 + 1), a.velocity_limit)
+        })
+        .unzip()
+}
+
+/// Each joint's (first of its arm, transmission), for θ = T⁻¹ φ.
+pub fn transmissions(vehicle: &Vehicle) -> Vec<(bool, Transmission)> {
+    vehicle
+        .arms
+        .iter()
+        .flat_map(|a| {
+            a.links
+                .iter()
+                .enumerate()
+                .map(|(j, l)| (j == 0, l.actuator.transmission))
+        })
+        .collect()
+}
+
 /// The serial ports of this machine, for the GUI.
 pub fn available_ports() -> Vec<String> {
     serialport::available_ports()
@@ -172,26 +184,9 @@ impl SerialLink {
         warnings.extend(latency_warning(vtol_port));
         warnings.extend(latency_warning(arm_port));
         let vtol = open(vtol_port, vp::BAUD)?;
-        let mut arm = open(arm_port, ARM_BAUD)?;
         let n = vehicle.link_count();
-        let ids: Vec<u8> = vehicle
-            .link_indices()
-            .enumerate()
-            .map(|(k, (i, j))| {
-                vehicle.arms[i].links[j]
-                    .actuator
-                    .bus_id
-                    .unwrap_or(k as u8 + 1)
-            })
-            .collect();
-        let limits: Vec<i32> = vehicle
-            .link_indices()
-            .map(|(i, j)| {
-                (vehicle.arms[i].links[j].actuator.velocity_limit / dxl::VELOCITY_UNIT).round()
-                    as i32
-            })
-            .collect();
-        setup_servos(&mut arm, arm_port, &ids, &limits)?;
+        let (ids, limits) = bus_ids_and_limits(vehicle);
+        let bus = ArmBus::open(arm_port, &ids, &limits)?;
         let shared = Arc::new(Mutex::new(Shared {
             meas: LinkMeasurement::default(),
             base: BaseState::default(),
@@ -243,9 +238,7 @@ impl SerialLink {
             threads.push(
                 std::thread::Builder::new()
                     .name("pam-arm-io".into())
-                    .spawn(move || {
-                        arm_thread(arm, ids, transmissions, cal, &shared, &outbox, &stop)
-                    })
+                    .spawn(move || arm_thread(bus, transmissions, cal, &shared, &outbox, &stop))
                     .map_err(|e| SerialError::Open {
                         port: arm_port.to_string(),
                         reason: e.to_string(),
@@ -601,27 +594,184 @@ fn vtol_thread(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn arm_thread(
-    mut port: TTYPort,
+/// The arm bus, synchronously: one 250 Hz cycle is a Sync Write of Goal Velocity and a Sync Read
+/// of Present Velocity + Position (8 bytes at 128). Preallocated; used by the arm's I/O thread and
+/// by the calibration workflow.
+pub struct ArmBus {
+    port: TTYPort,
     ids: Vec<u8>,
+    rx: dxl::Decoder,
+    out: [u8; dxl::MAX_PACKET],
+    params: [u8; 128],
+    buf: [u8; 256],
+    got: [bool; MAX_LINKS],
+}
+
+/// What one cycle read.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ArmReading {
+    /// Raw Present Position [ticks] and Present Velocity [0.229 rpm].
+    pub position: [i32; MAX_LINKS],
+    pub velocity: [i32; MAX_LINKS],
+    /// Hardware Error Status bits | 0x80 of servos in alert.
+    pub alerts: [u8; MAX_LINKS],
+}
+
+impl ArmBus {
+    /// Opens the bus and sets the servos up (ping, torque off, velocity mode, return delay 0,
+    /// velocity limit, bus watchdog, torque on).
+    pub fn open(port_name: &str, ids: &[u8], velocity_limits: &[f64]) -> Result<Self, SerialError> {
+        let mut port = open(port_name, ARM_BAUD)?;
+        let limits: Vec<i32> = velocity_limits
+            .iter()
+            .map(|v| (v / dxl::VELOCITY_UNIT).round() as i32)
+            .collect();
+        setup_servos(&mut port, port_name, ids, &limits)?;
+        Ok(Self {
+            port,
+            ids: ids.to_vec(),
+            rx: dxl::Decoder::new(),
+            out: [0; dxl::MAX_PACKET],
+            params: [0; 128],
+            buf: [0; 256],
+            got: [false; MAX_LINKS],
+        })
+    }
+
+    pub fn counters(&self) -> dxl::Counters {
+        self.rx.counters
+    }
+
+    /// One cycle: Goal Velocity `goal` [raw units] out, positions and velocities in. `Ok(true)`
+    /// when every servo answered, `Err` when the port is gone.
+    pub fn cycle(&mut self, goal: &[i32], reading: &mut ArmReading) -> Result<bool, ()> {
+        let n = self.ids.len();
+        let addr = reg::GOAL_VELOCITY.to_le_bytes();
+        self.params[..4].copy_from_slice(&[addr[0], addr[1], 4, 0]);
+        let mut len = 4;
+        for k in 0..n {
+            self.params[len] = self.ids[k];
+            self.params[len + 1..len + 5].copy_from_slice(&goal[k].to_le_bytes());
+            len += 5;
+        }
+        if let Some(m) = dxl::encode(
+            dxl::BROADCAST,
+            inst::SYNC_WRITE,
+            &self.params[..len],
+            &mut self.out,
+        ) {
+            self.port.write_all(&self.out[..m]).map_err(|_| ())?;
+        }
+        let p = dxl::addr_len(reg::PRESENT_VELOCITY, 8);
+        self.params[..4].copy_from_slice(&p);
+        self.params[4..4 + n].copy_from_slice(&self.ids);
+        if let Some(m) = dxl::encode(
+            dxl::BROADCAST,
+            inst::SYNC_READ,
+            &self.params[..4 + n],
+            &mut self.out,
+        ) {
+            self.port.write_all(&self.out[..m]).map_err(|_| ())?;
+        }
+        self.got[..n].iter_mut().for_each(|g| *g = false);
+        reading.alerts[..n].iter_mut().for_each(|a| *a = 0);
+        let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
+        while self.got[..n].iter().any(|g| !g) && Instant::now() < deadline {
+            let k = match self.port.read(&mut self.buf) {
+                Ok(k) => k,
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
+                Err(_) => return Err(()),
+            };
+            for &b in &self.buf[..k] {
+                let Some(pk) = self.rx.push(b) else { continue };
+                let Some(j) = self.ids.iter().position(|id| *id == pk.id) else {
+                    continue;
+                };
+                if pk.instruction != inst::STATUS || pk.params.len() != 9 {
+                    continue;
+                }
+                if dxl::StatusError::from_byte(pk.params[0]).alert {
+                    reading.alerts[j] = 0x80;
+                }
+                let d = &pk.params[1..];
+                reading.velocity[j] = i32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+                reading.position[j] = i32::from_le_bytes([d[4], d[5], d[6], d[7]]);
+                self.got[j] = true;
+            }
+        }
+        // A hardware alert: read Hardware Error Status to say what it is.
+        for j in 0..n {
+            if reading.alerts[j] != 0 {
+                reading.alerts[j] |=
+                    self.read_u8(self.ids[j], reg::HARDWARE_ERROR).unwrap_or(0) & 0x7F;
+            }
+        }
+        Ok(self.got[..n].iter().all(|g| *g))
+    }
+
+    /// Reads one byte of a servo's control table.
+    pub fn read_u8(&mut self, id: u8, addr: u16) -> Option<u8> {
+        let p = dxl::addr_len(addr, 1);
+        let m = dxl::encode(id, inst::READ, &p, &mut self.out)?;
+        self.port.write_all(&self.out[..m]).ok()?;
+        let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
+        while Instant::now() < deadline {
+            let k = self.port.read(&mut self.buf).unwrap_or_default();
+            for &b in &self.buf[..k] {
+                if let Some(pk) = self.rx.push(b) {
+                    if pk.id == id && pk.instruction == inst::STATUS && pk.params.len() == 2 {
+                        return Some(pk.params[1]);
+                    }
+                }
+            }
+        }
+        None
+    }
+}
+
+/// Motor angles and rates [rad] from raw readings, through each joint's calibration, then
+/// θ = T⁻¹ φ along each arm (CONVENTIONS §1).
+pub fn joints_from_reading(
+    reading: &ArmReading,
+    transmissions: &[(bool, Transmission)],
+    cal: &[JointCalibration],
+    theta: &mut [f64],
+    dtheta: &mut [f64],
+) {
+    for k in 0..theta.len() {
+        let phi = cal[k].direction
+            * (reading.position[k] - cal[k].zero_ticks) as f64
+            * dxl::POSITION_UNIT;
+        let dphi = cal[k].direction * reading.velocity[k] as f64 * dxl::VELOCITY_UNIT;
+        let (first, tr) = transmissions[k];
+        let (a, b) = tr.coefficients();
+        let a = if first { 0.0 } else { a };
+        let (pt, pd) = if k > 0 {
+            (theta[k - 1], dtheta[k - 1])
+        } else {
+            (0.0, 0.0)
+        };
+        theta[k] = (phi - a * pt) / b;
+        dtheta[k] = (dphi - a * pd) / b;
+    }
+}
+
+fn arm_thread(
+    mut bus: ArmBus,
     transmissions: Vec<(bool, Transmission)>,
     cal: Vec<JointCalibration>,
     shared: &Mutex<Shared>,
     outbox: &Mutex<Outbox>,
     stop: &AtomicBool,
 ) {
-    let n = ids.len();
-    let mut rx = dxl::Decoder::new();
-    let mut out = [0u8; dxl::MAX_PACKET];
-    let mut params = [0u8; 128];
-    let mut buf = [0u8; 256];
+    let n = transmissions.len();
     let mut seq = 0;
-    let mut phi = [0.0f64; MAX_LINKS];
-    let mut dphi = [0.0f64; MAX_LINKS];
-    let mut got = [false; MAX_LINKS];
     let mut last_cycle = Instant::now() - ARM_IDLE_PERIOD;
     let mut current = ActuatorCommand::default();
+    let mut goal = [0i32; MAX_LINKS];
+    let mut reading = ArmReading::default();
+    let mut theta = [0.0; MAX_LINKS];
+    let mut dtheta = [0.0; MAX_LINKS];
     while !stop.load(Ordering::Relaxed) {
         // A cycle per new arm command (250 Hz from the loop), and at least every 4 ms without
         // one, so that the readings stay fresh and the bus watchdog stays fed while disarmed.
@@ -644,125 +794,48 @@ fn arm_thread(
         if let Ok(mut s) = shared.lock() {
             s.arm_poll = Some(last_cycle);
         }
-        let c = current;
-        // One Sync Write of Goal Velocity (motor frame, through each joint's calibration).
-        let addr = reg::GOAL_VELOCITY.to_le_bytes();
-        params[..4].copy_from_slice(&[addr[0], addr[1], 4, 0]);
-        let mut len = 4;
+        // Goal Velocity in the motor frame, through each joint's calibration.
         for k in 0..n {
-            let v = if c.armed {
-                c.motor[k] * cal[k].direction
+            let v = if current.armed {
+                current.motor[k] * cal[k].direction
             } else {
                 0.0
             };
-            let raw = (v / dxl::VELOCITY_UNIT)
+            goal[k] = (v / dxl::VELOCITY_UNIT)
                 .round()
                 .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
-            params[len] = ids[k];
-            params[len + 1..len + 5].copy_from_slice(&raw.to_le_bytes());
-            len += 5;
         }
         let t_sent = Instant::now();
-        if let Some(m) = dxl::encode(dxl::BROADCAST, inst::SYNC_WRITE, &params[..len], &mut out) {
-            if port.write_all(&out[..m]).is_err() {
+        match bus.cycle(&goal[..n], &mut reading) {
+            Err(()) => {
                 if let Ok(mut s) = shared.lock() {
                     s.arm_lost = true;
                 }
-                continue;
+                std::thread::sleep(Duration::from_millis(1));
             }
-        }
-        // One Sync Read of Present Velocity + Position (8 bytes at 128).
-        let p = dxl::addr_len(reg::PRESENT_VELOCITY, 8);
-        params[..4].copy_from_slice(&p);
-        params[4..4 + n].copy_from_slice(&ids);
-        if let Some(m) = dxl::encode(dxl::BROADCAST, inst::SYNC_READ, &params[..4 + n], &mut out) {
-            let _ = port.write_all(&out[..m]);
-        }
-        got[..n].iter_mut().for_each(|g| *g = false);
-        let mut alerts = [0u8; MAX_LINKS];
-        let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
-        while got[..n].iter().any(|g| !g) && Instant::now() < deadline {
-            let k = match port.read(&mut buf) {
-                Ok(k) => k,
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
-                Err(_) => {
-                    if let Ok(mut s) = shared.lock() {
-                        s.arm_lost = true;
+            Ok(complete) => {
+                let now = Instant::now();
+                let c = bus.counters();
+                if complete {
+                    joints_from_reading(
+                        &reading,
+                        &transmissions,
+                        &cal,
+                        &mut theta[..n],
+                        &mut dtheta[..n],
+                    );
+                }
+                if let Ok(mut s) = shared.lock() {
+                    s.arm_counters = c;
+                    for k in 0..n {
+                        s.arm_alerts[k] |= reading.alerts[k];
                     }
-                    break;
-                }
-            };
-            for &b in &buf[..k] {
-                let Some(pk) = rx.push(b) else { continue };
-                let Some(j) = ids.iter().position(|id| *id == pk.id) else {
-                    continue;
-                };
-                if pk.instruction != inst::STATUS || pk.params.len() != 9 {
-                    continue;
-                }
-                let err = dxl::StatusError::from_byte(pk.params[0]);
-                if err.alert {
-                    alerts[j] = 0x80;
-                }
-                let d = &pk.params[1..];
-                let vel = i32::from_le_bytes([d[0], d[1], d[2], d[3]]);
-                let pos = i32::from_le_bytes([d[4], d[5], d[6], d[7]]);
-                phi[j] = cal[j].direction * (pos - cal[j].zero_ticks) as f64 * dxl::POSITION_UNIT;
-                dphi[j] = cal[j].direction * vel as f64 * dxl::VELOCITY_UNIT;
-                got[j] = true;
-            }
-        }
-        // A hardware alert: read Hardware Error Status once to say what it is.
-        for j in 0..n {
-            if alerts[j] != 0 {
-                let p = dxl::addr_len(reg::HARDWARE_ERROR, 1);
-                if let Some(m) = dxl::encode(ids[j], inst::READ, &p, &mut out) {
-                    let _ = port.write_all(&out[..m]);
-                }
-                let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
-                'reply: while Instant::now() < deadline {
-                    let k = port.read(&mut buf).unwrap_or_default();
-                    for &b in &buf[..k] {
-                        if let Some(pk) = rx.push(b) {
-                            if pk.id == ids[j]
-                                && pk.instruction == inst::STATUS
-                                && pk.params.len() == 2
-                            {
-                                alerts[j] = 0x80 | (pk.params[1] & 0x7F);
-                                break 'reply;
-                            }
-                        }
+                    if complete {
+                        s.meas.theta[..n].copy_from_slice(&theta[..n]);
+                        s.meas.dtheta[..n].copy_from_slice(&dtheta[..n]);
+                        s.arm_rx = Some(now);
+                        s.arm_rtt = (now - t_sent).as_secs_f64();
                     }
-                }
-            }
-        }
-        if got[..n].iter().all(|g| *g) {
-            // θ = T⁻¹ φ along each arm (CONVENTIONS §1).
-            let mut theta = [0.0; MAX_LINKS];
-            let mut dtheta = [0.0; MAX_LINKS];
-            for k in 0..n {
-                let (first, tr) = transmissions[k];
-                let (a, b) = tr.coefficients();
-                let a = if first { 0.0 } else { a };
-                let (pt, pd) = if k > 0 {
-                    (theta[k - 1], dtheta[k - 1])
-                } else {
-                    (0.0, 0.0)
-                };
-                theta[k] = (phi[k] - a * pt) / b;
-                dtheta[k] = (dphi[k] - a * pd) / b;
-            }
-            let now = Instant::now();
-            let rtt = (now - t_sent).as_secs_f64();
-            let c = rx.counters;
-            if let Ok(mut s) = shared.lock() {
-                s.meas.theta[..n].copy_from_slice(&theta[..n]);
-                s.meas.dtheta[..n].copy_from_slice(&dtheta[..n]);
-                s.arm_rx = Some(now);
-                s.arm_rtt = rtt;
-                s.arm_counters = c;
-                for k in 0..n {
-                    s.arm_alerts[k] |= alerts[k];
                 }
             }
         }

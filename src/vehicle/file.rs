@@ -12,6 +12,7 @@ use serde::Deserialize;
 pub(super) struct VehicleFile {
     name: String,
     gains: String,
+    calibration: Option<String>,
     base: BaseFile,
     rotors: RotorsFile,
     rest: RestFile,
@@ -135,6 +136,7 @@ impl VehicleFile {
         let VehicleFile {
             name,
             gains,
+            calibration,
             base,
             rotors,
             rest,
@@ -159,6 +161,7 @@ impl VehicleFile {
         Ok(Vehicle {
             name,
             gains_file: gains,
+            calibration_file: calibration,
             base,
             rotors,
             arms: arms_v,

@@ -6,12 +6,16 @@
 //! z down, planar rotation `R(θ) = [[c, s], [−s, c]]` on `(x, z)`.
 
 mod allocation;
+mod calibration;
 mod error;
 mod file;
 mod gains;
 mod site;
 
 pub use allocation::Allocation;
+pub use calibration::{
+    calibration_from_toml, calibration_to_toml, JointCalibration, DEFAULT_ZERO_TICKS,
+};
 pub(crate) use error::finite as finite_field;
 pub use error::{parse_toml, DescError};
 pub use gains::{ArmGains, Gains, VtolGains};
@@ -29,6 +33,8 @@ pub struct Vehicle {
     pub name: String,
     /// The default gains file, relative to the vehicle file's folder.
     pub gains_file: String,
+    /// The joint calibration file, relative to the vehicle file's folder, if any.
+    pub calibration_file: Option<String>,
     pub base: Base,
     pub rotors: Rotors,
     pub arms: Vec<Arm>,
