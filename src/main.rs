@@ -60,6 +60,14 @@ enum Command {
     /// `arm: PATH`, then runs in real time until stopped (Ctrl-C). Fly it with
     /// `pam-station fly --link serial --vtol PATH --arm PATH`.
     Hil(cli::hil::HilArgs),
+    /// Joint calibration before the first flight: with the arm held in the vehicle's rest pose,
+    /// records each servo's encoder zero and checks its direction against the gravity load, into
+    /// the calibration file that the vehicle file names.
+    Calibrate(cli::workflows::CalibrateArgs),
+    /// Motor test before the first flight: spins each rotor alone, in order, at low speed for
+    /// 1 s, after a confirmation, and checks the order and spin direction against the motor
+    /// telemetry. Exit code 1 when a rotor fails.
+    MotorTest(cli::workflows::MotorTestArgs),
 }
 
 fn main() {
@@ -70,6 +78,8 @@ fn main() {
         Some(Command::Fly(args)) => cli::fly::run_fly(args).map(exit_with),
         Some(Command::Compare(args)) => cli::fly::run_compare(args).map(exit_with),
         Some(Command::Hil(args)) => cli::hil::run(args),
+        Some(Command::Calibrate(args)) => cli::workflows::calibrate(args),
+        Some(Command::MotorTest(args)) => cli::workflows::motor_test(args).map(exit_with),
         None => {
             print!("{}", GUIDE);
             Ok(())

@@ -6,6 +6,14 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// The real-time tests take turns: two HILs and two real-time loops on two cores would test the
+/// machine, not the code.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn turn() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn bin() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_pam-station"));
     c.current_dir(env!("CARGO_MANIFEST_DIR"));
@@ -57,7 +65,31 @@ fn num(json: &str, key: &str) -> f64 {
     rest[..end].trim().parse().unwrap_or(f64::NAN)
 }
 
+/// Calibrates the HIL's arm into a scratch file and returns its path.
+fn calibrate(hil: &Hil) -> String {
+    let dir = std::env::temp_dir().join(format!("pam-hil-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("calibration.toml");
+    let o = bin()
+        .args([
+            "calibrate",
+            "--arm",
+            &hil.arm,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out.to_str().unwrap().to_string()
+}
+
 fn fly_serial(hil: &Hil, extra: &[&str]) -> std::process::Child {
+    let cal = calibrate(hil);
+    fly_serial_with(hil, &[&["--calibration", cal.as_str()], extra].concat())
+}
+
+fn fly_serial_with(hil: &Hil, extra: &[&str]) -> std::process::Child {
     bin()
         .args([
             "fly",
@@ -88,6 +120,7 @@ fn finish(child: std::process::Child) -> (Option<i32>, String, String) {
 
 #[test]
 fn serial_path_end_to_end() {
+    let _turn = turn();
     // The in-process reference on the same model and seed.
     let o = bin()
         .args([
@@ -105,10 +138,29 @@ fn serial_path_end_to_end() {
     let reference = num(&String::from_utf8_lossy(&o.stdout), "ee_error_mean_m");
     assert!(reference.is_finite());
 
-    // 1. A whole flight over the serial path.
+    // 1. A whole flight over the serial path, after the joint calibration it needs.
     {
         let hil = Hil::start(&[]);
-        let (code, out, err) = finish(fly_serial(&hil, &[]));
+        // Uncalibrated, the servos' zeros are off: the arming check refuses.
+        let (code, _, err) = finish(fly_serial_with(&hil, &[]));
+        assert_eq!(code, Some(2), "{err}");
+        assert!(
+            err.contains("not ready because") && err.contains("link 1_2 is"),
+            "{err}"
+        );
+        let cal = calibrate(&hil);
+        let text = std::fs::read_to_string(&cal).unwrap();
+        // The HIL's servos sit at zeros 2048 and 2419 ticks; the rest pose finds them to a few.
+        let zeros: Vec<i32> = text
+            .lines()
+            .filter_map(|l| l.strip_prefix("zero_ticks = "))
+            .map(|v| v.parse().unwrap())
+            .collect();
+        assert!(
+            (zeros[0] - 2048).abs() < 30 && (zeros[1] - 2419).abs() < 30,
+            "{text}"
+        );
+        let (code, out, err) = finish(fly_serial_with(&hil, &["--calibration", &cal]));
         assert_eq!(code, Some(0), "{out} {err}");
         assert!(out.contains("\"failsafe\": null"), "{out}");
         let ee = num(&out, "ee_error_mean_m");
@@ -137,14 +189,29 @@ fn serial_path_end_to_end() {
         assert!(out.contains("\"failsafe\": null"), "{out}");
     }
 
-    // 3. The HIL dies mid-flight: a failsafe within 100 ms of the silence, and the loop ends.
+    // 3. The servos stop answering: the arm link is lost and the vehicle lands, and the loop's
+    //    timing does not care (the arm's I/O thread waits, not the loop).
+    {
+        let hil = Hil::start(&["--stall-servos-after", "14"]);
+        let (code, out, err) = finish(fly_serial(&hil, &[]));
+        assert_eq!(code, Some(4), "{out} {err}");
+        assert!(out.contains("\"reason\": \"arm-link-lost\""), "{out}");
+        assert!(num(&out, "period_error_p99_us") < 1000.0, "{out}");
+        let ticks = num(&out, "ticks");
+        assert!(
+            (ticks * 0.002 - num(&out, "duration_s")).abs() < 0.01,
+            "{out}"
+        );
+    }
+
+    // 4. The HIL dies mid-flight: a failsafe within 100 ms of the silence, and the loop ends.
     {
         let mut hil = Hil::start(&[]);
         let fly = fly_serial(&hil, &[]);
         let started = Instant::now();
         std::thread::sleep(Duration::from_secs(6));
         // A second station cannot take a vehicle that is being flown.
-        let (code, _, err) = finish(fly_serial(&hil, &[]));
+        let (code, _, err) = finish(fly_serial_with(&hil, &[]));
         assert_eq!(code, Some(1), "{err}");
         assert!(
             err.contains("cannot open") && err.contains(&hil.vtol),
@@ -162,6 +229,35 @@ fn serial_path_end_to_end() {
             "failsafe at {t} s, killed at {killed} s: {out}"
         );
     }
+}
+
+#[test]
+fn motor_test_finds_a_motor_wired_backwards() {
+    let _turn = turn();
+    let hil = Hil::start(&[]);
+    let o = bin()
+        .args(["motor-test", "--vtol", &hil.vtol, "--yes"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(0), "{out}");
+    assert_eq!(out.matches(": ok (").count(), 4, "{out}");
+    drop(hil);
+    let hil = Hil::start(&["--reverse-rotor", "3"]);
+    let o = bin()
+        .args(["motor-test", "--vtol", &hil.vtol, "--yes"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("rotor 3 spins backwards"), "{out}");
+    // Without a confirmation it refuses.
+    let o = bin()
+        .args(["motor-test", "--vtol", &hil.vtol])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
 }
 
 #[test]

@@ -68,6 +68,9 @@ pub struct FlyArgs {
     /// The arm bus's serial port (with `--link serial`).
     #[arg(long, value_name = "PATH")]
     pub arm: Option<String>,
+    /// Joint calibration file (with `--link serial`) [default: the one the vehicle names].
+    #[arg(long, value_name = "F")]
+    pub calibration: Option<PathBuf>,
     /// Where the base's state comes from (with `--link serial`).
     #[arg(long, value_enum, default_value = "sim")]
     pub state: StateArg,
@@ -201,7 +204,8 @@ pub fn fly_plant<P: Plant + 'static>(
         link.advance_to(0.0);
         let l = link.receive(&mut meas);
         let b = link.latest(&mut base);
-        if l && b {
+        // The battery streams at 10 Hz: wait for its first reading too.
+        if l && b && meas.battery_voltage > 0.0 {
             break (true, true);
         }
         if waiting.elapsed() > std::time::Duration::from_secs(3) {
@@ -378,7 +382,13 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                         .into(),
                 ));
             }
-            let link = pam_station::link::serial::SerialLink::open(&s.vehicle, vtol, arm, &[])
+            let (_, vsource) = super::load_vehicle(args.vehicle.as_deref())?;
+            let cal = super::workflows::load_calibration(
+                args.calibration.as_deref(),
+                &s.vehicle,
+                vsource.dir.as_deref(),
+            )?;
+            let link = pam_station::link::serial::SerialLink::open(&s.vehicle, vtol, arm, &cal)
                 .map_err(|e| Fail::Runtime(e.to_string()))?;
             for w in &link.warnings {
                 eprintln!("warning: {w}");

@@ -26,6 +26,9 @@ pub struct HilArgs {
     /// The servo with this bus ID reports an overload (hardware alert) from the start.
     #[arg(long, value_name = "ID")]
     pub overload_servo: Option<u8>,
+    /// This rotor (1-based) is wired backwards: its speed telemetry is negative.
+    #[arg(long, value_name = "N")]
+    pub reverse_rotor: Option<u64>,
 }
 
 pub fn run(args: HilArgs) -> Result<(), Fail> {
@@ -51,6 +54,11 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
                 .stall_servos
                 .store(true, std::sync::atomic::Ordering::Relaxed);
         });
+    }
+    if let Some(r) = args.reverse_rotor {
+        hil.faults
+            .reversed_rotor
+            .store(r, std::sync::atomic::Ordering::Relaxed);
     }
     if let Some(id) = args.overload_servo {
         hil.faults

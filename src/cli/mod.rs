@@ -5,6 +5,7 @@ pub mod fly;
 pub mod hil;
 pub mod nominal;
 pub mod sim;
+pub mod workflows;
 
 use pam_station::flatness::Trajectory;
 use pam_station::vehicle::{DescError, Gains, Vehicle};

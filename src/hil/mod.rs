@@ -17,8 +17,11 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// Encoder zero of every emulated servo [ticks]: the station's default calibration.
-pub const ZERO_OFFSET_TICKS: i32 = crate::vehicle::DEFAULT_ZERO_TICKS;
+/// Encoder zero of emulated servo k [ticks]: each is assembled at its own angle, as real ones
+/// are, so that the station must calibrate (`pam-station calibrate`).
+pub fn zero_offset_ticks(k: usize) -> i32 {
+    crate::vehicle::DEFAULT_ZERO_TICKS + 371 * k as i32
+}
 /// Model numbers of the MX-64(2.0) and MX-28(2.0).
 const MODEL_MX64: u16 = 311;
 const MODEL_MX28: u16 = 30;
@@ -33,6 +36,8 @@ pub struct HilFaults {
     /// This servo (bus ID) reports an overload: alert bit in its status, Hardware Error Status
     /// bit 5, torque off. 0 = none.
     pub overload_id: AtomicU64,
+    /// This rotor (1-based) is wired backwards: its ESC reports a negative speed. 0 = none.
+    pub reversed_rotor: AtomicU64,
 }
 
 /// A running HIL simulator.
@@ -148,6 +153,9 @@ struct State {
     prev_v: nalgebra::Vector3<f64>,
     rng: crate::sim::Rng,
     rotors: usize,
+    /// Stall torque of each servo [N m].
+    stall: Vec<f64>,
+    reversed_rotor: usize,
 }
 
 impl State {
@@ -174,8 +182,13 @@ impl State {
             s.write_i32(reg::VELOCITY_LIMIT, limit);
             servos.push(s);
         }
-        let _ = (vehicle.rotors.count(),);
+        let stall = vehicle
+            .link_indices()
+            .map(|(i, j)| vehicle.arms[i].links[j].actuator.torque_limit)
+            .collect();
         Self {
+            stall,
+            reversed_rotor: 0,
             cmd: Commands::idle(vehicle),
             rotors: vehicle.rotors.count(),
             sim,
@@ -211,6 +224,7 @@ impl State {
                 std::thread::sleep(deadline - now);
             }
             let corrupt = faults.corrupt_ppm.load(Ordering::Relaxed);
+            self.reversed_rotor = faults.reversed_rotor.load(Ordering::Relaxed) as usize;
             self.service_vtol(corrupt);
             let overload = faults.overload_id.load(Ordering::Relaxed) as u8;
             if overload != 0 {
@@ -450,13 +464,20 @@ impl State {
         }
         self.sim.set_commands(&self.cmd);
         // Present values from the encoders.
+        let torques = self.sim.motor_torques();
         if let Some(m) = self.sim.measurement() {
             for (k, s) in self.servos.iter_mut().enumerate() {
                 let pos =
-                    (m.motor_angle[k] / dxl::POSITION_UNIT).round() as i32 + ZERO_OFFSET_TICKS;
+                    (m.motor_angle[k] / dxl::POSITION_UNIT).round() as i32 + zero_offset_ticks(k);
                 let vel = (m.motor_velocity[k] / dxl::VELOCITY_UNIT).round() as i32;
                 s.write_i32(reg::PRESENT_POSITION, pos);
                 s.write_i32(reg::PRESENT_VELOCITY, vel);
+                // Present Load: 0.1 % of the stall torque per unit, signed.
+                let load = (torques[k] / self.stall[k] * 1000.0)
+                    .round()
+                    .clamp(-1000.0, 1000.0) as i16;
+                let a = reg::PRESENT_LOAD as usize;
+                s.table[a..a + 2].copy_from_slice(&load.to_le_bytes());
             }
         }
     }
@@ -495,7 +516,11 @@ impl State {
                     self.frame(kind::IMU, n, ppm);
                 }
                 1 => {
-                    let speeds = self.sim.truth().rotor_speed.clone_into_array();
+                    let mut speeds = self.sim.truth().rotor_speed.clone_into_array();
+                    let rev = self.reversed_rotor;
+                    if rev > 0 && rev <= self.rotors {
+                        speeds[rev - 1] = -speeds[rev - 1];
+                    }
                     let n = vp::motors_payload(
                         stamp_us,
                         self.started,

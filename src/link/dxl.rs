@@ -144,6 +144,12 @@ impl Decoder {
         }
     }
 
+    /// Drops any partial packet (the counters stay). A request/reply bus calls this before each
+    /// request: a corrupted length field must not swallow the next replies.
+    pub fn reset(&mut self) {
+        self.len = 0;
+    }
+
     /// Feeds one byte; returns a packet when one completes with a valid CRC.
     pub fn push(&mut self, b: u8) -> Option<Packet<'_>> {
         // Header search: keep the longest prefix of the header that the bytes match.

@@ -339,21 +339,25 @@ fn setup_servos(
                        rx: &mut dxl::Decoder|
      -> Result<(u8, u8), String> {
         let n = dxl::encode(id, instruction, params, &mut out).ok_or("packet too long")?;
-        let _ = arm.clear(serialport::ClearBuffer::Input);
-        arm.write_all(&out[..n]).map_err(|e| e.to_string())?;
-        let deadline = Instant::now() + Duration::from_millis(100);
-        let mut buf = [0u8; 64];
-        while Instant::now() < deadline {
-            let k = arm.read(&mut buf).unwrap_or(0);
-            for &b in &buf[..k] {
-                if let Some(p) = rx.push(b) {
-                    if p.id == id && p.instruction == inst::STATUS && !p.params.is_empty() {
-                        return Ok((p.params[0], p.params.get(1).copied().unwrap_or(0)));
+        // Three tries: a reply lost to line noise is not a missing servo.
+        for _ in 0..3 {
+            let _ = arm.clear(serialport::ClearBuffer::Input);
+            rx.reset();
+            arm.write_all(&out[..n]).map_err(|e| e.to_string())?;
+            let deadline = Instant::now() + Duration::from_millis(100);
+            let mut buf = [0u8; 64];
+            while Instant::now() < deadline {
+                let k = arm.read(&mut buf).unwrap_or(0);
+                for &b in &buf[..k] {
+                    if let Some(p) = rx.push(b) {
+                        if p.id == id && p.instruction == inst::STATUS && !p.params.is_empty() {
+                            return Ok((p.params[0], p.params.get(1).copied().unwrap_or(0)));
+                        }
                     }
                 }
             }
         }
-        Err("did not answer within 100 ms".into())
+        Err("did not answer within 100 ms, three times".into())
     };
     for (&id, &limit) in ids.iter().zip(limits) {
         let steps: [(&str, u8, Vec<u8>); 7] = [
@@ -665,6 +669,7 @@ impl ArmBus {
         let p = dxl::addr_len(reg::PRESENT_VELOCITY, 8);
         self.params[..4].copy_from_slice(&p);
         self.params[4..4 + n].copy_from_slice(&self.ids);
+        self.rx.reset();
         if let Some(m) = dxl::encode(
             dxl::BROADCAST,
             inst::SYNC_READ,
@@ -709,10 +714,42 @@ impl ArmBus {
         Ok(self.got[..n].iter().all(|g| *g))
     }
 
+    /// Reads Present Load of servo `id` [0.1 % of stall torque, signed].
+    pub fn read_load(&mut self, id: u8) -> Option<i16> {
+        let mut d = [0u8; 2];
+        self.read(id, reg::PRESENT_LOAD, &mut d)?;
+        Some(i16::from_le_bytes(d))
+    }
+
+    /// Reads `out.len()` bytes of a servo's control table at `addr`.
+    pub fn read(&mut self, id: u8, addr: u16, out: &mut [u8]) -> Option<()> {
+        let p = dxl::addr_len(addr, out.len() as u16);
+        let m = dxl::encode(id, inst::READ, &p, &mut self.out)?;
+        self.rx.reset();
+        self.port.write_all(&self.out[..m]).ok()?;
+        let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
+        while Instant::now() < deadline {
+            let k = self.port.read(&mut self.buf).unwrap_or_default();
+            for &b in &self.buf[..k] {
+                if let Some(pk) = self.rx.push(b) {
+                    if pk.id == id
+                        && pk.instruction == inst::STATUS
+                        && pk.params.len() == 1 + out.len()
+                    {
+                        out.copy_from_slice(&pk.params[1..]);
+                        return Some(());
+                    }
+                }
+            }
+        }
+        None
+    }
+
     /// Reads one byte of a servo's control table.
     pub fn read_u8(&mut self, id: u8, addr: u16) -> Option<u8> {
         let p = dxl::addr_len(addr, 1);
         let m = dxl::encode(id, inst::READ, &p, &mut self.out)?;
+        self.rx.reset();
         self.port.write_all(&self.out[..m]).ok()?;
         let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
         while Instant::now() < deadline {
