@@ -112,8 +112,8 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
     let mut count = 0;
     for _ in 0..25 {
         if bus.cycle(&goal[..n], &mut reading) == Ok(true) {
-            for k in 0..n {
-                sum[k] += reading.position[k] as i64;
+            for (s, p) in sum.iter_mut().zip(&reading.position) {
+                *s += *p as i64;
             }
             count += 1;
         }

@@ -611,6 +611,10 @@ pub struct ArmBus {
     got: [bool; MAX_LINKS],
 }
 
+/// The port went away (unplugged, or the other end closed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PortGone;
+
 /// What one cycle read.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ArmReading {
@@ -648,7 +652,7 @@ impl ArmBus {
 
     /// One cycle: Goal Velocity `goal` [raw units] out, positions and velocities in. `Ok(true)`
     /// when every servo answered, `Err` when the port is gone.
-    pub fn cycle(&mut self, goal: &[i32], reading: &mut ArmReading) -> Result<bool, ()> {
+    pub fn cycle(&mut self, goal: &[i32], reading: &mut ArmReading) -> Result<bool, PortGone> {
         let n = self.ids.len();
         let addr = reg::GOAL_VELOCITY.to_le_bytes();
         self.params[..4].copy_from_slice(&[addr[0], addr[1], 4, 0]);
@@ -664,7 +668,7 @@ impl ArmBus {
             &self.params[..len],
             &mut self.out,
         ) {
-            self.port.write_all(&self.out[..m]).map_err(|_| ())?;
+            self.port.write_all(&self.out[..m]).map_err(|_| PortGone)?;
         }
         let p = dxl::addr_len(reg::PRESENT_VELOCITY, 8);
         self.params[..4].copy_from_slice(&p);
@@ -676,7 +680,7 @@ impl ArmBus {
             &self.params[..4 + n],
             &mut self.out,
         ) {
-            self.port.write_all(&self.out[..m]).map_err(|_| ())?;
+            self.port.write_all(&self.out[..m]).map_err(|_| PortGone)?;
         }
         self.got[..n].iter_mut().for_each(|g| *g = false);
         reading.alerts[..n].iter_mut().for_each(|a| *a = 0);
@@ -685,7 +689,7 @@ impl ArmBus {
             let k = match self.port.read(&mut self.buf) {
                 Ok(k) => k,
                 Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
-                Err(_) => return Err(()),
+                Err(_) => return Err(PortGone),
             };
             for &b in &self.buf[..k] {
                 let Some(pk) = self.rx.push(b) else { continue };
@@ -844,7 +848,7 @@ fn arm_thread(
         }
         let t_sent = Instant::now();
         match bus.cycle(&goal[..n], &mut reading) {
-            Err(()) => {
+            Err(PortGone) => {
                 if let Ok(mut s) = shared.lock() {
                     s.arm_lost = true;
                 }
