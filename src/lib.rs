@@ -15,4 +15,5 @@ pub mod flight;
 pub mod hil;
 pub mod link;
 pub mod sim;
+pub mod telemetry;
 pub mod vehicle;

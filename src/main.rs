@@ -60,6 +60,10 @@ enum Command {
     /// `arm: PATH`, then runs in real time until stopped (Ctrl-C). Fly it with
     /// `pam-station fly --link serial --vtol PATH --arm PATH`.
     Hil(cli::hil::HilArgs),
+    /// Recorded flights (`fly --record`): each one's metrics (the fields of `fly --json`), its
+    /// metadata and its phase and failsafe events; several side by side in a Table II-style
+    /// comparison; `--csv` exports every time series at full rate.
+    Inspect(cli::inspect::InspectArgs),
     /// Joint calibration before the first flight: with the arm held in the vehicle's rest pose,
     /// records each servo's encoder zero and checks its direction against the gravity load, into
     /// the calibration file that the vehicle file names.
@@ -78,6 +82,7 @@ fn main() {
         Some(Command::Fly(args)) => cli::fly::run_fly(args).map(exit_with),
         Some(Command::Compare(args)) => cli::fly::run_compare(args).map(exit_with),
         Some(Command::Hil(args)) => cli::hil::run(args),
+        Some(Command::Inspect(args)) => cli::inspect::run(args),
         Some(Command::Calibrate(args)) => cli::workflows::calibrate(args),
         Some(Command::MotorTest(args)) => cli::workflows::motor_test(args).map(exit_with),
         None => {

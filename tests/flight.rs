@@ -226,3 +226,65 @@ fn realistic_whole_flights_end_disarmed_on_the_ground() {
         );
     }
 }
+
+/// A recorded flight decodes back: `inspect` reproduces `fly --json` exactly, the record has a
+/// row per tick, and a flight killed mid-air leaves a record that ends at the kill.
+#[test]
+fn records_reproduce_the_flight_metrics_exactly() {
+    let dir = std::env::temp_dir().join(format!("pam-record-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (name, extra) in [("whole", vec![]), ("killed", vec!["--fault", "kill@20"])] {
+        let rec = dir.join(format!("{name}.rec"));
+        let mut args = vec![
+            "fly",
+            "-t",
+            "a",
+            "--json",
+            "--record",
+            rec.to_str().unwrap(),
+        ];
+        args.extend(extra.iter().copied());
+        let (_, fly, err) = pam(&args);
+        assert!(fly.starts_with('{'), "{err}");
+        let (code, ins, err) = pam(&["inspect", "--json", rec.to_str().unwrap()]);
+        assert_eq!(code, Some(0), "{err}");
+        assert_eq!(ins.trim(), fly.trim(), "{name}: inspect differs from fly");
+        let text = std::fs::read_to_string(&rec).unwrap();
+        let rows = text.lines().filter(|l| !l.starts_with('#')).count() - 1;
+        assert_eq!(rows as f64, num(&fly, "ticks"));
+        assert!(
+            text.contains("# vehicle: name = \"paper-2dof\""),
+            "metadata holds the vehicle file"
+        );
+        assert!(text.contains("# feedforward: dynamic"));
+        if name == "killed" {
+            let last = text.lines().rfind(|l| !l.starts_with('#')).unwrap();
+            assert!(
+                last.contains("disarmed") && last.contains(",kill,"),
+                "{last}"
+            );
+        }
+    }
+    // CSV export and a comparison of several.
+    let out = dir.join("export.csv");
+    let (code, table, _) = pam(&[
+        "inspect",
+        dir.join("whole.rec").to_str().unwrap(),
+        dir.join("killed.rec").to_str().unwrap(),
+        "--csv",
+        dir.join("export").to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(0));
+    assert!(table.contains("end-effector tracking error"), "{table}");
+    assert!(dir.join("export").join("whole.csv").exists());
+    let _ = out;
+    // A file that is not a record is refused by name.
+    let bad = dir.join("bad.rec");
+    std::fs::write(&bad, "").unwrap();
+    let (code, _, err) = pam(&["inspect", bad.to_str().unwrap()]);
+    assert_eq!(code, Some(2));
+    assert!(
+        err.contains("bad.rec") && err.contains("not a pam-station record"),
+        "{err}"
+    );
+}

@@ -80,6 +80,10 @@ pub struct FlyArgs {
     /// Print the summary as JSON (CONVENTIONS §4).
     #[arg(long)]
     pub json: bool,
+    /// Record the flight to this file: every tick, with the metadata to reproduce it
+    /// (`docs/telemetry.md`); read it with `pam-station inspect`.
+    #[arg(long, value_name = "F")]
+    pub record: Option<PathBuf>,
     /// Site file with the geofence [default: assets/sites/lab.toml, built in if absent].
     #[arg(long, value_name = "F")]
     pub site: Option<PathBuf>,
@@ -166,6 +170,8 @@ pub struct FlightSetup {
     pub site: pam_station::vehicle::Site,
     /// Propeller and arm command rates [Hz].
     pub rates: (f64, f64),
+    /// Write the flight record here, with this metadata.
+    pub record: Option<(PathBuf, Vec<(String, String)>)>,
 }
 
 pub fn fly_once(
@@ -270,13 +276,20 @@ pub fn fly_plant<P: Plant + 'static>(
         .map_err(|e| Fail::BadInput(format!("--vtol-rate/--arm-rate: {e}")))?;
     // Ten seconds of telemetry at 500 Hz: the record path loses nothing in practice.
     let (tel_tx, tel_rx) = crossbeam_channel::bounded(5000);
-    let drain = std::thread::spawn(move || {
-        let mut n = 0u64;
-        while tel_rx.recv().is_ok() {
-            n += 1;
+    let writer = match &setup.record {
+        Some((path, meta)) => {
+            let meta: Vec<(&str, &str)> =
+                meta.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+            Some(
+                pam_station::telemetry::RecordWriter::create(path, v, &meta).map_err(|e| {
+                    Fail::BadInput(format!("--record {}: cannot create: {e}", path.display()))
+                })?,
+            )
         }
-        n
-    });
+        None => None,
+    };
+    let drain = pam_station::telemetry::spawn(tel_rx, writer)
+        .map_err(|e| Fail::Runtime(format!("cannot start the telemetry thread: {e}")))?;
     let spec = RunSpec {
         clock,
         max_time: plan.duration() + 30.0,
@@ -288,7 +301,30 @@ pub fn fly_plant<P: Plant + 'static>(
     let report = handle
         .finish()
         .ok_or_else(|| Fail::Runtime("the real-time thread panicked; motors were cut".into()))?;
-    let _ = drain.join();
+    let (stats, writer) = drain
+        .join()
+        .map_err(|_| Fail::Runtime("the telemetry thread panicked".into()))?;
+    if let Some(w) = writer {
+        let summary = [
+            ("ticks", report.ticks.to_string()),
+            ("overruns", report.overruns.to_string()),
+            (
+                "allocations",
+                report.allocations.map_or("null".into(), |a| a.to_string()),
+            ),
+            ("telemetry_sent", report.telemetry_sent.to_string()),
+            ("telemetry_dropped", report.telemetry_dropped.to_string()),
+            ("written", stats.written.to_string()),
+            ("write_errors", stats.write_errors.to_string()),
+            ("end_phase", report.end_phase.as_str().to_string()),
+            ("vtol_frames", report.vtol_health.frames.to_string()),
+            ("vtol_errors", report.vtol_health.errors.to_string()),
+            ("arm_frames", report.arm_health.frames.to_string()),
+            ("arm_errors", report.arm_health.errors.to_string()),
+        ];
+        w.finish(&summary)
+            .map_err(|e| Fail::Runtime(format!("writing the record: {e}")))?;
+    }
     Ok(report)
 }
 
@@ -340,12 +376,48 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         check_flag("vtol-rate", args.vtol_rate, 0.0, true)?,
         check_flag("arm-rate", args.arm_rate, 0.0, true)?,
     );
+    let record = match &args.record {
+        Some(path) => {
+            let (_, vsource) = super::load_vehicle(args.vehicle.as_deref())?;
+            let (_, gsource) = super::load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
+            let (_, tsource) = super::load_trajectory(&args.trajectory, &vehicle)?;
+            let mode = FeedForwardMode::from(args.feedforward);
+            let meta = vec![
+                ("trajectory".to_string(), task.name.clone()),
+                (
+                    "duration_s".to_string(),
+                    format!("{:?}", task.envelope.duration),
+                ),
+                ("feedforward".to_string(), mode.as_str().to_string()),
+                (
+                    "link".to_string(),
+                    format!("{:?}", args.link).to_lowercase(),
+                ),
+                (
+                    "model".to_string(),
+                    ModelKind::from(args.model).as_str().to_string(),
+                ),
+                ("seed".to_string(), args.seed.to_string()),
+                ("vtol_rate_hz".to_string(), format!("{:?}", rates.0)),
+                ("faults".to_string(), args.fault.join(" ")),
+                ("vehicle_file".to_string(), vsource.name.clone()),
+                ("vehicle".to_string(), vsource.text.clone()),
+                ("gains_file".to_string(), gsource.name.clone()),
+                ("gains".to_string(), gsource.text.clone()),
+                ("trajectory_file".to_string(), tsource.name.clone()),
+                ("trajectory_text".to_string(), tsource.text.clone()),
+            ];
+            Some((path.clone(), meta))
+        }
+        None => None,
+    };
     let s = FlightSetup {
         vehicle,
         gains,
         task,
         site,
         rates,
+        record,
     };
     let mode = FeedForwardMode::from(args.feedforward);
     let model = ModelKind::from(args.model);
@@ -541,6 +613,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                     task: task.clone(),
                     site: site.clone(),
                     rates: (500.0, 250.0),
+                    record: None,
                 };
                 match fly_once(&s, *mode, model, *seed, Clock::Virtual, Vec::new()) {
                     Ok(r) => {

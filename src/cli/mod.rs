@@ -3,6 +3,7 @@
 
 pub mod fly;
 pub mod hil;
+pub mod inspect;
 pub mod nominal;
 pub mod sim;
 pub mod workflows;

@@ -239,6 +239,13 @@ pub struct Sample {
     /// This tick's compute time [µs] and period error [µs], filled by the runner.
     pub compute_us: f64,
     pub period_error_us: f64,
+    /// Ground-truth tracking errors of this tick, when it counts (the task's steady oscillation
+    /// of a simulated or HIL vehicle), filled by the runner: end effector per arm (up to 4), P0,
+    /// mean joint error [m, m, rad].
+    pub tracked: bool,
+    pub ee_error: [f64; 4],
+    pub com_error: f64,
+    pub joint_error: f64,
 }
 
 /// The flight: constant vehicle and plan, preallocated workspaces.
@@ -970,6 +977,10 @@ impl Sample {
             failsafe: None,
             compute_us: 0.0,
             period_error_us: 0.0,
+            tracked: false,
+            ee_error: [f64::NAN; 4],
+            com_error: f64::NAN,
+            joint_error: f64::NAN,
         }
     }
 }

@@ -310,11 +310,17 @@ pub fn run<P: Plant>(
         link.send(&cmd);
 
         // Ground-truth tracking over the steady oscillation.
+        sample.tracked = false;
         if let Phase::Plan(SegmentKind::Task) = flight.phase() {
             let tau = flight.plan_time();
             if tau >= steady_from - 1e-9 && tau <= steady_to + 1e-9 {
                 if let (Some((nom, ws)), Some(truth)) = (flight.nominal(), link.truth()) {
-                    accumulate(&vehicle, &attachments, nom, ws, truth, &mut report.tracking);
+                    let e =
+                        accumulate(&vehicle, &attachments, nom, ws, truth, &mut report.tracking);
+                    sample.tracked = true;
+                    sample.ee_error = e.0;
+                    sample.com_error = e.1;
+                    sample.joint_error = e.2;
                 }
             }
         }
@@ -375,7 +381,8 @@ fn accumulate(
     ws: &crate::flatness::Workspace,
     truth: &crate::sim::TrueState,
     tracking: &mut Tracking,
-) {
+) -> ([f64; 4], f64, f64) {
+    let mut ee = [f64::NAN; 4];
     let mut k = 0;
     for (i, arm) in vehicle.arms.iter().enumerate() {
         let a = crate::vehicle::rotate_xz(nom.theta0, attachments[i]);
@@ -386,16 +393,20 @@ fn accumulate(
             k += 1;
         }
         let end = truth.link_ends[k - 1];
-        tracking.ee[i].push(((end.x - p[0]).powi(2) + (end.z - p[1]).powi(2)).sqrt());
+        let e = ((end.x - p[0]).powi(2) + (end.z - p[1]).powi(2)).sqrt();
+        tracking.ee[i].push(e);
+        if i < 4 {
+            ee[i] = e;
+        }
     }
     let p0 = truth.p0_in_world;
-    tracking
-        .com
-        .push(((p0.x - nom.p0[0]).powi(2) + (p0.z - nom.p0[1]).powi(2)).sqrt());
+    let com = ((p0.x - nom.p0[0]).powi(2) + (p0.z - nom.p0[1]).powi(2)).sqrt();
+    tracking.com.push(com);
     let n = ws.links.len();
     let mut e = 0.0;
     for (l, th) in ws.links.iter().zip(&truth.theta) {
         e += (th - l.theta).abs();
     }
     tracking.joint.push(e / n as f64);
+    (ee, com, e / n as f64)
 }
