@@ -327,10 +327,19 @@ pub fn run<P: Plant>(
         let compute_us = t_compute.elapsed().as_secs_f64() * 1e6;
         sample.compute_us = compute_us;
         sample.period_error_us = period_error;
-        match telemetry.try_send(sample) {
-            Ok(()) => report.telemetry_sent += 1,
-            Err(TrySendError::Full(_)) => report.telemetry_dropped += 1,
-            Err(TrySendError::Disconnected(_)) => {}
+        if spec.clock == Clock::Virtual {
+            // Virtual time waits for nobody but itself: it may as well wait for the record, which
+            // then loses nothing however fast the loop runs.
+            if telemetry.send(sample).is_ok() {
+                report.telemetry_sent += 1;
+            }
+        } else {
+            // Real time never waits: a full queue drops the sample and counts it.
+            match telemetry.try_send(sample) {
+                Ok(()) => report.telemetry_sent += 1,
+                Err(TrySendError::Full(_)) => report.telemetry_dropped += 1,
+                Err(TrySendError::Disconnected(_)) => {}
+            }
         }
         if tick == 0 {
             alloc_base = crate::alloc_count::thread_allocations();
