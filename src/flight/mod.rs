@@ -11,9 +11,7 @@ pub mod stats;
 mod stop;
 
 use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer, Saturation};
-use crate::flatness::{
-    evaluate, joint_references, FeedForwardMode, Nominal, Plan, SegmentKind, Workspace,
-};
+use crate::flatness::{joint_references, FeedForwardMode, Nominal, Plan, SegmentKind, Workspace};
 use crate::link::{ActuatorCommand, BaseState, LinkMeasurement, MAX_LINKS, MAX_ROTORS};
 use crate::vehicle::{ActuatorKind, Gains, Vehicle, GRAVITY};
 use nalgebra::Vector3;
@@ -719,19 +717,7 @@ impl Flight {
             }
             Phase::Stopping => {
                 cmd.armed = true;
-                self.stop.eval(t, &mut self.ws.flat);
-                match crate::flatness::from_flat_outputs(
-                    &self.vehicle,
-                    t,
-                    self.config.mode,
-                    &mut self.ws,
-                ) {
-                    Ok(nominal) => {
-                        saturation = self.control(&nominal, dt, arm_due, cmd);
-                        self.nominal = Some(nominal);
-                    }
-                    Err(_) => self.fire(FailsafeReason::NotANumber, t),
-                }
+                saturation = self.track(t, None, dt, arm_due, cmd);
             }
             Phase::BlindDescent => {
                 cmd.armed = true;
@@ -750,33 +736,17 @@ impl Flight {
             }
             Phase::Landed => {
                 cmd.armed = true;
-                let rate = self.config.descent_rate;
-                self.config.descent_rate = LANDING_SETTLE_RATE;
-                saturation = self.emergency_land(t, dt, arm_due, cmd);
-                self.config.descent_rate = rate;
+                saturation = self.descend(t, LANDING_SETTLE_RATE, dt, arm_due, cmd);
             }
             Phase::Plan(_) => {
                 cmd.armed = true;
                 let tau = self.plan_t.min(self.plan.duration());
                 plan_t = tau;
-                match evaluate(
-                    &self.vehicle,
-                    &self.plan,
-                    tau,
-                    self.config.mode,
-                    &mut self.ws,
-                ) {
-                    Ok(nominal) => {
-                        saturation = self.control(&nominal, dt, arm_due, cmd);
-                        self.nominal = Some(nominal);
-                    }
-                    // A plan that passed its checks cannot fail here; if it does, land blind.
-                    Err(_) => self.fire(FailsafeReason::NotANumber, t),
-                }
+                saturation = self.track(t, Some(tau), dt, arm_due, cmd);
             }
             Phase::EmergencyLand => {
                 cmd.armed = true;
-                saturation = self.emergency_land(t, dt, arm_due, cmd);
+                saturation = self.descend(t, self.config.descent_rate, dt, arm_due, cmd);
             }
         }
         if cmd
@@ -854,20 +824,56 @@ impl Flight {
         sat
     }
 
-    /// Vertical descent at the descent rate from where the failsafe fired, arm held.
-    fn emergency_land(
+    /// Follows the flight plan at plan time `tau`, or the operator's stop transition (`None`):
+    /// flat outputs, nominal, controller, mixer.
+    fn track(
         &mut self,
         t: f64,
+        tau: Option<f64>,
+        dt: f64,
+        arm_due: bool,
+        cmd: &mut ActuatorCommand,
+    ) -> Saturation {
+        let at = match tau {
+            Some(tau) => {
+                self.plan.eval(tau, &mut self.ws.flat);
+                tau
+            }
+            None => {
+                self.stop.eval(t, &mut self.ws.flat);
+                t
+            }
+        };
+        match crate::flatness::from_flat_outputs(&self.vehicle, at, self.config.mode, &mut self.ws)
+        {
+            Ok(nominal) => {
+                let saturation = self.control(&nominal, dt, arm_due, cmd);
+                self.nominal = Some(nominal);
+                saturation
+            }
+            // A plan that passed its checks cannot fail here; if it does, cut rather than guess.
+            Err(_) => {
+                self.fire(FailsafeReason::NotANumber, t);
+                Saturation::default()
+            }
+        }
+    }
+
+    /// Vertical descent at `rate` [m/s] from `descent_from`, arm held.
+    fn descend(
+        &mut self,
+        t: f64,
+        rate: f64,
         dt: f64,
         arm_due: bool,
         cmd: &mut ActuatorCommand,
     ) -> Saturation {
         let m_s = self.vehicle.total_mass();
-        let z = (self.descent_from[1] + self.config.descent_rate * (t - self.phase_start))
-            .min(self.vehicle.rest.z0 + 0.05);
+        let z =
+            (self.descent_from[1] + rate * (t - self.phase_start)).min(self.vehicle.rest.z0 + 0.05);
         let ff = crate::flatness::FeedForward3d {
             p0_d: Vector3::new(self.descent_from[0], 0.0, z),
-            dp0_d: Vector3::new(0.0, 0.0, self.config.descent_rate),
+            dp0_d: Vector3::new(0.0, 0.0, rate),
             f0_d: -m_s * GRAVITY * Vector3::z(),
             r0_d: nalgebra::Matrix3::identity(),
             omega0_d: Vector3::zeros(),

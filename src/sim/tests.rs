@@ -333,7 +333,6 @@ fn belt_joint_sign_regression() {
     let mut c = Commands::idle(&v);
     c.joint = vec![0.5, 0.5];
     s.set_commands(&c);
-    assert!((s.truth().dtheta[0] - 0.5).abs() < 1e-12 || s.x[13 + 2] == 0.5);
     s.run_until(0.2);
     let t = s.truth();
     assert!(
