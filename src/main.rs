@@ -21,7 +21,8 @@ fn exit_with(code: i32) {
 /// Manipulators".
 ///
 /// Units are SI and radians; only names ending in `_deg` are in degrees. Frames are NED.
-/// Exit codes: 0 success, 1 runtime failure, 2 bad input (flag, file or field).
+/// Exit codes: 0 success, 1 runtime failure, 2 bad input (flag, file or field), 4 the flight
+/// ended in a failsafe.
 #[derive(Parser, Debug)]
 #[command(name = "pam-station", version, about, long_about)]
 struct Cli {
@@ -46,8 +47,8 @@ enum Command {
     /// (world), wx, wy, wz (body rates), then theta_i_j, dtheta_i_j per link. The open loop is
     /// unstable: expect agreement over the first half second or so, not more.
     Sim(cli::sim::SimArgs),
-    /// Fly a whole flight of the simulated vehicle under the decentralized controller:
-    /// spool-up, take-off, unfold, the task, hover, fold, land, disarm.
+    /// Fly a whole flight under the decentralized controller: spool-up, take-off, unfold, the
+    /// task, hover, fold, land, disarm; the simulated vehicle, or a serial one (`--link serial`).
     ///
     /// Reports the end-effector tracking error over the steady oscillation (ground truth), the
     /// loop's statistics and any failsafe. Exit code 4 when the flight ended in a failsafe.
@@ -100,14 +101,17 @@ fn main() {
 const GUIDE: &str = "\
 pam-station: ground station for protocentric aerial manipulators.
 
-The GUI is not built yet. Today the command line computes the flatness-based nominal
-(Sec. IV of the paper) and checks it against the vehicle's limits:
+The GUI is not built yet. The command line does everything else:
 
-  pam-station nominal --trajectory c                  preset (c), task alone, CSV on stdout
-  pam-station nominal -t b --ramp 0 --out b.csv       the paper's pure sine, to a file
-  pam-station nominal -t a --plan --feedforward static
-                                                      the whole flight from the ground
-  pam-station nominal -t my.toml --vehicle assets/vehicles/dual-3dof.toml
+  pam-station nominal -t c                         the flatness nominal of preset (c), CSV on stdout
+  pam-station nominal -t a --plan --out a.csv      the whole flight from the ground
+  pam-station fly -t c                             fly it on the simulated vehicle (ideal model)
+  pam-station fly -t b --model realistic --json    the testbed's imperfections, metrics as JSON
+  pam-station fly -t c --record c.rec              ... and record every tick
+  pam-station inspect c.rec                        read a record back
+  pam-station compare --model realistic            the paper's Table II in simulation
+  pam-station hil                                  the vehicle behind two pseudo-terminals
+  pam-station fly -t b --link serial --vtol P --arm Q    fly over serial links
 
-Presets a, b, c are Table I's trajectories. Run `pam-station nominal --help` for every flag.
+Presets a, b, c are Table I's trajectories. `pam-station help COMMAND` explains every flag.
 ";
