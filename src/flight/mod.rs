@@ -708,31 +708,17 @@ impl Flight {
             Phase::Disarmed | Phase::Cut => {
                 cmd.armed = false;
             }
-            Phase::SpoolUp | Phase::Armed => {
-                cmd.armed = true;
-                cmd.rotor_speed[..r]
-                    .iter_mut()
-                    .for_each(|w| *w = self.idle_speed);
-                self.hold_arm(cmd);
-            }
+            // On the ground: rotors at idle, servos holding still (after a touchdown too, until
+            // the disarm).
+            Phase::SpoolUp | Phase::Armed => self.equal_speeds(self.idle_speed, cmd),
+            Phase::Landed if self.touchdown.is_some() => self.equal_speeds(self.idle_speed, cmd),
             Phase::Stopping => {
                 cmd.armed = true;
                 saturation = self.track(t, None, dt, arm_due, cmd);
             }
             Phase::BlindDescent => {
-                cmd.armed = true;
                 let f = self.config.blind_thrust * self.vehicle.total_mass() * GRAVITY / r as f64;
-                let w = self.vehicle.rotors.speed_for_thrust(f);
-                cmd.rotor_speed[..r].iter_mut().for_each(|s| *s = w);
-                self.hold_arm(cmd);
-            }
-            Phase::Landed if self.touchdown.is_some() => {
-                // On the ground: spin down to idle until the disarm.
-                cmd.armed = true;
-                cmd.rotor_speed[..r]
-                    .iter_mut()
-                    .for_each(|w| *w = self.idle_speed);
-                self.hold_arm(cmd);
+                self.equal_speeds(self.vehicle.rotors.speed_for_thrust(f), cmd);
             }
             Phase::Landed => {
                 cmd.armed = true;
@@ -763,8 +749,11 @@ impl Flight {
         self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
     }
 
-    /// Servos hold still: zero velocity, zero torque.
-    fn hold_arm(&self, cmd: &mut ActuatorCommand) {
+    /// Armed, every rotor at `speed` [rad/s], servos holding still (zero velocity or torque).
+    fn equal_speeds(&self, speed: f64, cmd: &mut ActuatorCommand) {
+        let r = self.vehicle.rotors.count();
+        cmd.armed = true;
+        cmd.rotor_speed[..r].iter_mut().for_each(|w| *w = speed);
         cmd.motor = [0.0; MAX_LINKS];
     }
 

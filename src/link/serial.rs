@@ -751,22 +751,9 @@ impl ArmBus {
 
     /// Reads one byte of a servo's control table.
     pub fn read_u8(&mut self, id: u8, addr: u16) -> Option<u8> {
-        let p = dxl::addr_len(addr, 1);
-        let m = dxl::encode(id, inst::READ, &p, &mut self.out)?;
-        self.rx.reset();
-        self.port.write_all(&self.out[..m]).ok()?;
-        let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
-        while Instant::now() < deadline {
-            let k = self.port.read(&mut self.buf).unwrap_or_default();
-            for &b in &self.buf[..k] {
-                if let Some(pk) = self.rx.push(b) {
-                    if pk.id == id && pk.instruction == inst::STATUS && pk.params.len() == 2 {
-                        return Some(pk.params[1]);
-                    }
-                }
-            }
-        }
-        None
+        let mut d = [0u8; 1];
+        self.read(id, addr, &mut d)?;
+        Some(d[0])
     }
 }
 
