@@ -35,6 +35,19 @@ fn tumble(s: &mut Sim, n: usize, z: f64) {
     );
 }
 
+/// At rest at altitude `z` [m], level, with the joints at `theta`.
+fn hang(s: &mut Sim, z: f64, theta: &[f64]) {
+    let zeros = vec![0.0; theta.len()];
+    s.set_state(
+        Vector3::new(0.0, 0.0, z),
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        Vector3::zeros(),
+        theta,
+        &zeros,
+    );
+}
+
 fn passive(v: &Vehicle) -> Commands {
     let mut c = Commands::idle(v);
     c.joints = JointInput::JointTorques;
@@ -165,14 +178,7 @@ fn speeds_for(v: &Vehicle, wrench: [f64; 4]) -> Vec<f64> {
 #[test]
 fn hover_at_weight_stays_put() {
     let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
-    s.set_state(
-        Vector3::new(0.0, 0.0, -1.0),
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        Vector3::zeros(),
-        &[0.0, 0.0],
-        &[0.0, 0.0],
-    );
+    hang(&mut s, -1.0, &[0.0, 0.0]);
     let mut c = Commands::idle(&v);
     c.rotor_speed = speeds_for(&v, [v.total_mass() * GRAVITY, 0.0, 0.0, 0.0]);
     s.set_commands(&c);
@@ -241,14 +247,7 @@ fn dropped_from_a_metre_is_a_hard_landing() {
 fn arm_strike_is_reported() {
     let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
     // Arm straight down from 0.4 m: the tip at 0.14 m below ground level when it lands.
-    s.set_state(
-        Vector3::new(0.0, 0.0, -0.6),
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        Vector3::zeros(),
-        &[0.0, 0.0],
-        &[0.0, 0.0],
-    );
+    hang(&mut s, -0.6, &[0.0, 0.0]);
     s.set_commands(&passive(&v));
     s.run_until(1.0);
     assert!(
@@ -262,14 +261,7 @@ fn arm_strike_is_reported() {
 #[test]
 fn velocity_servo_has_its_time_constant_and_torque_limit() {
     let (v, mut s) = sim(PAPER, ModelKind::Realistic, 0.0);
-    s.set_state(
-        Vector3::new(0.0, 0.0, -5.0),
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        Vector3::zeros(),
-        &[0.0, 0.0],
-        &[0.0, 0.0],
-    );
+    hang(&mut s, -5.0, &[0.0, 0.0]);
     let mut c = Commands::idle(&v);
     c.joint = vec![0.0, 1.0]; // motor 2 at 1 rad/s, motor 1 held
     s.set_commands(&c);
@@ -296,14 +288,7 @@ fn velocity_servo_has_its_time_constant_and_torque_limit() {
     let (v, mut s) = sim(&weak, ModelKind::Realistic, GRAVITY);
     let mut c = Commands::idle(&v);
     c.joint = vec![6.0, 0.0];
-    s.set_state(
-        Vector3::new(0.0, 0.0, -5.0),
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        Vector3::zeros(),
-        &[0.0, 0.0],
-        &[0.0, 0.0],
-    );
+    hang(&mut s, -5.0, &[0.0, 0.0]);
     s.set_commands(&c);
     let mut peak: f64 = 0.0;
     for _ in 0..20 {
@@ -322,14 +307,7 @@ fn belt_joint_sign_regression() {
     // Motor 2 drives φ2 = θ1 + θ2. Turning both motors together swings the whole arm with the
     // elbow fixed; turning motor 1 alone counter-rotates link 2 relative to link 1.
     let (v, mut s) = sim(PAPER, ModelKind::Ideal, 0.0);
-    s.set_state(
-        Vector3::new(0.0, 0.0, -5.0),
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        Vector3::zeros(),
-        &[0.0, 0.0],
-        &[0.0, 0.0],
-    );
+    hang(&mut s, -5.0, &[0.0, 0.0]);
     let mut c = Commands::idle(&v);
     c.joint = vec![0.5, 0.5];
     s.set_commands(&c);
@@ -355,14 +333,7 @@ fn belt_joint_sign_regression() {
         ModelKind::Ideal,
         0.0,
     );
-    s.set_state(
-        Vector3::new(0.0, 0.0, -5.0),
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        Vector3::zeros(),
-        &[0.0, 0.0],
-        &[0.0, 0.0],
-    );
+    hang(&mut s, -5.0, &[0.0, 0.0]);
     let mut c = Commands::idle(&v);
     c.joint = vec![0.0, 0.2];
     s.set_commands(&c);
@@ -411,14 +382,7 @@ fn measurements_follow_the_model() {
 
     // Realistic: 5 ms old, noisy with the documented σ, encoders quantised.
     let (_, mut s) = sim(PAPER, ModelKind::Realistic, 0.0);
-    s.set_state(
-        Vector3::new(0.0, 0.0, -3.0),
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        Vector3::zeros(),
-        &[0.1, 0.2],
-        &[0.0, 0.0],
-    );
+    hang(&mut s, -3.0, &[0.1, 0.2]);
     let mut sum2 = 0.0;
     let mut att2 = 0.0;
     let n = 4000;
@@ -516,14 +480,7 @@ fn faults_act_as_specified() {
 #[test]
 fn stalled_joint_goes_limp() {
     let (v, mut s) = sim(PAPER, ModelKind::Realistic, GRAVITY);
-    s.set_state(
-        Vector3::new(0.0, 0.0, -5.0),
-        Vector3::zeros(),
-        UnitQuaternion::identity(),
-        Vector3::zeros(),
-        &[0.5, 0.0],
-        &[0.0, 0.0],
-    );
+    hang(&mut s, -5.0, &[0.5, 0.0]);
     s.set_faults(Faults {
         stalled_joint: Some(0),
         ..Default::default()
