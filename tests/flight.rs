@@ -288,3 +288,38 @@ fn records_reproduce_the_flight_metrics_exactly() {
         "{err}"
     );
 }
+
+/// `--record F.rrd` writes a Rerun recording and its companion text record; `inspect` reads the
+/// companion and reproduces the flight's metrics; the loop still allocates nothing.
+#[test]
+fn rerun_recordings_come_with_their_companion_record() {
+    let dir = std::env::temp_dir().join(format!("pam-rrd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rrd = dir.join("flight.rrd");
+    let (code, fly, err) = pam(&[
+        "fly",
+        "-t",
+        "b",
+        "--duration",
+        "3",
+        "--json",
+        "--record",
+        rrd.to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    let bytes = std::fs::read(&rrd).unwrap();
+    assert!(
+        bytes.len() > 100_000 && bytes.starts_with(b"RRF2"),
+        "an .rrd file"
+    );
+    let (code, ins, err) = pam(&["inspect", "--json", rrd.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(ins.trim(), fly.trim());
+    let companion = std::fs::read_to_string(dir.join("flight.rec")).unwrap();
+    assert!(
+        companion.contains("rerun_errors=0"),
+        "{}",
+        companion.lines().last().unwrap()
+    );
+    assert_eq!(num(&fly, "allocations"), 0.0);
+}

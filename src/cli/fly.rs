@@ -80,10 +80,16 @@ pub struct FlyArgs {
     /// Print the summary as JSON (CONVENTIONS §4).
     #[arg(long)]
     pub json: bool,
-    /// Record the flight to this file: every tick, with the metadata to reproduce it
-    /// (`docs/telemetry.md`); read it with `pam-station inspect`.
+    /// Record the flight: every tick, with the metadata to reproduce it (`docs/telemetry.md`).
+    /// `F.rrd` writes a Rerun recording and, beside it, the text record `F.rec`; any other name
+    /// writes the text record only. Read either with `pam-station inspect`.
     #[arg(long, value_name = "F")]
     pub record: Option<PathBuf>,
+    /// Stream the flight live to a running Rerun viewer (`rerun` started beforehand), at this
+    /// address [default: rerun+http://127.0.0.1:9876/proxy, loopback]. The viewer may drop
+    /// samples; the record never does.
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+    pub viewer: Option<String>,
     /// Site file with the geofence [default: assets/sites/lab.toml, built in if absent].
     #[arg(long, value_name = "F")]
     pub site: Option<PathBuf>,
@@ -172,6 +178,8 @@ pub struct FlightSetup {
     pub rates: (f64, f64),
     /// Write the flight record here, with this metadata.
     pub record: Option<(PathBuf, Vec<(String, String)>)>,
+    /// Stream to a live viewer at this address.
+    pub viewer: Option<String>,
 }
 
 pub fn fly_once(
@@ -276,19 +284,51 @@ pub fn fly_plant<P: Plant + 'static>(
         .map_err(|e| Fail::BadInput(format!("--vtol-rate/--arm-rate: {e}")))?;
     // Ten seconds of telemetry at 500 Hz: the record path loses nothing in practice.
     let (tel_tx, tel_rx) = crossbeam_channel::bounded(5000);
-    let writer = match &setup.record {
+    let (writer, rerun) = match &setup.record {
         Some((path, meta)) => {
             let meta: Vec<(&str, &str)> =
                 meta.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+            // A `.rrd` path gets the Rerun recording, with the text record beside it.
+            let is_rrd = path.extension().is_some_and(|e| e == "rrd");
+            let rec_path = if is_rrd {
+                companion(path)
+            } else {
+                path.clone()
+            };
+            let writer = pam_station::telemetry::RecordWriter::create(&rec_path, v, &meta)
+                .map_err(|e| {
+                    Fail::BadInput(format!(
+                        "--record {}: cannot create: {e}",
+                        rec_path.display()
+                    ))
+                })?;
+            let rerun = if is_rrd {
+                Some(
+                    pam_station::telemetry::RerunSink::to_file(path, v, &meta)
+                        .map_err(|e| Fail::BadInput(format!("--record {}: {e}", path.display())))?,
+                )
+            } else {
+                None
+            };
+            (Some(writer), rerun)
+        }
+        None => (None, None),
+    };
+    let live = match &setup.viewer {
+        Some(url) => {
+            let meta: Vec<(&str, &str)> = setup
+                .record
+                .as_ref()
+                .map(|(_, m)| m.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect())
+                .unwrap_or_default();
             Some(
-                pam_station::telemetry::RecordWriter::create(path, v, &meta).map_err(|e| {
-                    Fail::BadInput(format!("--record {}: cannot create: {e}", path.display()))
-                })?,
+                pam_station::telemetry::RerunSink::to_viewer(url, v, &meta)
+                    .map_err(|e| Fail::BadInput(format!("--viewer {url}: {e}")))?,
             )
         }
         None => None,
     };
-    let drain = pam_station::telemetry::spawn(tel_rx, writer)
+    let drain = pam_station::telemetry::spawn(tel_rx, writer, rerun, live)
         .map_err(|e| Fail::Runtime(format!("cannot start the telemetry thread: {e}")))?;
     let spec = RunSpec {
         clock,
@@ -316,6 +356,8 @@ pub fn fly_plant<P: Plant + 'static>(
             ("telemetry_dropped", report.telemetry_dropped.to_string()),
             ("written", stats.written.to_string()),
             ("write_errors", stats.write_errors.to_string()),
+            ("rerun_errors", stats.rerun_errors.to_string()),
+            ("live_dropped", stats.live_dropped.to_string()),
             ("end_phase", report.end_phase.as_str().to_string()),
             ("vtol_frames", report.vtol_health.frames.to_string()),
             ("vtol_errors", report.vtol_health.errors.to_string()),
@@ -326,6 +368,11 @@ pub fn fly_plant<P: Plant + 'static>(
             .map_err(|e| Fail::Runtime(format!("writing the record: {e}")))?;
     }
     Ok(report)
+}
+
+/// The text record written beside an `.rrd`: `F.rrd` → `F.rec`.
+pub fn companion(rrd: &std::path::Path) -> PathBuf {
+    rrd.with_extension("rec")
 }
 
 fn setup(
@@ -418,6 +465,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         site,
         rates,
         record,
+        viewer: args.viewer.clone(),
     };
     let mode = FeedForwardMode::from(args.feedforward);
     let model = ModelKind::from(args.model);
@@ -614,6 +662,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                     site: site.clone(),
                     rates: (500.0, 250.0),
                     record: None,
+                    viewer: None,
                 };
                 match fly_once(&s, *mode, model, *seed, Clock::Virtual, Vec::new()) {
                     Ok(r) => {

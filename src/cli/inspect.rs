@@ -28,6 +28,20 @@ fn json_num(v: f64) -> String {
 }
 
 fn load(path: &PathBuf) -> Result<Record, Fail> {
+    // A Rerun recording is read through its companion text record, written beside it.
+    let path = &if path.extension().is_some_and(|e| e == "rrd") {
+        let c = super::fly::companion(path);
+        if !c.exists() {
+            return Err(Fail::BadInput(format!(
+                "{}: no companion record {} beside it (inspect reads that one)",
+                path.display(),
+                c.display()
+            )));
+        }
+        c
+    } else {
+        path.clone()
+    };
     let text = std::fs::read_to_string(path)
         .map_err(|e| Fail::BadInput(format!("{}: cannot read: {e}", path.display())))?;
     read_record(&text).map_err(|e| Fail::BadInput(format!("{}: {e}", path.display())))

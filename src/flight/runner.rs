@@ -330,8 +330,16 @@ pub fn run<P: Plant>(
         if spec.clock == Clock::Virtual {
             // Virtual time waits for nobody but itself: it may as well wait for the record, which
             // then loses nothing however fast the loop runs.
-            if telemetry.send(sample).is_ok() {
-                report.telemetry_sent += 1;
+            // (Yield rather than block: crossbeam's blocking send allocates its waker.)
+            loop {
+                match telemetry.try_send(sample) {
+                    Ok(()) => {
+                        report.telemetry_sent += 1;
+                        break;
+                    }
+                    Err(TrySendError::Full(_)) => std::thread::yield_now(),
+                    Err(TrySendError::Disconnected(_)) => break,
+                }
             }
         } else {
             // Real time never waits: a full queue drops the sample and counts it.
