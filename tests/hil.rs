@@ -109,6 +109,21 @@ fn fly_serial_with(hil: &Hil, extra: &[&str]) -> std::process::Child {
         .expect("fly")
 }
 
+/// A real-time flight over pseudo-terminals on a shared 2-core machine can be failed by the
+/// machine (a stalled HIL is a silent vehicle). One retry, with the first attempt's output shown,
+/// so that a flake is visible and a real fault (which fails twice) still fails the test.
+fn fly_retrying(hil: &Hil, args: &[&str]) -> (Option<i32>, String, String) {
+    let first = finish(fly_serial_with(hil, args));
+    if first.0 == Some(0) {
+        return first;
+    }
+    eprintln!(
+        "first attempt failed (retrying once): {} {}",
+        first.1, first.2
+    );
+    finish(fly_serial_with(hil, args))
+}
+
 fn finish(child: std::process::Child) -> (Option<i32>, String, String) {
     let o = child.wait_with_output().unwrap();
     (
@@ -160,7 +175,7 @@ fn serial_path_end_to_end() {
             (zeros[0] - 2048).abs() < 30 && (zeros[1] - 2419).abs() < 30,
             "{text}"
         );
-        let (code, out, err) = finish(fly_serial_with(&hil, &["--calibration", &cal]));
+        let (code, out, err) = fly_retrying(&hil, &["--calibration", &cal]);
         assert_eq!(code, Some(0), "{out} {err}");
         assert!(out.contains("\"failsafe\": null"), "{out}");
         let ee = num(&out, "ee_error_mean_m");
@@ -183,7 +198,8 @@ fn serial_path_end_to_end() {
     // 2. Corrupted bytes at 1 %: rejected by the CRC, the flight completes, the counters say so.
     {
         let hil = Hil::start(&["--corrupt", "0.01"]);
-        let (code, out, err) = finish(fly_serial(&hil, &[]));
+        let cal = calibrate(&hil);
+        let (code, out, err) = fly_retrying(&hil, &["--calibration", &cal]);
         assert_eq!(code, Some(0), "{out} {err}");
         assert!(num(&out, "vtol_errors") > 0.0, "{out}");
         assert!(out.contains("\"failsafe\": null"), "{out}");

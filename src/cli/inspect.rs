@@ -27,7 +27,7 @@ fn json_num(v: f64) -> String {
     }
 }
 
-fn load(path: &PathBuf) -> Result<Record, Fail> {
+fn load(path: &std::path::Path) -> Result<Record, Fail> {
     // A Rerun recording is read through its companion text record, written beside it.
     let path = &if path.extension().is_some_and(|e| e == "rrd") {
         let c = super::fly::companion(path);
@@ -40,7 +40,7 @@ fn load(path: &PathBuf) -> Result<Record, Fail> {
         }
         c
     } else {
-        path.clone()
+        path.to_path_buf()
     };
     let text = std::fs::read_to_string(path)
         .map_err(|e| Fail::BadInput(format!("{}: cannot read: {e}", path.display())))?;
