@@ -222,16 +222,7 @@ impl SerialLink {
         }
         {
             let (shared, outbox, stop) = (shared.clone(), outbox.clone(), stop.clone());
-            let transmissions: Vec<(bool, Transmission)> = vehicle
-                .arms
-                .iter()
-                .flat_map(|a| {
-                    a.links
-                        .iter()
-                        .enumerate()
-                        .map(|(j, l)| (j == 0, l.actuator.transmission))
-                })
-                .collect();
+            let transmissions = transmissions(vehicle);
             let cal: Vec<JointCalibration> = (0..n)
                 .map(|k| calibration.get(k).copied().unwrap_or_default())
                 .collect();
@@ -258,17 +249,7 @@ impl SerialLink {
             pending: None,
             epoch: None,
             n,
-            truth: crate::sim::TrueState {
-                t: 0.0,
-                p0_in_world: Vector3::zeros(),
-                world_from_body: UnitQuaternion::identity(),
-                v0_in_world: Vector3::zeros(),
-                omega_in_body: Vector3::zeros(),
-                theta: vec![0.0; n],
-                dtheta: vec![0.0; n],
-                rotor_speed: vec![0.0; vehicle.rotors.count()],
-                link_ends: vec![Vector3::zeros(); n],
-            },
+            truth: crate::sim::TrueState::zeros(n, vehicle.rotors.count()),
             rest_z0: vehicle.rest.z0,
             warnings,
         })

@@ -231,6 +231,23 @@ pub struct TrueState {
     pub link_ends: Vec<Vector3<f64>>,
 }
 
+impl TrueState {
+    /// A state with `n` joints and `r` rotors, all zero, level (a preallocated buffer).
+    pub fn zeros(n: usize, r: usize) -> Self {
+        Self {
+            t: 0.0,
+            p0_in_world: Vector3::zeros(),
+            world_from_body: UnitQuaternion::identity(),
+            v0_in_world: Vector3::zeros(),
+            omega_in_body: Vector3::zeros(),
+            theta: vec![0.0; n],
+            dtheta: vec![0.0; n],
+            rotor_speed: vec![0.0; r],
+            link_ends: vec![Vector3::zeros(); n],
+        }
+    }
+}
+
 /// One joint's actuator, as simulated.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Servo {
@@ -553,17 +570,7 @@ impl Sim {
             contacts: vec![false; plant.contacts.len()],
             battery_voltage: BATTERY_VOLTAGE,
         };
-        let truth = TrueState {
-            t: 0.0,
-            p0_in_world: Vector3::zeros(),
-            world_from_body: UnitQuaternion::identity(),
-            v0_in_world: Vector3::zeros(),
-            omega_in_body: Vector3::zeros(),
-            theta: vec![0.0; n],
-            dtheta: vec![0.0; n],
-            rotor_speed: vec![0.0; r],
-            link_ends: vec![Vector3::zeros(); n],
-        };
+        let truth = TrueState::zeros(n, r);
         let len = layout.len();
         let mut sim = Sim {
             in_contact: vec![false; plant.contacts.len()],
