@@ -1,5 +1,6 @@
 //! `pam-station`: command-line entry point. See `pam-station --help`.
 
+mod app;
 mod cli;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +33,11 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// The ground station's window (also what a bare `pam-station` opens): design and preview
+    /// a trajectory, arm and fly it on the simulated vehicle (or the hardware over serial
+    /// ports), tune the gains live, and inspect recorded flights. Every flight is recorded into
+    /// the flights folder. Kill: the red button, or Ctrl+Shift+K from anywhere.
+    Gui(app::GuiArgs),
     /// Nominal states and inputs of a trajectory (Sec. IV, eq. 9–17) as CSV, with a
     /// feasibility report on standard error.
     ///
@@ -86,32 +92,14 @@ fn main() {
         Some(Command::Inspect(args)) => cli::inspect::run(args),
         Some(Command::Calibrate(args)) => cli::workflows::calibrate(args),
         Some(Command::MotorTest(args)) => cli::workflows::motor_test(args).map(exit_with),
-        None => {
-            print!("{}", GUIDE);
-            Ok(())
-        }
+        Some(Command::Gui(args)) => app::run(args),
+        None => app::run(app::GuiArgs {
+            trajectory: "c".into(),
+            ..Default::default()
+        }),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");
         std::process::exit(e.code());
     }
 }
-
-/// What a bare `pam-station` prints until the GUI lands.
-const GUIDE: &str = "\
-pam-station: ground station for protocentric aerial manipulators.
-
-The GUI is not built yet. The command line does everything else:
-
-  pam-station nominal -t c                         the flatness nominal of preset (c), CSV on stdout
-  pam-station nominal -t a --plan --out a.csv      the whole flight from the ground
-  pam-station fly -t c                             fly it on the simulated vehicle (ideal model)
-  pam-station fly -t b --model realistic --json    the testbed's imperfections, metrics as JSON
-  pam-station fly -t c --record c.rec              ... and record every tick
-  pam-station inspect c.rec                        read a record back
-  pam-station compare --model realistic            the paper's Table II in simulation
-  pam-station hil                                  the vehicle behind two pseudo-terminals
-  pam-station fly -t b --link serial --vtol P --arm Q    fly over serial links
-
-Presets a, b, c are Table I's trajectories. `pam-station help COMMAND` explains every flag.
-";

@@ -31,12 +31,41 @@ fn scratch(name: &str, text: &str) -> PathBuf {
     p
 }
 
+/// A bare `pam-station` opens the GUI; without a display it says so, points at the command
+/// line, and exits 1 instead of panicking.
 #[test]
-fn bare_invocation_explains_the_cli() {
-    let o = run(&[]);
+fn bare_invocation_without_a_display_fails_clearly() {
+    let o = Command::new(env!("CARGO_BIN_EXE_pam-station"))
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("cannot open the window") && e.contains("--help"),
+        "{e}"
+    );
+    assert!(!e.contains("panicked"), "{e}");
+}
+
+#[test]
+fn help_lists_the_gui_and_every_command() {
+    let o = run(&["--help"]);
     assert!(o.status.success());
     let s = String::from_utf8_lossy(&o.stdout);
-    assert!(s.contains("pam-station nominal"), "{s}");
+    for c in [
+        "gui",
+        "nominal",
+        "fly",
+        "compare",
+        "hil",
+        "inspect",
+        "calibrate",
+        "motor-test",
+    ] {
+        assert!(s.contains(c), "{c} missing from --help:\n{s}");
+    }
 }
 
 #[test]

@@ -543,3 +543,39 @@ fn trajectory_must_match_the_vehicle() {
     assert_eq!(e.field, "arms[0].links");
     assert!(e.reason.contains("1 link outputs"), "{e}");
 }
+
+/// A trajectory written by `to_toml` (the GUI's Save) reads back to the same values, for both
+/// vehicles, with phases and per-output rates that differ from the file's default.
+#[test]
+fn trajectory_file_round_trip() {
+    let dual_wave = include_str!("data/dual-wave.toml");
+    for (v, text) in [(paper(), preset("c")), (dual(), dual_wave)] {
+        let mut t = Trajectory::from_toml(text, &v).expect("preset parses");
+        t.x.phase = 0.3;
+        t.z.omega = 1.7;
+        t.q[0].phase = -1.1;
+        t.q[1].amplitude = 0.123456789;
+        t.form = Form::EndEffector;
+        let text = t.to_toml(&v);
+        let back = Trajectory::from_toml(&text, &v).expect("written file parses");
+        assert_eq!(back.name, t.name);
+        assert_eq!(back.form, t.form);
+        assert_eq!(back.envelope, t.envelope);
+        for (a, b) in [(&back.x, &t.x), (&back.z, &t.z)]
+            .into_iter()
+            .chain(back.q.iter().zip(&t.q))
+        {
+            for (p, q) in [
+                (a.offset, b.offset),
+                (a.amplitude, b.amplitude),
+                (a.omega, b.omega),
+                (a.phase, b.phase),
+            ] {
+                assert!(
+                    (p - q).abs() <= 1e-12 * (1.0 + q.abs()),
+                    "{p} vs {q}\n{text}"
+                );
+            }
+        }
+    }
+}

@@ -202,14 +202,23 @@ pub fn fly_once(
     fly_plant(setup, mode, SimLink::new(v, sim), clock, faults)
 }
 
-/// Flies a whole plan on any vehicle behind the `Plant` seam.
-pub fn fly_plant<P: Plant + 'static>(
+/// Whether a vehicle may arm for a flight of `setup`'s task, and the plan it would fly.
+pub struct Readiness {
+    /// The whole flight, anchored at the measured ground pose.
+    pub plan: Plan,
+    pub config: FlightConfig,
+    /// "not ready because …": empty when the vehicle may arm.
+    pub not_ready: Vec<String>,
+}
+
+/// Reads the vehicle's latest measurements (waiting up to `wait` for the first ones), plans the
+/// flight from its ground pose and runs the arming checks. Never starts anything.
+pub fn readiness<P: Plant>(
     setup: &FlightSetup,
     mode: FeedForwardMode,
-    mut link: P,
-    clock: Clock,
-    faults: Vec<(f64, FaultKind)>,
-) -> Result<RunReport, Fail> {
+    link: &mut P,
+    wait: std::time::Duration,
+) -> Result<Readiness, Fail> {
     let v = &setup.vehicle;
     // The plan is anchored at the measured ground pose: wait for the vehicle's first readings.
     let (mut meas, mut base) = (LinkMeasurement::default(), BaseState::default());
@@ -222,7 +231,7 @@ pub fn fly_plant<P: Plant + 'static>(
         if l && b && meas.battery_voltage > 0.0 {
             break (true, true);
         }
-        if waiting.elapsed() > std::time::Duration::from_secs(3) {
+        if waiting.elapsed() >= wait {
             break (l, b);
         }
         std::thread::sleep(std::time::Duration::from_millis(10));
@@ -234,7 +243,7 @@ pub fn fly_plant<P: Plant + 'static>(
     // Arming checks: the whole plan must be feasible and stay inside the geofence.
     let mut ws = Workspace::new(v);
     let mut outside = None;
-    let report = sweep(
+    let feasibility = sweep(
         v,
         &plan,
         FeedForwardMode::Dynamic,
@@ -263,27 +272,28 @@ pub fn fly_plant<P: Plant + 'static>(
         vtol_ok: healthy(link.vtol_health()),
         arm_ok: healthy(link.arm_health()),
     };
-    let why = pam_station::flight::arming::not_ready(&pam_station::flight::arming::ArmingInput {
-        vehicle: v,
-        config: &config,
-        plan: &plan,
-        feasibility: &report,
-        leaves_geofence_at: outside,
-        status,
-        base: have_state.then_some(&base),
-        link: have_link.then_some(&meas),
-        now: 0.0,
-    });
-    if !why.is_empty() {
-        return Err(Fail::BadInput(format!(
-            "not ready because {}",
-            why.join("; ")
-        )));
-    }
-    let flight = Flight::new(v.clone(), setup.gains.clone(), plan.clone(), config)
-        .map_err(|e| Fail::BadInput(format!("--vtol-rate/--arm-rate: {e}")))?;
-    // Ten seconds of telemetry at 500 Hz: the record path loses nothing in practice.
-    let (tel_tx, tel_rx) = crossbeam_channel::bounded(5000);
+    let not_ready =
+        pam_station::flight::arming::not_ready(&pam_station::flight::arming::ArmingInput {
+            vehicle: v,
+            config: &config,
+            plan: &plan,
+            feasibility: &feasibility,
+            leaves_geofence_at: outside,
+            status,
+            base: have_state.then_some(&base),
+            link: have_link.then_some(&meas),
+            now: 0.0,
+        });
+    Ok(Readiness {
+        plan,
+        config,
+        not_ready,
+    })
+}
+
+/// The record, Rerun and live-viewer sinks `setup` asks for.
+pub fn record_sinks(setup: &FlightSetup) -> Result<pam_station::telemetry::Sinks, Fail> {
+    let v = &setup.vehicle;
     let (writer, rerun) = match &setup.record {
         Some((path, meta)) => {
             let meta: Vec<(&str, &str)> =
@@ -315,20 +325,83 @@ pub fn fly_plant<P: Plant + 'static>(
         None => (None, None),
     };
     let live = match &setup.viewer {
-        Some(url) => {
-            let meta: Vec<(&str, &str)> = setup
-                .record
-                .as_ref()
-                .map(|(_, m)| m.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect())
-                .unwrap_or_default();
-            Some(
-                pam_station::telemetry::RerunSink::to_viewer(url, v, &meta)
-                    .map_err(|e| Fail::BadInput(format!("--viewer {url}: {e}")))?,
-            )
-        }
+        Some(url) => Some(live_sink(setup, url)?),
         None => None,
     };
-    let drain = pam_station::telemetry::spawn(tel_rx, writer, rerun, live)
+    Ok(pam_station::telemetry::Sinks {
+        record: writer,
+        rerun,
+        live,
+        ..Default::default()
+    })
+}
+
+/// A live-viewer sink for `setup`'s flight, connected to the viewer at `url`.
+pub fn live_sink(
+    setup: &FlightSetup,
+    url: &str,
+) -> Result<pam_station::telemetry::RerunSink, Fail> {
+    let meta: Vec<(&str, &str)> = setup
+        .record
+        .as_ref()
+        .map(|(_, m)| m.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect())
+        .unwrap_or_default();
+    pam_station::telemetry::RerunSink::to_viewer(url, &setup.vehicle, &meta)
+        .map_err(|e| Fail::BadInput(format!("--viewer {url}: {e}")))
+}
+
+/// Writes the record's summary line: the loop's and the telemetry thread's counts.
+pub fn finish_record(
+    writer: pam_station::telemetry::RecordWriter,
+    report: &RunReport,
+    stats: &pam_station::telemetry::TelemetryStats,
+) -> Result<(), Fail> {
+    let summary = [
+        ("ticks", report.ticks.to_string()),
+        ("overruns", report.overruns.to_string()),
+        (
+            "allocations",
+            report.allocations.map_or("null".into(), |a| a.to_string()),
+        ),
+        ("telemetry_sent", report.telemetry_sent.to_string()),
+        ("telemetry_dropped", report.telemetry_dropped.to_string()),
+        ("written", stats.written.to_string()),
+        ("write_errors", stats.write_errors.to_string()),
+        ("rerun_errors", stats.rerun_errors.to_string()),
+        ("live_dropped", stats.live_dropped.to_string()),
+        ("end_phase", report.end_phase.as_str().to_string()),
+        ("vtol_frames", report.vtol_health.frames.to_string()),
+        ("vtol_errors", report.vtol_health.errors.to_string()),
+        ("arm_frames", report.arm_health.frames.to_string()),
+        ("arm_errors", report.arm_health.errors.to_string()),
+    ];
+    writer
+        .finish(&summary)
+        .map_err(|e| Fail::Runtime(format!("writing the record: {e}")))
+}
+
+/// Flies a whole plan on any vehicle behind the `Plant` seam.
+pub fn fly_plant<P: Plant + 'static>(
+    setup: &FlightSetup,
+    mode: FeedForwardMode,
+    mut link: P,
+    clock: Clock,
+    faults: Vec<(f64, FaultKind)>,
+) -> Result<RunReport, Fail> {
+    let v = &setup.vehicle;
+    let ready = readiness(setup, mode, &mut link, std::time::Duration::from_secs(3))?;
+    if !ready.not_ready.is_empty() {
+        return Err(Fail::BadInput(format!(
+            "not ready because {}",
+            ready.not_ready.join("; ")
+        )));
+    }
+    let plan = ready.plan;
+    let flight = Flight::new(v.clone(), setup.gains.clone(), plan.clone(), ready.config)
+        .map_err(|e| Fail::BadInput(format!("--vtol-rate/--arm-rate: {e}")))?;
+    // Ten seconds of telemetry at 500 Hz: the record path loses nothing in practice.
+    let (tel_tx, tel_rx) = crossbeam_channel::bounded(5000);
+    let drain = pam_station::telemetry::spawn(tel_rx, record_sinks(setup)?)
         .map_err(|e| Fail::Runtime(format!("cannot start the telemetry thread: {e}")))?;
     let spec = RunSpec {
         clock,
@@ -345,27 +418,7 @@ pub fn fly_plant<P: Plant + 'static>(
         .join()
         .map_err(|_| Fail::Runtime("the telemetry thread panicked".into()))?;
     if let Some(w) = writer {
-        let summary = [
-            ("ticks", report.ticks.to_string()),
-            ("overruns", report.overruns.to_string()),
-            (
-                "allocations",
-                report.allocations.map_or("null".into(), |a| a.to_string()),
-            ),
-            ("telemetry_sent", report.telemetry_sent.to_string()),
-            ("telemetry_dropped", report.telemetry_dropped.to_string()),
-            ("written", stats.written.to_string()),
-            ("write_errors", stats.write_errors.to_string()),
-            ("rerun_errors", stats.rerun_errors.to_string()),
-            ("live_dropped", stats.live_dropped.to_string()),
-            ("end_phase", report.end_phase.as_str().to_string()),
-            ("vtol_frames", report.vtol_health.frames.to_string()),
-            ("vtol_errors", report.vtol_health.errors.to_string()),
-            ("arm_frames", report.arm_health.frames.to_string()),
-            ("arm_errors", report.arm_health.errors.to_string()),
-        ];
-        w.finish(&summary)
-            .map_err(|e| Fail::Runtime(format!("writing the record: {e}")))?;
+        finish_record(w, &report, &stats)?;
     }
     Ok(report)
 }

@@ -27,7 +27,8 @@ fn json_num(v: f64) -> String {
     }
 }
 
-fn load(path: &std::path::Path) -> Result<Record, Fail> {
+/// Reads a record (an `.rrd` through its companion text record).
+pub fn load(path: &std::path::Path) -> Result<Record, Fail> {
     // A Rerun recording is read through its companion text record, written beside it.
     let path = &if path.extension().is_some_and(|e| e == "rrd") {
         let c = super::fly::companion(path);
@@ -119,53 +120,8 @@ pub fn run(args: InspectArgs) -> Result<(), Fail> {
                 summary("arm_errors"),
             );
         } else {
-            println!("{}:", path.display());
-            println!(
-                "  flight of `{}` ({} feed-forward, {} {}, seed {}), recorded {} by {}",
-                meta("trajectory"),
-                meta("feedforward"),
-                meta("link"),
-                meta("model"),
-                meta("seed"),
-                meta("date"),
-                meta("software")
-            );
-            println!(
-                "  {:.1} s, {} ticks, ended {}",
-                duration,
-                m.ticks,
-                summary("end_phase")
-            );
-            if m.ee.count() > 0 {
-                println!(
-                    "  end-effector error: mean {:.2} mm, std {:.2} mm; P0 error {:.2} mm; joint error {:.3} deg",
-                    m.ee.mean() * 1e3,
-                    m.ee.std() * 1e3,
-                    m.com.mean() * 1e3,
-                    m.joint.mean().to_degrees()
-                );
-            }
-            println!(
-                "  loop: period error p50 {} µs, p99 {} µs, max {:.0} µs, {} overruns, {} allocations; telemetry {} sent, {} dropped",
-                m.period_error.quantile(0.5),
-                m.period_error.quantile(0.99),
-                m.period_error.max(),
-                m.overruns,
-                summary("allocations"),
-                summary("telemetry_sent"),
-                summary("telemetry_dropped")
-            );
-            let phases: Vec<String> = m
-                .phases
-                .iter()
-                .map(|(t, p)| format!("{t:.2} s {p}"))
-                .collect();
-            println!("  phases: {}", phases.join(", "));
-            if let Some((r, t)) = &m.failsafe {
-                println!("  FAILSAFE: {r} at t = {t:.3} s");
-            }
-            if rec.summary.is_empty() {
-                println!("  (no summary: the recording process ended abruptly; the rows up to then are complete)");
+            for line in describe(path, rec) {
+                println!("{line}");
             }
         }
         table.push((
@@ -176,28 +132,96 @@ pub fn run(args: InspectArgs) -> Result<(), Fail> {
         ));
     }
     if records.len() > 1 && !args.json {
-        println!("\nend-effector tracking error [mm], mean (std):");
-        let modes = ["minimal", "static", "dynamic"];
-        println!(
-            "{:<12}{:>16}{:>16}{:>16}",
-            "trajectory", modes[0], modes[1], modes[2]
-        );
-        let mut trajs: Vec<&String> = table.iter().map(|r| &r.0).collect();
-        trajs.sort();
-        trajs.dedup();
-        for t in trajs {
-            let mut line = format!("{t:<12}");
-            for m in modes {
-                let cell = table
-                    .iter()
-                    .filter(|r| &r.0 == t && r.1 == m)
-                    .map(|r| format!("{:.1} ({:.1})", r.2 * 1e3, r.3 * 1e3))
-                    .next()
-                    .unwrap_or_else(|| "-".into());
-                line.push_str(&format!("{cell:>16}"));
-            }
+        println!();
+        for line in comparison(&table) {
             println!("{line}");
         }
     }
     Ok(())
+}
+
+/// The text `inspect` prints for one record: what flew, the metrics, the phases, any failsafe.
+pub fn describe(path: &std::path::Path, rec: &Record) -> Vec<String> {
+    let m = rec.metrics();
+    let meta = |k: &str| rec.meta(k).unwrap_or("?").to_string();
+    let duration = m.ticks as f64 * dt(rec);
+    let summary = |k: &str| rec.summary(k).unwrap_or("null").to_string();
+    let mut out = Vec::new();
+    out.push(format!("{}:", path.display()));
+    out.push(format!(
+        "  flight of `{}` ({} feed-forward, {} {}, seed {}), recorded {} by {}",
+        meta("trajectory"),
+        meta("feedforward"),
+        meta("link"),
+        meta("model"),
+        meta("seed"),
+        meta("date"),
+        meta("software")
+    ));
+    out.push(format!(
+        "  {:.1} s, {} ticks, ended {}",
+        duration,
+        m.ticks,
+        summary("end_phase")
+    ));
+    if m.ee.count() > 0 {
+        out.push(format!(
+                    "  end-effector error: mean {:.2} mm, std {:.2} mm; P0 error {:.2} mm; joint error {:.3} deg",
+                    m.ee.mean() * 1e3,
+                    m.ee.std() * 1e3,
+                    m.com.mean() * 1e3,
+                    m.joint.mean().to_degrees()
+                ));
+    }
+    out.push(format!(
+                "  loop: period error p50 {} µs, p99 {} µs, max {:.0} µs, {} overruns, {} allocations; telemetry {} sent, {} dropped",
+                m.period_error.quantile(0.5),
+                m.period_error.quantile(0.99),
+                m.period_error.max(),
+                m.overruns,
+                summary("allocations"),
+                summary("telemetry_sent"),
+                summary("telemetry_dropped")
+            ));
+    let phases: Vec<String> = m
+        .phases
+        .iter()
+        .map(|(t, p)| format!("{t:.2} s {p}"))
+        .collect();
+    out.push(format!("  phases: {}", phases.join(", ")));
+    if let Some((r, t)) = &m.failsafe {
+        out.push(format!("  FAILSAFE: {r} at t = {t:.3} s"));
+    }
+    if rec.summary.is_empty() {
+        out.push("  (no summary: the recording process ended abruptly; the rows up to then are complete)".to_string());
+    }
+    out
+}
+
+/// A Table II-style comparison: one row per trajectory, one column per feed-forward mode, the
+/// end-effector error's mean (std) in mm. Rows are (trajectory, mode, mean [m], std [m]).
+pub fn comparison(table: &[(String, String, f64, f64)]) -> Vec<String> {
+    let mut out = vec!["end-effector tracking error [mm], mean (std):".to_string()];
+    let modes = ["minimal", "static", "dynamic"];
+    out.push(format!(
+        "{:<12}{:>16}{:>16}{:>16}",
+        "trajectory", modes[0], modes[1], modes[2]
+    ));
+    let mut trajs: Vec<&String> = table.iter().map(|r| &r.0).collect();
+    trajs.sort();
+    trajs.dedup();
+    for t in trajs {
+        let mut line = format!("{t:<12}");
+        for m in modes {
+            let cell = table
+                .iter()
+                .filter(|r| &r.0 == t && r.1 == m)
+                .map(|r| format!("{:.1} ({:.1})", r.2 * 1e3, r.3 * 1e3))
+                .next()
+                .unwrap_or_else(|| "-".into());
+            line.push_str(&format!("{cell:>16}"));
+        }
+        out.push(line);
+    }
+    out
 }

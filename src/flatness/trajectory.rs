@@ -288,6 +288,50 @@ impl Trajectory {
         })
     }
 
+    /// The trajectory as a trajectory file that [`Trajectory::from_toml`] reads back to the same
+    /// values, with each link's outputs grouped by arm as `vehicle` has them. Angles are written
+    /// in degrees, as the file format has them.
+    pub fn to_toml(&self, vehicle: &Vehicle) -> String {
+        let form = match self.form {
+            Form::Base => "base",
+            Form::EndEffector => "end_effector",
+        };
+        // `{:?}` prints the shortest text that parses back to the same f64.
+        let mut s = format!(
+            "# Written by pam-station. Each flat output is offset + amplitude · e(t) · sin(omega t + phase).\n\
+             name = {:?}\nform = \"{form}\"\nomega = {:?}                 # [rad/s], default of every output\n\
+             ramp = {:?}                  # [s]\nduration = {:?}              # [s]\n",
+            self.name, self.x.omega, self.envelope.ramp, self.envelope.duration
+        );
+        for (key, p) in [("x", &self.x), ("z", &self.z)] {
+            s += &format!(
+                "\n[{key}]\noffset = {:?}               # [m]\namplitude = {:?}            # [m]\nomega = {:?}                # [rad/s]\nphase_deg = {:?}\n",
+                p.offset,
+                p.amplitude,
+                p.omega,
+                p.phase.to_degrees()
+            );
+        }
+        let mut k = 0;
+        for arm in &vehicle.arms {
+            s += "\n[[arms]]\nlinks = [\n";
+            for _ in &arm.links {
+                if let Some(q) = self.q.get(k) {
+                    s += &format!(
+                        "  {{ offset_deg = {:?}, amplitude_deg = {:?}, omega = {:?}, phase_deg = {:?} }},\n",
+                        q.offset.to_degrees(),
+                        q.amplitude.to_degrees(),
+                        q.omega,
+                        q.phase.to_degrees()
+                    );
+                }
+                k += 1;
+            }
+            s += "]\n";
+        }
+        s
+    }
+
     /// Replaces the ramp [s] (CLI `--ramp`).
     pub fn with_ramp(mut self, ramp: f64) -> Result<Self, DescError> {
         self.envelope.ramp = ramp;

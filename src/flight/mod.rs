@@ -104,6 +104,9 @@ pub enum Phase {
     /// The operator stopped the task: a C⁴ transition from the current reference back to the
     /// task's rest pose, then the plan's hover.
     Stopping,
+    /// The operator's step test in hover: a C⁴ transition from the hover pose to it plus a
+    /// small step in one output, then holding there.
+    StepTest,
     /// Following the plan: take-off, unfold, task, hover, fold, land.
     Plan(SegmentKind),
     /// On the ground after the plan, waiting to disarm.
@@ -123,6 +126,7 @@ impl Phase {
             Phase::SpoolUp => "spool-up",
             Phase::Armed => "armed",
             Phase::Stopping => "stopping",
+            Phase::StepTest => "step-test",
             Phase::Plan(k) => k.as_str(),
             Phase::Landed => "landed",
             Phase::BlindDescent => "blind-descent",
@@ -133,7 +137,11 @@ impl Phase {
     pub fn airborne_control(&self) -> bool {
         matches!(
             self,
-            Phase::Plan(_) | Phase::Stopping | Phase::Landed | Phase::EmergencyLand
+            Phase::Plan(_)
+                | Phase::Stopping
+                | Phase::StepTest
+                | Phase::Landed
+                | Phase::EmergencyLand
         )
     }
 }
@@ -201,6 +209,61 @@ pub enum OperatorCommand {
     Kill,
     Gains(Box<Gains>),
     FeedForward(FeedForwardMode),
+    /// A step test while holding in hover: move flat output `output` (0 = x, 1 = z, 2 + k =
+    /// link k's absolute angle) by `delta` [m or rad] through a C⁴ transition of `duration` [s],
+    /// then hold. Refused unless holding in hover and feasible (see [`check_step`]). `Stop`
+    /// returns to the hover pose.
+    Step {
+        output: usize,
+        delta: f64,
+        duration: f64,
+    },
+}
+
+/// Checks a step test before it is sent: the output exists, the numbers are finite, and the
+/// C⁴ transition from `task`'s rest pose (the hover) to the stepped pose is feasible for
+/// `vehicle` (dynamic nominal). Pure; allocates.
+pub fn check_step(
+    vehicle: &Vehicle,
+    task: &crate::flatness::Trajectory,
+    output: usize,
+    delta: f64,
+    duration: f64,
+) -> Result<(), String> {
+    let n = vehicle.link_count();
+    if output >= 2 + n || output >= stop::OUTPUTS {
+        return Err(format!(
+            "output {output} does not exist (x, z and {n} link angles)"
+        ));
+    }
+    if !delta.is_finite() || !(duration.is_finite() && duration > 0.0) {
+        return Err("the step and its duration must be finite, the duration positive".into());
+    }
+    let rest = stop::rest_targets(task);
+    let mut target = rest;
+    target[output] += delta;
+    let mut tr = stop::Transition::new();
+    tr.set_start_at_rest(task.form, &rest, n);
+    tr.plan_to(0.0, duration, &target);
+    let mut ws = Workspace::new(vehicle);
+    let mut f = crate::flatness::Feasibility::new(vehicle);
+    for i in 0..=200 {
+        let t = duration * i as f64 / 200.0;
+        tr.eval(t, &mut ws.flat);
+        let nom = crate::flatness::from_flat_outputs(vehicle, t, FeedForwardMode::Dynamic, &mut ws)
+            .map_err(|e| e.to_string())?;
+        f.sample(vehicle, &nom, &ws.links, &ws.thrusts_dynamic);
+    }
+    let report = f.report();
+    if report.is_feasible() {
+        Ok(())
+    } else {
+        Err(report
+            .violations()
+            .map(|c| c.to_string())
+            .collect::<Vec<_>>()
+            .join("; "))
+    }
 }
 
 /// One tick's telemetry: fixed size, no heap.
@@ -244,6 +307,32 @@ pub struct Sample {
     pub ee_error: [f64; 4],
     pub com_error: f64,
     pub joint_error: f64,
+    /// The gains the controller used this tick (the GUI's tuning reads them back).
+    pub gains: GainsEcho,
+}
+
+/// The controller's gains as a sample carries them: the VTOL's, and each joint's in the
+/// vehicle's link order (arms, then links).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GainsEcho {
+    pub vtol: crate::vehicle::VtolGains,
+    pub k_p: [f64; MAX_LINKS],
+    pub k_d: [f64; MAX_LINKS],
+}
+
+impl GainsEcho {
+    pub fn zeros() -> Self {
+        Self {
+            vtol: crate::vehicle::VtolGains {
+                k_p0_p: [0.0; 3],
+                k_p0_d: [0.0; 3],
+                k_r0_p: [0.0; 3],
+                k_r0_d: [0.0; 3],
+            },
+            k_p: [0.0; MAX_LINKS],
+            k_d: [0.0; MAX_LINKS],
+        }
+    }
 }
 
 /// The flight: constant vehicle and plan, preallocated workspaces.
@@ -408,7 +497,7 @@ impl Flight {
             FailsafeReason::Geofence | FailsafeReason::LowBattery => {
                 self.land_requested = true;
                 self.auto = true;
-                if self.phase == Phase::Plan(SegmentKind::Task) {
+                if matches!(self.phase, Phase::Plan(SegmentKind::Task) | Phase::StepTest) {
                     self.begin_stop(t);
                 } else if self.phase == Phase::Plan(SegmentKind::Unfold) && !self.task_started {
                     self.plan_t = self.fold_t0;
@@ -498,12 +587,37 @@ impl Flight {
                 }
             }
             OperatorCommand::Stop => {
-                if self.phase == Phase::Plan(SegmentKind::Task) {
+                if matches!(self.phase, Phase::Plan(SegmentKind::Task) | Phase::StepTest) {
                     self.begin_stop(t);
                 }
             }
+            OperatorCommand::Step {
+                output,
+                delta,
+                duration,
+            } => {
+                let holding_hover = self.phase == Phase::Plan(SegmentKind::Hover)
+                    && !self.auto
+                    && !self.land_requested;
+                let n = self.vehicle.link_count();
+                if holding_hover
+                    && output < 2 + n
+                    && delta.is_finite()
+                    && duration.is_finite()
+                    && duration > 0.0
+                {
+                    let mut target = stop::rest_targets(self.plan.task());
+                    target[output] += delta;
+                    self.plan.eval(self.plan_t, &mut self.ws.flat);
+                    self.stop.set_start(&self.ws.flat);
+                    self.stop.plan_to(t, duration, &target);
+                    if self.stop_is_feasible() {
+                        self.enter(Phase::StepTest, t);
+                    }
+                }
+            }
             OperatorCommand::Land => match self.phase {
-                Phase::Plan(SegmentKind::Task) => {
+                Phase::Plan(SegmentKind::Task) | Phase::StepTest => {
                     self.land_requested = true;
                     self.begin_stop(t);
                 }
@@ -712,7 +826,7 @@ impl Flight {
             // the disarm).
             Phase::SpoolUp | Phase::Armed => self.equal_speeds(self.idle_speed, cmd),
             Phase::Landed if self.touchdown.is_some() => self.equal_speeds(self.idle_speed, cmd),
-            Phase::Stopping => {
+            Phase::Stopping | Phase::StepTest => {
                 cmd.armed = true;
                 saturation = self.track(t, None, dt, arm_due, cmd);
             }
@@ -941,6 +1055,18 @@ impl Flight {
         s.rotor_speed = cmd.rotor_speed;
         s.saturation = saturation;
         s.failsafe = self.failsafe;
+        let g = self.controller.gains();
+        s.gains.vtol = g.vtol;
+        let mut k = 0;
+        for arm in &g.arms {
+            for (p, d) in arm.k_p.iter().zip(&arm.k_d) {
+                if k < MAX_LINKS {
+                    s.gains.k_p[k] = *p;
+                    s.gains.k_d[k] = *d;
+                }
+                k += 1;
+            }
+        }
     }
 }
 
@@ -976,6 +1102,7 @@ impl Sample {
             ee_error: [f64::NAN; 4],
             com_error: f64::NAN,
             joint_error: f64::NAN,
+            gains: GainsEcho::zeros(),
         }
     }
 }

@@ -8,7 +8,19 @@ use crate::link::MAX_LINKS;
 /// Default length of the stop transition [s].
 pub const DURATION: f64 = 3.0;
 
-const OUTPUTS: usize = 2 + MAX_LINKS;
+/// Flat outputs a transition moves: x, z, and up to `MAX_LINKS` link angles.
+pub const OUTPUTS: usize = 2 + MAX_LINKS;
+
+/// `task`'s rest pose: every output at its offset.
+pub fn rest_targets(task: &Trajectory) -> [f64; OUTPUTS] {
+    let mut t = [0.0; OUTPUTS];
+    t[0] = task.x.offset;
+    t[1] = task.z.offset;
+    for (k, q) in task.q.iter().take(MAX_LINKS).enumerate() {
+        t[2 + k] = q.offset;
+    }
+    t
+}
 
 #[derive(Debug, Clone)]
 pub struct Transition {
@@ -45,6 +57,15 @@ impl Transition {
         }
     }
 
+    /// Starts at rest at `pose` (x, z, then link angles) with `links` links.
+    pub fn set_start_at_rest(&mut self, form: Form, pose: &[f64; OUTPUTS], links: usize) {
+        self.form = form;
+        self.count = 2 + links.min(MAX_LINKS);
+        for k in 0..self.count {
+            self.start[k] = [pose[k], 0.0, 0.0, 0.0, 0.0];
+        }
+    }
+
     /// Remembers where the reference is now: every output's value and derivatives 1–4.
     pub fn set_start(&mut self, from: &FlatOutputs) {
         self.form = from.form;
@@ -65,14 +86,16 @@ impl Transition {
     /// Plans the transition from the remembered start to `task`'s rest pose (every output at its
     /// offset), starting at `t0` [s] and lasting `duration` [s].
     pub fn plan(&mut self, t0: f64, duration: f64, task: &Trajectory) {
+        self.plan_to(t0, duration, &rest_targets(task));
+    }
+
+    /// Plans the transition from the remembered start to `targets` (x, z, then each link's
+    /// absolute angle), at rest there.
+    pub fn plan_to(&mut self, t0: f64, duration: f64, targets: &[f64; OUTPUTS]) {
         self.t0 = t0;
         self.duration = duration;
         for k in 0..self.count {
-            let target = match k {
-                0 => task.x.offset,
-                1 => task.z.offset,
-                _ => task.q[k - 2].offset,
-            };
+            let target = targets[k];
             let c = &mut self.coeffs[k];
             // At s = 0: c_d = T^d y^(d)(t0) / d!.
             let mut fact = 1.0;

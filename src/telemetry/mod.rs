@@ -16,7 +16,9 @@ pub use record::{read_record, Record, RecordWriter};
 pub use rerun_sink::RerunSink;
 
 use crate::flight::Sample;
-use crossbeam_channel::Receiver;
+use crossbeam_channel::{Receiver, Sender, TrySendError};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 /// What the telemetry thread did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -27,55 +29,153 @@ pub struct TelemetryStats {
     pub rerun_errors: u64,
     /// Samples the live viewer's side dropped (it may; the record may not).
     pub live_dropped: u64,
+    /// Samples the GUI's live plots did not take (they may lose some).
+    pub gui_dropped: u64,
+    /// Ticks missing from the loop's stream (the loop dropped them on a full queue).
+    pub loop_dropped: u64,
+}
+
+/// Counters the telemetry thread keeps up to date while it runs, for a status bar.
+#[derive(Debug, Default)]
+pub struct LiveCounters {
+    pub written: AtomicU64,
+    pub live_dropped: AtomicU64,
+    pub gui_dropped: AtomicU64,
+    pub loop_dropped: AtomicU64,
+    pub write_errors: AtomicU64,
+}
+
+impl LiveCounters {
+    pub fn snapshot(&self) -> TelemetryStats {
+        TelemetryStats {
+            written: self.written.load(Ordering::Relaxed),
+            write_errors: self.write_errors.load(Ordering::Relaxed),
+            rerun_errors: 0,
+            live_dropped: self.live_dropped.load(Ordering::Relaxed),
+            gui_dropped: self.gui_dropped.load(Ordering::Relaxed),
+            loop_dropped: self.loop_dropped.load(Ordering::Relaxed),
+        }
+    }
 }
 
 /// How many samples the live viewer's queue holds (2 s at 500 Hz).
 pub const LIVE_QUEUE: usize = 1000;
 
+/// Where the telemetry thread sends the samples.
+#[derive(Default)]
+pub struct Sinks {
+    /// The lossless flight record.
+    pub record: Option<RecordWriter>,
+    /// The Rerun recording file (lossless: the thread waits for it).
+    pub rerun: Option<RerunSink>,
+    /// A live viewer from the start (lossy, on its own thread).
+    pub live: Option<RerunSink>,
+    /// A copy of every sample for the GUI's live plots; a full queue drops (counted).
+    pub gui: Option<Sender<Sample>>,
+    /// Live viewer sinks attached while the flight runs (the GUI's Rerun button); each one
+    /// replaces the previous.
+    pub attach: Option<Receiver<RerunSink>>,
+    /// Shared counters, updated as the thread runs.
+    pub counters: Option<Arc<LiveCounters>>,
+}
+
 type Done = (TelemetryStats, Option<RecordWriter>);
 
-/// Drains `rx` into the record and the Rerun sinks until the loop closes the channel.
+/// A live viewer sink on its own thread behind a bounded queue.
+struct LiveThread {
+    tx: Sender<Sample>,
+    join: std::thread::JoinHandle<u64>,
+}
+
+impl LiveThread {
+    fn start(mut sink: RerunSink) -> std::io::Result<Self> {
+        let (tx, lrx) = crossbeam_channel::bounded::<Sample>(LIVE_QUEUE);
+        let join = std::thread::Builder::new()
+            .name("pam-live-viewer".into())
+            .spawn(move || {
+                while let Ok(s) = lrx.recv() {
+                    sink.push(&s);
+                }
+                sink.finish()
+            })?;
+        Ok(Self { tx, join })
+    }
+    fn stop(self) -> u64 {
+        drop(self.tx);
+        self.join.join().unwrap_or(0)
+    }
+}
+
+/// Drains `rx` into the sinks until the loop closes the channel.
 ///
 /// A live viewer sink gets its own thread and a bounded queue: a slow or absent viewer drops
-/// samples there (counted) and never holds up the record or the loop.
-pub fn spawn(
-    rx: Receiver<Sample>,
-    mut writer: Option<RecordWriter>,
-    mut rerun: Option<RerunSink>,
-    live: Option<RerunSink>,
-) -> std::io::Result<std::thread::JoinHandle<Done>> {
+/// samples there (counted) and never holds up the record or the loop. The GUI's copy is lossy
+/// too.
+pub fn spawn(rx: Receiver<Sample>, sinks: Sinks) -> std::io::Result<std::thread::JoinHandle<Done>> {
+    let Sinks {
+        record: mut writer,
+        mut rerun,
+        live,
+        gui,
+        attach,
+        counters,
+    } = sinks;
     let mut live = match live {
-        Some(mut sink) => {
-            let (tx, lrx) = crossbeam_channel::bounded::<Sample>(LIVE_QUEUE);
-            let join = std::thread::Builder::new()
-                .name("pam-live-viewer".into())
-                .spawn(move || {
-                    while let Ok(s) = lrx.recv() {
-                        sink.push(&s);
-                    }
-                    sink.finish()
-                })?;
-            Some((tx, join))
-        }
+        Some(sink) => Some(LiveThread::start(sink)?),
         None => None,
     };
+    let counters = counters.unwrap_or_default();
     std::thread::Builder::new()
         .name("pam-telemetry".into())
         .spawn(move || {
             let mut stats = TelemetryStats::default();
+            let mut next_tick: Option<u64> = None;
             while let Ok(s) = rx.recv() {
+                if let Some(expected) = next_tick {
+                    if s.tick > expected {
+                        stats.loop_dropped += s.tick - expected;
+                        counters
+                            .loop_dropped
+                            .store(stats.loop_dropped, Ordering::Relaxed);
+                    }
+                }
+                next_tick = Some(s.tick + 1);
                 if let Some(w) = writer.as_mut() {
                     match w.row(&s) {
                         Ok(()) => stats.written += 1,
                         Err(_) => stats.write_errors += 1,
                     }
+                    counters.written.store(stats.written, Ordering::Relaxed);
+                    counters
+                        .write_errors
+                        .store(stats.write_errors, Ordering::Relaxed);
                 }
                 if let Some(r) = rerun.as_mut() {
                     r.push(&s);
                 }
-                if let Some((tx, _)) = &live {
-                    if tx.try_send(s).is_err() {
+                if let Some(new) = attach.as_ref().and_then(|a| a.try_recv().ok()) {
+                    if let Some(old) = live.take() {
+                        stats.rerun_errors += old.stop();
+                    }
+                    match LiveThread::start(new) {
+                        Ok(l) => live = Some(l),
+                        Err(_) => stats.rerun_errors += 1,
+                    }
+                }
+                if let Some(l) = &live {
+                    if l.tx.try_send(s).is_err() {
                         stats.live_dropped += 1;
+                        counters
+                            .live_dropped
+                            .store(stats.live_dropped, Ordering::Relaxed);
+                    }
+                }
+                if let Some(g) = &gui {
+                    if let Err(TrySendError::Full(_)) = g.try_send(s) {
+                        stats.gui_dropped += 1;
+                        counters
+                            .gui_dropped
+                            .store(stats.gui_dropped, Ordering::Relaxed);
                     }
                 }
             }
@@ -83,11 +183,10 @@ pub fn spawn(
                 let _ = w.flush();
             }
             if let Some(r) = rerun.take() {
-                stats.rerun_errors = r.finish();
+                stats.rerun_errors += r.finish();
             }
-            if let Some((tx, join)) = live.take() {
-                drop(tx);
-                stats.rerun_errors += join.join().unwrap_or(0);
+            if let Some(l) = live.take() {
+                stats.rerun_errors += l.stop();
             }
             (stats, writer)
         })

@@ -1,0 +1,219 @@
+//! Flight controls: arm behind a slide-to-confirm (QGroundControl's way), take off, start the
+//! task, stop back to hover, land, disarm, and the kill switch with its banner.
+
+use super::session::Session;
+use egui::{Color32, Key, KeyboardShortcut, Modifiers, RichText, Ui};
+use pam_station::flatness::SegmentKind;
+use pam_station::flight::{OperatorCommand, Phase};
+
+/// The kill switch's shortcut: works from every panel, also while a text field has focus, and
+/// is not a key that typing or dismissing a dialog presses by accident.
+pub const KILL_SHORTCUT: KeyboardShortcut =
+    KeyboardShortcut::new(Modifiers::CTRL.plus(Modifiers::SHIFT), Key::K);
+
+/// How far the confirmation slider must go (of 100).
+const CONFIRM_AT: f64 = 100.0;
+
+#[derive(Default)]
+pub struct FlightControls {
+    /// The slide-to-confirm is showing.
+    pub confirming: bool,
+    /// Its position, 0–100.
+    pub slide: f64,
+    /// What the operator asked for last, with the loop's answer.
+    pub message: Option<String>,
+}
+
+/// What the panel wants the app to do (the app owns the flight setup).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlightAction {
+    None,
+    Arm,
+}
+
+/// The loop's phase as the GUI knows it: from the latest sample of a running flight.
+pub fn current_phase(session: &Session) -> Phase {
+    if session.is_flying() {
+        session.latest.map_or(Phase::Disarmed, |s| s.phase)
+    } else {
+        Phase::Disarmed
+    }
+}
+
+/// The phase banner, and a failsafe banner when one fired.
+pub fn banner_ui(ui: &mut Ui, session: &Session) {
+    let phase = current_phase(session);
+    let (text, color) = match phase {
+        Phase::Disarmed if !session.is_connected() => ("DISCONNECTED".to_string(), Color32::GRAY),
+        Phase::Disarmed => ("DISARMED".to_string(), Color32::GRAY),
+        Phase::Cut => ("MOTORS CUT".to_string(), Color32::RED),
+        Phase::BlindDescent | Phase::EmergencyLand => (
+            phase.as_str().to_uppercase(),
+            Color32::from_rgb(230, 120, 0),
+        ),
+        p => (p.as_str().to_uppercase(), Color32::from_rgb(40, 170, 70)),
+    };
+    ui.label(
+        RichText::new(format!("Phase: {text}"))
+            .strong()
+            .color(color)
+            .size(16.0),
+    );
+    let failsafe = session
+        .latest
+        .filter(|_| session.is_flying())
+        .and_then(|s| s.failsafe)
+        .or_else(|| {
+            session
+                .last_flight
+                .as_ref()
+                .filter(|_| !session.is_flying())
+                .and_then(|f| f.report.failsafe)
+        });
+    if let Some(f) = failsafe {
+        ui.label(
+            RichText::new(format!(
+                "FAILSAFE: {} at t = {:.2} s",
+                f.reason.as_str(),
+                f.t
+            ))
+            .strong()
+            .color(Color32::WHITE)
+            .background_color(Color32::from_rgb(190, 30, 30))
+            .size(16.0),
+        );
+    }
+}
+
+/// The kill button: always shown, red, with its shortcut on it.
+pub fn kill_button_ui(ui: &mut Ui, session: &Session) -> bool {
+    let label = format!("KILL ({})", ui.ctx().format_shortcut(&KILL_SHORTCUT));
+    let b = egui::Button::new(
+        RichText::new(label)
+            .strong()
+            .color(Color32::WHITE)
+            .size(16.0),
+    )
+    .fill(Color32::from_rgb(200, 20, 20));
+    ui.add_enabled(true, b)
+        .on_hover_text("Cuts the motors at once, whatever the phase. The vehicle falls.")
+        .clicked()
+        && session.is_flying()
+}
+
+/// The arming and flight buttons. `not_ready` lists why arming is refused (empty: ready).
+pub fn flight_controls_ui(
+    ui: &mut Ui,
+    fc: &mut FlightControls,
+    session: &Session,
+    not_ready: &[String],
+) -> FlightAction {
+    let mut action = FlightAction::None;
+    let phase = current_phase(session);
+    let flying = session.is_flying();
+    ui.heading("Flight");
+    if !flying {
+        let ready = not_ready.is_empty();
+        if !fc.confirming {
+            let arm = ui
+                .add_enabled(ready, egui::Button::new(RichText::new("Arm").size(15.0)))
+                .on_disabled_hover_text("not ready: see the list below");
+            if arm.clicked() {
+                fc.confirming = true;
+                fc.slide = 0.0;
+            }
+        } else {
+            ui.label("Slide to confirm: the rotors will spin.");
+            let l = ui.label("Slide to arm >>");
+            let r = ui
+                .add(
+                    egui::Slider::new(&mut fc.slide, 0.0..=CONFIRM_AT)
+                        .show_value(false)
+                        .step_by(10.0),
+                )
+                .labelled_by(l.id);
+            if fc.slide >= CONFIRM_AT {
+                fc.confirming = false;
+                fc.slide = 0.0;
+                if ready {
+                    action = FlightAction::Arm;
+                }
+            } else if r.drag_stopped() {
+                // Let go before the end: no arming.
+                fc.slide = 0.0;
+            }
+            if ui.button("Cancel").clicked() || !ready {
+                fc.confirming = false;
+                fc.slide = 0.0;
+            }
+        }
+        if ready {
+            ui.colored_label(Color32::from_rgb(40, 160, 60), "Ready to arm.");
+        } else {
+            ui.label(RichText::new("Not ready because:").strong());
+            for why in not_ready {
+                ui.colored_label(ui.visuals().error_fg_color, format!("• {why}"));
+            }
+        }
+    } else {
+        let mut send =
+            |ui: &mut Ui, enabled: bool, label: &str, cmd: OperatorCommand, hint: &str| {
+                if ui
+                    .add_enabled(enabled, egui::Button::new(RichText::new(label).size(15.0)))
+                    .on_hover_text(hint)
+                    .clicked()
+                {
+                    fc.message = Some(if session.send(cmd) {
+                        format!("{label}: sent")
+                    } else {
+                        format!("{label}: the loop did not take it (ended or busy)")
+                    });
+                }
+            };
+        ui.horizontal_wrapped(|ui| {
+            send(
+                ui,
+                phase == Phase::Armed,
+                "Take off",
+                OperatorCommand::TakeOff,
+                "Climb, unfold the arm, hold at the task's start",
+            );
+            let holding_start = phase == Phase::Plan(SegmentKind::Unfold);
+            send(
+                ui,
+                holding_start,
+                "Start task",
+                OperatorCommand::StartTask,
+                "Fly the trajectory from its start pose",
+            );
+            send(
+                ui,
+                phase == Phase::Plan(SegmentKind::Task),
+                "Stop",
+                OperatorCommand::Stop,
+                "Return to the task's rest pose through a C⁴ transition, then hover",
+            );
+            send(
+                ui,
+                phase.airborne_control() || matches!(phase, Phase::Armed | Phase::SpoolUp),
+                "Land",
+                OperatorCommand::Land,
+                "Fold the arm and land (on the ground: disarm)",
+            );
+            send(
+                ui,
+                matches!(
+                    phase,
+                    Phase::Armed | Phase::SpoolUp | Phase::Landed | Phase::Cut
+                ),
+                "Disarm",
+                OperatorCommand::Disarm,
+                "Motors off (on the ground only)",
+            );
+        });
+    }
+    if let Some(m) = &fc.message {
+        ui.label(m);
+    }
+    action
+}

@@ -1,0 +1,605 @@
+//! The ground station's window (eframe/egui): the vehicle and link panel on the left; tabs to
+//! design and preview a trajectory, fly it (controls, live plots, gain tuning) and inspect
+//! recorded flights; the kill switch and the phase banner on top; a status bar below.
+//!
+//! The GUI never blocks the real-time loop and never waits on it ([`session`]).
+
+pub mod designer;
+pub mod flight_panel;
+pub mod inspector;
+pub mod live;
+pub mod preview;
+pub mod session;
+pub mod tuning;
+pub mod vehicle_panel;
+
+#[cfg(test)]
+mod tests;
+
+use crate::cli::fly::FlightSetup;
+use crate::cli::{load_gains, load_site, load_trajectory, load_vehicle, Fail};
+use designer::{designer_ui, Designer};
+use egui::{RichText, Ui};
+use flight_panel::{
+    banner_ui, flight_controls_ui, kill_button_ui, FlightAction, FlightControls, KILL_SHORTCUT,
+};
+use inspector::{inspector_ui, Inspector};
+use live::{live_plots_ui, LivePlots};
+use pam_station::flatness::FeedForwardMode;
+use pam_station::flight::stats::Histogram;
+use pam_station::flight::OperatorCommand;
+use pam_station::sim::ModelKind;
+use pam_station::vehicle::{Site, Vehicle};
+use preview::{drawing_ui, preview_ui, Preview};
+use session::{LinkChoice, Session};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tuning::{tuning_ui, Tuning};
+use vehicle_panel::{vehicle_panel_ui, VehicleAction, VehiclePanel};
+
+/// `pam-station gui` (also what a bare `pam-station` opens).
+#[derive(clap::Args, Debug, Default)]
+pub struct GuiArgs {
+    /// Flight records to open in the inspector.
+    #[arg(long, value_name = "RECORD", num_args = 1..)]
+    pub open: Vec<PathBuf>,
+    /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub vehicle: Option<PathBuf>,
+    /// Gains file [default: the file the vehicle names].
+    #[arg(long, value_name = "F")]
+    pub gains: Option<PathBuf>,
+    /// The trajectory to start with: a, b, c (Table I) or a trajectory file.
+    #[arg(short, long, default_value = "c", value_name = "T")]
+    pub trajectory: String,
+    /// Site file with the geofence [default: assets/sites/lab.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub site: Option<PathBuf>,
+    /// Where every flight is recorded [default: $XDG_DATA_HOME/pam-station/flights, or
+    /// ~/.local/share/pam-station/flights].
+    #[arg(long, value_name = "DIR")]
+    pub flights: Option<PathBuf>,
+    /// Arm, take off and start the task as soon as the simulated vehicle is ready (for demos and
+    /// screenshots); the operator still lands, or the plan does.
+    #[arg(long)]
+    pub fly_on_start: bool,
+    /// Close the window after this many seconds (for measurements).
+    #[arg(long, value_name = "S")]
+    pub exit_after: Option<f64>,
+    /// On exit, print the frame-time statistics as JSON on standard output.
+    #[arg(long)]
+    pub frame_report: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tab {
+    Design,
+    Fly,
+    Inspect,
+}
+
+/// The whole ground station.
+pub struct StationApp {
+    pub vehicle: Vehicle,
+    pub vehicle_file: String,
+    pub vehicle_text: String,
+    pub gains_file: String,
+    pub site: Site,
+    pub vehicle_panel: VehiclePanel,
+    pub designer: Designer,
+    pub flight: FlightControls,
+    pub live: LivePlots,
+    pub tuning: Tuning,
+    pub inspector: Inspector,
+    pub session: Session,
+    pub tab: Tab,
+    pub flights_dir: PathBuf,
+    /// Time spent building each frame [µs].
+    pub frame_us: Histogram,
+    last_frame_us: f64,
+    frame_started: Option<Instant>,
+    /// Test hook: sleep this long inside the next frame (a stalled GUI).
+    pub stall_next_frame: Option<Duration>,
+    pub viewer_url: String,
+    pub viewer_message: Option<(bool, String)>,
+    fly_on_start: bool,
+    exit_at: Option<Instant>,
+    pub frame_report: bool,
+    /// Set when a kill was sent (for the banner and tests).
+    pub killed_at: Option<Instant>,
+}
+
+/// The default flights folder.
+pub fn default_flights_dir() -> PathBuf {
+    let base = std::env::var_os("XDG_DATA_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")))
+        .unwrap_or_else(|| PathBuf::from("."));
+    base.join("pam-station").join("flights")
+}
+
+impl StationApp {
+    pub fn new(args: &GuiArgs) -> Result<Self, Fail> {
+        let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
+        let (gains, gsource) = load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
+        let (task, _) = load_trajectory(&args.trajectory, &vehicle)?;
+        let site = load_site(args.site.as_deref())?;
+        let flights_dir = args.flights.clone().unwrap_or_else(default_flights_dir);
+        let mut inspector = Inspector::new(flights_dir.clone());
+        for p in &args.open {
+            inspector.open(p);
+        }
+        let tab = if args.open.is_empty() {
+            Tab::Design
+        } else {
+            Tab::Inspect
+        };
+        let mut session = Session::new(LinkChoice::Sim {
+            model: ModelKind::Realistic,
+            seed: 1,
+        });
+        session.connect(&vehicle);
+        let tuned_path = format!("{}-tuned.toml", vehicle.name);
+        let mut app = Self {
+            vehicle_panel: VehiclePanel::new(vsource.name.clone(), gsource.name.clone()),
+            designer: Designer::new(&vehicle, &task),
+            flight: FlightControls::default(),
+            live: LivePlots::default(),
+            tuning: Tuning::new(gains, FeedForwardMode::Dynamic, tuned_path),
+            inspector,
+            session,
+            tab,
+            flights_dir,
+            frame_us: Histogram::new(),
+            last_frame_us: 0.0,
+            frame_started: None,
+            stall_next_frame: None,
+            viewer_url: "rerun+http://127.0.0.1:9876/proxy".into(),
+            viewer_message: None,
+            fly_on_start: args.fly_on_start,
+            exit_at: args
+                .exit_after
+                .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0))),
+            frame_report: args.frame_report,
+            killed_at: None,
+            vehicle_file: vsource.name,
+            vehicle_text: vsource.text,
+            gains_file: gsource.name,
+            site,
+            vehicle,
+        };
+        app.refresh_preview();
+        Ok(app)
+    }
+
+    /// Recomputes the preview from the designer's fields.
+    pub fn refresh_preview(&mut self) {
+        let scrub = self.designer.preview.scrub;
+        self.designer.preview = Preview::compute(&self.vehicle, &self.designer.task(), &self.site);
+        self.designer.preview.scrub = scrub.min(self.designer.preview.duration());
+        self.designer.dirty = false;
+        self.session.verdict.checked_at = None;
+    }
+
+    /// The flight as it would be armed now: the designer's task, the tuned gains, a record in
+    /// the flights folder.
+    pub fn setup(&self, record: bool) -> FlightSetup {
+        let task = self.designer.task();
+        let mode = self.tuning.mode;
+        let record = record.then(|| {
+            let date = pam_station::telemetry::record::utc_now();
+            let stamp: String = date
+                .chars()
+                .map(|c| if c == ':' { '-' } else { c })
+                .collect();
+            let safe: String = task
+                .name
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '-' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .collect();
+            let path = self
+                .flights_dir
+                .join(format!("{stamp}_{safe}_{}.rrd", mode.as_str()));
+            let (link, model, seed) = match &self.session.choice {
+                LinkChoice::Sim { model, seed } => {
+                    ("sim", model.as_str().to_string(), seed.to_string())
+                }
+                LinkChoice::Serial { .. } => ("serial", "hardware".to_string(), "-".to_string()),
+            };
+            let meta = vec![
+                ("trajectory".to_string(), task.name.clone()),
+                (
+                    "duration_s".to_string(),
+                    format!("{:?}", task.envelope.duration),
+                ),
+                ("feedforward".to_string(), mode.as_str().to_string()),
+                ("link".to_string(), link.to_string()),
+                ("model".to_string(), model),
+                ("seed".to_string(), seed),
+                ("vtol_rate_hz".to_string(), "500.0".to_string()),
+                ("faults".to_string(), String::new()),
+                ("vehicle_file".to_string(), self.vehicle_file.clone()),
+                ("vehicle".to_string(), self.vehicle_text.clone()),
+                (
+                    "gains_file".to_string(),
+                    format!("{} (as tuned at arming)", self.gains_file),
+                ),
+                ("gains".to_string(), Tuning::to_toml(&self.tuning.edit)),
+                (
+                    "trajectory_file".to_string(),
+                    "(the GUI's designer)".to_string(),
+                ),
+                ("trajectory_text".to_string(), task.to_toml(&self.vehicle)),
+                ("station".to_string(), "gui".to_string()),
+            ];
+            (path, meta)
+        });
+        FlightSetup {
+            vehicle: self.vehicle.clone(),
+            gains: self.tuning.edit.clone(),
+            task,
+            site: self.site.clone(),
+            rates: (500.0, 250.0),
+            record,
+            viewer: None,
+        }
+    }
+
+    /// Why the vehicle may not arm now: the preview's verdict, then the loop's own checks.
+    pub fn not_ready(&self) -> Vec<String> {
+        let mut why: Vec<String> = self
+            .designer
+            .preview
+            .problems()
+            .into_iter()
+            .map(|p| format!("the trajectory is infeasible: {p}"))
+            .collect();
+        if why.is_empty() {
+            why.extend(self.session.verdict.not_ready.iter().cloned());
+        }
+        if self.session.verdict.checked_at.is_none() && why.is_empty() {
+            why.push("checking…".into());
+        }
+        why
+    }
+
+    fn arm(&mut self) {
+        if let Err(e) = std::fs::create_dir_all(&self.flights_dir) {
+            self.flight.message = Some(format!(
+                "cannot create the flights folder {}: {e}",
+                self.flights_dir.display()
+            ));
+            return;
+        }
+        let setup = self.setup(true);
+        self.flight.message = Some(match self.session.arm(setup, self.tuning.mode) {
+            Ok(()) => {
+                self.tab = Tab::Fly;
+                "armed: the rotors spool up".into()
+            }
+            Err(e) => format!("arm refused: {e}"),
+        });
+    }
+
+    pub fn kill(&mut self) {
+        if self.session.send(OperatorCommand::Kill) {
+            self.killed_at = Some(Instant::now());
+            self.flight.message = Some("KILL sent: motors cut".into());
+        }
+    }
+
+    fn load_files(&mut self, vehicle: &str, gains: &str) {
+        let vp = (!vehicle.trim().is_empty()).then(|| PathBuf::from(vehicle.trim()));
+        let gp = (!gains.trim().is_empty()).then(|| PathBuf::from(gains.trim()));
+        let result = (|| {
+            let (v, vs) = load_vehicle(vp.as_deref())?;
+            let (g, gs) = load_gains(gp.as_deref(), &v, &vs)?;
+            Ok::<_, Fail>((v, vs, g, gs))
+        })();
+        match result {
+            Ok((v, vs, g, gs)) => {
+                let task = if v.link_count() == self.vehicle.link_count()
+                    && v.arms.len() == self.vehicle.arms.len()
+                {
+                    self.designer.task()
+                } else {
+                    // A different arm layout: start from a still hover at the rest pose.
+                    still_task(&v)
+                };
+                self.session.disconnect();
+                self.designer = Designer::new(&v, &task);
+                self.tuning = Tuning::new(g, self.tuning.mode, format!("{}-tuned.toml", v.name));
+                self.vehicle_panel.message =
+                    Some((true, format!("loaded {} and {}", vs.name, gs.name)));
+                self.vehicle_file = vs.name;
+                self.vehicle_text = vs.text;
+                self.gains_file = gs.name;
+                self.vehicle = v;
+                self.session.reconnect = true;
+                self.refresh_preview();
+            }
+            Err(e) => self.vehicle_panel.message = Some((false, e.to_string())),
+        }
+    }
+
+    fn status_bar_ui(&mut self, ui: &mut Ui) {
+        ui.horizontal(|ui| {
+            match self.session.latest.filter(|_| self.session.is_flying()) {
+                Some(s) => {
+                    ui.label(format!(
+                        "Loop 500 Hz · t {:.1} s · period error {:.0} µs · compute {:.0} µs",
+                        s.t, s.period_error_us, s.compute_us
+                    ));
+                }
+                None => {
+                    ui.label("Loop: idle");
+                }
+            }
+            ui.separator();
+            if self.session.is_flying() {
+                ui.label("Link: in the loop");
+            } else if self.session.is_connected() {
+                let h = &self.session.idle;
+                ui.label(format!(
+                    "Link: VTOL {} frames / {} errors, arm {} / {}",
+                    h.vtol.frames, h.vtol.errors, h.arm.frames, h.arm.errors
+                ));
+            } else {
+                ui.label("Link: disconnected");
+            }
+            ui.separator();
+            match self.session.telemetry() {
+                Some(t) => ui.label(format!(
+                    "Telemetry drops: loop {} · viewer {} · plots {}",
+                    t.loop_dropped, t.live_dropped, t.gui_dropped
+                )),
+                None => ui.label("Telemetry: none"),
+            };
+            ui.separator();
+            ui.label(format!(
+                "Frame {:.1} ms (median {:.1} ms)",
+                self.last_frame_us / 1e3,
+                self.frame_us.quantile(0.5) / 1e3
+            ));
+            if let Some(p) = &self.session.recording {
+                ui.separator();
+                ui.label(format!("Recording {}", p.display()));
+            }
+        });
+    }
+
+    fn rerun_ui(&mut self, ui: &mut Ui) {
+        ui.horizontal(|ui| {
+            let flying = self.session.is_flying();
+            if ui
+                .add_enabled(flying, egui::Button::new("Rerun viewer"))
+                .on_hover_text("Start the `rerun` viewer if it is installed, and stream this flight to it (loopback)")
+                .on_disabled_hover_text("arm first: the viewer shows the current flight")
+                .clicked()
+            {
+                // Starting a viewer is harmless when one already runs: it cannot bind the port
+                // and exits; the stream goes to the running one.
+                let spawned = std::process::Command::new("rerun")
+                    .args(["--bind", "127.0.0.1"])
+                    .stdout(std::process::Stdio::null())
+                    .stderr(std::process::Stdio::null())
+                    .spawn()
+                    .is_ok();
+                let url = self.viewer_url.clone();
+                self.viewer_message = Some(match self.session.attach_viewer(&url) {
+                    Ok(()) if spawned => (true, format!("streaming to {url}")),
+                    Ok(()) => (true, format!("streaming to {url} (no `rerun` on PATH: start it yourself, cargo install rerun-cli --version ^0.36)")),
+                    Err(e) => (false, e),
+                });
+            }
+            ui.add(egui::TextEdit::singleline(&mut self.viewer_url).desired_width(260.0))
+                .accessible_name("Viewer address");
+            if let Some((ok, m)) = &self.viewer_message {
+                if *ok {
+                    ui.label(m);
+                } else {
+                    ui.colored_label(ui.visuals().error_fg_color, m);
+                }
+            }
+        });
+    }
+
+    /// One frame of the whole window.
+    pub fn ui(&mut self, ui: &mut Ui) {
+        let started = Instant::now();
+        if let Some(d) = self.stall_next_frame.take() {
+            std::thread::sleep(d);
+        }
+        // The kill shortcut first, before any widget can take the key.
+        if ui.ctx().input_mut(|i| i.consume_shortcut(&KILL_SHORTCUT)) {
+            self.kill();
+        }
+        if self.designer.dirty {
+            self.refresh_preview();
+        }
+        self.session.poll(&self.vehicle);
+        let setup = self.setup(false);
+        self.session.check(&setup, self.tuning.mode, false);
+        if self.fly_on_start && !self.session.is_flying() && self.not_ready().is_empty() {
+            self.fly_on_start = false;
+            self.arm();
+        }
+        if self.session.is_flying() {
+            if let Some(s) = self.session.latest {
+                use pam_station::flatness::SegmentKind;
+                use pam_station::flight::Phase;
+                // --fly-on-start: take off and start as soon as the loop allows.
+                if self.exit_at.is_some() || self.frame_report {
+                    match s.phase {
+                        Phase::Armed => {
+                            self.session.send(OperatorCommand::TakeOff);
+                        }
+                        Phase::Plan(SegmentKind::Unfold) => {
+                            self.session.send(OperatorCommand::StartTask);
+                        }
+                        _ => {}
+                    }
+                }
+            }
+        }
+
+        egui::Panel::top("top").show(ui, |ui| {
+            ui.horizontal(|ui| {
+                if kill_button_ui(ui, &self.session) {
+                    self.kill();
+                }
+                ui.separator();
+                banner_ui(ui, &self.session);
+                ui.separator();
+                for (tab, label) in [
+                    (Tab::Design, "Design"),
+                    (Tab::Fly, "Fly"),
+                    (Tab::Inspect, "Inspect"),
+                ] {
+                    ui.selectable_value(&mut self.tab, tab, RichText::new(label).size(15.0));
+                }
+            });
+        });
+        egui::Panel::bottom("status").show(ui, |ui| self.status_bar_ui(ui));
+        egui::Panel::left("vehicle")
+            .default_size(300.0)
+            .resizable(true)
+            .show(ui, |ui| {
+                egui::ScrollArea::vertical().show(ui, |ui| {
+                    let telemetry = self.session.telemetry();
+                    match vehicle_panel_ui(ui, &mut self.vehicle_panel, &self.session, telemetry) {
+                        VehicleAction::None => {}
+                        VehicleAction::Load { vehicle, gains } => self.load_files(&vehicle, &gains),
+                        VehicleAction::Connect(choice) => {
+                            self.session.choice = choice;
+                            self.session.reconnect = true;
+                            self.session.connect(&self.vehicle);
+                        }
+                        VehicleAction::Disconnect => {
+                            self.session.disconnect();
+                        }
+                    }
+                    ui.separator();
+                    let why = self.not_ready();
+                    if flight_controls_ui(ui, &mut self.flight, &self.session, &why)
+                        == FlightAction::Arm
+                    {
+                        self.arm();
+                    }
+                });
+            });
+        egui::CentralPanel::default_margins().show(ui, |ui| match self.tab {
+            Tab::Design => {
+                egui::ScrollArea::vertical().show(ui, |ui| {
+                    designer_ui(ui, &mut self.designer, &self.vehicle);
+                    ui.separator();
+                    drawing_ui(ui, &mut self.designer.preview, &self.vehicle);
+                    preview_ui(ui, &mut self.designer.preview, &self.vehicle);
+                });
+            }
+            Tab::Fly => {
+                self.rerun_ui(ui);
+                egui::Panel::right("tuning")
+                    .default_size(420.0)
+                    .resizable(true)
+                    .show(ui, |ui| {
+                        egui::ScrollArea::vertical().show(ui, |ui| {
+                            tuning_ui(ui, &mut self.tuning, &self.session, &self.vehicle);
+                            ui.separator();
+                            let task = self
+                                .session
+                                .flying_task()
+                                .cloned()
+                                .unwrap_or_else(|| self.designer.task());
+                            tuning::step_test_ui(
+                                ui,
+                                &mut self.tuning.step,
+                                &self.session,
+                                &self.vehicle,
+                                &task,
+                            );
+                        });
+                    });
+                live_plots_ui(ui, &mut self.live, &self.session, &self.vehicle);
+            }
+            Tab::Inspect => inspector_ui(ui, &mut self.inspector),
+        });
+        if self.session.is_flying() {
+            // Live plots and banners follow the telemetry.
+            ui.ctx().request_repaint_after(Duration::from_millis(16));
+        } else if self.session.is_connected() {
+            ui.ctx().request_repaint_after(Duration::from_millis(500));
+        }
+        if self.exit_at.is_some_and(|t| Instant::now() >= t) {
+            ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+        }
+        let us = started.elapsed().as_secs_f64() * 1e6;
+        self.last_frame_us = us;
+        self.frame_us.record(us);
+        self.frame_started = Some(started);
+    }
+
+    /// The frame-time statistics as a JSON object.
+    pub fn frame_json(&self) -> String {
+        format!(
+            "{{\"frames\": {}, \"frame_build_p50_ms\": {:.3}, \"frame_build_p99_ms\": {:.3}, \"frame_build_max_ms\": {:.3}}}",
+            self.frame_us.count(),
+            self.frame_us.quantile(0.5) / 1e3,
+            self.frame_us.quantile(0.99) / 1e3,
+            self.frame_us.max() / 1e3
+        )
+    }
+}
+
+/// A task that holds the vehicle still in hover at its rest pose (for a newly loaded vehicle).
+fn still_task(v: &Vehicle) -> pam_station::flatness::Trajectory {
+    use pam_station::flatness::{Envelope, Form, Sinusoid, Trajectory};
+    let s = |offset: f64| Sinusoid {
+        offset,
+        amplitude: 0.0,
+        omega: 1.0,
+        phase: 0.0,
+    };
+    Trajectory {
+        name: "hover".into(),
+        form: Form::Base,
+        envelope: Envelope {
+            ramp: 1.0,
+            duration: 5.0,
+        },
+        x: s(0.0),
+        z: s(-1.0),
+        q: v.rest.q.iter().flatten().map(|q| s(*q)).collect(),
+    }
+}
+
+impl eframe::App for StationApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        StationApp::ui(self, ui);
+    }
+    fn on_exit(&mut self, _gl: Option<&eframe::glow::Context>) {
+        if self.frame_report {
+            println!("{}", self.frame_json());
+        }
+    }
+}
+
+/// Opens the window.
+pub fn run(args: GuiArgs) -> Result<(), Fail> {
+    let app = StationApp::new(&args)?;
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_title("pam-station")
+            .with_inner_size([1500.0, 900.0])
+            .with_min_inner_size([900.0, 600.0]),
+        ..Default::default()
+    };
+    eframe::run_native("pam-station", options, Box::new(|_cc| Ok(Box::new(app))))
+        .map_err(|e| Fail::Runtime(format!("cannot open the window: {e} (is there a display? the command line works without one: pam-station --help)")))
+}

@@ -1,0 +1,399 @@
+//! The preview of the whole flight plan: the nominal inputs against the vehicle's limits, the
+//! feasibility verdict, and a 2D drawing of the vehicle that scrubs along the plan.
+
+use egui::{Color32, Pos2, Stroke, Ui};
+use egui_plot::{HLine, Legend, Line, Plot, PlotPoints, VLine};
+use pam_station::flatness::feasibility::motor_rates_and_torques;
+use pam_station::flatness::{
+    sweep, FeasibilityReport, FeedForwardMode, Plan, PlanParams, Pose, Trajectory, Workspace,
+};
+use pam_station::vehicle::{rotate_xz, Site, Vehicle};
+use std::time::Instant;
+
+/// Preview sample rate [Hz]: fine enough for the plots, cheap enough to recompute per edit.
+pub const PREVIEW_RATE: f64 = 100.0;
+
+/// The nominal of the whole plan, as plot series.
+#[derive(Default)]
+pub struct Preview {
+    pub t: Vec<f64>,
+    pub theta0: Vec<f64>,
+    pub u_t: Vec<f64>,
+    pub u_r: Vec<f64>,
+    /// Per joint.
+    pub tau: Vec<Vec<f64>>,
+    /// Per rotor [N].
+    pub thrust: Vec<Vec<f64>>,
+    /// Per motor: speed [rad/s] and torque [N m].
+    pub motor_speed: Vec<Vec<f64>>,
+    pub motor_torque: Vec<Vec<f64>>,
+    /// For the drawing: P0 (x, z) and each link's absolute angle.
+    pub p0: Vec<[f64; 2]>,
+    pub q: Vec<Vec<f64>>,
+    pub report: Option<FeasibilityReport>,
+    pub leaves_geofence_at: Option<f64>,
+    pub error: Option<String>,
+    pub segments: Vec<(f64, &'static str)>,
+    pub compute_ms: f64,
+    /// The scrubbed time [s].
+    pub scrub: f64,
+}
+
+impl Preview {
+    /// Recomputes the preview of `task` flown from the rest pose at the origin.
+    pub fn compute(vehicle: &Vehicle, task: &Trajectory, site: &Site) -> Self {
+        let started = Instant::now();
+        let mut p = Preview::default();
+        let mut ground = Pose::rest(vehicle, 0.0);
+        ground.z0 = vehicle.rest.z0;
+        let plan = match Plan::flight(vehicle, task.clone(), &ground, &PlanParams::default()) {
+            Ok(plan) => plan,
+            Err(e) => {
+                p.error = Some(format!("trajectory `{}`: {e}", task.name));
+                return p;
+            }
+        };
+        p.segments = plan
+            .segments()
+            .iter()
+            .map(|s| (s.t0, s.kind.as_str()))
+            .collect();
+        let n = vehicle.link_count();
+        let r = vehicle.rotors.count();
+        p.tau = vec![Vec::new(); n];
+        p.q = vec![Vec::new(); n];
+        p.motor_speed = vec![Vec::new(); n];
+        p.motor_torque = vec![Vec::new(); n];
+        p.thrust = vec![Vec::new(); r];
+        let (mut speed, mut torque) = (vec![0.0; n], vec![0.0; n]);
+        let mut ws = Workspace::new(vehicle);
+        let mut outside = None;
+        let result = sweep(
+            vehicle,
+            &plan,
+            FeedForwardMode::Dynamic,
+            PREVIEW_RATE,
+            &mut ws,
+            |nom, ws| {
+                p.t.push(nom.t);
+                p.theta0.push(nom.theta0);
+                p.u_t.push(nom.u_t);
+                p.u_r.push(nom.u_r);
+                p.p0.push(nom.p0);
+                motor_rates_and_torques(vehicle, &ws.links, &mut speed, &mut torque);
+                for (k, l) in ws.links.iter().enumerate() {
+                    p.tau[k].push(l.tau);
+                    p.q[k].push(l.q);
+                    p.motor_speed[k].push(speed[k]);
+                    p.motor_torque[k].push(torque[k]);
+                }
+                for (k, f) in ws.thrusts_dynamic.iter().enumerate() {
+                    p.thrust[k].push(*f);
+                }
+                if outside.is_none() && !site.contains([nom.p0[0], 0.0, nom.p0[1]]) {
+                    outside = Some(nom.t);
+                }
+            },
+        );
+        match result {
+            Ok(report) => p.report = Some(report),
+            Err(e) => p.error = Some(format!("trajectory `{}`: {e}", task.name)),
+        }
+        p.leaves_geofence_at = outside;
+        p.compute_ms = started.elapsed().as_secs_f64() * 1e3;
+        p
+    }
+
+    pub fn duration(&self) -> f64 {
+        self.t.last().copied().unwrap_or(0.0)
+    }
+
+    /// Feasible and inside the geofence.
+    pub fn is_feasible(&self) -> bool {
+        self.error.is_none()
+            && self.leaves_geofence_at.is_none()
+            && self.report.as_ref().is_some_and(|r| r.is_feasible())
+    }
+
+    /// One line per problem: each violated limit with its time and margin, the geofence.
+    pub fn problems(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(e) = &self.error {
+            out.push(e.clone());
+        }
+        if let Some(r) = &self.report {
+            out.extend(r.violations().map(|c| c.to_string()));
+        }
+        if let Some(t) = self.leaves_geofence_at {
+            out.push(format!("P0 leaves the site's geofence at t = {t:.2} s"));
+        }
+        out
+    }
+
+    /// Times at which a limit is first exceeded, for the plot markers.
+    fn violation_times(&self) -> Vec<f64> {
+        let mut v: Vec<f64> = self
+            .report
+            .iter()
+            .flat_map(|r| r.violations().filter_map(|c| c.first_violation_t))
+            .collect();
+        v.extend(self.leaves_geofence_at);
+        v
+    }
+}
+
+fn series(t: &[f64], y: &[f64], scale: f64) -> PlotPoints<'static> {
+    // At most ~2000 points per line: the plots stay cheap whatever the plan's length.
+    let step = (t.len() / 2000).max(1);
+    t.iter()
+        .zip(y)
+        .step_by(step)
+        .map(|(t, y)| [*t, y * scale])
+        .collect::<Vec<_>>()
+        .into()
+}
+
+/// The verdict and the plots.
+pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
+    let problems = p.problems();
+    if p.is_feasible() {
+        ui.colored_label(Color32::from_rgb(40, 160, 60), "Verdict: Feasible");
+        if let Some(r) = &p.report {
+            for w in r.warnings() {
+                ui.colored_label(Color32::from_rgb(200, 140, 0), format!("Warning: {w}"));
+            }
+        }
+    } else {
+        let outcome = p.report.as_ref().map_or("Infeasible", |r| r.outcome());
+        ui.colored_label(ui.visuals().error_fg_color, format!("Verdict: {outcome}"));
+        for m in &problems {
+            ui.colored_label(ui.visuals().error_fg_color, m);
+        }
+    }
+    ui.label(format!(
+        "Plan {:.1} s: {}. Computed in {:.1} ms at {PREVIEW_RATE:.0} Hz.",
+        p.duration(),
+        p.segments
+            .iter()
+            .map(|(t, k)| format!("{k} {t:.1} s"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        p.compute_ms
+    ));
+    if p.t.is_empty() {
+        return;
+    }
+    let marks = p.violation_times();
+    let scrub = p.scrub;
+    let height = ((ui.available_height() - 40.0) / 3.0).clamp(110.0, 220.0);
+    let group = ui.scope_id().with("preview-time");
+    let add_marks = |plot_ui: &mut egui_plot::PlotUi| {
+        for t in &marks {
+            plot_ui.vline(
+                VLine::new("limit exceeded", *t)
+                    .color(Color32::RED)
+                    .width(1.5),
+            );
+        }
+        plot_ui.vline(VLine::new("scrub", scrub).color(Color32::GRAY));
+    };
+    ui.columns(2, |cols| {
+        Plot::new("pv-theta")
+            .height(height)
+            .legend(Legend::default())
+            .link_axis(group, [true, false])
+            .x_axis_label("t [s]")
+            .y_axis_label("θ0 [deg], u_r [N m]")
+            .show(&mut cols[0], |pu| {
+                pu.line(Line::new(
+                    "θ0 [deg]",
+                    series(&p.t, &p.theta0, 180.0 / std::f64::consts::PI),
+                ));
+                pu.line(Line::new("u_r [N m]", series(&p.t, &p.u_r, 1.0)));
+                add_marks(pu);
+            });
+        Plot::new("pv-ut")
+            .height(height)
+            .legend(Legend::default())
+            .link_axis(group, [true, false])
+            .x_axis_label("t [s]")
+            .y_axis_label("u_t [N]")
+            .show(&mut cols[1], |pu| {
+                pu.line(Line::new("u_t [N]", series(&p.t, &p.u_t, 1.0)));
+                add_marks(pu);
+            });
+        Plot::new("pv-thrust")
+            .height(height)
+            .legend(Legend::default())
+            .link_axis(group, [true, false])
+            .x_axis_label("t [s]")
+            .y_axis_label("rotor thrust [N]")
+            .show(&mut cols[0], |pu| {
+                for (k, f) in p.thrust.iter().enumerate() {
+                    pu.line(Line::new(format!("f_{} [N]", k + 1), series(&p.t, f, 1.0)));
+                }
+                pu.hline(HLine::new("thrust max", vehicle.rotors.thrust_max).color(Color32::RED));
+                pu.hline(HLine::new("thrust min", vehicle.rotors.thrust_min).color(Color32::RED));
+                add_marks(pu);
+            });
+        Plot::new("pv-tau")
+            .height(height)
+            .legend(Legend::default())
+            .link_axis(group, [true, false])
+            .x_axis_label("t [s]")
+            .y_axis_label("joint torque τ [N m]")
+            .show(&mut cols[1], |pu| {
+                for (k, tau) in p.tau.iter().enumerate() {
+                    pu.line(Line::new(
+                        format!("τ_{} [N m]", k + 1),
+                        series(&p.t, tau, 1.0),
+                    ));
+                }
+                add_marks(pu);
+            });
+        let links: Vec<_> = vehicle.arms.iter().flat_map(|a| a.links.iter()).collect();
+        Plot::new("pv-motor-speed")
+            .height(height)
+            .legend(Legend::default())
+            .link_axis(group, [true, false])
+            .x_axis_label("t [s]")
+            .y_axis_label("motor speed [rad/s]")
+            .show(&mut cols[0], |pu| {
+                for (k, w) in p.motor_speed.iter().enumerate() {
+                    pu.line(Line::new(
+                        format!("motor {} [rad/s]", k + 1),
+                        series(&p.t, w, 1.0),
+                    ));
+                }
+                if let Some(lim) = links
+                    .iter()
+                    .map(|l| l.actuator.velocity_limit)
+                    .reduce(f64::min)
+                {
+                    pu.hline(HLine::new("speed limit", lim).color(Color32::RED));
+                    pu.hline(HLine::new("speed limit", -lim).color(Color32::RED));
+                }
+                add_marks(pu);
+            });
+        Plot::new("pv-motor-torque")
+            .height(height)
+            .legend(Legend::default())
+            .link_axis(group, [true, false])
+            .x_axis_label("t [s]")
+            .y_axis_label("motor torque [N m]")
+            .show(&mut cols[1], |pu| {
+                for (k, m) in p.motor_torque.iter().enumerate() {
+                    pu.line(Line::new(
+                        format!("motor {} [N m]", k + 1),
+                        series(&p.t, m, 1.0),
+                    ));
+                }
+                if let Some(lim) = links
+                    .iter()
+                    .map(|l| l.actuator.torque_limit)
+                    .reduce(f64::min)
+                {
+                    pu.hline(HLine::new("torque limit", lim).color(Color32::RED));
+                    pu.hline(HLine::new("torque limit", -lim).color(Color32::RED));
+                }
+                add_marks(pu);
+            });
+    });
+}
+
+/// The scrub slider and the 2D drawing of the vehicle at the scrubbed time.
+pub fn drawing_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
+    if p.t.is_empty() {
+        return;
+    }
+    let dur = p.duration();
+    ui.horizontal(|ui| {
+        let l = ui.label("Scrub t [s]");
+        ui.add(egui::Slider::new(&mut p.scrub, 0.0..=dur).suffix(" s"))
+            .labelled_by(l.id);
+    });
+    let i = ((p.scrub * PREVIEW_RATE).round() as usize).min(p.t.len() - 1);
+    let q: Vec<f64> = p.q.iter().map(|q| q[i]).collect();
+    draw_vehicle(ui, vehicle, p.p0[i], p.theta0[i], &q, 220.0);
+}
+
+/// A side view (x right, up = −z) of the vehicle at P0 = `p0`, pitch `theta0` and absolute link
+/// angles `q`: the body and rotors, each arm as a polyline, the ground.
+pub fn draw_vehicle(ui: &mut Ui, vehicle: &Vehicle, p0: [f64; 2], theta0: f64, q: &[f64], h: f32) {
+    let (rect, _) = ui.allocate_exact_size(
+        egui::vec2(ui.available_width().min(420.0), h),
+        egui::Sense::hover(),
+    );
+    let painter = ui.painter_at(rect);
+    painter.rect_filled(rect, 4.0, ui.visuals().extreme_bg_color);
+    // 2.4 m across, centred on P0's x, ground near the bottom.
+    let scale = rect.width() as f64 / 2.4;
+    let origin_x = rect.center().x as f64 - p0[0] * scale;
+    let ground_y = rect.bottom() as f64 - 12.0;
+    let to =
+        |x: f64, z: f64| Pos2::new((origin_x + x * scale) as f32, (ground_y + z * scale) as f32);
+    painter.line_segment(
+        [
+            Pos2::new(rect.left(), ground_y as f32),
+            Pos2::new(rect.right(), ground_y as f32),
+        ],
+        Stroke::new(2.0, Color32::from_rgb(120, 100, 80)),
+    );
+    let span = vehicle
+        .rotors
+        .positions
+        .iter()
+        .map(|r| r.x.abs())
+        .fold(0.1, f64::max);
+    let a = rotate_xz(theta0, [-span, 0.0]);
+    let b = rotate_xz(theta0, [span, 0.0]);
+    let body = Stroke::new(4.0, Color32::from_rgb(70, 130, 200));
+    painter.line_segment(
+        [
+            to(p0[0] + a[0], p0[1] + a[1]),
+            to(p0[0] + b[0], p0[1] + b[1]),
+        ],
+        body,
+    );
+    for end in [a, b] {
+        let c = to(p0[0] + end[0], p0[1] + end[1] - 0.03);
+        painter.line_segment(
+            [
+                c - egui::vec2(0.1 * scale as f32, 0.0),
+                c + egui::vec2(0.1 * scale as f32, 0.0),
+            ],
+            Stroke::new(2.0, Color32::LIGHT_GRAY),
+        );
+    }
+    let mut k = 0;
+    for arm in &vehicle.arms {
+        let att = rotate_xz(theta0, arm.attachment);
+        let mut p = [p0[0] + att[0], p0[1] + att[1]];
+        let mut pts = vec![to(p[0], p[1])];
+        for link in &arm.links {
+            let d = rotate_xz(q.get(k).copied().unwrap_or(0.0), link.d_bar());
+            p = [p[0] + d[0], p[1] + d[1]];
+            pts.push(to(p[0], p[1]));
+            k += 1;
+        }
+        painter.add(egui::Shape::line(
+            pts.clone(),
+            Stroke::new(3.0, Color32::from_rgb(220, 120, 40)),
+        ));
+        for pt in pts {
+            painter.circle_filled(pt, 3.0, Color32::WHITE);
+        }
+    }
+    painter.text(
+        rect.left_top() + egui::vec2(6.0, 4.0),
+        egui::Align2::LEFT_TOP,
+        format!(
+            "x0 {:.2} m  z0 {:.2} m  θ0 {:.1}°",
+            p0[0],
+            p0[1],
+            theta0.to_degrees()
+        ),
+        egui::FontId::monospace(12.0),
+        ui.visuals().text_color(),
+    );
+}

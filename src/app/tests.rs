@@ -1,0 +1,353 @@
+//! The GUI as an operator uses it, through egui_kittest: widgets found by their labels, clicks,
+//! typed values and key presses; no display, no pixels.
+
+use super::*;
+use egui_kittest::kittest::{NodeT, Queryable};
+use egui_kittest::Harness;
+use pam_station::flatness::SegmentKind;
+use pam_station::flight::Phase;
+
+fn flights_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pam-gui-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn harness(name: &str) -> Harness<'static, StationApp> {
+    let app = StationApp::new(&GuiArgs {
+        trajectory: "c".into(),
+        flights: Some(flights_dir(name)),
+        ..Default::default()
+    })
+    .expect("the app starts with the shipped assets");
+    Harness::builder()
+        .with_size(egui::vec2(1600.0, 1000.0))
+        .with_max_steps(100_000)
+        .build_ui_state(|ui, app: &mut StationApp| app.ui(ui), app)
+}
+
+/// Steps the UI (real time passes between steps) until `done` or `timeout`.
+fn step_until(
+    h: &mut Harness<'static, StationApp>,
+    timeout: Duration,
+    what: &str,
+    mut done: impl FnMut(&StationApp) -> bool,
+) {
+    let until = Instant::now() + timeout;
+    while !done(h.state()) {
+        assert!(
+            Instant::now() < until,
+            "timed out waiting for {what}; not ready: {:?}; phase {:?}; message {:?}",
+            h.state().not_ready(),
+            phase(h.state()),
+            h.state().flight.message
+        );
+        h.step();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn phase(app: &StationApp) -> Option<Phase> {
+    app.session
+        .latest
+        .filter(|_| app.session.is_flying())
+        .map(|s| s.phase)
+}
+
+fn is_disabled(h: &Harness<'static, StationApp>, label: &str) -> bool {
+    h.get_by_label(label).accesskit_node().is_disabled()
+}
+
+#[test]
+fn preset_c_is_feasible_and_a_large_amplitude_names_the_limit_and_disables_arm() {
+    let mut h = harness("verdict");
+    h.get_by_label("(c)").click();
+    h.run_steps(3);
+    h.get_by_label("Verdict: Feasible");
+    step_until(&mut h, Duration::from_secs(5), "the arming checks", |a| {
+        a.not_ready().is_empty()
+    });
+    h.run_steps(2);
+    assert!(!is_disabled(&h, "Arm"), "{:?}", h.state().not_ready());
+
+    // Raise x's amplitude until the plan needs more than the rotors give.
+    h.get_by_label("x amplitude [m]").set_value_accesskit(3.0);
+    h.run_steps(3);
+    assert!((h.state().designer.rows[0].amplitude - 3.0).abs() < 1e-9);
+    // The verdict names the limit; each violation is listed with its time and margin.
+    assert!(
+        h.query_by_label_contains("Verdict: InfeasibleThrust")
+            .is_some()
+            || h.query_by_label_contains("Verdict: InfeasiblePitch")
+                .is_some()
+    );
+    let named = h.query_all_by_label_contains("margin -").count();
+    assert!(named >= 1);
+    assert!(
+        h.query_all_by_label_contains("first exceeded at t =")
+            .count()
+            >= 1
+    );
+    assert!(is_disabled(&h, "Arm"));
+    assert!(
+        h.query_all_by_label_contains("the trajectory is infeasible")
+            .count()
+            >= 1
+    );
+}
+
+/// A short task so that whole flights fit in a test: preset (c)'s 3 s ramps, a 1 s hold.
+fn shorten(h: &mut Harness<'static, StationApp>) {
+    h.get_by_label("Duration [s]").set_value_accesskit(1.0);
+    h.run_steps(3);
+    let d = &h.state().designer;
+    assert_eq!((d.ramp, d.duration), (3.0, 1.0));
+}
+
+fn arm_by_sliding(h: &mut Harness<'static, StationApp>) {
+    step_until(h, Duration::from_secs(5), "ready to arm", |a| {
+        a.not_ready().is_empty()
+    });
+    h.run_steps(2);
+    h.get_by_label("Arm").click();
+    h.run_steps(2);
+    // Nothing happens until the slide reaches its end.
+    assert!(!h.state().session.is_flying());
+    h.get_by_label("Slide to arm >>").set_value_accesskit(100.0);
+    h.run_steps(2);
+    step_until(h, Duration::from_secs(5), "the loop's first samples", |a| {
+        a.session.latest.is_some()
+    });
+}
+
+#[test]
+fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
+    let mut h = harness("fly");
+    shorten(&mut h);
+    arm_by_sliding(&mut h);
+    step_until(&mut h, Duration::from_secs(5), "armed", |a| {
+        phase(a) == Some(Phase::Armed)
+    });
+    h.run_steps(1);
+    h.get_by_label("Take off").click();
+    h.run_steps(1);
+    step_until(&mut h, Duration::from_secs(20), "the unfold", |a| {
+        phase(a) == Some(Phase::Plan(SegmentKind::Unfold))
+    });
+    h.run_steps(1);
+    h.get_by_label("Start task").click();
+    h.run_steps(1);
+    step_until(&mut h, Duration::from_secs(30), "the task", |a| {
+        phase(a) == Some(Phase::Plan(SegmentKind::Task))
+    });
+    // Telemetry reaches the live plots.
+    step_until(&mut h, Duration::from_secs(2), "live plots", |a| {
+        a.live.shown > 50
+    });
+    h.get_by_label_contains("samples drawn");
+
+    // A gain change reaches the controller at the loop's next tick.
+    let new_kp = h.state().tuning.file.vtol.k_p0_p[0] * 1.25;
+    let started = h.state().session.loop_started.expect("the loop's start");
+    let sent = Instant::now();
+    h.get_by_label("K^P_p0 x [N/m]").set_value_accesskit(new_kp);
+    h.step();
+    let period = 1.0 / 500.0;
+    let latest_possible = ((sent - started).as_secs_f64() / period).ceil() as u64 + 1;
+    step_until(
+        &mut h,
+        Duration::from_secs(2),
+        "the new gain in the samples",
+        |a| {
+            a.session
+                .history
+                .iter()
+                .any(|s| (s.gains.vtol.k_p0_p[0] - new_kp).abs() < 1e-9)
+        },
+    );
+    let first = h
+        .state()
+        .session
+        .history
+        .iter()
+        .find(|s| (s.gains.vtol.k_p0_p[0] - new_kp).abs() < 1e-9)
+        .map(|s| s.tick)
+        .unwrap_or(u64::MAX);
+    assert!(
+        first <= latest_possible,
+        "the gain arrived at tick {first}, sent before tick {latest_possible}"
+    );
+    h.get_by_label_contains("Controller reports");
+
+    // A stalled GUI (1 s inside a frame) leaves the loop on time.
+    let before = h.state().session.latest.map_or(0, |s| s.tick);
+    h.state_mut().stall_next_frame = Some(Duration::from_secs(1));
+    h.step();
+    h.run_steps(2);
+    step_until(
+        &mut h,
+        Duration::from_secs(2),
+        "samples after the stall",
+        |a| a.session.latest.is_some_and(|s| s.tick > before + 550),
+    );
+    // The loop's own work never waited on the GUI: no tick's compute time reached the period.
+    // (Its wake-up jitter is the OS's, measured by the loop's statistics, not by this test.)
+    let window: Vec<_> = h
+        .state()
+        .session
+        .history
+        .iter()
+        .filter(|s| s.tick > before && s.tick <= before + 500)
+        .copied()
+        .collect();
+    let seen = window.len();
+    let overruns = window
+        .iter()
+        .filter(|s| s.compute_us > period * 1e6)
+        .count();
+    let worst_compute = window.iter().map(|s| s.compute_us).fold(0.0, f64::max);
+    let worst_wake = window.iter().map(|s| s.period_error_us).fold(0.0, f64::max);
+    eprintln!("GUI stall: worst compute {worst_compute:.0} µs, worst wake-up {worst_wake:.0} µs");
+    assert_eq!(
+        seen, 500,
+        "every tick of the stalled second reached the GUI afterwards"
+    );
+    assert_eq!(
+        overruns, 0,
+        "the loop overran while the GUI stalled: worst compute {worst_compute} µs"
+    );
+
+    // After the task: hover, then land; the flight ends disarmed.
+    step_until(&mut h, Duration::from_secs(30), "the hover", |a| {
+        phase(a) == Some(Phase::Plan(SegmentKind::Hover))
+    });
+    // A step test in hover: 10 cm down in z, smoothed over 2 s, then back.
+    h.get_by_label("Step [m]").set_value_accesskit(0.1);
+    h.run_steps(2);
+    assert!(h.query_by_label_contains("step is feasible").is_some());
+    h.get_by_label("Step").click();
+    h.run_steps(1);
+    step_until(&mut h, Duration::from_secs(2), "the step test", |a| {
+        phase(a) == Some(Phase::StepTest)
+    });
+    step_until(&mut h, Duration::from_secs(6), "the step's rise", |a| {
+        let st = &a.tuning.step;
+        st.started.is_some_and(|(_, y0)| {
+            tuning::step_metrics(&st.t, &st.y, y0, 0.1)
+                .rise_time
+                .is_some()
+        }) && st.t.last().is_some_and(|t| *t > 3.0)
+    });
+    h.run_steps(1);
+    let st = &h.state().tuning.step;
+    let (_, y0) = st.started.expect("started");
+    let m = tuning::step_metrics(&st.t, &st.y, y0, 0.1);
+    let r = tuning::step_metrics(&st.t, &st.y_ref, y0, 0.1);
+    // The vehicle follows the smoothed step: a rise close to the reference's, little overshoot.
+    let (rise, rise_ref) = (
+        m.rise_time.unwrap_or(f64::NAN),
+        r.rise_time.unwrap_or(f64::NAN),
+    );
+    assert!(
+        (rise - rise_ref).abs() < 0.5 && m.overshoot_pct < 30.0,
+        "{m:?} vs {r:?}"
+    );
+    h.get_by_label_contains("Response: rise time");
+    h.get_by_label("Step back").click();
+    step_until(&mut h, Duration::from_secs(10), "back in hover", |a| {
+        phase(a) == Some(Phase::Plan(SegmentKind::Hover))
+    });
+    h.run_steps(1);
+    h.get_by_label("Land").click();
+    h.run_steps(1);
+    step_until(
+        &mut h,
+        Duration::from_secs(40),
+        "the end of the flight",
+        |a| !a.session.is_flying() && a.session.last_flight.is_some(),
+    );
+    let result = h
+        .state()
+        .session
+        .last_flight
+        .clone()
+        .expect("a finished flight");
+    assert_eq!(result.report.end_phase, Phase::Disarmed);
+    assert!(
+        result.report.failsafe.is_none(),
+        "{:?}",
+        result.report.failsafe
+    );
+    assert_eq!(
+        result.report.allocations,
+        Some(0),
+        "the real-time thread allocated"
+    );
+    let rrd = result.record.expect("the flight was recorded");
+    assert!(rrd.starts_with(&h.state().flights_dir));
+    let rec = crate::cli::fly::companion(&rrd);
+
+    // The inspector reads the record as `pam-station inspect` does.
+    h.get_by_label("Inspect").click();
+    h.run_steps(2);
+    h.state_mut().inspector.paths = rec.display().to_string();
+    h.get_by_label("Open").click();
+    h.run_steps(3);
+    let record = crate::cli::inspect::load(&rec).expect("the record loads");
+    let lines = crate::cli::inspect::describe(&rec, &record);
+    let ee_line = lines
+        .iter()
+        .find(|l| l.contains("end-effector error"))
+        .expect("tracked the task");
+    h.get_by_label(ee_line);
+    let ee = result.report.tracking.ee[0];
+    assert!(
+        ee_line.contains(&format!("mean {:.2} mm", ee.mean() * 1e3)),
+        "{ee_line} vs the loop's {}",
+        ee.mean()
+    );
+    assert_eq!(record.metrics().ticks, result.report.ticks);
+
+    // A second flight, killed from the Inspect tab while a text field has focus.
+    step_until(&mut h, Duration::from_secs(5), "reconnected", |a| {
+        a.session.is_connected()
+    });
+    h.get_by_label("Design").click();
+    h.run_steps(2);
+    arm_by_sliding(&mut h);
+    step_until(&mut h, Duration::from_secs(5), "armed", |a| {
+        phase(a) == Some(Phase::Armed)
+    });
+    h.run_steps(1);
+    h.get_by_label("Take off").click();
+    step_until(&mut h, Duration::from_secs(20), "airborne", |a| {
+        a.session.latest.is_some_and(|s| s.p0[2] < -0.5)
+    });
+    h.get_by_label("Inspect").click();
+    h.run_steps(2);
+    // Typing into the field does not kill; the shortcut does.
+    h.get_by_label("Records to open").focus();
+    h.run_steps(1);
+    assert!(h.get_by_label("Records to open").is_focused());
+    h.get_by_label("Records to open").type_text("kK ");
+    h.run_steps(2);
+    assert!(h.state().killed_at.is_none());
+    let pressed = Instant::now();
+    h.key_press_modifiers(egui::Modifiers::CTRL | egui::Modifiers::SHIFT, egui::Key::K);
+    step_until(&mut h, Duration::from_secs(1), "the cut", |a| {
+        a.session.latest.is_some_and(|s| {
+            matches!(s.phase, Phase::Cut | Phase::Disarmed)
+                && s.rotor_speed.iter().all(|w| *w == 0.0)
+        })
+    });
+    let took = pressed.elapsed();
+    assert!(
+        h.state().inspector.paths.ends_with("kK "),
+        "the typing reached the field"
+    );
+    assert!(
+        took < Duration::from_millis(100),
+        "disarmed {took:?} after the kill"
+    );
+    h.get_by_label_contains("FAILSAFE: kill");
+}

@@ -1,0 +1,485 @@
+//! Gain tuning: every gain of Table I and the feed-forward mode, editable while flying (the loop
+//! applies a change bumplessly at its next tick), bounded, reset to the file's values, saved to a
+//! gains file. The vehicle file is never written.
+
+use super::session::Session;
+use egui::{DragValue, Ui};
+use pam_station::flatness::FeedForwardMode;
+use pam_station::flight::OperatorCommand;
+use pam_station::vehicle::{Gains, Vehicle};
+
+/// A gain may go up to this many times its file value (or [`FLOOR`] when the file has 0).
+pub const BOUND_FACTOR: f64 = 5.0;
+pub const FLOOR: f64 = 1.0;
+
+pub struct Tuning {
+    /// The gains file's values.
+    pub file: Gains,
+    /// What the operator set.
+    pub edit: Gains,
+    pub mode: FeedForwardMode,
+    pub save_path: String,
+    pub message: Option<(bool, String)>,
+    pub step: StepTest,
+}
+
+impl Tuning {
+    pub fn new(gains: Gains, mode: FeedForwardMode, save_path: String) -> Self {
+        Self {
+            file: gains.clone(),
+            edit: gains,
+            mode,
+            save_path,
+            message: None,
+            step: StepTest::default(),
+        }
+    }
+
+    pub fn bound(file_value: f64) -> f64 {
+        if file_value > 0.0 {
+            file_value * BOUND_FACTOR
+        } else {
+            FLOOR
+        }
+    }
+
+    /// The gains as a TOML gains file (the format `Gains::from_toml` reads).
+    pub fn to_toml(g: &Gains) -> String {
+        let arr = |a: &[f64]| {
+            a.iter()
+                .map(|v| format!("{v:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let mut s = String::from(
+            "# Controller gains (Table I), saved by pam-station's tuning panel.\n\n[vtol]\n",
+        );
+        s += &format!(
+            "k_p0_p = [{}]   # K^P_p0, eq. (3) [N/m]\n",
+            arr(&g.vtol.k_p0_p)
+        );
+        s += &format!(
+            "k_p0_d = [{}]   # K^D_p0, eq. (3) [N s/m]\n",
+            arr(&g.vtol.k_p0_d)
+        );
+        s += &format!(
+            "k_r0_p = [{}]   # K^P_R0, eq. (6) [N m/rad]\n",
+            arr(&g.vtol.k_r0_p)
+        );
+        s += &format!(
+            "k_r0_d = [{}]   # K^D_R0, eq. (6) [N m s/rad]\n",
+            arr(&g.vtol.k_r0_d)
+        );
+        for a in &g.arms {
+            s += &format!(
+                "\n[[arms]]\nk_p = [{}]\nk_d = [{}]\n",
+                arr(&a.k_p),
+                arr(&a.k_d)
+            );
+        }
+        s
+    }
+}
+
+fn gain(ui: &mut Ui, name: &str, v: &mut f64, file: f64) -> bool {
+    let hi = Tuning::bound(file);
+    ui.add(
+        DragValue::new(v)
+            .range(0.0..=hi)
+            .speed((hi / 500.0).max(1e-4))
+            .max_decimals(4),
+    )
+    .accessible_name(name.to_string())
+    .on_hover_text(format!("{name}: 0 to {hi} (file value {file})"))
+    .changed()
+}
+
+/// The tuning panel; sends changed gains and mode to a running flight.
+pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehicle) {
+    let mut changed = false;
+    ui.heading("Gains (Table I)");
+    ui.label(format!(
+        "Bounded to [0, {BOUND_FACTOR} × the file's value]. Changes apply at the loop's next tick, bumplessly."
+    ));
+    egui::Grid::new("vtol-gains").striped(true).show(ui, |ui| {
+        ui.strong("VTOL");
+        for axis in ["x", "y", "z"] {
+            ui.strong(axis);
+        }
+        ui.end_row();
+        let f = t.file.vtol;
+        let e = &mut t.edit.vtol;
+        for (label, unit, v, fv) in [
+            ("K^P_p0", "N/m", &mut e.k_p0_p, f.k_p0_p),
+            ("K^D_p0", "N s/m", &mut e.k_p0_d, f.k_p0_d),
+            ("K^P_R0", "N m/rad", &mut e.k_r0_p, f.k_r0_p),
+            ("K^D_R0", "N m s/rad", &mut e.k_r0_d, f.k_r0_d),
+        ] {
+            ui.label(format!("{label} [{unit}]"));
+            for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+                changed |= gain(ui, &format!("{label} {axis} [{unit}]"), &mut v[k], fv[k]);
+            }
+            ui.end_row();
+        }
+    });
+    egui::Grid::new("joint-gains").striped(true).show(ui, |ui| {
+        ui.strong("joint");
+        ui.strong("k^P");
+        ui.strong("k^D [N m s/rad]");
+        ui.end_row();
+        for (i, (arm, (ea, fa))) in vehicle
+            .arms
+            .iter()
+            .zip(t.edit.arms.iter_mut().zip(&t.file.arms))
+            .enumerate()
+        {
+            for (j, link) in arm.links.iter().enumerate() {
+                let unit = match link.actuator.kind {
+                    pam_station::vehicle::ActuatorKind::Torque => "N m/rad",
+                    pam_station::vehicle::ActuatorKind::Velocity => "1/s",
+                };
+                ui.label(format!("{} {} [{unit}]", arm.name, j + 1));
+                changed |= gain(
+                    ui,
+                    &format!("k^P {}_{} [{unit}]", i + 1, j + 1),
+                    &mut ea.k_p[j],
+                    fa.k_p[j],
+                );
+                changed |= gain(
+                    ui,
+                    &format!("k^D {}_{} [N m s/rad]", i + 1, j + 1),
+                    &mut ea.k_d[j],
+                    fa.k_d[j],
+                );
+                ui.end_row();
+            }
+        }
+    });
+    ui.horizontal(|ui| {
+        ui.label("Feed-forward");
+        for m in FeedForwardMode::ALL {
+            if ui.selectable_value(&mut t.mode, m, m.as_str()).changed() && session.is_flying() {
+                session.send(OperatorCommand::FeedForward(m));
+            }
+        }
+    });
+    ui.horizontal(|ui| {
+        if ui.button("Reset to file").clicked() {
+            t.edit = t.file.clone();
+            changed = true;
+        }
+        ui.add(egui::TextEdit::singleline(&mut t.save_path).desired_width(240.0))
+            .accessible_name("Gains file to save");
+        if ui.button("Save gains").clicked() {
+            let path = t.save_path.trim().to_string();
+            let mut check = t.edit.clone();
+            t.message = Some(match check.validate(vehicle) {
+                Err(e) => (false, format!("gains: {e}")),
+                Ok(()) => match std::fs::write(&path, Tuning::to_toml(&t.edit)) {
+                    Ok(()) => (true, format!("saved {path}")),
+                    Err(e) => (false, format!("{path}: cannot write: {e}")),
+                },
+            });
+        }
+    });
+    if changed && session.is_flying() {
+        let ok = session.send(OperatorCommand::Gains(Box::new(t.edit.clone())));
+        t.message = Some((
+            ok,
+            if ok {
+                "gains sent".into()
+            } else {
+                "the loop did not take the gains".into()
+            },
+        ));
+    }
+    if let Some((ok, m)) = &t.message {
+        if *ok {
+            ui.label(m);
+        } else {
+            ui.colored_label(ui.visuals().error_fg_color, m);
+        }
+    }
+    if let Some(s) = session.latest.filter(|_| session.is_flying()) {
+        let g = s.gains.vtol;
+        ui.label(format!(
+            "Controller reports (tick {}): K^P_p0 = [{}, {}, {}] N/m, k^P_1 = {}",
+            s.tick, g.k_p0_p[0], g.k_p0_p[1], g.k_p0_p[2], s.gains.k_p[0]
+        ));
+    }
+}
+
+/// Rise time (10 % to 90 % of the step) and overshoot (beyond the target, % of the step) of a
+/// response `y(t)` to a step of `delta` from `y0`. `None` while the response has not reached 90 %.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepMetrics {
+    pub rise_time: Option<f64>,
+    pub overshoot_pct: f64,
+}
+
+pub fn step_metrics(t: &[f64], y: &[f64], y0: f64, delta: f64) -> StepMetrics {
+    let sign = delta.signum();
+    let frac = |v: f64| (v - y0) * sign / delta.abs();
+    let t10 = t
+        .iter()
+        .zip(y)
+        .find(|(_, v)| frac(**v) >= 0.1)
+        .map(|(t, _)| *t);
+    let t90 = t
+        .iter()
+        .zip(y)
+        .find(|(_, v)| frac(**v) >= 0.9)
+        .map(|(t, _)| *t);
+    let peak = y.iter().map(|v| frac(*v)).fold(f64::NEG_INFINITY, f64::max);
+    StepMetrics {
+        rise_time: t10.zip(t90).map(|(a, b)| b - a),
+        overshoot_pct: ((peak - 1.0) * 100.0).max(0.0),
+    }
+}
+
+/// The step test's settings and the response collected so far.
+pub struct StepTest {
+    /// 0 = x, 1 = z, 2 + k = link k's absolute angle.
+    pub output: usize,
+    /// The step [m] for x and z, [deg] for a link angle.
+    pub delta: f64,
+    pub duration: f64,
+    pub check: Option<Result<(), String>>,
+    /// Loop time of the step's start [s] and the output's value there.
+    pub started: Option<(f64, f64)>,
+    pub t: Vec<f64>,
+    pub y: Vec<f64>,
+    pub y_ref: Vec<f64>,
+    pub last_tick: u64,
+}
+
+impl Default for StepTest {
+    fn default() -> Self {
+        Self {
+            output: 1,
+            delta: 0.1,
+            duration: 2.0,
+            check: None,
+            started: None,
+            t: Vec::new(),
+            y: Vec::new(),
+            y_ref: Vec::new(),
+            last_tick: 0,
+        }
+    }
+}
+
+impl StepTest {
+    /// The step in SI units (radians for link angles).
+    pub fn delta_si(&self) -> f64 {
+        if self.output >= 2 {
+            self.delta.to_radians()
+        } else {
+            self.delta
+        }
+    }
+}
+
+/// Measured and reference value of flat output `output` in a sample: x0, z0, or link k's
+/// absolute angle (the pitch plus the relative angles of its arm up to k).
+pub fn output_of(vehicle: &Vehicle, s: &pam_station::flight::Sample, output: usize) -> (f64, f64) {
+    match output {
+        0 => (s.p0[0], s.p0_d[0]),
+        1 => (s.p0[2], s.p0_d[2]),
+        o => {
+            let k = o - 2;
+            let mut start = 0;
+            for arm in &vehicle.arms {
+                let n = arm.links.len();
+                if k < start + n {
+                    let q: f64 = s.theta0 + s.theta[start..=k].iter().sum::<f64>();
+                    return (q, s.q_d[k]);
+                }
+                start += n;
+            }
+            (f64::NAN, f64::NAN)
+        }
+    }
+}
+
+/// The step test panel: choose, check, step, and the response with its rise time and overshoot.
+pub fn step_test_ui(
+    ui: &mut Ui,
+    st: &mut StepTest,
+    session: &Session,
+    vehicle: &Vehicle,
+    task: &pam_station::flatness::Trajectory,
+) {
+    use pam_station::flatness::SegmentKind;
+    use pam_station::flight::Phase;
+    ui.heading("Step test (in hover)");
+    let mut names = vec!["x [m]".to_string(), "z [m]".to_string()];
+    for (i, arm) in vehicle.arms.iter().enumerate() {
+        for j in 0..arm.links.len() {
+            names.push(format!("q_{}_{} [deg]", i + 1, j + 1));
+        }
+    }
+    let mut changed = false;
+    ui.horizontal(|ui| {
+        ui.label("Output");
+        egui::ComboBox::from_id_salt("step-output")
+            .selected_text(names[st.output.min(names.len() - 1)].clone())
+            .show_ui(ui, |ui| {
+                for (k, n) in names.iter().enumerate() {
+                    changed |= ui.selectable_value(&mut st.output, k, n).changed();
+                }
+            })
+            .response
+            .accessible_name("Step output");
+        let unit = if st.output >= 2 { "deg" } else { "m" };
+        let l = ui.label(format!("Step [{unit}]"));
+        changed |= ui
+            .add(
+                DragValue::new(&mut st.delta)
+                    .speed(0.01)
+                    .range(-45.0..=45.0),
+            )
+            .labelled_by(l.id)
+            .changed();
+        let l = ui.label("Duration [s]");
+        changed |= ui
+            .add(
+                DragValue::new(&mut st.duration)
+                    .speed(0.05)
+                    .range(0.5..=10.0),
+            )
+            .labelled_by(l.id)
+            .changed();
+    });
+    if changed || st.check.is_none() {
+        st.check = Some(pam_station::flight::check_step(
+            vehicle,
+            task,
+            st.output,
+            st.delta_si(),
+            st.duration,
+        ));
+    }
+    let phase = session
+        .latest
+        .filter(|_| session.is_flying())
+        .map(|s| s.phase);
+    let in_hover = phase == Some(Phase::Plan(SegmentKind::Hover));
+    match &st.check {
+        Some(Ok(())) => {
+            ui.label("The smoothed (C⁴) step is feasible.");
+        }
+        Some(Err(e)) => {
+            ui.colored_label(ui.visuals().error_fg_color, format!("Step infeasible: {e}"));
+        }
+        None => {}
+    }
+    let feasible = matches!(st.check, Some(Ok(())));
+    ui.horizontal(|ui| {
+        if ui
+            .add_enabled(in_hover && feasible, egui::Button::new("Step"))
+            .on_disabled_hover_text("holding in hover after the task, and a feasible step")
+            .clicked()
+        {
+            let ok = session.send(pam_station::flight::OperatorCommand::Step {
+                output: st.output,
+                delta: st.delta_si(),
+                duration: st.duration,
+            });
+            if ok {
+                st.started = None;
+                st.t.clear();
+                st.y.clear();
+                st.y_ref.clear();
+                st.last_tick = session.latest.map_or(0, |s| s.tick);
+            }
+        }
+        if ui
+            .add_enabled(
+                phase == Some(Phase::StepTest),
+                egui::Button::new("Step back"),
+            )
+            .on_hover_text("Return to the hover pose (C⁴)")
+            .clicked()
+        {
+            session.send(pam_station::flight::OperatorCommand::Stop);
+        }
+    });
+    // Collect the response from the samples that arrived since the last frame.
+    let since = st.last_tick;
+    for s in session.history.iter().filter(|s| s.tick > since) {
+        st.last_tick = s.tick;
+        if s.phase == Phase::StepTest {
+            let (y, r) = output_of(vehicle, s, st.output);
+            let (t0, _) = *st.started.get_or_insert((s.t, r));
+            st.t.push(s.t - t0);
+            st.y.push(y);
+            st.y_ref.push(r);
+        }
+    }
+    if let Some((_, y0)) = st.started {
+        let m = step_metrics(&st.t, &st.y, y0, st.delta_si());
+        let r = step_metrics(&st.t, &st.y_ref, y0, st.delta_si());
+        let scale = if st.output >= 2 {
+            180.0 / std::f64::consts::PI
+        } else {
+            1.0
+        };
+        ui.label(format!(
+            "Response: rise time (10–90 %) {} (reference {}), overshoot {:.1} %",
+            m.rise_time.map_or("–".into(), |t| format!("{t:.2} s")),
+            r.rise_time.map_or("–".into(), |t| format!("{t:.2} s")),
+            m.overshoot_pct
+        ));
+        let pts = |v: &[f64]| -> egui_plot::PlotPoints<'static> {
+            st.t.iter()
+                .zip(v)
+                .map(|(t, y)| [*t, y * scale])
+                .collect::<Vec<_>>()
+                .into()
+        };
+        egui_plot::Plot::new("step-response")
+            .height(180.0)
+            .legend(egui_plot::Legend::default())
+            .x_axis_label("t − step start [s]")
+            .y_axis_label(names[st.output].clone())
+            .show(ui, |pu| {
+                pu.line(egui_plot::Line::new("reference", pts(&st.y_ref)));
+                pu.line(egui_plot::Line::new("measured", pts(&st.y)));
+            });
+    }
+}
+
+#[cfg(test)]
+mod step_tests {
+    use super::step_metrics;
+
+    #[test]
+    fn rise_time_and_overshoot_of_a_second_order_response() {
+        // y = 1 − e^{−ζωt}(cos ω_d t + ζ/√(1−ζ²) sin ω_d t), ζ = 0.5, ω = 4 rad/s.
+        let (z, w) = (0.5f64, 4.0f64);
+        let wd = w * (1.0 - z * z).sqrt();
+        let t: Vec<f64> = (0..4000).map(|i| i as f64 * 1e-3).collect();
+        let y: Vec<f64> = t
+            .iter()
+            .map(|t| {
+                2.0 + 0.2
+                    * (1.0
+                        - (-z * w * t).exp()
+                            * ((wd * t).cos() + z / (1.0 - z * z).sqrt() * (wd * t).sin()))
+            })
+            .collect();
+        let m = step_metrics(&t, &y, 2.0, 0.2);
+        // Overshoot e^{−πζ/√(1−ζ²)} = 16.3 %; rise time 10–90 % ≈ 1.64/ω for ζ = 0.5.
+        assert!((m.overshoot_pct - 16.30).abs() < 0.1, "{m:?}");
+        let rise = m.rise_time.expect("reaches 90 %");
+        assert!((rise - 1.64 / w).abs() < 0.02, "{m:?}");
+        // The same step downwards.
+        let down: Vec<f64> = y.iter().map(|v| 4.0 - v).collect();
+        let d = step_metrics(&t, &down, 2.0, -0.2);
+        assert!((d.overshoot_pct - m.overshoot_pct).abs() < 1e-9);
+        // A response that never gets there.
+        let slow: Vec<f64> = t.iter().map(|t| 2.0 + 0.01 * t).collect();
+        assert_eq!(step_metrics(&t, &slow, 2.0, 0.2).rise_time, None);
+    }
+}

@@ -1,0 +1,384 @@
+//! The vehicle and link panel: the vehicle and gains files, the link (the simulated vehicle or
+//! two serial ports), connect and disconnect, the link's health, and the motor test and joint
+//! calibration (each behind a confirmation, run as this program's own subcommands).
+
+use super::session::{LinkChoice, Session};
+use crossbeam_channel::Receiver;
+use egui::{Color32, Ui};
+use pam_station::link::serial::{available_ports, latency_timer_ms};
+use pam_station::sim::ModelKind;
+use pam_station::telemetry::TelemetryStats;
+
+/// A workflow the panel runs after a confirmation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Workflow {
+    MotorTest,
+    Calibrate,
+}
+
+impl Workflow {
+    fn label(&self) -> &'static str {
+        match self {
+            Self::MotorTest => "Motor test",
+            Self::Calibrate => "Joint calibration",
+        }
+    }
+    fn warning(&self) -> &'static str {
+        match self {
+            Self::MotorTest => "Each rotor spins alone at low speed for 1 s. Propellers off or the vehicle tied down.",
+            Self::Calibrate => "Hold the arm in the vehicle's rest pose. The servos' zeros are written to the calibration file.",
+        }
+    }
+}
+
+pub struct VehiclePanel {
+    pub vehicle_path: String,
+    pub gains_path: String,
+    pub serial: bool,
+    pub model: ModelKind,
+    pub seed: u64,
+    pub vtol_port: String,
+    pub arm_port: String,
+    pub ports: Vec<String>,
+    pub message: Option<(bool, String)>,
+    pub confirm: Option<Workflow>,
+    workflow_output: Vec<String>,
+    workflow_rx: Option<Receiver<String>>,
+}
+
+/// What the panel asks the app to do.
+#[derive(Debug, Clone, PartialEq)]
+pub enum VehicleAction {
+    None,
+    /// Load these vehicle and gains files (empty gains: the file the vehicle names).
+    Load {
+        vehicle: String,
+        gains: String,
+    },
+    Connect(LinkChoice),
+    Disconnect,
+}
+
+impl VehiclePanel {
+    pub fn new(vehicle_path: String, gains_path: String) -> Self {
+        Self {
+            vehicle_path,
+            gains_path,
+            serial: false,
+            model: ModelKind::Realistic,
+            seed: 1,
+            vtol_port: String::new(),
+            arm_port: String::new(),
+            ports: available_ports(),
+            message: None,
+            confirm: None,
+            workflow_output: Vec::new(),
+            workflow_rx: None,
+        }
+    }
+
+    pub fn choice(&self) -> LinkChoice {
+        if self.serial {
+            LinkChoice::Serial {
+                vtol: self.vtol_port.trim().to_string(),
+                arm: self.arm_port.trim().to_string(),
+            }
+        } else {
+            LinkChoice::Sim {
+                model: self.model,
+                seed: self.seed,
+            }
+        }
+    }
+
+    /// Runs `pam-station motor-test` or `calibrate` as a child process, its output streamed
+    /// into the panel.
+    fn run(&mut self, w: Workflow) {
+        let exe = match std::env::current_exe() {
+            Ok(e) => e,
+            Err(e) => {
+                self.message = Some((false, format!("cannot find this program: {e}")));
+                return;
+            }
+        };
+        let mut cmd = std::process::Command::new(exe);
+        match w {
+            Workflow::MotorTest => {
+                cmd.args(["motor-test", "--yes", "--vtol", self.vtol_port.trim()]);
+            }
+            Workflow::Calibrate => {
+                cmd.args(["calibrate", "--arm", self.arm_port.trim()]);
+            }
+        }
+        if !self.vehicle_path.trim().is_empty() {
+            cmd.args(["--vehicle", self.vehicle_path.trim()]);
+        }
+        cmd.stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        let (tx, rx) = crossbeam_channel::unbounded();
+        self.workflow_output = vec![format!("{} started", w.label())];
+        match cmd.spawn() {
+            Ok(mut child) => {
+                let out = child.stdout.take();
+                let err = child.stderr.take();
+                let label = w.label();
+                let spawned = std::thread::Builder::new()
+                    .name("pam-workflow".into())
+                    .spawn(move || {
+                        use std::io::BufRead;
+                        let tx2 = tx.clone();
+                        let errs = err.map(|e| {
+                            std::thread::spawn(move || {
+                                for l in std::io::BufReader::new(e).lines().map_while(Result::ok) {
+                                    let _ = tx2.send(l);
+                                }
+                            })
+                        });
+                        if let Some(o) = out {
+                            for l in std::io::BufReader::new(o).lines().map_while(Result::ok) {
+                                let _ = tx.send(l);
+                            }
+                        }
+                        if let Some(h) = errs {
+                            let _ = h.join();
+                        }
+                        let status = child.wait().map_or("unknown".into(), |s| s.to_string());
+                        let _ = tx.send(format!("{label} finished: {status}"));
+                    });
+                if spawned.is_ok() {
+                    self.workflow_rx = Some(rx);
+                }
+            }
+            Err(e) => self.message = Some((false, format!("{}: {e}", w.label()))),
+        }
+    }
+}
+
+fn health_line(ui: &mut Ui, name: &str, h: &pam_station::link::LinkHealth, now: f64) {
+    let age = now - h.last_rx;
+    let ok = !h.lost && age.is_finite() && age <= 0.1;
+    let text = if h.lost {
+        format!("{name}: LOST ({} frames, {} errors)", h.frames, h.errors)
+    } else if age.is_finite() {
+        format!(
+            "{name}: last frame {:.0} ms ago, {} frames, {} errors",
+            age * 1e3,
+            h.frames,
+            h.errors
+        )
+    } else {
+        format!("{name}: no frame yet")
+    };
+    let color = if ok {
+        ui.visuals().text_color()
+    } else {
+        ui.visuals().error_fg_color
+    };
+    ui.colored_label(color, text);
+}
+
+pub fn vehicle_panel_ui(
+    ui: &mut Ui,
+    vp: &mut VehiclePanel,
+    session: &Session,
+    telemetry: Option<TelemetryStats>,
+) -> VehicleAction {
+    let mut action = VehicleAction::None;
+    ui.heading("Vehicle");
+    egui::Grid::new("files").num_columns(2).show(ui, |ui| {
+        ui.label("Vehicle file");
+        ui.add(egui::TextEdit::singleline(&mut vp.vehicle_path).desired_width(200.0))
+            .accessible_name("Vehicle file");
+        ui.end_row();
+        ui.label("Gains file");
+        ui.add(
+            egui::TextEdit::singleline(&mut vp.gains_path)
+                .desired_width(200.0)
+                .hint_text("the vehicle's"),
+        )
+        .accessible_name("Gains file");
+        ui.end_row();
+    });
+    if ui
+        .add_enabled(!session.is_flying(), egui::Button::new("Load files"))
+        .clicked()
+    {
+        action = VehicleAction::Load {
+            vehicle: vp.vehicle_path.clone(),
+            gains: vp.gains_path.clone(),
+        };
+    }
+    if let Some((ok, m)) = &vp.message {
+        if *ok {
+            ui.label(m);
+        } else {
+            ui.colored_label(ui.visuals().error_fg_color, m);
+        }
+    }
+    ui.separator();
+    ui.heading("Link");
+    let connected = session.is_connected();
+    ui.add_enabled_ui(!connected, |ui| {
+        ui.radio_value(&mut vp.serial, false, "Simulated vehicle");
+        ui.indent("sim", |ui| {
+            ui.horizontal(|ui| {
+                ui.radio_value(&mut vp.model, ModelKind::Realistic, "realistic");
+                ui.radio_value(&mut vp.model, ModelKind::Ideal, "ideal");
+            });
+            ui.horizontal(|ui| {
+                let l = ui.label("Seed");
+                ui.add(egui::DragValue::new(&mut vp.seed)).labelled_by(l.id);
+            });
+        });
+        ui.radio_value(&mut vp.serial, true, "Serial ports (hardware or HIL)");
+        ui.indent("serial", |ui| {
+            if ui.button("Rescan ports").clicked() {
+                vp.ports = available_ports();
+            }
+            for (label, port) in [("VTOL port", &mut vp.vtol_port), ("Arm port", &mut vp.arm_port)] {
+                ui.horizontal(|ui| {
+                    ui.label(label);
+                    ui.add(egui::TextEdit::singleline(port).desired_width(150.0).hint_text("/dev/ttyUSB0"))
+                        .accessible_name(format!("{label} path"));
+                    egui::ComboBox::from_id_salt(format!("ports-{label}"))
+                        .selected_text("ports")
+                        .width(60.0)
+                        .show_ui(ui, |ui| {
+                            for p in &vp.ports {
+                                ui.selectable_value(port, p.clone(), p);
+                            }
+                        })
+                        .response
+                        .accessible_name(format!("{label}s found"));
+                });
+                if let Some(ms) = latency_timer_ms(port.trim()).filter(|ms| *ms > 1) {
+                    ui.colored_label(
+                        Color32::from_rgb(220, 140, 0),
+                        format!(
+                            "{}: FTDI latency timer {ms} ms adds up to {ms} ms per frame; set it to 1 (echo 1 > /sys/bus/usb-serial/devices/{}/latency_timer)",
+                            port.trim(),
+                            std::path::Path::new(port.trim()).file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned())
+                        ),
+                    );
+                }
+            }
+        });
+    });
+    ui.horizontal(|ui| {
+        if !connected {
+            if ui.button("Connect").clicked() {
+                action = VehicleAction::Connect(vp.choice());
+            }
+        } else if ui
+            .add_enabled(!session.is_flying(), egui::Button::new("Disconnect"))
+            .on_disabled_hover_text("land and disarm first")
+            .clicked()
+        {
+            action = VehicleAction::Disconnect;
+        }
+        ui.label(if session.is_flying() {
+            "flying"
+        } else if connected {
+            "connected"
+        } else {
+            "disconnected"
+        });
+    });
+    if let Some(e) = &session.last_error {
+        ui.colored_label(ui.visuals().error_fg_color, e);
+    }
+    for w in &session.warnings {
+        ui.colored_label(Color32::from_rgb(220, 140, 0), w);
+    }
+    ui.separator();
+    ui.heading("Health");
+    if let Some(s) = session.latest.filter(|_| session.is_flying()) {
+        let age = session
+            .latest_at
+            .map_or(f64::NAN, |t| t.elapsed().as_secs_f64());
+        ui.label(format!(
+            "Telemetry age: {:.0} ms (loop t = {:.2} s)",
+            age * 1e3,
+            s.t
+        ));
+    } else if connected {
+        let h = &session.idle;
+        health_line(ui, "VTOL link", &h.vtol, 0.0);
+        health_line(ui, "Arm link", &h.arm, 0.0);
+        ui.label(if h.have_state {
+            "State: received"
+        } else {
+            "State: none yet"
+        });
+        if h.battery.is_finite() {
+            ui.label(format!("Battery: {:.2} V", h.battery));
+        }
+    } else {
+        ui.label("Not connected.");
+    }
+    if let Some(t) = telemetry {
+        ui.label(format!(
+            "Telemetry: {} written, drops: loop {}, viewer {}, plots {}",
+            t.written, t.loop_dropped, t.live_dropped, t.gui_dropped
+        ));
+    }
+    if let Some(f) = &session.last_flight {
+        ui.label(format!(
+            "Last flight: {:.1} s, ended {}, VTOL link {} frames / {} errors, arm link {} / {}",
+            f.report.duration,
+            f.report.end_phase,
+            f.report.vtol_health.frames,
+            f.report.vtol_health.errors,
+            f.report.arm_health.frames,
+            f.report.arm_health.errors
+        ));
+        if let Some(r) = &f.record {
+            ui.label(format!("Recorded: {}", r.display()));
+        }
+    }
+    ui.separator();
+    ui.heading("Before the first flight");
+    let can_run = vp.serial && !connected && vp.workflow_rx.is_none();
+    ui.horizontal(|ui| {
+        for w in [Workflow::MotorTest, Workflow::Calibrate] {
+            if ui
+                .add_enabled(can_run, egui::Button::new(w.label()))
+                .on_disabled_hover_text("serial ports, disconnected")
+                .clicked()
+            {
+                vp.confirm = Some(w);
+            }
+        }
+    });
+    if let Some(w) = vp.confirm {
+        ui.colored_label(Color32::from_rgb(220, 140, 0), w.warning());
+        ui.horizontal(|ui| {
+            if ui
+                .button(format!("Confirm: run the {}", w.label().to_lowercase()))
+                .clicked()
+            {
+                vp.confirm = None;
+                vp.run(w);
+            }
+            if ui.button("Cancel").clicked() {
+                vp.confirm = None;
+            }
+        });
+    }
+    if let Some(rx) = &vp.workflow_rx {
+        let mut done = false;
+        while let Ok(l) = rx.try_recv() {
+            done |= l.contains(" finished: ");
+            vp.workflow_output.push(l);
+        }
+        if done {
+            vp.workflow_rx = None;
+        }
+        ui.ctx()
+            .request_repaint_after(std::time::Duration::from_millis(100));
+    }
+    for l in &vp.workflow_output {
+        ui.monospace(l);
+    }
+    action
+}
