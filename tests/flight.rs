@@ -257,6 +257,14 @@ fn records_reproduce_the_flight_metrics_exactly() {
             "metadata holds the vehicle file"
         );
         assert!(text.contains("# feedforward: dynamic"));
+        // The software and the commit it was built from.
+        assert!(text.contains("# software: pam-station "), "software line");
+        if std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.git")).exists() {
+            assert!(
+                text.contains("(commit ") && !text.contains("(commit unknown)"),
+                "the commit is recorded"
+            );
+        }
         if name == "killed" {
             let last = text.lines().rfind(|l| !l.starts_with('#')).unwrap();
             assert!(

@@ -4,7 +4,7 @@
 
 use crate::cli::inspect::{comparison, describe, load};
 use egui::Ui;
-use egui_plot::{Legend, Line, Plot, PlotPoints};
+use egui_plot::{Line, Plot, PlotPoints};
 use pam_station::telemetry::Record;
 use std::path::{Path, PathBuf};
 
@@ -226,7 +226,7 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
     let name = ins.series.clone();
     let align = ins.align;
     Plot::new("inspect-plot")
-        .legend(Legend::default())
+        .legend(super::legend())
         .x_axis_label(if align {
             "t − task start [s]"
         } else {

@@ -3,12 +3,12 @@
 
 use super::session::Session;
 use egui::{Color32, Ui};
-use egui_plot::{HLine, Legend, Line, Plot, PlotPoints};
+use egui_plot::{HLine, Line, Plot, PlotPoints};
 use pam_station::flight::Sample;
 use pam_station::vehicle::Vehicle;
 
 /// Most points drawn per line: the frame time stays flat whatever the window.
-const MAX_POINTS: usize = 1000;
+const MAX_POINTS: usize = 600;
 
 pub struct LivePlots {
     /// Sliding window [s].
@@ -97,7 +97,7 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
     let plot = |id: &str, y: &str| {
         Plot::new(id.to_string())
             .height(height)
-            .legend(Legend::default())
+            .legend(super::legend())
             .link_axis(group, [true, false])
             .x_axis_label("t [s]")
             .y_axis_label(y.to_string())

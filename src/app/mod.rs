@@ -96,6 +96,9 @@ pub struct StationApp {
     pub flights_dir: PathBuf,
     /// Time spent building each frame [µs].
     pub frame_us: Histogram,
+    /// Each frame's whole CPU time (UI, tessellation, painting) as eframe measures it [ms],
+    /// the last 100 000 frames.
+    pub frame_total_ms: Vec<f64>,
     last_frame_us: f64,
     frame_started: Option<Instant>,
     /// Test hook: sleep this long inside the next frame (a stalled GUI).
@@ -107,6 +110,15 @@ pub struct StationApp {
     pub frame_report: bool,
     /// Set when a kill was sent (for the banner and tests).
     pub killed_at: Option<Instant>,
+    close_warned: bool,
+}
+
+/// The plots' legend: small, top left, see-through.
+pub fn legend() -> egui_plot::Legend {
+    egui_plot::Legend::default()
+        .position(egui_plot::Corner::LeftTop)
+        .background_alpha(0.5)
+        .text_style(egui::TextStyle::Small)
 }
 
 /// The default flights folder.
@@ -151,6 +163,7 @@ impl StationApp {
             tab,
             flights_dir,
             frame_us: Histogram::new(),
+            frame_total_ms: Vec::new(),
             last_frame_us: 0.0,
             frame_started: None,
             stall_next_frame: None,
@@ -162,6 +175,7 @@ impl StationApp {
                 .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0))),
             frame_report: args.frame_report,
             killed_at: None,
+            close_warned: false,
             vehicle_file: vsource.name,
             vehicle_text: vsource.text,
             gains_file: gsource.name,
@@ -363,9 +377,10 @@ impl StationApp {
             };
             ui.separator();
             ui.label(format!(
-                "Frame {:.1} ms (median {:.1} ms)",
+                "Frame {:.1} ms (median {:.1} ms; with painting {:.1} ms)",
                 self.last_frame_us / 1e3,
-                self.frame_us.quantile(0.5) / 1e3
+                self.frame_us.quantile(0.5) / 1e3,
+                self.frame_total_ms.last().copied().unwrap_or(0.0)
             ));
             if let Some(p) = &self.session.recording {
                 ui.separator();
@@ -468,7 +483,7 @@ impl StationApp {
         });
         egui::Panel::bottom("status").show(ui, |ui| self.status_bar_ui(ui));
         egui::Panel::left("vehicle")
-            .default_size(300.0)
+            .default_size(340.0)
             .resizable(true)
             .show(ui, |ui| {
                 egui::ScrollArea::vertical().show(ui, |ui| {
@@ -497,9 +512,12 @@ impl StationApp {
         egui::CentralPanel::default_margins().show(ui, |ui| match self.tab {
             Tab::Design => {
                 egui::ScrollArea::vertical().show(ui, |ui| {
-                    designer_ui(ui, &mut self.designer, &self.vehicle);
+                    ui.horizontal_top(|ui| {
+                        ui.vertical(|ui| designer_ui(ui, &mut self.designer, &self.vehicle));
+                        ui.add_space(16.0);
+                        ui.vertical(|ui| drawing_ui(ui, &mut self.designer.preview, &self.vehicle));
+                    });
                     ui.separator();
-                    drawing_ui(ui, &mut self.designer.preview, &self.vehicle);
                     preview_ui(ui, &mut self.designer.preview, &self.vehicle);
                 });
             }
@@ -536,6 +554,21 @@ impl StationApp {
         } else if self.session.is_connected() {
             ui.ctx().request_repaint_after(Duration::from_millis(500));
         }
+        // Closing the window mid-flight: refuse once and say why; a second close lands (the loop
+        // lands when its operator goes away) and waits for it.
+        if ui.ctx().input(|i| i.viewport().close_requested())
+            && self.session.is_flying()
+            && self.exit_at.is_none()
+            && !self.close_warned
+        {
+            self.close_warned = true;
+            ui.ctx()
+                .send_viewport_cmd(egui::ViewportCommand::CancelClose);
+            self.flight.message = Some(
+                "A flight is in progress: land and disarm before closing. Closing again lands the vehicle and waits up to 10 s."
+                    .into(),
+            );
+        }
         if self.exit_at.is_some_and(|t| Instant::now() >= t) {
             ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
         }
@@ -547,12 +580,22 @@ impl StationApp {
 
     /// The frame-time statistics as a JSON object.
     pub fn frame_json(&self) -> String {
+        let mut f = self.frame_total_ms.clone();
+        f.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            f.get(((p * f.len() as f64) as usize).min(f.len().saturating_sub(1)))
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
         format!(
-            "{{\"frames\": {}, \"frame_build_p50_ms\": {:.3}, \"frame_build_p99_ms\": {:.3}, \"frame_build_max_ms\": {:.3}}}",
+            "{{\"frames\": {}, \"frame_build_p50_ms\": {:.3}, \"frame_build_p99_ms\": {:.3}, \"frame_build_max_ms\": {:.3}, \"frame_cpu_p50_ms\": {:.3}, \"frame_cpu_p99_ms\": {:.3}, \"frame_cpu_max_ms\": {:.3}}}",
             self.frame_us.count(),
             self.frame_us.quantile(0.5) / 1e3,
             self.frame_us.quantile(0.99) / 1e3,
-            self.frame_us.max() / 1e3
+            self.frame_us.max() / 1e3,
+            q(0.5),
+            q(0.99),
+            f.last().copied().unwrap_or(f64::NAN)
         )
     }
 }
@@ -580,7 +623,13 @@ fn still_task(v: &Vehicle) -> pam_station::flatness::Trajectory {
 }
 
 impl eframe::App for StationApp {
-    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+    fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
+        // The previous frame's whole CPU time: building the UI, tessellating, painting.
+        if let Some(s) = frame.info().cpu_usage {
+            if self.frame_total_ms.len() < 100_000 {
+                self.frame_total_ms.push(f64::from(s) * 1e3);
+            }
+        }
         StationApp::ui(self, ui);
     }
     fn on_exit(&mut self, _gl: Option<&eframe::glow::Context>) {

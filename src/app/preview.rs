@@ -2,7 +2,7 @@
 //! feasibility verdict, and a 2D drawing of the vehicle that scrubs along the plan.
 
 use egui::{Color32, Pos2, Stroke, Ui};
-use egui_plot::{HLine, Legend, Line, Plot, PlotPoints, VLine};
+use egui_plot::{HLine, Line, Plot, PlotPoints, VLine};
 use pam_station::flatness::feasibility::motor_rates_and_torques;
 use pam_station::flatness::{
     sweep, FeasibilityReport, FeedForwardMode, Plan, PlanParams, Pose, Trajectory, Workspace,
@@ -185,7 +185,8 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
     }
     let marks = p.violation_times();
     let scrub = p.scrub;
-    let height = ((ui.available_height() - 40.0) / 3.0).clamp(110.0, 220.0);
+    // The Design tab scrolls: fixed heights read better than squeezing into the window.
+    let height = 190.0;
     let group = ui.scope_id().with("preview-time");
     let add_marks = |plot_ui: &mut egui_plot::PlotUi| {
         for t in &marks {
@@ -195,12 +196,12 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
                     .width(1.5),
             );
         }
-        plot_ui.vline(VLine::new("scrub", scrub).color(Color32::GRAY));
+        plot_ui.vline(VLine::new("", scrub).color(Color32::GRAY));
     };
     ui.columns(2, |cols| {
         Plot::new("pv-theta")
             .height(height)
-            .legend(Legend::default())
+            .legend(super::legend())
             .link_axis(group, [true, false])
             .x_axis_label("t [s]")
             .y_axis_label("θ0 [deg], u_r [N m]")
@@ -214,7 +215,7 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
             });
         Plot::new("pv-ut")
             .height(height)
-            .legend(Legend::default())
+            .legend(super::legend())
             .link_axis(group, [true, false])
             .x_axis_label("t [s]")
             .y_axis_label("u_t [N]")
@@ -224,7 +225,7 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
             });
         Plot::new("pv-thrust")
             .height(height)
-            .legend(Legend::default())
+            .legend(super::legend())
             .link_axis(group, [true, false])
             .x_axis_label("t [s]")
             .y_axis_label("rotor thrust [N]")
@@ -238,7 +239,7 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
             });
         Plot::new("pv-tau")
             .height(height)
-            .legend(Legend::default())
+            .legend(super::legend())
             .link_axis(group, [true, false])
             .x_axis_label("t [s]")
             .y_axis_label("joint torque τ [N m]")
@@ -254,7 +255,7 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
         let links: Vec<_> = vehicle.arms.iter().flat_map(|a| a.links.iter()).collect();
         Plot::new("pv-motor-speed")
             .height(height)
-            .legend(Legend::default())
+            .legend(super::legend())
             .link_axis(group, [true, false])
             .x_axis_label("t [s]")
             .y_axis_label("motor speed [rad/s]")
@@ -277,7 +278,7 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
             });
         Plot::new("pv-motor-torque")
             .height(height)
-            .legend(Legend::default())
+            .legend(super::legend())
             .link_axis(group, [true, false])
             .x_axis_label("t [s]")
             .y_axis_label("motor torque [N m]")

@@ -440,7 +440,7 @@ pub fn step_test_ui(
         };
         egui_plot::Plot::new("step-response")
             .height(180.0)
-            .legend(egui_plot::Legend::default())
+            .legend(super::legend())
             .x_axis_label("t − step start [s]")
             .y_axis_label(names[st.output].clone())
             .show(ui, |pu| {

@@ -187,13 +187,13 @@ pub fn vehicle_panel_ui(
     ui.heading("Vehicle");
     egui::Grid::new("files").num_columns(2).show(ui, |ui| {
         ui.label("Vehicle file");
-        ui.add(egui::TextEdit::singleline(&mut vp.vehicle_path).desired_width(200.0))
+        ui.add(egui::TextEdit::singleline(&mut vp.vehicle_path).desired_width(230.0))
             .accessible_name("Vehicle file");
         ui.end_row();
         ui.label("Gains file");
         ui.add(
             egui::TextEdit::singleline(&mut vp.gains_path)
-                .desired_width(200.0)
+                .desired_width(230.0)
                 .hint_text("the vehicle's"),
         )
         .accessible_name("Gains file");

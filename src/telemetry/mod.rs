@@ -20,6 +20,15 @@ use crossbeam_channel::{Receiver, Sender, TrySendError};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
+/// The software that wrote a record: name, version and the git commit it was built from.
+pub const SOFTWARE: &str = concat!(
+    "pam-station ",
+    env!("CARGO_PKG_VERSION"),
+    " (commit ",
+    env!("PAM_COMMIT"),
+    ")"
+);
+
 /// What the telemetry thread did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct TelemetryStats {
@@ -77,6 +86,9 @@ pub struct Sinks {
     pub attach: Option<Receiver<RerunSink>>,
     /// Shared counters, updated as the thread runs.
     pub counters: Option<Arc<LiveCounters>>,
+    /// Test hook: the live viewer's thread stalls this long before it takes its first sample
+    /// (a viewer that stopped reading).
+    pub live_stall: Option<std::time::Duration>,
 }
 
 type Done = (TelemetryStats, Option<RecordWriter>);
@@ -88,11 +100,14 @@ struct LiveThread {
 }
 
 impl LiveThread {
-    fn start(mut sink: RerunSink) -> std::io::Result<Self> {
+    fn start(mut sink: RerunSink, stall: Option<std::time::Duration>) -> std::io::Result<Self> {
         let (tx, lrx) = crossbeam_channel::bounded::<Sample>(LIVE_QUEUE);
         let join = std::thread::Builder::new()
             .name("pam-live-viewer".into())
             .spawn(move || {
+                if let Some(d) = stall {
+                    std::thread::sleep(d);
+                }
                 while let Ok(s) = lrx.recv() {
                     sink.push(&s);
                 }
@@ -119,9 +134,10 @@ pub fn spawn(rx: Receiver<Sample>, sinks: Sinks) -> std::io::Result<std::thread:
         gui,
         attach,
         counters,
+        live_stall,
     } = sinks;
     let mut live = match live {
-        Some(sink) => Some(LiveThread::start(sink)?),
+        Some(sink) => Some(LiveThread::start(sink, live_stall)?),
         None => None,
     };
     let counters = counters.unwrap_or_default();
@@ -157,7 +173,7 @@ pub fn spawn(rx: Receiver<Sample>, sinks: Sinks) -> std::io::Result<std::thread:
                     if let Some(old) = live.take() {
                         stats.rerun_errors += old.stop();
                     }
-                    match LiveThread::start(new) {
+                    match LiveThread::start(new, None) {
                         Ok(l) => live = Some(l),
                         Err(_) => stats.rerun_errors += 1,
                     }

@@ -54,7 +54,7 @@ impl RecordWriter {
         let f = std::fs::File::create(path)?;
         let mut out = BufWriter::new(f);
         writeln!(out, "# pam-station flight record, format 1")?;
-        writeln!(out, "# software: pam-station {}", env!("CARGO_PKG_VERSION"))?;
+        writeln!(out, "# software: {}", super::SOFTWARE)?;
         writeln!(out, "# date: {}", utc_now())?;
         for (k, v) in metadata {
             for line in v.lines() {

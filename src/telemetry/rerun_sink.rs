@@ -60,7 +60,11 @@ impl RerunSink {
     }
 
     fn new(rec: rerun::RecordingStream, vehicle: &Vehicle, metadata: &[(&str, &str)]) -> Self {
-        let mut text = String::from("# Flight metadata\n\n");
+        let mut text = format!(
+            "# Flight metadata\n\n- **software**: {}\n- **recorded**: {}\n",
+            super::SOFTWARE,
+            super::record::utc_now()
+        );
         for (k, v) in metadata {
             if v.contains('\n') {
                 text.push_str(&format!("## {k}\n\n```toml\n{v}\n```\n\n"));

@@ -1,0 +1,95 @@
+//! The telemetry thread under a stalled live viewer: the viewer's side drops and counts, the
+//! record stays complete, and the loop's work never waits.
+
+mod common;
+use common::*;
+use pam_station::flatness::{Plan, PlanParams, Pose, Trajectory};
+use pam_station::flight::runner::{Clock, LoopHandle, RunSpec};
+use pam_station::flight::{Flight, FlightConfig};
+use pam_station::link::sim::SimLink;
+use pam_station::sim::{ModelKind, Sim, SimConfig};
+use pam_station::telemetry::{read_record, RecordWriter, RerunSink, Sinks};
+use pam_station::vehicle::Gains;
+use std::time::Duration;
+
+#[test]
+fn a_stalled_live_viewer_drops_and_counts_while_the_record_stays_complete() {
+    let v = paper();
+    let gains = Gains::from_toml(PAPER_GAINS, &v).expect("gains");
+    let task = Trajectory::from_toml(preset("c"), &v).expect("preset");
+    let mut ground = Pose::rest(&v, 0.0);
+    ground.z0 = v.rest.z0;
+    let plan = Plan::flight(&v, task, &ground, &PlanParams::default()).expect("plan");
+    let flight = Flight::new(v.clone(), gains, plan, FlightConfig::default()).expect("flight");
+    let sim = Sim::new(
+        &v,
+        SimConfig {
+            model: ModelKind::Ideal,
+            seed: 1,
+            ..SimConfig::default()
+        },
+    );
+    let dir = std::env::temp_dir().join(format!("pam-stall-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rec = dir.join("flight.rec");
+    let writer = RecordWriter::create(&rec, &v, &[("trajectory", "c")]).unwrap();
+    let live = RerunSink::to_file(&dir.join("live.rrd"), &v, &[]).unwrap();
+    let (tx, rx) = crossbeam_channel::bounded(5000);
+    let drain = pam_station::telemetry::spawn(
+        rx,
+        Sinks {
+            record: Some(writer),
+            live: Some(live),
+            // The viewer stops reading for 2.5 s: its 1000-sample queue overflows.
+            live_stall: Some(Duration::from_millis(2500)),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let spec = RunSpec {
+        clock: Clock::Wall,
+        max_time: 4.0,
+        faults: Vec::new(),
+        autostart: true,
+    };
+    let report = LoopHandle::start(flight, SimLink::new(&v, sim), spec, tx)
+        .unwrap()
+        .finish()
+        .expect("the loop ends");
+    let (stats, writer) = drain.join().expect("the telemetry thread ends");
+    writer.expect("the writer").finish(&[]).unwrap();
+
+    // The viewer's side lost samples and said how many.
+    assert!(
+        stats.live_dropped >= 200,
+        "dropped {} of {}",
+        stats.live_dropped,
+        report.ticks
+    );
+    // The loop lost nothing, the record has every tick in order.
+    assert_eq!(report.telemetry_dropped, 0);
+    assert_eq!(stats.loop_dropped, 0);
+    assert_eq!(stats.written, report.ticks);
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let r = read_record(&text).unwrap();
+    assert_eq!(r.rows.len() as u64, report.ticks);
+    let tick = r.columns.iter().position(|c| c == "tick").unwrap();
+    for (i, row) in r.rows.iter().enumerate() {
+        assert_eq!(row[tick], i.to_string());
+    }
+    // The loop's own work never waited on the stalled sink: every tick's compute time stayed
+    // far below the 2 ms period. (Its wake-up jitter is the OS's; it is reported, not asserted.)
+    assert!(
+        report.compute.max() < 2000.0,
+        "compute max {} µs",
+        report.compute.max()
+    );
+    eprintln!(
+        "stalled viewer: {} ticks, {} dropped by the viewer, compute max {:.0} µs, wake-up p99 {} µs, {} overruns",
+        report.ticks,
+        stats.live_dropped,
+        report.compute.max(),
+        report.period_error.quantile(0.99),
+        report.overruns
+    );
+}
