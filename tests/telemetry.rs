@@ -93,3 +93,94 @@ fn a_stalled_live_viewer_drops_and_counts_while_the_record_stays_complete() {
         report.overruns
     );
 }
+
+/// A simulated flight recorded to `.rrd` decodes back with Rerun's own decoder: every scalar
+/// entity has one row per tick, the scene one per 20 ticks, the final values are the record's
+/// last row, and the default blueprint is in the file.
+#[test]
+fn an_rrd_recording_decodes_back_to_what_the_loop_produced() {
+    use rerun::external::re_log_encoding::DecoderApp;
+    use rerun::log::LogMsg;
+    use std::collections::HashMap;
+
+    let dir = std::env::temp_dir().join(format!("pam-rrd-decode-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rrd = dir.join("flight.rrd");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pam-station"))
+        .args(["fly", "-t", "b", "--duration", "2", "--json", "--record"])
+        .arg(&rrd)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let record = read_record(&std::fs::read_to_string(dir.join("flight.rec")).unwrap()).unwrap();
+    let ticks = record.rows.len();
+
+    let mut rows: HashMap<String, usize> = HashMap::new();
+    let mut last: HashMap<String, Vec<f64>> = HashMap::new();
+    let mut blueprint_msgs = 0;
+    let scalars = rerun::Scalars::descriptor_scalars().component;
+    let file = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
+    for msg in DecoderApp::decode_lazy(file) {
+        let LogMsg::ArrowMsg(store, arrow) = msg.expect("a valid message") else {
+            continue;
+        };
+        if !store.is_recording() {
+            blueprint_msgs += 1;
+            continue;
+        }
+        let chunk = rerun::log::Chunk::from_arrow_msg(&arrow).expect("a chunk");
+        if chunk.is_static() {
+            continue;
+        }
+        let path = chunk.entity_path().to_string();
+        *rows.entry(path.clone()).or_default() += chunk.num_rows();
+        if let Some(v) = chunk.iter_slices::<f64>(scalars).last() {
+            last.insert(path, v.to_vec());
+        }
+    }
+    assert!(blueprint_msgs > 0, "the default blueprint is in the file");
+
+    let v = paper();
+    let col = |name: &str| {
+        let c = record.columns.iter().position(|c| c == name).unwrap();
+        record.rows[ticks - 1][c].parse::<f64>().unwrap()
+    };
+    for (path, names) in RerunSink::scalar_entities(&v) {
+        let key = format!("/{path}");
+        assert_eq!(
+            rows.get(&key).copied(),
+            Some(ticks),
+            "{key}: one row per tick"
+        );
+        assert_eq!(
+            last[&key].len(),
+            names.len(),
+            "{key}: one instance per series"
+        );
+    }
+    let same = |a: f64, b: f64| a == b || (a.is_nan() && b.is_nan());
+    let x0 = &last["/state/x0"];
+    assert!(same(x0[0], col("x0_d")) && same(x0[1], col("x0")), "{x0:?}");
+    let th = &last["/joints/theta_1_2"];
+    assert!(same(th[1], col("theta_1_2")), "{th:?}");
+    let f = &last["/rotors/thrust"];
+    assert!(same(f[3], col("f_4")), "{f:?}");
+    let scene_frames = ticks.div_ceil(20);
+    for e in [
+        "/scene/vtol",
+        "/scene/arms",
+        "/scene/ee_trail",
+        "/scene/ghost",
+    ] {
+        assert_eq!(
+            rows.get(e).copied(),
+            Some(scene_frames),
+            "{e}: one frame per 20 ticks"
+        );
+    }
+}

@@ -236,7 +236,7 @@ pub fn check_step(
             "output {output} does not exist (x, z and {n} link angles)"
         ));
     }
-    if !delta.is_finite() || !(duration.is_finite() && duration > 0.0) {
+    if !(delta.is_finite() && duration.is_finite() && duration > 0.0) {
         return Err("the step and its duration must be finite, the duration positive".into());
     }
     let rest = stop::rest_targets(task);

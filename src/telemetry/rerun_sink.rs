@@ -8,29 +8,52 @@ use crate::vehicle::Vehicle;
 /// Samples per batch: 25 ticks, 50 ms at 500 Hz.
 pub const BATCH: usize = 25;
 
-// Each batch carries the tick, the loop's time and the wall time for every series.
+// Each batch carries the tick, the loop's time and the wall time once per entity. Related series
+// share an entity as instances of one `Scalars` batch (named by a static `SeriesLines`): 16
+// entities for the paper's vehicle instead of 45, which is what a chunk costs.
+
+/// How often the 3D scene is logged: every 20 ticks, 25 Hz at 500 Hz.
+pub const SCENE_EVERY: u64 = 20;
+
+/// End-effector trail length, in scene frames (2 s).
+const TRAIL: usize = 50;
 
 type Extract = fn(&Sample, usize) -> f64;
 
-/// One scalar series: its entity path, how to read it from a sample, and its batch buffer.
-struct Series {
+/// Scalar series logged together under one entity path, one instance each.
+struct Group {
     path: String,
-    extract: Extract,
-    index: usize,
+    columns: Vec<(Extract, usize)>,
+    /// Row-major: `columns.len()` values per tick.
     values: Vec<f64>,
+}
+
+/// One arm's geometry for the scene: attachment (x, z) and each link's vector d̄ in its frame.
+struct ArmGeometry {
+    attachment: [f64; 2],
+    links: Vec<[f64; 2]>,
+    first: usize,
 }
 
 /// Logs samples to a Rerun recording stream (a file, or a viewer).
 pub struct RerunSink {
     rec: rerun::RecordingStream,
-    series: Vec<Series>,
+    groups: Vec<Group>,
     ticks: Vec<i64>,
     times: Vec<f64>,
     walls: Vec<f64>,
+    arms: Vec<ArmGeometry>,
+    trails: Vec<std::collections::VecDeque<[f32; 3]>>,
     last_phase: Option<Phase>,
     failsafe_logged: bool,
     /// Batches that could not be sent.
     pub errors: u64,
+}
+
+fn wall_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 impl RerunSink {
@@ -59,6 +82,119 @@ impl RerunSink {
         Ok(Self::new(rec, vehicle, metadata))
     }
 
+    /// The entity paths of the scalar groups and their series names, in order (for the docs and
+    /// the decoding test).
+    pub fn scalar_entities(vehicle: &Vehicle) -> Vec<(String, Vec<String>)> {
+        Self::layout(vehicle)
+            .into_iter()
+            .map(|(p, cols)| (p, cols.into_iter().map(|c| c.0).collect()))
+            .collect()
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn layout(vehicle: &Vehicle) -> Vec<(String, Vec<(String, Extract, usize)>)> {
+        let mut g: Vec<(String, Vec<(String, Extract, usize)>)> = Vec::new();
+        let pair = |a: &str, fa: Extract, b: &str, fb: Extract| {
+            vec![(a.to_string(), fa, 0), (b.to_string(), fb, 0)]
+        };
+        g.push((
+            "state/x0".into(),
+            pair("reference", |s, _| s.p0_d[0], "measured", |s, _| s.p0[0]),
+        ));
+        g.push((
+            "state/z0".into(),
+            pair("reference", |s, _| s.p0_d[2], "measured", |s, _| s.p0[2]),
+        ));
+        g.push((
+            "state/theta0".into(),
+            pair("reference", |s, _| s.theta0_d, "measured", |s, _| s.theta0),
+        ));
+        g.push((
+            "state/roll".into(),
+            vec![("measured".into(), |s, _| s.roll, 0)],
+        ));
+        let labels: Vec<String> = vehicle
+            .link_indices()
+            .map(|(i, j)| Vehicle::link_label(i, j))
+            .collect();
+        for (k, l) in labels.iter().enumerate() {
+            g.push((
+                format!("joints/theta_{l}"),
+                vec![
+                    ("reference".into(), |s, k| s.theta_d[k], k),
+                    ("measured".into(), |s, k| s.theta[k], k),
+                ],
+            ));
+        }
+        let per_link = |f: Extract, prefix: &str| -> Vec<(String, Extract, usize)> {
+            labels
+                .iter()
+                .enumerate()
+                .map(|(k, l)| (format!("{prefix}_{l}"), f, k))
+                .collect()
+        };
+        g.push(("joints/q_reference".into(), per_link(|s, k| s.q_d[k], "q")));
+        g.push((
+            "inputs/u_t".into(),
+            pair("nominal", |s, _| s.u_t_d, "commanded", |s, _| s.u_t),
+        ));
+        g.push((
+            "inputs/u_r".into(),
+            pair("nominal", |s, _| s.u_r_d, "commanded", |s, _| s.u_r[1]),
+        ));
+        g.push((
+            "inputs/tau_nominal".into(),
+            per_link(|s, k| s.tau_d[k], "tau"),
+        ));
+        g.push((
+            "inputs/motor_command".into(),
+            per_link(|s, k| s.motor_cmd[k], "motor"),
+        ));
+        let rotors = |f: Extract, prefix: &str| -> Vec<(String, Extract, usize)> {
+            (0..vehicle.rotors.count())
+                .map(|k| (format!("{prefix}_{}", k + 1), f, k))
+                .collect()
+        };
+        g.push(("rotors/thrust".into(), rotors(|s, k| s.thrust[k], "f")));
+        g.push(("rotors/speed".into(), rotors(|s, k| s.rotor_speed[k], "w")));
+        g.push((
+            "saturation".into(),
+            ["thrust", "roll", "pitch", "yaw"]
+                .iter()
+                .enumerate()
+                .map(|(a, n)| {
+                    (
+                        n.to_string(),
+                        (|s: &Sample, a: usize| s.saturation.kept[a]) as Extract,
+                        a,
+                    )
+                })
+                .collect(),
+        ));
+        let mut errors: Vec<(String, Extract, usize)> = (0..vehicle.arms.len().min(4))
+            .map(|a| {
+                (
+                    format!("ee_{}", a + 1),
+                    (|s: &Sample, a: usize| s.ee_error[a]) as Extract,
+                    a,
+                )
+            })
+            .collect();
+        errors.push(("com".into(), |s, _| s.com_error, 0));
+        errors.push(("joint".into(), |s, _| s.joint_error, 0));
+        g.push(("errors".into(), errors));
+        g.push((
+            "loop".into(),
+            pair(
+                "period_error_us",
+                |s, _| s.period_error_us,
+                "compute_us",
+                |s, _| s.compute_us,
+            ),
+        ));
+        g
+    }
+
     fn new(rec: rerun::RecordingStream, vehicle: &Vehicle, metadata: &[(&str, &str)]) -> Self {
         let mut text = format!(
             "# Flight metadata\n\n- **software**: {}\n- **recorded**: {}\n",
@@ -72,71 +208,223 @@ impl RerunSink {
                 text.push_str(&format!("- **{k}**: {v}\n"));
             }
         }
-        let _ = rec.log_static("metadata", &rerun::TextDocument::from_markdown(text));
-        let mut series = Vec::new();
-        let mut add = |path: String, extract: Extract, index: usize| {
-            series.push(Series {
-                path,
-                extract,
-                index,
-                values: Vec::with_capacity(BATCH),
-            })
+        let mut errors = 0;
+        let mut ok = |r: rerun::RecordingStreamResult<()>| {
+            if r.is_err() {
+                errors += 1;
+            }
         };
-        add("state/x0/reference".into(), |s, _| s.p0_d[0], 0);
-        add("state/x0/measured".into(), |s, _| s.p0[0], 0);
-        add("state/z0/reference".into(), |s, _| s.p0_d[2], 0);
-        add("state/z0/measured".into(), |s, _| s.p0[2], 0);
-        add("state/theta0/reference".into(), |s, _| s.theta0_d, 0);
-        add("state/theta0/measured".into(), |s, _| s.theta0, 0);
-        add("state/roll/measured".into(), |s, _| s.roll, 0);
-        for (k, (i, j)) in vehicle.link_indices().enumerate() {
-            let l = Vehicle::link_label(i, j);
-            add(
-                format!("joints/theta_{l}/reference"),
-                |s, k| s.theta_d[k],
-                k,
-            );
-            add(format!("joints/theta_{l}/measured"), |s, k| s.theta[k], k);
-            add(format!("joints/q_{l}/reference"), |s, k| s.q_d[k], k);
-            add(format!("inputs/tau_{l}/nominal"), |s, k| s.tau_d[k], k);
-            add(
-                format!("inputs/motor_{l}/command"),
-                |s, k| s.motor_cmd[k],
-                k,
-            );
+        ok(rec.log_static("metadata", &rerun::TextDocument::from_markdown(text)));
+        let mut groups = Vec::new();
+        for (path, cols) in Self::layout(vehicle) {
+            ok(rec.log_static(
+                path.as_str(),
+                &rerun::SeriesLines::new().with_names(cols.iter().map(|c| c.0.clone())),
+            ));
+            groups.push(Group {
+                values: Vec::with_capacity(BATCH * cols.len()),
+                columns: cols.into_iter().map(|c| (c.1, c.2)).collect(),
+                path,
+            });
         }
-        add("inputs/u_t/nominal".into(), |s, _| s.u_t_d, 0);
-        add("inputs/u_t/commanded".into(), |s, _| s.u_t, 0);
-        add("inputs/u_r/nominal".into(), |s, _| s.u_r_d, 0);
-        add("inputs/u_r/commanded".into(), |s, _| s.u_r[1], 0);
-        for k in 0..vehicle.rotors.count() {
-            add(format!("rotors/{}/thrust", k + 1), |s, k| s.thrust[k], k);
-            add(
-                format!("rotors/{}/speed", k + 1),
-                |s, k| s.rotor_speed[k],
-                k,
-            );
-        }
-        for (a, name) in ["thrust", "roll", "pitch", "yaw"].iter().enumerate() {
-            add(format!("saturation/{name}"), |s, a| s.saturation.kept[a], a);
-        }
-        for a in 0..vehicle.arms.len().min(4) {
-            add(format!("errors/ee_{}", a + 1), |s, a| s.ee_error[a], a);
-        }
-        add("errors/com".into(), |s, _| s.com_error, 0);
-        add("errors/joint".into(), |s, _| s.joint_error, 0);
-        add("loop/period_error_us".into(), |s, _| s.period_error_us, 0);
-        add("loop/compute_us".into(), |s, _| s.compute_us, 0);
+        // The scene: NED (x forward/north, y right/east, z down), the ground at z = 0, the
+        // VTOL's body and rotor discs fixed in its frame.
+        ok(rec.log_static("scene", &rerun::ViewCoordinates::FRD()));
+        ok(rec.log_static(
+            "scene/ground",
+            &rerun::Boxes3D::from_centers_and_half_sizes([(0.0, 0.0, 0.005)], [(3.0, 3.0, 0.005)])
+                .with_colors([rerun::Color::from_unmultiplied_rgba(110, 100, 90, 255)])
+                .with_fill_mode(rerun::FillMode::Solid),
+        ));
+        let span = vehicle
+            .rotors
+            .positions
+            .iter()
+            .map(|p| p.x.abs().max(p.y.abs()))
+            .fold(0.05, f64::max) as f32;
+        ok(rec.log_static(
+            "scene/vtol/body",
+            &rerun::Boxes3D::from_half_sizes([(0.35 * span, 0.35 * span, 0.03)])
+                .with_colors([rerun::Color::from_rgb(70, 130, 200)])
+                .with_fill_mode(rerun::FillMode::Solid),
+        ));
+        let disc = 0.4 * span;
+        let discs: Vec<Vec<[f32; 3]>> = vehicle
+            .rotors
+            .positions
+            .iter()
+            .map(|p| {
+                (0..=24)
+                    .map(|i| {
+                        let a = i as f32 / 24.0 * std::f32::consts::TAU;
+                        [
+                            p.x as f32 + disc * a.cos(),
+                            p.y as f32 + disc * a.sin(),
+                            p.z as f32 - 0.03,
+                        ]
+                    })
+                    .collect()
+            })
+            .collect();
+        let frame: Vec<Vec<[f32; 3]>> = vehicle
+            .rotors
+            .positions
+            .iter()
+            .map(|p| vec![[0.0, 0.0, 0.0], [p.x as f32, p.y as f32, p.z as f32]])
+            .collect();
+        ok(rec.log_static(
+            "scene/vtol/rotors",
+            &rerun::LineStrips3D::new(discs).with_colors([rerun::Color::from_rgb(200, 200, 200)]),
+        ));
+        ok(rec.log_static(
+            "scene/vtol/frame",
+            &rerun::LineStrips3D::new(frame)
+                .with_radii([0.006])
+                .with_colors([rerun::Color::from_rgb(70, 130, 200)]),
+        ));
+        let mut first = 0;
+        let arms: Vec<ArmGeometry> = vehicle
+            .arms
+            .iter()
+            .map(|a| {
+                let g = ArmGeometry {
+                    attachment: a.attachment,
+                    links: a.links.iter().map(|l| l.d_bar()).collect(),
+                    first,
+                };
+                first += a.links.len();
+                g
+            })
+            .collect();
+        ok(send_blueprint(&rec));
         Self {
             rec,
-            series,
+            groups,
             ticks: Vec::with_capacity(BATCH),
             times: Vec::with_capacity(BATCH),
             walls: Vec::with_capacity(BATCH),
+            trails: (0..arms.len())
+                .map(|_| std::collections::VecDeque::with_capacity(TRAIL))
+                .collect(),
+            arms,
             last_phase: None,
             failsafe_logged: false,
-            errors: 0,
+            errors,
         }
+    }
+
+    /// The arms' polylines in the world: from P0 and the attitude (roll, pitch) with the
+    /// relative joint angles `theta` (body frame), or, for the nominal, from P0 and the absolute
+    /// angles `q` with the pitch only.
+    fn chains(
+        &self,
+        p0: [f64; 3],
+        roll: f64,
+        pitch: f64,
+        angles: &[f64],
+        absolute: bool,
+    ) -> Vec<Vec<[f32; 3]>> {
+        let r = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+        let p0 = nalgebra::Vector3::new(p0[0], p0[1], p0[2]);
+        self.arms
+            .iter()
+            .map(|arm| {
+                let mut p = arm.attachment;
+                let to_world = |p: [f64; 2]| {
+                    let w = p0 + r * nalgebra::Vector3::new(p[0], 0.0, p[1]);
+                    [w.x as f32, w.y as f32, w.z as f32]
+                };
+                let mut pts = vec![to_world(p)];
+                let mut q = 0.0;
+                for (j, d) in arm.links.iter().enumerate() {
+                    let a = angles.get(arm.first + j).copied().unwrap_or(0.0);
+                    // Body-frame angle of the link: the sum of the relative joint angles, or the
+                    // absolute angle less the pitch.
+                    q = if absolute { a - pitch } else { q + a };
+                    let v = crate::vehicle::rotate_xz(q, *d);
+                    p = [p[0] + v[0], p[1] + v[1]];
+                    pts.push(to_world(p));
+                }
+                pts
+            })
+            .collect()
+    }
+
+    fn scene(&mut self, s: &Sample) {
+        self.rec.set_time_sequence("tick", s.tick as i64);
+        self.rec.set_duration_secs("time", s.t);
+        self.rec
+            .set_timestamp_secs_since_epoch("wall_time", wall_now());
+        let q = nalgebra::UnitQuaternion::from_euler_angles(s.roll, s.theta0, 0.0);
+        let c = q.coords;
+        let mut results = Vec::with_capacity(4);
+        results.push(self.rec.log(
+            "scene/vtol",
+            &rerun::Transform3D::from_translation_rotation(
+                [s.p0[0] as f32, s.p0[1] as f32, s.p0[2] as f32],
+                rerun::Quaternion::from_xyzw([c.x as f32, c.y as f32, c.z as f32, c.w as f32]),
+            ),
+        ));
+        let n: usize = self.arms.iter().map(|a| a.links.len()).sum();
+        let arms = self.chains(s.p0, s.roll, s.theta0, &s.theta[..n], false);
+        for (trail, chain) in self.trails.iter_mut().zip(&arms) {
+            if trail.len() == TRAIL {
+                trail.pop_front();
+            }
+            if let Some(end) = chain.last() {
+                trail.push_back(*end);
+            }
+        }
+        results.push(
+            self.rec.log(
+                "scene/arms",
+                &rerun::LineStrips3D::new(arms)
+                    .with_radii([0.01])
+                    .with_colors([rerun::Color::from_rgb(230, 130, 40)]),
+            ),
+        );
+        let trails: Vec<Vec<[f32; 3]>> = self
+            .trails
+            .iter()
+            .map(|t| t.iter().copied().collect())
+            .collect();
+        results.push(
+            self.rec.log(
+                "scene/ee_trail",
+                &rerun::LineStrips3D::new(trails)
+                    .with_radii([0.004])
+                    .with_colors([rerun::Color::from_rgb(250, 220, 80)]),
+            ),
+        );
+        if s.p0_d.iter().all(|v| v.is_finite()) && s.theta0_d.is_finite() {
+            let mut ghost = self.chains(s.p0_d, 0.0, s.theta0_d, &s.q_d[..n], true);
+            let span = 0.25;
+            let a = crate::vehicle::rotate_xz(s.theta0_d, [-span, 0.0]);
+            let b = crate::vehicle::rotate_xz(s.theta0_d, [span, 0.0]);
+            ghost.push(vec![
+                [
+                    (s.p0_d[0] + a[0]) as f32,
+                    s.p0_d[1] as f32,
+                    (s.p0_d[2] + a[1]) as f32,
+                ],
+                [
+                    (s.p0_d[0] + b[0]) as f32,
+                    s.p0_d[1] as f32,
+                    (s.p0_d[2] + b[1]) as f32,
+                ],
+            ]);
+            results.push(
+                self.rec.log(
+                    "scene/ghost",
+                    &rerun::LineStrips3D::new(ghost)
+                        .with_radii([0.008])
+                        .with_colors([rerun::Color::from_unmultiplied_rgba(120, 180, 255, 90)]),
+                ),
+            );
+        } else {
+            results.push(self.rec.log("scene/ghost", &rerun::Clear::flat()));
+        }
+        self.errors += results.iter().filter(|r| r.is_err()).count() as u64;
     }
 
     /// Adds a sample; sends the batch when it is full.
@@ -155,13 +443,14 @@ impl RerunSink {
         }
         self.ticks.push(s.tick as i64);
         self.times.push(s.t);
-        self.walls.push(
-            std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0.0, |d| d.as_secs_f64()),
-        );
-        for series in &mut self.series {
-            series.values.push((series.extract)(s, series.index));
+        self.walls.push(wall_now());
+        for g in &mut self.groups {
+            for (f, i) in &g.columns {
+                g.values.push(f(s, *i));
+            }
+        }
+        if s.tick.is_multiple_of(SCENE_EVERY) {
+            self.scene(s);
         }
         if self.ticks.len() >= BATCH {
             self.send();
@@ -185,7 +474,9 @@ impl RerunSink {
         if self.ticks.is_empty() {
             return;
         }
-        for series in &mut self.series {
+        let rows = self.ticks.len();
+        for g in &mut self.groups {
+            let width = g.columns.len();
             let cols = || -> Result<(), rerun::RecordingStreamError> {
                 let index = [
                     rerun::TimeColumn::new_sequence("tick", self.ticks.iter().copied()),
@@ -195,15 +486,15 @@ impl RerunSink {
                         self.walls.iter().copied(),
                     ),
                 ];
-                let data = rerun::Scalars::new(series.values.iter().copied())
-                    .columns_of_unit_batches()
+                let data = rerun::Scalars::new(g.values.iter().copied())
+                    .columns(std::iter::repeat_n(width, rows))
                     .map_err(rerun::RecordingStreamError::from)?;
-                self.rec.send_columns(series.path.as_str(), index, data)
+                self.rec.send_columns(g.path.as_str(), index, data)
             };
             if cols().is_err() {
                 self.errors += 1;
             }
-            series.values.clear();
+            g.values.clear();
         }
         self.ticks.clear();
         self.times.clear();
@@ -218,4 +509,44 @@ impl RerunSink {
         }
         self.errors
     }
+}
+
+/// The default layout: the 3D scene and the events on top, then position, attitude and joint
+/// plots, then the inputs, the rotors and the errors.
+fn send_blueprint(rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<()> {
+    use rerun::blueprint::{
+        Blueprint, BlueprintActivation, Horizontal, Spatial3DView, TextLogView, TimeSeriesView,
+        Vertical,
+    };
+    let plot = |name: &str, contents: &[&str]| {
+        TimeSeriesView::new(name).with_contents(contents.iter().map(|c| c.to_string()))
+    };
+    let root = Vertical::new([
+        Horizontal::new([
+            Spatial3DView::new("Vehicle").with_origin("/scene").into(),
+            TextLogView::new("Events").with_origin("/events").into(),
+        ])
+        .with_column_shares([3.0, 1.0])
+        .into(),
+        Horizontal::new([
+            plot("Position [m]", &["/state/x0", "/state/z0"]).into(),
+            plot("Attitude [rad]", &["/state/theta0", "/state/roll"]).into(),
+            plot("Joints [rad]", &["/joints/**"]).into(),
+        ])
+        .into(),
+        Horizontal::new([
+            plot("Inputs [N, N m]", &["/inputs/**"]).into(),
+            plot("Rotors [N, rad/s]", &["/rotors/**", "/saturation"]).into(),
+            plot("Errors [m, rad]", &["/errors", "/loop"]).into(),
+        ])
+        .into(),
+    ])
+    .with_row_shares([2.0, 1.0, 1.0]);
+    Blueprint::new(root).send(
+        rec,
+        BlueprintActivation {
+            make_active: true,
+            make_default: true,
+        },
+    )
 }
