@@ -170,6 +170,29 @@ fn an_rrd_recording_decodes_back_to_what_the_loop_produced() {
     assert!(same(th[1], col("theta_1_2")), "{th:?}");
     let f = &last["/rotors/thrust"];
     assert!(same(f[3], col("f_4")), "{f:?}");
+    let ee = &last["/ee/arm_1/x"];
+    assert!(
+        same(ee[0], col("ee_x_d_1"))
+            && same(ee[1], col("ee_x_1"))
+            && same(ee[2], col("true_ee_x_1"))
+    );
+    // The ideal model measures the exact state with the exact geometry: the end effector from
+    // the measured state is the simulator's, on every tick.
+    let c = |n: &str| record.columns.iter().position(|c| c == n).unwrap();
+    let (ex, tx, ez, tz) = (c("ee_x_1"), c("true_ee_x_1"), c("ee_z_1"), c("true_ee_z_1"));
+    let worst = record
+        .rows
+        .iter()
+        .map(|r| {
+            let f = |i: usize| r[i].parse::<f64>().unwrap();
+            (f(ex) - f(tx)).abs().max((f(ez) - f(tz)).abs())
+        })
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-6, "measured vs true end effector: {worst} m");
+    assert!(
+        last["/links"][0] <= 20.0,
+        "the VTOL link's last frame is fresh"
+    );
     let scene_frames = ticks.div_ceil(20);
     for e in [
         "/scene/vtol",

@@ -167,7 +167,7 @@ impl StationApp {
             last_frame_us: 0.0,
             frame_started: None,
             stall_next_frame: None,
-            viewer_url: "rerun+http://127.0.0.1:9876/proxy".into(),
+            viewer_url: pam_station::telemetry::LOOPBACK_VIEWER.into(),
             viewer_message: None,
             fly_on_start: args.fly_on_start,
             exit_at: args
@@ -400,16 +400,13 @@ impl StationApp {
             {
                 // Starting a viewer is harmless when one already runs: it cannot bind the port
                 // and exits; the stream goes to the running one.
-                let spawned = std::process::Command::new("rerun")
-                    .args(["--bind", "127.0.0.1"])
-                    .stdout(std::process::Stdio::null())
-                    .stderr(std::process::Stdio::null())
-                    .spawn()
-                    .is_ok();
+                let spawned = pam_station::telemetry::spawn_viewer();
                 let url = self.viewer_url.clone();
                 self.viewer_message = Some(match self.session.attach_viewer(&url) {
-                    Ok(()) if spawned => (true, format!("streaming to {url}")),
-                    Ok(()) => (true, format!("streaming to {url} (no `rerun` on PATH: start it yourself, cargo install rerun-cli --version ^0.36)")),
+                    Ok(()) => match spawned {
+                        Ok(_) => (true, format!("streaming to {url}")),
+                        Err(e) => (true, format!("streaming to {url}; {e}")),
+                    },
                     Err(e) => (false, e),
                 });
             }

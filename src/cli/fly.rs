@@ -85,9 +85,9 @@ pub struct FlyArgs {
     /// writes the text record only. Read either with `pam-station inspect`.
     #[arg(long, value_name = "F")]
     pub record: Option<PathBuf>,
-    /// Stream the flight live to a running Rerun viewer (`rerun` started beforehand), at this
-    /// address [default: rerun+http://127.0.0.1:9876/proxy, loopback]. The viewer may drop
-    /// samples; the record never does.
+    /// Stream the flight live to a Rerun viewer: one running at this address [default:
+    /// rerun+http://127.0.0.1:9876/proxy, loopback], or `--viewer spawn` to start `rerun` from
+    /// the PATH, listening on loopback only. The viewer may drop samples; the record never does.
     #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
     pub viewer: Option<String>,
     /// Site file with the geofence [default: assets/sites/lab.toml, built in if absent].
@@ -324,7 +324,12 @@ pub fn record_sinks(setup: &FlightSetup) -> Result<pam_station::telemetry::Sinks
         }
         None => (None, None),
     };
-    let live = match &setup.viewer {
+    let live = match setup.viewer.as_deref() {
+        Some("spawn") => {
+            let url = pam_station::telemetry::spawn_viewer()
+                .map_err(|e| Fail::Runtime(format!("--viewer spawn: {e}")))?;
+            Some(live_sink(setup, url)?)
+        }
         Some(url) => Some(live_sink(setup, url)?),
         None => None,
     };

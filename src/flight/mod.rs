@@ -309,6 +309,25 @@ pub struct Sample {
     pub joint_error: f64,
     /// The gains the controller used this tick (the GUI's tuning reads them back).
     pub gains: GainsEcho,
+    /// Loop overruns so far (compute plus wake-up beyond the period), filled by the runner.
+    pub overruns: u64,
+    /// The links' health, filled by the runner: time since each link's last frame [s] and its
+    /// error count.
+    pub vtol_age: f64,
+    pub arm_age: f64,
+    pub vtol_errors: u64,
+    pub arm_errors: u64,
+    /// End effectors of up to 4 arms in the x–z plane [m]: the reference's (forward kinematics of
+    /// p0^d, θ0^d and q^d) and the measured state's, with the vehicle file's geometry; NaN when
+    /// absent.
+    pub ee_d: [[f64; 2]; 4],
+    pub ee: [[f64; 2]; 4],
+    /// Ground truth of a simulated vehicle, filled by the runner (NaN otherwise): P0 [m], pitch
+    /// [rad], relative joint angles [rad], the end effectors (x, z) [m].
+    pub true_p0: [f64; 3],
+    pub true_theta0: f64,
+    pub true_theta: [f64; MAX_LINKS],
+    pub true_ee: [[f64; 2]; 4],
 }
 
 /// The controller's gains as a sample carries them: the VTOL's, and each joint's in the
@@ -1055,6 +1074,34 @@ impl Flight {
         s.rotor_speed = cmd.rotor_speed;
         s.saturation = saturation;
         s.failsafe = self.failsafe;
+        // End effectors by forward kinematics in the x–z plane: the measured state's (pitch and
+        // relative joint angles) and the reference's (θ0^d and the absolute angles q^d).
+        let mut k = 0;
+        for (a, arm) in self.vehicle.arms.iter().enumerate() {
+            let start = k;
+            let fk = |p0: [f64; 2], pitch: f64, angle: &dyn Fn(usize) -> f64| {
+                let att = crate::vehicle::rotate_xz(pitch, arm.attachment);
+                let mut p = [p0[0] + att[0], p0[1] + att[1]];
+                for (j, link) in arm.links.iter().enumerate() {
+                    let d = crate::vehicle::rotate_xz(angle(start + j), link.d_bar());
+                    p = [p[0] + d[0], p[1] + d[1]];
+                }
+                p
+            };
+            if a < 4 {
+                let theta = &self.state.theta;
+                s.ee[a] = fk([s.p0[0], s.p0[2]], pitch, &|i| {
+                    pitch + theta[start..=i].iter().sum::<f64>()
+                });
+                s.ee_d[a] = if self.nominal.is_some() {
+                    let links = &self.ws.links;
+                    fk([s.p0_d[0], s.p0_d[2]], s.theta0_d, &|i| links[i].q)
+                } else {
+                    [f64::NAN; 2]
+                };
+            }
+            k += arm.links.len();
+        }
         let g = self.controller.gains();
         s.gains.vtol = g.vtol;
         let mut k = 0;
@@ -1103,6 +1150,17 @@ impl Sample {
             com_error: f64::NAN,
             joint_error: f64::NAN,
             gains: GainsEcho::zeros(),
+            overruns: 0,
+            vtol_age: f64::NAN,
+            arm_age: f64::NAN,
+            vtol_errors: 0,
+            arm_errors: 0,
+            ee_d: [[f64::NAN; 2]; 4],
+            ee: [[f64::NAN; 2]; 4],
+            true_p0: [f64::NAN; 3],
+            true_theta0: f64::NAN,
+            true_theta: [f64::NAN; MAX_LINKS],
+            true_ee: [[f64::NAN; 2]; 4],
         }
     }
 }

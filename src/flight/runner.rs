@@ -324,9 +324,42 @@ pub fn run<P: Plant>(
                 }
             }
         }
+        // Ground truth and the links' health, for the telemetry.
+        let n = vehicle.link_count();
+        match link.truth() {
+            Some(truth) => {
+                let p = truth.p0_in_world;
+                sample.true_p0 = [p.x, p.y, p.z];
+                sample.true_theta0 = truth.world_from_body.euler_angles().1;
+                sample.true_theta[..n].copy_from_slice(&truth.theta[..n]);
+                let mut k = 0;
+                for (a, arm) in vehicle.arms.iter().enumerate() {
+                    k += arm.links.len();
+                    if a < 4 {
+                        let e = truth.link_ends[k - 1];
+                        sample.true_ee[a] = [e.x, e.z];
+                    }
+                }
+            }
+            None => {
+                sample.true_p0 = [f64::NAN; 3];
+                sample.true_theta0 = f64::NAN;
+                sample.true_theta = [f64::NAN; crate::link::MAX_LINKS];
+                sample.true_ee = [[f64::NAN; 2]; 4];
+            }
+        }
+        let (vh, ah) = (link.vtol_health(), link.arm_health());
+        sample.vtol_age = t - vh.last_rx;
+        sample.arm_age = t - ah.last_rx;
+        sample.vtol_errors = vh.errors;
+        sample.arm_errors = ah.errors;
         let compute_us = t_compute.elapsed().as_secs_f64() * 1e6;
         sample.compute_us = compute_us;
         sample.period_error_us = period_error;
+        if tick > 0 && spec.clock == Clock::Wall && compute_us + period_error > period * 1e6 {
+            report.overruns += 1;
+        }
+        sample.overruns = report.overruns;
         if spec.clock == Clock::Virtual {
             // Virtual time waits for nobody but itself: it may as well wait for the record, which
             // then loses nothing however fast the loop runs.
@@ -354,9 +387,6 @@ pub fn run<P: Plant>(
         } else {
             report.period_error.record(period_error);
             report.compute.record(compute_us);
-            if spec.clock == Clock::Wall && compute_us + period_error > period * 1e6 {
-                report.overruns += 1;
-            }
         }
         tick += 1;
         report.ticks = tick;

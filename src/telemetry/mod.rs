@@ -13,7 +13,7 @@ pub mod record;
 pub mod rerun_sink;
 
 pub use record::{read_record, Record, RecordWriter};
-pub use rerun_sink::RerunSink;
+pub use rerun_sink::{spawn_viewer, RerunSink, LOOPBACK_VIEWER};
 
 use crate::flight::Sample;
 use crossbeam_channel::{Receiver, Sender, TrySendError};

@@ -80,7 +80,17 @@ impl RecordWriter {
         for a in 1..=arms {
             h.push_str(&format!(",ee_error_{a}"));
         }
-        h.push_str(",com_error,joint_error");
+        h.push_str(",com_error,joint_error,overruns,vtol_age,arm_age,vtol_errors,arm_errors");
+        for a in 1..=arms {
+            h.push_str(&format!(",ee_x_d_{a},ee_z_d_{a},ee_x_{a},ee_z_{a}"));
+        }
+        h.push_str(",true_x0,true_z0,true_theta0");
+        for (i, j) in vehicle.link_indices() {
+            h.push_str(&format!(",true_theta_{}", Vehicle::link_label(i, j)));
+        }
+        for a in 1..=arms {
+            h.push_str(&format!(",true_ee_x_{a},true_ee_z_{a}"));
+        }
         writeln!(out, "{h}")?;
         Ok(Self {
             out,
@@ -149,6 +159,31 @@ impl RecordWriter {
         num(l, s.com_error);
         l.push(',');
         num(l, s.joint_error);
+        let _ = write!(l, ",{},", s.overruns);
+        num(l, s.vtol_age);
+        l.push(',');
+        num(l, s.arm_age);
+        let _ = write!(l, ",{},{}", s.vtol_errors, s.arm_errors);
+        for a in 0..self.arms {
+            for v in [s.ee_d[a][0], s.ee_d[a][1], s.ee[a][0], s.ee[a][1]] {
+                l.push(',');
+                num(l, v);
+            }
+        }
+        for v in [s.true_p0[0], s.true_p0[2], s.true_theta0] {
+            l.push(',');
+            num(l, v);
+        }
+        for k in 0..self.n {
+            l.push(',');
+            num(l, s.true_theta[k]);
+        }
+        for a in 0..self.arms {
+            for v in s.true_ee[a] {
+                l.push(',');
+                num(l, v);
+            }
+        }
         l.push('\n');
         self.out.write_all(l.as_bytes())?;
         self.rows += 1;

@@ -5,6 +5,24 @@
 use crate::flight::{Phase, Sample};
 use crate::vehicle::Vehicle;
 
+/// Where a spawned viewer listens, and what the station connects to by default: loopback.
+pub const LOOPBACK_VIEWER: &str = "rerun+http://127.0.0.1:9876/proxy";
+
+/// Starts the `rerun` viewer from the PATH, listening on loopback only (port 9876), and returns
+/// the address to stream to. A viewer already listening there keeps it (the new one exits).
+pub fn spawn_viewer() -> Result<&'static str, String> {
+    std::process::Command::new("rerun")
+        .args(["--bind", "127.0.0.1", "--port", "9876"])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map(|_| LOOPBACK_VIEWER)
+        .map_err(|e| {
+            format!("cannot start `rerun` ({e}): install the viewer with `cargo install rerun-cli --version ^0.36 --locked` or `pip install rerun-sdk==0.36.*`")
+        })
+}
+
 /// Samples per batch: 25 ticks, 50 ms at 500 Hz.
 pub const BATCH: usize = 25;
 
@@ -97,17 +115,24 @@ impl RerunSink {
         let pair = |a: &str, fa: Extract, b: &str, fb: Extract| {
             vec![(a.to_string(), fa, 0), (b.to_string(), fb, 0)]
         };
+        let triple = |fa: Extract, fb: Extract, fc: Extract, k: usize| {
+            vec![
+                ("reference".to_string(), fa, k),
+                ("measured".to_string(), fb, k),
+                ("true".to_string(), fc, k),
+            ]
+        };
         g.push((
             "state/x0".into(),
-            pair("reference", |s, _| s.p0_d[0], "measured", |s, _| s.p0[0]),
+            triple(|s, _| s.p0_d[0], |s, _| s.p0[0], |s, _| s.true_p0[0], 0),
         ));
         g.push((
             "state/z0".into(),
-            pair("reference", |s, _| s.p0_d[2], "measured", |s, _| s.p0[2]),
+            triple(|s, _| s.p0_d[2], |s, _| s.p0[2], |s, _| s.true_p0[2], 0),
         ));
         g.push((
             "state/theta0".into(),
-            pair("reference", |s, _| s.theta0_d, "measured", |s, _| s.theta0),
+            triple(|s, _| s.theta0_d, |s, _| s.theta0, |s, _| s.true_theta0, 0),
         ));
         g.push((
             "state/roll".into(),
@@ -120,10 +145,32 @@ impl RerunSink {
         for (k, l) in labels.iter().enumerate() {
             g.push((
                 format!("joints/theta_{l}"),
-                vec![
-                    ("reference".into(), |s, k| s.theta_d[k], k),
-                    ("measured".into(), |s, k| s.theta[k], k),
-                ],
+                triple(
+                    |s, k| s.theta_d[k],
+                    |s, k| s.theta[k],
+                    |s, k| s.true_theta[k],
+                    k,
+                ),
+            ));
+        }
+        for a in 0..vehicle.arms.len().min(4) {
+            g.push((
+                format!("ee/arm_{}/x", a + 1),
+                triple(
+                    |s, a| s.ee_d[a][0],
+                    |s, a| s.ee[a][0],
+                    |s, a| s.true_ee[a][0],
+                    a,
+                ),
+            ));
+            g.push((
+                format!("ee/arm_{}/z", a + 1),
+                triple(
+                    |s, a| s.ee_d[a][1],
+                    |s, a| s.ee[a][1],
+                    |s, a| s.true_ee[a][1],
+                    a,
+                ),
             ));
         }
         let per_link = |f: Extract, prefix: &str| -> Vec<(String, Extract, usize)> {
@@ -185,12 +232,20 @@ impl RerunSink {
         g.push(("errors".into(), errors));
         g.push((
             "loop".into(),
-            pair(
-                "period_error_us",
-                |s, _| s.period_error_us,
-                "compute_us",
-                |s, _| s.compute_us,
-            ),
+            vec![
+                ("period_error_us".into(), |s, _| s.period_error_us, 0),
+                ("compute_us".into(), |s, _| s.compute_us, 0),
+                ("overruns".into(), |s, _| s.overruns as f64, 0),
+            ],
+        ));
+        g.push((
+            "links".into(),
+            vec![
+                ("vtol_age_ms".into(), |s, _| s.vtol_age * 1e3, 0),
+                ("arm_age_ms".into(), |s, _| s.arm_age * 1e3, 0),
+                ("vtol_errors".into(), |s, _| s.vtol_errors as f64, 0),
+                ("arm_errors".into(), |s, _| s.arm_errors as f64, 0),
+            ],
         ));
         g
     }
@@ -529,7 +584,7 @@ fn send_blueprint(rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<
         .with_column_shares([3.0, 1.0])
         .into(),
         Horizontal::new([
-            plot("Position [m]", &["/state/x0", "/state/z0"]).into(),
+            plot("Position [m]", &["/state/x0", "/state/z0", "/ee/**"]).into(),
             plot("Attitude [rad]", &["/state/theta0", "/state/roll"]).into(),
             plot("Joints [rad]", &["/joints/**"]).into(),
         ])
@@ -537,7 +592,11 @@ fn send_blueprint(rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<
         Horizontal::new([
             plot("Inputs [N, N m]", &["/inputs/**"]).into(),
             plot("Rotors [N, rad/s]", &["/rotors/**", "/saturation"]).into(),
-            plot("Errors [m, rad]", &["/errors", "/loop"]).into(),
+            plot(
+                "Errors [m, rad], loop, links",
+                &["/errors", "/loop", "/links"],
+            )
+            .into(),
         ])
         .into(),
     ])
