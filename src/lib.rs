@@ -10,6 +10,7 @@
 
 pub mod alloc_count;
 pub mod control;
+pub mod estimation;
 pub mod flatness;
 pub mod flight;
 pub mod hil;

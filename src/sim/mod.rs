@@ -6,7 +6,7 @@
 //! checks them. The two models are fixed in CONVENTIONS §5 and documented in `docs/simulation.md`.
 
 pub mod multibody;
-mod rng;
+pub(crate) mod rng;
 pub mod spatial;
 
 use crate::vehicle::{ActuatorKind, Vehicle, GRAVITY};
