@@ -7,6 +7,7 @@
 //! implementation; the simulator itself never imports this module.
 
 pub mod dxl;
+pub mod natnet;
 pub mod serial;
 pub mod sim;
 pub mod vtol_proto;
