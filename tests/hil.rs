@@ -24,6 +24,8 @@ struct Hil {
     child: Child,
     vtol: String,
     arm: String,
+    /// The HIL's NatNet server on loopback.
+    natnet: String,
 }
 
 impl Hil {
@@ -43,7 +45,13 @@ impl Hil {
         };
         let vtol = path("vtol: ");
         let arm = path("arm: ");
-        Self { child, vtol, arm }
+        let natnet = path("natnet: ");
+        Self {
+            child,
+            vtol,
+            arm,
+            natnet,
+        }
     }
 }
 
@@ -300,4 +308,139 @@ fn serial_link_refuses_a_missing_port() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
+}
+
+/// A record's column, as numbers.
+fn column(text: &str, name: &str) -> Vec<f64> {
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let c = header.iter().position(|h| *h == name).unwrap();
+    lines
+        .map(|l| l.split(',').nth(c).unwrap().parse().unwrap_or(f64::NAN))
+        .collect()
+}
+
+/// The estimator in the loop (issue 8): the HIL streams NatNet on loopback and its IMU over the
+/// VTOL link; the station's UKF fuses them into the state the loop flies on.
+#[test]
+fn mocap_estimator_over_the_hil() {
+    let _turn = turn();
+    let o = bin()
+        .args([
+            "fly",
+            "-t",
+            "b",
+            "--duration",
+            "3",
+            "--json",
+            "--model",
+            "realistic",
+        ])
+        .output()
+        .unwrap();
+    let reference = num(&String::from_utf8_lossy(&o.stdout), "ee_error_mean_m");
+    let dir = std::env::temp_dir().join(format!("pam-mocap-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+
+    // 1. Trajectory (b) with the estimator in the loop: within 1.5 times the in-process run.
+    {
+        let hil = Hil::start(&[]);
+        let cal = calibrate(&hil);
+        let (code, out, err) = fly_retrying(
+            &hil,
+            &[
+                "--calibration",
+                &cal,
+                "--state",
+                "mocap",
+                "--natnet",
+                &hil.natnet,
+            ],
+        );
+        assert_eq!(code, Some(0), "{out} {err}");
+        assert!(out.contains("\"failsafe\": null"), "{out}");
+        let ee = num(&out, "ee_error_mean_m");
+        assert!(
+            ee < 1.5 * reference,
+            "with the estimator {ee} m against in-process {reference} m"
+        );
+        eprintln!("mocap (b): {ee} m with the estimator, {reference} m in-process");
+        assert!(err.contains("estimator: valid"), "{err}");
+        assert!(err.contains(" 0 dropped, 0 out of order"), "{err}");
+        assert_eq!(num(&out, "allocations"), 0.0);
+    }
+
+    // 2. A 50 ms gap in the motion capture, airborne: the state rides on the IMU, flagged
+    //    degraded, and the flight goes on.
+    {
+        let hil = Hil::start(&["--mocap-gap", "10:0.05"]);
+        let cal = calibrate(&hil);
+        let rec = dir.join("gap50.rec");
+        let (code, out, err) = fly_retrying(
+            &hil,
+            &[
+                "--calibration",
+                &cal,
+                "--state",
+                "mocap",
+                "--natnet",
+                &hil.natnet,
+                "--record",
+                rec.to_str().unwrap(),
+            ],
+        );
+        assert_eq!(code, Some(0), "{out} {err}");
+        let text = std::fs::read_to_string(&rec).unwrap();
+        let degraded = column(&text, "state_degraded")
+            .iter()
+            .filter(|d| **d == 1.0)
+            .count();
+        // 25 ms of the 50 ms are degraded (the first 25 ms are normal jitter): about 12 ticks.
+        eprintln!("mocap 50 ms gap: {degraded} degraded ticks");
+        assert!((5..=40).contains(&degraded), "{degraded} degraded ticks");
+        let worst_age = column(&text, "state_age")
+            .iter()
+            .copied()
+            .fold(0.0, f64::max);
+        assert!(worst_age < 0.05, "the state went stale: {worst_age} s");
+    }
+
+    // 3. A 300 ms gap: the estimator stops after 100 ms and the loop's stale-state failsafe
+    //    follows 50 ms later, within 100 ms of that threshold.
+    {
+        let hil = Hil::start(&["--mocap-gap", "10:0.3"]);
+        let cal = calibrate(&hil);
+        let rec = dir.join("gap300.rec");
+        let (code, out, err) = finish(fly_serial_with(
+            &hil,
+            &[
+                "--calibration",
+                &cal,
+                "--state",
+                "mocap",
+                "--natnet",
+                &hil.natnet,
+                "--record",
+                rec.to_str().unwrap(),
+            ],
+        ));
+        assert_eq!(code, Some(4), "{out} {err}");
+        assert!(out.contains("\"reason\": \"state-stale\""), "{out}");
+        let failsafe_t = num(&out, "t_s");
+        let text = std::fs::read_to_string(&rec).unwrap();
+        let t = column(&text, "t");
+        let deg = column(&text, "state_degraded");
+        let first = deg
+            .iter()
+            .position(|d| *d == 1.0)
+            .expect("degraded before the failsafe");
+        // Degraded from 25 ms after the last pose; the threshold is 100 + 50 ms after it.
+        let last_pose = t[first] - 0.025;
+        let late = failsafe_t - (last_pose + 0.15);
+        eprintln!("mocap 300 ms gap: failsafe {late} s after the 150 ms threshold");
+        assert!(
+            (-0.01..=0.1).contains(&late),
+            "failsafe at {failsafe_t} s, last pose about {last_pose} s: {late} s after the threshold"
+        );
+    }
 }

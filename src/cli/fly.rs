@@ -30,8 +30,18 @@ pub enum LinkArg {
 pub enum StateArg {
     /// The pose and twist the vehicle streams (the HIL's stand-in for mocap + estimator).
     Sim,
-    /// Motion capture + IMU fusion (not yet available).
+    /// Motion capture (NatNet) fused with the VTOL's IMU by the station's UKF.
     Mocap,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AxesArg {
+    /// Motive's default: Y up.
+    YUp,
+    /// Z up, x forward.
+    ZUp,
+    /// Already north-east-down.
+    Ned,
 }
 
 #[derive(clap::Args, Debug)]
@@ -74,6 +84,20 @@ pub struct FlyArgs {
     /// Where the base's state comes from (with `--link serial`).
     #[arg(long, value_enum, default_value = "sim")]
     pub state: StateArg,
+    /// With `--state mocap`: the NatNet server's command address (Motive: HOST:1510; the HIL
+    /// prints its own). Its frames are received unicast on an ephemeral port.
+    #[arg(long, value_name = "ADDR")]
+    pub natnet: Option<std::net::SocketAddr>,
+    /// With `--state mocap`: receive the frames from this multicast group on port 1511 instead
+    /// (Motive's multicast default is 239.255.42.99).
+    #[arg(long, value_name = "GROUP")]
+    pub natnet_multicast: Option<std::net::Ipv4Addr>,
+    /// With `--state mocap`: the rigid body to follow, by name or by ID.
+    #[arg(long, default_value = "pam", value_name = "NAME|ID")]
+    pub body: String,
+    /// With `--state mocap`: the motion capture's axes.
+    #[arg(long, value_enum, default_value = "y-up")]
+    pub axes: AxesArg,
     /// Seed of the realistic model's mismatch and noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -541,11 +565,38 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                     "--clock virtual: a serial vehicle runs in real time; use --clock wall".into(),
                 ));
             }
-            if args.state == StateArg::Mocap {
-                return Err(Fail::BadInput(
-                    "--state mocap: the motion-capture estimator is not available yet; use --state sim".into(),
-                ));
-            }
+            let state = match args.state {
+                StateArg::Sim => pam_station::link::serial::StateMode::Vehicle,
+                StateArg::Mocap => {
+                    use pam_station::link::natnet::{Axes, BodySelector, ReceiverConfig};
+                    if args.natnet.is_none() && args.natnet_multicast.is_none() {
+                        return Err(Fail::BadInput(
+                            "--state mocap needs --natnet ADDR (the server's command address) or --natnet-multicast GROUP".into(),
+                        ));
+                    }
+                    let local = match (args.natnet_multicast, args.natnet) {
+                        (Some(_), _) => "0.0.0.0:1511".parse(),
+                        (None, Some(a)) if a.ip().is_loopback() => "127.0.0.1:0".parse(),
+                        _ => "0.0.0.0:0".parse(),
+                    }
+                    .map_err(|e| Fail::Runtime(format!("natnet address: {e}")))?;
+                    pam_station::link::serial::StateMode::Mocap(ReceiverConfig {
+                        local,
+                        multicast: args.natnet_multicast,
+                        server: args.natnet,
+                        body: match args.body.parse::<i32>() {
+                            Ok(id) => BodySelector::Id(id),
+                            Err(_) => BodySelector::Name(args.body.clone()),
+                        },
+                        axes: match args.axes {
+                            AxesArg::YUp => Axes::YUp,
+                            AxesArg::ZUp => Axes::ZUp,
+                            AxesArg::Ned => Axes::Ned,
+                        },
+                        default_latency: 0.0,
+                    })
+                }
+            };
             let (Some(vtol), Some(arm)) = (args.vtol.as_deref(), args.arm.as_deref()) else {
                 return Err(Fail::BadInput(
                     "--link serial needs --vtol PATH and --arm PATH".into(),
@@ -566,8 +617,10 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                 &s.vehicle,
                 vsource.dir.as_deref(),
             )?;
-            let link = pam_station::link::serial::SerialLink::open(&s.vehicle, vtol, arm, &cal)
-                .map_err(|e| Fail::Runtime(e.to_string()))?;
+            let link = pam_station::link::serial::SerialLink::open_with_state(
+                &s.vehicle, vtol, arm, &cal, state,
+            )
+            .map_err(|e| Fail::Runtime(e.to_string()))?;
             for w in &link.warnings {
                 eprintln!("warning: {w}");
             }
@@ -580,6 +633,10 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         LinkArg::Serial => "serial",
     };
     if args.json {
+        // The events (servo alerts, the estimator's summary) go to standard error.
+        for e in &r.events {
+            eprintln!("event: {e}");
+        }
         let failsafe = match r.failsafe {
             Some(f) => format!(
                 "{{\"reason\": \"{}\", \"t_s\": {}}}",

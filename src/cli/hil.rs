@@ -29,6 +29,9 @@ pub struct HilArgs {
     /// This rotor (1-based) is wired backwards: its speed telemetry is negative.
     #[arg(long, value_name = "N")]
     pub reverse_rotor: Option<u64>,
+    /// A motion-capture gap: AT seconds after the start, for DURATION seconds (`12:0.3`).
+    #[arg(long, value_name = "AT:DURATION")]
+    pub mocap_gap: Option<String>,
 }
 
 pub fn run(args: HilArgs) -> Result<(), Fail> {
@@ -65,9 +68,31 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
             .overload_id
             .store(id as u64, std::sync::atomic::Ordering::Relaxed);
     }
+    if let Some(spec) = &args.mocap_gap {
+        let bad = || {
+            Fail::BadInput(format!(
+                "--mocap-gap {spec}: expected AT:DURATION in seconds, e.g. 12:0.3"
+            ))
+        };
+        let (at, dur) = spec.split_once(':').ok_or_else(bad)?;
+        let at: f64 = at.trim().parse().map_err(|_| bad())?;
+        let dur: f64 = dur.trim().parse().map_err(|_| bad())?;
+        if !(at.is_finite() && at >= 0.0 && dur.is_finite() && dur > 0.0) {
+            return Err(bad());
+        }
+        let faults = hil.faults.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_secs_f64(at));
+            faults.mocap_gap_ms.store(
+                (dur * 1e3).round() as u64,
+                std::sync::atomic::Ordering::Relaxed,
+            );
+        });
+    }
     let mut out = std::io::stdout();
     let _ = writeln!(out, "vtol: {}", hil.vtol_path);
     let _ = writeln!(out, "arm: {}", hil.arm_path);
+    let _ = writeln!(out, "natnet: {}", hil.natnet);
     let _ = out.flush();
     // Run until the process is stopped.
     loop {

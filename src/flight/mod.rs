@@ -328,6 +328,9 @@ pub struct Sample {
     pub true_theta0: f64,
     pub true_theta: [f64; MAX_LINKS],
     pub true_ee: [[f64; 2]; 4],
+    /// Age of the state estimate [s], and whether the estimator runs on the IMU alone.
+    pub state_age: f64,
+    pub state_degraded: bool,
 }
 
 /// The controller's gains as a sample carries them: the VTOL's, and each joint's in the
@@ -696,6 +699,8 @@ impl Flight {
             self.last_state = self.last_state.max(b.stamp);
         }
         let fresh = t - self.last_state <= self.config.stale_state;
+        sample.state_age = t - self.last_state;
+        sample.state_degraded = base.is_some_and(|b| b.degraded);
         let mut finite = true;
         if let Some(b) = base {
             self.state.p0 = b.p0_in_world;
@@ -1161,6 +1166,8 @@ impl Sample {
             true_theta0: f64::NAN,
             true_theta: [f64::NAN; MAX_LINKS],
             true_ee: [[f64::NAN; 2]; 4],
+            state_age: f64::NAN,
+            state_degraded: false,
         }
     }
 }

@@ -7,6 +7,8 @@
 //!
 //! It runs the simulator in real time, driven only by the bytes it receives.
 
+pub mod mocap;
+
 use crate::link::dxl::{self, inst, reg};
 use crate::link::vtol_proto::{self as vp, kind};
 use crate::sim::{Commands, ModelKind, Sim, SimConfig, TrueState};
@@ -38,6 +40,8 @@ pub struct HilFaults {
     pub overload_id: AtomicU64,
     /// This rotor (1-based) is wired backwards: its ESC reports a negative speed. 0 = none.
     pub reversed_rotor: AtomicU64,
+    /// Start a motion-capture gap of this many milliseconds now (read and cleared by the HIL).
+    pub mocap_gap_ms: AtomicU64,
 }
 
 /// A running HIL simulator.
@@ -48,6 +52,8 @@ pub struct Hil {
     pub faults: Arc<HilFaults>,
     /// The latest ground truth, for tests that measure tracking over the serial path.
     pub truth: Arc<Mutex<TrueState>>,
+    /// The NatNet server's address on loopback (`fly --state mocap --natnet ADDR`).
+    pub natnet: std::net::SocketAddr,
     join: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -73,7 +79,19 @@ impl Hil {
         let truth = Arc::new(Mutex::new(sim.truth().clone()));
         let stop = Arc::new(AtomicBool::new(false));
         let faults = Arc::new(HilFaults::default());
+        let server = mocap::MocapServer::bind(seed)?;
+        let natnet = server.addr;
         let mut state = State::new(vehicle, sim, vtol_master, arm_master);
+        state.mocap = Some(server);
+        if model == ModelKind::Realistic {
+            // The real chain's IMU: white noise and a constant bias per axis, drawn per seed.
+            let mut r = crate::sim::Rng::new(seed ^ 0x1A2B);
+            state.imu_bias = (
+                nalgebra::Vector3::new(r.symmetric(0.02), r.symmetric(0.02), r.symmetric(0.02)),
+                nalgebra::Vector3::new(r.symmetric(0.15), r.symmetric(0.15), r.symmetric(0.15)),
+            );
+            state.imu_noise = (IMU_GYRO_NOISE, IMU_ACCEL_NOISE);
+        }
         let (stop2, faults2, truth2) = (stop.clone(), faults.clone(), truth.clone());
         let join = std::thread::Builder::new()
             .name("pam-hil".into())
@@ -84,6 +102,7 @@ impl Hil {
             stop,
             faults,
             truth,
+            natnet,
             join: Some(join),
         })
     }
@@ -156,7 +175,15 @@ struct State {
     /// Stall torque of each servo [N m].
     stall: Vec<f64>,
     reversed_rotor: usize,
+    mocap: Option<mocap::MocapServer>,
+    /// IMU biases (gyro, accelerometer) and white-noise levels per sample (realistic model).
+    imu_bias: (nalgebra::Vector3<f64>, nalgebra::Vector3<f64>),
+    imu_noise: (f64, f64),
 }
+
+/// The realistic model's IMU white noise per 1 kHz sample: gyro [rad/s], accelerometer [m/s²].
+pub const IMU_GYRO_NOISE: f64 = 0.003;
+pub const IMU_ACCEL_NOISE: f64 = 0.05;
 
 impl State {
     fn new(vehicle: &Vehicle, sim: Sim, vtol: TTYPort, arm: TTYPort) -> Self {
@@ -208,6 +235,9 @@ impl State {
             rx: [0; 512],
             prev_v: nalgebra::Vector3::zeros(),
             rng: crate::sim::Rng::new(0xC0FFEE),
+            mocap: None,
+            imu_bias: (nalgebra::Vector3::zeros(), nalgebra::Vector3::zeros()),
+            imu_noise: (0.0, 0.0),
         }
     }
 
@@ -237,6 +267,13 @@ impl State {
             self.apply_commands();
             self.sim.step();
             self.stream(corrupt);
+            let gap = faults.mocap_gap_ms.swap(0, Ordering::Relaxed);
+            if let Some(m) = self.mocap.as_mut() {
+                if gap > 0 {
+                    m.gap(self.sim.time(), gap as f64 * 1e-3);
+                }
+                m.step(self.sim.time(), self.sim.truth());
+            }
             if let Ok(mut t) = truth.try_lock() {
                 t.clone_from(self.sim.truth());
             }
@@ -506,11 +543,26 @@ impl State {
                     let a = (v - self.prev_v) / self.sim.step_size();
                     self.prev_v = v;
                     let g = nalgebra::Vector3::new(0.0, 0.0, crate::vehicle::GRAVITY);
-                    let f = tr.world_from_body.inverse() * (a - g);
+                    let (bg, ba) = self.imu_bias;
+                    let (ng, na) = self.imu_noise;
+                    let w = tr.omega_in_body;
+                    let mut noise = |s: f64| {
+                        if s > 0.0 {
+                            nalgebra::Vector3::new(
+                                self.rng.gauss(),
+                                self.rng.gauss(),
+                                self.rng.gauss(),
+                            ) * s
+                        } else {
+                            nalgebra::Vector3::zeros()
+                        }
+                    };
+                    let f = tr.world_from_body.inverse() * (a - g) + ba + noise(na);
+                    let w = w + bg + noise(ng);
                     let imu = vp::Imu {
                         stamp_us,
                         accel: [f.x, f.y, f.z],
-                        gyro: [tr.omega_in_body.x, tr.omega_in_body.y, tr.omega_in_body.z],
+                        gyro: [w.x, w.y, w.z],
                     };
                     let n = vp::imu_payload(&imu, &mut self.payload);
                     self.frame(kind::IMU, n, ppm);

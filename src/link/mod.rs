@@ -80,6 +80,8 @@ pub struct BaseState {
     pub v0_in_world: Vector3<f64>,
     pub world_from_body: UnitQuaternion<f64>,
     pub omega_in_body: Vector3<f64>,
+    /// The estimator runs on the IMU alone (no recent motion-capture pose).
+    pub degraded: bool,
 }
 
 impl Default for BaseState {
@@ -90,6 +92,7 @@ impl Default for BaseState {
             v0_in_world: Vector3::zeros(),
             world_from_body: UnitQuaternion::identity(),
             omega_in_body: Vector3::zeros(),
+            degraded: false,
         }
     }
 }

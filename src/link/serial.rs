@@ -63,7 +63,22 @@ struct Shared {
     arm_rtt: f64,
     /// Ground truth, when the vehicle is the HIL.
     truth: Option<TruthFixed>,
+    /// The estimator's health and counters, with `--state mocap`.
+    estimator: Option<(crate::estimation::Health, crate::estimation::UkfStats)>,
 }
+
+/// Where the base's state comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StateMode {
+    /// The pose and twist the vehicle streams (the HIL's stand-in for mocap + estimator).
+    Vehicle,
+    /// Motion capture (NatNet) fused with the VTOL's IMU by the UKF, on the station.
+    Mocap(crate::link::natnet::ReceiverConfig),
+}
+
+/// One IMU sample as the VTOL thread hands it to the estimator: its arrival, the vehicle's
+/// stamp [µs], rates, specific force.
+type ImuMsg = (Instant, u32, [f64; 3], [f64; 3]);
 
 /// The HIL's ground truth in fixed-size form.
 #[derive(Debug, Clone, Copy)]
@@ -100,6 +115,8 @@ pub struct SerialLink {
     rest_z0: f64,
     /// Warnings found while opening (FTDI latency timer).
     pub warnings: Vec<String>,
+    /// The motion-capture receiver, with `--state mocap`.
+    mocap: Option<crate::link::natnet::Receiver>,
 }
 
 /// On Linux, the FTDI latency timer of a USB serial port [ms], if it has one.
@@ -180,6 +197,24 @@ impl SerialLink {
         arm_port: &str,
         calibration: &[JointCalibration],
     ) -> Result<Self, SerialError> {
+        Self::open_with_state(
+            vehicle,
+            vtol_port,
+            arm_port,
+            calibration,
+            StateMode::Vehicle,
+        )
+    }
+
+    /// As [`SerialLink::open`], with the base's state from `state`: with motion capture, a
+    /// NatNet receiver and an estimator thread (the UKF over the VTOL's IMU) are started too.
+    pub fn open_with_state(
+        vehicle: &Vehicle,
+        vtol_port: &str,
+        arm_port: &str,
+        calibration: &[JointCalibration],
+        state: StateMode,
+    ) -> Result<Self, SerialError> {
         let mut warnings = Vec::new();
         warnings.extend(latency_warning(vtol_port));
         warnings.extend(latency_warning(arm_port));
@@ -203,17 +238,44 @@ impl SerialLink {
             arm_alerts: [0; MAX_LINKS],
             arm_rtt: 0.0,
             truth: None,
+            estimator: None,
         }));
         let outbox = Arc::new(Mutex::new(Outbox::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let mut threads = Vec::new();
+        let mut mocap = None;
+        let mut imu_tx = None;
+        if let StateMode::Mocap(cfg) = state {
+            let epoch = Instant::now();
+            let (itx, irx) = crossbeam_channel::bounded::<ImuMsg>(256);
+            let (ptx, prx) = crossbeam_channel::bounded(64);
+            let server = cfg.server;
+            let receiver = crate::link::natnet::Receiver::start(cfg, Some(ptx)).map_err(|e| {
+                SerialError::Open {
+                    port: server.map_or("natnet".into(), |a| format!("natnet {a}")),
+                    reason: e.to_string(),
+                }
+            })?;
+            let (shared, stop) = (shared.clone(), stop.clone());
+            threads.push(
+                std::thread::Builder::new()
+                    .name("pam-estimator".into())
+                    .spawn(move || estimator_thread(epoch, irx, prx, &shared, &stop))
+                    .map_err(|e| SerialError::Open {
+                        port: "estimator".into(),
+                        reason: e.to_string(),
+                    })?,
+            );
+            mocap = Some(receiver);
+            imu_tx = Some(itx);
+        }
         {
             let (shared, outbox, stop) = (shared.clone(), outbox.clone(), stop.clone());
             let rotors = vehicle.rotors.count();
             threads.push(
                 std::thread::Builder::new()
                     .name("pam-vtol-io".into())
-                    .spawn(move || vtol_thread(vtol, rotors, &shared, &outbox, &stop))
+                    .spawn(move || vtol_thread(vtol, rotors, &shared, &outbox, &stop, imu_tx))
                     .map_err(|e| SerialError::Open {
                         port: vtol_port.to_string(),
                         reason: e.to_string(),
@@ -252,7 +314,22 @@ impl SerialLink {
             truth: crate::sim::TrueState::zeros(n, vehicle.rotors.count()),
             rest_z0: vehicle.rest.z0,
             warnings,
+            mocap,
         })
+    }
+
+    /// The estimator's health and counters and the motion capture's, with `--state mocap`
+    /// (for reports and the GUI; not for the real-time loop: it may wait for the I/O threads).
+    pub fn estimator_status(
+        &self,
+    ) -> Option<(
+        crate::estimation::Health,
+        crate::estimation::UkfStats,
+        crate::link::natnet::ReceiverStats,
+    )> {
+        let m = self.mocap.as_ref()?;
+        let (h, u) = self.shared.lock().ok()?.estimator?;
+        Some((h, u, m.stats()))
     }
 
     /// Decoder counters of both links.
@@ -419,6 +496,7 @@ fn vtol_thread(
     shared: &Mutex<Shared>,
     outbox: &Mutex<Outbox>,
     stop: &AtomicBool,
+    imu_tx: Option<crossbeam_channel::Sender<ImuMsg>>,
 ) {
     let mut rx = vp::Decoder::new();
     let mut wire = [0u8; vp::MAX_WIRE];
@@ -430,7 +508,8 @@ fn vtol_thread(
         (kind::IMU_PERIOD, 1000u32),
         (kind::MOTOR_PERIOD, 2000),
         (kind::BATTERY_PERIOD, 100_000),
-        (kind::POSE_PERIOD, 1000),
+        // With motion capture the station estimates the state itself.
+        (kind::POSE_PERIOD, if imu_tx.is_some() { 0 } else { 1000 }),
         (kind::TRUTH_PERIOD, 2000),
     ] {
         if let Some(n) = vp::encode(k, &p.to_be_bytes(), &mut wire) {
@@ -503,8 +582,11 @@ fn vtol_thread(
                     }
                 }
                 kind::IMU => {
-                    if vp::parse_imu(p).is_some() {
+                    if let Some(imu) = vp::parse_imu(p) {
                         update(&mut |s| s.vtol_rx = Some(now));
+                        if let Some(tx) = &imu_tx {
+                            let _ = tx.try_send((now, imu.stamp_us, imu.gyro, imu.accel));
+                        }
                     }
                 }
                 kind::TRUTH => {
@@ -963,6 +1045,97 @@ impl Plant for SerialLink {
             "arm bus round trip (last cycle): {:.2} ms",
             self.cache.arm_rtt * 1e3
         ));
+        if let Some((h, u, m)) = self.estimator_status() {
+            out.push(format!(
+                "estimator: {}; poses {} accepted, {} rejected, {} stale; mocap frames {} received, {} dropped, {} out of order, {} undecodable, latency {:.1} ms",
+                h.as_str(),
+                u.poses_accepted,
+                u.poses_rejected,
+                u.poses_stale,
+                m.frames.received,
+                m.frames.dropped,
+                m.frames.out_of_order,
+                m.decode_errors,
+                m.latency * 1e3
+            ));
+        }
         out
+    }
+}
+
+/// The estimator's thread: every IMU sample from the VTOL thread is a prediction; the poses the
+/// NatNet receiver delivers are corrections at their capture instants. The state is published
+/// while it is valid or degraded; once invalid it is not, so the loop's stale-state failsafe
+/// fires 50 ms later.
+fn estimator_thread(
+    epoch: Instant,
+    imu: crossbeam_channel::Receiver<ImuMsg>,
+    poses: crossbeam_channel::Receiver<crate::link::natnet::MocapSample>,
+    shared: &Mutex<Shared>,
+    stop: &AtomicBool,
+) {
+    use crate::estimation::{Health, ImuSample, MocapPose, Ukf, UkfConfig};
+    let secs = |i: Instant| {
+        if i >= epoch {
+            (i - epoch).as_secs_f64()
+        } else {
+            -(epoch - i).as_secs_f64()
+        }
+    };
+    let mut ukf = Ukf::new(UkfConfig::default());
+    // Samples arrive in bursts (one read holds several frames): their times come from the
+    // vehicle's stamps, unwrapped, and mapped to the station's clock by the smallest observed
+    // transport delay, which may relax by 1 µs per sample to follow a clock drift.
+    let mut wraps = 0u64;
+    let mut last_stamp: Option<u32> = None;
+    let mut offset: Option<f64> = None;
+    while !stop.load(Ordering::Relaxed) {
+        let sample = imu.recv_timeout(Duration::from_millis(20));
+        while let Ok(p) = poses.try_recv() {
+            ukf.update(&MocapPose {
+                t: secs(p.captured),
+                p: p.p,
+                q: p.q,
+            });
+        }
+        let Ok((at, stamp, gyro, accel)) = sample else {
+            if let Ok(mut s) = shared.lock() {
+                s.estimator = Some((ukf.health(secs(Instant::now())), ukf.stats));
+            }
+            continue;
+        };
+        if last_stamp.is_some_and(|l| stamp < l) {
+            wraps += 1;
+        }
+        last_stamp = Some(stamp);
+        let tv = (wraps * (1u64 << 32) + stamp as u64) as f64 * 1e-6;
+        let seen = secs(at) - tv;
+        let off = match offset {
+            Some(o) => (o + 1e-6).min(seen),
+            None => seen,
+        };
+        offset = Some(off);
+        let t = tv + off;
+        ukf.predict(&ImuSample {
+            t,
+            gyro: Vector3::from(gyro),
+            accel: Vector3::from(accel),
+        });
+        let health = ukf.health(t);
+        let x = *ukf.state();
+        let omega = ukf.body_rates();
+        let state_at = epoch + Duration::from_secs_f64(t.max(0.0));
+        if let Ok(mut s) = shared.lock() {
+            s.estimator = Some((health, ukf.stats));
+            if matches!(health, Health::Valid | Health::Degraded) {
+                s.base.p0_in_world = x.p;
+                s.base.v0_in_world = x.v;
+                s.base.world_from_body = x.q;
+                s.base.omega_in_body = omega;
+                s.base.degraded = health == Health::Degraded;
+                s.have_base = true;
+                s.base_rx = Some(state_at);
+            }
+        }
     }
 }

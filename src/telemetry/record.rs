@@ -80,7 +80,7 @@ impl RecordWriter {
         for a in 1..=arms {
             h.push_str(&format!(",ee_error_{a}"));
         }
-        h.push_str(",com_error,joint_error,overruns,vtol_age,arm_age,vtol_errors,arm_errors");
+        h.push_str(",com_error,joint_error,overruns,vtol_age,arm_age,vtol_errors,arm_errors,state_age,state_degraded");
         for a in 1..=arms {
             h.push_str(&format!(",ee_x_d_{a},ee_z_d_{a},ee_x_{a},ee_z_{a}"));
         }
@@ -163,7 +163,9 @@ impl RecordWriter {
         num(l, s.vtol_age);
         l.push(',');
         num(l, s.arm_age);
-        let _ = write!(l, ",{},{}", s.vtol_errors, s.arm_errors);
+        let _ = write!(l, ",{},{},", s.vtol_errors, s.arm_errors);
+        num(l, s.state_age);
+        let _ = write!(l, ",{}", s.state_degraded as u8);
         for a in 0..self.arms {
             for v in [s.ee_d[a][0], s.ee_d[a][1], s.ee[a][0], s.ee[a][1]] {
                 l.push(',');
