@@ -29,8 +29,13 @@ use std::time::{Duration, Instant};
 pub enum LinkChoice {
     /// The simulated vehicle, in-process.
     Sim { model: ModelKind, seed: u64 },
-    /// The hardware (or the HIL simulator) over two serial ports.
-    Serial { vtol: String, arm: String },
+    /// The hardware (or the HIL simulator) over two serial ports; the state from the vehicle's
+    /// own stream, or from motion capture fused with the IMU by the station (`mocap`).
+    Serial {
+        vtol: String,
+        arm: String,
+        mocap: Option<pam_station::link::natnet::ReceiverConfig>,
+    },
 }
 
 /// Either vehicle, behind the one `Plant` seam the loop flies.
@@ -154,6 +159,8 @@ pub struct Session {
     pub reconnect: bool,
     /// Test hook: the longest the loop may run [s] (default: four hours).
     pub max_time: f64,
+    /// The estimator's monitor, with a motion-capture serial link (lasts through the flight).
+    pub estimator: Option<pam_station::link::serial::EstimatorMonitor>,
     /// When the running loop was started (its tick k is due k periods later, at the earliest).
     pub loop_started: Option<Instant>,
 }
@@ -175,6 +182,7 @@ impl Session {
             recording: None,
             reconnect: true,
             max_time: 4.0 * 3600.0,
+            estimator: None,
             loop_started: None,
         }
     }
@@ -207,10 +215,15 @@ impl Session {
                 self.conn =
                     Conn::Connected(Box::new(AnyLink::Sim(Box::new(SimLink::new(vehicle, sim)))));
             }
-            LinkChoice::Serial { vtol, arm } => {
-                match SerialLink::open(vehicle, vtol, arm, &self.calibration) {
+            LinkChoice::Serial { vtol, arm, mocap } => {
+                let state = match mocap {
+                    Some(cfg) => pam_station::link::serial::StateMode::Mocap(cfg.clone()),
+                    None => pam_station::link::serial::StateMode::Vehicle,
+                };
+                match SerialLink::open_with_state(vehicle, vtol, arm, &self.calibration, state) {
                     Ok(l) => {
                         self.warnings = l.warnings.clone();
+                        self.estimator = l.estimator_monitor();
                         self.conn = Conn::Connected(Box::new(AnyLink::Serial(Box::new(l))));
                     }
                     Err(e) => self.last_error = Some(format!("connect: {e}")),

@@ -351,3 +351,51 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     );
     h.get_by_label_contains("FAILSAFE: kill");
 }
+
+/// The hardware path from the vehicle panel: serial ports and motion capture from an in-process
+/// HIL; once connected, the estimator's health shows in the panel, valid.
+#[test]
+fn serial_link_with_motion_capture_shows_the_estimator_health() {
+    let mut h = harness("mocap");
+    let v = h.state().vehicle.clone();
+    let hil = pam_station::hil::Hil::start(&v, pam_station::sim::ModelKind::Realistic, 1)
+        .expect("the HIL starts");
+    h.get_by_label("Disconnect").click();
+    h.run_steps(2);
+    h.get_by_label("Serial ports (hardware or HIL)").click();
+    h.run_steps(1);
+    h.get_by_label("VTOL port path").focus();
+    h.get_by_label("VTOL port path").type_text(&hil.vtol_path);
+    h.get_by_label("Arm port path").focus();
+    h.get_by_label("Arm port path").type_text(&hil.arm_path);
+    h.run_steps(1);
+    h.get_by_label("State from motion capture (NatNet) + IMU")
+        .click();
+    h.run_steps(1);
+    h.state_mut().vehicle_panel.natnet_server = hil.natnet.to_string();
+    h.get_by_label("Connect").click();
+    h.run_steps(2);
+    assert!(
+        h.state().session.is_connected(),
+        "{:?}",
+        h.state().session.last_error
+    );
+    step_until(&mut h, Duration::from_secs(5), "the estimator", |a| {
+        a.session
+            .estimator
+            .as_ref()
+            .and_then(|m| m.try_status())
+            .is_some_and(|s| s.health == pam_station::estimation::Health::Valid)
+    });
+    h.run_steps(2);
+    h.get_by_label("Estimator: VALID");
+    h.get_by_label_contains("Mocap: ");
+    h.get_by_label_contains("NIS");
+    // Uncalibrated servos: the arming checks say so, by name.
+    step_until(&mut h, Duration::from_secs(3), "the arming checks", |a| {
+        a.not_ready().iter().any(|w| w.contains("link 1_2"))
+    });
+    h.get_by_label("Disconnect").click();
+    h.run_steps(1);
+    drop(hil);
+}

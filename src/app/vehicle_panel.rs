@@ -40,6 +40,14 @@ pub struct VehiclePanel {
     pub vtol_port: String,
     pub arm_port: String,
     pub ports: Vec<String>,
+    /// The state from motion capture (NatNet) + IMU, fused on the station.
+    pub mocap: bool,
+    pub natnet_server: String,
+    pub body: String,
+    pub axes: pam_station::link::natnet::Axes,
+    /// Poses counted at the last rate measurement, and when.
+    rate_mark: Option<(u64, std::time::Instant)>,
+    pub mocap_rate: f64,
     pub message: Option<(bool, String)>,
     pub confirm: Option<Workflow>,
     workflow_output: Vec<String>,
@@ -70,6 +78,12 @@ impl VehiclePanel {
             vtol_port: String::new(),
             arm_port: String::new(),
             ports: available_ports(),
+            mocap: false,
+            natnet_server: "127.0.0.1:1510".into(),
+            body: "pam".into(),
+            axes: pam_station::link::natnet::Axes::YUp,
+            rate_mark: None,
+            mocap_rate: 0.0,
             message: None,
             confirm: None,
             workflow_output: Vec::new(),
@@ -79,9 +93,30 @@ impl VehiclePanel {
 
     pub fn choice(&self) -> LinkChoice {
         if self.serial {
+            use pam_station::link::natnet::{BodySelector, ReceiverConfig};
+            let mocap = self.mocap.then(|| {
+                let server: Option<std::net::SocketAddr> = self.natnet_server.trim().parse().ok();
+                let loopback = server.is_some_and(|a| a.ip().is_loopback());
+                ReceiverConfig {
+                    local: if loopback {
+                        std::net::SocketAddr::from(([127, 0, 0, 1], 0))
+                    } else {
+                        std::net::SocketAddr::from(([0, 0, 0, 0], 0))
+                    },
+                    multicast: None,
+                    server,
+                    body: match self.body.trim().parse::<i32>() {
+                        Ok(id) => BodySelector::Id(id),
+                        Err(_) => BodySelector::Name(self.body.trim().to_string()),
+                    },
+                    axes: self.axes,
+                    default_latency: 0.0,
+                }
+            });
             LinkChoice::Serial {
                 vtol: self.vtol_port.trim().to_string(),
                 arm: self.arm_port.trim().to_string(),
+                mocap,
             }
         } else {
             LinkChoice::Sim {
@@ -264,6 +299,27 @@ pub fn vehicle_panel_ui(
             }
         });
     });
+    ui.add_enabled_ui(!connected && vp.serial, |ui| {
+        ui.indent("mocap", |ui| {
+            ui.checkbox(&mut vp.mocap, "State from motion capture (NatNet) + IMU");
+            if vp.mocap {
+                ui.horizontal(|ui| {
+                    ui.label("NatNet server");
+                    ui.add(egui::TextEdit::singleline(&mut vp.natnet_server).desired_width(140.0))
+                        .accessible_name("NatNet server address");
+                });
+                ui.horizontal(|ui| {
+                    ui.label("Rigid body");
+                    ui.add(egui::TextEdit::singleline(&mut vp.body).desired_width(80.0))
+                        .accessible_name("Rigid body name or ID");
+                    use pam_station::link::natnet::Axes;
+                    for (a, n) in [(Axes::YUp, "Y up"), (Axes::ZUp, "Z up"), (Axes::Ned, "NED")] {
+                        ui.radio_value(&mut vp.axes, a, n);
+                    }
+                });
+            }
+        });
+    });
     ui.horizontal(|ui| {
         if !connected {
             if ui.button("Connect").clicked() {
@@ -315,6 +371,63 @@ pub fn vehicle_panel_ui(
         }
     } else {
         ui.label("Not connected.");
+    }
+    if let Some(st) = session.estimator.as_ref().and_then(|m| m.try_status()) {
+        let now = std::time::Instant::now();
+        match vp.rate_mark {
+            Some((n, at)) if now.duration_since(at).as_secs_f64() >= 1.0 => {
+                vp.mocap_rate = (st.mocap.poses.saturating_sub(n)) as f64
+                    / now.duration_since(at).as_secs_f64();
+                vp.rate_mark = Some((st.mocap.poses, now));
+            }
+            None => vp.rate_mark = Some((st.mocap.poses, now)),
+            _ => {}
+        }
+        let color = match st.health {
+            pam_station::estimation::Health::Valid => ui.visuals().text_color(),
+            pam_station::estimation::Health::Degraded => Color32::from_rgb(220, 140, 0),
+            _ => ui.visuals().error_fg_color,
+        };
+        ui.colored_label(
+            color,
+            format!("Estimator: {}", st.health.as_str().to_uppercase()),
+        );
+        let i = st.ukf.innovation;
+        ui.label(format!(
+            "Innovation: position ({:.1}, {:.1}, {:.1}) mm, attitude ({:.2}, {:.2}, {:.2})°, NIS {:.1}",
+            i[0] * 1e3, i[1] * 1e3, i[2] * 1e3,
+            i[3].to_degrees(), i[4].to_degrees(), i[5].to_degrees(),
+            st.ukf.nis
+        ));
+        ui.label(format!(
+            "Covariance: σ position {:.2} mm, σ attitude {:.3}°",
+            st.sigma[0] * 1e3,
+            st.sigma[1].to_degrees()
+        ));
+        ui.label(format!(
+            "Poses: {} accepted, {} rejected (gated), {} stale",
+            st.ukf.poses_accepted, st.ukf.poses_rejected, st.ukf.poses_stale
+        ));
+        ui.label(format!(
+            "Mocap: {:.0} Hz, latency {:.1} ms, {} frames, {} dropped, {} out of order, {} undecodable",
+            vp.mocap_rate,
+            st.mocap.latency * 1e3,
+            st.mocap.frames.received,
+            st.mocap.frames.dropped,
+            st.mocap.frames.out_of_order,
+            st.mocap.decode_errors
+        ));
+        ui.ctx()
+            .request_repaint_after(std::time::Duration::from_millis(250));
+    }
+    if let Some(s) = session.latest.filter(|_| session.is_flying()) {
+        if s.state_degraded {
+            ui.colored_label(
+                Color32::from_rgb(220, 140, 0),
+                "State DEGRADED: no recent mocap pose, riding on the IMU",
+            );
+        }
+        ui.label(format!("State age: {:.0} ms", s.state_age * 1e3));
     }
     if let Some(t) = telemetry {
         ui.label(format!(

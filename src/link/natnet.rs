@@ -675,7 +675,7 @@ pub struct ReceiverStats {
 }
 
 #[derive(Default)]
-struct Shared {
+pub struct Shared {
     latest: Option<MocapSample>,
     stats: ReceiverStats,
     last_error: Option<String>,
@@ -829,9 +829,25 @@ impl Receiver {
         self.shared.lock().map(|s| s.stats).unwrap_or_default()
     }
 
+    /// A handle on the counters that outlives nothing but can be read from another thread
+    /// (`try_stats` never waits).
+    pub fn monitor(&self) -> ReceiverMonitor {
+        ReceiverMonitor(self.shared.clone())
+    }
+
     /// The last problem (a bad packet, an unknown body name).
     pub fn last_error(&self) -> Option<String> {
         self.shared.lock().ok().and_then(|s| s.last_error.clone())
+    }
+}
+
+/// Reads a receiver's counters from another thread without waiting.
+#[derive(Clone)]
+pub struct ReceiverMonitor(std::sync::Arc<std::sync::Mutex<Shared>>);
+
+impl ReceiverMonitor {
+    pub fn try_stats(&self) -> Option<ReceiverStats> {
+        self.0.try_lock().ok().map(|s| s.stats)
     }
 }
 

@@ -65,6 +65,41 @@ struct Shared {
     truth: Option<TruthFixed>,
     /// The estimator's health and counters, with `--state mocap`.
     estimator: Option<(crate::estimation::Health, crate::estimation::UkfStats)>,
+    /// The estimator's standard deviations: position [m], attitude [rad].
+    estimator_sigma: [f64; 2],
+}
+
+/// The estimator's health as a panel shows it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorStatus {
+    pub health: crate::estimation::Health,
+    pub ukf: crate::estimation::UkfStats,
+    /// Position [m] and attitude [rad] standard deviations (largest axis).
+    pub sigma: [f64; 2],
+    pub mocap: crate::link::natnet::ReceiverStats,
+}
+
+/// Reads the estimator's status from another thread (the GUI) without ever waiting: it lasts
+/// while the link is flown by the loop.
+#[derive(Clone)]
+pub struct EstimatorMonitor {
+    shared: Arc<Mutex<Shared>>,
+    mocap: crate::link::natnet::ReceiverMonitor,
+}
+
+impl EstimatorMonitor {
+    pub fn try_status(&self) -> Option<EstimatorStatus> {
+        let s = self.shared.try_lock().ok()?;
+        let (health, ukf) = s.estimator?;
+        let sigma = s.estimator_sigma;
+        drop(s);
+        Some(EstimatorStatus {
+            health,
+            ukf,
+            sigma,
+            mocap: self.mocap.try_stats()?,
+        })
+    }
 }
 
 /// Where the base's state comes from.
@@ -239,6 +274,7 @@ impl SerialLink {
             arm_rtt: 0.0,
             truth: None,
             estimator: None,
+            estimator_sigma: [f64::NAN; 2],
         }));
         let outbox = Arc::new(Mutex::new(Outbox::default()));
         let stop = Arc::new(AtomicBool::new(false));
@@ -315,6 +351,14 @@ impl SerialLink {
             rest_z0: vehicle.rest.z0,
             warnings,
             mocap,
+        })
+    }
+
+    /// A monitor of the estimator, with `--state mocap`.
+    pub fn estimator_monitor(&self) -> Option<EstimatorMonitor> {
+        Some(EstimatorMonitor {
+            shared: self.shared.clone(),
+            mocap: self.mocap.as_ref()?.monitor(),
         })
     }
 
@@ -1125,8 +1169,14 @@ fn estimator_thread(
         let x = *ukf.state();
         let omega = ukf.body_rates();
         let state_at = epoch + Duration::from_secs_f64(t.max(0.0));
+        let p = ukf.covariance();
+        let sigma = [
+            (0..3).map(|k| p[(k, k)]).fold(0.0, f64::max).sqrt(),
+            (6..9).map(|k| p[(k, k)]).fold(0.0, f64::max).sqrt(),
+        ];
         if let Ok(mut s) = shared.lock() {
             s.estimator = Some((health, ukf.stats));
+            s.estimator_sigma = sigma;
             if matches!(health, Health::Valid | Health::Degraded) {
                 s.base.p0_in_world = x.p;
                 s.base.v0_in_world = x.v;
