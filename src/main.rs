@@ -63,9 +63,10 @@ enum Command {
     /// modes, 30 s of oscillation each with a 3 s ramp; the realistic model averages seeds 1–5.
     Compare(cli::fly::CompareArgs),
     /// Hardware-in-the-loop simulator: the simulated vehicle behind two pseudo-terminals that
-    /// answer as the MikroKopter and the Dynamixel servos would. Prints `vtol: PATH` and
-    /// `arm: PATH`, then runs in real time until stopped (Ctrl-C). Fly it with
-    /// `pam-station fly --link serial --vtol PATH --arm PATH`.
+    /// answer as the MikroKopter and the Dynamixel servos would, and a NatNet motion-capture
+    /// server on loopback. Prints `vtol: PATH`, `arm: PATH` and `natnet: ADDR`, then runs in real
+    /// time until stopped (Ctrl-C). Fly it with `pam-station fly --link serial --vtol PATH --arm
+    /// PATH`, and `--state mocap --natnet ADDR` for the station's estimator.
     Hil(cli::hil::HilArgs),
     /// Recorded flights (`fly --record`): each one's metrics (the fields of `fly --json`), its
     /// metadata and its phase and failsafe events; several side by side in a Table II-style

@@ -1,9 +1,9 @@
 //! The hardware-in-the-loop simulator: the simulated vehicle behind two pseudo-terminals that
 //! answer exactly as the hardware would. The VTOL side emulates the MikroKopter controller (its
 //! framing, streams and 0.5 s command watchdog); the arm side emulates each Dynamixel MX(2.0)
-//! servo (control table, ping, read, write, sync read/write, status packets, bus watchdog). Until
-//! the estimator exists, the VTOL side also streams the base's pose and twist (the model's
-//! measured state), as a mocap + estimator would.
+//! servo (control table, ping, read, write, sync read/write, status packets, bus watchdog). The
+//! VTOL side also streams the base's pose and twist (the model's measured state, `--state sim`),
+//! and [`mocap`] serves NatNet on loopback for the station's own estimator (`--state mocap`).
 //!
 //! It runs the simulator in real time, driven only by the bytes it receives.
 
