@@ -343,9 +343,36 @@ fn mocap_estimator_over_the_hil() {
     std::fs::create_dir_all(&dir).unwrap();
 
     // 1. Trajectory (b) with the estimator in the loop: within 1.5 times the in-process run.
+    //    Calibrated from motion capture first: markers on the links give the joint angles
+    //    wherever the arm is, so the zeros come out closer than from the nominal rest pose.
     {
         let hil = Hil::start(&[]);
-        let cal = calibrate(&hil);
+        let cal = dir.join("mocap-calibration.toml");
+        let o = bin()
+            .args([
+                "calibrate",
+                "--arm",
+                &hil.arm,
+                "--mocap",
+                &hil.natnet,
+                "--out",
+            ])
+            .arg(&cal)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let zeros: Vec<i32> = std::fs::read_to_string(&cal)
+            .unwrap()
+            .lines()
+            .filter_map(|l| l.strip_prefix("zero_ticks = "))
+            .map(|v| v.parse().unwrap())
+            .collect();
+        eprintln!("mocap calibration: zeros {zeros:?} (true 2048, 2419)");
+        assert!(
+            (zeros[0] - 2048).abs() <= 8 && (zeros[1] - 2419).abs() <= 8,
+            "{zeros:?}"
+        );
+        let cal = cal.to_str().unwrap().to_string();
         let (code, out, err) = fly_retrying(
             &hil,
             &[

@@ -25,6 +25,18 @@ pub struct CalibrateArgs {
     /// assets/calibration/<vehicle>.toml].
     #[arg(long, value_name = "F")]
     pub out: Option<PathBuf>,
+    /// Take the joint angles from motion capture instead of the rest pose: the NatNet server's
+    /// command address. The base's rigid body is `--body`, each link's `<body>_link_<i>_<j>`,
+    /// defined with its axes aligned with the base's at zero joint angles. The arm may then be
+    /// in any pose.
+    #[arg(long, value_name = "ADDR")]
+    pub mocap: Option<std::net::SocketAddr>,
+    /// With `--mocap`: the base's rigid body.
+    #[arg(long, default_value = "pam", value_name = "NAME")]
+    pub body: String,
+    /// With `--mocap`: the motion capture's axes.
+    #[arg(long, value_enum, default_value = "y-up")]
+    pub axes: super::fly::AxesArg,
 }
 
 #[derive(clap::Args, Debug)]
@@ -44,8 +56,8 @@ pub struct MotorTestArgs {
     pub yes: bool,
 }
 
-/// Motor angles [rad] of the rest pose: φ = T θ with θ the relative angles on a level base.
-fn rest_motor_angles(v: &Vehicle) -> Vec<f64> {
+/// Relative joint angles θ [rad] of the rest pose on a level base.
+fn rest_joint_angles(v: &Vehicle) -> Vec<f64> {
     let mut theta = Vec::new();
     for pose in &v.rest.q {
         let mut prev = 0.0;
@@ -54,6 +66,11 @@ fn rest_motor_angles(v: &Vehicle) -> Vec<f64> {
             prev = *q;
         }
     }
+    theta
+}
+
+/// Motor angles [rad] of the relative joint angles θ: φ = T θ (through the belt).
+fn motor_angles(v: &Vehicle, theta: &[f64]) -> Vec<f64> {
     let tr = transmissions(v);
     (0..theta.len())
         .map(|k| {
@@ -65,11 +82,12 @@ fn rest_motor_angles(v: &Vehicle) -> Vec<f64> {
         .collect()
 }
 
-/// Gravity torques at the motors in the rest pose [N m] (eq. 14 with the derivatives zero).
-fn rest_motor_loads(v: &Vehicle) -> Vec<f64> {
+/// Gravity torques at the motors with the absolute link angles `q` on a level base [N m]
+/// (eq. 14 with the derivatives zero).
+fn motor_loads(v: &Vehicle, q: &[f64]) -> Vec<f64> {
     let mut ws = Workspace::new(v);
     ws.flat.p = [Jet::constant(0.0), Jet::constant(v.rest.z0)];
-    for (o, q) in ws.flat.q.iter_mut().zip(v.rest.q.iter().flatten()) {
+    for (o, q) in ws.flat.q.iter_mut().zip(q) {
         *o = Jet::constant(*q);
     }
     let n = v.link_count();
@@ -88,18 +106,25 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
     let n = ids.len();
     let mut bus =
         ArmBus::open(&args.arm, &ids, &limits).map_err(|e| Fail::Runtime(e.to_string()))?;
-    println!(
-        "calibrating `{}` with the arm held in its rest pose ({}), servos holding still",
-        vehicle.name,
-        vehicle
-            .rest
-            .q
-            .iter()
-            .flatten()
-            .map(|q| format!("{:.0}°", q.to_degrees()))
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
+    if args.mocap.is_none() {
+        println!(
+            "calibrating `{}` with the arm held in its rest pose ({}), servos holding still",
+            vehicle.name,
+            vehicle
+                .rest
+                .q
+                .iter()
+                .flatten()
+                .map(|q| format!("{:.0}°", q.to_degrees()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    } else {
+        println!(
+            "calibrating `{}` from motion capture, servos holding still",
+            vehicle.name
+        );
+    }
     // Hold still for half a second, then average 25 readings (100 ms).
     let goal = [0i32; MAX_LINKS];
     let mut reading = ArmReading::default();
@@ -125,8 +150,55 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
             args.arm
         )));
     }
-    let expected = rest_motor_angles(&vehicle);
-    let loads = rest_motor_loads(&vehicle);
+    // The joint angles: the rest pose's, or what the motion capture sees.
+    let (theta, source) = match args.mocap {
+        None => (rest_joint_angles(&vehicle), "the vehicle's rest pose"),
+        Some(server) => {
+            use pam_station::link::natnet::{capture, joint_angle, Axes};
+            let mut names = vec![args.body.clone()];
+            for (i, j) in vehicle.link_indices() {
+                names.push(format!("{}_link_{}_{}", args.body, i + 1, j + 1));
+            }
+            let axes = match args.axes {
+                super::fly::AxesArg::YUp => Axes::YUp,
+                super::fly::AxesArg::ZUp => Axes::ZUp,
+                super::fly::AxesArg::Ned => Axes::Ned,
+            };
+            let poses = capture(server, &names, axes, 60, Duration::from_secs(5))
+                .map_err(|e| Fail::Runtime(format!("--mocap: {e}")))?;
+            let mut theta = Vec::with_capacity(n);
+            let mut k = 1;
+            for arm in &vehicle.arms {
+                for j in 0..arm.links.len() {
+                    let before = if j == 0 { &poses[0].1 } else { &poses[k - 1].1 };
+                    theta.push(joint_angle(before, &poses[k].1));
+                    k += 1;
+                }
+            }
+            (theta, "motion capture (60 frames)")
+        }
+    };
+    println!(
+        "joint angles from {source}: {}",
+        theta
+            .iter()
+            .map(|t| format!("{:.2}°", t.to_degrees()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let expected = motor_angles(&vehicle, &theta);
+    // Absolute angles on a level base, for the gravity loads.
+    let mut q_abs = Vec::with_capacity(n);
+    let mut k = 0;
+    for arm in &vehicle.arms {
+        let mut acc = 0.0;
+        for _ in &arm.links {
+            acc += theta[k];
+            q_abs.push(acc);
+            k += 1;
+        }
+    }
+    let loads = motor_loads(&vehicle, &q_abs);
     let mut joints = Vec::with_capacity(n);
     for k in 0..n {
         let raw = (sum[k] as f64 / count as f64).round() as i32;
@@ -179,7 +251,11 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
     let text = calibration_to_toml(
         &vehicle,
         &joints,
-        "Measured by `pam-station calibrate` in the vehicle's rest pose.",
+        if args.mocap.is_some() {
+            "Measured by `pam-station calibrate --mocap`: joint angles from motion capture."
+        } else {
+            "Measured by `pam-station calibrate` in the vehicle's rest pose."
+        },
     );
     if let Some(dir) = out.parent() {
         if !dir.as_os_str().is_empty() {

@@ -17,7 +17,15 @@ pub const BODY_ID: i32 = 1;
 /// The server's high-resolution clock: microseconds.
 const CLOCK_HZ: u64 = 1_000_000;
 
+/// ID of the rigid body on link k (flat index) of the arm: markers on each link, for the
+/// motion-capture joint calibration. Named `pam_link_i_j`.
+pub fn link_body_id(k: usize) -> i32 {
+    100 + k as i32
+}
+
 pub struct MocapServer {
+    /// (arm, links) of the vehicle, for the link bodies.
+    arms: Vec<usize>,
     socket: UdpSocket,
     pub addr: SocketAddr,
     client: Option<SocketAddr>,
@@ -32,11 +40,12 @@ pub struct MocapServer {
 impl MocapServer {
     /// Binds 127.0.0.1 on a free port: the station's receiver asks it for its model definition
     /// from its data socket, and the frames go back there.
-    pub fn bind(seed: u64) -> std::io::Result<Self> {
+    pub fn bind(seed: u64, vehicle: &crate::vehicle::Vehicle) -> std::io::Result<Self> {
         let socket = UdpSocket::bind("127.0.0.1:0")?;
         socket.set_nonblocking(true)?;
         let addr = socket.local_addr()?;
         Ok(Self {
+            arms: vehicle.arms.iter().map(|a| a.links.len()).collect(),
             socket,
             addr,
             client: None,
@@ -66,9 +75,20 @@ impl MocapServer {
                         &natnet::encode_server_info("pam-station hil", CLOCK_HZ),
                         from,
                     );
-                    let _ = self
-                        .socket
-                        .send_to(&natnet::encode_model_def(&[(BODY_NAME, BODY_ID)]), from);
+                    let mut names = vec![(BODY_NAME.to_string(), BODY_ID)];
+                    let mut k = 0;
+                    for (i, n) in self.arms.iter().enumerate() {
+                        for j in 0..*n {
+                            names.push((
+                                format!("{BODY_NAME}_link_{}_{}", i + 1, j + 1),
+                                link_body_id(k),
+                            ));
+                            k += 1;
+                        }
+                    }
+                    let refs: Vec<(&str, i32)> =
+                        names.iter().map(|(n, i)| (n.as_str(), *i)).collect();
+                    let _ = self.socket.send_to(&natnet::encode_model_def(&refs), from);
                 }
             }
         }
@@ -80,6 +100,7 @@ impl MocapServer {
                 continue;
             }
             let n = |r: &mut Rng| r.gauss();
+            let n_ = n;
             let p = truth.p0_in_world
                 + nalgebra::Vector3::new(n(&mut self.rng), n(&mut self.rng), n(&mut self.rng))
                     * NOISE_POSITION;
@@ -89,15 +110,48 @@ impl MocapServer {
             );
             let (position, orientation) = Axes::YUp.from_ned(&p, &(truth.world_from_body * dq));
             let us = |s: f64| (s.max(0.0) * CLOCK_HZ as f64) as u64;
+            let mut bodies = vec![RigidBody {
+                id: BODY_ID,
+                position,
+                orientation,
+                mean_error: NOISE_POSITION as f32,
+                params: 1,
+            }];
+            // Each link's markers: the base's axes turned about its y axis by the sum of the
+            // relative joint angles up to that link (their axes match the base's at zero angles).
+            let mut k = 0;
+            for n in &self.arms {
+                let mut beta = 0.0;
+                for _ in 0..*n {
+                    beta += truth.theta.get(k).copied().unwrap_or(0.0);
+                    let noise = nalgebra::UnitQuaternion::from_scaled_axis(
+                        nalgebra::Vector3::new(
+                            n_(&mut self.rng),
+                            n_(&mut self.rng),
+                            n_(&mut self.rng),
+                        ) * NOISE_ATTITUDE_DEG.to_radians(),
+                    );
+                    let r = truth.world_from_body
+                        * nalgebra::UnitQuaternion::from_axis_angle(
+                            &nalgebra::Vector3::y_axis(),
+                            beta,
+                        )
+                        * noise;
+                    let end = truth.link_ends.get(k).copied().unwrap_or(truth.p0_in_world);
+                    let (position, orientation) = Axes::YUp.from_ned(&end, &r);
+                    bodies.push(RigidBody {
+                        id: link_body_id(k),
+                        position,
+                        orientation,
+                        mean_error: NOISE_POSITION as f32,
+                        params: 1,
+                    });
+                    k += 1;
+                }
+            }
             let frame = Frame {
                 number: self.frame,
-                bodies: vec![RigidBody {
-                    id: BODY_ID,
-                    position,
-                    orientation,
-                    mean_error: NOISE_POSITION as f32,
-                    params: 1,
-                }],
+                bodies,
                 timestamp: tc,
                 mid_exposure: us(tc),
                 received: us(tc + 0.5 * LATENCY),

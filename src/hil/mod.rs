@@ -79,7 +79,7 @@ impl Hil {
         let truth = Arc::new(Mutex::new(sim.truth().clone()));
         let stop = Arc::new(AtomicBool::new(false));
         let faults = Arc::new(HilFaults::default());
-        let server = mocap::MocapServer::bind(seed)?;
+        let server = mocap::MocapServer::bind(seed, vehicle)?;
         let natnet = server.addr;
         let mut state = State::new(vehicle, sim, vtol_master, arm_master);
         state.mocap = Some(server);
