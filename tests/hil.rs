@@ -433,11 +433,12 @@ fn mocap_estimator_over_the_hil() {
     }
 
     // 3. A 300 ms gap: the estimator stops after 100 ms and the loop's stale-state failsafe
-    //    follows 50 ms later, within 100 ms of that threshold.
-    {
+    //    follows 50 ms later, within 100 ms of that threshold. A machine stall that fires the
+    //    failsafe before the gap (the loop's own period error shows it) gets one visible retry.
+    for attempt in 1..=2 {
         let hil = Hil::start(&["--mocap-gap", "10:0.3"]);
         let cal = calibrate(&hil);
-        let rec = dir.join("gap300.rec");
+        let rec = dir.join(format!("gap300-{attempt}.rec"));
         let (code, out, err) = finish(fly_serial_with(
             &hil,
             &[
@@ -457,10 +458,20 @@ fn mocap_estimator_over_the_hil() {
         let text = std::fs::read_to_string(&rec).unwrap();
         let t = column(&text, "t");
         let deg = column(&text, "state_degraded");
-        let first = deg
-            .iter()
-            .position(|d| *d == 1.0)
-            .expect("degraded before the failsafe");
+        let Some(first) = deg.iter().position(|d| *d == 1.0) else {
+            let stall = column(&text, "period_error_us")
+                .iter()
+                .copied()
+                .fold(0.0, f64::max);
+            assert!(
+                attempt == 1 && stall > 10_000.0,
+                "state-stale at {failsafe_t} s with no degraded state before it (worst loop lateness {stall} µs)"
+            );
+            eprintln!(
+                "first attempt failed (retrying once): state-stale at {failsafe_t} s before the gap, the loop {stall} µs late"
+            );
+            continue;
+        };
         // Degraded from 25 ms after the last pose; the threshold is 100 + 50 ms after it.
         let last_pose = t[first] - 0.025;
         let late = failsafe_t - (last_pose + 0.15);
@@ -469,5 +480,6 @@ fn mocap_estimator_over_the_hil() {
             (-0.01..=0.1).contains(&late),
             "failsafe at {failsafe_t} s, last pose about {last_pose} s: {late} s after the threshold"
         );
+        break;
     }
 }

@@ -79,7 +79,7 @@ impl Inspector {
             .filter(|p| p.extension().is_some_and(|e| e == "rec"))
             .filter_map(|p| Some((std::fs::metadata(&p).ok()?.modified().ok()?, p)))
             .collect();
-        v.sort_by(|a, b| b.0.cmp(&a.0));
+        v.sort_by_key(|e| std::cmp::Reverse(e.0));
         v.into_iter().take(20).map(|(_, p)| p).collect()
     }
 

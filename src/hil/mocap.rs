@@ -52,7 +52,7 @@ impl MocapServer {
             next_capture: 0.0,
             frame: 0,
             queue: VecDeque::new(),
-            rng: Rng::new(seed ^ 0x6D6F_6361_70),
+            rng: Rng::new(seed ^ 0x006D_6F63_6170),
             gap_until: f64::NEG_INFINITY,
             buf: [0; 64],
         })

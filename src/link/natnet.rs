@@ -945,6 +945,9 @@ mod receiver_tests {
     }
 }
 
+/// A pose in NED: position [m] and attitude (world from body).
+pub type Pose = (Vector3<f64>, UnitQuaternion<f64>);
+
 /// Listens to the server at `server` until `frames` frames have had every rigid body of `names`
 /// tracked, and returns each body's mean pose in NED (the joint calibration's snapshot). Asks for
 /// the model definition to resolve the names.
@@ -954,7 +957,7 @@ pub fn capture(
     axes: Axes,
     frames: usize,
     timeout: std::time::Duration,
-) -> Result<Vec<(Vector3<f64>, UnitQuaternion<f64>)>, String> {
+) -> Result<Vec<Pose>, String> {
     let local = if server.ip().is_loopback() {
         "127.0.0.1:0"
     } else {
@@ -967,8 +970,10 @@ pub fn capture(
     let start = std::time::Instant::now();
     let mut ids: Option<Vec<i32>> = None;
     let mut asked: Option<std::time::Instant> = None;
-    let mut sums: Vec<(Vector3<f64>, Vector3<f64>, Option<UnitQuaternion<f64>>)> =
-        vec![(Vector3::zeros(), Vector3::zeros(), None); names.len()];
+    // Per body: the sum of positions, the sum of rotation vectors about the first sample, the
+    // first sample.
+    type Sum = (Vector3<f64>, Vector3<f64>, Option<UnitQuaternion<f64>>);
+    let mut sums: Vec<Sum> = vec![(Vector3::zeros(), Vector3::zeros(), None); names.len()];
     let mut got = 0;
     let mut buf = vec![0u8; MAX_PACKET + 4];
     while got < frames {
