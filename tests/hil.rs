@@ -345,7 +345,8 @@ fn mocap_estimator_over_the_hil() {
     // 1. Trajectory (b) with the estimator in the loop: within 1.5 times the in-process run.
     //    Calibrated from motion capture first: markers on the links give the joint angles
     //    wherever the arm is, so the zeros come out closer than from the nominal rest pose.
-    {
+    for attempt in 1..=2 {
+        // A fresh HIL each attempt: a failed flight may leave the simulated vehicle on its back.
         let hil = Hil::start(&[]);
         let cal = dir.join("mocap-calibration.toml");
         let o = bin()
@@ -373,7 +374,7 @@ fn mocap_estimator_over_the_hil() {
             "{zeros:?}"
         );
         let cal = cal.to_str().unwrap().to_string();
-        let (code, out, err) = fly_retrying(
+        let (code, out, err) = finish(fly_serial_with(
             &hil,
             &[
                 "--calibration",
@@ -383,7 +384,11 @@ fn mocap_estimator_over_the_hil() {
                 "--natnet",
                 &hil.natnet,
             ],
-        );
+        ));
+        if code != Some(0) && attempt == 1 {
+            eprintln!("first attempt failed (retrying once): {out} {err}");
+            continue;
+        }
         assert_eq!(code, Some(0), "{out} {err}");
         assert!(out.contains("\"failsafe\": null"), "{out}");
         let ee = num(&out, "ee_error_mean_m");
@@ -392,18 +397,23 @@ fn mocap_estimator_over_the_hil() {
             "with the estimator {ee} m against in-process {reference} m"
         );
         eprintln!("mocap (b): {ee} m with the estimator, {reference} m in-process");
+        eprintln!(
+            "{}",
+            err.lines().find(|l| l.contains("estimator:")).unwrap_or("")
+        );
         assert!(err.contains("estimator: valid"), "{err}");
         assert!(err.contains(" 0 dropped, 0 out of order"), "{err}");
         assert_eq!(num(&out, "allocations"), 0.0);
+        break;
     }
 
     // 2. A 50 ms gap in the motion capture, airborne: the state rides on the IMU, flagged
     //    degraded, and the flight goes on.
-    {
+    for attempt in 1..=2 {
         let hil = Hil::start(&["--mocap-gap", "10:0.05"]);
         let cal = calibrate(&hil);
         let rec = dir.join("gap50.rec");
-        let (code, out, err) = fly_retrying(
+        let (code, out, err) = finish(fly_serial_with(
             &hil,
             &[
                 "--calibration",
@@ -415,7 +425,11 @@ fn mocap_estimator_over_the_hil() {
                 "--record",
                 rec.to_str().unwrap(),
             ],
-        );
+        ));
+        if code != Some(0) && attempt == 1 {
+            eprintln!("first attempt failed (retrying once): {out} {err}");
+            continue;
+        }
         assert_eq!(code, Some(0), "{out} {err}");
         let text = std::fs::read_to_string(&rec).unwrap();
         let degraded = column(&text, "state_degraded")
@@ -430,6 +444,7 @@ fn mocap_estimator_over_the_hil() {
             .copied()
             .fold(0.0, f64::max);
         assert!(worst_age < 0.05, "the state went stale: {worst_age} s");
+        break;
     }
 
     // 3. A 300 ms gap: the estimator stops after 100 ms and the loop's stale-state failsafe

@@ -405,8 +405,8 @@ pub fn vehicle_panel_ui(
             st.sigma[1].to_degrees()
         ));
         ui.label(format!(
-            "Poses: {} accepted, {} rejected (gated), {} stale",
-            st.ukf.poses_accepted, st.ukf.poses_rejected, st.ukf.poses_stale
+            "Poses: {} accepted, {} rejected (gated), {} stale, {} re-anchorings",
+            st.ukf.poses_accepted, st.ukf.poses_rejected, st.ukf.poses_stale, st.ukf.reanchored
         ));
         ui.label(format!(
             "Mocap: {:.0} Hz, latency {:.1} ms, {} frames, {} dropped, {} out of order, {} undecodable",

@@ -15,7 +15,10 @@
 //!   the IMU since (buffer and replay).
 //! - **Gating**: a pose whose normalized innovation squared exceeds the χ² bound (6 degrees of
 //!   freedom) is rejected and counted; the first [`WARM_UP`] poses (0.1 s) are not gated, while
-//!   the velocity and the biases settle.
+//!   the velocity and the biases settle. After [`REANCHOR_AFTER`] rejections in a row the filter
+//!   takes itself to be wrong (a stall, a bad transient) rather than the poses: it inflates its
+//!   position, velocity and attitude covariance and re-anchors on the next pose, instead of
+//!   rejecting everything until it times out.
 //! - **Health**: `Valid` while corrections arrive; `Degraded` after 25 ms without one (riding on
 //!   the IMU alone); `Invalid` after 100 ms, or at once when the covariance leaves its bounds or a
 //!   number is not finite.
@@ -31,6 +34,9 @@ pub const HISTORY: usize = 250;
 
 /// Poses accepted without gating after the start.
 pub const WARM_UP: u64 = 12;
+/// After this many poses rejected in a row (50 ms at 120 Hz) the filter, not the poses, is taken
+/// to be wrong: it re-anchors on the next one.
+pub const REANCHOR_AFTER: u32 = 6;
 
 type Cov = SMatrix<f64, N, N>;
 type ErrVec = SVector<f64, N>;
@@ -140,6 +146,9 @@ pub struct UkfConfig {
     /// Mocap noise: position [m] and attitude [rad] standard deviations.
     pub mocap_position: f64,
     pub mocap_attitude: f64,
+    /// Uncertainty of a pose's capture time relative to the IMU's clock [s]: it adds the motion
+    /// over that time to the measurement noise (v σ_t, ω σ_t).
+    pub timestamp_jitter: f64,
     /// χ² gate on the normalized innovation squared (6 dof; 22.46 is the 99.9 % point).
     pub gate: f64,
     /// Without an accepted pose for this long the state is degraded [s] …
@@ -160,6 +169,7 @@ impl Default for UkfConfig {
             accel_bias_walk: 1e-3,
             mocap_position: 1e-3,
             mocap_attitude: 0.3f64.to_radians(),
+            timestamp_jitter: 1e-3,
             gate: 22.46,
             degraded_after: 0.025,
             invalid_after: 0.1,
@@ -210,6 +220,8 @@ pub struct UkfStats {
     /// Last innovation: position [m] then attitude [rad], and its normalized square.
     pub innovation: [f64; 6],
     pub nis: f64,
+    /// Times the filter re-anchored after a run of rejections.
+    pub reanchored: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -236,6 +248,7 @@ pub struct Ukf {
     /// Index of the newest snapshot and how many are valid.
     head: usize,
     len: usize,
+    rejected_in_row: u32,
     pub stats: UkfStats,
 }
 
@@ -267,6 +280,7 @@ impl Ukf {
             history: Box::new([blank; HISTORY]),
             head: 0,
             len: 0,
+            rejected_in_row: 0,
             stats: UkfStats::default(),
         }
     }
@@ -435,9 +449,11 @@ impl Ukf {
             pzz += dz * dz.transpose() * w;
             pxz += d * dz.transpose() * w;
         }
+        let w = self.body_rates();
+        let j = self.cfg.timestamp_jitter;
         for k in 0..3 {
-            pzz[(k, k)] += self.cfg.mocap_position.powi(2);
-            pzz[(3 + k, 3 + k)] += self.cfg.mocap_attitude.powi(2);
+            pzz[(k, k)] += self.cfg.mocap_position.powi(2) + (self.x.v[k] * j).powi(2);
+            pzz[(3 + k, 3 + k)] += self.cfg.mocap_attitude.powi(2) + (w[k] * j).powi(2);
         }
         let mut r = Meas::zeros();
         r.fixed_rows_mut::<3>(0).copy_from(&(pose.p - self.x.p));
@@ -453,10 +469,28 @@ impl Ukf {
         self.stats.nis = nis;
         // The first poses settle the velocity and the biases: they are not gated.
         let warming_up = self.stats.poses_accepted < WARM_UP;
-        if !nis.is_finite() || (nis > self.cfg.gate && !warming_up) {
+        if !nis.is_finite() {
             self.stats.poses_rejected += 1;
             return false;
         }
+        if nis > self.cfg.gate && !warming_up {
+            self.rejected_in_row += 1;
+            if self.rejected_in_row < REANCHOR_AFTER {
+                self.stats.poses_rejected += 1;
+                return false;
+            }
+            // Rejected in a row for 50 ms: re-anchor on this pose.
+            self.rejected_in_row = 0;
+            self.stats.reanchored += 1;
+            for k in 0..3 {
+                self.p[(k, k)] += 0.1f64.powi(2);
+                self.p[(3 + k, 3 + k)] += 0.5f64.powi(2);
+                self.p[(6 + k, 6 + k)] += 5f64.to_radians().powi(2);
+            }
+            self.stats.poses_accepted += 1;
+            return self.correct(pose);
+        }
+        self.rejected_in_row = 0;
         let k = pxz * pzz_inv;
         self.x = self.x.plus(&(k * r));
         self.p -= k * pzz * k.transpose();

@@ -57,8 +57,8 @@ const B_G: [f64; 3] = [0.01, -0.02, 0.015];
 const B_A: [f64; 3] = [0.15, -0.1, 0.12];
 
 /// Runs the filter for `duration` [s]; `drop(t)` hides the poses captured at t; `outlier(t)`
-/// adds a 0.3 m jump to one.
-fn run(duration: f64, drop: impl Fn(f64) -> bool, outlier: impl Fn(f64) -> bool) -> Run {
+/// moves the pose captured at t by that much in x [m].
+fn run(duration: f64, drop: impl Fn(f64) -> bool, outlier: impl Fn(f64) -> f64) -> Run {
     let cfg = UkfConfig::default();
     let mut ukf = Ukf::new(cfg);
     let mut rng = Rng::new(7);
@@ -83,9 +83,7 @@ fn run(duration: f64, drop: impl Fn(f64) -> bool, outlier: impl Fn(f64) -> bool)
             let noise_p = Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 1e-3;
             let noise_q = Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 0.3f64.to_radians();
             let mut p = p + noise_p;
-            if outlier(next_capture) {
-                p.x += 0.3;
-            }
+            p.x += outlier(next_capture);
             if !drop(next_capture) {
                 pending.push_back(MocapPose {
                     t: next_capture,
@@ -132,7 +130,7 @@ fn rms(v: &[f64]) -> f64 {
 
 #[test]
 fn tracks_below_the_mocap_noise_and_learns_the_biases() {
-    let r = run(30.0, |_| false, |_| false);
+    let r = run(30.0, |_| false, |_| 0.0);
     let (p, v, a) = (rms(&r.pos), rms(&r.vel), rms(&r.att).to_degrees());
     // Position below the mocap's 1 mm per axis (√3 mm as a 3D norm); velocity < 2 cm/s;
     // attitude < 0.5°, at 1 kHz.
@@ -166,17 +164,43 @@ fn tracks_below_the_mocap_noise_and_learns_the_biases() {
 
 #[test]
 fn outliers_are_gated_out() {
-    let is_outlier = |t: f64| (10.0..10.1).contains(&t) || (20.0..20.02).contains(&t);
-    let r = run(25.0, |_| false, is_outlier);
-    assert!(r.ukf.stats.poses_rejected >= 12, "{:?}", r.ukf.stats);
+    // A burst of 5 frames (42 ms) and single bad frames every half second.
+    let swap = |t: f64| {
+        let bad =
+            (10.0..10.04).contains(&t) || (15.0..20.0).contains(&t) && (t % 0.5) < 1.0 / 120.0;
+        if bad {
+            0.3
+        } else {
+            0.0
+        }
+    };
+    let r = run(25.0, |_| false, swap);
+    assert!(r.ukf.stats.poses_rejected >= 15, "{:?}", r.ukf.stats);
+    assert_eq!(r.ukf.stats.reanchored, 0, "{:?}", r.ukf.stats);
     // The jumps never reached the state.
     let worst = r.pos.iter().copied().fold(0.0, f64::max);
     assert!(worst < 3e-3, "worst position error {worst} m");
 }
 
 #[test]
+fn a_persistent_jump_reanchors_instead_of_timing_out() {
+    // From 10 s on, every pose is 5 cm off (the rigid body was redefined): after 50 ms of
+    // rejections the filter re-anchors and never goes invalid.
+    let r = run(14.0, |_| false, |t| if t >= 10.0 { 0.05 } else { 0.0 });
+    assert!(r.ukf.stats.reanchored >= 1, "{:?}", r.ukf.stats);
+    assert!(r
+        .health
+        .iter()
+        .filter(|(t, _)| *t > 1.0)
+        .all(|(_, h)| !matches!(h, Health::Invalid(_))));
+    // It follows the new frame: 5 cm (the test's jump is in x) from the truth at the end.
+    let last = *r.pos.last().expect("samples");
+    assert!((last - 0.05).abs() < 3e-3, "final offset {last} m");
+}
+
+#[test]
 fn a_50_ms_gap_rides_on_the_imu_flagged_degraded() {
-    let r = run(12.0, |t| (8.0..8.05).contains(&t), |_| false);
+    let r = run(12.0, |t| (8.0..8.05).contains(&t), |_| 0.0);
     let during: Vec<_> = r
         .health
         .iter()
@@ -198,7 +222,7 @@ fn a_50_ms_gap_rides_on_the_imu_flagged_degraded() {
 
 #[test]
 fn a_300_ms_gap_stops_valid_output_after_100_ms() {
-    let r = run(10.0, |t| (8.0..8.3).contains(&t), |_| false);
+    let r = run(10.0, |t| (8.0..8.3).contains(&t), |_| 0.0);
     // The last pose before the gap was captured just before 8.0 s.
     let first_invalid = r
         .health

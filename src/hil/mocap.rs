@@ -93,7 +93,8 @@ impl MocapServer {
             }
         }
         while self.next_capture <= t {
-            let tc = self.next_capture;
+            // The pose is the one at `t` (the simulator's step), so it is stamped with `t`.
+            let tc = t;
             self.next_capture += 1.0 / RATE;
             self.frame += 1;
             if tc < self.gap_until {
