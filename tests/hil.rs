@@ -310,6 +310,19 @@ fn serial_link_refuses_a_missing_port() {
     assert_eq!(o.status.code(), Some(2));
 }
 
+/// A flight with the station's estimator on the HIL's motion capture.
+fn fly_mocap(hil: &Hil, cal: &str, extra: &[&str]) -> std::process::Child {
+    let base = [
+        "--calibration",
+        cal,
+        "--state",
+        "mocap",
+        "--natnet",
+        &hil.natnet,
+    ];
+    fly_serial_with(hil, &[&base[..], extra].concat())
+}
+
 /// A record's column, as numbers.
 fn column(text: &str, name: &str) -> Vec<f64> {
     let mut lines = text.lines().filter(|l| !l.starts_with('#'));
@@ -374,17 +387,7 @@ fn mocap_estimator_over_the_hil() {
             "{zeros:?}"
         );
         let cal = cal.to_str().unwrap().to_string();
-        let (code, out, err) = finish(fly_serial_with(
-            &hil,
-            &[
-                "--calibration",
-                &cal,
-                "--state",
-                "mocap",
-                "--natnet",
-                &hil.natnet,
-            ],
-        ));
+        let (code, out, err) = finish(fly_mocap(&hil, &cal, &[]));
         if code != Some(0) && attempt == 1 {
             eprintln!("first attempt failed (retrying once): {out} {err}");
             continue;
@@ -413,19 +416,7 @@ fn mocap_estimator_over_the_hil() {
         let hil = Hil::start(&["--mocap-gap", "10:0.05"]);
         let cal = calibrate(&hil);
         let rec = dir.join("gap50.rec");
-        let (code, out, err) = finish(fly_serial_with(
-            &hil,
-            &[
-                "--calibration",
-                &cal,
-                "--state",
-                "mocap",
-                "--natnet",
-                &hil.natnet,
-                "--record",
-                rec.to_str().unwrap(),
-            ],
-        ));
+        let (code, out, err) = finish(fly_mocap(&hil, &cal, &["--record", rec.to_str().unwrap()]));
         if code != Some(0) && attempt == 1 {
             eprintln!("first attempt failed (retrying once): {out} {err}");
             continue;
@@ -454,19 +445,7 @@ fn mocap_estimator_over_the_hil() {
         let hil = Hil::start(&["--mocap-gap", "10:0.3"]);
         let cal = calibrate(&hil);
         let rec = dir.join(format!("gap300-{attempt}.rec"));
-        let (code, out, err) = finish(fly_serial_with(
-            &hil,
-            &[
-                "--calibration",
-                &cal,
-                "--state",
-                "mocap",
-                "--natnet",
-                &hil.natnet,
-                "--record",
-                rec.to_str().unwrap(),
-            ],
-        ));
+        let (code, out, err) = finish(fly_mocap(&hil, &cal, &["--record", rec.to_str().unwrap()]));
         assert_eq!(code, Some(4), "{out} {err}");
         assert!(out.contains("\"reason\": \"state-stale\""), "{out}");
         let failsafe_t = num(&out, "t_s");

@@ -198,107 +198,70 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
         }
         plot_ui.vline(VLine::new("", scrub).color(Color32::GRAY));
     };
+    let plot = |id: &str, y: &str| {
+        Plot::new(id.to_string())
+            .height(height)
+            .legend(super::legend())
+            .link_axis(group, [true, false])
+            .x_axis_label("t [s]")
+            .y_axis_label(y.to_string())
+    };
+    // One line per item (rotor, joint, motor), named by `label`.
+    let lines =
+        |pu: &mut egui_plot::PlotUi, items: &[Vec<f64>], label: &dyn Fn(usize) -> String| {
+            for (k, y) in items.iter().enumerate() {
+                pu.line(Line::new(label(k), series(&p.t, y, 1.0)));
+            }
+        };
+    // Symmetric limits: the tightest of the joints' (all motors are drawn against it).
+    let links: Vec<_> = vehicle.arms.iter().flat_map(|a| a.links.iter()).collect();
+    let limit = |pu: &mut egui_plot::PlotUi, name: &str, lim: Option<f64>| {
+        if let Some(lim) = lim {
+            pu.hline(HLine::new(name, lim).color(Color32::RED));
+            pu.hline(HLine::new(name, -lim).color(Color32::RED));
+        }
+    };
     ui.columns(2, |cols| {
-        Plot::new("pv-theta")
-            .height(height)
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_label("t [s]")
-            .y_axis_label("θ0 [deg], u_r [N m]")
-            .show(&mut cols[0], |pu| {
-                pu.line(Line::new(
-                    "θ0 [deg]",
-                    series(&p.t, &p.theta0, 180.0 / std::f64::consts::PI),
-                ));
-                pu.line(Line::new("u_r [N m]", series(&p.t, &p.u_r, 1.0)));
-                add_marks(pu);
-            });
-        Plot::new("pv-ut")
-            .height(height)
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_label("t [s]")
-            .y_axis_label("u_t [N]")
-            .show(&mut cols[1], |pu| {
-                pu.line(Line::new("u_t [N]", series(&p.t, &p.u_t, 1.0)));
-                add_marks(pu);
-            });
-        Plot::new("pv-thrust")
-            .height(height)
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_label("t [s]")
-            .y_axis_label("rotor thrust [N]")
-            .show(&mut cols[0], |pu| {
-                for (k, f) in p.thrust.iter().enumerate() {
-                    pu.line(Line::new(format!("f_{} [N]", k + 1), series(&p.t, f, 1.0)));
-                }
-                pu.hline(HLine::new("thrust max", vehicle.rotors.thrust_max).color(Color32::RED));
-                pu.hline(HLine::new("thrust min", vehicle.rotors.thrust_min).color(Color32::RED));
-                add_marks(pu);
-            });
-        Plot::new("pv-tau")
-            .height(height)
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_label("t [s]")
-            .y_axis_label("joint torque τ [N m]")
-            .show(&mut cols[1], |pu| {
-                for (k, tau) in p.tau.iter().enumerate() {
-                    pu.line(Line::new(
-                        format!("τ_{} [N m]", k + 1),
-                        series(&p.t, tau, 1.0),
-                    ));
-                }
-                add_marks(pu);
-            });
-        let links: Vec<_> = vehicle.arms.iter().flat_map(|a| a.links.iter()).collect();
-        Plot::new("pv-motor-speed")
-            .height(height)
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_label("t [s]")
-            .y_axis_label("motor speed [rad/s]")
-            .show(&mut cols[0], |pu| {
-                for (k, w) in p.motor_speed.iter().enumerate() {
-                    pu.line(Line::new(
-                        format!("motor {} [rad/s]", k + 1),
-                        series(&p.t, w, 1.0),
-                    ));
-                }
-                if let Some(lim) = links
-                    .iter()
-                    .map(|l| l.actuator.velocity_limit)
-                    .reduce(f64::min)
-                {
-                    pu.hline(HLine::new("speed limit", lim).color(Color32::RED));
-                    pu.hline(HLine::new("speed limit", -lim).color(Color32::RED));
-                }
-                add_marks(pu);
-            });
-        Plot::new("pv-motor-torque")
-            .height(height)
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_label("t [s]")
-            .y_axis_label("motor torque [N m]")
-            .show(&mut cols[1], |pu| {
-                for (k, m) in p.motor_torque.iter().enumerate() {
-                    pu.line(Line::new(
-                        format!("motor {} [N m]", k + 1),
-                        series(&p.t, m, 1.0),
-                    ));
-                }
-                if let Some(lim) = links
-                    .iter()
-                    .map(|l| l.actuator.torque_limit)
-                    .reduce(f64::min)
-                {
-                    pu.hline(HLine::new("torque limit", lim).color(Color32::RED));
-                    pu.hline(HLine::new("torque limit", -lim).color(Color32::RED));
-                }
-                add_marks(pu);
-            });
+        plot("pv-theta", "θ0 [deg], u_r [N m]").show(&mut cols[0], |pu| {
+            pu.line(Line::new(
+                "θ0 [deg]",
+                series(&p.t, &p.theta0, 180.0 / std::f64::consts::PI),
+            ));
+            pu.line(Line::new("u_r [N m]", series(&p.t, &p.u_r, 1.0)));
+            add_marks(pu);
+        });
+        plot("pv-ut", "u_t [N]").show(&mut cols[1], |pu| {
+            pu.line(Line::new("u_t [N]", series(&p.t, &p.u_t, 1.0)));
+            add_marks(pu);
+        });
+        plot("pv-thrust", "rotor thrust [N]").show(&mut cols[0], |pu| {
+            lines(pu, &p.thrust, &|k| format!("f_{} [N]", k + 1));
+            pu.hline(HLine::new("thrust max", vehicle.rotors.thrust_max).color(Color32::RED));
+            pu.hline(HLine::new("thrust min", vehicle.rotors.thrust_min).color(Color32::RED));
+            add_marks(pu);
+        });
+        plot("pv-tau", "joint torque τ [N m]").show(&mut cols[1], |pu| {
+            lines(pu, &p.tau, &|k| format!("τ_{} [N m]", k + 1));
+            add_marks(pu);
+        });
+        plot("pv-motor-speed", "motor speed [rad/s]").show(&mut cols[0], |pu| {
+            lines(pu, &p.motor_speed, &|k| format!("motor {} [rad/s]", k + 1));
+            let lim = links
+                .iter()
+                .map(|l| l.actuator.velocity_limit)
+                .reduce(f64::min);
+            limit(pu, "speed limit", lim);
+            add_marks(pu);
+        });
+        plot("pv-motor-torque", "motor torque [N m]").show(&mut cols[1], |pu| {
+            lines(pu, &p.motor_torque, &|k| format!("motor {} [N m]", k + 1));
+            let lim = links
+                .iter()
+                .map(|l| l.actuator.torque_limit)
+                .reduce(f64::min);
+            limit(pu, "torque limit", lim);
+            add_marks(pu);
+        });
     });
 }
 
