@@ -141,10 +141,9 @@ fn finish(child: std::process::Child) -> (Option<i32>, String, String) {
     )
 }
 
-#[test]
-fn serial_path_end_to_end() {
-    let _turn = turn();
-    // The in-process reference on the same model and seed.
+/// The in-process flight the serial ones are measured against: (b), 3 s, the realistic model
+/// with the same seed [m of mean end-effector error].
+fn in_process_reference() -> f64 {
     let o = bin()
         .args([
             "fly",
@@ -158,7 +157,13 @@ fn serial_path_end_to_end() {
         ])
         .output()
         .unwrap();
-    let reference = num(&String::from_utf8_lossy(&o.stdout), "ee_error_mean_m");
+    num(&String::from_utf8_lossy(&o.stdout), "ee_error_mean_m")
+}
+
+#[test]
+fn serial_path_end_to_end() {
+    let _turn = turn();
+    let reference = in_process_reference();
     assert!(reference.is_finite());
 
     // 1. A whole flight over the serial path, after the joint calibration it needs.
@@ -338,20 +343,7 @@ fn column(text: &str, name: &str) -> Vec<f64> {
 #[test]
 fn mocap_estimator_over_the_hil() {
     let _turn = turn();
-    let o = bin()
-        .args([
-            "fly",
-            "-t",
-            "b",
-            "--duration",
-            "3",
-            "--json",
-            "--model",
-            "realistic",
-        ])
-        .output()
-        .unwrap();
-    let reference = num(&String::from_utf8_lossy(&o.stdout), "ee_error_mean_m");
+    let reference = in_process_reference();
     let dir = std::env::temp_dir().join(format!("pam-mocap-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
 

@@ -3,7 +3,7 @@
 
 use super::session::Session;
 use egui::{Color32, Ui};
-use egui_plot::{HLine, Line, Plot, PlotPoints};
+use egui_plot::{HLine, Line, PlotPoints};
 use pam_station::flight::Sample;
 use pam_station::vehicle::Vehicle;
 
@@ -94,15 +94,7 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
     let r = vehicle.rotors.count();
     let height = ((ui.available_height() - 20.0) / 3.0).clamp(100.0, 240.0);
     let group = ui.scope_id().with("live-time");
-    let plot = |id: &str, y: &str| {
-        Plot::new(id.to_string())
-            .height(height)
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_label("t [s]")
-            .y_axis_label(y.to_string())
-            .auto_bounds([true, true])
-    };
+    let plot = |id: &str, y: &str| super::time_plot(id, y, height, group).auto_bounds([true, true]);
     ui.columns(2, |cols| {
         plot("live-pos", "position [m]").show(&mut cols[0], |pu| {
             pu.line(line("x0 ref [m]", &data, |s| s.p0_d[0]));

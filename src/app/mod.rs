@@ -113,6 +113,16 @@ pub struct StationApp {
     close_warned: bool,
 }
 
+/// A plot over time [s] of `height`, its x axis linked to the others of `group`.
+pub fn time_plot(id: &str, y: &str, height: f32, group: egui::Id) -> egui_plot::Plot<'static> {
+    egui_plot::Plot::new(id.to_string())
+        .height(height)
+        .legend(legend())
+        .link_axis(group, [true, false])
+        .x_axis_label("t [s]")
+        .y_axis_label(y.to_string())
+}
+
 /// The plots' legend: small, top left, see-through.
 pub fn legend() -> egui_plot::Legend {
     egui_plot::Legend::default()

@@ -2,7 +2,7 @@
 //! feasibility verdict, and a 2D drawing of the vehicle that scrubs along the plan.
 
 use egui::{Color32, Pos2, Stroke, Ui};
-use egui_plot::{HLine, Line, Plot, PlotPoints, VLine};
+use egui_plot::{HLine, Line, PlotPoints, VLine};
 use pam_station::flatness::feasibility::motor_rates_and_torques;
 use pam_station::flatness::{
     sweep, FeasibilityReport, FeedForwardMode, Plan, PlanParams, Pose, Trajectory, Workspace,
@@ -198,14 +198,7 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
         }
         plot_ui.vline(VLine::new("", scrub).color(Color32::GRAY));
     };
-    let plot = |id: &str, y: &str| {
-        Plot::new(id.to_string())
-            .height(height)
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_label("t [s]")
-            .y_axis_label(y.to_string())
-    };
+    let plot = |id: &str, y: &str| super::time_plot(id, y, height, group);
     // One line per item (rotor, joint, motor), named by `label`.
     let lines =
         |pu: &mut egui_plot::PlotUi, items: &[Vec<f64>], label: &dyn Fn(usize) -> String| {
