@@ -444,7 +444,13 @@ fn mocap_estimator_over_the_hil() {
         let text = std::fs::read_to_string(&rec).unwrap();
         let t = column(&text, "t");
         let deg = column(&text, "state_degraded");
-        let Some(first) = deg.iter().position(|d| *d == 1.0) else {
+        // The degraded run that leads into the failsafe: a loaded machine may flag a tick or
+        // two degraded earlier in the flight (a late pose), which is not the gap.
+        let end = t
+            .iter()
+            .rposition(|ti| *ti <= failsafe_t + 1e-9)
+            .unwrap_or(0);
+        let Some(last) = (0..=end).rev().find(|&i| deg[i] == 1.0) else {
             let stall = column(&text, "period_error_us")
                 .iter()
                 .copied()
@@ -458,6 +464,15 @@ fn mocap_estimator_over_the_hil() {
             );
             continue;
         };
+        let first = (0..=last)
+            .rev()
+            .take_while(|&i| deg[i] == 1.0)
+            .last()
+            .unwrap_or(last);
+        let earlier = deg[..first].iter().filter(|d| **d == 1.0).count();
+        if earlier > 0 {
+            eprintln!("mocap 300 ms gap: {earlier} degraded ticks earlier in the flight");
+        }
         // Degraded from 25 ms after the last pose; the threshold is 100 + 50 ms after it.
         let last_pose = t[first] - 0.025;
         let late = failsafe_t - (last_pose + 0.15);
