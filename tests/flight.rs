@@ -114,6 +114,87 @@ fn stale_state_triggers_blind_descent_within_100_ms() {
     }
 }
 
+/// The real chain in-process (CONVENTIONS §5): the simulator's cameras (120 Hz, 8 ms late) and
+/// IMU (1 kHz, biased) through the station's UKF. It flies (b) at least as well as the
+/// measured-state stand-in (within 1.5 times), allocates nothing per tick, and is reproducible.
+/// A camera outage rides on the IMU, flagged degraded, until the estimator gives up 100 ms after
+/// the last pose; the stale-state failsafe follows 50 ms later.
+#[test]
+fn the_estimator_chain_flies_in_process() {
+    let (code, stand_in) = fly(&["-t", "b", "--model", "realistic"]);
+    assert_eq!(code, 0, "{stand_in}");
+    let chain_args = [
+        "fly",
+        "--json",
+        "-t",
+        "b",
+        "--model",
+        "realistic",
+        "--state",
+        "mocap",
+    ];
+    let (code, chain, err) = pam(&chain_args);
+    assert_eq!(code, Some(0), "{chain} {err}");
+    assert!(chain.contains("\"failsafe\": null"), "{chain}");
+    let (ee, reference) = (
+        num(&chain, "ee_error_mean_m"),
+        num(&stand_in, "ee_error_mean_m"),
+    );
+    assert!(
+        ee < 1.5 * reference,
+        "with the estimator {ee} m, with the stand-in {reference} m"
+    );
+    assert_eq!(num(&chain, "allocations"), 0.0, "{chain}");
+    assert!(err.contains("estimator: valid"), "{err}");
+    assert_eq!(
+        pam(&chain_args).1,
+        chain,
+        "the same seed flies the same flight"
+    );
+
+    let dir = std::env::temp_dir().join(format!("pam-chain-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rec = dir.join("drop.rec");
+    let dropped = [&chain_args[..], &["--fault", "state-drop@20", "--record"]].concat();
+    let (code, j, err) = pam(&[&dropped[..], &[rec.to_str().unwrap()]].concat());
+    assert_eq!(code, Some(4), "{j} {err}");
+    assert!(j.contains("\"reason\": \"state-stale\""), "{j}");
+    // The last pose is captured within one camera period (8.3 ms) before 20 s.
+    let t = num(&j, "t_s");
+    assert!((20.14..=20.16).contains(&t), "fired at {t}");
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let (ct, cd, cx, ctx) = (col("t"), col("state_degraded"), col("x0"), col("true_x0"));
+    let mut degraded = Vec::new();
+    let mut worst = 0f64;
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        let ti: f64 = f[ct].parse().unwrap();
+        if f[cd] == "1" {
+            degraded.push(ti);
+        }
+        if ti < 20.0 {
+            let e = f[cx].parse::<f64>().unwrap() - f[ctx].parse::<f64>().unwrap();
+            worst = worst.max(e.abs());
+        }
+    }
+    assert!(
+        worst < 5e-3,
+        "estimate {worst} m from the truth before the outage"
+    );
+    let (first, last) = (degraded[0], degraded[degraded.len() - 1]);
+    assert!(
+        (20.017..=20.027).contains(&first) && (20.09..=20.1).contains(&last),
+        "degraded from {first} to {last} s"
+    );
+    assert_eq!(
+        degraded.len() as f64,
+        ((last - first) / 0.002).round() + 1.0
+    );
+}
+
 #[test]
 fn kill_cuts_at_once_and_ends_disarmed() {
     let (code, out, _) = pam(&["fly", "-t", "b", "--fault", "kill@12.5"]);

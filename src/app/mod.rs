@@ -159,6 +159,7 @@ impl StationApp {
         let mut session = Session::new(LinkChoice::Sim {
             model: ModelKind::Realistic,
             seed: 1,
+            estimated: false,
         });
         session.connect(&vehicle);
         let tuned_path = format!("{}-tuned.toml", vehicle.name);
@@ -231,9 +232,19 @@ impl StationApp {
                 .flights_dir
                 .join(format!("{stamp}_{safe}_{}.rrd", mode.as_str()));
             let (link, model, seed) = match &self.session.choice {
-                LinkChoice::Sim { model, seed } => {
-                    ("sim", model.as_str().to_string(), seed.to_string())
-                }
+                LinkChoice::Sim {
+                    model,
+                    seed,
+                    estimated,
+                } => (
+                    if *estimated {
+                        "sim (mocap + IMU, UKF)"
+                    } else {
+                        "sim"
+                    },
+                    model.as_str().to_string(),
+                    seed.to_string(),
+                ),
                 LinkChoice::Serial { .. } => ("serial", "hardware".to_string(), "-".to_string()),
             };
             let meta = vec![

@@ -12,7 +12,7 @@ use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::runner::{Clock, LoopHandle, RunReport, RunSpec};
 use pam_station::flight::{Flight, OperatorCommand, Sample};
 use pam_station::link::serial::SerialLink;
-use pam_station::link::sim::SimLink;
+use pam_station::link::sim::{SimLink, SimState};
 use pam_station::link::{
     ActuatorCommand, BaseState, FaultKind, Link, LinkHealth, LinkMeasurement, Plant, StateSource,
 };
@@ -28,7 +28,13 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone, PartialEq)]
 pub enum LinkChoice {
     /// The simulated vehicle, in-process.
-    Sim { model: ModelKind, seed: u64 },
+    Sim {
+        model: ModelKind,
+        seed: u64,
+        /// The state from the simulated cameras and IMU through the UKF, not the simulator's
+        /// measured state.
+        estimated: bool,
+    },
     /// The hardware (or the HIL simulator) over two serial ports; the state from the vehicle's
     /// own stream, or from motion capture fused with the IMU by the station (`mocap`).
     Serial {
@@ -159,7 +165,8 @@ pub struct Session {
     pub reconnect: bool,
     /// Test hook: the longest the loop may run [s] (default: four hours).
     pub max_time: f64,
-    /// The estimator's monitor, with a motion-capture serial link (lasts through the flight).
+    /// The estimator's monitor, with motion capture (serial, or the simulator's chain); it
+    /// lasts through the flight.
     pub estimator: Option<pam_station::link::serial::EstimatorMonitor>,
     /// When the running loop was started (its tick k is due k periods later, at the earliest).
     pub loop_started: Option<Instant>,
@@ -202,8 +209,13 @@ impl Session {
         }
         self.last_error = None;
         self.warnings.clear();
+        self.estimator = None;
         match &self.choice {
-            LinkChoice::Sim { model, seed } => {
+            LinkChoice::Sim {
+                model,
+                seed,
+                estimated,
+            } => {
                 let sim = Sim::new(
                     vehicle,
                     SimConfig {
@@ -212,8 +224,16 @@ impl Session {
                         ..SimConfig::default()
                     },
                 );
-                self.conn =
-                    Conn::Connected(Box::new(AnyLink::Sim(Box::new(SimLink::new(vehicle, sim)))));
+                let state = if *estimated {
+                    SimState::Estimated
+                } else {
+                    SimState::Measured
+                };
+                let link = SimLink::with_state(vehicle, sim, state);
+                self.estimator = link
+                    .estimator_status()
+                    .map(pam_station::link::serial::EstimatorMonitor::in_process);
+                self.conn = Conn::Connected(Box::new(AnyLink::Sim(Box::new(link))));
             }
             LinkChoice::Serial { vtol, arm, mocap } => {
                 let state = match mocap {
@@ -240,6 +260,7 @@ impl Session {
         }
         self.conn = Conn::Idle;
         self.reconnect = false;
+        self.estimator = None;
         true
     }
 

@@ -399,3 +399,40 @@ fn serial_link_with_motion_capture_shows_the_estimator_health() {
     h.run_steps(1);
     drop(hil);
 }
+
+/// The simulated vehicle with the real chain: its cameras and IMU through the UKF. Connected,
+/// the panel shows the estimator valid, on the poses of its time on the ground.
+#[test]
+fn simulated_vehicle_with_the_estimator_chain_shows_its_health() {
+    let mut h = harness("chain");
+    h.get_by_label("Disconnect").click();
+    h.run_steps(2);
+    assert!(h.state().session.estimator.is_none());
+    h.get_by_label("State from simulated mocap (120 Hz) + IMU (1 kHz) through the UKF")
+        .click();
+    h.run_steps(1);
+    h.get_by_label("Connect").click();
+    h.run_steps(2);
+    let st = h
+        .state()
+        .session
+        .estimator
+        .as_ref()
+        .and_then(|m| m.try_status())
+        .expect("the chain's monitor");
+    assert_eq!(st.health, pam_station::estimation::Health::Valid);
+    // 2 s on the ground at 120 Hz, less the one still in flight.
+    assert!((230..=240).contains(&st.ukf.poses_accepted), "{:?}", st.ukf);
+    assert!(
+        st.sigma[0] < 2e-3 && st.sigma[1] < 0.5f64.to_radians(),
+        "{st:?}"
+    );
+    h.get_by_label("Estimator: VALID");
+    h.get_by_label_contains("Poses: ");
+    step_until(&mut h, Duration::from_secs(3), "the arming checks", |a| {
+        a.not_ready().is_empty()
+    });
+    h.get_by_label("Disconnect").click();
+    h.run_steps(1);
+    assert!(h.state().session.estimator.is_none());
+}

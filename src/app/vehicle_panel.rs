@@ -42,6 +42,8 @@ pub struct VehiclePanel {
     pub ports: Vec<String>,
     /// The state from motion capture (NatNet) + IMU, fused on the station.
     pub mocap: bool,
+    /// The simulated vehicle's state from its simulated cameras and IMU through the UKF.
+    pub sim_estimated: bool,
     pub natnet_server: String,
     pub body: String,
     pub axes: pam_station::link::natnet::Axes,
@@ -79,6 +81,7 @@ impl VehiclePanel {
             arm_port: String::new(),
             ports: available_ports(),
             mocap: false,
+            sim_estimated: false,
             natnet_server: "127.0.0.1:1510".into(),
             body: "pam".into(),
             axes: pam_station::link::natnet::Axes::YUp,
@@ -122,6 +125,7 @@ impl VehiclePanel {
             LinkChoice::Sim {
                 model: self.model,
                 seed: self.seed,
+                estimated: self.sim_estimated,
             }
         }
     }
@@ -264,6 +268,14 @@ pub fn vehicle_panel_ui(
                 let l = ui.label("Seed");
                 ui.add(egui::DragValue::new(&mut vp.seed)).labelled_by(l.id);
             });
+            ui.checkbox(
+                &mut vp.sim_estimated,
+                "State from simulated mocap (120 Hz) + IMU (1 kHz) through the UKF",
+            )
+            .on_hover_text(
+                "Off: the simulator's measured state (5 ms late, with noise), the stand-in for the estimator. \
+                 On: the real chain, as with motion capture on hardware.",
+            );
         });
         ui.radio_value(&mut vp.serial, true, "Serial ports (hardware or HIL)");
         ui.indent("serial", |ui| {

@@ -6,7 +6,7 @@ use pam_station::flatness::{
 };
 use pam_station::flight::runner::{self, Clock, FaultKind, RunReport, RunSpec};
 use pam_station::flight::{Flight, FlightConfig};
-use pam_station::link::sim::SimLink;
+use pam_station::link::sim::{SimLink, SimState};
 use pam_station::link::{BaseState, LinkMeasurement, Plant};
 use pam_station::sim::{ModelKind, Sim, SimConfig};
 use pam_station::vehicle::{Gains, Vehicle};
@@ -28,9 +28,11 @@ pub enum LinkArg {
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StateArg {
-    /// The pose and twist the vehicle streams (the HIL's stand-in for mocap + estimator).
+    /// The stand-in for mocap + estimator: in-process, the simulator's measured state; over
+    /// serial, the pose and twist the vehicle (the HIL) streams.
     Sim,
-    /// Motion capture (NatNet) fused with the VTOL's IMU by the station's UKF.
+    /// Motion capture fused with the IMU by the station's UKF: over serial, NatNet frames
+    /// (`--natnet`) and the VTOL's IMU; in-process, the simulator's cameras and IMU.
     Mocap,
 }
 
@@ -81,7 +83,7 @@ pub struct FlyArgs {
     /// Joint calibration file (with `--link serial`) [default: the one the vehicle names].
     #[arg(long, value_name = "F")]
     pub calibration: Option<PathBuf>,
-    /// Where the base's state comes from (with `--link serial`).
+    /// Where the base's state comes from.
     #[arg(long, value_enum, default_value = "sim")]
     pub state: StateArg,
     /// With `--state mocap`: the NatNet server's command address (Motive: HOST:1510; the HIL
@@ -206,10 +208,12 @@ pub struct FlightSetup {
     pub viewer: Option<String>,
 }
 
+#[allow(clippy::too_many_arguments)]
 pub fn fly_once(
     setup: &FlightSetup,
     mode: FeedForwardMode,
     model: ModelKind,
+    state: SimState,
     seed: u64,
     clock: Clock,
     faults: Vec<(f64, FaultKind)>,
@@ -223,7 +227,13 @@ pub fn fly_once(
             ..SimConfig::default()
         },
     );
-    fly_plant(setup, mode, SimLink::new(v, sim), clock, faults)
+    fly_plant(
+        setup,
+        mode,
+        SimLink::with_state(v, sim, state),
+        clock,
+        faults,
+    )
 }
 
 /// Whether a vehicle may arm for a flight of `setup`'s task, and the plan it would fly.
@@ -527,6 +537,10 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                     ModelKind::from(args.model).as_str().to_string(),
                 ),
                 ("seed".to_string(), args.seed.to_string()),
+                (
+                    "state".to_string(),
+                    format!("{:?}", args.state).to_lowercase(),
+                ),
                 ("vtol_rate_hz".to_string(), format!("{:?}", rates.0)),
                 ("faults".to_string(), args.fault.join(" ")),
                 ("vehicle_file".to_string(), vsource.name.clone()),
@@ -557,7 +571,16 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                 Some(ClockArg::Wall) => Clock::Wall,
                 _ => Clock::Virtual,
             };
-            fly_once(&s, mode, model, args.seed, clock, faults)?
+            if args.natnet.is_some() || args.natnet_multicast.is_some() {
+                return Err(Fail::BadInput(
+                    "--natnet: the in-process simulator has its own simulated cameras; a NatNet server is for --link serial".into(),
+                ));
+            }
+            let state = match args.state {
+                StateArg::Sim => SimState::Measured,
+                StateArg::Mocap => SimState::Estimated,
+            };
+            fly_once(&s, mode, model, state, args.seed, clock, faults)?
         }
         LinkArg::Serial => {
             if args.clock == Some(ClockArg::Virtual) {
@@ -779,7 +802,15 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                     record: None,
                     viewer: None,
                 };
-                match fly_once(&s, *mode, model, *seed, Clock::Virtual, Vec::new()) {
+                match fly_once(
+                    &s,
+                    *mode,
+                    model,
+                    SimState::Measured,
+                    *seed,
+                    Clock::Virtual,
+                    Vec::new(),
+                ) {
                     Ok(r) => {
                         let mut res = results.lock().unwrap_or_else(|p| p.into_inner());
                         res.push((*traj, *mode, *seed, r));

@@ -234,7 +234,7 @@ struct Snapshot {
 }
 
 /// The filter.
-#[derive(Clone)]
+#[derive(Debug, Clone)]
 pub struct Ukf {
     cfg: UkfConfig,
     x: NavState,

@@ -691,7 +691,7 @@ impl Flight {
         self.last_t = t;
         let n = self.vehicle.link_count();
         let r = self.vehicle.rotors.count();
-        let arm_due = self.tick % self.arm_every == 0;
+        let arm_due = self.tick.is_multiple_of(self.arm_every);
         self.tick += 1;
 
         // Measurements into the controller's state; note freshness and NaN.

@@ -7,10 +7,10 @@ use crate::sim::{Rng, TrueState};
 use std::collections::VecDeque;
 use std::net::{SocketAddr, UdpSocket};
 
-pub const RATE: f64 = 120.0;
-pub const LATENCY: f64 = 0.008;
-pub const NOISE_POSITION: f64 = 1e-3;
-pub const NOISE_ATTITUDE_DEG: f64 = 0.3;
+pub use crate::sim::realistic::{
+    MOCAP_LATENCY as LATENCY, MOCAP_NOISE_ATTITUDE as NOISE_ATTITUDE,
+    MOCAP_NOISE_POSITION as NOISE_POSITION, MOCAP_RATE as RATE,
+};
 /// The rigid body the HIL streams.
 pub const BODY_NAME: &str = "pam";
 pub const BODY_ID: i32 = 1;
@@ -107,7 +107,7 @@ impl MocapServer {
                     * NOISE_POSITION;
             let dq = nalgebra::UnitQuaternion::from_scaled_axis(
                 nalgebra::Vector3::new(n(&mut self.rng), n(&mut self.rng), n(&mut self.rng))
-                    * NOISE_ATTITUDE_DEG.to_radians(),
+                    * NOISE_ATTITUDE,
             );
             let (position, orientation) = Axes::YUp.from_ned(&p, &(truth.world_from_body * dq));
             let us = |s: f64| (s.max(0.0) * CLOCK_HZ as f64) as u64;
@@ -130,7 +130,7 @@ impl MocapServer {
                             n_(&mut self.rng),
                             n_(&mut self.rng),
                             n_(&mut self.rng),
-                        ) * NOISE_ATTITUDE_DEG.to_radians(),
+                        ) * NOISE_ATTITUDE,
                     );
                     let r = truth.world_from_body
                         * nalgebra::UnitQuaternion::from_axis_angle(

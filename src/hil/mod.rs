@@ -85,12 +85,11 @@ impl Hil {
         state.mocap = Some(server);
         if model == ModelKind::Realistic {
             // The real chain's IMU: white noise and a constant bias per axis, drawn per seed.
-            let mut r = crate::sim::Rng::new(seed ^ 0x1A2B);
-            state.imu_bias = (
-                nalgebra::Vector3::new(r.symmetric(0.02), r.symmetric(0.02), r.symmetric(0.02)),
-                nalgebra::Vector3::new(r.symmetric(0.15), r.symmetric(0.15), r.symmetric(0.15)),
+            state.imu_bias = crate::sim::realistic::imu_biases(seed);
+            state.imu_noise = (
+                crate::sim::realistic::IMU_GYRO_NOISE,
+                crate::sim::realistic::IMU_ACCEL_NOISE,
             );
-            state.imu_noise = (IMU_GYRO_NOISE, IMU_ACCEL_NOISE);
         }
         let (stop2, faults2, truth2) = (stop.clone(), faults.clone(), truth.clone());
         let join = std::thread::Builder::new()
@@ -180,10 +179,6 @@ struct State {
     imu_bias: (nalgebra::Vector3<f64>, nalgebra::Vector3<f64>),
     imu_noise: (f64, f64),
 }
-
-/// The realistic model's IMU white noise per 1 kHz sample: gyro [rad/s], accelerometer [m/s²].
-pub const IMU_GYRO_NOISE: f64 = 0.003;
-pub const IMU_ACCEL_NOISE: f64 = 0.05;
 
 impl State {
     fn new(vehicle: &Vehicle, sim: Sim, vtol: TTYPort, arm: TTYPort) -> Self {
@@ -542,7 +537,6 @@ impl State {
                     let v = tr.v0_in_world;
                     let a = (v - self.prev_v) / self.sim.step_size();
                     self.prev_v = v;
-                    let g = nalgebra::Vector3::new(0.0, 0.0, crate::vehicle::GRAVITY);
                     let (bg, ba) = self.imu_bias;
                     let (ng, na) = self.imu_noise;
                     let w = tr.omega_in_body;
@@ -557,7 +551,9 @@ impl State {
                             nalgebra::Vector3::zeros()
                         }
                     };
-                    let f = tr.world_from_body.inverse() * (a - g) + ba + noise(na);
+                    let f = crate::sim::realistic::specific_force(&tr.world_from_body, &a)
+                        + ba
+                        + noise(na);
                     let w = w + bg + noise(ng);
                     let imu = vp::Imu {
                         stamp_us,

@@ -82,14 +82,30 @@ pub struct EstimatorStatus {
 /// Reads the estimator's status from another thread (the GUI) without ever waiting: it lasts
 /// while the link is flown by the loop.
 #[derive(Clone)]
-pub struct EstimatorMonitor {
-    shared: Arc<Mutex<Shared>>,
-    mocap: crate::link::natnet::ReceiverMonitor,
+pub struct EstimatorMonitor(Monitored);
+
+#[derive(Clone)]
+enum Monitored {
+    Serial {
+        shared: Arc<Mutex<Shared>>,
+        mocap: crate::link::natnet::ReceiverMonitor,
+    },
+    /// The in-process simulator's chain ([`crate::link::sim::SimState::Estimated`]).
+    InProcess(Arc<crate::link::sim::ChainStatus>),
 }
 
 impl EstimatorMonitor {
+    /// A monitor of the in-process simulator's estimator.
+    pub fn in_process(status: Arc<crate::link::sim::ChainStatus>) -> Self {
+        Self(Monitored::InProcess(status))
+    }
+
     pub fn try_status(&self) -> Option<EstimatorStatus> {
-        let s = self.shared.try_lock().ok()?;
+        let (shared, mocap) = match &self.0 {
+            Monitored::Serial { shared, mocap } => (shared, mocap),
+            Monitored::InProcess(s) => return Some(s.load()),
+        };
+        let s = shared.try_lock().ok()?;
         let (health, ukf) = s.estimator?;
         let sigma = s.estimator_sigma;
         drop(s);
@@ -97,7 +113,7 @@ impl EstimatorMonitor {
             health,
             ukf,
             sigma,
-            mocap: self.mocap.try_stats()?,
+            mocap: mocap.try_stats()?,
         })
     }
 }
@@ -356,10 +372,10 @@ impl SerialLink {
 
     /// A monitor of the estimator, with `--state mocap`.
     pub fn estimator_monitor(&self) -> Option<EstimatorMonitor> {
-        Some(EstimatorMonitor {
+        Some(EstimatorMonitor(Monitored::Serial {
             shared: self.shared.clone(),
             mocap: self.mocap.as_ref()?.monitor(),
-        })
+        }))
     }
 
     /// The estimator's health and counters and the motion capture's, with `--state mocap`

@@ -43,6 +43,8 @@ impl fmt::Display for ModelKind {
 
 /// The realistic model's fixed imperfections (CONVENTIONS §5). Not to be tuned.
 pub mod realistic {
+    use nalgebra::{UnitQuaternion, Vector3};
+
     /// Mass and inertia mismatch: each body's mass and inertia scaled by 1 + U(−a, a).
     pub const MASS_MISMATCH: f64 = 0.05;
     /// The testbed's first joint sits this far below the VTOL CoM, along +z0 [m].
@@ -66,6 +68,40 @@ pub mod realistic {
     pub const NOISE_VELOCITY: f64 = 0.01;
     pub const NOISE_ATTITUDE: f64 = 0.3 * std::f64::consts::PI / 180.0;
     pub const NOISE_RATE: f64 = 0.01;
+
+    /// The real chain (CONVENTIONS §5, after the estimator issue): motion capture at 120 Hz with
+    /// 1 mm / 0.3° noise and 8 ms latency, and an IMU at 1 kHz, into the UKF.
+    pub const MOCAP_RATE: f64 = 120.0;
+    pub const MOCAP_LATENCY: f64 = 0.008;
+    pub const MOCAP_NOISE_POSITION: f64 = 0.001;
+    pub const MOCAP_NOISE_ATTITUDE: f64 = 0.3 * std::f64::consts::PI / 180.0;
+    pub const IMU_RATE: f64 = 1000.0;
+    /// IMU white noise per sample: gyro [rad/s], accelerometer [m/s²]. §5 gives none; these are
+    /// a hobby-grade MEMS IMU's (the estimator issue's note).
+    pub const IMU_GYRO_NOISE: f64 = 0.003;
+    pub const IMU_ACCEL_NOISE: f64 = 0.05;
+    /// Constant IMU biases, each axis drawn per seed from U(−b, b): gyro [rad/s], accel [m/s²].
+    pub const IMU_GYRO_BIAS: f64 = 0.02;
+    pub const IMU_ACCEL_BIAS: f64 = 0.15;
+
+    /// The IMU's constant biases for a seed: gyro [rad/s] and accelerometer [m/s²] (the same
+    /// for the HIL's IMU and the in-process chain's).
+    pub fn imu_biases(seed: u64) -> (Vector3<f64>, Vector3<f64>) {
+        let mut r = super::Rng::new(seed ^ 0x1A2B);
+        let mut v = |a: f64| Vector3::new(r.symmetric(a), r.symmetric(a), r.symmetric(a));
+        let g = v(IMU_GYRO_BIAS);
+        (g, v(IMU_ACCEL_BIAS))
+    }
+
+    /// What an ideal accelerometer on the base reads: the specific force in the body frame,
+    /// f = R⁻¹ (a − g), with g = (0, 0, +9.81) in NED [m/s²].
+    pub fn specific_force(
+        world_from_body: &UnitQuaternion<f64>,
+        accel_in_world: &Vector3<f64>,
+    ) -> Vector3<f64> {
+        let g = Vector3::new(0.0, 0.0, crate::vehicle::GRAVITY);
+        world_from_body.inverse() * (accel_in_world - g)
+    }
 }
 
 /// Ground contact parameters (compliant point contacts on z = 0).

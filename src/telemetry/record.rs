@@ -190,7 +190,7 @@ impl RecordWriter {
         self.out.write_all(l.as_bytes())?;
         self.rows += 1;
         // Flush every 25 ticks (50 ms at 500 Hz): a killed process loses at most that.
-        if self.rows % 25 == 0 {
+        if self.rows.is_multiple_of(25) {
             self.out.flush()?;
         }
         Ok(())
