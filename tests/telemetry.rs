@@ -72,10 +72,9 @@ fn a_stalled_live_viewer_drops_and_counts_while_the_record_stays_complete() {
     assert_eq!(stats.written, report.ticks);
     let text = std::fs::read_to_string(&rec).unwrap();
     let r = read_record(&text).unwrap();
-    assert_eq!(r.rows.len() as u64, report.ticks);
-    let tick = r.columns.iter().position(|c| c == "tick").unwrap();
-    for (i, row) in r.rows.iter().enumerate() {
-        assert_eq!(row[tick], i.to_string());
+    assert_eq!(r.len() as u64, report.ticks);
+    for (i, tick) in r.values("tick").unwrap().iter().enumerate() {
+        assert_eq!(*tick, i as f64);
     }
     // The loop's own work never waited on the stalled sink: every tick's compute time stayed
     // far below the 2 ms period. (Its wake-up jitter is the OS's; it is reported, not asserted.)
@@ -118,7 +117,7 @@ fn an_rrd_recording_decodes_back_to_what_the_loop_produced() {
         String::from_utf8_lossy(&out.stderr)
     );
     let record = read_record(&std::fs::read_to_string(dir.join("flight.rec")).unwrap()).unwrap();
-    let ticks = record.rows.len();
+    let ticks = record.len();
 
     let mut rows: HashMap<String, usize> = HashMap::new();
     let mut last: HashMap<String, Vec<f64>> = HashMap::new();
@@ -146,10 +145,7 @@ fn an_rrd_recording_decodes_back_to_what_the_loop_produced() {
     assert!(blueprint_msgs > 0, "the default blueprint is in the file");
 
     let v = paper();
-    let col = |name: &str| {
-        let c = record.columns.iter().position(|c| c == name).unwrap();
-        record.rows[ticks - 1][c].parse::<f64>().unwrap()
-    };
+    let col = |name: &str| record.values(name).unwrap()[ticks - 1];
     for (path, names) in RerunSink::scalar_entities(&v) {
         let key = format!("/{path}");
         assert_eq!(
@@ -178,16 +174,15 @@ fn an_rrd_recording_decodes_back_to_what_the_loop_produced() {
     );
     // The ideal model measures the exact state with the exact geometry: the end effector from
     // the measured state is the simulator's, on every tick.
-    let c = |n: &str| record.columns.iter().position(|c| c == n).unwrap();
+    let c = |n: &str| record.values(n).unwrap();
     let (ex, tx, ez, tz) = (c("ee_x_1"), c("true_ee_x_1"), c("ee_z_1"), c("true_ee_z_1"));
-    let worst = record
-        .rows
-        .iter()
-        .map(|r| {
-            let f = |i: usize| r[i].parse::<f64>().unwrap();
-            (f(ex) - f(tx)).abs().max((f(ez) - f(tz)).abs())
-        })
+    let worst = (0..ticks)
+        .map(|k| (ex[k] - tx[k]).abs().max((ez[k] - tz[k]).abs()))
         .fold(0.0, f64::max);
+    assert!(
+        ex.iter().all(|x| x.is_finite()),
+        "every tick has an estimate"
+    );
     assert!(worst < 1e-6, "measured vs true end effector: {worst} m");
     assert!(
         last["/links"][0] <= 20.0,

@@ -48,14 +48,9 @@ impl Inspector {
         match load(path) {
             Ok(record) => {
                 let lines = describe(path, &record);
-                let task_start = column(&record, "phase").and_then(|c| {
-                    let t = column(&record, "t")?;
-                    record
-                        .rows
-                        .iter()
-                        .find(|r| r[c] == "task")
-                        .and_then(|r| r[t].parse().ok())
-                });
+                let task_start = (0..record.len())
+                    .find(|&k| record.text("phase", k) == Some("task"))
+                    .and_then(|k| record.values("t")?.get(k).copied());
                 self.loaded.retain(|l| l.path != path);
                 self.loaded.push(Loaded {
                     path: path.to_path_buf(),
@@ -93,7 +88,9 @@ impl Inspector {
             return;
         }
         let result = if self.loaded.len() == 1 {
-            std::fs::write(&out, self.loaded[0].record.to_csv())
+            self.loaded[0]
+                .record
+                .export_csv(&out)
                 .map(|_| format!("wrote {}", out.display()))
         } else {
             std::fs::create_dir_all(&out).and_then(|_| {
@@ -102,7 +99,7 @@ impl Inspector {
                         .path
                         .file_stem()
                         .map_or("record".into(), |s| s.to_string_lossy().into_owned());
-                    std::fs::write(out.join(format!("{name}.csv")), l.record.to_csv())?;
+                    l.record.export_csv(&out.join(format!("{name}.csv")))?;
                 }
                 Ok(format!(
                     "wrote {} CSV files into {}",
@@ -116,10 +113,6 @@ impl Inspector {
             Err(e) => (false, format!("{}: {e}", out.display())),
         });
     }
-}
-
-fn column(rec: &Record, name: &str) -> Option<usize> {
-    rec.columns.iter().position(|c| c == name)
 }
 
 pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
@@ -236,8 +229,7 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
         .height((ui.available_height() - 10.0).max(200.0))
         .show(ui, |pu| {
             for l in &ins.loaded {
-                let (Some(tc), Some(vc)) = (column(&l.record, "t"), column(&l.record, &name))
-                else {
+                let (Some(t), Some(v)) = (l.record.values("t"), l.record.values(&name)) else {
                     continue;
                 };
                 let shift = if align {
@@ -245,14 +237,13 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
                 } else {
                     0.0
                 };
-                let step = (l.record.rows.len() / 4000).max(1);
-                let pts: Vec<[f64; 2]> = l
-                    .record
-                    .rows
+                let step = (l.record.len() / 4000).max(1);
+                let pts: Vec<[f64; 2]> = t
                     .iter()
+                    .zip(v)
                     .step_by(step)
-                    .filter_map(|r| Some([r[tc].parse::<f64>().ok()? - shift, r[vc].parse().ok()?]))
-                    .filter(|p: &[f64; 2]| p[1].is_finite())
+                    .map(|(t, v)| [t - shift, *v])
+                    .filter(|p| p[1].is_finite())
                     .collect();
                 let label = l
                     .path

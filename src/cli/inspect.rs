@@ -2,7 +2,7 @@
 //! several; `--csv` exports the time series.
 
 use super::Fail;
-use pam_station::telemetry::record::{read_record, Record};
+use pam_station::telemetry::record::{read_record_file, Record};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -43,19 +43,12 @@ pub fn load(path: &std::path::Path) -> Result<Record, Fail> {
     } else {
         path.to_path_buf()
     };
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Fail::BadInput(format!("{}: cannot read: {e}", path.display())))?;
-    read_record(&text).map_err(|e| Fail::BadInput(format!("{}: {e}", path.display())))
+    read_record_file(path).map_err(|e| Fail::BadInput(format!("{}: {e}", path.display())))
 }
 
 fn dt(rec: &Record) -> f64 {
-    let c = rec.columns.iter().position(|c| c == "t");
-    let t = |i: usize| {
-        c.and_then(|c| rec.rows.get(i).and_then(|r| r.get(c)))
-            .and_then(|v| v.parse::<f64>().ok())
-    };
-    match (t(0), t(1)) {
-        (Some(a), Some(b)) => b - a,
+    match rec.values("t") {
+        Some([a, b, ..]) => b - a,
         _ => 0.002,
     }
 }
@@ -67,7 +60,9 @@ pub fn run(args: InspectArgs) -> Result<(), Fail> {
     }
     if let Some(out) = &args.csv {
         if records.len() == 1 {
-            std::fs::write(out, records[0].1.to_csv())
+            records[0]
+                .1
+                .export_csv(out)
                 .map_err(|e| Fail::Runtime(format!("{}: {e}", out.display())))?;
         } else {
             std::fs::create_dir_all(out)
@@ -77,7 +72,7 @@ pub fn run(args: InspectArgs) -> Result<(), Fail> {
                     .file_stem()
                     .map_or("record".into(), |s| s.to_string_lossy().into_owned());
                 let f = out.join(format!("{name}.csv"));
-                std::fs::write(&f, r.to_csv())
+                r.export_csv(&f)
                     .map_err(|e| Fail::Runtime(format!("{}: {e}", f.display())))?;
             }
         }

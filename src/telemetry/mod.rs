@@ -12,7 +12,7 @@
 pub mod record;
 pub mod rerun_sink;
 
-pub use record::{read_record, Record, RecordWriter};
+pub use record::{read_record, read_record_file, Record, RecordWriter};
 pub use rerun_sink::{spawn_viewer, RerunSink, LOOPBACK_VIEWER};
 
 use crate::flight::Sample;

@@ -209,27 +209,79 @@ impl RecordWriter {
     }
 }
 
-/// A record read back.
+/// The record's text columns; every other column is a number (an empty field reads as NaN).
+pub const TEXT_COLUMNS: [&str; 2] = ["phase", "failsafe"];
+
+/// One column of a record read back.
+#[derive(Debug, Clone)]
+pub enum Series {
+    Num(Vec<f64>),
+    /// Text, as indices into `labels` (a phase or failsafe name repeats on every tick).
+    Text {
+        codes: Vec<u32>,
+        labels: Vec<String>,
+    },
+}
+
+/// A record read back, column by column: 8 bytes per number, so an hour at 500 Hz (1.8 million
+/// rows of 65 columns) takes under 1 GB.
 #[derive(Debug, Clone, Default)]
 pub struct Record {
     pub metadata: Vec<(String, String)>,
     pub columns: Vec<String>,
-    pub rows: Vec<Vec<String>>,
     pub summary: Vec<(String, String)>,
+    series: Vec<Series>,
+    len: usize,
+    /// The file it was read from (CSV export streams the rows from there, exactly as written).
+    source: Option<std::path::PathBuf>,
 }
 
-/// Why a record cannot be read.
+/// Why a record cannot be read: on which line (0: the file itself), and why.
 #[derive(Debug, thiserror::Error)]
-#[error("line {line}: {reason}")]
 pub struct RecordError {
     pub line: usize,
     pub reason: String,
 }
 
+impl std::fmt::Display for RecordError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.line {
+            0 => f.write_str(&self.reason),
+            n => write!(f, "line {n}: {}", self.reason),
+        }
+    }
+}
+
 /// Parses a record's text.
 pub fn read_record(text: &str) -> Result<Record, RecordError> {
+    read_lines(text.as_bytes())
+}
+
+/// Reads a record file line by line (the file is never held whole in memory).
+pub fn read_record_file(path: &std::path::Path) -> Result<Record, RecordError> {
+    let f = std::fs::File::open(path).map_err(|e| RecordError {
+        line: 0,
+        reason: format!("cannot read: {e}"),
+    })?;
+    let mut rec = read_lines(std::io::BufReader::with_capacity(1 << 16, f))?;
+    rec.source = Some(path.to_path_buf());
+    Ok(rec)
+}
+
+fn read_lines(input: impl std::io::BufRead) -> Result<Record, RecordError> {
     let mut rec = Record::default();
-    for (i, line) in text.lines().enumerate() {
+    // A bad row is an error only if another line follows it: a killed process may leave a
+    // half-written last line, and the rows before it stand.
+    let mut pending: Option<RecordError> = None;
+    let mut nums: Vec<f64> = Vec::new();
+    for (i, line) in input.lines().enumerate() {
+        let line = line.map_err(|e| RecordError {
+            line: i + 1,
+            reason: format!("cannot read: {e}"),
+        })?;
+        if let Some(e) = pending.take() {
+            return Err(e);
+        }
         if let Some(meta) = line.strip_prefix("# ") {
             if let Some(s) = meta.strip_prefix("summary: ") {
                 rec.summary = s
@@ -245,25 +297,81 @@ pub fn read_record(text: &str) -> Result<Record, RecordError> {
         if line.is_empty() {
             continue;
         }
-        let fields: Vec<String> = line.split(',').map(String::from).collect();
         if rec.columns.is_empty() {
-            rec.columns = fields;
-        } else if fields.len() != rec.columns.len() {
-            // A killed process may leave a half-written last line: stop there.
-            if i + 1 == text.lines().count() {
-                break;
-            }
-            return Err(RecordError {
-                line: i + 1,
-                reason: format!(
-                    "{} fields, the header has {}",
-                    fields.len(),
-                    rec.columns.len()
-                ),
-            });
-        } else {
-            rec.rows.push(fields);
+            rec.columns = line.split(',').map(String::from).collect();
+            rec.series = rec
+                .columns
+                .iter()
+                .map(|c| {
+                    if TEXT_COLUMNS.contains(&c.as_str()) {
+                        Series::Text {
+                            codes: Vec::new(),
+                            labels: Vec::new(),
+                        }
+                    } else {
+                        Series::Num(Vec::new())
+                    }
+                })
+                .collect();
+            continue;
         }
+        let fields = line.split(',').count();
+        if fields != rec.columns.len() {
+            pending = Some(RecordError {
+                line: i + 1,
+                reason: format!("{fields} fields, the header has {}", rec.columns.len()),
+            });
+            continue;
+        }
+        // Parse the whole row before storing any of it.
+        nums.clear();
+        let mut bad = None;
+        for (c, f) in line.split(',').enumerate() {
+            if let Series::Num(_) = rec.series[c] {
+                let v = if f.is_empty() {
+                    f64::NAN
+                } else {
+                    match f.parse::<f64>() {
+                        Ok(v) => v,
+                        Err(_) => {
+                            bad = Some(RecordError {
+                                line: i + 1,
+                                reason: format!(
+                                    "column `{}`: `{f}` is not a number",
+                                    rec.columns[c]
+                                ),
+                            });
+                            break;
+                        }
+                    }
+                };
+                nums.push(v);
+            }
+        }
+        if let Some(e) = bad {
+            pending = Some(e);
+            continue;
+        }
+        let mut k = 0;
+        for (series, f) in rec.series.iter_mut().zip(line.split(',')) {
+            match series {
+                Series::Num(v) => {
+                    v.push(nums[k]);
+                    k += 1;
+                }
+                Series::Text { codes, labels } => {
+                    let code = match labels.iter().position(|l| l == f) {
+                        Some(c) => c,
+                        None => {
+                            labels.push(f.to_string());
+                            labels.len() - 1
+                        }
+                    };
+                    codes.push(code as u32);
+                }
+            }
+        }
+        rec.len += 1;
     }
     if rec.columns.is_empty() {
         return Err(RecordError {
@@ -304,54 +412,78 @@ impl Record {
         self.columns.iter().position(|c| c == name)
     }
 
+    /// Rows (ticks) read.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// A numeric column's values, one per row (NaN where the field was empty).
+    pub fn values(&self, name: &str) -> Option<&[f64]> {
+        match self.series.get(self.col(name)?)? {
+            Series::Num(v) => Some(v),
+            Series::Text { .. } => None,
+        }
+    }
+
+    /// A text column's field on row `row`.
+    pub fn text(&self, name: &str, row: usize) -> Option<&str> {
+        let (codes, labels) = self.text_series(name)?;
+        labels.get(*codes.get(row)? as usize).map(String::as_str)
+    }
+
+    fn text_series(&self, name: &str) -> Option<(&[u32], &[String])> {
+        match self.series.get(self.col(name)?)? {
+            Series::Text { codes, labels } => Some((codes, labels)),
+            Series::Num(_) => None,
+        }
+    }
+
     /// Recomputes the metrics in the same order as the loop, so they agree exactly.
     pub fn metrics(&self) -> RecordMetrics {
         let mut m = RecordMetrics {
             period_error: Histogram::new(),
             ..Default::default()
         };
-        let get = |row: &Vec<String>, c: Option<usize>| -> f64 {
-            c.and_then(|c| row.get(c))
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(f64::NAN)
-        };
-        let (c_tr, c_ee, c_com, c_joint) = (
-            self.col("tracked"),
-            self.col("ee_error_1"),
-            self.col("com_error"),
-            self.col("joint_error"),
+        let col = |name: &str| self.values(name).unwrap_or(&[]);
+        let get = |c: &[f64], k: usize| c.get(k).copied().unwrap_or(f64::NAN);
+        let (tracked, ee, com, joint) = (
+            col("tracked"),
+            col("ee_error_1"),
+            col("com_error"),
+            col("joint_error"),
         );
-        let (c_pe, c_ph, c_t, c_fs, c_fst) = (
-            self.col("period_error_us"),
-            self.col("phase"),
-            self.col("t"),
-            self.col("failsafe"),
-            self.col("failsafe_t"),
-        );
-        let mut last_phase = String::new();
-        for (k, row) in self.rows.iter().enumerate() {
+        let (pe, t, fst) = (col("period_error_us"), col("t"), col("failsafe_t"));
+        let text = |name: &str| self.text_series(name).unwrap_or((&[], &[]));
+        fn field<'a>((codes, labels): (&'a [u32], &'a [String]), k: usize) -> Option<&'a str> {
+            codes
+                .get(k)
+                .and_then(|c| labels.get(*c as usize))
+                .map(String::as_str)
+        }
+        let (phase, failsafe) = (text("phase"), text("failsafe"));
+        let mut last_phase = "";
+        for k in 0..self.len {
             m.ticks += 1;
-            if c_tr
-                .and_then(|c| row.get(c))
-                .map(|v| v == "1")
-                .unwrap_or(false)
-            {
-                m.ee.push(get(row, c_ee));
-                m.com.push(get(row, c_com));
-                m.joint.push(get(row, c_joint));
+            if get(tracked, k) == 1.0 {
+                m.ee.push(get(ee, k));
+                m.com.push(get(com, k));
+                m.joint.push(get(joint, k));
             }
             if k > 0 {
-                m.period_error.record(get(row, c_pe));
+                m.period_error.record(get(pe, k));
             }
-            if let Some(p) = c_ph.and_then(|c| row.get(c)) {
-                if *p != last_phase {
-                    m.phases.push((get(row, c_t), p.clone()));
-                    last_phase = p.clone();
+            if let Some(p) = field(phase, k) {
+                if p != last_phase {
+                    m.phases.push((get(t, k), p.to_string()));
+                    last_phase = p;
                 }
             }
             if m.failsafe.is_none() {
-                if let Some(f) = c_fs.and_then(|c| row.get(c)).filter(|f| !f.is_empty()) {
-                    m.failsafe = Some((f.clone(), get(row, c_fst)));
+                if let Some(f) = field(failsafe, k).filter(|f| !f.is_empty()) {
+                    m.failsafe = Some((f.to_string(), get(fst, k)));
                 }
             }
         }
@@ -362,14 +494,96 @@ impl Record {
         m
     }
 
-    /// The time series without the metadata, as plain CSV.
-    pub fn to_csv(&self) -> String {
-        let mut s = self.columns.join(",");
-        s.push('\n');
-        for r in &self.rows {
-            s.push_str(&r.join(","));
-            s.push('\n');
+    /// Writes the time series without the metadata, as plain CSV: the header and the rows read,
+    /// copied from the record file as written (exact), a line at a time.
+    pub fn export_csv(&self, out: &std::path::Path) -> std::io::Result<()> {
+        use std::io::BufRead;
+        let Some(src) = &self.source else {
+            return Err(std::io::Error::other(
+                "this record was not read from a file",
+            ));
+        };
+        let input = std::io::BufReader::new(std::fs::File::open(src)?);
+        let mut w = BufWriter::new(std::fs::File::create(out)?);
+        let mut rows = 0usize;
+        let mut header = false;
+        for line in input.lines() {
+            let line = line?;
+            if line.starts_with("# ") || line.is_empty() {
+                continue;
+            }
+            if header {
+                if rows == self.len {
+                    break;
+                }
+                rows += 1;
+            }
+            header = true;
+            writeln!(w, "{line}")?;
         }
-        s
+        w.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TEXT: &str = "# pam-station flight record, format 1\n# trajectory: b\n\
+        tick,t,phase,x0,failsafe,failsafe_t,tracked,ee_error_1,period_error_us\n\
+        0,0.0,idle,0.5,,,0,NaN,0.0\n\
+        1,0.002,task,0.25,,,1,0.001,3.5\n\
+        2,0.004,task,1e-7,state-stale,0.004,1,0.003,4.0\n";
+
+    #[test]
+    fn columns_read_back_as_numbers_and_labels() {
+        let r = read_record(TEXT).unwrap();
+        assert_eq!(r.len(), 3);
+        assert_eq!(r.meta("trajectory"), Some("b"));
+        assert_eq!(r.values("x0").unwrap(), &[0.5, 0.25, 1e-7]);
+        assert!(r.values("failsafe_t").unwrap()[0].is_nan(), "empty is NaN");
+        assert_eq!(r.text("phase", 1), Some("task"));
+        assert_eq!(r.text("failsafe", 2), Some("state-stale"));
+        assert!(r.values("phase").is_none() && r.text("x0", 0).is_none());
+        let m = r.metrics();
+        assert_eq!(m.ticks, 3);
+        assert_eq!(m.ee.count(), 2);
+        assert!((m.ee.mean() - 0.002).abs() < 1e-15);
+        assert_eq!(
+            m.phases,
+            vec![(0.0, "idle".to_string()), (0.002, "task".to_string())]
+        );
+        assert_eq!(m.failsafe, Some(("state-stale".to_string(), 0.004)));
+    }
+
+    #[test]
+    fn a_half_written_last_line_is_dropped_a_bad_middle_line_is_an_error() {
+        let cut = &TEXT[..TEXT.len() - 12];
+        let r = read_record(cut).unwrap();
+        assert_eq!(r.len(), 2, "the rows before the cut stand");
+        let bad = TEXT.replace("0.25", "0.2x5");
+        let e = read_record(&bad).unwrap_err().to_string();
+        assert_eq!(e, "line 5: column `x0`: `0.2x5` is not a number");
+        let short = TEXT.replace("1,0.002,task,0.25,,,", "1,0.002,task,0.25,,");
+        let e = read_record(&short).unwrap_err().to_string();
+        assert_eq!(e, "line 5: 8 fields, the header has 9");
+        assert!(read_record("# only metadata\n").is_err());
+    }
+
+    #[test]
+    fn csv_export_copies_the_rows_read_exactly() {
+        let dir = std::env::temp_dir().join(format!("pam-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let src = dir.join("cut.rec");
+        std::fs::write(&src, &TEXT[..TEXT.len() - 12]).unwrap();
+        let r = read_record_file(&src).unwrap();
+        let out = dir.join("cut.csv");
+        r.export_csv(&out).unwrap();
+        let csv = std::fs::read_to_string(&out).unwrap();
+        let expected: Vec<&str> = TEXT.lines().skip(2).take(3).collect();
+        assert_eq!(csv.lines().collect::<Vec<_>>(), expected);
+        assert!(read_record(TEXT).unwrap().export_csv(&out).is_err());
+        let e = read_record_file(&dir.join("absent.rec")).unwrap_err();
+        assert!(e.to_string().starts_with("cannot read: "), "{e}");
     }
 }
