@@ -195,6 +195,28 @@ fn the_estimator_chain_flies_in_process() {
     );
 }
 
+/// Long flights on the real chain stay put: (b) for 120 s (four times the preset) ends without a
+/// failsafe and tracks as well as the 30 s flight. (On the measured-state stand-in, seed 1, the
+/// 5 ms latency lets a lightly damped 1 Hz pitch mode grow until the tilt failsafe at 64 s:
+/// docs/simulation.md.)
+#[test]
+fn the_real_chain_holds_a_long_flight() {
+    let (code, j) = fly(&[
+        "-t",
+        "b",
+        "--model",
+        "realistic",
+        "--state",
+        "mocap",
+        "--duration",
+        "120",
+    ]);
+    assert_eq!(code, 0, "{j}");
+    assert!(j.contains("\"failsafe\": null"), "{j}");
+    let ee = num(&j, "ee_error_mean_m");
+    assert!(ee < 0.02, "mean EE error {ee} m over 120 s");
+}
+
 #[test]
 fn kill_cuts_at_once_and_ends_disarmed() {
     let (code, out, _) = pam(&["fly", "-t", "b", "--fault", "kill@12.5"]);

@@ -156,10 +156,13 @@ impl StationApp {
         } else {
             Tab::Inspect
         };
+        // The simulated vehicle flies on the real chain's state by default: what the hardware
+        // flies on, and stable on long flights, where the measured-state stand-in's 5 ms latency
+        // is not (docs/simulation.md).
         let mut session = Session::new(LinkChoice::Sim {
             model: ModelKind::Realistic,
             seed: 1,
-            estimated: false,
+            estimated: true,
         });
         session.connect(&vehicle);
         let tuned_path = format!("{}-tuned.toml", vehicle.name);
@@ -231,21 +234,23 @@ impl StationApp {
             let path = self
                 .flights_dir
                 .join(format!("{stamp}_{safe}_{}.rrd", mode.as_str()));
-            let (link, model, seed) = match &self.session.choice {
+            let (link, model, seed, state) = match &self.session.choice {
                 LinkChoice::Sim {
                     model,
                     seed,
                     estimated,
                 } => (
-                    if *estimated {
-                        "sim (mocap + IMU, UKF)"
-                    } else {
-                        "sim"
-                    },
+                    "sim",
                     model.as_str().to_string(),
                     seed.to_string(),
+                    if *estimated { "mocap" } else { "sim" },
                 ),
-                LinkChoice::Serial { .. } => ("serial", "hardware".to_string(), "-".to_string()),
+                LinkChoice::Serial { mocap, .. } => (
+                    "serial",
+                    "hardware".to_string(),
+                    "-".to_string(),
+                    if mocap.is_some() { "mocap" } else { "sim" },
+                ),
             };
             let meta = vec![
                 ("trajectory".to_string(), task.name.clone()),
@@ -257,6 +262,7 @@ impl StationApp {
                 ("link".to_string(), link.to_string()),
                 ("model".to_string(), model),
                 ("seed".to_string(), seed),
+                ("state".to_string(), state.to_string()),
                 ("vtol_rate_hz".to_string(), "500.0".to_string()),
                 ("faults".to_string(), String::new()),
                 ("vehicle_file".to_string(), self.vehicle_file.clone()),

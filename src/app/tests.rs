@@ -400,18 +400,12 @@ fn serial_link_with_motion_capture_shows_the_estimator_health() {
     drop(hil);
 }
 
-/// The simulated vehicle with the real chain: its cameras and IMU through the UKF. Connected,
-/// the panel shows the estimator valid, on the poses of its time on the ground.
+/// The simulated vehicle flies on the real chain by default: its cameras and IMU through the
+/// UKF. Connected at start, the panel shows the estimator valid, on the poses of its time on the
+/// ground; unticked, the vehicle connects with the measured-state stand-in and no estimator.
 #[test]
 fn simulated_vehicle_with_the_estimator_chain_shows_its_health() {
     let mut h = harness("chain");
-    h.get_by_label("Disconnect").click();
-    h.run_steps(2);
-    assert!(h.state().session.estimator.is_none());
-    h.get_by_label("State from simulated mocap (120 Hz) + IMU (1 kHz) through the UKF")
-        .click();
-    h.run_steps(1);
-    h.get_by_label("Connect").click();
     h.run_steps(2);
     let st = h
         .state()
@@ -433,6 +427,17 @@ fn simulated_vehicle_with_the_estimator_chain_shows_its_health() {
         a.not_ready().is_empty()
     });
     h.get_by_label("Disconnect").click();
-    h.run_steps(1);
+    h.run_steps(2);
     assert!(h.state().session.estimator.is_none());
+    h.get_by_label("State from simulated mocap (120 Hz) + IMU (1 kHz) through the UKF")
+        .click();
+    h.run_steps(1);
+    h.get_by_label("Connect").click();
+    h.run_steps(2);
+    assert!(h.state().session.is_connected());
+    assert!(
+        h.state().session.estimator.is_none(),
+        "the stand-in has none"
+    );
+    assert!(h.query_by_label("Estimator: VALID").is_none());
 }

@@ -81,7 +81,7 @@ impl VehiclePanel {
             arm_port: String::new(),
             ports: available_ports(),
             mocap: false,
-            sim_estimated: false,
+            sim_estimated: true,
             natnet_server: "127.0.0.1:1510".into(),
             body: "pam".into(),
             axes: pam_station::link::natnet::Axes::YUp,

@@ -144,11 +144,15 @@ pub fn describe(path: &std::path::Path, rec: &Record) -> Vec<String> {
     let mut out = Vec::new();
     out.push(format!("{}:", path.display()));
     out.push(format!(
-        "  flight of `{}` ({} feed-forward, {} {}, seed {}), recorded {} by {}",
+        "  flight of `{}` ({} feed-forward, {} {}{}, seed {}), recorded {} by {}",
         meta("trajectory"),
         meta("feedforward"),
         meta("link"),
         meta("model"),
+        match rec.meta("state") {
+            Some("mocap") => ", state from mocap + IMU (UKF)",
+            _ => "",
+        },
         meta("seed"),
         meta("date"),
         meta("software")
