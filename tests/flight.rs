@@ -114,6 +114,9 @@ fn stale_state_triggers_blind_descent_within_100_ms() {
     }
 }
 
+/// Trajectory (b) on the realistic model with the real chain's state.
+const CHAIN_B: [&str; 6] = ["-t", "b", "--model", "realistic", "--state", "mocap"];
+
 /// The real chain in-process (CONVENTIONS §5): the simulator's cameras (120 Hz, 8 ms late) and
 /// IMU (1 kHz, biased) through the station's UKF. It flies (b) at least as well as the
 /// measured-state stand-in (within 1.5 times), allocates nothing per tick, and is reproducible.
@@ -123,16 +126,7 @@ fn stale_state_triggers_blind_descent_within_100_ms() {
 fn the_estimator_chain_flies_in_process() {
     let (code, stand_in) = fly(&["-t", "b", "--model", "realistic"]);
     assert_eq!(code, 0, "{stand_in}");
-    let chain_args = [
-        "fly",
-        "--json",
-        "-t",
-        "b",
-        "--model",
-        "realistic",
-        "--state",
-        "mocap",
-    ];
+    let chain_args = [&["fly", "--json"][..], &CHAIN_B].concat();
     let (code, chain, err) = pam(&chain_args);
     assert_eq!(code, Some(0), "{chain} {err}");
     assert!(chain.contains("\"failsafe\": null"), "{chain}");
@@ -201,16 +195,7 @@ fn the_estimator_chain_flies_in_process() {
 /// docs/simulation.md.)
 #[test]
 fn the_real_chain_holds_a_long_flight() {
-    let (code, j) = fly(&[
-        "-t",
-        "b",
-        "--model",
-        "realistic",
-        "--state",
-        "mocap",
-        "--duration",
-        "120",
-    ]);
+    let (code, j) = fly(&[&CHAIN_B[..], &["--duration", "120"]].concat());
     assert_eq!(code, 0, "{j}");
     assert!(j.contains("\"failsafe\": null"), "{j}");
     let ee = num(&j, "ee_error_mean_m");
