@@ -415,12 +415,18 @@ fn mocap_estimator_over_the_hil() {
         }
         assert_eq!(code, Some(0), "{out} {err}");
         let text = std::fs::read_to_string(&rec).unwrap();
-        let degraded = column(&text, "state_degraded")
-            .iter()
-            .filter(|d| **d == 1.0)
-            .count();
-        // 25 ms of the 50 ms are degraded (the first 25 ms are normal jitter): about 12 ticks.
-        eprintln!("mocap 50 ms gap: {degraded} degraded ticks");
+        // The gap's degraded run is the longest; a loaded machine may flag a tick or two
+        // elsewhere (a late pose), which is not the gap.
+        let flags = column(&text, "state_degraded");
+        let runs: Vec<usize> = flags
+            .split(|d| *d != 1.0)
+            .map(|r| r.len())
+            .filter(|n| *n > 0)
+            .collect();
+        let degraded = runs.iter().copied().max().unwrap_or(0);
+        // Degraded from 25 ms after the last pose before the gap until the first pose after it
+        // arrives (the gap's end, up to a camera period, plus 8 ms latency): about 20 ticks.
+        eprintln!("mocap 50 ms gap: {degraded} degraded ticks (degraded runs {runs:?})");
         assert!((5..=40).contains(&degraded), "{degraded} degraded ticks");
         let worst_age = column(&text, "state_age")
             .iter()
