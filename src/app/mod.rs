@@ -411,7 +411,13 @@ impl StationApp {
             ));
             if let Some(p) = &self.session.recording {
                 ui.separator();
-                ui.label(format!("Recording {}", p.display()));
+                // The file's name fits the bar; the whole path is on hover.
+                let name = p.file_name().map_or_else(
+                    || p.display().to_string(),
+                    |n| n.to_string_lossy().into_owned(),
+                );
+                ui.label(format!("Recording {name}"))
+                    .on_hover_text(p.display().to_string());
             }
         });
     }

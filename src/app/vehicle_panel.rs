@@ -439,7 +439,9 @@ pub fn vehicle_panel_ui(
                 "State DEGRADED: no recent mocap pose, riding on the IMU",
             );
         }
-        ui.label(format!("State age: {:.0} ms", s.state_age * 1e3));
+        // The estimator's state is stamped at the tick itself: rounding may make it a hair
+        // "younger" than the loop's clock.
+        ui.label(format!("State age: {:.0} ms", (s.state_age * 1e3).max(0.0)));
     }
     if let Some(t) = telemetry {
         ui.label(format!(
