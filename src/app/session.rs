@@ -6,7 +6,9 @@
 //! health and run the arming checks) and moves into the loop's thread at arming; when the flight
 //! ends the session connects again.
 
-use crate::cli::fly::{finish_record, live_sink, readiness, record_sinks, FlightSetup};
+use crate::cli::fly::{
+    finish_record, live_sink, readiness, readiness_cached, record_sinks, FlightSetup,
+};
 use crossbeam_channel::{Receiver, Sender};
 use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::runner::{Clock, LoopHandle, RunReport, RunSpec};
@@ -170,6 +172,8 @@ pub struct Session {
     pub estimator: Option<pam_station::link::serial::EstimatorMonitor>,
     /// When the running loop was started (its tick k is due k periods later, at the earliest).
     pub loop_started: Option<Instant>,
+    /// The idle arming checks' plan and sweep, while the flight they are for stays the same.
+    plan_checks: Option<crate::cli::fly::PlanChecks>,
 }
 
 impl Session {
@@ -191,6 +195,7 @@ impl Session {
             max_time: 4.0 * 3600.0,
             estimator: None,
             loop_started: None,
+            plan_checks: None,
         }
     }
 
@@ -293,7 +298,7 @@ impl Session {
                     },
                     have_state: link.latest(&mut base),
                 };
-                match readiness(setup, mode, link, Duration::ZERO) {
+                match readiness_cached(setup, mode, link, Duration::ZERO, &mut self.plan_checks) {
                     Ok(r) => r.not_ready,
                     Err(e) => vec![e.to_string()],
                 }

@@ -253,6 +253,31 @@ pub fn readiness<P: Plant>(
     link: &mut P,
     wait: std::time::Duration,
 ) -> Result<Readiness, Fail> {
+    readiness_cached(setup, mode, link, wait, &mut None)
+}
+
+/// The plan and its sweep for the arming checks, kept while the vehicle, the task, the site and
+/// the ground pose (to 1 cm) stay the same: an idle station re-checks every half second, and
+/// the sweep is the costly part (a few ms). Arming itself always plans afresh.
+#[derive(Debug, Clone)]
+pub struct PlanChecks {
+    vehicle: Vehicle,
+    task: Trajectory,
+    site: pam_station::vehicle::Site,
+    ground_cm: i64,
+    plan: Plan,
+    feasibility: pam_station::flatness::FeasibilityReport,
+    outside: Option<f64>,
+}
+
+/// [`readiness`], reusing `cache` when it is for the same flight.
+pub fn readiness_cached<P: Plant>(
+    setup: &FlightSetup,
+    mode: FeedForwardMode,
+    link: &mut P,
+    wait: std::time::Duration,
+    cache: &mut Option<PlanChecks>,
+) -> Result<Readiness, Fail> {
     let v = &setup.vehicle;
     // The plan is anchored at the measured ground pose: wait for the vehicle's first readings.
     let (mut meas, mut base) = (LinkMeasurement::default(), BaseState::default());
@@ -270,26 +295,45 @@ pub fn readiness<P: Plant>(
         }
         std::thread::sleep(std::time::Duration::from_millis(10));
     };
-    let mut ground = Pose::rest(v, base.p0_in_world.x);
-    ground.z0 = v.rest.z0;
-    let plan = Plan::flight(v, setup.task.clone(), &ground, &PlanParams::default())
+    let ground_cm = (base.p0_in_world.x * 100.0).round() as i64;
+    let fresh = cache.as_ref().is_some_and(|c| {
+        c.ground_cm == ground_cm && c.vehicle == *v && c.task == setup.task && c.site == setup.site
+    });
+    if !fresh {
+        let mut ground = Pose::rest(v, base.p0_in_world.x);
+        ground.z0 = v.rest.z0;
+        let plan = Plan::flight(v, setup.task.clone(), &ground, &PlanParams::default())
+            .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
+        // Arming checks: the whole plan must be feasible and stay inside the geofence.
+        let mut ws = Workspace::new(v);
+        let mut outside = None;
+        let feasibility = sweep(
+            v,
+            &plan,
+            FeedForwardMode::Dynamic,
+            100.0,
+            &mut ws,
+            |n, _| {
+                if outside.is_none() && !setup.site.contains([n.p0[0], 0.0, n.p0[1]]) {
+                    outside = Some(n.t);
+                }
+            },
+        )
         .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
-    // Arming checks: the whole plan must be feasible and stay inside the geofence.
-    let mut ws = Workspace::new(v);
-    let mut outside = None;
-    let feasibility = sweep(
-        v,
-        &plan,
-        FeedForwardMode::Dynamic,
-        100.0,
-        &mut ws,
-        |n, _| {
-            if outside.is_none() && !setup.site.contains([n.p0[0], 0.0, n.p0[1]]) {
-                outside = Some(n.t);
-            }
-        },
-    )
-    .map_err(|e| Fail::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
+        *cache = Some(PlanChecks {
+            vehicle: v.clone(),
+            task: setup.task.clone(),
+            site: setup.site.clone(),
+            ground_cm,
+            plan,
+            feasibility,
+            outside,
+        });
+    }
+    let Some(checks) = cache.as_ref() else {
+        return Err(Fail::Runtime("the arming checks have no plan".into()));
+    };
+    let (plan, feasibility, outside) = (&checks.plan, &checks.feasibility, checks.outside);
     let config = FlightConfig {
         mode,
         vtol_rate: setup.rates.0,
@@ -310,8 +354,8 @@ pub fn readiness<P: Plant>(
         pam_station::flight::arming::not_ready(&pam_station::flight::arming::ArmingInput {
             vehicle: v,
             config: &config,
-            plan: &plan,
-            feasibility: &feasibility,
+            plan,
+            feasibility,
             leaves_geofence_at: outside,
             status,
             base: have_state.then_some(&base),
@@ -319,7 +363,7 @@ pub fn readiness<P: Plant>(
             now: 0.0,
         });
     Ok(Readiness {
-        plan,
+        plan: plan.clone(),
         config,
         not_ready,
     })
