@@ -71,9 +71,9 @@ fn hover_is_held_to_a_millimetre() {
     assert!(num(&j, "ee_error_mean_m") < 1e-3, "{j}");
 }
 
-#[test]
-fn table_two_realistic_dynamic_is_best_on_every_trajectory() {
-    let (code, out, err) = pam(&["compare", "--model", "realistic", "--json"]);
+/// `compare --json`'s rows: (trajectory, mode) → mean EE error [m].
+fn table_two(args: &[&str]) -> std::collections::HashMap<(String, String), f64> {
+    let (code, out, err) = pam(&[&["compare", "--json"][..], args].concat());
     assert_eq!(code, Some(0), "{err}");
     let mut rows = std::collections::HashMap::new();
     for row in out.split("{\"trajectory\": ").skip(1) {
@@ -88,6 +88,12 @@ fn table_two_realistic_dynamic_is_best_on_every_trajectory() {
         rows.insert((traj, mode.to_string()), num(row, "ee_error_mean_m"));
     }
     assert_eq!(rows.len(), 9, "{out}");
+    rows
+}
+
+#[test]
+fn table_two_realistic_dynamic_is_best_on_every_trajectory() {
+    let rows = table_two(&["--model", "realistic"]);
     for t in ["a", "b", "c"] {
         let e = |m: &str| rows[&(t.to_string(), m.to_string())];
         assert!(
@@ -97,6 +103,27 @@ fn table_two_realistic_dynamic_is_best_on_every_trajectory() {
     }
     // The paper's qualitative findings: static beats minimal on (a), minimal beats static on (b).
     let e = |t: &str, m: &str| rows[&(t.to_string(), m.to_string())];
+    assert!(e("a", "static") < e("a", "minimal"));
+    assert!(e("b", "minimal") < e("b", "static"));
+}
+
+/// Table II on the real chain (simulated mocap + IMU through the UKF): the same ordering, and
+/// dynamic compensation tracks at least as well as on the stand-in's state.
+#[test]
+fn table_two_on_the_real_chain_keeps_its_ordering() {
+    let rows = table_two(&["--model", "realistic", "--state", "mocap"]);
+    let e = |t: &str, m: &str| rows[&(t.to_string(), m.to_string())];
+    for t in ["a", "b", "c"] {
+        assert!(
+            e(t, "dynamic") < e(t, "static") && e(t, "dynamic") < e(t, "minimal"),
+            "({t}): {rows:?}"
+        );
+        assert!(
+            e(t, "dynamic") < 0.03,
+            "({t}) dynamic: {} m",
+            e(t, "dynamic")
+        );
+    }
     assert!(e("a", "static") < e("a", "minimal"));
     assert!(e("b", "minimal") < e("b", "static"));
 }

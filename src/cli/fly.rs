@@ -143,6 +143,10 @@ pub struct CompareArgs {
     /// Simulation model; `realistic` averages over seeds 1–5.
     #[arg(long, value_enum, default_value = "ideal")]
     pub model: super::sim::Model,
+    /// Where the base's state comes from: the simulator's measured state (Table II's stand-in,
+    /// CONVENTIONS §5) or the real chain (simulated mocap + IMU through the UKF).
+    #[arg(long, value_enum, default_value = "sim")]
+    pub state: StateArg,
     /// Print the table as JSON (CONVENTIONS §4).
     #[arg(long)]
     pub json: bool,
@@ -805,6 +809,10 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     let (vehicle, gains, _) = setup(args.vehicle.as_deref(), args.gains.as_deref(), None)?;
     let site = super::load_site(None)?;
     let model = ModelKind::from(args.model);
+    let state = match args.state {
+        StateArg::Sim => SimState::Measured,
+        StateArg::Mocap => SimState::Estimated,
+    };
     let seeds: Vec<u64> = match model {
         ModelKind::Ideal => vec![1],
         ModelKind::Realistic => (1..=5).collect(),
@@ -846,15 +854,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                     record: None,
                     viewer: None,
                 };
-                match fly_once(
-                    &s,
-                    *mode,
-                    model,
-                    SimState::Measured,
-                    *seed,
-                    Clock::Virtual,
-                    Vec::new(),
-                ) {
+                match fly_once(&s, *mode, model, state, *seed, Clock::Virtual, Vec::new()) {
                     Ok(r) => {
                         let mut res = results.lock().unwrap_or_else(|p| p.into_inner());
                         res.push((*traj, *mode, *seed, r));
@@ -925,11 +925,12 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
         );
     } else {
         println!(
-            "Table II, {model} model{}: end-effector tracking error [mm], mean (std); paper's in brackets",
+            "Table II, {model} model{}{}: end-effector tracking error [mm], mean (std); paper's in brackets",
+            if state == SimState::Estimated { ", state from simulated mocap + IMU (UKF)" } else { "" },
             if seeds.len() > 1 { ", mean over seeds 1-5 (spread of the mean across seeds)" } else { "" }
         );
         println!(
-            "{:<6}{:>30}{:>30}{:>30}",
+            "{:<6} {:>31} {:>31} {:>31}",
             "traj", "1 minimal", "2 static", "3 dynamic"
         );
         for traj in ["a", "b", "c"] {
@@ -956,7 +957,8 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
                         paper.1 * 1e3
                     )
                 };
-                line.push_str(&format!("{cell:>30}"));
+                // At least one space between cells, however wide a cell gets.
+                line.push_str(&format!(" {cell:>31}"));
             }
             println!("{line}");
         }
