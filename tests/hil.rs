@@ -75,17 +75,19 @@ fn num(json: &str, key: &str) -> f64 {
 
 /// Calibrates the HIL's arm into a scratch file and returns its path.
 fn calibrate(hil: &Hil) -> String {
+    calibrate_into(hil, &[], "calibration.toml")
+}
+
+/// `pam-station calibrate` on the HIL's arm with `extra` flags, into scratch file `name`.
+fn calibrate_into(hil: &Hil, extra: &[&str], name: &str) -> String {
     let dir = std::env::temp_dir().join(format!("pam-hil-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let out = dir.join("calibration.toml");
+    let out = dir.join(name);
     let o = bin()
-        .args([
-            "calibrate",
-            "--arm",
-            &hil.arm,
-            "--out",
-            out.to_str().unwrap(),
-        ])
+        .args(["calibrate", "--arm", &hil.arm])
+        .args(extra)
+        .arg("--out")
+        .arg(&out)
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -353,20 +355,7 @@ fn mocap_estimator_over_the_hil() {
     for attempt in 1..=2 {
         // A fresh HIL each attempt: a failed flight may leave the simulated vehicle on its back.
         let hil = Hil::start(&[]);
-        let cal = dir.join("mocap-calibration.toml");
-        let o = bin()
-            .args([
-                "calibrate",
-                "--arm",
-                &hil.arm,
-                "--mocap",
-                &hil.natnet,
-                "--out",
-            ])
-            .arg(&cal)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let cal = calibrate_into(&hil, &["--mocap", &hil.natnet], "mocap-calibration.toml");
         let zeros: Vec<i32> = std::fs::read_to_string(&cal)
             .unwrap()
             .lines()
@@ -378,7 +367,6 @@ fn mocap_estimator_over_the_hil() {
             (zeros[0] - 2048).abs() <= 8 && (zeros[1] - 2419).abs() <= 8,
             "{zeros:?}"
         );
-        let cal = cal.to_str().unwrap().to_string();
         let (code, out, err) = finish(fly_mocap(&hil, &cal, &[]));
         if code != Some(0) && attempt == 1 {
             eprintln!("first attempt failed (retrying once): {out} {err}");

@@ -36,6 +36,16 @@ pub enum StateArg {
     Mocap,
 }
 
+impl From<StateArg> for SimState {
+    /// The in-process simulator's state source for `--state`.
+    fn from(s: StateArg) -> Self {
+        match s {
+            StateArg::Sim => SimState::Measured,
+            StateArg::Mocap => SimState::Estimated,
+        }
+    }
+}
+
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AxesArg {
     /// Motive's default: Y up.
@@ -624,10 +634,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                     "--natnet: the in-process simulator has its own simulated cameras; a NatNet server is for --link serial".into(),
                 ));
             }
-            let state = match args.state {
-                StateArg::Sim => SimState::Measured,
-                StateArg::Mocap => SimState::Estimated,
-            };
+            let state = SimState::from(args.state);
             fly_once(&s, mode, model, state, args.seed, clock, faults)?
         }
         LinkArg::Serial => {
@@ -809,10 +816,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     let (vehicle, gains, _) = setup(args.vehicle.as_deref(), args.gains.as_deref(), None)?;
     let site = super::load_site(None)?;
     let model = ModelKind::from(args.model);
-    let state = match args.state {
-        StateArg::Sim => SimState::Measured,
-        StateArg::Mocap => SimState::Estimated,
-    };
+    let state = SimState::from(args.state);
     let seeds: Vec<u64> = match model {
         ModelKind::Ideal => vec![1],
         ModelKind::Realistic => (1..=5).collect(),

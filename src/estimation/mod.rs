@@ -224,6 +224,20 @@ pub struct UkfStats {
     pub reanchored: u64,
 }
 
+impl UkfStats {
+    /// The filter's health and pose counters, as one line of a flight's report.
+    pub fn summary(&self, health: Health) -> String {
+        format!(
+            "estimator: {}; poses {} accepted, {} rejected, {} stale, {} re-anchorings",
+            health.as_str(),
+            self.poses_accepted,
+            self.poses_rejected,
+            self.poses_stale,
+            self.reanchored
+        )
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Snapshot {
     /// State and covariance after the IMU sample `imu`.

@@ -1107,12 +1107,8 @@ impl Plant for SerialLink {
         ));
         if let Some((h, u, m)) = self.estimator_status() {
             out.push(format!(
-                "estimator: {}; poses {} accepted, {} rejected, {} stale, {} re-anchorings; mocap frames {} received, {} dropped, {} out of order, {} undecodable, latency {:.1} ms",
-                h.as_str(),
-                u.poses_accepted,
-                u.poses_rejected,
-                u.poses_stale,
-                u.reanchored,
+                "{}; mocap frames {} received, {} dropped, {} out of order, {} undecodable, latency {:.1} ms",
+                u.summary(h),
                 m.frames.received,
                 m.frames.dropped,
                 m.frames.out_of_order,

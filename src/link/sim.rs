@@ -537,12 +537,8 @@ impl Chain {
     fn summary(&self) -> String {
         let st = self.status.load();
         format!(
-            "estimator: {}; poses {} accepted, {} rejected, {} stale, {} re-anchorings; mocap frames {} captured, {} lost (simulated, in-process)",
-            st.health.as_str(),
-            st.ukf.poses_accepted,
-            st.ukf.poses_rejected,
-            st.ukf.poses_stale,
-            st.ukf.reanchored,
+            "{}; mocap frames {} captured, {} lost (simulated, in-process)",
+            st.ukf.summary(st.health),
             self.captured,
             self.lost
         )
