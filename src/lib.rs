@@ -16,5 +16,6 @@ pub mod flight;
 pub mod hil;
 pub mod link;
 pub mod sim;
+pub mod station;
 pub mod telemetry;
 pub mod vehicle;

@@ -108,7 +108,7 @@ impl Designer {
 
     /// Loads a trajectory file or a preset name (`a`, `b`, `c`).
     pub fn load(&mut self, spec: &str, vehicle: &Vehicle) {
-        match crate::cli::load_trajectory(spec, vehicle) {
+        match pam_station::station::load_trajectory(spec, vehicle) {
             Ok((t, source)) => {
                 self.set(&t);
                 self.message = Some((true, format!("loaded {}", source.name)));

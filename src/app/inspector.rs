@@ -2,9 +2,10 @@
 //! aligned at the task's start), the metrics table in Table II's layout, CSV export. It reads
 //! records with the same reader and prints the same text as `pam-station inspect`.
 
-use crate::cli::inspect::{comparison, describe, load};
 use egui::Ui;
 use egui_plot::{Line, Plot, PlotPoints};
+use pam_station::station::load_record as load;
+use pam_station::station::report::{comparison, comparison_row, describe};
 use pam_station::telemetry::Record;
 use std::path::{Path, PathBuf};
 
@@ -171,16 +172,7 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
         let table: Vec<(String, String, f64, f64)> = ins
             .loaded
             .iter()
-            .map(|l| {
-                let m = l.record.metrics();
-                let meta = |k: &str| l.record.meta(k).unwrap_or("?").to_string();
-                (
-                    meta("trajectory"),
-                    meta("feedforward"),
-                    m.ee.mean(),
-                    m.ee.std(),
-                )
-            })
+            .map(|l| comparison_row(&l.record))
             .collect();
         for line in comparison(&table) {
             ui.monospace(line);

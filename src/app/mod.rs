@@ -16,8 +16,6 @@ pub mod vehicle_panel;
 #[cfg(test)]
 mod tests;
 
-use crate::cli::fly::FlightSetup;
-use crate::cli::{load_gains, load_site, load_trajectory, load_vehicle, Fail};
 use designer::{designer_ui, Designer};
 use egui::{RichText, Ui};
 use flight_panel::{
@@ -28,7 +26,12 @@ use live::{live_plots_ui, LivePlots};
 use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::stats::Histogram;
 use pam_station::flight::OperatorCommand;
+use pam_station::link::StatePath;
 use pam_station::sim::ModelKind;
+use pam_station::station::{
+    load_gains, load_site, load_trajectory, load_vehicle, FlightSetup, LinkKind, RecordMeta,
+    StationError as Fail, DEFAULT_RATES,
+};
 use pam_station::vehicle::{Site, Vehicle};
 use preview::{drawing_ui, preview_ui, Preview};
 use session::{LinkChoice, Session};
@@ -162,7 +165,7 @@ impl StationApp {
         let mut session = Session::new(LinkChoice::Sim {
             model: ModelKind::Realistic,
             seed: 1,
-            estimated: true,
+            state: StatePath::Mocap,
         });
         session.connect(&vehicle);
         let tuned_path = format!("{}-tuned.toml", vehicle.name);
@@ -234,51 +237,28 @@ impl StationApp {
             let path = self
                 .flights_dir
                 .join(format!("{stamp}_{safe}_{}.rrd", mode.as_str()));
-            let (link, model, seed, state) = match &self.session.choice {
-                LinkChoice::Sim {
-                    model,
-                    seed,
-                    estimated,
-                } => (
-                    "sim",
-                    model.as_str().to_string(),
-                    seed.to_string(),
-                    if *estimated { "mocap" } else { "sim" },
-                ),
-                LinkChoice::Serial { mocap, .. } => (
-                    "serial",
-                    "hardware".to_string(),
-                    "-".to_string(),
-                    if mocap.is_some() { "mocap" } else { "sim" },
-                ),
+            let (link, model, seed) = match &self.session.choice {
+                LinkChoice::Sim { model, seed, .. } => (LinkKind::Sim, Some(*model), Some(*seed)),
+                LinkChoice::Serial { .. } => (LinkKind::Serial, None, None),
             };
-            let meta = vec![
-                ("trajectory".to_string(), task.name.clone()),
-                (
-                    "duration_s".to_string(),
-                    format!("{:?}", task.envelope.duration),
-                ),
-                ("feedforward".to_string(), mode.as_str().to_string()),
-                ("link".to_string(), link.to_string()),
-                ("model".to_string(), model),
-                ("seed".to_string(), seed),
-                ("state".to_string(), state.to_string()),
-                ("vtol_rate_hz".to_string(), "500.0".to_string()),
-                ("faults".to_string(), String::new()),
-                ("vehicle_file".to_string(), self.vehicle_file.clone()),
-                ("vehicle".to_string(), self.vehicle_text.clone()),
-                (
-                    "gains_file".to_string(),
-                    format!("{} (as tuned at arming)", self.gains_file),
-                ),
-                ("gains".to_string(), Tuning::to_toml(&self.tuning.edit)),
-                (
-                    "trajectory_file".to_string(),
-                    "(the GUI's designer)".to_string(),
-                ),
-                ("trajectory_text".to_string(), task.to_toml(&self.vehicle)),
-                ("station".to_string(), "gui".to_string()),
-            ];
+            let meta = RecordMeta {
+                trajectory: task.name.clone(),
+                duration_s: task.envelope.duration,
+                feedforward: mode,
+                link,
+                model,
+                seed,
+                state: self.session.choice.state(),
+                vtol_rate_hz: DEFAULT_RATES.0,
+                faults: Vec::new(),
+                vehicle_file: self.vehicle_file.clone(),
+                vehicle_text: self.vehicle_text.clone(),
+                gains_file: format!("{} (as tuned at arming)", self.gains_file),
+                gains_text: Tuning::to_toml(&self.tuning.edit),
+                trajectory_file: "(the GUI's designer)".to_string(),
+                trajectory_text: task.to_toml(&self.vehicle),
+                station: Some("gui".to_string()),
+            };
             (path, meta)
         });
         FlightSetup {
@@ -286,7 +266,7 @@ impl StationApp {
             gains: self.tuning.edit.clone(),
             task,
             site: self.site.clone(),
-            rates: (500.0, 250.0),
+            rates: DEFAULT_RATES,
             record,
             viewer: None,
         }

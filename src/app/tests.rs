@@ -285,7 +285,7 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     );
     let rrd = result.record.expect("the flight was recorded");
     assert!(rrd.starts_with(&h.state().flights_dir));
-    let rec = crate::cli::fly::companion(&rrd);
+    let rec = pam_station::station::companion(&rrd);
 
     // The inspector reads the record as `pam-station inspect` does.
     h.get_by_label("Inspect").click();
@@ -293,8 +293,8 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     h.state_mut().inspector.paths = rec.display().to_string();
     h.get_by_label("Open").click();
     h.run_steps(3);
-    let record = crate::cli::inspect::load(&rec).expect("the record loads");
-    let lines = crate::cli::inspect::describe(&rec, &record);
+    let record = pam_station::station::load_record(&rec).expect("the record loads");
+    let lines = pam_station::station::report::describe(&rec, &record);
     let ee_line = lines
         .iter()
         .find(|l| l.contains("end-effector error"))

@@ -43,7 +43,8 @@ pub struct VehiclePanel {
     /// The state from motion capture (NatNet) + IMU, fused on the station.
     pub mocap: bool,
     /// The simulated vehicle's state from its simulated cameras and IMU through the UKF.
-    pub sim_estimated: bool,
+    /// The simulated vehicle flies on the mocap state path (its cameras and IMU through the UKF).
+    pub sim_mocap: bool,
     pub natnet_server: String,
     pub body: String,
     pub axes: pam_station::link::natnet::Axes,
@@ -81,7 +82,7 @@ impl VehiclePanel {
             arm_port: String::new(),
             ports: available_ports(),
             mocap: false,
-            sim_estimated: true,
+            sim_mocap: true,
             natnet_server: "127.0.0.1:1510".into(),
             body: "pam".into(),
             axes: pam_station::link::natnet::Axes::YUp,
@@ -125,7 +126,11 @@ impl VehiclePanel {
             LinkChoice::Sim {
                 model: self.model,
                 seed: self.seed,
-                estimated: self.sim_estimated,
+                state: if self.sim_mocap {
+                    pam_station::link::StatePath::Mocap
+                } else {
+                    pam_station::link::StatePath::Sim
+                },
             }
         }
     }
@@ -269,7 +274,7 @@ pub fn vehicle_panel_ui(
                 ui.add(egui::DragValue::new(&mut vp.seed)).labelled_by(l.id);
             });
             ui.checkbox(
-                &mut vp.sim_estimated,
+                &mut vp.sim_mocap,
                 "State from simulated mocap (120 Hz) + IMU (1 kHz) through the UKF",
             )
             .on_hover_text(
@@ -344,8 +349,13 @@ pub fn vehicle_panel_ui(
         {
             action = VehicleAction::Disconnect;
         }
+        if session.is_connecting() {
+            ui.spinner();
+        }
         ui.label(if session.is_flying() {
             "flying"
+        } else if session.is_connecting() {
+            "opening the ports and setting up the servos…"
         } else if connected {
             "connected"
         } else {

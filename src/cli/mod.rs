@@ -8,176 +8,32 @@ pub mod nominal;
 pub mod sim;
 pub mod workflows;
 
-use pam_station::flatness::Trajectory;
-use pam_station::vehicle::{DescError, Gains, Vehicle};
-use std::fmt;
+pub use pam_station::station::{
+    load_gains, load_site, load_trajectory, load_vehicle, read_source, StationError as Fail,
+};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-/// The default vehicle file, relative to the working directory.
-pub const DEFAULT_VEHICLE: &str = "assets/vehicles/paper-2dof.toml";
-
-/// Built-in copies of the shipped assets, used when the working directory has no `assets/`.
-const EMBEDDED: &[(&str, &str)] = &[
-    (
-        "assets/vehicles/paper-2dof.toml",
-        include_str!("../../assets/vehicles/paper-2dof.toml"),
-    ),
-    (
-        "assets/vehicles/dual-3dof.toml",
-        include_str!("../../assets/vehicles/dual-3dof.toml"),
-    ),
-    (
-        "assets/gains/paper.toml",
-        include_str!("../../assets/gains/paper.toml"),
-    ),
-    (
-        "assets/gains/dual-3dof.toml",
-        include_str!("../../assets/gains/dual-3dof.toml"),
-    ),
-    (
-        "assets/sites/lab.toml",
-        include_str!("../../assets/sites/lab.toml"),
-    ),
-    (
-        "assets/trajectories/a.toml",
-        include_str!("../../assets/trajectories/a.toml"),
-    ),
-    (
-        "assets/trajectories/b.toml",
-        include_str!("../../assets/trajectories/b.toml"),
-    ),
-    (
-        "assets/trajectories/c.toml",
-        include_str!("../../assets/trajectories/c.toml"),
-    ),
-];
-
-/// A failure with its exit code.
-#[derive(Debug)]
-pub enum Fail {
-    /// Exit 2: a flag, file or field, named in the message.
-    BadInput(String),
-    /// Exit 1.
-    Runtime(String),
+/// The motion capture's axes, as `--axes` names them.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AxesArg {
+    /// Motive's default: Y up.
+    YUp,
+    /// Z up, x forward.
+    ZUp,
+    /// Already north-east-down.
+    Ned,
 }
 
-impl Fail {
-    pub fn code(&self) -> i32 {
-        match self {
-            Fail::BadInput(_) => 2,
-            Fail::Runtime(_) => 1,
+impl From<AxesArg> for pam_station::link::natnet::Axes {
+    fn from(a: AxesArg) -> Self {
+        use pam_station::link::natnet::Axes;
+        match a {
+            AxesArg::YUp => Axes::YUp,
+            AxesArg::ZUp => Axes::ZUp,
+            AxesArg::Ned => Axes::Ned,
         }
     }
-}
-
-impl fmt::Display for Fail {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Fail::BadInput(m) | Fail::Runtime(m) => f.write_str(m),
-        }
-    }
-}
-
-/// A text file, read from disk, or the built-in copy of a shipped asset.
-pub struct Source {
-    /// How to name it in messages.
-    pub name: String,
-    /// Its folder, to resolve relative references (the gains file of a vehicle).
-    pub dir: Option<PathBuf>,
-    pub text: String,
-}
-
-/// Reads `path`; a missing shipped asset falls back to its built-in copy.
-pub fn read_source(path: &Path) -> Result<Source, Fail> {
-    match std::fs::read_to_string(path) {
-        Ok(text) => Ok(Source {
-            name: path.display().to_string(),
-            dir: path.parent().map(Path::to_path_buf),
-            text,
-        }),
-        Err(e) => {
-            let key = normalize(path);
-            if let Some((name, text)) = EMBEDDED.iter().find(|(n, _)| *n == key) {
-                if e.kind() == std::io::ErrorKind::NotFound {
-                    return Ok(Source {
-                        name: format!("{name} (built in)"),
-                        dir: Path::new(name).parent().map(Path::to_path_buf),
-                        text: (*text).to_string(),
-                    });
-                }
-            }
-            Err(Fail::BadInput(format!(
-                "{}: cannot read: {e}",
-                path.display()
-            )))
-        }
-    }
-}
-
-/// `a/./b/../c` → `a/c`, as a string with `/`, to match the built-in asset names.
-fn normalize(path: &Path) -> String {
-    let mut parts: Vec<String> = Vec::new();
-    for c in path.components() {
-        match c {
-            std::path::Component::ParentDir => {
-                parts.pop();
-            }
-            std::path::Component::Normal(s) => parts.push(s.to_string_lossy().into_owned()),
-            _ => {}
-        }
-    }
-    parts.join("/")
-}
-
-fn desc_fail(source: &Source, e: DescError) -> Fail {
-    Fail::BadInput(format!("{}: {e}", source.name))
-}
-
-/// Loads and validates a vehicle file (default: the paper's vehicle).
-pub fn load_vehicle(path: Option<&Path>) -> Result<(Vehicle, Source), Fail> {
-    let source = read_source(path.unwrap_or(Path::new(DEFAULT_VEHICLE)))?;
-    let vehicle = Vehicle::from_toml(&source.text).map_err(|e| desc_fail(&source, e))?;
-    Ok((vehicle, source))
-}
-
-/// Loads gains: `path`, or the file the vehicle names, relative to the vehicle file.
-pub fn load_gains(
-    path: Option<&Path>,
-    vehicle: &Vehicle,
-    vehicle_source: &Source,
-) -> Result<(Gains, Source), Fail> {
-    let path = match path {
-        Some(p) => p.to_path_buf(),
-        None => vehicle_source
-            .dir
-            .clone()
-            .unwrap_or_default()
-            .join(&vehicle.gains_file),
-    };
-    let source = read_source(&path)?;
-    let gains = Gains::from_toml(&source.text, vehicle).map_err(|e| desc_fail(&source, e))?;
-    Ok((gains, source))
-}
-
-/// The default site file.
-pub const DEFAULT_SITE: &str = "assets/sites/lab.toml";
-
-/// Loads a site file (default: the lab).
-pub fn load_site(path: Option<&Path>) -> Result<pam_station::vehicle::Site, Fail> {
-    let source = read_source(path.unwrap_or(Path::new(DEFAULT_SITE)))?;
-    pam_station::vehicle::Site::from_toml(&source.text).map_err(|e| desc_fail(&source, e))
-}
-
-/// Loads a trajectory: a preset name (`a`, `b`, `c`) or a path.
-pub fn load_trajectory(spec: &str, vehicle: &Vehicle) -> Result<(Trajectory, Source), Fail> {
-    let path = match spec {
-        "a" | "b" | "c" => PathBuf::from(format!("assets/trajectories/{spec}.toml")),
-        _ => PathBuf::from(spec),
-    };
-    let source = read_source(&path)?;
-    let t = Trajectory::from_toml(&source.text, vehicle).map_err(|e| desc_fail(&source, e))?;
-    Ok((t, source))
 }
 
 /// Checks a numeric flag: finite and within [min, ∞) (or (min, ∞) when `strict`).

@@ -1,12 +1,11 @@
 //! Workflows before the first flight: joint calibration and the motor test.
 
-use super::{load_vehicle, read_source, Fail};
-use pam_station::flatness::{from_flat_outputs, FeedForwardMode, Jet, Workspace};
-use pam_station::link::dxl;
-use pam_station::link::serial::{bus_ids_and_limits, transmissions, ArmBus, ArmReading};
+use super::{load_vehicle, Fail};
+use pam_station::link::serial::{bus_ids_and_limits, ArmBus, ArmReading};
 use pam_station::link::vtol_proto::{self as vp, kind};
 use pam_station::link::MAX_LINKS;
-use pam_station::vehicle::{calibration_to_toml, JointCalibration, Vehicle};
+use pam_station::station::calibration as cal;
+use pam_station::vehicle::calibration_to_toml;
 #[allow(unused_imports)]
 use std::io::BufRead as _;
 use std::io::{Read, Write};
@@ -36,7 +35,7 @@ pub struct CalibrateArgs {
     pub body: String,
     /// With `--mocap`: the motion capture's axes.
     #[arg(long, value_enum, default_value = "y-up")]
-    pub axes: super::fly::AxesArg,
+    pub axes: super::AxesArg,
 }
 
 #[derive(clap::Args, Debug)]
@@ -54,50 +53,6 @@ pub struct MotorTestArgs {
     /// terminal).
     #[arg(long)]
     pub yes: bool,
-}
-
-/// Relative joint angles θ [rad] of the rest pose on a level base.
-fn rest_joint_angles(v: &Vehicle) -> Vec<f64> {
-    let mut theta = Vec::new();
-    for pose in &v.rest.q {
-        let mut prev = 0.0;
-        for q in pose {
-            theta.push(q - prev);
-            prev = *q;
-        }
-    }
-    theta
-}
-
-/// Motor angles [rad] of the relative joint angles θ: φ = T θ (through the belt).
-fn motor_angles(v: &Vehicle, theta: &[f64]) -> Vec<f64> {
-    let tr = transmissions(v);
-    (0..theta.len())
-        .map(|k| {
-            let (first, t) = tr[k];
-            let (a, b) = t.coefficients();
-            let prev = if first || k == 0 { 0.0 } else { theta[k - 1] };
-            (if first { 0.0 } else { a }) * prev + b * theta[k]
-        })
-        .collect()
-}
-
-/// Gravity torques at the motors with the absolute link angles `q` on a level base [N m]
-/// (eq. 14 with the derivatives zero).
-fn motor_loads(v: &Vehicle, q: &[f64]) -> Vec<f64> {
-    let mut ws = Workspace::new(v);
-    ws.flat.p = [Jet::constant(0.0), Jet::constant(v.rest.z0)];
-    for (o, q) in ws.flat.q.iter_mut().zip(q) {
-        *o = Jet::constant(*q);
-    }
-    let n = v.link_count();
-    let (mut vel, mut tq) = (vec![0.0; n], vec![0.0; n]);
-    if from_flat_outputs(v, 0.0, FeedForwardMode::Dynamic, &mut ws).is_ok() {
-        pam_station::flatness::feasibility::motor_rates_and_torques(
-            v, &ws.links, &mut vel, &mut tq,
-        );
-    }
-    tq
 }
 
 pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
@@ -152,29 +107,19 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
     }
     // The joint angles: the rest pose's, or what the motion capture sees.
     let (theta, source) = match args.mocap {
-        None => (rest_joint_angles(&vehicle), "the vehicle's rest pose"),
+        None => (cal::rest_joint_angles(&vehicle), "the vehicle's rest pose"),
         Some(server) => {
-            use pam_station::link::natnet::{capture, joint_angle, Axes};
-            let mut names = vec![args.body.clone()];
-            for (i, j) in vehicle.link_indices() {
-                names.push(format!("{}_link_{}_{}", args.body, i + 1, j + 1));
-            }
-            let axes = match args.axes {
-                super::fly::AxesArg::YUp => Axes::YUp,
-                super::fly::AxesArg::ZUp => Axes::ZUp,
-                super::fly::AxesArg::Ned => Axes::Ned,
-            };
-            let poses = capture(server, &names, axes, 60, Duration::from_secs(5))
-                .map_err(|e| Fail::Runtime(format!("--mocap: {e}")))?;
-            let mut theta = Vec::with_capacity(n);
-            let mut k = 1;
-            for arm in &vehicle.arms {
-                for j in 0..arm.links.len() {
-                    let before = if j == 0 { &poses[0].1 } else { &poses[k - 1].1 };
-                    theta.push(joint_angle(before, &poses[k].1));
-                    k += 1;
-                }
-            }
+            let names = cal::mocap_body_names(&vehicle, &args.body);
+            let poses = pam_station::link::natnet::capture(
+                server,
+                &names,
+                args.axes.into(),
+                60,
+                Duration::from_secs(5),
+            )
+            .map_err(|e| Fail::Runtime(format!("--mocap: {e}")))?;
+            let attitudes: Vec<_> = poses.iter().map(|p| p.1).collect();
+            let theta = cal::joint_angles_from_poses(&vehicle, &attitudes);
             (theta, "motion capture (60 frames)")
         }
     };
@@ -186,61 +131,25 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
             .collect::<Vec<_>>()
             .join(", ")
     );
-    let expected = motor_angles(&vehicle, &theta);
-    // Absolute angles on a level base, for the gravity loads.
-    let mut q_abs = Vec::with_capacity(n);
-    let mut k = 0;
-    for arm in &vehicle.arms {
-        let mut acc = 0.0;
-        for _ in &arm.links {
-            acc += theta[k];
-            q_abs.push(acc);
-            k += 1;
-        }
-    }
-    let loads = motor_loads(&vehicle, &q_abs);
-    let mut joints = Vec::with_capacity(n);
-    for k in 0..n {
-        let raw = (sum[k] as f64 / count as f64).round() as i32;
-        // Direction from the gravity load: the servo must push the way gravity needs.
-        let stall = vehicle
-            .link_indices()
-            .nth(k)
-            .map_or(1.0, |(i, j)| vehicle.arms[i].links[j].actuator.torque_limit);
-        let expected_load = loads[k] / stall * 1000.0; // 0.1 % units
-        let measured = bus.read_load(ids[k]).unwrap_or(0) as f64;
-        let (direction, how) = if expected_load.abs() > 20.0 && measured.abs() > 10.0 {
-            (
-                if measured.signum() == expected_load.signum() {
-                    1.0
-                } else {
-                    -1.0
-                },
-                format!(
-                    "load {:+.1} % for {:+.1} % expected",
-                    measured / 10.0,
-                    expected_load / 10.0
-                ),
-            )
-        } else {
-            (
-                1.0,
-                "direction unchecked: no gravity load in this pose".to_string(),
-            )
-        };
-        let zero = raw - (direction * expected[k] / dxl::POSITION_UNIT).round() as i32;
+    let mean_ticks: Vec<f64> = sum.iter().map(|s| *s as f64 / count as f64).collect();
+    let loads: Vec<Option<i32>> = ids
+        .iter()
+        .map(|id| bus.read_load(*id).map(i32::from))
+        .collect();
+    let results = cal::calibrate_joints(&vehicle, &mean_ticks, &theta, &loads);
+    for (k, r) in results.iter().enumerate() {
         println!(
-            "  servo {} (joint {}): reads {raw} ticks at {:.1}°, zero {zero} ticks, direction {:+} ({how})",
+            "  servo {} (joint {}): reads {} ticks at {:.1}°, zero {} ticks, direction {:+} ({})",
             ids[k],
             k + 1,
-            expected[k].to_degrees(),
-            direction as i32
+            r.raw_ticks,
+            r.motor_angle.to_degrees(),
+            r.calibration.zero_ticks,
+            r.calibration.direction as i32,
+            r.how
         );
-        joints.push(JointCalibration {
-            zero_ticks: zero,
-            direction,
-        });
     }
+    let joints: Vec<_> = results.iter().map(|r| r.calibration).collect();
     let out = match args.out {
         Some(p) => p,
         None => match &vehicle.calibration_file {
@@ -266,33 +175,6 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
     std::fs::write(&out, text).map_err(|e| Fail::Runtime(format!("{}: {e}", out.display())))?;
     println!("wrote {}", out.display());
     Ok(())
-}
-
-/// Loads the calibration for a serial flight: `path`, else the vehicle's file, else defaults.
-pub fn load_calibration(
-    path: Option<&std::path::Path>,
-    vehicle: &Vehicle,
-    vehicle_dir: Option<&std::path::Path>,
-) -> Result<Vec<JointCalibration>, Fail> {
-    let p = match (path, &vehicle.calibration_file) {
-        (Some(p), _) => p.to_path_buf(),
-        (None, Some(f)) => vehicle_dir.unwrap_or(std::path::Path::new("")).join(f),
-        (None, None) => {
-            eprintln!("warning: `{}` has no joint calibration; using encoder zero {} ticks (run `pam-station calibrate`)", vehicle.name, pam_station::vehicle::DEFAULT_ZERO_TICKS);
-            return Ok(vec![JointCalibration::default(); vehicle.link_count()]);
-        }
-    };
-    if path.is_none() && !p.exists() {
-        eprintln!(
-            "warning: {} does not exist yet; using encoder zero {} ticks (run `pam-station calibrate`)",
-            p.display(),
-            pam_station::vehicle::DEFAULT_ZERO_TICKS
-        );
-        return Ok(vec![JointCalibration::default(); vehicle.link_count()]);
-    }
-    let source = read_source(&p)?;
-    pam_station::vehicle::calibration_from_toml(&source.text, vehicle)
-        .map_err(|e| Fail::BadInput(format!("{}: {e}", source.name)))
 }
 
 pub fn motor_test(args: MotorTestArgs) -> Result<i32, Fail> {

@@ -10,6 +10,8 @@ use super::{FailsafeEvent, Flight, OperatorCommand, Phase, Sample};
 use crate::flatness::SegmentKind;
 use crate::link::{ActuatorCommand, BaseState, LinkMeasurement, Plant};
 use crossbeam_channel::{Receiver, Sender, TrySendError};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Which clock drives the loop.
@@ -77,11 +79,33 @@ pub fn spawn<P: Plant + 'static>(
     link: P,
     spec: RunSpec,
     commands: Receiver<OperatorCommand>,
+    kill: Arc<AtomicBool>,
     telemetry: Sender<Sample>,
 ) -> std::io::Result<std::thread::JoinHandle<RunReport>> {
     std::thread::Builder::new()
         .name("pam-rt".into())
-        .spawn(move || run(flight, link, spec, commands, telemetry))
+        .spawn(move || run(flight, link, spec, commands, &kill, telemetry))
+}
+
+/// The operator's side of a running loop, which nothing can block: commands go through a
+/// bounded queue without waiting, and the kill switch is a flag the loop reads at every tick,
+/// so a kill arrives within one period even when the queue is full.
+#[derive(Debug, Clone)]
+pub struct LoopControl {
+    commands: Sender<OperatorCommand>,
+    kill: Arc<AtomicBool>,
+}
+
+impl LoopControl {
+    /// Sends a command; false if the loop has ended or its queue is full.
+    pub fn send(&self, cmd: OperatorCommand) -> bool {
+        self.commands.try_send(cmd).is_ok()
+    }
+
+    /// Cuts the motors at the loop's next tick (the kill failsafe); never waits.
+    pub fn kill(&self) {
+        self.kill.store(true, Ordering::Relaxed);
+    }
 }
 
 /// The operator's handle on a running loop. Dropping it, also while the owner's thread unwinds
@@ -89,6 +113,7 @@ pub fn spawn<P: Plant + 'static>(
 /// for up to [`SHUTDOWN_WAIT`].
 pub struct LoopHandle {
     commands: Option<Sender<OperatorCommand>>,
+    kill: Arc<AtomicBool>,
     join: Option<std::thread::JoinHandle<RunReport>>,
 }
 
@@ -104,11 +129,26 @@ impl LoopHandle {
         telemetry: Sender<Sample>,
     ) -> std::io::Result<Self> {
         let (tx, rx) = crossbeam_channel::bounded(64);
-        let join = spawn(flight, link, spec, rx, telemetry)?;
+        let kill = Arc::new(AtomicBool::new(false));
+        let join = spawn(flight, link, spec, rx, kill.clone(), telemetry)?;
         Ok(Self {
             commands: Some(tx),
+            kill,
             join: Some(join),
         })
+    }
+
+    /// Splits the handle into the operator's control, which never blocks, and the loop's
+    /// thread, for a supervisor to join. Dropping the control tells the loop its operator is
+    /// gone (it lands); nothing waits for the thread.
+    pub fn into_parts(mut self) -> Option<(LoopControl, std::thread::JoinHandle<RunReport>)> {
+        let commands = self.commands.take()?;
+        let join = self.join.take()?;
+        let control = LoopControl {
+            commands,
+            kill: self.kill.clone(),
+        };
+        Some((control, join))
     }
 
     /// Sends a command; false if the loop has ended or its queue is full.
@@ -180,6 +220,7 @@ pub fn run<P: Plant>(
     mut link: P,
     spec: RunSpec,
     commands: Receiver<OperatorCommand>,
+    kill: &AtomicBool,
     telemetry: Sender<Sample>,
 ) -> RunReport {
     let realtime = match spec.clock {
@@ -255,6 +296,10 @@ pub fn run<P: Plant>(
                 }
             }
             next_fault += 1;
+        }
+        // The kill switch first: it needs no queue, so nothing can hold it up.
+        if kill.swap(false, Ordering::Relaxed) {
+            flight.command(OperatorCommand::Kill, t);
         }
         loop {
             match commands.try_recv() {

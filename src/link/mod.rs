@@ -97,6 +97,28 @@ impl Default for BaseState {
     }
 }
 
+/// Where the base's state comes from: one concept for `--state`, the records' `state` key, the
+/// simulated and the serial links.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StatePath {
+    /// The stand-in for mocap + estimator: in-process, the simulator's measured state; over
+    /// serial, the pose and twist the vehicle (the HIL) streams.
+    Sim,
+    /// Motion capture fused with the IMU by the station's UKF: over serial, NatNet frames
+    /// (`--natnet`) and the VTOL's IMU; in-process, the simulator's cameras and IMU.
+    Mocap,
+}
+
+impl StatePath {
+    /// As written in records and on the command line: `sim` or `mocap`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            StatePath::Sim => "sim",
+            StatePath::Mocap => "mocap",
+        }
+    }
+}
+
 /// Health of a link.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LinkHealth {

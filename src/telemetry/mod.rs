@@ -67,6 +67,9 @@ impl LiveCounters {
     }
 }
 
+/// The longest a live viewer may take to shut down at the end of a flight [s]: 2.
+pub const LIVE_SHUTDOWN: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// How many samples the live viewer's queue holds (2 s at 500 Hz).
 pub const LIVE_QUEUE: usize = 1000;
 
@@ -115,9 +118,20 @@ impl LiveThread {
             })?;
         Ok(Self { tx, join })
     }
+    /// Closes its queue and waits up to [`LIVE_SHUTDOWN`] for it to flush to the viewer. A
+    /// viewer that never answers is left behind, counted as one error: the record and the
+    /// flight's end never wait for it longer than that.
     fn stop(self) -> u64 {
         drop(self.tx);
-        self.join.join().unwrap_or(0)
+        let deadline = std::time::Instant::now() + LIVE_SHUTDOWN;
+        while !self.join.is_finished() && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        if self.join.is_finished() {
+            self.join.join().unwrap_or(1)
+        } else {
+            1
+        }
     }
 }
 

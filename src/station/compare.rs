@@ -1,0 +1,169 @@
+//! The paper's Table II in simulation (CONVENTIONS §3): trajectories (a), (b), (c) × the three
+//! feed-forward modes, 30 s of oscillation each with a 3 s ramp, one seed on the ideal model and
+//! seeds 1–5 on the realistic one.
+
+use super::{load_trajectory, run, FlightSetup, StationError, DEFAULT_RATES};
+use crate::flatness::FeedForwardMode;
+use crate::flight::runner::RunReport;
+use crate::link::StatePath;
+use crate::sim::ModelKind;
+use crate::vehicle::{Gains, Site, Vehicle};
+use serde::Serialize;
+
+/// The paper's Table II: mean and σ of the tracking error [m], methods 1–3 per trajectory.
+pub const PAPER_TABLE: [(&str, [(f64, f64); 3]); 3] = [
+    ("a", [(0.058, 0.021), (0.033, 0.012), (0.014, 0.005)]),
+    ("b", [(0.056, 0.023), (0.174, 0.085), (0.054, 0.023)]),
+    ("c", [(0.171, 0.078), (0.209, 0.106), (0.066, 0.034)]),
+];
+
+/// One cell of the table: a trajectory and a mode, averaged over the seeds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TableRow {
+    pub trajectory: &'static str,
+    pub feedforward: FeedForwardMode,
+    /// Mean over the seeds of each run's mean end-effector error [m].
+    pub ee_error_mean_m: f64,
+    pub ee_error_std_m: f64,
+    pub com_error_mean_m: f64,
+    /// Runs that lost control and ended in a failsafe.
+    pub failsafes: usize,
+    /// Largest minus smallest mean across the seeds [m].
+    #[serde(skip)]
+    pub spread_m: f64,
+    /// The paper's mean and σ [m].
+    #[serde(skip)]
+    pub paper: (f64, f64),
+}
+
+impl Serialize for FeedForwardMode {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+/// The whole table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Table {
+    pub model: ModelKind,
+    pub rows: Vec<TableRow>,
+    #[serde(skip)]
+    pub seeds: Vec<u64>,
+}
+
+impl Serialize for ModelKind {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+/// The seeds a model averages over: one for the ideal model, 1–5 for the realistic.
+pub fn seeds(model: ModelKind) -> Vec<u64> {
+    match model {
+        ModelKind::Ideal => vec![1],
+        ModelKind::Realistic => (1..=5).collect(),
+    }
+}
+
+/// Flies the table's runs on up to four threads; `progress(done, total, trajectory, mode,
+/// seed)` is called as each run ends.
+pub fn table(
+    vehicle: &Vehicle,
+    gains: &Gains,
+    site: &Site,
+    model: ModelKind,
+    state: StatePath,
+    progress: impl Fn(usize, usize, &str, FeedForwardMode, u64) + Sync,
+) -> Result<Table, StationError> {
+    let seeds = seeds(model);
+    let mut jobs = Vec::new();
+    for (traj, _) in PAPER_TABLE {
+        let (task, _) = load_trajectory(traj, vehicle)?;
+        // CONVENTIONS §3: 10 periods (30 s) of oscillation with a 3 s ramp.
+        let task = task
+            .with_ramp(3.0)
+            .and_then(|t| t.with_duration(30.0))
+            .map_err(|e| StationError::BadInput(e.to_string()))?;
+        for mode in FeedForwardMode::ALL {
+            for &seed in &seeds {
+                jobs.push((traj, mode, seed, task.clone()));
+            }
+        }
+    }
+    let total = jobs.len();
+    let results = std::sync::Mutex::new(Vec::with_capacity(total));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(4);
+    let failure = std::sync::Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((traj, mode, seed, task)) = jobs.get(i) else {
+                    break;
+                };
+                let setup = FlightSetup {
+                    vehicle: vehicle.clone(),
+                    gains: gains.clone(),
+                    task: task.clone(),
+                    site: site.clone(),
+                    rates: DEFAULT_RATES,
+                    record: None,
+                    viewer: None,
+                };
+                let link = super::sim_link(vehicle, model, *seed, state);
+                match run::fly(setup, *mode, link, run::StartOptions::default()) {
+                    Ok(o) => {
+                        let mut res = results.lock().unwrap_or_else(|p| p.into_inner());
+                        res.push((i, *traj, *mode, *seed, o.report));
+                        progress(res.len(), total, traj, *mode, *seed);
+                    }
+                    Err(e) => {
+                        *failure.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                        break;
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e);
+    }
+    let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    // In the jobs' order, not the order the threads finished them: the means are then summed
+    // in one order, and the table is the same bytes on every run.
+    results.sort_by_key(|r| r.0);
+    let mut rows = Vec::new();
+    for (traj, paper) in PAPER_TABLE {
+        for (m, mode) in FeedForwardMode::ALL.iter().enumerate() {
+            let runs: Vec<&RunReport> = results
+                .iter()
+                .filter(|(_, t, md, _, _)| *t == traj && md == mode)
+                .map(|(_, _, _, _, r)| r)
+                .collect();
+            let ee = |r: &RunReport| r.tracking.ee.first().copied().unwrap_or_default();
+            let means: Vec<f64> = runs.iter().map(|r| ee(r).mean()).collect();
+            let stds: Vec<f64> = runs.iter().map(|r| ee(r).std()).collect();
+            let coms: Vec<f64> = runs.iter().map(|r| r.tracking.com.mean()).collect();
+            let avg = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+            let (lo, hi) = means
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                    (a.min(*x), b.max(*x))
+                });
+            rows.push(TableRow {
+                trajectory: traj,
+                feedforward: *mode,
+                ee_error_mean_m: avg(&means),
+                ee_error_std_m: avg(&stds),
+                com_error_mean_m: avg(&coms),
+                failsafes: runs.iter().filter(|r| r.failsafe.is_some()).count(),
+                spread_m: hi - lo,
+                paper: paper[m],
+            });
+        }
+    }
+    Ok(Table { model, rows, seeds })
+}

@@ -1,0 +1,167 @@
+//! Which vehicle the station flies, and the link to it: the simulated vehicle in-process, or the
+//! hardware (or the HIL simulator) over serial ports. Both sit behind the one [`Plant`] seam the
+//! loop flies.
+
+use super::StationError;
+use crate::link::serial::{EstimatorMonitor, SerialLink};
+use crate::link::sim::{SimLink, SimState};
+use crate::link::{
+    ActuatorCommand, BaseState, FaultKind, Link, LinkHealth, LinkMeasurement, Plant, StatePath,
+    StateSource,
+};
+use crate::sim::{ModelKind, Sim, SimConfig, TrueState};
+use crate::vehicle::{JointCalibration, Vehicle};
+
+/// What the vehicle is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LinkChoice {
+    /// The simulated vehicle, in-process.
+    Sim {
+        model: ModelKind,
+        seed: u64,
+        /// Where the base's state comes from.
+        state: StatePath,
+    },
+    /// The hardware (or the HIL simulator) over two serial ports; the state from the vehicle's
+    /// own stream (`None`), or from motion capture fused with the IMU by the station.
+    Serial {
+        vtol: String,
+        arm: String,
+        mocap: Option<crate::link::natnet::ReceiverConfig>,
+    },
+}
+
+impl LinkChoice {
+    /// The state path this link flies on.
+    pub fn state(&self) -> StatePath {
+        match self {
+            LinkChoice::Sim { state, .. } => *state,
+            LinkChoice::Serial { mocap, .. } => {
+                if mocap.is_some() {
+                    StatePath::Mocap
+                } else {
+                    StatePath::Sim
+                }
+            }
+        }
+    }
+
+    /// Whether opening it can take long enough to stall a window (serial ports and the servos'
+    /// setup take up to a second or so; the simulator starts at once).
+    pub fn is_slow_to_open(&self) -> bool {
+        matches!(self, LinkChoice::Serial { .. })
+    }
+}
+
+/// Either vehicle, behind the one `Plant` seam the loop flies.
+pub enum AnyLink {
+    Sim(Box<SimLink>),
+    Serial(Box<SerialLink>),
+}
+
+macro_rules! both {
+    ($self:expr, $l:ident => $e:expr) => {
+        match $self {
+            AnyLink::Sim($l) => $e,
+            AnyLink::Serial($l) => $e,
+        }
+    };
+}
+
+impl Link for AnyLink {
+    fn send(&mut self, cmd: &ActuatorCommand) {
+        both!(self, l => l.send(cmd))
+    }
+    fn receive(&mut self, out: &mut LinkMeasurement) -> bool {
+        both!(self, l => l.receive(out))
+    }
+    fn vtol_health(&self) -> LinkHealth {
+        both!(self, l => l.vtol_health())
+    }
+    fn arm_health(&self) -> LinkHealth {
+        both!(self, l => l.arm_health())
+    }
+    fn advance_to(&mut self, t: f64) {
+        both!(self, l => l.advance_to(t))
+    }
+}
+
+impl StateSource for AnyLink {
+    fn latest(&mut self, out: &mut BaseState) -> bool {
+        both!(self, l => l.latest(out))
+    }
+}
+
+impl Plant for AnyLink {
+    fn truth(&mut self) -> Option<&TrueState> {
+        both!(self, l => Plant::truth(l.as_mut()))
+    }
+    fn attachment(&self, arm: usize) -> [f64; 2] {
+        both!(self, l => Plant::attachment(l.as_ref(), arm))
+    }
+    fn inject(&mut self, fault: FaultKind) -> bool {
+        both!(self, l => Plant::inject(l.as_mut(), fault))
+    }
+    fn events(&self) -> Vec<String> {
+        both!(self, l => Plant::events(l.as_ref()))
+    }
+}
+
+/// An open link, with what the operator should know of it.
+pub struct Connected {
+    pub link: AnyLink,
+    /// Set-up warnings (an FTDI latency timer above 1 ms, a servo's velocity limit…).
+    pub warnings: Vec<String>,
+    /// The estimator's health, with motion capture (serial, or the simulator's chain).
+    pub estimator: Option<EstimatorMonitor>,
+}
+
+/// The in-process simulated vehicle, at rest on the ground.
+pub fn sim_link(vehicle: &Vehicle, model: ModelKind, seed: u64, state: StatePath) -> SimLink {
+    let sim = Sim::new(
+        vehicle,
+        SimConfig {
+            model,
+            seed,
+            ..SimConfig::default()
+        },
+    );
+    let state = match state {
+        StatePath::Sim => SimState::Measured,
+        StatePath::Mocap => SimState::Estimated,
+    };
+    SimLink::with_state(vehicle, sim, state)
+}
+
+/// Opens the chosen link. The simulated vehicle connects at once; serial ports are opened and
+/// the servos set up (up to a second or so: a window calls this on a worker thread).
+pub fn connect(
+    choice: &LinkChoice,
+    vehicle: &Vehicle,
+    calibration: &[JointCalibration],
+) -> Result<Connected, StationError> {
+    match choice {
+        LinkChoice::Sim { model, seed, state } => {
+            let link = sim_link(vehicle, *model, *seed, *state);
+            let estimator = link.estimator_status().map(EstimatorMonitor::in_process);
+            Ok(Connected {
+                link: AnyLink::Sim(Box::new(link)),
+                warnings: Vec::new(),
+                estimator,
+            })
+        }
+        LinkChoice::Serial { vtol, arm, mocap } => {
+            let state = match mocap {
+                Some(cfg) => crate::link::serial::StateMode::Mocap(cfg.clone()),
+                None => crate::link::serial::StateMode::Vehicle,
+            };
+            let l = SerialLink::open_with_state(vehicle, vtol, arm, calibration, state)
+                .map_err(|e| StationError::Runtime(e.to_string()))?;
+            Ok(Connected {
+                warnings: l.warnings.clone(),
+                estimator: l.estimator_monitor(),
+                link: AnyLink::Serial(Box::new(l)),
+            })
+        }
+    }
+}

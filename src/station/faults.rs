@@ -1,0 +1,103 @@
+//! Fault specs as the operator writes them (`KIND@T`, `fly --fault`), for fault tests in
+//! simulation.
+
+use super::StationError;
+use crate::link::FaultKind;
+use crate::vehicle::Vehicle;
+
+/// The fault kinds `--fault` takes, for messages and help.
+pub const FAULT_KINDS: &str = "state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, battery-low, vtol-link-loss, arm-link-loss, nan-state, loop-panic, kill";
+
+/// Parses `KIND@T` or `KIND:N@T` (N counts rotors or joints from 1): the time [s since the
+/// start of the flight] and the fault.
+///
+/// ```
+/// # use pam_station::station::{faults::parse_fault, load_vehicle};
+/// # use pam_station::link::FaultKind;
+/// let (v, _) = load_vehicle(None).unwrap();
+/// assert_eq!(parse_fault("stuck-rotor:2@12.5", &v).unwrap(), (12.5, FaultKind::StuckRotor(1)));
+/// ```
+pub fn parse_fault(spec: &str, vehicle: &Vehicle) -> Result<(f64, FaultKind), StationError> {
+    let bad = |why: &str| StationError::BadInput(format!("--fault {spec}: {why}"));
+    let (kind, at) = spec
+        .split_once('@')
+        .ok_or_else(|| bad("expected KIND@T, e.g. state-freeze@5"))?;
+    let t: f64 = at.parse().map_err(|_| bad("T must be a time in seconds"))?;
+    if !(t.is_finite() && t >= 0.0) {
+        return Err(bad("T must be a time in seconds, at least 0"));
+    }
+    let (name, index) = match kind.split_once(':') {
+        Some((n, i)) => (
+            n,
+            Some(
+                i.parse::<usize>()
+                    .map_err(|_| bad("the index after `:` must be a whole number from 1"))?,
+            ),
+        ),
+        None => (kind, None),
+    };
+    let one_based = |i: Option<usize>, count: usize, what: &str| -> Result<usize, StationError> {
+        let i = i.unwrap_or(1);
+        if i == 0 || i > count {
+            Err(bad(&format!("{what} {i} does not exist (1 to {count})")))
+        } else {
+            Ok(i - 1)
+        }
+    };
+    let k = match name {
+        "state-freeze" => FaultKind::StateFreeze,
+        "state-drop" => FaultKind::StateDrop,
+        "stuck-rotor" => FaultKind::StuckRotor(one_based(index, vehicle.rotors.count(), "rotor")?),
+        "stall-joint" => FaultKind::StallJoint(one_based(index, vehicle.link_count(), "joint")?),
+        "battery-cut" => FaultKind::BatteryCut,
+        "battery-low" => FaultKind::BatteryLow,
+        "vtol-link-loss" => FaultKind::VtolLinkLoss,
+        "arm-link-loss" => FaultKind::ArmLinkLoss,
+        "nan-state" => FaultKind::NanState,
+        "loop-panic" => FaultKind::LoopPanic,
+        "kill" => FaultKind::Kill,
+        _ => return Err(bad(&format!("unknown kind ({FAULT_KINDS})"))),
+    };
+    Ok((t, k))
+}
+
+/// Whether a serial link can produce this fault here: over the hardware only the operator's
+/// kill and the loop's own panic can be injected.
+pub fn injectable_over_serial(kind: FaultKind) -> bool {
+    matches!(kind, FaultKind::Kill | FaultKind::LoopPanic)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_kind_parses_and_bad_specs_name_the_flag() {
+        let (v, _) = super::super::load_vehicle(None).unwrap();
+        for k in FAULT_KINDS.split(", ") {
+            assert!(parse_fault(&format!("{k}@1"), &v).is_ok(), "{k}");
+        }
+        assert_eq!(
+            parse_fault("stall-joint:2@0", &v).unwrap(),
+            (0.0, FaultKind::StallJoint(1))
+        );
+        for (spec, why) in [
+            ("kill", "expected KIND@T"),
+            ("kill@-1", "at least 0"),
+            ("kill@nan", "at least 0"),
+            ("kill@x", "a time in seconds"),
+            ("stuck-rotor:0@1", "rotor 0 does not exist (1 to 4)"),
+            ("stuck-rotor:5@1", "rotor 5 does not exist (1 to 4)"),
+            ("stall-joint:x@1", "whole number"),
+            ("melt@1", "unknown kind"),
+        ] {
+            let e = parse_fault(spec, &v).unwrap_err();
+            assert!(e.is_bad_input(), "{spec}");
+            let m = e.to_string();
+            assert!(
+                m.starts_with(&format!("--fault {spec}: ")) && m.contains(why),
+                "{m}"
+            );
+        }
+    }
+}

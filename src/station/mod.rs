@@ -1,0 +1,57 @@
+//! The station: the one layer both front-ends call, the command line (`cli/`) and the window
+//! (`app/`). It turns files into a flight and a flight into a report:
+//!
+//! - [`assets`]: the description files (vehicle, gains, site, trajectory, calibration), read
+//!   from disk or from the built-in copies, each error naming the file and the field;
+//! - [`setup`]: one flight ([`FlightSetup`]) and its record's metadata ([`RecordMeta`]);
+//! - [`connect`]: which vehicle, and the link to it ([`LinkChoice`], [`AnyLink`]);
+//! - [`readiness`]: the arming checks and the plan they approve;
+//! - [`run`]: the one way to fly ([`start`] → [`RunningFlight`] → [`FlightOutcome`]), whose
+//!   handle never blocks its caller;
+//! - [`report`]: one [`RunSummary`], as `fly --json` prints it and `inspect` reads it back;
+//! - [`compare`]: the paper's Table II in simulation;
+//! - [`calibration`]: the joint calibration's maths.
+//!
+//! Below it: `flight` (the loop), `link` (the seam to the vehicle), `telemetry`, and the pure
+//! maths (`vehicle`, `flatness`, `control`, `sim`, `estimation`). `docs/architecture.md` draws
+//! the layers.
+
+pub mod assets;
+pub mod calibration;
+pub mod compare;
+pub mod connect;
+mod error;
+pub mod faults;
+pub mod readiness;
+pub mod report;
+pub mod run;
+pub mod setup;
+
+pub use assets::{
+    load_calibration, load_gains, load_site, load_trajectory, load_vehicle, read_source,
+    LoadedCalibration, Source, DEFAULT_SITE, DEFAULT_VEHICLE,
+};
+pub use connect::{connect, sim_link, AnyLink, Connected, LinkChoice};
+pub use error::StationError;
+pub use faults::parse_fault;
+pub use readiness::{readiness, readiness_cached, PlanChecks, Readiness};
+pub use report::RunSummary;
+pub use run::{fly, start, FlightOutcome, RunningFlight, StartFailed, StartOptions};
+pub use setup::{
+    companion, is_rrd, text_record_path, FlightSetup, LinkKind, RecordMeta, RecordedMeta,
+    DEFAULT_RATES,
+};
+
+/// Reads a flight record; an `.rrd` is read through its companion text record.
+pub fn load_record(path: &std::path::Path) -> Result<crate::telemetry::Record, StationError> {
+    let text = text_record_path(path);
+    if is_rrd(path) && !text.exists() {
+        return Err(StationError::BadInput(format!(
+            "{}: no companion record {} beside it (inspect reads that one)",
+            path.display(),
+            text.display()
+        )));
+    }
+    crate::telemetry::read_record_file(&text)
+        .map_err(|e| StationError::BadInput(format!("{}: {e}", text.display())))
+}

@@ -1,0 +1,368 @@
+//! What a flight reports: one [`RunSummary`], from a finished run or read back from its record,
+//! serialised to JSON (the `fly --json` contract of CONVENTIONS §4, which `inspect --json`
+//! reproduces exactly) and to text.
+
+use super::setup::RecordedMeta;
+use super::RecordMeta;
+use crate::flatness::FeedForwardMode;
+use crate::flight::runner::RunReport;
+use crate::telemetry::Record;
+use serde::Serialize;
+
+/// The fields of `fly --json` (CONVENTIONS §4), in their order.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    pub trajectory: String,
+    pub feedforward: String,
+    /// The simulation model, or `serial` for a flight over the serial links.
+    pub model: String,
+    /// Flight time [s].
+    pub duration_s: f64,
+    /// End-effector error of arm 1 over the steady oscillation, from ground truth [m].
+    pub ee_error_mean_m: f64,
+    pub ee_error_std_m: f64,
+    /// P0 (the VTOL CoM) error [m].
+    pub com_error_mean_m: f64,
+    /// Mean absolute relative joint-angle error [rad].
+    pub joint_error_mean_rad: f64,
+    #[serde(rename = "loop")]
+    pub loop_stats: LoopSummary,
+    pub telemetry: TelemetrySummary,
+    pub failsafe: Option<FailsafeSummary>,
+    pub links: LinksSummary,
+}
+
+/// The real-time loop's statistics.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoopSummary {
+    pub ticks: u64,
+    /// Lateness of the tick's start against its deadline [µs] (wall clock; 0 under the virtual).
+    pub period_error_p50_us: f64,
+    pub period_error_p99_us: f64,
+    pub period_error_max_us: f64,
+    pub overruns: u64,
+    /// Heap allocations by the real-time thread after start-up; `None` when not counted.
+    pub allocations: Option<u64>,
+}
+
+/// Samples the loop handed to the telemetry queue, and those it dropped on a full queue.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TelemetrySummary {
+    pub sent: Option<u64>,
+    pub dropped: Option<u64>,
+}
+
+/// The failsafe that ended the flight.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FailsafeSummary {
+    pub reason: String,
+    /// Since the start of the flight [s].
+    pub t_s: f64,
+}
+
+/// The serial links' frame counts (zero for the in-process vehicle).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LinksSummary {
+    pub vtol_frames: Option<u64>,
+    pub vtol_errors: Option<u64>,
+    pub arm_frames: Option<u64>,
+    pub arm_errors: Option<u64>,
+}
+
+impl RunSummary {
+    /// The summary of a finished run of `trajectory` in `mode`, on `model` (or `serial`).
+    pub fn from_report(
+        report: &RunReport,
+        trajectory: &str,
+        mode: FeedForwardMode,
+        model: &str,
+    ) -> Self {
+        let ee = report.tracking.ee.first().copied().unwrap_or_default();
+        Self {
+            trajectory: trajectory.to_string(),
+            feedforward: mode.as_str().to_string(),
+            model: model.to_string(),
+            duration_s: report.duration,
+            ee_error_mean_m: ee.mean(),
+            ee_error_std_m: ee.std(),
+            com_error_mean_m: report.tracking.com.mean(),
+            joint_error_mean_rad: report.tracking.joint.mean(),
+            loop_stats: LoopSummary {
+                ticks: report.ticks,
+                period_error_p50_us: report.period_error.quantile(0.5),
+                period_error_p99_us: report.period_error.quantile(0.99),
+                period_error_max_us: report.period_error.max(),
+                overruns: report.overruns,
+                allocations: report.allocations,
+            },
+            telemetry: TelemetrySummary {
+                sent: Some(report.telemetry_sent),
+                dropped: Some(report.telemetry_dropped),
+            },
+            failsafe: report.failsafe.map(|f| FailsafeSummary {
+                reason: f.reason.as_str().to_string(),
+                t_s: f.t,
+            }),
+            links: LinksSummary {
+                vtol_frames: Some(report.vtol_health.frames),
+                vtol_errors: Some(report.vtol_health.errors),
+                arm_frames: Some(report.arm_health.frames),
+                arm_errors: Some(report.arm_health.errors),
+            },
+        }
+    }
+
+    /// The same summary, recomputed from a record's rows (in the loop's order, so the numbers
+    /// agree exactly) and its summary line (absent when the recording process ended abruptly:
+    /// those fields are then `None`).
+    pub fn from_record(record: &Record) -> Self {
+        let m = record.metrics();
+        let meta: RecordedMeta = RecordMeta::from_record(record);
+        let count = |k: &str| record.summary(k).and_then(|v| v.parse::<u64>().ok());
+        Self {
+            trajectory: meta.trajectory.clone().unwrap_or_else(|| "?".into()),
+            feedforward: meta.feedforward.clone().unwrap_or_else(|| "?".into()),
+            model: meta.model_or_link().to_string(),
+            duration_s: m.ticks as f64 * record_period(record),
+            ee_error_mean_m: m.ee.mean(),
+            ee_error_std_m: m.ee.std(),
+            com_error_mean_m: m.com.mean(),
+            joint_error_mean_rad: m.joint.mean(),
+            loop_stats: LoopSummary {
+                ticks: m.ticks,
+                period_error_p50_us: m.period_error.quantile(0.5),
+                period_error_p99_us: m.period_error.quantile(0.99),
+                period_error_max_us: m.period_error.max(),
+                overruns: m.overruns,
+                allocations: count("allocations"),
+            },
+            telemetry: TelemetrySummary {
+                sent: count("telemetry_sent"),
+                dropped: count("telemetry_dropped"),
+            },
+            failsafe: m.failsafe.as_ref().map(|(r, t)| FailsafeSummary {
+                reason: r.clone(),
+                t_s: *t,
+            }),
+            links: LinksSummary {
+                vtol_frames: count("vtol_frames"),
+                vtol_errors: count("vtol_errors"),
+                arm_frames: count("arm_frames"),
+                arm_errors: count("arm_errors"),
+            },
+        }
+    }
+
+    /// One line of JSON: `{"trajectory": "c", …}`, numbers in their shortest round-trip form,
+    /// non-finite numbers as `null`.
+    pub fn to_json(&self) -> String {
+        to_json_line(self)
+    }
+
+    /// The tracking line of the text report: "end-effector error: mean … mm, …".
+    pub fn tracking_line(&self) -> String {
+        format!(
+            "end-effector error: mean {:.2} mm, std {:.2} mm; P0 error {:.2} mm; joint error {:.3} deg",
+            self.ee_error_mean_m * 1e3,
+            self.ee_error_std_m * 1e3,
+            self.com_error_mean_m * 1e3,
+            self.joint_error_mean_rad.to_degrees()
+        )
+    }
+}
+
+/// The period of a record's ticks [s], from its first two rows (500 Hz when it has fewer).
+pub fn record_period(record: &Record) -> f64 {
+    match record.values("t") {
+        Some([a, b, ..]) => b - a,
+        _ => 0.002,
+    }
+}
+
+/// Serialises `value` on one line in the station's JSON style: `", "` between members,
+/// `": "` after keys, numbers in Rust's shortest round-trip form (`{:?}`), non-finite
+/// numbers as `null`. Strings are escaped, so any name stays valid JSON.
+pub fn to_json_line<T: Serialize>(value: &T) -> String {
+    let mut out = Vec::with_capacity(512);
+    let mut ser = serde_json::Serializer::with_formatter(&mut out, Spaced);
+    match value.serialize(&mut ser) {
+        Ok(()) => String::from_utf8(out).unwrap_or_default(),
+        // Our summaries have string keys and plain values: serialising them cannot fail.
+        Err(e) => format!("{{\"error\": \"{e}\"}}"),
+    }
+}
+
+/// `", "` before every member but the first.
+fn separator<W: ?Sized + std::io::Write>(writer: &mut W, first: bool) -> std::io::Result<()> {
+    if first {
+        Ok(())
+    } else {
+        writer.write_all(b", ")
+    }
+}
+
+/// serde_json's compact form with a space after each `:` and `,`, and f64 in Rust's `{:?}`.
+struct Spaced;
+
+impl serde_json::ser::Formatter for Spaced {
+    fn begin_object_key<W: ?Sized + std::io::Write>(
+        &mut self,
+        writer: &mut W,
+        first: bool,
+    ) -> std::io::Result<()> {
+        separator(writer, first)
+    }
+
+    fn begin_object_value<W: ?Sized + std::io::Write>(
+        &mut self,
+        writer: &mut W,
+    ) -> std::io::Result<()> {
+        writer.write_all(b": ")
+    }
+
+    fn begin_array_value<W: ?Sized + std::io::Write>(
+        &mut self,
+        writer: &mut W,
+        first: bool,
+    ) -> std::io::Result<()> {
+        separator(writer, first)
+    }
+
+    fn write_f64<W: ?Sized + std::io::Write>(
+        &mut self,
+        writer: &mut W,
+        value: f64,
+    ) -> std::io::Result<()> {
+        // Only finite values get here: serde_json writes non-finite ones as null.
+        write!(writer, "{value:?}")
+    }
+}
+
+/// The text `inspect` prints for one record: what flew, the metrics, the phases, any failsafe.
+pub fn describe(path: &std::path::Path, rec: &Record) -> Vec<String> {
+    let m = rec.metrics();
+    let meta = RecordMeta::from_record(rec);
+    let q = |v: &Option<String>| v.clone().unwrap_or_else(|| "?".into());
+    let duration = m.ticks as f64 * record_period(rec);
+    let summary = |k: &str| rec.summary(k).unwrap_or("null").to_string();
+    let mut out = Vec::new();
+    out.push(format!("{}:", path.display()));
+    out.push(format!(
+        "  flight of `{}` ({} feed-forward, {} {}{}, seed {}), recorded {} by {}",
+        q(&meta.trajectory),
+        q(&meta.feedforward),
+        q(&meta.link),
+        q(&meta.model),
+        match meta.state.as_deref() {
+            Some("mocap") => ", state from mocap + IMU (UKF)",
+            _ => "",
+        },
+        q(&meta.seed),
+        q(&meta.date),
+        q(&meta.software)
+    ));
+    out.push(format!(
+        "  {:.1} s, {} ticks, ended {}",
+        duration,
+        m.ticks,
+        summary("end_phase")
+    ));
+    if m.ee.count() > 0 {
+        out.push(format!(
+            "  {}",
+            RunSummary::from_record(rec).tracking_line()
+        ));
+    }
+    out.push(format!(
+                "  loop: period error p50 {} µs, p99 {} µs, max {:.0} µs, {} overruns, {} allocations; telemetry {} sent, {} dropped",
+                m.period_error.quantile(0.5),
+                m.period_error.quantile(0.99),
+                m.period_error.max(),
+                m.overruns,
+                summary("allocations"),
+                summary("telemetry_sent"),
+                summary("telemetry_dropped")
+            ));
+    let phases: Vec<String> = m
+        .phases
+        .iter()
+        .map(|(t, p)| format!("{t:.2} s {p}"))
+        .collect();
+    out.push(format!("  phases: {}", phases.join(", ")));
+    if let Some((r, t)) = &m.failsafe {
+        out.push(format!("  FAILSAFE: {r} at t = {t:.3} s"));
+    }
+    if rec.summary.is_empty() {
+        out.push("  (no summary: the recording process ended abruptly; the rows up to then are complete)".to_string());
+    }
+    out
+}
+
+/// A record's row of [`comparison`]: (trajectory, mode, mean [m], std [m]) of the end-effector
+/// error.
+pub fn comparison_row(record: &Record) -> (String, String, f64, f64) {
+    let summary = RunSummary::from_record(record);
+    (
+        summary.trajectory,
+        summary.feedforward,
+        summary.ee_error_mean_m,
+        summary.ee_error_std_m,
+    )
+}
+
+/// A Table II-style comparison: one row per trajectory, one column per feed-forward mode, the
+/// end-effector error's mean (std) in mm. Rows are (trajectory, mode, mean [m], std [m]).
+pub fn comparison(table: &[(String, String, f64, f64)]) -> Vec<String> {
+    let mut out = vec!["end-effector tracking error [mm], mean (std):".to_string()];
+    let modes = ["minimal", "static", "dynamic"];
+    out.push(format!(
+        "{:<12}{:>16}{:>16}{:>16}",
+        "trajectory", modes[0], modes[1], modes[2]
+    ));
+    let mut trajs: Vec<&String> = table.iter().map(|r| &r.0).collect();
+    trajs.sort();
+    trajs.dedup();
+    for t in trajs {
+        let mut line = format!("{t:<12}");
+        for m in modes {
+            let cell = table
+                .iter()
+                .filter(|r| &r.0 == t && r.1 == m)
+                .map(|r| format!("{:.1} ({:.1})", r.2 * 1e3, r.3 * 1e3))
+                .next()
+                .unwrap_or_else(|| "-".into());
+            line.push_str(&format!("{cell:>16}"));
+        }
+        out.push(line);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Serialize)]
+    struct Row<'a> {
+        name: &'a str,
+        x: f64,
+        n: u64,
+        none: Option<u64>,
+        list: Vec<f64>,
+    }
+
+    #[test]
+    fn json_lines_are_spaced_round_trip_and_escape_names() {
+        let s = to_json_line(&Row {
+            name: "a \"quoted\" name",
+            x: 0.1 + 0.2,
+            n: 7,
+            none: None,
+            list: vec![1.0, f64::NAN, 1e-7],
+        });
+        assert_eq!(
+            s,
+            r#"{"name": "a \"quoted\" name", "x": 0.30000000000000004, "n": 7, "none": null, "list": [1.0, null, 1e-7]}"#
+        );
+    }
+}

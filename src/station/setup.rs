@@ -1,0 +1,257 @@
+//! What one flight is: the vehicle, its gains, the task, the site, the rates, and where it is
+//! recorded, with the metadata that reproduces it.
+
+use crate::flatness::{FeedForwardMode, Trajectory};
+use crate::link::StatePath;
+use crate::sim::ModelKind;
+use crate::telemetry::Record;
+use crate::vehicle::{Gains, Site, Vehicle};
+use std::path::{Path, PathBuf};
+
+/// One flight, ready to be checked and started.
+#[derive(Debug, Clone)]
+pub struct FlightSetup {
+    pub vehicle: Vehicle,
+    pub gains: Gains,
+    pub task: Trajectory,
+    pub site: Site,
+    /// Propeller and arm command rates [Hz] (CONVENTIONS §2: 500 and 250).
+    pub rates: (f64, f64),
+    /// Write the flight record here: `F.rrd` gets a Rerun recording and the text record `F.rec`
+    /// beside it; any other name the text record only.
+    pub record: Option<(PathBuf, RecordMeta)>,
+    /// Stream to a live viewer at this address (`spawn`: start one on loopback).
+    pub viewer: Option<String>,
+}
+
+/// The propeller and arm command rates of CONVENTIONS §2 [Hz].
+pub const DEFAULT_RATES: (f64, f64) = (500.0, 250.0);
+
+/// Which vehicle flew.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkKind {
+    /// The in-process simulated vehicle.
+    Sim,
+    /// Serial ports: the hardware or the HIL simulator.
+    Serial,
+}
+
+impl LinkKind {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            LinkKind::Sim => "sim",
+            LinkKind::Serial => "serial",
+        }
+    }
+}
+
+/// A record's metadata: what is needed to reproduce the flight (`docs/telemetry.md`).
+///
+/// Written by [`RecordMeta::pairs`] as `# key: value` lines, in this order, and read back by
+/// [`RecordMeta::from_record`]. The record writer adds `software` and `date` itself.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordMeta {
+    /// The trajectory's name.
+    pub trajectory: String,
+    /// Oscillation time at full amplitude [s].
+    pub duration_s: f64,
+    pub feedforward: FeedForwardMode,
+    pub link: LinkKind,
+    /// The simulation model; `None` for hardware.
+    pub model: Option<ModelKind>,
+    /// The realistic model's seed; `None` for hardware.
+    pub seed: Option<u64>,
+    pub state: StatePath,
+    /// Propeller command rate [Hz].
+    pub vtol_rate_hz: f64,
+    /// The injected faults, as given (`KIND@T`).
+    pub faults: Vec<String>,
+    pub vehicle_file: String,
+    pub vehicle_text: String,
+    pub gains_file: String,
+    pub gains_text: String,
+    pub trajectory_file: String,
+    pub trajectory_text: String,
+    /// Which front-end flew it, when not the command line (`gui`).
+    pub station: Option<String>,
+}
+
+/// The metadata keys, as written in a record.
+pub mod key {
+    pub const TRAJECTORY: &str = "trajectory";
+    pub const DURATION: &str = "duration_s";
+    pub const FEEDFORWARD: &str = "feedforward";
+    pub const LINK: &str = "link";
+    pub const MODEL: &str = "model";
+    pub const SEED: &str = "seed";
+    pub const STATE: &str = "state";
+    pub const VTOL_RATE: &str = "vtol_rate_hz";
+    pub const FAULTS: &str = "faults";
+    pub const VEHICLE_FILE: &str = "vehicle_file";
+    pub const VEHICLE: &str = "vehicle";
+    pub const GAINS_FILE: &str = "gains_file";
+    pub const GAINS: &str = "gains";
+    pub const TRAJECTORY_FILE: &str = "trajectory_file";
+    pub const TRAJECTORY_TEXT: &str = "trajectory_text";
+    pub const STATION: &str = "station";
+    /// Written by the record writer itself.
+    pub const SOFTWARE: &str = "software";
+    pub const DATE: &str = "date";
+}
+
+/// What a record says of its flight, read back leniently: a field the record lacks (an older
+/// record, or another tool's) reads as `None`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RecordedMeta {
+    pub trajectory: Option<String>,
+    pub feedforward: Option<String>,
+    pub link: Option<String>,
+    pub model: Option<String>,
+    pub seed: Option<String>,
+    pub state: Option<String>,
+    pub software: Option<String>,
+    pub date: Option<String>,
+    pub station: Option<String>,
+}
+
+impl RecordedMeta {
+    /// The model, or `serial` for a flight over the serial links (as `fly --json` names it).
+    pub fn model_or_link(&self) -> &str {
+        if self.link.as_deref() == Some("serial") {
+            "serial"
+        } else {
+            self.model.as_deref().unwrap_or("?")
+        }
+    }
+}
+
+impl RecordMeta {
+    /// The `(key, value)` pairs for the record writer, in the record's order.
+    pub fn pairs(&self) -> Vec<(&'static str, String)> {
+        let mut p = vec![
+            (key::TRAJECTORY, self.trajectory.clone()),
+            (key::DURATION, format!("{:?}", self.duration_s)),
+            (key::FEEDFORWARD, self.feedforward.as_str().to_string()),
+            (key::LINK, self.link.as_str().to_string()),
+            (
+                key::MODEL,
+                self.model.map_or("hardware", |m| m.as_str()).to_string(),
+            ),
+            (
+                key::SEED,
+                self.seed.map_or("-".to_string(), |s| s.to_string()),
+            ),
+            (key::STATE, self.state.as_str().to_string()),
+            (key::VTOL_RATE, format!("{:?}", self.vtol_rate_hz)),
+            (key::FAULTS, self.faults.join(" ")),
+            (key::VEHICLE_FILE, self.vehicle_file.clone()),
+            (key::VEHICLE, self.vehicle_text.clone()),
+            (key::GAINS_FILE, self.gains_file.clone()),
+            (key::GAINS, self.gains_text.clone()),
+            (key::TRAJECTORY_FILE, self.trajectory_file.clone()),
+            (key::TRAJECTORY_TEXT, self.trajectory_text.clone()),
+        ];
+        if let Some(s) = &self.station {
+            p.push((key::STATION, s.clone()));
+        }
+        p
+    }
+
+    /// What `record` says of its flight.
+    pub fn from_record(record: &Record) -> RecordedMeta {
+        let get = |k: &str| record.meta(k).map(str::to_string);
+        RecordedMeta {
+            trajectory: get(key::TRAJECTORY),
+            feedforward: get(key::FEEDFORWARD),
+            link: get(key::LINK),
+            model: get(key::MODEL),
+            seed: get(key::SEED),
+            state: get(key::STATE),
+            software: get(key::SOFTWARE),
+            date: get(key::DATE),
+            station: get(key::STATION),
+        }
+    }
+}
+
+/// The text record written beside an `.rrd`: `F.rrd` → `F.rec`.
+pub fn companion(rrd: &Path) -> PathBuf {
+    rrd.with_extension("rec")
+}
+
+/// The text record of a record path: an `.rrd`'s companion, or the path itself.
+pub fn text_record_path(path: &Path) -> PathBuf {
+    if is_rrd(path) {
+        companion(path)
+    } else {
+        path.to_path_buf()
+    }
+}
+
+/// Whether `path` names a Rerun recording.
+pub fn is_rrd(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e == "rrd")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metadata_reads_back_what_was_written() {
+        let meta = RecordMeta {
+            trajectory: "c".into(),
+            duration_s: 30.0,
+            feedforward: FeedForwardMode::Static,
+            link: LinkKind::Sim,
+            model: Some(ModelKind::Realistic),
+            seed: Some(3),
+            state: StatePath::Mocap,
+            vtol_rate_hz: 500.0,
+            faults: vec!["kill@3".into(), "state-drop@2".into()],
+            vehicle_file: "v.toml".into(),
+            vehicle_text: "a = 1\nb = 2".into(),
+            gains_file: "g.toml".into(),
+            gains_text: "[vtol]".into(),
+            trajectory_file: "c.toml".into(),
+            trajectory_text: "name = \"c\"".into(),
+            station: None,
+        };
+        let pairs = meta.pairs();
+        assert_eq!(pairs[0], ("trajectory", "c".to_string()));
+        assert_eq!(pairs[1].1, "30.0");
+        assert_eq!(pairs[7].1, "500.0");
+        assert_eq!(pairs[8].1, "kill@3 state-drop@2");
+        let mut text = String::from("# pam-station flight record, format 1\n");
+        for (k, v) in &pairs {
+            for line in v.lines() {
+                text.push_str(&format!("# {k}: {line}\n"));
+            }
+        }
+        text.push_str("tick,t\n0,0.0\n");
+        let rec = crate::telemetry::read_record(&text).unwrap();
+        let back = RecordMeta::from_record(&rec);
+        assert_eq!(back.trajectory.as_deref(), Some("c"));
+        assert_eq!(back.feedforward.as_deref(), Some("static"));
+        assert_eq!(back.model_or_link(), "realistic");
+        assert_eq!(back.seed.as_deref(), Some("3"));
+        assert_eq!(back.state.as_deref(), Some("mocap"));
+        assert_eq!(back.station, None);
+        let hw = RecordMeta {
+            link: LinkKind::Serial,
+            model: None,
+            seed: None,
+            ..meta
+        };
+        let p = hw.pairs();
+        assert_eq!(p[4].1, "hardware");
+        assert_eq!(p[5].1, "-");
+    }
+
+    #[test]
+    fn an_rrd_is_read_through_its_companion() {
+        assert_eq!(companion(Path::new("a/f.rrd")), PathBuf::from("a/f.rec"));
+        assert_eq!(text_record_path(Path::new("f.rrd")), PathBuf::from("f.rec"));
+        assert_eq!(text_record_path(Path::new("f.rec")), PathBuf::from("f.rec"));
+    }
+}
