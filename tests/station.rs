@@ -1,0 +1,187 @@
+//! The station layer without real time: the arming checks, the one way to fly, its reports, and
+//! a flight handle that never blocks its caller, whatever the live viewer does.
+
+mod common;
+use common::*;
+use pam_station::flatness::{FeedForwardMode, Trajectory};
+use pam_station::flight::runner::Clock;
+use pam_station::flight::{FailsafeReason, OperatorCommand, Phase};
+use pam_station::link::StatePath;
+use pam_station::sim::ModelKind;
+use pam_station::station::{
+    self, FlightSetup, LinkKind, RecordMeta, RunSummary, StartOptions, DEFAULT_RATES,
+};
+use pam_station::vehicle::Gains;
+use std::time::{Duration, Instant};
+
+fn setup(task: &str, record: Option<std::path::PathBuf>) -> FlightSetup {
+    let v = paper();
+    let gains = Gains::from_toml(PAPER_GAINS, &v).expect("gains");
+    let task = Trajectory::from_toml(preset(task), &v)
+        .and_then(|t| t.with_duration(3.0))
+        .expect("preset");
+    let meta = RecordMeta {
+        trajectory: task.name.clone(),
+        duration_s: task.envelope.duration,
+        feedforward: FeedForwardMode::Dynamic,
+        link: LinkKind::Sim,
+        model: Some(ModelKind::Ideal),
+        seed: Some(1),
+        state: StatePath::Sim,
+        vtol_rate_hz: DEFAULT_RATES.0,
+        faults: Vec::new(),
+        vehicle_file: "paper-2dof.toml".into(),
+        vehicle_text: PAPER.into(),
+        gains_file: "paper.toml".into(),
+        gains_text: PAPER_GAINS.into(),
+        trajectory_file: "c.toml".into(),
+        trajectory_text: preset("c").into(),
+        station: None,
+    };
+    FlightSetup {
+        site: station::load_site(None).expect("the lab site"),
+        vehicle: v,
+        gains,
+        task,
+        rates: DEFAULT_RATES,
+        record: record.map(|p| (p, meta)),
+        viewer: None,
+    }
+}
+
+fn temp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("pam-station-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+#[test]
+fn the_arming_checks_pass_on_the_ground_and_refuse_a_task_outside_the_geofence() {
+    let s = setup("c", None);
+    let mut link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
+    let r = station::readiness(
+        &s,
+        FeedForwardMode::Dynamic,
+        &mut link,
+        Duration::from_secs(1),
+    )
+    .expect("checks run");
+    assert!(r.not_ready.is_empty(), "{:?}", r.not_ready);
+    // The plan takes off before the task and lands after it.
+    assert!(r.plan.task_start() > 0.0 && r.plan.duration() > r.plan.task_start() + 3.0);
+    // 40 m of x amplitude leaves the lab: refused, with the reason.
+    let mut far = setup("c", None);
+    let text = preset("c").replace("amplitude = 0.5 ", "amplitude = 40.0 ");
+    assert_ne!(text, preset("c"));
+    far.task = Trajectory::from_toml(&text, &far.vehicle).expect("still a trajectory");
+    let r = station::readiness(&far, FeedForwardMode::Dynamic, &mut link, Duration::ZERO)
+        .expect("checks run");
+    assert!(!r.not_ready.is_empty());
+}
+
+#[test]
+fn a_flight_reports_the_same_summary_live_and_from_its_record() {
+    let dir = temp("summary");
+    let rec = dir.join("c.rec");
+    let s = setup("c", Some(rec.clone()));
+    let link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
+    let o = station::fly(s, FeedForwardMode::Dynamic, link, StartOptions::default())
+        .expect("the flight");
+    assert_eq!(o.report.end_phase, Phase::Disarmed);
+    assert!(o.report.failsafe.is_none());
+    assert_eq!(o.record.as_deref(), Some(rec.as_path()));
+    assert_eq!(
+        o.stats.written, o.report.ticks,
+        "every tick is in the record"
+    );
+    let live = RunSummary::from_report(&o.report, "c", FeedForwardMode::Dynamic, "ideal");
+    let record = station::load_record(&rec).expect("the record reads back");
+    let back = RunSummary::from_record(&record);
+    assert_eq!(back.to_json(), live.to_json());
+    // The ideal chain tracks to about a millimetre (Table II's ideal row).
+    assert!(live.ee_error_mean_m < 5e-3, "{}", live.ee_error_mean_m);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_kill_switch_cuts_the_motors_and_the_outcome_says_kill() {
+    let s = setup("c", None);
+    let link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
+    let options = StartOptions {
+        // The loop arms and waits for the operator; nothing takes off.
+        autostart: false,
+        ..StartOptions::default()
+    };
+    let mut f = station::start(s, FeedForwardMode::Dynamic, link, options).expect("starts");
+    assert!(f.send(OperatorCommand::TakeOff));
+    f.kill();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let o = loop {
+        if let Some(o) = f.try_finish() {
+            break o.expect("an outcome");
+        }
+        assert!(Instant::now() < deadline, "the flight never ended");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let fs = o.report.failsafe.expect("a failsafe");
+    assert_eq!(fs.reason, FailsafeReason::Kill);
+    assert_eq!(o.report.end_phase, Phase::Disarmed);
+}
+
+#[test]
+fn an_absent_live_viewer_never_blocks_the_flight_handle_and_the_record_completes() {
+    let dir = temp("viewer");
+    let rec = dir.join("c.rec");
+    let s = setup("c", Some(rec.clone()));
+    let link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
+    let options = StartOptions {
+        clock: Clock::Wall,
+        autostart: false,
+        readiness_wait: Duration::from_secs(1),
+        ..StartOptions::default()
+    };
+    let mut f = station::start(s, FeedForwardMode::Dynamic, link, options).expect("starts");
+    // Nothing listens on this port: the viewer's sink can never flush.
+    let _ = f.attach_viewer("rerun+http://127.0.0.1:9/proxy");
+    std::thread::sleep(Duration::from_millis(300));
+    f.kill();
+    // Every call returns at once (a join here would wait for the viewer, for ever), and the
+    // outcome arrives within the live viewer's bounded shutdown.
+    let start = Instant::now();
+    let mut slowest = Duration::ZERO;
+    let o = loop {
+        let t = Instant::now();
+        let polled = f.try_finish();
+        let _ = f.telemetry();
+        slowest = slowest.max(t.elapsed());
+        if let Some(o) = polled {
+            break o.expect("an outcome");
+        }
+        assert!(
+            start.elapsed() < pam_station::telemetry::LIVE_SHUTDOWN + Duration::from_secs(20),
+            "no outcome (the loop {})",
+            if f.loop_finished() {
+                "ended"
+            } else {
+                "runs on"
+            }
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    // A blocking call would take the viewer's 2 s shutdown at least; a VM stall is far shorter.
+    assert!(
+        slowest < Duration::from_millis(500),
+        "a call took {slowest:?}"
+    );
+    assert_eq!(
+        o.report.failsafe.map(|f| f.reason),
+        Some(FailsafeReason::Kill)
+    );
+    let record = station::load_record(&rec).expect("the record");
+    assert!(
+        !record.summary.is_empty(),
+        "the record has its summary line"
+    );
+    assert_eq!(record.len() as u64, o.report.ticks);
+    let _ = std::fs::remove_dir_all(&dir);
+}
