@@ -14,9 +14,9 @@ pub mod vtol_proto;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-/// Most rotors and links a vehicle may have for the loop's fixed-size buffers.
-pub const MAX_ROTORS: usize = 8;
-pub const MAX_LINKS: usize = 12;
+/// Most rotors and links a vehicle may have for the loop's fixed-size buffers (the vehicle's
+/// limits, checked when its file is loaded).
+pub use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
 
 /// One tick's commands to the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -3,6 +3,7 @@
 use super::error::{finite, non_negative, ordered, positive, DescError};
 use super::{
     Actuator, ActuatorKind, Allocation, Arm, Base, Link, RestPose, Rotors, Transmission, Vehicle,
+    MAX_ARMS, MAX_LINKS, MAX_ROTORS,
 };
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
@@ -151,10 +152,28 @@ impl VehicleFile {
         let base = base.validate()?;
         let rotors = rotors.validate()?;
         let allocation = Allocation::new(&rotors)?;
-        let mut arms_v = Vec::with_capacity(arms.len());
-        for (i, arm) in arms.into_iter().enumerate() {
-            arms_v.push(arm.validate(i)?);
+        if arms.len() > MAX_ARMS {
+            return Err(DescError::new(
+                "arms",
+                format!("{} arms, the station flies at most {MAX_ARMS}", arms.len()),
+            ));
         }
+        let mut arms_v = Vec::with_capacity(arms.len());
+        let mut links = 0;
+        for (i, arm) in arms.into_iter().enumerate() {
+            let arm = arm.validate(i)?;
+            links += arm.links.len();
+            if links > MAX_LINKS {
+                return Err(DescError::new(
+                    format!("arms[{i}].links"),
+                    format!(
+                        "{links} links over the arms so far, the station flies at most {MAX_LINKS}"
+                    ),
+                ));
+            }
+            arms_v.push(arm);
+        }
+        unique_bus_ids(&arms_v)?;
         let max_pitch = base.1;
         let base = base.0;
         let rest = rest.validate(&base, &arms_v)?;
@@ -170,6 +189,37 @@ impl VehicleFile {
             allocation,
         })
     }
+}
+
+/// Two servos on one bus cannot share an ID: the second would never be addressed alone.
+fn unique_bus_ids(arms: &[Arm]) -> Result<(), DescError> {
+    let mut seen: Vec<(u8, usize, usize)> = Vec::new();
+    for (i, arm) in arms.iter().enumerate() {
+        for (j, link) in arm.links.iter().enumerate() {
+            let Some(id) = link.actuator.bus_id else {
+                continue;
+            };
+            if let Some((_, pi, pj)) = seen.iter().find(|(s, _, _)| *s == id) {
+                return Err(DescError::new(
+                    format!("arms[{i}].links[{j}].actuator.bus_id"),
+                    format!("bus ID {id} is already used by arms[{pi}].links[{pj}]"),
+                ));
+            }
+            seen.push((id, i, j));
+        }
+    }
+    Ok(())
+}
+
+/// Rejects more rotors than the loop's buffers hold.
+fn at_most_max_rotors(field: &str, count: usize) -> Result<(), DescError> {
+    if count > MAX_ROTORS {
+        return Err(DescError::new(
+            field,
+            format!("{count} rotors, the station flies at most {MAX_ROTORS}"),
+        ));
+    }
+    Ok(())
 }
 
 impl BaseFile {
@@ -270,6 +320,7 @@ impl RotorsFile {
                         format!("must be an even number of at least 4 (got {count})"),
                     ));
                 }
+                at_most_max_rotors("rotors.count", count)?;
                 let radius = positive(
                     "rotors.radius",
                     self.radius
@@ -320,6 +371,7 @@ impl RotorsFile {
                         format!("needs at least 4 rotors (got {})", p.len()),
                     ));
                 }
+                at_most_max_rotors("rotors.positions", p.len())?;
                 let mut positions = Vec::with_capacity(p.len());
                 for (k, r) in p.iter().enumerate() {
                     for (c, v) in r.iter().enumerate() {
@@ -474,12 +526,14 @@ impl RestFile {
                 ));
             }
             let mut qi = Vec::with_capacity(pose.len());
-            let mut prev = 0.0; // level base: θ0 = 0 at rest
-            let mut joint = [arm.attachment[0], z0 + arm.attachment[1]];
+            let mut rel = vec![0.0; pose.len()];
+            let mut points = vec![[0.0; 2]; pose.len() + 1];
             for (j, (deg, link)) in pose.iter().zip(&arm.links).enumerate() {
                 let field = format!("rest.q_deg[{i}][{j}]");
-                let qa = finite(&field, *deg)?.to_radians();
-                let rel = qa - prev;
+                qi.push(finite(&field, *deg)?.to_radians());
+                // Level base: θ0 = 0 at rest. Links 0..=j only: the later ones are not checked yet.
+                arm.relative_from_absolute(0.0, &qi, &mut rel);
+                let rel = rel[j];
                 if rel < link.joint_min || rel > link.joint_max {
                     return Err(DescError::new(
                         field,
@@ -491,8 +545,8 @@ impl RestFile {
                         ),
                     ));
                 }
-                let step = super::rotate_xz(qa, link.d_bar());
-                joint = [joint[0] + step[0], joint[1] + step[1]];
+                arm.joint_positions([0.0, z0], 0.0, arm.attachment, &qi, &mut points);
+                let joint = points[j + 1];
                 if joint[1] > -REST_ARM_CLEARANCE {
                     return Err(DescError::new(
                         field,
@@ -503,8 +557,6 @@ impl RestFile {
                         ),
                     ));
                 }
-                qi.push(qa);
-                prev = qa;
             }
             q.push(qi);
         }

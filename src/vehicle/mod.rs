@@ -4,12 +4,18 @@
 //! [`Vehicle`]. Every quantity is SI and radians inside; only fields whose name ends in `_deg`
 //! are in degrees. Frames and signs follow CONVENTIONS §1: NED world, body x forward, y right,
 //! z down, planar rotation `R(θ) = [[c, s], [−s, c]]` on `(x, z)`.
+//!
+//! The conventions' maths (the belt transmission, relative and absolute link angles, forward
+//! kinematics) and the station's size limits ([`MAX_ARMS`], [`MAX_LINKS`], [`MAX_ROTORS`]) live
+//! in `kinematics.rs`, as methods of [`Transmission`], [`Arm`], [`Vehicle`] and
+//! [`Transmissions`].
 
 mod allocation;
 mod calibration;
 mod error;
 mod file;
 mod gains;
+mod kinematics;
 mod site;
 
 pub use allocation::Allocation;
@@ -19,6 +25,7 @@ pub use calibration::{
 pub(crate) use error::finite as finite_field;
 pub use error::{parse_toml, DescError};
 pub use gains::{ArmGains, Gains, VtolGains};
+pub use kinematics::{rotate_xz, Transmissions, MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 pub use site::Site;
 
 use nalgebra::{Matrix3, Vector3};
@@ -154,16 +161,6 @@ pub enum Transmission {
     Belt { ratio: f64, sign: f64 },
 }
 
-impl Transmission {
-    /// Coefficients (on θ_{k−1}, on θ_k) of the motor angle φ_k.
-    pub fn coefficients(&self) -> (f64, f64) {
-        match *self {
-            Transmission::Direct { ratio, sign } => (0.0, sign * ratio),
-            Transmission::Belt { ratio, sign } => (1.0, sign * ratio),
-        }
-    }
-}
-
 /// The pose the vehicle rests in on the ground.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RestPose {
@@ -223,19 +220,6 @@ impl Vehicle {
     pub fn link_label(arm: usize, link: usize) -> String {
         format!("{}_{}", arm + 1, link + 1)
     }
-}
-
-/// Rotates the body-frame planar vector `v = (x, z)` by the absolute angle `q`:
-/// `R(q) v` with `R(q) = [[c, s], [−s, c]]` (CONVENTIONS §1).
-///
-/// ```
-/// # use pam_station::vehicle::rotate_xz;
-/// let p = rotate_xz(std::f64::consts::FRAC_PI_2, [0.0, 1.0]);
-/// assert!((p[0] - 1.0).abs() < 1e-12 && p[1].abs() < 1e-12); // a link at +90° points along +x
-/// ```
-pub fn rotate_xz(q: f64, v: [f64; 2]) -> [f64; 2] {
-    let (s, c) = q.sin_cos();
-    [c * v[0] + s * v[1], -s * v[0] + c * v[1]]
 }
 
 #[cfg(test)]

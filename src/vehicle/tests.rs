@@ -188,3 +188,100 @@ fn error_is_one_line() {
     assert!(!line.contains('\n'), "{line}");
     assert!(line.starts_with("line "), "{line}");
 }
+
+/// The paper file with every line that starts with one of `prefixes` dropped, and `extra`
+/// added after the line that starts with `after`.
+fn without_lines(prefixes: &[&str], after: &str, extra: &str) -> String {
+    let mut out = String::new();
+    for line in PAPER.lines() {
+        if prefixes.iter().any(|p| line.starts_with(p)) {
+            continue;
+        }
+        out.push_str(line);
+        out.push('\n');
+        if line.starts_with(after) {
+            out.push_str(extra);
+        }
+    }
+    out
+}
+
+#[test]
+fn more_rotors_than_the_station_flies_are_rejected() {
+    let e = rejects(&edited("count = 4\n", "count = 10\n"));
+    assert_eq!(e.field, "rotors.count");
+    assert!(
+        e.reason.contains("10 rotors, the station flies at most 8"),
+        "{e}"
+    );
+    let positions = (0..10)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / 10.0;
+            format!("[{}, {}, -0.05]", 0.2 * a.cos(), 0.2 * a.sin())
+        })
+        .collect::<Vec<_>>()
+        .join(", ");
+    let spins = vec!["1.0", "-1.0"].repeat(5).join(", ");
+    let custom = without_lines(
+        &[
+            "layout =",
+            "count =",
+            "radius =",
+            "height =",
+            "first_spin =",
+        ],
+        "[rotors]",
+        &format!("layout = \"custom\"\npositions = [{positions}]\nspins = [{spins}]\n"),
+    );
+    let e = rejects(&custom);
+    assert_eq!(e.field, "rotors.positions");
+    assert_eq!(
+        e.to_string(),
+        "field `rotors.positions`: 10 rotors, the station flies at most 8"
+    );
+}
+
+#[test]
+fn more_arms_than_the_station_flies_are_rejected() {
+    let arm = &PAPER[PAPER.find("[[arms]]").expect("an arm")..];
+    let text = format!("{PAPER}\n{}", arm.repeat(MAX_ARMS));
+    let e = rejects(&text);
+    assert_eq!(e.field, "arms");
+    assert!(
+        e.reason.contains("5 arms, the station flies at most 4"),
+        "{e}"
+    );
+}
+
+#[test]
+fn more_links_than_the_station_flies_are_rejected() {
+    let link = &PAPER[PAPER
+        .find("[[arms.links]]                      # link 2")
+        .expect("link 2")..];
+    let text = format!("{PAPER}\n{}", link.repeat(MAX_LINKS - 1));
+    let e = rejects(&text);
+    assert_eq!(e.field, "arms[0].links");
+    assert!(e.reason.contains("13 links"), "{e}");
+    assert!(e.reason.contains("at most 12"), "{e}");
+}
+
+#[test]
+fn duplicate_servo_bus_ids_are_rejected() {
+    let e = rejects(&edited("bus_id = 2", "bus_id = 1"));
+    assert_eq!(e.field, "arms[0].links[1].actuator.bus_id");
+    assert!(
+        e.reason
+            .contains("bus ID 1 is already used by arms[0].links[0]"),
+        "{e}"
+    );
+}
+
+#[test]
+fn the_shipped_vehicles_fit_the_station() {
+    for text in [PAPER, DUAL] {
+        let v = Vehicle::from_toml(text).unwrap();
+        assert!(v.arms.len() <= MAX_ARMS);
+        assert!(v.link_count() <= MAX_LINKS);
+        assert!(v.rotors.count() <= MAX_ROTORS);
+    }
+}
