@@ -324,15 +324,11 @@ pub fn draw_vehicle(ui: &mut Ui, vehicle: &Vehicle, p0: [f64; 2], theta0: f64, q
     }
     let mut k = 0;
     for arm in &vehicle.arms {
-        let att = rotate_xz(theta0, arm.attachment);
-        let mut p = [p0[0] + att[0], p0[1] + att[1]];
-        let mut pts = vec![to(p[0], p[1])];
-        for link in &arm.links {
-            let d = rotate_xz(q.get(k).copied().unwrap_or(0.0), link.d_bar());
-            p = [p[0] + d[0], p[1] + d[1]];
-            pts.push(to(p[0], p[1]));
-            k += 1;
-        }
+        let mut joints = vec![[0.0; 2]; arm.links.len() + 1];
+        let q_arm = q.get(k..).unwrap_or(&[]);
+        arm.joint_positions(p0, theta0, arm.attachment, q_arm, &mut joints);
+        k += arm.links.len();
+        let pts: Vec<_> = joints.iter().map(|p| to(p[0], p[1])).collect();
         painter.add(egui::Shape::line(
             pts.clone(),
             Stroke::new(3.0, Color32::from_rgb(220, 120, 40)),

@@ -274,7 +274,8 @@ impl Controller {
 }
 
 /// Joint commands to motor commands (CONVENTIONS §1): velocities φ̇ = T θ̇ (the belt motor gets
-/// θ̇1 + θ̇2), torques m = T⁻ᵀ τ (m2 = τ2, m1 = τ1 − τ2).
+/// θ̇1 + θ̇2), torques m = T⁻ᵀ τ (m2 = τ2, m1 = τ1 − τ2). Each joint gets the map of its
+/// actuator kind; the torque solve restarts below a velocity joint, which takes no torque.
 pub fn motor_commands(
     vehicle: &Vehicle,
     arm: &crate::vehicle::Arm,
@@ -282,27 +283,9 @@ pub fn motor_commands(
     motor: &mut [f64],
 ) {
     let _ = vehicle;
-    let n = arm.links.len();
-    for j in 0..n {
-        if arm.links[j].actuator.kind == ActuatorKind::Velocity {
-            let (a, b) = arm.links[j].actuator.transmission.coefficients();
-            let prev = if j > 0 { joint[j - 1] } else { 0.0 };
-            motor[j] = a * prev + b * joint[j];
-        }
-    }
-    let mut m_next = 0.0;
-    let mut a_next = 0.0;
-    for j in (0..n).rev() {
-        let (a, b) = arm.links[j].actuator.transmission.coefficients();
-        if arm.links[j].actuator.kind == ActuatorKind::Torque {
-            let m = (joint[j] - a_next * m_next) / b;
-            motor[j] = m;
-            m_next = m;
-        } else {
-            m_next = 0.0;
-        }
-        a_next = a;
-    }
+    let kind = |j: usize| arm.links[j].actuator.kind;
+    arm.motor_from_joint_where(joint, |j| kind(j) == ActuatorKind::Velocity, motor);
+    arm.motor_torque_from_joint_where(joint, |j| kind(j) == ActuatorKind::Torque, motor);
 }
 
 #[cfg(test)]

@@ -278,38 +278,20 @@ impl Feasibility {
     }
 }
 
-/// Motor speeds φ̇ = T θ̇ and torques m = T⁻ᵀ τ of each arm, where φ_k = a_k θ_{k−1} + b_k θ_k
-/// (CONVENTIONS §1; the paper's belt gives m2 = τ2, m1 = τ1 − τ2).
+/// Motor speeds φ̇ = T θ̇ [rad/s] and torques m = T⁻ᵀ τ [N m] of each arm, where
+/// φ_k = a_k θ_{k−1} + b_k θ_k (CONVENTIONS §1; the paper's belt gives m2 = τ2, m1 = τ1 − τ2).
 pub fn motor_rates_and_torques(
     vehicle: &Vehicle,
     links: &[LinkNominal],
     motor_velocity: &mut [f64],
     motor_torque: &mut [f64],
 ) {
-    let mut start = 0;
-    for arm in &vehicle.arms {
-        let n = arm.links.len();
-        for j in 0..n {
-            let (a, b) = arm.links[j].actuator.transmission.coefficients();
-            let prev = if j > 0 {
-                links[start + j - 1].dtheta
-            } else {
-                0.0
-            };
-            motor_velocity[start + j] = a * prev + b * links[start + j].dtheta;
-        }
-        // τ = Tᵀ m: τ_k = b_k m_k + a_{k+1} m_{k+1}; solve from the tip.
-        let mut m_next = 0.0;
-        let mut a_next = 0.0;
-        for j in (0..n).rev() {
-            let (a, b) = arm.links[j].actuator.transmission.coefficients();
-            let m = (links[start + j].tau - a_next * m_next) / b;
-            motor_torque[start + j] = m;
-            m_next = m;
-            a_next = a;
-        }
-        start += n;
-    }
+    let n = links.len().min(crate::vehicle::MAX_LINKS);
+    let dtheta = LinkNominal::gather(links, |l| l.dtheta);
+    let tau = LinkNominal::gather(links, |l| l.tau);
+    let t = vehicle.transmissions();
+    t.motor_from_joint(&dtheta[..n], motor_velocity);
+    t.motor_torque_from_joint(&tau[..n], motor_torque);
 }
 
 /// The outcome of a feasibility check.

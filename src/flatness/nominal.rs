@@ -11,7 +11,7 @@
 use super::jet::{rotate_xz, Jet, Jet2};
 use super::plan::Plan;
 use super::trajectory::{FlatOutputs, Form};
-use crate::vehicle::{Vehicle, GRAVITY};
+use crate::vehicle::{Vehicle, GRAVITY, MAX_LINKS};
 use nalgebra::{Matrix3, Vector3};
 use std::fmt;
 use std::str::FromStr;
@@ -108,6 +108,24 @@ pub struct LinkNominal {
     pub tau: f64,
     /// The chosen mode's feed-forward torque [N m].
     pub tau_ff: f64,
+}
+
+impl LinkNominal {
+    /// One field of every link, flat, for the vehicle's chain maps (kinematics.rs), which read
+    /// slices: `f` picks the field. Entries past the links (at most `MAX_LINKS`) are 0.
+    ///
+    /// ```
+    /// # use pam_station::flatness::LinkNominal;
+    /// let links = [LinkNominal { q: 0.5, ..Default::default() }];
+    /// assert_eq!(LinkNominal::gather(&links, |l| l.q)[0], 0.5);
+    /// ```
+    pub fn gather(links: &[LinkNominal], f: impl Fn(&LinkNominal) -> f64) -> [f64; MAX_LINKS] {
+        let mut out = [0.0; MAX_LINKS];
+        for (o, l) in out.iter_mut().zip(links) {
+            *o = f(l);
+        }
+        out
+    }
 }
 
 /// Preallocated scratch and outputs for [`evaluate`]; one per vehicle.
@@ -208,18 +226,30 @@ pub fn from_flat_outputs(
         - 2.0 * ((wz * wz - wx * wx) * dwx * dwz + (dwx * dwx - dwz * dwz) * wx * wz) / (w2 * w2);
     let u_t = m_s * w_norm;
 
-    // Relative joint angles: θ_k = q_k − q_{k−1}, with q_0 = θ0 (Sec. IV).
-    let mut k = 0;
-    for arm in &vehicle.arms {
-        let mut prev = [theta0, dtheta0, ddtheta0];
-        for _ in &arm.links {
-            let q = &ws.flat.q[k];
-            let l = &mut ws.links[k];
-            (l.q, l.dq, l.ddq) = (q.v(), q.d(1), q.d(2));
-            (l.theta, l.dtheta, l.ddtheta) = (l.q - prev[0], l.dq - prev[1], l.ddq - prev[2]);
-            prev = [l.q, l.dq, l.ddq];
-            k += 1;
-        }
+    // Relative joint angles: θ_k = q_k − q_{k−1}, with q_0 = θ0 (Sec. IV), for the angles, their
+    // rates and their accelerations.
+    for (l, q) in ws.links.iter_mut().zip(&ws.flat.q) {
+        (l.q, l.dq, l.ddq) = (q.v(), q.d(1), q.d(2));
+    }
+    let n = ws.links.len().min(MAX_LINKS);
+    let mut theta = [[0.0; MAX_LINKS]; 3];
+    vehicle.relative_from_absolute(
+        theta0,
+        &LinkNominal::gather(&ws.links, |l| l.q)[..n],
+        &mut theta[0][..n],
+    );
+    vehicle.relative_from_absolute(
+        dtheta0,
+        &LinkNominal::gather(&ws.links, |l| l.dq)[..n],
+        &mut theta[1][..n],
+    );
+    vehicle.relative_from_absolute(
+        ddtheta0,
+        &LinkNominal::gather(&ws.links, |l| l.ddq)[..n],
+        &mut theta[2][..n],
+    );
+    for (k, l) in ws.links.iter_mut().take(n).enumerate() {
+        (l.theta, l.dtheta, l.ddtheta) = (theta[0][k], theta[1][k], theta[2][k]);
     }
 
     // Joint torques, eq. (14), by Newton–Euler along each arm.
@@ -270,8 +300,9 @@ pub fn from_flat_outputs(
     })
 }
 
-/// P0 from the flat outputs: itself, or (Fact 1) p0 = p_e − Σ R(q_i) d̄_i along arm 1.
-fn base_position(vehicle: &Vehicle, flat: &FlatOutputs, sc: &[(Jet, Jet)]) -> Jet2 {
+/// P0 from the flat outputs: itself, or (Fact 1) p0 = p_e − Σ R(q_i) d̄_i along arm 1, with
+/// `sc` the sines and cosines of the absolute link angles q.
+pub(super) fn base_position(vehicle: &Vehicle, flat: &FlatOutputs, sc: &[(Jet, Jet)]) -> Jet2 {
     match flat.form {
         Form::Base => flat.p,
         Form::EndEffector => {
@@ -445,14 +476,11 @@ pub fn joint_references(
         FeedForwardMode::Static => (0.0, 0.0),
         FeedForwardMode::Minimal => measured,
     };
-    let mut k = 0;
-    for arm in &vehicle.arms {
-        let mut prev = base;
-        for _ in &arm.links {
-            theta_d[k] = links[k].q - prev.0;
-            dtheta_d[k] = links[k].dq - prev.1;
-            prev = (links[k].q, links[k].dq);
-            k += 1;
-        }
-    }
+    let n = links.len().min(MAX_LINKS);
+    let (q, dq) = (
+        LinkNominal::gather(links, |l| l.q),
+        LinkNominal::gather(links, |l| l.dq),
+    );
+    vehicle.relative_from_absolute(base.0, &q[..n], theta_d);
+    vehicle.relative_from_absolute(base.1, &dq[..n], dtheta_d);
 }

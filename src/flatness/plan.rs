@@ -4,7 +4,7 @@
 //! degree-9 smoothstep s, so the plan is C⁴ everywhere: take-off and landing get exact
 //! feed-forward too.
 
-use super::jet::{rotate_xz, Jet};
+use super::jet::Jet;
 use super::trajectory::{smoothstep9, FlatOutputs, Form, Trajectory, SMOOTHSTEP9_PEAK_RATE};
 use crate::vehicle::Vehicle;
 use std::fmt;
@@ -297,17 +297,13 @@ fn task_pose(vehicle: &Vehicle, task: &Trajectory, t: f64) -> Pose {
     let mut out = FlatOutputs::new(vehicle.link_count());
     task.eval(t, &mut out);
     let q: Vec<f64> = out.q.iter().map(|j| j.v()).collect();
-    let (mut x0, mut z0) = (out.p[0].v(), out.p[1].v());
-    if task.form == Form::EndEffector {
-        if let Some(arm) = vehicle.arms.first() {
-            for (link, qi) in arm.links.iter().zip(&q) {
-                let d = rotate_xz(Jet::constant(*qi).sin_cos(), link.d_bar());
-                x0 -= d[0].v();
-                z0 -= d[1].v();
-            }
-        }
+    let sc: Vec<(Jet, Jet)> = out.q.iter().map(|j| j.sin_cos()).collect();
+    let p0 = super::nominal::base_position(vehicle, &out, &sc);
+    Pose {
+        x0: p0[0].v(),
+        z0: p0[1].v(),
+        q,
     }
-    Pose { x0, z0, q }
 }
 
 /// Length of a rest-to-rest transition so that no output exceeds its peak rate.

@@ -12,8 +12,9 @@ mod stop;
 
 use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer, Saturation};
 use crate::flatness::{joint_references, FeedForwardMode, Nominal, Plan, SegmentKind, Workspace};
-use crate::link::{ActuatorCommand, BaseState, LinkMeasurement, MAX_LINKS, MAX_ROTORS};
+use crate::link::{ActuatorCommand, BaseState, LinkMeasurement};
 use crate::vehicle::{ActuatorKind, Gains, Vehicle, GRAVITY};
+use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 use nalgebra::Vector3;
 use std::fmt;
 
@@ -301,10 +302,10 @@ pub struct Sample {
     pub compute_us: f64,
     pub period_error_us: f64,
     /// Ground-truth tracking errors of this tick, when it counts (the task's steady oscillation
-    /// of a simulated or HIL vehicle), filled by the runner: end effector per arm (up to 4), P0,
-    /// mean joint error [m, m, rad].
+    /// of a simulated or HIL vehicle), filled by the runner: end effector per arm (up to
+    /// [`MAX_ARMS`]), P0, mean joint error [m, m, rad].
     pub tracked: bool,
-    pub ee_error: [f64; 4],
+    pub ee_error: [f64; MAX_ARMS],
     pub com_error: f64,
     pub joint_error: f64,
     /// The gains the controller used this tick (the GUI's tuning reads them back).
@@ -317,17 +318,17 @@ pub struct Sample {
     pub arm_age: f64,
     pub vtol_errors: u64,
     pub arm_errors: u64,
-    /// End effectors of up to 4 arms in the x–z plane [m]: the reference's (forward kinematics of
+    /// End effectors of up to [`MAX_ARMS`] arms in the x–z plane [m]: the reference's (forward kinematics of
     /// p0^d, θ0^d and q^d) and the measured state's, with the vehicle file's geometry; NaN when
     /// absent.
-    pub ee_d: [[f64; 2]; 4],
-    pub ee: [[f64; 2]; 4],
+    pub ee_d: [[f64; 2]; MAX_ARMS],
+    pub ee: [[f64; 2]; MAX_ARMS],
     /// Ground truth of a simulated vehicle, filled by the runner (NaN otherwise): P0 [m], pitch
     /// [rad], relative joint angles [rad], the end effectors (x, z) [m].
     pub true_p0: [f64; 3],
     pub true_theta0: f64,
     pub true_theta: [f64; MAX_LINKS],
-    pub true_ee: [[f64; 2]; 4],
+    pub true_ee: [[f64; 2]; MAX_ARMS],
     /// Age of the state estimate [s], and whether the estimator runs on the IMU alone.
     pub state_age: f64,
     pub state_degraded: bool,
@@ -1081,31 +1082,19 @@ impl Flight {
         s.failsafe = self.failsafe;
         // End effectors by forward kinematics in the x–z plane: the measured state's (pitch and
         // relative joint angles) and the reference's (θ0^d and the absolute angles q^d).
-        let mut k = 0;
-        for (a, arm) in self.vehicle.arms.iter().enumerate() {
-            let start = k;
-            let fk = |p0: [f64; 2], pitch: f64, angle: &dyn Fn(usize) -> f64| {
-                let att = crate::vehicle::rotate_xz(pitch, arm.attachment);
-                let mut p = [p0[0] + att[0], p0[1] + att[1]];
-                for (j, link) in arm.links.iter().enumerate() {
-                    let d = crate::vehicle::rotate_xz(angle(start + j), link.d_bar());
-                    p = [p[0] + d[0], p[1] + d[1]];
-                }
-                p
-            };
-            if a < 4 {
-                let theta = &self.state.theta;
-                s.ee[a] = fk([s.p0[0], s.p0[2]], pitch, &|i| {
-                    pitch + theta[start..=i].iter().sum::<f64>()
-                });
-                s.ee_d[a] = if self.nominal.is_some() {
-                    let links = &self.ws.links;
-                    fk([s.p0_d[0], s.p0_d[2]], s.theta0_d, &|i| links[i].q)
-                } else {
-                    [f64::NAN; 2]
-                };
+        let v = &self.vehicle;
+        let attachments = v.attachments();
+        let mut q = [0.0; MAX_LINKS];
+        v.absolute_from_relative(pitch, &self.state.theta[..n], &mut q[..n]);
+        v.end_effectors([s.p0[0], s.p0[2]], pitch, &attachments, &q[..n], &mut s.ee);
+        if self.nominal.is_some() {
+            let q = crate::flatness::LinkNominal::gather(&self.ws.links, |l| l.q);
+            let p0_d = [s.p0_d[0], s.p0_d[2]];
+            v.end_effectors(p0_d, s.theta0_d, &attachments, &q[..n], &mut s.ee_d);
+        } else {
+            for (ee, _) in s.ee_d.iter_mut().zip(&v.arms) {
+                *ee = [f64::NAN; 2];
             }
-            k += arm.links.len();
         }
         let g = self.controller.gains();
         s.gains.vtol = g.vtol;
@@ -1151,7 +1140,7 @@ impl Sample {
             compute_us: 0.0,
             period_error_us: 0.0,
             tracked: false,
-            ee_error: [f64::NAN; 4],
+            ee_error: [f64::NAN; MAX_ARMS],
             com_error: f64::NAN,
             joint_error: f64::NAN,
             gains: GainsEcho::zeros(),
@@ -1160,12 +1149,12 @@ impl Sample {
             arm_age: f64::NAN,
             vtol_errors: 0,
             arm_errors: 0,
-            ee_d: [[f64::NAN; 2]; 4],
-            ee: [[f64::NAN; 2]; 4],
+            ee_d: [[f64::NAN; 2]; MAX_ARMS],
+            ee: [[f64::NAN; 2]; MAX_ARMS],
             true_p0: [f64::NAN; 3],
             true_theta0: f64::NAN,
             true_theta: [f64::NAN; MAX_LINKS],
-            true_ee: [[f64::NAN; 2]; 4],
+            true_ee: [[f64::NAN; 2]; MAX_ARMS],
             state_age: f64::NAN,
             state_degraded: false,
         }

@@ -9,6 +9,7 @@ use super::stats::{Histogram, Running};
 use super::{FailsafeEvent, Flight, OperatorCommand, Phase, Sample};
 use crate::flatness::SegmentKind;
 use crate::link::{ActuatorCommand, BaseState, LinkMeasurement, Plant};
+use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use std::time::{Duration, Instant};
 
@@ -304,8 +305,8 @@ pub fn run<P: Plant>(
         if ticked.is_err() {
             flight.panicked(t);
             cmd.armed = false;
-            cmd.rotor_speed = [0.0; crate::link::MAX_ROTORS];
-            cmd.motor = [0.0; crate::link::MAX_LINKS];
+            cmd.rotor_speed = [0.0; MAX_ROTORS];
+            cmd.motor = [0.0; MAX_LINKS];
         }
         link.send(&cmd);
 
@@ -333,19 +334,17 @@ pub fn run<P: Plant>(
                 sample.true_theta0 = truth.world_from_body.euler_angles().1;
                 sample.true_theta[..n].copy_from_slice(&truth.theta[..n]);
                 let mut k = 0;
-                for (a, arm) in vehicle.arms.iter().enumerate() {
+                for (ee, arm) in sample.true_ee.iter_mut().zip(&vehicle.arms) {
                     k += arm.links.len();
-                    if a < 4 {
-                        let e = truth.link_ends[k - 1];
-                        sample.true_ee[a] = [e.x, e.z];
-                    }
+                    let e = truth.link_ends[k - 1];
+                    *ee = [e.x, e.z];
                 }
             }
             None => {
                 sample.true_p0 = [f64::NAN; 3];
                 sample.true_theta0 = f64::NAN;
-                sample.true_theta = [f64::NAN; crate::link::MAX_LINKS];
-                sample.true_ee = [[f64::NAN; 2]; 4];
+                sample.true_theta = [f64::NAN; MAX_LINKS];
+                sample.true_ee = [[f64::NAN; 2]; MAX_ARMS];
             }
         }
         let (vh, ah) = (link.vtol_health(), link.arm_health());
@@ -428,23 +427,19 @@ fn accumulate(
     ws: &crate::flatness::Workspace,
     truth: &crate::sim::TrueState,
     tracking: &mut Tracking,
-) -> ([f64; 4], f64, f64) {
-    let mut ee = [f64::NAN; 4];
+) -> ([f64; MAX_ARMS], f64, f64) {
+    let n = vehicle.link_count().min(MAX_LINKS);
+    let q = crate::flatness::LinkNominal::gather(&ws.links, |l| l.q);
+    let mut ee_d = [[f64::NAN; 2]; MAX_ARMS];
+    vehicle.end_effectors(nom.p0, nom.theta0, attachments, &q[..n], &mut ee_d);
+    let mut ee = [f64::NAN; MAX_ARMS];
     let mut k = 0;
-    for (i, arm) in vehicle.arms.iter().enumerate() {
-        let a = crate::vehicle::rotate_xz(nom.theta0, attachments[i]);
-        let mut p = [nom.p0[0] + a[0], nom.p0[1] + a[1]];
-        for link in &arm.links {
-            let d = crate::vehicle::rotate_xz(ws.links[k].q, link.d_bar());
-            p = [p[0] + d[0], p[1] + d[1]];
-            k += 1;
-        }
-        let end = truth.link_ends[k - 1];
+    for (i, arm) in vehicle.arms.iter().enumerate().take(MAX_ARMS) {
+        k += arm.links.len();
+        let (end, p) = (truth.link_ends[k - 1], ee_d[i]);
         let e = ((end.x - p[0]).powi(2) + (end.z - p[1]).powi(2)).sqrt();
         tracking.ee[i].push(e);
-        if i < 4 {
-            ee[i] = e;
-        }
+        ee[i] = e;
     }
     let p0 = truth.p0_in_world;
     let com = ((p0.x - nom.p0[0]).powi(2) + (p0.z - nom.p0[1]).powi(2)).sqrt();

@@ -3,7 +3,7 @@
 //! at the start and comes to rest (derivatives 1–4 zero) at the end. Allocation-free.
 
 use crate::flatness::{FlatOutputs, Form, Jet, Trajectory};
-use crate::link::MAX_LINKS;
+use crate::vehicle::MAX_LINKS;
 
 /// Default length of the stop transition [s].
 pub const DURATION: f64 = 3.0;

@@ -9,7 +9,7 @@ pub mod multibody;
 pub(crate) mod rng;
 pub mod spatial;
 
-use crate::vehicle::{ActuatorKind, Vehicle, GRAVITY};
+use crate::vehicle::{ActuatorKind, Transmission, Transmissions, Vehicle, GRAVITY};
 use multibody::{Body, Multibody, Scratch};
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 pub use rng::Rng;
@@ -288,9 +288,9 @@ impl TrueState {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Servo {
     kind: ActuatorKind,
-    /// Motor angle φ_k = a θ_{k−1} + b θ_k (a is 0 for the first joint of an arm).
-    a: f64,
-    b: f64,
+    /// Motor angle φ_k = a θ_{k−1} + b θ_k (CONVENTIONS §1).
+    transmission: Transmission,
+    /// The first joint of its arm (θ_{k−1} is then 0).
     first: bool,
     velocity_limit: f64,
     torque_limit: f64,
@@ -324,6 +324,8 @@ struct Plant {
     mb: Multibody,
     kind: ModelKind,
     servos: Vec<Servo>,
+    /// The servos' transmissions as one chain, for the maps over every joint.
+    transmissions: Transmissions,
     rotor_positions: Vec<Vector3<f64>>,
     spins: Vec<f64>,
     k_f: f64,
@@ -481,11 +483,9 @@ impl Sim {
                     inertia,
                     tip: d_bar,
                 });
-                let (a, b) = link.actuator.transmission.coefficients();
                 servos.push(Servo {
                     kind: link.actuator.kind,
-                    a,
-                    b,
+                    transmission: link.actuator.transmission,
                     first: j == 0,
                     velocity_limit: link.actuator.velocity_limit,
                     torque_limit: link.actuator.torque_limit,
@@ -539,6 +539,7 @@ impl Sim {
         let mut plant = Plant {
             kind: config.model,
             servos,
+            transmissions: vehicle.transmissions(),
             rotor_positions: vehicle
                 .rotors
                 .positions
@@ -574,15 +575,7 @@ impl Sim {
         let weight: f64 = plant.mb.bodies.iter().map(|b| b.inertia.m).sum::<f64>() * config.gravity;
         x[Layout::P + 2] = vehicle.rest.z0 + weight / (n_feet * contact::STIFFNESS);
         x[Layout::Q] = 1.0;
-        let mut k = 0;
-        for pose in &vehicle.rest.q {
-            let mut prev = 0.0;
-            for q in pose {
-                x[Layout::TH + k] = q - prev;
-                prev = *q;
-                k += 1;
-            }
-        }
+        vehicle.rest_joint_angles(&mut x[Layout::TH..Layout::TH + n]);
         plant.tune_servos(&x, &layout);
 
         let h = 1.0 / config.physics_rate;
@@ -813,8 +806,8 @@ impl Sim {
                 } else {
                     0.0
                 };
-                let a = if s.first { 0.0 } else { s.a };
-                (motor - a * prev_rate) / s.b
+                let prev = if s.first { 0.0 } else { prev_rate };
+                s.transmission.joint_from_motor(prev, motor)
             } else {
                 current
             };
@@ -1006,30 +999,21 @@ impl Sim {
             m.contacts.copy_from_slice(&self.in_contact);
             m.battery_voltage = self.battery_voltage;
             // Encoders read the motors: φ = T θ, quantised in the realistic model.
-            let mut prev = (0.0, 0.0);
-            for k in 0..l.n {
-                let s = &self.plant.servos[k];
-                let a = if s.first { 0.0 } else { s.a };
-                let mut phi = a * prev.0 + s.b * tr.theta[k];
-                let mut dphi = a * prev.1 + s.b * tr.dtheta[k];
-                if realistic {
-                    let tick = std::f64::consts::TAU / realistic::ENCODER_TICKS;
-                    phi = (phi / tick).round() * tick;
-                    dphi = (dphi / realistic::VELOCITY_UNIT).round() * realistic::VELOCITY_UNIT;
+            let t = &self.plant.transmissions;
+            t.motor_from_joint(&tr.theta, &mut m.motor_angle);
+            t.motor_from_joint(&tr.dtheta, &mut m.motor_velocity);
+            if realistic {
+                let tick = std::f64::consts::TAU / realistic::ENCODER_TICKS;
+                for phi in m.motor_angle.iter_mut() {
+                    *phi = (*phi / tick).round() * tick;
                 }
-                m.motor_angle[k] = phi;
-                m.motor_velocity[k] = dphi;
-                prev = (tr.theta[k], tr.dtheta[k]);
+                for dphi in m.motor_velocity.iter_mut() {
+                    *dphi = (*dphi / realistic::VELOCITY_UNIT).round() * realistic::VELOCITY_UNIT;
+                }
             }
             // θ = T⁻¹ φ, from the encoder readings.
-            let mut prev = (0.0, 0.0);
-            for k in 0..l.n {
-                let s = &self.plant.servos[k];
-                let a = if s.first { 0.0 } else { s.a };
-                m.theta[k] = (m.motor_angle[k] - a * prev.0) / s.b;
-                m.dtheta[k] = (m.motor_velocity[k] - a * prev.1) / s.b;
-                prev = (m.theta[k], m.dtheta[k]);
-            }
+            t.joint_from_motor(&m.motor_angle, &mut m.theta);
+            t.joint_from_motor(&m.motor_velocity, &mut m.dtheta);
         }
         if self.faults.state_drop {
             self.measurement.available = false;
@@ -1126,10 +1110,11 @@ impl Plant {
         for k in 0..n {
             let s = self.servos[k];
             // Row k of T: a at k−1 (same arm), b at k.
+            let (a, b) = s.transmission.coefficients();
             let mut row = vec![0.0; n];
-            row[k] = s.b;
+            row[k] = b;
             if !s.first {
-                row[k - 1] = s.a;
+                row[k - 1] = a;
             }
             let mut g = 0.0;
             for i in 0..n {
@@ -1226,8 +1211,8 @@ impl Plant {
                 let mut prev_rate = 0.0;
                 for k in 0..n {
                     let s = self.servos[k];
-                    let a = if s.first { 0.0 } else { s.a };
-                    let dphi = a * prev_rate + s.b * dth[k];
+                    let prev = if s.first { 0.0 } else { prev_rate };
+                    let dphi = s.transmission.motor_from_joint(prev, dth[k]);
                     prev_rate = dth[k];
                     let alive = powered && faults.stalled_joint != Some(k);
                     let mut m = 0.0;
@@ -1266,14 +1251,8 @@ impl Plant {
                     dx[l.integ() + k] = di;
                 }
                 // τ = Tᵀ m: τ_k = b_k m_k + a_{k+1} m_{k+1} (same arm).
-                for k in 0..n {
-                    let s = self.servos[k];
-                    let mut tau = s.b * self.motor_torque[k];
-                    if k + 1 < n && !self.servos[k + 1].first {
-                        tau += self.servos[k + 1].a * self.motor_torque[k + 1];
-                    }
-                    self.tau[k] = tau;
-                }
+                self.transmissions
+                    .joint_torque_from_motor(&self.motor_torque, &mut self.tau);
             }
         }
         // Gravity in base coordinates.

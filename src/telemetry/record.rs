@@ -63,7 +63,7 @@ impl RecordWriter {
         }
         let n = vehicle.link_count();
         let r = vehicle.rotors.count();
-        let arms = vehicle.arms.len().min(4);
+        let arms = vehicle.arms.len().min(crate::vehicle::MAX_ARMS);
         let mut h = String::from(
             "tick,t,phase,plan_t,x0_d,z0_d,x0,z0,theta0_d,theta0,roll,u_t_d,u_r_d,u_t,u_rx,u_ry,u_rz",
         );

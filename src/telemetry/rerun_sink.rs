@@ -46,10 +46,9 @@ struct Group {
     values: Vec<f64>,
 }
 
-/// One arm's geometry for the scene: attachment (x, z) and each link's vector d̄ in its frame.
+/// One arm's geometry for the scene, and the flat index of its first joint.
 struct ArmGeometry {
-    attachment: [f64; 2],
-    links: Vec<[f64; 2]>,
+    arm: crate::vehicle::Arm,
     first: usize,
 }
 
@@ -153,7 +152,7 @@ impl RerunSink {
                 ),
             ));
         }
-        for a in 0..vehicle.arms.len().min(4) {
+        for a in 0..vehicle.arms.len().min(crate::vehicle::MAX_ARMS) {
             g.push((
                 format!("ee/arm_{}/x", a + 1),
                 triple(
@@ -218,15 +217,16 @@ impl RerunSink {
                 })
                 .collect(),
         ));
-        let mut errors: Vec<(String, Extract, usize)> = (0..vehicle.arms.len().min(4))
-            .map(|a| {
-                (
-                    format!("ee_{}", a + 1),
-                    (|s: &Sample, a: usize| s.ee_error[a]) as Extract,
-                    a,
-                )
-            })
-            .collect();
+        let mut errors: Vec<(String, Extract, usize)> =
+            (0..vehicle.arms.len().min(crate::vehicle::MAX_ARMS))
+                .map(|a| {
+                    (
+                        format!("ee_{}", a + 1),
+                        (|s: &Sample, a: usize| s.ee_error[a]) as Extract,
+                        a,
+                    )
+                })
+                .collect();
         errors.push(("com".into(), |s, _| s.com_error, 0));
         errors.push(("joint".into(), |s, _| s.joint_error, 0));
         g.push(("errors".into(), errors));
@@ -343,8 +343,7 @@ impl RerunSink {
             .iter()
             .map(|a| {
                 let g = ArmGeometry {
-                    attachment: a.attachment,
-                    links: a.links.iter().map(|l| l.d_bar()).collect(),
+                    arm: a.clone(),
                     first,
                 };
                 first += a.links.len();
@@ -379,28 +378,33 @@ impl RerunSink {
         angles: &[f64],
         absolute: bool,
     ) -> Vec<Vec<[f32; 3]>> {
+        use crate::vehicle::MAX_LINKS;
         let r = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
         let p0 = nalgebra::Vector3::new(p0[0], p0[1], p0[2]);
         self.arms
             .iter()
-            .map(|arm| {
-                let mut p = arm.attachment;
-                let to_world = |p: [f64; 2]| {
+            .map(|g| {
+                let to_world = |p: &[f64; 2]| {
                     let w = p0 + r * nalgebra::Vector3::new(p[0], 0.0, p[1]);
                     [w.x as f32, w.y as f32, w.z as f32]
                 };
-                let mut pts = vec![to_world(p)];
-                let mut q = 0.0;
-                for (j, d) in arm.links.iter().enumerate() {
-                    let a = angles.get(arm.first + j).copied().unwrap_or(0.0);
-                    // Body-frame angle of the link: the sum of the relative joint angles, or the
-                    // absolute angle less the pitch.
-                    q = if absolute { a - pitch } else { q + a };
-                    let v = crate::vehicle::rotate_xz(q, *d);
-                    p = [p[0] + v[0], p[1] + v[1]];
-                    pts.push(to_world(p));
+                let n = g.arm.links.len().min(MAX_LINKS);
+                let a = angles.get(g.first..).unwrap_or(&[]);
+                // Body-frame angles of the links: the sums of the relative joint angles (θ0 = 0
+                // in the body), or the absolute angles less the pitch.
+                let mut q = [0.0; MAX_LINKS];
+                if absolute {
+                    for (q, a) in q.iter_mut().zip(a).take(n) {
+                        *q = a - pitch;
+                    }
+                } else {
+                    g.arm.absolute_from_relative(0.0, a, &mut q[..n]);
                 }
-                pts
+                let mut pts = [[0.0; 2]; MAX_LINKS + 1];
+                let attachment = g.arm.attachment;
+                g.arm
+                    .joint_positions([0.0, 0.0], 0.0, attachment, &q[..n], &mut pts);
+                pts[..=n].iter().map(to_world).collect()
             })
             .collect()
     }
@@ -420,7 +424,7 @@ impl RerunSink {
                 rerun::Quaternion::from_xyzw([c.x as f32, c.y as f32, c.z as f32, c.w as f32]),
             ),
         ));
-        let n: usize = self.arms.iter().map(|a| a.links.len()).sum();
+        let n: usize = self.arms.iter().map(|g| g.arm.links.len()).sum();
         let arms = self.chains(s.p0, s.roll, s.theta0, &s.theta[..n], false);
         for (trail, chain) in self.trails.iter_mut().zip(&arms) {
             if trail.len() == TRAIL {
