@@ -221,7 +221,7 @@ fn more_rotors_than_the_station_flies_are_rejected() {
         })
         .collect::<Vec<_>>()
         .join(", ");
-    let spins = vec!["1.0", "-1.0"].repeat(5).join(", ");
+    let spins = ["1.0", "-1.0"].repeat(5).join(", ");
     let custom = without_lines(
         &[
             "layout =",
