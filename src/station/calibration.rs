@@ -42,44 +42,22 @@ pub fn joint_angles_from_poses(vehicle: &Vehicle, poses: &[UnitQuaternion<f64>])
 
 /// Relative joint angles θ [rad] of the rest pose on a level base (θ_k = q_k − q_{k−1}).
 pub fn rest_joint_angles(vehicle: &Vehicle) -> Vec<f64> {
-    let mut theta = Vec::with_capacity(vehicle.link_count());
-    for pose in &vehicle.rest.q {
-        let mut prev = 0.0;
-        for q in pose {
-            theta.push(q - prev);
-            prev = *q;
-        }
-    }
+    let mut theta = vec![0.0; vehicle.link_count()];
+    vehicle.rest_joint_angles(&mut theta);
     theta
 }
 
 /// Absolute link angles q [rad] on a level base from the relative joint angles θ.
 pub fn absolute_on_level_base(vehicle: &Vehicle, theta: &[f64]) -> Vec<f64> {
-    let mut q = Vec::with_capacity(theta.len());
-    let mut k = 0;
-    for arm in &vehicle.arms {
-        let mut acc = 0.0;
-        for _ in &arm.links {
-            acc += theta.get(k).copied().unwrap_or(0.0);
-            q.push(acc);
-            k += 1;
-        }
-    }
+    let mut q = vec![0.0; theta.len()];
+    vehicle.absolute_from_relative(0.0, theta, &mut q);
     q
 }
 
 /// Motor angles φ = T θ [rad] of the relative joint angles (CONVENTIONS §1: through the belt).
 pub fn motor_angles(vehicle: &Vehicle, theta: &[f64]) -> Vec<f64> {
-    let mut phi = Vec::with_capacity(theta.len());
-    let mut k = 0;
-    for arm in &vehicle.arms {
-        for (j, link) in arm.links.iter().enumerate() {
-            let (a, b) = link.actuator.transmission.coefficients();
-            let prev = if j == 0 { 0.0 } else { theta[k - 1] };
-            phi.push(a * prev + b * theta[k]);
-            k += 1;
-        }
-    }
+    let mut phi = vec![0.0; theta.len()];
+    vehicle.transmissions().motor_from_joint(theta, &mut phi);
     phi
 }
 
