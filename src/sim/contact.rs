@@ -1,0 +1,85 @@
+//! Ground contact: compliant point contacts on z = 0, their parameters, and the contact flags
+//! and events of a state.
+
+use super::*;
+
+/// Normal stiffness per contact point [N/m]: a 1.6 kg vehicle sinks 1.3 mm on four feet.
+pub const STIFFNESS: f64 = 3000.0;
+/// Normal damping per contact point [N s/m] (about 0.7 of critical for a quarter vehicle).
+pub const DAMPING: f64 = 40.0;
+/// Coulomb friction coefficient.
+pub const FRICTION: f64 = 0.8;
+/// Below this sliding speed friction is viscous (regularised Coulomb) [m/s]. Smaller makes
+/// the feet stiff in shear: with 0.36 m legs, 0.02 m/s puts the base's pitch mode at RK4's
+/// stability limit at 1 kHz.
+pub const SLIP_SPEED: f64 = 0.1;
+/// A touchdown faster than this is a hard landing [m/s].
+pub const HARD_LANDING_SPEED: f64 = 1.0;
+
+impl Sim {
+    /// Contact flags and events from the current state.
+    pub(super) fn update_contacts(&mut self, report: bool) {
+        let x = std::mem::take(&mut self.x);
+        self.plant.kinematics(&x, &self.layout);
+        self.x = x;
+        let feet_down = |s: &Sim| {
+            s.in_contact
+                .iter()
+                .zip(&s.plant.contacts)
+                .any(|(c, p)| *c && p.kind == ContactKind::Foot)
+        };
+        let was_on_ground = feet_down(self);
+        for i in 0..self.plant.contacts.len() {
+            let cp = self.plant.contacts[i];
+            let (pos, vel) = self.plant.point_state(&cp);
+            let touching = pos.z > 0.0;
+            if report && touching && !self.in_contact[i] {
+                let speed = vel.z.max(0.0);
+                let e = if cp.kind == ContactKind::LinkEnd {
+                    SimEvent::ArmStrike {
+                        t: self.t,
+                        link: cp.index,
+                        speed,
+                    }
+                } else if cp.kind == ContactKind::Rotor {
+                    SimEvent::Crash {
+                        t: self.t,
+                        rotor: cp.index,
+                        speed,
+                    }
+                } else if speed > contact::HARD_LANDING_SPEED {
+                    SimEvent::HardLanding {
+                        t: self.t,
+                        foot: cp.index,
+                        speed,
+                    }
+                } else {
+                    SimEvent::Touchdown {
+                        t: self.t,
+                        foot: cp.index,
+                        speed,
+                    }
+                };
+                self.push_event(e);
+            }
+            self.in_contact[i] = touching;
+        }
+        let on_ground = feet_down(self);
+        if report && was_on_ground && !on_ground {
+            self.push_event(SimEvent::LiftOff { t: self.t });
+        }
+    }
+}
+
+impl Plant {
+    /// World position and velocity of a contact point (kinematics already done).
+    pub(super) fn point_state(&self, cp: &ContactPoint) -> (Vector3<f64>, Vector3<f64>) {
+        let kin = &self.scratch.kin;
+        let r = &kin.world_from_body[cp.body];
+        let v = &kin.v[cp.body];
+        (
+            kin.origin_in_world[cp.body] + r * cp.point,
+            r * (v.v + v.w.cross(&cp.point)),
+        )
+    }
+}

@@ -1,0 +1,244 @@
+//! The plant's equations of motion: kinematics of a state, the servos' loops, and the state
+//! derivative the integrator steps.
+
+use super::*;
+
+impl Plant {
+    /// Kinematics of the state `x` into the scratch.
+    pub(super) fn kinematics(&mut self, x: &[f64], l: &Layout) {
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(
+            x[Layout::Q],
+            x[Layout::Q + 1],
+            x[Layout::Q + 2],
+            x[Layout::Q + 3],
+        ));
+        let r = q.to_rotation_matrix().into_inner();
+        let p = Vector3::new(x[0], x[1], x[2]);
+        let v = Motion::new(
+            Vector3::new(x[Layout::W], x[Layout::W + 1], x[Layout::W + 2]),
+            Vector3::new(x[Layout::V], x[Layout::V + 1], x[Layout::V + 2]),
+        );
+        self.mb.kinematics(
+            &r,
+            &p,
+            &v,
+            &x[Layout::TH..Layout::TH + l.n],
+            &x[l.dth()..l.dth() + l.n],
+            &mut self.scratch.kin,
+        );
+    }
+
+    /// Servo inner-loop PI gains for a 2 ms response on the load each motor sees at the rest pose
+    /// with a free base: J_k = 1 / (T M⁻¹ Tᵀ)_kk.
+    pub(super) fn tune_servos(&mut self, x: &[f64], l: &Layout) {
+        self.kinematics(x, l);
+        self.mb.crba(&mut self.scratch);
+        let d = self.mb.dofs();
+        let n = l.n;
+        // Columns of M⁻¹ for the joints.
+        let mut inv = vec![0.0; n * n];
+        let mut a = vec![0.0; d * d];
+        let mut b = vec![0.0; d];
+        for j in 0..n {
+            a.copy_from_slice(&self.scratch.mass);
+            b.iter_mut().for_each(|v| *v = 0.0);
+            b[6 + j] = 1.0;
+            if multibody::cholesky_solve(&mut a, &mut b, d) {
+                for i in 0..n {
+                    inv[i * n + j] = b[6 + i];
+                }
+            }
+        }
+        for k in 0..n {
+            let s = self.servos[k];
+            // Row k of T: a at k−1 (same arm), b at k.
+            let (a, b) = s.transmission.coefficients();
+            let mut row = vec![0.0; n];
+            row[k] = b;
+            if !s.first {
+                row[k - 1] = a;
+            }
+            let mut g = 0.0;
+            for i in 0..n {
+                for j in 0..n {
+                    g += row[i] * inv[i * n + j] * row[j];
+                }
+            }
+            let j_eff = if g > 0.0 { 1.0 / g } else { 1e-3 };
+            let k_p = j_eff / realistic::SERVO_INNER_TIME_CONSTANT;
+            self.servos[k].k_p = k_p;
+            self.servos[k].k_i = k_p * realistic::SERVO_INTEGRAL_RATE;
+        }
+    }
+
+    /// dx/dt at state `x`, `dt` after the commands were set.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn derivative(
+        &mut self,
+        l: &Layout,
+        cmd: &Commands,
+        faults: &Faults,
+        stuck_speed: f64,
+        dt: f64,
+        x: &[f64],
+        dx: &mut [f64],
+    ) {
+        self.kinematics(x, l);
+        let realistic = self.kind == ModelKind::Realistic;
+        let powered = !faults.battery_cut;
+        for f in self.f_ext.iter_mut() {
+            *f = Force::ZERO;
+        }
+        // The base's actuation.
+        match cmd.base {
+            BaseInput::Wrench => {
+                let u_t = cmd.u_t + cmd.u_t_slope * dt;
+                let u_r = cmd.u_r + cmd.u_r_slope * dt;
+                self.f_ext[0] += Force::at_point(Vector3::new(0.0, 0.0, -u_t), &self.d_g);
+                self.f_ext[0].n += u_r;
+                for i in 0..l.r {
+                    dx[l.rotor() + i] = 0.0;
+                }
+            }
+            BaseInput::RotorSpeeds => {
+                for i in 0..l.r {
+                    let w = x[l.rotor() + i];
+                    let thrust = self.k_f * w * w;
+                    let mut f =
+                        Force::at_point(Vector3::new(0.0, 0.0, -thrust), &self.rotor_positions[i]);
+                    // Drag torque opposes the propeller's spin.
+                    f.n.z -= self.spins[i] * self.drag_ratio * thrust;
+                    self.f_ext[0] += f;
+                    dx[l.rotor() + i] = if faults.stuck_rotor == Some(i) {
+                        (stuck_speed - w) / self.rotor_time_constant
+                    } else if realistic {
+                        let target = if powered { cmd.rotor_speed[i] } else { 0.0 };
+                        (target.clamp(0.0, self.rotor_speed_max) - w) / self.rotor_time_constant
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        }
+        // Ground contact.
+        for cp in &self.contacts {
+            let (pos, vel) = self.point_state(cp);
+            if pos.z <= 0.0 {
+                continue;
+            }
+            let normal = (contact::STIFFNESS * pos.z + contact::DAMPING * vel.z).max(0.0);
+            let slip = Vector3::new(vel.x, vel.y, 0.0);
+            let speed = slip.norm();
+            let friction = if speed > 0.0 {
+                -slip * (contact::FRICTION * normal / speed.max(contact::SLIP_SPEED))
+            } else {
+                Vector3::zeros()
+            };
+            let f_world = Vector3::new(friction.x, friction.y, -normal);
+            let r = &self.scratch.kin.world_from_body[cp.body];
+            self.f_ext[cp.body] += Force::at_point(r.transpose() * f_world, &cp.point);
+        }
+        // The joints.
+        let n = l.n;
+        let dth = &x[l.dth()..l.dth() + n];
+        match cmd.joints {
+            JointInput::JointTorques => {
+                for k in 0..n {
+                    self.tau[k] = cmd.joint[k] + cmd.joint_slope[k] * dt;
+                    dx[l.integ() + k] = 0.0;
+                    dx[l.vref() + k] = 0.0;
+                }
+            }
+            JointInput::Motors => {
+                let mut prev_rate = 0.0;
+                for k in 0..n {
+                    let s = self.servos[k];
+                    let prev = if s.first { 0.0 } else { prev_rate };
+                    let dphi = s.transmission.motor_from_joint(prev, dth[k]);
+                    prev_rate = dth[k];
+                    let alive = powered && faults.stalled_joint != Some(k);
+                    let mut m = 0.0;
+                    let mut di = 0.0;
+                    let mut dv = 0.0;
+                    if alive && !self.prescribed[k] {
+                        match s.kind {
+                            ActuatorKind::Torque => {
+                                m = cmd.joint[k].clamp(-s.torque_limit, s.torque_limit);
+                            }
+                            ActuatorKind::Velocity => {
+                                // The command through the servo's first-order response, then its
+                                // stiff PI velocity loop, with the motor's speed–torque line: no
+                                // torque is left at the no-load speed.
+                                let target =
+                                    cmd.joint[k].clamp(-s.velocity_limit, s.velocity_limit);
+                                let v_ref = x[l.vref() + k];
+                                dv = (target - v_ref) / realistic::SERVO_TIME_CONSTANT;
+                                let e = v_ref - dphi;
+                                let raw = s.k_p * e + s.k_i * x[l.integ() + k];
+                                let avail = |dir: f64| {
+                                    s.torque_limit
+                                        * (1.0 - dir * dphi / s.velocity_limit).clamp(0.0, 1.0)
+                                };
+                                m = raw.clamp(-avail(-1.0), avail(1.0));
+                                // Anti-windup: integrate only while unsaturated.
+                                di = if m == raw { e } else { 0.0 };
+                            }
+                        }
+                    } else {
+                        // A dead servo's reference decays with it.
+                        dv = -x[l.vref() + k] / realistic::SERVO_TIME_CONSTANT;
+                    }
+                    dx[l.vref() + k] = dv;
+                    self.motor_torque[k] = m;
+                    dx[l.integ() + k] = di;
+                }
+                // τ = Tᵀ m: τ_k = b_k m_k + a_{k+1} m_{k+1} (same arm).
+                self.transmissions
+                    .joint_torque_from_motor(&self.motor_torque, &mut self.tau);
+            }
+        }
+        // Gravity in base coordinates.
+        let r0 = self.scratch.kin.world_from_body[0];
+        let g_base = r0.transpose() * Vector3::new(0.0, 0.0, self.gravity);
+        let motors = cmd.joints == JointInput::Motors;
+        for k in 0..n {
+            self.prescribed[k] = motors && self.ideal_velocity[k];
+            self.ddq[6 + k] = 0.0; // prescribed joints keep their rate
+        }
+        let ok = self.mb.forward(
+            &mut self.scratch,
+            &g_base,
+            &self.tau,
+            &self.f_ext,
+            &self.prescribed,
+            &mut self.ddq,
+        );
+        if !ok {
+            // A singular mass matrix cannot happen for validated bodies; freeze rather than NaN.
+            dx.iter_mut().for_each(|v| *v = 0.0);
+            return;
+        }
+        // Kinematics of the base: ṗ = R v_b, q̇ = ½ q ⊗ (0, ω_b).
+        let v_b = Vector3::new(x[Layout::V], x[Layout::V + 1], x[Layout::V + 2]);
+        let p_dot = r0 * v_b;
+        dx[..3].copy_from_slice(p_dot.as_slice());
+        let (qw, qx, qy, qz) = (
+            x[Layout::Q],
+            x[Layout::Q + 1],
+            x[Layout::Q + 2],
+            x[Layout::Q + 3],
+        );
+        let (wx, wy, wz) = (x[Layout::W], x[Layout::W + 1], x[Layout::W + 2]);
+        dx[Layout::Q] = 0.5 * (-qx * wx - qy * wy - qz * wz);
+        dx[Layout::Q + 1] = 0.5 * (qw * wx + qy * wz - qz * wy);
+        dx[Layout::Q + 2] = 0.5 * (qw * wy + qz * wx - qx * wz);
+        dx[Layout::Q + 3] = 0.5 * (qw * wz + qx * wy - qy * wx);
+        // Body-coordinate spatial acceleration is the rate of the body-coordinate velocity.
+        dx[Layout::W..Layout::W + 3].copy_from_slice(&self.ddq[..3]);
+        dx[Layout::V..Layout::V + 3].copy_from_slice(&self.ddq[3..6]);
+        for k in 0..n {
+            dx[Layout::TH + k] = dth[k];
+            dx[l.dth() + k] = self.ddq[6 + k];
+        }
+    }
+}
