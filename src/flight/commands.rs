@@ -1,0 +1,172 @@
+//! The operator's commands to a flight, and the check of a step test before it is sent.
+
+use super::*;
+
+/// Commands from the operator to the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OperatorCommand {
+    /// Arm and fly the whole plan without pauses: spool up, take off, the task, land, disarm.
+    Fly,
+    /// Arm on the ground: the rotors spool up to idle.
+    Arm,
+    /// Take off and unfold, then hold at the task's start pose.
+    TakeOff,
+    /// Start the task from its start pose.
+    StartTask,
+    /// Stop the task: return to its rest pose through a C⁴ transition, then hover.
+    Stop,
+    /// Fold and land (stopping the task first if it runs).
+    Land,
+    Disarm,
+    Kill,
+    Gains(Box<Gains>),
+    FeedForward(FeedForwardMode),
+    /// A step test while holding in hover: move flat output `output` (0 = x, 1 = z, 2 + k =
+    /// link k's absolute angle) by `delta` [m or rad] through a C⁴ transition of `duration` [s],
+    /// then hold. Refused unless holding in hover and feasible (see [`check_step`]). `Stop`
+    /// returns to the hover pose.
+    Step {
+        output: usize,
+        delta: f64,
+        duration: f64,
+    },
+}
+
+/// Checks a step test before it is sent: the output exists, the numbers are finite, and the
+/// C⁴ transition from `task`'s rest pose (the hover) to the stepped pose is feasible for
+/// `vehicle` (dynamic nominal). Pure; allocates.
+pub fn check_step(
+    vehicle: &Vehicle,
+    task: &crate::flatness::Trajectory,
+    output: usize,
+    delta: f64,
+    duration: f64,
+) -> Result<(), String> {
+    let n = vehicle.link_count();
+    if output >= 2 + n || output >= stop::OUTPUTS {
+        return Err(format!(
+            "output {output} does not exist (x, z and {n} link angles)"
+        ));
+    }
+    if !(delta.is_finite() && duration.is_finite() && duration > 0.0) {
+        return Err("the step and its duration must be finite, the duration positive".into());
+    }
+    let rest = stop::rest_targets(task);
+    let mut target = rest;
+    target[output] += delta;
+    let mut tr = stop::Transition::new();
+    tr.set_start_at_rest(task.form, &rest, n);
+    tr.plan_to(0.0, duration, &target);
+    let mut ws = Workspace::new(vehicle);
+    let mut f = crate::flatness::Feasibility::new(vehicle);
+    for i in 0..=200 {
+        let t = duration * i as f64 / 200.0;
+        tr.eval(t, &mut ws.flat);
+        let nom = crate::flatness::from_flat_outputs(vehicle, t, FeedForwardMode::Dynamic, &mut ws)
+            .map_err(|e| e.to_string())?;
+        f.sample(vehicle, &nom, &ws.links, &ws.thrusts_dynamic);
+    }
+    let report = f.report();
+    if report.is_feasible() {
+        Ok(())
+    } else {
+        Err(report
+            .violations()
+            .map(|c| c.to_string())
+            .collect::<Vec<_>>()
+            .join("; "))
+    }
+}
+
+impl Flight {
+    /// An operator command, between ticks.
+    pub fn command(&mut self, cmd: OperatorCommand, t: f64) {
+        match cmd {
+            OperatorCommand::Fly | OperatorCommand::Arm => {
+                if self.phase == Phase::Disarmed {
+                    self.controller.reset();
+                    self.auto = cmd == OperatorCommand::Fly;
+                    self.task_started = false;
+                    self.land_requested = false;
+                    self.failsafe = None;
+                    self.enter(Phase::SpoolUp, t);
+                }
+            }
+            OperatorCommand::TakeOff => {
+                if self.phase == Phase::Armed {
+                    self.start_plan(t);
+                }
+            }
+            OperatorCommand::StartTask => {
+                if self.phase == Phase::Plan(SegmentKind::Unfold) && !self.task_started {
+                    self.task_started = true;
+                }
+            }
+            OperatorCommand::Stop => {
+                if matches!(self.phase, Phase::Plan(SegmentKind::Task) | Phase::StepTest) {
+                    self.begin_stop(t);
+                }
+            }
+            OperatorCommand::Step {
+                output,
+                delta,
+                duration,
+            } => {
+                let holding_hover = self.phase == Phase::Plan(SegmentKind::Hover)
+                    && !self.auto
+                    && !self.land_requested;
+                let n = self.vehicle.link_count();
+                if holding_hover
+                    && output < 2 + n
+                    && delta.is_finite()
+                    && duration.is_finite()
+                    && duration > 0.0
+                {
+                    let mut target = stop::rest_targets(self.plan.task());
+                    target[output] += delta;
+                    self.plan.eval(self.plan_t, &mut self.ws.flat);
+                    self.stop.set_start(&self.ws.flat);
+                    self.stop.plan_to(t, duration, &target);
+                    if self.stop_is_feasible() {
+                        self.enter(Phase::StepTest, t);
+                    }
+                }
+            }
+            OperatorCommand::Land => match self.phase {
+                Phase::Plan(SegmentKind::Task) | Phase::StepTest => {
+                    self.land_requested = true;
+                    self.begin_stop(t);
+                }
+                Phase::Plan(SegmentKind::Unfold) if !self.task_started => {
+                    // Holding at the task's start pose, which is also its end pose: fold.
+                    self.land_requested = true;
+                    self.plan_t = self.fold_t0;
+                }
+                Phase::Plan(SegmentKind::Takeoff)
+                | Phase::Plan(SegmentKind::Unfold)
+                | Phase::Stopping
+                | Phase::Plan(SegmentKind::Hover) => {
+                    self.land_requested = true;
+                }
+                Phase::Armed | Phase::SpoolUp => self.enter(Phase::Disarmed, t),
+                _ => {}
+            },
+            OperatorCommand::Disarm => {
+                if matches!(
+                    self.phase,
+                    Phase::Landed | Phase::SpoolUp | Phase::Armed | Phase::Cut
+                ) {
+                    self.enter(Phase::Disarmed, t);
+                }
+            }
+            OperatorCommand::Kill => self.fire(FailsafeReason::Kill, t),
+            OperatorCommand::Gains(g) => self.controller.set_gains(*g),
+            OperatorCommand::FeedForward(m) => {
+                if m != self.config.mode {
+                    self.config.mode = m;
+                    self.controller.mode_changed();
+                }
+            }
+        }
+    }
+}

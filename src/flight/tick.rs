@@ -1,0 +1,367 @@
+//! One control tick at the VTOL rate: phase logic, failsafes, the nominal, the controller and
+//! the mixer.
+
+use super::*;
+
+/// Descent rate after the plan's end until touchdown [m/s].
+const LANDING_SETTLE_RATE: f64 = 0.1;
+
+impl Flight {
+    /// One tick at time `t` [s] with the latest measurements (`None` when absent).
+    /// Allocation-free.
+    pub fn tick(
+        &mut self,
+        t: f64,
+        link: Option<&LinkMeasurement>,
+        base: Option<&BaseState>,
+        links: LinkStatus,
+        cmd: &mut ActuatorCommand,
+        sample: &mut Sample,
+    ) {
+        let dt = (t - self.last_t).max(0.0);
+        self.last_t = t;
+        let n = self.vehicle.link_count();
+        let r = self.vehicle.rotors.count();
+        let arm_due = self.tick.is_multiple_of(self.arm_every);
+        self.tick += 1;
+
+        // Measurements into the controller's state; note freshness and NaN.
+        if let Some(b) = base {
+            self.last_state = self.last_state.max(b.stamp);
+        }
+        let fresh = t - self.last_state <= self.config.stale_state;
+        sample.state_age = t - self.last_state;
+        sample.state_degraded = base.is_some_and(|b| b.degraded);
+        let mut finite = true;
+        if let Some(b) = base {
+            self.state.p0 = b.p0_in_world;
+            self.state.v0 = b.v0_in_world;
+            self.state.r0 = b.world_from_body.to_rotation_matrix().into_inner();
+            self.state.omega0 = b.omega_in_body;
+            finite &= b
+                .p0_in_world
+                .iter()
+                .chain(b.v0_in_world.iter())
+                .all(|v| v.is_finite())
+                && b.omega_in_body.iter().all(|v| v.is_finite())
+                && b.world_from_body.coords.iter().all(|v| v.is_finite());
+        }
+        let mut on_ground = false;
+        let mut battery = f64::INFINITY;
+        if let Some(l) = link {
+            self.state.theta.copy_from_slice(&l.theta[..n]);
+            self.state.dtheta.copy_from_slice(&l.dtheta[..n]);
+            finite &= l.theta[..n]
+                .iter()
+                .chain(&l.dtheta[..n])
+                .all(|v| v.is_finite());
+            on_ground = l.on_ground;
+            battery = l.battery_voltage;
+        }
+        let (roll, pitch, _) =
+            nalgebra::Rotation3::from_matrix_unchecked(self.state.r0).euler_angles();
+
+        // Safety decides; the controller only computes.
+        let flying = !matches!(self.phase, Phase::Disarmed | Phase::Cut);
+        if flying {
+            if !finite {
+                self.fire(FailsafeReason::NotANumber, t);
+            } else if roll.abs() > self.config.max_tilt || pitch.abs() > self.config.max_tilt {
+                self.fire(FailsafeReason::Tilt, t);
+            } else if !links.vtol_ok {
+                self.fire(FailsafeReason::VtolLinkLost, t);
+            } else if !fresh
+                && !matches!(
+                    self.phase,
+                    Phase::BlindDescent | Phase::SpoolUp | Phase::Armed
+                )
+            {
+                self.fire(FailsafeReason::StateStale, t);
+            } else if !links.arm_ok && self.phase != Phase::EmergencyLand {
+                self.fire(FailsafeReason::ArmLinkLost, t);
+            } else if self.failsafe.is_none() && self.phase.airborne_control() {
+                if self
+                    .config
+                    .geofence
+                    .is_some_and(|g| !g.contains(&self.state.p0))
+                {
+                    self.fire(FailsafeReason::Geofence, t);
+                } else if battery < self.config.battery_low {
+                    self.fire(FailsafeReason::LowBattery, t);
+                }
+            }
+        }
+
+        // Phase transitions.
+        match self.phase {
+            Phase::SpoolUp if t - self.phase_start >= self.config.spool_up => {
+                if self.auto {
+                    self.start_plan(t);
+                } else {
+                    self.enter(Phase::Armed, t);
+                }
+            }
+            Phase::Plan(_) => {
+                let mut next = self.plan_t + dt;
+                // Manual flights hold at the task's start until StartTask, and before folding
+                // until Land.
+                if !self.auto && !self.task_started && !self.land_requested {
+                    next = next.min(self.task_t0);
+                }
+                if !self.auto && !self.land_requested && self.plan_t <= self.fold_t0 {
+                    next = next.min(self.fold_t0);
+                }
+                self.plan_t = next;
+                if self.plan_t >= self.plan.duration() {
+                    self.plan_t = self.plan.duration();
+                    // Keep descending gently from the plan's end until the feet are down: the
+                    // model's ground pose is never exact.
+                    self.descent_from = [self.state.p0.x, self.plan.eval_z_end()];
+                    self.enter(Phase::Landed, t);
+                } else if !self.auto
+                    && !self.task_started
+                    && !self.land_requested
+                    && self.plan_t >= self.task_t0
+                {
+                    // Holding at the end of the unfold, at the task's start pose.
+                    self.phase = Phase::Plan(SegmentKind::Unfold);
+                } else if !self.auto && !self.land_requested && self.plan_t >= self.fold_t0 {
+                    // Holding in hover before folding.
+                    self.phase = Phase::Plan(SegmentKind::Hover);
+                } else {
+                    self.phase = Phase::Plan(self.plan.segment_at(self.plan_t).kind);
+                }
+            }
+            Phase::Stopping if t >= self.stop.t0 + self.stop.duration => {
+                // Back at the task's rest pose: go on with the plan's hover.
+                self.plan_t = self.hover_t0;
+                self.phase = Phase::Plan(self.plan.segment_at(self.plan_t).kind);
+            }
+            Phase::Cut if t - self.phase_start >= self.config.auto_disarm => {
+                // The motors have been off for a while: the vehicle is down; disarm.
+                self.enter(Phase::Disarmed, t);
+            }
+            Phase::BlindDescent => {
+                if fresh && finite {
+                    self.descent_from = [self.state.p0.x, self.state.p0.z];
+                    self.enter(Phase::EmergencyLand, t);
+                } else if t - self.phase_start > self.config.blind_time {
+                    self.enter(Phase::Cut, t);
+                }
+            }
+            _ => {}
+        }
+        if matches!(self.phase, Phase::Landed | Phase::EmergencyLand) {
+            match (on_ground, self.touchdown) {
+                (true, None) => self.touchdown = Some(t),
+                (false, _) if self.phase == Phase::EmergencyLand => self.touchdown = None,
+                _ => {}
+            }
+            if self
+                .touchdown
+                .is_some_and(|t0| t - t0 >= self.config.auto_disarm)
+            {
+                self.enter(Phase::Disarmed, t);
+            }
+        }
+
+        // Commands for the phase.
+        cmd.vtol_due = true;
+        cmd.arm_due = arm_due;
+        cmd.rotor_speed = [0.0; MAX_ROTORS];
+        cmd.motor = [0.0; MAX_LINKS];
+        let mut saturation = Saturation::default();
+        let mut plan_t = f64::NAN;
+        self.nominal = None;
+        match self.phase {
+            Phase::Disarmed | Phase::Cut => {
+                cmd.armed = false;
+            }
+            // On the ground: rotors at idle, servos holding still (after a touchdown too, until
+            // the disarm).
+            Phase::SpoolUp | Phase::Armed => self.equal_speeds(self.idle_speed, cmd),
+            Phase::Landed if self.touchdown.is_some() => self.equal_speeds(self.idle_speed, cmd),
+            Phase::Stopping | Phase::StepTest => {
+                cmd.armed = true;
+                saturation = self.track(t, None, dt, arm_due, cmd);
+            }
+            Phase::BlindDescent => {
+                let f = self.config.blind_thrust * self.vehicle.total_mass() * GRAVITY / r as f64;
+                self.equal_speeds(self.vehicle.rotors.speed_for_thrust(f), cmd);
+            }
+            Phase::Landed => {
+                cmd.armed = true;
+                saturation = self.descend(t, LANDING_SETTLE_RATE, dt, arm_due, cmd);
+            }
+            Phase::Plan(_) => {
+                cmd.armed = true;
+                let tau = self.plan_t.min(self.plan.duration());
+                plan_t = tau;
+                saturation = self.track(t, Some(tau), dt, arm_due, cmd);
+            }
+            Phase::EmergencyLand => {
+                cmd.armed = true;
+                saturation = self.descend(t, self.config.descent_rate, dt, arm_due, cmd);
+            }
+        }
+        if cmd
+            .rotor_speed
+            .iter()
+            .chain(cmd.motor.iter())
+            .any(|v| !v.is_finite())
+        {
+            self.fire(FailsafeReason::NotANumber, t);
+            cmd.armed = false;
+            cmd.rotor_speed = [0.0; MAX_ROTORS];
+            cmd.motor = [0.0; MAX_LINKS];
+        }
+        self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
+    }
+
+    /// Armed, every rotor at `speed` [rad/s], servos holding still (zero velocity or torque).
+    pub(super) fn equal_speeds(&self, speed: f64, cmd: &mut ActuatorCommand) {
+        let r = self.vehicle.rotors.count();
+        cmd.armed = true;
+        cmd.rotor_speed[..r].iter_mut().for_each(|w| *w = speed);
+        cmd.motor = [0.0; MAX_LINKS];
+    }
+
+    pub(super) fn control(
+        &mut self,
+        nominal: &Nominal,
+        dt: f64,
+        arm_due: bool,
+        cmd: &mut ActuatorCommand,
+    ) -> Saturation {
+        let ff = nominal.lift(&self.vehicle);
+        // Minimal mode turns the absolute link references into relative ones with the measured
+        // base pitch (CONVENTIONS §3).
+        let measured = (
+            nalgebra::Rotation3::from_matrix_unchecked(self.state.r0)
+                .euler_angles()
+                .1,
+            self.state.omega0.y,
+        );
+        joint_references(
+            &self.vehicle,
+            nominal,
+            &self.ws.links,
+            measured,
+            &mut self.joints.theta_d,
+            &mut self.joints.dtheta_d,
+        );
+        for (t, l) in self.joints.tau_d.iter_mut().zip(&self.ws.links) {
+            *t = l.tau_ff;
+        }
+        self.controller.update(
+            &self.vehicle,
+            &self.state,
+            &ff,
+            &self.joints,
+            dt,
+            &mut self.out,
+        );
+        self.actuate(arm_due, cmd)
+    }
+
+    /// Mixes the controller's output into rotor speeds, and passes the motor commands.
+    pub(super) fn actuate(&mut self, arm_due: bool, cmd: &mut ActuatorCommand) -> Saturation {
+        let o = &self.out;
+        let sat = self.mixer.mix(
+            &self.vehicle,
+            [o.u_t.max(0.0), o.u_r.x, o.u_r.y, o.u_r.z],
+            &mut self.thrusts,
+            &mut self.speeds,
+        );
+        let r = self.thrusts.len();
+        cmd.rotor_speed[..r].copy_from_slice(&self.speeds);
+        if arm_due {
+            let n = o.motor.len();
+            cmd.motor[..n].copy_from_slice(&o.motor);
+        }
+        sat
+    }
+
+    /// Follows the flight plan at plan time `tau`, or the operator's stop transition (`None`):
+    /// flat outputs, nominal, controller, mixer.
+    pub(super) fn track(
+        &mut self,
+        t: f64,
+        tau: Option<f64>,
+        dt: f64,
+        arm_due: bool,
+        cmd: &mut ActuatorCommand,
+    ) -> Saturation {
+        let at = match tau {
+            Some(tau) => {
+                self.plan.eval(tau, &mut self.ws.flat);
+                tau
+            }
+            None => {
+                self.stop.eval(t, &mut self.ws.flat);
+                t
+            }
+        };
+        match crate::flatness::from_flat_outputs(&self.vehicle, at, self.config.mode, &mut self.ws)
+        {
+            Ok(nominal) => {
+                let saturation = self.control(&nominal, dt, arm_due, cmd);
+                self.nominal = Some(nominal);
+                saturation
+            }
+            // A plan that passed its checks cannot fail here; if it does, cut rather than guess.
+            Err(_) => {
+                self.fire(FailsafeReason::NotANumber, t);
+                Saturation::default()
+            }
+        }
+    }
+
+    /// Vertical descent at `rate` [m/s] from `descent_from`, arm held.
+    pub(super) fn descend(
+        &mut self,
+        t: f64,
+        rate: f64,
+        dt: f64,
+        arm_due: bool,
+        cmd: &mut ActuatorCommand,
+    ) -> Saturation {
+        let m_s = self.vehicle.total_mass();
+        let z =
+            (self.descent_from[1] + rate * (t - self.phase_start)).min(self.vehicle.rest.z0 + 0.05);
+        let ff = crate::flatness::FeedForward3d {
+            p0_d: Vector3::new(self.descent_from[0], 0.0, z),
+            dp0_d: Vector3::new(0.0, 0.0, rate),
+            f0_d: -m_s * GRAVITY * Vector3::z(),
+            r0_d: nalgebra::Matrix3::identity(),
+            omega0_d: Vector3::zeros(),
+            u_r_d: Vector3::zeros(),
+        };
+        // Hold the arm where it is.
+        self.joints.theta_d.copy_from_slice(&self.state.theta);
+        self.joints.dtheta_d.iter_mut().for_each(|v| *v = 0.0);
+        self.joints.tau_d.iter_mut().for_each(|v| *v = 0.0);
+        self.controller.update(
+            &self.vehicle,
+            &self.state,
+            &ff,
+            &self.joints,
+            dt,
+            &mut self.out,
+        );
+        let sat = self.actuate(arm_due, cmd);
+        // Servos in velocity mode hold still; torque joints keep their PD output.
+        for (k, link) in self
+            .vehicle
+            .arms
+            .iter()
+            .flat_map(|a| a.links.iter())
+            .enumerate()
+        {
+            if link.actuator.kind == ActuatorKind::Velocity {
+                cmd.motor[k] = 0.0;
+            }
+        }
+        sat
+    }
+}
