@@ -14,11 +14,12 @@ use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::runner::{Clock, LoopHandle, RunReport, RunSpec};
 use pam_station::flight::{Flight, OperatorCommand, Sample};
 use pam_station::link::serial::SerialLink;
-use pam_station::link::sim::{SimLink, SimState};
+use pam_station::link::sim::SimLink;
 use pam_station::link::{
-    ActuatorCommand, BaseState, FaultKind, Link, LinkHealth, LinkMeasurement, Plant, StateSource,
+    ActuatorCommand, BaseState, FaultKind, GroundTruth, Link, LinkHealth, LinkMeasurement, Plant,
+    StatePath, StateSource,
 };
-use pam_station::sim::{ModelKind, Sim, SimConfig, TrueState};
+use pam_station::sim::{ModelKind, Sim, SimConfig};
 use pam_station::telemetry::{LiveCounters, RecordWriter, RerunSink, TelemetryStats};
 use pam_station::vehicle::{JointCalibration, Vehicle};
 use std::collections::VecDeque;
@@ -86,7 +87,7 @@ impl StateSource for AnyLink {
 }
 
 impl Plant for AnyLink {
-    fn truth(&mut self) -> Option<&TrueState> {
+    fn truth(&mut self) -> Option<&GroundTruth> {
         both!(self, l => Plant::truth(l.as_mut()))
     }
     fn attachment(&self, arm: usize) -> [f64; 2] {
@@ -169,7 +170,7 @@ pub struct Session {
     pub max_time: f64,
     /// The estimator's monitor, with motion capture (serial, or the simulator's chain); it
     /// lasts through the flight.
-    pub estimator: Option<pam_station::link::serial::EstimatorMonitor>,
+    pub estimator: Option<pam_station::link::estimator::EstimatorMonitor>,
     /// When the running loop was started (its tick k is due k periods later, at the earliest).
     pub loop_started: Option<Instant>,
     /// The idle arming checks' plan and sweep, while the flight they are for stays the same.
@@ -230,22 +231,24 @@ impl Session {
                     },
                 );
                 let state = if *estimated {
-                    SimState::Estimated
+                    StatePath::Mocap
                 } else {
-                    SimState::Measured
+                    StatePath::Sim
                 };
                 let link = SimLink::with_state(vehicle, sim, state);
                 self.estimator = link
                     .estimator_status()
-                    .map(pam_station::link::serial::EstimatorMonitor::in_process);
+                    .map(pam_station::link::estimator::EstimatorMonitor::in_process);
                 self.conn = Conn::Connected(Box::new(AnyLink::Sim(Box::new(link))));
             }
             LinkChoice::Serial { vtol, arm, mocap } => {
-                let state = match mocap {
-                    Some(cfg) => pam_station::link::serial::StateMode::Mocap(cfg.clone()),
-                    None => pam_station::link::serial::StateMode::Vehicle,
-                };
-                match SerialLink::open_with_state(vehicle, vtol, arm, &self.calibration, state) {
+                match SerialLink::open_with_state(
+                    vehicle,
+                    vtol,
+                    arm,
+                    &self.calibration,
+                    mocap.clone(),
+                ) {
                     Ok(l) => {
                         self.warnings = l.warnings.clone();
                         self.estimator = l.estimator_monitor();

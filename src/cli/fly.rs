@@ -6,8 +6,8 @@ use pam_station::flatness::{
 };
 use pam_station::flight::runner::{self, Clock, FaultKind, RunReport, RunSpec};
 use pam_station::flight::{Flight, FlightConfig};
-use pam_station::link::sim::{SimLink, SimState};
-use pam_station::link::{BaseState, LinkMeasurement, Plant};
+use pam_station::link::sim::SimLink;
+use pam_station::link::{BaseState, LinkMeasurement, Plant, StatePath};
 use pam_station::sim::{ModelKind, Sim, SimConfig};
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
@@ -24,26 +24,6 @@ pub enum LinkArg {
     Sim,
     /// Serial ports: the VTOL (`--vtol`) and the arm bus (`--arm`), e.g. from `pam-station hil`.
     Serial,
-}
-
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum StateArg {
-    /// The stand-in for mocap + estimator: in-process, the simulator's measured state; over
-    /// serial, the pose and twist the vehicle (the HIL) streams.
-    Sim,
-    /// Motion capture fused with the IMU by the station's UKF: over serial, NatNet frames
-    /// (`--natnet`) and the VTOL's IMU; in-process, the simulator's cameras and IMU.
-    Mocap,
-}
-
-impl From<StateArg> for SimState {
-    /// The in-process simulator's state source for `--state`.
-    fn from(s: StateArg) -> Self {
-        match s {
-            StateArg::Sim => SimState::Measured,
-            StateArg::Mocap => SimState::Estimated,
-        }
-    }
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -95,7 +75,7 @@ pub struct FlyArgs {
     pub calibration: Option<PathBuf>,
     /// Where the base's state comes from.
     #[arg(long, value_enum, default_value = "sim")]
-    pub state: StateArg,
+    pub state: StatePath,
     /// With `--state mocap`: the NatNet server's command address (Motive: HOST:1510; the HIL
     /// prints its own). Its frames are received unicast on an ephemeral port.
     #[arg(long, value_name = "ADDR")]
@@ -156,7 +136,7 @@ pub struct CompareArgs {
     /// Where the base's state comes from: the simulator's measured state (Table II's stand-in,
     /// CONVENTIONS §5) or the real chain (simulated mocap + IMU through the UKF).
     #[arg(long, value_enum, default_value = "sim")]
-    pub state: StateArg,
+    pub state: StatePath,
     /// Print the table as JSON (CONVENTIONS §4).
     #[arg(long)]
     pub json: bool,
@@ -227,7 +207,7 @@ pub fn fly_once(
     setup: &FlightSetup,
     mode: FeedForwardMode,
     model: ModelKind,
-    state: SimState,
+    state: StatePath,
     seed: u64,
     clock: Clock,
     faults: Vec<(f64, FaultKind)>,
@@ -634,7 +614,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                     "--natnet: the in-process simulator has its own simulated cameras; a NatNet server is for --link serial".into(),
                 ));
             }
-            let state = SimState::from(args.state);
+            let state = args.state;
             fly_once(&s, mode, model, state, args.seed, clock, faults)?
         }
         LinkArg::Serial => {
@@ -643,9 +623,9 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                     "--clock virtual: a serial vehicle runs in real time; use --clock wall".into(),
                 ));
             }
-            let state = match args.state {
-                StateArg::Sim => pam_station::link::serial::StateMode::Vehicle,
-                StateArg::Mocap => {
+            let mocap = match args.state {
+                StatePath::Sim => None,
+                StatePath::Mocap => {
                     use pam_station::link::natnet::{Axes, BodySelector, ReceiverConfig};
                     if args.natnet.is_none() && args.natnet_multicast.is_none() {
                         return Err(Fail::BadInput(
@@ -658,7 +638,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                         _ => "0.0.0.0:0".parse(),
                     }
                     .map_err(|e| Fail::Runtime(format!("natnet address: {e}")))?;
-                    pam_station::link::serial::StateMode::Mocap(ReceiverConfig {
+                    Some(ReceiverConfig {
                         local,
                         multicast: args.natnet_multicast,
                         server: args.natnet,
@@ -696,7 +676,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                 vsource.dir.as_deref(),
             )?;
             let link = pam_station::link::serial::SerialLink::open_with_state(
-                &s.vehicle, vtol, arm, &cal, state,
+                &s.vehicle, vtol, arm, &cal, mocap,
             )
             .map_err(|e| Fail::Runtime(e.to_string()))?;
             for w in &link.warnings {
@@ -816,7 +796,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     let (vehicle, gains, _) = setup(args.vehicle.as_deref(), args.gains.as_deref(), None)?;
     let site = super::load_site(None)?;
     let model = ModelKind::from(args.model);
-    let state = SimState::from(args.state);
+    let state = args.state;
     let seeds: Vec<u64> = match model {
         ModelKind::Ideal => vec![1],
         ModelKind::Realistic => (1..=5).collect(),
@@ -930,7 +910,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     } else {
         println!(
             "Table II, {model} model{}{}: end-effector tracking error [mm], mean (std); paper's in brackets",
-            if state == SimState::Estimated { ", state from simulated mocap + IMU (UKF)" } else { "" },
+            if state == StatePath::Mocap { ", state from simulated mocap + IMU (UKF)" } else { "" },
             if seeds.len() > 1 { ", mean over seeds 1-5 (spread of the mean across seeds)" } else { "" }
         );
         println!(

@@ -426,7 +426,7 @@ fn accumulate(
     attachments: &[[f64; 2]],
     nom: &crate::flatness::Nominal,
     ws: &crate::flatness::Workspace,
-    truth: &crate::sim::TrueState,
+    truth: &crate::link::GroundTruth,
     tracking: &mut Tracking,
 ) -> ([f64; 4], f64, f64) {
     let mut ee = [f64::NAN; 4];

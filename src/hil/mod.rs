@@ -126,13 +126,13 @@ fn io_err(e: serialport::Error) -> std::io::Error {
 }
 
 /// One emulated servo.
-struct Servo {
+struct EmulatedServo {
     id: u8,
     table: [u8; reg::TABLE_SIZE],
     last_rx: Instant,
 }
 
-impl Servo {
+impl EmulatedServo {
     fn read_u8(&self, a: u16) -> u8 {
         self.table[a as usize]
     }
@@ -158,7 +158,7 @@ struct State {
     arm: TTYPort,
     vtol_rx: vp::Decoder,
     arm_rx: dxl::Decoder,
-    servos: Vec<Servo>,
+    servos: Vec<EmulatedServo>,
     started: bool,
     last_speeds: Instant,
     periods_us: [u32; 5],
@@ -196,7 +196,7 @@ impl State {
             table[reg::RETURN_DELAY as usize] = 250;
             table[reg::OPERATING_MODE as usize] = 3; // position mode, as shipped
             let limit = (link.actuator.velocity_limit / dxl::VELOCITY_UNIT).round() as i32;
-            let mut s = Servo {
+            let mut s = EmulatedServo {
                 id,
                 table,
                 last_rx: Instant::now(),

@@ -1,12 +1,19 @@
-//! The seams between the real-time loop and the vehicle: [`Link`] (actuator commands out, the
-//! vehicle's own sensors in) and [`StateSource`] (the base's pose and twist, from the simulator
-//! today, from the mocap + IMU estimator later).
+//! The seam between the real-time loop and the vehicle: [`Link`] (actuator commands out, the
+//! vehicle's own sensors in), [`StateSource`] (the base's pose and twist, along a
+//! [`StatePath`]: the simulator's or the vehicle's stand-in, or motion capture fused with the
+//! IMU by the station's estimator) and [`Plant`] (both, plus what a simulated vehicle adds: its
+//! [`GroundTruth`] and fault injection). This file holds only the traits and the messages.
 //!
-//! The loop never does I/O itself: a hardware link runs its own I/O thread and exchanges
-//! preallocated latest-value slots with the loop. The in-process simulator is the first
-//! implementation; the simulator itself never imports this module.
+//! The loop never does I/O itself: a hardware link runs its own I/O threads and exchanges
+//! preallocated latest-value slots with the loop. The implementations:
+//! - [`sim`]: the in-process simulator (the simulator itself never imports this module);
+//! - [`serial`]: the hardware (or the HIL) over two serial ports, with the codecs
+//!   [`vtol_proto`] (the VTOL) and [`dxl`] (the Dynamixel arm bus);
+//! - [`natnet`]: the motion-capture client; [`estimator`]: the station's UKF behind the seam,
+//!   shared by both chains.
 
 pub mod dxl;
+pub mod estimator;
 pub mod natnet;
 pub mod serial;
 pub mod sim;
@@ -17,6 +24,67 @@ use nalgebra::{UnitQuaternion, Vector3};
 /// Most rotors and links a vehicle may have for the loop's fixed-size buffers.
 pub const MAX_ROTORS: usize = 8;
 pub const MAX_LINKS: usize = 12;
+/// Most arms whose ground truth the links carry.
+pub const MAX_ARMS: usize = 4;
+
+/// Where the base's state comes from (`--state`).
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StatePath {
+    /// The stand-in for mocap + estimator: in-process, the simulator's measured state; over
+    /// serial, the pose and twist the vehicle (the HIL) streams.
+    #[default]
+    Sim,
+    /// Motion capture fused with the IMU by the station's UKF: over serial, NatNet frames
+    /// (`--natnet`) and the VTOL's IMU; in-process, the simulator's cameras and IMU.
+    Mocap,
+}
+
+impl StatePath {
+    /// The `--state` value.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+            Self::Mocap => "mocap",
+        }
+    }
+}
+
+/// Ground truth of a simulated vehicle (the in-process simulator, or the HIL over the wire):
+/// what the loop's tracking metrics and the telemetry read. Fixed-size, filled in place.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundTruth {
+    pub p0_in_world: Vector3<f64>,
+    pub world_from_body: UnitQuaternion<f64>,
+    /// Relative joint angles θ_k [rad] (the first `links`).
+    pub theta: [f64; MAX_LINKS],
+    /// World position of each link's distal end (next joint or tip) [m].
+    pub link_ends: [Vector3<f64>; MAX_LINKS],
+    /// Joints the vehicle has.
+    pub links: usize,
+}
+
+impl GroundTruth {
+    /// Level at the origin, every joint at zero, for a vehicle with `links` joints (at most
+    /// [`MAX_LINKS`]).
+    pub fn new(links: usize) -> Self {
+        Self {
+            p0_in_world: Vector3::zeros(),
+            world_from_body: UnitQuaternion::identity(),
+            theta: [0.0; MAX_LINKS],
+            link_ends: [Vector3::zeros(); MAX_LINKS],
+            links: links.min(MAX_LINKS),
+        }
+    }
+
+    /// Copies the simulator's true state (its first `links` joints).
+    pub fn fill_from(&mut self, truth: &crate::sim::TrueState) {
+        let n = self.links.min(truth.theta.len());
+        self.p0_in_world = truth.p0_in_world;
+        self.world_from_body = truth.world_from_body;
+        self.theta[..n].copy_from_slice(&truth.theta[..n]);
+        self.link_ends[..n].copy_from_slice(&truth.link_ends[..n]);
+    }
+}
 
 /// One tick's commands to the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -148,7 +216,7 @@ pub enum FaultKind {
 /// A vehicle the loop can fly: a link and a state source, plus what a simulator adds.
 pub trait Plant: Link + StateSource + Send {
     /// Ground truth, when the vehicle is simulated (for the tracking metrics).
-    fn truth(&mut self) -> Option<&crate::sim::TrueState> {
+    fn truth(&mut self) -> Option<&GroundTruth> {
         None
     }
     /// The true attachment of arm `arm`'s first joint in F0, as (x, z) [m].

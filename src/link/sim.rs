@@ -1,19 +1,20 @@
-//! The in-process simulated vehicle behind [`Link`] and [`StateSource`].
+//! The in-process simulated vehicle behind [`Link`] and [`StateSource`]: the adapter of the
+//! simulator ([`crate::sim`]) to the seam.
 //!
 //! With the virtual clock the loop advances it in lock-step (`advance_to`), as fast as the CPU
-//! allows; nothing is shared with another thread.
+//! allows; nothing is shared with another thread. The base state follows the [`StatePath`]: the
+//! simulator's measured state, or the real chain (the simulator's cameras and IMU,
+//! [`crate::sim::sensors`], through the station's estimator, [`super::estimator`]).
 
+use super::estimator::{Estimator, EstimatorCell};
 use super::{
-    ActuatorCommand, BaseState, FaultKind, Link, LinkHealth, LinkMeasurement, Plant, StateSource,
-    MAX_LINKS,
+    ActuatorCommand, BaseState, FaultKind, GroundTruth, Link, LinkHealth, LinkMeasurement, Plant,
+    StatePath, StateSource, MAX_LINKS,
 };
-use crate::estimation::{Health, ImuSample, InvalidReason, MocapPose, Ukf, UkfConfig, UkfStats};
-use crate::link::natnet::ReceiverStats;
-use crate::link::serial::EstimatorStatus;
-use crate::sim::{realistic, Commands, Faults, Rng, Sim, TrueState};
+use crate::estimation::{ImuSample, MocapPose};
+use crate::sim::sensors::{ChainSensors, SensorFrame};
+use crate::sim::{Commands, Faults, Sim, TrueState};
 use crate::vehicle::Vehicle;
-use nalgebra::{UnitQuaternion, Vector3};
-use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 
 /// Faults of the link itself (the simulator's own faults are in [`crate::sim::Faults`]).
@@ -50,24 +51,27 @@ pub struct SimLink {
     last_vtol_cmd: f64,
     last_arm_cmd: f64,
     sim_faults: Faults,
-    /// The real chain, with [`SimState::Estimated`].
+    /// The real chain, with [`StatePath::Mocap`].
     chain: Option<Box<Chain>>,
+    /// Ground truth for the loop, refilled from the simulator on each [`Plant::truth`].
+    ground: GroundTruth,
 }
 
 impl SimLink {
-    /// The simulator with its measured state ([`SimState::Measured`]).
+    /// The simulator with its measured state ([`StatePath::Sim`]).
     pub fn new(vehicle: &Vehicle, sim: Sim) -> Self {
-        Self::with_state(vehicle, sim, SimState::Measured)
+        Self::with_state(vehicle, sim, StatePath::Sim)
     }
 
     /// The simulator with the base state from `state`.
-    pub fn with_state(vehicle: &Vehicle, sim: Sim, state: SimState) -> Self {
-        let chain = (state == SimState::Estimated)
+    pub fn with_state(vehicle: &Vehicle, sim: Sim, state: StatePath) -> Self {
+        let chain = (state == StatePath::Mocap)
             .then(|| Box::new(Chain::new(sim.config().seed, sim.truth(), sim.time())));
+        let n = vehicle.link_count().min(MAX_LINKS);
         Self {
             chain,
             cmd: Commands::idle(vehicle),
-            n: vehicle.link_count().min(MAX_LINKS),
+            n,
             r: vehicle.rotors.count(),
             feet: vehicle.base.feet.len(),
             sim,
@@ -78,6 +82,7 @@ impl SimLink {
             last_vtol_cmd: 0.0,
             last_arm_cmd: 0.0,
             sim_faults: Faults::default(),
+            ground: GroundTruth::new(n),
         }
     }
 
@@ -91,15 +96,15 @@ impl SimLink {
     pub fn sim_mut(&mut self) -> &mut Sim {
         &mut self.sim
     }
-    /// Ground truth.
+    /// The simulator's full true state.
     pub fn truth(&self) -> &TrueState {
         self.sim.truth()
     }
 
     /// The in-process estimator's health, readable from another thread without waiting
-    /// (with [`SimState::Estimated`]).
-    pub fn estimator_status(&self) -> Option<Arc<ChainStatus>> {
-        self.chain.as_ref().map(|c| c.status.clone())
+    /// (with [`StatePath::Mocap`]).
+    pub fn estimator_status(&self) -> Option<Arc<EstimatorCell>> {
+        self.chain.as_ref().map(|c| c.cell.clone())
     }
 }
 
@@ -211,9 +216,19 @@ impl StateSource for SimLink {
     }
 }
 
+/// Copies the simulator's true state into the seam's fixed-size ground truth (its joints).
+fn fill_ground_truth(out: &mut GroundTruth, truth: &TrueState) {
+    let n = out.links.min(truth.theta.len());
+    out.p0_in_world = truth.p0_in_world;
+    out.world_from_body = truth.world_from_body;
+    out.theta[..n].copy_from_slice(&truth.theta[..n]);
+    out.link_ends[..n].copy_from_slice(&truth.link_ends[..n]);
+}
+
 impl Plant for SimLink {
-    fn truth(&mut self) -> Option<&TrueState> {
-        Some(self.sim.truth())
+    fn truth(&mut self) -> Option<&GroundTruth> {
+        fill_ground_truth(&mut self.ground, self.sim.truth());
+        Some(&self.ground)
     }
 
     fn attachment(&self, arm: usize) -> [f64; 2] {
@@ -261,134 +276,20 @@ impl Plant for SimLink {
     }
 }
 
-/// Where a simulated vehicle's base state comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum SimState {
-    /// The simulator's measured state: with `realistic`, the truth 5 ms late with noise
-    /// (CONVENTIONS §5's stand-in for the UKF's output).
-    #[default]
-    Measured,
-    /// The real chain (CONVENTIONS §5): simulated motion capture (120 Hz, 1 mm / 0.3°, 8 ms late)
-    /// and IMU (1 kHz, white noise and constant biases drawn per seed) fused by the station's UKF,
-    /// as `--link serial --state mocap` does on hardware.
-    Estimated,
-}
-
 /// How long the chain's estimator has already run when the flight starts [s]: on hardware it
 /// runs from the connection on, with the vehicle on the ground, long before arming.
 pub const CHAIN_WARM_UP: f64 = 2.0;
-/// Poses in flight between capture and delivery (8 ms latency at 120 Hz: one, at most two).
-const IN_FLIGHT: usize = 4;
 
-/// The estimator's health and counters, written by the loop's thread with plain atomic stores
-/// and read by the GUI without a lock.
-#[derive(Debug, Default)]
-pub struct ChainStatus {
-    /// 0 not started, 1 valid, 2 degraded, 3 mocap timeout, 4 diverged.
-    health: AtomicU8,
-    accepted: AtomicU64,
-    rejected: AtomicU64,
-    stale: AtomicU64,
-    reanchored: AtomicU64,
-    /// f64 bits: the last innovation (6), its NIS, the σ of position and attitude.
-    values: [AtomicU64; 9],
-    /// Poses captured, lost (state-drop fault), delivered.
-    captured: AtomicU64,
-    lost: AtomicU64,
-}
-
-impl ChainStatus {
-    fn store(&self, health: Health, stats: &UkfStats, sigma: [f64; 2], captured: u64, lost: u64) {
-        let h = match health {
-            Health::Invalid(InvalidReason::NotStarted) => 0,
-            Health::Valid => 1,
-            Health::Degraded => 2,
-            Health::Invalid(InvalidReason::MocapTimeout) => 3,
-            Health::Invalid(InvalidReason::Diverged) => 4,
-        };
-        let r = Ordering::Relaxed;
-        self.health.store(h, r);
-        self.accepted.store(stats.poses_accepted, r);
-        self.rejected.store(stats.poses_rejected, r);
-        self.stale.store(stats.poses_stale, r);
-        self.reanchored.store(stats.reanchored, r);
-        let v = [
-            stats.innovation[0],
-            stats.innovation[1],
-            stats.innovation[2],
-            stats.innovation[3],
-            stats.innovation[4],
-            stats.innovation[5],
-            stats.nis,
-            sigma[0],
-            sigma[1],
-        ];
-        for (a, x) in self.values.iter().zip(v) {
-            a.store(x.to_bits(), r);
-        }
-        self.captured.store(captured, r);
-        self.lost.store(lost, r);
-    }
-
-    /// The status as the vehicle panel shows it (the motion capture's counters are the
-    /// simulated camera system's: no decoder, no network).
-    pub fn load(&self) -> EstimatorStatus {
-        let r = Ordering::Relaxed;
-        let health = match self.health.load(r) {
-            1 => Health::Valid,
-            2 => Health::Degraded,
-            3 => Health::Invalid(InvalidReason::MocapTimeout),
-            4 => Health::Invalid(InvalidReason::Diverged),
-            _ => Health::Invalid(InvalidReason::NotStarted),
-        };
-        let v: [f64; 9] = std::array::from_fn(|k| f64::from_bits(self.values[k].load(r)));
-        let ukf = UkfStats {
-            poses_accepted: self.accepted.load(r),
-            poses_rejected: self.rejected.load(r),
-            poses_stale: self.stale.load(r),
-            innovation: [v[0], v[1], v[2], v[3], v[4], v[5]],
-            nis: v[6],
-            reanchored: self.reanchored.load(r),
-        };
-        let captured = self.captured.load(r);
-        let lost = self.lost.load(r);
-        let mut mocap = ReceiverStats {
-            latency: realistic::MOCAP_LATENCY,
-            poses: captured - lost.min(captured),
-            ..ReceiverStats::default()
-        };
-        mocap.frames.received = mocap.poses;
-        mocap.frames.dropped = lost;
-        EstimatorStatus {
-            health,
-            ukf,
-            sigma: [v[7], v[8]],
-            mocap,
-        }
-    }
-}
-
-/// The real chain inside the in-process simulator: it samples the IMU and the motion capture
-/// from the simulator's truth and runs the UKF on them, in the loop's thread (no allocation
-/// after construction).
+/// The real chain inside the in-process simulator: the simulator's IMU and motion capture
+/// ([`ChainSensors`]) through the station's estimator, in the loop's thread (no allocation after
+/// construction).
 #[derive(Debug, Clone)]
 struct Chain {
-    ukf: Ukf,
-    rng: Rng,
-    gyro_bias: Vector3<f64>,
-    accel_bias: Vector3<f64>,
-    /// Time of the next IMU sample and of the next camera exposure [s].
-    next_imu: f64,
-    next_pose: f64,
-    prev_v: Vector3<f64>,
-    /// Poses captured but not yet delivered, oldest first: (arrival time, pose).
-    in_flight: [(f64, MocapPose); IN_FLIGHT],
-    in_flight_len: usize,
-    captured: u64,
-    lost: u64,
+    sensors: ChainSensors,
+    estimator: Estimator,
     /// The estimator's output, while valid or degraded.
     out: Option<BaseState>,
-    status: Arc<ChainStatus>,
+    cell: Arc<EstimatorCell>,
     /// Faults: the state-drop fault is a motion-capture outage here (the vehicle's own links
     /// go on); state-freeze freezes the estimator's output.
     mocap_down: bool,
@@ -397,150 +298,192 @@ struct Chain {
 
 impl Chain {
     fn new(seed: u64, truth: &TrueState, t0: f64) -> Self {
-        let (gyro_bias, accel_bias) = realistic::imu_biases(seed);
-        let blank = MocapPose {
-            t: f64::NEG_INFINITY,
-            p: Vector3::zeros(),
-            q: UnitQuaternion::identity(),
-        };
         let mut c = Self {
-            ukf: Ukf::new(UkfConfig::default()),
-            rng: Rng::new(seed ^ 0x00C4_A125),
-            gyro_bias,
-            accel_bias,
-            next_imu: t0 - CHAIN_WARM_UP,
-            next_pose: t0 - CHAIN_WARM_UP,
-            prev_v: truth.v0_in_world,
-            in_flight: [(f64::INFINITY, blank); IN_FLIGHT],
-            in_flight_len: 0,
-            captured: 0,
-            lost: 0,
+            sensors: ChainSensors::new(seed, t0 - CHAIN_WARM_UP, &truth.v0_in_world),
+            estimator: Estimator::new(),
             out: None,
-            status: Arc::new(ChainStatus::default()),
+            cell: Arc::new(EstimatorCell::default()),
             mocap_down: false,
             frozen: false,
         };
         // The estimator has run since the connection, with the vehicle as it is now (at rest on
         // the ground, or moving steadily if a test placed it so): replay that time.
-        let dt = 1.0 / realistic::IMU_RATE;
-        while c.next_imu < t0 - 0.5 * dt {
-            let t = c.next_imu;
+        let dt = ChainSensors::IMU_PERIOD;
+        while c.sensors.next_imu() < t0 - 0.5 * dt {
+            let t = c.sensors.next_imu();
             let p = truth.p0_in_world + truth.v0_in_world * (t - t0);
-            c.sample(
-                t,
+            let f = c.sensors.sample(
                 &p,
                 &truth.world_from_body,
                 &truth.omega_in_body,
-                &Vector3::zeros(),
+                &nalgebra::Vector3::zeros(),
                 true,
-                false,
             );
-            c.next_imu += dt;
+            c.feed(&f, false);
         }
         c
     }
 
-    fn noise(&mut self, s: f64) -> Vector3<f64> {
-        Vector3::new(self.rng.gauss(), self.rng.gauss(), self.rng.gauss()) * s
-    }
-
-    /// One IMU period at time `t`: a camera exposure if one is due, the poses that have
-    /// arrived, then the IMU sample and the prediction.
-    #[allow(clippy::too_many_arguments)]
-    fn sample(
-        &mut self,
-        t: f64,
-        p: &Vector3<f64>,
-        q: &UnitQuaternion<f64>,
-        omega: &Vector3<f64>,
-        accel: &Vector3<f64>,
-        mocap_up: bool,
-        frozen: bool,
-    ) {
-        if t + 1e-9 >= self.next_pose {
-            self.next_pose += 1.0 / realistic::MOCAP_RATE;
-            self.captured += 1;
-            if mocap_up && self.in_flight_len < IN_FLIGHT {
-                let pose = MocapPose {
-                    t,
-                    p: p + self.noise(realistic::MOCAP_NOISE_POSITION),
-                    q: q * UnitQuaternion::from_scaled_axis(
-                        self.noise(realistic::MOCAP_NOISE_ATTITUDE),
-                    ),
-                };
-                self.in_flight[self.in_flight_len] = (t + realistic::MOCAP_LATENCY, pose);
-                self.in_flight_len += 1;
-            } else {
-                self.lost += 1;
-            }
+    /// One IMU period's readings into the estimator: the poses that arrived, then the IMU
+    /// sample's prediction; the output (unless `frozen`) and the status published.
+    fn feed(&mut self, f: &SensorFrame, frozen: bool) {
+        for p in f.poses() {
+            self.estimator.update(&MocapPose {
+                t: p.t,
+                p: p.p,
+                q: p.q,
+            });
         }
-        while self.in_flight_len > 0 && self.in_flight[0].0 <= t + 1e-9 {
-            let pose = self.in_flight[0].1;
-            self.in_flight.copy_within(1..self.in_flight_len, 0);
-            self.in_flight_len -= 1;
-            self.ukf.update(&pose);
-        }
-        let gyro = omega + self.gyro_bias + self.noise(realistic::IMU_GYRO_NOISE);
-        let accel = realistic::specific_force(q, accel)
-            + self.accel_bias
-            + self.noise(realistic::IMU_ACCEL_NOISE);
-        self.ukf.predict(&ImuSample { t, gyro, accel });
-        let health = self.ukf.health(t);
+        let imu = ImuSample {
+            t: f.imu.t,
+            gyro: f.imu.gyro,
+            accel: f.imu.accel,
+        };
+        let health = self.estimator.predict(&imu);
         if !frozen {
-            self.out = match health {
-                Health::Valid | Health::Degraded => {
-                    let x = self.ukf.state();
-                    Some(BaseState {
-                        stamp: t,
-                        p0_in_world: x.p,
-                        v0_in_world: x.v,
-                        world_from_body: x.q,
-                        omega_in_body: self.ukf.body_rates(),
-                        degraded: health == Health::Degraded,
-                    })
-                }
-                Health::Invalid(_) => None,
-            };
+            self.out = self.estimator.output(imu.t, health);
         }
-        let cov = self.ukf.covariance();
-        let sigma = [
-            (0..3).map(|k| cov[(k, k)]).fold(0.0, f64::max).sqrt(),
-            (6..9).map(|k| cov[(k, k)]).fold(0.0, f64::max).sqrt(),
-        ];
-        let stats = self.ukf.stats;
-        self.status
-            .store(health, &stats, sigma, self.captured, self.lost);
+        self.estimator.publish(health, &self.cell);
+        let (captured, lost) = self.sensors.counters();
+        self.cell.store_simulated_mocap(captured, lost);
     }
 
     /// Steps `sim` to `t`, sampling the IMU (and the cameras) every millisecond on the way.
     fn advance(&mut self, sim: &mut Sim, t: f64) {
-        let dt = 1.0 / realistic::IMU_RATE;
-        while self.next_imu <= t + 1e-9 {
-            let ti = self.next_imu;
-            sim.run_until(ti);
-            let tr = sim.truth();
-            let (p, q, w, v) = (
-                tr.p0_in_world,
-                tr.world_from_body,
-                tr.omega_in_body,
-                tr.v0_in_world,
-            );
-            // The mean acceleration over the IMU period, from the true velocity.
-            let a = (v - self.prev_v) / dt;
-            self.prev_v = v;
-            self.sample(ti, &p, &q, &w, &a, !self.mocap_down, self.frozen);
-            self.next_imu += dt;
+        while self.sensors.next_imu() <= t + 1e-9 {
+            sim.run_until(self.sensors.next_imu());
+            let f = self.sensors.sample_truth(sim.truth(), !self.mocap_down);
+            let frozen = self.frozen;
+            self.feed(&f, frozen);
         }
         sim.run_until(t);
     }
 
     fn summary(&self) -> String {
-        let st = self.status.load();
+        let (captured, lost) = self.sensors.counters();
+        // The cell holds the health of the last sample (the warm-up wrote it).
+        let (health, stats) = self.cell.load().map_or(
+            (
+                self.estimator.health(self.sensors.next_imu()),
+                self.estimator.stats(),
+            ),
+            |(h, u, _)| (h, u),
+        );
         format!(
             "{}; mocap frames {} captured, {} lost (simulated, in-process)",
-            st.ukf.summary(st.health),
-            self.captured,
-            self.lost
+            stats.summary(health),
+            captured,
+            lost
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimation::Health;
+    use crate::sim::{ModelKind, SimConfig};
+
+    const PAPER: &str = include_str!("../../assets/vehicles/paper-2dof.toml");
+
+    fn link(state: StatePath) -> (Vehicle, SimLink) {
+        let v = Vehicle::from_toml(PAPER).unwrap();
+        let sim = Sim::new(
+            &v,
+            SimConfig {
+                model: ModelKind::Realistic,
+                seed: 2,
+                ..SimConfig::default()
+            },
+        );
+        let l = SimLink::with_state(&v, sim, state);
+        (v, l)
+    }
+
+    /// `Sim` hands out the simulator's measured state as it is; no estimator runs.
+    #[test]
+    fn sim_path_is_the_simulators_measured_state() {
+        let (_, mut l) = link(StatePath::Sim);
+        assert!(l.estimator_status().is_none());
+        l.advance_to(0.1);
+        let m = l.sim().measurement().expect("measured").clone();
+        let mut b = BaseState::default();
+        assert!(l.latest(&mut b));
+        assert_eq!((b.stamp, b.p0_in_world), (m.stamp, m.p0_in_world));
+        assert_eq!(b.world_from_body, m.world_from_body);
+        assert!(!b.degraded);
+    }
+
+    /// `Mocap` runs the chain: warmed up at connection, the estimate is valid on the IMU's 1 ms
+    /// grid, within a few mm of the truth at rest, and the cameras' counters are kept.
+    #[test]
+    fn mocap_path_is_the_estimate_of_the_simulated_cameras_and_imu() {
+        let (_, mut l) = link(StatePath::Mocap);
+        let cell = l.estimator_status().expect("an estimator");
+        let (h, _, sigma) = cell.load().expect("warmed up");
+        assert_eq!(h, Health::Valid);
+        assert!(sigma[0] < 0.01, "{sigma:?}");
+        l.advance_to(0.05);
+        let mut b = BaseState::default();
+        assert!(l.latest(&mut b));
+        assert!(
+            (b.stamp - 0.05).abs() < 1e-9,
+            "the last IMU sample: {}",
+            b.stamp
+        );
+        let p = l.truth().p0_in_world;
+        assert!(
+            (b.p0_in_world - p).norm() < 0.01,
+            "{} vs {p}",
+            b.p0_in_world
+        );
+        let m = l.sim().measurement().map(|m| m.p0_in_world);
+        assert_ne!(Some(b.p0_in_world), m, "not the measured state");
+        let s = crate::link::estimator::EstimatorMonitor::in_process(cell)
+            .try_status()
+            .unwrap();
+        // 2.05 s at 120 Hz, none lost.
+        assert_eq!((s.mocap.poses, s.mocap.frames.dropped), (247, 0));
+        assert!(l
+            .events()
+            .last()
+            .unwrap()
+            .ends_with("(simulated, in-process)"));
+    }
+
+    /// Under `Mocap`, the state-drop fault is a camera outage (the estimate degrades, then is
+    /// withdrawn) and the freeze holds the estimate; neither reaches the simulator.
+    #[test]
+    fn mocap_faults_act_on_the_chain() {
+        let (_, mut l) = link(StatePath::Mocap);
+        assert!(l.inject(FaultKind::StateDrop));
+        l.advance_to(0.05);
+        let mut b = BaseState::default();
+        assert!(l.latest(&mut b) && b.degraded, "IMU only");
+        l.advance_to(0.5);
+        assert!(!l.latest(&mut b), "withdrawn after the mocap timeout");
+        let (_, mut f) = link(StatePath::Mocap);
+        f.advance_to(0.01);
+        assert!(f.inject(FaultKind::StateFreeze));
+        let mut x = BaseState::default();
+        f.latest(&mut x);
+        f.advance_to(0.1);
+        let mut y = BaseState::default();
+        f.latest(&mut y);
+        assert_eq!(x, y);
+    }
+
+    /// The seam's ground truth is the simulator's, joint by joint.
+    #[test]
+    fn ground_truth_is_filled_from_the_simulator() {
+        let (v, mut l) = link(StatePath::Sim);
+        l.advance_to(0.3);
+        let full = l.sim().truth().clone();
+        let g = *Plant::truth(&mut l).expect("simulated");
+        assert_eq!(g.links, v.link_count());
+        assert_eq!(g.p0_in_world, full.p0_in_world);
+        assert_eq!(g.world_from_body, full.world_from_body);
+        assert_eq!(&g.theta[..2], &full.theta[..]);
+        assert_eq!(&g.link_ends[..2], &full.link_ends[..]);
     }
 }

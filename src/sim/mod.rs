@@ -7,6 +7,7 @@
 
 pub mod multibody;
 pub(crate) mod rng;
+pub mod sensors;
 pub mod spatial;
 
 use crate::vehicle::{ActuatorKind, Vehicle, GRAVITY};

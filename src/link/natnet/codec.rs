@@ -1,0 +1,488 @@
+//! The NatNet packet codec, byte-exact in `docs/protocol-natnet.md`: the decoder of what a pose
+//! client needs (frames of data, model definitions, server info) and an encoder of the same, for
+//! the HIL's server and the tests. Pure.
+
+use std::fmt;
+
+/// Message IDs (the first u16 of every packet, little-endian).
+pub mod msg {
+    pub const CONNECT: u16 = 0;
+    pub const SERVER_INFO: u16 = 1;
+    pub const REQUEST_MODEL_DEF: u16 = 4;
+    pub const MODEL_DEF: u16 = 5;
+    pub const FRAME_OF_DATA: u16 = 7;
+}
+
+/// Largest packet we accept (NatNet's own limit).
+pub const MAX_PACKET: usize = 65_503;
+
+/// Why a packet cannot be decoded: where, and what was being read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NatNetError {
+    pub offset: usize,
+    pub what: String,
+}
+
+impl fmt::Display for NatNetError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "NatNet packet: byte {}: {}", self.offset, self.what)
+    }
+}
+
+impl std::error::Error for NatNetError {}
+
+/// One rigid body of a frame, in the server's coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigidBody {
+    pub id: i32,
+    pub position: [f32; 3],
+    /// (qx, qy, qz, qw).
+    pub orientation: [f32; 4],
+    pub mean_error: f32,
+    /// Bit 0: tracked in this frame.
+    pub params: i16,
+}
+
+impl RigidBody {
+    pub fn tracked(&self) -> bool {
+        self.params & 1 != 0
+    }
+}
+
+/// A frame of data, as far as a pose client needs it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Frame {
+    pub number: i32,
+    pub bodies: Vec<RigidBody>,
+    /// Seconds since the server started.
+    pub timestamp: f64,
+    /// High-resolution clock ticks: mid-exposure of the cameras, data received, transmitted.
+    pub mid_exposure: u64,
+    pub received: u64,
+    pub transmit: u64,
+}
+
+impl Frame {
+    /// Server-side latency (mid-exposure to transmit) [s], given the clock's frequency [Hz].
+    pub fn latency(&self, clock_hz: u64) -> Option<f64> {
+        (clock_hz > 0 && self.transmit >= self.mid_exposure)
+            .then(|| (self.transmit - self.mid_exposure) as f64 / clock_hz as f64)
+    }
+}
+
+/// What the server says of itself: its name, NatNet version and its clock's frequency.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServerInfo {
+    pub name: String,
+    pub natnet_version: [u8; 4],
+    pub clock_hz: u64,
+}
+
+/// A decoded packet.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Packet {
+    Frame(Frame),
+    /// Rigid body names and IDs of a model definition.
+    ModelDef(Vec<(String, i32)>),
+    ServerInfo(ServerInfo),
+    /// Any other message ID: ignored by a pose client.
+    Other(u16),
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], NatNetError> {
+        if self.b.len() - self.at < n {
+            return Err(NatNetError {
+                offset: self.at,
+                what: format!(
+                    "truncated reading {what} ({n} bytes, {} left)",
+                    self.b.len() - self.at
+                ),
+            });
+        }
+        let s = &self.b[self.at..self.at + n];
+        self.at += n;
+        Ok(s)
+    }
+    fn u16(&mut self, what: &str) -> Result<u16, NatNetError> {
+        let s = self.take(2, what)?;
+        Ok(u16::from_le_bytes([s[0], s[1]]))
+    }
+    fn i16(&mut self, what: &str) -> Result<i16, NatNetError> {
+        Ok(self.u16(what)? as i16)
+    }
+    fn i32(&mut self, what: &str) -> Result<i32, NatNetError> {
+        let s = self.take(4, what)?;
+        Ok(i32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn u32(&mut self, what: &str) -> Result<u32, NatNetError> {
+        Ok(self.i32(what)? as u32)
+    }
+    fn f32(&mut self, what: &str) -> Result<f32, NatNetError> {
+        Ok(f32::from_bits(self.u32(what)?))
+    }
+    fn u64(&mut self, what: &str) -> Result<u64, NatNetError> {
+        let s = self.take(8, what)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(s);
+        Ok(u64::from_le_bytes(a))
+    }
+    fn f64(&mut self, what: &str) -> Result<f64, NatNetError> {
+        Ok(f64::from_bits(self.u64(what)?))
+    }
+    /// A count that must be non-negative and fit in what is left at `min_size` bytes per item.
+    fn count(&mut self, what: &str, min_size: usize) -> Result<usize, NatNetError> {
+        let at = self.at;
+        let n = self.i32(what)?;
+        let left = self.b.len() - self.at;
+        if n < 0 || (n as usize).saturating_mul(min_size) > left {
+            return Err(NatNetError {
+                offset: at,
+                what: format!("{what}: {n} does not fit in the {left} bytes left"),
+            });
+        }
+        Ok(n as usize)
+    }
+    fn cstr(&mut self, what: &str) -> Result<String, NatNetError> {
+        let rest = &self.b[self.at..];
+        let Some(end) = rest.iter().position(|&c| c == 0) else {
+            return Err(NatNetError {
+                offset: self.at,
+                what: format!("{what}: no terminating NUL"),
+            });
+        };
+        let s = String::from_utf8_lossy(&rest[..end]).into_owned();
+        self.at += end + 1;
+        Ok(s)
+    }
+    fn rigid_body(&mut self) -> Result<RigidBody, NatNetError> {
+        let id = self.i32("rigid body id")?;
+        let mut position = [0.0; 3];
+        for p in &mut position {
+            *p = self.f32("rigid body position")?;
+        }
+        let mut orientation = [0.0; 4];
+        for q in &mut orientation {
+            *q = self.f32("rigid body orientation")?;
+        }
+        let mean_error = self.f32("rigid body mean error")?;
+        let params = self.i16("rigid body params")?;
+        Ok(RigidBody {
+            id,
+            position,
+            orientation,
+            mean_error,
+            params,
+        })
+    }
+}
+
+/// Rigid body size in a frame: id, 7 floats, error, params.
+const BODY_BYTES: usize = 4 + 28 + 4 + 2;
+
+/// Decodes one UDP datagram.
+pub fn decode(bytes: &[u8]) -> Result<Packet, NatNetError> {
+    let mut r = Reader { b: bytes, at: 0 };
+    let id = r.u16("message id")?;
+    let size = r.u16("payload size")? as usize;
+    if bytes.len() - 4 < size {
+        return Err(NatNetError {
+            offset: 2,
+            what: format!(
+                "payload size {size}, but the datagram has {} bytes after the header",
+                bytes.len() - 4
+            ),
+        });
+    }
+    let mut r = Reader {
+        b: &bytes[..4 + size],
+        at: 4,
+    };
+    match id {
+        msg::FRAME_OF_DATA => {
+            let mut f = Frame {
+                number: r.i32("frame number")?,
+                ..Frame::default()
+            };
+            for _ in 0..r.count("marker set count", 8)? {
+                r.cstr("marker set name")?;
+                let n = r.count("marker count", 12)?;
+                r.take(12 * n, "marker set positions")?;
+            }
+            let n = r.count("unlabeled marker count", 12)?;
+            r.take(12 * n, "unlabeled markers")?;
+            let n = r.count("rigid body count", BODY_BYTES)?;
+            f.bodies.reserve(n);
+            for _ in 0..n {
+                f.bodies.push(r.rigid_body()?);
+            }
+            for _ in 0..r.count("skeleton count", 8)? {
+                r.i32("skeleton id")?;
+                for _ in 0..r.count("skeleton rigid body count", BODY_BYTES)? {
+                    r.rigid_body()?;
+                }
+            }
+            let n = r.count("labeled marker count", 26)?;
+            r.take(26 * n, "labeled markers")?;
+            for what in ["force plate", "device"] {
+                for _ in 0..r.count(&format!("{what} count"), 8)? {
+                    r.i32(&format!("{what} id"))?;
+                    for _ in 0..r.count(&format!("{what} channel count"), 4)? {
+                        let frames = r.count(&format!("{what} frame count"), 4)?;
+                        r.take(4 * frames, &format!("{what} data"))?;
+                    }
+                }
+            }
+            r.u32("timecode")?;
+            r.u32("timecode subframe")?;
+            f.timestamp = r.f64("timestamp")?;
+            f.mid_exposure = r.u64("mid-exposure timestamp")?;
+            f.received = r.u64("data received timestamp")?;
+            f.transmit = r.u64("transmit timestamp")?;
+            r.i16("frame params")?;
+            r.i32("end of data tag")?;
+            Ok(Packet::Frame(f))
+        }
+        msg::MODEL_DEF => {
+            let mut bodies = Vec::new();
+            for _ in 0..r.count("dataset count", 4)? {
+                match r.i32("dataset type")? {
+                    0 => {
+                        r.cstr("marker set name")?;
+                        for _ in 0..r.count("marker name count", 1)? {
+                            r.cstr("marker name")?;
+                        }
+                    }
+                    1 => {
+                        let name = r.cstr("rigid body name")?;
+                        let id = r.i32("rigid body id")?;
+                        r.i32("parent id")?;
+                        r.take(12, "rigid body offset")?;
+                        let n = r.count("rigid body marker count", 16)?;
+                        r.take(16 * n, "rigid body markers")?;
+                        bodies.push((name, id));
+                    }
+                    t => {
+                        return Err(NatNetError {
+                            offset: r.at - 4,
+                            what: format!("description type {t} is not supported (only marker sets 0 and rigid bodies 1)"),
+                        })
+                    }
+                }
+            }
+            Ok(Packet::ModelDef(bodies))
+        }
+        msg::SERVER_INFO => {
+            let name_bytes = r.take(256, "server name")?;
+            let end = name_bytes.iter().position(|&c| c == 0).unwrap_or(256);
+            let name = String::from_utf8_lossy(&name_bytes[..end]).into_owned();
+            r.take(4, "application version")?;
+            let v = r.take(4, "NatNet version")?;
+            let clock_hz = r.u64("high-resolution clock frequency")?;
+            Ok(Packet::ServerInfo(ServerInfo {
+                name,
+                natnet_version: [v[0], v[1], v[2], v[3]],
+                clock_hz,
+            }))
+        }
+        other => Ok(Packet::Other(other)),
+    }
+}
+
+pub(super) fn header(id: u16, payload: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(4 + payload.len());
+    out.extend_from_slice(&id.to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u16).to_le_bytes());
+    out.extend_from_slice(payload);
+    out
+}
+
+/// A frame of data with rigid bodies only (no markers, skeletons, plates or devices).
+pub fn encode_frame(f: &Frame) -> Vec<u8> {
+    let mut p = Vec::with_capacity(64 + BODY_BYTES * f.bodies.len());
+    p.extend_from_slice(&f.number.to_le_bytes());
+    p.extend_from_slice(&0i32.to_le_bytes()); // marker sets
+    p.extend_from_slice(&0i32.to_le_bytes()); // unlabeled markers
+    p.extend_from_slice(&(f.bodies.len() as i32).to_le_bytes());
+    for b in &f.bodies {
+        p.extend_from_slice(&b.id.to_le_bytes());
+        for v in b.position.iter().chain(&b.orientation) {
+            p.extend_from_slice(&v.to_le_bytes());
+        }
+        p.extend_from_slice(&b.mean_error.to_le_bytes());
+        p.extend_from_slice(&b.params.to_le_bytes());
+    }
+    for _ in 0..4 {
+        p.extend_from_slice(&0i32.to_le_bytes()); // skeletons, labeled markers, plates, devices
+    }
+    p.extend_from_slice(&0u32.to_le_bytes());
+    p.extend_from_slice(&0u32.to_le_bytes());
+    p.extend_from_slice(&f.timestamp.to_le_bytes());
+    for t in [f.mid_exposure, f.received, f.transmit] {
+        p.extend_from_slice(&t.to_le_bytes());
+    }
+    p.extend_from_slice(&0i16.to_le_bytes());
+    p.extend_from_slice(&0i32.to_le_bytes());
+    header(msg::FRAME_OF_DATA, &p)
+}
+
+/// A model definition naming rigid bodies (no markers).
+pub fn encode_model_def(bodies: &[(&str, i32)]) -> Vec<u8> {
+    let mut p = Vec::new();
+    p.extend_from_slice(&(bodies.len() as i32).to_le_bytes());
+    for (name, id) in bodies {
+        p.extend_from_slice(&1i32.to_le_bytes());
+        p.extend_from_slice(name.as_bytes());
+        p.push(0);
+        p.extend_from_slice(&id.to_le_bytes());
+        p.extend_from_slice(&(-1i32).to_le_bytes());
+        p.extend_from_slice(&[0u8; 12]);
+        p.extend_from_slice(&0i32.to_le_bytes());
+    }
+    header(msg::MODEL_DEF, &p)
+}
+
+/// The server's description of itself.
+pub fn encode_server_info(name: &str, clock_hz: u64) -> Vec<u8> {
+    let mut p = vec![0u8; 256];
+    let n = name.len().min(255);
+    p[..n].copy_from_slice(&name.as_bytes()[..n]);
+    p.extend_from_slice(&[1, 0, 0, 0]);
+    p.extend_from_slice(&[3, 1, 0, 0]);
+    p.extend_from_slice(&clock_hz.to_le_bytes());
+    header(msg::SERVER_INFO, &p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(n: i32) -> Frame {
+        Frame {
+            number: n,
+            bodies: vec![
+                RigidBody {
+                    id: 3,
+                    position: [0.1, 1.2, -0.3],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                    mean_error: 0.0002,
+                    params: 1,
+                },
+                RigidBody {
+                    id: 7,
+                    position: [1.0, 2.0, 3.0],
+                    orientation: [0.5, 0.5, 0.5, 0.5],
+                    mean_error: 0.0,
+                    params: 0,
+                },
+            ],
+            timestamp: 12.5,
+            mid_exposure: 1_000_000,
+            received: 1_004_000,
+            transmit: 1_008_000,
+        }
+    }
+
+    #[test]
+    fn frames_model_defs_and_server_info_round_trip() {
+        let f = frame(41);
+        assert_eq!(decode(&encode_frame(&f)), Ok(Packet::Frame(f.clone())));
+        assert_eq!(f.latency(1_000_000), Some(0.008)); // 8000 ticks of a 1 MHz clock
+        let m = encode_model_def(&[("pam", 3), ("wand", 7)]);
+        assert_eq!(
+            decode(&m),
+            Ok(Packet::ModelDef(vec![
+                ("pam".into(), 3),
+                ("wand".into(), 7)
+            ]))
+        );
+        let s = encode_server_info("hil", 1_000_000_000);
+        let Ok(Packet::ServerInfo(info)) = decode(&s) else {
+            panic!("server info");
+        };
+        assert_eq!((info.name.as_str(), info.clock_hz), ("hil", 1_000_000_000));
+    }
+
+    /// A frame with every section populated, laid out by hand as the format says.
+    #[test]
+    fn skips_markers_skeletons_plates_and_devices() {
+        let mut p = Vec::new();
+        let i = |p: &mut Vec<u8>, v: i32| p.extend_from_slice(&v.to_le_bytes());
+        let fl = |p: &mut Vec<u8>, v: f32| p.extend_from_slice(&v.to_le_bytes());
+        i(&mut p, 9); // frame
+        i(&mut p, 1); // marker sets
+        p.extend_from_slice(b"set\0");
+        i(&mut p, 2);
+        for _ in 0..6 {
+            fl(&mut p, 1.0);
+        }
+        i(&mut p, 1); // unlabeled
+        for _ in 0..3 {
+            fl(&mut p, 2.0);
+        }
+        i(&mut p, 1); // rigid bodies
+        i(&mut p, 5);
+        for v in [1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0, 0.001] {
+            fl(&mut p, v);
+        }
+        p.extend_from_slice(&1i16.to_le_bytes());
+        i(&mut p, 1); // skeletons
+        i(&mut p, 11);
+        i(&mut p, 1);
+        i(&mut p, 12);
+        for v in [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+            fl(&mut p, v);
+        }
+        p.extend_from_slice(&0i16.to_le_bytes());
+        i(&mut p, 1); // labeled markers
+        p.extend_from_slice(&[0u8; 26]);
+        for _ in 0..2 {
+            i(&mut p, 1); // one plate / device
+            i(&mut p, 0);
+            i(&mut p, 1); // one channel
+            i(&mut p, 2); // two frames
+            fl(&mut p, 0.5);
+            fl(&mut p, 0.5);
+        }
+        p.extend_from_slice(&[0u8; 8]); // timecode
+        p.extend_from_slice(&3.25f64.to_le_bytes());
+        for t in [10u64, 20, 30] {
+            p.extend_from_slice(&t.to_le_bytes());
+        }
+        p.extend_from_slice(&[0u8; 6]);
+        let Ok(Packet::Frame(f)) = decode(&header(msg::FRAME_OF_DATA, &p)) else {
+            panic!("decodes");
+        };
+        assert_eq!((f.number, f.bodies.len(), f.bodies[0].id), (9, 1, 5));
+        assert_eq!((f.timestamp, f.mid_exposure, f.transmit), (3.25, 10, 30));
+    }
+
+    #[test]
+    fn truncated_and_lying_packets_are_refused_by_position() {
+        let bytes = encode_frame(&frame(1));
+        for cut in 0..bytes.len() {
+            assert!(decode(&bytes[..cut]).is_err(), "cut at {cut}");
+        }
+        // A rigid body count that cannot fit.
+        let mut bad = bytes.clone();
+        bad[16..20].copy_from_slice(&1_000_000i32.to_le_bytes());
+        let e = decode(&bad).unwrap_err();
+        assert!(e.what.contains("rigid body count") && e.offset == 16, "{e}");
+        // Random bytes never panic.
+        let mut rng = crate::sim::rng::Rng::new(3);
+        for _ in 0..20_000 {
+            let n = (rng.uniform() * 200.0) as usize;
+            let mut b: Vec<u8> = (0..n).map(|_| (rng.next_u64() & 0xff) as u8).collect();
+            if b.len() >= 4 {
+                b[0] = 7;
+                b[1] = 0;
+            }
+            let _ = decode(&b);
+        }
+    }
+}

@@ -1,0 +1,24 @@
+//! OptiTrack NatNet over UDP, the motion-capture client: our own decoder (and an encoder, for
+//! the HIL and the tests) of the packets a pose client needs, byte-exact in
+//! `docs/protocol-natnet.md`.
+//!
+//! - [`codec`]: the packets (pure);
+//! - [`axes`]: the server's axes and NED;
+//! - [`receiver`]: the I/O thread that follows one rigid body and counts frames;
+//! - [`capture`]: the joint calibration's snapshot of named bodies.
+
+pub mod axes;
+pub mod capture;
+pub mod codec;
+pub mod receiver;
+
+pub use axes::Axes;
+pub use capture::{capture, joint_angle, NedPose};
+pub use codec::{
+    decode, encode_frame, encode_model_def, encode_server_info, msg, Frame, NatNetError, Packet,
+    RigidBody, ServerInfo, MAX_PACKET,
+};
+pub use receiver::{
+    BodySelector, FrameCounter, MocapSample, Receiver, ReceiverConfig, ReceiverMonitor,
+    ReceiverStats,
+};

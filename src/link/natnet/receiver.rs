@@ -1,0 +1,369 @@
+//! The NatNet client's I/O thread: it listens, selects one rigid body by ID or name, maps it to
+//! NED, counts dropped and out-of-order frames, and measures the latency.
+
+use super::axes::Axes;
+use super::codec::{decode, header, msg, Packet, MAX_PACKET};
+use nalgebra::{UnitQuaternion, Vector3};
+
+/// Counts frame numbers as they arrive: gaps (dropped frames) and frames not after the last one.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameCounter {
+    last: Option<i32>,
+    pub received: u64,
+    pub dropped: u64,
+    pub out_of_order: u64,
+}
+
+impl FrameCounter {
+    /// Notes a frame number; false if it is not after the last one (discard it).
+    pub fn note(&mut self, number: i32) -> bool {
+        self.received += 1;
+        match self.last {
+            Some(last) if number <= last => {
+                self.out_of_order += 1;
+                false
+            }
+            Some(last) => {
+                self.dropped += (number - last - 1) as u64;
+                self.last = Some(number);
+                true
+            }
+            None => {
+                self.last = Some(number);
+                true
+            }
+        }
+    }
+}
+
+/// Which rigid body to follow.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BodySelector {
+    Id(i32),
+    /// Resolved through the server's model definition (asked for at start and every second until
+    /// it answers).
+    Name(String),
+}
+
+/// Where to listen and what to follow.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReceiverConfig {
+    /// Local address to bind, e.g. `0.0.0.0:1511` (NatNet's data port) or `127.0.0.1:0`.
+    pub local: std::net::SocketAddr,
+    /// Multicast group to join (NatNet's default is 239.255.42.99), or unicast when `None`.
+    pub multicast: Option<std::net::Ipv4Addr>,
+    /// The server's command address (port 1510), for the model definition and its clock.
+    pub server: Option<std::net::SocketAddr>,
+    pub body: BodySelector,
+    pub axes: Axes,
+    /// Latency assumed until the server's clock frequency is known [s].
+    pub default_latency: f64,
+}
+
+/// A pose as the receiver delivers it: NED, stamped with its capture instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MocapSample {
+    pub frame: i32,
+    /// Arrival minus the frame's latency.
+    pub captured: std::time::Instant,
+    pub latency: f64,
+    pub p: Vector3<f64>,
+    pub q: UnitQuaternion<f64>,
+}
+
+/// The receiver's counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ReceiverStats {
+    pub frames: FrameCounter,
+    pub decode_errors: u64,
+    /// Frames in which the selected body was absent or not tracked.
+    pub untracked: u64,
+    /// The latest frame's latency [s].
+    pub latency: f64,
+    /// Poses delivered.
+    pub poses: u64,
+}
+
+/// What the receiver's thread publishes: the latest pose, the counters, the last problem.
+#[derive(Default)]
+struct ReceiverSlot {
+    latest: Option<MocapSample>,
+    stats: ReceiverStats,
+    last_error: Option<String>,
+}
+
+/// The NatNet client's I/O thread. Poses go to a latest-value slot (read with `try_lock`, so a
+/// reader never waits on the thread) and, when asked, to a bounded queue for an estimator.
+pub struct Receiver {
+    shared: std::sync::Arc<std::sync::Mutex<ReceiverSlot>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    join: Option<std::thread::JoinHandle<()>>,
+    pub local: std::net::SocketAddr,
+}
+
+impl Receiver {
+    /// Binds, joins the multicast group if any, and starts the thread. `poses`, when given,
+    /// receives every delivered pose (a full queue drops it).
+    pub fn start(
+        cfg: ReceiverConfig,
+        poses: Option<crossbeam_channel::Sender<MocapSample>>,
+    ) -> std::io::Result<Self> {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::{Arc, Mutex};
+        let socket = std::net::UdpSocket::bind(cfg.local)?;
+        if let Some(group) = cfg.multicast {
+            let iface = match cfg.local.ip() {
+                std::net::IpAddr::V4(v4) => v4,
+                std::net::IpAddr::V6(_) => std::net::Ipv4Addr::UNSPECIFIED,
+            };
+            socket.join_multicast_v4(&group, &iface)?;
+        }
+        socket.set_read_timeout(Some(std::time::Duration::from_millis(100)))?;
+        let local = socket.local_addr()?;
+        let shared = Arc::new(Mutex::new(ReceiverSlot::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (sh, st) = (shared.clone(), stop.clone());
+        let join = std::thread::Builder::new()
+            .name("pam-natnet".into())
+            .spawn(move || {
+                let mut buf = vec![0u8; MAX_PACKET + 4];
+                let mut counter = FrameCounter::default();
+                let mut stats = ReceiverStats::default();
+                let mut clock_hz = 0u64;
+                let mut wanted_id = match &cfg.body {
+                    BodySelector::Id(id) => Some(*id),
+                    BodySelector::Name(_) => None,
+                };
+                let mut last_request: Option<std::time::Instant> = None;
+                let request = |socket: &std::net::UdpSocket, id: u16| {
+                    if let Some(server) = cfg.server {
+                        let _ = socket.send_to(&header(id, &[]), server);
+                    }
+                };
+                while !st.load(Ordering::Relaxed) {
+                    let needs_def = wanted_id.is_none() || clock_hz == 0;
+                    if needs_def && last_request.is_none_or(|t| t.elapsed().as_secs_f64() > 1.0) {
+                        request(&socket, msg::CONNECT);
+                        request(&socket, msg::REQUEST_MODEL_DEF);
+                        last_request = Some(std::time::Instant::now());
+                    }
+                    let n = match socket.recv_from(&mut buf) {
+                        Ok((n, _)) => n,
+                        Err(_) => continue,
+                    };
+                    let arrived = std::time::Instant::now();
+                    let mut error = None;
+                    let mut pose = None;
+                    match decode(&buf[..n]) {
+                        Err(e) => {
+                            stats.decode_errors += 1;
+                            error = Some(e.to_string());
+                        }
+                        Ok(Packet::ServerInfo(info)) => clock_hz = info.clock_hz,
+                        Ok(Packet::ModelDef(bodies)) => {
+                            if let BodySelector::Name(name) = &cfg.body {
+                                match bodies.iter().find(|(n, _)| n == name) {
+                                    Some((_, id)) => wanted_id = Some(*id),
+                                    None => {
+                                        error = Some(format!(
+                                            "no rigid body named `{name}` (the server has: {})",
+                                            bodies
+                                                .iter()
+                                                .map(|b| b.0.as_str())
+                                                .collect::<Vec<_>>()
+                                                .join(", ")
+                                        ))
+                                    }
+                                }
+                            }
+                        }
+                        Ok(Packet::Frame(f)) => {
+                            if counter.note(f.number) {
+                                let latency = f.latency(clock_hz).unwrap_or(cfg.default_latency);
+                                stats.latency = latency;
+                                match f
+                                    .bodies
+                                    .iter()
+                                    .find(|b| Some(b.id) == wanted_id && b.tracked())
+                                {
+                                    Some(b) => {
+                                        let (p, q) = cfg.axes.to_ned(b);
+                                        let captured = arrived
+                                            .checked_sub(std::time::Duration::from_secs_f64(
+                                                latency.clamp(0.0, 1.0),
+                                            ))
+                                            .unwrap_or(arrived);
+                                        pose = Some(MocapSample {
+                                            frame: f.number,
+                                            captured,
+                                            latency,
+                                            p,
+                                            q,
+                                        });
+                                        stats.poses += 1;
+                                    }
+                                    None => stats.untracked += 1,
+                                }
+                            }
+                        }
+                        Ok(Packet::Other(_)) => {}
+                    }
+                    stats.frames = counter;
+                    if let (Some(p), Some(tx)) = (pose, &poses) {
+                        let _ = tx.try_send(p);
+                    }
+                    if let Ok(mut s) = sh.lock() {
+                        if pose.is_some() {
+                            s.latest = pose;
+                        }
+                        s.stats = stats;
+                        if error.is_some() {
+                            s.last_error = error;
+                        }
+                    }
+                }
+            })?;
+        Ok(Self {
+            shared,
+            stop,
+            join: Some(join),
+            local,
+        })
+    }
+
+    /// The latest pose; `None` if none yet, or while the I/O thread holds the slot.
+    pub fn latest(&self) -> Option<MocapSample> {
+        self.shared.try_lock().ok().and_then(|s| s.latest)
+    }
+
+    pub fn stats(&self) -> ReceiverStats {
+        self.shared.lock().map(|s| s.stats).unwrap_or_default()
+    }
+
+    /// A handle on the counters that outlives nothing but can be read from another thread
+    /// (`try_stats` never waits).
+    pub fn monitor(&self) -> ReceiverMonitor {
+        ReceiverMonitor(self.shared.clone())
+    }
+
+    /// The last problem (a bad packet, an unknown body name).
+    pub fn last_error(&self) -> Option<String> {
+        self.shared.lock().ok().and_then(|s| s.last_error.clone())
+    }
+}
+
+/// Reads a receiver's counters from another thread without waiting.
+#[derive(Clone)]
+pub struct ReceiverMonitor(std::sync::Arc<std::sync::Mutex<ReceiverSlot>>);
+
+impl ReceiverMonitor {
+    pub fn try_stats(&self) -> Option<ReceiverStats> {
+        self.0.try_lock().ok().map(|s| s.stats)
+    }
+}
+
+impl Drop for Receiver {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(j) = self.join.take() {
+            let _ = j.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::natnet::codec::{
+        encode_frame, encode_model_def, encode_server_info, Frame, RigidBody,
+    };
+    use std::net::UdpSocket;
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn frame_counter_counts_gaps_and_reordering() {
+        let mut c = FrameCounter::default();
+        for n in [1, 2, 5, 4, 6, 6, 7] {
+            c.note(n);
+        }
+        assert_eq!((c.received, c.dropped, c.out_of_order), (7, 2, 2));
+    }
+
+    /// A server on loopback answers the model definition and the server info, then streams
+    /// frames with a gap and a reordering; the receiver follows the body named `pam`.
+    #[test]
+    fn follows_a_body_by_name_over_loopback_and_counts() {
+        let server = UdpSocket::bind("127.0.0.1:0").unwrap();
+        server
+            .set_read_timeout(Some(Duration::from_millis(500)))
+            .unwrap();
+        let rx = Receiver::start(
+            ReceiverConfig {
+                local: "127.0.0.1:0".parse().unwrap(),
+                multicast: None,
+                server: Some(server.local_addr().unwrap()),
+                body: BodySelector::Name("pam".into()),
+                axes: Axes::YUp,
+                default_latency: 0.0,
+            },
+            None,
+        )
+        .unwrap();
+        // Answer the client's requests.
+        let deadline = Instant::now() + Duration::from_secs(3);
+        let mut answered = false;
+        let mut buf = [0u8; 64];
+        while !answered && Instant::now() < deadline {
+            if let Ok((n, from)) = server.recv_from(&mut buf) {
+                if n >= 2 && u16::from_le_bytes([buf[0], buf[1]]) == msg::REQUEST_MODEL_DEF {
+                    server
+                        .send_to(&encode_server_info("test", 1_000_000), from)
+                        .unwrap();
+                    server
+                        .send_to(&encode_model_def(&[("wand", 1), ("pam", 3)]), from)
+                        .unwrap();
+                    answered = true;
+                }
+            }
+        }
+        assert!(answered, "the client asked for the model definition");
+        let to = rx.local;
+        for n in [10, 11, 14, 13, 15] {
+            let f = Frame {
+                number: n,
+                bodies: vec![RigidBody {
+                    id: 3,
+                    position: [0.5, 1.0, 0.25],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                    mean_error: 0.0,
+                    params: 1,
+                }],
+                timestamp: n as f64 / 120.0,
+                mid_exposure: 0,
+                received: 0,
+                transmit: 8_000, // 8 ms at 1 MHz
+            };
+            server.send_to(&encode_frame(&f), to).unwrap();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        server.send_to(&[7, 0, 200, 0, 1], to).unwrap(); // a lying size
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while rx.stats().decode_errors == 0 && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let s = rx.stats();
+        assert_eq!(s.frames.received, 5);
+        assert_eq!(s.frames.dropped, 2, "12 and 13 were missing when 14 came");
+        assert_eq!(s.frames.out_of_order, 1, "13 after 14");
+        assert_eq!(s.poses, 4);
+        assert_eq!(s.decode_errors, 1);
+        assert!((s.latency - 0.008).abs() < 1e-12);
+        let p = rx.latest().expect("a pose");
+        assert_eq!(p.frame, 15);
+        assert!(
+            (p.p - Vector3::new(0.5, 0.25, -1.0)).norm() < 1e-6,
+            "Y up to NED"
+        );
+        assert!(rx.last_error().is_some_and(|e| e.contains("payload size")));
+    }
+}

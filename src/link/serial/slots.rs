@@ -1,0 +1,106 @@
+//! The mailboxes between the loop and the serial link's I/O threads: the latest-value slot the
+//! threads publish into ([`IoSlots`]) and the one the loop posts its commands to ([`Outbox`]).
+//! The loop only copies them under `try_lock`, so a slow port can never delay a tick.
+
+use super::super::dxl;
+use super::super::vtol_proto as vp;
+use super::super::{ActuatorCommand, BaseState, LinkMeasurement, MAX_ARMS, MAX_LINKS};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use std::time::Instant;
+
+/// What the I/O threads publish.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct IoSlots {
+    pub meas: LinkMeasurement,
+    pub base: BaseState,
+    pub have_base: bool,
+    /// Instants of the last good frame on each link, and of the last base state.
+    pub vtol_rx: Option<Instant>,
+    pub arm_rx: Option<Instant>,
+    pub base_rx: Option<Instant>,
+    pub vtol_counters: vp::Counters,
+    pub arm_counters: dxl::Counters,
+    pub vtol_lost: bool,
+    pub arm_lost: bool,
+    /// When each I/O thread last ran: a station that was not scheduled cannot have heard the
+    /// vehicle, so silence is measured from here, not from the loop's clock.
+    pub vtol_poll: Option<Instant>,
+    pub arm_poll: Option<Instant>,
+    /// Servo alerts seen (hardware error status bits), by joint.
+    pub arm_alerts: [u8; MAX_LINKS],
+    /// Arm round-trip time of the last cycle [s].
+    pub arm_rtt: f64,
+    /// Ground truth, when the vehicle is the HIL.
+    pub truth: Option<HilTruth>,
+}
+
+impl Default for IoSlots {
+    fn default() -> Self {
+        Self {
+            meas: LinkMeasurement::default(),
+            base: BaseState::default(),
+            have_base: false,
+            vtol_rx: None,
+            arm_rx: None,
+            base_rx: None,
+            vtol_counters: vp::Counters::default(),
+            arm_counters: dxl::Counters::default(),
+            vtol_lost: false,
+            arm_lost: false,
+            vtol_poll: None,
+            arm_poll: None,
+            arm_alerts: [0; MAX_LINKS],
+            arm_rtt: 0.0,
+            truth: None,
+        }
+    }
+}
+
+/// The HIL's ground truth in fixed-size form.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct HilTruth {
+    pub p0: Vector3<f64>,
+    pub q: UnitQuaternion<f64>,
+    pub theta: [f64; MAX_LINKS],
+    pub ends: [Vector3<f64>; MAX_LINKS],
+    pub attachments: [[f64; 2]; MAX_ARMS],
+}
+
+impl HilTruth {
+    /// From the wire's single precision.
+    pub fn from_wire(t: &vp::Truth) -> Self {
+        let mut f = Self {
+            p0: Vector3::new(t.p0[0] as f64, t.p0[1] as f64, t.p0[2] as f64),
+            q: UnitQuaternion::from_quaternion(Quaternion::new(
+                t.quaternion[0] as f64,
+                t.quaternion[1] as f64,
+                t.quaternion[2] as f64,
+                t.quaternion[3] as f64,
+            )),
+            theta: [0.0; MAX_LINKS],
+            ends: [Vector3::zeros(); MAX_LINKS],
+            attachments: [[0.0; 2]; MAX_ARMS],
+        };
+        for (k, v) in t.theta.iter().enumerate().take(MAX_LINKS) {
+            f.theta[k] = *v as f64;
+            let e = t.link_ends[k];
+            f.ends[k] = Vector3::new(e[0] as f64, e[1] as f64, e[2] as f64);
+        }
+        for (k, a) in t.attachments.iter().enumerate().take(MAX_ARMS) {
+            f.attachments[k] = [a[0] as f64, a[1] as f64];
+        }
+        f
+    }
+}
+
+/// Commands for the I/O threads, with a sequence number per link.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Outbox {
+    pub cmd: ActuatorCommand,
+    pub vtol_seq: u64,
+    pub arm_seq: u64,
+}
+
+/// One IMU sample as the VTOL thread hands it to the estimator: its arrival, the vehicle's
+/// stamp [µs], rates, specific force.
+pub(super) type ImuMsg = (Instant, u32, [f64; 3], [f64; 3]);

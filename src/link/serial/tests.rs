@@ -1,0 +1,421 @@
+//! The serial link's protocol logic against in-memory ports: what goes on the wire for given
+//! commands (byte-exact against the codecs), what the telemetry becomes on the loop's side,
+//! alerts, and a lost port. No thread, no sleep: each test turns the I/O loops by hand.
+
+use super::arm_bus::ArmBus;
+use super::arm_io::ArmIo;
+use super::port::mem::MemPort;
+use super::slots::{IoSlots, Outbox};
+use super::vtol_io::VtolIo;
+use super::*;
+use crate::link::dxl::{self, inst, reg};
+use crate::link::vtol_proto::{self as vp, kind};
+use crate::link::{ActuatorCommand, BaseState, Link, LinkMeasurement, Plant, StateSource};
+use std::collections::VecDeque;
+
+const PAPER: &str = include_str!("../../../assets/vehicles/paper-2dof.toml");
+
+fn paper() -> Vehicle {
+    Vehicle::from_toml(PAPER).unwrap()
+}
+
+type Responder = Box<dyn FnMut(&[u8], &mut VecDeque<u8>) + Send>;
+
+fn silent() -> Responder {
+    Box::new(|_: &[u8], _: &mut VecDeque<u8>| {})
+}
+
+fn frame(k: u8, payload: &[u8]) -> Vec<u8> {
+    let mut w = [0u8; vp::MAX_WIRE];
+    let n = vp::encode(k, payload, &mut w).unwrap();
+    w[..n].to_vec()
+}
+
+fn packet(id: u8, instruction: u8, params: &[u8]) -> Vec<u8> {
+    let mut w = [0u8; dxl::MAX_PACKET];
+    let n = dxl::encode(id, instruction, params, &mut w).unwrap();
+    w[..n].to_vec()
+}
+
+/// Emulated servos on the in-memory bus: every instruction to an ID is answered OK; a Sync
+/// Read returns each servo's (velocity, position); servo `alert_id` reports `hw_error`.
+struct Servos {
+    ids: Vec<u8>,
+    present: Vec<(i32, i32)>,
+    alert_id: u8,
+    hw_error: u8,
+    rx: dxl::Decoder,
+}
+
+impl Servos {
+    fn reply(&self, id: u8, data: &[u8], out: &mut VecDeque<u8>) {
+        let alert = if id == self.alert_id { 0x80 } else { 0 };
+        let params: Vec<u8> = std::iter::once(alert).chain(data.iter().copied()).collect();
+        out.extend(packet(id, inst::STATUS, &params));
+    }
+
+    fn respond(&mut self, bytes: &[u8], out: &mut VecDeque<u8>) {
+        for &b in bytes {
+            let Some(p) = self.rx.push(b) else { continue };
+            let (id, instruction, params) = (p.id, p.instruction, p.params.to_vec());
+            match instruction {
+                inst::SYNC_READ => {
+                    for &sid in &params[4..] {
+                        if let Some(j) = self.ids.iter().position(|i| *i == sid) {
+                            let (v, x) = self.present[j];
+                            let d: Vec<u8> =
+                                v.to_le_bytes().into_iter().chain(x.to_le_bytes()).collect();
+                            self.reply(sid, &d, out);
+                        }
+                    }
+                }
+                inst::SYNC_WRITE => {}
+                inst::READ if u16::from_le_bytes([params[0], params[1]]) == reg::HARDWARE_ERROR => {
+                    let e = if id == self.alert_id {
+                        self.hw_error
+                    } else {
+                        0
+                    };
+                    self.reply(id, &[e], out);
+                }
+                _ if self.ids.contains(&id) => self.reply(id, &[], out),
+                _ => {}
+            }
+        }
+    }
+}
+
+fn servos(present: Vec<(i32, i32)>, alert_id: u8, hw_error: u8) -> Responder {
+    let mut s = Servos {
+        ids: vec![1, 2],
+        present,
+        alert_id,
+        hw_error,
+        rx: dxl::Decoder::new(),
+    };
+    Box::new(move |b: &[u8], out: &mut VecDeque<u8>| s.respond(b, out))
+}
+
+fn armed(rotors: &[f64], motors: &[f64]) -> ActuatorCommand {
+    let mut c = ActuatorCommand {
+        armed: true,
+        ..ActuatorCommand::default()
+    };
+    c.rotor_speed[..rotors.len()].copy_from_slice(rotors);
+    c.motor[..motors.len()].copy_from_slice(motors);
+    c
+}
+
+fn post(outbox: &Mutex<Outbox>, cmd: ActuatorCommand) {
+    let mut o = outbox.lock().unwrap();
+    o.cmd = cmd;
+    o.vtol_seq += 1;
+    o.arm_seq += 1;
+}
+
+/// A serial link's loop side over `slots` (no thread, no port), its clock started.
+fn loop_side(v: &Vehicle, slots: &Arc<Mutex<IoSlots>>) -> SerialLink {
+    let mut l = SerialLink::from_slots(
+        v,
+        slots.clone(),
+        Arc::new(Mutex::new(Outbox::default())),
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(EstimatorCell::default()),
+    );
+    l.advance_to(0.0);
+    l
+}
+
+#[test]
+fn vtol_asks_for_its_streams_without_the_pose_under_mocap() {
+    let periods = |io: &mut VtolIo<MemPort<Responder>>| {
+        io.request_streams();
+        std::mem::take(&mut io.port_mut().written)
+    };
+    let mut own = VtolIo::new(MemPort::new(silent()), 4, None);
+    let (tx, _rx) = crossbeam_channel::bounded(1);
+    let mut mocap = VtolIo::new(MemPort::new(silent()), 4, Some(tx));
+    let expect = |pose: u32| -> Vec<u8> {
+        [
+            frame(kind::IMU_PERIOD, &1000u32.to_be_bytes()),
+            frame(kind::MOTOR_PERIOD, &2000u32.to_be_bytes()),
+            frame(kind::BATTERY_PERIOD, &100_000u32.to_be_bytes()),
+            frame(kind::POSE_PERIOD, &pose.to_be_bytes()),
+            frame(kind::TRUTH_PERIOD, &2000u32.to_be_bytes()),
+        ]
+        .concat()
+    };
+    assert_eq!(periods(&mut own), expect(1000));
+    assert_eq!(periods(&mut mocap), expect(0));
+}
+
+/// Armed: GO once, then the speeds each VTOL tick (0.1 rad/s units, big-endian); disarmed: STOP
+/// and no speeds.
+#[test]
+fn rotor_commands_go_out_as_go_speeds_and_stop_frames() {
+    let (slots, outbox) = (
+        Mutex::new(IoSlots::default()),
+        Mutex::new(Outbox::default()),
+    );
+    let mut io = VtolIo::new(MemPort::new(silent()), 4, None);
+    let w = [500.0, 512.34, 0.0, 1234.5];
+    post(&outbox, armed(&w, &[]));
+    io.poll(&slots, &outbox).unwrap();
+    let mut payload = [0u8; 64];
+    let len = vp::speeds_payload(&w, &mut payload);
+    assert_eq!(len, 8);
+    assert_eq!(
+        &payload[..4],
+        &[0x13, 0x88, 0x14, 0x03],
+        "500.0 → 5000, 512.34 → 5123"
+    );
+    let mut expect = frame(kind::GO, &[]);
+    expect.extend(frame(kind::SPEEDS, &payload[..len]));
+    assert_eq!(std::mem::take(&mut io.port_mut().written), expect);
+    // The same command again (no new sequence number): nothing.
+    io.poll(&slots, &outbox).unwrap();
+    assert!(io.port_mut().written.is_empty());
+    // A tick without new rotor speeds (VTOL rate is half the loop's): nothing either.
+    let mut c = armed(&w, &[]);
+    c.vtol_due = false;
+    post(&outbox, c);
+    io.poll(&slots, &outbox).unwrap();
+    assert!(io.port_mut().written.is_empty());
+    post(&outbox, ActuatorCommand::default());
+    io.poll(&slots, &outbox).unwrap();
+    assert_eq!(
+        std::mem::take(&mut io.port_mut().written),
+        frame(kind::STOP, &[])
+    );
+}
+
+/// A cycle is a Sync Write of Goal Velocity (address 104, 4 bytes per servo, in 0.229 rpm
+/// through each joint's direction) then a Sync Read of Present Velocity + Position.
+#[test]
+fn servo_commands_go_out_as_one_sync_write_then_a_sync_read() {
+    let cal = vec![
+        JointCalibration::default(),
+        JointCalibration {
+            zero_ticks: 2048,
+            direction: -1.0,
+        },
+    ];
+    let v = paper();
+    let bus = ArmBus::with_port(MemPort::new(servos(vec![(0, 0); 2], 0, 0)), &[1, 2]);
+    let mut io = ArmIo::new(bus, transmissions(&v), cal);
+    let (slots, outbox) = (
+        Mutex::new(IoSlots::default()),
+        Mutex::new(Outbox::default()),
+    );
+    post(&outbox, armed(&[], &[1.0, 0.5]));
+    assert!(io.take_command(&outbox));
+    io.cycle(&slots).unwrap();
+    // 1.0 rad/s = 41.70 units → 42; 0.5 rad/s reversed = −20.85 → −21.
+    let unit = dxl::VELOCITY_UNIT;
+    assert_eq!(((1.0 / unit).round(), (-0.5 / unit).round()), (42.0, -21.0));
+    let mut write = vec![104, 0, 4, 0, 1];
+    write.extend(42i32.to_le_bytes());
+    write.push(2);
+    write.extend((-21i32).to_le_bytes());
+    let mut expect = packet(dxl::BROADCAST, inst::SYNC_WRITE, &write);
+    expect.extend(packet(
+        dxl::BROADCAST,
+        inst::SYNC_READ,
+        &[128, 0, 8, 0, 1, 2],
+    ));
+    assert_eq!(io.bus_mut().port_mut().written, expect);
+    // Disarmed: zero velocity to both.
+    io.bus_mut().port_mut().written.clear();
+    post(&outbox, ActuatorCommand::default());
+    assert!(io.take_command(&outbox) && !io.take_command(&outbox));
+    io.cycle(&slots).unwrap();
+    let zero = packet(
+        dxl::BROADCAST,
+        inst::SYNC_WRITE,
+        &[104, 0, 4, 0, 1, 0, 0, 0, 0, 2, 0, 0, 0, 0],
+    );
+    assert_eq!(io.bus_mut().port_mut().written[..zero.len()], zero[..]);
+}
+
+/// Raw readings become relative joint angles through the calibration and the belt:
+/// φ = direction (ticks − zero) · unit, θ1 = φ1, θ2 = φ2 − θ1 (CONVENTIONS §1).
+#[test]
+fn servo_readings_become_relative_joint_angles_on_the_loop_side() {
+    let v = paper();
+    let cal = vec![
+        JointCalibration {
+            zero_ticks: 1000,
+            direction: 1.0,
+        },
+        JointCalibration {
+            zero_ticks: 3000,
+            direction: -1.0,
+        },
+    ];
+    // φ1 = +200 ticks, φ2 = −(2900 − 3000) = +100 ticks; velocities 10 and −4 units.
+    let present = vec![(10, 1200), (4, 2900)];
+    let bus = ArmBus::with_port(MemPort::new(servos(present, 0, 0)), &[1, 2]);
+    let mut io = ArmIo::new(bus, transmissions(&v), cal);
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let outbox = Mutex::new(Outbox::default());
+    let mut link = loop_side(&v, &slots);
+    let mut m = LinkMeasurement::default();
+    assert!(!link.receive(&mut m), "nothing heard yet");
+    post(&outbox, ActuatorCommand::default());
+    io.take_command(&outbox);
+    io.cycle(&slots).unwrap();
+    assert!(link.receive(&mut m));
+    let (p, u) = (dxl::POSITION_UNIT, dxl::VELOCITY_UNIT);
+    let expect = [200.0 * p, 100.0 * p - 200.0 * p];
+    let rates = [10.0 * u, -4.0 * u - 10.0 * u];
+    for k in 0..2 {
+        assert!((m.theta[k] - expect[k]).abs() < 1e-12, "θ{}", k + 1);
+        assert!((m.dtheta[k] - rates[k]).abs() < 1e-12, "θ̇{}", k + 1);
+    }
+    assert_eq!(link.arm_health().frames, 2, "two status packets");
+    assert!(link.arm_health().last_rx > -1.0 && !link.arm_health().lost);
+}
+
+/// Motors, battery, pose and the HIL's truth frames reach the loop's measurement, state and
+/// ground truth; a corrupted frame counts as an error.
+#[test]
+fn vtol_telemetry_reaches_the_measurement_state_and_truth() {
+    let v = paper();
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let outbox = Mutex::new(Outbox::default());
+    let mut io = VtolIo::new(MemPort::new(silent()), 4, None);
+    let mut link = loop_side(&v, &slots);
+    let mut p = [0u8; vp::MAX_BODY];
+    let mut wire = Vec::new();
+    let n = vp::motors_payload(7, true, &[100.0, 200.0, 300.0, 400.0], &mut p);
+    wire.extend(frame(kind::MOTORS, &p[..n]));
+    let bat = vp::Battery {
+        stamp_us: 7,
+        voltage: 15.5,
+        current: 0.0,
+    };
+    let n = vp::battery_payload(&bat, &mut p);
+    wire.extend(frame(kind::BATTERY, &p[..n]));
+    let pose = vp::Pose {
+        stamp_us: 7,
+        position: [0.5, -0.25, -1.0],
+        quaternion: [1.0, 0.0, 0.0, 0.0],
+        velocity: [0.1, 0.0, 0.0],
+        omega: [0.0, 0.2, 0.0],
+    };
+    let n = vp::pose_payload(&pose, &mut p);
+    wire.extend(frame(kind::POSE, &p[..n]));
+    let n = vp::truth_payload(
+        7,
+        [0.5, 0.0, -1.0],
+        [1.0, 0.0, 0.0, 0.0],
+        &[0.25, -0.5],
+        &[[0.1, 0.0, -0.7], [0.2, 0.0, -0.5]],
+        &[[0.0, 0.06]],
+        &mut p,
+    )
+    .unwrap();
+    wire.extend(frame(kind::TRUTH, &p[..n]));
+    let mut bad = frame(kind::BATTERY, &[0; 10]);
+    bad[3] ^= 0x01; // a payload byte: the CRC no longer matches
+    wire.extend(bad);
+    io.port_mut().incoming.extend(wire);
+    io.poll(&slots, &outbox).unwrap();
+
+    let mut m = LinkMeasurement::default();
+    assert!(link.receive(&mut m));
+    assert_eq!(&m.rotor_speed[..4], &[100.0, 200.0, 300.0, 400.0]);
+    assert!((m.battery_voltage - 15.5).abs() < 1e-6);
+    let mut b = BaseState::default();
+    assert!(link.latest(&mut b));
+    assert!((b.p0_in_world - nalgebra::Vector3::new(0.5, -0.25, -1.0)).norm() < 1e-7);
+    assert!((b.omega_in_body.y - 0.2).abs() < 1e-7 && b.stamp > -1.0);
+    let h = link.vtol_health();
+    assert_eq!((h.frames, h.errors, h.lost), (4, 1, false));
+    let t = link.truth().expect("the HIL streams its truth");
+    assert_eq!((t.theta[0], t.theta[1]), (0.25, -0.5));
+    assert!((t.link_ends[1] - nalgebra::Vector3::new(0.2, 0.0, -0.5)).norm() < 1e-7);
+    assert!((link.attachment(0)[1] - 0.06).abs() < 1e-7);
+    assert_eq!(link.attachment(3), [0.0, 0.0], "arms the HIL did not send");
+}
+
+/// A servo in alert: the alert bit in its status makes the bus read Hardware Error Status,
+/// and the flight's events name the error.
+#[test]
+fn servo_alerts_are_read_and_named() {
+    let v = paper();
+    let bus = ArmBus::with_port(MemPort::new(servos(vec![(0, 2048); 2], 2, 0x20)), &[1, 2]);
+    let mut io = ArmIo::new(bus, transmissions(&v), vec![JointCalibration::default(); 2]);
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let outbox = Mutex::new(Outbox::default());
+    let mut link = loop_side(&v, &slots);
+    io.take_command(&outbox);
+    io.cycle(&slots).unwrap();
+    let mut m = LinkMeasurement::default();
+    link.receive(&mut m);
+    let events = link.events();
+    assert_eq!(
+        events[0], "servo of joint 2: hardware alert: overload",
+        "{events:?}"
+    );
+    assert!(events.iter().all(|e| !e.contains("joint 1")));
+}
+
+/// Setting a servo up that is in alert fails, naming the servo, the step and the error.
+#[test]
+fn servo_setup_refuses_a_servo_in_alert() {
+    let port = MemPort::new(servos(vec![(0, 0); 2], 2, 0x24));
+    let e = ArmBus::set_up(port, "mem", &[1, 2], &[6.6, 5.8])
+        .err()
+        .expect("refused");
+    assert_eq!(
+        e.to_string(),
+        "mem: servo 2 ping: hardware alert: overheating, overload"
+    );
+    // Healthy servos: every step answered, the velocity limit written in raw units.
+    let bus = ArmBus::set_up(
+        MemPort::new(servos(vec![(0, 0); 2], 0, 0)),
+        "mem",
+        &[1, 2],
+        &[6.6, 5.8],
+    )
+    .expect("set up");
+    let limit = (6.6 / dxl::VELOCITY_UNIT).round() as i32;
+    let mut write = reg::VELOCITY_LIMIT.to_le_bytes().to_vec();
+    write.extend(limit.to_le_bytes());
+    let expect = packet(1, inst::WRITE, &write);
+    let w = &bus.port().written;
+    assert!(
+        w.windows(expect.len()).any(|x| x == expect),
+        "velocity limit {limit} written"
+    );
+}
+
+/// A port that goes away is a lost link on the loop's side, on either bus.
+#[test]
+fn a_port_that_goes_away_is_a_lost_link() {
+    let v = paper();
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let outbox = Mutex::new(Outbox::default());
+    let link_health = |slots: &Arc<Mutex<IoSlots>>| {
+        let mut l = loop_side(&v, slots);
+        let mut m = LinkMeasurement::default();
+        l.receive(&mut m);
+        (l.vtol_health().lost, l.arm_health().lost)
+    };
+    let mut vtol = VtolIo::new(MemPort::new(silent()), 4, None);
+    vtol.poll(&slots, &outbox).unwrap();
+    assert_eq!(link_health(&slots), (false, false), "silence is not a loss");
+    vtol.port_mut().gone = true;
+    assert_eq!(vtol.poll(&slots, &outbox), Err(PortGone));
+    assert_eq!(link_health(&slots), (true, false));
+    let mut port = MemPort::new(servos(vec![(0, 0); 2], 0, 0));
+    port.gone = true;
+    let mut arm = ArmIo::new(
+        ArmBus::with_port(port, &[1, 2]),
+        transmissions(&v),
+        vec![JointCalibration::default(); 2],
+    );
+    assert_eq!(arm.cycle(&slots), Err(PortGone));
+    assert_eq!(link_health(&slots), (true, true));
+}
