@@ -21,11 +21,9 @@ pub mod vtol_proto;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-/// Most rotors and links a vehicle may have for the loop's fixed-size buffers.
-pub const MAX_ROTORS: usize = 8;
-pub const MAX_LINKS: usize = 12;
-/// Most arms whose ground truth the links carry.
-pub const MAX_ARMS: usize = 4;
+/// Most arms, links and rotors a vehicle may have for the loop's fixed-size buffers (the
+/// vehicle's limits, checked when its file is loaded).
+pub use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 
 /// Where the base's state comes from (`--state`).
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -7,7 +7,7 @@ use super::port::{open, Port, PortGone};
 use super::SerialError;
 use crate::link::dxl::{self, inst, reg};
 use crate::link::MAX_LINKS;
-use crate::vehicle::{JointCalibration, Transmission, Vehicle};
+use crate::vehicle::{JointCalibration, Transmission, Transmissions, Vehicle};
 use serialport::TTYPort;
 use std::time::{Duration, Instant};
 
@@ -30,18 +30,11 @@ pub fn bus_ids_and_limits(vehicle: &Vehicle) -> (Vec<u8>, Vec<f64>) {
         .unzip()
 }
 
-/// Each joint's (first of its arm, transmission), for θ = T⁻¹ φ.
+/// Each joint's (first of its arm, transmission), as a list: [`Vehicle::transmissions`] for
+/// callers that index it.
 pub fn transmissions(vehicle: &Vehicle) -> Vec<(bool, Transmission)> {
-    vehicle
-        .arms
-        .iter()
-        .flat_map(|a| {
-            a.links
-                .iter()
-                .enumerate()
-                .map(|(j, l)| (j == 0, l.actuator.transmission))
-        })
-        .collect()
+    let t = vehicle.transmissions();
+    (0..t.len()).filter_map(|k| t.get(k)).collect()
 }
 
 /// The arm bus, synchronously: one 250 Hz cycle is a Sync Write of Goal Velocity and a Sync Read
@@ -225,31 +218,26 @@ impl<P: Port> ArmBus<P> {
     }
 }
 
-/// Motor angles and rates [rad] from raw readings, through each joint's calibration, then
-/// θ = T⁻¹ φ along each arm (CONVENTIONS §1).
+/// Motor angles [rad] and rates [rad/s] from raw readings, through each joint's calibration,
+/// then the relative joint angles and rates θ = T⁻¹ φ along each arm (CONVENTIONS §1).
 pub fn joints_from_reading(
     reading: &ArmReading,
-    transmissions: &[(bool, Transmission)],
+    transmissions: &Transmissions,
     cal: &[JointCalibration],
     theta: &mut [f64],
     dtheta: &mut [f64],
 ) {
-    for k in 0..theta.len() {
-        let phi = cal[k].direction
+    let n = theta.len().min(MAX_LINKS);
+    let mut phi = [0.0; MAX_LINKS];
+    let mut dphi = [0.0; MAX_LINKS];
+    for k in 0..n {
+        phi[k] = cal[k].direction
             * (reading.position[k] - cal[k].zero_ticks) as f64
             * dxl::POSITION_UNIT;
-        let dphi = cal[k].direction * reading.velocity[k] as f64 * dxl::VELOCITY_UNIT;
-        let (first, tr) = transmissions[k];
-        let (a, b) = tr.coefficients();
-        let a = if first { 0.0 } else { a };
-        let (pt, pd) = if k > 0 {
-            (theta[k - 1], dtheta[k - 1])
-        } else {
-            (0.0, 0.0)
-        };
-        theta[k] = (phi - a * pt) / b;
-        dtheta[k] = (dphi - a * pd) / b;
+        dphi[k] = cal[k].direction * reading.velocity[k] as f64 * dxl::VELOCITY_UNIT;
     }
+    transmissions.joint_from_motor(&phi[..n], theta);
+    transmissions.joint_from_motor(&dphi[..n], dtheta);
 }
 
 fn setup_servos<P: Port>(

@@ -7,7 +7,7 @@ use super::port::{Port, PortGone};
 use super::slots::{IoSlots, Outbox};
 use crate::link::dxl;
 use crate::link::{ActuatorCommand, MAX_LINKS};
-use crate::vehicle::{JointCalibration, Transmission};
+use crate::vehicle::{JointCalibration, Transmissions};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -18,7 +18,7 @@ const ARM_IDLE_PERIOD: Duration = Duration::from_millis(4);
 /// The arm side of the link (preallocated).
 pub(super) struct ArmIo<P: Port> {
     bus: ArmBus<P>,
-    transmissions: Vec<(bool, Transmission)>,
+    transmissions: Transmissions,
     cal: Vec<JointCalibration>,
     seq: u64,
     current: ActuatorCommand,
@@ -44,11 +44,7 @@ pub(super) fn goal_velocities(cmd: &ActuatorCommand, cal: &[JointCalibration], g
 }
 
 impl<P: Port> ArmIo<P> {
-    pub fn new(
-        bus: ArmBus<P>,
-        transmissions: Vec<(bool, Transmission)>,
-        cal: Vec<JointCalibration>,
-    ) -> Self {
+    pub fn new(bus: ArmBus<P>, transmissions: Transmissions, cal: Vec<JointCalibration>) -> Self {
         Self {
             bus,
             transmissions,

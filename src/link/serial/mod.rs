@@ -148,7 +148,7 @@ impl SerialLink {
             let cal: Vec<JointCalibration> = (0..n)
                 .map(|k| calibration.get(k).copied().unwrap_or_default())
                 .collect();
-            let io = arm_io::ArmIo::new(bus, transmissions(vehicle), cal);
+            let io = arm_io::ArmIo::new(bus, vehicle.transmissions(), cal);
             threads.push(
                 std::thread::Builder::new()
                     .name("pam-arm-io".into())
@@ -343,9 +343,11 @@ impl Plant for SerialLink {
     }
 
     fn attachment(&self, arm: usize) -> [f64; 2] {
+        // Beyond the arms the HIL streams (at most MAX_ARMS): unknown, as on real hardware.
         self.cache
             .truth
-            .map_or([0.0, 0.0], |t| t.attachments[arm.min(MAX_ARMS - 1)])
+            .and_then(|t| t.attachments.get(arm).copied())
+            .unwrap_or([0.0, 0.0])
     }
 
     /// Servo hardware alerts, by name.

@@ -202,7 +202,7 @@ fn servo_commands_go_out_as_one_sync_write_then_a_sync_read() {
     ];
     let v = paper();
     let bus = ArmBus::with_port(MemPort::new(servos(vec![(0, 0); 2], 0, 0)), &[1, 2]);
-    let mut io = ArmIo::new(bus, transmissions(&v), cal);
+    let mut io = ArmIo::new(bus, v.transmissions(), cal);
     let (slots, outbox) = (
         Mutex::new(IoSlots::default()),
         Mutex::new(Outbox::default()),
@@ -255,7 +255,7 @@ fn servo_readings_become_relative_joint_angles_on_the_loop_side() {
     // φ1 = +200 ticks, φ2 = −(2900 − 3000) = +100 ticks; velocities 10 and −4 units.
     let present = vec![(10, 1200), (4, 2900)];
     let bus = ArmBus::with_port(MemPort::new(servos(present, 0, 0)), &[1, 2]);
-    let mut io = ArmIo::new(bus, transmissions(&v), cal);
+    let mut io = ArmIo::new(bus, v.transmissions(), cal);
     let slots = Arc::new(Mutex::new(IoSlots::default()));
     let outbox = Mutex::new(Outbox::default());
     let mut link = loop_side(&v, &slots);
@@ -345,7 +345,7 @@ fn vtol_telemetry_reaches_the_measurement_state_and_truth() {
 fn servo_alerts_are_read_and_named() {
     let v = paper();
     let bus = ArmBus::with_port(MemPort::new(servos(vec![(0, 2048); 2], 2, 0x20)), &[1, 2]);
-    let mut io = ArmIo::new(bus, transmissions(&v), vec![JointCalibration::default(); 2]);
+    let mut io = ArmIo::new(bus, v.transmissions(), vec![JointCalibration::default(); 2]);
     let slots = Arc::new(Mutex::new(IoSlots::default()));
     let outbox = Mutex::new(Outbox::default());
     let mut link = loop_side(&v, &slots);
@@ -413,7 +413,7 @@ fn a_port_that_goes_away_is_a_lost_link() {
     port.gone = true;
     let mut arm = ArmIo::new(
         ArmBus::with_port(port, &[1, 2]),
-        transmissions(&v),
+        v.transmissions(),
         vec![JointCalibration::default(); 2],
     );
     assert_eq!(arm.cycle(&slots), Err(PortGone));
