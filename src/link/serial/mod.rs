@@ -29,7 +29,6 @@ use super::natnet::{Receiver, ReceiverConfig, ReceiverStats};
 use super::vtol_proto as vp;
 use super::{
     ActuatorCommand, BaseState, GroundTruth, Link, LinkHealth, LinkMeasurement, Plant, StateSource,
-    MAX_ARMS,
 };
 use crate::estimation::{Health, UkfStats};
 use crate::vehicle::Vehicle;
