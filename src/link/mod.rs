@@ -73,15 +73,6 @@ impl GroundTruth {
             links: links.min(MAX_LINKS),
         }
     }
-
-    /// Copies the simulator's true state (its first `links` joints).
-    pub fn fill_from(&mut self, truth: &crate::sim::TrueState) {
-        let n = self.links.min(truth.theta.len());
-        self.p0_in_world = truth.p0_in_world;
-        self.world_from_body = truth.world_from_body;
-        self.theta[..n].copy_from_slice(&truth.theta[..n]);
-        self.link_ends[..n].copy_from_slice(&truth.link_ends[..n]);
-    }
 }
 
 /// One tick's commands to the vehicle.
