@@ -11,7 +11,7 @@ use crossbeam_channel::Receiver;
 use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::runner::{Clock, RunReport};
 use pam_station::flight::{OperatorCommand, Sample};
-use pam_station::link::serial::EstimatorMonitor;
+use pam_station::link::estimator::EstimatorMonitor;
 use pam_station::link::{BaseState, Link, LinkHealth, LinkMeasurement, StateSource};
 use pam_station::station::{
     self, AnyLink, Connected, FlightSetup, PlanChecks, RunningFlight, StartOptions, StationError,

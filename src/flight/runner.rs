@@ -470,7 +470,7 @@ fn accumulate(
     attachments: &[[f64; 2]],
     nom: &crate::flatness::Nominal,
     ws: &crate::flatness::Workspace,
-    truth: &crate::sim::TrueState,
+    truth: &crate::link::GroundTruth,
     tracking: &mut Tracking,
 ) -> ([f64; MAX_ARMS], f64, f64) {
     let n = vehicle.link_count().min(MAX_LINKS);

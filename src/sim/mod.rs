@@ -14,6 +14,7 @@ mod model;
 pub mod multibody;
 pub mod realistic;
 pub(crate) mod rng;
+pub mod sensors;
 pub mod spatial;
 mod step;
 

@@ -3,13 +3,14 @@
 //! loop flies.
 
 use super::StationError;
-use crate::link::serial::{EstimatorMonitor, SerialLink};
-use crate::link::sim::{SimLink, SimState};
+use crate::link::estimator::EstimatorMonitor;
+use crate::link::serial::SerialLink;
+use crate::link::sim::SimLink;
 use crate::link::{
-    ActuatorCommand, BaseState, FaultKind, Link, LinkHealth, LinkMeasurement, Plant, StatePath,
-    StateSource,
+    ActuatorCommand, BaseState, FaultKind, GroundTruth, Link, LinkHealth, LinkMeasurement, Plant,
+    StatePath, StateSource,
 };
-use crate::sim::{ModelKind, Sim, SimConfig, TrueState};
+use crate::sim::{ModelKind, Sim, SimConfig};
 use crate::vehicle::{JointCalibration, Vehicle};
 
 /// What the vehicle is.
@@ -93,7 +94,7 @@ impl StateSource for AnyLink {
 }
 
 impl Plant for AnyLink {
-    fn truth(&mut self) -> Option<&TrueState> {
+    fn truth(&mut self) -> Option<&GroundTruth> {
         both!(self, l => Plant::truth(l.as_mut()))
     }
     fn attachment(&self, arm: usize) -> [f64; 2] {
@@ -126,10 +127,6 @@ pub fn sim_link(vehicle: &Vehicle, model: ModelKind, seed: u64, state: StatePath
             ..SimConfig::default()
         },
     );
-    let state = match state {
-        StatePath::Sim => SimState::Measured,
-        StatePath::Mocap => SimState::Estimated,
-    };
     SimLink::with_state(vehicle, sim, state)
 }
 
@@ -151,11 +148,7 @@ pub fn connect(
             })
         }
         LinkChoice::Serial { vtol, arm, mocap } => {
-            let state = match mocap {
-                Some(cfg) => crate::link::serial::StateMode::Mocap(cfg.clone()),
-                None => crate::link::serial::StateMode::Vehicle,
-            };
-            let l = SerialLink::open_with_state(vehicle, vtol, arm, calibration, state)
+            let l = SerialLink::open_with_state(vehicle, vtol, arm, calibration, mocap.clone())
                 .map_err(|e| StationError::Runtime(e.to_string()))?;
             Ok(Connected {
                 warnings: l.warnings.clone(),
