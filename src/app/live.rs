@@ -117,7 +117,7 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
             }
         });
         plot("live-ee", "end-effector error [mm]").show(&mut cols[1], |pu| {
-            for a in 0..arms.min(4) {
+            for a in 0..arms.min(pam_station::vehicle::MAX_ARMS) {
                 pu.line(line(&format!("EE {} error [mm]", a + 1), &data, move |s| {
                     if s.tracked {
                         s.ee_error[a] * 1e3

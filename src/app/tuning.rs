@@ -287,17 +287,15 @@ pub fn output_of(vehicle: &Vehicle, s: &pam_station::flight::Sample, output: usi
         0 => (s.p0[0], s.p0_d[0]),
         1 => (s.p0[2], s.p0_d[2]),
         o => {
+            // The measured absolute link angle q_k = θ0 + Σ θ (CONVENTIONS §1).
             let k = o - 2;
-            let mut start = 0;
-            for arm in &vehicle.arms {
-                let n = arm.links.len();
-                if k < start + n {
-                    let q: f64 = s.theta0 + s.theta[start..=k].iter().sum::<f64>();
-                    return (q, s.q_d[k]);
-                }
-                start += n;
+            let n = vehicle.link_count();
+            if k >= n {
+                return (f64::NAN, f64::NAN);
             }
-            (f64::NAN, f64::NAN)
+            let mut q = [0.0; pam_station::vehicle::MAX_LINKS];
+            vehicle.absolute_from_relative(s.theta0, &s.theta[..n], &mut q[..n]);
+            (q[k], s.q_d[k])
         }
     }
 }

@@ -71,7 +71,7 @@ impl Sim {
     }
 }
 
-impl Plant {
+impl SimModel {
     /// World position and velocity of a contact point (kinematics already done).
     pub(super) fn point_state(&self, cp: &ContactPoint) -> (Vector3<f64>, Vector3<f64>) {
         let kin = &self.scratch.kin;

@@ -3,7 +3,7 @@
 
 use super::*;
 
-impl Plant {
+impl SimModel {
     /// Kinematics of the state `x` into the scratch.
     pub(super) fn kinematics(&mut self, x: &[f64], l: &Layout) {
         let q = UnitQuaternion::from_quaternion(Quaternion::new(

@@ -111,9 +111,10 @@ struct ContactPoint {
     kind: ContactKind,
 }
 
-/// The plant: constant model plus preallocated scratch.
+/// The simulated vehicle's model: constant parameters plus preallocated scratch (not the
+/// loop's `link::Plant` seam).
 #[derive(Debug, Clone)]
-struct Plant {
+struct SimModel {
     mb: Multibody,
     kind: ModelKind,
     servos: Vec<Servo>,
@@ -178,7 +179,7 @@ const EVENTS: usize = 64;
 /// The simulated vehicle.
 #[derive(Debug, Clone)]
 pub struct Sim {
-    plant: Plant,
+    plant: SimModel,
     layout: Layout,
     config: SimConfig,
     h: f64,

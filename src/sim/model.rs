@@ -127,7 +127,7 @@ impl Sim {
         let layout = Layout { n, r };
         let scratch = mb.scratch();
         let nb = mb.bodies.len();
-        let mut plant = Plant {
+        let mut plant = SimModel {
             kind: config.model,
             servos,
             transmissions: vehicle.transmissions(),
