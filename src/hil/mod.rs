@@ -121,6 +121,42 @@ impl Drop for Hil {
     }
 }
 
+/// How far the simulated vehicle fell behind real time: a process on a loaded machine can be
+/// descheduled, and then the vehicle is late or silent, which no real vehicle is. Each episode
+/// of at least [`Lateness::REPORT`] is reported on standard error when it ends, with its wall
+/// times, so that a test can tell a slow vehicle from a slow station.
+#[derive(Default)]
+struct Lateness {
+    /// Since when [Unix s], and the worst so far [s], while behind.
+    episode: Option<(f64, f64)>,
+}
+
+impl Lateness {
+    const REPORT: Duration = Duration::from_millis(2);
+
+    fn step(&mut self, late: Duration) {
+        let unix = || {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64())
+        };
+        let l = late.as_secs_f64();
+        match (self.episode, late >= Self::REPORT) {
+            (None, true) => self.episode = Some((unix() - l, l)),
+            (Some((from, worst)), true) => self.episode = Some((from, worst.max(l))),
+            (Some((from, worst)), false) => {
+                eprintln!(
+                    "hil: behind real time by up to {:.1} ms from unix {from:.3} to {:.3}",
+                    worst * 1e3,
+                    unix()
+                );
+                self.episode = None;
+            }
+            (None, false) => {}
+        }
+    }
+}
+
 fn io_err(e: serialport::Error) -> std::io::Error {
     std::io::Error::other(e.to_string())
 }
@@ -242,12 +278,14 @@ impl State {
         let start = Instant::now();
         let h = self.sim.step_size();
         let mut k: u64 = 0;
+        let mut behind = Lateness::default();
         while !stop.load(Ordering::Relaxed) {
             let deadline = start + Duration::from_secs_f64(k as f64 * h);
             let now = Instant::now();
             if deadline > now {
                 std::thread::sleep(deadline - now);
             }
+            behind.step(now.saturating_duration_since(deadline));
             let corrupt = faults.corrupt_ppm.load(Ordering::Relaxed);
             self.reversed_rotor = faults.reversed_rotor.load(Ordering::Relaxed) as usize;
             self.service_vtol(corrupt);
