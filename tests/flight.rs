@@ -38,8 +38,18 @@ fn fly(args: &[&str]) -> (i32, String) {
 
 #[test]
 fn ideal_dynamic_flights_track_within_5_mm_and_end_disarmed() {
+    let dir = std::env::temp_dir().join(format!("pam-flight-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
     for t in ["a", "b", "c"] {
-        let (code, j) = fly(&["-t", t, "--duration", "9"]);
+        let rec = dir.join(format!("ideal-{t}.rec"));
+        let (code, j) = fly(&[
+            "-t",
+            t,
+            "--duration",
+            "9",
+            "--record",
+            rec.to_str().unwrap(),
+        ]);
         assert_eq!(code, 0, "{j}");
         assert!(j.contains("\"failsafe\": null"));
         let ee = num(&j, "ee_error_mean_m");
@@ -49,7 +59,18 @@ fn ideal_dynamic_flights_track_within_5_mm_and_end_disarmed() {
             0.0,
             "the loop allocates nothing per tick"
         );
-        assert_eq!(num(&j, "dropped"), 0.0);
+        // Every tick reached the record, in order. (The virtual clock waits for the telemetry
+        // queue, so its `dropped` is 0 by construction; what can fail is the writer.)
+        let r = pam_station::telemetry::read_record_file(&rec).unwrap();
+        let ticks = num(&j, "ticks");
+        assert_eq!(r.len() as f64, ticks, "({t}): rows of the record");
+        assert_eq!(r.summary("written"), Some(format!("{ticks}").as_str()));
+        assert!(r
+            .values("tick")
+            .unwrap()
+            .iter()
+            .enumerate()
+            .all(|(i, k)| *k == i as f64));
     }
 }
 

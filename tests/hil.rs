@@ -2,6 +2,8 @@
 //! `pam-station fly --link serial`, in real time. One test, sequential scenarios, so that the
 //! real-time runs never share the two cores with each other.
 
+use pam_station::flight::FlightConfig;
+use pam_station::telemetry::{read_record_file, Record};
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -26,14 +28,20 @@ struct Hil {
     arm: String,
     /// The HIL's NatNet server on loopback.
     natnet: String,
+    /// Its standard error: the episodes when the simulated vehicle fell behind real time.
+    log: String,
 }
 
 impl Hil {
     fn start(extra: &[&str]) -> Self {
+        static STARTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = STARTED.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let log = scratch(&format!("hil-{n}.err"));
         let mut child = bin()
             .args(["hil", "--model", "realistic"])
             .args(extra)
             .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&log).unwrap())
             .spawn()
             .expect("start the HIL");
         let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
@@ -51,8 +59,37 @@ impl Hil {
             vtol,
             arm,
             natnet,
+            log,
         }
     }
+
+    /// How far the simulated vehicle fell behind real time, by its own clock, in the episodes
+    /// it reported that overlap Unix times [from, to] [s].
+    fn behind(&self, from: f64, to: f64) -> f64 {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        text.lines()
+            .filter_map(|l| {
+                let rest = l.strip_prefix("hil: behind real time by up to ")?;
+                let (ms, rest) = rest.split_once(" ms from unix ")?;
+                let (a, b) = rest.split_once(" to ")?;
+                Some((
+                    ms.parse::<f64>().ok()? * 1e-3,
+                    a.parse().ok()?,
+                    b.parse().ok()?,
+                ))
+            })
+            .filter(|&(_, a, b): &(f64, f64, f64)| b >= from && a <= to)
+            .map(|(l, _, _)| l)
+            .fold(0.0, f64::max)
+    }
+}
+
+/// Now, in Unix time [s].
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
 }
 
 impl Drop for Hil {
@@ -94,11 +131,6 @@ fn calibrate_into(hil: &Hil, extra: &[&str], name: &str) -> String {
     out.to_str().unwrap().to_string()
 }
 
-fn fly_serial(hil: &Hil, extra: &[&str]) -> std::process::Child {
-    let cal = calibrate(hil);
-    fly_serial_with(hil, &[&["--calibration", cal.as_str()], extra].concat())
-}
-
 fn fly_serial_with(hil: &Hil, extra: &[&str]) -> std::process::Child {
     bin()
         .args([
@@ -119,21 +151,6 @@ fn fly_serial_with(hil: &Hil, extra: &[&str]) -> std::process::Child {
         .expect("fly")
 }
 
-/// A real-time flight over pseudo-terminals on a shared 2-core machine can be failed by the
-/// machine (a stalled HIL is a silent vehicle). One retry, with the first attempt's output shown,
-/// so that a flake is visible and a real fault (which fails twice) still fails the test.
-fn fly_retrying(hil: &Hil, args: &[&str]) -> (Option<i32>, String, String) {
-    let first = finish(fly_serial_with(hil, args));
-    if first.0 == Some(0) {
-        return first;
-    }
-    eprintln!(
-        "first attempt failed (retrying once): {} {}",
-        first.1, first.2
-    );
-    finish(fly_serial_with(hil, args))
-}
-
 fn finish(child: std::process::Child) -> (Option<i32>, String, String) {
     let o = child.wait_with_output().unwrap();
     (
@@ -141,6 +158,201 @@ fn finish(child: std::process::Child) -> (Option<i32>, String, String) {
         String::from_utf8_lossy(&o.stdout).into_owned(),
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
+}
+
+/// A scratch file of this test process.
+fn scratch(name: &str) -> String {
+    let dir = std::env::temp_dir().join(format!("pam-hil-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name).to_str().unwrap().to_string()
+}
+
+/// A finished real-time flight: its exit code, `fly --json`, standard error and record.
+struct Flown {
+    code: Option<i32>,
+    out: String,
+    err: String,
+    rec: Record,
+    /// The record's path, named in failures.
+    path: String,
+    /// When the process started and ended [Unix s].
+    spawned: f64,
+    exited: f64,
+}
+
+/// Flies with `--record` into scratch file `name` and reads the record back.
+fn fly_recorded(hil: &Hil, args: &[&str], name: &str) -> Flown {
+    let path = scratch(name);
+    let spawned = unix_now();
+    let (code, out, err) = finish(fly_serial_with(
+        hil,
+        &[args, &["--record", path.as_str()]].concat(),
+    ));
+    let exited = unix_now();
+    let rec = read_record_file(std::path::Path::new(&path))
+        .unwrap_or_else(|e| panic!("{path}: {e}; {out} {err}"));
+    Flown {
+        code,
+        out,
+        err,
+        rec,
+        path,
+        spawned,
+        exited,
+    }
+}
+
+impl Flown {
+    fn col(&self, name: &str) -> &[f64] {
+        self.rec
+            .values(name)
+            .unwrap_or_else(|| panic!("no column {name}"))
+    }
+
+    /// The row of the first tick at or after loop time `t`.
+    fn row_at(&self, t: f64) -> usize {
+        let ts = self.col("t");
+        ts.iter()
+            .position(|x| *x >= t - 1e-9)
+            .unwrap_or(ts.len() - 1)
+    }
+
+    /// Loop time `t` in Unix time, as an interval [s]: the loop started after the process did,
+    /// and ran its ticks before the process ended.
+    fn unix_of(&self, t: f64) -> (f64, f64) {
+        let ran = self.col("t").len() as f64 / FlightConfig::default().vtol_rate;
+        (self.spawned + t, self.exited - ran + t)
+    }
+
+    /// How far the vehicle fell behind real time over loop times [from, to] [s].
+    fn vehicle_behind(&self, hil: &Hil, from: f64, to: f64) -> f64 {
+        hil.behind(self.unix_of(from).0, self.unix_of(to).1)
+    }
+
+    /// The loop times of the first and last tick counted for tracking [s].
+    fn tracked_span(&self) -> (f64, f64) {
+        let (t, tr) = (self.col("t"), self.col("tracked"));
+        let first = tr.iter().position(|x| *x == 1.0).unwrap_or(0);
+        let last = tr.iter().rposition(|x| *x == 1.0).unwrap_or(t.len() - 1);
+        (t[first], t[last])
+    }
+
+    /// The first failsafe's reason in `fly --json`.
+    fn reason(&self) -> &str {
+        self.out
+            .split("\"reason\": \"")
+            .nth(1)
+            .and_then(|r| r.split('"').next())
+            .unwrap_or("none")
+    }
+
+    /// The loop's worst lateness over loop times [from, to] [s], from its own clock (the
+    /// record's `period_error_us`).
+    fn worst_lateness(&self, from: f64, to: f64) -> f64 {
+        let (t, pe) = (self.col("t"), self.col("period_error_us"));
+        t.iter()
+            .zip(pe)
+            .filter(|(t, _)| **t >= from - 1e-9 && **t <= to + 1e-9)
+            .map(|(_, e)| e * 1e-6)
+            .fold(0.0, f64::max)
+    }
+}
+
+/// The loop's own lateness that shows a stall of the whole machine [s]. Stalls of 21–71 ms of
+/// every thread were seen on the shared 2-core machines (git log of this file); otherwise the
+/// loop's wake-up p99 is tens of µs.
+const MACHINE_STALL: f64 = 0.02;
+
+/// How long the station's arm thread waits for the servos' replies (`ARM_REPLY_TIMEOUT` in
+/// `src/link/serial.rs`) [s]: a vehicle this far behind real time misses every arm cycle.
+const ARM_REPLY: f64 = 0.003;
+
+/// A flight meant to fly through ended in a failsafe. Over pseudo-terminals the vehicle is a
+/// process on the same two shared cores as the station: the station's loop runs at SCHED_FIFO,
+/// the simulated vehicle does not, and on a loaded machine it falls behind real time or stops
+/// for tens of milliseconds, when it is really late or silent, and the failsafe is right; but
+/// what the flight meant to measure is gone. That is out of scope, and only when measured: a
+/// silence failsafe fired on a silence longer than its threshold, during which either the loop
+/// itself was [`MACHINE_STALL`] late on its own clock (the whole machine stalled), or the
+/// vehicle reported itself behind real time by enough to be silent that long (its own clock,
+/// [`Hil::behind`]; [`ARM_REPLY`] for the arm bus). `Ok` says so with the numbers; anything
+/// else is a defect.
+fn out_of_scope(f: &Flown, hil: &Hil) -> Result<String, String> {
+    let cfg = FlightConfig::default();
+    let reason = f.reason();
+    let t_fail = num(&f.out, "t_s");
+    let i = f.row_at(t_fail);
+    let (age, limit, enough) = match reason {
+        "state-stale" => (f.col("state_age")[i], cfg.stale_state, MACHINE_STALL),
+        "vtol-link-lost" => (f.col("vtol_age")[i], cfg.link_timeout, MACHINE_STALL),
+        "arm-link-lost" => (f.col("arm_age")[i], cfg.link_timeout, ARM_REPLY),
+        _ => return Err(format!("{reason} at {t_fail} s is not a silence")),
+    };
+    if !(age > limit) {
+        return Err(format!(
+            "{reason} at {t_fail} s on a {age} s silence, under its {limit} s threshold"
+        ));
+    }
+    let late = f.worst_lateness(t_fail - age, t_fail);
+    let behind = hil.behind(f.unix_of(t_fail - age).0, f.unix_of(t_fail).1);
+    let what = format!(
+        "{reason} at {t_fail} s on a {:.1} ms silence (threshold {:.0} ms); meanwhile the loop \
+         was at most {:.1} ms late and the vehicle up to {:.1} ms behind real time",
+        age * 1e3,
+        limit * 1e3,
+        late * 1e3,
+        behind * 1e3
+    );
+    if late >= MACHINE_STALL || behind >= enough {
+        Ok(format!("{what}: the machine, not the station"))
+    } else {
+        Err(format!("{what}: the vehicle went silent while both ran"))
+    }
+}
+
+/// How far behind real time the vehicle may fall while a flight's tracking or timing is measured
+/// [s]: ten ticks. A vehicle later than that answers the controller late: with the machine
+/// loaded, (b) over the HIL with the estimator measured 43–45 mm of mean EE error against
+/// 10–13 mm (470 mm once), which measures the machine.
+const VEHICLE_LATE: f64 = 0.02;
+
+/// A flight meant to complete: `Some` if it did; `None`, after saying why with the numbers, if
+/// the machine is to blame ([`out_of_scope`]); a test failure for anything else.
+fn completed(f: Flown, hil: &Hil, what: &str) -> Option<Flown> {
+    if f.code == Some(0) {
+        return Some(f);
+    }
+    match out_of_scope(&f, hil) {
+        Ok(why) => {
+            eprintln!("{what}: OUT OF SCOPE, not measured: {why}");
+            None
+        }
+        Err(why) => panic!(
+            "{what}: exit {:?}: {why} (record {})\n{} {}",
+            f.code, f.path, f.out, f.err
+        ),
+    }
+}
+
+/// Whether the vehicle kept real time (to [`VEHICLE_LATE`], by its own clock) over the loop
+/// times [from, to] whose tracking or timing a test measures; if not, says so with the numbers.
+fn vehicle_kept_time(f: &Flown, hil: &Hil, from: f64, to: f64, what: &str) -> bool {
+    let behind = f.vehicle_behind(hil, from, to);
+    if behind >= VEHICLE_LATE {
+        eprintln!(
+            "{what}: OUT OF SCOPE, not measured: the vehicle fell {:.1} ms behind real time \
+             between {from:.2} s and {to:.2} s (record {})",
+            behind * 1e3,
+            f.path
+        );
+    }
+    behind < VEHICLE_LATE
+}
+
+/// The loop kept 500 Hz: 99 % of the ticks woke within 1 ms of their absolute deadline k × 2 ms
+/// from the loop's start (`duration_s` is ticks × period by construction, so it cannot say).
+fn kept_its_rate(out: &str) {
+    assert!(num(out, "period_error_p99_us") < 1000.0, "{out}");
 }
 
 /// The in-process flight the serial ones are measured against: (b), 3 s, the realistic model
@@ -167,6 +379,7 @@ fn serial_path_end_to_end() {
     let _turn = turn();
     let reference = in_process_reference();
     assert!(reference.is_finite());
+    let period = 1.0 / FlightConfig::default().vtol_rate;
 
     // 1. A whole flight over the serial path, after the joint calibration it needs.
     {
@@ -190,23 +403,27 @@ fn serial_path_end_to_end() {
             (zeros[0] - 2048).abs() < 30 && (zeros[1] - 2419).abs() < 30,
             "{text}"
         );
-        let (code, out, err) = fly_retrying(&hil, &["--calibration", &cal]);
-        assert_eq!(code, Some(0), "{out} {err}");
-        assert!(out.contains("\"failsafe\": null"), "{out}");
-        let ee = num(&out, "ee_error_mean_m");
-        assert!(
-            ee < 2.0 * reference,
-            "serial {ee} m against in-process {reference} m"
-        );
-        // The loop kept 500 Hz: one tick per 2 ms of flight, no allocation.
-        let ticks = num(&out, "ticks");
-        let duration = num(&out, "duration_s");
-        assert!((ticks * 0.002 - duration).abs() < 0.01, "{out}");
-        assert_eq!(num(&out, "allocations"), 0.0);
-        assert!(
-            num(&out, "vtol_frames") > 1000.0 && num(&out, "arm_frames") > 1000.0,
-            "{out}"
-        );
+        let f = fly_recorded(&hil, &["--calibration", &cal], "serial.rec");
+        if let Some(f) = completed(f, &hil, "serial flight") {
+            let out = &f.out;
+            assert!(out.contains("\"failsafe\": null"), "{out}");
+            kept_its_rate(out);
+            assert_eq!(num(out, "allocations"), 0.0);
+            assert!(
+                num(out, "vtol_frames") > 1000.0 && num(out, "arm_frames") > 1000.0,
+                "{out}"
+            );
+            let (a, b) = f.tracked_span();
+            if vehicle_kept_time(&f, &hil, a, b, "serial flight's tracking") {
+                let ee = num(out, "ee_error_mean_m");
+                eprintln!("serial (b): {ee} m, {reference} m in-process");
+                assert!(
+                    ee < 2.0 * reference,
+                    "serial {ee} m against in-process {reference} m (record {})",
+                    f.path
+                );
+            }
+        }
         drop(hil);
     }
 
@@ -214,31 +431,38 @@ fn serial_path_end_to_end() {
     {
         let hil = Hil::start(&["--corrupt", "0.01"]);
         let cal = calibrate(&hil);
-        let (code, out, err) = fly_retrying(&hil, &["--calibration", &cal]);
-        assert_eq!(code, Some(0), "{out} {err}");
-        assert!(num(&out, "vtol_errors") > 0.0, "{out}");
-        assert!(out.contains("\"failsafe\": null"), "{out}");
+        let f = fly_recorded(&hil, &["--calibration", &cal], "corrupt.rec");
+        if let Some(f) = completed(f, &hil, "corrupted bytes") {
+            assert!(num(&f.out, "vtol_errors") > 0.0, "{}", f.out);
+            assert!(f.out.contains("\"failsafe\": null"), "{}", f.out);
+        }
     }
 
     // 3. The servos stop answering: the arm link is lost and the vehicle lands, and the loop's
     //    timing does not care (the arm's I/O thread waits, not the loop).
     {
         let hil = Hil::start(&["--stall-servos-after", "14"]);
-        let (code, out, err) = finish(fly_serial(&hil, &[]));
-        assert_eq!(code, Some(4), "{out} {err}");
-        assert!(out.contains("\"reason\": \"arm-link-lost\""), "{out}");
-        assert!(num(&out, "period_error_p99_us") < 1000.0, "{out}");
-        let ticks = num(&out, "ticks");
-        assert!(
-            (ticks * 0.002 - num(&out, "duration_s")).abs() < 0.01,
-            "{out}"
-        );
+        let cal = calibrate(&hil);
+        let f = fly_recorded(&hil, &["--calibration", &cal], "stalled-servos.rec");
+        assert_eq!(f.code, Some(4), "{} {}", f.out, f.err);
+        if f.out.contains("\"reason\": \"arm-link-lost\"") {
+            kept_its_rate(&f.out);
+        } else {
+            // Another failsafe came first: only the machine may explain it.
+            match out_of_scope(&f, &hil) {
+                Ok(why) => eprintln!("stalled servos: OUT OF SCOPE, not measured: {why}"),
+                Err(why) => panic!("stalled servos: {why} (record {})\n{}", f.path, f.out),
+            }
+        }
     }
 
     // 4. The HIL dies mid-flight: a failsafe within 100 ms of the silence, and the loop ends.
     {
         let mut hil = Hil::start(&[]);
-        let fly = fly_serial(&hil, &[]);
+        let cal = calibrate(&hil);
+        let path = scratch("killed.rec");
+        let spawned = unix_now();
+        let fly = fly_serial_with(&hil, &["--calibration", &cal, "--record", &path]);
         let started = Instant::now();
         std::thread::sleep(Duration::from_secs(6));
         // A second station cannot take a vehicle that is being flown.
@@ -253,11 +477,57 @@ fn serial_path_end_to_end() {
         let killed = started.elapsed().as_secs_f64();
         let (code, out, err) = finish(fly);
         assert_eq!(code, Some(4), "{out} {err}");
-        let t = num(&out, "t_s");
-        // The loop starts a moment after the process; the failsafe follows the kill at once.
+        let f = Flown {
+            code,
+            rec: read_record_file(std::path::Path::new(&path)).unwrap(),
+            out,
+            err,
+            path,
+            spawned,
+            exited: unix_now(),
+        };
+        // Measured on the loop's own clock: the silence starts at the vehicle's last frame (the
+        // record's `vtol_age`, which the I/O thread keeps from its own instants, crediting any
+        // time it did not run), and the failsafe's tick is within the link's timeout of it.
+        let t_fail = num(&f.out, "t_s");
+        let i = f.row_at(t_fail);
+        let silent_for = f.col("vtol_age")[i];
+        let silence = t_fail - silent_for;
+        if silence < killed - 1.5 {
+            // A failsafe before the kill: only the machine may explain it.
+            match out_of_scope(&f, &hil) {
+                Ok(why) => {
+                    eprintln!("HIL killed: OUT OF SCOPE, not measured: {why}");
+                    return;
+                }
+                Err(why) => panic!("before the kill: {why} (record {})\n{}", f.path, f.out),
+            }
+        }
+        eprintln!(
+            "HIL killed: failsafe {} at {t_fail} s, {:.1} ms after the last frame",
+            f.reason(),
+            silent_for * 1e3
+        );
         assert!(
-            t > killed - 1.5 && t < killed + 0.1,
-            "failsafe at {t} s, killed at {killed} s: {out}"
+            (0.0..=FlightConfig::default().link_timeout + period + 1e-9).contains(&silent_for),
+            "failsafe {silent_for} s after the last frame: {}",
+            f.out
+        );
+        // The silence is the kill, not a stall: the vehicle is never heard again.
+        let (t, ages) = (f.col("t"), f.col("vtol_age"));
+        let timeout = FlightConfig::default().link_timeout;
+        let heard = (i..t.len()).find(|&k| t[k] >= t_fail + timeout && ages[k] < timeout);
+        assert!(
+            heard.is_none(),
+            "the link came back at {:?} s",
+            heard.map(|k| t[k])
+        );
+        // And it is the kill's: the loop's clock started after the process (this bound is the
+        // test's clock, loose by the station's start-up).
+        assert!(
+            silence > killed - 1.5 && silence < killed + 0.1,
+            "silence from {silence} s, killed at {killed} s: {}",
+            f.out
         );
     }
 }
@@ -317,29 +587,6 @@ fn serial_link_refuses_a_missing_port() {
     assert_eq!(o.status.code(), Some(2));
 }
 
-/// A flight with the station's estimator on the HIL's motion capture.
-fn fly_mocap(hil: &Hil, cal: &str, extra: &[&str]) -> std::process::Child {
-    let base = [
-        "--calibration",
-        cal,
-        "--state",
-        "mocap",
-        "--natnet",
-        &hil.natnet,
-    ];
-    fly_serial_with(hil, &[&base[..], extra].concat())
-}
-
-/// A record's column, as numbers.
-fn column(text: &str, name: &str) -> Vec<f64> {
-    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let c = header.iter().position(|h| *h == name).unwrap();
-    lines
-        .map(|l| l.split(',').nth(c).unwrap().parse().unwrap_or(f64::NAN))
-        .collect()
-}
-
 /// The estimator in the loop (issue 8): the HIL streams NatNet on loopback and its IMU over the
 /// VTOL link; the station's UKF fuses them into the state the loop flies on.
 #[test]
@@ -352,8 +599,7 @@ fn mocap_estimator_over_the_hil() {
     // 1. Trajectory (b) with the estimator in the loop: within 1.5 times the in-process run.
     //    Calibrated from motion capture first: markers on the links give the joint angles
     //    wherever the arm is, so the zeros come out closer than from the nominal rest pose.
-    for attempt in 1..=2 {
-        // A fresh HIL each attempt: a failed flight may leave the simulated vehicle on its back.
+    {
         let hil = Hil::start(&[]);
         let cal = calibrate_into(&hil, &["--mocap", &hil.natnet], "mocap-calibration.toml");
         let zeros: Vec<i32> = std::fs::read_to_string(&cal)
@@ -367,114 +613,162 @@ fn mocap_estimator_over_the_hil() {
             (zeros[0] - 2048).abs() <= 8 && (zeros[1] - 2419).abs() <= 8,
             "{zeros:?}"
         );
-        let (code, out, err) = finish(fly_mocap(&hil, &cal, &[]));
-        if code != Some(0) && attempt == 1 {
-            eprintln!("first attempt failed (retrying once): {out} {err}");
-            continue;
+        let f = fly_recorded(&hil, &mocap_args(&hil, &cal), "mocap.rec");
+        if let Some(f) = completed(f, &hil, "mocap (b)") {
+            let (out, err) = (&f.out, &f.err);
+            assert!(out.contains("\"failsafe\": null"), "{out}");
+            let (a, b) = f.tracked_span();
+            if vehicle_kept_time(&f, &hil, a, b, "mocap (b)'s tracking") {
+                let ee = num(out, "ee_error_mean_m");
+                assert!(
+                    ee < 1.5 * reference,
+                    "with the estimator {ee} m against in-process {reference} m (record {})",
+                    f.path
+                );
+                eprintln!("mocap (b): {ee} m with the estimator, {reference} m in-process");
+            }
+            eprintln!(
+                "{}",
+                err.lines().find(|l| l.contains("estimator:")).unwrap_or("")
+            );
+            assert!(err.contains("estimator: valid"), "{err}");
+            assert!(err.contains(" 0 dropped, 0 out of order"), "{err}");
+            assert_eq!(num(out, "allocations"), 0.0);
         }
-        assert_eq!(code, Some(0), "{out} {err}");
-        assert!(out.contains("\"failsafe\": null"), "{out}");
-        let ee = num(&out, "ee_error_mean_m");
-        assert!(
-            ee < 1.5 * reference,
-            "with the estimator {ee} m against in-process {reference} m"
-        );
-        eprintln!("mocap (b): {ee} m with the estimator, {reference} m in-process");
-        eprintln!(
-            "{}",
-            err.lines().find(|l| l.contains("estimator:")).unwrap_or("")
-        );
-        assert!(err.contains("estimator: valid"), "{err}");
-        assert!(err.contains(" 0 dropped, 0 out of order"), "{err}");
-        assert_eq!(num(&out, "allocations"), 0.0);
-        break;
     }
 
     // 2. A 50 ms gap in the motion capture, airborne: the state rides on the IMU, flagged
     //    degraded, and the flight goes on.
-    for attempt in 1..=2 {
+    {
         let hil = Hil::start(&["--mocap-gap", "10:0.05"]);
         let cal = calibrate(&hil);
-        let rec = dir.join("gap50.rec");
-        let (code, out, err) = finish(fly_mocap(&hil, &cal, &["--record", rec.to_str().unwrap()]));
-        if code != Some(0) && attempt == 1 {
-            eprintln!("first attempt failed (retrying once): {out} {err}");
-            continue;
+        let f = fly_recorded(&hil, &mocap_args(&hil, &cal), "gap50.rec");
+        if let Some(f) = completed(f, &hil, "mocap 50 ms gap") {
+            // The gap's degraded run is the longest; a loaded machine may flag a tick or two
+            // elsewhere (a late pose), which is not the gap.
+            let runs = degraded_runs(&f);
+            let gap = runs.iter().max_by_key(|r| r.len()).cloned().unwrap_or(0..0);
+            let t = f.col("t");
+            let (from, to) = (t[gap.start] - 0.1, t[gap.end.min(t.len() - 1)] + 0.1);
+            if vehicle_kept_time(&f, &hil, from, to, "mocap 50 ms gap") {
+                // Degraded from 25 ms after the last pose before the gap until the first pose
+                // after it arrives (the gap's end, up to a camera period, plus 8 ms latency):
+                // about 20 ticks.
+                let degraded = gap.len();
+                eprintln!("mocap 50 ms gap: {degraded} degraded ticks (degraded runs {runs:?})");
+                assert!((5..=40).contains(&degraded), "{degraded} degraded ticks");
+                let worst_age = f.col("state_age")[f.row_at(from)..f.row_at(to)]
+                    .iter()
+                    .copied()
+                    .fold(0.0, f64::max);
+                assert!(worst_age < 0.05, "the state went stale: {worst_age} s");
+            }
         }
-        assert_eq!(code, Some(0), "{out} {err}");
-        let text = std::fs::read_to_string(&rec).unwrap();
-        // The gap's degraded run is the longest; a loaded machine may flag a tick or two
-        // elsewhere (a late pose), which is not the gap.
-        let flags = column(&text, "state_degraded");
-        let runs: Vec<usize> = flags
-            .split(|d| *d != 1.0)
-            .map(|r| r.len())
-            .filter(|n| *n > 0)
-            .collect();
-        let degraded = runs.iter().copied().max().unwrap_or(0);
-        // Degraded from 25 ms after the last pose before the gap until the first pose after it
-        // arrives (the gap's end, up to a camera period, plus 8 ms latency): about 20 ticks.
-        eprintln!("mocap 50 ms gap: {degraded} degraded ticks (degraded runs {runs:?})");
-        assert!((5..=40).contains(&degraded), "{degraded} degraded ticks");
-        let worst_age = column(&text, "state_age")
-            .iter()
-            .copied()
-            .fold(0.0, f64::max);
-        assert!(worst_age < 0.05, "the state went stale: {worst_age} s");
-        break;
     }
 
-    // 3. A 300 ms gap: the estimator stops after 100 ms and the loop's stale-state failsafe
-    //    follows 50 ms later, within 100 ms of that threshold. A machine stall that fires the
-    //    failsafe before the gap (the loop's own period error shows it) gets one visible retry.
-    for attempt in 1..=2 {
+    // 3. A 300 ms gap: the estimator is degraded 25 ms after the last pose, stops after 100 ms,
+    //    and the loop's stale-state failsafe follows 50 ms later: 125 ms after the first
+    //    degraded tick, all on the loop's own clock.
+    {
         let hil = Hil::start(&["--mocap-gap", "10:0.3"]);
         let cal = calibrate(&hil);
-        let rec = dir.join(format!("gap300-{attempt}.rec"));
-        let (code, out, err) = finish(fly_mocap(&hil, &cal, &["--record", rec.to_str().unwrap()]));
-        assert_eq!(code, Some(4), "{out} {err}");
-        assert!(out.contains("\"reason\": \"state-stale\""), "{out}");
-        let failsafe_t = num(&out, "t_s");
-        let text = std::fs::read_to_string(&rec).unwrap();
-        let t = column(&text, "t");
-        let deg = column(&text, "state_degraded");
+        let f = fly_recorded(&hil, &mocap_args(&hil, &cal), "gap300.rec");
+        assert_eq!(f.code, Some(4), "{} {}", f.out, f.err);
+        if f.reason() != "state-stale" {
+            match out_of_scope(&f, &hil) {
+                Ok(why) => {
+                    eprintln!("mocap 300 ms gap: OUT OF SCOPE, not measured: {why}");
+                    return;
+                }
+                Err(why) => panic!("mocap 300 ms gap: {why} (record {})\n{}", f.path, f.out),
+            }
+        }
+        let failsafe_t = num(&f.out, "t_s");
+        let t = f.col("t");
         // The degraded run that leads into the failsafe: a loaded machine may flag a tick or
         // two degraded earlier in the flight (a late pose), which is not the gap.
-        let end = t
-            .iter()
-            .rposition(|ti| *ti <= failsafe_t + 1e-9)
-            .unwrap_or(0);
-        let Some(last) = (0..=end).rev().find(|&i| deg[i] == 1.0) else {
-            let stall = column(&text, "period_error_us")
-                .iter()
-                .copied()
-                .fold(0.0, f64::max);
-            assert!(
-                attempt == 1 && stall > 10_000.0,
-                "state-stale at {failsafe_t} s with no degraded state before it (worst loop lateness {stall} µs)"
-            );
-            eprintln!(
-                "first attempt failed (retrying once): state-stale at {failsafe_t} s before the gap, the loop {stall} µs late"
-            );
-            continue;
+        let runs = degraded_runs(&f);
+        let Some(gap) = runs.iter().rev().find(|r| t[r.start] <= failsafe_t + 1e-9) else {
+            // No degraded state before it: the failsafe is not the gap's. Only a stall of the
+            // whole machine, shown by the record, may explain that; anything else is a defect.
+            match out_of_scope(&f, &hil) {
+                Ok(why) => {
+                    eprintln!("mocap 300 ms gap: OUT OF SCOPE, not measured: {why}");
+                    return;
+                }
+                Err(why) => panic!(
+                    "state-stale before the gap: {why} (record {})\n{}",
+                    f.path, f.out
+                ),
+            }
         };
-        let first = (0..=last)
-            .rev()
-            .take_while(|&i| deg[i] == 1.0)
-            .last()
-            .unwrap_or(last);
-        let earlier = deg[..first].iter().filter(|d| **d == 1.0).count();
+        let earlier: usize = runs
+            .iter()
+            .take_while(|r| r.start < gap.start)
+            .map(|r| r.len())
+            .sum();
         if earlier > 0 {
             eprintln!("mocap 300 ms gap: {earlier} degraded ticks earlier in the flight");
         }
-        // Degraded from 25 ms after the last pose; the threshold is 100 + 50 ms after it.
-        let last_pose = t[first] - 0.025;
-        let late = failsafe_t - (last_pose + 0.15);
-        eprintln!("mocap 300 ms gap: failsafe {late} s after the 150 ms threshold");
-        assert!(
-            (-0.01..=0.1).contains(&late),
-            "failsafe at {failsafe_t} s, last pose about {last_pose} s: {late} s after the threshold"
+        let cfg = FlightConfig::default();
+        let period = 1.0 / cfg.vtol_rate;
+        // The estimator's thresholds (`UkfConfig`): degraded after 25 ms, invalid after 100 ms.
+        let ukf = pam_station::estimation::UkfConfig::default();
+        let expected = t[gap.start] + (ukf.invalid_after - ukf.degraded_after) + cfg.stale_state;
+        let late = failsafe_t - expected;
+        // Tolerance: two ticks (the loop sees the degraded flag and the stale age each on a tick),
+        // 10 ms for the IMU sample that carries the degraded state to reach the loop through the
+        // VTOL and estimator threads (seen: −5 to +5 ms with nothing reported late), and any stall in that window, measured: the loop's own
+        // lateness (a stall shifts the ticks it lands on) and the vehicle's, by its own clock
+        // (a late vehicle delays the samples that carry the degraded flag).
+        let stall = f.worst_lateness(t[gap.start], failsafe_t);
+        let behind = f.vehicle_behind(&hil, t[gap.start] - 0.025, failsafe_t);
+        let tol = 2.0 * period + 0.01 + stall + behind;
+        eprintln!(
+            "mocap 300 ms gap: failsafe {:.1} ms from the 150 ms threshold (tolerance {:.1} ms: \
+             loop up to {:.1} ms late, vehicle up to {:.1} ms behind)",
+            late * 1e3,
+            tol * 1e3,
+            stall * 1e3,
+            behind * 1e3
         );
-        break;
+        assert!(
+            late.abs() <= tol,
+            "failsafe at {failsafe_t} s, degraded from {} s: {late} s off the threshold",
+            t[gap.start]
+        );
     }
+}
+
+/// The flags for a flight with the station's estimator on the HIL's motion capture.
+fn mocap_args<'a>(hil: &'a Hil, cal: &'a str) -> Vec<&'a str> {
+    vec![
+        "--calibration",
+        cal,
+        "--state",
+        "mocap",
+        "--natnet",
+        &hil.natnet,
+    ]
+}
+
+/// The record's runs of degraded ticks, as row ranges, in order.
+fn degraded_runs(f: &Flown) -> Vec<std::ops::Range<usize>> {
+    let d = f.col("state_degraded");
+    let mut runs = Vec::new();
+    let mut from = None;
+    for (i, v) in d.iter().enumerate() {
+        match (from, *v == 1.0) {
+            (None, true) => from = Some(i),
+            (Some(s), false) => {
+                runs.push(s..i);
+                from = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(s) = from {
+        runs.push(s..d.len());
+    }
+    runs
 }
