@@ -255,16 +255,36 @@ impl Drop for SerialLink {
     }
 }
 
+/// Whether a tick's command carries a new command for the servos: an arm tick's, or a disarm.
+fn new_arm_command(c: &ActuatorCommand) -> bool {
+    c.arm_due || !c.armed
+}
+
 impl Link for SerialLink {
     fn send(&mut self, cmd: &ActuatorCommand) {
-        let c = self.pending.take().map_or(*cmd, |_| *cmd);
+        let mut c = *cmd;
+        // A command held back last tick (the outbox was busy): its arm part stands unless this
+        // tick brings a new one, so an arm tick's command is never lost behind a VTOL tick's.
+        if let Some(p) = self.pending.take() {
+            if new_arm_command(&p) && !new_arm_command(&c) {
+                c.motor = p.motor;
+                c.arm_due = true;
+            }
+        }
         match self.outbox.try_lock() {
             Ok(mut o) => {
-                o.cmd = c;
-                o.vtol_seq += 1;
-                if c.arm_due || !c.armed {
+                // Only an arm tick (or a disarm) replaces the servos' command: between arm
+                // ticks the loop's command carries no arm part (zeros), and the arm thread, if it
+                // reads the outbox a tick late, must still find the arm tick's.
+                let motor = if new_arm_command(&c) {
                     o.arm_seq += 1;
-                }
+                    c.motor
+                } else {
+                    o.cmd.motor
+                };
+                o.cmd = c;
+                o.cmd.motor = motor;
+                o.vtol_seq += 1;
             }
             // An I/O thread holds it for a copy: keep the command for the next tick.
             Err(_) => self.pending = Some(c),

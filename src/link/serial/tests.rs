@@ -419,3 +419,56 @@ fn a_port_that_goes_away_is_a_lost_link() {
     assert_eq!(arm.cycle(&slots), Err(PortGone));
     assert_eq!(link_health(&slots), (true, true));
 }
+
+/// The arm thread may read the outbox a tick late. Between arm ticks (250 Hz of 500) the loop's
+/// command has zeros for the servos; they must never overwrite the arm tick's command, or the
+/// servos are sent a zero velocity while armed (seen: 15–50 of 7,600 arm cycles per HIL flight).
+#[test]
+fn a_vtol_tick_never_overwrites_the_servos_command_regression() {
+    let v = paper();
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let outbox = Arc::new(Mutex::new(Outbox::default()));
+    let mut l = SerialLink::from_slots(
+        &v,
+        slots,
+        outbox.clone(),
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(EstimatorCell::default()),
+    );
+    let arm_tick = |motor: [f64; 2]| {
+        let mut c = ActuatorCommand {
+            armed: true,
+            arm_due: true,
+            ..ActuatorCommand::default()
+        };
+        c.motor[..2].copy_from_slice(&motor);
+        c
+    };
+    let vtol_tick = ActuatorCommand {
+        armed: true,
+        arm_due: false,
+        ..ActuatorCommand::default()
+    };
+    l.send(&arm_tick([1.5, -0.5]));
+    l.send(&vtol_tick);
+    {
+        let o = outbox.lock().unwrap();
+        assert_eq!(&o.cmd.motor[..2], &[1.5, -0.5]);
+        assert_eq!((o.vtol_seq, o.arm_seq), (2, 1));
+    }
+    // The outbox busy on an arm tick: the command waits, and the next (VTOL) tick delivers it.
+    {
+        let _held = outbox.lock().unwrap();
+        l.send(&arm_tick([0.7, 0.2]));
+    }
+    l.send(&vtol_tick);
+    let o = outbox.lock().unwrap();
+    assert_eq!(&o.cmd.motor[..2], &[0.7, 0.2]);
+    assert_eq!((o.vtol_seq, o.arm_seq), (3, 2));
+    drop(o);
+    // A disarm always reaches the servos.
+    l.send(&ActuatorCommand::default());
+    let o = outbox.lock().unwrap();
+    assert_eq!(&o.cmd.motor[..2], &[0.0, 0.0]);
+    assert_eq!(o.arm_seq, 3);
+}
