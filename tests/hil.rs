@@ -427,16 +427,9 @@ fn serial_path_end_to_end() {
         drop(hil);
     }
 
-    // 2. Corrupted bytes at 1 %: rejected by the CRC, the flight completes, the counters say so.
-    {
-        let hil = Hil::start(&["--corrupt", "0.01"]);
-        let cal = calibrate(&hil);
-        let f = fly_recorded(&hil, &["--calibration", &cal], "corrupt.rec");
-        if let Some(f) = completed(f, &hil, "corrupted bytes") {
-            assert!(num(&f.out, "vtol_errors") > 0.0, "{}", f.out);
-            assert!(f.out.contains("\"failsafe\": null"), "{}", f.out);
-        }
-    }
+    // Corrupted bytes (1 %) are protocol logic, not timing: the serial link's unit test
+    // `a_stream_with_one_percent_corrupted_bytes_loses_only_the_corrupted_frames` covers them
+    // off real time.
 
     // 3. The servos stop answering: the arm link is lost and the vehicle lands, and the loop's
     //    timing does not care (the arm's I/O thread waits, not the loop).

@@ -636,8 +636,8 @@ impl State {
                         let e = tr.link_ends[k];
                         ends[k] = [e.x as f32, e.y as f32, e.z as f32];
                     }
-                    let mut att = [[0f32; 2]; 4];
-                    let arms = self.arms.min(4);
+                    let mut att = [[0f32; 2]; crate::vehicle::MAX_ARMS];
+                    let arms = self.arms.min(crate::vehicle::MAX_ARMS);
                     for (i, a) in att.iter_mut().enumerate().take(arms) {
                         let x = self.sim.attachment(i);
                         *a = [x[0] as f32, x[1] as f32];

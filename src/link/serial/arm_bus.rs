@@ -7,7 +7,7 @@ use super::port::{open, Port, PortGone};
 use super::SerialError;
 use crate::link::dxl::{self, inst, reg};
 use crate::link::MAX_LINKS;
-use crate::vehicle::{JointCalibration, Transmission, Transmissions, Vehicle};
+use crate::vehicle::{JointCalibration, Transmissions, Vehicle};
 use serialport::TTYPort;
 use std::time::{Duration, Instant};
 
@@ -28,13 +28,6 @@ pub fn bus_ids_and_limits(vehicle: &Vehicle) -> (Vec<u8>, Vec<f64>) {
             (a.bus_id.unwrap_or(k as u8 + 1), a.velocity_limit)
         })
         .unzip()
-}
-
-/// Each joint's (first of its arm, transmission), as a list: [`Vehicle::transmissions`] for
-/// callers that index it.
-pub fn transmissions(vehicle: &Vehicle) -> Vec<(bool, Transmission)> {
-    let t = vehicle.transmissions();
-    (0..t.len()).filter_map(|k| t.get(k)).collect()
 }
 
 /// The arm bus, synchronously: one 250 Hz cycle is a Sync Write of Goal Velocity and a Sync Read

@@ -18,9 +18,7 @@ mod vtol_io;
 mod tests;
 
 pub use crate::vehicle::JointCalibration;
-pub use arm_bus::{
-    bus_ids_and_limits, joints_from_reading, transmissions, ArmBus, ArmReading, ARM_BAUD,
-};
+pub use arm_bus::{bus_ids_and_limits, joints_from_reading, ArmBus, ArmReading, ARM_BAUD};
 pub use port::{available_ports, latency_timer_ms, PortGone};
 
 use super::dxl;

@@ -472,3 +472,56 @@ fn a_vtol_tick_never_overwrites_the_servos_command_regression() {
     assert_eq!(&o.cmd.motor[..2], &[0.0, 0.0]);
     assert_eq!(o.arm_seq, 3);
 }
+
+/// A telemetry stream with 1 % of its bytes corrupted (as `hil --corrupt 0.01` sends): every
+/// corrupted frame is rejected and counted, never taken for a good one, and the decoder finds
+/// the next frame, so the good ones keep arriving. (This was a real-time HIL flight; the
+/// protocol logic needs no clock.)
+#[test]
+fn a_stream_with_one_percent_corrupted_bytes_loses_only_the_corrupted_frames() {
+    let v = paper();
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let outbox = Mutex::new(Outbox::default());
+    let mut io = VtolIo::new(MemPort::new(silent()), 4, None);
+    let mut link = loop_side(&v, &slots);
+    let mut p = [0u8; vp::MAX_BODY];
+    let mut rng = 0x2545_f491_4f6c_dd1du64;
+    let mut next = move || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        rng
+    };
+    let (mut sent, mut corrupted) = (0u64, 0u64);
+    for k in 0..5000u32 {
+        let speeds = [100.0 + f64::from(k % 7), 200.0, 300.0, 400.0];
+        let n = vp::motors_payload(k, true, &speeds, &mut p);
+        let mut f = frame(kind::MOTORS, &p[..n]);
+        let mut hit = false;
+        for b in f.iter_mut() {
+            if next() % 100 == 0 {
+                *b ^= 1 << (next() % 8);
+                hit = true;
+            }
+        }
+        sent += 1;
+        corrupted += u64::from(hit);
+        io.port_mut().incoming.extend(f);
+        io.poll(&slots, &outbox).unwrap();
+    }
+    let mut m = LinkMeasurement::default();
+    assert!(link.receive(&mut m));
+    assert!(m.rotor_speed[1] == 200.0 && m.rotor_speed[3] == 400.0);
+    let h = link.vtol_health();
+    // Every clean frame arrives; a corrupted one may also wreck its neighbour's start marker,
+    // so allow a few of those, but no more frames than were clean.
+    assert!(corrupted > 500, "{corrupted} of {sent} frames corrupted");
+    assert!(h.frames <= sent - corrupted, "{} frames taken", h.frames);
+    assert!(
+        h.frames >= sent - corrupted - corrupted / 5,
+        "{} good frames of {} clean",
+        h.frames,
+        sent - corrupted
+    );
+    assert!(h.errors > 0 && !h.lost);
+}
