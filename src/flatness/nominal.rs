@@ -10,7 +10,7 @@
 
 use super::jet::{rotate_xz, Jet, Jet2};
 use super::plan::Plan;
-use super::trajectory::{FlatOutputs, Form};
+use super::trajectory::FlatOutputs;
 use crate::vehicle::{Vehicle, GRAVITY, MAX_LINKS};
 use nalgebra::{Matrix3, Vector3};
 use std::fmt;
@@ -182,7 +182,7 @@ pub fn from_flat_outputs(
     for (sc, q) in ws.sc.iter_mut().zip(&ws.flat.q) {
         *sc = q.sin_cos();
     }
-    let p0 = base_position(vehicle, &ws.flat, &ws.sc);
+    let p0 = ws.flat.base_position(vehicle, &ws.sc);
 
     // Joint and CoM positions along each arm, eq. (12)–(13).
     let mut k = 0;
@@ -298,24 +298,6 @@ pub fn from_flat_outputs(
         u_t_ff,
         u_r_ff,
     })
-}
-
-/// P0 from the flat outputs: itself, or (Fact 1) p0 = p_e − Σ R(q_i) d̄_i along arm 1, with
-/// `sc` the sines and cosines of the absolute link angles q.
-pub(super) fn base_position(vehicle: &Vehicle, flat: &FlatOutputs, sc: &[(Jet, Jet)]) -> Jet2 {
-    match flat.form {
-        Form::Base => flat.p,
-        Form::EndEffector => {
-            let mut p = flat.p;
-            if let Some(arm) = vehicle.arms.first() {
-                for (link, sc) in arm.links.iter().zip(sc) {
-                    let d_bar = rotate_xz(*sc, link.d_bar());
-                    p = [p[0] - d_bar[0], p[1] - d_bar[1]];
-                }
-            }
-            p
-        }
-    }
 }
 
 #[derive(Clone, Copy, PartialEq)]

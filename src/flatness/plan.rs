@@ -298,7 +298,7 @@ fn task_pose(vehicle: &Vehicle, task: &Trajectory, t: f64) -> Pose {
     task.eval(t, &mut out);
     let q: Vec<f64> = out.q.iter().map(|j| j.v()).collect();
     let sc: Vec<(Jet, Jet)> = out.q.iter().map(|j| j.sin_cos()).collect();
-    let p0 = super::nominal::base_position(vehicle, &out, &sc);
+    let p0 = out.base_position(vehicle, &sc);
     Pose {
         x0: p0[0].v(),
         z0: p0[1].v(),

@@ -4,7 +4,7 @@
 //! or arm 1's end effector's) and the absolute link angles q from z_W. Each is
 //! `offset + amplitude · e(t) · sin(ω t + phase)`.
 
-use super::jet::Jet;
+use super::jet::{rotate_xz, Jet, Jet2};
 use crate::vehicle::{finite_field as finite, parse_toml, DescError, Vehicle};
 use serde::Deserialize;
 
@@ -378,5 +378,25 @@ impl Envelope {
             ));
         }
         Ok(())
+    }
+}
+
+impl FlatOutputs {
+    /// P0 from the flat outputs: itself, or (Fact 1) p0 = p_e − Σ R(q_i) d̄_i along arm 1, with
+    /// `sc` the sines and cosines of the absolute link angles q.
+    pub(super) fn base_position(&self, vehicle: &Vehicle, sc: &[(Jet, Jet)]) -> Jet2 {
+        match self.form {
+            Form::Base => self.p,
+            Form::EndEffector => {
+                let mut p = self.p;
+                if let Some(arm) = vehicle.arms.first() {
+                    for (link, sc) in arm.links.iter().zip(sc) {
+                        let d_bar = rotate_xz(*sc, link.d_bar());
+                        p = [p[0] - d_bar[0], p[1] - d_bar[1]];
+                    }
+                }
+                p
+            }
+        }
     }
 }
