@@ -7,6 +7,10 @@
 #
 # For a refactor that must not change behaviour: build the old commit's binary, copy it aside,
 # build the new one, run this. Exit 0 when everything matches.
+#
+# `compare` runs on one core: before 55085d5 it averaged the seeds in the order its threads
+# finished, so its last digits varied from run to run; on one core that order is the jobs'
+# order, which is what it uses since.
 set -euo pipefail
 old=$1 new=$2
 dir=$(mktemp -d)
@@ -15,8 +19,9 @@ fail=0
 same() { if cmp -s "$dir/old.$1" "$dir/new.$1"; then echo "same: $2"; else echo "DIFFERENT: $2"; fail=1; fi; }
 for who in old new; do
   bin=${!who}
-  "$bin" compare --json >"$dir/$who.ideal" 2>/dev/null
-  "$bin" compare --model realistic --json >"$dir/$who.realistic" 2>/dev/null
+  pin=(); command -v taskset >/dev/null && pin=(taskset -c 0)
+  "${pin[@]}" "$bin" compare --json >"$dir/$who.ideal" 2>/dev/null
+  "${pin[@]}" "$bin" compare --model realistic --json >"$dir/$who.realistic" 2>/dev/null
   "$bin" fly -t b --model realistic --seed 2 --json --record "$dir/$who-flight.rrd" >"$dir/$who.fly" 2>/dev/null
   "$bin" inspect "$dir/$who-flight.rrd" --json >"$dir/$who.inspect"
   # The record without its software and date lines and without the measured compute time.
