@@ -643,6 +643,7 @@ impl eframe::App for StationApp {
         StationApp::ui(self, ui);
     }
     fn on_exit(&mut self, _gl: Option<&eframe::glow::Context>) {
+        self.session.close();
         if self.frame_report {
             println!("{}", self.frame_json());
         }

@@ -9,7 +9,7 @@
 
 use crossbeam_channel::Receiver;
 use pam_station::flatness::FeedForwardMode;
-use pam_station::flight::runner::{Clock, RunReport};
+use pam_station::flight::runner::{self, Clock, RunReport};
 use pam_station::flight::{OperatorCommand, Sample};
 use pam_station::link::estimator::EstimatorMonitor;
 use pam_station::link::{BaseState, Link, LinkHealth, LinkMeasurement, StateSource};
@@ -261,6 +261,20 @@ impl Session {
                     self.conn = Conn::Connected(Box::new(link));
                 }
                 Err(failed.error.to_string())
+            }
+        }
+    }
+
+    /// The window is closing: a running flight lands and disarms, and the session waits up to
+    /// [`runner::SHUTDOWN_WAIT`] for it, so that its record is complete. This one blocks.
+    pub fn close(&mut self) {
+        if let Conn::Flying(f) = std::mem::replace(&mut self.conn, Conn::Idle) {
+            if let Some(Ok(o)) = f.land_and_wait(runner::SHUTDOWN_WAIT) {
+                self.last_flight = Some(FlightResult {
+                    report: o.report,
+                    stats: o.stats,
+                    record: self.recording.take(),
+                });
             }
         }
     }

@@ -306,6 +306,18 @@ impl RunningFlight {
         }
     }
 
+    /// For a front-end that is closing: tells the loop its operator is gone (it lands and
+    /// disarms) and waits up to `wait` for the flight to end and its record to complete. This
+    /// one blocks, up to `wait`.
+    pub fn land_and_wait(self, wait: Duration) -> Option<Outcome> {
+        let RunningFlight {
+            control, outcome, ..
+        } = self;
+        let _ = control.send(OperatorCommand::Land);
+        drop(control);
+        outcome.recv_timeout(wait).ok()
+    }
+
     /// Waits for the flight to end and its record to complete (the command line).
     pub fn finish(self) -> Outcome {
         let outcome = self.outcome.recv().map_err(|_| {
