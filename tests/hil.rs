@@ -288,7 +288,8 @@ fn out_of_scope(f: &Flown, hil: &Hil) -> Result<String, String> {
         "arm-link-lost" => (f.col("arm_age")[i], cfg.link_timeout, ARM_REPLY),
         _ => return Err(format!("{reason} at {t_fail} s is not a silence")),
     };
-    if !(age > limit) {
+    // A NaN age is no silence either.
+    if age.is_nan() || age <= limit {
         return Err(format!(
             "{reason} at {t_fail} s on a {age} s silence, under its {limit} s threshold"
         ));
