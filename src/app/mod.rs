@@ -29,7 +29,7 @@ use pam_station::flight::OperatorCommand;
 use pam_station::link::StatePath;
 use pam_station::sim::ModelKind;
 use pam_station::station::{
-    load_gains, load_site, load_trajectory, load_vehicle, FlightSetup, LinkKind, RecordMeta,
+    self, load_gains, load_site, load_trajectory, load_vehicle, FlightSetup, LinkKind, RecordMeta,
     StationError as Fail, DEFAULT_RATES,
 };
 use pam_station::vehicle::{Site, Vehicle};
@@ -167,6 +167,11 @@ impl StationApp {
             seed: 1,
             state: StatePath::Mocap,
         });
+        session.set_calibration(station::load_calibration(
+            None,
+            &vehicle,
+            vsource.dir.as_deref(),
+        ));
         session.connect(&vehicle);
         let tuned_path = format!("{}-tuned.toml", vehicle.name);
         let mut app = Self {
@@ -334,6 +339,11 @@ impl StationApp {
                     still_task(&v)
                 };
                 self.session.disconnect();
+                self.session.set_calibration(station::load_calibration(
+                    None,
+                    &v,
+                    vs.dir.as_deref(),
+                ));
                 self.designer = Designer::new(&v, &task);
                 self.tuning = Tuning::new(g, self.tuning.mode, format!("{}-tuned.toml", v.name));
                 self.vehicle_panel.message =

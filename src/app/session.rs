@@ -14,7 +14,8 @@ use pam_station::flight::{OperatorCommand, Sample};
 use pam_station::link::estimator::EstimatorMonitor;
 use pam_station::link::{BaseState, Link, LinkHealth, LinkMeasurement, StateSource};
 use pam_station::station::{
-    self, AnyLink, Connected, FlightSetup, PlanChecks, RunningFlight, StartOptions, StationError,
+    self, AnyLink, Connected, FlightSetup, LoadedCalibration, PlanChecks, RunningFlight,
+    StartOptions, StationError,
 };
 use pam_station::telemetry::TelemetryStats;
 use pam_station::vehicle::{JointCalibration, Vehicle};
@@ -64,6 +65,9 @@ pub struct Session {
     conn: Conn,
     /// Calibration of the arm's joints for a serial link (the vehicle's calibration file).
     pub calibration: Vec<JointCalibration>,
+    /// Why the calibration is the defaults (no file yet), or why it could not be read: shown
+    /// with the serial link's warnings.
+    pub calibration_note: Option<String>,
     pub last_error: Option<String>,
     pub warnings: Vec<String>,
     pub verdict: Verdict,
@@ -95,6 +99,7 @@ impl Session {
             choice,
             conn: Conn::Idle,
             calibration: Vec::new(),
+            calibration_note: None,
             last_error: None,
             warnings: Vec::new(),
             verdict: Verdict::default(),
@@ -122,6 +127,22 @@ impl Session {
     }
     pub fn is_flying(&self) -> bool {
         matches!(self.conn, Conn::Flying(_))
+    }
+
+    /// The joint calibration a serial link will read its encoders through: the vehicle's file,
+    /// or the defaults with a note why.
+    pub fn set_calibration(&mut self, loaded: Result<LoadedCalibration, StationError>) {
+        match loaded {
+            Ok(c) => {
+                self.calibration = c.joints;
+                self.calibration_note = c.warning;
+            }
+            Err(e) => {
+                self.calibration = Vec::new();
+                self.calibration_note =
+                    Some(format!("joint calibration not loaded (defaults used): {e}"));
+            }
+        }
     }
 
     /// Opens the chosen link. The simulated vehicle connects at once; serial ports open on a
@@ -159,6 +180,9 @@ impl Session {
         match result {
             Ok(c) => {
                 self.warnings = c.warnings;
+                if matches!(self.choice, LinkChoice::Serial { .. }) {
+                    self.warnings.extend(self.calibration_note.clone());
+                }
                 self.estimator = c.estimator;
                 self.conn = Conn::Connected(Box::new(c.link));
             }
