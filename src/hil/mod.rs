@@ -68,14 +68,7 @@ impl Hil {
         // masters read nothing (a hang-up), which the emulators tolerate.
         drop(vtol_slave);
         drop(arm_slave);
-        let sim = Sim::new(
-            vehicle,
-            SimConfig {
-                model,
-                seed,
-                ..SimConfig::default()
-            },
-        );
+        let sim = Sim::new(vehicle, SimConfig::seeded(model, seed));
         let truth = Arc::new(Mutex::new(sim.truth().clone()));
         let stop = Arc::new(AtomicBool::new(false));
         let faults = Arc::new(HilFaults::default());

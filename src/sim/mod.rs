@@ -77,6 +77,17 @@ impl Default for SimConfig {
     }
 }
 
+impl SimConfig {
+    /// `model` with `seed`, at the default rate and gravity.
+    pub fn seeded(model: ModelKind, seed: u64) -> Self {
+        Self {
+            model,
+            seed,
+            ..Self::default()
+        }
+    }
+}
+
 /// One joint's actuator, as simulated.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Servo {

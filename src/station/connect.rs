@@ -119,14 +119,7 @@ pub struct Connected {
 
 /// The in-process simulated vehicle, at rest on the ground.
 pub fn sim_link(vehicle: &Vehicle, model: ModelKind, seed: u64, state: StatePath) -> SimLink {
-    let sim = Sim::new(
-        vehicle,
-        SimConfig {
-            model,
-            seed,
-            ..SimConfig::default()
-        },
-    );
+    let sim = Sim::new(vehicle, SimConfig::seeded(model, seed));
     SimLink::with_state(vehicle, sim, state)
 }
 
