@@ -268,17 +268,81 @@ pub fn read_record_file(path: &std::path::Path) -> Result<Record, RecordError> {
     Ok(rec)
 }
 
-fn read_lines(input: impl std::io::BufRead) -> Result<Record, RecordError> {
+/// The first line of every record: the format, checked before anything else is read.
+pub const FORMAT_LINE: &str = "# pam-station flight record, format 1";
+
+/// The longest line a record may have [bytes]: a row of 64 links and 16 rotors is under 8 kB,
+/// and metadata lines (a whole vehicle file is one line per file line) are shorter still.
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
+/// Reads one line of at most [`MAX_LINE_BYTES`] into `buf` (without its `\n`); `Ok(false)` at
+/// the end of the input.
+fn read_bounded_line(
+    input: &mut impl std::io::BufRead,
+    buf: &mut Vec<u8>,
+    line: usize,
+) -> Result<bool, RecordError> {
+    use std::io::{BufRead, Read};
+    buf.clear();
+    let limit = MAX_LINE_BYTES as u64 + 1;
+    let n = input
+        .by_ref()
+        .take(limit)
+        .read_until(b'\n', buf)
+        .map_err(|e| RecordError {
+            line,
+            reason: format!("cannot read: {e}"),
+        })?;
+    if n == 0 {
+        return Ok(false);
+    }
+    if buf.last() == Some(&b'\n') {
+        buf.pop();
+        if buf.last() == Some(&b'\r') {
+            buf.pop();
+        }
+    } else if n as u64 == limit {
+        return Err(RecordError {
+            line,
+            reason: format!("longer than {MAX_LINE_BYTES} bytes: not a pam-station record"),
+        });
+    }
+    Ok(true)
+}
+
+fn read_lines(mut input: impl std::io::BufRead) -> Result<Record, RecordError> {
     let mut rec = Record::default();
     // A bad row is an error only if another line follows it: a killed process may leave a
     // half-written last line, and the rows before it stand.
     let mut pending: Option<RecordError> = None;
     let mut nums: Vec<f64> = Vec::new();
-    for (i, line) in input.lines().enumerate() {
-        let line = line.map_err(|e| RecordError {
+    // Each text column's labels by name, so that a row's lookup does not grow with them.
+    let mut codes_of: Vec<std::collections::HashMap<String, u32>> = Vec::new();
+    let mut buf = Vec::new();
+    let mut i = 0;
+    loop {
+        let more = read_bounded_line(&mut input, &mut buf, i + 1)?;
+        if !more {
+            break;
+        }
+        let line = std::str::from_utf8(&buf).map_err(|_| RecordError {
             line: i + 1,
-            reason: format!("cannot read: {e}"),
+            reason: "not UTF-8 text: not a pam-station record".into(),
         })?;
+        i += 1;
+        if i == 1 {
+            if line != FORMAT_LINE {
+                let shown: String = line.chars().take(60).collect();
+                return Err(RecordError {
+                    line: 1,
+                    reason: format!(
+                        "not a pam-station record: the first line must be `{FORMAT_LINE}` (got `{shown}`)"
+                    ),
+                });
+            }
+            continue;
+        }
+        let i = i - 1;
         if let Some(e) = pending.take() {
             return Err(e);
         }
@@ -312,6 +376,12 @@ fn read_lines(input: impl std::io::BufRead) -> Result<Record, RecordError> {
                         Series::Num(Vec::new())
                     }
                 })
+                .collect();
+            codes_of = rec
+                .series
+                .iter()
+                .filter(|s| matches!(s, Series::Text { .. }))
+                .map(|_| std::collections::HashMap::new())
                 .collect();
             continue;
         }
@@ -352,7 +422,7 @@ fn read_lines(input: impl std::io::BufRead) -> Result<Record, RecordError> {
             pending = Some(e);
             continue;
         }
-        let mut k = 0;
+        let (mut k, mut t) = (0, 0);
         for (series, f) in rec.series.iter_mut().zip(line.split(',')) {
             match series {
                 Series::Num(v) => {
@@ -360,14 +430,18 @@ fn read_lines(input: impl std::io::BufRead) -> Result<Record, RecordError> {
                     k += 1;
                 }
                 Series::Text { codes, labels } => {
-                    let code = match labels.iter().position(|l| l == f) {
-                        Some(c) => c,
+                    let map = &mut codes_of[t];
+                    let code = match map.get(f) {
+                        Some(c) => *c,
                         None => {
+                            let c = u32::try_from(labels.len()).unwrap_or(u32::MAX);
                             labels.push(f.to_string());
-                            labels.len() - 1
+                            map.insert(f.to_string(), c);
+                            c
                         }
                     };
-                    codes.push(code as u32);
+                    codes.push(code);
+                    t += 1;
                 }
             }
         }
@@ -585,5 +659,51 @@ mod tests {
         assert!(read_record(TEXT).unwrap().export_csv(&out).is_err());
         let e = read_record_file(&dir.join("absent.rec")).unwrap_err();
         assert!(e.to_string().starts_with("cannot read: "), "{e}");
+    }
+
+    #[test]
+    fn a_csv_is_not_a_record() {
+        let csv = TEXT.lines().skip(2).collect::<Vec<_>>().join("\n");
+        let e = read_record(&csv).unwrap_err().to_string();
+        assert!(
+            e.starts_with("line 1: not a pam-station record: the first line must be `# pam-station flight record, format 1` (got `tick,t,phase"),
+            "{e}"
+        );
+        let later = TEXT.replace("format 1", "format 2");
+        assert!(read_record(&later).is_err());
+        assert!(read_record("").is_err());
+    }
+
+    #[test]
+    fn an_endless_line_stops_at_the_bound() {
+        // `/dev/zero`: no newline ever. The reader stops after MAX_LINE_BYTES + 1 bytes.
+        let zeros = std::io::Read::take(std::io::repeat(0), 1 << 40);
+        let e = read_lines(std::io::BufReader::new(zeros)).unwrap_err();
+        assert_eq!(e.line, 1);
+        assert!(e.reason.contains("longer than 1048576 bytes"), "{e}");
+        let mut long = format!("{FORMAT_LINE}\n# note: ");
+        long.push_str(&"x".repeat(MAX_LINE_BYTES));
+        let e = read_record(&long).unwrap_err();
+        assert_eq!(e.line, 2, "{e}");
+        let e = read_record_file(std::path::Path::new("/dev/zero")).unwrap_err();
+        assert!(e.reason.contains("not a pam-station record"), "{e}");
+    }
+
+    #[test]
+    fn many_distinct_labels_read_in_linear_time() {
+        // 100k rows, each with its own label: the lookup is a hash, not a scan of the labels.
+        let mut text = String::from(FORMAT_LINE);
+        text.push_str("\ntick,phase\n");
+        let rows = 100_000;
+        for k in 0..rows {
+            text.push_str(&format!("{k},p{k}\n"));
+        }
+        let start = std::time::Instant::now();
+        let r = read_record(&text).unwrap();
+        let took = start.elapsed();
+        assert_eq!(r.len(), rows);
+        assert_eq!(r.text("phase", 76_543), Some("p76543"));
+        assert_eq!(r.text("phase", 0), Some("p0"));
+        assert!(took.as_secs_f64() < 2.0, "took {took:?}");
     }
 }
