@@ -1,7 +1,7 @@
 //! Workflows before the first flight: joint calibration and the motor test.
 
 use super::{load_vehicle, Fail};
-use pam_station::link::serial::{bus_ids_and_limits, ArmBus, ArmReading};
+use pam_station::link::serial::{bus_ids_and_limits, ArmBus, ArmReading, SerialError};
 use pam_station::link::vtol_proto::{self as vp, kind};
 use pam_station::link::MAX_LINKS;
 use pam_station::station::calibration as cal;
@@ -59,8 +59,10 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
     let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
     let (ids, limits) = bus_ids_and_limits(&vehicle);
     let n = ids.len();
-    let mut bus =
-        ArmBus::open(&args.arm, &ids, &limits).map_err(|e| Fail::Runtime(e.to_string()))?;
+    let mut bus = ArmBus::open(&args.arm, &ids, &limits).map_err(|e| match e {
+        SerialError::Open { .. } => Fail::BadInput(e.to_string()),
+        _ => Fail::Runtime(e.to_string()),
+    })?;
     if args.mocap.is_none() {
         println!(
             "calibrating `{}` with the arm held in its rest pose ({}), servos holding still",
@@ -202,7 +204,7 @@ pub fn motor_test(args: MotorTestArgs) -> Result<i32, Fail> {
     let mut port = serialport::new(&args.vtol, vp::BAUD)
         .timeout(Duration::from_millis(2))
         .open_native()
-        .map_err(|e| Fail::Runtime(format!("{}: cannot open: {e}", args.vtol)))?;
+        .map_err(|e| Fail::BadInput(format!("{}: cannot open: {e}", args.vtol)))?;
     let r = vehicle.rotors.count();
     let mut wire = [0u8; vp::MAX_WIRE];
     let mut payload = [0u8; 64];

@@ -4,7 +4,7 @@
 
 use super::StationError;
 use crate::link::estimator::EstimatorMonitor;
-use crate::link::serial::SerialLink;
+use crate::link::serial::{SerialError, SerialLink};
 use crate::link::sim::SimLink;
 use crate::link::{
     ActuatorCommand, BaseState, FaultKind, GroundTruth, Link, LinkHealth, LinkMeasurement, Plant,
@@ -149,7 +149,13 @@ pub fn connect(
         }
         LinkChoice::Serial { vtol, arm, mocap } => {
             let l = SerialLink::open_with_state(vehicle, vtol, arm, calibration, mocap.clone())
-                .map_err(|e| StationError::Runtime(e.to_string()))?;
+                .map_err(|e| match e {
+                    // A port that cannot be opened is the operator's to mend: the path.
+                    SerialError::Open { .. } => StationError::BadInput(e.to_string()),
+                    SerialError::Servo { .. } | SerialError::Start { .. } => {
+                        StationError::Runtime(e.to_string())
+                    }
+                })?;
             Ok(Connected {
                 warnings: l.warnings.clone(),
                 estimator: l.estimator_monitor(),

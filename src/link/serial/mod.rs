@@ -38,8 +38,12 @@ use std::time::{Duration, Instant};
 /// Why a serial link cannot be opened.
 #[derive(Debug, thiserror::Error)]
 pub enum SerialError {
+    /// A port (or the NatNet socket) that cannot be opened: bad input, the path is named.
     #[error("{port}: cannot open: {reason}")]
     Open { port: String, reason: String },
+    /// An I/O thread that could not start: a runtime failure.
+    #[error("{port}: cannot start its I/O thread: {reason}")]
+    Start { port: String, reason: String },
     #[error("{port}: servo {id} {what}")]
     Servo { port: String, id: u8, what: String },
 }
@@ -119,7 +123,7 @@ impl SerialLink {
                     .spawn(move || {
                         estimator_io::estimator_thread(epoch, irx, prx, &slots, &cell, &stop)
                     })
-                    .map_err(|e| SerialError::Open {
+                    .map_err(|e| SerialError::Start {
                         port: "estimator".into(),
                         reason: e.to_string(),
                     })?,
@@ -134,7 +138,7 @@ impl SerialLink {
                 std::thread::Builder::new()
                     .name("pam-vtol-io".into())
                     .spawn(move || vtol_io::vtol_thread(io, &slots, &outbox, &stop))
-                    .map_err(|e| SerialError::Open {
+                    .map_err(|e| SerialError::Start {
                         port: vtol_port.to_string(),
                         reason: e.to_string(),
                     })?,
@@ -150,7 +154,7 @@ impl SerialLink {
                 std::thread::Builder::new()
                     .name("pam-arm-io".into())
                     .spawn(move || arm_io::arm_thread(io, &slots, &outbox, &stop))
-                    .map_err(|e| SerialError::Open {
+                    .map_err(|e| SerialError::Start {
                         port: arm_port.to_string(),
                         reason: e.to_string(),
                     })?,
