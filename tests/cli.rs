@@ -315,3 +315,322 @@ fn shipped_assets_are_built_in_when_run_elsewhere() {
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
 }
+
+/// Every duration, ramp, rate and fault time has an upper bound (`docs/safety.md`): exit 2,
+/// one line naming the flag or the field.
+#[test]
+fn durations_ramps_rates_and_fault_times_are_bounded() {
+    let fly = |extra: &[&str]| {
+        let mut a = vec!["fly", "-t", "a"];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    // 1e300 used to wrap the sample count to 0 and pass the arming check at once.
+    assert_bad_input(&fly(&["--duration", "1e300"]), &["--duration", "3600"]);
+    assert_bad_input(&fly(&["--duration", "1e9"]), &["--duration", "3600"]);
+    assert_bad_input(&fly(&["--duration", "3600"]), &["--duration", "3600"]);
+    assert_bad_input(&fly(&["--vtol-rate", "1e9"]), &["--vtol-rate", "2000"]);
+    assert_bad_input(&fly(&["--vtol-rate", "0.5"]), &["--vtol-rate"]);
+    assert_bad_input(&fly(&["--arm-rate", "1e-300"]), &["--arm-rate"]);
+    assert_bad_input(
+        &fly(&["--vtol-rate", "500", "--arm-rate", "300"]),
+        &["--arm-rate", "divide"],
+    );
+    assert_bad_input(
+        &fly(&["--fault", "kill@1e300"]),
+        &["--fault kill@1e300", "7200"],
+    );
+    assert_bad_input(&fly(&["--fault", "state-drop@7201"]), &["--fault", "7200"]);
+    let nominal = |extra: &[&str]| {
+        let mut a = vec!["nominal", "-t", "a"];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    assert_bad_input(&nominal(&["--duration", "1e300"]), &["--duration"]);
+    assert_bad_input(&nominal(&["--ramp", "601"]), &["--ramp", "600"]);
+    assert_bad_input(&nominal(&["--ramp", "1e300"]), &["--ramp"]);
+    assert_bad_input(&nominal(&["--rate", "1e6"]), &["--rate", "2000"]);
+    assert_bad_input(&nominal(&["--rate", "0.1"]), &["--rate"]);
+    // `nominal` wrote 6.8 GB: a long CSV needs --max-rows.
+    assert_bad_input(
+        &nominal(&["--duration", "3000", "--rate", "2000"]),
+        &["--max-rows", "rows"],
+    );
+    assert_bad_input(
+        &nominal(&["--duration", "2", "--rate", "100", "--max-rows", "10"]),
+        &["--max-rows 10"],
+    );
+    let o = nominal(&[
+        "--duration",
+        "2",
+        "--rate",
+        "10",
+        "--ramp",
+        "0",
+        "--max-rows",
+        "21",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // Trajectory files: duration, ramp, omega.
+    let traj = std::fs::read_to_string("assets/trajectories/a.toml").unwrap();
+    for (name, from, to, field) in [
+        (
+            "t-dur.toml",
+            "\nduration = ",
+            "\nduration = 1e300 #",
+            "duration",
+        ),
+        ("t-ramp.toml", "\nramp = ", "\nramp = 1e9 #", "ramp"),
+        ("t-omega.toml", "\nomega = ", "\nomega = 1e6 #", "omega"),
+    ] {
+        let text = traj.replacen(from, to, 1);
+        assert_ne!(text, traj, "{name}");
+        let p = scratch(name, &text);
+        assert_bad_input(
+            &run(&["nominal", "-t", p.to_str().unwrap()]),
+            &[name, field],
+        );
+    }
+    // The HIL's fault times, checked before it opens anything.
+    let hil = |extra: &[&str]| {
+        let mut a = vec!["hil"];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    assert_bad_input(
+        &hil(&["--stall-servos-after", "1e300"]),
+        &["--stall-servos-after", "7200"],
+    );
+    assert_bad_input(&hil(&["--mocap-gap", "1e300:1"]), &["--mocap-gap", "7200"]);
+    assert_bad_input(&hil(&["--mocap-gap", "1:1e300"]), &["--mocap-gap", "60"]);
+}
+
+/// The vehicle file's limits, validated at load (issue 16): still exit 2 from the command line.
+#[test]
+fn vehicle_limits_exit_2() {
+    for (name, text, needle) in [
+        (
+            "rotors10.toml",
+            PAPER.replacen("count = 4", "count = 10", 1),
+            "rotors",
+        ),
+        (
+            "rotors2e9.toml",
+            PAPER.replacen("count = 4", "count = 2000000000", 1),
+            "rotors",
+        ),
+        (
+            "dup-ids.toml",
+            PAPER.replacen("bus_id = 2", "bus_id = 1", 1),
+            "bus_id",
+        ),
+    ] {
+        assert_ne!(text, PAPER, "{name}");
+        let p = scratch(name, &text);
+        assert_bad_input(
+            &run(&["fly", "-t", "a", "--vehicle", p.to_str().unwrap()]),
+            &[name, needle],
+        );
+    }
+}
+
+/// `sim --inputs`: the rows' spacing and span are bounded; a replay that diverges stops with
+/// exit 1 and says when.
+#[test]
+fn sim_bounds_its_inputs_and_stops_on_divergence() {
+    let o = run(&["nominal", "-t", "a", "--rate", "100", "--duration", "1"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let csv = String::from_utf8(o.stdout).unwrap();
+    let mut lines = csv.lines();
+    let header = lines.next().unwrap().to_string();
+    let rows: Vec<&str> = lines.collect();
+    let retime = |dt: f64, n: usize| {
+        let mut s = header.clone();
+        for (k, r) in rows.iter().take(n).enumerate() {
+            let (_, rest) = r.split_once(',').unwrap();
+            s.push_str(&format!("\n{:?},{rest}", k as f64 * dt));
+        }
+        s.push('\n');
+        s
+    };
+    for (name, dt, n, needle) in [
+        ("wide.csv", 5.0, 3, "spacing"),
+        ("narrow.csv", 1e-6, 3, "spacing"),
+        ("long.csv", 1.0, 7300, "7200"),
+    ] {
+        let text = if n > rows.len() {
+            let mut s = header.clone();
+            for k in 0..n {
+                let (_, rest) = rows[k % rows.len()].split_once(',').unwrap();
+                s.push_str(&format!("\n{:?},{rest}", k as f64 * dt));
+            }
+            s
+        } else {
+            retime(dt, n)
+        };
+        let p = scratch(name, &text);
+        assert_bad_input(
+            &run(&["sim", "--inputs", p.to_str().unwrap()]),
+            &[name, needle],
+        );
+    }
+    // A thrust of 1e300 N diverges: exit 1, naming the time.
+    let cols: Vec<&str> = header.split(',').collect();
+    let ut = cols.iter().position(|c| *c == "u_t").unwrap();
+    let mut text = header.clone();
+    for r in &rows {
+        let mut f: Vec<String> = r.split(',').map(String::from).collect();
+        f[ut] = "1e300".into();
+        text.push('\n');
+        text.push_str(&f.join(","));
+    }
+    let p = scratch("diverge.csv", &text);
+    let out = p.with_extension("out.csv");
+    let o = run(&[
+        "sim",
+        "--inputs",
+        p.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("diverged at t = "), "{e}");
+    assert!(!out.exists(), "no output of a diverged replay");
+    // --out over the input is refused.
+    let good = scratch("good.csv", &csv);
+    assert_bad_input(
+        &run(&[
+            "sim",
+            "--inputs",
+            good.to_str().unwrap(),
+            "--out",
+            good.to_str().unwrap(),
+        ]),
+        &["--out", "destroy"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(&good).unwrap(),
+        csv,
+        "the input stands"
+    );
+}
+
+/// `inspect X --csv X` truncated the record: an output that is an input is refused; several
+/// records with one stem export to different files.
+#[test]
+fn exports_never_destroy_a_record_or_each_other() {
+    let dir = std::env::temp_dir().join(format!("pam-station-cli-rec-{}", std::process::id()));
+    for sub in ["one", "two"] {
+        std::fs::create_dir_all(dir.join(sub)).unwrap();
+    }
+    let rec = dir.join("one/flight.rec");
+    let o = run(&[
+        "fly",
+        "-t",
+        "a",
+        "--duration",
+        "0",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(o.status.code() == Some(0), "{}", stderr(&o));
+    let rec2 = dir.join("two/flight.rec");
+    std::fs::copy(&rec, &rec2).unwrap();
+    let before = std::fs::read(&rec).unwrap();
+    assert!(!before.is_empty());
+    let r = rec.to_str().unwrap();
+    assert_bad_input(&run(&["inspect", r, "--csv", r]), &["--csv", "destroy"]);
+    // Another name for it: a symbolic link.
+    let link = dir.join("alias.rec");
+    let _ = std::fs::remove_file(&link);
+    std::os::unix::fs::symlink(&rec, &link).unwrap();
+    assert_bad_input(
+        &run(&["inspect", r, "--csv", link.to_str().unwrap()]),
+        &["--csv", "destroy"],
+    );
+    // An .rrd's companion .rec is an input too.
+    let rrd = dir.join("one/flight.rrd");
+    std::fs::write(&rrd, b"").unwrap();
+    assert_bad_input(
+        &run(&["inspect", rrd.to_str().unwrap(), "--csv", r]),
+        &["--csv", "destroy"],
+    );
+    assert_eq!(std::fs::read(&rec).unwrap(), before, "the record stands");
+    // Same stem in two folders: two files.
+    let out = dir.join("csv");
+    let o = run(&[
+        "inspect",
+        r,
+        rec2.to_str().unwrap(),
+        "--csv",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let mut names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["one-flight.csv", "two-flight.csv"]);
+    // The same record twice: a counter.
+    let out2 = dir.join("csv2");
+    let o = run(&["inspect", r, r, "--csv", out2.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert_eq!(std::fs::read_dir(&out2).unwrap().count(), 2);
+    // A CSV is not a record; /dev/zero ends at the line bound.
+    let csv = scratch("plain.csv", "t,x\n0,1\n");
+    assert_bad_input(
+        &run(&["inspect", csv.to_str().unwrap()]),
+        &["plain.csv", "not a pam-station record"],
+    );
+    assert_bad_input(
+        &run(&["inspect", "/dev/zero"]),
+        &["/dev/zero", "not a pam-station record"],
+    );
+    // nominal --out over its trajectory file.
+    let traj = scratch(
+        "t-out.toml",
+        &std::fs::read_to_string("assets/trajectories/a.toml").unwrap(),
+    );
+    let t = traj.to_str().unwrap();
+    assert_bad_input(
+        &run(&["nominal", "-t", t, "--out", t]),
+        &["--out", "destroy"],
+    );
+}
+
+/// A port that cannot be opened is bad input: exit 2, naming the path.
+#[test]
+fn ports_that_cannot_be_opened_exit_2() {
+    let o = run(&[
+        "fly",
+        "-t",
+        "a",
+        "--link",
+        "serial",
+        "--vtol",
+        "/nonexistent-v",
+        "--arm",
+        "/nonexistent-a",
+    ]);
+    assert_bad_port(&o, &["/nonexistent-"]);
+    assert_bad_port(
+        &run(&["calibrate", "--arm", "/nonexistent-a"]),
+        &["/nonexistent-a"],
+    );
+    assert_bad_port(
+        &run(&["motor-test", "--vtol", "/nonexistent-v", "--yes"]),
+        &["/nonexistent-v"],
+    );
+}
+
+/// Exit 2, the last line of stderr naming the port (a calibration warning may come first).
+fn assert_bad_port(o: &Output, needles: &[&str]) {
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(o));
+    let e = stderr(o);
+    let last = e.trim_end().lines().last().unwrap_or_default();
+    for n in needles {
+        assert!(last.contains(n), "`{n}` missing from: {e}");
+    }
+}

@@ -1,6 +1,6 @@
 //! `pam-station fly` and `pam-station compare`: closed-loop flights of the simulated vehicle.
 
-use super::{check_flag, load_gains, load_trajectory, load_vehicle, AxesArg, Fail};
+use super::{check_flag, check_rate, load_gains, load_trajectory, load_vehicle, AxesArg, Fail};
 use pam_station::flatness::{FeedForwardMode, Trajectory};
 use pam_station::flight::runner::Clock;
 use pam_station::link::StatePath;
@@ -43,7 +43,8 @@ pub struct FlyArgs {
     /// Simulation model.
     #[arg(long, value_enum, default_value = "ideal")]
     pub model: super::sim::Model,
-    /// Oscillation time at full amplitude [s], overriding the trajectory file's.
+    /// Oscillation time at full amplitude [s], overriding the trajectory file's; the task
+    /// (ramps included) lasts at most an hour.
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
     /// `virtual`: lock-step with the simulator, as fast as possible; `wall`: real time.
@@ -98,15 +99,16 @@ pub struct FlyArgs {
     /// Site file with the geofence [default: assets/sites/lab.toml, built in if absent].
     #[arg(long, value_name = "F")]
     pub site: Option<PathBuf>,
-    /// Propeller command rate [Hz]; the loop ticks at this rate.
+    /// Propeller command rate [Hz], from 1 to 2000; the loop ticks at this rate.
     #[arg(long, default_value_t = 500.0, value_name = "HZ")]
     pub vtol_rate: f64,
-    /// Arm command rate [Hz]; must divide the propeller rate.
+    /// Arm command rate [Hz], from 1 to 2000; must divide the propeller rate.
     #[arg(long, default_value_t = 250.0, value_name = "HZ")]
     pub arm_rate: f64,
     /// Inject a fault at T seconds after the start: state-freeze@T, state-drop@T,
     /// stuck-rotor[:N]@T, stall-joint[:N]@T, battery-cut@T, battery-low@T, vtol-link-loss@T,
-    /// arm-link-loss@T, nan-state@T, loop-panic@T, kill@T (N counts from 1). Repeatable.
+    /// arm-link-loss@T, nan-state@T, loop-panic@T, kill@T (N counts from 1; T at most 7200).
+    /// Repeatable.
     #[arg(long, value_name = "KIND@T")]
     pub fault: Vec<String>,
 }
@@ -196,9 +198,16 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
     let name = task.name.clone();
     let site = super::load_site(args.site.as_deref())?;
     let rates = (
-        check_flag("vtol-rate", args.vtol_rate, 0.0, true)?,
-        check_flag("arm-rate", args.arm_rate, 0.0, true)?,
+        check_rate("vtol-rate", args.vtol_rate)?,
+        check_rate("arm-rate", args.arm_rate)?,
     );
+    let ratio = rates.0 / rates.1;
+    if !(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
+        return Err(Fail::BadInput(format!(
+            "--arm-rate: must divide --vtol-rate (got {} Hz and {} Hz)",
+            rates.1, rates.0
+        )));
+    }
     let mode = FeedForwardMode::from(args.feedforward);
     let model = ModelKind::from(args.model);
     let link_kind = match args.link {

@@ -3,8 +3,13 @@
 use super::{load_vehicle, Fail};
 use pam_station::hil::Hil;
 use pam_station::sim::ModelKind;
+use pam_station::station::faults::MAX_FAULT_T_S;
 use std::io::Write;
 use std::path::PathBuf;
+
+/// The longest motion-capture gap `--mocap-gap` injects [s]: a minute, far beyond the 50 ms
+/// after which the state is stale (`docs/safety.md`).
+pub const MAX_MOCAP_GAP_S: f64 = 60.0;
 
 #[derive(clap::Args, Debug)]
 pub struct HilArgs {
@@ -20,7 +25,8 @@ pub struct HilArgs {
     /// Corrupt this fraction of the bytes it sends [0–1], for fault tests.
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     pub corrupt: f64,
-    /// The servos stop answering this many seconds after the start, for fault tests.
+    /// The servos stop answering this many seconds after the start (at most 7200), for fault
+    /// tests.
     #[arg(long, value_name = "S")]
     pub stall_servos_after: Option<f64>,
     /// The servo with this bus ID reports an overload (hardware alert) from the start.
@@ -29,7 +35,8 @@ pub struct HilArgs {
     /// This rotor (1-based) is wired backwards: its speed telemetry is negative.
     #[arg(long, value_name = "N")]
     pub reverse_rotor: Option<u64>,
-    /// A motion-capture gap: AT seconds after the start, for DURATION seconds (`12:0.3`).
+    /// A motion-capture gap: AT seconds after the start (at most 7200), for DURATION seconds
+    /// (at most 60), e.g. `12:0.3`.
     #[arg(long, value_name = "AT:DURATION")]
     pub mocap_gap: Option<String>,
 }
@@ -41,6 +48,14 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
             "--corrupt: a fraction from 0 to 1 (got {corrupt})"
         )));
     }
+    let stall_after = args
+        .stall_servos_after
+        .map(|a| super::check_time("stall-servos-after", a, MAX_FAULT_T_S))
+        .transpose()?;
+    let gap = match &args.mocap_gap {
+        Some(spec) => Some(parse_gap(spec)?),
+        None => None,
+    };
     let (vehicle, _) = load_vehicle(args.vehicle.as_deref())?;
     let hil = Hil::start(&vehicle, ModelKind::from(args.model), args.seed)
         .map_err(|e| Fail::Runtime(format!("cannot open pseudo-terminals: {e}")))?;
@@ -48,16 +63,6 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
         (corrupt * 1e6).round() as u64,
         std::sync::atomic::Ordering::Relaxed,
     );
-    if let Some(after) = args.stall_servos_after {
-        let after = super::check_flag("stall-servos-after", after, 0.0, false)?;
-        let faults = hil.faults.clone();
-        std::thread::spawn(move || {
-            std::thread::sleep(std::time::Duration::from_secs_f64(after));
-            faults
-                .stall_servos
-                .store(true, std::sync::atomic::Ordering::Relaxed);
-        });
-    }
     if let Some(r) = args.reverse_rotor {
         hil.faults
             .reversed_rotor
@@ -68,18 +73,16 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
             .overload_id
             .store(id as u64, std::sync::atomic::Ordering::Relaxed);
     }
-    if let Some(spec) = &args.mocap_gap {
-        let bad = || {
-            Fail::BadInput(format!(
-                "--mocap-gap {spec}: expected AT:DURATION in seconds, e.g. 12:0.3"
-            ))
-        };
-        let (at, dur) = spec.split_once(':').ok_or_else(bad)?;
-        let at: f64 = at.trim().parse().map_err(|_| bad())?;
-        let dur: f64 = dur.trim().parse().map_err(|_| bad())?;
-        if !(at.is_finite() && at >= 0.0 && dur.is_finite() && dur > 0.0) {
-            return Err(bad());
-        }
+    if let Some(after) = stall_after {
+        let faults = hil.faults.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_secs_f64(after));
+            faults
+                .stall_servos
+                .store(true, std::sync::atomic::Ordering::Relaxed);
+        });
+    }
+    if let Some((at, dur)) = gap {
         let faults = hil.faults.clone();
         std::thread::spawn(move || {
             std::thread::sleep(std::time::Duration::from_secs_f64(at));
@@ -98,4 +101,25 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
     loop {
         std::thread::sleep(std::time::Duration::from_secs(3600));
     }
+}
+
+/// `--mocap-gap AT:DURATION` [s], each bounded.
+fn parse_gap(spec: &str) -> Result<(f64, f64), Fail> {
+    let bad = || {
+        Fail::BadInput(format!(
+            "--mocap-gap {spec}: expected AT:DURATION in seconds, e.g. 12:0.3"
+        ))
+    };
+    let (at, dur) = spec.split_once(':').ok_or_else(bad)?;
+    let at: f64 = at.trim().parse().map_err(|_| bad())?;
+    let dur: f64 = dur.trim().parse().map_err(|_| bad())?;
+    if !(at.is_finite() && at >= 0.0 && dur.is_finite() && dur > 0.0) {
+        return Err(bad());
+    }
+    if at > MAX_FAULT_T_S || dur > MAX_MOCAP_GAP_S {
+        return Err(Fail::BadInput(format!(
+            "--mocap-gap {spec}: AT at most {MAX_FAULT_T_S} s, DURATION at most {MAX_MOCAP_GAP_S} s"
+        )));
+    }
+    Ok((at, dur))
 }

@@ -49,6 +49,55 @@ pub fn check_flag(flag: &str, v: f64, min: f64, strict: bool) -> Result<f64, Fai
     }
 }
 
+/// The slowest rate a `--rate`, `--vtol-rate` or `--arm-rate` may ask for [Hz].
+pub const MIN_RATE_HZ: f64 = 1.0;
+/// The fastest: 2 kHz, four times the paper's 500 Hz loop (`docs/safety.md`).
+pub const MAX_RATE_HZ: f64 = 2000.0;
+
+/// Checks a rate flag [Hz]: finite and within [[`MIN_RATE_HZ`], [`MAX_RATE_HZ`]].
+pub fn check_rate(flag: &str, v: f64) -> Result<f64, Fail> {
+    if v.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&v) {
+        Ok(v)
+    } else {
+        Err(Fail::BadInput(format!(
+            "--{flag}: a rate from {MIN_RATE_HZ} to {MAX_RATE_HZ} Hz (got {v:?})"
+        )))
+    }
+}
+
+/// Checks a time flag [s]: finite, at least 0 and at most `max`.
+pub fn check_time(flag: &str, v: f64, max: f64) -> Result<f64, Fail> {
+    let v = check_flag(flag, v, 0.0, false)?;
+    if v > max {
+        return Err(Fail::BadInput(format!(
+            "--{flag}: at most {max} s (got {v:?})"
+        )));
+    }
+    Ok(v)
+}
+
+/// Whether two paths name the same existing file (same device and inode: symbolic and hard
+/// links included). A path that does not exist is no file's other name.
+pub fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+        _ => false,
+    }
+}
+
+/// Refuses an output path that is one of the inputs (writing it would destroy the input).
+pub fn refuse_overwrite(flag: &str, out: &std::path::Path, inputs: &[PathBuf]) -> Result<(), Fail> {
+    match inputs.iter().find(|i| same_file(out, i)) {
+        Some(i) => Err(Fail::BadInput(format!(
+            "{flag} {}: is the input {}; writing it would destroy it (choose another path)",
+            out.display(),
+            i.display()
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// Formats an f64 so that it parses back to the same value (shortest round-trip form).
 pub fn push_num(out: &mut String, v: f64) {
     use std::fmt::Write;
@@ -104,6 +153,21 @@ impl Output {
                 Ok(())
             }
             Err(e) => Err(Fail::Runtime(format!("writing the CSV: {e}"))),
+        }
+    }
+
+    /// Stops writing after a failure: standard output gets what was written so far, a file's
+    /// partial copy is removed (the final name is never written).
+    pub fn abandon(self) {
+        match self {
+            Output::Stdout(mut w) => {
+                let _ = w.flush();
+            }
+            Output::File { w, partial, .. } => {
+                drop(w);
+                let _ = std::fs::remove_file(partial);
+            }
+            Output::Closed => {}
         }
     }
 

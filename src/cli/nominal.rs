@@ -1,7 +1,9 @@
 //! `pam-station nominal`: the nominal states and inputs of a trajectory as CSV.
 
 use super::{check_flag, load_trajectory, load_vehicle, push_num, Fail, Output};
-use pam_station::flatness::{sweep, FeedForwardMode, Plan, PlanParams, Pose, Workspace};
+use pam_station::flatness::{
+    sample_count, sweep, FeedForwardMode, Plan, PlanParams, Pose, Workspace,
+};
 use pam_station::vehicle::Vehicle;
 use std::path::PathBuf;
 
@@ -17,7 +19,7 @@ pub struct NominalArgs {
     /// Feed-forward mode of the input columns (the state columns are always the dynamic nominal).
     #[arg(long, value_enum, default_value = "dynamic", value_name = "M")]
     pub feedforward: Mode,
-    /// Sample rate [Hz].
+    /// Sample rate [Hz], from 1 to 2000.
     #[arg(long, default_value_t = 1000.0, value_name = "HZ")]
     pub rate: f64,
     /// Ramp-in/ramp-out time [s], overriding the trajectory file's; 0 is the pure sine.
@@ -30,10 +32,17 @@ pub struct NominalArgs {
     /// instead of the task alone.
     #[arg(long)]
     pub plan: bool,
-    /// Write the CSV here instead of standard output.
+    /// Write the CSV here instead of standard output (never over one of the input files).
     #[arg(long, value_name = "F.csv")]
     pub out: Option<PathBuf>,
+    /// Refuse to write more rows than this (about 400 bytes each): a guard against a rate or
+    /// duration typed wrong. Raise it to write a longer CSV.
+    #[arg(long, default_value_t = DEFAULT_MAX_ROWS, value_name = "N")]
+    pub max_rows: usize,
 }
+
+/// `--max-rows`' default: ten minutes at 1 kHz, about 0.4 GB of CSV.
+pub const DEFAULT_MAX_ROWS: usize = 600_001;
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 pub enum Mode {
@@ -68,7 +77,7 @@ pub fn header(vehicle: &Vehicle) -> String {
 }
 
 pub fn run(args: NominalArgs) -> Result<(), Fail> {
-    let rate = check_flag("rate", args.rate, 0.0, true)?;
+    let rate = super::check_rate("rate", args.rate)?;
     let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
     let (mut task, tsource) = load_trajectory(&args.trajectory, &vehicle)?;
     if let Some(r) = args.ramp {
@@ -96,6 +105,18 @@ pub fn run(args: NominalArgs) -> Result<(), Fail> {
         );
     }
 
+    let rows = sample_count(plan.duration(), rate);
+    if rows > args.max_rows {
+        return Err(Fail::BadInput(format!(
+            "{} s at --rate {rate} Hz is {rows} rows, more than --max-rows {} (raise it to write them)",
+            plan.duration(),
+            args.max_rows
+        )));
+    }
+    if let Some(out) = &args.out {
+        let inputs = [&vsource.name, &tsource.name].map(PathBuf::from);
+        super::refuse_overwrite("--out", out, &inputs)?;
+    }
     let mode = FeedForwardMode::from(args.feedforward);
     let mut ws = Workspace::new(&vehicle);
     let mut out = Output::open(args.out.as_ref())?;

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 pub struct SimArgs {
     /// Nominal CSV to replay (the output of `pam-station nominal`): u_t, u_r and tau_i_j are
     /// applied as ideal inputs, linearly interpolated between rows; the first row's state is
-    /// the initial condition.
+    /// the initial condition. Rows 0.5 ms to 1 s apart, evenly, spanning at most 7200 s.
     #[arg(long, value_name = "F.csv")]
     pub inputs: PathBuf,
     /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
@@ -24,7 +24,8 @@ pub struct SimArgs {
     /// Seed of the realistic model's mismatch.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Write the CSV here instead of standard output.
+    /// Write the CSV here instead of standard output (never over the inputs). A replay that
+    /// diverges (the state no longer finite) stops with exit 1, saying when, and leaves no file.
     #[arg(long, value_name = "F.csv")]
     pub out: Option<PathBuf>,
 }
@@ -43,6 +44,10 @@ impl From<Model> for ModelKind {
         }
     }
 }
+
+/// The longest replay [s]: two hours, more than any flight `nominal --plan` can describe
+/// (`docs/safety.md`).
+pub const MAX_REPLAY_S: f64 = 7200.0;
 
 /// The replayed columns of a nominal CSV.
 struct Inputs {
@@ -128,6 +133,20 @@ fn parse_inputs(name: &str, text: &str, vehicle: &Vehicle) -> Result<Inputs, Fai
         )));
     }
     let dt = t[1] - t[0];
+    // The rows' rate within the rates `nominal --rate` writes (a little slack for rounding).
+    let (min_dt, max_dt) = (1.0 / super::MAX_RATE_HZ, 1.0 / super::MIN_RATE_HZ);
+    if !(dt >= min_dt * (1.0 - 1e-6) && dt <= max_dt * (1.0 + 1e-6)) {
+        return Err(bad(
+            3,
+            format!("rows {dt} s apart: the spacing must be from {min_dt} to {max_dt} s"),
+        ));
+    }
+    let span = t[t.len() - 1] - t[0];
+    if span > MAX_REPLAY_S {
+        return Err(Fail::BadInput(format!(
+            "{name}: the rows span {span} s; a replay lasts at most {MAX_REPLAY_S} s"
+        )));
+    }
     for (k, w) in t.windows(2).enumerate() {
         if ((w[1] - w[0]) - dt).abs() > 1e-9 * dt.max(1.0) {
             return Err(bad(
@@ -154,7 +173,14 @@ fn header(vehicle: &Vehicle) -> String {
 }
 
 pub fn run(args: SimArgs) -> Result<(), Fail> {
-    let (vehicle, _) = load_vehicle(args.vehicle.as_deref())?;
+    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
+    if let Some(out) = &args.out {
+        super::refuse_overwrite(
+            "--out",
+            out,
+            &[args.inputs.clone(), PathBuf::from(&vsource.name)],
+        )?;
+    }
     let source = read_source(&args.inputs)?;
     let inputs = parse_inputs(&source.name, &source.text, &vehicle)?;
     let n = vehicle.link_count();
@@ -193,9 +219,7 @@ pub fn run(args: SimArgs) -> Result<(), Fail> {
     for (k, tk) in inputs.t.iter().enumerate() {
         let tr = sim.truth();
         let (roll, pitch, yaw) = tr.world_from_body.euler_angles();
-        line.clear();
-        for v in [
-            *tk,
+        let state = [
             tr.p0_in_world.x,
             tr.p0_in_world.y,
             tr.p0_in_world.z,
@@ -208,7 +232,23 @@ pub fn run(args: SimArgs) -> Result<(), Fail> {
             tr.omega_in_body.x,
             tr.omega_in_body.y,
             tr.omega_in_body.z,
-        ] {
+        ];
+        let finite = state.iter().all(|v| v.is_finite())
+            && tr.theta[..n]
+                .iter()
+                .chain(&tr.dtheta[..n])
+                .all(|v| v.is_finite());
+        if !finite {
+            // The rows before stand on standard output; a file is not completed.
+            out.abandon();
+            return Err(Fail::Runtime(format!(
+                "the replay diverged at t = {tk} s (row {} of {}): the simulated state is no longer finite",
+                k + 1,
+                inputs.t.len()
+            )));
+        }
+        line.clear();
+        for v in std::iter::once(*tk).chain(state) {
             push_num(&mut line, v);
             line.push(',');
         }

@@ -20,13 +20,38 @@ pub use nominal::{
     FlatnessError, LinkNominal, Nominal, Workspace,
 };
 pub use plan::{Plan, PlanError, PlanParams, Pose, Segment, SegmentKind};
-pub use trajectory::{smoothstep9, Envelope, FlatOutputs, Form, Sinusoid, Trajectory};
+pub use trajectory::{
+    smoothstep9, Envelope, FlatOutputs, Form, Sinusoid, Trajectory, MAX_OMEGA_RAD_S, MAX_RAMP_S,
+    MAX_TASK_S,
+};
 
 use crate::vehicle::Vehicle;
 
-/// Number of samples at `rate` [Hz] covering [0, duration] inclusive.
+/// Number of samples at `rate` [Hz] covering [0, duration] inclusive, saturating at
+/// `usize::MAX` (never wrapping to 0); [`checked_sample_count`] says when it would.
+///
+/// ```
+/// assert_eq!(pam_station::flatness::sample_count(1.0, 10.0), 11);
+/// assert_eq!(pam_station::flatness::sample_count(1e300, 500.0), usize::MAX);
+/// ```
 pub fn sample_count(duration: f64, rate: f64) -> usize {
-    (duration * rate + 1e-9).floor() as usize + 1
+    checked_sample_count(duration, rate).unwrap_or(usize::MAX)
+}
+
+/// Number of samples at `rate` [Hz] covering [0, duration] inclusive, or `None` when the
+/// product is not finite, negative or beyond `usize`.
+///
+/// ```
+/// assert_eq!(pam_station::flatness::checked_sample_count(2.0, 500.0), Some(1001));
+/// assert_eq!(pam_station::flatness::checked_sample_count(1e300, 500.0), None);
+/// ```
+pub fn checked_sample_count(duration: f64, rate: f64) -> Option<usize> {
+    let steps = (duration * rate + 1e-9).floor();
+    // 2^53: every whole number below it is exact in f64, and it fits usize on 64 bits.
+    if !(0.0..9_007_199_254_740_992.0).contains(&steps) {
+        return None;
+    }
+    usize::try_from(steps as u64).ok()?.checked_add(1)
 }
 
 /// Evaluates `plan` at `rate` [Hz] from 0 to its end, checking feasibility, and hands each sample

@@ -8,6 +8,26 @@ use super::jet::{rotate_xz, Jet, Jet2};
 use crate::vehicle::{finite_field as finite, parse_toml, DescError, Vehicle};
 use serde::Deserialize;
 
+/// The longest task [s]: ramp-in, hold and ramp-out together (one hour). `docs/safety.md`.
+pub const MAX_TASK_S: f64 = 3600.0;
+/// The longest ramp-in (and ramp-out) [s].
+pub const MAX_RAMP_S: f64 = 600.0;
+/// The fastest oscillation a flat output may ask for, |ω| [rad/s] (about 16 Hz, far beyond
+/// what the rotors and servos follow; the feasibility check then names what is exceeded).
+pub const MAX_OMEGA_RAD_S: f64 = 100.0;
+
+/// Checks an angular rate field: finite and |ω| ≤ [`MAX_OMEGA_RAD_S`].
+fn omega_field(name: &str, w: f64) -> Result<f64, DescError> {
+    let w = finite(name, w)?;
+    if w.abs() > MAX_OMEGA_RAD_S {
+        return Err(DescError::new(
+            name,
+            format!("at most {MAX_OMEGA_RAD_S} rad/s in magnitude (got {w:?})"),
+        ));
+    }
+    Ok(w)
+}
+
 /// Which point the position outputs describe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -227,7 +247,7 @@ impl Trajectory {
     /// Parses a trajectory and checks that it has one output per link of `vehicle`.
     pub fn from_toml(text: &str, vehicle: &Vehicle) -> Result<Self, DescError> {
         let f: TrajectoryFile = parse_toml(text)?;
-        let omega = finite("omega", f.omega)?;
+        let omega = omega_field("omega", f.omega)?;
         let envelope = Envelope {
             ramp: finite("ramp", f.ramp)?,
             duration: finite("duration", f.duration)?,
@@ -237,7 +257,7 @@ impl Trajectory {
             Ok(Sinusoid {
                 offset: finite(&format!("{name}.offset"), p.offset)?,
                 amplitude: finite(&format!("{name}.amplitude"), p.amplitude)?,
-                omega: finite(&format!("{name}.omega"), p.omega.unwrap_or(omega))?,
+                omega: omega_field(&format!("{name}.omega"), p.omega.unwrap_or(omega))?,
                 phase: finite(&format!("{name}.phase_deg"), p.phase_deg)?.to_radians(),
             })
         };
@@ -273,7 +293,7 @@ impl Trajectory {
                 q.push(Sinusoid {
                     offset: finite(&at("offset_deg"), l.offset_deg)?.to_radians(),
                     amplitude: finite(&at("amplitude_deg"), l.amplitude_deg)?.to_radians(),
-                    omega: finite(&at("omega"), l.omega.unwrap_or(omega))?,
+                    omega: omega_field(&at("omega"), l.omega.unwrap_or(omega))?,
                     phase: finite(&at("phase_deg"), l.phase_deg)?.to_radians(),
                 });
             }
@@ -371,10 +391,26 @@ impl Envelope {
                 format!("must be zero or positive seconds (got {})", self.ramp),
             ));
         }
+        if self.ramp > MAX_RAMP_S {
+            return Err(DescError::new(
+                "ramp",
+                format!("at most {MAX_RAMP_S} s (got {:?})", self.ramp),
+            ));
+        }
         if !(self.duration.is_finite() && self.duration >= 0.0) {
             return Err(DescError::new(
                 "duration",
                 format!("must be zero or positive seconds (got {})", self.duration),
+            ));
+        }
+        if self.total() > MAX_TASK_S {
+            return Err(DescError::new(
+                "duration",
+                format!(
+                    "the task (ramp-in, {:?} s, ramp-out) lasts at most {MAX_TASK_S} s (got {:?} s)",
+                    self.duration,
+                    self.total()
+                ),
             ));
         }
         Ok(())

@@ -8,6 +8,11 @@ use crate::vehicle::Vehicle;
 /// The fault kinds `--fault` takes, for messages and help.
 pub const FAULT_KINDS: &str = "state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, battery-low, vtol-link-loss, arm-link-loss, nan-state, loop-panic, kill";
 
+/// The latest time a fault may be set for [s since the start]: two hours, longer than any
+/// flight (a task lasts at most [`crate::flatness::MAX_TASK_S`]; take-off and landing add
+/// minutes). `docs/safety.md`.
+pub const MAX_FAULT_T_S: f64 = 7200.0;
+
 /// Parses `KIND@T` or `KIND:N@T` (N counts rotors or joints from 1): the time [s since the
 /// start of the flight] and the fault.
 ///
@@ -25,6 +30,11 @@ pub fn parse_fault(spec: &str, vehicle: &Vehicle) -> Result<(f64, FaultKind), St
     let t: f64 = at.parse().map_err(|_| bad("T must be a time in seconds"))?;
     if !(t.is_finite() && t >= 0.0) {
         return Err(bad("T must be a time in seconds, at least 0"));
+    }
+    if t > MAX_FAULT_T_S {
+        return Err(bad(&format!(
+            "T must be at most {MAX_FAULT_T_S} s, longer than any flight"
+        )));
     }
     let (name, index) = match kind.split_once(':') {
         Some((n, i)) => (
@@ -90,6 +100,8 @@ mod tests {
             ("stuck-rotor:5@1", "rotor 5 does not exist (1 to 4)"),
             ("stall-joint:x@1", "whole number"),
             ("melt@1", "unknown kind"),
+            ("kill@7200.5", "at most 7200 s"),
+            ("kill@1e300", "at most 7200 s"),
         ] {
             let e = parse_fault(spec, &v).unwrap_err();
             assert!(e.is_bad_input(), "{spec}");
