@@ -459,9 +459,10 @@ fn serial_path_end_to_end() {
         let fly = fly_serial_with(&hil, &["--calibration", &cal, "--record", &path]);
         let started = Instant::now();
         std::thread::sleep(Duration::from_secs(6));
-        // A second station cannot take a vehicle that is being flown.
+        // A second station cannot take a vehicle that is being flown: a port that cannot be
+        // opened is bad input (exit 2, naming it).
         let (code, _, err) = finish(fly_serial_with(&hil, &[]));
-        assert_eq!(code, Some(1), "{err}");
+        assert_eq!(code, Some(2), "{err}");
         assert!(
             err.contains("cannot open") && err.contains(&hil.vtol),
             "{err}"
@@ -571,7 +572,11 @@ fn serial_link_refuses_a_missing_port() {
         ])
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "a port that cannot be opened is bad input"
+    );
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("/dev/does-not-exist: cannot open"), "{e}");
     let o = bin()
