@@ -59,6 +59,18 @@ pub struct FlightResult {
     pub record: Option<PathBuf>,
 }
 
+impl FlightResult {
+    /// How the flight ended: "ended in failsafe: kill at t = 23.86 s", "ended disarmed on the
+    /// ground", …
+    pub fn outcome(&self) -> String {
+        let r = &self.report;
+        station::report::outcome_text(
+            r.end_phase.as_str(),
+            r.failsafe.map(|f| (f.reason.as_str(), f.t)),
+        )
+    }
+}
+
 pub struct Session {
     pub choice: LinkChoice,
     conn: Conn,

@@ -441,3 +441,54 @@ fn simulated_vehicle_with_the_estimator_chain_shows_its_health() {
     );
     assert!(h.query_by_label("Estimator: VALID").is_none());
 }
+
+/// Arms, takes off and waits until the vehicle is half a metre up.
+fn take_off(h: &mut Harness<'static, StationApp>) {
+    arm_by_sliding(h);
+    step_until(h, Duration::from_secs(5), "armed", |a| {
+        phase(a) == Some(Phase::Armed)
+    });
+    h.run_steps(1);
+    h.get_by_label("Take off").click();
+    step_until(h, Duration::from_secs(20), "airborne", |a| {
+        a.session.latest.is_some_and(|s| s.p0[2] < -0.5)
+    });
+}
+
+/// Kill in flight: the window, the record's summary and `inspect` say "ended in failsafe: kill
+/// at t = …", never "ended disarmed".
+#[test]
+fn a_kill_in_flight_is_reported_as_a_failsafe_everywhere() {
+    let mut h = harness("outcome");
+    shorten(&mut h);
+    take_off(&mut h);
+    h.get_by_label_contains("KILL (").click();
+    step_until(
+        &mut h,
+        Duration::from_secs(10),
+        "the end of the flight",
+        |a| !a.session.is_flying() && a.session.last_flight.is_some(),
+    );
+    h.run_steps(2);
+    let result = h.state().session.last_flight.clone().expect("a flight");
+    let f = result.report.failsafe.expect("the kill's failsafe");
+    let said = format!("ended in failsafe: kill at t = {:.2} s", f.t);
+    h.get_by_label_contains(&format!(
+        "Last flight: {:.1} s, {said}",
+        result.report.duration
+    ));
+    assert!(h.query_by_label_contains("ended disarmed").is_none());
+    // The record's summary line and `inspect`'s text say the same.
+    let rec_path = pam_station::station::companion(&result.record.expect("recorded"));
+    let rec = pam_station::station::load_record(&rec_path).expect("the record loads");
+    assert_eq!(
+        rec.summary("outcome"),
+        Some(format!("failsafe:kill@{:.3}", f.t).as_str())
+    );
+    let lines = pam_station::station::report::describe(&rec_path, &rec);
+    assert!(lines.iter().any(|l| l.contains(&said)), "{lines:?}");
+    assert!(
+        !lines.iter().any(|l| l.contains("ended disarmed")),
+        "{lines:?}"
+    );
+}

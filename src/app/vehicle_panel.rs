@@ -461,9 +461,9 @@ pub fn vehicle_panel_ui(
     }
     if let Some(f) = &session.last_flight {
         ui.label(format!(
-            "Last flight: {:.1} s, ended {}, VTOL link {} frames / {} errors, arm link {} / {}",
+            "Last flight: {:.1} s, {}, VTOL link {} frames / {} errors, arm link {} / {}",
             f.report.duration,
-            f.report.end_phase,
+            f.outcome(),
             f.report.vtol_health.frames,
             f.report.vtol_health.errors,
             f.report.arm_health.frames,

@@ -261,11 +261,17 @@ pub fn describe(path: &std::path::Path, rec: &Record) -> Vec<String> {
         q(&meta.date),
         q(&meta.software)
     ));
+    // Older records have no `outcome` key: their end phase and first failsafe row say it.
+    let outcome = rec
+        .summary("outcome")
+        .and_then(outcome_from_key)
+        .unwrap_or_else(|| {
+            let end = rec.summary("end_phase").unwrap_or("?");
+            outcome_text(end, m.failsafe.as_ref().map(|(r, t)| (r.as_str(), *t)))
+        });
     out.push(format!(
-        "  {:.1} s, {} ticks, ended {}",
-        duration,
-        m.ticks,
-        summary("end_phase")
+        "  {:.1} s, {} ticks, {}",
+        duration, m.ticks, outcome
     ));
     if m.ee.count() > 0 {
         out.push(format!(
@@ -296,6 +302,51 @@ pub fn describe(path: &std::path::Path, rec: &Record) -> Vec<String> {
         out.push("  (no summary: the recording process ended abruptly; the rows up to then are complete)".to_string());
     }
     out
+}
+
+/// How a flight ended, as the operator reads it: "ended in failsafe: kill at t = 23.86 s" when a
+/// failsafe fired (whatever phase the loop ended in), otherwise "ended disarmed on the ground"
+/// or "ended <end phase>".
+///
+/// ```
+/// use pam_station::station::report::outcome_text;
+/// assert_eq!(outcome_text("disarmed", Some(("kill", 23.8612))), "ended in failsafe: kill at t = 23.86 s");
+/// assert_eq!(outcome_text("disarmed", None), "ended disarmed on the ground");
+/// ```
+pub fn outcome_text(end_phase: &str, failsafe: Option<(&str, f64)>) -> String {
+    match failsafe {
+        Some((reason, t)) => format!("ended in failsafe: {reason} at t = {t:.2} s"),
+        None if end_phase == "disarmed" => "ended disarmed on the ground".to_string(),
+        None => format!("ended {end_phase}"),
+    }
+}
+
+/// The `outcome` value of a record's summary line, without spaces (the line is `key=value`
+/// pairs): `failsafe:kill@23.860` or the end phase (`disarmed`, …).
+///
+/// ```
+/// use pam_station::station::report::{outcome_from_key, outcome_key};
+/// let k = outcome_key("disarmed", Some(("tilt", 64.93)));
+/// assert_eq!(k, "failsafe:tilt@64.930");
+/// assert_eq!(outcome_from_key(&k).unwrap(), "ended in failsafe: tilt at t = 64.93 s");
+/// ```
+pub fn outcome_key(end_phase: &str, failsafe: Option<(&str, f64)>) -> String {
+    match failsafe {
+        Some((reason, t)) => format!("failsafe:{reason}@{t:.3}"),
+        None => end_phase.to_string(),
+    }
+}
+
+/// [`outcome_text`] from an [`outcome_key`] value; `None` when it does not parse.
+pub fn outcome_from_key(key: &str) -> Option<String> {
+    match key.strip_prefix("failsafe:") {
+        Some(rest) => {
+            let (reason, t) = rest.split_once('@')?;
+            Some(outcome_text("", Some((reason, t.parse().ok()?))))
+        }
+        None if key.is_empty() => None,
+        None => Some(outcome_text(key, None)),
+    }
 }
 
 /// A record's row of [`comparison`]: (trajectory, mode, mean [m], std [m]) of the end-effector

@@ -405,6 +405,13 @@ pub fn finish_record(
         ("rerun_errors", stats.rerun_errors.to_string()),
         ("live_dropped", stats.live_dropped.to_string()),
         ("end_phase", report.end_phase.as_str().to_string()),
+        (
+            "outcome",
+            super::report::outcome_key(
+                report.end_phase.as_str(),
+                report.failsafe.map(|f| (f.reason.as_str(), f.t)),
+            ),
+        ),
         ("vtol_frames", report.vtol_health.frames.to_string()),
         ("vtol_errors", report.vtol_health.errors.to_string()),
         ("arm_frames", report.arm_health.frames.to_string()),
