@@ -85,6 +85,35 @@ pub fn banner_ui(ui: &mut Ui, session: &Session) {
     }
 }
 
+/// The alarm banner's colour.
+pub const ALARM_RED: Color32 = Color32::from_rgb(190, 30, 30);
+
+/// The banner of a flight that ended in a failsafe, a kill or a crash: what happened and an
+/// Acknowledge button. True when the operator acknowledged it.
+pub fn alarm_banner_ui(ui: &mut Ui, alarm: &str) -> bool {
+    ui.horizontal_wrapped(|ui| {
+        let ack = ui
+            .add(egui::Button::new(
+                RichText::new("Acknowledge").strong().size(15.0),
+            ))
+            .on_hover_text("I have read what happened: allow arming again")
+            .clicked();
+        ui.label(
+            RichText::new(format!("Last flight {alarm}."))
+                .strong()
+                .color(Color32::WHITE)
+                .size(16.0),
+        );
+        ui.label(
+            RichText::new("Acknowledge before arming again.")
+                .color(Color32::WHITE)
+                .size(14.0),
+        );
+        ack
+    })
+    .inner
+}
+
 /// The kill button: always shown, red, with its shortcut on it.
 pub fn kill_button_ui(ui: &mut Ui, session: &Session) -> bool {
     let label = format!("KILL ({})", ui.ctx().format_shortcut(&KILL_SHORTCUT));

@@ -19,7 +19,8 @@ mod tests;
 use designer::{designer_ui, Designer};
 use egui::{RichText, Ui};
 use flight_panel::{
-    banner_ui, flight_controls_ui, kill_button_ui, FlightAction, FlightControls, KILL_SHORTCUT,
+    alarm_banner_ui, banner_ui, flight_controls_ui, kill_button_ui, FlightAction, FlightControls,
+    ALARM_RED, KILL_SHORTCUT,
 };
 use inspector::{inspector_ui, Inspector};
 use live::{live_plots_ui, LivePlots};
@@ -80,6 +81,9 @@ pub enum Tab {
     Fly,
     Inspect,
 }
+
+/// Why Arm is disabled while the last flight's alarm is not acknowledged.
+pub const ACKNOWLEDGE_FIRST: &str = "acknowledge the last flight's failsafe first";
 
 /// The whole ground station.
 pub struct StationApp {
@@ -274,6 +278,9 @@ impl StationApp {
 
     /// Why the vehicle may not arm now: the preview's verdict, then the loop's own checks.
     pub fn not_ready(&self) -> Vec<String> {
+        if self.session.alarm.is_some() && !self.session.is_flying() {
+            return vec![ACKNOWLEDGE_FIRST.to_string()];
+        }
         let mut why: Vec<String> = self
             .designer
             .preview
@@ -491,6 +498,17 @@ impl StationApp {
                 }
             });
         });
+        if let Some(alarm) = self.session.alarm.clone() {
+            // Right under the top bar, across the window, until acknowledged.
+            egui::Panel::top("alarm")
+                .frame(egui::Frame::NONE.fill(ALARM_RED).inner_margin(6.0))
+                .show(ui, |ui| {
+                    if alarm_banner_ui(ui, &alarm) {
+                        self.session.acknowledge();
+                        self.session.verdict.checked_at = None;
+                    }
+                });
+        }
         egui::Panel::bottom("status").show(ui, |ui| self.status_bar_ui(ui));
         egui::Panel::left("vehicle")
             .default_size(340.0)

@@ -69,6 +69,21 @@ impl FlightResult {
             r.failsafe.map(|f| (f.reason.as_str(), f.t)),
         )
     }
+
+    /// What the operator must acknowledge before arming again: a failsafe (a kill is one) or a
+    /// crash; `None` for a flight that ended as planned.
+    pub fn alarm(&self) -> Option<String> {
+        let crashed = self.report.events.iter().any(|e| e.starts_with("Crash"));
+        match (self.report.failsafe, crashed) {
+            (Some(_), true) => Some(format!("{}; the vehicle crashed", self.outcome())),
+            (Some(_), false) => Some(self.outcome()),
+            (None, true) => Some(format!(
+                "{}, but the vehicle crashed (a rotor struck the ground)",
+                self.outcome()
+            )),
+            (None, false) => None,
+        }
+    }
 }
 
 pub struct Session {
@@ -99,6 +114,9 @@ pub struct Session {
     pub loop_started: Option<Instant>,
     /// The idle arming checks' plan and sweep, while the flight they are for stays the same.
     plan_checks: Option<PlanChecks>,
+    /// How the last flight ended when the operator must acknowledge it before arming again (a
+    /// failsafe, a kill, a crash, a loop that died).
+    pub alarm: Option<String>,
 }
 
 impl Session {
@@ -121,7 +139,18 @@ impl Session {
             estimator: None,
             loop_started: None,
             plan_checks: None,
+            alarm: None,
         }
+    }
+
+    /// The operator has read the last flight's alarm: arming is allowed again.
+    pub fn acknowledge(&mut self) {
+        self.alarm = None;
+    }
+
+    fn finished(&mut self, result: FlightResult) {
+        self.alarm = result.alarm();
+        self.last_flight = Some(result);
     }
 
     /// Connected, or opening the link.
@@ -282,10 +311,11 @@ impl Session {
     pub fn close(&mut self) {
         if let Conn::Flying(f) = std::mem::replace(&mut self.conn, Conn::Idle) {
             if let Some(Ok(o)) = f.land_and_wait(runner::SHUTDOWN_WAIT) {
-                self.last_flight = Some(FlightResult {
+                let record = self.recording.take();
+                self.finished(FlightResult {
                     report: o.report,
                     stats: o.stats,
-                    record: self.recording.take(),
+                    record,
                 });
             }
         }
@@ -376,13 +406,17 @@ impl Session {
                 if let Some(e) = o.record_error {
                     self.last_error = Some(e);
                 }
-                self.last_flight = Some(FlightResult {
+                let record = self.recording.take();
+                self.finished(FlightResult {
                     report: o.report,
                     stats: o.stats,
-                    record: self.recording.take(),
+                    record,
                 });
             }
-            Err(e) => self.last_error = Some(e.to_string()),
+            Err(e) => {
+                self.alarm = Some(format!("the flight ended abnormally: {e}"));
+                self.last_error = Some(e.to_string());
+            }
         }
         if self.reconnect {
             self.connect(vehicle);

@@ -456,7 +456,8 @@ fn take_off(h: &mut Harness<'static, StationApp>) {
 }
 
 /// Kill in flight: the window, the record's summary and `inspect` say "ended in failsafe: kill
-/// at t = …", never "ended disarmed".
+/// at t = …", never "ended disarmed"; a red banner says it too, and Arm waits for the
+/// operator's acknowledgement.
 #[test]
 fn a_kill_in_flight_is_reported_as_a_failsafe_everywhere() {
     let mut h = harness("outcome");
