@@ -360,14 +360,30 @@ impl StationApp {
         ui.horizontal(|ui| {
             match self.session.latest.filter(|_| self.session.is_flying()) {
                 Some(s) => {
-                    ui.label(format!(
-                        "Loop 500 Hz · t {:.1} s · period error {:.0} µs · compute {:.0} µs",
-                        s.t, s.period_error_us, s.compute_us
-                    ));
+                    // The flight's health so far, not this tick's: a late tick shows until the
+                    // flight ends.
+                    let text = format!(
+                        "Loop 500 Hz · t {:.1} s · {} overruns · worst period error {:.0} µs · compute {:.0} µs",
+                        s.t, s.overruns, self.session.worst_period_error_us, s.compute_us
+                    );
+                    if s.overruns > 0 {
+                        ui.colored_label(egui::Color32::from_rgb(220, 140, 0), text);
+                    } else {
+                        ui.label(text);
+                    }
                 }
-                None => {
-                    ui.label("Loop: idle");
-                }
+                None => match &self.session.last_flight {
+                    Some(f) => {
+                        ui.label(format!(
+                            "Loop: idle (last flight {} overruns, worst period error {:.0} µs)",
+                            f.report.overruns,
+                            f.report.period_error.max()
+                        ));
+                    }
+                    None => {
+                        ui.label("Loop: idle");
+                    }
+                },
             }
             ui.separator();
             if self.session.is_flying() {

@@ -117,6 +117,8 @@ pub struct Session {
     /// How the last flight ended when the operator must acknowledge it before arming again (a
     /// failsafe, a kill, a crash, a loop that died).
     pub alarm: Option<String>,
+    /// The worst period error of the running flight's samples so far [µs].
+    pub worst_period_error_us: f64,
 }
 
 impl Session {
@@ -140,6 +142,7 @@ impl Session {
             loop_started: None,
             plan_checks: None,
             alarm: None,
+            worst_period_error_us: 0.0,
         }
     }
 
@@ -293,6 +296,7 @@ impl Session {
                 self.recording = recording;
                 self.history.clear();
                 self.latest = None;
+                self.worst_period_error_us = 0.0;
                 self.reconnect = true;
                 self.conn = Conn::Flying(Box::new(flight));
                 Ok(())
@@ -363,6 +367,7 @@ impl Session {
             self.history.pop_front();
         }
         self.history.push_back(s);
+        self.worst_period_error_us = self.worst_period_error_us.max(s.period_error_us);
         self.latest = Some(s);
         self.latest_at = Some(Instant::now());
     }

@@ -455,6 +455,13 @@ fn take_off(h: &mut Harness<'static, StationApp>) {
     });
 }
 
+/// Steps until the flight has ended and its outcome is in (10 s at most).
+fn wait_for_the_end(h: &mut Harness<'static, StationApp>) {
+    step_until(h, Duration::from_secs(10), "the end of the flight", |a| {
+        !a.session.is_flying() && a.session.last_flight.is_some()
+    });
+}
+
 /// Kill in flight: the window, the record's summary and `inspect` say "ended in failsafe: kill
 /// at t = …", never "ended disarmed"; a red banner says it too, and Arm waits for the
 /// operator's acknowledgement.
@@ -464,12 +471,7 @@ fn a_kill_in_flight_is_reported_as_a_failsafe_everywhere() {
     shorten(&mut h);
     take_off(&mut h);
     h.get_by_label_contains("KILL (").click();
-    step_until(
-        &mut h,
-        Duration::from_secs(10),
-        "the end of the flight",
-        |a| !a.session.is_flying() && a.session.last_flight.is_some(),
-    );
+    wait_for_the_end(&mut h);
     h.run_steps(2);
     let result = h.state().session.last_flight.clone().expect("a flight");
     let f = result.report.failsafe.expect("the kill's failsafe");
@@ -492,4 +494,51 @@ fn a_kill_in_flight_is_reported_as_a_failsafe_everywhere() {
         !lines.iter().any(|l| l.contains("ended disarmed")),
         "{lines:?}"
     );
+}
+
+/// The status bar shows the flight's overruns and its worst period error so far (not this
+/// tick's); with no flight and no motion-capture poses the estimator reads "idle", in flight
+/// its health.
+#[test]
+fn the_status_bar_shows_the_worst_period_and_an_idle_estimator_reads_idle() {
+    let mut h = harness("health");
+    // Connected on the ground, nothing flying: the simulated cameras send nothing.
+    let until = Instant::now() + Duration::from_millis(1500);
+    while Instant::now() < until {
+        h.step();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    h.run_steps(2);
+    h.get_by_label_contains("Estimator: idle (no mocap pose for");
+    assert!(h.query_by_label("Estimator: VALID").is_none());
+    h.get_by_label("Loop: idle");
+
+    arm_by_sliding(&mut h);
+    step_until(&mut h, Duration::from_secs(5), "a second of samples", |a| {
+        a.session.history.len() > 500
+    });
+    h.run_steps(1);
+    // In flight the poses flow: the estimator's own health.
+    h.get_by_label("Estimator: VALID");
+    let app = h.state();
+    let worst = app
+        .session
+        .history
+        .iter()
+        .map(|s| s.period_error_us)
+        .fold(0.0, f64::max);
+    assert_eq!(app.session.worst_period_error_us, worst);
+    let overruns = app.session.latest.map_or(0, |s| s.overruns);
+    h.get_by_label_contains(&format!(
+        "{overruns} overruns · worst period error {worst:.0} µs"
+    ));
+    // A late tick stays on the bar for the rest of the flight.
+    h.state_mut().session.worst_period_error_us = 12_345.0;
+    h.run_steps(3);
+    h.get_by_label_contains("worst period error 12345 µs");
+    assert!(h.query_by_label_contains("period error 0 µs").is_none());
+    h.get_by_label("Disarm").click();
+    wait_for_the_end(&mut h);
+    h.run_steps(1);
+    h.get_by_label_contains("Loop: idle (last flight ");
 }

@@ -31,6 +31,10 @@ impl Workflow {
     }
 }
 
+/// With no flight running, the estimator reads "idle" once no motion-capture pose has arrived
+/// for this long [s].
+pub const ESTIMATOR_IDLE_AFTER: f64 = 1.0;
+
 pub struct VehiclePanel {
     pub vehicle_path: String,
     pub gains_path: String,
@@ -51,6 +55,8 @@ pub struct VehiclePanel {
     /// Poses counted at the last rate measurement, and when.
     rate_mark: Option<(u64, std::time::Instant)>,
     pub mocap_rate: f64,
+    /// The motion-capture pose count and when it last changed.
+    last_pose: Option<(u64, std::time::Instant)>,
     pub message: Option<(bool, String)>,
     pub confirm: Option<Workflow>,
     workflow_output: Vec<String>,
@@ -88,6 +94,7 @@ impl VehiclePanel {
             axes: pam_station::link::natnet::Axes::YUp,
             rate_mark: None,
             mocap_rate: 0.0,
+            last_pose: None,
             message: None,
             confirm: None,
             workflow_output: Vec::new(),
@@ -405,15 +412,29 @@ pub fn vehicle_panel_ui(
             None => vp.rate_mark = Some((st.mocap.poses, now)),
             _ => {}
         }
-        let color = match st.health {
-            pam_station::estimation::Health::Valid => ui.visuals().text_color(),
-            pam_station::estimation::Health::Degraded => Color32::from_rgb(220, 140, 0),
-            _ => ui.visuals().error_fg_color,
-        };
-        ui.colored_label(
-            color,
-            format!("Estimator: {}", st.health.as_str().to_uppercase()),
-        );
+        if vp.last_pose.is_none_or(|(n, _)| n != st.mocap.poses) {
+            vp.last_pose = Some((st.mocap.poses, now));
+        }
+        let since_pose = vp
+            .last_pose
+            .map_or(0.0, |(_, at)| now.duration_since(at).as_secs_f64());
+        if !session.is_flying() && since_pose > ESTIMATOR_IDLE_AFTER {
+            // No flight and no poses: its last verdict is not a health to show as current.
+            ui.label(format!(
+                "Estimator: idle (no mocap pose for {since_pose:.0} s; {} at the last one)",
+                st.health.as_str().to_uppercase()
+            ));
+        } else {
+            let color = match st.health {
+                pam_station::estimation::Health::Valid => ui.visuals().text_color(),
+                pam_station::estimation::Health::Degraded => Color32::from_rgb(220, 140, 0),
+                _ => ui.visuals().error_fg_color,
+            };
+            ui.colored_label(
+                color,
+                format!("Estimator: {}", st.health.as_str().to_uppercase()),
+            );
+        }
         let i = st.ukf.innovation;
         ui.label(format!(
             "Innovation: position ({:.1}, {:.1}, {:.1}) mm, attitude ({:.2}, {:.2}, {:.2})°, NIS {:.1}",
