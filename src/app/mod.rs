@@ -448,14 +448,17 @@ impl StationApp {
             }
             ui.add(egui::TextEdit::singleline(&mut self.viewer_url).desired_width(260.0))
                 .accessible_name("Viewer address");
-            if let Some((ok, m)) = &self.viewer_message {
-                if *ok {
-                    ui.label(m);
-                } else {
-                    ui.colored_label(ui.visuals().error_fg_color, m);
-                }
-            }
         });
+        // Below the row and wrapped to the panel's width: a long error never widens the tab
+        // and pushes the gains column off the window.
+        if let Some((ok, m)) = &self.viewer_message {
+            let color = if *ok {
+                ui.visuals().text_color()
+            } else {
+                ui.visuals().error_fg_color
+            };
+            ui.add(egui::Label::new(RichText::new(m).color(color)).wrap());
+        }
     }
 
     /// One frame of the whole window.

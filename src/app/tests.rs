@@ -14,6 +14,10 @@ fn flights_dir(name: &str) -> PathBuf {
 }
 
 fn harness(name: &str) -> Harness<'static, StationApp> {
+    harness_sized(name, egui::vec2(1600.0, 1000.0))
+}
+
+fn harness_sized(name: &str, size: egui::Vec2) -> Harness<'static, StationApp> {
     let app = StationApp::new(&GuiArgs {
         trajectory: "c".into(),
         flights: Some(flights_dir(name)),
@@ -21,7 +25,7 @@ fn harness(name: &str) -> Harness<'static, StationApp> {
     })
     .expect("the app starts with the shipped assets");
     Harness::builder()
-        .with_size(egui::vec2(1600.0, 1000.0))
+        .with_size(size)
         .with_max_steps(100_000)
         .build_ui_state(|ui, app: &mut StationApp| app.ui(ui), app)
 }
@@ -541,4 +545,29 @@ fn the_status_bar_shows_the_worst_period_and_an_idle_estimator_reads_idle() {
     wait_for_the_end(&mut h);
     h.run_steps(1);
     h.get_by_label_contains("Loop: idle (last flight ");
+}
+
+/// A long Rerun error wraps: the Fly tab's right column (gains, step test) stays inside a
+/// 1280×720 window.
+#[test]
+fn a_long_viewer_message_leaves_the_gains_column_on_the_window() {
+    let mut h = harness_sized("wrap", egui::vec2(1280.0, 720.0));
+    h.state_mut().tab = Tab::Fly;
+    let long = format!(
+        "cannot connect to rerun+http://127.0.0.1:9876/proxy: {}",
+        "connection refused (os error 111); ".repeat(12)
+    );
+    h.state_mut().viewer_message = Some((false, long));
+    h.run_steps(4);
+    let window = egui::Rect::from_min_size(egui::Pos2::ZERO, egui::vec2(1280.0, 720.0));
+    for label in ["Gains (Table I)", "K^P_p0 x [N/m]", "Step test (in hover)"] {
+        let r = h.get_by_label(label).rect();
+        assert!(
+            window.contains_rect(r),
+            "{label} at {r:?} is off the 1280×720 window"
+        );
+    }
+    // The message is all there, on several lines.
+    let msg = h.get_by_label_contains("cannot connect to rerun").rect();
+    assert!(msg.height() > 20.0 && msg.max.x <= 1280.0, "{msg:?}");
 }
