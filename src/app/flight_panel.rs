@@ -40,6 +40,20 @@ pub fn current_phase(session: &Session) -> Phase {
     }
 }
 
+/// True while the loop holds at the task's start (the end of the unfold) for Start task: the
+/// loop reports that hold as the unfold, with its plan clock stopped.
+pub fn holding_before_task(session: &Session) -> bool {
+    let mut last = session.history.iter().rev();
+    match (last.next(), last.next()) {
+        (Some(a), Some(b)) => {
+            a.phase == Phase::Plan(SegmentKind::Unfold)
+                && b.phase == a.phase
+                && a.plan_t == b.plan_t
+        }
+        _ => false,
+    }
+}
+
 /// The phase banner, and a failsafe banner when one fired.
 pub fn banner_ui(ui: &mut Ui, session: &Session) {
     let phase = current_phase(session);
@@ -47,6 +61,9 @@ pub fn banner_ui(ui: &mut Ui, session: &Session) {
         Phase::Disarmed if !session.is_connected() => ("DISCONNECTED".to_string(), Color32::GRAY),
         Phase::Disarmed => ("DISARMED".to_string(), Color32::GRAY),
         Phase::Cut => ("MOTORS CUT".to_string(), Color32::RED),
+        Phase::Plan(SegmentKind::Unfold) if holding_before_task(session) => {
+            ("HOLD".to_string(), Color32::from_rgb(40, 170, 70))
+        }
         Phase::BlindDescent | Phase::EmergencyLand => (
             phase.as_str().to_uppercase(),
             Color32::from_rgb(230, 120, 0),
@@ -222,12 +239,13 @@ pub fn flight_controls_ui(
                 OperatorCommand::Stop,
                 "Return to the task's rest pose through a C⁴ transition, then hover",
             );
+            // On the ground there is nothing to land: Disarm is the button.
             send(
                 ui,
-                phase.airborne_control() || matches!(phase, Phase::Armed | Phase::SpoolUp),
+                phase.airborne_control() && phase != Phase::Landed,
                 "Land",
                 OperatorCommand::Land,
-                "Fold the arm and land (on the ground: disarm)",
+                "Fold the arm and land",
             );
             send(
                 ui,

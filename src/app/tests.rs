@@ -128,11 +128,7 @@ fn arm_by_sliding(h: &mut Harness<'static, StationApp>) {
 fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     let mut h = harness("fly");
     shorten(&mut h);
-    arm_by_sliding(&mut h);
-    step_until(&mut h, Duration::from_secs(5), "armed", |a| {
-        phase(a) == Some(Phase::Armed)
-    });
-    h.run_steps(1);
+    arm_and_wait(&mut h);
     h.get_by_label("Take off").click();
     h.run_steps(1);
     step_until(&mut h, Duration::from_secs(20), "the unfold", |a| {
@@ -318,11 +314,7 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     });
     h.get_by_label("Design").click();
     h.run_steps(2);
-    arm_by_sliding(&mut h);
-    step_until(&mut h, Duration::from_secs(5), "armed", |a| {
-        phase(a) == Some(Phase::Armed)
-    });
-    h.run_steps(1);
+    arm_and_wait(&mut h);
     h.get_by_label("Take off").click();
     step_until(&mut h, Duration::from_secs(20), "airborne", |a| {
         a.session.latest.is_some_and(|s| s.p0[2] < -0.5)
@@ -446,13 +438,18 @@ fn simulated_vehicle_with_the_estimator_chain_shows_its_health() {
     assert!(h.query_by_label("Estimator: VALID").is_none());
 }
 
-/// Arms, takes off and waits until the vehicle is half a metre up.
-fn take_off(h: &mut Harness<'static, StationApp>) {
+/// Arms by sliding and waits for the Armed phase.
+fn arm_and_wait(h: &mut Harness<'static, StationApp>) {
     arm_by_sliding(h);
     step_until(h, Duration::from_secs(5), "armed", |a| {
         phase(a) == Some(Phase::Armed)
     });
     h.run_steps(1);
+}
+
+/// Arms, takes off and waits until the vehicle is half a metre up.
+fn take_off(h: &mut Harness<'static, StationApp>) {
+    arm_and_wait(h);
     h.get_by_label("Take off").click();
     step_until(h, Duration::from_secs(20), "airborne", |a| {
         a.session.latest.is_some_and(|s| s.p0[2] < -0.5)
@@ -570,4 +567,29 @@ fn a_long_viewer_message_leaves_the_gains_column_on_the_window() {
     // The message is all there, on several lines.
     let msg = h.get_by_label_contains("cannot connect to rerun").rect();
     assert!(msg.height() > 20.0 && msg.max.x <= 1280.0, "{msg:?}");
+}
+
+/// On the ground Land is disabled (Disarm is the button); the hold at the task's start reads
+/// "HOLD" in the phase banner, and there Land is enabled.
+#[test]
+fn land_is_disabled_on_the_ground_and_the_hold_before_the_task_reads_hold() {
+    let mut h = harness("hold");
+    shorten(&mut h);
+    arm_and_wait(&mut h);
+    assert!(is_disabled(&h, "Land"));
+    assert!(!is_disabled(&h, "Disarm"));
+    h.get_by_label("Take off").click();
+    step_until(&mut h, Duration::from_secs(20), "the unfold", |a| {
+        phase(a) == Some(Phase::Plan(SegmentKind::Unfold))
+    });
+    step_until(&mut h, Duration::from_secs(20), "the hold", |a| {
+        flight_panel::holding_before_task(&a.session)
+    });
+    h.run_steps(1);
+    h.get_by_label("Phase: HOLD");
+    assert!(h.query_by_label("Phase: UNFOLD").is_none());
+    assert!(!is_disabled(&h, "Land"));
+    assert!(!is_disabled(&h, "Start task"));
+    h.get_by_label_contains("KILL (").click();
+    wait_for_the_end(&mut h);
 }
