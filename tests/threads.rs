@@ -1,0 +1,82 @@
+//! Threads that outlive a flight's Rerun sinks, counted by name in /proc/self/task. One test in
+//! its own process, so that no other test's threads are counted.
+//!
+//! What is left, and why: `rerun::blueprint::Blueprint::send` (re_sdk 0.36.3,
+//! `blueprint/api.rs`, `to_log_msgs`) builds the layout in a `.memory()` recording stream, and
+//! `MemorySinkStorage` holds a strong `RecordingStream` to its own stream
+//! (`log_sink.rs`: `pub(crate) rec: RecordingStream`): a reference cycle, so that stream's two
+//! threads (`ChunkBatcher::cmds_to_chunks`, `RecordingStream::batcher_to_sink`) never end. A
+//! bare stream without a blueprint leaves nothing (checked here too). The sinks' own threads
+//! (the file writer, the gRPC client) end.
+
+mod common;
+use common::*;
+use pam_station::telemetry::RerunSink;
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+/// The process's threads, counted by name (Linux truncates names to 15 bytes).
+fn threads() -> BTreeMap<String, usize> {
+    let mut out = BTreeMap::new();
+    for e in std::fs::read_dir("/proc/self/task").expect("/proc/self/task") {
+        let comm = e.expect("a task").path().join("comm");
+        if let Ok(name) = std::fs::read_to_string(comm) {
+            *out.entry(name.trim().to_string()).or_insert(0) += 1;
+        }
+    }
+    out
+}
+
+/// Waits up to 3 s for the threads to become `want`; returns what they are then.
+fn settle(want: &BTreeMap<String, usize>) -> BTreeMap<String, usize> {
+    let until = Instant::now() + Duration::from_secs(3);
+    let mut now = threads();
+    while &now != want && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(50));
+        now = threads();
+    }
+    now
+}
+
+#[test]
+fn rerun_sinks_leave_only_the_sdks_blueprint_threads_behind() {
+    let v = paper();
+    let dir = std::env::temp_dir().join(format!("pam-threads-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let before = threads();
+    // A bare stream, no blueprint: every thread ends.
+    let rec = rerun::RecordingStreamBuilder::new("bare")
+        .save(dir.join("bare.rrd"))
+        .expect("a file stream");
+    drop(rec);
+    assert_eq!(settle(&before), before, "a bare stream left threads");
+
+    let flights = 3;
+    for i in 0..flights {
+        let file = RerunSink::to_file(&dir.join(format!("f{i}.rrd")), &v, &[]).expect("file");
+        file.finish();
+        // Nothing listens on port 9: the viewer that is not running.
+        let live = RerunSink::to_viewer("rerun+http://127.0.0.1:9/proxy", &v, &[]).expect("viewer");
+        live.finish();
+    }
+    let mut want = before.clone();
+    *want.entry("ChunkBatcher::c".into()).or_insert(0) += 2 * flights;
+    *want.entry("RecordingStream".into()).or_insert(0) += 2 * flights;
+    let after = settle(&want);
+    let mut left = after.clone();
+    for (k, n) in &before {
+        if let Some(m) = left.get_mut(k) {
+            *m -= (*n).min(*m);
+        }
+    }
+    left.retain(|_, n| *n > 0);
+    eprintln!("left behind by {} sinks: {left:?}", 2 * flights);
+    // The sinks' own threads (file_writer, the gRPC client) are gone; what is left is at most
+    // the blueprint stream's pair per sink. (If Rerun fixes the cycle, this is `before`.)
+    for (name, n) in &left {
+        assert!(
+            (name == "ChunkBatcher::c" || name == "RecordingStream") && *n <= 2 * flights,
+            "{name} × {n} left behind: {left:?}"
+        );
+    }
+}
