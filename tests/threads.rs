@@ -1,13 +1,13 @@
 //! Threads that outlive a flight's Rerun sinks, counted by name in /proc/self/task. One test in
 //! its own process, so that no other test's threads are counted.
 //!
-//! What is left, and why: `rerun::blueprint::Blueprint::send` (re_sdk 0.36.3,
-//! `blueprint/api.rs`, `to_log_msgs`) builds the layout in a `.memory()` recording stream, and
-//! `MemorySinkStorage` holds a strong `RecordingStream` to its own stream
-//! (`log_sink.rs`: `pub(crate) rec: RecordingStream`): a reference cycle, so that stream's two
-//! threads (`ChunkBatcher::cmds_to_chunks`, `RecordingStream::batcher_to_sink`) never end. A
-//! bare stream without a blueprint leaves nothing (checked here too). The sinks' own threads
-//! (the file writer, the gRPC client) end.
+//! `rerun::blueprint::Blueprint::send` (re_sdk 0.36.3, `blueprint/api.rs`, `to_log_msgs`)
+//! builds the layout in a `.memory()` recording stream, and `MemorySinkStorage` holds a strong
+//! `RecordingStream` to its own stream (`log_sink.rs`: `pub(crate) rec: RecordingStream`): a
+//! reference cycle, so that stream's two threads (`ChunkBatcher::cmds_to_chunks`,
+//! `RecordingStream::batcher_to_sink`) never end. They leaked per flight (two per sink). The
+//! sinks now build the blueprint's messages once per process and replay them, so that pair is
+//! left once per process, whatever the number of flights; every other thread ends.
 
 mod common;
 use common::*;
@@ -39,7 +39,7 @@ fn settle(want: &BTreeMap<String, usize>) -> BTreeMap<String, usize> {
 }
 
 #[test]
-fn rerun_sinks_leave_only_the_sdks_blueprint_threads_behind() {
+fn rerun_sinks_leave_no_thread_behind_per_flight() {
     let v = paper();
     let dir = std::env::temp_dir().join(format!("pam-threads-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -60,8 +60,8 @@ fn rerun_sinks_leave_only_the_sdks_blueprint_threads_behind() {
         live.finish();
     }
     let mut want = before.clone();
-    *want.entry("ChunkBatcher::c".into()).or_insert(0) += 2 * flights;
-    *want.entry("RecordingStream".into()).or_insert(0) += 2 * flights;
+    *want.entry("ChunkBatcher::c".into()).or_insert(0) += 1;
+    *want.entry("RecordingStream".into()).or_insert(0) += 1;
     let after = settle(&want);
     let mut left = after.clone();
     for (k, n) in &before {
@@ -71,12 +71,13 @@ fn rerun_sinks_leave_only_the_sdks_blueprint_threads_behind() {
     }
     left.retain(|_, n| *n > 0);
     eprintln!("left behind by {} sinks: {left:?}", 2 * flights);
-    // The sinks' own threads (file_writer, the gRPC client) are gone; what is left is at most
-    // the blueprint stream's pair per sink. (If Rerun fixes the cycle, this is `before`.)
+    // At most the SDK's one blueprint stream for the whole process (if Rerun fixes the cycle,
+    // nothing at all).
     for (name, n) in &left {
         assert!(
-            (name == "ChunkBatcher::c" || name == "RecordingStream") && *n <= 2 * flights,
-            "{name} × {n} left behind: {left:?}"
+            (name == "ChunkBatcher::c" || name == "RecordingStream") && *n <= 1,
+            "{name} × {n} left behind by {} sinks: {left:?}",
+            2 * flights
         );
     }
 }

@@ -605,11 +605,66 @@ fn send_blueprint(rec: &rerun::RecordingStream) -> rerun::RecordingStreamResult<
         .into(),
     ])
     .with_row_shares([2.0, 1.0, 1.0]);
-    Blueprint::new(root).send(
-        rec,
-        BlueprintActivation {
-            make_active: true,
-            make_default: true,
-        },
-    )
+    let blueprint = Blueprint::new(root);
+    let activation = BlueprintActivation {
+        make_active: true,
+        make_default: true,
+    };
+    match blueprint_msgs(&blueprint, activation) {
+        Some(msgs) => {
+            for m in msgs {
+                rec.record_msg(m.clone());
+            }
+            Ok(())
+        }
+        None => blueprint.send(rec, activation),
+    }
+}
+
+/// A sink that keeps what it is sent.
+#[derive(Clone, Default)]
+struct Capture(std::sync::Arc<std::sync::Mutex<Vec<rerun::log::LogMsg>>>);
+
+impl rerun::sink::LogSink for Capture {
+    fn send(&self, msg: rerun::log::LogMsg) {
+        if let Ok(mut v) = self.0.lock() {
+            v.push(msg);
+        }
+    }
+    fn flush_blocking(
+        &self,
+        _timeout: std::time::Duration,
+    ) -> Result<(), rerun::sink::SinkFlushError> {
+        Ok(())
+    }
+}
+
+/// The blueprint's messages (and its activation), built once per process and sent to every
+/// stream as they are.
+///
+/// `Blueprint::send` builds them in a `.memory()` recording stream whose storage holds that
+/// same stream (re_sdk 0.36.3, `log_sink.rs`, `MemorySinkStorage::rec`): the cycle keeps its two
+/// threads alive for ever. Built once, that is two threads per process, not two per flight.
+fn blueprint_msgs(
+    blueprint: &rerun::blueprint::Blueprint,
+    activation: rerun::blueprint::BlueprintActivation,
+) -> Option<&'static [rerun::log::LogMsg]> {
+    static MSGS: std::sync::OnceLock<Option<Vec<rerun::log::LogMsg>>> = std::sync::OnceLock::new();
+    MSGS.get_or_init(|| {
+        let capture = Capture::default();
+        let rec = rerun::RecordingStreamBuilder::new("pam-station")
+            .buffered()
+            .ok()?;
+        rec.set_sink(Box::new(capture.clone()));
+        blueprint.send(&rec, activation).ok()?;
+        rec.flush_blocking().ok()?;
+        drop(rec);
+        let mut all = capture.0.lock().ok()?;
+        let msgs: Vec<_> = all
+            .drain(..)
+            .filter(|m| m.store_id().is_blueprint())
+            .collect();
+        (!msgs.is_empty()).then_some(msgs)
+    })
+    .as_deref()
 }
