@@ -19,7 +19,8 @@ mod tests;
 use designer::{designer_ui, Designer};
 use egui::{RichText, Ui};
 use flight_panel::{
-    banner_ui, flight_controls_ui, kill_button_ui, FlightAction, FlightControls, KILL_SHORTCUT,
+    alarm_banner_ui, banner_ui, flight_controls_ui, kill_button_ui, FlightAction, FlightControls,
+    ALARM_RED, KILL_SHORTCUT,
 };
 use inspector::{inspector_ui, Inspector};
 use live::{live_plots_ui, LivePlots};
@@ -80,6 +81,9 @@ pub enum Tab {
     Fly,
     Inspect,
 }
+
+/// Why Arm is disabled while the last flight's alarm is not acknowledged.
+pub const ACKNOWLEDGE_FIRST: &str = "acknowledge the last flight's failsafe first";
 
 /// The whole ground station.
 pub struct StationApp {
@@ -279,6 +283,9 @@ impl StationApp {
 
     /// Why the vehicle may not arm now: the preview's verdict, then the loop's own checks.
     pub fn not_ready(&self) -> Vec<String> {
+        if self.session.alarm.is_some() && !self.session.is_flying() {
+            return vec![ACKNOWLEDGE_FIRST.to_string()];
+        }
         let mut why: Vec<String> = self
             .designer
             .preview
@@ -363,14 +370,30 @@ impl StationApp {
         ui.horizontal(|ui| {
             match self.session.latest.filter(|_| self.session.is_flying()) {
                 Some(s) => {
-                    ui.label(format!(
-                        "Loop 500 Hz · t {:.1} s · period error {:.0} µs · compute {:.0} µs",
-                        s.t, s.period_error_us, s.compute_us
-                    ));
+                    // The flight's health so far, not this tick's: a late tick shows until the
+                    // flight ends.
+                    let text = format!(
+                        "Loop 500 Hz · t {:.1} s · {} overruns · worst period error {:.0} µs · compute {:.0} µs",
+                        s.t, s.overruns, self.session.worst_period_error_us, s.compute_us
+                    );
+                    if s.overruns > 0 {
+                        ui.colored_label(egui::Color32::from_rgb(220, 140, 0), text);
+                    } else {
+                        ui.label(text);
+                    }
                 }
-                None => {
-                    ui.label("Loop: idle");
-                }
+                None => match &self.session.last_flight {
+                    Some(f) => {
+                        ui.label(format!(
+                            "Loop: idle (last flight {} overruns, worst period error {:.0} µs)",
+                            f.report.overruns,
+                            f.report.period_error.max()
+                        ));
+                    }
+                    None => {
+                        ui.label("Loop: idle");
+                    }
+                },
             }
             ui.separator();
             if self.session.is_flying() {
@@ -435,14 +458,17 @@ impl StationApp {
             }
             ui.add(egui::TextEdit::singleline(&mut self.viewer_url).desired_width(260.0))
                 .accessible_name("Viewer address");
-            if let Some((ok, m)) = &self.viewer_message {
-                if *ok {
-                    ui.label(m);
-                } else {
-                    ui.colored_label(ui.visuals().error_fg_color, m);
-                }
-            }
         });
+        // Below the row and wrapped to the panel's width: a long error never widens the tab
+        // and pushes the gains column off the window.
+        if let Some((ok, m)) = &self.viewer_message {
+            let color = if *ok {
+                ui.visuals().text_color()
+            } else {
+                ui.visuals().error_fg_color
+            };
+            ui.add(egui::Label::new(RichText::new(m).color(color)).wrap());
+        }
     }
 
     /// One frame of the whole window.
@@ -501,6 +527,17 @@ impl StationApp {
                 }
             });
         });
+        if let Some(alarm) = self.session.alarm.clone() {
+            // Right under the top bar, across the window, until acknowledged.
+            egui::Panel::top("alarm")
+                .frame(egui::Frame::NONE.fill(ALARM_RED).inner_margin(6.0))
+                .show(ui, |ui| {
+                    if alarm_banner_ui(ui, &alarm) {
+                        self.session.acknowledge();
+                        self.session.verdict.checked_at = None;
+                    }
+                });
+        }
         egui::Panel::bottom("status").show(ui, |ui| self.status_bar_ui(ui));
         egui::Panel::left("vehicle")
             .default_size(340.0)

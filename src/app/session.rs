@@ -60,6 +60,33 @@ pub struct FlightResult {
     pub record: Option<PathBuf>,
 }
 
+impl FlightResult {
+    /// How the flight ended: "ended in failsafe: kill at t = 23.86 s", "ended disarmed on the
+    /// ground", …
+    pub fn outcome(&self) -> String {
+        let r = &self.report;
+        station::report::outcome_text(
+            r.end_phase.as_str(),
+            r.failsafe.map(|f| (f.reason.as_str(), f.t)),
+        )
+    }
+
+    /// What the operator must acknowledge before arming again: a failsafe (a kill is one) or a
+    /// crash; `None` for a flight that ended as planned.
+    pub fn alarm(&self) -> Option<String> {
+        let crashed = self.report.events.iter().any(|e| e.starts_with("Crash"));
+        match (self.report.failsafe, crashed) {
+            (Some(_), true) => Some(format!("{}; the vehicle crashed", self.outcome())),
+            (Some(_), false) => Some(self.outcome()),
+            (None, true) => Some(format!(
+                "{}, but the vehicle crashed (a rotor struck the ground)",
+                self.outcome()
+            )),
+            (None, false) => None,
+        }
+    }
+}
+
 pub struct Session {
     pub choice: LinkChoice,
     conn: Conn,
@@ -91,6 +118,11 @@ pub struct Session {
     pub loop_started: Option<Instant>,
     /// The idle arming checks' plan and sweep, while the flight they are for stays the same.
     plan_checks: Option<PlanChecks>,
+    /// How the last flight ended when the operator must acknowledge it before arming again (a
+    /// failsafe, a kill, a crash, a loop that died).
+    pub alarm: Option<String>,
+    /// The worst period error of the running flight's samples so far [µs].
+    pub worst_period_error_us: f64,
 }
 
 impl Session {
@@ -114,7 +146,19 @@ impl Session {
             estimator: None,
             loop_started: None,
             plan_checks: None,
+            alarm: None,
+            worst_period_error_us: 0.0,
         }
+    }
+
+    /// The operator has read the last flight's alarm: arming is allowed again.
+    pub fn acknowledge(&mut self) {
+        self.alarm = None;
+    }
+
+    fn finished(&mut self, result: FlightResult) {
+        self.alarm = result.alarm();
+        self.last_flight = Some(result);
     }
 
     /// Connected, or opening the link.
@@ -276,6 +320,7 @@ impl Session {
                 self.recording = recording;
                 self.history.clear();
                 self.latest = None;
+                self.worst_period_error_us = 0.0;
                 self.reconnect = true;
                 self.conn = Conn::Flying(Box::new(flight));
                 Ok(())
@@ -294,10 +339,11 @@ impl Session {
     pub fn close(&mut self) {
         if let Conn::Flying(f) = std::mem::replace(&mut self.conn, Conn::Idle) {
             if let Some(Ok(o)) = f.land_and_wait(runner::SHUTDOWN_WAIT) {
-                self.last_flight = Some(FlightResult {
+                let record = self.recording.take();
+                self.finished(FlightResult {
                     report: o.report,
                     stats: o.stats,
-                    record: self.recording.take(),
+                    record,
                 });
             }
         }
@@ -345,6 +391,7 @@ impl Session {
             self.history.pop_front();
         }
         self.history.push_back(s);
+        self.worst_period_error_us = self.worst_period_error_us.max(s.period_error_us);
         self.latest = Some(s);
         self.latest_at = Some(Instant::now());
     }
@@ -388,13 +435,17 @@ impl Session {
                 if let Some(e) = o.record_error {
                     self.last_error = Some(e);
                 }
-                self.last_flight = Some(FlightResult {
+                let record = self.recording.take();
+                self.finished(FlightResult {
                     report: o.report,
                     stats: o.stats,
-                    record: self.recording.take(),
+                    record,
                 });
             }
-            Err(e) => self.last_error = Some(e.to_string()),
+            Err(e) => {
+                self.alarm = Some(format!("the flight ended abnormally: {e}"));
+                self.last_error = Some(e.to_string());
+            }
         }
         if self.reconnect {
             self.connect(vehicle);

@@ -14,6 +14,10 @@ fn flights_dir(name: &str) -> PathBuf {
 }
 
 fn harness(name: &str) -> Harness<'static, StationApp> {
+    harness_sized(name, egui::vec2(1600.0, 1000.0))
+}
+
+fn harness_sized(name: &str, size: egui::Vec2) -> Harness<'static, StationApp> {
     let app = StationApp::new(&GuiArgs {
         trajectory: "c".into(),
         flights: Some(flights_dir(name)),
@@ -21,7 +25,7 @@ fn harness(name: &str) -> Harness<'static, StationApp> {
     })
     .expect("the app starts with the shipped assets");
     Harness::builder()
-        .with_size(egui::vec2(1600.0, 1000.0))
+        .with_size(size)
         .with_max_steps(100_000)
         .build_ui_state(|ui, app: &mut StationApp| app.ui(ui), app)
 }
@@ -124,11 +128,7 @@ fn arm_by_sliding(h: &mut Harness<'static, StationApp>) {
 fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     let mut h = harness("fly");
     shorten(&mut h);
-    arm_by_sliding(&mut h);
-    step_until(&mut h, Duration::from_secs(5), "armed", |a| {
-        phase(a) == Some(Phase::Armed)
-    });
-    h.run_steps(1);
+    arm_and_wait(&mut h);
     h.get_by_label("Take off").click();
     h.run_steps(1);
     step_until(&mut h, Duration::from_secs(20), "the unfold", |a| {
@@ -314,11 +314,7 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     });
     h.get_by_label("Design").click();
     h.run_steps(2);
-    arm_by_sliding(&mut h);
-    step_until(&mut h, Duration::from_secs(5), "armed", |a| {
-        phase(a) == Some(Phase::Armed)
-    });
-    h.run_steps(1);
+    arm_and_wait(&mut h);
     h.get_by_label("Take off").click();
     step_until(&mut h, Duration::from_secs(20), "airborne", |a| {
         a.session.latest.is_some_and(|s| s.p0[2] < -0.5)
@@ -440,4 +436,160 @@ fn simulated_vehicle_with_the_estimator_chain_shows_its_health() {
         "the stand-in has none"
     );
     assert!(h.query_by_label("Estimator: VALID").is_none());
+}
+
+/// Arms by sliding and waits for the Armed phase.
+fn arm_and_wait(h: &mut Harness<'static, StationApp>) {
+    arm_by_sliding(h);
+    step_until(h, Duration::from_secs(5), "armed", |a| {
+        phase(a) == Some(Phase::Armed)
+    });
+    h.run_steps(1);
+}
+
+/// Arms, takes off and waits until the vehicle is half a metre up.
+fn take_off(h: &mut Harness<'static, StationApp>) {
+    arm_and_wait(h);
+    h.get_by_label("Take off").click();
+    step_until(h, Duration::from_secs(20), "airborne", |a| {
+        a.session.latest.is_some_and(|s| s.p0[2] < -0.5)
+    });
+}
+
+/// Steps until the flight has ended and its outcome is in (10 s at most).
+fn wait_for_the_end(h: &mut Harness<'static, StationApp>) {
+    step_until(h, Duration::from_secs(10), "the end of the flight", |a| {
+        !a.session.is_flying() && a.session.last_flight.is_some()
+    });
+}
+
+/// Kill in flight: the window, the record's summary and `inspect` say "ended in failsafe: kill
+/// at t = …", never "ended disarmed"; a red banner says it too, and Arm waits for the
+/// operator's acknowledgement.
+#[test]
+fn a_kill_in_flight_is_reported_as_a_failsafe_everywhere() {
+    let mut h = harness("outcome");
+    shorten(&mut h);
+    take_off(&mut h);
+    h.get_by_label_contains("KILL (").click();
+    wait_for_the_end(&mut h);
+    h.run_steps(2);
+    let result = h.state().session.last_flight.clone().expect("a flight");
+    let f = result.report.failsafe.expect("the kill's failsafe");
+    let said = format!("ended in failsafe: kill at t = {:.2} s", f.t);
+    h.get_by_label_contains(&format!(
+        "Last flight: {:.1} s, {said}",
+        result.report.duration
+    ));
+    assert!(h.query_by_label_contains("ended disarmed").is_none());
+    // The record's summary line and `inspect`'s text say the same.
+    let rec_path = pam_station::station::companion(&result.record.expect("recorded"));
+    let rec = pam_station::station::load_record(&rec_path).expect("the record loads");
+    assert_eq!(
+        rec.summary("outcome"),
+        Some(format!("failsafe:kill@{:.3}", f.t).as_str())
+    );
+    let lines = pam_station::station::report::describe(&rec_path, &rec);
+    assert!(lines.iter().any(|l| l.contains(&said)), "{lines:?}");
+    assert!(
+        !lines.iter().any(|l| l.contains("ended disarmed")),
+        "{lines:?}"
+    );
+}
+
+/// The status bar shows the flight's overruns and its worst period error so far (not this
+/// tick's); with no flight and no motion-capture poses the estimator reads "idle", in flight
+/// its health.
+#[test]
+fn the_status_bar_shows_the_worst_period_and_an_idle_estimator_reads_idle() {
+    let mut h = harness("health");
+    // Connected on the ground, nothing flying: the simulated cameras send nothing.
+    let until = Instant::now() + Duration::from_millis(1500);
+    while Instant::now() < until {
+        h.step();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    h.run_steps(2);
+    h.get_by_label_contains("Estimator: idle (no mocap pose for");
+    assert!(h.query_by_label("Estimator: VALID").is_none());
+    h.get_by_label("Loop: idle");
+
+    arm_by_sliding(&mut h);
+    step_until(&mut h, Duration::from_secs(5), "a second of samples", |a| {
+        a.session.history.len() > 500
+    });
+    h.run_steps(1);
+    // In flight the poses flow: the estimator's own health.
+    h.get_by_label("Estimator: VALID");
+    let app = h.state();
+    let worst = app
+        .session
+        .history
+        .iter()
+        .map(|s| s.period_error_us)
+        .fold(0.0, f64::max);
+    assert_eq!(app.session.worst_period_error_us, worst);
+    let overruns = app.session.latest.map_or(0, |s| s.overruns);
+    h.get_by_label_contains(&format!(
+        "{overruns} overruns · worst period error {worst:.0} µs"
+    ));
+    // A late tick stays on the bar for the rest of the flight.
+    h.state_mut().session.worst_period_error_us = 12_345.0;
+    h.run_steps(3);
+    h.get_by_label_contains("worst period error 12345 µs");
+    assert!(h.query_by_label_contains("period error 0 µs").is_none());
+    h.get_by_label("Disarm").click();
+    wait_for_the_end(&mut h);
+    h.run_steps(1);
+    h.get_by_label_contains("Loop: idle (last flight ");
+}
+
+/// A long Rerun error wraps: the Fly tab's right column (gains, step test) stays inside a
+/// 1280×720 window.
+#[test]
+fn a_long_viewer_message_leaves_the_gains_column_on_the_window() {
+    let mut h = harness_sized("wrap", egui::vec2(1280.0, 720.0));
+    h.state_mut().tab = Tab::Fly;
+    let long = format!(
+        "cannot connect to rerun+http://127.0.0.1:9876/proxy: {}",
+        "connection refused (os error 111); ".repeat(12)
+    );
+    h.state_mut().viewer_message = Some((false, long));
+    h.run_steps(4);
+    let window = egui::Rect::from_min_size(egui::Pos2::ZERO, egui::vec2(1280.0, 720.0));
+    for label in ["Gains (Table I)", "K^P_p0 x [N/m]", "Step test (in hover)"] {
+        let r = h.get_by_label(label).rect();
+        assert!(
+            window.contains_rect(r),
+            "{label} at {r:?} is off the 1280×720 window"
+        );
+    }
+    // The message is all there, on several lines.
+    let msg = h.get_by_label_contains("cannot connect to rerun").rect();
+    assert!(msg.height() > 20.0 && msg.max.x <= 1280.0, "{msg:?}");
+}
+
+/// On the ground Land is disabled (Disarm is the button); the hold at the task's start reads
+/// "HOLD" in the phase banner, and there Land is enabled.
+#[test]
+fn land_is_disabled_on_the_ground_and_the_hold_before_the_task_reads_hold() {
+    let mut h = harness("hold");
+    shorten(&mut h);
+    arm_and_wait(&mut h);
+    assert!(is_disabled(&h, "Land"));
+    assert!(!is_disabled(&h, "Disarm"));
+    h.get_by_label("Take off").click();
+    step_until(&mut h, Duration::from_secs(20), "the unfold", |a| {
+        phase(a) == Some(Phase::Plan(SegmentKind::Unfold))
+    });
+    step_until(&mut h, Duration::from_secs(20), "the hold", |a| {
+        flight_panel::holding_before_task(&a.session)
+    });
+    h.run_steps(1);
+    h.get_by_label("Phase: HOLD");
+    assert!(h.query_by_label("Phase: UNFOLD").is_none());
+    assert!(!is_disabled(&h, "Land"));
+    assert!(!is_disabled(&h, "Start task"));
+    h.get_by_label_contains("KILL (").click();
+    wait_for_the_end(&mut h);
 }
