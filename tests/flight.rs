@@ -254,7 +254,11 @@ fn the_real_chain_holds_a_long_flight() {
 fn kill_cuts_at_once_and_ends_disarmed() {
     let (code, out, _) = pam(&["fly", "-t", "b", "--fault", "kill@12.5"]);
     assert_eq!(code, Some(4));
-    assert!(out.contains("ended disarmed"), "{out}");
+    // The outcome, truthfully, then where the vehicle ended: disarmed.
+    assert!(
+        out.contains("ended in failsafe: kill at t = 12.50 s; disarmed"),
+        "{out}"
+    );
     assert!(out.contains("FAILSAFE: kill at t = 12.500 s"), "{out}");
 }
 
@@ -297,7 +301,10 @@ fn each_failsafe_fires_in_time_and_ends_disarmed() {
     for (fault, reason, threshold) in cases {
         let (code, out, err) = pam(&["fly", "-t", "a", "--fault", fault]);
         assert_eq!(code, Some(4), "{fault}: {out} {err}");
-        assert!(out.contains("ended disarmed"), "{fault}: {out}");
+        assert!(
+            out.contains("ended in failsafe: ") && out.contains("; disarmed"),
+            "{fault}: {out}"
+        );
         let line = out.lines().find(|l| l.contains("FAILSAFE")).unwrap();
         assert!(line.contains(reason), "{fault}: {line}");
         let t: f64 = line
@@ -355,7 +362,7 @@ fn realistic_whole_flights_end_disarmed_on_the_ground() {
             "6",
         ]);
         assert_eq!(code, Some(0), "({t}): {out} {err}");
-        assert!(out.contains("ended disarmed"), "({t}): {out}");
+        assert!(out.contains("ended disarmed on the ground"), "({t}): {out}");
         assert!(
             !out.contains("Crash") && !out.contains("HardLanding") && !out.contains("ArmStrike"),
             "{out}"

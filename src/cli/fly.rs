@@ -342,9 +342,18 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             LinkArg::Sim => format!("{model} model"),
             LinkArg::Serial => "serial link".to_string(),
         };
+        // The outcome first (a failsafe says so), then where the vehicle is at the end.
+        let end = r.end_phase.as_str();
+        let outcome =
+            station::report::outcome_text(end, r.failsafe.map(|f| (f.reason.as_str(), f.t)));
+        let after = if r.failsafe.is_some() {
+            format!("; {end}")
+        } else {
+            String::new()
+        };
         println!(
-            "flight of `{name}` ({mode} feed-forward, {vehicle}): {:.1} s, ended {}",
-            r.duration, r.end_phase
+            "flight of `{name}` ({mode} feed-forward, {vehicle}): {:.1} s, {outcome}{after}",
+            r.duration
         );
         if r.tracking.ee.first().is_some_and(|e| e.count() > 0) {
             println!("  {}", summary.tracking_line());
