@@ -291,7 +291,7 @@ impl RunningFlight {
         let sink = live_sink(&self.setup, url)?;
         self.attach
             .try_send(sink)
-            .map_err(|_| StationError::Runtime("the telemetry thread is busy; try again".into()))
+            .map_err(|_| StationError::Runtime("the telemetry thread is still attaching the previous viewer; press the button once more".into()))
     }
 
     /// The outcome once the flight has ended and its record is complete; `None` while it runs.
