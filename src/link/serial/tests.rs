@@ -276,15 +276,26 @@ fn servo_readings_become_relative_joint_angles_on_the_loop_side() {
     assert!(link.arm_health().last_rx > -1.0 && !link.arm_health().lost);
 }
 
+/// The VTOL side over an in-memory port that says nothing, and the loop side of its slots.
+fn vtol_over_memory(
+    v: &Vehicle,
+) -> (
+    Arc<Mutex<IoSlots>>,
+    Mutex<Outbox>,
+    VtolIo<MemPort<Responder>>,
+    SerialLink,
+) {
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let io = VtolIo::new(MemPort::new(silent()), 4, None);
+    let link = loop_side(v, &slots);
+    (slots, Mutex::new(Outbox::default()), io, link)
+}
+
 /// Motors, battery, pose and the HIL's truth frames reach the loop's measurement, state and
 /// ground truth; a corrupted frame counts as an error.
 #[test]
 fn vtol_telemetry_reaches_the_measurement_state_and_truth() {
-    let v = paper();
-    let slots = Arc::new(Mutex::new(IoSlots::default()));
-    let outbox = Mutex::new(Outbox::default());
-    let mut io = VtolIo::new(MemPort::new(silent()), 4, None);
-    let mut link = loop_side(&v, &slots);
+    let (slots, outbox, mut io, mut link) = vtol_over_memory(&paper());
     let mut p = [0u8; vp::MAX_BODY];
     let mut wire = Vec::new();
     let n = vp::motors_payload(7, true, &[100.0, 200.0, 300.0, 400.0], &mut p);
@@ -479,11 +490,7 @@ fn a_vtol_tick_never_overwrites_the_servos_command_regression() {
 /// protocol logic needs no clock.)
 #[test]
 fn a_stream_with_one_percent_corrupted_bytes_loses_only_the_corrupted_frames() {
-    let v = paper();
-    let slots = Arc::new(Mutex::new(IoSlots::default()));
-    let outbox = Mutex::new(Outbox::default());
-    let mut io = VtolIo::new(MemPort::new(silent()), 4, None);
-    let mut link = loop_side(&v, &slots);
+    let (slots, outbox, mut io, mut link) = vtol_over_memory(&paper());
     let mut p = [0u8; vp::MAX_BODY];
     let mut rng = 0x2545_f491_4f6c_dd1du64;
     let mut next = move || {
