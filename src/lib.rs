@@ -11,6 +11,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 
 pub mod alloc_count;
+pub mod analysis;
 pub mod control;
 pub mod estimation;
 pub mod flatness;

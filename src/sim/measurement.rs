@@ -119,7 +119,7 @@ impl Sim {
             let t = &self.plant.transmissions;
             t.motor_from_joint(&tr.theta, &mut m.motor_angle);
             t.motor_from_joint(&tr.dtheta, &mut m.motor_velocity);
-            if realistic {
+            if realistic && !self.config.without.encoders {
                 let tick = std::f64::consts::TAU / realistic::ENCODER_TICKS;
                 for phi in m.motor_angle.iter_mut() {
                     *phi = (*phi / tick).round() * tick;
@@ -155,7 +155,7 @@ impl Sim {
         m.rotor_speed.copy_from_slice(&src.rotor_speed);
         m.contacts.copy_from_slice(&src.contacts);
         m.battery_voltage = src.battery_voltage;
-        if realistic {
+        if realistic && !self.config.without.noise {
             let r = &mut self.rng;
             let mut noise = |s: f64| Vector3::new(r.gauss() * s, r.gauss() * s, r.gauss() * s);
             m.p0_in_world += noise(realistic::NOISE_POSITION);

@@ -64,6 +64,69 @@ pub struct SimConfig {
     pub physics_rate: f64,
     /// Gravity [m/s²] along +z_W, default 9.81 (tests turn it off).
     pub gravity: f64,
+    /// Imperfections of the realistic model switched off, for analysis (CONVENTIONS §5:
+    /// `--without`); none by default. The ideal model has none to switch.
+    pub without: Imperfections,
+}
+
+/// The realistic model's imperfections that can be switched off one at a time (CONVENTIONS
+/// §5). The actuators' lags and limits and the belt are the model itself and stay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Imperfections {
+    /// ±5 % mass and inertia mismatch (the draws still consume the seed's stream).
+    pub mass_mismatch: bool,
+    /// The +6 cm attachment offset.
+    pub offset: bool,
+    /// The measured state's 5 ms latency.
+    pub latency: bool,
+    /// The measured state's noise.
+    pub noise: bool,
+    /// Encoder and velocity quantisation.
+    pub encoders: bool,
+}
+
+impl Imperfections {
+    /// The names `--without` takes, in order.
+    pub const NAMES: [&'static str; 5] = ["mass", "offset", "latency", "noise", "encoders"];
+
+    /// Parses a comma-separated list of names (e.g. `mass,noise`).
+    pub fn parse(list: &str) -> Result<Self, String> {
+        let mut out = Self::default();
+        for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            match name {
+                "mass" => out.mass_mismatch = true,
+                "offset" => out.offset = true,
+                "latency" => out.latency = true,
+                "noise" => out.noise = true,
+                "encoders" => out.encoders = true,
+                other => {
+                    return Err(format!(
+                        "unknown imperfection `{other}` (expected {})",
+                        Self::NAMES.join(", ")
+                    ))
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// The switched-off names, comma-separated ("" when none).
+    pub fn names(&self) -> String {
+        let flags = [
+            self.mass_mismatch,
+            self.offset,
+            self.latency,
+            self.noise,
+            self.encoders,
+        ];
+        Self::NAMES
+            .iter()
+            .zip(flags)
+            .filter(|(_, f)| *f)
+            .map(|(n, _)| *n)
+            .collect::<Vec<_>>()
+            .join(",")
+    }
 }
 
 impl Default for SimConfig {
@@ -73,6 +136,7 @@ impl Default for SimConfig {
             seed: 1,
             physics_rate: 1000.0,
             gravity: GRAVITY,
+            without: Imperfections::default(),
         }
     }
 }
@@ -240,6 +304,17 @@ impl Sim {
         self.x[Layout::TH..Layout::TH + l.n].copy_from_slice(theta);
         self.x[l.dth()..l.dth() + l.n].copy_from_slice(dtheta);
         self.reset_history();
+    }
+
+    /// Adds `d_omega_in_body` [rad/s] to the base's body rates at once: an impulsive kick, for
+    /// ring-down tests of the closed loop.
+    pub fn kick(&mut self, d_omega_in_body: Vector3<f64>) {
+        for (w, d) in self.x[Layout::W..Layout::W + 3]
+            .iter_mut()
+            .zip(d_omega_in_body.iter())
+        {
+            *w += d;
+        }
     }
 
     /// Time [s].

@@ -9,9 +9,16 @@ impl Sim {
     pub fn new(vehicle: &Vehicle, config: SimConfig) -> Self {
         let mut rng = Rng::new(config.seed);
         let realistic = config.model == ModelKind::Realistic;
+        let off = config.without;
         let scale = |rng: &mut Rng| {
             if realistic {
-                1.0 + rng.symmetric(realistic::MASS_MISMATCH)
+                // Drawn even when switched off, so that the rest of the seed's stream is the same.
+                let s = 1.0 + rng.symmetric(realistic::MASS_MISMATCH);
+                if off.mass_mismatch {
+                    1.0
+                } else {
+                    s
+                }
             } else {
                 1.0
             }
@@ -36,7 +43,7 @@ impl Sim {
                 kind: ContactKind::Foot,
             })
             .collect();
-        let offset_z = if realistic {
+        let offset_z = if realistic && !off.offset {
             realistic::ATTACHMENT_OFFSET_Z
         } else {
             0.0
@@ -170,7 +177,7 @@ impl Sim {
         plant.tune_servos(&x, &layout);
 
         let h = 1.0 / config.physics_rate;
-        let latency_steps = if realistic {
+        let latency_steps = if realistic && !off.latency {
             (realistic::STATE_LATENCY * config.physics_rate).round() as usize
         } else {
             0
