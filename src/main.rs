@@ -62,6 +62,14 @@ enum Command {
     /// The paper's Table II in simulation: trajectories (a), (b), (c) × the three feed-forward
     /// modes, 30 s of oscillation each with a 3 s ramp; the realistic model averages seeds 1–5.
     Compare(cli::fly::CompareArgs),
+    /// The closed loop's stability: linearised about hover (or a task's instants) in exact
+    /// discrete time, 500 Hz propellers and 250 Hz arm with zero-order hold and the state
+    /// latency; prints the modes (frequency, damping), the delay margin, each loop's gain
+    /// margins and the inertia margin. With `--out`, designs gains for the vehicle (ζ ≥ 0.3,
+    /// ≥ 30 ms of delay margin on the realistic lags) and writes them, margins as comments.
+    ///
+    /// Exit 2 when the gains leave a mode unstable (one line on stderr names the mode).
+    Tune(cli::tune::TuneArgs),
     /// Hardware-in-the-loop simulator: the simulated vehicle behind two pseudo-terminals that
     /// answer as the MikroKopter and the Dynamixel servos would, and a NatNet motion-capture
     /// server on loopback. Prints `vtol: PATH`, `arm: PATH` and `natnet: ADDR`, then runs in real
@@ -89,6 +97,7 @@ fn main() {
         Some(Command::Sim(args)) => cli::sim::run(args),
         Some(Command::Fly(args)) => cli::fly::run_fly(args).map(exit_with),
         Some(Command::Compare(args)) => cli::fly::run_compare(args).map(exit_with),
+        Some(Command::Tune(args)) => cli::tune::run(args).map(exit_with),
         Some(Command::Hil(args)) => cli::hil::run(args),
         Some(Command::Inspect(args)) => cli::inspect::run(args),
         Some(Command::Calibrate(args)) => cli::workflows::calibrate(args),

@@ -14,11 +14,13 @@
 //! ([`delay_margin`]), the gain margins of each loop and the inertia margin ([`margins`]).
 //! Pure: no clock, no threads, no I/O.
 
+pub mod design;
 mod lifted;
 mod margins;
-mod modes;
+pub mod modes;
 pub mod plant;
 
+pub use design::{design, DesignReport, DesignTargets, Scenario};
 pub use lifted::Lifted;
 pub use margins::{gain_bounds, margins, GainBound, LoopMargin, Margins};
 pub use modes::{Mode, ModeKind};

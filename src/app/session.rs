@@ -312,6 +312,7 @@ impl Session {
             autostart: false,
             readiness_wait: Duration::ZERO,
             live_samples: true,
+            stability_check: Some(self.choice.analysis_model()),
         };
         let recording = setup.record.as_ref().map(|(p, _)| p.clone());
         match station::start(setup, mode, *link, options) {

@@ -118,7 +118,8 @@ pub struct CompareArgs {
     /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
     #[arg(long, value_name = "F")]
     pub vehicle: Option<PathBuf>,
-    /// Gains file [default: the one the vehicle file names].
+    /// Gains file [default: the vehicle's published gains (Table I, assets/gains/paper.toml for
+    /// the paper's vehicle), or its flying default when it names none].
     #[arg(long, value_name = "G")]
     pub gains: Option<PathBuf>,
     /// Simulation model; `realistic` averages over seeds 1–5.
@@ -323,6 +324,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
     let options = StartOptions {
         clock,
         faults,
+        stability_check: Some(choice.analysis_model()),
         ..StartOptions::default()
     };
     let r = station::fly(s, mode, connected.link, options)?.report;
@@ -400,10 +402,14 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
 }
 
 pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
-    let (vehicle, gains, _) = setup(args.vehicle.as_deref(), args.gains.as_deref(), None)?;
+    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
+    // Table II is the paper's experiment: the published gains unless `--gains` names others.
+    let (gains, gsource) =
+        station::load_published_gains(args.gains.as_deref(), &vehicle, &vsource)?;
+    eprintln!("compare: flying the gains of {}", gsource.name);
     let site = super::load_site(None)?;
     let model = ModelKind::from(args.model);
-    let table = station::compare::table(
+    let mut table = station::compare::table(
         &vehicle,
         &gains,
         &site,
@@ -411,9 +417,11 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
         args.state,
         |done, total, traj, mode, seed| eprintln!("[{done}/{total}] ({traj}) {mode} seed {seed}"),
     )?;
+    table.gains = gsource.name.clone();
     if args.json {
         println!("{}", station::report::to_json_line(&table));
     } else {
+        println!("gains: {}", gsource.name);
         for line in table_text(&table, args.state) {
             println!("{line}");
         }

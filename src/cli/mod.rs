@@ -6,6 +6,7 @@ pub mod hil;
 pub mod inspect;
 pub mod nominal;
 pub mod sim;
+pub mod tune;
 pub mod workflows;
 
 pub use pam_station::station::{

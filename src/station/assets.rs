@@ -27,6 +27,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../assets/gains/paper.toml"),
     ),
     (
+        "assets/gains/paper-robust.toml",
+        include_str!("../../assets/gains/paper-robust.toml"),
+    ),
+    (
         "assets/gains/dual-3dof.toml",
         include_str!("../../assets/gains/dual-3dof.toml"),
     ),
@@ -134,6 +138,22 @@ pub fn load_gains(
 }
 
 /// Loads a site file (default: the lab).
+/// The published gains of the vehicle (`published_gains` in its file; its flying default when it
+/// names none), or `path` when given: what `compare` flies.
+pub fn load_published_gains(
+    path: Option<&Path>,
+    vehicle: &Vehicle,
+    vehicle_source: &Source,
+) -> Result<(Gains, Source), StationError> {
+    match (path, &vehicle.published_gains_file) {
+        (None, Some(file)) => {
+            let p = vehicle_source.dir.clone().unwrap_or_default().join(file);
+            load_gains(Some(&p), vehicle, vehicle_source)
+        }
+        _ => load_gains(path, vehicle, vehicle_source),
+    }
+}
+
 pub fn load_site(path: Option<&Path>) -> Result<Site, StationError> {
     let source = read_source(path.unwrap_or(Path::new(DEFAULT_SITE)))?;
     in_file(&source, Site::from_toml(&source.text))

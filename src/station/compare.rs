@@ -46,6 +46,8 @@ impl Serialize for FeedForwardMode {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Table {
     pub model: ModelKind,
+    /// The gains file flown (the caller names it; empty when unknown).
+    pub gains: String,
     pub rows: Vec<TableRow>,
     #[serde(skip)]
     pub seeds: Vec<u64>,
@@ -165,5 +167,10 @@ pub fn table(
             });
         }
     }
-    Ok(Table { model, rows, seeds })
+    Ok(Table {
+        model,
+        gains: String::new(),
+        rows,
+        seeds,
+    })
 }

@@ -33,6 +33,15 @@ pub enum LinkChoice {
 }
 
 impl LinkChoice {
+    /// The model the closed-loop analysis checks this link's flights on: the simulator's, or
+    /// the realistic model for hardware (its lags and latency are the testbed's).
+    pub fn analysis_model(&self) -> (ModelKind, StatePath) {
+        match self {
+            Self::Sim { model, state, .. } => (*model, *state),
+            Self::Serial { .. } => (ModelKind::Realistic, self.state()),
+        }
+    }
+
     /// The state path this link flies on.
     pub fn state(&self) -> StatePath {
         match self {

@@ -26,10 +26,11 @@ pub mod readiness;
 pub mod report;
 pub mod run;
 pub mod setup;
+pub mod stability;
 
 pub use assets::{
-    load_calibration, load_gains, load_site, load_trajectory, load_vehicle, read_source,
-    LoadedCalibration, Source, DEFAULT_SITE, DEFAULT_VEHICLE,
+    load_calibration, load_gains, load_published_gains, load_site, load_trajectory, load_vehicle,
+    read_source, LoadedCalibration, Source, DEFAULT_SITE, DEFAULT_VEHICLE,
 };
 pub use connect::{connect, sim_link, AnyLink, Connected, LinkChoice};
 pub use error::StationError;

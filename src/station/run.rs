@@ -41,6 +41,10 @@ pub struct StartOptions {
     pub readiness_wait: Duration,
     /// Keep a lossy copy of every sample for a window's live plots ([`RunningFlight::samples`]).
     pub live_samples: bool,
+    /// Refuse to arm when the gains leave a closed-loop mode unstable in hover on this model
+    /// and state path (`fly` and the window set it; `compare` flies the published gains as the
+    /// paper did, and leaves it off).
+    pub stability_check: Option<(crate::sim::ModelKind, crate::link::StatePath)>,
 }
 
 impl Default for StartOptions {
@@ -54,6 +58,7 @@ impl Default for StartOptions {
             autostart: true,
             readiness_wait: Duration::from_secs(3),
             live_samples: false,
+            stability_check: None,
         }
     }
 }
@@ -117,10 +122,19 @@ pub fn start<P: Plant + 'static>(
         Ok(r) => r,
         Err(e) => fail!(e),
     };
-    if !ready.not_ready.is_empty() {
+    let mut not_ready = ready.not_ready.clone();
+    if let Some((model, state)) = options.stability_check {
+        not_ready.extend(super::stability::arming_refusal(
+            &setup.vehicle,
+            &setup.gains,
+            model,
+            state,
+        ));
+    }
+    if !not_ready.is_empty() {
         fail!(StationError::BadInput(format!(
             "not ready because {}",
-            ready.not_ready.join("; ")
+            not_ready.join("; ")
         )));
     }
     let max_time = options

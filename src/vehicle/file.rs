@@ -13,6 +13,7 @@ use serde::Deserialize;
 pub(super) struct VehicleFile {
     name: String,
     gains: String,
+    published_gains: Option<String>,
     calibration: Option<String>,
     base: BaseFile,
     rotors: RotorsFile,
@@ -137,6 +138,7 @@ impl VehicleFile {
         let VehicleFile {
             name,
             gains,
+            published_gains,
             calibration,
             base,
             rotors,
@@ -180,6 +182,7 @@ impl VehicleFile {
         Ok(Vehicle {
             name,
             gains_file: gains,
+            published_gains_file: published_gains,
             calibration_file: calibration,
             base,
             rotors,

@@ -38,8 +38,11 @@ pub const GRAVITY: f64 = 9.81;
 pub struct Vehicle {
     /// Short name, e.g. `paper-2dof`.
     pub name: String,
-    /// The default gains file, relative to the vehicle file's folder.
+    /// The default gains file (the flying default), relative to the vehicle file's folder.
     pub gains_file: String,
+    /// The published gains, if the vehicle comes from a paper (Table I): what `compare` flies
+    /// by default. Relative to the vehicle file's folder.
+    pub published_gains_file: Option<String>,
     /// The joint calibration file, relative to the vehicle file's folder, if any.
     pub calibration_file: Option<String>,
     pub base: Base,

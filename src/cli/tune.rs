@@ -1,0 +1,402 @@
+//! `pam-station tune`: the closed loop's modes and margins, and gain design.
+
+use super::{load_trajectory, load_vehicle, refuse_overwrite, Fail, Output};
+use pam_station::analysis::{Analysis, LoopConfig, Margins};
+use pam_station::link::StatePath;
+use pam_station::sim::ModelKind;
+use pam_station::station::{self, stability};
+use pam_station::vehicle::{Gains, Vehicle};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct TuneArgs {
+    /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub vehicle: Option<PathBuf>,
+    /// Gains file to analyse, and the design's starting point [default: the one the vehicle
+    /// file names].
+    #[arg(long, value_name = "G")]
+    pub gains: Option<PathBuf>,
+    /// The loop to analyse: `realistic` has the rotors' and servos' lags, the +6 cm offset and
+    /// the state latency; `ideal` none.
+    #[arg(long, value_enum, default_value = "realistic")]
+    pub model: super::sim::Model,
+    /// The state path's latency with `--model realistic`: `sim` 5 ms, `mocap` 8 ms.
+    #[arg(long, value_enum, default_value = "sim")]
+    pub state: StatePath,
+    /// Hover in this trajectory's start pose (preset a, b, c or a file), and also report the
+    /// task's least damped instant [default: hover with the arm straight down].
+    #[arg(long, short = 't', value_name = "T")]
+    pub trajectory: Option<String>,
+    /// Design gains for the vehicle (ζ ≥ 0.3 on every mode, ≥ 30 ms of delay margin on the
+    /// realistic lags) and write them to this file, with their margins as comments.
+    #[arg(long, value_name = "G2")]
+    pub out: Option<PathBuf>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:?}")
+    } else {
+        "null".into()
+    }
+}
+
+fn json_report(
+    vehicle: &Vehicle,
+    gains_name: &str,
+    model: ModelKind,
+    cfg: &LoopConfig,
+    a: &Analysis,
+    m: Option<&Margins>,
+    ms: f64,
+) -> String {
+    let modes: Vec<String> = a
+        .modes
+        .iter()
+        .map(|m| {
+            format!(
+                "{{\"name\":{},\"kind\":\"{}\",\"frequency_hz\":{},\"damping\":{},\"re_s\":{}}}",
+                serde_json::Value::String(m.name.clone()),
+                if m.kind == pam_station::analysis::ModeKind::Plant {
+                    "plant"
+                } else {
+                    "fast"
+                },
+                num(m.frequency_hz),
+                num(m.damping),
+                num(m.s_re)
+            )
+        })
+        .collect();
+    let margins = match m {
+        Some(m) => {
+            let loops: Vec<String> = m
+                .loops
+                .iter()
+                .map(|l| {
+                    format!(
+                        "{{\"loop\":\"{}\",\"lower\":{},\"upper\":{}}}",
+                        l.name,
+                        num(l.lower),
+                        num(l.upper)
+                    )
+                })
+                .collect();
+            format!(
+                ",\"gain_margins\":[{}],\"inertia_margin\":{{\"factor\":{},\"added_kg_m2\":{}}}",
+                loops.join(","),
+                num(m.inertia_factor),
+                num(m.inertia_added)
+            )
+        }
+        None => String::new(),
+    };
+    format!(
+        "{{\"vehicle\":{},\"gains\":{},\"model\":\"{}\",\"loop\":{},\"stable\":{},\"delay_margin_s\":{},\"locked_pitch_inertia_kg_m2\":{},\"modes\":[{}]{margins},\"analysis_ms\":{}}}",
+        serde_json::Value::String(vehicle.name.clone()),
+        serde_json::Value::String(gains_name.to_string()),
+        model,
+        serde_json::Value::String(stability::describe_config(cfg)),
+        a.stable,
+        num(a.delay_margin),
+        num(a.locked_pitch_inertia),
+        modes.join(","),
+        num(ms)
+    )
+}
+
+/// The modes and margins as text lines.
+pub fn text_report(a: &Analysis, m: Option<&Margins>) -> Vec<String> {
+    let mut out = vec!["modes, least damped first:".to_string()];
+    let fast: Vec<_> = a
+        .modes
+        .iter()
+        .filter(|m| m.kind == pam_station::analysis::ModeKind::Fast)
+        .collect();
+    for mode in a.modes.iter().filter(|m| {
+        m.kind == pam_station::analysis::ModeKind::Plant || m.magnitude >= 1.0 || m.damping < 0.3
+    }) {
+        let flag = if mode.magnitude >= 1.0 {
+            "  UNSTABLE"
+        } else if mode.damping < stability::MIN_SAFE_DAMPING {
+            "  barely damped"
+        } else {
+            ""
+        };
+        out.push(format!(
+            "  {:<20} {:>7.3} Hz   ζ = {:>7.4}   Re s = {:>+9.3} 1/s{flag}",
+            mode.name, mode.frequency_hz, mode.damping, mode.s_re
+        ));
+    }
+    if let Some(slowest) = fast.iter().map(|m| m.s_re).reduce(f64::max) {
+        let zmin = fast.iter().map(|m| m.damping).fold(1.0, f64::min);
+        out.push(format!(
+            "  and {} fast modes (actuator lags, latency) above {:.0} Hz natural: least ζ = {zmin:.3}, slowest Re s = {slowest:.1} 1/s",
+            fast.len(),
+            pam_station::analysis::modes::FAST_MODE_HZ
+        ));
+    }
+    out.push(if !a.stable {
+        "delay margin: none, the loop is unstable now".to_string()
+    } else if a.delay_margin.is_finite() {
+        format!(
+            "delay margin: {:.1} ms of extra state latency",
+            a.delay_margin * 1e3
+        )
+    } else {
+        "delay margin: no latency destabilises the loop".to_string()
+    });
+    out.push(format!(
+        "rigid pitch inertia about the system CoM: {:.4} kg m²",
+        a.locked_pitch_inertia
+    ));
+    if let Some(m) = m {
+        out.push("gain margins (P and D of one loop scaled together):".to_string());
+        for l in &m.loops {
+            let lower = if l.lower > 0.0 {
+                format!("×{:.3}", l.lower)
+            } else {
+                "none".to_string()
+            };
+            let upper = if l.upper.is_finite() {
+                format!("×{:.2}", l.upper)
+            } else {
+                "none up to ×1000".to_string()
+            };
+            out.push(format!(
+                "  {:<12} unstable below {lower:<10} and above {upper}",
+                l.name
+            ));
+        }
+        out.push(if m.inertia_factor.is_finite() {
+            format!(
+                "inertia margin: the base's pitch inertia may grow ×{:.2} (+{:.4} kg m²)",
+                m.inertia_factor, m.inertia_added
+            )
+        } else {
+            "inertia margin: holds up to ×100 the base's pitch inertia".to_string()
+        });
+    }
+    out
+}
+
+/// The designed gains as TOML, with their margins as comments.
+fn gains_toml(vehicle: &Vehicle, g: &Gains, header: &[String]) -> String {
+    let mut s = String::new();
+    for line in header {
+        s.push_str("# ");
+        s.push_str(line);
+        s.push('\n');
+    }
+    let arr = |a: [f64; 3]| format!("[{:?}, {:?}, {:?}]", a[0], a[1], a[2]);
+    s.push_str("[vtol]\n");
+    s.push_str(&format!(
+        "k_p0_p = {}         # K^P_p0, eq. (3) [N/m]\n",
+        arr(g.vtol.k_p0_p)
+    ));
+    s.push_str(&format!(
+        "k_p0_d = {}         # K^D_p0, eq. (3) [N s/m]\n",
+        arr(g.vtol.k_p0_d)
+    ));
+    s.push_str(&format!(
+        "k_r0_p = {}         # K^P_R0, eq. (6) [N m/rad]\n",
+        arr(g.vtol.k_r0_p)
+    ));
+    s.push_str(&format!(
+        "k_r0_d = {}         # K^D_R0, eq. (6) [N m s/rad]\n",
+        arr(g.vtol.k_r0_d)
+    ));
+    for (arm, a) in vehicle.arms.iter().zip(&g.arms) {
+        let list = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        s.push_str(&format!(
+            "\n[[arms]]                            # {}\n",
+            arm.name
+        ));
+        s.push_str(&format!(
+            "k_p = [{}]   # eq. (7) [N m/rad] or eq. (8) [1/s], per joint\n",
+            list(&a.k_p)
+        ));
+        s.push_str(&format!(
+            "k_d = [{}]   # eq. (7) [N m s/rad]; unused by velocity joints\n",
+            list(&a.k_d)
+        ));
+    }
+    s
+}
+
+fn round_gains(g: &mut Gains) {
+    // Three significant figures: a file people read and edit.
+    let r = |x: f64| {
+        if x == 0.0 {
+            0.0
+        } else {
+            let p = 10f64.powi(2 - x.abs().log10().floor() as i32);
+            (x * p).round() / p
+        }
+    };
+    for a in [
+        &mut g.vtol.k_p0_p,
+        &mut g.vtol.k_p0_d,
+        &mut g.vtol.k_r0_p,
+        &mut g.vtol.k_r0_d,
+    ] {
+        a.iter_mut().for_each(|x| *x = r(*x));
+    }
+    for arm in &mut g.arms {
+        arm.k_p.iter_mut().for_each(|x| *x = r(*x));
+        arm.k_d.iter_mut().for_each(|x| *x = r(*x));
+    }
+}
+
+pub fn run(args: TuneArgs) -> Result<i32, Fail> {
+    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
+    let (gains, gsource) = station::load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
+    let task = match &args.trajectory {
+        Some(t) => Some(load_trajectory(t, &vehicle)?.0),
+        None => None,
+    };
+    let model = ModelKind::from(args.model);
+    let analysis_err =
+        |e: pam_station::analysis::AnalysisError| Fail::BadInput(format!("{}: {e}", gsource.name));
+    if let Some(out) = &args.out {
+        let mut inputs = vec![PathBuf::from(&gsource.name)];
+        inputs.extend(args.vehicle.clone());
+        refuse_overwrite("--out", out, &inputs)?;
+        let t0 = Instant::now();
+        let report = stability::design(&vehicle, &gains, task.as_ref()).map_err(analysis_err)?;
+        let mut g = report.gains.clone();
+        round_gains(&mut g);
+        let design_s = t0.elapsed().as_secs_f64();
+        // The rounded gains' own numbers go into the file.
+        let mut header = vec![
+            format!(
+                "Gains designed by `pam-station tune` for vehicle `{}`, from {}.",
+                vehicle.name, gsource.name
+            ),
+            "Method: Nelder–Mead on the exact discrete closed loop (docs/control.md), hover"
+                .to_string(),
+            "with the arm at the task's start pose. Targets: ζ ≥ 0.3 on every mode, ≥ 30 ms of"
+                .to_string(),
+            "delay margin on the realistic lags, K^P_p0 at least the starting set's.".to_string(),
+        ];
+        let mut met = true;
+        let mut lines = Vec::new();
+        for s in stability::design_scenarios(&vehicle) {
+            let op = stability::hover_point(
+                &vehicle,
+                task.as_ref(),
+                pam_station::flatness::FeedForwardMode::Dynamic,
+            )
+            .map_err(analysis_err)?;
+            let a = pam_station::analysis::analyse(&vehicle, &g, &s.config, &op)
+                .map_err(analysis_err)?;
+            let m = stability::margins(&vehicle, &g, &s.config, &op).ok();
+            let zmin = a.modes.iter().map(|m| m.damping).fold(1.0, f64::min);
+            met &= zmin >= 0.3 - 1e-9 && (!s.needs_delay_margin || a.delay_margin >= 0.030);
+            header.push(String::new());
+            header.push(format!(
+                "{}: {}",
+                s.name,
+                stability::describe_config(&s.config)
+            ));
+            for l in text_report(&a, m.as_ref()) {
+                header.push(format!("  {l}"));
+            }
+            lines.push(format!(
+                "{}: least ζ = {zmin:.3}, delay margin {}",
+                s.name,
+                if a.delay_margin.is_finite() {
+                    format!("{:.1} ms", a.delay_margin * 1e3)
+                } else {
+                    "unbounded".into()
+                }
+            ));
+        }
+        let mut o = Output::open(Some(out))?;
+        o.write(gains_toml(&vehicle, &g, &header).as_bytes())?;
+        o.finish()?;
+        for l in &lines {
+            eprintln!("{l}");
+        }
+        eprintln!(
+            "designed in {design_s:.1} s ({} evaluations); wrote {}",
+            report.evaluations,
+            out.display()
+        );
+        if !met {
+            eprintln!(
+                "tune: the targets are not all met (see the scores above): the vehicle's lags leave too little phase for ζ ≥ 0.3 with these loop structures"
+            );
+            return Ok(1);
+        }
+        return Ok(0);
+    }
+    let t0 = Instant::now();
+    let (a, cfg, op) = stability::analyse_hover(&vehicle, &gains, model, args.state, task.as_ref())
+        .map_err(analysis_err)?;
+    let ms = t0.elapsed().as_secs_f64() * 1e3;
+    let m = if a.stable {
+        Some(stability::margins(&vehicle, &gains, &cfg, &op).map_err(analysis_err)?)
+    } else {
+        None
+    };
+    let worst = match &task {
+        Some(t) => {
+            let plan = pam_station::flatness::Plan::task_only(t.clone());
+            Some(
+                stability::worst_instant(
+                    &vehicle,
+                    &gains,
+                    &cfg,
+                    &plan,
+                    pam_station::flatness::FeedForwardMode::Dynamic,
+                )
+                .map_err(analysis_err)?,
+            )
+        }
+        None => None,
+    };
+    if args.json {
+        println!(
+            "{}",
+            json_report(&vehicle, &gsource.name, model, &cfg, &a, m.as_ref(), ms)
+        );
+    } else {
+        println!(
+            "{} on {}, {} model: {}; hover at 1 m",
+            gsource.name,
+            vehicle.name,
+            model,
+            stability::describe_config(&cfg)
+        );
+        for l in text_report(&a, m.as_ref()) {
+            println!("{l}");
+        }
+        if let Some((t, w)) = &worst {
+            if let Some(mode) = w.least_damped() {
+                println!(
+                    "task's least damped instant: t = {t:.2} s, the {} mode at {:.2} Hz, ζ = {:.4}; delay margin {:.1} ms",
+                    mode.name,
+                    mode.frequency_hz,
+                    mode.damping,
+                    w.delay_margin * 1e3
+                );
+            }
+        }
+        println!("analysed in {ms:.1} ms");
+    }
+    if let Some(v) = a.verdict() {
+        return Err(Fail::BadInput(format!("{}: {v}", gsource.name)));
+    }
+    Ok(0)
+}
