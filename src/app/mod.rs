@@ -216,6 +216,12 @@ impl StationApp {
     pub fn refresh_preview(&mut self) {
         let scrub = self.designer.preview.scrub;
         self.designer.preview = Preview::compute(&self.vehicle, &self.designer.task(), &self.site);
+        self.designer.preview.margins = Some(preview::worst_instant_line(
+            &self.vehicle,
+            &self.designer.task(),
+            &self.tuning.edit,
+            self.session.choice.analysis_model(),
+        ));
         self.designer.preview.scrub = scrub.min(self.designer.preview.duration());
         self.designer.dirty = false;
         self.session.verdict.checked_at = None;

@@ -37,6 +37,51 @@ pub struct Preview {
     pub compute_ms: f64,
     /// The scrubbed time [s].
     pub scrub: f64,
+    /// The closed loop at the task's least damped instant, with the gains being tuned: a line,
+    /// and whether it is unsafe (a mode unstable or ζ < 0.05).
+    pub margins: Option<(String, bool)>,
+}
+
+/// The closed loop's margins at the task's least damped instant (frozen-time linearisation at
+/// eight instants over one period), as one line for the preview.
+pub fn worst_instant_line(
+    vehicle: &Vehicle,
+    task: &Trajectory,
+    gains: &pam_station::vehicle::Gains,
+    model: (pam_station::sim::ModelKind, pam_station::link::StatePath),
+) -> (String, bool) {
+    use pam_station::station::stability;
+    let cfg = stability::loop_config(vehicle, model.0, model.1);
+    let plan = Plan::task_only(task.clone());
+    match stability::worst_instant(
+        vehicle,
+        gains,
+        &cfg,
+        &plan,
+        pam_station::flatness::FeedForwardMode::Dynamic,
+    ) {
+        Ok((t, a)) => match a.least_damped() {
+            Some(m) => {
+                let unsafe_ = !a.stable || m.damping < stability::MIN_SAFE_DAMPING;
+                let margin = if !a.stable {
+                    "unstable there".to_string()
+                } else if a.delay_margin.is_finite() {
+                    format!("delay margin {:.0} ms", a.delay_margin * 1e3)
+                } else {
+                    "no latency destabilises it".to_string()
+                };
+                (
+                    format!(
+                        "Closed loop at the task's least damped instant (t = {t:.2} s of the task, {} model): the {} mode, {:.2} Hz, ζ = {:.3}; {margin}",
+                        model.0, m.name, m.frequency_hz, m.damping
+                    ),
+                    unsafe_,
+                )
+            }
+            None => ("Closed loop: no modes".into(), true),
+        },
+        Err(e) => (format!("Closed loop: cannot analyse the task: {e}"), true),
+    }
 }
 
 impl Preview {
@@ -168,6 +213,13 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
         ui.colored_label(ui.visuals().error_fg_color, format!("Verdict: {outcome}"));
         for m in &problems {
             ui.colored_label(ui.visuals().error_fg_color, m);
+        }
+    }
+    if let Some((line, bad)) = &p.margins {
+        if *bad {
+            ui.colored_label(ui.visuals().error_fg_color, line);
+        } else {
+            ui.label(line);
         }
     }
     ui.label(format!(

@@ -260,6 +260,7 @@ impl Session {
         if !due {
             return;
         }
+        let (model, state) = self.choice.analysis_model();
         let verdict = match &mut self.conn {
             Conn::Idle => vec!["the vehicle is not connected".to_string()],
             Conn::Connecting(_) => vec!["the link is opening".to_string()],
@@ -287,7 +288,16 @@ impl Session {
                     Duration::ZERO,
                     &mut self.plan_checks,
                 ) {
-                    Ok(r) => r.not_ready,
+                    Ok(mut r) => {
+                        // The closed loop must be stable with these gains.
+                        r.not_ready.extend(station::stability::arming_refusal(
+                            &setup.vehicle,
+                            &setup.gains,
+                            model,
+                            state,
+                        ));
+                        r.not_ready
+                    }
                     Err(e) => vec![e.to_string()],
                 }
             }

@@ -4,13 +4,128 @@
 
 use super::session::Session;
 use egui::{DragValue, Ui};
+use pam_station::analysis::{self, Analysis, GainBound, ModeKind};
 use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::OperatorCommand;
+use pam_station::link::StatePath;
+use pam_station::sim::ModelKind;
+use pam_station::station::stability;
 use pam_station::vehicle::{Gains, Vehicle};
+use std::sync::mpsc;
 
-/// A gain may go up to this many times its file value (or [`FLOOR`] when the file has 0).
+/// Until the analysis has bounded a gain: up to this many times its file value (or [`FLOOR`]
+/// when the file has 0). A yaw gain, which the planar analysis does not see, keeps this bound.
 pub const BOUND_FACTOR: f64 = 5.0;
 pub const FLOOR: f64 = 1.0;
+/// The edit range reaches this far past the largest stable value, so that an unstable edit is
+/// possible but must be confirmed.
+pub const PAST_STABLE: f64 = 1.5;
+
+/// The closed-loop analysis of the gains being edited, on the model the flight flies.
+pub struct Margins {
+    pub model: (ModelKind, StatePath),
+    /// The gains the result is for.
+    pub for_gains: Option<Gains>,
+    pub result: Option<Result<Analysis, String>>,
+    /// How long the last analysis took [ms].
+    pub took_ms: f64,
+    /// Stable intervals of each planar gain, computed on a worker for `bounds_for`.
+    pub bounds: Vec<GainBound>,
+    bounds_for: Option<Gains>,
+    worker: Option<mpsc::Receiver<(Gains, Vec<GainBound>)>>,
+}
+
+impl Margins {
+    pub fn new(model: (ModelKind, StatePath)) -> Self {
+        Self {
+            model,
+            for_gains: None,
+            result: None,
+            took_ms: 0.0,
+            bounds: Vec::new(),
+            bounds_for: None,
+            worker: None,
+        }
+    }
+
+    /// Re-analyses when the gains changed: a few ms, so on every edit.
+    pub fn update(&mut self, vehicle: &Vehicle, gains: &Gains) {
+        if self.for_gains.as_ref() != Some(gains) {
+            let t0 = std::time::Instant::now();
+            self.result = Some(
+                stability::analyse_hover(vehicle, gains, self.model.0, self.model.1, None)
+                    .map(|(a, _, _)| a)
+                    .map_err(|e| e.to_string()),
+            );
+            self.took_ms = t0.elapsed().as_secs_f64() * 1e3;
+            self.for_gains = Some(gains.clone());
+        }
+        // The bounds take a second: a worker computes them, the window never waits.
+        if let Some(rx) = &self.worker {
+            match rx.try_recv() {
+                Ok((g, b)) => {
+                    self.bounds = b;
+                    self.bounds_for = Some(g);
+                    self.worker = None;
+                }
+                Err(mpsc::TryRecvError::Empty) => return,
+                Err(mpsc::TryRecvError::Disconnected) => self.worker = None,
+            }
+        }
+        if self.bounds_for.as_ref() != Some(gains) && self.worker.is_none() {
+            let (tx, rx) = mpsc::channel();
+            let (v, g, model) = (vehicle.clone(), gains.clone(), self.model);
+            let spawned = std::thread::Builder::new()
+                .name("gain-bounds".into())
+                .spawn(move || {
+                    let cfg = stability::loop_config(&v, model.0, model.1);
+                    let b = stability::hover_point(&v, None, FeedForwardMode::Dynamic)
+                        .and_then(|op| analysis::gain_bounds(&v, &g, &cfg, &op))
+                        .unwrap_or_default();
+                    let _ = tx.send((g, b));
+                });
+            if spawned.is_ok() {
+                self.worker = Some(rx);
+            }
+        }
+    }
+
+    /// The stable interval of a gains-file field, if known.
+    pub fn bound(&self, field: &str) -> Option<&GainBound> {
+        self.bounds.iter().find(|b| b.field == field)
+    }
+
+    /// Why an edit must be confirmed in flight: a mode unstable or barely damped.
+    pub fn warning(&self) -> Option<String> {
+        let a = self.result.as_ref()?.as_ref().ok()?;
+        let m = a.least_damped()?;
+        if !a.stable {
+            Some(format!(
+                "the {} mode would be unstable (ζ = {:.3} at {:.2} Hz)",
+                m.name, m.damping, m.frequency_hz
+            ))
+        } else if m.damping < stability::MIN_SAFE_DAMPING {
+            Some(format!(
+                "the {} mode would be barely damped (ζ = {:.3} at {:.2} Hz)",
+                m.name, m.damping, m.frequency_hz
+            ))
+        } else {
+            None
+        }
+    }
+}
+
+/// The field an analysis bound is for: roll and y take pitch's and x's (the planar analysis
+/// sees the x–z plane; the loaded roll and pitch inertias are alike).
+fn planar_field(name: &str, axis: usize) -> Option<String> {
+    let axis = match (name, axis) {
+        ("k_r0_p" | "k_r0_d", 0) => 1,
+        ("k_r0_p" | "k_r0_d", 2) => return None, // yaw
+        ("k_p0_p" | "k_p0_d", 1) => 0,
+        _ => axis,
+    };
+    Some(format!("vtol.{name}[{axis}]"))
+}
 
 pub struct Tuning {
     /// The gains file's values.
@@ -21,6 +136,11 @@ pub struct Tuning {
     pub save_path: String,
     pub message: Option<(bool, String)>,
     pub step: StepTest,
+    pub margins: Margins,
+    /// An edit held back in flight until the operator confirms it (the reason names the mode).
+    pub pending: Option<(Gains, String)>,
+    /// The gains the loop was last sent (or armed with).
+    pub sent: Option<Gains>,
 }
 
 impl Tuning {
@@ -32,6 +152,9 @@ impl Tuning {
             save_path,
             message: None,
             step: StepTest::default(),
+            margins: Margins::new((ModelKind::Realistic, StatePath::Sim)),
+            pending: None,
+            sent: None,
         }
     }
 
@@ -81,26 +204,50 @@ impl Tuning {
     }
 }
 
-fn gain(ui: &mut Ui, name: &str, v: &mut f64, file: f64) -> bool {
-    let hi = Tuning::bound(file);
-    ui.add(
-        DragValue::new(v)
-            .range(0.0..=hi)
-            .speed((hi / 500.0).max(1e-4))
-            .max_decimals(4),
-    )
-    .accessible_name(name.to_string())
-    .on_hover_text(format!("{name}: 0 to {hi} (file value {file})"))
-    .changed()
+fn gain(ui: &mut Ui, name: &str, v: &mut f64, file: f64, bound: Option<&GainBound>) -> bool {
+    let (hi, hint) = match bound {
+        Some(b) => {
+            let hi = (b.max * PAST_STABLE).max(*v).max(1e-3);
+            (
+                hi,
+                format!(
+                    "{name}: stable from {:.4} to {:.4} with the other gains as they are (file value {file}); beyond, an edit in flight asks first",
+                    b.min, b.max
+                ),
+            )
+        }
+        None => {
+            let hi = Tuning::bound(file).max(*v);
+            (hi, format!("{name}: 0 to {hi} (file value {file})"))
+        }
+    };
+    let mut r = ui
+        .add(
+            DragValue::new(v)
+                .range(0.0..=hi)
+                .speed((hi / 500.0).max(1e-4))
+                .max_decimals(4),
+        )
+        .accessible_name(name.to_string())
+        .on_hover_text(hint);
+    if let Some(b) = bound {
+        if *v > b.max || *v < b.min {
+            r = r.highlight();
+        }
+    }
+    r.changed()
 }
 
 /// The tuning panel; sends changed gains and mode to a running flight.
 pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehicle) {
     let mut changed = false;
+    t.margins.model = session.choice.analysis_model();
+    t.margins.update(vehicle, &t.edit);
     ui.heading("Gains (Table I)");
-    ui.label(format!(
-        "Bounded to [0, {BOUND_FACTOR} × the file's value]. Changes apply at the loop's next tick, bumplessly."
-    ));
+    ui.label(
+        "Each gain's range comes from the closed-loop analysis (hover over a field for its stable interval). Changes apply at the loop's next tick, bumplessly.",
+    );
+    margins_ui(ui, &t.margins);
     egui::Grid::new("vtol-gains").striped(true).show(ui, |ui| {
         ui.strong("VTOL");
         for axis in ["x", "y", "z"] {
@@ -109,15 +256,17 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
         ui.end_row();
         let f = t.file.vtol;
         let e = &mut t.edit.vtol;
-        for (label, unit, v, fv) in [
-            ("K^P_p0", "N/m", &mut e.k_p0_p, f.k_p0_p),
-            ("K^D_p0", "N s/m", &mut e.k_p0_d, f.k_p0_d),
-            ("K^P_R0", "N m/rad", &mut e.k_r0_p, f.k_r0_p),
-            ("K^D_R0", "N m s/rad", &mut e.k_r0_d, f.k_r0_d),
+        let margins = &t.margins;
+        for (label, field, unit, v, fv) in [
+            ("K^P_p0", "k_p0_p", "N/m", &mut e.k_p0_p, f.k_p0_p),
+            ("K^D_p0", "k_p0_d", "N s/m", &mut e.k_p0_d, f.k_p0_d),
+            ("K^P_R0", "k_r0_p", "N m/rad", &mut e.k_r0_p, f.k_r0_p),
+            ("K^D_R0", "k_r0_d", "N m s/rad", &mut e.k_r0_d, f.k_r0_d),
         ] {
             ui.label(format!("{label} [{unit}]"));
             for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-                changed |= gain(ui, &format!("{label} {axis} [{unit}]"), &mut v[k], fv[k]);
+                let b = planar_field(field, k).and_then(|n| margins.bound(&n));
+                changed |= gain(ui, &format!("{label} {axis} [{unit}]"), &mut v[k], fv[k], b);
             }
             ui.end_row();
         }
@@ -144,12 +293,14 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
                     &format!("k^P {}_{} [{unit}]", i + 1, j + 1),
                     &mut ea.k_p[j],
                     fa.k_p[j],
+                    t.margins.bound(&format!("arms[{i}].k_p[{j}]")),
                 );
                 changed |= gain(
                     ui,
                     &format!("k^D {}_{} [N m s/rad]", i + 1, j + 1),
                     &mut ea.k_d[j],
                     fa.k_d[j],
+                    t.margins.bound(&format!("arms[{i}].k_d[{j}]")),
                 );
                 ui.end_row();
             }
@@ -183,15 +334,42 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
         }
     });
     if changed && session.is_flying() {
-        let ok = session.send(OperatorCommand::Gains(Box::new(t.edit.clone())));
-        t.message = Some((
-            ok,
-            if ok {
-                "gains sent".into()
-            } else {
-                "the loop did not take the gains".into()
-            },
-        ));
+        // The analysis of the new gains runs now (a few ms), before anything is sent.
+        t.margins.update(vehicle, &t.edit);
+        match t.margins.warning() {
+            Some(why) => t.pending = Some((t.edit.clone(), why)),
+            None => {
+                t.pending = None;
+                send_gains(t, session);
+            }
+        }
+    }
+    if !session.is_flying() {
+        t.pending = None;
+    }
+    if let Some((_, why)) = t.pending.clone() {
+        ui.colored_label(
+            ui.visuals().warn_fg_color,
+            format!("Not sent: {why}. The loop keeps its current gains."),
+        );
+        ui.horizontal(|ui| {
+            if ui
+                .button(format!("Send anyway: {why}"))
+                .on_hover_text(
+                    "The divergence alarm watches the flight; Stop, Land and KILL still work.",
+                )
+                .clicked()
+            {
+                t.pending = None;
+                send_gains(t, session);
+            }
+            if ui.button("Undo the edit").clicked() {
+                if let Some(g) = t.sent.clone() {
+                    t.edit = g;
+                }
+                t.pending = None;
+            }
+        });
     }
     if let Some((ok, m)) = &t.message {
         if *ok {
@@ -206,6 +384,74 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
             "Controller reports (tick {}): K^P_p0 = [{}, {}, {}] N/m, k^P_1 = {}",
             s.tick, g.k_p0_p[0], g.k_p0_p[1], g.k_p0_p[2], s.gains.k_p[0]
         ));
+    }
+}
+
+fn send_gains(t: &mut Tuning, session: &Session) {
+    let ok = session.send(OperatorCommand::Gains(Box::new(t.edit.clone())));
+    if ok {
+        t.sent = Some(t.edit.clone());
+    }
+    t.message = Some((
+        ok,
+        if ok {
+            "gains sent".into()
+        } else {
+            "the loop did not take the gains".into()
+        },
+    ));
+}
+
+/// The current gains' dominant modes and delay margin, in one or two lines.
+pub fn margins_ui(ui: &mut Ui, m: &Margins) {
+    let (model, state) = m.model;
+    let on = format!(
+        "{model} model{}",
+        if model == ModelKind::Realistic {
+            match state {
+                StatePath::Sim => ", 5 ms state latency",
+                StatePath::Mocap => ", mocap 8 ms latency",
+            }
+        } else {
+            ""
+        }
+    );
+    match &m.result {
+        None => {
+            ui.label("Closed loop: not analysed yet");
+        }
+        Some(Err(e)) => {
+            ui.colored_label(ui.visuals().error_fg_color, format!("Closed loop: {e}"));
+        }
+        Some(Ok(a)) => {
+            let modes: Vec<String> = a
+                .modes
+                .iter()
+                .filter(|x| x.kind == ModeKind::Plant && x.frequency_hz > 0.0)
+                .take(3)
+                .map(|x| format!("{} {:.2} Hz ζ = {:.3}", x.name, x.frequency_hz, x.damping))
+                .collect();
+            let margin = if !a.stable {
+                "UNSTABLE".to_string()
+            } else if a.delay_margin.is_finite() {
+                format!("delay margin {:.0} ms", a.delay_margin * 1e3)
+            } else {
+                "no latency destabilises it".to_string()
+            };
+            let text = format!(
+                "Closed loop in hover ({on}): {}; {margin} (analysed in {:.1} ms)",
+                modes.join(", "),
+                m.took_ms
+            );
+            let least = a.least_damped().map(|x| x.damping).unwrap_or(1.0);
+            if !a.stable || least < stability::MIN_SAFE_DAMPING {
+                ui.colored_label(ui.visuals().error_fg_color, text);
+            } else if least < 0.3 || a.delay_margin < 0.03 {
+                ui.colored_label(ui.visuals().warn_fg_color, text);
+            } else {
+                ui.label(text);
+            }
+        }
     }
 }
 
