@@ -219,26 +219,14 @@ impl Controller {
             + Vector3::from(g.k_r0_p).component_mul(&out.e_r)
             + Vector3::from(g.k_r0_d).component_mul(&out.e_omega);
 
-        // Joints, eq. (7) or (8), then through each transmission to the motors.
-        let mut k = 0;
-        for (arm, ag) in vehicle.arms.iter().zip(&self.gains.arms) {
-            let start = k;
-            for (j, link) in arm.links.iter().enumerate() {
-                let e = joints.theta_d[k] - state.theta[k];
-                out.joint[k] = match link.actuator.kind {
-                    // eq. (7)
-                    ActuatorKind::Torque => {
-                        joints.tau_d[k]
-                            + ag.k_p[j] * e
-                            + ag.k_d[j] * (joints.dtheta_d[k] - state.dtheta[k])
-                    }
-                    // eq. (8)
-                    ActuatorKind::Velocity => joints.dtheta_d[k] + ag.k_p[j] * e,
-                };
-                k += 1;
-            }
-            motor_commands(vehicle, arm, &out.joint[start..k], &mut out.motor[start..k]);
-        }
+        joint_commands(
+            vehicle,
+            &self.gains,
+            state,
+            joints,
+            &mut out.joint,
+            &mut out.motor,
+        );
         self.bumpless(out, dt);
     }
 
@@ -270,6 +258,38 @@ impl Controller {
         self.last_u_r = out.u_r;
         self.last_motor.copy_from_slice(&out.motor);
         self.has_last = true;
+    }
+}
+
+/// The joints' part of the controller, eq. (7) or (8) by actuator kind, then through each
+/// transmission to the motors: `joint` gets τ_c [N m] or θ̇_c [rad/s] per joint, `motor` the
+/// motor commands. Allocation-free; the slices hold one entry per joint.
+pub fn joint_commands(
+    vehicle: &Vehicle,
+    gains: &Gains,
+    state: &ControlState,
+    joints: &JointReference,
+    joint: &mut [f64],
+    motor: &mut [f64],
+) {
+    let mut k = 0;
+    for (arm, ag) in vehicle.arms.iter().zip(&gains.arms) {
+        let start = k;
+        for (j, link) in arm.links.iter().enumerate() {
+            let e = joints.theta_d[k] - state.theta[k];
+            joint[k] = match link.actuator.kind {
+                // eq. (7)
+                ActuatorKind::Torque => {
+                    joints.tau_d[k]
+                        + ag.k_p[j] * e
+                        + ag.k_d[j] * (joints.dtheta_d[k] - state.dtheta[k])
+                }
+                // eq. (8)
+                ActuatorKind::Velocity => joints.dtheta_d[k] + ag.k_p[j] * e,
+            };
+            k += 1;
+        }
+        motor_commands(vehicle, arm, &joint[start..k], &mut motor[start..k]);
     }
 }
 

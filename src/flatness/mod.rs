@@ -16,8 +16,8 @@ pub mod trajectory;
 pub use feasibility::{Check, Feasibility, FeasibilityReport, Limit};
 pub use jet::{Jet, Jet2};
 pub use nominal::{
-    evaluate, from_flat_outputs, joint_references, rotation_y, FeedForward3d, FeedForwardMode,
-    FlatnessError, LinkNominal, Nominal, Workspace,
+    evaluate, from_flat_outputs, holding_torques, joint_references, rotation_y, FeedForward3d,
+    FeedForwardMode, FlatnessError, LinkNominal, Nominal, Workspace,
 };
 pub use plan::{Plan, PlanError, PlanParams, Pose, Segment, SegmentKind};
 pub use trajectory::{

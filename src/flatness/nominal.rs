@@ -300,6 +300,20 @@ pub fn from_flat_outputs(
     })
 }
 
+/// The torques that hold a pose against gravity: eq. (14) with every derivative zero (the
+/// static τ^d of CONVENTIONS §3) at the absolute link angles `q` [rad], into `tau` [N m], one
+/// per link. Torque joints need them to stay where they are; a zero torque lets the arm fall.
+/// Allocation-free; `ws` is scratch (its per-link values are overwritten).
+pub fn holding_torques(vehicle: &Vehicle, q: &[f64], ws: &mut Workspace, tau: &mut [f64]) {
+    for (sc, q) in ws.sc.iter_mut().zip(q) {
+        *sc = Jet::constant(*q).sin_cos();
+    }
+    joint_torques(vehicle, ws, Dynamics::GravityOnly);
+    for (t, l) in tau.iter_mut().zip(&ws.links) {
+        *t = l.tau_ff;
+    }
+}
+
 #[derive(Clone, Copy, PartialEq)]
 enum Dynamics {
     /// Accelerations from the trajectory: eq. (14) in full, into `tau`.

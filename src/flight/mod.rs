@@ -9,6 +9,7 @@ pub mod arming;
 mod commands;
 mod config;
 mod failsafe;
+mod hold;
 mod phases;
 pub mod runner;
 mod sample;
@@ -69,6 +70,10 @@ pub struct Flight {
     idle_speed: f64,
     /// Stamp of the last base state received [s].
     last_state: f64,
+    /// The relative joint angles the arm holds outside the plan [rad] (hold.rs), latched at
+    /// the first hold tick of each phase.
+    hold_theta: Vec<f64>,
+    hold_latched: bool,
 }
 
 /// Why a flight cannot be built.
@@ -137,6 +142,8 @@ impl Flight {
             nominal: None,
             idle_speed,
             last_state: f64::NEG_INFINITY,
+            hold_theta: vec![0.0; n],
+            hold_latched: false,
             vehicle,
             plan,
             config,

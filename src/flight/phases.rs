@@ -65,6 +65,8 @@ impl Flight {
     pub(super) fn enter(&mut self, phase: Phase, t: f64) {
         self.phase = phase;
         self.phase_start = t;
+        // A hold in the new phase keeps the pose the arm has when it begins (hold.rs).
+        self.hold_latched = false;
     }
 
     pub(super) fn start_plan(&mut self, t: f64) {

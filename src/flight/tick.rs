@@ -218,12 +218,13 @@ impl Flight {
         self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
     }
 
-    /// Armed, every rotor at `speed` [rad/s], servos holding still (zero velocity or torque).
-    pub(super) fn equal_speeds(&self, speed: f64, cmd: &mut ActuatorCommand) {
+    /// Armed, every rotor at `speed` [rad/s], the arm holding still (hold.rs).
+    pub(super) fn equal_speeds(&mut self, speed: f64, cmd: &mut ActuatorCommand) {
         let r = self.vehicle.rotors.count();
         cmd.armed = true;
         cmd.rotor_speed[..r].iter_mut().for_each(|w| *w = speed);
         cmd.motor = [0.0; MAX_LINKS];
+        self.hold_arm(cmd);
     }
 
     pub(super) fn control(
@@ -337,10 +338,8 @@ impl Flight {
             omega0_d: Vector3::zeros(),
             u_r_d: Vector3::zeros(),
         };
-        // Hold the arm where it is.
-        self.joints.theta_d.copy_from_slice(&self.state.theta);
-        self.joints.dtheta_d.iter_mut().for_each(|v| *v = 0.0);
-        self.joints.tau_d.iter_mut().for_each(|v| *v = 0.0);
+        // Hold the arm where it was when the descent began (hold.rs).
+        self.hold_references();
         self.controller.update(
             &self.vehicle,
             &self.state,
@@ -351,17 +350,7 @@ impl Flight {
         );
         let sat = self.actuate(arm_due, cmd);
         // Servos in velocity mode hold still; torque joints keep their PD output.
-        for (k, link) in self
-            .vehicle
-            .arms
-            .iter()
-            .flat_map(|a| a.links.iter())
-            .enumerate()
-        {
-            if link.actuator.kind == ActuatorKind::Velocity {
-                cmd.motor[k] = 0.0;
-            }
-        }
+        self.hold_velocity_servos_in(cmd);
         sat
     }
 }
