@@ -1,6 +1,9 @@
 //! Closed-loop flights of the simulated vehicle through the `fly` and `compare` commands, as
 //! a user runs them: tracking, whole flights, Table II's ordering, failsafes, allocations.
 
+mod common;
+
+use common::num;
 use std::process::Command;
 
 fn pam(args: &[&str]) -> (Option<i32>, String, String) {
@@ -14,18 +17,6 @@ fn pam(args: &[&str]) -> (Option<i32>, String, String) {
         String::from_utf8_lossy(&o.stdout).into_owned(),
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
-}
-
-/// The number after `"key": ` in a flat JSON text (first occurrence after `from`).
-fn num(json: &str, key: &str) -> f64 {
-    let k = format!("\"{key}\": ");
-    let i = json
-        .find(&k)
-        .unwrap_or_else(|| panic!("no {key} in {json}"))
-        + k.len();
-    let rest = &json[i..];
-    let end = rest.find([',', '}']).unwrap();
-    rest[..end].trim().parse().unwrap_or(f64::NAN)
 }
 
 fn fly(args: &[&str]) -> (i32, String) {

@@ -2,6 +2,9 @@
 //! `pam-station fly --link serial`, in real time. One test, sequential scenarios, so that the
 //! real-time runs never share the two cores with each other.
 
+mod common;
+
+use common::num;
 use pam_station::flight::FlightConfig;
 use pam_station::telemetry::{read_record_file, Record};
 use std::io::{BufRead, BufReader};
@@ -97,17 +100,6 @@ impl Drop for Hil {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-fn num(json: &str, key: &str) -> f64 {
-    let k = format!("\"{key}\": ");
-    let i = json
-        .find(&k)
-        .unwrap_or_else(|| panic!("no {key} in {json}"))
-        + k.len();
-    let rest = &json[i..];
-    let end = rest.find([',', '}']).unwrap();
-    rest[..end].trim().parse().unwrap_or(f64::NAN)
 }
 
 /// Calibrates the HIL's arm into a scratch file and returns its path.

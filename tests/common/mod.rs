@@ -33,3 +33,16 @@ pub fn task(vehicle: &Vehicle, name: &str, ramp: Option<f64>) -> Plan {
     }
     Plan::task_only(t)
 }
+
+/// The number after `"key": ` in a flat JSON text (its first occurrence), NaN if it is not a
+/// number (`null`).
+pub fn num(json: &str, key: &str) -> f64 {
+    let k = format!("\"{key}\": ");
+    let i = json
+        .find(&k)
+        .unwrap_or_else(|| panic!("no {key} in {json}"))
+        + k.len();
+    let rest = &json[i..];
+    let end = rest.find([',', '}']).unwrap();
+    rest[..end].trim().parse().unwrap_or(f64::NAN)
+}
