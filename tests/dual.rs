@@ -86,6 +86,8 @@ fn the_dual_wave_tracks_within_5_mm_on_the_ideal_model() {
             "arm at {rate} Hz: {:?}",
             impacts(&err)
         );
+        // The hold on the ground and in the descents runs in the tick too.
+        assert_eq!(num(&j, "allocations"), 0.0, "arm at {rate} Hz: {j}");
         ee[i] = num(&j, "ee_error_mean_m");
         let joint = num(&j, "joint_error_mean_rad");
         assert!(
