@@ -229,9 +229,8 @@ fn the_estimator_chain_flies_in_process() {
 }
 
 /// Long flights on the real chain stay put: (b) for 120 s (four times the preset) ends without a
-/// failsafe and tracks as well as the 30 s flight. (On the measured-state stand-in, seed 1, the
-/// 5 ms latency lets a lightly damped 1 Hz pitch mode grow until the tilt failsafe at 64 s:
-/// docs/simulation.md.)
+/// failsafe and tracks as well as the 30 s flight. (With Table I's gains, the measured-state
+/// stand-in's 5 ms latency lets the pitch–x mode grow, ζ = −0.002: docs/control.md.)
 #[test]
 fn the_real_chain_holds_a_long_flight() {
     let (code, j) = fly(&[&CHAIN_B[..], &["--duration", "120"]].concat());
@@ -239,6 +238,42 @@ fn the_real_chain_holds_a_long_flight() {
     assert!(j.contains("\"failsafe\": null"), "{j}");
     let ee = num(&j, "ee_error_mean_m");
     assert!(ee < 0.02, "mean EE error {ee} m over 120 s");
+}
+
+/// Issue 13: with the default (designed) gains, ten minutes of (b) on the realistic model hold
+/// on both state paths, with no failsafe and no alarm; the two flights run side by side.
+#[test]
+fn ten_minutes_of_b_hold_with_the_default_gains_on_both_state_paths() {
+    let runs: Vec<_> = ["sim", "mocap"]
+        .into_iter()
+        .map(|state| {
+            std::thread::spawn(move || {
+                let args = [
+                    "-t",
+                    "b",
+                    "--model",
+                    "realistic",
+                    "--state",
+                    state,
+                    "--seed",
+                    "2",
+                    "--duration",
+                    "600",
+                ];
+                (state, fly(&args))
+            })
+        })
+        .collect();
+    for r in runs {
+        let (state, (code, j)) = r.join().unwrap();
+        assert_eq!(code, 0, "{state}: {j}");
+        assert!(j.contains("\"failsafe\": null"), "{state}: {j}");
+        assert!(num(&j, "duration_s") > 600.0, "{state}: {j}");
+        // The steady error is the seed's +54 g of mass over the PD loop (Δm g / K^P_p0 = 44 mm
+        // of height), not an oscillation: its spread stays small.
+        let std = num(&j, "ee_error_std_m");
+        assert!(std < 0.02, "{state}: EE error σ {std} m over 600 s");
+    }
 }
 
 #[test]

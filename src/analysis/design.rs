@@ -6,7 +6,7 @@
 //! on the logarithms of the gains) minimises, over every loop configuration given (e.g. the
 //! ideal model and the realistic lags with the state latency):
 //!
-//!   Σ 10·max(0, ζ_min − ζ) + 10·max(0, 1 − margin/target) + 0.02·Σ ln²(k/k_start)
+//!   Σ 10·max(0, ζ_min − ζ) + 10·max(0, 1 − margin/target) + 0.1·Σ ln²(k/k_start)
 //!
 //! where ζ is the least damping ratio of all modes and margin the delay margin. The last term
 //! keeps the gains near the starting set, so that the design changes only what it must. The
@@ -16,6 +16,9 @@
 
 use super::{analyse, AnalysisError, LoopConfig, OperatingPoint};
 use crate::vehicle::{ActuatorKind, Gains, Vehicle};
+
+/// Weight of `Σ ln²(k/k_start)`: how much the design prefers the starting set.
+pub const REGULARISATION: f64 = 0.1;
 
 /// How far past the damping target the search aims [ζ].
 pub const DAMPING_ALLOWANCE: f64 = 0.02;
@@ -109,12 +112,32 @@ fn arm_of(g: &Gains, k: usize) -> (usize, usize) {
     (0, 0)
 }
 
+/// For each arm, the earlier arm with the same links (masses, inertias, geometry, actuators),
+/// if any: such arms get the same joint gains (a mirrored pair moves alike).
+fn arm_twins(vehicle: &Vehicle) -> Vec<Option<usize>> {
+    let same = |a: &crate::vehicle::Arm, b: &crate::vehicle::Arm| {
+        a.links.len() == b.links.len()
+            && a.links.iter().zip(&b.links).all(|(x, y)| {
+                x.mass == y.mass
+                    && x.inertia == y.inertia
+                    && x.d == y.d
+                    && x.d_tilde == y.d_tilde
+                    && x.motor_mass == y.motor_mass
+                    && x.actuator.kind == y.actuator.kind
+            })
+    };
+    (0..vehicle.arms.len())
+        .map(|i| (0..i).find(|&j| same(&vehicle.arms[j], &vehicle.arms[i])))
+        .collect()
+}
+
 fn joint_params(vehicle: &Vehicle) -> Vec<Param> {
     let mut out = Vec::new();
     let mut k = 0;
-    for arm in &vehicle.arms {
+    let twins = arm_twins(vehicle);
+    for (i, arm) in vehicle.arms.iter().enumerate() {
         for link in &arm.links {
-            if link.actuator.kind == ActuatorKind::Torque {
+            if link.actuator.kind == ActuatorKind::Torque && twins[i].is_none() {
                 out.push(Param {
                     get: |g, k| {
                         let (a, j) = arm_of(g, k);
@@ -158,6 +181,7 @@ pub fn design(
     super::check_gains(start)?;
     let mut params = vtol_params(start);
     params.extend(joint_params(vehicle));
+    let twins = arm_twins(vehicle);
     // A zero gain has no logarithm: start unused ones at a small positive value.
     let x0: Vec<f64> = params
         .iter()
@@ -167,6 +191,12 @@ pub fn design(
         let mut g = start.clone();
         for (p, v) in params.iter().zip(x) {
             (p.set)(&mut g, p.index, v.exp().max(p.floor));
+        }
+        // A twin arm takes its twin's joint gains.
+        for (i, t) in twins.iter().enumerate() {
+            if let Some(t) = t {
+                g.arms[i] = g.arms[*t].clone();
+            }
         }
         // Roll and y follow pitch and x.
         g.vtol.k_r0_p[0] = g.vtol.k_r0_p[1];
@@ -204,7 +234,7 @@ pub fn design(
                 c += 10.0 * (1.0 - ratio).max(0.0);
             }
         }
-        c + 0.02 * x.iter().zip(&x0).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
+        c + REGULARISATION * x.iter().zip(&x0).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
     };
     let best = nelder_mead(&x0, 0.5, max_evaluations, &mut cost);
     let gains = build(&best);

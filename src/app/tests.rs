@@ -149,9 +149,10 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     // A gain change reaches the controller at the loop's next tick.
     let new_kp = h.state().tuning.file.vtol.k_p0_p[0] * 1.25;
     let started = h.state().session.loop_started.expect("the loop's start");
-    let sent = Instant::now();
     h.get_by_label("K^P_p0 x [N/m]").set_value_accesskit(new_kp);
     h.step();
+    // The panel analyses the edit (a few ms) before it sends: time from the send itself.
+    let sent = h.state().tuning.sent_at.expect("the edit was sent");
     let period = 1.0 / 500.0;
     let latest_possible = ((sent - started).as_secs_f64() / period).ceil() as u64 + 1;
     step_until(
@@ -178,6 +179,41 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
         "the gain arrived at tick {first}, sent before tick {latest_possible}"
     );
     h.get_by_label_contains("Controller reports");
+    // The panel shows the loop's margins; an edit the analysis calls unstable is held back until
+    // the operator confirms it by name, and the loop keeps its gains meanwhile.
+    h.get_by_label_contains("Closed loop in hover");
+    h.get_by_label("K^D_R0 y [N m s/rad]")
+        .set_value_accesskit(0.05);
+    h.run_steps(3);
+    h.get_by_label_contains("Not sent: the");
+    let why = h
+        .state()
+        .tuning
+        .pending
+        .as_ref()
+        .map(|p| p.1.clone())
+        .unwrap_or_default();
+    assert!(why.contains("pitch") && why.contains("unstable"), "{why}");
+    let held = h.state().session.latest.map_or(0, |s| s.tick);
+    step_until(
+        &mut h,
+        Duration::from_secs(2),
+        "ticks after the held edit",
+        |a| a.session.latest.is_some_and(|s| s.tick > held + 100),
+    );
+    assert!(
+        h.state()
+            .session
+            .history
+            .iter()
+            .filter(|s| s.tick > held)
+            .all(|s| (s.gains.vtol.k_r0_d[1] - 0.05).abs() > 1e-9),
+        "an unconfirmed unstable edit reached the loop"
+    );
+    h.get_by_label("Undo the edit").click();
+    h.run_steps(2);
+    assert!(h.state().tuning.pending.is_none());
+    assert!((h.state().tuning.edit.vtol.k_r0_d[1] - 0.05).abs() > 1e-9);
 
     // A stalled GUI (1 s inside a frame) leaves the loop on time.
     let before = h.state().session.latest.map_or(0, |s| s.tick);

@@ -78,6 +78,12 @@ impl Margins {
             let spawned = std::thread::Builder::new()
                 .name("gain-bounds".into())
                 .spawn(move || {
+                    // Lowest priority: a second of arithmetic must not crowd the loop or the
+                    // window (on Linux this nices only the calling thread).
+                    // SAFETY: setpriority has no memory effects; a failure leaves the priority.
+                    unsafe {
+                        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
+                    }
                     let cfg = stability::loop_config(&v, model.0, model.1);
                     let b = stability::hover_point(&v, None, FeedForwardMode::Dynamic)
                         .and_then(|op| analysis::gain_bounds(&v, &g, &cfg, &op))
@@ -139,8 +145,9 @@ pub struct Tuning {
     pub margins: Margins,
     /// An edit held back in flight until the operator confirms it (the reason names the mode).
     pub pending: Option<(Gains, String)>,
-    /// The gains the loop was last sent (or armed with).
+    /// The gains the loop was last sent (or armed with), and when they went out.
     pub sent: Option<Gains>,
+    pub sent_at: Option<std::time::Instant>,
 }
 
 impl Tuning {
@@ -155,6 +162,7 @@ impl Tuning {
             margins: Margins::new((ModelKind::Realistic, StatePath::Sim)),
             pending: None,
             sent: None,
+            sent_at: None,
         }
     }
 
@@ -241,6 +249,12 @@ fn gain(ui: &mut Ui, name: &str, v: &mut f64, file: f64, bound: Option<&GainBoun
 /// The tuning panel; sends changed gains and mode to a running flight.
 pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehicle) {
     let mut changed = false;
+    // What the loop flies: the armed gains until an edit is sent.
+    if !session.is_flying() {
+        t.sent = None;
+    } else if t.sent.is_none() {
+        t.sent = Some(t.edit.clone());
+    }
     t.margins.model = session.choice.analysis_model();
     t.margins.update(vehicle, &t.edit);
     ui.heading("Gains (Table I)");
@@ -391,6 +405,7 @@ fn send_gains(t: &mut Tuning, session: &Session) {
     let ok = session.send(OperatorCommand::Gains(Box::new(t.edit.clone())));
     if ok {
         t.sent = Some(t.edit.clone());
+        t.sent_at = Some(std::time::Instant::now());
     }
     t.message = Some((
         ok,
