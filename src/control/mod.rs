@@ -163,6 +163,13 @@ impl Controller {
         self.pending_transfer = true;
     }
 
+    /// New gains copied from `gains`, from the next tick on, without a jump in the command;
+    /// allocation-free for gains of the same vehicle (the divergence alarm's revert).
+    pub fn set_gains_from(&mut self, gains: &Gains) {
+        self.gains.copy_from(gains);
+        self.pending_transfer = true;
+    }
+
     /// Call when the feed-forward mode changes, so that the next tick transfers bumplessly.
     pub fn mode_changed(&mut self) {
         self.pending_transfer = true;

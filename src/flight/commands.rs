@@ -89,6 +89,9 @@ impl Flight {
                     self.task_started = false;
                     self.land_requested = false;
                     self.failsafe = None;
+                    self.divergence.reset();
+                    self.calm_known = false;
+                    self.unproven_since = Some(t);
                     self.enter(Phase::SpoolUp, t);
                 }
             }
@@ -160,7 +163,11 @@ impl Flight {
                 }
             }
             OperatorCommand::Kill => self.fire(FailsafeReason::Kill, t),
-            OperatorCommand::Gains(g) => self.controller.set_gains(*g),
+            OperatorCommand::Gains(g) => {
+                // New gains are unproven until they fly calm (the divergence alarm's revert).
+                self.controller.set_gains(*g);
+                self.unproven_since = Some(t);
+            }
             OperatorCommand::FeedForward(m) => {
                 if m != self.config.mode {
                     self.config.mode = m;

@@ -31,6 +31,9 @@ pub struct FlightConfig {
     pub link_timeout: f64,
     /// The box P0 must stay in (the site's), if any.
     pub geofence: Option<Geofence>,
+    /// A growing-oscillation alarm reverts gains changed in flight to the last set that flew
+    /// calm (`docs/safety.md`, "Divergence alarm"), default true; false: alarm only.
+    pub revert_on_divergence: bool,
 }
 
 /// An axis-aligned box in the world frame [m] (NED).
@@ -76,6 +79,7 @@ impl Default for FlightConfig {
             battery_low: 13.6,
             link_timeout: 0.1,
             geofence: None,
+            revert_on_divergence: true,
         }
     }
 }

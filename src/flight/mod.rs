@@ -8,6 +8,7 @@
 pub mod arming;
 mod commands;
 mod config;
+pub mod divergence;
 mod failsafe;
 mod phases;
 pub mod runner;
@@ -18,6 +19,7 @@ mod tick;
 
 pub use commands::{check_step, OperatorCommand};
 pub use config::{FlightConfig, Geofence, LinkStatus};
+pub use divergence::{Alarm, AlarmAction};
 pub use failsafe::{FailsafeEvent, FailsafeReason};
 pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
@@ -69,6 +71,16 @@ pub struct Flight {
     idle_speed: f64,
     /// Stamp of the last base state received [s].
     last_state: f64,
+    /// The divergence alarm (`docs/safety.md`): its detector, each arm motor's limit at the last
+    /// arm tick, the alarms raised.
+    divergence: divergence::Detector,
+    motor_limits: [divergence::Limit; MAX_LINKS],
+    alarms: divergence::AlarmLog,
+    /// The last gains that flew calm for [`divergence::PROVE_TIME`], when `calm_known`.
+    calm_gains: Gains,
+    calm_known: bool,
+    /// Since when the controller's gains have flown, while they have not yet proved calm.
+    unproven_since: Option<f64>,
 }
 
 /// Why a flight cannot be built.
@@ -98,7 +110,7 @@ impl Flight {
         let idle_speed = vehicle.rotors.speed_for_thrust(vehicle.rotors.thrust_min);
         Ok(Self {
             ws: Workspace::new(&vehicle),
-            controller: Controller::new(&vehicle, gains),
+            controller: Controller::new(&vehicle, gains.clone()),
             mixer: Mixer::new(&vehicle),
             out: ControlOutput::new(&vehicle),
             state: ControlState {
@@ -137,6 +149,12 @@ impl Flight {
             nominal: None,
             idle_speed,
             last_state: f64::NEG_INFINITY,
+            divergence: divergence::Detector::new(),
+            motor_limits: [divergence::Limit::None; MAX_LINKS],
+            alarms: divergence::AlarmLog::new(),
+            calm_gains: gains,
+            calm_known: false,
+            unproven_since: None,
             vehicle,
             plan,
             config,
@@ -148,6 +166,14 @@ impl Flight {
     }
     pub fn failsafe(&self) -> Option<FailsafeEvent> {
         self.failsafe
+    }
+    /// The divergence alarms raised so far (the first [`divergence::MAX_ALARMS`]).
+    pub fn alarms(&self) -> &[Alarm] {
+        self.alarms.as_slice()
+    }
+    /// The gains the controller flies now.
+    pub fn gains(&self) -> &Gains {
+        self.controller.gains()
     }
     pub fn plan(&self) -> &Plan {
         &self.plan

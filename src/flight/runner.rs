@@ -6,7 +6,7 @@
 //! never blocks: a full queue drops the sample and counts it.
 
 use super::stats::{Histogram, Running};
-use super::{FailsafeEvent, Flight, OperatorCommand, Phase, Sample};
+use super::{Alarm, FailsafeEvent, Flight, OperatorCommand, Phase, Sample};
 use crate::flatness::SegmentKind;
 use crate::link::{ActuatorCommand, BaseState, LinkMeasurement, Plant};
 use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
@@ -61,6 +61,8 @@ pub struct RunReport {
     pub telemetry_sent: u64,
     pub telemetry_dropped: u64,
     pub failsafe: Option<FailsafeEvent>,
+    /// The divergence alarms raised, in order (`docs/safety.md`).
+    pub alarms: Vec<Alarm>,
     pub tracking: Tracking,
     pub end_phase: Phase,
     /// Whether SCHED_FIFO and memory locking were granted (wall clock only).
@@ -240,6 +242,7 @@ pub fn run<P: Plant>(
         telemetry_sent: 0,
         telemetry_dropped: 0,
         failsafe: None,
+        alarms: Vec::new(),
         tracking: Tracking {
             ee: vec![Running::default(); n_arms],
             ..Default::default()
@@ -443,6 +446,7 @@ pub fn run<P: Plant>(
     let allocs = crate::alloc_count::thread_allocations() - alloc_base;
     report.allocations = crate::alloc_count::installed().then_some(allocs);
     report.failsafe = flight.failsafe();
+    report.alarms = flight.alarms().to_vec();
     report.end_phase = flight.phase();
     report.duration = report.ticks as f64 * period;
     report.events = link.events();

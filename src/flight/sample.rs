@@ -67,6 +67,10 @@ pub struct Sample {
     /// Age of the state estimate [s], and whether the estimator runs on the IMU alone.
     pub state_age: f64,
     pub state_degraded: bool,
+    /// The latest divergence alarm of the flight (it stays until the next), and how many have
+    /// been raised: a sample whose count went up carries a new alarm.
+    pub alarm: Option<Alarm>,
+    pub alarms: u32,
 }
 
 /// The controller's gains as a sample carries them: the VTOL's, and each joint's in the
@@ -139,6 +143,8 @@ impl Sample {
             true_ee: [[f64::NAN; 2]; MAX_ARMS],
             state_age: f64::NAN,
             state_degraded: false,
+            alarm: None,
+            alarms: 0,
         }
     }
 }
@@ -189,6 +195,8 @@ impl Flight {
         s.rotor_speed = cmd.rotor_speed;
         s.saturation = saturation;
         s.failsafe = self.failsafe;
+        s.alarm = self.alarms.last();
+        s.alarms = self.alarms.raised;
         // End effectors by forward kinematics in the x–z plane: the measured state's (pitch and
         // relative joint angles) and the reference's (θ0^d and the absolute angles q^d).
         let v = &self.vehicle;

@@ -26,16 +26,22 @@ impl Rig {
             .unwrap()
             .with_duration(6.0)
             .unwrap();
+        Self::with(v, g, task, model, 1, FlightConfig::default())
+    }
+
+    /// A flight of `task` with `gains` on `model` (`seed`) under `config`.
+    fn with(
+        v: Vehicle,
+        g: Gains,
+        task: Trajectory,
+        model: ModelKind,
+        seed: u64,
+        config: FlightConfig,
+    ) -> Self {
         let plan = Plan::flight(&v, task, &Pose::rest(&v, 0.0), &PlanParams::default()).unwrap();
-        let sim = Sim::new(
-            &v,
-            SimConfig {
-                model,
-                ..Default::default()
-            },
-        );
+        let sim = Sim::new(&v, SimConfig::seeded(model, seed));
         let link = SimLink::new(&v, sim);
-        let flight = Flight::new(v, g, plan, FlightConfig::default()).unwrap();
+        let flight = Flight::new(v, g, plan, config).unwrap();
         Self {
             flight,
             link,
@@ -69,6 +75,19 @@ impl Rig {
             self.link.send(&self.cmd);
             self.tick += 1;
         }
+    }
+
+    /// Arms, takes off and holds at the task's start pose until `until` [s].
+    fn hold_in_hover(&mut self, until: f64) {
+        self.command(OperatorCommand::Arm);
+        self.run(1.5);
+        self.command(OperatorCommand::TakeOff);
+        self.run(until);
+        assert_eq!(
+            self.flight.phase(),
+            Phase::Plan(SegmentKind::Unfold),
+            "holding"
+        );
     }
 
     fn command(&mut self, c: OperatorCommand) {
@@ -234,4 +253,129 @@ fn dropping_the_operator_handle_lands_and_disarms() {
         "{phases:?}"
     );
     assert!(last.failsafe.is_none());
+}
+
+/// Table I's gains with K^D_R0 = `k_r0_d` and K^P_R0 = `k_r0_p` [N m s/rad, N m/rad].
+fn attitude_gains(v: &Vehicle, k_r0_p: f64, k_r0_d: f64) -> Gains {
+    let mut g = Gains::from_toml(GAINS, v).unwrap();
+    g.vtol.k_r0_p = [k_r0_p; 3];
+    g.vtol.k_r0_d = [k_r0_d; 3];
+    g
+}
+
+/// Flies the paper vehicle on the ideal model in hover with stable gains (K^D_R0 = 0.8), then
+/// at 30 s sends K^P_R0 = 3, K^D_R0 = 0.05 through the loop's gain command, which makes the
+/// pitch–x mode grow. Runs until `until` [s] or a failsafe.
+fn unstable_gain_change(revert: bool, until: f64) -> Rig {
+    let v = Vehicle::from_toml(PAPER).unwrap();
+    let stable = attitude_gains(&v, 3.0, 0.8);
+    let task = Trajectory::from_toml(C, &v).unwrap();
+    let config = FlightConfig {
+        revert_on_divergence: revert,
+        ..FlightConfig::default()
+    };
+    let mut r = Rig::with(v.clone(), stable, task, ModelKind::Ideal, 1, config);
+    r.hold_in_hover(30.0);
+    r.command(OperatorCommand::Gains(Box::new(attitude_gains(
+        &v, 3.0, 0.05,
+    ))));
+    while r.t() < until && r.flight.failsafe().is_none() {
+        r.run(r.t() + 0.1);
+    }
+    r
+}
+
+#[test]
+fn an_unstable_gain_change_alarms_before_the_tilt_failsafe_and_the_revert_saves_the_flight() {
+    use divergence::{AlarmAction, Finding};
+    // Alarm only: the oscillation grows until the tilt failsafe cuts the motors.
+    let off = unstable_gain_change(false, 120.0);
+    let tilt = off
+        .flight
+        .failsafe()
+        .expect("the unstable gains end in a failsafe");
+    assert_eq!(tilt.reason, FailsafeReason::Tilt);
+    let first = off.flight.alarms()[0];
+    assert_eq!(first.action, AlarmAction::RevertOff);
+    let Finding::Oscillation {
+        channel,
+        growth_per_period,
+        frequency_hz,
+        amplitude,
+    } = first.finding
+    else {
+        panic!("{first:?}")
+    };
+    eprintln!(
+        "alarm at {:.2} s, tilt failsafe at {:.2} s: {}",
+        first.t,
+        tilt.t,
+        first.detail()
+    );
+    assert_eq!(channel, divergence::Channel::Pitch);
+    assert!(growth_per_period > divergence::MIN_GROWTH_PER_PERIOD);
+    // The coupled pitch–x mode, near 1 Hz (issue 13), well under the tilt limit.
+    assert!((0.7..1.8).contains(&frequency_hz), "{frequency_hz} Hz");
+    assert!(amplitude < 0.25 * off.flight.config().max_tilt);
+    assert!(tilt.t - first.t >= 2.0, "lead {:.2} s", tilt.t - first.t);
+
+    // With the revert: the same alarm, the gains go back to the set that flew calm, and the
+    // flight lands with no failsafe.
+    let mut on = unstable_gain_change(true, first.t + 20.0);
+    assert!(on.flight.failsafe().is_none());
+    let alarm = on.flight.alarms()[0];
+    assert_eq!(alarm.action, AlarmAction::RevertedGains);
+    assert!(
+        (alarm.t - first.t).abs() < 1e-9,
+        "the flights agree until the alarm"
+    );
+    assert_eq!(on.flight.gains().vtol.k_r0_d, [0.8; 3]);
+    assert!(
+        on.sample.theta0.abs() < 0.01,
+        "calm again: {} rad",
+        on.sample.theta0
+    );
+    on.command(OperatorCommand::Land);
+    let end = on.t() + 60.0;
+    while on.t() < end && on.flight.phase() != Phase::Disarmed {
+        on.run(on.t() + 0.1);
+    }
+    assert_eq!(on.flight.phase(), Phase::Disarmed);
+    assert!(on.flight.failsafe().is_none());
+    assert_eq!(on.flight.alarms().len(), 1, "{:?}", on.flight.alarms());
+}
+
+#[test]
+fn stable_gains_on_the_realistic_model_raise_no_alarm() {
+    const B: &str = include_str!("../../assets/trajectories/b.toml");
+    let v = Vehicle::from_toml(PAPER).unwrap();
+    let g = attitude_gains(&v, 3.0, 0.8);
+    // 60 s of hover at the task's start pose, then land.
+    let task = Trajectory::from_toml(C, &v).unwrap();
+    let mut r = Rig::with(
+        v.clone(),
+        g.clone(),
+        task,
+        ModelKind::Realistic,
+        1,
+        FlightConfig::default(),
+    );
+    r.hold_in_hover(20.0);
+    r.run(80.0);
+    r.command(OperatorCommand::Land);
+    r.run(110.0);
+    assert_eq!(r.flight.phase(), Phase::Disarmed);
+    assert!(r.flight.failsafe().is_none());
+    assert!(r.flight.alarms().is_empty(), "{:?}", r.flight.alarms());
+    // Preset (b), the whole plan.
+    let task = Trajectory::from_toml(B, &v).unwrap();
+    let mut r = Rig::with(v, g, task, ModelKind::Realistic, 1, FlightConfig::default());
+    r.command(OperatorCommand::Fly);
+    let end = r.flight.plan().duration() + 10.0;
+    while r.t() < end && !(r.t() > 5.0 && r.flight.phase() == Phase::Disarmed) {
+        r.run(r.t() + 0.5);
+    }
+    assert_eq!(r.flight.phase(), Phase::Disarmed);
+    assert!(r.flight.failsafe().is_none());
+    assert!(r.flight.alarms().is_empty(), "{:?}", r.flight.alarms());
 }

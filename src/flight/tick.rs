@@ -173,6 +173,12 @@ impl Flight {
         let mut saturation = Saturation::default();
         let mut plan_t = f64::NAN;
         self.nominal = None;
+        // The phases whose commands come from the controller and mixer (the alarm watches them).
+        let controlled = match self.phase {
+            Phase::Plan(_) | Phase::Stopping | Phase::StepTest | Phase::EmergencyLand => true,
+            Phase::Landed => self.touchdown.is_none(),
+            _ => false,
+        };
         match self.phase {
             Phase::Disarmed | Phase::Cut => {
                 cmd.armed = false;
@@ -215,7 +221,87 @@ impl Flight {
             cmd.rotor_speed = [0.0; MAX_ROTORS];
             cmd.motor = [0.0; MAX_LINKS];
         }
+        self.watch_divergence(t, dt, pitch, controlled && cmd.armed, arm_due, cmd);
         self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
+    }
+
+    /// The divergence alarm: feeds the detector this tick's errors and actuator limits, raises
+    /// what it finds, and promotes gains that flew calm long enough to the set an alarm reverts
+    /// to (`docs/safety.md`, "Divergence alarm"). Allocation-free.
+    fn watch_divergence(
+        &mut self,
+        t: f64,
+        dt: f64,
+        pitch: f64,
+        controlled: bool,
+        arm_due: bool,
+        cmd: &ActuatorCommand,
+    ) {
+        use divergence::{Finding, Limit};
+        let (r, n) = (self.vehicle.rotors.count(), self.vehicle.link_count());
+        let mut errors = [f64::NAN; divergence::CHANNELS];
+        let mut rotors = [Limit::None; MAX_ROTORS];
+        if !controlled {
+            self.motor_limits = [Limit::None; MAX_LINKS];
+        } else {
+            if let Some(nom) = &self.nominal {
+                errors = [
+                    pitch - nom.theta0,
+                    self.state.p0.x - nom.p0[0],
+                    self.state.p0.z - nom.p0[1],
+                ];
+            }
+            let (lo, hi) = (
+                self.vehicle.rotors.thrust_min,
+                self.vehicle.rotors.thrust_max,
+            );
+            for (limit, f) in rotors.iter_mut().zip(&self.thrusts) {
+                // The mixer clamps into [lo, hi]: at a bound means at the limit.
+                *limit = if *f >= hi - 1e-9 {
+                    Limit::Max
+                } else if *f <= lo + 1e-9 {
+                    Limit::Min
+                } else {
+                    Limit::None
+                };
+            }
+            if arm_due {
+                let links = self.vehicle.arms.iter().flat_map(|a| a.links.iter());
+                for ((limit, m), link) in self.motor_limits.iter_mut().zip(&cmd.motor).zip(links) {
+                    let a = &link.actuator;
+                    *limit = match a.kind {
+                        ActuatorKind::Velocity if m.abs() >= a.velocity_limit => Limit::Velocity,
+                        ActuatorKind::Torque if m.abs() >= a.torque_limit => Limit::Torque,
+                        _ => Limit::None,
+                    };
+                }
+            }
+        }
+        let found = self
+            .divergence
+            .update(t, dt, errors, &rotors[..r], &self.motor_limits[..n]);
+        if let Some(finding) = found {
+            let mut action = divergence::AlarmAction::AlarmOnly;
+            if let Finding::Oscillation { .. } = finding {
+                if !self.config.revert_on_divergence {
+                    action = divergence::AlarmAction::RevertOff;
+                } else if self.calm_known && self.unproven_since.is_some() {
+                    self.controller.set_gains_from(&self.calm_gains);
+                    self.unproven_since = None;
+                    action = divergence::AlarmAction::RevertedGains;
+                }
+            }
+            self.alarms.push(Alarm { t, finding, action });
+        }
+        // Gains that flew calm for PROVE_TIME become the set an alarm reverts to.
+        if let Some(t0) = self.unproven_since {
+            let calm = self.divergence.flew_calm(t).min(t - t0);
+            if calm >= divergence::PROVE_TIME {
+                self.calm_gains.copy_from(self.controller.gains());
+                self.calm_known = true;
+                self.unproven_since = None;
+            }
+        }
     }
 
     /// Armed, every rotor at `speed` [rad/s], servos holding still (zero velocity or torque).

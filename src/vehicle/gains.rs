@@ -39,6 +39,26 @@ pub struct ArmGains {
 }
 
 impl Gains {
+    /// Makes `self` a copy of `other`. Allocation-free when both have the same shape (gains for
+    /// the same vehicle), as the real-time loop needs; otherwise a plain clone.
+    pub fn copy_from(&mut self, other: &Gains) {
+        let same_shape = self.arms.len() == other.arms.len()
+            && self
+                .arms
+                .iter()
+                .zip(&other.arms)
+                .all(|(a, b)| a.k_p.len() == b.k_p.len() && a.k_d.len() == b.k_d.len());
+        if !same_shape {
+            *self = other.clone();
+            return;
+        }
+        self.vtol = other.vtol;
+        for (a, b) in self.arms.iter_mut().zip(&other.arms) {
+            a.k_p.copy_from_slice(&b.k_p);
+            a.k_d.copy_from_slice(&b.k_d);
+        }
+    }
+
     /// Parses gains from TOML text and checks them against the vehicle they are for.
     pub fn from_toml(text: &str, vehicle: &Vehicle) -> Result<Self, DescError> {
         let mut g: Gains = parse_toml(text)?;
