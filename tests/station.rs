@@ -185,3 +185,48 @@ fn an_absent_live_viewer_never_blocks_the_flight_handle_and_the_record_completes
     assert_eq!(record.len() as u64, o.report.ticks);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// An unstable gain change (K^D_R0 = 0.05, through the loop's gain command) raises an
+/// oscillation alarm before the tilt failsafe, and the live report, the record's alarm line and
+/// summary key, and `inspect`'s text all say it.
+#[test]
+fn a_divergence_alarm_is_in_the_report_the_record_and_inspect() {
+    let dir = temp("alarm");
+    let rec = dir.join("alarm.rec");
+    let s = setup("c", Some(rec.clone()));
+    let mut unstable = s.gains.clone();
+    unstable.vtol.k_r0_d = [0.05; 3];
+    let link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
+    let options = StartOptions {
+        autostart: false,
+        max_time: Some(120.0),
+        live_samples: true,
+        ..StartOptions::default()
+    };
+    let f = station::start(s, FeedForwardMode::Dynamic, link, options).expect("starts");
+    // After the Arm that start sends: the new gains; once armed, take off and hold.
+    assert!(f.send(OperatorCommand::Gains(Box::new(unstable))));
+    let samples = f.samples().expect("live samples").clone();
+    while samples.recv().expect("a sample").phase != Phase::Armed {}
+    assert!(f.send(OperatorCommand::TakeOff));
+    drop(samples);
+    let o = f.finish().expect("the flight");
+    let alarm = o.report.alarms.first().expect("an alarm");
+    let fs = o.report.failsafe.expect("the tilt failsafe");
+    assert_eq!(alarm.kind(), "oscillation");
+    assert!(alarm.t < fs.t, "the alarm first: {} vs {}", alarm.t, fs.t);
+    let live = RunSummary::from_report(&o.report, "c", FeedForwardMode::Dynamic, "ideal");
+    let json = live.to_json();
+    assert!(
+        json.contains(r#""alarms": [{"kind": "oscillation", "t_s": "#),
+        "{json}"
+    );
+    let record = station::load_record(&rec).expect("the record reads back");
+    assert_eq!(RunSummary::from_record(&record).to_json(), json);
+    let key = record.summary("alarms").expect("the summary key");
+    assert!(key.starts_with("oscillation@"), "{key}");
+    let text = station::report::describe(&rec, &record).join("\n");
+    assert!(text.contains("ALARM: oscillation at t = "), "{text}");
+    assert!(text.contains("pitch oscillation growing"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -108,24 +108,43 @@ pub const ALARM_RED: Color32 = Color32::from_rgb(190, 30, 30);
 /// The banner of a flight that ended in a failsafe, a kill or a crash: what happened and an
 /// Acknowledge button. True when the operator acknowledged it.
 pub fn alarm_banner_ui(ui: &mut Ui, alarm: &str) -> bool {
+    red_banner_ui(
+        ui,
+        "I have read what happened: allow arming again",
+        &format!("Last flight {alarm}."),
+        "Acknowledge before arming again.",
+    )
+}
+
+/// The banner of a divergence alarm in flight ("ALARM at t = 47.20 s: pitch oscillation growing
+/// …"), with an Acknowledge button; it stays until acknowledged or a newer alarm replaces it.
+/// True when the operator acknowledged it.
+pub fn flight_alarm_banner_ui(ui: &mut Ui, alarm: &str) -> bool {
+    red_banner_ui(
+        ui,
+        "I have read the alarm: hide it until the next one",
+        alarm,
+        "Stop, Land and Kill work as always.",
+    )
+}
+
+/// An Acknowledge button (with `hover`), the `headline` and a `note`, in white for a red
+/// panel. True when the button was clicked.
+fn red_banner_ui(ui: &mut Ui, hover: &str, headline: &str, note: &str) -> bool {
     ui.horizontal_wrapped(|ui| {
         let ack = ui
             .add(egui::Button::new(
                 RichText::new("Acknowledge").strong().size(15.0),
             ))
-            .on_hover_text("I have read what happened: allow arming again")
+            .on_hover_text(hover)
             .clicked();
         ui.label(
-            RichText::new(format!("Last flight {alarm}."))
+            RichText::new(headline)
                 .strong()
                 .color(Color32::WHITE)
                 .size(16.0),
         );
-        ui.label(
-            RichText::new("Acknowledge before arming again.")
-                .color(Color32::WHITE)
-                .size(14.0),
-        );
+        ui.label(RichText::new(note).color(Color32::WHITE).size(14.0));
         ack
     })
     .inner

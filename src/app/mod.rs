@@ -19,8 +19,8 @@ mod tests;
 use designer::{designer_ui, Designer};
 use egui::{RichText, Ui};
 use flight_panel::{
-    alarm_banner_ui, banner_ui, flight_controls_ui, kill_button_ui, FlightAction, FlightControls,
-    ALARM_RED, KILL_SHORTCUT,
+    alarm_banner_ui, banner_ui, flight_alarm_banner_ui, flight_controls_ui, kill_button_ui,
+    FlightAction, FlightControls, ALARM_RED, KILL_SHORTCUT,
 };
 use inspector::{inspector_ui, Inspector};
 use live::{live_plots_ui, LivePlots};
@@ -535,6 +535,16 @@ impl StationApp {
                     if alarm_banner_ui(ui, &alarm) {
                         self.session.acknowledge();
                         self.session.verdict.checked_at = None;
+                    }
+                });
+        }
+        if let Some(alarm) = self.session.flight_alarm.clone() {
+            // A divergence alarm in flight: the same red banner, until acknowledged.
+            egui::Panel::top("flight-alarm")
+                .frame(egui::Frame::NONE.fill(ALARM_RED).inner_margin(6.0))
+                .show(ui, |ui| {
+                    if flight_alarm_banner_ui(ui, &alarm) {
+                        self.session.flight_alarm = None;
                     }
                 });
         }

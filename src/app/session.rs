@@ -73,9 +73,10 @@ impl FlightResult {
 
     /// What the operator must acknowledge before arming again: a failsafe (a kill is one) or a
     /// crash; `None` for a flight that ended as planned.
+    /// A divergence alarm counts too: the gains it flew may be unstable.
     pub fn alarm(&self) -> Option<String> {
         let crashed = self.report.events.iter().any(|e| e.starts_with("Crash"));
-        match (self.report.failsafe, crashed) {
+        let ended = match (self.report.failsafe, crashed) {
             (Some(_), true) => Some(format!("{}; the vehicle crashed", self.outcome())),
             (Some(_), false) => Some(self.outcome()),
             (None, true) => Some(format!(
@@ -83,7 +84,21 @@ impl FlightResult {
                 self.outcome()
             )),
             (None, false) => None,
-        }
+        };
+        let alarms = &self.report.alarms;
+        let Some(last) = alarms.last() else {
+            return ended;
+        };
+        let n = match alarms.len() {
+            1 => "a divergence alarm".to_string(),
+            n => format!("{n} divergence alarms, the last"),
+        };
+        Some(format!(
+            "{}, after {n} at t = {:.2} s: {}",
+            ended.unwrap_or_else(|| self.outcome()),
+            last.t,
+            last.detail()
+        ))
     }
 }
 
@@ -123,6 +138,10 @@ pub struct Session {
     pub alarm: Option<String>,
     /// The worst period error of the running flight's samples so far [µs].
     pub worst_period_error_us: f64,
+    /// The running flight's latest divergence alarm, until the operator acknowledges it, and
+    /// how many alarms its samples have carried.
+    pub flight_alarm: Option<String>,
+    alarms_seen: u32,
 }
 
 impl Session {
@@ -148,6 +167,8 @@ impl Session {
             plan_checks: None,
             alarm: None,
             worst_period_error_us: 0.0,
+            flight_alarm: None,
+            alarms_seen: 0,
         }
     }
 
@@ -157,6 +178,9 @@ impl Session {
     }
 
     fn finished(&mut self, result: FlightResult) {
+        // The ended flight's banner says its alarms now.
+        self.flight_alarm = None;
+        self.alarms_seen = 0;
         self.alarm = result.alarm();
         self.last_flight = Some(result);
     }
@@ -392,6 +416,10 @@ impl Session {
         }
         self.history.push_back(s);
         self.worst_period_error_us = self.worst_period_error_us.max(s.period_error_us);
+        if s.alarms > self.alarms_seen {
+            self.alarms_seen = s.alarms;
+            self.flight_alarm = s.alarm.map(|a| a.banner());
+        }
         self.latest = Some(s);
         self.latest_at = Some(Instant::now());
     }

@@ -392,6 +392,9 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         for e in &r.events {
             println!("  event: {e}");
         }
+        for a in &summary.alarms {
+            println!("  {}", a.text());
+        }
         if let Some(f) = r.failsafe {
             println!("  FAILSAFE: {} at t = {:.3} s", f.reason.as_str(), f.t);
         }

@@ -151,9 +151,10 @@ pub enum Finding {
 /// What an alarm did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AlarmAction {
-    /// Reported only: a saturation, or an oscillation with no newer gains to undo (the gains
-    /// flying are the last that flew calm, or none has flown calm yet).
+    /// Reported only: a saturation, or an oscillation with the gains that last flew calm.
     AlarmOnly,
+    /// Reported only: the gains changed, but no set has flown calm yet to go back to.
+    NoStableSet,
     /// Reported only: the revert is switched off (`FlightConfig::revert_on_divergence`).
     RevertOff,
     /// The gains were reverted to the last set that flew calm.
@@ -270,8 +271,9 @@ impl Alarm {
         let action = match (self.action, self.finding) {
             (AlarmAction::RevertedGains, _) => "gains reverted to the last stable set",
             (AlarmAction::AlarmOnly, Finding::Oscillation { .. }) => {
-                "alarm only: no newer gains than the last stable set to undo"
+                "alarm only: these are the last gains that flew calm"
             }
+            (AlarmAction::NoStableSet, _) => "alarm only: no gains have flown calm yet",
             (AlarmAction::RevertOff, _) => "alarm only: the revert is off",
             (AlarmAction::AlarmOnly, Finding::Saturation { .. }) => "alarm only",
         };

@@ -285,7 +285,9 @@ impl Flight {
             if let Finding::Oscillation { .. } = finding {
                 if !self.config.revert_on_divergence {
                     action = divergence::AlarmAction::RevertOff;
-                } else if self.calm_known && self.unproven_since.is_some() {
+                } else if self.unproven_since.is_some() && !self.calm_known {
+                    action = divergence::AlarmAction::NoStableSet;
+                } else if self.unproven_since.is_some() {
                     self.controller.set_gains_from(&self.calm_gains);
                     self.unproven_since = None;
                     action = divergence::AlarmAction::RevertedGains;

@@ -30,6 +30,36 @@ pub struct RunSummary {
     pub telemetry: TelemetrySummary,
     pub failsafe: Option<FailsafeSummary>,
     pub links: LinksSummary,
+    /// The divergence alarms, in order (`docs/safety.md`); empty when none.
+    pub alarms: Vec<AlarmSummary>,
+}
+
+/// One divergence alarm: `{"kind": "oscillation" | "saturation", "t_s", "detail"}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AlarmSummary {
+    pub kind: String,
+    /// Since the start of the flight [s].
+    pub t_s: f64,
+    /// In plain words with units, and what the loop did.
+    pub detail: String,
+}
+
+impl AlarmSummary {
+    pub fn from_alarm(a: &crate::flight::Alarm) -> Self {
+        Self {
+            kind: a.kind().to_string(),
+            t_s: a.t,
+            detail: a.detail(),
+        }
+    }
+
+    /// "ALARM: oscillation at t = 47.20 s: pitch oscillation growing …".
+    pub fn text(&self) -> String {
+        format!(
+            "ALARM: {} at t = {:.2} s: {}",
+            self.kind, self.t_s, self.detail
+        )
+    }
 }
 
 /// The real-time loop's statistics.
@@ -109,6 +139,7 @@ impl RunSummary {
                 arm_frames: Some(report.arm_health.frames),
                 arm_errors: Some(report.arm_health.errors),
             },
+            alarms: report.alarms.iter().map(AlarmSummary::from_alarm).collect(),
         }
     }
 
@@ -150,6 +181,11 @@ impl RunSummary {
                 arm_frames: count("arm_frames"),
                 arm_errors: count("arm_errors"),
             },
+            alarms: record
+                .alarms()
+                .into_iter()
+                .map(|(kind, t_s, detail)| AlarmSummary { kind, t_s, detail })
+                .collect(),
         }
     }
 
@@ -295,6 +331,9 @@ pub fn describe(path: &std::path::Path, rec: &Record) -> Vec<String> {
         .map(|(t, p)| format!("{t:.2} s {p}"))
         .collect();
     out.push(format!("  phases: {}", phases.join(", ")));
+    for a in RunSummary::from_record(rec).alarms {
+        out.push(format!("  {}", a.text()));
+    }
     if let Some((r, t)) = &m.failsafe {
         out.push(format!("  FAILSAFE: {r} at t = {t:.3} s"));
     }
@@ -335,6 +374,24 @@ pub fn outcome_key(end_phase: &str, failsafe: Option<(&str, f64)>) -> String {
         Some((reason, t)) => format!("failsafe:{reason}@{t:.3}"),
         None => end_phase.to_string(),
     }
+}
+
+/// The `alarms` value of a record's summary line, without spaces: `none`, or each alarm's
+/// kind and time, `oscillation@47.200,saturation@50.130`.
+///
+/// ```
+/// use pam_station::station::report::alarms_key;
+/// assert_eq!(alarms_key(&[]), "none");
+/// ```
+pub fn alarms_key(alarms: &[crate::flight::Alarm]) -> String {
+    if alarms.is_empty() {
+        return "none".to_string();
+    }
+    let parts: Vec<String> = alarms
+        .iter()
+        .map(|a| format!("{}@{:.3}", a.kind(), a.t))
+        .collect();
+    parts.join(",")
 }
 
 /// [`outcome_text`] from an [`outcome_key`] value; `None` when it does not parse.

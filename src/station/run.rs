@@ -412,6 +412,7 @@ pub fn finish_record(
                 report.failsafe.map(|f| (f.reason.as_str(), f.t)),
             ),
         ),
+        ("alarms", super::report::alarms_key(&report.alarms)),
         ("vtol_frames", report.vtol_health.frames.to_string()),
         ("vtol_errors", report.vtol_health.errors.to_string()),
         ("arm_frames", report.arm_health.frames.to_string()),

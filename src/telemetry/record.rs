@@ -13,7 +13,13 @@ pub struct RecordWriter {
     r: usize,
     arms: usize,
     rows: u64,
+    /// Divergence alarms written so far (a sample whose count is higher carries a new one).
+    alarms: u32,
 }
+
+/// The key of a record's alarm lines: `# alarm: KIND T DETAIL`, written before the row of the
+/// tick that raised it (`docs/telemetry.md`).
+pub const ALARM_KEY: &str = "alarm";
 
 /// Today's date and time in UTC, ISO 8601, from the system clock.
 pub fn utc_now() -> String {
@@ -99,11 +105,24 @@ impl RecordWriter {
             r,
             arms,
             rows: 0,
+            alarms: 0,
         })
     }
 
-    /// Appends one tick.
+    /// Appends one tick, after its alarm line if it raised one.
     pub fn row(&mut self, s: &Sample) -> std::io::Result<()> {
+        if s.alarms > self.alarms {
+            self.alarms = s.alarms;
+            if let Some(a) = s.alarm {
+                writeln!(
+                    self.out,
+                    "# {ALARM_KEY}: {} {:?} {}",
+                    a.kind(),
+                    a.t,
+                    a.detail()
+                )?;
+            }
+        }
         let l = &mut self.line;
         l.clear();
         use std::fmt::Write as _;
@@ -476,6 +495,20 @@ impl Record {
             .find(|(k, _)| k == key)
             .map(|(_, v)| v.as_str())
     }
+    /// The record's divergence alarms, in order: (kind, t [s], detail).
+    pub fn alarms(&self) -> Vec<(String, f64, String)> {
+        self.metadata
+            .iter()
+            .filter(|(k, _)| k == ALARM_KEY)
+            .filter_map(|(_, v)| {
+                let mut parts = v.splitn(3, ' ');
+                let kind = parts.next()?.to_string();
+                let t = parts.next()?.parse().ok()?;
+                Some((kind, t, parts.next().unwrap_or("").to_string()))
+            })
+            .collect()
+    }
+
     pub fn summary(&self, key: &str) -> Option<&str> {
         self.summary
             .iter()
