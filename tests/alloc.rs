@@ -85,3 +85,67 @@ fn nominal_allocates_nothing() {
     }
     assert_eq!(allocations() - before, 0);
 }
+
+/// The loop's tick allocates nothing, also when the divergence alarm fires and reverts the
+/// gains: hover on stable gains, an unstable gain change, the alarm, the revert.
+#[test]
+fn a_tick_with_a_divergence_alarm_and_its_revert_allocates_nothing() {
+    use pam_station::flatness::{PlanParams, Pose};
+    use pam_station::flight::{Flight, FlightConfig, LinkStatus, OperatorCommand, Sample};
+    use pam_station::link::sim::SimLink;
+    use pam_station::link::{ActuatorCommand, BaseState, Link, LinkMeasurement, StateSource};
+    use pam_station::vehicle::Gains;
+    let v = Vehicle::from_toml(PAPER).unwrap();
+    let mut stable = Gains::from_toml(include_str!("../assets/gains/paper.toml"), &v).unwrap();
+    stable.vtol.k_r0_d = [0.8; 3];
+    let mut unstable = stable.clone();
+    unstable.vtol.k_r0_d = [0.05; 3];
+    let task = Trajectory::from_toml(include_str!("../assets/trajectories/c.toml"), &v).unwrap();
+    let plan = Plan::flight(&v, task, &Pose::rest(&v, 0.0), &PlanParams::default()).unwrap();
+    let mut link = SimLink::new(&v, Sim::new(&v, SimConfig::seeded(ModelKind::Ideal, 1)));
+    let mut flight = Flight::new(v, stable, plan, FlightConfig::default()).unwrap();
+    let (mut cmd, mut meas, mut base) = (
+        ActuatorCommand::default(),
+        LinkMeasurement::default(),
+        BaseState::default(),
+    );
+    let mut sample = Sample::empty();
+    let mut unstable = Some(Box::new(unstable));
+    let mut during = 0;
+    for k in 0..40_000u64 {
+        let t = k as f64 / 500.0;
+        let before = allocations();
+        match k {
+            0 => flight.command(OperatorCommand::Arm, t),
+            750 => flight.command(OperatorCommand::TakeOff, t),
+            15_000 => {
+                if let Some(g) = unstable.take() {
+                    flight.command(OperatorCommand::Gains(g), t)
+                }
+            }
+            _ => {}
+        }
+        link.advance_to(t);
+        let l = link.receive(&mut meas);
+        let b = link.latest(&mut base);
+        flight.tick(
+            t,
+            l.then_some(&meas),
+            b.then_some(&base),
+            LinkStatus::OK,
+            &mut cmd,
+            &mut sample,
+        );
+        link.send(&cmd);
+        if k > 0 {
+            during += allocations() - before;
+        }
+    }
+    let alarm = flight.alarms().first().expect("the alarm fired");
+    assert_eq!(
+        alarm.action,
+        pam_station::flight::AlarmAction::RevertedGains
+    );
+    assert!(flight.failsafe().is_none());
+    assert_eq!(during, 0);
+}

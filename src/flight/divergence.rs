@@ -286,6 +286,24 @@ impl Alarm {
     }
 }
 
+/// The filters' coefficients for one tick of `dt`: the same for every channel.
+struct Coefficients {
+    low: f64,
+    high: f64,
+    decay: f64,
+}
+
+impl Coefficients {
+    fn new(dt: f64) -> Self {
+        let a = |hz: f64| 1.0 - (-dt * 2.0 * std::f64::consts::PI * hz).exp();
+        Self {
+            low: a(LOW_PASS_HZ),
+            high: a(HIGH_PASS_HZ),
+            decay: (-dt / ENVELOPE_TIME).exp(),
+        }
+    }
+}
+
 /// One watched error: its band-pass, the half-cycle being measured and the window of peaks.
 #[derive(Debug, Clone, Copy)]
 struct Tracker {
@@ -327,20 +345,18 @@ impl Tracker {
 
     /// One sample `e` at `t` after `dt`; a finished window's (growth, frequency, amplitude) when
     /// it grows.
-    fn update(&mut self, t: f64, dt: f64, e: f64, floor: f64) -> Option<(f64, f64, f64)> {
+    fn update(&mut self, t: f64, k: &Coefficients, e: f64, floor: f64) -> Option<(f64, f64, f64)> {
         if !self.started {
             *self = Self::new();
             self.started = true;
             (self.low1, self.low2, self.slow) = (e, e, e);
             self.last_cross = t;
         }
-        let a = |hz: f64| 1.0 - (-dt * 2.0 * std::f64::consts::PI * hz).exp();
-        let (lp, hp) = (a(LOW_PASS_HZ), a(HIGH_PASS_HZ));
-        self.low1 += lp * (e - self.low1);
-        self.low2 += lp * (self.low1 - self.low2);
-        self.slow += hp * (e - self.slow);
+        self.low1 += k.low * (e - self.low1);
+        self.low2 += k.low * (self.low1 - self.low2);
+        self.slow += k.high * (e - self.slow);
         let x = self.low2 - self.slow;
-        self.envelope = x.abs().max(self.envelope * (-dt / ENVELOPE_TIME).exp());
+        self.envelope = x.abs().max(self.envelope * k.decay);
         self.peak = self.peak.max(x.abs());
         let hysteresis = HYSTERESIS * floor;
         let mut found = None;
@@ -489,6 +505,7 @@ impl Detector {
         motors: &[Limit],
     ) -> Option<Finding> {
         let watched = errors.iter().all(|e| e.is_finite());
+        let k = Coefficients::new(dt);
         let mut found = None;
         let mut quiet = watched;
         for ((tracker, e), (channel, floor)) in self
@@ -501,7 +518,7 @@ impl Detector {
                 tracker.started = false;
                 continue;
             }
-            if let Some((growth, frequency, amplitude)) = tracker.update(t, dt, e, floor) {
+            if let Some((growth, frequency, amplitude)) = tracker.update(t, &k, e, floor) {
                 if found.is_none() {
                     found = Some(Finding::Oscillation {
                         channel,
@@ -642,6 +659,23 @@ mod tests {
         assert!(first_alarm(30.0, |t| 0.07 * s(t)).is_none());
         assert!(first_alarm(30.0, |t| 0.02 * (0.04f64.ln_1p() * t).exp() * s(t)).is_none());
         assert!(first_alarm(8.0, |t| 1e-4 * (0.3 * t).exp() * s(t)).is_none());
+    }
+
+    #[test]
+    fn an_update_is_cheap_next_to_the_period() {
+        let mut d = Detector::new();
+        let (rotors, motors) = ([Limit::None; 4], [Limit::None; 2]);
+        let n = 200_000;
+        let start = std::time::Instant::now();
+        for k in 0..n {
+            let t = k as f64 * 0.002;
+            let e = 0.01 * (6.0 * t).sin();
+            std::hint::black_box(d.update(t, 0.002, [e, e, e], &rotors, &motors));
+        }
+        let us = start.elapsed().as_secs_f64() * 1e6 / n as f64;
+        eprintln!("Detector::update: {us:.3} µs");
+        // Debug builds are slower; the loop's period is 2000 µs.
+        assert!(us < 20.0, "{us} µs");
     }
 
     #[test]

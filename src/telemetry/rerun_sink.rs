@@ -63,6 +63,8 @@ pub struct RerunSink {
     trails: Vec<std::collections::VecDeque<[f32; 3]>>,
     last_phase: Option<Phase>,
     failsafe_logged: bool,
+    /// Divergence alarms logged so far.
+    alarms_logged: u32,
     /// Batches that could not be sent.
     pub errors: u64,
 }
@@ -363,6 +365,7 @@ impl RerunSink {
             arms,
             last_phase: None,
             failsafe_logged: false,
+            alarms_logged: 0,
             errors,
         }
     }
@@ -499,6 +502,12 @@ impl RerunSink {
                 rerun::TextLogLevel::ERROR,
             );
             self.failsafe_logged = true;
+        }
+        if s.alarms > self.alarms_logged {
+            self.alarms_logged = s.alarms;
+            if let Some(a) = s.alarm {
+                self.text(s, &a.banner(), rerun::TextLogLevel::WARN);
+            }
         }
         self.ticks.push(s.tick as i64);
         self.times.push(s.t);
