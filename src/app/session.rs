@@ -410,7 +410,7 @@ impl Session {
         }
     }
 
-    fn push(&mut self, s: Sample) {
+    pub(crate) fn push(&mut self, s: Sample) {
         if self.history.len() == HISTORY {
             self.history.pop_front();
         }

@@ -593,3 +593,38 @@ fn land_is_disabled_on_the_ground_and_the_hold_before_the_task_reads_hold() {
     h.get_by_label_contains("KILL (").click();
     wait_for_the_end(&mut h);
 }
+
+/// A divergence alarm in a sample puts a red banner in plain words across the window, until the
+/// operator acknowledges it.
+#[test]
+fn a_divergence_alarm_shows_a_red_banner_until_acknowledged() {
+    use pam_station::flight::divergence::{Channel, Finding};
+    use pam_station::flight::{Alarm, AlarmAction, Sample};
+    let mut h = harness("divergence");
+    h.run_steps(2);
+    let mut s = Sample::empty();
+    s.alarm = Some(Alarm {
+        t: 47.2,
+        finding: Finding::Oscillation {
+            channel: Channel::Pitch,
+            growth_per_period: 0.35,
+            frequency_hz: 1.1,
+            amplitude: 4.2f64.to_radians(),
+        },
+        action: AlarmAction::RevertedGains,
+    });
+    s.alarms = 1;
+    h.state_mut().session.push(s);
+    h.run_steps(2);
+    h.get_by_label(
+        "ALARM at t = 47.20 s: pitch oscillation growing 35 %/period at 1.1 Hz (±4.2°) — gains reverted to the last stable set",
+    );
+    // The same alarm again is not a new one; acknowledging hides it.
+    h.state_mut().session.push(s);
+    h.get_by_label("Acknowledge").click();
+    h.run_steps(2);
+    assert!(h.query_by_label_contains("ALARM at t =").is_none());
+    h.state_mut().session.push(s);
+    h.run_steps(2);
+    assert!(h.query_by_label_contains("ALARM at t =").is_none());
+}

@@ -92,6 +92,7 @@ impl Flight {
                     self.divergence.reset();
                     self.calm_known = false;
                     self.unproven_since = Some(t);
+                    self.gains_changed = false;
                     self.enter(Phase::SpoolUp, t);
                 }
             }
@@ -167,6 +168,7 @@ impl Flight {
                 // New gains are unproven until they fly calm (the divergence alarm's revert).
                 self.controller.set_gains(*g);
                 self.unproven_since = Some(t);
+                self.gains_changed = true;
             }
             OperatorCommand::FeedForward(m) => {
                 if m != self.config.mode {

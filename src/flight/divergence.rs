@@ -151,8 +151,10 @@ pub enum Finding {
 /// What an alarm did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AlarmAction {
-    /// Reported only: a saturation, or an oscillation with the gains that last flew calm.
+    /// Reported only: a saturation, or an oscillation with the gains the flight armed with.
     AlarmOnly,
+    /// Reported only: the gains were changed in flight, but the new ones had flown calm.
+    GainsFlewCalm,
     /// Reported only: the gains changed, but no set has flown calm yet to go back to.
     NoStableSet,
     /// Reported only: the revert is switched off (`FlightConfig::revert_on_divergence`).
@@ -271,9 +273,14 @@ impl Alarm {
         let action = match (self.action, self.finding) {
             (AlarmAction::RevertedGains, _) => "gains reverted to the last stable set",
             (AlarmAction::AlarmOnly, Finding::Oscillation { .. }) => {
-                "alarm only: these are the last gains that flew calm"
+                "alarm only: the gains were not changed in flight"
             }
-            (AlarmAction::NoStableSet, _) => "alarm only: no gains have flown calm yet",
+            (AlarmAction::GainsFlewCalm, _) => {
+                "alarm only: the gains changed in flight had flown calm"
+            }
+            (AlarmAction::NoStableSet, _) => {
+                "alarm only: no gains have flown calm yet to go back to"
+            }
             (AlarmAction::RevertOff, _) => "alarm only: the revert is off",
             (AlarmAction::AlarmOnly, Finding::Saturation { .. }) => "alarm only",
         };

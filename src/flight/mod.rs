@@ -81,6 +81,8 @@ pub struct Flight {
     calm_known: bool,
     /// Since when the controller's gains have flown, while they have not yet proved calm.
     unproven_since: Option<f64>,
+    /// The operator changed the gains since arming.
+    gains_changed: bool,
 }
 
 /// Why a flight cannot be built.
@@ -155,6 +157,7 @@ impl Flight {
             calm_gains: gains,
             calm_known: false,
             unproven_since: None,
+            gains_changed: false,
             vehicle,
             plan,
             config,

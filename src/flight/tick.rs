@@ -285,9 +285,13 @@ impl Flight {
             if let Finding::Oscillation { .. } = finding {
                 if !self.config.revert_on_divergence {
                     action = divergence::AlarmAction::RevertOff;
-                } else if self.unproven_since.is_some() && !self.calm_known {
+                } else if !self.gains_changed {
+                    action = divergence::AlarmAction::AlarmOnly;
+                } else if self.unproven_since.is_none() {
+                    action = divergence::AlarmAction::GainsFlewCalm;
+                } else if !self.calm_known {
                     action = divergence::AlarmAction::NoStableSet;
-                } else if self.unproven_since.is_some() {
+                } else {
                     self.controller.set_gains_from(&self.calm_gains);
                     self.unproven_since = None;
                     action = divergence::AlarmAction::RevertedGains;
