@@ -15,7 +15,9 @@
 //! - be visible: the last peak above the channel's floor ([`FLOOR`]).
 //!
 //! A damped transient (take-off, Stop, a step) has shrinking peaks. A task's ramp-in grows its
-//! errors over one task period (3 s at 1/3 Hz: two half-cycles, not the six this needs). The
+//! errors over one task period (3 s at 1/3 Hz: two half-cycles, not the six this needs), but
+//! with lightly damped gains it drives a 1 Hz mode up over three periods: a window that began
+//! during a ramp or a transition raises no alarm ([`Detector::reference_ramping`]). The
 //! realistic model's noise (CONVENTIONS §5: 0.3° attitude, 1 mm position) stays a decade under
 //! the floors after the filter.
 //!
@@ -293,6 +295,15 @@ impl Alarm {
     }
 }
 
+/// A window of peaks that grows as an alarm needs.
+struct Window {
+    growth: f64,
+    frequency: f64,
+    amplitude: f64,
+    /// Its duration [s].
+    span: f64,
+}
+
 /// The filters' coefficients for one tick of `dt`: the same for every channel.
 struct Coefficients {
     low: f64,
@@ -352,7 +363,7 @@ impl Tracker {
 
     /// One sample `e` at `t` after `dt`; a finished window's (growth, frequency, amplitude) when
     /// it grows.
-    fn update(&mut self, t: f64, k: &Coefficients, e: f64, floor: f64) -> Option<(f64, f64, f64)> {
+    fn update(&mut self, t: f64, k: &Coefficients, e: f64, floor: f64) -> Option<Window> {
         if !self.started {
             *self = Self::new();
             self.started = true;
@@ -401,7 +412,7 @@ impl Tracker {
 
     /// The window's verdict: `Some` when it grows as an alarm needs, `growing` when it grows
     /// at any amplitude.
-    fn evaluate(&mut self, floor: f64) -> Option<(f64, f64, f64)> {
+    fn evaluate(&mut self, floor: f64) -> Option<Window> {
         self.growing = false;
         if self.count < PEAKS {
             return None;
@@ -420,7 +431,12 @@ impl Tracker {
             hi <= MAX_HALF_PERIOD_SPREAD * lo && (MIN_HZ..=MAX_HZ).contains(&frequency);
         self.growing = rises && growth >= MIN_GROWTH_PER_PERIOD && one_oscillation;
         let amplitude = p[PEAKS - 1];
-        (self.growing && amplitude >= floor).then_some((growth, frequency, amplitude))
+        (self.growing && amplitude >= floor).then_some(Window {
+            growth,
+            frequency,
+            amplitude,
+            span: sum,
+        })
     }
 }
 
@@ -435,6 +451,9 @@ pub struct Detector {
     trend: [[f64; TREND_SAMPLES]; CHANNELS],
     trend_count: usize,
     trend_t: f64,
+    /// The last time the reference's amplitude was ramping [s] (see
+    /// [`Detector::reference_ramping`]).
+    ramping_at: f64,
     oscillation_latched: bool,
     saturation_latched: bool,
     /// Since when the flight has been calm / free of saturation [s].
@@ -456,6 +475,7 @@ impl Detector {
             trend: [[0.0; TREND_SAMPLES]; CHANNELS],
             trend_count: 0,
             trend_t: f64::NAN,
+            ramping_at: f64::NEG_INFINITY,
             oscillation_latched: false,
             saturation_latched: false,
             calm_since: f64::NAN,
@@ -476,6 +496,14 @@ impl Detector {
         } else {
             t - self.calm_since
         }
+    }
+
+    /// Notes that at `t` the reference's oscillation is ramping in (a task's ramp) or the
+    /// reference moves through a transition (Stop, a step test). A growing window of peaks that
+    /// began before then is the reference's growth, not the loop's: it raises no alarm. (With
+    /// lightly damped gains, a task's 3 s ramp-in drives the 1 Hz mode up over three periods.)
+    pub fn reference_ramping(&mut self, t: f64) {
+        self.ramping_at = t;
     }
 
     /// How long the gains flying have flown calm at `t` [s]: [`Detector::calm_for`], but 0
@@ -525,13 +553,15 @@ impl Detector {
                 tracker.started = false;
                 continue;
             }
-            if let Some((growth, frequency, amplitude)) = tracker.update(t, &k, e, floor) {
-                if found.is_none() {
+            if let Some(w) = tracker.update(t, &k, e, floor) {
+                // A window that began while the reference ramped shows the ramp, not the loop.
+                let after_ramp = t - w.span > self.ramping_at;
+                if found.is_none() && after_ramp {
                     found = Some(Finding::Oscillation {
                         channel,
-                        growth_per_period: growth,
-                        frequency_hz: frequency,
-                        amplitude,
+                        growth_per_period: w.growth,
+                        frequency_hz: w.frequency,
+                        amplitude: w.amplitude,
                     });
                 }
             }

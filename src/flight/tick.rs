@@ -277,6 +277,16 @@ impl Flight {
                 }
             }
         }
+        // The task's ramp-in, and the operator's transitions (Stop, a step test).
+        let ramp = self.plan.task().envelope.ramp;
+        let ramping = match self.phase {
+            Phase::Plan(SegmentKind::Task) => self.plan_t <= self.task_t0 + ramp,
+            Phase::Stopping | Phase::StepTest => t <= self.stop.t0 + self.stop.duration,
+            _ => false,
+        };
+        if ramping {
+            self.divergence.reference_ramping(t);
+        }
         let found = self
             .divergence
             .update(t, dt, errors, &rotors[..r], &self.motor_limits[..n]);
