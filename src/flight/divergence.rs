@@ -18,8 +18,8 @@
 //! errors over one task period (3 s at 1/3 Hz: two half-cycles, not the six this needs), but
 //! with lightly damped gains it drives a 1 Hz mode up over three periods: a window that began
 //! during a ramp or a transition raises no alarm ([`Detector::reference_ramping`]). The
-//! realistic model's noise (CONVENTIONS §5: 0.3° attitude, 1 mm position) stays a decade under
-//! the floors after the filter.
+//! realistic model's noise (CONVENTIONS §5: 0.3° attitude, 1 mm position) stays seven to ten
+//! times under the floors after the filter.
 //!
 //! **Saturation.** Any rotor at its thrust limit (minimum or maximum) or any arm motor command at
 //! its velocity or torque limit, continuously for more than [`SATURATION_HOLD`].
@@ -35,12 +35,13 @@ pub const PERIODS: usize = 3;
 /// Half-cycle peaks in the window: 2 per period, plus the first.
 pub const PEAKS: usize = 2 * PERIODS + 1;
 /// Least growth of the peaks per period [-], default 0.08 (8 %/period, ζ ≈ −0.012). A mode
-/// growing slower takes over 20 s to double: long enough for the operator to see it. Noise-driven
-/// beats of a well-damped loop never grow monotonically over 3 periods by as much.
+/// growing slower takes over 9 periods (9 s at 1 Hz) to double: time for the operator to see it.
+/// Noise-driven beats of a well-damped loop do not grow monotonically over 3 periods by as much.
 pub const MIN_GROWTH_PER_PERIOD: f64 = 0.08;
 /// The watched channels' floors [rad, m, m]: pitch 1°, x and z 1 cm. Below them an oscillation
-/// is not alarmed (but still counts against calm). They are ten times what the realistic
-/// model's noise leaves after the filter, and a tenth of the tilt limit's neighbourhood.
+/// is not alarmed (but still counts against calm). They are seven to ten times the envelope the
+/// realistic model's noise leaves after the filter in hover (0.06–0.14° of pitch, about 1 mm of
+/// x and z with K^D_R0 = 0.8), and 1/60 of the tilt limit.
 pub const FLOOR: [f64; CHANNELS] = [0.017_453_292_519_943_295, 0.01, 0.01];
 /// Band of the oscillations watched [Hz]: 0.2 to 5 (the vehicle's modes are near 1 Hz).
 pub const MIN_HZ: f64 = 0.2;
@@ -155,7 +156,8 @@ pub enum Finding {
 pub enum AlarmAction {
     /// Reported only: a saturation, or an oscillation with the gains the flight armed with.
     AlarmOnly,
-    /// Reported only: the gains were changed in flight, but the new ones had flown calm.
+    /// Reported only: the gains were changed in flight, but those flying had flown calm (or are
+    /// the set an earlier alarm reverted to).
     GainsFlewCalm,
     /// Reported only: the gains changed, but no set has flown calm yet to go back to.
     NoStableSet,
@@ -278,7 +280,7 @@ impl Alarm {
                 "alarm only: the gains were not changed in flight"
             }
             (AlarmAction::GainsFlewCalm, _) => {
-                "alarm only: the gains changed in flight had flown calm"
+                "alarm only: the gains flying had already flown calm"
             }
             (AlarmAction::NoStableSet, _) => {
                 "alarm only: no gains have flown calm yet to go back to"
@@ -696,6 +698,31 @@ mod tests {
         assert!(first_alarm(30.0, |t| 0.07 * s(t)).is_none());
         assert!(first_alarm(30.0, |t| 0.02 * (0.04f64.ln_1p() * t).exp() * s(t)).is_none());
         assert!(first_alarm(8.0, |t| 1e-4 * (0.3 * t).exp() * s(t)).is_none());
+    }
+
+    #[test]
+    fn a_window_that_began_while_the_reference_ramped_raises_no_alarm() {
+        // A 1 Hz oscillation whose amplitude follows a ramp up to 3°, from 5 s to 9 s.
+        let f = |t: f64| {
+            let e = ((t - 5.0) / 4.0).clamp(0.0, 1.0);
+            3f64.to_radians() * (0.05 + e) * (2.0 * std::f64::consts::PI * t).sin()
+        };
+        let mut found = [None, None];
+        for (ramping, found) in [false, true].into_iter().zip(&mut found) {
+            let mut d = Detector::new();
+            let none: [Limit; 0] = [];
+            for k in 0..10_000 {
+                let t = k as f64 * 0.002;
+                if ramping && (5.0..=9.0).contains(&t) {
+                    d.reference_ramping(t);
+                }
+                if let Some(f) = d.update(t, 0.002, [f(t), 0.0, 0.0], &none, &none) {
+                    found.get_or_insert((t, f));
+                }
+            }
+        }
+        assert!(found[0].is_some(), "unmarked, the ramp looks like growth");
+        assert!(found[1].is_none(), "{:?}", found[1]);
     }
 
     #[test]
