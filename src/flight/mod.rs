@@ -8,6 +8,7 @@
 pub mod arming;
 mod commands;
 mod config;
+pub mod divergence;
 mod failsafe;
 mod hold;
 mod phases;
@@ -19,6 +20,7 @@ mod tick;
 
 pub use commands::{check_step, OperatorCommand};
 pub use config::{FlightConfig, Geofence, LinkStatus};
+pub use divergence::{Alarm, AlarmAction};
 pub use failsafe::{FailsafeEvent, FailsafeReason};
 pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
@@ -74,6 +76,18 @@ pub struct Flight {
     /// the first hold tick of each phase.
     hold_theta: Vec<f64>,
     hold_latched: bool,
+    /// The divergence alarm (`docs/safety.md`): its detector, each arm motor's limit at the last
+    /// arm tick, the alarms raised.
+    divergence: divergence::Detector,
+    motor_limits: [divergence::Limit; MAX_LINKS],
+    alarms: divergence::AlarmLog,
+    /// The last gains that flew calm for [`divergence::PROVE_TIME`], when `calm_known`.
+    calm_gains: Gains,
+    calm_known: bool,
+    /// Since when the controller's gains have flown, while they have not yet proved calm.
+    unproven_since: Option<f64>,
+    /// The operator changed the gains since arming.
+    gains_changed: bool,
 }
 
 /// Why a flight cannot be built.
@@ -103,7 +117,7 @@ impl Flight {
         let idle_speed = vehicle.rotors.speed_for_thrust(vehicle.rotors.thrust_min);
         Ok(Self {
             ws: Workspace::new(&vehicle),
-            controller: Controller::new(&vehicle, gains),
+            controller: Controller::new(&vehicle, gains.clone()),
             mixer: Mixer::new(&vehicle),
             out: ControlOutput::new(&vehicle),
             state: ControlState {
@@ -144,6 +158,13 @@ impl Flight {
             last_state: f64::NEG_INFINITY,
             hold_theta: vec![0.0; n],
             hold_latched: false,
+            divergence: divergence::Detector::new(),
+            motor_limits: [divergence::Limit::None; MAX_LINKS],
+            alarms: divergence::AlarmLog::new(),
+            calm_gains: gains,
+            calm_known: false,
+            unproven_since: None,
+            gains_changed: false,
             vehicle,
             plan,
             config,
@@ -155,6 +176,14 @@ impl Flight {
     }
     pub fn failsafe(&self) -> Option<FailsafeEvent> {
         self.failsafe
+    }
+    /// The divergence alarms raised so far (the first [`divergence::MAX_ALARMS`]).
+    pub fn alarms(&self) -> &[Alarm] {
+        self.alarms.as_slice()
+    }
+    /// The gains the controller flies now.
+    pub fn gains(&self) -> &Gains {
+        self.controller.gains()
     }
     pub fn plan(&self) -> &Plan {
         &self.plan
