@@ -11,7 +11,7 @@
 //! where ζ is the least damping ratio of all modes and margin the delay margin. The last term
 //! keeps the gains near the starting set, so that the design changes only what it must. The
 //! position gains K^P_p0 never go below the starting set's, so the position loop stays at least
-//! as stiff as Table I's. Roll and y take the pitch and x gains (the arm hangs below the CoM in
+//! as stiff as Table I's; the torque joints' k^P stay above half the starting set's. Roll and y take the pitch and x gains (the arm hangs below the CoM in
 //! both planes, so the loaded inertias are alike); yaw keeps the starting gains.
 
 use super::{analyse, AnalysisError, LoopConfig, OperatingPoint};
@@ -19,6 +19,9 @@ use crate::vehicle::{ActuatorKind, Gains, Vehicle};
 
 /// Weight of `Σ ln²(k/k_start)`: how much the design prefers the starting set.
 pub const REGULARISATION: f64 = 0.1;
+
+/// The torque joints' k^P stay above this fraction of the starting set's.
+pub const JOINT_STIFFNESS_FLOOR: f64 = 0.5;
 
 /// How far past the damping target the search aims [ζ].
 pub const DAMPING_ALLOWANCE: f64 = 0.02;
@@ -131,11 +134,12 @@ fn arm_twins(vehicle: &Vehicle) -> Vec<Option<usize>> {
         .collect()
 }
 
-fn joint_params(vehicle: &Vehicle) -> Vec<Param> {
+fn joint_params(vehicle: &Vehicle, start: &Gains) -> Vec<Param> {
     let mut out = Vec::new();
     let mut k = 0;
     let twins = arm_twins(vehicle);
     for (i, arm) in vehicle.arms.iter().enumerate() {
+        let first = k;
         for link in &arm.links {
             if link.actuator.kind == ActuatorKind::Torque && twins[i].is_none() {
                 out.push(Param {
@@ -148,7 +152,9 @@ fn joint_params(vehicle: &Vehicle) -> Vec<Param> {
                         g.arms[a].k_p[j] = v
                     },
                     index: k,
-                    floor: 0.0,
+                    // At least half as stiff as the starting set: a much softer joint sags
+                    // onto the ground when it holds the arm at landing.
+                    floor: JOINT_STIFFNESS_FLOOR * start.arms[i].k_p[k - first],
                 });
                 out.push(Param {
                     get: |g, k| {
@@ -180,7 +186,7 @@ pub fn design(
 ) -> Result<DesignReport, AnalysisError> {
     super::check_gains(start)?;
     let mut params = vtol_params(start);
-    params.extend(joint_params(vehicle));
+    params.extend(joint_params(vehicle, start));
     let twins = arm_twins(vehicle);
     // A zero gain has no logarithm: start unused ones at a small positive value.
     let x0: Vec<f64> = params

@@ -255,6 +255,30 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
     } else if t.sent.is_none() {
         t.sent = Some(t.edit.clone());
     }
+    // After the alarm reverted the gains, the panel shows what the loop flies.
+    if let Some(s) = session.latest.filter(|_| session.is_flying()) {
+        let reverted = s
+            .alarm
+            .as_ref()
+            .is_some_and(|a| a.action == pam_station::flight::AlarmAction::RevertedGains);
+        if reverted && s.gains.vtol != t.edit.vtol {
+            t.edit.vtol = s.gains.vtol;
+            let mut k = 0;
+            for arm in &mut t.edit.arms {
+                for j in 0..arm.k_p.len() {
+                    arm.k_p[j] = s.gains.k_p[k];
+                    arm.k_d[j] = s.gains.k_d[k];
+                    k += 1;
+                }
+            }
+            t.sent = Some(t.edit.clone());
+            t.pending = None;
+            t.message = Some((
+                false,
+                "the divergence alarm reverted the gains: the panel shows the loop's".into(),
+            ));
+        }
+    }
     t.margins.model = session.choice.analysis_model();
     t.margins.update(vehicle, &t.edit);
     ui.heading("Gains (Table I)");

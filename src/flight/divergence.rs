@@ -31,6 +31,11 @@
 use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
 
 /// Periods an oscillation must grow over: 3 (issue 13).
+/// How many reference frequencies the detector knows ([`Detector::forced`]).
+pub const FORCED: usize = 4;
+/// A window within this fraction of a reference frequency is the task's forced response.
+pub const FORCED_BAND: f64 = 0.25;
+
 pub const PERIODS: usize = 3;
 /// Half-cycle peaks in the window: 2 per period, plus the first.
 pub const PEAKS: usize = 2 * PERIODS + 1;
@@ -456,6 +461,8 @@ pub struct Detector {
     /// The last time the reference's amplitude was ramping [s] (see
     /// [`Detector::reference_ramping`]).
     ramping_at: f64,
+    /// The reference's own frequencies now [Hz] (0: none), see [`Detector::forced`].
+    forced_hz: [f64; FORCED],
     oscillation_latched: bool,
     saturation_latched: bool,
     /// Since when the flight has been calm / free of saturation [s].
@@ -478,6 +485,7 @@ impl Detector {
             trend_count: 0,
             trend_t: f64::NAN,
             ramping_at: f64::NEG_INFINITY,
+            forced_hz: [0.0; FORCED],
             oscillation_latched: false,
             saturation_latched: false,
             calm_since: f64::NAN,
@@ -506,6 +514,24 @@ impl Detector {
     /// lightly damped gains, a task's 3 s ramp-in drives the 1 Hz mode up over three periods.)
     pub fn reference_ramping(&mut self, t: f64) {
         self.ramping_at = t;
+    }
+
+    /// The frequencies [Hz] the reference oscillates at now (a task's sinusoids; none outside
+    /// the task). A window at one of them (within [`FORCED_BAND`]) is the forced response of the
+    /// tracking, whose envelope breathes with the task, not a mode of the loop: no alarm. The
+    /// loop's own modes are the analysis's (`docs/control.md`); the designed gains put none
+    /// there.
+    pub fn forced(&mut self, hz: &[f64]) {
+        self.forced_hz = [0.0; FORCED];
+        for (f, h) in self.forced_hz.iter_mut().zip(hz) {
+            *f = *h;
+        }
+    }
+
+    fn is_forced(forced: &[f64; FORCED], f: f64) -> bool {
+        forced
+            .iter()
+            .any(|h| *h > 0.0 && (f - h).abs() <= FORCED_BAND * h)
     }
 
     /// How long the gains flying have flown calm at `t` [s]: [`Detector::calm_for`], but 0
@@ -542,6 +568,7 @@ impl Detector {
         motors: &[Limit],
     ) -> Option<Finding> {
         let watched = errors.iter().all(|e| e.is_finite());
+        let forced = self.forced_hz;
         let k = Coefficients::new(dt);
         let mut found = None;
         let mut quiet = watched;
@@ -558,7 +585,7 @@ impl Detector {
             if let Some(w) = tracker.update(t, &k, e, floor) {
                 // A window that began while the reference ramped shows the ramp, not the loop.
                 let after_ramp = t - w.span > self.ramping_at;
-                if found.is_none() && after_ramp {
+                if found.is_none() && after_ramp && !Self::is_forced(&forced, w.frequency) {
                     found = Some(Finding::Oscillation {
                         channel,
                         growth_per_period: w.growth,

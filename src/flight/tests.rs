@@ -288,6 +288,24 @@ fn unstable_gain_change(revert: bool, until: f64) -> Rig {
 #[test]
 fn an_unstable_gain_change_alarms_before_the_tilt_failsafe_and_the_revert_saves_the_flight() {
     use divergence::{AlarmAction, Finding};
+    // The closed-loop analysis calls the injected set unstable and the armed one stable: the
+    // pitch–x mode at 1.24 Hz grows e^{Re s / f} ≈ 2.5× per period (the alarm measures ~150 %).
+    {
+        use crate::analysis::{analyse, LoopConfig, OperatingPoint};
+        let v = Vehicle::from_toml(PAPER).unwrap();
+        let op = OperatingPoint::hover(&v, -1.0, &[0.0, 0.0], FeedForwardMode::Dynamic).unwrap();
+        let cfg = LoopConfig::ideal(500.0, 250.0);
+        let bad = analyse(&v, &attitude_gains(&v, 3.0, 0.05), &cfg, &op).unwrap();
+        let good = analyse(&v, &attitude_gains(&v, 3.0, 0.8), &cfg, &op).unwrap();
+        assert!(!bad.stable && good.stable);
+        let m = bad.dominant().unwrap();
+        let growth = (m.s_re / m.frequency_hz).exp() - 1.0;
+        assert!(
+            m.name.contains("pitch") && growth > 1.0,
+            "{} {growth}",
+            m.name
+        );
+    }
     // Alarm only: the oscillation grows until the tilt failsafe cuts the motors.
     let off = unstable_gain_change(false, 120.0);
     let tilt = off

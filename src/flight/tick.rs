@@ -287,6 +287,22 @@ impl Flight {
         if ramping {
             self.divergence.reference_ramping(t);
         }
+        // The task's own frequencies are its forced response, not the loop's modes.
+        if self.phase == Phase::Plan(SegmentKind::Task) {
+            let task = self.plan.task();
+            let mut hz = [0.0; divergence::FORCED];
+            let mut count = 0;
+            for s in [&task.x, &task.z].into_iter().chain(task.q.iter()) {
+                let f = s.omega / std::f64::consts::TAU;
+                if s.amplitude != 0.0 && count < hz.len() && !hz[..count].contains(&f) {
+                    hz[count] = f;
+                    count += 1;
+                }
+            }
+            self.divergence.forced(&hz[..count]);
+        } else {
+            self.divergence.forced(&[]);
+        }
         let found = self
             .divergence
             .update(t, dt, errors, &rotors[..r], &self.motor_limits[..n]);
