@@ -4,6 +4,10 @@ use super::lifted::{eigenvector, Lifted};
 use super::Linearised;
 use nalgebra::Complex;
 
+/// For a mode's name, one radian of an angle counts as this much motion [m]: about the size of
+/// the vehicle, so that a joint swinging while the base recoils is named after the joint.
+pub const ANGLE_LENGTH: f64 = 0.2;
+
 /// Modes faster than this [Hz] are the actuators' lags and the latency line, not the vehicle's.
 pub const FAST_MODE_HZ: f64 = 6.0;
 
@@ -31,7 +35,8 @@ pub struct Mode {
     pub damping: f64,
     /// |λ| of the lifted loop (> 1: unstable).
     pub magnitude: f64,
-    /// The coordinates' share of the mode's motion (mass-weighted), largest first.
+    /// The coordinates' share of the mode's motion (angles counted at [`ANGLE_LENGTH`]), largest
+    /// first.
     pub participation: Vec<(String, f64)>,
 }
 
@@ -63,7 +68,10 @@ pub(super) fn classify(lifted: &Lifted, lin: &Linearised, eig: &[Complex<f64>]) 
         let mut participation: Vec<(String, f64)> = Vec::new();
         if let Some(v) = a_cl.as_ref().and_then(|m| eigenvector(m, *lam)) {
             let w: Vec<f64> = (0..nq)
-                .map(|i| lin.mass_diag[i].max(0.0) * v[i].norm_sqr())
+                .map(|i| {
+                    let scale = if i < 2 { 1.0 } else { ANGLE_LENGTH };
+                    scale * scale * v[i].norm_sqr()
+                })
                 .collect();
             let total: f64 = w.iter().sum();
             if total > 0.0 {

@@ -322,6 +322,12 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
                 }
             ));
         }
+        if !met {
+            header.insert(
+                4,
+                "NOT ALL TARGETS MET: see each loop's least ζ and delay margin below.".to_string(),
+            );
+        }
         let mut o = Output::open(Some(out))?;
         o.write(gains_toml(&vehicle, &g, &header).as_bytes())?;
         o.finish()?;
