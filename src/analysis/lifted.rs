@@ -167,7 +167,7 @@ impl Lifted {
                 // Bisect the crossing in θ.
                 let (mut a, mut b) = (prev.0, cur.0);
                 let na = above(&prev.1);
-                for _ in 0..30 {
+                for _ in 0..18 {
                     let m = 0.5 * (a + b);
                     if above(&eval(m)) == na {
                         a = m;

@@ -66,7 +66,13 @@ pub(super) fn classify(lifted: &Lifted, lin: &Linearised, eig: &[Complex<f64>]) 
         let frequency_hz = s.im.abs() / std::f64::consts::TAU;
         let natural_hz = abs_s / std::f64::consts::TAU;
         let mut participation: Vec<(String, f64)> = Vec::new();
-        if let Some(v) = a_cl.as_ref().and_then(|m| eigenvector(m, *lam)) {
+        // Only the vehicle's modes are worth an eigenvector (each one is a complex LU).
+        let slow = natural_hz < FAST_MODE_HZ;
+        if let Some(v) = a_cl
+            .as_ref()
+            .filter(|_| slow)
+            .and_then(|m| eigenvector(m, *lam))
+        {
             let w: Vec<f64> = (0..nq)
                 .map(|i| {
                     let scale = if i < 2 { 1.0 } else { ANGLE_LENGTH };
@@ -89,8 +95,7 @@ pub(super) fn classify(lifted: &Lifted, lin: &Linearised, eig: &[Complex<f64>]) 
             ModeKind::Plant
         };
         let name = match (kind, participation.as_slice()) {
-            (ModeKind::Fast, [first, ..]) => format!("fast ({})", first.0),
-            (ModeKind::Fast, []) => "fast".to_string(),
+            (ModeKind::Fast, _) => "fast (lags, latency)".to_string(),
             (_, [first, second, ..]) if second.1 >= 0.25 => format!("{}–{}", first.0, second.0),
             (_, [first, ..]) => first.0.clone(),
             (_, []) => "unnamed".to_string(),

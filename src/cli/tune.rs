@@ -287,7 +287,9 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
                 .to_string(),
             "with the arm at the task's start pose. Targets: ζ ≥ 0.3 on every mode, ≥ 30 ms of"
                 .to_string(),
-            "delay margin on the realistic lags, K^P_p0 at least the starting set's.".to_string(),
+            "delay margin on the realistic lags, K^P_p0 at least the starting set's (torque"
+                .to_string(),
+            "joints' k^P at least half of theirs).".to_string(),
         ];
         let mut met = true;
         let mut lines = Vec::new();
@@ -341,7 +343,7 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
         );
         if !met {
             eprintln!(
-                "tune: the targets are not all met (see the scores above): the vehicle's lags leave too little phase for ζ ≥ 0.3 with these loop structures"
+                "tune: not all targets are met (the scores above; docs/control.md says why for the shipped vehicles); the file holds the best set found"
             );
             return Ok(1);
         }
