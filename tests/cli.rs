@@ -634,3 +634,50 @@ fn assert_bad_port(o: &Output, needles: &[&str]) {
         assert!(last.contains(n), "`{n}` missing from: {e}");
     }
 }
+
+/// `tune`: Table I's gains are refused with one line naming the unstable mode; the flying
+/// default reports its margins (JSON); NaN gains name their field; `--out` never overwrites its
+/// input.
+#[test]
+fn tune_names_the_unstable_mode_and_reports_the_default_margins() {
+    let o = run(&["tune", "--gains", "assets/gains/paper.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = stderr(&o);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("pitch") && err.contains("unstable") && err.contains("ζ = -0.00"),
+        "{err}"
+    );
+    let o = run(&["tune", "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["stable"], true);
+    assert!(j["delay_margin_s"].as_f64().unwrap() > 0.03, "{j}");
+    let least = j["modes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["damping"].as_f64().unwrap())
+        .fold(1.0, f64::min);
+    assert!(least >= 0.3, "{j}");
+    assert!(j["gain_margins"].as_array().unwrap().len() == 5, "{j}");
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/gains/paper.toml"
+    ))
+    .unwrap()
+    .replace("k_r0_d = [0.3, 0.3, 0.3]", "k_r0_d = [nan, 0.3, 0.3]");
+    let g = scratch("nan-gains.toml", &text);
+    let o = run(&["tune", "--gains", g.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("vtol.k_r0_d[0]"), "{}", stderr(&o));
+    let o = run(&[
+        "tune",
+        "--gains",
+        "assets/gains/paper.toml",
+        "--out",
+        "assets/gains/paper.toml",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("would destroy it"), "{}", stderr(&o));
+}
