@@ -184,7 +184,7 @@ pub fn design(
     targets: &DesignTargets,
     max_evaluations: usize,
 ) -> Result<DesignReport, AnalysisError> {
-    super::check_gains(start)?;
+    super::check_gains(vehicle, start)?;
     let mut params = vtol_params(start);
     params.extend(joint_params(vehicle, start));
     let twins = arm_twins(vehicle);

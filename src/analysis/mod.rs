@@ -75,14 +75,7 @@ impl LoopConfig {
     /// Ideal actuators, no latency, protocentric, at the given rates.
     pub fn ideal(prop_rate: f64, arm_rate: f64) -> Self {
         Self {
-            plant: PlantParams {
-                rotor_lag: 0.0,
-                servo_lag: 0.0,
-                servo_inner_lag: 0.0,
-                servo_integral_rate: 0.0,
-                attachment_offset_z: 0.0,
-                base_inertia_scale: 1.0,
-            },
+            plant: PlantParams::IDEAL,
             latency: 0.0,
             prop_rate,
             arm_rate,
@@ -287,37 +280,16 @@ pub struct Linearised {
     pub locked_pitch_inertia: f64,
 }
 
-/// Checks the gains: finite, non-negative (the vehicle file's loader does too; the GUI edits).
-pub fn check_gains(gains: &Gains) -> Result<(), AnalysisError> {
-    let v = &gains.vtol;
-    for (name, arr) in [
-        ("vtol.k_p0_p", v.k_p0_p),
-        ("vtol.k_p0_d", v.k_p0_d),
-        ("vtol.k_r0_p", v.k_r0_p),
-        ("vtol.k_r0_d", v.k_r0_d),
-    ] {
-        for (i, x) in arr.iter().enumerate() {
-            if !(x.is_finite() && *x >= 0.0) {
-                return Err(bad(
-                    format!("{name}[{i}]"),
-                    format!("{x} is not a finite gain ≥ 0"),
-                ));
-            }
-        }
-    }
-    for (a, arm) in gains.arms.iter().enumerate() {
-        for (name, list) in [("k_p", &arm.k_p), ("k_d", &arm.k_d)] {
-            for (j, x) in list.iter().enumerate() {
-                if !(x.is_finite() && *x >= 0.0) {
-                    return Err(bad(
-                        format!("arms[{a}].{name}[{j}]"),
-                        format!("{x} is not a finite gain ≥ 0"),
-                    ));
-                }
-            }
-        }
-    }
-    Ok(())
+/// Checks the gains against the vehicle: finite, non-negative, one per joint (the gains file's
+/// own validation; the GUI's edits come here without a file).
+pub fn check_gains(vehicle: &Vehicle, gains: &Gains) -> Result<(), AnalysisError> {
+    gains
+        .clone()
+        .validate(vehicle)
+        .map_err(|e| AnalysisError::BadInput {
+            field: e.field,
+            reason: e.reason,
+        })
 }
 
 fn coordinate_names(vehicle: &Vehicle) -> Vec<String> {
@@ -338,17 +310,7 @@ pub fn linearise(
     op: &OperatingPoint,
 ) -> Result<Linearised, AnalysisError> {
     cfg.validate()?;
-    check_gains(gains)?;
-    if gains.arms.len() != vehicle.arms.len() {
-        return Err(bad(
-            "arms",
-            format!(
-                "gains for {} arms, vehicle has {}",
-                gains.arms.len(),
-                vehicle.arms.len()
-            ),
-        ));
-    }
+    check_gains(vehicle, gains)?;
     let plant = Plant::new(vehicle, cfg.plant);
     // The servos' inner loops are tuned on their load at the rest pose (as the simulator's).
     let servo_loop = if cfg.plant.servo_inner_lag > 0.0 {
@@ -571,14 +533,7 @@ impl ControlLaw {
         let n = vehicle.link_count();
         Self {
             controller: Controller::new(vehicle, gains.clone()),
-            state: ControlState {
-                p0: Vector3::zeros(),
-                v0: Vector3::zeros(),
-                r0: nalgebra::Matrix3::identity(),
-                omega0: Vector3::zeros(),
-                theta: vec![0.0; n],
-                dtheta: vec![0.0; n],
-            },
+            state: ControlState::at_rest(n),
             joints: JointReference {
                 theta_d: vec![0.0; n],
                 dtheta_d: vec![0.0; n],

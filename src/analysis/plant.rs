@@ -35,6 +35,18 @@ pub struct PlantParams {
     pub base_inertia_scale: f64,
 }
 
+impl PlantParams {
+    /// Ideal actuators, the protocentric geometry, the file's inertia.
+    pub const IDEAL: Self = Self {
+        rotor_lag: 0.0,
+        servo_lag: 0.0,
+        servo_inner_lag: 0.0,
+        servo_integral_rate: 0.0,
+        attachment_offset_z: 0.0,
+        base_inertia_scale: 1.0,
+    };
+}
+
 /// One rigid body or point mass: its CoM is `p0 + Σ R(φ_frame) v` over `terms`.
 #[derive(Debug, Clone)]
 struct Body {
@@ -293,12 +305,8 @@ mod tests {
             let p = Plant::new(
                 &v,
                 PlantParams {
-                    rotor_lag: 0.0,
-                    servo_lag: 0.0,
-                    servo_inner_lag: 0.0,
-                    servo_integral_rate: 0.0,
                     attachment_offset_z: offset,
-                    base_inertia_scale: 1.0,
+                    ..PlantParams::IDEAL
                 },
             );
             let j = p.locked_pitch_inertia(&q);
@@ -309,17 +317,7 @@ mod tests {
     #[test]
     fn hover_balances_gravity_and_mass_matrix_is_symmetric() {
         let v = paper();
-        let p = Plant::new(
-            &v,
-            PlantParams {
-                rotor_lag: 0.0,
-                servo_lag: 0.0,
-                servo_inner_lag: 0.0,
-                servo_integral_rate: 0.0,
-                attachment_offset_z: 0.0,
-                base_inertia_scale: 1.0,
-            },
-        );
+        let p = Plant::new(&v, PlantParams::IDEAL);
         let q = vec![0.0, -1.0, 0.0, 0.3, 0.5];
         let (m, h) = p.mass_and_bias(&q, &[0.0; 5]);
         assert!((&m - m.transpose()).norm() < 1e-12);

@@ -302,7 +302,7 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
             .map_err(analysis_err)?;
             let a = pam_station::analysis::analyse(&vehicle, &g, &s.config, &op)
                 .map_err(analysis_err)?;
-            let m = stability::margins(&vehicle, &g, &s.config, &op).ok();
+            let m = pam_station::analysis::margins(&vehicle, &g, &s.config, &op).ok();
             let zmin = a.modes.iter().map(|m| m.damping).fold(1.0, f64::min);
             met &= zmin >= 0.3 - 1e-9 && (!s.needs_delay_margin || a.delay_margin >= 0.030);
             header.push(String::new());
@@ -354,7 +354,7 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
         .map_err(analysis_err)?;
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     let m = if a.stable {
-        Some(stability::margins(&vehicle, &gains, &cfg, &op).map_err(analysis_err)?)
+        Some(pam_station::analysis::margins(&vehicle, &gains, &cfg, &op).map_err(analysis_err)?)
     } else {
         None
     };

@@ -29,6 +29,20 @@ pub struct ControlState {
     pub dtheta: Vec<f64>,
 }
 
+impl ControlState {
+    /// At the origin, level, still, with `n` joints at 0.
+    pub fn at_rest(n: usize) -> Self {
+        Self {
+            p0: Vector3::zeros(),
+            v0: Vector3::zeros(),
+            r0: Matrix3::identity(),
+            omega0: Vector3::zeros(),
+            theta: vec![0.0; n],
+            dtheta: vec![0.0; n],
+        }
+    }
+}
+
 /// The joint references of the feed-forward mode (CONVENTIONS §3).
 #[derive(Debug, Clone, PartialEq)]
 pub struct JointReference {

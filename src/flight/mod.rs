@@ -120,14 +120,7 @@ impl Flight {
             controller: Controller::new(&vehicle, gains.clone()),
             mixer: Mixer::new(&vehicle),
             out: ControlOutput::new(&vehicle),
-            state: ControlState {
-                p0: Vector3::zeros(),
-                v0: Vector3::zeros(),
-                r0: nalgebra::Matrix3::identity(),
-                omega0: Vector3::zeros(),
-                theta: vec![0.0; n],
-                dtheta: vec![0.0; n],
-            },
+            state: ControlState::at_rest(n),
             joints: JointReference {
                 theta_d: vec![0.0; n],
                 dtheta_d: vec![0.0; n],

@@ -3,7 +3,7 @@
 
 use crate::analysis::{
     self, analyse, design::Scenario, Analysis, AnalysisError, DesignReport, DesignTargets,
-    LoopConfig, Margins, OperatingPoint,
+    LoopConfig, OperatingPoint,
 };
 use crate::flatness::{FeedForwardMode, Plan, Trajectory};
 use crate::link::StatePath;
@@ -80,16 +80,6 @@ pub fn analyse_hover(
     let op = hover_point(vehicle, task, FeedForwardMode::Dynamic)?;
     let a = analyse(vehicle, gains, &cfg, &op)?;
     Ok((a, cfg, op))
-}
-
-/// The margins of `gains` in hover.
-pub fn margins(
-    vehicle: &Vehicle,
-    gains: &Gains,
-    cfg: &LoopConfig,
-    op: &OperatingPoint,
-) -> Result<Margins, AnalysisError> {
-    analysis::margins(vehicle, gains, cfg, op)
 }
 
 /// Instants of a plan worth checking: the task's start and every eighth of its period over one
