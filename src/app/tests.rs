@@ -593,7 +593,11 @@ fn a_long_viewer_message_leaves_the_gains_column_on_the_window() {
     h.state_mut().viewer_message = Some((false, long));
     h.run_steps(4);
     let window = egui::Rect::from_min_size(egui::Pos2::ZERO, egui::vec2(1280.0, 720.0));
-    for label in ["Gains (Table I)", "K^P_p0 x [N/m]", "Step test (in hover)"] {
+    for label in [
+        "Gains (eq. 3, 6, 7, 8)",
+        "K^P_p0 x [N/m]",
+        "Step test (in hover)",
+    ] {
         let r = h.get_by_label(label).rect();
         assert!(
             window.contains_rect(r),

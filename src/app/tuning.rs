@@ -281,7 +281,7 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
     }
     t.margins.model = session.choice.analysis_model();
     t.margins.update(vehicle, &t.edit);
-    ui.heading("Gains (Table I)");
+    ui.heading("Gains (eq. 3, 6, 7, 8)");
     ui.label(
         "Each gain's range comes from the closed-loop analysis (hover over a field for its stable interval). Changes apply at the loop's next tick, bumplessly.",
     );
