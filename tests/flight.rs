@@ -500,3 +500,64 @@ fn rerun_recordings_come_with_their_companion_record() {
     );
     assert_eq!(num(&fly, "allocations"), 0.0);
 }
+
+/// Issue 17, item 1: `compare --decompose` flies one trajectory with each imperfection of the
+/// realistic model alone: none of them alone is better than none at all, the whole model is at
+/// least as bad as its worst part, and the mass mismatch (a height offset of Δm·g/K^P) costs
+/// more than the noise. `--without`/`--only` refuse unknown names and the ideal model.
+#[test]
+fn decompose_ranks_the_realistic_models_imperfections() {
+    let (code, out, err) = pam(&["compare", "--decompose", "-t", "b", "--json"]);
+    assert_eq!(code, Some(0), "{err}");
+    let j: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let rows = j["rows"].as_array().unwrap();
+    let ee = |name: &str| {
+        rows.iter()
+            .find(|r| r["imperfection"] == name)
+            .and_then(|r| r["ee_error_mean_m"].as_f64())
+            .unwrap_or_else(|| panic!("no row {name}: {out}"))
+    };
+    let singles = [
+        "mass",
+        "servo-lag",
+        "rotor-lag",
+        "offset",
+        "latency",
+        "noise",
+        "encoders",
+    ];
+    assert_eq!(rows.len(), singles.len() + 2);
+    let none = ee("none");
+    let worst = singles.iter().map(|s| ee(s)).fold(0.0, f64::max);
+    for s in singles {
+        assert!(
+            ee(s) >= none * 0.98,
+            "{s} alone {} < none {none}: {out}",
+            ee(s)
+        );
+    }
+    assert!(ee("all") >= 0.9 * worst, "{out}");
+    assert!(ee("mass") > ee("noise"), "{out}");
+    for (args, needle) in [
+        (
+            &[
+                "fly",
+                "-t",
+                "b",
+                "--model",
+                "realistic",
+                "--without",
+                "wind",
+            ][..],
+            "unknown imperfection",
+        ),
+        (
+            &["fly", "-t", "b", "--only", "mass"][..],
+            "only the realistic model",
+        ),
+    ] {
+        let (code, _, err) = pam(args);
+        assert_eq!(code, Some(2), "{err}");
+        assert!(err.contains(needle), "{err}");
+    }
+}

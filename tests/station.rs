@@ -37,6 +37,7 @@ fn setup(task: &str, record: Option<std::path::PathBuf>) -> FlightSetup {
         trajectory_file: "c.toml".into(),
         trajectory_text: preset("c").into(),
         station: None,
+        without: String::new(),
     };
     FlightSetup {
         site: station::load_site(None).expect("the lab site"),

@@ -170,6 +170,7 @@ impl StationApp {
             model: ModelKind::Realistic,
             seed: 1,
             state: StatePath::Mocap,
+            without: pam_station::sim::Imperfections::default(),
         });
         session.set_calibration(station::load_calibration(
             None,
@@ -272,6 +273,7 @@ impl StationApp {
                 gains_text: Tuning::to_toml(&self.tuning.edit),
                 trajectory_file: "(the GUI's designer)".to_string(),
                 trajectory_text: task.to_toml(&self.vehicle),
+                without: String::new(),
                 station: Some("gui".to_string()),
             };
             (path, meta)

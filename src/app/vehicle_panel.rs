@@ -131,6 +131,7 @@ impl VehiclePanel {
             }
         } else {
             LinkChoice::Sim {
+                without: pam_station::sim::Imperfections::default(),
                 model: self.model,
                 seed: self.seed,
                 state: if self.sim_mocap {

@@ -4,7 +4,7 @@ use super::{check_flag, check_rate, load_gains, load_trajectory, load_vehicle, A
 use pam_station::flatness::{FeedForwardMode, Trajectory};
 use pam_station::flight::runner::Clock;
 use pam_station::link::StatePath;
-use pam_station::sim::ModelKind;
+use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::{
     self, compare::Table, FlightSetup, LinkChoice, LinkKind, RecordMeta, RunSummary, StartOptions,
 };
@@ -83,6 +83,13 @@ pub struct FlyArgs {
     /// Seed of the realistic model's mismatch and noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Switch these imperfections of the realistic model off, comma-separated: mass, servo-lag,
+    /// rotor-lag, offset, latency, noise, encoders (CONVENTIONS §5; the model itself is frozen).
+    #[arg(long, value_name = "LIST", conflicts_with = "only")]
+    pub without: Option<String>,
+    /// Keep only these imperfections of the realistic model on (the same names as --without).
+    #[arg(long, value_name = "LIST")]
+    pub only: Option<String>,
     /// Print the summary as JSON (CONVENTIONS §4).
     #[arg(long)]
     pub json: bool,
@@ -132,6 +139,48 @@ pub struct CompareArgs {
     /// Print the table as JSON (CONVENTIONS §4).
     #[arg(long)]
     pub json: bool,
+    /// Instead of Table II: one trajectory and mode on the realistic model with each of its
+    /// imperfections alone (mass, servo-lag, rotor-lag, offset, latency, noise, encoders), with
+    /// none and with all, seeds 1–5: what limits the accuracy.
+    #[arg(long)]
+    pub decompose: bool,
+    /// The trajectory `--decompose` flies (preset or file; 10 periods with a 3 s ramp, as Table II).
+    #[arg(
+        long,
+        short = 't',
+        value_name = "T",
+        default_value = "b",
+        requires = "decompose"
+    )]
+    pub trajectory: String,
+    /// The feed-forward mode `--decompose` flies.
+    #[arg(
+        long,
+        value_enum,
+        default_value = "dynamic",
+        value_name = "M",
+        requires = "decompose"
+    )]
+    pub feedforward: super::nominal::Mode,
+}
+
+/// The imperfections `--without` or `--only` switch off (only the realistic model has them).
+fn imperfections(
+    without: Option<&str>,
+    only: Option<&str>,
+    model: ModelKind,
+) -> Result<Imperfections, Fail> {
+    let (flag, parsed) = match (without, only) {
+        (Some(w), _) => ("--without", Imperfections::parse(w)),
+        (None, Some(o)) => ("--only", Imperfections::only(o)),
+        (None, None) => return Ok(Imperfections::default()),
+    };
+    if model != ModelKind::Realistic {
+        return Err(Fail::BadInput(format!(
+            "{flag}: only the realistic model has imperfections to switch (add --model realistic)"
+        )));
+    }
+    parsed.map_err(|e| Fail::BadInput(format!("{flag}: {e}")))
 }
 
 /// Loads the vehicle, its gains and (with `trajectory`) the task, `--duration` applied.
@@ -237,11 +286,18 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             Clock::Wall
         }
     };
+    let without = imperfections(args.without.as_deref(), args.only.as_deref(), model)?;
+    if without != Imperfections::default() && args.link == LinkArg::Serial {
+        return Err(Fail::BadInput(
+            "--without/--only: switch the simulated vehicle's imperfections, not the hardware's (use --link sim)".into(),
+        ));
+    }
     let choice = match args.link {
         LinkArg::Sim => LinkChoice::Sim {
             model,
             seed: args.seed,
             state: args.state,
+            without,
         },
         LinkArg::Serial => {
             let mocap = match args.state {
@@ -288,6 +344,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                 trajectory_file: tsource.name,
                 trajectory_text: tsource.text,
                 station: None,
+                without: without.names(),
             };
             Some((path.clone(), meta))
         }
@@ -410,6 +467,9 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     let (gains, gsource) =
         station::load_published_gains(args.gains.as_deref(), &vehicle, &vsource)?;
     eprintln!("compare: flying the gains of {}", gsource.name);
+    if args.decompose {
+        return decompose(&args, &vehicle, &gains, &gsource.name);
+    }
     let site = super::load_site(None)?;
     let model = ModelKind::from(args.model);
     let mut table = station::compare::table(
@@ -427,6 +487,66 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
         println!("gains: {}", gsource.name);
         for line in table_text(&table, args.state) {
             println!("{line}");
+        }
+    }
+    Ok(0)
+}
+
+/// `compare --decompose`: the one-at-a-time table.
+fn decompose(
+    args: &CompareArgs,
+    vehicle: &Vehicle,
+    gains: &Gains,
+    gains_name: &str,
+) -> Result<i32, Fail> {
+    let site = super::load_site(None)?;
+    let (task, _) = load_trajectory(&args.trajectory, vehicle)?;
+    let task = task
+        .with_ramp(3.0)
+        .and_then(|t| t.with_duration(30.0))
+        .map_err(|e| Fail::BadInput(format!("--trajectory {}: {e}", args.trajectory)))?;
+    let mode = FeedForwardMode::from(args.feedforward);
+    let rows =
+        station::compare::decompose(vehicle, gains, &site, &task, mode, args.state, |d, n| {
+            eprintln!("[{d}/{n}]")
+        })?;
+    if args.json {
+        #[derive(serde::Serialize)]
+        struct Out<'a> {
+            trajectory: &'a str,
+            feedforward: &'a str,
+            gains: &'a str,
+            rows: &'a [station::compare::DecomposeRow],
+        }
+        let out = Out {
+            trajectory: &task.name,
+            feedforward: mode.as_str(),
+            gains: gains_name,
+            rows: &rows,
+        };
+        println!("{}", station::report::to_json_line(&out));
+    } else {
+        println!(
+            "({}) {mode}, realistic model, one imperfection at a time, mean over seeds 1-5; gains: {gains_name}",
+            task.name
+        );
+        println!(
+            "{:<12} {:>14} {:>10} {:>14} {:>10}",
+            "imperfection", "EE error [mm]", "σ [mm]", "P0 error [mm]", "failsafes"
+        );
+        for r in &rows {
+            let label = match r.imperfection.as_str() {
+                "none" => "none".to_string(),
+                "all" => "all".to_string(),
+                n => format!("{n} alone"),
+            };
+            println!(
+                "{label:<16} {:>14.1} {:>10.1} {:>14.1} {:>10}",
+                r.ee_error_mean_m * 1e3,
+                r.ee_error_std_m * 1e3,
+                r.com_error_mean_m * 1e3,
+                r.failsafes
+            );
         }
     }
     Ok(0)

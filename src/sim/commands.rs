@@ -86,23 +86,27 @@ impl Sim {
         self.apply_ideal_commands();
     }
 
-    /// The ideal model's actuators take their commanded values at once.
+    /// The ideal model's actuators take their commanded values at once; so do the realistic
+    /// model's rotors and velocity servos whose lag is switched off (`SimConfig::without`).
     pub(super) fn apply_ideal_commands(&mut self) {
-        if self.config.model != ModelKind::Ideal {
-            return;
-        }
         let l = self.layout;
         let powered = !self.faults.battery_cut;
-        for i in 0..l.r {
-            if self.faults.stuck_rotor == Some(i) {
-                continue;
+        let ideal = self.config.model == ModelKind::Ideal;
+        if ideal || self.config.without.rotor_lag {
+            for i in 0..l.r {
+                if self.faults.stuck_rotor == Some(i) {
+                    continue;
+                }
+                let w = if powered {
+                    self.cmd.rotor_speed[i]
+                } else {
+                    0.0
+                };
+                self.x[l.rotor() + i] = w.clamp(0.0, self.plant.rotor_speed_max);
             }
-            let w = if powered {
-                self.cmd.rotor_speed[i]
-            } else {
-                0.0
-            };
-            self.x[l.rotor() + i] = w.clamp(0.0, self.plant.rotor_speed_max);
+        }
+        if !ideal && !self.config.without.servo_lag {
+            return;
         }
         if self.cmd.joints != JointInput::Motors {
             return;

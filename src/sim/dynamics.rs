@@ -111,7 +111,7 @@ impl SimModel {
                     self.f_ext[0] += f;
                     dx[l.rotor() + i] = if faults.stuck_rotor == Some(i) {
                         (stuck_speed - w) / self.rotor_time_constant
-                    } else if realistic {
+                    } else if realistic && !self.without.rotor_lag {
                         let target = if powered { cmd.rotor_speed[i] } else { 0.0 };
                         (target.clamp(0.0, self.rotor_speed_max) - w) / self.rotor_time_constant
                     } else {

@@ -70,11 +70,17 @@ pub struct SimConfig {
 }
 
 /// The realistic model's imperfections that can be switched off one at a time (CONVENTIONS
-/// §5). The actuators' lags and limits and the belt are the model itself and stay.
+/// §5, `--without`, `--only`). The actuators' limits and the belt are the model itself and
+/// stay.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Imperfections {
     /// ±5 % mass and inertia mismatch (the draws still consume the seed's stream).
     pub mass_mismatch: bool,
+    /// The velocity servos' response: their 20 ms lag and their inner loop on the load (off,
+    /// a servo tracks its command exactly, as the ideal model's).
+    pub servo_lag: bool,
+    /// The rotors' 20 ms speed response.
+    pub rotor_lag: bool,
     /// The +6 cm attachment offset.
     pub offset: bool,
     /// The measured state's 5 ms latency.
@@ -87,7 +93,62 @@ pub struct Imperfections {
 
 impl Imperfections {
     /// The names `--without` takes, in order.
-    pub const NAMES: [&'static str; 5] = ["mass", "offset", "latency", "noise", "encoders"];
+    pub const NAMES: [&'static str; 7] = [
+        "mass",
+        "servo-lag",
+        "rotor-lag",
+        "offset",
+        "latency",
+        "noise",
+        "encoders",
+    ];
+
+    /// Every imperfection switched off.
+    pub const ALL: Self = Self {
+        mass_mismatch: true,
+        servo_lag: true,
+        rotor_lag: true,
+        offset: true,
+        latency: true,
+        noise: true,
+        encoders: true,
+    };
+
+    /// Switched off: every imperfection but those `list` names (`--only`).
+    pub fn only(list: &str) -> Result<Self, String> {
+        let keep = Self::parse(list)?.flags();
+        let mut out = Self::ALL;
+        for (slot, keep) in out.flags_mut().into_iter().zip(keep) {
+            if keep {
+                *slot = false;
+            }
+        }
+        Ok(out)
+    }
+
+    fn flags(&self) -> [bool; 7] {
+        [
+            self.mass_mismatch,
+            self.servo_lag,
+            self.rotor_lag,
+            self.offset,
+            self.latency,
+            self.noise,
+            self.encoders,
+        ]
+    }
+
+    fn flags_mut(&mut self) -> [&mut bool; 7] {
+        [
+            &mut self.mass_mismatch,
+            &mut self.servo_lag,
+            &mut self.rotor_lag,
+            &mut self.offset,
+            &mut self.latency,
+            &mut self.noise,
+            &mut self.encoders,
+        ]
+    }
 
     /// Parses a comma-separated list of names (e.g. `mass,noise`).
     pub fn parse(list: &str) -> Result<Self, String> {
@@ -95,6 +156,8 @@ impl Imperfections {
         for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
             match name {
                 "mass" => out.mass_mismatch = true,
+                "servo-lag" => out.servo_lag = true,
+                "rotor-lag" => out.rotor_lag = true,
                 "offset" => out.offset = true,
                 "latency" => out.latency = true,
                 "noise" => out.noise = true,
@@ -112,16 +175,9 @@ impl Imperfections {
 
     /// The switched-off names, comma-separated ("" when none).
     pub fn names(&self) -> String {
-        let flags = [
-            self.mass_mismatch,
-            self.offset,
-            self.latency,
-            self.noise,
-            self.encoders,
-        ];
         Self::NAMES
             .iter()
-            .zip(flags)
+            .zip(self.flags())
             .filter(|(_, f)| *f)
             .map(|(n, _)| *n)
             .collect::<Vec<_>>()
@@ -192,6 +248,8 @@ struct ContactPoint {
 struct SimModel {
     mb: Multibody,
     kind: ModelKind,
+    /// The realistic model's imperfections switched off.
+    without: Imperfections,
     servos: Vec<Servo>,
     /// The servos' transmissions as one chain, for the maps over every joint.
     transmissions: Transmissions,

@@ -136,6 +136,7 @@ impl Sim {
         let nb = mb.bodies.len();
         let mut plant = SimModel {
             kind: config.model,
+            without: config.without,
             servos,
             transmissions: vehicle.transmissions(),
             rotor_positions: vehicle
@@ -163,8 +164,11 @@ impl Sim {
             mb,
         };
         for (k, s) in plant.servos.iter().enumerate() {
-            plant.ideal_velocity[k] =
-                config.model == ModelKind::Ideal && s.kind == ActuatorKind::Velocity;
+            // Ideal servos track their command exactly; so do the realistic model's with their
+            // lag switched off (the response and the inner loop on the load: the servo as a
+            // velocity source).
+            let exact = config.model == ModelKind::Ideal || config.without.servo_lag;
+            plant.ideal_velocity[k] = exact && s.kind == ActuatorKind::Velocity;
         }
 
         // Initial state: at rest in the rest pose, sunk to the contacts' static deflection.

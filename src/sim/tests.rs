@@ -509,3 +509,49 @@ fn upside_down_on_the_ground_is_a_crash() {
         "the frame does not sink through the ground"
     );
 }
+
+/// CONVENTIONS §5's switches: with its rotor and servo lags off, the realistic model's rotors
+/// take their commanded speed at once and a velocity servo its commanded rate (as the ideal
+/// model's); with them on, both lag; `--only`/`--without` names parse both ways.
+#[test]
+fn the_realistic_lags_switch_off_one_at_a_time() {
+    let v = vehicle(PAPER);
+    let run = |without: Imperfections| {
+        let mut s = Sim::new(
+            &v,
+            SimConfig {
+                model: ModelKind::Realistic,
+                without,
+                ..SimConfig::default()
+            },
+        );
+        let mut cmd = Commands::idle(&v);
+        cmd.rotor_speed.iter_mut().for_each(|w| *w = 400.0);
+        cmd.joint[0] = 0.5;
+        s.set_commands(&cmd);
+        s.step();
+        (s.truth().rotor_speed[0], s.truth().dtheta[0])
+    };
+    let (w_lag, v_lag) = run(Imperfections::default());
+    let (w_now, v_now) = run(Imperfections {
+        rotor_lag: true,
+        servo_lag: true,
+        ..Imperfections::default()
+    });
+    assert!((w_now - 400.0).abs() < 1e-9, "{w_now}");
+    assert!(
+        w_lag < 50.0,
+        "one 1 ms step of a 20 ms lag from rest: {w_lag}"
+    );
+    assert!(
+        (v_now - 0.5).abs() < 1e-12 && v_lag < 0.05,
+        "{v_now} {v_lag}"
+    );
+    let only = Imperfections::only("mass,noise").unwrap();
+    assert!(!only.mass_mismatch && !only.noise && only.offset && only.servo_lag);
+    assert_eq!(
+        Imperfections::parse("offset,latency").unwrap().names(),
+        "offset,latency"
+    );
+    assert!(Imperfections::parse("wind").is_err());
+}

@@ -3,7 +3,7 @@
 //! seeds 1–5 on the realistic one.
 
 use super::{load_trajectory, run, FlightSetup, StationError, DEFAULT_RATES};
-use crate::flatness::FeedForwardMode;
+use crate::flatness::{FeedForwardMode, Trajectory};
 use crate::flight::runner::RunReport;
 use crate::link::StatePath;
 use crate::sim::ModelKind;
@@ -67,6 +67,63 @@ pub fn seeds(model: ModelKind) -> Vec<u64> {
     }
 }
 
+/// A flight of `task` with the table's settings: no record, the paper's rates.
+fn setup_for(vehicle: &Vehicle, gains: &Gains, site: &Site, task: &Trajectory) -> FlightSetup {
+    FlightSetup {
+        vehicle: vehicle.clone(),
+        gains: gains.clone(),
+        task: task.clone(),
+        site: site.clone(),
+        rates: DEFAULT_RATES,
+        record: None,
+        viewer: None,
+    }
+}
+
+/// Flies every job on up to four threads and returns the reports in the jobs' order (so the
+/// means are summed in one order and a table is the same bytes on every run); `progress(done,
+/// total, job)` is called as each ends. The first failure stops the rest.
+fn run_jobs<J: Sync>(
+    jobs: &[J],
+    fly: impl Fn(&J) -> Result<RunReport, StationError> + Sync,
+    progress: impl Fn(usize, usize, &J) + Sync,
+) -> Result<Vec<RunReport>, StationError> {
+    let total = jobs.len();
+    let results = std::sync::Mutex::new(Vec::with_capacity(total));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(4);
+    let failure = std::sync::Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(job) = jobs.get(i) else {
+                    break;
+                };
+                match fly(job) {
+                    Ok(r) => {
+                        let mut res = results.lock().unwrap_or_else(|p| p.into_inner());
+                        res.push((i, r));
+                        progress(res.len(), total, job);
+                    }
+                    Err(e) => {
+                        *failure.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                        break;
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e);
+    }
+    let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    results.sort_by_key(|r| r.0);
+    Ok(results.into_iter().map(|(_, r)| r).collect())
+}
+
 /// Flies the table's runs on up to four threads; `progress(done, total, trajectory, mode,
 /// seed)` is called as each run ends.
 pub fn table(
@@ -92,51 +149,26 @@ pub fn table(
             }
         }
     }
-    let total = jobs.len();
-    let results = std::sync::Mutex::new(Vec::with_capacity(total));
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let workers = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(4);
-    let failure = std::sync::Mutex::new(None);
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some((traj, mode, seed, task)) = jobs.get(i) else {
-                    break;
-                };
-                let setup = FlightSetup {
-                    vehicle: vehicle.clone(),
-                    gains: gains.clone(),
-                    task: task.clone(),
-                    site: site.clone(),
-                    rates: DEFAULT_RATES,
-                    record: None,
-                    viewer: None,
-                };
-                let link = super::sim_link(vehicle, model, *seed, state);
-                match run::fly(setup, *mode, link, run::StartOptions::default()) {
-                    Ok(o) => {
-                        let mut res = results.lock().unwrap_or_else(|p| p.into_inner());
-                        res.push((i, *traj, *mode, *seed, o.report));
-                        progress(res.len(), total, traj, *mode, *seed);
-                    }
-                    Err(e) => {
-                        *failure.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
-                        break;
-                    }
-                }
-            });
-        }
-    });
-    if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
-        return Err(e);
-    }
-    let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
-    // In the jobs' order, not the order the threads finished them: the means are then summed
-    // in one order, and the table is the same bytes on every run.
-    results.sort_by_key(|r| r.0);
+    let reports = run_jobs(
+        &jobs,
+        |(_, mode, seed, task)| {
+            let link = super::sim_link(vehicle, model, *seed, state);
+            run::fly(
+                setup_for(vehicle, gains, site, task),
+                *mode,
+                link,
+                run::StartOptions::default(),
+            )
+            .map(|o| o.report)
+        },
+        |done, total, (traj, mode, seed, _)| progress(done, total, traj, *mode, *seed),
+    )?;
+    let results: Vec<_> = jobs
+        .iter()
+        .zip(reports)
+        .enumerate()
+        .map(|(i, ((traj, mode, seed, _), r))| (i, *traj, *mode, *seed, r))
+        .collect();
     let mut rows = Vec::new();
     for (traj, paper) in PAPER_TABLE {
         for (m, mode) in FeedForwardMode::ALL.iter().enumerate() {
@@ -173,4 +205,80 @@ pub fn table(
         rows,
         seeds,
     })
+}
+
+/// One row of [`decompose`]: the realistic model with only `imperfection` on ("none": all off,
+/// "all": the whole model), averaged over the seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct DecomposeRow {
+    pub imperfection: String,
+    pub ee_error_mean_m: f64,
+    pub ee_error_std_m: f64,
+    pub com_error_mean_m: f64,
+    pub failsafes: usize,
+}
+
+/// The one-at-a-time table (issue 17): `task` in `mode` on the realistic model with each of its
+/// imperfections alone, with none, and with all, over seeds 1–5: what limits the accuracy.
+pub fn decompose(
+    vehicle: &Vehicle,
+    gains: &Gains,
+    site: &Site,
+    task: &Trajectory,
+    mode: FeedForwardMode,
+    state: StatePath,
+    progress: impl Fn(usize, usize) + Sync,
+) -> Result<Vec<DecomposeRow>, StationError> {
+    use crate::sim::Imperfections;
+    let mut cases: Vec<(String, Imperfections)> = vec![("none".to_string(), Imperfections::ALL)];
+    for name in Imperfections::NAMES {
+        let only = Imperfections::only(name).map_err(StationError::BadInput)?;
+        cases.push((name.to_string(), only));
+    }
+    cases.push(("all".to_string(), Imperfections::default()));
+    let seeds = seeds(ModelKind::Realistic);
+    let jobs: Vec<(usize, u64)> = (0..cases.len())
+        .flat_map(|c| seeds.iter().map(move |s| (c, *s)))
+        .collect();
+    let reports = run_jobs(
+        &jobs,
+        |(c, seed)| {
+            let link = super::connect::sim_link_without(
+                vehicle,
+                ModelKind::Realistic,
+                *seed,
+                state,
+                cases[*c].1,
+            );
+            run::fly(
+                setup_for(vehicle, gains, site, task),
+                mode,
+                link,
+                run::StartOptions::default(),
+            )
+            .map(|o| o.report)
+        },
+        |done, total, _| progress(done, total),
+    )?;
+    let mut rows = Vec::new();
+    for (c, (name, _)) in cases.iter().enumerate() {
+        let runs: Vec<&RunReport> = jobs
+            .iter()
+            .zip(&reports)
+            .filter(|((k, _), _)| *k == c)
+            .map(|(_, r)| r)
+            .collect();
+        let ee = |r: &RunReport| r.tracking.ee.first().copied().unwrap_or_default();
+        let avg = |f: &dyn Fn(&RunReport) -> f64| {
+            runs.iter().map(|r| f(r)).sum::<f64>() / runs.len().max(1) as f64
+        };
+        rows.push(DecomposeRow {
+            imperfection: name.clone(),
+            ee_error_mean_m: avg(&|r| ee(r).mean()),
+            ee_error_std_m: avg(&|r| ee(r).std()),
+            com_error_mean_m: avg(&|r| r.tracking.com.mean()),
+            failsafes: runs.iter().filter(|r| r.failsafe.is_some()).count(),
+        });
+    }
+    Ok(rows)
 }

@@ -10,7 +10,7 @@ use crate::link::{
     ActuatorCommand, BaseState, FaultKind, GroundTruth, Link, LinkHealth, LinkMeasurement, Plant,
     StatePath, StateSource,
 };
-use crate::sim::{ModelKind, Sim, SimConfig};
+use crate::sim::{Imperfections, ModelKind, Sim, SimConfig};
 use crate::vehicle::{JointCalibration, Vehicle};
 
 /// What the vehicle is.
@@ -22,6 +22,8 @@ pub enum LinkChoice {
         seed: u64,
         /// Where the base's state comes from.
         state: StatePath,
+        /// The realistic model's imperfections switched off (`--without`, `--only`).
+        without: Imperfections,
     },
     /// The hardware (or the HIL simulator) over two serial ports; the state from the vehicle's
     /// own stream (`None`), or from motion capture fused with the IMU by the station.
@@ -128,7 +130,24 @@ pub struct Connected {
 
 /// The in-process simulated vehicle, at rest on the ground.
 pub fn sim_link(vehicle: &Vehicle, model: ModelKind, seed: u64, state: StatePath) -> SimLink {
-    let sim = Sim::new(vehicle, SimConfig::seeded(model, seed));
+    sim_link_without(vehicle, model, seed, state, Imperfections::default())
+}
+
+/// [`sim_link`] with some of the realistic model's imperfections switched off.
+pub fn sim_link_without(
+    vehicle: &Vehicle,
+    model: ModelKind,
+    seed: u64,
+    state: StatePath,
+    without: Imperfections,
+) -> SimLink {
+    let sim = Sim::new(
+        vehicle,
+        SimConfig {
+            without,
+            ..SimConfig::seeded(model, seed)
+        },
+    );
     SimLink::with_state(vehicle, sim, state)
 }
 
@@ -140,8 +159,13 @@ pub fn connect(
     calibration: &[JointCalibration],
 ) -> Result<Connected, StationError> {
     match choice {
-        LinkChoice::Sim { model, seed, state } => {
-            let link = sim_link(vehicle, *model, *seed, *state);
+        LinkChoice::Sim {
+            model,
+            seed,
+            state,
+            without,
+        } => {
+            let link = sim_link_without(vehicle, *model, *seed, *state, *without);
             let estimator = link.estimator_status().map(EstimatorMonitor::in_process);
             Ok(Connected {
                 link: AnyLink::Sim(Box::new(link)),

@@ -74,6 +74,9 @@ pub struct RecordMeta {
     pub trajectory_text: String,
     /// Which front-end flew it, when not the command line (`gui`).
     pub station: Option<String>,
+    /// The realistic model's imperfections switched off (`--without`), comma-separated; empty
+    /// when none (then the record has no such line).
+    pub without: String,
 }
 
 /// The metadata keys, as written in a record.
@@ -94,6 +97,7 @@ pub mod key {
     pub const TRAJECTORY_FILE: &str = "trajectory_file";
     pub const TRAJECTORY_TEXT: &str = "trajectory_text";
     pub const STATION: &str = "station";
+    pub const WITHOUT: &str = "without";
     /// Written by the record writer itself.
     pub const SOFTWARE: &str = "software";
     pub const DATE: &str = "date";
@@ -112,6 +116,7 @@ pub struct RecordedMeta {
     pub software: Option<String>,
     pub date: Option<String>,
     pub station: Option<String>,
+    pub without: Option<String>,
 }
 
 impl RecordedMeta {
@@ -154,6 +159,9 @@ impl RecordMeta {
         if let Some(s) = &self.station {
             p.push((key::STATION, s.clone()));
         }
+        if !self.without.is_empty() {
+            p.push((key::WITHOUT, self.without.clone()));
+        }
         p
     }
 
@@ -170,6 +178,7 @@ impl RecordMeta {
             software: get(key::SOFTWARE),
             date: get(key::DATE),
             station: get(key::STATION),
+            without: get(key::WITHOUT),
         }
     }
 }
@@ -216,6 +225,7 @@ mod tests {
             trajectory_file: "c.toml".into(),
             trajectory_text: "name = \"c\"".into(),
             station: None,
+            without: String::new(),
         };
         let pairs = meta.pairs();
         assert_eq!(pairs[0], ("trajectory", "c".to_string()));
