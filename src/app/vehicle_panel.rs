@@ -453,12 +453,14 @@ pub fn vehicle_panel_ui(
             st.ukf.poses_accepted, st.ukf.poses_rejected, st.ukf.poses_stale, st.ukf.reanchored
         ));
         ui.label(format!(
-            "Mocap: {:.0} Hz, latency {:.1} ms, {} frames, {} dropped, {} out of order, {} undecodable",
+            "Mocap: {:.0} Hz, latency {:.1} ms, {} frames, {} dropped, {} out of order, {} implausibly far ahead, {} re-synchronised, {} undecodable",
             vp.mocap_rate,
             st.mocap.latency * 1e3,
             st.mocap.frames.received,
             st.mocap.frames.dropped,
             st.mocap.frames.out_of_order,
+            st.mocap.frames.implausible,
+            st.mocap.frames.resyncs,
             st.mocap.decode_errors
         ));
         ui.ctx()

@@ -5,33 +5,68 @@ use super::axes::Axes;
 use super::codec::{decode, header, msg, Packet, MAX_PACKET};
 use nalgebra::{UnitQuaternion, Vector3};
 
-/// Counts frame numbers as they arrive: gaps (dropped frames) and frames not after the last one.
+/// A frame number further ahead of the last accepted one than this is not taken on its own
+/// word: 10 s of frames at 240 Hz (a forged frame numbered 0x7FFFFFFF would otherwise shut out
+/// every real one).
+pub const MAX_FRAME_JUMP: i64 = 2400;
+/// Consecutive frames that must agree before the counter re-anchors to a new numbering (a
+/// server restart, which numbers from 0 again, or a jump no real stream makes).
+pub const RESYNC_FRAMES: u32 = 5;
+
+/// Counts frame numbers as they arrive: gaps (dropped frames), frames not after the last one,
+/// and re-anchorings. A frame is taken when it follows the last accepted one by at most
+/// [`MAX_FRAME_JUMP`]; otherwise it starts or extends a candidate numbering, which the counter
+/// adopts once [`RESYNC_FRAMES`] frames of it have followed each other. So a few forged frames
+/// never stop the stream, and a restarted server is followed again within a few frames.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FrameCounter {
     last: Option<i32>,
+    /// The candidate numbering: its last frame and how many frames have agreed on it.
+    candidate: Option<(i32, u32)>,
     pub received: u64,
     pub dropped: u64,
     pub out_of_order: u64,
+    /// Frames too far ahead of the last one (forged, or a jump no real stream makes).
+    pub implausible: u64,
+    /// Times the counter adopted a new numbering.
+    pub resyncs: u64,
 }
 
 impl FrameCounter {
-    /// Notes a frame number; false if it is not after the last one (discard it).
+    /// Notes a frame number; false if it is not taken (discard it).
     pub fn note(&mut self, number: i32) -> bool {
         self.received += 1;
-        match self.last {
-            Some(last) if number <= last => {
-                self.out_of_order += 1;
-                false
+        let Some(last) = self.last else {
+            self.last = Some(number);
+            return true;
+        };
+        let ahead = i64::from(number) - i64::from(last);
+        if (1..=MAX_FRAME_JUMP).contains(&ahead) {
+            // i64: the gap of a stream that wrapped i32 cannot overflow.
+            self.dropped += (ahead - 1) as u64;
+            self.last = Some(number);
+            self.candidate = None;
+            return true;
+        }
+        if ahead <= 0 {
+            self.out_of_order += 1;
+        } else {
+            self.implausible += 1;
+        }
+        let agreed = match self.candidate {
+            Some((c, n)) if (1..=MAX_FRAME_JUMP).contains(&(i64::from(number) - i64::from(c))) => {
+                n + 1
             }
-            Some(last) => {
-                self.dropped += (number - last - 1) as u64;
-                self.last = Some(number);
-                true
-            }
-            None => {
-                self.last = Some(number);
-                true
-            }
+            _ => 1,
+        };
+        if agreed >= RESYNC_FRAMES {
+            self.last = Some(number);
+            self.candidate = None;
+            self.resyncs += 1;
+            true
+        } else {
+            self.candidate = Some((number, agreed));
+            false
         }
     }
 }
@@ -287,6 +322,40 @@ mod tests {
             c.note(n);
         }
         assert_eq!((c.received, c.dropped, c.out_of_order), (7, 2, 2));
+    }
+
+    /// Three forged frames numbered 0x7FFFFFFF amid a real stream: each is refused and counted,
+    /// and every real frame still gets through (they once shut the stream off for good).
+    #[test]
+    fn forged_far_frames_never_stop_the_stream() {
+        let mut c = FrameCounter::default();
+        let mut taken = 0;
+        for n in 100..200 {
+            taken += c.note(n) as u32;
+            if n % 30 == 0 {
+                assert!(!c.note(i32::MAX), "a forged frame is not taken");
+            }
+        }
+        assert_eq!(taken, 100);
+        assert_eq!((c.implausible, c.resyncs, c.dropped), (3, 0, 0));
+    }
+
+    /// A server restart numbers from 0 again: after RESYNC_FRAMES consistent frames the counter
+    /// follows the new numbering, counted once; the frames before that are refused.
+    #[test]
+    fn a_restarted_server_is_followed_again() {
+        let mut c = FrameCounter::default();
+        for n in 5000..5100 {
+            assert!(c.note(n));
+        }
+        let taken: Vec<bool> = (0..10).map(|n| c.note(n)).collect();
+        let first = RESYNC_FRAMES as usize - 1;
+        assert!(taken[..first].iter().all(|t| !t) && taken[first..].iter().all(|t| *t));
+        assert_eq!((c.resyncs, c.out_of_order), (1, RESYNC_FRAMES as u64));
+        // Numbers near i32::MAX keep the gap arithmetic in range (i64).
+        let mut w = FrameCounter::default();
+        assert!(w.note(i32::MAX - 1) && w.note(i32::MAX));
+        assert_eq!(w.dropped, 0);
     }
 
     /// A server on loopback answers the model definition and the server info, then streams

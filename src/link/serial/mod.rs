@@ -394,11 +394,13 @@ impl Plant for SerialLink {
         ));
         if let Some((h, u, m)) = self.estimator_status() {
             out.push(format!(
-                "{}; mocap frames {} received, {} dropped, {} out of order, {} undecodable, latency {:.1} ms",
+                "{}; mocap frames {} received, {} dropped, {} out of order, {} implausible, {} resyncs, {} undecodable, latency {:.1} ms",
                 u.summary(h),
                 m.frames.received,
                 m.frames.dropped,
                 m.frames.out_of_order,
+                m.frames.implausible,
+                m.frames.resyncs,
                 m.decode_errors,
                 m.latency * 1e3
             ));
