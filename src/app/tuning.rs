@@ -33,7 +33,12 @@ pub struct Margins {
     pub bounds: Vec<GainBound>,
     bounds_for: Option<Gains>,
     worker: Option<mpsc::Receiver<(Gains, Vec<GainBound>)>>,
+    /// When the analysed gains last changed.
+    changed_at: std::time::Instant,
 }
+
+/// How long the gains must rest before their stable intervals are recomputed.
+pub const BOUNDS_DEBOUNCE: std::time::Duration = std::time::Duration::from_millis(500);
 
 impl Margins {
     pub fn new(model: (ModelKind, StatePath)) -> Self {
@@ -45,11 +50,16 @@ impl Margins {
             bounds: Vec::new(),
             bounds_for: None,
             worker: None,
+            changed_at: std::time::Instant::now(),
         }
     }
 
-    /// Re-analyses when the gains changed: a few ms, so on every edit.
-    pub fn update(&mut self, vehicle: &Vehicle, gains: &Gains) {
+    /// Re-analyses when the gains changed: a few ms, so on every edit. The stable intervals
+    /// are recomputed only on the ground (`flying` false), once the gains have rested for
+    /// [`BOUNDS_DEBOUNCE`]: a second of arithmetic on the other core must not crowd the loop's
+    /// (a kittest saw a 9 ms tick while it ran in flight); in flight the ranges stay those of
+    /// the gains the flight armed with, and every edit is still analysed in full before it goes.
+    pub fn update(&mut self, vehicle: &Vehicle, gains: &Gains, flying: bool) {
         if self.for_gains.as_ref() != Some(gains) {
             let t0 = std::time::Instant::now();
             self.result = Some(
@@ -59,6 +69,7 @@ impl Margins {
             );
             self.took_ms = t0.elapsed().as_secs_f64() * 1e3;
             self.for_gains = Some(gains.clone());
+            self.changed_at = std::time::Instant::now();
         }
         // The bounds take a second: a worker computes them, the window never waits.
         if let Some(rx) = &self.worker {
@@ -72,7 +83,8 @@ impl Margins {
                 Err(mpsc::TryRecvError::Disconnected) => self.worker = None,
             }
         }
-        if self.bounds_for.as_ref() != Some(gains) && self.worker.is_none() {
+        let rested = self.changed_at.elapsed() >= BOUNDS_DEBOUNCE;
+        if !flying && rested && self.bounds_for.as_ref() != Some(gains) && self.worker.is_none() {
             let (tx, rx) = mpsc::channel();
             let (v, g, model) = (vehicle.clone(), gains.clone(), self.model);
             let spawned = std::thread::Builder::new()
@@ -280,7 +292,7 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
         }
     }
     t.margins.model = session.choice.analysis_model();
-    t.margins.update(vehicle, &t.edit);
+    t.margins.update(vehicle, &t.edit, session.is_flying());
     ui.heading("Gains (eq. 3, 6, 7, 8)");
     ui.label(
         "Each gain's range comes from the closed-loop analysis (hover over a field for its stable interval). Changes apply at the loop's next tick, bumplessly.",
@@ -373,7 +385,7 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
     });
     if changed && session.is_flying() {
         // The analysis of the new gains runs now (a few ms), before anything is sent.
-        t.margins.update(vehicle, &t.edit);
+        t.margins.update(vehicle, &t.edit, session.is_flying());
         match t.margins.warning() {
             Some(why) => t.pending = Some((t.edit.clone(), why)),
             None => {
