@@ -106,6 +106,14 @@ pub struct MocapSample {
     pub q: UnitQuaternion<f64>,
 }
 
+/// Every coordinate of a body's pose is finite (a NaN pose would leave the UKF diverged).
+fn finite_pose(b: &super::codec::RigidBody) -> bool {
+    b.position
+        .iter()
+        .chain(b.orientation.iter())
+        .all(|v| v.is_finite())
+}
+
 /// The receiver's counters.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ReceiverStats {
@@ -113,6 +121,8 @@ pub struct ReceiverStats {
     pub decode_errors: u64,
     /// Frames in which the selected body was absent or not tracked.
     pub untracked: u64,
+    /// Poses refused because a coordinate was NaN or infinite (never handed to the UKF).
+    pub nonfinite: u64,
     /// The latest frame's latency [s].
     pub latency: f64,
     /// Poses delivered.
@@ -221,6 +231,7 @@ impl Receiver {
                                     .iter()
                                     .find(|b| Some(b.id) == wanted_id && b.tracked())
                                 {
+                                    Some(b) if !finite_pose(b) => stats.nonfinite += 1,
                                     Some(b) => {
                                         let (p, q) = cfg.axes.to_ned(b);
                                         let captured = arrived
@@ -415,13 +426,34 @@ mod tests {
             server.send_to(&encode_frame(&f), to).unwrap();
             std::thread::sleep(Duration::from_millis(5));
         }
+        // A NaN pose is refused and counted, never delivered.
+        let mut bad = Frame {
+            number: 16,
+            bodies: vec![RigidBody {
+                id: 3,
+                position: [f32::NAN, 1.0, 0.25],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+                mean_error: 0.0,
+                params: 1,
+            }],
+            timestamp: 16.0 / 120.0,
+            mid_exposure: 0,
+            received: 0,
+            transmit: 8_000,
+        };
+        server.send_to(&encode_frame(&bad), to).unwrap();
+        bad.number = 17;
+        bad.bodies[0].orientation = [0.0, f32::INFINITY, 0.0, 1.0];
+        server.send_to(&encode_frame(&bad), to).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
         server.send_to(&[7, 0, 200, 0, 1], to).unwrap(); // a lying size
         let deadline = Instant::now() + Duration::from_secs(2);
         while rx.stats().decode_errors == 0 && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
         }
         let s = rx.stats();
-        assert_eq!(s.frames.received, 5);
+        assert_eq!(s.frames.received, 7);
+        assert_eq!(s.nonfinite, 2, "the NaN and the infinite pose");
         assert_eq!(s.frames.dropped, 2, "12 and 13 were missing when 14 came");
         assert_eq!(s.frames.out_of_order, 1, "13 after 14");
         assert_eq!(s.poses, 4);
