@@ -517,15 +517,7 @@ fn decompose_ranks_the_realistic_models_imperfections() {
             .and_then(|r| r["ee_error_mean_m"].as_f64())
             .unwrap_or_else(|| panic!("no row {name}: {out}"))
     };
-    let singles = [
-        "mass",
-        "servo-lag",
-        "rotor-lag",
-        "offset",
-        "latency",
-        "noise",
-        "encoders",
-    ];
+    let singles = pam_station::sim::Imperfections::NAMES;
     assert_eq!(rows.len(), singles.len() + 2);
     let none = ee("none");
     let worst = singles.iter().map(|s| ee(s)).fold(0.0, f64::max);

@@ -272,8 +272,6 @@ pub struct Linearised {
     pub b: DMatrix<f64>,
     pub k: DMatrix<f64>,
     pub layout: StateLayout,
-    /// Diagonal of M at the operating point (weights for the modes' participation).
-    pub mass_diag: Vec<f64>,
     /// Coordinates' names: x, z, pitch, joint a.l.
     pub names: Vec<String>,
     /// The plant's rigid pitch inertia about the system CoM at the point [kg m²].
@@ -423,7 +421,6 @@ pub fn linearise(
         a,
         b,
         k,
-        mass_diag: (0..plant.nq).map(|i| m0[(i, i)]).collect(),
         names: coordinate_names(vehicle),
         locked_pitch_inertia: plant.locked_pitch_inertia(&q),
         layout,
@@ -524,6 +521,8 @@ struct ControlLaw {
     state: ControlState,
     joints: JointReference,
     out: ControlOutput,
+    /// The mode's 3D feed-forward at the point (the same for every evaluation).
+    ff: crate::flatness::FeedForward3d,
     nominal: Nominal,
     links: Vec<LinkNominal>,
 }
@@ -540,6 +539,7 @@ impl ControlLaw {
                 tau_d: op.links.iter().map(|l| l.tau_ff).collect(),
             },
             out: ControlOutput::new(vehicle),
+            ff: op.nominal.lift(vehicle),
             nominal: op.nominal,
             links: op.links.clone(),
         }
@@ -557,7 +557,6 @@ impl ControlLaw {
             s.theta[j] = x[3 + j];
             s.dtheta[j] = x[layout.rate(3 + j)];
         }
-        let ff = self.nominal.lift(vehicle);
         joint_references(
             vehicle,
             &self.nominal,
@@ -567,8 +566,14 @@ impl ControlLaw {
             &mut self.joints.dtheta_d,
         );
         self.controller.reset();
-        self.controller
-            .update(vehicle, &self.state, &ff, &self.joints, 0.0, &mut self.out);
+        self.controller.update(
+            vehicle,
+            &self.state,
+            &self.ff,
+            &self.joints,
+            0.0,
+            &mut self.out,
+        );
         let mut u = DVector::zeros(2 + nq - 3);
         u[0] = self.out.u_t;
         u[1] = self.out.u_r.y;
