@@ -15,7 +15,8 @@ pub enum KindArg {
     /// One end-effector panel per record, side by side, in the order minimal, static, dynamic.
     Modes,
     /// Sweeps instead of records: each a sweep's folder or its summary.json; the error and the
-    /// failure rate against the first varied parameter, one line per sweep (named by its gains).
+    /// failure rate against each varied parameter (a row each, at most 3), one line per sweep
+    /// (named by its gains).
     Sweep,
 }
 
@@ -42,21 +43,11 @@ pub fn run(args: PlotArgs) -> Result<(), Fail> {
         inputs.push(p.join("summary.json"));
     }
     super::refuse_overwrite("--out", &args.out, &inputs)?;
-    let format = match args
-        .out
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase)
-        .as_deref()
-    {
-        Some("svg") => Format::Svg,
-        Some("png") => Format::Png,
-        _ => {
-            return Err(Fail::BadInput(format!(
-                "--out {}: the name must end in .svg or .png",
-                args.out.display()
-            )))
-        }
+    let Some(format) = Format::of_path(&args.out) else {
+        return Err(Fail::BadInput(format!(
+            "--out {}: the name must end in .svg or .png",
+            args.out.display()
+        )));
     };
     if args.kind == KindArg::Modes && args.records.len() > 6 {
         return Err(Fail::BadInput(format!(

@@ -13,7 +13,7 @@ pub struct SweepArgs {
     pub file: Option<PathBuf>,
     /// Output folder: runs.csv and runs.json (one row per run), summary.txt and summary.json
     /// (percentiles and failure rates by parameter bin), sweep.svg (error and failure rate
-    /// against the first varied parameter) [default: FILE's stem + `-sweep`; with --collect,
+    /// against each varied parameter) [default: FILE's stem + `-sweep`; with --collect,
     /// DIR itself]. Never written over an input.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,

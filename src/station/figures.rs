@@ -2,7 +2,7 @@
 //! call the same functions): the paper's Fig. 5–7 style end-effector trajectory, reference
 //! against flown in the x–z plane; the time series of the pitch, the joint angles and the
 //! end-effector error; the three feed-forward modes side by side; a sweep's error and failure
-//! rate against its first varied parameter.
+//! rate against each varied parameter.
 //!
 //! Drawn with `plotters` into SVG or PNG in memory (no file is touched here). The text is set
 //! in DejaVu Sans, built in (`assets/fonts/`, with its licence), so no system font library is
@@ -33,6 +33,22 @@ pub enum Kind {
 pub enum Format {
     Svg,
     Png,
+}
+
+impl Format {
+    /// The format a file's name asks for: `.svg` or `.png`, in any case; `None` otherwise.
+    pub fn of_path(path: &std::path::Path) -> Option<Self> {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
+            Some("svg") => Some(Self::Svg),
+            Some("png") => Some(Self::Png),
+            _ => None,
+        }
+    }
 }
 
 /// Why a figure could not be drawn.
@@ -156,17 +172,33 @@ fn series(input: &Input, kind: Kind) -> Result<Series, FigureError> {
         }
     }
     if kind == Kind::Series {
-        s.pitch_d = column(input, "theta0_d")?
-            .iter()
-            .map(|v| v.to_degrees())
+        // The loop holds no reference before the rotors have spooled up, nor once the motors
+        // are cut: its desired columns read 0 there, which is not a reference to draw.
+        let referenced: Vec<bool> = (0..r.len())
+            .map(|k| {
+                !matches!(
+                    r.text("phase", k),
+                    Some("disarmed" | "spool-up" | "armed" | "cut" | "landed")
+                )
+            })
             .collect();
+        let desired = |v: &[f64]| -> Vec<f64> {
+            v.iter()
+                .zip(&referenced)
+                .map(|(v, on)| if *on { v.to_degrees() } else { f64::NAN })
+                .collect()
+        };
+        s.pitch_d = desired(column(input, "theta0_d")?);
         s.pitch = column(input, "theta0")?
             .iter()
             .map(|v| v.to_degrees())
             .collect();
+        // The error is measured over the steady oscillation only (CONVENTIONS §3); the column
+        // keeps its last value after it.
         s.ee_error = column(input, "ee_error_1")?
             .iter()
-            .map(|v| v * 1e3)
+            .zip(&s.tracked)
+            .map(|(v, on)| if *on { v * 1e3 } else { f64::NAN })
             .collect();
         let mut labels: Vec<String> = r
             .columns
@@ -183,11 +215,8 @@ fn series(input: &Input, kind: Kind) -> Result<Series, FigureError> {
         for l in labels {
             let d = column(input, &format!("theta_d_{l}"))?;
             let f = column(input, &format!("theta_{l}"))?;
-            s.joints.push((
-                l,
-                d.iter().map(|v| v.to_degrees()).collect(),
-                f.iter().map(|v| v.to_degrees()).collect(),
-            ));
+            s.joints
+                .push((l, desired(d), f.iter().map(|v| v.to_degrees()).collect()));
         }
     }
     Ok(s)
@@ -525,7 +554,7 @@ fn png(dims: (u32, u32), rgb: Vec<u8>) -> Result<Vec<u8>, FigureError> {
 }
 
 /// A sweep's figure: the end-effector error (median, and the 90th percentile) and the failure
-/// rate against the first varied parameter's bins, as SVG.
+/// rate against each varied parameter's bins (one row of panels each, at most three), as SVG.
 pub fn sweep_figure(summary: &Summary) -> Result<String, FigureError> {
     let bytes = sweep_figure_of(&[(String::new(), summary)], Format::Svg)?;
     String::from_utf8(bytes).map_err(draw_err)
@@ -538,13 +567,16 @@ pub fn sweep_figure_of(
     format: Format,
 ) -> Result<Vec<u8>, FigureError> {
     fonts()?;
-    let dims = (960, 420);
+    let rows = sweeps
+        .first()
+        .map_or(1, |(_, s)| s.by_parameter.len().clamp(1, MAX_SWEEP_ROWS));
+    let dims = (960, 400 * rows as u32);
     match format {
         Format::Svg => {
             let mut s = String::new();
             {
                 let root = SVGBackend::with_string(&mut s, dims).into_drawing_area();
-                draw_sweeps(&root, sweeps)?;
+                draw_sweeps(&root, sweeps, rows)?;
             }
             Ok(s.into_bytes())
         }
@@ -552,27 +584,63 @@ pub fn sweep_figure_of(
             let mut rgb = vec![0u8; (dims.0 * dims.1 * 3) as usize];
             {
                 let root = BitMapBackend::with_buffer(&mut rgb, dims).into_drawing_area();
-                draw_sweeps(&root, sweeps)?;
+                draw_sweeps(&root, sweeps, rows)?;
             }
             png(dims, rgb)
         }
     }
 }
 
+/// A sweep figure draws one row of panels per varied parameter, at most this many.
+const MAX_SWEEP_ROWS: usize = 3;
+
+/// A varied parameter's axis: its words with the unit, and the factor from the sweep's SI
+/// value (`docs/sweeps.md`'s table). Gains keep their field's name.
+pub fn parameter_axis(name: &str) -> (String, f64) {
+    let (words, factor) = match name {
+        "sim.state_latency" => ("measured-state latency [ms]", 1e3),
+        "sim.servo_lag" => ("servo time constant [ms]", 1e3),
+        "sim.rotor_lag" => ("rotor time constant [ms]", 1e3),
+        "sim.mass_mismatch" => ("mass and inertia mismatch, half-width [%]", 100.0),
+        "sim.offset" => ("attachment offset along +z0 [mm]", 1e3),
+        "sim.noise_scale" => ("measurement noise [× the model's σ]", 1.0),
+        "trajectory.amplitude_scale" => ("amplitude [× the trajectory's]", 1.0),
+        "trajectory.omega" => ("ω [rad/s]", 1.0),
+        other => return (format!("{other} [the gains file's unit]"), 1.0),
+    };
+    (words.to_string(), factor)
+}
+
 fn draw_sweeps<DB: DrawingBackend>(
     root: &Area<DB>,
     sweeps: &[(String, &Summary)],
+    rows: usize,
 ) -> Result<(), FigureError> {
     root.fill(&WHITE).map_err(draw_err)?;
-    let panels = root.split_evenly((1, 2));
-    let main = sweeps
+    let panels = root.split_evenly((rows, 2));
+    for row in 0..rows {
+        sweep_row(&panels[2 * row], &panels[2 * row + 1], sweeps, row)?;
+    }
+    root.present().map_err(draw_err)
+}
+
+/// The error and the failure rate against the `k`-th varied parameter's bins.
+fn sweep_row<DB: DrawingBackend>(
+    left: &Area<DB>,
+    right: &Area<DB>,
+    sweeps: &[(String, &Summary)],
+    k: usize,
+) -> Result<(), FigureError> {
+    let name = sweeps
         .first()
-        .and_then(|(_, s)| s.by_parameter.first())
+        .and_then(|(_, s)| s.by_parameter.get(k))
         .map_or("run".to_string(), |p| p.parameter.clone());
-    let centre = |b: &super::sweep::Bin| 0.5 * (b.lo + b.hi);
+    let (x_desc, factor) = parameter_axis(&name);
+    let centre = |b: &super::sweep::Bin| 0.5 * (b.lo + b.hi) * factor;
     let bins = |s: &Summary| {
         s.by_parameter
-            .first()
+            .iter()
+            .find(|p| p.parameter == name)
             .map(|p| p.bins.clone())
             .unwrap_or_default()
     };
@@ -589,8 +657,9 @@ fn draw_sweeps<DB: DrawingBackend>(
             .map(|v| v * 1e3)
             .collect::<Vec<_>>()
     }));
-    let yr = (yr.0.min(0.0), yr.1);
-    let mut chart = ChartBuilder::on(&panels[0])
+    // Room above the lines for the legend.
+    let yr = (yr.0.min(0.0), yr.1 + 0.45 * (yr.1 - yr.0.min(0.0)));
+    let mut chart = ChartBuilder::on(left)
         .caption("end-effector error", (FAMILY, 18))
         .margin(12)
         .x_label_area_size(45)
@@ -599,15 +668,15 @@ fn draw_sweeps<DB: DrawingBackend>(
         .map_err(draw_err)?;
     chart
         .configure_mesh()
-        .x_desc(main.clone())
+        .x_desc(x_desc.clone())
         .y_desc("EE error [mm]")
         .label_style((FAMILY, 14))
         .axis_desc_style((FAMILY, 15))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
         .map_err(draw_err)?;
-    for (k, (label, s)) in sweeps.iter().enumerate() {
-        let c = COLOURS[k % COLOURS.len()];
+    for (j, (label, s)) in sweeps.iter().enumerate() {
+        let c = COLOURS[j % COLOURS.len()];
         let b = bins(s);
         let pts = |f: &dyn Fn(&super::sweep::Stats) -> Option<f64>| {
             b.iter()
@@ -639,7 +708,7 @@ fn draw_sweeps<DB: DrawingBackend>(
     }
     legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
 
-    let mut chart = ChartBuilder::on(&panels[1])
+    let mut chart = ChartBuilder::on(right)
         .caption("failure rate (failsafe or refused)", (FAMILY, 18))
         .margin(12)
         .x_label_area_size(45)
@@ -648,15 +717,15 @@ fn draw_sweeps<DB: DrawingBackend>(
         .map_err(draw_err)?;
     chart
         .configure_mesh()
-        .x_desc(main)
+        .x_desc(x_desc)
         .y_desc("failure rate [%]")
         .label_style((FAMILY, 14))
         .axis_desc_style((FAMILY, 15))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
         .map_err(draw_err)?;
-    for (k, (label, s)) in sweeps.iter().enumerate() {
-        let c = COLOURS[k % COLOURS.len()];
+    for (j, (label, s)) in sweeps.iter().enumerate() {
+        let c = COLOURS[j % COLOURS.len()];
         let pts: Vec<(f64, f64)> = bins(s)
             .iter()
             .map(|b| (centre(b), b.stats.failure_rate * 100.0))
@@ -676,5 +745,5 @@ fn draw_sweeps<DB: DrawingBackend>(
     if sweeps.iter().any(|(l, _)| !l.is_empty()) {
         legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     }
-    root.present().map_err(draw_err)
+    Ok(())
 }
