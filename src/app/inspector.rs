@@ -1,23 +1,38 @@
 //! The inspector: recorded flights side by side. Plots of any series (runs overlaid, optionally
-//! aligned at the task's start), the metrics table in Table II's layout, CSV export. It reads
+//! aligned at the task's start), the metrics table in Table II's layout, CSV export, and the
+//! same figures as `pam-station plot` (SVG or PNG, drawn on a worker thread). It reads
 //! records with the same reader and prints the same text as `pam-station inspect`.
 
 use egui::Ui;
 use egui_plot::{Line, Plot, PlotPoints};
+use pam_station::station::figures::{self, Format, Kind};
 use pam_station::station::load_record as load;
 use pam_station::station::report::{comparison_row, describe, sorted_rows};
 use pam_station::telemetry::Record;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 pub struct Loaded {
     pub path: PathBuf,
-    pub record: Record,
+    /// Shared with the figure export's worker thread (records are tens of MB: never copied).
+    pub record: Arc<Record>,
     /// `inspect`'s text for this record.
     pub lines: Vec<String>,
     /// Time of the task's start [s], if the flight reached it.
     pub task_start: Option<f64>,
     /// Its operator commands, gain changes and feed-forward switches, drawn on the time axis.
     pub events: Vec<pam_station::telemetry::record::RecordEvent>,
+}
+
+impl Loaded {
+    /// The record's file name, as the comparison and the figures' legends name it.
+    pub fn name(&self) -> String {
+        self.path
+            .file_name()
+            .map_or(self.path.display().to_string(), |n| {
+                n.to_string_lossy().into_owned()
+            })
+    }
 }
 
 /// A record being read on a worker thread.
@@ -27,6 +42,20 @@ pub struct Pending {
     pub since: std::time::Instant,
     rx: crossbeam_channel::Receiver<Result<Loaded, String>>,
 }
+
+/// A figure being drawn and written on a worker thread.
+pub struct FigureJob {
+    pub out: PathBuf,
+    pub since: std::time::Instant,
+    rx: crossbeam_channel::Receiver<Result<String, String>>,
+}
+
+/// The figures the inspector exports, as `plot --kind` names them.
+pub const FIGURE_KINDS: [(Kind, &str); 3] = [
+    (Kind::Ee, "End effector in x–z (ee)"),
+    (Kind::Series, "Pitch, joints, EE error over time (series)"),
+    (Kind::Modes, "The modes side by side (modes)"),
+];
 
 pub struct Inspector {
     /// Paths to open, separated by spaces or new lines.
@@ -42,6 +71,11 @@ pub struct Inspector {
     pub message: Option<(bool, String)>,
     /// The CSV export's own result, shown beside its button.
     pub csv_message: Option<(bool, String)>,
+    /// The figure export: which figure, to which `.svg`/`.png`, its job and its result.
+    pub figure_kind: Kind,
+    pub figure_out: String,
+    pub figure_job: Option<FigureJob>,
+    pub figure_message: Option<(bool, String)>,
     /// The folder the GUI records its flights into.
     pub flights_dir: PathBuf,
     /// The recent-flights list, re-read when the folder may have changed.
@@ -118,6 +152,10 @@ impl Inspector {
             csv_out: String::new(),
             message: None,
             csv_message: None,
+            figure_kind: Kind::Ee,
+            figure_out: String::new(),
+            figure_job: None,
+            figure_message: None,
             flights_dir,
             recent: Vec::new(),
             recent_read: None,
@@ -150,6 +188,93 @@ impl Inspector {
             }),
             Err(e) => self.message = Some((false, format!("cannot start reading: {e}"))),
         }
+    }
+
+    /// Draws the chosen figure of the open records into `figure_out` on a worker thread, as
+    /// `pam-station plot --kind KIND --out FIG` would: the file is written beside its name and
+    /// renamed when complete, and never replaces one of the open records.
+    pub fn export_figure(&mut self) {
+        if self.figure_job.is_some() {
+            return;
+        }
+        let out = PathBuf::from(self.figure_out.trim());
+        let refuse = |m: String| Some((false, m));
+        if self.figure_out.trim().is_empty() {
+            self.figure_message = refuse("type a figure file first: FIG.svg or FIG.png".into());
+            return;
+        }
+        let Some(format) = Format::of_path(&out) else {
+            self.figure_message = refuse(format!(
+                "{}: the name must end in .svg or .png",
+                out.display()
+            ));
+            return;
+        };
+        if self.figure_kind == Kind::Modes && self.loaded.len() > 6 {
+            self.figure_message = refuse(format!(
+                "the modes figure takes at most 6 records side by side ({} are open)",
+                self.loaded.len()
+            ));
+            return;
+        }
+        for l in &self.loaded {
+            let text = pam_station::station::text_record_path(&l.path);
+            if pam_station::station::same_file(&out, &l.path)
+                || pam_station::station::same_file(&out, &text)
+            {
+                self.figure_message = refuse(format!(
+                    "{}: is the open record {}; writing it would destroy it",
+                    out.display(),
+                    l.path.display()
+                ));
+                return;
+            }
+        }
+        let records: Vec<(String, Arc<Record>)> = self
+            .loaded
+            .iter()
+            .map(|l| (l.name(), Arc::clone(&l.record)))
+            .collect();
+        let kind = self.figure_kind;
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        let target = out.clone();
+        let spawned = std::thread::Builder::new()
+            .name("pam-figure".into())
+            .spawn(move || {
+                let _ = tx.send(draw_figure(kind, &records, format, &target));
+            });
+        match spawned {
+            Ok(_) => {
+                self.figure_message = None;
+                self.figure_job = Some(FigureJob {
+                    out,
+                    since: std::time::Instant::now(),
+                    rx,
+                });
+            }
+            Err(e) => self.figure_message = refuse(format!("cannot start drawing: {e}")),
+        }
+    }
+
+    /// Takes in the figure export's result. True while it is still being drawn.
+    pub fn poll_figure(&mut self) -> bool {
+        let Some(job) = &self.figure_job else {
+            return false;
+        };
+        let result = match job.rx.try_recv() {
+            Ok(r) => r,
+            Err(crossbeam_channel::TryRecvError::Empty) => return true,
+            Err(crossbeam_channel::TryRecvError::Disconnected) => Err(format!(
+                "{}: the figure's worker stopped without an answer",
+                job.out.display()
+            )),
+        };
+        self.figure_message = Some(match result {
+            Ok(m) => (true, m),
+            Err(m) => (false, m),
+        });
+        self.figure_job = None;
+        false
     }
 
     /// Takes in the records read since the last frame. True while some are still being read.
@@ -271,11 +396,43 @@ fn read(path: &Path) -> Result<Loaded, String> {
     let events = record.events();
     Ok(Loaded {
         path: path.to_path_buf(),
-        record,
+        record: Arc::new(record),
         lines,
         task_start,
         events,
     })
+}
+
+/// The figure export's work (on its worker thread): draws, then writes `out` beside its name
+/// and renames it, so a failure never leaves half a figure.
+fn draw_figure(
+    kind: Kind,
+    records: &[(String, Arc<Record>)],
+    format: Format,
+    out: &Path,
+) -> Result<String, String> {
+    let inputs: Vec<figures::Input> = records
+        .iter()
+        .map(|(label, r)| figures::Input {
+            label: label.clone(),
+            record: r,
+        })
+        .collect();
+    let bytes = figures::record_figure(kind, &inputs, format).map_err(|e| e.to_string())?;
+    let mut partial = out.as_os_str().to_owned();
+    partial.push(".partial");
+    let partial = PathBuf::from(partial);
+    std::fs::write(&partial, &bytes)
+        .and_then(|_| std::fs::rename(&partial, out))
+        .map_err(|e| {
+            let _ = std::fs::remove_file(&partial);
+            format!("{}: {e}", out.display())
+        })?;
+    Ok(format!(
+        "wrote {} ({:.0} kB)",
+        out.display(),
+        bytes.len() as f64 / 1e3
+    ))
 }
 
 fn message_ui(ui: &mut Ui, m: &Option<(bool, String)>) {
@@ -289,7 +446,7 @@ fn message_ui(ui: &mut Ui, m: &Option<(bool, String)>) {
 }
 
 pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
-    if ins.poll() {
+    if ins.poll() | ins.poll_figure() {
         ui.ctx()
             .request_repaint_after(std::time::Duration::from_millis(100));
     }
@@ -403,6 +560,51 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
             }
             message_ui(ui, &ins.csv_message);
         });
+        figure_ui(ui, ins);
+    });
+}
+
+/// The figure export row: which figure, where, and its result beside the button.
+fn figure_ui(ui: &mut Ui, ins: &mut Inspector) {
+    ui.horizontal(|ui| {
+        let l = ui.label("Figure");
+        let name = FIGURE_KINDS
+            .iter()
+            .find(|(k, _)| *k == ins.figure_kind)
+            .map_or("", |(_, n)| *n);
+        egui::ComboBox::from_id_salt("figure-kind")
+            .selected_text(name)
+            .show_ui(ui, |ui| {
+                for (k, n) in FIGURE_KINDS {
+                    ui.selectable_value(&mut ins.figure_kind, k, n);
+                }
+            })
+            .response
+            .labelled_by(l.id);
+        ui.label("to");
+        ui.add(
+            egui::TextEdit::singleline(&mut ins.figure_out)
+                .desired_width(260.0)
+                .hint_text("figure.svg or figure.png"),
+        )
+        .accessible_name("Figure output");
+        let busy = ins.figure_job.is_some();
+        if ui
+            .add_enabled(!busy, egui::Button::new("Export figure"))
+            .on_hover_text("The same figure as `pam-station plot --kind …`, of every open record")
+            .clicked()
+        {
+            ins.export_figure();
+        }
+        if let Some(job) = &ins.figure_job {
+            ui.spinner();
+            ui.label(format!(
+                "drawing {} ({:.1} s)…",
+                job.out.display(),
+                job.since.elapsed().as_secs_f64()
+            ));
+        }
+        message_ui(ui, &ins.figure_message);
     });
 }
 
@@ -411,13 +613,7 @@ fn comparison_ui(ui: &mut Ui, ins: &Inspector) {
     let rows: Vec<_> = ins
         .loaded
         .iter()
-        .map(|l| {
-            let name = l
-                .path
-                .file_name()
-                .map_or(String::new(), |n| n.to_string_lossy().into_owned());
-            comparison_row(&name, &l.record)
-        })
+        .map(|l| comparison_row(&l.name(), &l.record))
         .collect();
     egui::Grid::new("comparison").striped(true).show(ui, |ui| {
         for h in [

@@ -379,6 +379,54 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     );
     assert_eq!(record.metrics().ticks, result.report.ticks);
 
+    // The inspector exports the figure `plot --kind ee` draws, on a worker thread, and refuses
+    // to write over the record it shows.
+    h.state_mut().inspector.figure_out = rec.display().to_string();
+    h.get_by_label("Export figure").click();
+    h.run_steps(2);
+    h.get_by_label_contains("the name must end in .svg or .png");
+    let svg_over_record = rec.with_extension("svg");
+    std::fs::hard_link(&rec, &svg_over_record).expect("a second name for the record");
+    h.state_mut().inspector.figure_out = svg_over_record.display().to_string();
+    h.get_by_label("Export figure").click();
+    h.run_steps(2);
+    h.get_by_label_contains("writing it would destroy it");
+    assert_eq!(
+        pam_station::station::load_record(&svg_over_record)
+            .expect("the record is intact")
+            .len(),
+        record.len()
+    );
+    let fig = h.state().flights_dir.join("inspected-ee.svg");
+    h.state_mut().inspector.figure_out = fig.display().to_string();
+    h.state_mut().inspector.figure_message = None;
+    h.get_by_label("Export figure").click();
+    step_until(&mut h, Duration::from_secs(20), "the figure drawn", |a| {
+        a.inspector.figure_job.is_none() && a.inspector.figure_message.is_some()
+    });
+    h.run_steps(2);
+    let said = h.state().inspector.figure_message.clone();
+    assert!(
+        said.as_ref().is_some_and(|(ok, _)| *ok),
+        "the export says {said:?}"
+    );
+    h.get_by_label_contains(&format!("wrote {}", fig.display()));
+    let label = rec.file_name().unwrap().to_string_lossy().into_owned();
+    let expected = pam_station::station::figures::record_figure(
+        pam_station::station::figures::Kind::Ee,
+        &[pam_station::station::figures::Input {
+            label,
+            record: &record,
+        }],
+        pam_station::station::figures::Format::Svg,
+    )
+    .expect("plot draws the record");
+    assert_eq!(
+        std::fs::read(&fig).expect("the figure was written"),
+        expected,
+        "the window's figure is plot's"
+    );
+
     // A second flight, killed from the Inspect tab while a text field has focus.
     step_until(&mut h, Duration::from_secs(5), "reconnected", |a| {
         a.session.is_connected()

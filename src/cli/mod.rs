@@ -81,19 +81,12 @@ pub fn check_time(flag: &str, v: f64, max: f64) -> Result<f64, Fail> {
     Ok(v)
 }
 
-/// Whether two paths name the same existing file (same device and inode: symbolic and hard
-/// links included). A path that does not exist is no file's other name.
-pub fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
-    use std::os::unix::fs::MetadataExt;
-    match (std::fs::metadata(a), std::fs::metadata(b)) {
-        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
-        _ => false,
-    }
-}
-
 /// Refuses an output path that is one of the inputs (writing it would destroy the input).
 pub fn refuse_overwrite(flag: &str, out: &std::path::Path, inputs: &[PathBuf]) -> Result<(), Fail> {
-    match inputs.iter().find(|i| same_file(out, i)) {
+    match inputs
+        .iter()
+        .find(|i| pam_station::station::same_file(out, i))
+    {
         Some(i) => Err(Fail::BadInput(format!(
             "{flag} {}: is the input {}; writing it would destroy it (choose another path)",
             out.display(),

@@ -49,6 +49,16 @@ pub use setup::{
     DEFAULT_RATES,
 };
 
+/// Whether two paths name the same existing file (same device and inode: symbolic and hard
+/// links included). A path that does not exist is no file's other name.
+pub fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+        _ => false,
+    }
+}
+
 /// Reads a flight record; an `.rrd` is read through its companion text record.
 pub fn load_record(path: &std::path::Path) -> Result<crate::telemetry::Record, StationError> {
     let text = text_record_path(path);
