@@ -254,27 +254,6 @@ impl RrdThread {
     }
 }
 
-/// How long the telemetry thread sleeps when it has drained the loop's queue.
-pub const DRAIN_SLEEP: std::time::Duration = std::time::Duration::from_millis(1);
-
-/// The telemetry thread's next sample: what is queued, else a [`DRAIN_SLEEP`] and another look;
-/// `None` once the loop has closed the channel and everything is drained.
-///
-/// It never blocks on the channel: a blocked receiver has to be woken by each of the loop's
-/// sends (a futex wake-up from the real-time thread), and crossbeam's receiver spins before it
-/// parks. On the virtual clock that was about a third of a headless flight's CPU time
-/// (`docs/performance.md`). A sample now waits at most about 1 ms; the window draws at 60 Hz
-/// and the queue holds 10 s.
-fn next_sample(rx: &Receiver<Sample>) -> Option<Sample> {
-    loop {
-        match rx.try_recv() {
-            Ok(s) => return Some(s),
-            Err(crossbeam_channel::TryRecvError::Empty) => std::thread::sleep(DRAIN_SLEEP),
-            Err(crossbeam_channel::TryRecvError::Disconnected) => return None,
-        }
-    }
-}
-
 /// Drains `rx` into the sinks until the loop closes the channel.
 ///
 /// The text record is written on this thread, and nothing else runs here but queue copies:
@@ -315,7 +294,7 @@ pub fn spawn(rx: Receiver<Sample>, sinks: Sinks) -> std::io::Result<std::thread:
         .spawn(move || {
             let mut stats = TelemetryStats::default();
             let mut next_tick: Option<u64> = None;
-            while let Some(s) = next_sample(&rx) {
+            while let Ok(s) = rx.recv() {
                 if let Some(expected) = next_tick {
                     if s.tick > expected {
                         stats.loop_dropped += s.tick - expected;
