@@ -334,3 +334,41 @@ fn a_record_replays_to_the_same_rows() {
     assert!(e.contains("field `link`"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A headless flight (`compare`, `sweep`) starts no telemetry thread, and flies the same flight:
+/// every tick, the same errors to the bit; only the samples go nowhere.
+#[test]
+fn a_headless_flight_is_the_same_flight_without_its_samples() {
+    let fly = |headless: bool| {
+        let s = setup("b", None);
+        let link = station::sim_link(&s.vehicle, ModelKind::Realistic, 2, StatePath::Sim);
+        let options = StartOptions {
+            headless,
+            ..StartOptions::default()
+        };
+        station::start(s, FeedForwardMode::Dynamic, link, options)
+            .expect("starts")
+            .finish()
+            .expect("an outcome")
+    };
+    let (read, unread) = (fly(false), fly(true));
+    assert_eq!(read.report.ticks, unread.report.ticks);
+    assert_eq!(read.report.telemetry_sent, read.report.ticks);
+    assert_eq!(
+        (
+            unread.report.telemetry_sent,
+            unread.report.telemetry_dropped
+        ),
+        (0, 0),
+        "nobody reads a headless flight's samples"
+    );
+    assert_eq!(unread.stats.written, 0);
+    let ee = |o: &station::FlightOutcome| o.report.tracking.ee[0];
+    assert!(ee(&read).count() > 1000, "the task was tracked");
+    assert_eq!(ee(&read).mean().to_bits(), ee(&unread).mean().to_bits());
+    assert_eq!(
+        read.report.tracking.com.mean().to_bits(),
+        unread.report.tracking.com.mean().to_bits()
+    );
+    assert_eq!(read.report.failsafe, unread.report.failsafe);
+}

@@ -163,7 +163,10 @@ pub fn table(
                 setup_for(vehicle, gains, site, task),
                 *mode,
                 link,
-                run::StartOptions::default(),
+                run::StartOptions {
+                    headless: true,
+                    ..run::StartOptions::default()
+                },
             )
             .map(|o| o.report)
         },
@@ -261,7 +264,10 @@ pub fn decompose(
                 setup_for(vehicle, gains, site, task),
                 mode,
                 link,
-                run::StartOptions::default(),
+                run::StartOptions {
+                    headless: true,
+                    ..run::StartOptions::default()
+                },
             )
             .map(|o| o.report)
         },

@@ -48,6 +48,11 @@ pub struct StartOptions {
     /// A replay's operator commands, each at the tick it took effect in the record
     /// ([`super::replay`]); the loop then starts nothing itself.
     pub schedule: Vec<(u64, crate::flight::OperatorCommand)>,
+    /// Nobody reads the samples (`compare`, `sweep`): unless a record, a viewer or live plots
+    /// need them, no telemetry thread is started and the loop's sends fail at once, neither
+    /// sent nor dropped. The report is the loop's own, the same either way. Two headless
+    /// flights at once then share two cores with nothing else (`docs/performance.md`).
+    pub headless: bool,
 }
 
 impl Default for StartOptions {
@@ -63,6 +68,7 @@ impl Default for StartOptions {
             live_samples: false,
             stability_check: None,
             schedule: Vec::new(),
+            headless: false,
         }
     }
 }
@@ -171,12 +177,23 @@ pub fn start<P: Plant + 'static>(
     // The virtual clock waits for the telemetry thread, which may then wait for the `.rrd`: both
     // files keep every tick. The wall clock never waits: a `.rrd` that falls behind drops there.
     sinks.rerun_lossless = options.clock == Clock::Virtual;
-    let (tel_tx, tel_rx) = crossbeam_channel::bounded(TELEMETRY_QUEUE);
-    let drain = match crate::telemetry::spawn(tel_rx, sinks) {
-        Ok(d) => d,
-        Err(e) => fail!(StationError::Runtime(format!(
-            "cannot start the telemetry thread: {e}"
-        ))),
+    let unread = options.headless
+        && sinks.record.is_none()
+        && sinks.rerun.is_none()
+        && sinks.live.is_none()
+        && sinks.gui.is_none();
+    let (tel_tx, tel_rx) = crossbeam_channel::bounded(if unread { 1 } else { TELEMETRY_QUEUE });
+    let drain = if unread {
+        // Dropping the receiver disconnects the loop's sends: nothing is queued or copied.
+        drop(tel_rx);
+        None
+    } else {
+        match crate::telemetry::spawn(tel_rx, sinks) {
+            Ok(d) => Some(d),
+            Err(e) => fail!(StationError::Runtime(format!(
+                "cannot start the telemetry thread: {e}"
+            ))),
+        }
     };
     let replaying = !options.schedule.is_empty();
     let spec = RunSpec {
@@ -211,7 +228,10 @@ pub fn start<P: Plant + 'static>(
         .spawn(move || {
             let report = join.join().ok();
             done.store(true, std::sync::atomic::Ordering::Relaxed);
-            let joined = drain.join();
+            let joined = match drain {
+                Some(d) => d.join(),
+                None => Ok((TelemetryStats::default(), None)),
+            };
             let outcome = match (report, joined) {
                 (Some(report), Ok((stats, writer))) => {
                     let record_error = writer

@@ -825,7 +825,11 @@ pub fn fly_runs(
                 record: None,
                 viewer: None,
             };
-            match run::start(setup, sweep.feedforward, link, run::StartOptions::default()) {
+            let options = run::StartOptions {
+                headless: true,
+                ..run::StartOptions::default()
+            };
+            match run::start(setup, sweep.feedforward, link, options) {
                 Ok(f) => f.finish().map(|o| Ok(o.report)),
                 // Refused at arming (bad input): a row, not the end of the sweep.
                 Err(failed) if failed.error.is_bad_input() => Ok(Err(failed.error.to_string())),
