@@ -1,5 +1,6 @@
 //! State estimation for hardware: an error-state Unscented Kalman Filter that fuses
-//! motion-capture poses (120 Hz, delayed) with the IMU (1 kHz), as on the paper's testbed.
+//! motion-capture poses (120 Hz, delayed) with the IMU (1 kHz), as on the paper's testbed; and
+//! the online thrust (effective mass) estimate of the loop ([`thrust`]).
 //!
 //! Pure: no clock, no threads, no I/O; time is each sample's stamp. Allocation-free after
 //! construction.
@@ -22,6 +23,8 @@
 //! - **Health**: `Valid` while corrections arrive; `Degraded` after 25 ms without one (riding on
 //!   the IMU alone); `Invalid` after 100 ms, or at once when the covariance leaves its bounds or a
 //!   number is not finite.
+
+pub mod thrust;
 
 use crate::vehicle::GRAVITY;
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
