@@ -201,6 +201,9 @@ pub enum FaultKind {
     LoopPanic,
     /// The operator's kill switch (the loop handles it).
     Kill,
+    /// A point mass [kg] is added at the end effector of the first arm (a grasped payload;
+    /// `payload@T:KG`).
+    Payload(f64),
 }
 
 /// A vehicle the loop can fly: a link and a state source, plus what a simulator adds.

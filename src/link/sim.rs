@@ -260,6 +260,7 @@ impl Plant for SimLink {
             FaultKind::VtolLinkLoss => self.faults.vtol_lost = true,
             FaultKind::ArmLinkLoss => self.faults.arm_lost = true,
             FaultKind::NanState => self.faults.nan_state = true,
+            FaultKind::Payload(kg) => f.payload_kg += kg,
             FaultKind::LoopPanic | FaultKind::Kill => return false,
         }
         let sf = self.sim_faults;

@@ -69,6 +69,9 @@ pub struct Faults {
     pub stalled_joint: Option<usize>,
     /// The battery is disconnected: rotors spin down, servos go limp.
     pub battery_cut: bool,
+    /// A point mass [kg] rigidly attached at the end effector (the last link's tip) of the first
+    /// arm: a grasped payload. 0 by default.
+    pub payload_kg: f64,
 }
 
 impl Sim {
@@ -169,6 +172,15 @@ impl Sim {
         if faults.stuck_rotor != self.faults.stuck_rotor {
             if let Some(i) = faults.stuck_rotor {
                 self.stuck_speed = self.x[self.layout.rotor() + i.min(self.layout.r - 1)];
+            }
+        }
+        if faults.payload_kg != self.faults.payload_kg && faults.payload_kg.is_finite() {
+            // The payload rides on the first arm's last link, at its tip: the link's spatial
+            // inertia gains a point mass there (the plant's model is otherwise unchanged).
+            if let Some(k) = self.plant.payload_body {
+                let delta = faults.payload_kg - self.faults.payload_kg;
+                let b = &mut self.plant.mb.bodies[k];
+                b.inertia += Inertia::point(delta, b.tip);
             }
         }
         self.faults = faults;

@@ -327,6 +327,8 @@ struct SimModel {
     prescribed: Vec<bool>,
     /// Joint-rate jumps of the ideal servos at a command change.
     jump: Vec<f64>,
+    /// The body a payload fault attaches to: the first arm's last link (none without arms).
+    payload_body: Option<usize>,
 }
 
 /// State layout in the flat vector.

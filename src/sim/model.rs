@@ -166,6 +166,12 @@ impl Sim {
             ideal_velocity: vec![false; n],
             prescribed: vec![false; n],
             jump: vec![0.0; n],
+            // Body k + 1 is link k; the first arm's links come first.
+            payload_body: vehicle
+                .arms
+                .first()
+                .filter(|a| !a.links.is_empty())
+                .map(|a| a.links.len()),
             mb,
         };
         for (k, s) in plant.servos.iter().enumerate() {

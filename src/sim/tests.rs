@@ -627,3 +627,33 @@ fn imperfection_sizes_override_the_frozen_values_and_default_to_them() {
         assert!(m.p0_in_world.x.abs() < 1e-6, "{}", m.p0_in_world.x);
     }
 }
+
+/// The payload fault adds a point mass at the first arm's tip: the total mass grows by it, the
+/// potential energy by its weight at the tip's height, the momentum by its velocity there; taking
+/// it off restores the model.
+#[test]
+fn a_payload_is_a_point_mass_at_the_first_arms_tip() {
+    let (v, mut s) = sim(PAPER, ModelKind::Ideal, GRAVITY);
+    let n = v.link_count();
+    tumble(&mut s, n, -1.0);
+    let m0 = s.total_mass();
+    let (k0, pot0, lin0, _) = s.energy_and_momentum();
+    let tip = s.truth().link_ends[n - 1];
+    s.set_faults(Faults {
+        payload_kg: 0.1,
+        ..Default::default()
+    });
+    assert!((s.total_mass() - m0 - 0.1).abs() < 1e-12);
+    let (k1, pot1, lin1, _) = s.energy_and_momentum();
+    // NED: the potential is −m g z.
+    assert!(
+        (pot1 - pot0 + 0.1 * GRAVITY * tip.z).abs() < 1e-9,
+        "{pot0} → {pot1}"
+    );
+    // The tip's velocity, from the added momentum and kinetic energy: ½ m |v|² = Δk.
+    let v_tip = (lin1 - lin0) / 0.1;
+    assert!((k1 - k0 - 0.5 * 0.1 * v_tip.norm_squared()).abs() < 1e-9);
+    assert!(v_tip.norm() > 0.1, "the tumbling arm's tip moves");
+    s.set_faults(Faults::default());
+    assert!((s.total_mass() - m0).abs() < 1e-12);
+}

@@ -6,15 +6,32 @@ use crate::link::FaultKind;
 use crate::vehicle::Vehicle;
 
 /// The fault kinds `--fault` takes, for messages and help.
-pub const FAULT_KINDS: &str = "state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, battery-low, vtol-link-loss, arm-link-loss, nan-state, loop-panic, kill";
+pub const FAULT_KINDS: &str = "state-freeze, state-drop, stuck-rotor, stall-joint, battery-cut, battery-low, vtol-link-loss, arm-link-loss, nan-state, loop-panic, kill, payload";
+
+/// The heaviest payload `payload@T:KG` may add: the vehicle's weight with it at most this
+/// fraction of the rotors' total maximum thrust, so that the loop keeps some thrust to control
+/// with (for the paper's vehicle, 0.36 kg).
+pub const MAX_PAYLOAD_THRUST_FRACTION: f64 = 0.9;
+
+/// The largest payload [kg] `vehicle` may be given (`payload@T:KG`).
+///
+/// ```
+/// # use pam_station::station::{faults::max_payload, load_vehicle};
+/// let (v, _) = load_vehicle(None).unwrap();
+/// assert!((max_payload(&v) - 0.362).abs() < 1e-3); // 0.9 · 4 · 5.26 N / g − 1.568 kg
+/// ```
+pub fn max_payload(vehicle: &Vehicle) -> f64 {
+    let thrust = vehicle.rotors.count() as f64 * vehicle.rotors.thrust_max;
+    (MAX_PAYLOAD_THRUST_FRACTION * thrust / crate::vehicle::GRAVITY - vehicle.total_mass()).max(0.0)
+}
 
 /// The latest time a fault may be set for [s since the start]: two hours, longer than any
 /// flight (a task lasts at most [`crate::flatness::MAX_TASK_S`]; take-off and landing add
 /// minutes). `docs/safety.md`.
 pub const MAX_FAULT_T_S: f64 = 7200.0;
 
-/// Parses `KIND@T` or `KIND:N@T` (N counts rotors or joints from 1): the time [s since the
-/// start of the flight] and the fault.
+/// Parses `KIND@T` or `KIND:N@T` (N counts rotors or joints from 1), or `payload@T:KG`: the
+/// time [s since the start of the flight] and the fault.
 ///
 /// ```
 /// # use pam_station::station::{faults::parse_fault, load_vehicle};
@@ -27,6 +44,12 @@ pub fn parse_fault(spec: &str, vehicle: &Vehicle) -> Result<(f64, FaultKind), St
     let (kind, at) = spec
         .split_once('@')
         .ok_or_else(|| bad("expected KIND@T, e.g. state-freeze@5"))?;
+    // A payload carries its mass after the time: payload@T:KG.
+    let (at, kg) = match (kind, at.split_once(':')) {
+        ("payload", Some((at, kg))) => (at, Some(kg)),
+        ("payload", None) => return Err(bad("expected payload@T:KG, e.g. payload@20:0.1")),
+        _ => (at, None),
+    };
     let t: f64 = at.parse().map_err(|_| bad("T must be a time in seconds"))?;
     if !(t.is_finite() && t >= 0.0) {
         return Err(bad("T must be a time in seconds, at least 0"));
@@ -66,6 +89,26 @@ pub fn parse_fault(spec: &str, vehicle: &Vehicle) -> Result<(f64, FaultKind), St
         "nan-state" => FaultKind::NanState,
         "loop-panic" => FaultKind::LoopPanic,
         "kill" => FaultKind::Kill,
+        "payload" => {
+            if index.is_some() {
+                return Err(bad("expected payload@T:KG (a payload takes no index)"));
+            }
+            let kg: f64 = kg
+                .unwrap_or("")
+                .parse()
+                .map_err(|_| bad("KG must be a mass in kilograms"))?;
+            let cap = max_payload(vehicle);
+            if !(kg.is_finite() && kg > 0.0) {
+                return Err(bad("KG must be a mass in kilograms, above 0"));
+            }
+            if kg > cap {
+                return Err(bad(&format!(
+                    "KG must be at most {cap:.3} kg: with it the vehicle would weigh more than {:.0} % of its rotors' maximum thrust",
+                    MAX_PAYLOAD_THRUST_FRACTION * 100.0
+                )));
+            }
+            FaultKind::Payload(kg)
+        }
         _ => return Err(bad(&format!("unknown kind ({FAULT_KINDS})"))),
     };
     Ok((t, k))
@@ -84,9 +127,13 @@ mod tests {
     #[test]
     fn every_kind_parses_and_bad_specs_name_the_flag() {
         let (v, _) = super::super::load_vehicle(None).unwrap();
-        for k in FAULT_KINDS.split(", ") {
+        for k in FAULT_KINDS.split(", ").filter(|k| *k != "payload") {
             assert!(parse_fault(&format!("{k}@1"), &v).is_ok(), "{k}");
         }
+        assert_eq!(
+            parse_fault("payload@12.5:0.1", &v).unwrap(),
+            (12.5, FaultKind::Payload(0.1))
+        );
         assert_eq!(
             parse_fault("stall-joint:2@0", &v).unwrap(),
             (0.0, FaultKind::StallJoint(1))
@@ -102,6 +149,16 @@ mod tests {
             ("melt@1", "unknown kind"),
             ("kill@7200.5", "at most 7200 s"),
             ("kill@1e300", "at most 7200 s"),
+            ("payload@3", "expected payload@T:KG"),
+            ("payload@3:", "a mass in kilograms"),
+            ("payload@3:x", "a mass in kilograms"),
+            ("payload@3:-0.1", "above 0"),
+            ("payload@3:0", "above 0"),
+            ("payload@3:nan", "above 0"),
+            ("payload@3:inf", "above 0"),
+            ("payload@3:0.5", "at most 0.362 kg"),
+            ("payload@x:0.1", "a time in seconds"),
+            ("payload:2@3", "a payload takes no index"),
         ] {
             let e = parse_fault(spec, &v).unwrap_err();
             assert!(e.is_bad_input(), "{spec}");
