@@ -337,3 +337,58 @@ pub fn readiness_ui(ui: &mut Ui, fc: &FlightControls, session: &Session, not_rea
         ui.label(m);
     }
 }
+
+/// The online thrust estimate (Fly tab): the switch for the next flight, and the running
+/// flight's estimate of the effective mass with its σ and the correction of the thrust
+/// feed-forward (`docs/control.md`, "Online thrust estimate").
+pub fn thrust_estimate_ui(
+    ui: &mut Ui,
+    session: &mut Session,
+    vehicle: &pam_station::vehicle::Vehicle,
+) {
+    ui.heading("Thrust estimate");
+    let flying = session.is_flying();
+    // In flight the switch shows and sets the loop's own (the command is in the record);
+    // on the ground, the next flight's.
+    let mut on = match session.latest.filter(|_| flying) {
+        Some(s) => s.thrust_on,
+        None => session.thrust_estimator,
+    };
+    let changed = ui
+        .checkbox(
+            &mut on,
+            "Correct the thrust feed-forward with the estimated mass",
+        )
+        .on_hover_text(
+            "Estimates the vehicle's effective mass from its vertical acceleration against the \
+             commanded thrust, and moves the thrust feed-forward toward it by at most 10 % of \
+             the weight per second (switching it in flight moves at the same rate). Off: \
+             estimated and recorded, not applied.",
+        )
+        .changed();
+    if changed {
+        session.thrust_estimator = on;
+        if flying {
+            session.send(OperatorCommand::ThrustEstimator(on));
+        }
+    }
+    let file = vehicle.total_mass();
+    match session.latest.filter(|_| flying) {
+        Some(s) if s.thrust_mass.is_finite() => {
+            ui.label(format!(
+                "Mass {:.3} kg ± {:.3} kg (σ); the file's {file:.3} kg",
+                s.thrust_mass, s.thrust_mass_std
+            ));
+            ui.label(format!(
+                "Correction of the thrust feed-forward: {:+.1} %{}",
+                s.thrust_correction * 100.0,
+                if s.thrust_on { "" } else { " (off)" }
+            ));
+        }
+        _ => {
+            ui.label(format!(
+                "Mass: no estimate until a flight; the file's {file:.3} kg"
+            ));
+        }
+    }
+}

@@ -20,7 +20,7 @@ use designer::{designer_ui, Designer};
 use egui::{RichText, Ui};
 use flight_panel::{
     alarm_banner_ui, banner_ui, flight_alarm_banner_ui, flight_bar_ui, kill_button_ui,
-    readiness_ui, FlightAction, FlightControls, ALARM_RED, KILL_SHORTCUT,
+    readiness_ui, thrust_estimate_ui, FlightAction, FlightControls, ALARM_RED, KILL_SHORTCUT,
 };
 use inspector::{inspector_ui, Inspector};
 use live::{live_plots_ui, LivePlots};
@@ -666,6 +666,8 @@ impl StationApp {
                                 &self.vehicle,
                                 &task,
                             );
+                            ui.separator();
+                            thrust_estimate_ui(ui, &mut self.session, &self.vehicle);
                         });
                     });
                 live_plots_ui(ui, &mut self.live, &self.session, &self.vehicle);

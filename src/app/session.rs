@@ -141,6 +141,9 @@ pub struct Session {
     pub alarm: Option<String>,
     /// The worst period error of the running flight's samples so far [µs].
     pub worst_period_error_us: f64,
+    /// The next flight corrects its thrust feed-forward with the online thrust estimate (the
+    /// Fly tab's switch; `FlightConfig::thrust_estimator`).
+    pub thrust_estimator: bool,
     /// The running flight's latest divergence alarm, until the operator acknowledges it, and
     /// how many alarms its samples have carried.
     pub flight_alarm: Option<String>,
@@ -173,6 +176,7 @@ impl Session {
             worst_period_error_us: 0.0,
             flight_alarm: None,
             alarms_seen: 0,
+            thrust_estimator: pam_station::flight::THRUST_ESTIMATOR_DEFAULT,
         }
     }
 
@@ -354,6 +358,7 @@ impl Session {
             live_samples: true,
             stability_check: Some(self.choice.analysis_model()),
             schedule: Vec::new(),
+            thrust_estimator: self.thrust_estimator,
         };
         let recording = setup.record.as_ref().map(|(p, _)| p.clone());
         match station::start(setup, mode, *link, options) {

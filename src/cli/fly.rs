@@ -1,6 +1,8 @@
 //! `pam-station fly` and `pam-station compare`: closed-loop flights of the simulated vehicle.
 
-use super::{check_flag, check_rate, load_gains, load_trajectory, load_vehicle, AxesArg, Fail};
+use super::{
+    check_flag, check_rate, load_gains, load_trajectory, load_vehicle, AxesArg, Fail, OnOff,
+};
 use pam_station::flatness::{FeedForwardMode, Trajectory};
 use pam_station::flight::runner::Clock;
 use pam_station::link::StatePath;
@@ -114,10 +116,17 @@ pub struct FlyArgs {
     pub arm_rate: f64,
     /// Inject a fault at T seconds after the start: state-freeze@T, state-drop@T,
     /// stuck-rotor[:N]@T, stall-joint[:N]@T, battery-cut@T, battery-low@T, vtol-link-loss@T,
-    /// arm-link-loss@T, nan-state@T, loop-panic@T, kill@T (N counts from 1; T at most 7200).
+    /// arm-link-loss@T, nan-state@T, loop-panic@T, kill@T (N counts from 1; T at most 7200),
+    /// payload@T:KG (a point mass of KG kg grasped at the first arm's end effector).
     /// Repeatable.
     #[arg(long, value_name = "KIND@T")]
     pub fault: Vec<String>,
+    /// Correct the thrust feed-forward with the online estimate of the vehicle's effective mass
+    /// (measured vertical acceleration against the commanded thrust, at most 10 % of the weight
+    /// per second; docs/control.md). On by default: it halves the P0 error of the realistic
+    /// model's mass mismatch. Off, it is still estimated and recorded, not applied.
+    #[arg(long, value_enum, default_value = "on", value_name = "on|off")]
+    pub thrust_estimator: OnOff,
 }
 
 #[derive(clap::Args, Debug)]
@@ -165,6 +174,10 @@ pub struct CompareArgs {
     /// No progress bar (one shows on standard error when it is a terminal).
     #[arg(long)]
     pub quiet: bool,
+    /// Correct the thrust feed-forward with the online estimate of the vehicle's effective mass
+    /// (as `fly --thrust-estimator`). Off by default: Table II as the paper flew it.
+    #[arg(long, value_enum, default_value = "off", value_name = "on|off")]
+    pub thrust_estimator: OnOff,
 }
 
 /// The imperfections `--without` or `--only` switch off (only the realistic model has them).
@@ -394,6 +407,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         clock,
         faults,
         stability_check: Some(choice.analysis_model()),
+        thrust_estimator: args.thrust_estimator.is_on(),
         ..StartOptions::default()
     };
     let r = station::fly(s, mode, connected.link, options)?.report;
@@ -492,6 +506,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
         &site,
         model,
         args.state,
+        args.thrust_estimator.is_on(),
         |done, _, _, _, _| bar.set(done),
     )?;
     bar.finish();
@@ -524,10 +539,17 @@ fn decompose(
     let runs =
         (Imperfections::NAMES.len() + 2) * station::compare::seeds(ModelKind::Realistic).len();
     let bar = super::progress::Bar::new(runs, "flights", args.quiet);
-    let rows =
-        station::compare::decompose(vehicle, gains, &site, &task, mode, args.state, |d, _| {
-            bar.set(d)
-        })?;
+    let thrust_estimator = args.thrust_estimator.is_on();
+    let rows = station::compare::decompose(
+        vehicle,
+        gains,
+        &site,
+        &task,
+        mode,
+        args.state,
+        thrust_estimator,
+        |d, _| bar.set(d),
+    )?;
     bar.finish();
     if args.json {
         #[derive(serde::Serialize)]
@@ -535,19 +557,22 @@ fn decompose(
             trajectory: &'a str,
             feedforward: &'a str,
             gains: &'a str,
+            thrust_estimator: bool,
             rows: &'a [station::compare::DecomposeRow],
         }
         let out = Out {
             trajectory: &task.name,
             feedforward: mode.as_str(),
             gains: gains_name,
+            thrust_estimator,
             rows: &rows,
         };
         println!("{}", station::report::to_json_line(&out));
     } else {
         println!(
-            "({}) {mode}, realistic model, one imperfection at a time, mean over seeds 1-5; gains: {gains_name}",
-            task.name
+            "({}) {mode}, realistic model, one imperfection at a time, mean over seeds 1-5; gains: {gains_name}; thrust estimator {}",
+            task.name,
+            station::on_off(thrust_estimator)
         );
         println!(
             "{:<12} {:>14} {:>10} {:>14} {:>10}",

@@ -41,6 +41,19 @@ impl From<AxesArg> for pam_station::link::natnet::Axes {
     }
 }
 
+/// A switch flag's value (`--thrust-estimator on|off`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OnOff {
+    On,
+    Off,
+}
+
+impl OnOff {
+    pub fn is_on(self) -> bool {
+        self == OnOff::On
+    }
+}
+
 /// Checks a numeric flag: finite and within [min, ∞) (or (min, ∞) when `strict`).
 pub fn check_flag(flag: &str, v: f64, min: f64, strict: bool) -> Result<f64, Fail> {
     let ok = v.is_finite() && if strict { v > min } else { v >= min };

@@ -41,6 +41,7 @@ pub fn run(args: ReplayArgs) -> Result<i32, Fail> {
     let options = StartOptions {
         faults: r.faults,
         schedule: r.schedule,
+        thrust_estimator: r.thrust_estimator,
         autostart: false,
         ..StartOptions::default()
     };

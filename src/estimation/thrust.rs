@@ -7,11 +7,11 @@
 //!
 //! - **Model.** The system's centre of mass C obeys `m ä_Cz = m g + f_z` (NED, z down), with
 //!   `f_z = −u_t (R0 e3)_z` the vertical part of the thrust f0 = −u_t R0 e3 (CONVENTIONS §1).
-//!   With the state `x = 1/m` the measurement is linear: `y = ä_Cz − g = f_z · x`.
-//!   `ä_Cz` is the measured acceleration of P0 plus the arm's share, `(p̈_c − p̈_0)_z` of the
-//!   nominal (eq. 9: `p̈_c = [0, g] − (u_t/m_s) [sin θ0, cos θ0]`), so that the arm's motion in a
-//!   task is not taken for a mass change.
-//! - **Filters.** P0's acceleration comes from the measured velocity through a first-order
+//!   With the state `x = 1/m` the measurement is linear: `y = ä_Cz − g = f_z · x`. The caller
+//!   gives the CoM's measured velocity, P0's plus the arm's share
+//!   (`Vehicle::arms_first_moment_rate`), so that the arm's motion is not taken for a mass
+//!   change, whatever the feed-forward mode.
+//! - **Filters.** The CoM's acceleration comes from its measured velocity through a first-order
 //!   low-pass of time constant τ_f (the derivative of the filtered velocity); the thrust goes
 //!   through the same low-pass, after a first-order lag of the rotors' time constant plus the
 //!   state's age, so that both sides of `y = f_z x` see the same delays.
@@ -96,11 +96,9 @@ impl Default for ThrustEstimatorConfig {
 pub struct ThrustSample {
     /// Time of the measured state [s] (a repeated stamp is no new sample).
     pub stamp: f64,
-    /// Measured vertical velocity of P0 [m/s] (world z, down).
-    pub v0_z: f64,
-    /// The arm's share of the system CoM's vertical acceleration, `(p̈_c − p̈_0)_z` of the
-    /// nominal [m/s²] (0 without a nominal).
-    pub arm_accel_z: f64,
+    /// Measured vertical velocity of the system's CoM [m/s] (world z, down): P0's plus the
+    /// arm's share, `Σ m_i ż_i / m_s`.
+    pub vc_z: f64,
     /// Vertical part of the thrust the loop commanded, `f_z = −u_t (R0 e3)_z` [N] (negative:
     /// up), with the measured attitude.
     pub thrust_z: f64,
@@ -137,12 +135,11 @@ pub struct ThrustEstimator {
     last_stamp: f64,
     /// Since when the filters run [s].
     started: f64,
-    /// Filtered velocity [m/s], lagged thrust [N], filtered thrust [N], filtered arm share,
-    /// filtered acceleration [m/s²].
+    /// Filtered velocity [m/s], lagged thrust [N], filtered thrust [N], filtered acceleration
+    /// [m/s²].
     v_f: f64,
     f_lag: f64,
     h_f: f64,
-    arm_f: f64,
     a_f: f64,
     /// x = 1/m [1/kg] and its variance.
     x: f64,
@@ -187,7 +184,6 @@ impl ThrustEstimator {
             v_f: 0.0,
             f_lag: 0.0,
             h_f: 0.0,
-            arm_f: 0.0,
             a_f: 0.0,
             x,
             p: Self::initial_variance(&config, x),
@@ -242,10 +238,9 @@ impl ThrustEstimator {
         self.running = true;
         self.started = s.stamp;
         self.last_stamp = s.stamp;
-        self.v_f = s.v0_z;
+        self.v_f = s.vc_z;
         self.f_lag = s.thrust_z;
         self.h_f = s.thrust_z;
-        self.arm_f = s.arm_accel_z;
         self.a_f = 0.0;
         self.nu_f = 0.0;
         self.rejected_for = 0.0;
@@ -255,7 +250,7 @@ impl ThrustEstimator {
     /// Takes one sample. Allocation-free; a non-finite input holds the estimate and never
     /// reaches it.
     pub fn update(&mut self, s: &ThrustSample) -> ThrustUpdate {
-        let finite = [s.stamp, s.v0_z, s.arm_accel_z, s.thrust_z, s.lag]
+        let finite = [s.stamp, s.vc_z, s.thrust_z, s.lag]
             .iter()
             .all(|v| v.is_finite());
         if !finite || !s.airborne {
@@ -282,18 +277,17 @@ impl ThrustEstimator {
         let alpha_lag = dt / (s.lag.max(0.0) + dt);
         let alpha = dt / (c.filter_time_constant + dt);
         let f_lag = self.f_lag + alpha_lag * (s.thrust_z - self.f_lag);
-        let v_f = self.v_f + alpha * (s.v0_z - self.v_f);
+        let v_f = self.v_f + alpha * (s.vc_z - self.v_f);
         // The derivative of the filtered velocity is the filtered acceleration.
         let a_f = (v_f - self.v_f) / dt;
         let h_f = self.h_f + alpha * (f_lag - self.h_f);
-        let arm_f = self.arm_f + alpha * (s.arm_accel_z - self.arm_f);
         self.last_stamp = s.stamp;
 
         // Predict: x is a random walk of relative intensity `process_noise`.
         let q = (c.process_noise * self.x).powi(2);
         let p = self.p + q * dt;
         // The measurement y = ä_Cz − g = f_z x (module docs).
-        let y = a_f + arm_f - GRAVITY;
+        let y = a_f - GRAVITY;
         let h = h_f;
         let nu = y - h * self.x;
         let r = c.accel_noise * c.accel_noise;
@@ -314,7 +308,6 @@ impl ThrustEstimator {
         self.v_f = v_f;
         self.a_f = a_f;
         self.h_f = h_f;
-        self.arm_f = arm_f;
         if warming {
             self.p = p;
             return ThrustUpdate::WarmingUp;
@@ -392,8 +385,7 @@ mod tests {
         fn sample(&self, f_z: f64) -> ThrustSample {
             ThrustSample {
                 stamp: self.t,
-                v0_z: self.v,
-                arm_accel_z: 0.0,
+                vc_z: self.v,
                 thrust_z: f_z,
                 lag: 0.0,
                 airborne: true,
@@ -480,7 +472,7 @@ mod tests {
         // NaN anywhere: held, nothing non-finite gets in.
         for bad in [
             ThrustSample {
-                v0_z: f64::NAN,
+                vc_z: f64::NAN,
                 ..plant.sample(-15.0)
             },
             ThrustSample {
@@ -507,7 +499,7 @@ mod tests {
         let f = thrust(&plant, m_file);
         plant.step(f, dt);
         let jump = ThrustSample {
-            v0_z: plant.v + 1.0,
+            vc_z: plant.v + 1.0,
             ..plant.sample(f)
         };
         assert_eq!(e.update(&jump), ThrustUpdate::Rejected);
@@ -551,8 +543,7 @@ mod tests {
         for k in 0..1000 {
             let s = ThrustSample {
                 stamp: k as f64 * 0.002,
-                v0_z: 0.0,
-                arm_accel_z: 0.0,
+                vc_z: 0.0,
                 // On the ground at idle: the ground carries the rest of the weight.
                 thrust_z: -2.0,
                 lag: 0.02,

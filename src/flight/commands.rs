@@ -30,6 +30,9 @@ pub enum OperatorCommand {
         delta: f64,
         duration: f64,
     },
+    /// Switch the online thrust estimate's correction of the thrust feed-forward on or off;
+    /// the correction then moves at its bounded rate (`estimation::thrust`), never jumps.
+    ThrustEstimator(bool),
 }
 
 /// An operator command as a sample echoes it (Copy, allocation-free): every command the loop
@@ -50,6 +53,7 @@ pub enum CommandEcho {
         delta: f64,
         duration: f64,
     },
+    ThrustEstimator(bool),
 }
 
 impl CommandEcho {
@@ -73,6 +77,7 @@ impl CommandEcho {
                 delta: *delta,
                 duration: *duration,
             },
+            OperatorCommand::ThrustEstimator(on) => Self::ThrustEstimator(*on),
             OperatorCommand::Gains(_) | OperatorCommand::FeedForward(_) => return None,
         })
     }
@@ -97,6 +102,7 @@ impl CommandEcho {
                 delta,
                 duration,
             },
+            Self::ThrustEstimator(on) => OperatorCommand::ThrustEstimator(on),
         }
     }
 
@@ -116,6 +122,9 @@ impl CommandEcho {
                 delta,
                 duration,
             } => format!("step {output} {delta:?} {duration:?}"),
+            Self::ThrustEstimator(on) => {
+                format!("thrust-estimator {}", if *on { "on" } else { "off" })
+            }
         }
     }
 
@@ -135,6 +144,11 @@ impl CommandEcho {
                 output: w.next()?.parse().ok()?,
                 delta: w.next()?.parse().ok()?,
                 duration: w.next()?.parse().ok()?,
+            },
+            "thrust-estimator" => match w.next()? {
+                "on" => Self::ThrustEstimator(true),
+                "off" => Self::ThrustEstimator(false),
+                _ => return None,
             },
             _ => return None,
         })
@@ -277,6 +291,7 @@ impl Flight {
                 }
             }
             OperatorCommand::Kill => self.fire(FailsafeReason::Kill, t),
+            OperatorCommand::ThrustEstimator(on) => self.thrust_on = on,
             OperatorCommand::Gains(g) => {
                 // New gains are unproven until they fly calm (the divergence alarm's revert).
                 self.controller.set_gains(*g);

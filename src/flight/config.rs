@@ -34,7 +34,15 @@ pub struct FlightConfig {
     /// A growing-oscillation alarm reverts gains changed in flight to the last set that flew
     /// calm (`docs/safety.md`, "Divergence alarm"), default true; false: alarm only.
     pub revert_on_divergence: bool,
+    /// Correct the thrust feed-forward with the online thrust estimate (`docs/control.md`,
+    /// "Online thrust estimate"), default [`THRUST_ESTIMATOR_DEFAULT`]. The estimate runs and is
+    /// recorded either way; off, the feed-forward keeps the file's mass.
+    pub thrust_estimator: bool,
 }
+
+/// Whether flights correct their thrust feed-forward with the online estimate unless told
+/// otherwise (`--thrust-estimator`): measured in `docs/control.md`.
+pub const THRUST_ESTIMATOR_DEFAULT: bool = true;
 
 /// An axis-aligned box in the world frame [m] (NED).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -80,6 +88,7 @@ impl Default for FlightConfig {
             link_timeout: 0.1,
             geofence: None,
             revert_on_divergence: true,
+            thrust_estimator: THRUST_ESTIMATOR_DEFAULT,
         }
     }
 }

@@ -19,13 +19,14 @@ mod stop;
 mod tick;
 
 pub use commands::{check_step, CommandEcho, OperatorCommand};
-pub use config::{FlightConfig, Geofence, LinkStatus};
+pub use config::{FlightConfig, Geofence, LinkStatus, THRUST_ESTIMATOR_DEFAULT};
 pub use divergence::{Alarm, AlarmAction};
 pub use failsafe::{FailsafeEvent, FailsafeReason};
 pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
 
 use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer, Saturation};
+use crate::estimation::thrust::{ThrustEstimator, ThrustEstimatorConfig};
 use crate::flatness::{joint_references, FeedForwardMode, Nominal, Plan, SegmentKind, Workspace};
 use crate::link::{ActuatorCommand, BaseState, LinkMeasurement};
 use crate::vehicle::{ActuatorKind, Gains, Vehicle, GRAVITY};
@@ -91,6 +92,10 @@ pub struct Flight {
     /// The last operator command received (the gains and mode aside), and how many so far.
     last_command: Option<CommandEcho>,
     commands: u32,
+    /// The online thrust estimate (`estimation::thrust`) and whether it corrects the thrust
+    /// feed-forward now (`FlightConfig::thrust_estimator`).
+    thrust: ThrustEstimator,
+    thrust_on: bool,
 }
 
 /// Why a flight cannot be built.
@@ -163,6 +168,8 @@ impl Flight {
             gains_changed: false,
             last_command: None,
             commands: 0,
+            thrust: ThrustEstimator::new(vehicle.total_mass(), ThrustEstimatorConfig::default()),
+            thrust_on: config.thrust_estimator,
             vehicle,
             plan,
             config,
@@ -195,6 +202,10 @@ impl Flight {
     /// Plan time [s] (where along the flight plan the reference is).
     pub fn plan_time(&self) -> f64 {
         self.plan_t
+    }
+    /// The online thrust estimate, and whether it corrects the thrust feed-forward now.
+    pub fn thrust_estimate(&self) -> (&ThrustEstimator, bool) {
+        (&self.thrust, self.thrust_on)
     }
     /// The last nominal evaluated (dynamic state, mode's inputs) and its links.
     pub fn nominal(&self) -> Option<(&Nominal, &Workspace)> {

@@ -75,6 +75,13 @@ pub struct Sample {
     /// a sample whose count went up carries a new one (the record's command events).
     pub command: Option<super::CommandEcho>,
     pub commands: u32,
+    /// The online thrust estimate (`estimation::thrust`): the effective mass [kg] and its σ
+    /// [kg], the correction applied to the thrust feed-forward [-] (0.02: 2 % above the file's
+    /// mass), and whether the correction is on.
+    pub thrust_mass: f64,
+    pub thrust_mass_std: f64,
+    pub thrust_correction: f64,
+    pub thrust_on: bool,
 }
 
 /// The controller's gains as a sample carries them: the VTOL's, and each joint's in the
@@ -151,6 +158,10 @@ impl Sample {
             alarms: 0,
             command: None,
             commands: 0,
+            thrust_mass: f64::NAN,
+            thrust_mass_std: f64::NAN,
+            thrust_correction: 0.0,
+            thrust_on: false,
         }
     }
 }
@@ -212,6 +223,10 @@ impl Flight {
         s.alarms = self.alarms.raised;
         s.command = self.last_command;
         s.commands = self.commands;
+        s.thrust_mass = self.thrust.mass();
+        s.thrust_mass_std = self.thrust.mass_std();
+        s.thrust_correction = self.thrust.correction();
+        s.thrust_on = self.thrust_on;
         // End effectors by forward kinematics in the x–z plane: the measured state's (pitch and
         // relative joint angles) and the reference's (θ0^d and the absolute angles q^d).
         let v = &self.vehicle;

@@ -398,3 +398,52 @@ fn stable_gains_on_the_realistic_model_raise_no_alarm() {
     assert!(r.flight.failsafe().is_none());
     assert!(r.flight.alarms().is_empty(), "{:?}", r.flight.alarms());
 }
+
+/// The online thrust estimate in hover on the realistic model (seed 2: the plant is 53.6 g
+/// heavier than the file): it finds the plant's mass, the feed-forward follows at its bounded
+/// rate, and the operator's switch takes the correction back to 0 at the same rate, no jump.
+#[test]
+fn the_thrust_estimate_finds_the_plants_mass_and_its_switch_ramps() {
+    let v = Vehicle::from_toml(PAPER).unwrap();
+    let g = Gains::from_toml(GAINS, &v).unwrap();
+    let task = Trajectory::from_toml(C, &v).unwrap();
+    let mut r = Rig::with(v, g, task, ModelKind::Realistic, 2, FlightConfig::default());
+    r.hold_in_hover(20.0);
+    let m_true = r.link.sim().total_mass();
+    let file = r.flight.vehicle().total_mass();
+    assert!((m_true - file - 0.0536).abs() < 5e-4, "seed 2's mismatch");
+    let s = r.sample;
+    assert!(s.thrust_on);
+    assert!(
+        (s.thrust_mass - m_true).abs() < 0.005 * m_true && s.thrust_mass_std < 0.005,
+        "m̂ = {} ± {} kg, true {m_true} kg",
+        s.thrust_mass,
+        s.thrust_mass_std
+    );
+    assert!(
+        (s.thrust_correction - (s.thrust_mass / file - 1.0)).abs() < 2e-3,
+        "correction {} for m̂/m_file = {}",
+        s.thrust_correction,
+        s.thrust_mass / file
+    );
+    // Off in flight: the correction returns to 0 at 10 %/s at most.
+    r.command(OperatorCommand::ThrustEstimator(false));
+    let mut last = r.sample.thrust_correction;
+    let end = r.t() + 1.0;
+    while r.t() < end {
+        let t = r.t() + 0.002;
+        r.run(t);
+        let c = r.sample.thrust_correction;
+        assert!(
+            last - c <= 0.1 * 0.002 + 1e-12 && c <= last + 1e-12,
+            "{last} → {c}"
+        );
+        last = c;
+    }
+    assert_eq!(r.sample.thrust_correction, 0.0);
+    assert!(!r.sample.thrust_on);
+    // Still estimated, not applied.
+    assert!((r.sample.thrust_mass - m_true).abs() < 0.005 * m_true);
+    let echo = CommandEcho::of(&OperatorCommand::ThrustEstimator(false)).unwrap();
+    assert_eq!(CommandEcho::parse(&echo.name()), Some(echo));
+}

@@ -165,6 +165,11 @@ impl Flight {
             }
         }
 
+        // The online thrust estimate: the last tick's thrust against the measured acceleration;
+        // then the feed-forward's correction moves toward it at its bounded rate.
+        self.estimate_thrust(t, pitch, base, fresh && finite && !on_ground);
+        self.thrust.apply(dt, self.thrust_on);
+
         // Commands for the phase.
         cmd.vtol_due = true;
         cmd.arm_due = arm_due;
@@ -192,7 +197,9 @@ impl Flight {
                 saturation = self.track(t, None, dt, arm_due, cmd);
             }
             Phase::BlindDescent => {
-                let f = self.config.blind_thrust * self.vehicle.total_mass() * GRAVITY / r as f64;
+                // The best known mass: the file's, corrected by the thrust estimate.
+                let m = self.thrust.scale() * self.vehicle.total_mass();
+                let f = self.config.blind_thrust * m * GRAVITY / r as f64;
                 self.equal_speeds(self.vehicle.rotors.speed_for_thrust(f), cmd);
             }
             Phase::Landed => {
@@ -223,6 +230,46 @@ impl Flight {
         }
         self.watch_divergence(t, dt, pitch, controlled && cmd.armed, arm_due, cmd);
         self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
+    }
+
+    /// Feeds the online thrust estimate (`estimation::thrust`) one sample: the measured vertical
+    /// velocity of the system's CoM (P0's plus the arm's share, from the measured pitch, joint
+    /// angles and rates), and the thrust the last tick commanded along the measured body axis.
+    /// Only free flight along the plan (not the take-off or the landing, where the ground
+    /// carries part of the weight) updates it. Allocation-free.
+    fn estimate_thrust(&mut self, t: f64, pitch: f64, base: Option<&BaseState>, usable: bool) {
+        let Some(b) = base else {
+            return;
+        };
+        let free = usable
+            && matches!(
+                self.phase,
+                Phase::Plan(
+                    SegmentKind::Unfold
+                        | SegmentKind::Task
+                        | SegmentKind::Hover
+                        | SegmentKind::Fold
+                ) | Phase::Stopping
+                    | Phase::StepTest
+            );
+        // f0 = −u_t R0 e3 (CONVENTIONS §1): its world z part, with the collective the mixer gave.
+        let u_t: f64 = self.thrusts.iter().sum();
+        let thrust_z = -u_t * self.state.r0[(2, 2)];
+        // ṗ_C = ṗ_0 + Σ m_i ṙ_i / m_s (eq. 11–13).
+        let moment = self.vehicle.arms_first_moment_rate(
+            pitch,
+            self.state.omega0.y,
+            &self.state.theta,
+            &self.state.dtheta,
+        );
+        let sample = crate::estimation::thrust::ThrustSample {
+            stamp: b.stamp,
+            vc_z: b.v0_in_world.z + moment[1] / self.vehicle.total_mass(),
+            thrust_z,
+            lag: self.vehicle.rotors.time_constant + (t - b.stamp).clamp(0.0, 0.05),
+            airborne: free,
+        };
+        self.thrust.update(&sample);
     }
 
     /// The divergence alarm: feeds the detector this tick's errors and actuator limits, raises
@@ -352,7 +399,9 @@ impl Flight {
         arm_due: bool,
         cmd: &mut ActuatorCommand,
     ) -> Saturation {
-        let ff = nominal.lift(&self.vehicle);
+        let mut ff = nominal.lift(&self.vehicle);
+        // The thrust feed-forward with the estimated mass (1 with the estimate off).
+        ff.f0_d *= self.thrust.scale();
         // Minimal mode turns the absolute link references into relative ones with the measured
         // base pitch (CONVENTIONS §3).
         let measured = (
@@ -445,7 +494,8 @@ impl Flight {
         arm_due: bool,
         cmd: &mut ActuatorCommand,
     ) -> Saturation {
-        let m_s = self.vehicle.total_mass();
+        // The file's mass, corrected by the thrust estimate.
+        let m_s = self.thrust.scale() * self.vehicle.total_mass();
         let z =
             (self.descent_from[1] + rate * (t - self.phase_start)).min(self.vehicle.rest.z0 + 0.05);
         let ff = crate::flatness::FeedForward3d {

@@ -130,13 +130,15 @@ fn compare_threads() -> Option<usize> {
 }
 
 /// Flies the table's runs on up to four threads; `progress(done, total, trajectory, mode,
-/// seed)` is called as each run ends.
+/// seed)` is called as each run ends. `thrust_estimator`: the flights correct their thrust
+/// feed-forward with the online estimate (off: as the paper).
 pub fn table(
     vehicle: &Vehicle,
     gains: &Gains,
     site: &Site,
     model: ModelKind,
     state: StatePath,
+    thrust_estimator: bool,
     progress: impl Fn(usize, usize, &str, FeedForwardMode, u64) + Sync,
 ) -> Result<Table, StationError> {
     let seeds = seeds(model);
@@ -163,7 +165,10 @@ pub fn table(
                 setup_for(vehicle, gains, site, task),
                 *mode,
                 link,
-                run::StartOptions::default(),
+                run::StartOptions {
+                    thrust_estimator,
+                    ..run::StartOptions::default()
+                },
             )
             .map(|o| o.report)
         },
@@ -226,6 +231,8 @@ pub struct DecomposeRow {
 
 /// The one-at-a-time table (issue 17): `task` in `mode` on the realistic model with each of its
 /// imperfections alone, with none, and with all, over seeds 1–5: what limits the accuracy.
+/// `thrust_estimator`: the flights correct their thrust feed-forward with the online estimate.
+#[allow(clippy::too_many_arguments)]
 pub fn decompose(
     vehicle: &Vehicle,
     gains: &Gains,
@@ -233,6 +240,7 @@ pub fn decompose(
     task: &Trajectory,
     mode: FeedForwardMode,
     state: StatePath,
+    thrust_estimator: bool,
     progress: impl Fn(usize, usize) + Sync,
 ) -> Result<Vec<DecomposeRow>, StationError> {
     use crate::sim::Imperfections;
@@ -261,7 +269,10 @@ pub fn decompose(
                 setup_for(vehicle, gains, site, task),
                 mode,
                 link,
-                run::StartOptions::default(),
+                run::StartOptions {
+                    thrust_estimator,
+                    ..run::StartOptions::default()
+                },
             )
             .map(|o| o.report)
         },

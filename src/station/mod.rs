@@ -45,7 +45,7 @@ pub use readiness::{readiness, readiness_cached, PlanChecks, Readiness};
 pub use report::RunSummary;
 pub use run::{fly, start, FlightOutcome, RunningFlight, StartFailed, StartOptions};
 pub use setup::{
-    companion, is_rrd, text_record_path, FlightSetup, LinkKind, RecordMeta, RecordedMeta,
+    companion, is_rrd, on_off, text_record_path, FlightSetup, LinkKind, RecordMeta, RecordedMeta,
     DEFAULT_RATES,
 };
 

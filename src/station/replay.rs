@@ -26,6 +26,9 @@ pub struct Replay {
     pub schedule: Vec<(u64, OperatorCommand)>,
     /// The record's metadata, for the replay's own record.
     pub meta: RecordMeta,
+    /// Whether the online thrust estimate corrected the feed-forward (`off` for records from
+    /// before it existed).
+    pub thrust_estimator: bool,
 }
 
 fn bad(path: &std::path::Path, field: &str, why: impl std::fmt::Display) -> StationError {
@@ -177,6 +180,17 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
             faults.push((t, k));
         }
     }
+    let thrust_estimator = match record.meta(key::THRUST_ESTIMATOR) {
+        None | Some("off") => false,
+        Some("on") => true,
+        Some(other) => {
+            return Err(bad(
+                path,
+                key::THRUST_ESTIMATOR,
+                format!("`{other}` is neither on nor off"),
+            ))
+        }
+    };
     let mut schedule = Vec::new();
     let mut current = gains.clone();
     for e in record.events() {
@@ -249,5 +263,6 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         },
         faults,
         schedule,
+        thrust_estimator,
     })
 }

@@ -48,6 +48,10 @@ pub struct StartOptions {
     /// A replay's operator commands, each at the tick it took effect in the record
     /// ([`super::replay`]); the loop then starts nothing itself.
     pub schedule: Vec<(u64, crate::flight::OperatorCommand)>,
+    /// Correct the thrust feed-forward with the online thrust estimate
+    /// (`FlightConfig::thrust_estimator`; `--thrust-estimator`), default
+    /// [`crate::flight::THRUST_ESTIMATOR_DEFAULT`]. The record says which (`thrust_estimator`).
+    pub thrust_estimator: bool,
 }
 
 impl Default for StartOptions {
@@ -63,6 +67,7 @@ impl Default for StartOptions {
             live_samples: false,
             stability_check: None,
             schedule: Vec::new(),
+            thrust_estimator: crate::flight::THRUST_ESTIMATOR_DEFAULT,
         }
     }
 }
@@ -144,18 +149,22 @@ pub fn start<P: Plant + 'static>(
     let max_time = options
         .max_time
         .unwrap_or_else(|| ready.plan.duration() + 30.0);
+    let config = crate::flight::FlightConfig {
+        thrust_estimator: options.thrust_estimator,
+        ..ready.config
+    };
     let flight = match Flight::new(
         setup.vehicle.clone(),
         setup.gains.clone(),
         ready.plan,
-        ready.config,
+        config,
     ) {
         Ok(f) => f,
         Err(e) => fail!(StationError::BadInput(format!(
             "--vtol-rate/--arm-rate: {e}"
         ))),
     };
-    let mut sinks = match record_sinks(&setup) {
+    let mut sinks = match record_sinks(&setup, options.thrust_estimator) {
         Ok(s) => s,
         Err(e) => fail!(e),
     };
@@ -354,11 +363,16 @@ impl RunningFlight {
 }
 
 /// The record, Rerun and live-viewer sinks `setup` asks for.
-pub fn record_sinks(setup: &FlightSetup) -> Result<Sinks, StationError> {
+pub fn record_sinks(setup: &FlightSetup, thrust_estimator: bool) -> Result<Sinks, StationError> {
     let v = &setup.vehicle;
     let (writer, rerun) = match &setup.record {
         Some((path, meta)) => {
-            let pairs = meta.pairs();
+            let mut pairs = meta.pairs();
+            // What the loop flies with, from the flight's own options (a replay reads it back).
+            pairs.push((
+                super::setup::key::THRUST_ESTIMATOR,
+                super::setup::on_off(thrust_estimator).to_string(),
+            ));
             let pairs: Vec<(&str, &str)> = pairs.iter().map(|(k, v)| (*k, v.as_str())).collect();
             // A `.rrd` path gets the Rerun recording, with the text record beside it.
             let rec_path = super::text_record_path(path);

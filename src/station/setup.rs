@@ -98,6 +98,9 @@ pub mod key {
     pub const TRAJECTORY_TEXT: &str = "trajectory_text";
     pub const STATION: &str = "station";
     pub const WITHOUT: &str = "without";
+    /// `on` or `off`: whether the online thrust estimate corrected the thrust feed-forward
+    /// (absent in older records, which flew without it).
+    pub const THRUST_ESTIMATOR: &str = "thrust_estimator";
     /// Written by the record writer itself.
     pub const SOFTWARE: &str = "software";
     pub const DATE: &str = "date";
@@ -117,6 +120,7 @@ pub struct RecordedMeta {
     pub date: Option<String>,
     pub station: Option<String>,
     pub without: Option<String>,
+    pub thrust_estimator: Option<String>,
 }
 
 impl RecordedMeta {
@@ -179,7 +183,17 @@ impl RecordMeta {
             date: get(key::DATE),
             station: get(key::STATION),
             without: get(key::WITHOUT),
+            thrust_estimator: get(key::THRUST_ESTIMATOR),
         }
+    }
+}
+
+/// `on` or `off`, as a record and `--thrust-estimator` write a switch.
+pub fn on_off(on: bool) -> &'static str {
+    if on {
+        "on"
+    } else {
+        "off"
     }
 }
 

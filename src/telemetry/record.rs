@@ -133,6 +133,9 @@ impl RecordWriter {
         for a in 1..=arms {
             h.push_str(&format!(",true_ee_x_{a},true_ee_z_{a}"));
         }
+        // Last, so that readers of older records (which end before them) find every other
+        // column where it was.
+        h.push_str(",thrust_mass_kg,thrust_mass_std_kg,thrust_correction");
         writeln!(out, "{h}")?;
         Ok(Self {
             out,
@@ -284,6 +287,10 @@ impl RecordWriter {
                 l.push(',');
                 num(l, v);
             }
+        }
+        for v in [s.thrust_mass, s.thrust_mass_std, s.thrust_correction] {
+            l.push(',');
+            num(l, v);
         }
         l.push('\n');
         self.out.write_all(l.as_bytes())?;

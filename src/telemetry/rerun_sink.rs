@@ -27,8 +27,8 @@ pub fn spawn_viewer() -> Result<&'static str, String> {
 pub const BATCH: usize = 25;
 
 // Each batch carries the tick, the loop's time and the wall time once per entity. Related series
-// share an entity as instances of one `Scalars` batch (named by a static `SeriesLines`): 16
-// entities for the paper's vehicle instead of 45, which is what a chunk costs.
+// share an entity as instances of one `Scalars` batch (named by a static `SeriesLines`): 17
+// entities for the paper's vehicle instead of 48, which is what a chunk costs.
 
 /// How often the 3D scene is logged: every 20 ticks, 25 Hz at 500 Hz.
 pub const SCENE_EVERY: u64 = 20;
@@ -247,6 +247,14 @@ impl RerunSink {
                 ("arm_age_ms".into(), |s, _| s.arm_age * 1e3, 0),
                 ("vtol_errors".into(), |s, _| s.vtol_errors as f64, 0),
                 ("arm_errors".into(), |s, _| s.arm_errors as f64, 0),
+            ],
+        ));
+        g.push((
+            "thrust_estimate".into(),
+            vec![
+                ("mass_kg".into(), |s, _| s.thrust_mass, 0),
+                ("mass_std_kg".into(), |s, _| s.thrust_mass_std, 0),
+                ("correction".into(), |s, _| s.thrust_correction, 0),
             ],
         ));
         g

@@ -605,6 +605,57 @@ impl Vehicle {
             k += arm.links.len();
         }
     }
+
+    /// The rate of the arms' first moment about P0 in the world x–z plane, `Σ m_i ṙ_i` [kg m/s]:
+    /// r_i from P0 to each link's CoM and to each motor mass (at its joint), with the file's
+    /// masses and attachments, from the pitch θ0 and its rate θ̇0 and the flat relative joint
+    /// angles and rates (eq. 12–13, CONVENTIONS §1). `d/dt R(q) v = q̇ R'(q) v` with
+    /// `R'(q) v = (−s v_x + c v_z, −c v_x − s v_z)`. The system's CoM then moves at
+    /// `ṗ_C = ṗ_0 + Σ m_i ṙ_i / m_s`. Allocates nothing.
+    ///
+    /// ```
+    /// # use pam_station::vehicle::Vehicle;
+    /// let v = Vehicle::from_toml(include_str!("../../assets/vehicles/paper-2dof.toml")).unwrap();
+    /// // Hanging straight down, the whole arm swinging at 1 rad/s about its first joint:
+    /// // 0.145 kg · 0.145 m/s + 0.123 kg · (0.29 + 0.125) m/s along +x.
+    /// let h = v.arms_first_moment_rate(0.0, 0.0, &[0.0, 0.0], &[1.0, 0.0]);
+    /// assert!((h[0] - 0.07207).abs() < 1e-12 && h[1].abs() < 1e-12);
+    /// ```
+    pub fn arms_first_moment_rate(
+        &self,
+        theta0: f64,
+        dtheta0: f64,
+        theta: &[f64],
+        dtheta: &[f64],
+    ) -> [f64; 2] {
+        let turn = |q: f64, dq: f64, v: [f64; 2]| {
+            let (s, c) = q.sin_cos();
+            [dq * (-s * v[0] + c * v[1]), dq * (-c * v[0] - s * v[1])]
+        };
+        let mut out = [0.0; 2];
+        let mut k = 0;
+        for arm in &self.arms {
+            // The first joint turns with the base.
+            let mut joint = turn(theta0, dtheta0, arm.attachment);
+            let (mut q, mut dq) = (theta0, dtheta0);
+            for link in &arm.links {
+                let (t, dt) = (
+                    theta.get(k).copied().unwrap_or(0.0),
+                    dtheta.get(k).copied().unwrap_or(0.0),
+                );
+                q += t;
+                dq += dt;
+                let com = turn(q, dq, link.d);
+                for a in 0..2 {
+                    out[a] += link.motor_mass * joint[a] + link.mass * (joint[a] + com[a]);
+                }
+                let next = turn(q, dq, link.d_bar());
+                joint = [joint[0] + next[0], joint[1] + next[1]];
+                k += 1;
+            }
+        }
+        out
+    }
 }
 
 #[cfg(test)]
