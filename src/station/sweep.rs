@@ -825,7 +825,13 @@ pub fn fly_runs(
                 record: None,
                 viewer: None,
             };
-            match run::start(setup, sweep.feedforward, link, run::StartOptions::default()) {
+            // As `compare`: the paper's loop, without the online thrust estimate, so that a
+            // study of the model's imperfections sees them (docs/sweeps.md).
+            let options = run::StartOptions {
+                thrust_estimator: false,
+                ..run::StartOptions::default()
+            };
+            match run::start(setup, sweep.feedforward, link, options) {
                 Ok(f) => f.finish().map(|o| Ok(o.report)),
                 // Refused at arming (bad input): a row, not the end of the sweep.
                 Err(failed) if failed.error.is_bad_input() => Ok(Err(failed.error.to_string())),
