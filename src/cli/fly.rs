@@ -123,8 +123,9 @@ pub struct FlyArgs {
     pub fault: Vec<String>,
     /// Correct the thrust feed-forward with the online estimate of the vehicle's effective mass
     /// (measured vertical acceleration against the commanded thrust, at most 10 % of the weight
-    /// per second; docs/control.md). On by default: it halves the P0 error of the realistic
-    /// model's mass mismatch. Off, it is still estimated and recorded, not applied.
+    /// per second; docs/control.md). On by default: it removes the height offset of the
+    /// realistic model's mass mismatch (Table II's dynamic P0 error 21–23 → 3–8 mm) and of a
+    /// grasped payload. Off, it is still estimated and recorded, not applied.
     #[arg(long, value_enum, default_value = "on", value_name = "on|off")]
     pub thrust_estimator: OnOff,
 }
