@@ -17,6 +17,7 @@ pub mod estimation;
 pub mod flatness;
 pub mod flight;
 pub mod hil;
+pub mod identification;
 pub mod link;
 pub mod sim;
 pub mod station;

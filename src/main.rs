@@ -99,6 +99,17 @@ enum Command {
     /// records each servo's encoder zero and checks its direction against the gravity load, into
     /// the calibration file that the vehicle file names.
     Calibrate(cli::workflows::CalibrateArgs),
+    /// Identify the vehicle's mass properties before the first flight: a short calibration
+    /// flight (hover, then an excitation of the arm and the base, checked for feasibility),
+    /// and least squares on the floating base's force equation, linear in the total mass, the
+    /// arm's attachment offset and each link's first moment. Prints each estimate ± σ against
+    /// the vehicle file (and, in simulation, the plant's truth) and the condition number;
+    /// writes the identified-parameters file beside the joint calibration, which `fly` then
+    /// applies (`--no-identified` not to). The vehicle file is never changed.
+    ///
+    /// Exit 1 when the data do not identify every parameter (no file is written), 2 on bad
+    /// input (an infeasible excitation among them), 4 when the flight ended in a failsafe.
+    Identify(cli::identify::IdentifyArgs),
     /// Motor test before the first flight: spins each rotor alone, in order, at low speed for
     /// 1 s, after a confirmation, and checks the order and spin direction against the motor
     /// telemetry. Exit code 1 when a rotor fails.
@@ -119,6 +130,7 @@ fn main() {
         Some(Command::Inspect(args)) => cli::inspect::run(args),
         Some(Command::Replay(args)) => cli::replay::run(args).map(exit_with),
         Some(Command::Calibrate(args)) => cli::workflows::calibrate(args),
+        Some(Command::Identify(args)) => cli::identify::run(args).map(exit_with),
         Some(Command::MotorTest(args)) => cli::workflows::motor_test(args).map(exit_with),
         Some(Command::Gui(args)) => app::run(args),
         None => app::run(app::GuiArgs {

@@ -38,6 +38,7 @@ fn setup(task: &str, record: Option<std::path::PathBuf>) -> FlightSetup {
         trajectory_text: preset("c").into(),
         station: None,
         without: String::new(),
+        identified: None,
     };
     FlightSetup {
         site: station::load_site(None).expect("the lab site"),

@@ -304,6 +304,7 @@ impl StationApp {
                 trajectory_text: task.to_toml(&self.vehicle),
                 without: String::new(),
                 station: Some("gui".to_string()),
+                identified: None,
             };
             (path, meta)
         });

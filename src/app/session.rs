@@ -354,6 +354,7 @@ impl Session {
             live_samples: true,
             stability_check: Some(self.choice.analysis_model()),
             schedule: Vec::new(),
+            plant_vehicle: None,
         };
         let recording = setup.record.as_ref().map(|(p, _)| p.clone());
         match station::start(setup, mode, *link, options) {

@@ -90,6 +90,14 @@ pub struct FlyArgs {
     /// Keep only these imperfections of the realistic model on (the same names as --without).
     #[arg(long, value_name = "LIST")]
     pub only: Option<String>,
+    /// Apply these identified parameters (`pam-station identify`) to the vehicle [default: the
+    /// vehicle's identified-parameters file beside its joint calibration, when present and
+    /// identified on this same link; the record names the file used, or `none`].
+    #[arg(long, value_name = "F", conflicts_with = "no_identified")]
+    pub identified: Option<PathBuf>,
+    /// Fly the vehicle file's nominal values even when an identified-parameters file exists.
+    #[arg(long)]
+    pub no_identified: bool,
     /// Print the summary as JSON (CONVENTIONS §4).
     #[arg(long)]
     pub json: bool,
@@ -333,11 +341,32 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             LinkChoice::Serial { vtol, arm, mocap }
         }
     };
+    // The identified values, applied to a copy of the vehicle (the file keeps its own).
+    let (_, vsource) = load_vehicle(args.vehicle.as_deref())?;
+    let mut id_warnings = Vec::new();
+    let identified = station::identify::for_flight(
+        &vehicle,
+        &vsource,
+        args.identified.as_deref(),
+        args.no_identified,
+        &station::identify::link_source(&choice),
+        &mut id_warnings,
+    )?;
+    for w in &id_warnings {
+        eprintln!("warning: {w}");
+    }
+    let file_vehicle = vehicle.clone();
+    let vehicle = match &identified {
+        Some(u) => {
+            eprintln!("identified: flying the values of {}", u.source.name);
+            u.params.apply(&vehicle)
+        }
+        None => vehicle,
+    };
     let record = match &args.record {
         Some(path) => {
-            let (_, vsource) = load_vehicle(args.vehicle.as_deref())?;
-            let (_, gsource) = load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
-            let (_, tsource) = load_trajectory(&args.trajectory, &vehicle)?;
+            let (_, gsource) = load_gains(args.gains.as_deref(), &file_vehicle, &vsource)?;
+            let (_, tsource) = load_trajectory(&args.trajectory, &file_vehicle)?;
             let simulated = link_kind == LinkKind::Sim;
             let meta = RecordMeta {
                 trajectory: task.name.clone(),
@@ -357,6 +386,9 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                 trajectory_text: tsource.text,
                 station: None,
                 without: without.names(),
+                identified: identified
+                    .as_ref()
+                    .map(|u| (u.source.name.clone(), u.source.text.clone())),
             };
             Some((path.clone(), meta))
         }
@@ -377,7 +409,9 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         }
         LinkChoice::Sim { .. } => Vec::new(),
     };
-    let connected = station::connect(&choice, &vehicle, &calibration)?;
+    // The plant is the vehicle as built (the simulator draws its own mismatch on the file's
+    // values); only the station's model takes the identified ones.
+    let connected = station::connect(&choice, &file_vehicle, &calibration)?;
     for w in &connected.warnings {
         eprintln!("warning: {w}");
     }
@@ -394,6 +428,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         clock,
         faults,
         stability_check: Some(choice.analysis_model()),
+        plant_vehicle: identified.is_some().then(|| file_vehicle.clone()),
         ..StartOptions::default()
     };
     let r = station::fly(s, mode, connected.link, options)?.report;

@@ -3,6 +3,7 @@
 
 pub mod fly;
 pub mod hil;
+pub mod identify;
 pub mod inspect;
 pub mod nominal;
 pub mod plot;

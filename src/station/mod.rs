@@ -12,7 +12,9 @@
 //! - [`compare`]: the paper's Table II in simulation;
 //! - [`figures`]: figures from records and sweeps (SVG, PNG);
 //! - [`sweep`]: parameter studies over seeds, imperfection sizes, gains and the task;
-//! - [`calibration`]: the joint calibration's maths.
+//! - [`calibration`]: the joint calibration's maths;
+//! - [`identify`]: the calibration flight that identifies the mass properties, and the
+//!   identified-parameters file a flight applies.
 //!
 //! Below it: `flight` (the loop), `link` (the seam to the vehicle), `telemetry`, and the pure
 //! maths (`vehicle`, `flatness`, `control`, `sim`, `estimation`). `docs/architecture.md` draws
@@ -26,6 +28,7 @@ mod error;
 pub mod faults;
 pub mod figures;
 pub mod flights;
+pub mod identify;
 pub mod readiness;
 pub mod replay;
 pub mod report;

@@ -122,7 +122,24 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
     }
     let vehicle_text =
         text(record, key::VEHICLE).ok_or_else(|| bad(path, key::VEHICLE, "missing"))?;
-    let vehicle = Vehicle::from_toml(&vehicle_text).map_err(|e| bad(path, key::VEHICLE, e))?;
+    let file_vehicle = Vehicle::from_toml(&vehicle_text).map_err(|e| bad(path, key::VEHICLE, e))?;
+    // The identified values the flight applied to its vehicle, applied again.
+    let identified = match text(record, key::IDENTIFIED) {
+        Some(t) => Some((
+            record
+                .meta(key::IDENTIFIED_FILE)
+                .unwrap_or("(recorded)")
+                .to_string(),
+            t,
+        )),
+        None => None,
+    };
+    let vehicle = match &identified {
+        Some((_, t)) => crate::vehicle::IdentifiedParams::from_toml(t, &file_vehicle)
+            .map_err(|e| bad(path, key::IDENTIFIED, e))?
+            .apply(&file_vehicle),
+        None => file_vehicle,
+    };
     let gains_text = text(record, key::GAINS).ok_or_else(|| bad(path, key::GAINS, "missing"))?;
     let gains = Gains::from_toml(&gains_text, &vehicle).map_err(|e| bad(path, key::GAINS, e))?;
     let task_text = text(record, key::TRAJECTORY_TEXT)
@@ -227,6 +244,7 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         trajectory_text: task_text,
         station: Some(format!("replay of {}", path.display())),
         without: without.names(),
+        identified,
     };
     Ok(Replay {
         meta,

@@ -48,6 +48,10 @@ pub struct StartOptions {
     /// A replay's operator commands, each at the tick it took effect in the record
     /// ([`super::replay`]); the loop then starts nothing itself.
     pub schedule: Vec<(u64, crate::flight::OperatorCommand)>,
+    /// The vehicle as built, for the stability check's plant, when the station's model of it
+    /// differs (identified values, `pam-station identify`): the analysis adds the realistic
+    /// model's offset to the plant's own attachment. `None`: the setup's vehicle.
+    pub plant_vehicle: Option<crate::vehicle::Vehicle>,
 }
 
 impl Default for StartOptions {
@@ -63,6 +67,7 @@ impl Default for StartOptions {
             live_samples: false,
             stability_check: None,
             schedule: Vec::new(),
+            plant_vehicle: None,
         }
     }
 }
@@ -129,7 +134,7 @@ pub fn start<P: Plant + 'static>(
     let mut not_ready = ready.not_ready.clone();
     if let Some((model, state)) = options.stability_check {
         not_ready.extend(super::stability::arming_refusal(
-            &setup.vehicle,
+            options.plant_vehicle.as_ref().unwrap_or(&setup.vehicle),
             &setup.gains,
             model,
             state,

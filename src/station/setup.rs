@@ -77,6 +77,10 @@ pub struct RecordMeta {
     /// The realistic model's imperfections switched off (`--without`), comma-separated; empty
     /// when none (then the record has no such line).
     pub without: String,
+    /// The identified-parameters file the flight applied to the vehicle (`pam-station
+    /// identify`): its name and text; `None` when it flew the vehicle file's values (the record
+    /// then says `identified_file: none`).
+    pub identified: Option<(String, String)>,
 }
 
 /// The metadata keys, as written in a record.
@@ -98,6 +102,8 @@ pub mod key {
     pub const TRAJECTORY_TEXT: &str = "trajectory_text";
     pub const STATION: &str = "station";
     pub const WITHOUT: &str = "without";
+    pub const IDENTIFIED_FILE: &str = "identified_file";
+    pub const IDENTIFIED: &str = "identified";
     /// Written by the record writer itself.
     pub const SOFTWARE: &str = "software";
     pub const DATE: &str = "date";
@@ -161,6 +167,13 @@ impl RecordMeta {
         }
         if !self.without.is_empty() {
             p.push((key::WITHOUT, self.without.clone()));
+        }
+        match &self.identified {
+            Some((file, text)) => {
+                p.push((key::IDENTIFIED_FILE, file.clone()));
+                p.push((key::IDENTIFIED, text.clone()));
+            }
+            None => p.push((key::IDENTIFIED_FILE, "none".into())),
         }
         p
     }
@@ -226,6 +239,7 @@ mod tests {
             trajectory_text: "name = \"c\"".into(),
             station: None,
             without: String::new(),
+            identified: None,
         };
         let pairs = meta.pairs();
         assert_eq!(pairs[0], ("trajectory", "c".to_string()));

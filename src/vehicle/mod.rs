@@ -15,6 +15,7 @@ mod calibration;
 mod error;
 mod file;
 mod gains;
+mod identified;
 mod kinematics;
 mod site;
 
@@ -25,6 +26,9 @@ pub use calibration::{
 pub(crate) use error::finite as finite_field;
 pub use error::{parse_toml, DescError};
 pub use gains::{ArmGains, Gains, VtolGains};
+pub use identified::{
+    IdentifiedArm, IdentifiedLink, IdentifiedParams, MASS_FACTOR, MAX_ATTACHMENT_M,
+};
 pub use kinematics::{rotate_xz, Transmissions, MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 pub use site::Site;
 

@@ -1,0 +1,375 @@
+//! `pam-station identify`: the calibration flight that identifies the vehicle's mass
+//! properties (`docs/identification.md`).
+
+use super::{load_gains, load_trajectory, load_vehicle, Fail};
+use pam_station::identification::{Identification, Quantity};
+use pam_station::link::StatePath;
+use pam_station::sim::{Imperfections, ModelKind};
+use pam_station::station::identify::{self as ident, CalibrationSpec, Truth};
+use pam_station::station::{self, LinkChoice};
+use pam_station::vehicle::Vehicle;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct IdentifyArgs {
+    /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
+    #[arg(long, value_name = "F")]
+    pub vehicle: Option<PathBuf>,
+    /// Gains file the calibration flies [default: the one the vehicle file names].
+    #[arg(long, value_name = "G")]
+    pub gains: Option<PathBuf>,
+    /// Simulation model (identification is what the realistic model's mismatch calls for).
+    #[arg(long, value_enum, default_value = "realistic")]
+    pub model: super::sim::Model,
+    /// Seed of the realistic model's mismatch and noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Which vehicle flies the calibration.
+    #[arg(long, value_enum, default_value = "sim")]
+    pub link: super::fly::LinkArg,
+    /// The VTOL's serial port (with `--link serial`).
+    #[arg(long, value_name = "PATH")]
+    pub vtol: Option<String>,
+    /// The arm bus's serial port (with `--link serial`).
+    #[arg(long, value_name = "PATH")]
+    pub arm: Option<String>,
+    /// Joint calibration file (with `--link serial`) [default: the one the vehicle names].
+    #[arg(long, value_name = "F")]
+    pub calibration: Option<PathBuf>,
+    /// The excitation to fly instead of the built-in one: a preset name or a trajectory file
+    /// (its task is what the estimator sees, with the unfolding and folding around it).
+    #[arg(long, value_name = "T")]
+    pub excitation: Option<String>,
+    /// Write the identified parameters here [default: beside the joint calibration,
+    /// `<vehicle>-identified.toml` in the folder of the file the vehicle's `calibration` names].
+    #[arg(long, value_name = "F")]
+    pub out: Option<PathBuf>,
+    /// Estimate and print, but write no file.
+    #[arg(long)]
+    pub no_write: bool,
+    /// Keep the calibration flight's record here (read it with `pam-station inspect`).
+    #[arg(long, value_name = "F")]
+    pub record: Option<PathBuf>,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar (one shows on standard error when it is a terminal).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
+    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
+    let (gains, gsource) = load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
+    let site = super::load_site(None)?;
+    let task = match &args.excitation {
+        Some(t) => load_trajectory(t, &vehicle)?.0,
+        None => ident::excitation(&vehicle),
+    };
+    let model = ModelKind::from(args.model);
+    let choice = match args.link {
+        super::fly::LinkArg::Sim => LinkChoice::Sim {
+            model,
+            seed: args.seed,
+            state: StatePath::Sim,
+            without: Imperfections::default(),
+        },
+        super::fly::LinkArg::Serial => {
+            let (Some(vtol), Some(arm)) = (args.vtol.clone(), args.arm.clone()) else {
+                return Err(Fail::BadInput(
+                    "--link serial needs --vtol PATH and --arm PATH".into(),
+                ));
+            };
+            LinkChoice::Serial {
+                vtol,
+                arm,
+                mocap: None,
+            }
+        }
+    };
+    let joints = match &choice {
+        LinkChoice::Serial { .. } => {
+            let cal = station::load_calibration(
+                args.calibration.as_deref(),
+                &vehicle,
+                vsource.dir.as_deref(),
+            )?;
+            if let Some(w) = &cal.warning {
+                eprintln!("warning: {w}");
+            }
+            cal.joints
+        }
+        LinkChoice::Sim { .. } => Vec::new(),
+    };
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| ident::identified_path(&vehicle, &vsource));
+    if let Some(r) = &args.record {
+        super::refuse_overwrite("--record", r, &[out.clone()])?;
+    }
+    let source = ident::link_source(&choice);
+    let bar = super::progress::Bar::new(1000, "‰ of the calibration flight", args.quiet);
+    let outcome = ident::calibrate(
+        CalibrationSpec {
+            vehicle: vehicle.clone(),
+            vehicle_source: vsource.clone(),
+            gains,
+            gains_source: gsource,
+            site,
+            choice,
+            joints,
+            task,
+            record: args.record.clone(),
+        },
+        |f| bar.set((f * 1000.0) as usize),
+    );
+    bar.finish();
+    let outcome = match outcome? {
+        ident::Calibrated::Done(o) => o,
+        ident::Calibrated::Failsafe(why) => {
+            eprintln!("error: {why}");
+            return Ok(4);
+        }
+    };
+    let id = &outcome.identification;
+    let params = ident::params_of(
+        &vehicle,
+        id,
+        &source,
+        &pam_station::telemetry::record::utc_now(),
+    );
+    let mut written = None;
+    if let Some(p) = &params {
+        if !args.no_write {
+            let text = p
+                .to_toml()
+                .map_err(|e| Fail::Runtime(format!("writing {}: {e}", out.display())))?;
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| {
+                    Fail::BadInput(format!(
+                        "--out {}: cannot create its folder: {e}",
+                        out.display()
+                    ))
+                })?;
+            }
+            std::fs::write(&out, text).map_err(|e| {
+                Fail::BadInput(format!("--out {}: cannot write: {e}", out.display()))
+            })?;
+            written = Some(out.clone());
+        }
+    }
+    let missing = id.properties.not_identified();
+    if args.json {
+        println!(
+            "{}",
+            json(
+                &vehicle,
+                id,
+                outcome.truth.as_ref(),
+                &source,
+                written.as_ref(),
+                &missing
+            )
+        );
+    } else {
+        for line in text(
+            &vehicle,
+            id,
+            outcome.truth.as_ref(),
+            &source,
+            outcome.flight_s,
+        ) {
+            println!("{line}");
+        }
+        match (&written, &params) {
+            (Some(p), _) => println!("wrote {}", p.display()),
+            (None, Some(_)) => println!("no file written (--no-write)"),
+            (None, None) => {}
+        }
+    }
+    if !missing.is_empty() {
+        eprintln!(
+            "error: the calibration data do not identify everything, so no file was written: {}",
+            missing.join("; ")
+        );
+        return Ok(1);
+    }
+    Ok(0)
+}
+
+fn pm<const N: usize>(q: &Quantity<N>, scale: f64, digits: usize) -> String {
+    let parts: Vec<String> = (0..N)
+        .map(|i| {
+            format!(
+                "{:.*} ± {:.*}",
+                digits,
+                q.value[i] * scale,
+                digits,
+                q.std[i] * scale
+            )
+        })
+        .collect();
+    let s = if N == 1 {
+        parts.join("")
+    } else {
+        format!("({})", parts.join(", "))
+    };
+    match &q.status {
+        pam_station::identification::Status::Identified => s,
+        pam_station::identification::Status::NotIdentified(why) => {
+            format!("{s}  NOT IDENTIFIED: {why}")
+        }
+    }
+}
+
+/// The human-readable report: each estimate ± σ against the file's value and, in simulation,
+/// the plant's truth.
+fn text(
+    vehicle: &Vehicle,
+    id: &Identification,
+    truth: Option<&Truth>,
+    source: &str,
+    flight_s: f64,
+) -> Vec<String> {
+    let p = &id.properties;
+    let mut out = vec![format!(
+        "identification of `{}` ({source}): {:.1} s flight, {} filtered samples over {:.1} s, state latency {:.0} ms, condition number {:.1}",
+        vehicle.name,
+        flight_s,
+        id.samples,
+        id.span,
+        id.latency * 1e3,
+        id.estimate.condition_number
+    )];
+    let t = |f: &dyn Fn(&Truth) -> String| {
+        truth.map_or(String::new(), |tr| format!(", truth {}", f(tr)))
+    };
+    out.push(format!(
+        "  total mass        {} g   (file {:.1} g{})",
+        pm(&p.total_mass, 1e3, 1),
+        vehicle.total_mass() * 1e3,
+        t(&|tr| format!("{:.1} g", tr.total_mass * 1e3))
+    ));
+    let mut k = 0;
+    for (i, (a, va)) in p.arms.iter().zip(&vehicle.arms).enumerate() {
+        out.push(format!(
+            "  arm {} attachment {} mm   (file ({:.1}, {:.1}) mm{})",
+            i + 1,
+            pm(&a.attachment, 1e3, 1),
+            va.attachment[0] * 1e3,
+            va.attachment[1] * 1e3,
+            t(&|tr| {
+                let x = tr.attachments.get(i).copied().unwrap_or([f64::NAN; 2]);
+                format!("({:.1}, {:.1}) mm", x[0] * 1e3, x[1] * 1e3)
+            })
+        ));
+        for (j, (l, vl)) in a.links.iter().zip(&va.links).enumerate() {
+            let kk = k;
+            out.push(format!(
+                "  link {}_{} m·d      {} g·m   (file ({:.2}, {:.2}) g·m{})",
+                i + 1,
+                j + 1,
+                pm(&l.first_moment, 1e3, 2),
+                vl.mass * vl.d[0] * 1e3,
+                vl.mass * vl.d[1] * 1e3,
+                t(&|tr| {
+                    let x = tr
+                        .link_first_moments
+                        .get(kk)
+                        .copied()
+                        .unwrap_or([f64::NAN; 2]);
+                    format!("({:.2}, {:.2}) g·m", x[0] * 1e3, x[1] * 1e3)
+                })
+            ));
+            out.push(format!(
+                "  link {}_{} mass     {} g   (file {:.1} g{})",
+                i + 1,
+                j + 1,
+                pm(&l.mass, 1e3, 1),
+                vl.mass * 1e3,
+                t(&|tr| format!(
+                    "{:.1} g",
+                    tr.link_masses.get(kk).copied().unwrap_or(f64::NAN) * 1e3
+                ))
+            ));
+            k += 1;
+        }
+    }
+    out.push(format!(
+        "  residual RMS: x {:.3} N, z {:.3} N",
+        id.estimate.residual_rms[0], id.estimate.residual_rms[1]
+    ));
+    out
+}
+
+fn fin(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        serde_json::json!(v)
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+fn pair(v: [f64; 2]) -> serde_json::Value {
+    serde_json::json!([fin(v[0]), fin(v[1])])
+}
+
+fn json(
+    vehicle: &Vehicle,
+    id: &Identification,
+    truth: Option<&Truth>,
+    source: &str,
+    written: Option<&PathBuf>,
+    missing: &[String],
+) -> String {
+    let p = &id.properties;
+    let links: Vec<_> = p.arms.iter().flat_map(|a| a.links.iter()).collect();
+    let arms: Vec<_> = p
+        .arms
+        .iter()
+        .map(|a| {
+            serde_json::json!({
+                "attachment_offset_m": pair(a.attachment.value),
+                "attachment_offset_std_m": pair(a.attachment.std),
+                "link_first_moments_kg_m": a.links.iter().map(|l| pair(l.first_moment.value)).collect::<Vec<_>>(),
+                "link_first_moments_std_kg_m": a.links.iter().map(|l| pair(l.first_moment.std)).collect::<Vec<_>>(),
+                "link_masses_kg": a.links.iter().map(|l| fin(l.mass.value[0])).collect::<Vec<_>>(),
+                "link_masses_std_kg": a.links.iter().map(|l| fin(l.mass.std[0])).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let first = p.arms.first();
+    let v = serde_json::json!({
+        "vehicle": vehicle.name,
+        "source": source,
+        "total_mass_kg": fin(p.total_mass.value[0]),
+        "total_mass_std_kg": fin(p.total_mass.std[0]),
+        "attachment_offset_m": first.map(|a| pair(a.attachment.value)),
+        "attachment_offset_std_m": first.map(|a| pair(a.attachment.std)),
+        "link_first_moments_kg_m": links.iter().map(|l| pair(l.first_moment.value)).collect::<Vec<_>>(),
+        "link_first_moments_std_kg_m": links.iter().map(|l| pair(l.first_moment.std)).collect::<Vec<_>>(),
+        "link_masses_kg": links.iter().map(|l| fin(l.mass.value[0])).collect::<Vec<_>>(),
+        "condition_number": fin(id.estimate.condition_number),
+        "latency_s": id.latency,
+        "samples": id.samples,
+        "span_s": id.span,
+        "residual_rms_n": pair(id.estimate.residual_rms),
+        "arms": arms,
+        "identified": missing.is_empty(),
+        "not_identified": missing,
+        "file": written.map(|p| p.display().to_string()),
+        "nominal": {
+            "total_mass_kg": vehicle.total_mass(),
+            "attachment_offset_m": vehicle.arms.first().map(|a| a.attachment),
+            "link_first_moments_kg_m": vehicle.arms.iter().flat_map(|a| a.links.iter()).map(|l| [l.mass * l.d[0], l.mass * l.d[1]]).collect::<Vec<_>>(),
+        },
+        "truth": truth.map(|t| serde_json::json!({
+            "total_mass_kg": t.total_mass,
+            "attachment_offset_m": t.attachments.first(),
+            "link_first_moments_kg_m": t.link_first_moments,
+            "link_masses_kg": t.link_masses,
+        })),
+    });
+    v.to_string()
+}

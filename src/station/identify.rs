@@ -1,0 +1,547 @@
+//! The calibration flight and the identified-parameters file (`pam-station identify`,
+//! `docs/identification.md`): a hover, then an excitation of the arm and the base designed here
+//! and checked by the feasibility sweep; flown through the one way to fly ([`super::start`]),
+//! recorded, and read back into the estimator of [`crate::identification`]. The values go to a
+//! file beside the joint calibration, named for the vehicle; the vehicle file is never changed.
+
+use super::{
+    connect, FlightSetup, LinkChoice, LinkKind, RecordMeta, Source, StartOptions, StationError,
+    DEFAULT_RATES,
+};
+use crate::flatness::{
+    sweep, Envelope, FeedForwardMode, Form, Plan, PlanParams, Pose, Sinusoid, Trajectory, Workspace,
+};
+use crate::flight::runner::Clock;
+use crate::identification::{
+    identify_latency_search, rotor_thrust, FlightData, Identification, Options, RotorModel,
+};
+use crate::sim::{Imperfections, ModelKind, Sim, SimConfig};
+use crate::telemetry::Record;
+use crate::vehicle::{
+    Gains, IdentifiedArm, IdentifiedLink, IdentifiedParams, JointCalibration, Site, Vehicle,
+};
+use std::path::{Path, PathBuf};
+
+/// The calibration task's ramp-in and ramp-out [s], and its hold at full amplitude [s]: 29 s
+/// in all, and with the hover after it the 30 s a calibration may take.
+pub const EXCITATION_RAMP_S: f64 = 2.0;
+pub const EXCITATION_HOLD_S: f64 = 25.0;
+
+/// The plan's segments whose samples the estimator uses: the calibration task (from hover,
+/// the excitation ramps in, holds and ramps out) and the hover after it; the take-off,
+/// unfolding, folding and landing around it are not the calibration's.
+pub const CALIBRATION_SEGMENTS: [&str; 2] = ["task", "hover"];
+
+/// The calibration's excitation for `vehicle`: from hover at 1 m with the arm hanging, each
+/// flat output one sinusoid at its own frequency (so that no parameter's regressor column is a
+/// combination of the others'): P0 ±0.12 m in x at 4.5 rad/s (it pitches the base about
+/// ±14°, which is what shows the attachment offset), ±5 cm in z at 2.7 rad/s, each link
+/// ±60–70° (within 55 % of its joint range) at 2.5, 3.3, … rad/s. Larger amplitudes ask the
+/// rotors for more than 5.26 N (`docs/identification.md`).
+pub fn excitation(vehicle: &Vehicle) -> Trajectory {
+    const LINK_OMEGA: [f64; 6] = [2.5, 3.3, 2.9, 3.7, 2.2, 4.1];
+    const LINK_AMPLITUDE_DEG: [f64; 2] = [60.0, 70.0];
+    const LINK_PHASE: [f64; 3] = [0.0, 0.5, 1.1];
+    let mut q = Vec::new();
+    for arm in &vehicle.arms {
+        for (j, link) in arm.links.iter().enumerate() {
+            let k = q.len();
+            let range = link.joint_min.abs().min(link.joint_max.abs());
+            let amplitude = LINK_AMPLITUDE_DEG[j.min(1)].to_radians().min(0.55 * range);
+            q.push(Sinusoid {
+                offset: 0.0,
+                amplitude,
+                omega: LINK_OMEGA[k % LINK_OMEGA.len()],
+                phase: LINK_PHASE[j % LINK_PHASE.len()],
+            });
+        }
+    }
+    Trajectory {
+        name: "identify".into(),
+        form: Form::Base,
+        envelope: Envelope {
+            ramp: EXCITATION_RAMP_S,
+            duration: EXCITATION_HOLD_S,
+        },
+        x: Sinusoid {
+            offset: 0.0,
+            amplitude: 0.12,
+            omega: 4.5,
+            phase: 0.0,
+        },
+        z: Sinusoid {
+            offset: -1.0,
+            amplitude: 0.05,
+            omega: 2.7,
+            phase: 0.3,
+        },
+        q,
+    }
+}
+
+/// Where a vehicle's identified parameters live: beside its joint calibration (the folder of
+/// the file its `calibration` names, else the vehicle file's own), as `<name>-identified.toml`.
+pub fn identified_path(vehicle: &Vehicle, vehicle_source: &Source) -> PathBuf {
+    let dir = vehicle_source.dir.clone().unwrap_or_default();
+    let dir = match &vehicle.calibration_file {
+        Some(f) => dir.join(f).parent().map(Path::to_path_buf).unwrap_or(dir),
+        None => dir,
+    };
+    dir.join(format!("{}-identified.toml", vehicle.name))
+}
+
+/// Loads an identified-parameters file for `vehicle`; a file for another vehicle, or with a
+/// non-finite or out-of-range field, is refused naming the file and the field.
+pub fn load_identified(
+    path: &Path,
+    vehicle: &Vehicle,
+) -> Result<(IdentifiedParams, Source), StationError> {
+    let source = super::read_source(path)?;
+    let p =
+        IdentifiedParams::from_toml(&source.text, vehicle).map_err(|error| StationError::File {
+            file: source.name.clone(),
+            error,
+        })?;
+    Ok((p, source))
+}
+
+/// The identified values a flight uses.
+#[derive(Debug, Clone)]
+pub struct UsedIdentified {
+    pub params: IdentifiedParams,
+    pub source: Source,
+}
+
+/// Which identified values a flight of `vehicle` over `link` uses: `explicit` (which must
+/// exist), else the vehicle's file when present, unless `disabled`. A file identified on
+/// another simulated vehicle (model or seed) is not used unless named explicitly: the warning
+/// says so.
+pub fn for_flight(
+    vehicle: &Vehicle,
+    vehicle_source: &Source,
+    explicit: Option<&Path>,
+    disabled: bool,
+    link: &str,
+    warnings: &mut Vec<String>,
+) -> Result<Option<UsedIdentified>, StationError> {
+    if disabled {
+        return Ok(None);
+    }
+    let path = match explicit {
+        Some(p) => p.to_path_buf(),
+        None => {
+            let p = identified_path(vehicle, vehicle_source);
+            if !p.exists() {
+                return Ok(None);
+            }
+            p
+        }
+    };
+    let (params, source) = load_identified(&path, vehicle)?;
+    if params.source != link {
+        let msg = format!(
+            "{}: identified on `{}`, this flight is `{link}`",
+            source.name, params.source
+        );
+        if explicit.is_none() {
+            warnings.push(format!(
+                "{msg}: flying the vehicle file's values (name it with --identified to use it anyway)"
+            ));
+            return Ok(None);
+        }
+        warnings.push(format!("{msg}: used as asked"));
+    }
+    Ok(Some(UsedIdentified { params, source }))
+}
+
+/// How a link names itself in an identified file's `source`.
+pub fn link_source(choice: &LinkChoice) -> String {
+    match choice {
+        LinkChoice::Sim { model, seed, .. } => format!("sim {model} seed {seed}"),
+        LinkChoice::Serial { .. } => "serial".into(),
+    }
+}
+
+/// The realistic plant's truth, to compare with (simulation only).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Truth {
+    pub total_mass: f64,
+    /// Per arm, the first joint in F0 (x, z) [m].
+    pub attachments: Vec<[f64; 2]>,
+    /// Per link (flat order), its mass [kg] and first moment m·d (x, z) [kg m].
+    pub link_masses: Vec<f64>,
+    pub link_first_moments: Vec<[f64; 2]>,
+}
+
+/// The simulated vehicle's true mass properties for `model` and `seed` (the draws are the
+/// seed's, so a fresh simulator has the flight's).
+pub fn sim_truth(vehicle: &Vehicle, model: ModelKind, seed: u64, without: Imperfections) -> Truth {
+    let mut sim = Sim::new(
+        vehicle,
+        SimConfig {
+            without,
+            ..SimConfig::seeded(model, seed)
+        },
+    );
+    let total_mass = sim.total_mass();
+    let attachments = (0..vehicle.arms.len()).map(|i| sim.attachment(i)).collect();
+    let (mb, _) = sim.multibody();
+    // Bodies: the base, then each link in the vehicle's order; h = m c in the link frame.
+    let links = &mb.bodies[1..];
+    Truth {
+        total_mass,
+        attachments,
+        link_masses: links.iter().map(|b| b.inertia.m).collect(),
+        link_first_moments: links
+            .iter()
+            .map(|b| [b.inertia.h.x, b.inertia.h.z])
+            .collect(),
+    }
+}
+
+/// The rotor lag and the candidate state latencies the estimator assumes for a link: the
+/// vehicle file's rotor time constant (none on the ideal model, whose rotors follow at once),
+/// and a latency searched from 0 to 15 ms (none on the ideal model).
+pub fn link_timing(choice: &LinkChoice, vehicle: &Vehicle) -> (f64, Vec<f64>) {
+    let ideal = matches!(
+        choice,
+        LinkChoice::Sim {
+            model: ModelKind::Ideal,
+            ..
+        }
+    );
+    if ideal {
+        (0.0, vec![0.0])
+    } else {
+        let without = match choice {
+            LinkChoice::Sim { without, .. } => *without,
+            LinkChoice::Serial { .. } => Imperfections::default(),
+        };
+        let lag = if without.rotor_lag {
+            0.0
+        } else {
+            vehicle.rotors.time_constant
+        };
+        let latencies = if without.latency {
+            vec![0.0]
+        } else {
+            (0..=15).map(|i| i as f64 * 1e-3).collect()
+        };
+        (lag, latencies)
+    }
+}
+
+/// The estimator's data from a calibration record: the rows of [`CALIBRATION_SEGMENTS`] (one
+/// contiguous stretch), the measured P0, pitch and joint angles, and the thrust from the
+/// commanded rotor speeds through the rotor model (run over the whole record, so that its lag
+/// starts from the flight's own history).
+pub fn data_from_record(
+    record: &Record,
+    vehicle: &Vehicle,
+    rotor_lag: f64,
+) -> Result<FlightData, StationError> {
+    let col = |name: &str| {
+        record.values(name).ok_or_else(|| {
+            StationError::Runtime(format!("the calibration record has no `{name}` column"))
+        })
+    };
+    let t = col("t")?;
+    let n = t.len();
+    let rows: Vec<usize> = (0..n)
+        .filter(|&i| {
+            record
+                .text("phase", i)
+                .is_some_and(|p| CALIBRATION_SEGMENTS.contains(&p))
+        })
+        .collect();
+    let (Some(&first), Some(&last)) = (rows.first(), rows.last()) else {
+        return Err(StationError::Runtime(
+            "the calibration record has no sample of the task".into(),
+        ));
+    };
+    if last + 1 - first != rows.len() {
+        return Err(StationError::Runtime(
+            "the calibration flight left its plan during the task: no contiguous data".into(),
+        ));
+    }
+    let dt = if last > first {
+        (t[last] - t[first]) / (last - first) as f64
+    } else {
+        1.0 / DEFAULT_RATES.0
+    };
+    let r = vehicle.rotors.count();
+    let speeds: Vec<&[f64]> = (1..=r)
+        .map(|k| col(&format!("w_{k}")))
+        .collect::<Result<_, _>>()?;
+    let u_t = rotor_thrust(&RotorModel::of(vehicle, rotor_lag), dt, &speeds);
+    let slice = |v: &[f64]| v[first..=last].to_vec();
+    let theta = vehicle
+        .link_indices()
+        .map(|(i, j)| col(&format!("theta_{}", Vehicle::link_label(i, j))).map(|v| slice(v)))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(FlightData {
+        dt,
+        x0: slice(col("x0")?),
+        z0: slice(col("z0")?),
+        theta0: slice(col("theta0")?),
+        theta,
+        u_t: slice(&u_t),
+    })
+}
+
+/// Identifies from a calibration record (the estimator's options, the latency searched among
+/// `latencies`).
+pub fn identify_record(
+    record: &Record,
+    vehicle: &Vehicle,
+    rotor_lag: f64,
+    latencies: &[f64],
+) -> Result<Identification, StationError> {
+    let data = data_from_record(record, vehicle, rotor_lag)?;
+    identify_latency_search(vehicle, &data, &Options::default(), latencies)
+        .map_err(|e| StationError::Runtime(format!("the calibration data cannot be used: {e}")))
+}
+
+/// The feasibility of the whole calibration flight from the rest pose; infeasible is bad input
+/// (the excitation asks for more than the vehicle can do), named limit by limit.
+pub fn check_feasible(vehicle: &Vehicle, task: &Trajectory) -> Result<(), StationError> {
+    let plan = Plan::flight(
+        vehicle,
+        task.clone(),
+        &Pose::rest(vehicle, 0.0),
+        &PlanParams::default(),
+    )
+    .map_err(|e| {
+        StationError::BadInput(format!("the calibration flight cannot be planned: {e}"))
+    })?;
+    let mut ws = Workspace::new(vehicle);
+    let report = sweep(
+        vehicle,
+        &plan,
+        FeedForwardMode::Dynamic,
+        100.0,
+        &mut ws,
+        |_, _| {},
+    )
+    .map_err(|e| StationError::BadInput(format!("the calibration flight: {e}")))?;
+    if !report.is_feasible() {
+        let why: Vec<String> = report.violations().map(|c| c.to_string()).collect();
+        return Err(StationError::BadInput(format!(
+            "the calibration flight fails its feasibility check: {}",
+            why.join("; ")
+        )));
+    }
+    Ok(())
+}
+
+/// What a calibration flight flies.
+pub struct CalibrationSpec {
+    pub vehicle: Vehicle,
+    pub vehicle_source: Source,
+    pub gains: Gains,
+    pub gains_source: Source,
+    pub site: Site,
+    pub choice: LinkChoice,
+    /// The joint calibration (serial links).
+    pub joints: Vec<JointCalibration>,
+    pub task: Trajectory,
+    /// Keep the calibration's flight record here; `None`: a temporary file, removed after.
+    pub record: Option<PathBuf>,
+}
+
+/// A finished calibration.
+#[derive(Debug, Clone)]
+pub struct CalibrationOutcome {
+    pub identification: Identification,
+    /// The plant's truth, on a simulated vehicle.
+    pub truth: Option<Truth>,
+    /// The flight's length [s].
+    pub flight_s: f64,
+    /// The kept record.
+    pub record: Option<PathBuf>,
+}
+
+/// How a calibration ended, when nothing was wrong with its inputs.
+#[derive(Debug, Clone)]
+pub enum Calibrated {
+    Done(Box<CalibrationOutcome>),
+    /// The flight ended in a failsafe (what and when): nothing identified.
+    Failsafe(String),
+}
+
+/// Flies the calibration (checked for feasibility first) and identifies from its record.
+/// `progress` gets the fraction of the flight done, now and then.
+pub fn calibrate(
+    spec: CalibrationSpec,
+    mut progress: impl FnMut(f64),
+) -> Result<Calibrated, StationError> {
+    let CalibrationSpec {
+        vehicle,
+        vehicle_source,
+        gains,
+        gains_source,
+        site,
+        choice,
+        joints,
+        task,
+        record,
+    } = spec;
+    check_feasible(&vehicle, &task)?;
+    let (kept, path) = match record {
+        Some(p) => (true, p),
+        None => (
+            false,
+            std::env::temp_dir().join(format!(
+                "pam-identify-{}-{}.rec",
+                std::process::id(),
+                TEMP_COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            )),
+        ),
+    };
+    let simulated = matches!(choice, LinkChoice::Sim { .. });
+    let (model, seed) = match &choice {
+        LinkChoice::Sim { model, seed, .. } => (Some(*model), Some(*seed)),
+        LinkChoice::Serial { .. } => (None, None),
+    };
+    let meta = RecordMeta {
+        trajectory: task.name.clone(),
+        duration_s: task.envelope.duration,
+        feedforward: FeedForwardMode::Dynamic,
+        link: if simulated {
+            LinkKind::Sim
+        } else {
+            LinkKind::Serial
+        },
+        model,
+        seed,
+        state: choice.state(),
+        vtol_rate_hz: DEFAULT_RATES.0,
+        faults: Vec::new(),
+        vehicle_file: vehicle_source.name.clone(),
+        vehicle_text: vehicle_source.text.clone(),
+        gains_file: gains_source.name.clone(),
+        gains_text: gains_source.text.clone(),
+        trajectory_file: "(identify's excitation)".into(),
+        trajectory_text: task.to_toml(&vehicle),
+        station: Some("identify".into()),
+        without: String::new(),
+        identified: None,
+    };
+    let connected = connect(&choice, &vehicle, &joints)?;
+    let setup = FlightSetup {
+        vehicle: vehicle.clone(),
+        gains,
+        task,
+        site,
+        rates: DEFAULT_RATES,
+        record: Some((path.clone(), meta)),
+        viewer: None,
+    };
+    let options = StartOptions {
+        clock: if simulated {
+            Clock::Virtual
+        } else {
+            Clock::Wall
+        },
+        stability_check: Some(choice.analysis_model()),
+        ..StartOptions::default()
+    };
+    let mut flight = super::start(setup, FeedForwardMode::Dynamic, connected.link, options)
+        .map_err(|f| f.error)?;
+    let expected = {
+        let plan = Plan::flight(
+            &vehicle,
+            flight.setup().task.clone(),
+            &Pose::rest(&vehicle, 0.0),
+            &PlanParams::default(),
+        );
+        plan.map_or(1.0, |p| p.duration()) * DEFAULT_RATES.0
+    };
+    let outcome = loop {
+        if let Some(o) = flight.try_finish() {
+            break o;
+        }
+        progress((flight.telemetry().written as f64 / expected).min(1.0));
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let result = (|| {
+        let outcome = outcome?;
+        if let Some(e) = &outcome.record_error {
+            return Err(StationError::Runtime(format!(
+                "the calibration record: {e}"
+            )));
+        }
+        if let Some(f) = outcome.report.failsafe {
+            return Ok(Calibrated::Failsafe(format!(
+                "the calibration flight ended in a failsafe ({}) at t = {:.2} s: nothing identified, no file written",
+                f.reason.as_str(),
+                f.t
+            )));
+        }
+        progress(1.0);
+        let rec = crate::telemetry::read_record_file(&path)
+            .map_err(|e| StationError::Runtime(format!("{}: {e}", path.display())))?;
+        let (lag, latencies) = link_timing(&choice, &vehicle);
+        let identification = identify_record(&rec, &vehicle, lag, &latencies)?;
+        let truth = match &choice {
+            LinkChoice::Sim {
+                model,
+                seed,
+                without,
+                ..
+            } => Some(sim_truth(&vehicle, *model, *seed, *without)),
+            LinkChoice::Serial { .. } => None,
+        };
+        Ok(Calibrated::Done(Box::new(CalibrationOutcome {
+            identification,
+            truth,
+            flight_s: outcome.report.duration,
+            record: kept.then(|| path.clone()),
+        })))
+    })();
+    if !kept {
+        let _ = std::fs::remove_file(&path);
+    }
+    result
+}
+
+static TEMP_COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// The identified-parameters file's contents from an identification in which every quantity
+/// is identified; `None` otherwise (no file is written from data that do not excite them).
+pub fn params_of(
+    vehicle: &Vehicle,
+    id: &Identification,
+    source: &str,
+    date: &str,
+) -> Option<IdentifiedParams> {
+    let p = &id.properties;
+    if !p.all_identified() {
+        return None;
+    }
+    Some(IdentifiedParams {
+        vehicle: vehicle.name.clone(),
+        source: source.to_string(),
+        date: date.to_string(),
+        total_mass_kg: p.total_mass.value[0],
+        total_mass_std_kg: p.total_mass.std[0],
+        condition_number: id.estimate.condition_number,
+        arms: p
+            .arms
+            .iter()
+            .map(|a| IdentifiedArm {
+                attachment_m: a.attachment.value,
+                attachment_std_m: a.attachment.std,
+                links: a
+                    .links
+                    .iter()
+                    .map(|l| IdentifiedLink {
+                        mass_kg: l.mass.value[0],
+                        first_moment_kg_m: l.first_moment.value,
+                        first_moment_std_kg_m: l.first_moment.std,
+                    })
+                    .collect(),
+            })
+            .collect(),
+    })
+}

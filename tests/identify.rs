@@ -1,0 +1,298 @@
+//! Identification of the mass properties from a calibration flight (`pam-station identify`,
+//! `docs/identification.md`): the calibration flown on the simulated vehicle, the estimates
+//! against the plant's truth, and the identified-parameters file's refusals.
+
+mod common;
+use common::*;
+use pam_station::link::StatePath;
+use pam_station::sim::{Imperfections, ModelKind};
+use pam_station::station::identify::{self, Calibrated, CalibrationOutcome, CalibrationSpec};
+use pam_station::station::{self, LinkChoice};
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn calibrate(model: ModelKind, seed: u64) -> CalibrationOutcome {
+    let (vehicle, vsource) = station::load_vehicle(None).unwrap();
+    let (gains, gsource) = station::load_gains(None, &vehicle, &vsource).unwrap();
+    let spec = CalibrationSpec {
+        task: identify::excitation(&vehicle),
+        vehicle,
+        vehicle_source: vsource,
+        gains,
+        gains_source: gsource,
+        site: station::load_site(None).unwrap(),
+        choice: LinkChoice::Sim {
+            model,
+            seed,
+            state: StatePath::Sim,
+            without: Imperfections::default(),
+        },
+        joints: Vec::new(),
+        record: None,
+    };
+    match identify::calibrate(spec, |_| {}).expect("the calibration flies") {
+        Calibrated::Done(o) => *o,
+        Calibrated::Failsafe(why) => panic!("{why}"),
+    }
+}
+
+/// Errors against the truth: total mass [relative], attachment offset [m] (worst component),
+/// link first moments [relative to their norm] (worst link).
+fn errors(o: &CalibrationOutcome) -> (f64, f64, f64) {
+    let p = &o.identification.properties;
+    let t = o.truth.as_ref().expect("a simulated vehicle has a truth");
+    let mass = (p.total_mass.value[0] - t.total_mass).abs() / t.total_mass;
+    let a = p.arms[0].attachment.value;
+    let ta = t.attachments[0];
+    let offset = (a[0] - ta[0]).abs().max((a[1] - ta[1]).abs());
+    let md = p.arms[0]
+        .links
+        .iter()
+        .zip(&t.link_first_moments)
+        .map(|(l, tm)| {
+            let v = l.first_moment.value;
+            (v[0] - tm[0]).hypot(v[1] - tm[1]) / tm[0].hypot(tm[1])
+        })
+        .fold(0.0, f64::max);
+    (mass, offset, md)
+}
+
+#[test]
+fn the_ideal_model_s_calibration_recovers_the_vehicle_file() {
+    // Exact actuators and state: what is left is the filter's and the sampling's error.
+    let o = calibrate(ModelKind::Ideal, 1);
+    let (mass, offset, md) = errors(&o);
+    assert!(mass < 1e-4, "mass error {mass:.2e}");
+    assert!(offset < 2e-4, "offset error {offset:.2e} m");
+    assert!(md < 2e-3, "first-moment error {md:.2e}");
+    assert!(o.identification.properties.all_identified());
+}
+
+#[test]
+fn the_realistic_calibration_meets_the_targets_on_the_largest_mismatch() {
+    // Seed 2: the total mass 53.6 g above the file's, the largest of compare's seeds.
+    let o = calibrate(ModelKind::Realistic, 2);
+    let (mass, offset, md) = errors(&o);
+    let p = &o.identification.properties;
+    assert!(p.all_identified(), "{:?}", p.not_identified());
+    assert!(mass < 0.005, "mass error {:.3} %", mass * 100.0);
+    assert!(offset < 0.005, "offset error {:.1} mm", offset * 1e3);
+    assert!(md < 0.03, "first-moment error {:.2} %", md * 100.0);
+    // The plant's latency is 5 ms: the search finds it within a millisecond or two.
+    let l = o.identification.latency;
+    assert!((0.003..=0.008).contains(&l), "latency {l}");
+}
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_pam-station"))
+}
+
+fn run(args: &[&str]) -> Output {
+    bin()
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run pam-station")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn scratch(name: &str, text: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("pam-station-identify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+const GOOD: &str = r#"vehicle = "paper-2dof"
+source = "sim realistic seed 1"
+date = "2026-12-18T00:00:00Z"
+total_mass_kg = 1.5661
+total_mass_std_kg = 0.0004
+condition_number = 12.0
+
+[[arms]]
+attachment_m = [0.0003, 0.0597]
+attachment_std_m = [0.0004, 0.0005]
+
+[[arms.links]]
+mass_kg = 0.1431
+first_moment_kg_m = [0.0001, 0.02075]
+first_moment_std_kg_m = [0.00005, 0.00006]
+
+[[arms.links]]
+mass_kg = 0.1262
+first_moment_kg_m = [-0.00002, 0.01578]
+first_moment_std_kg_m = [0.00003, 0.00004]
+"#;
+
+#[test]
+fn an_identified_file_is_applied_and_recorded() {
+    let f = scratch("good.toml", GOOD);
+    let rec = scratch("good.rec", "");
+    let o = run(&[
+        "fly",
+        "-t",
+        "a",
+        "--duration",
+        "1",
+        "--model",
+        "realistic",
+        "--identified",
+        f.to_str().unwrap(),
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&rec).unwrap();
+    assert!(
+        text.contains(&format!("# identified_file: {}", f.display()))
+            && text.contains("# identified: total_mass_kg = 1.5661"),
+        "{}",
+        &text[..2000.min(text.len())]
+    );
+    let o = run(&[
+        "fly",
+        "-t",
+        "a",
+        "--duration",
+        "1",
+        "--no-identified",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&rec).unwrap();
+    assert!(text.contains("# identified_file: none"));
+}
+
+#[test]
+fn an_identified_file_for_another_vehicle_or_with_nan_is_refused_naming_the_field() {
+    for (name, text, field) in [
+        (
+            "other.toml",
+            GOOD.replace("\"paper-2dof\"", "\"dual-3dof\""),
+            "field `vehicle`",
+        ),
+        (
+            "nan.toml",
+            GOOD.replace("total_mass_kg = 1.5661", "total_mass_kg = nan"),
+            "field `total_mass_kg`",
+        ),
+        (
+            "range.toml",
+            GOOD.replace("mass_kg = 0.1262", "mass_kg = 1.262"),
+            "field `arms[0].links[1].mass_kg`",
+        ),
+        (
+            "offset.toml",
+            GOOD.replace("[0.0003, 0.0597]", "[0.0003, 5.97]"),
+            "field `arms[0].attachment_m[1]`",
+        ),
+    ] {
+        let f = scratch(name, &text);
+        let o = run(&[
+            "fly",
+            "-t",
+            "a",
+            "--duration",
+            "1",
+            "--identified",
+            f.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{name}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(
+            e.contains(&f.display().to_string()) && e.contains(field),
+            "{name}: {e}"
+        );
+        assert_eq!(e.trim().lines().count(), 1, "{name}: one line: {e}");
+    }
+}
+
+#[test]
+fn an_infeasible_excitation_is_refused_before_flying_and_writes_no_file() {
+    let t = scratch(
+        "wild.toml",
+        r#"name = "wild"
+form = "base"
+omega = 9.0
+ramp = 1.0
+duration = 5.0
+[x]
+offset = 0.0
+amplitude = 0.6
+[z]
+offset = -1.0
+amplitude = 0.0
+[[arms]]
+links = [ { offset_deg = 0.0, amplitude_deg = 80.0 }, { offset_deg = 0.0, amplitude_deg = 90.0 } ]
+"#,
+    );
+    let out = t.with_file_name("wild-identified.toml");
+    let o = run(&[
+        "identify",
+        "--excitation",
+        t.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("fails its feasibility check"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_hover_calibration_reports_what_it_cannot_identify_and_writes_no_file() {
+    let t = scratch(
+        "still.toml",
+        r#"name = "still"
+form = "base"
+omega = 1.0
+ramp = 1.0
+duration = 6.0
+[x]
+offset = 0.0
+amplitude = 0.0
+[z]
+offset = -1.0
+amplitude = 0.0
+[[arms]]
+links = [ { offset_deg = 0.0, amplitude_deg = 0.0 }, { offset_deg = 0.0, amplitude_deg = 0.0 } ]
+"#,
+    );
+    let out = t.with_file_name("still-identified.toml");
+    let o = run(&[
+        "identify",
+        "--excitation",
+        t.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("no file was written") && e.contains("link 1_2 first moment"),
+        "{e}"
+    );
+    let json: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(json["identified"], false, "{json}");
+    // The mass is still identified from the hover: within 0.5 % of the plant's (seed 1:
+    // 1.9 g under the file's 1568 g).
+    let m = json["total_mass_kg"].as_f64().unwrap();
+    let truth = json["truth"]["total_mass_kg"].as_f64().unwrap();
+    assert!((m - truth).abs() < 0.005 * truth, "{json}");
+    let not: Vec<String> = serde_json::from_value(json["not_identified"].clone()).unwrap();
+    assert!(not.iter().all(|s| !s.starts_with("total mass")), "{not:?}");
+    assert!(!out.exists());
+}
