@@ -2,8 +2,6 @@
 //! `docs/identification.md`): the calibration flown on the simulated vehicle, the estimates
 //! against the plant's truth, and the identified-parameters file's refusals.
 
-mod common;
-use common::*;
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::identify::{self, Calibrated, CalibrationOutcome, CalibrationSpec};

@@ -164,6 +164,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
         println!(
             "{}",
             json(
+                outcome.estimator_s,
                 &vehicle,
                 id,
                 outcome.truth.as_ref(),
@@ -174,6 +175,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
         );
     } else {
         for line in text(
+            outcome.estimator_s,
             &vehicle,
             id,
             outcome.truth.as_ref(),
@@ -198,7 +200,11 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     Ok(0)
 }
 
+/// `value ± σ` in `scale` units, or why it is not identified (its numbers mean nothing then).
 fn pm<const N: usize>(q: &Quantity<N>, scale: f64, digits: usize) -> String {
+    if let pam_station::identification::Status::NotIdentified(why) = &q.status {
+        return format!("not identified: {why};");
+    }
     let parts: Vec<String> = (0..N)
         .map(|i| {
             format!(
@@ -210,22 +216,30 @@ fn pm<const N: usize>(q: &Quantity<N>, scale: f64, digits: usize) -> String {
             )
         })
         .collect();
-    let s = if N == 1 {
+    if N == 1 {
         parts.join("")
     } else {
         format!("({})", parts.join(", "))
-    };
-    match &q.status {
-        pam_station::identification::Status::Identified => s,
-        pam_station::identification::Status::NotIdentified(why) => {
-            format!("{s}  NOT IDENTIFIED: {why}")
-        }
+    }
+}
+
+/// A quantity's values for JSON: `null` when not identified.
+fn vals<const N: usize>(q: &Quantity<N>, std: bool) -> serde_json::Value {
+    if !q.status.is_identified() {
+        return serde_json::Value::Null;
+    }
+    let v = if std { q.std } else { q.value };
+    if N == 1 {
+        fin(v[0])
+    } else {
+        serde_json::Value::Array(v.iter().map(|x| fin(*x)).collect())
     }
 }
 
 /// The human-readable report: each estimate ± σ against the file's value and, in simulation,
 /// the plant's truth.
 fn text(
+    estimator_s: f64,
     vehicle: &Vehicle,
     id: &Identification,
     truth: Option<&Truth>,
@@ -297,8 +311,10 @@ fn text(
         }
     }
     out.push(format!(
-        "  residual RMS: x {:.3} N, z {:.3} N",
-        id.estimate.residual_rms[0], id.estimate.residual_rms[1]
+        "  residual RMS: x {:.3} N, z {:.3} N; the estimator took {:.0} ms",
+        id.estimate.residual_rms[0],
+        id.estimate.residual_rms[1],
+        estimator_s * 1e3
     ));
     out
 }
@@ -316,6 +332,7 @@ fn pair(v: [f64; 2]) -> serde_json::Value {
 }
 
 fn json(
+    estimator_s: f64,
     vehicle: &Vehicle,
     id: &Identification,
     truth: Option<&Truth>,
@@ -330,12 +347,12 @@ fn json(
         .iter()
         .map(|a| {
             serde_json::json!({
-                "attachment_offset_m": pair(a.attachment.value),
-                "attachment_offset_std_m": pair(a.attachment.std),
-                "link_first_moments_kg_m": a.links.iter().map(|l| pair(l.first_moment.value)).collect::<Vec<_>>(),
-                "link_first_moments_std_kg_m": a.links.iter().map(|l| pair(l.first_moment.std)).collect::<Vec<_>>(),
-                "link_masses_kg": a.links.iter().map(|l| fin(l.mass.value[0])).collect::<Vec<_>>(),
-                "link_masses_std_kg": a.links.iter().map(|l| fin(l.mass.std[0])).collect::<Vec<_>>(),
+                "attachment_offset_m": vals(&a.attachment, false),
+                "attachment_offset_std_m": vals(&a.attachment, true),
+                "link_first_moments_kg_m": a.links.iter().map(|l| vals(&l.first_moment, false)).collect::<Vec<_>>(),
+                "link_first_moments_std_kg_m": a.links.iter().map(|l| vals(&l.first_moment, true)).collect::<Vec<_>>(),
+                "link_masses_kg": a.links.iter().map(|l| vals(&l.mass, false)).collect::<Vec<_>>(),
+                "link_masses_std_kg": a.links.iter().map(|l| vals(&l.mass, true)).collect::<Vec<_>>(),
             })
         })
         .collect();
@@ -343,18 +360,19 @@ fn json(
     let v = serde_json::json!({
         "vehicle": vehicle.name,
         "source": source,
-        "total_mass_kg": fin(p.total_mass.value[0]),
-        "total_mass_std_kg": fin(p.total_mass.std[0]),
-        "attachment_offset_m": first.map(|a| pair(a.attachment.value)),
-        "attachment_offset_std_m": first.map(|a| pair(a.attachment.std)),
-        "link_first_moments_kg_m": links.iter().map(|l| pair(l.first_moment.value)).collect::<Vec<_>>(),
-        "link_first_moments_std_kg_m": links.iter().map(|l| pair(l.first_moment.std)).collect::<Vec<_>>(),
-        "link_masses_kg": links.iter().map(|l| fin(l.mass.value[0])).collect::<Vec<_>>(),
+        "total_mass_kg": vals(&p.total_mass, false),
+        "total_mass_std_kg": vals(&p.total_mass, true),
+        "attachment_offset_m": first.map(|a| vals(&a.attachment, false)),
+        "attachment_offset_std_m": first.map(|a| vals(&a.attachment, true)),
+        "link_first_moments_kg_m": links.iter().map(|l| vals(&l.first_moment, false)).collect::<Vec<_>>(),
+        "link_first_moments_std_kg_m": links.iter().map(|l| vals(&l.first_moment, true)).collect::<Vec<_>>(),
+        "link_masses_kg": links.iter().map(|l| vals(&l.mass, false)).collect::<Vec<_>>(),
         "condition_number": fin(id.estimate.condition_number),
         "latency_s": id.latency,
         "samples": id.samples,
         "span_s": id.span,
         "residual_rms_n": pair(id.estimate.residual_rms),
+        "estimator_s": estimator_s,
         "arms": arms,
         "identified": missing.is_empty(),
         "not_identified": missing,

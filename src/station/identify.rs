@@ -357,6 +357,8 @@ pub struct CalibrationOutcome {
     pub truth: Option<Truth>,
     /// The flight's length [s].
     pub flight_s: f64,
+    /// The estimator's time on this machine (reading the record, the latency search) [s].
+    pub estimator_s: f64,
     /// The kept record.
     pub record: Option<PathBuf>,
 }
@@ -482,7 +484,9 @@ pub fn calibrate(
         let rec = crate::telemetry::read_record_file(&path)
             .map_err(|e| StationError::Runtime(format!("{}: {e}", path.display())))?;
         let (lag, latencies) = link_timing(&choice, &vehicle);
+        let clock = std::time::Instant::now();
         let identification = identify_record(&rec, &vehicle, lag, &latencies)?;
+        let estimator_s = clock.elapsed().as_secs_f64();
         let truth = match &choice {
             LinkChoice::Sim {
                 model,
@@ -496,6 +500,7 @@ pub fn calibrate(
             identification,
             truth,
             flight_s: outcome.report.duration,
+            estimator_s,
             record: kept.then(|| path.clone()),
         })))
     })();
