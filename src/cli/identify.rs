@@ -106,7 +106,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
         .clone()
         .unwrap_or_else(|| ident::identified_path(&vehicle, &vsource));
     if let Some(r) = &args.record {
-        super::refuse_overwrite("--record", r, &[out.clone()])?;
+        super::refuse_overwrite("--record", r, std::slice::from_ref(&out))?;
     }
     let source = ident::link_source(&choice);
     let bar = super::progress::Bar::new(1000, "‰ of the calibration flight", args.quiet);

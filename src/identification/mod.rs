@@ -748,6 +748,10 @@ pub fn solve(sys: &LinearSystem, lags: usize) -> Result<Estimate, IdentError> {
     })
 }
 
+/// What [`lstsq`] gives: π, the condition number, (Aᵀ W² A)⁻¹, the parameters the data cannot
+/// tell.
+type Solved = (Vec<f64>, f64, DMatrix<f64>, Vec<bool>);
+
 /// Row-weighted least squares by the SVD of the column-equilibrated matrix: π, the condition
 /// number, (Aᵀ W² A)⁻¹ on the identifiable parameters, and which parameters are not: a column
 /// the data never move (`unexcited`) is left out of the solve, and a direction they leave flat
@@ -758,7 +762,7 @@ fn lstsq(
     b: &DVector<f64>,
     weights: &[f64],
     unexcited: &[bool],
-) -> Result<(Vec<f64>, f64, DMatrix<f64>, Vec<bool>), IdentError> {
+) -> Result<Solved, IdentError> {
     let (rows, p) = a.shape();
     let live: Vec<usize> = (0..p).filter(|&j| !unexcited[j]).collect();
     let mut aw = DMatrix::zeros(rows, live.len());

@@ -277,7 +277,7 @@ pub fn data_from_record(
     let slice = |v: &[f64]| v[first..=last].to_vec();
     let theta = vehicle
         .link_indices()
-        .map(|(i, j)| col(&format!("theta_{}", Vehicle::link_label(i, j))).map(|v| slice(v)))
+        .map(|(i, j)| col(&format!("theta_{}", Vehicle::link_label(i, j))).map(&slice))
         .collect::<Result<Vec<_>, _>>()?;
     Ok(FlightData {
         dt,

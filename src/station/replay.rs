@@ -124,16 +124,10 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         text(record, key::VEHICLE).ok_or_else(|| bad(path, key::VEHICLE, "missing"))?;
     let file_vehicle = Vehicle::from_toml(&vehicle_text).map_err(|e| bad(path, key::VEHICLE, e))?;
     // The identified values the flight applied to its vehicle, applied again.
-    let identified = match text(record, key::IDENTIFIED) {
-        Some(t) => Some((
-            record
-                .meta(key::IDENTIFIED_FILE)
-                .unwrap_or("(recorded)")
-                .to_string(),
-            t,
-        )),
-        None => None,
-    };
+    let identified = text(record, key::IDENTIFIED).map(|t| {
+        let file = record.meta(key::IDENTIFIED_FILE).unwrap_or("(recorded)");
+        (file.to_string(), t)
+    });
     let vehicle = match &identified {
         Some((_, t)) => crate::vehicle::IdentifiedParams::from_toml(t, &file_vehicle)
             .map_err(|e| bad(path, key::IDENTIFIED, e))?
