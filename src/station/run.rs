@@ -57,6 +57,10 @@ pub struct StartOptions {
     /// (`FlightConfig::thrust_estimator`; `--thrust-estimator`), default
     /// [`crate::flight::THRUST_ESTIMATOR_DEFAULT`]. The record says which (`thrust_estimator`).
     pub thrust_estimator: bool,
+    /// The vehicle as built, for the stability check's plant, when the station's model of it
+    /// differs (identified values, `pam-station identify`): the analysis adds the realistic
+    /// model's offset to the plant's own attachment. `None`: the setup's vehicle.
+    pub plant_vehicle: Option<crate::vehicle::Vehicle>,
 }
 
 impl Default for StartOptions {
@@ -74,6 +78,7 @@ impl Default for StartOptions {
             schedule: Vec::new(),
             headless: false,
             thrust_estimator: crate::flight::THRUST_ESTIMATOR_DEFAULT,
+            plant_vehicle: None,
         }
     }
 }
@@ -140,7 +145,7 @@ pub fn start<P: Plant + 'static>(
     let mut not_ready = ready.not_ready.clone();
     if let Some((model, state)) = options.stability_check {
         not_ready.extend(super::stability::arming_refusal(
-            &setup.vehicle,
+            options.plant_vehicle.as_ref().unwrap_or(&setup.vehicle),
             &setup.gains,
             model,
             state,

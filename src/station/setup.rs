@@ -77,6 +77,10 @@ pub struct RecordMeta {
     /// The realistic model's imperfections switched off (`--without`), comma-separated; empty
     /// when none (then the record has no such line).
     pub without: String,
+    /// The identified-parameters file the flight applied to the vehicle (`pam-station
+    /// identify`): its name and text; `None` when it flew the vehicle file's values (the record
+    /// then says `identified_file: none`).
+    pub identified: Option<(String, String)>,
 }
 
 /// The metadata keys, as written in a record.
@@ -101,6 +105,8 @@ pub mod key {
     /// `on` or `off`: whether the online thrust estimate corrected the thrust feed-forward
     /// (absent in older records, which flew without it).
     pub const THRUST_ESTIMATOR: &str = "thrust_estimator";
+    pub const IDENTIFIED_FILE: &str = "identified_file";
+    pub const IDENTIFIED: &str = "identified";
     /// Written by the record writer itself.
     pub const SOFTWARE: &str = "software";
     pub const DATE: &str = "date";
@@ -165,6 +171,13 @@ impl RecordMeta {
         }
         if !self.without.is_empty() {
             p.push((key::WITHOUT, self.without.clone()));
+        }
+        match &self.identified {
+            Some((file, text)) => {
+                p.push((key::IDENTIFIED_FILE, file.clone()));
+                p.push((key::IDENTIFIED, text.clone()));
+            }
+            None => p.push((key::IDENTIFIED_FILE, "none".into())),
         }
         p
     }
@@ -240,6 +253,7 @@ mod tests {
             trajectory_text: "name = \"c\"".into(),
             station: None,
             without: String::new(),
+            identified: None,
         };
         let pairs = meta.pairs();
         assert_eq!(pairs[0], ("trajectory", "c".to_string()));
