@@ -294,3 +294,34 @@ links = [ { offset_deg = 0.0, amplitude_deg = 0.0 }, { offset_deg = 0.0, amplitu
     assert!(not.iter().all(|s| !s.starts_with("total mass")), "{not:?}");
     assert!(!out.exists());
 }
+
+/// `compare --identify`: each seed identified first, then Table II flown on the identified
+/// values. The mass mismatch's height offset (Δm·g/K^P_p0: P0 errors of 21–23 mm with the file's
+/// values, `docs/results.md`) goes: the dynamic mode's P0 error falls below 10 mm everywhere
+/// (measured 3–9 mm; what is left is dynamic, the servos' lag and the latency).
+#[test]
+fn compare_on_the_identified_vehicles_loses_the_height_offset() {
+    let out = Command::new(env!("CARGO_BIN_EXE_pam-station"))
+        .args(["compare", "--model", "realistic", "--identify", "--json"])
+        .output()
+        .expect("compare runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("compare --json prints JSON");
+    assert_eq!(table["identified"], true);
+    let rows = table["rows"].as_array().expect("rows");
+    let dynamic: Vec<&serde_json::Value> = rows
+        .iter()
+        .filter(|r| r["feedforward"] == "dynamic")
+        .collect();
+    assert_eq!(dynamic.len(), 3);
+    for r in dynamic {
+        let p0 = r["com_error_mean_m"].as_f64().expect("a P0 error");
+        eprintln!("{}: P0 error {:.1} mm", r["trajectory"], p0 * 1e3);
+        assert!(p0 < 10e-3, "{}: P0 error {p0} m", r["trajectory"]);
+    }
+}

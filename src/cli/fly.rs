@@ -183,6 +183,12 @@ pub struct CompareArgs {
     /// No progress bar (one shows on standard error when it is a terminal).
     #[arg(long)]
     pub quiet: bool,
+    /// Identify each seed's vehicle first (the built-in calibration of `pam-station identify`,
+    /// flown with the vehicle's flying default gains), then fly Table II on the identified
+    /// values: mass, attachment offset and first moments (`docs/identification.md`). The
+    /// plant stays the realistic model; only the station's model of it changes.
+    #[arg(long, conflicts_with = "decompose")]
+    pub identify: bool,
     /// Correct the thrust feed-forward with the online estimate of the vehicle's effective mass
     /// (as `fly --thrust-estimator`). Off by default: Table II as the paper flew it.
     #[arg(long, value_enum, default_value = "off", value_name = "on|off")]
@@ -534,7 +540,25 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     }
     let site = super::load_site(None)?;
     let model = ModelKind::from(args.model);
-    let runs = 9 * station::compare::seeds(model).len();
+    let seeds = station::compare::seeds(model);
+    let identified = if args.identify {
+        let (fly_gains, fly_source) = super::load_gains(None, &vehicle, &vsource)?;
+        eprintln!(
+            "compare: identifying seeds {seeds:?} (calibration flights with {})",
+            fly_source.name
+        );
+        station::identify::identify_seeds(
+            &vehicle,
+            &vsource,
+            (&fly_gains, &fly_source),
+            &site,
+            (model, args.state),
+            &seeds,
+        )?
+    } else {
+        Vec::new()
+    };
+    let runs = 9 * seeds.len();
     let bar = super::progress::Bar::new(runs, "flights", args.quiet);
     let mut table = station::compare::table(
         &vehicle,
@@ -543,6 +567,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
         model,
         args.state,
         args.thrust_estimator.is_on(),
+        &identified,
         |done, _, _, _, _| bar.set(done),
     )?;
     bar.finish();
@@ -551,6 +576,19 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
         println!("{}", station::report::to_json_line(&table));
     } else {
         println!("gains: {}", gsource.name);
+        println!(
+            "station's vehicle: {}; online thrust estimate: {}",
+            if args.identify {
+                "identified per seed"
+            } else {
+                "the vehicle file"
+            },
+            if args.thrust_estimator.is_on() {
+                "on"
+            } else {
+                "off"
+            }
+        );
         for line in table_text(&table, args.state) {
             println!("{line}");
         }

@@ -48,6 +48,10 @@ pub struct Table {
     pub model: ModelKind,
     /// The gains file flown (the caller names it; empty when unknown).
     pub gains: String,
+    /// The station flew each seed's identified values (`compare --identify`), not the file's.
+    pub identified: bool,
+    /// The online thrust estimate corrected the thrust feed-forward.
+    pub thrust_estimator: bool,
     pub rows: Vec<TableRow>,
     #[serde(skip)]
     pub seeds: Vec<u64>,
@@ -139,6 +143,7 @@ pub fn table(
     model: ModelKind,
     state: StatePath,
     thrust_estimator: bool,
+    identified: &[(u64, Vehicle)],
     progress: impl Fn(usize, usize, &str, FeedForwardMode, u64) + Sync,
 ) -> Result<Table, StationError> {
     let seeds = seeds(model);
@@ -160,9 +165,15 @@ pub fn table(
         &jobs,
         compare_threads(),
         |(_, mode, seed, task)| {
+            // The plant is the vehicle as built; the station flies its own model of it, the
+            // seed's identified values when given (`identify_seeds`).
             let link = super::sim_link(vehicle, model, *seed, state);
+            let station = identified
+                .iter()
+                .find(|(s, _)| s == seed)
+                .map_or(vehicle, |(_, v)| v);
             run::fly(
-                setup_for(vehicle, gains, site, task),
+                setup_for(station, gains, site, task),
                 *mode,
                 link,
                 run::StartOptions {
@@ -214,6 +225,8 @@ pub fn table(
     Ok(Table {
         model,
         gains: String::new(),
+        identified: !identified.is_empty(),
+        thrust_estimator,
         rows,
         seeds,
     })

@@ -550,3 +550,57 @@ pub fn params_of(
             .collect(),
     })
 }
+
+/// Identifies each seed's simulated plant (`compare --identify`): the built-in calibration on
+/// `model` and `state`, flown with `gains` (the vehicle's flying default: a calibration hovers,
+/// and Table I's gains are unstable in hover on the realistic model), every seed on its own
+/// thread. Returns, per seed, the vehicle with the identified values applied. A calibration
+/// that ends in a failsafe or leaves a quantity unidentified stops it, naming the seed.
+pub fn identify_seeds(
+    vehicle: &Vehicle,
+    vehicle_source: &Source,
+    (gains, gains_source): (&Gains, &Source),
+    site: &Site,
+    (model, state): (ModelKind, crate::link::StatePath),
+    seeds: &[u64],
+) -> Result<Vec<(u64, Vehicle)>, StationError> {
+    let task = excitation(vehicle);
+    super::compare::run_jobs(
+        seeds,
+        None,
+        |&seed| {
+            let spec = CalibrationSpec {
+                vehicle: vehicle.clone(),
+                vehicle_source: vehicle_source.clone(),
+                gains: gains.clone(),
+                gains_source: gains_source.clone(),
+                site: site.clone(),
+                choice: LinkChoice::Sim {
+                    model,
+                    seed,
+                    state,
+                    without: Imperfections::default(),
+                },
+                joints: Vec::new(),
+                task: task.clone(),
+                record: None,
+            };
+            let outcome = match calibrate(spec, |_| {})? {
+                Calibrated::Done(o) => o,
+                Calibrated::Failsafe(why) => {
+                    return Err(StationError::Runtime(format!(
+                        "seed {seed}: the calibration flight ended in a failsafe: {why}"
+                    )))
+                }
+            };
+            let params =
+                params_of(vehicle, &outcome.identification, "compare", "").ok_or_else(|| {
+                    StationError::Runtime(format!(
+                        "seed {seed}: the calibration left a quantity unidentified"
+                    ))
+                })?;
+            Ok((seed, params.apply(vehicle)))
+        },
+        |_, _, _| {},
+    )
+}
