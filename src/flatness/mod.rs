@@ -14,15 +14,16 @@ pub mod plan;
 pub mod trajectory;
 
 pub use feasibility::{Check, Feasibility, FeasibilityReport, Limit};
-pub use jet::{Jet, Jet2};
+pub use jet::{Jet, Jet2, JetN, HIGH_ORDER};
 pub use nominal::{
     evaluate, from_flat_outputs, holding_torques, joint_references, rotation_y, FeedForward3d,
-    FeedForwardMode, FlatnessError, LinkNominal, Nominal, Workspace,
+    FeedForwardMode, FlatnessError, LinkNominal, Nominal, PitchSolve, Workspace,
+    MAX_PITCH_CONTRACTION, MAX_PITCH_ITERATIONS, PITCH_TOLERANCE,
 };
 pub use plan::{Plan, PlanError, PlanParams, Pose, Segment, SegmentKind};
 pub use trajectory::{
-    smoothstep9, Envelope, FlatOutputs, Form, Sinusoid, Trajectory, MAX_OMEGA_RAD_S, MAX_RAMP_S,
-    MAX_TASK_S,
+    smoothstep9, Envelope, FlatOutputs, Form, HighFlat, Sinusoid, Trajectory, MAX_OMEGA_RAD_S,
+    MAX_RAMP_S, MAX_TASK_S,
 };
 
 use crate::vehicle::Vehicle;

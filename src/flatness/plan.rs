@@ -4,7 +4,7 @@
 //! degree-9 smoothstep s, so the plan is C⁴ everywhere: take-off and landing get exact
 //! feed-forward too.
 
-use super::jet::Jet;
+use super::jet::JetN;
 use super::trajectory::{smoothstep9, FlatOutputs, Form, Trajectory, SMOOTHSTEP9_PEAK_RATE};
 use crate::vehicle::Vehicle;
 use std::fmt;
@@ -280,15 +280,33 @@ impl Plan {
         match &seg.motion {
             Motion::Task => self.task.eval(t - seg.t0, out),
             Motion::Transition { from, to } => {
-                let s = smoothstep9(Jet::affine((t - seg.t0) / seg.duration, 1.0 / seg.duration));
-                let lerp = |a: f64, b: f64| Jet::constant(a) + s.scale(b - a);
                 out.form = Form::Base;
-                out.p = [lerp(from.x0, to.x0), lerp(from.z0, to.z0)];
-                for (o, (a, b)) in out.q.iter_mut().zip(from.q.iter().zip(&to.q)) {
-                    *o = lerp(*a, *b);
+                transition(seg, from, to, t, &mut out.p, &mut out.q);
+                if let Some(h) = &mut out.high {
+                    transition(seg, from, to, t, &mut h.p, &mut h.q);
                 }
             }
         }
+    }
+}
+
+/// A rest-to-rest transition's flat outputs at plan time `t`, as jets of any order.
+fn transition<const N: usize>(
+    seg: &Segment,
+    from: &Pose,
+    to: &Pose,
+    t: f64,
+    p: &mut [JetN<N>; 2],
+    q: &mut [JetN<N>],
+) {
+    let s = smoothstep9(JetN::affine(
+        (t - seg.t0) / seg.duration,
+        1.0 / seg.duration,
+    ));
+    let lerp = |a: f64, b: f64| JetN::constant(a) + s.scale(b - a);
+    *p = [lerp(from.x0, to.x0), lerp(from.z0, to.z0)];
+    for (o, (a, b)) in q.iter_mut().zip(from.q.iter().zip(&to.q)) {
+        *o = lerp(*a, *b);
     }
 }
 
@@ -297,7 +315,7 @@ fn task_pose(vehicle: &Vehicle, task: &Trajectory, t: f64) -> Pose {
     let mut out = FlatOutputs::new(vehicle.link_count());
     task.eval(t, &mut out);
     let q: Vec<f64> = out.q.iter().map(|j| j.v()).collect();
-    let sc: Vec<(Jet, Jet)> = out.q.iter().map(|j| j.sin_cos()).collect();
+    let sc: Vec<_> = out.q.iter().map(|j| j.sin_cos()).collect();
     let p0 = out.base_position(vehicle, &sc);
     Pose {
         x0: p0[0].v(),

@@ -4,7 +4,7 @@
 //! or arm 1's end effector's) and the absolute link angles q from z_W. Each is
 //! `offset + amplitude · e(t) · sin(ω t + phase)`.
 
-use super::jet::{rotate_xz, Jet, Jet2};
+use super::jet::{rotate_xz, Jet, Jet2, JetN, HIGH_ORDER};
 use crate::vehicle::{finite_field as finite, parse_toml, DescError, Vehicle};
 use serde::Deserialize;
 
@@ -61,7 +61,8 @@ pub struct Envelope {
 }
 
 /// Degree-9 smoothstep `s(x) = 126x⁵ − 420x⁶ + 540x⁷ − 315x⁸ + 70x⁹`, whose derivatives 1–4
-/// vanish at x = 0 and x = 1, applied to the jet `x`. Outside [0, 1] it is clamped to 0 or 1.
+/// vanish at x = 0 and x = 1, applied to the jet `x` (of any order). Outside [0, 1] it is
+/// clamped to 0 or 1.
 ///
 /// ```
 /// # use pam_station::flatness::{smoothstep9, Jet};
@@ -69,17 +70,17 @@ pub struct Envelope {
 /// assert!((s.v() - 0.5).abs() < 1e-15);
 /// assert!((s.d(1) - 630.0 / 256.0).abs() < 1e-12); // peak rate 2.46 at mid-way
 /// ```
-pub fn smoothstep9(x: Jet) -> Jet {
+pub fn smoothstep9<const N: usize>(x: JetN<N>) -> JetN<N> {
     if x.v() <= 0.0 {
-        return Jet::ZERO;
+        return JetN::ZERO;
     }
     if x.v() >= 1.0 {
-        return Jet::constant(1.0);
+        return JetN::constant(1.0);
     }
     // Horner: x⁵ (126 + x(−420 + x(540 + x(−315 + 70x)))).
-    let mut p = Jet::constant(70.0);
+    let mut p = JetN::constant(70.0);
     for c in [-315.0, 540.0, -420.0, 126.0] {
-        p = p * x + Jet::constant(c);
+        p = p * x + JetN::constant(c);
     }
     let x2 = x * x;
     x2 * x2 * x * p
@@ -95,34 +96,40 @@ impl Envelope {
         2.0 * self.ramp + self.duration
     }
 
-    /// e(t) as a jet at task time `t`.
+    /// e(t) as a jet at task time `t`. At a join (t = ramp, t = ramp + duration) the jet is the
+    /// hold's: derivatives 1–4 agree on both sides, the 5th and higher do not.
     pub fn eval(&self, t: f64) -> Jet {
+        self.eval_n(t)
+    }
+
+    /// [`Envelope::eval`] on jets of N coefficients.
+    pub fn eval_n<const N: usize>(&self, t: f64) -> JetN<N> {
         if self.ramp <= 0.0 {
-            return Jet::constant(1.0);
+            return JetN::constant(1.0);
         }
         let r = self.ramp;
         let end = self.total();
         if t < r {
-            smoothstep9(Jet::affine(t / r, 1.0 / r))
+            smoothstep9(JetN::affine(t / r, 1.0 / r))
         } else if t <= r + self.duration {
-            Jet::constant(1.0)
+            JetN::constant(1.0)
         } else {
-            smoothstep9(Jet::affine((end - t) / r, -1.0 / r))
+            smoothstep9(JetN::affine((end - t) / r, -1.0 / r))
         }
     }
 }
 
 impl Sinusoid {
-    /// The output at time `t` with envelope value `e`, exact to the 4th derivative.
-    pub fn eval(&self, t: f64, e: Jet) -> Jet {
+    /// The output at time `t` with envelope value `e`, exact to the jet's order.
+    pub fn eval<const N: usize>(&self, t: f64, e: JetN<N>) -> JetN<N> {
         self.eval_with(t, e, (self.omega * t).sin_cos())
     }
 
     /// As [`Sinusoid::eval`], given `(sin ωt, cos ωt)`: outputs that share ω and have no phase
     /// share one sin/cos.
-    fn eval_with(&self, t: f64, e: Jet, (s_wt, c_wt): (f64, f64)) -> Jet {
+    fn eval_with<const N: usize>(&self, t: f64, e: JetN<N>, (s_wt, c_wt): (f64, f64)) -> JetN<N> {
         if self.amplitude == 0.0 {
-            return Jet::constant(self.offset);
+            return JetN::constant(self.offset);
         }
         // sin(u), u = ωt + φ; its derivatives are ω^k sin(u + kπ/2).
         let (s, c) = if self.phase == 0.0 {
@@ -132,14 +139,22 @@ impl Sinusoid {
         };
         let w = self.omega;
         let w2 = w * w;
-        let sine = Jet([
+        let first = [
             s,
             w * c,
             -w2 * s / 2.0,
             -w2 * w * c / 6.0,
             w2 * w2 * s / 24.0,
-        ]);
-        Jet::constant(self.offset) + (e * sine).scale(self.amplitude)
+        ];
+        let mut sine = [0.0; N];
+        for k in 0..N {
+            // Beyond the 4th: c_k = ω^k sin(u + kπ/2)/k! = −ω² c_{k−2} / (k (k−1)).
+            sine[k] = match first.get(k) {
+                Some(c) => *c,
+                None => -w2 * sine[k - 2] / (k * (k - 1)) as f64,
+            };
+        }
+        JetN::constant(self.offset) + (e * JetN(sine)).scale(self.amplitude)
     }
 }
 
@@ -158,7 +173,7 @@ impl SharedClock {
             sc: (0.0, 1.0),
         }
     }
-    fn eval(&mut self, s: &Sinusoid, e: Jet) -> Jet {
+    fn eval<const N: usize>(&mut self, s: &Sinusoid, e: JetN<N>) -> JetN<N> {
         if s.omega != self.omega {
             self.omega = s.omega;
             self.sc = (s.omega * self.t).sin_cos();
@@ -187,6 +202,18 @@ pub struct FlatOutputs {
     pub p: [Jet; 2],
     /// Absolute link angles [rad].
     pub q: Vec<Jet>,
+    /// The same outputs to the 10th derivative, when asked for ([`FlatOutputs::with_high_order`]):
+    /// the non-protocentric nominal needs them (docs/flatness.md). The trajectory, the plan and
+    /// the stop fill them; a caller that sets `p` and `q` by hand leaves them stale, and the
+    /// nominal then takes the derivatives above the 4th as zero.
+    pub high: Option<HighFlat>,
+}
+
+/// Flat outputs to the 10th derivative ([`HIGH_ORDER`] coefficients).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HighFlat {
+    pub p: [JetN<HIGH_ORDER>; 2],
+    pub q: Vec<JetN<HIGH_ORDER>>,
 }
 
 impl FlatOutputs {
@@ -195,7 +222,31 @@ impl FlatOutputs {
             form: Form::Base,
             p: [Jet::ZERO; 2],
             q: vec![Jet::ZERO; link_count],
+            high: None,
         }
+    }
+
+    /// As [`FlatOutputs::new`], with the high-order outputs allocated too.
+    pub fn with_high_order(link_count: usize) -> Self {
+        Self {
+            high: Some(HighFlat {
+                p: [JetN::ZERO; 2],
+                q: vec![JetN::ZERO; link_count],
+            }),
+            ..Self::new(link_count)
+        }
+    }
+
+    /// True when the high-order outputs exist and agree with `p` and `q` (their first five
+    /// coefficients are computed by the same operations, so they agree bit for bit).
+    pub fn high_is_current(&self) -> bool {
+        self.high.as_ref().is_some_and(|h| {
+            let same = |a: &Jet, b: &JetN<HIGH_ORDER>| a.0[..] == b.0[..a.0.len()];
+            same(&self.p[0], &h.p[0])
+                && same(&self.p[1], &h.p[1])
+                && self.q.len() == h.q.len()
+                && self.q.iter().zip(&h.q).all(|(a, b)| same(a, b))
+        })
     }
 }
 
@@ -371,13 +422,21 @@ impl Trajectory {
         self.envelope.total()
     }
 
-    /// Evaluates every flat output at task time `t` into `out` (allocation-free).
+    /// Evaluates every flat output at task time `t` into `out`, and into its high-order outputs
+    /// when it has them (allocation-free).
     pub fn eval(&self, t: f64, out: &mut FlatOutputs) {
-        let e = self.envelope.eval(t);
-        let mut clock = SharedClock::new(t);
         out.form = self.form;
-        out.p = [clock.eval(&self.x, e), clock.eval(&self.z, e)];
-        for (o, s) in out.q.iter_mut().zip(&self.q) {
+        self.eval_jets(t, &mut out.p, &mut out.q);
+        if let Some(h) = &mut out.high {
+            self.eval_jets(t, &mut h.p, &mut h.q);
+        }
+    }
+
+    fn eval_jets<const N: usize>(&self, t: f64, p: &mut [JetN<N>; 2], q: &mut [JetN<N>]) {
+        let e = self.envelope.eval_n(t);
+        let mut clock = SharedClock::new(t);
+        *p = [clock.eval(&self.x, e), clock.eval(&self.z, e)];
+        for (o, s) in q.iter_mut().zip(&self.q) {
             *o = clock.eval(s, e);
         }
     }
@@ -419,20 +478,31 @@ impl Envelope {
 
 impl FlatOutputs {
     /// P0 from the flat outputs: itself, or (Fact 1) p0 = p_e − Σ R(q_i) d̄_i along arm 1, with
-    /// `sc` the sines and cosines of the absolute link angles q.
+    /// `sc` the sines and cosines of the absolute link angles q. Arm 1's attachment is not
+    /// subtracted: it depends on θ0 (the nominal does it, docs/flatness.md).
     pub(super) fn base_position(&self, vehicle: &Vehicle, sc: &[(Jet, Jet)]) -> Jet2 {
-        match self.form {
-            Form::Base => self.p,
-            Form::EndEffector => {
-                let mut p = self.p;
-                if let Some(arm) = vehicle.arms.first() {
-                    for (link, sc) in arm.links.iter().zip(sc) {
-                        let d_bar = rotate_xz(*sc, link.d_bar());
-                        p = [p[0] - d_bar[0], p[1] - d_bar[1]];
-                    }
+        base_position(self.form, self.p, vehicle, sc)
+    }
+}
+
+/// [`FlatOutputs::base_position`] for jets of any order.
+pub(super) fn base_position<const N: usize>(
+    form: Form,
+    p: [JetN<N>; 2],
+    vehicle: &Vehicle,
+    sc: &[(JetN<N>, JetN<N>)],
+) -> [JetN<N>; 2] {
+    match form {
+        Form::Base => p,
+        Form::EndEffector => {
+            let mut p = p;
+            if let Some(arm) = vehicle.arms.first() {
+                for (link, sc) in arm.links.iter().zip(sc) {
+                    let d_bar = rotate_xz(*sc, link.d_bar());
+                    p = [p[0] - d_bar[0], p[1] - d_bar[1]];
                 }
-                p
             }
+            p
         }
     }
 }

@@ -2,7 +2,7 @@
 //! pose, as one degree-9 polynomial per flat output that matches the value and derivatives 1–4
 //! at the start and comes to rest (derivatives 1–4 zero) at the end. Allocation-free.
 
-use crate::flatness::{FlatOutputs, Form, Jet, Trajectory};
+use crate::flatness::{FlatOutputs, Form, JetN, Trajectory};
 use crate::vehicle::MAX_LINKS;
 
 /// Default length of the stop transition [s].
@@ -139,25 +139,33 @@ impl Transition {
         }
     }
 
-    /// The flat outputs at time `t` into `out`.
+    /// The flat outputs at time `t` into `out`, and into its high-order outputs when it has
+    /// them. The polynomial matches the start to the 4th derivative only: its 5th jumps there.
     pub fn eval(&self, t: f64, out: &mut FlatOutputs) {
+        out.form = self.form;
+        self.eval_jets(t, &mut out.p, &mut out.q);
+        if let Some(h) = &mut out.high {
+            self.eval_jets(t, &mut h.p, &mut h.q);
+        }
+    }
+
+    fn eval_jets<const N: usize>(&self, t: f64, p: &mut [JetN<N>; 2], q: &mut [JetN<N>]) {
         let s = ((t - self.t0) / self.duration).clamp(0.0, 1.0);
         let sj = if t - self.t0 >= self.duration {
-            Jet::constant(1.0)
+            JetN::constant(1.0)
         } else {
-            Jet::affine(s, 1.0 / self.duration)
+            JetN::affine(s, 1.0 / self.duration)
         };
-        out.form = self.form;
         for k in 0..self.count {
             let c = &self.coeffs[k];
-            let mut p = Jet::constant(c[9]);
+            let mut y = JetN::constant(c[9]);
             for i in (0..9).rev() {
-                p = p * sj + Jet::constant(c[i]);
+                y = y * sj + JetN::constant(c[i]);
             }
             if k < 2 {
-                out.p[k] = p;
-            } else {
-                out.q[k - 2] = p;
+                p[k] = y;
+            } else if let Some(o) = q.get_mut(k - 2) {
+                *o = y;
             }
         }
     }
