@@ -106,7 +106,7 @@ pub fn run(args: NominalArgs) -> Result<(), Fail> {
     };
     if !vehicle.is_protocentric() {
         eprintln!(
-            "note: {}: the arms are not attached at P0; the nominal uses the protocentric model (attachment ignored), as Sec. IV requires",
+            "note: {}: the arms are not attached at P0; the nominal includes their offset (θ0 solved as a fixed point, docs/flatness.md)",
             vsource.name
         );
     }
