@@ -1,5 +1,6 @@
 //! The control tick (issue 4): nominal (flatness) + controller + mixer, as the real-time loop
-//! runs it at 500 Hz. Target: median ≤ 2 µs.
+//! runs it at 500 Hz. Target: median ≤ 2 µs. Also with the arm 6 cm below the CoM (issue 17),
+//! where the nominal solves its pitch as a fixed point.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{Matrix3, Vector3};
@@ -11,7 +12,22 @@ use pam_station::vehicle::{Gains, Vehicle};
 use std::hint::black_box;
 
 fn tick(c: &mut Criterion) {
-    let v = Vehicle::from_toml(include_str!("../assets/vehicles/paper-2dof.toml")).unwrap();
+    for (name, vehicle) in [
+        (
+            "control tick: nominal + controller + mixer (paper-2dof)",
+            include_str!("../assets/vehicles/paper-2dof.toml"),
+        ),
+        (
+            "control tick: nominal + controller + mixer (paper-2dof, arm 6 cm below the CoM)",
+            include_str!("../tests/data/paper-2dof-offset.toml"),
+        ),
+    ] {
+        tick_of(c, name, vehicle);
+    }
+}
+
+fn tick_of(c: &mut Criterion, name: &str, vehicle: &str) {
+    let v = Vehicle::from_toml(vehicle).unwrap();
     let g = Gains::from_toml(include_str!("../assets/gains/paper.toml"), &v).unwrap();
     let t = Trajectory::from_toml(include_str!("../assets/trajectories/c.toml"), &v).unwrap();
     let plan = Plan::task_only(t);
@@ -34,42 +50,39 @@ fn tick(c: &mut Criterion) {
     };
     let (mut f, mut w) = ([0.0; 4], [0.0; 4]);
     let mut time = 3.0;
-    c.bench_function(
-        "control tick: nominal + controller + mixer (paper-2dof)",
-        |b| {
-            b.iter(|| {
-                time += 0.002;
-                let n = evaluate(
-                    &v,
-                    &plan,
-                    time % 30.0 + 3.0,
-                    FeedForwardMode::Dynamic,
-                    &mut ws,
-                )
-                .unwrap();
-                let ff = n.lift(&v);
-                joint_references(
-                    &v,
-                    &n,
-                    &ws.links,
-                    (0.0, 0.0),
-                    &mut j.theta_d,
-                    &mut j.dtheta_d,
-                );
-                for (t, l) in j.tau_d.iter_mut().zip(&ws.links) {
-                    *t = l.tau_ff;
-                }
-                ctrl.update(&v, &state, &ff, &j, 0.002, &mut out);
-                let s = mixer.mix(
-                    &v,
-                    [out.u_t, out.u_r.x, out.u_r.y, out.u_r.z],
-                    &mut f,
-                    &mut w,
-                );
-                black_box((w, s))
-            })
-        },
-    );
+    c.bench_function(name, |b| {
+        b.iter(|| {
+            time += 0.002;
+            let n = evaluate(
+                &v,
+                &plan,
+                time % 30.0 + 3.0,
+                FeedForwardMode::Dynamic,
+                &mut ws,
+            )
+            .unwrap();
+            let ff = n.lift(&v);
+            joint_references(
+                &v,
+                &n,
+                &ws.links,
+                (0.0, 0.0),
+                &mut j.theta_d,
+                &mut j.dtheta_d,
+            );
+            for (t, l) in j.tau_d.iter_mut().zip(&ws.links) {
+                *t = l.tau_ff;
+            }
+            ctrl.update(&v, &state, &ff, &j, 0.002, &mut out);
+            let s = mixer.mix(
+                &v,
+                [out.u_t, out.u_r.x, out.u_r.y, out.u_r.z],
+                &mut f,
+                &mut w,
+            );
+            black_box((w, s))
+        })
+    });
 }
 
 criterion_group!(benches, tick);

@@ -1,5 +1,6 @@
 //! 30 s of nominal at 1 kHz with the feasibility check, as the GUI's preview computes it.
 //! Target (issue 2): < 16 ms (one 60 fps frame) for the paper vehicle; the 2×3 vehicle < 3× that.
+//! With the arm 6 cm below the CoM (issue 17) the pitch is a fixed point: its cost against d = 0.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use pam_station::flatness::{sweep, FeedForwardMode, Plan, Trajectory, Workspace};
@@ -21,6 +22,11 @@ fn nominal_30s(c: &mut Criterion) {
         (
             "paper-2dof, preset c",
             include_str!("../assets/vehicles/paper-2dof.toml"),
+            include_str!("../assets/trajectories/c.toml"),
+        ),
+        (
+            "paper-2dof with the arm 6 cm below the CoM, preset c",
+            include_str!("../tests/data/paper-2dof-offset.toml"),
             include_str!("../assets/trajectories/c.toml"),
         ),
         (

@@ -71,19 +71,23 @@ fn sim_step_allocates_nothing() {
     }
 }
 
+/// Also with the arm off P0, where the pitch is a fixed point on long jets (issue 17).
 #[test]
 fn nominal_allocates_nothing() {
-    let v = Vehicle::from_toml(PAPER).unwrap();
-    let t = Trajectory::from_toml(include_str!("../assets/trajectories/c.toml"), &v).unwrap();
-    let plan = Plan::task_only(t);
-    let mut ws = Workspace::new(&v);
-    let before = allocations();
-    for i in 0..3000 {
-        for mode in FeedForwardMode::ALL {
-            std::hint::black_box(evaluate(&v, &plan, i as f64 * 0.013, mode, &mut ws).unwrap());
+    for text in [PAPER, include_str!("data/paper-2dof-offset.toml")] {
+        let v = Vehicle::from_toml(text).unwrap();
+        let t = Trajectory::from_toml(include_str!("../assets/trajectories/c.toml"), &v).unwrap();
+        let plan = Plan::task_only(t);
+        let mut ws = Workspace::new(&v);
+        let before = allocations();
+        for i in 0..3000 {
+            for mode in FeedForwardMode::ALL {
+                std::hint::black_box(evaluate(&v, &plan, i as f64 * 0.013, mode, &mut ws).unwrap());
+            }
         }
+        assert_eq!(allocations() - before, 0, "{}", v.name);
+        assert_eq!(v.is_protocentric(), ws.pitch_solve.iterations == 0);
     }
-    assert_eq!(allocations() - before, 0);
 }
 
 /// The loop's tick allocates nothing, also when the divergence alarm fires and reverts the

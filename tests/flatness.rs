@@ -153,15 +153,29 @@ fn fd(f: &mut dyn FnMut(f64) -> f64, t: f64, h: f64) -> f64 {
 /// Picks a (value, derivative) pair from a nominal sample.
 type Pick = Box<dyn Fn(&Nominal, &Workspace) -> (f64, f64)>;
 
-/// The exact derivatives agree with high-order finite differences of the lower derivative.
+/// The exact derivatives agree with high-order finite differences of the lower derivative. With
+/// the arms off P0 this checks the fixed point's θ̇0 and θ̈0 against its own θ0 over time: the
+/// pointwise equations alone (tests/lagrangian.rs) do not tie them together.
 #[test]
 fn derivatives_match_finite_differences() {
-    for (vehicle, name) in [(paper(), "c"), (paper(), "b"), (dual(), "")] {
+    let offset = || with_attachments(PAPER, &[[0.0, 0.06]]);
+    let dual_offset = with_attachments(DUAL, &[[0.08, 0.05], [-0.06, 0.03]]);
+    for (vehicle, name) in [
+        (paper(), "c"),
+        (paper(), "b"),
+        (dual(), ""),
+        (offset(), "c"),
+        (offset(), "b"),
+        (dual_offset, ""),
+    ] {
+        // Off P0, the pitch's series in ε is asymptotic on short ramps (docs/flatness.md): the
+        // offset cases ramp over compare's 3 s.
+        let ramp = if vehicle.is_protocentric() { 1.5 } else { 3.0 };
         let plan = if name.is_empty() {
             let q = (0..6).map(|k| sine(0.1 * k as f64, 0.6)).collect();
-            Plan::task_only(trajectory(sine(0.2, 0.4), sine(-1.0, 0.2), q, 1.5))
+            Plan::task_only(trajectory(sine(0.2, 0.4), sine(-1.0, 0.2), q, ramp))
         } else {
-            task(&vehicle, name, Some(1.5))
+            task(&vehicle, name, Some(ramp))
         };
         let mut ws = Workspace::new(&vehicle);
         let n_links = vehicle.link_count();
@@ -197,9 +211,16 @@ fn derivatives_match_finite_differences() {
                     pick(&n, &ws).0
                 };
                 let approx = fd(&mut f, t, 1e-3);
+                // Off P0 the solved pitch agrees with its own derivatives to a few 1e-6 in the
+                // ramps, where its series in ε is asymptotic (docs/flatness.md).
+                let tolerance = if vehicle.is_protocentric() {
+                    1e-7
+                } else {
+                    1e-5
+                };
                 assert!(
-                    (exact - approx).abs() < 1e-7 * (1.0 + exact.abs()),
-                    "{} {label} at t = {t}: exact {exact}, finite difference {approx}",
+                    (exact - approx).abs() < tolerance * (1.0 + exact.abs()),
+                    "{} {name} {label} at t = {t}: exact {exact}, finite difference {approx}",
                     vehicle.name
                 );
             }
@@ -423,7 +444,9 @@ fn free_fall_is_an_error_naming_the_time() {
         },
     )
     .unwrap_err();
-    let FlatnessError::FreeFall { t, .. } = err;
+    let FlatnessError::FreeFall { t, .. } = err else {
+        panic!("expected free fall, got {err}");
+    };
     assert!((t - 2.25).abs() < 0.05, "free fall reported at {t}");
     assert!(err.to_string().contains("free fall at t = 2.2"), "{err}");
 }
@@ -578,4 +601,106 @@ fn trajectory_file_round_trip() {
             }
         }
     }
+}
+
+/// With the arm 6 cm below the CoM, the pitch's fixed point contracts by about
+/// (m_arm/m_s)|a|ω²/g per pass (docs/flatness.md) and converges in a few passes; the offset moves
+/// θ0 by a small amount of that order and the base torque by the arm's reaction moment.
+#[test]
+fn offset_pitch_contracts_as_predicted() {
+    let v = with_attachments(PAPER, &[[0.0, 0.06]]);
+    let p = paper();
+    let m_arm: f64 = v.arms[0].links.iter().map(|l| l.mass + l.motor_mass).sum();
+    let eps = m_arm / v.total_mass() * 0.06 * OMEGA * OMEGA / GRAVITY;
+    assert!((eps - 0.0045).abs() < 5e-4, "ε = {eps}");
+    for name in ["a", "b", "c"] {
+        let plan = task(&v, name, Some(0.0));
+        let (mut ws, mut wp) = (Workspace::new(&v), Workspace::new(&p));
+        let (mut ratios, mut most_passes, mut shift) = (Vec::new(), 0, 0.0f64);
+        for i in 0..300 {
+            let t = i as f64 * 0.01;
+            let n = evaluate(&v, &plan, t, FeedForwardMode::Dynamic, &mut ws).unwrap();
+            let np = evaluate(&p, &plan, t, FeedForwardMode::Dynamic, &mut wp).unwrap();
+            if ws.pitch_solve.contraction > 0.0 {
+                ratios.push(ws.pitch_solve.contraction);
+            }
+            most_passes = most_passes.max(ws.pitch_solve.iterations);
+            shift = shift.max((n.theta0 - np.theta0).abs());
+            assert_eq!(
+                wp.pitch_solve.iterations, 0,
+                "protocentric: explicit eq. (10)"
+            );
+        }
+        // The median: where the first correction crosses zero, one ratio means little.
+        ratios.sort_by(f64::total_cmp);
+        let median = ratios[ratios.len() / 2];
+        eprintln!(
+            "({name}): contraction median {median:.4} (ε = {eps:.4}), largest {:.3}, {most_passes} passes, θ0 moved {shift:.2e} rad",
+            ratios[ratios.len() - 1]
+        );
+        // ε is the fundamental's; θ0's n-th harmonic contracts by n² ε, and the arm's motion
+        // gives θ0 harmonics up to about the 3rd (observed medians 0.045–0.06).
+        let bound = 25.0;
+        assert!(
+            median < bound * eps,
+            "({name}): contraction {median} against ε = {eps}"
+        );
+        assert!(most_passes <= 12, "({name}): {most_passes} passes");
+        if name != "a" {
+            assert!(shift > 1e-5 && shift < 0.05, "({name}): θ0 moved {shift}");
+        }
+    }
+}
+
+/// An offset too large for the motion makes the fixed point diverge: a clear error naming the
+/// time, never a NaN or a panic.
+#[test]
+fn offset_too_large_for_the_motion_is_an_error() {
+    // 2 m above the CoM: ε = (M/m_s) |a| ω²/g ≈ 1.3 at 6 rad/s.
+    let v = with_attachments(PAPER, &[[0.0, -2.0]]);
+    let mut traj = Trajectory::from_toml(preset("b"), &v).unwrap();
+    traj.x.omega = 6.0;
+    let plan = Plan::task_only(traj);
+    let mut ws = Workspace::new(&v);
+    let err = evaluate(&v, &plan, 1.0, FeedForwardMode::Dynamic, &mut ws).unwrap_err();
+    let FlatnessError::NoContraction { t, ratio } = err else {
+        panic!("expected no contraction, got {err}");
+    };
+    assert_eq!(t, 1.0);
+    assert!(ratio > MAX_PITCH_CONTRACTION, "ratio {ratio}");
+    assert!(
+        err.to_string()
+            .contains("does not converge at t = 1.0000 s"),
+        "{err}"
+    );
+}
+
+/// A pose set by hand (no high-order outputs) is a rest pose: the offset nominal then holds the
+/// arm's weight with the reaction moment of an arm in front of P0.
+#[test]
+fn offset_hover_balances_the_arm_weight() {
+    let v = with_attachments(PAPER, &[[0.05, 0.06]]);
+    let mut ws = Workspace::new(&v);
+    ws.flat.p = [Jet::constant(0.0), Jet::constant(-1.0)];
+    for q in ws.flat.q.iter_mut() {
+        *q = Jet::constant(0.0);
+    }
+    assert!(!ws.flat.high_is_current());
+    let n = from_flat_outputs(&v, 0.0, FeedForwardMode::Dynamic, &mut ws).unwrap();
+    let m_arm: f64 = v.arms[0].links.iter().map(|l| l.mass + l.motor_mass).sum();
+    assert!(n.theta0.abs() < 1e-15 && n.dtheta0.abs() < 1e-15);
+    assert!((n.u_t - v.total_mass() * GRAVITY).abs() < 1e-12);
+    // The hanging arm pulls down at x = 5 cm: the base must push back with u_r = a_x m_arm g.
+    assert!(
+        (n.u_r - 0.05 * m_arm * GRAVITY).abs() < 1e-12,
+        "u_r {}",
+        n.u_r
+    );
+    let s = from_flat_outputs(&v, 0.0, FeedForwardMode::Static, &mut ws).unwrap();
+    assert!(
+        (s.u_r_ff - n.u_r).abs() < 1e-12,
+        "static {} dynamic {}",
+        s.u_r_ff,
+        n.u_r
+    );
 }

@@ -1,10 +1,12 @@
 //! An independent check of dynamic consistency: the planar PAM's Lagrange equations
 //! `M(q) q̈ + c(q, q̇) + g(q) = Q(u)`, built here from link Jacobians, must hold along the
-//! dynamic nominal to 1e-9 of the input scale.
+//! dynamic nominal to 1e-9 of the input scale for protocentric vehicles, and to 1e-6 with the
+//! arms attached off P0 (where θ0 is the nominal's fixed point, docs/flatness.md).
 //!
 //! Nothing here calls the flatness code's kinematics or its Newton–Euler pass: the generalized
 //! coordinates are `[x0, z0, θ0, θ_1 … θ_n]` (relative joint angles), the bodies are the base, the
 //! links and the motors (point masses at their joints), and the inputs enter through virtual work.
+//! Each arm's chain starts at its attachment a, a vector of the base: p0 + R(θ0) a.
 
 mod common;
 use common::*;
@@ -85,7 +87,8 @@ fn residual(v: &Vehicle, n: &Nominal, links: &[LinkNominal]) -> DVector<f64> {
     // The arms.
     let mut k = 0;
     for arm in &v.arms {
-        let mut chain: Vec<(Vec<usize>, [f64; 2])> = Vec::new();
+        // The first joint rides on the base at R(θ0) a.
+        let mut chain: Vec<(Vec<usize>, [f64; 2])> = vec![(vec![2usize], arm.attachment)];
         let mut coords = vec![2usize];
         for link in &arm.links {
             coords.push(3 + k);
@@ -120,6 +123,12 @@ fn residual(v: &Vehicle, n: &Nominal, links: &[LinkNominal]) -> DVector<f64> {
 }
 
 fn check(v: &Vehicle, plan: &Plan, what: &str) {
+    check_to(v, plan, what, 1e-9);
+}
+
+/// The worst residual over the input scale along `plan`, sampled every 10 ms, must stay below
+/// `tolerance`.
+fn check_to(v: &Vehicle, plan: &Plan, what: &str, tolerance: f64) -> f64 {
     let mut ws = Workspace::new(v);
     let mut worst: f64 = 0.0;
     let mut scale: f64 = 0.0;
@@ -136,9 +145,99 @@ fn check(v: &Vehicle, plan: &Plan, what: &str) {
         t += 0.01;
     }
     assert!(
-        worst < 1e-9 * scale,
+        worst < tolerance * scale,
         "{what}: Euler–Lagrange residual {worst:e} over input scale {scale}"
     );
+    worst / scale
+}
+
+/// The realistic testbed's geometry (CONVENTIONS §2): the arm 6 cm below the CoM.
+#[test]
+fn offset_arm_nominal_satisfies_lagrange_equations() {
+    let v = with_attachments(PAPER, &[[0.0, 0.06]]);
+    for name in ["a", "b", "c"] {
+        for ramp in [0.0, 3.0] {
+            let r = check_to(&v, &task(&v, name, Some(ramp)), name, 1e-6);
+            eprintln!("({name}) ramp {ramp}: residual {r:.1e} of the input scale");
+        }
+    }
+    // Off both axes, and with the centre of actuation off P0 too.
+    let text = PAPER.replace("d_g = [0.0, 0.0, 0.0]", "d_g = [0.02, 0.0, -0.03]");
+    let v = with_attachments(&text, &[[0.04, 0.05]]);
+    check_to(&v, &task(&v, "c", Some(3.0)), "c, a = (4, 5) cm, d_G", 1e-6);
+}
+
+/// Several arms and links, motor masses at the joints, each arm at its own attachment.
+#[test]
+fn offset_dual_arm_nominal_satisfies_lagrange_equations() {
+    let v = with_attachments(DUAL, &[[0.08, 0.05], [-0.06, 0.03]]);
+    let s = |offset: f64, amplitude: f64, omega: f64, phase: f64| Sinusoid {
+        offset,
+        amplitude,
+        omega,
+        phase,
+    };
+    for ramp in [0.0, 3.0] {
+        let traj = Trajectory {
+            name: "dual".into(),
+            form: Form::Base,
+            envelope: Envelope {
+                ramp,
+                duration: 4.0,
+            },
+            x: s(0.1, 0.4, 2.0, 0.3),
+            z: s(-1.0, 0.2, 1.3, 0.0),
+            q: (0..6)
+                .map(|k| {
+                    s(
+                        0.2 * k as f64 - 0.5,
+                        0.5,
+                        1.5 + 0.2 * k as f64,
+                        0.4 * k as f64,
+                    )
+                })
+                .collect(),
+        };
+        let r = check_to(
+            &v,
+            &Plan::task_only(traj),
+            &format!("dual with offsets, ramp {ramp}"),
+            1e-6,
+        );
+        eprintln!("dual, ramp {ramp}: residual {r:.1e} of the input scale");
+    }
+}
+
+/// A whole flight with the offset, take-off to landing, with compare's 3 s ramps (the plan's
+/// transitions are at least 1 s).
+#[test]
+fn offset_flight_plan_satisfies_lagrange_equations() {
+    let v = with_attachments(PAPER, &[[0.0, 0.06]]);
+    let traj = Trajectory::from_toml(preset("c"), &v)
+        .unwrap()
+        .with_ramp(3.0)
+        .and_then(|t| t.with_duration(3.0))
+        .unwrap();
+    let plan = Plan::flight(&v, traj, &Pose::rest(&v, 0.0), &PlanParams::default()).unwrap();
+    let r = check_to(&v, &plan, "offset flight", 1e-6);
+    eprintln!("flight: residual {r:.1e} of the input scale");
+}
+
+/// The check has teeth for the offset: the protocentric nominal (the offset ignored, as before
+/// issue 17) leaves a residual far above the tolerance on the offset vehicle.
+#[test]
+fn residual_detects_an_ignored_offset() {
+    let protocentric = paper();
+    let offset = with_attachments(PAPER, &[[0.0, 0.06]]);
+    let plan = task(&protocentric, "b", Some(0.0));
+    let mut ws = Workspace::new(&protocentric);
+    let n = evaluate(&protocentric, &plan, 0.7, FeedForwardMode::Dynamic, &mut ws).unwrap();
+    let ignored = residual(&offset, &n, &ws.links).amax();
+    let mut ws = Workspace::new(&offset);
+    let n = evaluate(&offset, &plan, 0.7, FeedForwardMode::Dynamic, &mut ws).unwrap();
+    let solved = residual(&offset, &n, &ws.links).amax();
+    assert!(ignored > 1e-3, "ignored offset: residual {ignored:e}");
+    assert!(solved < 1e-5, "solved offset: residual {solved:e}");
 }
 
 #[test]

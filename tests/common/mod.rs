@@ -17,6 +17,30 @@ pub fn dual() -> Vehicle {
     Vehicle::from_toml(DUAL).expect("dual vehicle parses")
 }
 
+/// The vehicle of `text` with arm i attached at `a[i]` (x, z) in F0 [m]: each arm's
+/// `attachment` line is replaced, or added under its `[[arms]]` header.
+pub fn with_attachments(text: &str, a: &[[f64; 2]]) -> Vehicle {
+    let mut out = String::new();
+    let mut arm = 0;
+    for line in text.lines() {
+        if line.trim_start().starts_with("attachment") {
+            continue;
+        }
+        out += line;
+        out += "\n";
+        if line.trim() == "[[arms]]" {
+            out += &format!("attachment = [{:?}, {:?}]\n", a[arm][0], a[arm][1]);
+            arm += 1;
+        }
+    }
+    assert_eq!(arm, a.len(), "one attachment per arm");
+    let v = Vehicle::from_toml(&out).unwrap();
+    for (arm, a) in v.arms.iter().zip(a) {
+        assert_eq!(arm.attachment, *a);
+    }
+    v
+}
+
 pub fn preset(name: &str) -> &'static str {
     match name {
         "a" => include_str!("../../assets/trajectories/a.toml"),
