@@ -2,12 +2,13 @@
 //! `docs/identification.md`): the calibration flown on the simulated vehicle, the estimates
 //! against the plant's truth, and the identified-parameters file's refusals.
 
+mod common;
+use common::{bin, run, scratch_in, stderr};
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::identify::{self, Calibrated, CalibrationOutcome, CalibrationSpec};
 use pam_station::station::{self, LinkChoice};
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
 fn calibrate(model: ModelKind, seed: u64) -> CalibrationOutcome {
     let (vehicle, vsource) = station::load_vehicle(None).unwrap();
@@ -81,28 +82,8 @@ fn the_realistic_calibration_meets_the_targets_on_the_largest_mismatch() {
     assert!((0.003..=0.008).contains(&l), "latency {l}");
 }
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_pam-station"))
-}
-
-fn run(args: &[&str]) -> Output {
-    bin()
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run pam-station")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
 fn scratch(name: &str, text: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("pam-station-identify-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p
+    scratch_in("identify", name, text)
 }
 
 const GOOD: &str = r#"vehicle = "paper-2dof"
@@ -301,7 +282,7 @@ links = [ { offset_deg = 0.0, amplitude_deg = 0.0 }, { offset_deg = 0.0, amplitu
 /// (measured 3–9 mm; what is left is dynamic, the servos' lag and the latency).
 #[test]
 fn compare_on_the_identified_vehicles_loses_the_height_offset() {
-    let out = Command::new(env!("CARGO_BIN_EXE_pam-station"))
+    let out = bin()
         .args(["compare", "--model", "realistic", "--identify", "--json"])
         .output()
         .expect("compare runs");

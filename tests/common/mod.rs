@@ -70,3 +70,30 @@ pub fn num(json: &str, key: &str) -> f64 {
     let end = rest.find([',', '}']).unwrap();
     rest[..end].trim().parse().unwrap_or(f64::NAN)
 }
+
+/// The `pam-station` binary of this build.
+pub fn bin() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_pam-station"))
+}
+
+/// Runs `pam-station ARGS` from the repository's root.
+pub fn run(args: &[&str]) -> std::process::Output {
+    bin()
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run pam-station")
+}
+
+pub fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A scratch file unique to this test process, in a folder named for `tag`.
+pub fn scratch_in(tag: &str, name: &str, text: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("pam-station-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
