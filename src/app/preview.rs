@@ -184,7 +184,7 @@ impl Preview {
                     .unwrap_or(f64::INFINITY)
                     .total_cmp(&b.first_violation_t.unwrap_or(f64::INFINITY))
             });
-            out.extend(v.into_iter().map(plain));
+            out.extend(v.into_iter().map(Check::plain));
         }
         out
     }
@@ -265,51 +265,6 @@ pub fn intervals(t: &[f64], y: &[f64], lo: f64, hi: f64) -> Vec<(f64, f64)> {
     out
 }
 
-/// Degrees for an angle limit, the check's own unit otherwise.
-fn shown(c: &Check, v: f64) -> String {
-    match c.limit {
-        Limit::JointAngle | Limit::Pitch => format!("{:.1}°", v.to_degrees()),
-        Limit::JointVelocity => format!("{v:.2} rad/s"),
-        Limit::JointTorque => format!("{v:.3} N m"),
-        _ => format!("{v:.2} N"),
-    }
-}
-
-/// A violated limit in plain words: "rotor 2 thrust above its 5.26 N maximum from t = 12.30 s
-/// (worst 6.10 N at t = 13.00 s)". Angles in degrees; no internal names, no infinities.
-pub fn plain(c: &Check) -> String {
-    let what = match c.limit {
-        Limit::ThrustHigh => format!("{} thrust above its {} maximum", c.subject, shown(c, c.hi)),
-        Limit::ThrustLow => format!("{} thrust below its {} minimum", c.subject, shown(c, c.lo)),
-        Limit::ThrustHeadroom => format!(
-            "{} thrust above {} (90 % of its maximum)",
-            c.subject,
-            shown(c, c.hi)
-        ),
-        Limit::JointAngle => format!(
-            "{} angle outside its {} to {} range",
-            c.subject,
-            shown(c, c.lo),
-            shown(c, c.hi)
-        ),
-        Limit::JointVelocity => {
-            format!("{} speed beyond its ±{} limit", c.subject, shown(c, c.hi))
-        }
-        Limit::JointTorque => {
-            format!("{} torque beyond its ±{} limit", c.subject, shown(c, c.hi))
-        }
-        Limit::Pitch => format!("pitch beyond its ±{} limit", shown(c, c.hi)),
-    };
-    let from = c
-        .first_violation_t
-        .map_or(String::new(), |t| format!(" from t = {t:.2} s"));
-    format!(
-        "{what}{from} (worst {} at t = {:.2} s)",
-        shown(c, c.worst_value),
-        c.worst_t
-    )
-}
-
 fn series(t: &[f64], y: &[f64], scale: f64) -> PlotPoints<'static> {
     // At most ~2000 points per line: the plots stay cheap whatever the plan's length.
     let step = (t.len() / 2000).max(1);
@@ -330,7 +285,7 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
             for w in r.warnings() {
                 ui.colored_label(
                     Color32::from_rgb(200, 140, 0),
-                    format!("Warning: {}: little headroom left for feedback", plain(w)),
+                    format!("Warning: {}: little headroom left for feedback", w.plain()),
                 );
             }
         }

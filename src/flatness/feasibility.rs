@@ -102,6 +102,58 @@ impl Check {
     }
 }
 
+/// Degrees for an angle limit, the check's own unit otherwise.
+fn shown(c: &Check, v: f64) -> String {
+    match c.limit {
+        Limit::JointAngle | Limit::Pitch => format!("{:.1}°", v.to_degrees()),
+        Limit::JointVelocity => format!("{v:.2} rad/s"),
+        Limit::JointTorque => format!("{v:.3} N m"),
+        _ => format!("{v:.2} N"),
+    }
+}
+
+impl Check {
+    /// A violated limit in plain words: "rotor 2 thrust above its 5.26 N maximum from t = 12.30 s
+    /// (worst 6.10 N at t = 13.00 s)". Angles in degrees; no internal names, no infinities.
+    pub fn plain(&self) -> String {
+        let c = self;
+        let what = match c.limit {
+            Limit::ThrustHigh => {
+                format!("{} thrust above its {} maximum", c.subject, shown(c, c.hi))
+            }
+            Limit::ThrustLow => {
+                format!("{} thrust below its {} minimum", c.subject, shown(c, c.lo))
+            }
+            Limit::ThrustHeadroom => format!(
+                "{} thrust above {} (90 % of its maximum)",
+                c.subject,
+                shown(c, c.hi)
+            ),
+            Limit::JointAngle => format!(
+                "{} angle outside its {} to {} range",
+                c.subject,
+                shown(c, c.lo),
+                shown(c, c.hi)
+            ),
+            Limit::JointVelocity => {
+                format!("{} speed beyond its ±{} limit", c.subject, shown(c, c.hi))
+            }
+            Limit::JointTorque => {
+                format!("{} torque beyond its ±{} limit", c.subject, shown(c, c.hi))
+            }
+            Limit::Pitch => format!("pitch beyond its ±{} limit", shown(c, c.hi)),
+        };
+        let from = c
+            .first_violation_t
+            .map_or(String::new(), |t| format!(" from t = {t:.2} s"));
+        format!(
+            "{what}{from} (worst {} at t = {:.2} s)",
+            shown(c, c.worst_value),
+            c.worst_t
+        )
+    }
+}
+
 impl fmt::Display for Check {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let u = self.limit.unit();

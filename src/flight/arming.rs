@@ -99,7 +99,7 @@ pub fn not_ready(input: &ArmingInput) -> Vec<String> {
     }
     if !input.feasibility.is_feasible() {
         for c in input.feasibility.violations() {
-            why.push(format!("the plan is infeasible: {c}"));
+            why.push(format!("the plan is infeasible: {}", c.plain()));
         }
     }
     if let Some(t) = input.leaves_geofence_at {

@@ -195,7 +195,7 @@ pub fn check_step(
     } else {
         Err(report
             .violations()
-            .map(|c| c.to_string())
+            .map(|c| c.plain())
             .collect::<Vec<_>>()
             .join("; "))
     }

@@ -325,7 +325,7 @@ pub fn check_feasible(vehicle: &Vehicle, task: &Trajectory) -> Result<(), Statio
     )
     .map_err(|e| StationError::BadInput(format!("the calibration flight: {e}")))?;
     if !report.is_feasible() {
-        let why: Vec<String> = report.violations().map(|c| c.to_string()).collect();
+        let why: Vec<String> = report.violations().map(|c| c.plain()).collect();
         return Err(StationError::BadInput(format!(
             "the calibration flight fails its feasibility check: {}",
             why.join("; ")
