@@ -163,6 +163,9 @@ pub fn default_flights_dir() -> PathBuf {
     base.join("pam-station").join("flights")
 }
 
+/// The flight bar's answer to Arm, shown until the rotors have spooled up.
+const ARMED_MESSAGE: &str = "armed: the rotors spool up";
+
 impl StationApp {
     pub fn new(args: &GuiArgs) -> Result<Self, Fail> {
         let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
@@ -352,7 +355,7 @@ impl StationApp {
         self.flight.message = Some(match self.session.arm(setup, self.tuning.mode) {
             Ok(()) => {
                 self.tab = Tab::Fly;
-                "armed: the rotors spool up".into()
+                ARMED_MESSAGE.into()
             }
             Err(e) => format!("arm refused: {e}"),
         });
@@ -534,6 +537,16 @@ impl StationApp {
         if self.fly_on_start && !self.session.is_flying() && self.not_ready().is_empty() {
             self.fly_on_start = false;
             self.arm();
+        }
+        // The answer to Arm is true while the rotors spool up, not for the rest of the flight.
+        if self.flight.message.as_deref() == Some(ARMED_MESSAGE)
+            && self.session.is_flying()
+            && self
+                .session
+                .latest
+                .is_some_and(|s| s.phase.airborne_control())
+        {
+            self.flight.message = None;
         }
         if self.session.is_flying() {
             if let Some(s) = self.session.latest {
