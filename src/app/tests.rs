@@ -151,6 +151,9 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
         a.live.shown > 50
     });
     h.get_by_label_contains("samples drawn");
+    // The online thrust estimate is shown, with its σ and the correction it applies.
+    h.get_by_label_contains("kg (σ); the file's 1.568 kg");
+    h.get_by_label_contains("Correction of the thrust feed-forward:");
 
     // A gain change reaches the controller at the loop's next tick.
     let new_kp = h.state().tuning.file.vtol.k_p0_p[0] * 1.25;
@@ -811,4 +814,18 @@ fn a_stalled_viewer_never_freezes_the_window_and_the_kill_arrives() {
     );
     assert_eq!(record.len() as u64, result.report.ticks);
     drop(stalled);
+}
+
+/// The Fly tab's thrust-estimate switch: on by default, off for the next flight by a click.
+#[test]
+fn the_thrust_estimate_switch_sets_the_next_flight() {
+    let mut h = harness("thrust-switch");
+    h.get_by_label("Fly").click();
+    h.run_steps(2);
+    h.get_by_label_contains("no estimate until a flight");
+    assert!(h.state().session.thrust_estimator);
+    h.get_by_label("Correct the thrust feed-forward with the estimated mass")
+        .click();
+    h.run_steps(2);
+    assert!(!h.state().session.thrust_estimator);
 }
