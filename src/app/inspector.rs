@@ -217,18 +217,19 @@ impl Inspector {
             ));
             return;
         }
-        for l in &self.loaded {
-            let text = pam_station::station::text_record_path(&l.path);
-            if pam_station::station::same_file(&out, &l.path)
-                || pam_station::station::same_file(&out, &text)
-            {
-                self.figure_message = refuse(format!(
-                    "{}: is the open record {}; writing it would destroy it",
-                    out.display(),
-                    l.path.display()
-                ));
-                return;
-            }
+        let inputs: Vec<PathBuf> = self
+            .loaded
+            .iter()
+            .flat_map(|l| {
+                [
+                    l.path.clone(),
+                    pam_station::station::text_record_path(&l.path),
+                ]
+            })
+            .collect();
+        if let Err(e) = pam_station::station::refuse_overwrite("figure", &out, &inputs) {
+            self.figure_message = refuse(e.to_string());
+            return;
         }
         let records: Vec<(String, Arc<Record>)> = self
             .loaded

@@ -95,20 +95,7 @@ pub fn check_time(flag: &str, v: f64, max: f64) -> Result<f64, Fail> {
     Ok(v)
 }
 
-/// Refuses an output path that is one of the inputs (writing it would destroy the input).
-pub fn refuse_overwrite(flag: &str, out: &std::path::Path, inputs: &[PathBuf]) -> Result<(), Fail> {
-    match inputs
-        .iter()
-        .find(|i| pam_station::station::same_file(out, i))
-    {
-        Some(i) => Err(Fail::BadInput(format!(
-            "{flag} {}: is the input {}; writing it would destroy it (choose another path)",
-            out.display(),
-            i.display()
-        ))),
-        None => Ok(()),
-    }
-}
+pub use pam_station::station::refuse_overwrite;
 
 /// Formats an f64 so that it parses back to the same value (shortest round-trip form).
 pub fn push_num(out: &mut String, v: f64) {

@@ -62,6 +62,23 @@ pub fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
     }
 }
 
+/// Refuses an output path that is one of the inputs (writing it would destroy the input);
+/// `flag` names the output in the message (`--out`, the window's field).
+pub fn refuse_overwrite(
+    flag: &str,
+    out: &std::path::Path,
+    inputs: &[std::path::PathBuf],
+) -> Result<(), StationError> {
+    match inputs.iter().find(|i| same_file(out, i)) {
+        Some(i) => Err(StationError::BadInput(format!(
+            "{flag} {}: is the input {}; writing it would destroy it (choose another path)",
+            out.display(),
+            i.display()
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// Reads a flight record; an `.rrd` is read through its companion text record.
 pub fn load_record(path: &std::path::Path) -> Result<crate::telemetry::Record, StationError> {
     let text = text_record_path(path);
