@@ -47,6 +47,7 @@ fn tick_of(c: &mut Criterion, name: &str, vehicle: &str) {
         theta_d: vec![0.0; 2],
         dtheta_d: vec![0.0; 2],
         tau_d: vec![0.0; 2],
+        velocity_lead: vec![0.0; 2],
     };
     let (mut f, mut w) = ([0.0; 4], [0.0; 4]);
     let mut time = 3.0;

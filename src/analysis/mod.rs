@@ -537,6 +537,7 @@ impl ControlLaw {
                 theta_d: vec![0.0; n],
                 dtheta_d: vec![0.0; n],
                 tau_d: op.links.iter().map(|l| l.tau_ff).collect(),
+                velocity_lead: vec![0.0; n],
             },
             out: ControlOutput::new(vehicle),
             ff: op.nominal.lift(vehicle),

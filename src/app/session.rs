@@ -360,6 +360,7 @@ impl Session {
             schedule: Vec::new(),
             headless: false,
             thrust_estimator: self.thrust_estimator,
+            lag_compensation: self.choice.lag_compensation(),
             plant_vehicle: None,
         };
         let recording = setup.record.as_ref().map(|(p, _)| p.clone());

@@ -136,6 +136,15 @@ pub struct FlyArgs {
     /// grasped payload. Off, it is still estimated and recorded, not applied.
     #[arg(long, value_enum, default_value = "on", value_name = "on|off")]
     pub thrust_estimator: OnOff,
+    /// Lead the lags the controller knows of (docs/control.md, "Lag compensation"): `servo`
+    /// adds τ_s θ̈^d to each velocity servo's command (τ_s: the vehicle file's
+    /// actuator.time_constant), `rotor` leads the thrust and base-torque feed-forward by
+    /// rotors.time_constant times their rate, `latency` predicts the measured state forward
+    /// over its age. `all`, `none`, or a comma-separated list [default: `servo`, the part that
+    /// helps (on the realistic model, Table II's dynamic (b) 16.0 → 3.3 mm once identified);
+    /// `none` on the ideal model, which has no lags].
+    #[arg(long, value_name = "LIST", value_parser = super::parse_lag)]
+    pub lag_compensation: Option<pam_station::flight::LagCompensation>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -193,6 +202,10 @@ pub struct CompareArgs {
     /// (as `fly --thrust-estimator`). Off by default: Table II as the paper flew it.
     #[arg(long, value_enum, default_value = "off", value_name = "on|off")]
     pub thrust_estimator: OnOff,
+    /// Lead the lags the controller knows of (as `fly --lag-compensation`: servo, rotor,
+    /// latency, all or none). None by default: Table II as the paper flew it.
+    #[arg(long, value_name = "LIST", default_value = "none", value_parser = super::parse_lag)]
+    pub lag_compensation: pam_station::flight::LagCompensation,
 }
 
 /// The imperfections `--without` or `--only` switch off (only the realistic model has them).
@@ -449,9 +462,17 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         faults,
         stability_check: Some(choice.analysis_model()),
         thrust_estimator: args.thrust_estimator.is_on(),
+        lag_compensation: args
+            .lag_compensation
+            .unwrap_or_else(|| choice.lag_compensation()),
         plant_vehicle: identified.is_some().then(|| file_vehicle.clone()),
         ..StartOptions::default()
     };
+    let compensation = format!(
+        "online thrust estimate {}, lag compensation {}",
+        station::on_off(options.thrust_estimator),
+        options.lag_compensation
+    );
     let r = station::fly(s, mode, connected.link, options)?.report;
     let model_name = match args.link {
         LinkArg::Sim => model.as_str(),
@@ -482,6 +503,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             "flight of `{name}` ({mode} feed-forward, {vehicle}): {:.1} s, {outcome}{after}",
             r.duration
         );
+        println!("  station: {compensation}");
         if r.tracking.ee.first().is_some_and(|e| e.count() > 0) {
             println!("  {}", summary.tracking_line());
         } else {
@@ -567,6 +589,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
         model,
         args.state,
         args.thrust_estimator.is_on(),
+        args.lag_compensation,
         &identified,
         |done, _, _, _, _| bar.set(done),
     )?;
@@ -577,17 +600,14 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     } else {
         println!("gains: {}", gsource.name);
         println!(
-            "station's vehicle: {}; online thrust estimate: {}",
+            "station's vehicle: {}; online thrust estimate: {}; lag compensation: {}",
             if args.identify {
                 "identified per seed"
             } else {
                 "the vehicle file"
             },
-            if args.thrust_estimator.is_on() {
-                "on"
-            } else {
-                "off"
-            }
+            station::on_off(args.thrust_estimator.is_on()),
+            args.lag_compensation
         );
         for line in table_text(&table, args.state) {
             println!("{line}");
@@ -622,6 +642,7 @@ fn decompose(
         mode,
         args.state,
         thrust_estimator,
+        args.lag_compensation,
         |d, _| bar.set(d),
     )?;
     bar.finish();
@@ -632,6 +653,7 @@ fn decompose(
             feedforward: &'a str,
             gains: &'a str,
             thrust_estimator: bool,
+            lag_compensation: String,
             rows: &'a [station::compare::DecomposeRow],
         }
         let out = Out {
@@ -639,14 +661,16 @@ fn decompose(
             feedforward: mode.as_str(),
             gains: gains_name,
             thrust_estimator,
+            lag_compensation: args.lag_compensation.to_string(),
             rows: &rows,
         };
         println!("{}", station::report::to_json_line(&out));
     } else {
         println!(
-            "({}) {mode}, realistic model, one imperfection at a time, mean over seeds 1-5; gains: {gains_name}; thrust estimator {}",
+            "({}) {mode}, realistic model, one imperfection at a time, mean over seeds 1-5; gains: {gains_name}; thrust estimator {}; lag compensation {}",
             task.name,
-            station::on_off(thrust_estimator)
+            station::on_off(thrust_estimator),
+            args.lag_compensation
         );
         println!(
             "{:<12} {:>14} {:>10} {:>14} {:>10}",

@@ -55,6 +55,11 @@ impl OnOff {
     }
 }
 
+/// `--lag-compensation`'s value: `none`, `all`, or a list of `servo`, `rotor`, `latency`.
+pub fn parse_lag(text: &str) -> Result<pam_station::flight::LagCompensation, String> {
+    pam_station::flight::LagCompensation::parse(text)
+}
+
 /// Checks a numeric flag: finite and within [min, ∞) (or (min, ∞) when `strict`).
 pub fn check_flag(flag: &str, v: f64, min: f64, strict: bool) -> Result<f64, Fail> {
     let ok = v.is_finite() && if strict { v > min } else { v >= min };

@@ -42,6 +42,7 @@ pub fn run(args: ReplayArgs) -> Result<i32, Fail> {
         faults: r.faults,
         schedule: r.schedule,
         thrust_estimator: r.thrust_estimator,
+        lag_compensation: r.lag_compensation,
         autostart: false,
         ..StartOptions::default()
     };

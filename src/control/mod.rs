@@ -30,6 +30,17 @@ pub struct ControlState {
 }
 
 impl ControlState {
+    /// Becomes a copy of `other` (same joint count) without allocating: the derived
+    /// `clone_from` would allocate both vectors anew.
+    pub fn copy_from(&mut self, other: &ControlState) {
+        self.p0 = other.p0;
+        self.v0 = other.v0;
+        self.r0 = other.r0;
+        self.omega0 = other.omega0;
+        self.theta.copy_from_slice(&other.theta);
+        self.dtheta.copy_from_slice(&other.dtheta);
+    }
+
     /// At the origin, level, still, with `n` joints at 0.
     pub fn at_rest(n: usize) -> Self {
         Self {
@@ -49,6 +60,21 @@ pub struct JointReference {
     pub theta_d: Vec<f64>,
     pub dtheta_d: Vec<f64>,
     pub tau_d: Vec<f64>,
+    /// Added to a velocity servo's command of eq. (8) [rad/s]: the lag compensation's lead
+    /// τ_s θ̈^d (`docs/control.md`, "Lag compensation"); 0 without it. Torque joints ignore it.
+    pub velocity_lead: Vec<f64>,
+}
+
+impl JointReference {
+    /// All zero, for `n` joints.
+    pub fn new(n: usize) -> Self {
+        Self {
+            theta_d: vec![0.0; n],
+            dtheta_d: vec![0.0; n],
+            tau_d: vec![0.0; n],
+            velocity_lead: vec![0.0; n],
+        }
+    }
 }
 
 /// What the controller asks of the vehicle.
@@ -305,8 +331,10 @@ pub fn joint_commands(
                         + ag.k_p[j] * e
                         + ag.k_d[j] * (joints.dtheta_d[k] - state.dtheta[k])
                 }
-                // eq. (8)
-                ActuatorKind::Velocity => joints.dtheta_d[k] + ag.k_p[j] * e,
+                // eq. (8), plus the servo lag's lead (0 without the compensation)
+                ActuatorKind::Velocity => {
+                    joints.dtheta_d[k] + joints.velocity_lead[k] + ag.k_p[j] * e
+                }
             };
             k += 1;
         }

@@ -40,6 +40,7 @@ fn joints() -> JointReference {
         theta_d: vec![0.0, 0.0],
         dtheta_d: vec![0.0, 0.0],
         tau_d: vec![0.0, 0.0],
+        velocity_lead: vec![0.0, 0.0],
     }
 }
 
@@ -152,6 +153,7 @@ fn belt_velocity_command_goes_through_the_transmission() {
         theta_d: vec![0.1, -0.2],
         dtheta_d: vec![0.5, 0.3],
         tau_d: vec![0.0, 0.0],
+        velocity_lead: vec![0.0, 0.0],
     };
     c.update(
         &v,

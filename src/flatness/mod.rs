@@ -16,9 +16,9 @@ pub mod trajectory;
 pub use feasibility::{Check, Feasibility, FeasibilityReport, Limit};
 pub use jet::{Jet, Jet2, JetN, HIGH_ORDER};
 pub use nominal::{
-    evaluate, from_flat_outputs, holding_torques, joint_references, rotation_y, FeedForward3d,
-    FeedForwardMode, FlatnessError, LinkNominal, Nominal, PitchSolve, Workspace,
-    MAX_PITCH_CONTRACTION, MAX_PITCH_ITERATIONS, PITCH_TOLERANCE,
+    evaluate, from_flat_outputs, holding_torques, joint_accelerations, joint_references,
+    rotation_y, FeedForward3d, FeedForwardMode, FlatnessError, LinkNominal, Nominal, PitchSolve,
+    Workspace, MAX_PITCH_CONTRACTION, MAX_PITCH_ITERATIONS, PITCH_TOLERANCE,
 };
 pub use plan::{Plan, PlanError, PlanParams, Pose, Segment, SegmentKind};
 pub use trajectory::{

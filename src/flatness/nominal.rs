@@ -748,6 +748,25 @@ pub fn joint_references(
     vehicle.relative_from_absolute(base.1, &dq[..n], dtheta_d);
 }
 
+/// The relative joint accelerations θ̈^d [rad/s²] of the feed-forward mode's references
+/// (the derivative of [`joint_references`]' rates): the absolute q̈ less the base pitch's
+/// acceleration, which is θ̈0 in dynamic mode and 0 otherwise (static holds the base level;
+/// minimal's measured base has no measured acceleration). Allocation-free.
+pub fn joint_accelerations(
+    vehicle: &Vehicle,
+    nominal: &Nominal,
+    links: &[LinkNominal],
+    ddtheta_d: &mut [f64],
+) {
+    let base = match nominal.mode {
+        FeedForwardMode::Dynamic => nominal.ddtheta0,
+        FeedForwardMode::Static | FeedForwardMode::Minimal => 0.0,
+    };
+    let n = links.len().min(MAX_LINKS);
+    let ddq = LinkNominal::gather(links, |l| l.ddq);
+    vehicle.relative_from_absolute(base, &ddq[..n], ddtheta_d);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -302,6 +302,8 @@ impl Flight {
                 if m != self.config.mode {
                     self.config.mode = m;
                     self.controller.mode_changed();
+                    // The rotor lead must not differentiate across the mode's jump.
+                    self.lead = None;
                 }
             }
         }

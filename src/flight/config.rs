@@ -38,7 +38,98 @@ pub struct FlightConfig {
     /// "Online thrust estimate"), default [`THRUST_ESTIMATOR_DEFAULT`]. The estimate runs and is
     /// recorded either way; off, the feed-forward keeps the file's mass.
     pub thrust_estimator: bool,
+    /// Which actuator and measurement lags the commands lead (`docs/control.md`, "Lag
+    /// compensation"), default [`LAG_COMPENSATION_DEFAULT`].
+    pub lag_compensation: LagCompensation,
 }
+
+/// The lag compensation's parts (`docs/control.md`, "Lag compensation"):
+/// - `servo`: a velocity servo's command gets τ_s θ̈^d on top of eq. (8), τ_s from the
+///   vehicle file's `actuator.time_constant` (at the motor, through the transmission);
+/// - `rotor`: the thrust and base-torque feed-forward lead by τ_r d/dt of themselves, τ_r the
+///   file's `rotors.time_constant`;
+/// - `latency`: the measured state is predicted forward over its age (the tick's time less the
+///   measurement's stamp) at its measured rates before the controller closes the loop on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LagCompensation {
+    pub servo: bool,
+    pub rotor: bool,
+    pub latency: bool,
+}
+
+impl LagCompensation {
+    pub const NONE: LagCompensation = LagCompensation {
+        servo: false,
+        rotor: false,
+        latency: false,
+    };
+    pub const ALL: LagCompensation = LagCompensation {
+        servo: true,
+        rotor: true,
+        latency: true,
+    };
+    /// The names of the parts, as `--lag-compensation` takes them.
+    pub const PARTS: [&'static str; 3] = ["servo", "rotor", "latency"];
+
+    /// From `none`, `all`, or a comma-separated list of [`LagCompensation::PARTS`].
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let text = text.trim();
+        match text {
+            "none" | "off" => return Ok(Self::NONE),
+            "all" | "on" => return Ok(Self::ALL),
+            _ => {}
+        }
+        let mut c = Self::NONE;
+        for part in text.split(',').map(str::trim) {
+            match part {
+                "servo" => c.servo = true,
+                "rotor" => c.rotor = true,
+                "latency" => c.latency = true,
+                "" => return Err("an empty part in the list".into()),
+                other => {
+                    return Err(format!(
+                        "unknown part `{other}` (expected none, all, or a list of {})",
+                        Self::PARTS.join(", ")
+                    ))
+                }
+            }
+        }
+        Ok(c)
+    }
+
+    pub fn any(&self) -> bool {
+        self.servo || self.rotor || self.latency
+    }
+}
+
+impl fmt::Display for LagCompensation {
+    /// `none`, `all`, or the parts on, comma-separated: what [`LagCompensation::parse`] reads.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if *self == Self::NONE {
+            return f.write_str("none");
+        }
+        if *self == Self::ALL {
+            return f.write_str("all");
+        }
+        let on = [self.servo, self.rotor, self.latency];
+        let parts: Vec<&str> = Self::PARTS
+            .iter()
+            .zip(on)
+            .filter_map(|(p, on)| on.then_some(*p))
+            .collect();
+        f.write_str(&parts.join(","))
+    }
+}
+
+/// What flights on a vehicle with lags compensate unless told otherwise (`--lag-compensation`):
+/// the part measured to help, the servo lead (`docs/control.md`, "Lag compensation": on the
+/// realistic model it takes Table II's identified dynamic (b) from 16.0 to 3.3 mm). The rotor
+/// lead and the latency prediction are exact alone but cost end-effector accuracy beside it.
+pub const LAG_COMPENSATION_DEFAULT: LagCompensation = LagCompensation {
+    servo: true,
+    rotor: false,
+    latency: false,
+};
 
 /// Whether flights correct their thrust feed-forward with the online estimate unless told
 /// otherwise (`--thrust-estimator`): measured in `docs/control.md`.
@@ -89,6 +180,9 @@ impl Default for FlightConfig {
             geofence: None,
             revert_on_divergence: true,
             thrust_estimator: THRUST_ESTIMATOR_DEFAULT,
+            // The paper's controller: the station turns the compensation on for the links
+            // whose plant has lags (`LinkChoice::lag_compensation`).
+            lag_compensation: LagCompensation::NONE,
         }
     }
 }

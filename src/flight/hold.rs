@@ -18,6 +18,7 @@ impl Flight {
         }
         self.joints.theta_d.copy_from_slice(&self.hold_theta);
         self.joints.dtheta_d.iter_mut().for_each(|v| *v = 0.0);
+        self.joints.velocity_lead.iter_mut().for_each(|v| *v = 0.0);
         let n = self.hold_theta.len().min(MAX_LINKS);
         let pitch = nalgebra::Rotation3::from_matrix_unchecked(self.state.r0)
             .euler_angles()
@@ -49,7 +50,7 @@ impl Flight {
         crate::control::joint_commands(
             &self.vehicle,
             self.controller.gains(),
-            &self.state,
+            &self.predicted,
             &self.joints,
             &mut self.out.joint,
             &mut self.out.motor,

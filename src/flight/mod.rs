@@ -19,7 +19,10 @@ mod stop;
 mod tick;
 
 pub use commands::{check_step, CommandEcho, OperatorCommand};
-pub use config::{FlightConfig, Geofence, LinkStatus, THRUST_ESTIMATOR_DEFAULT};
+pub use config::{
+    FlightConfig, Geofence, LagCompensation, LinkStatus, LAG_COMPENSATION_DEFAULT,
+    THRUST_ESTIMATOR_DEFAULT,
+};
 pub use divergence::{Alarm, AlarmAction};
 pub use failsafe::{FailsafeEvent, FailsafeReason};
 pub use phases::Phase;
@@ -96,6 +99,21 @@ pub struct Flight {
     /// feed-forward now (`FlightConfig::thrust_estimator`).
     thrust: ThrustEstimator,
     thrust_on: bool,
+    /// The state the controller closes the loop on: the measured state, predicted forward over
+    /// its age with the latency compensation (`FlightConfig::lag_compensation`).
+    predicted: ControlState,
+    /// The rotor lead's memory: the last tick's feed-forward, on its reference clock.
+    lead: Option<LeadMemory>,
+}
+
+/// The feed-forward of the last tracking tick, for the rotor lead's derivative.
+#[derive(Debug, Clone, Copy)]
+struct LeadMemory {
+    /// Reference time [s] and whether it was the plan's clock (not a stop transition's).
+    at: f64,
+    plan: bool,
+    f0_d: Vector3<f64>,
+    u_r_d: Vector3<f64>,
 }
 
 /// Why a flight cannot be built.
@@ -129,11 +147,7 @@ impl Flight {
             mixer: Mixer::new(&vehicle),
             out: ControlOutput::new(&vehicle),
             state: ControlState::at_rest(n),
-            joints: JointReference {
-                theta_d: vec![0.0; n],
-                dtheta_d: vec![0.0; n],
-                tau_d: vec![0.0; n],
-            },
+            joints: JointReference::new(n),
             thrusts: vec![0.0; r],
             speeds: vec![0.0; r],
             phase: Phase::Disarmed,
@@ -170,6 +184,8 @@ impl Flight {
             commands: 0,
             thrust: ThrustEstimator::new(vehicle.total_mass(), ThrustEstimatorConfig::default()),
             thrust_on: config.thrust_estimator,
+            predicted: ControlState::at_rest(n),
+            lead: None,
             vehicle,
             plan,
             config,

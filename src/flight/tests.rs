@@ -20,13 +20,18 @@ struct Rig {
 
 impl Rig {
     fn new(model: ModelKind) -> Self {
+        Self::configured(model, FlightConfig::default())
+    }
+
+    /// The paper's vehicle with Table I's gains flying 6 s of (c) on `model` under `config`.
+    fn configured(model: ModelKind, config: FlightConfig) -> Self {
         let v = Vehicle::from_toml(PAPER).unwrap();
         let g = Gains::from_toml(GAINS, &v).unwrap();
         let task = Trajectory::from_toml(C, &v)
             .unwrap()
             .with_duration(6.0)
             .unwrap();
-        Self::with(v, g, task, model, 1, FlightConfig::default())
+        Self::with(v, g, task, model, 1, config)
     }
 
     /// A flight of `task` with `gains` on `model` (`seed`) under `config`.
@@ -446,4 +451,93 @@ fn the_thrust_estimate_finds_the_plants_mass_and_its_switch_ramps() {
     assert!((r.sample.thrust_mass - m_true).abs() < 0.005 * m_true);
     let echo = CommandEcho::of(&OperatorCommand::ThrustEstimator(false)).unwrap();
     assert_eq!(CommandEcho::parse(&echo.name()), Some(echo));
+}
+
+/// The servo lead (`FlightConfig::lag_compensation`): each velocity servo's command gets τ_s φ̈^d
+/// at its motor, carried back through the belt; with both servos at 0.02 s that is 0.02 θ̈^d
+/// per joint, θ̈^d the relative accelerations of the dynamic references.
+#[test]
+fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
+    let lag = LagCompensation {
+        servo: true,
+        ..LagCompensation::NONE
+    };
+    let config = FlightConfig {
+        lag_compensation: lag,
+        ..FlightConfig::default()
+    };
+    let mut rig = Rig::configured(ModelKind::Ideal, config);
+    let f = &mut rig.flight;
+    let tau_s: Vec<f64> = f
+        .vehicle
+        .arms
+        .iter()
+        .flat_map(|a| a.links.iter().map(|l| l.actuator.time_constant))
+        .collect();
+    assert_eq!(tau_s, [0.02, 0.02]);
+    let mut largest: f64 = 0.0;
+    for dt in [1.3, 2.2, 4.7] {
+        let at = f.task_t0 + dt;
+        f.plan.eval(at, &mut f.ws.flat);
+        let nominal =
+            crate::flatness::from_flat_outputs(&f.vehicle, at, FeedForwardMode::Dynamic, &mut f.ws)
+                .unwrap();
+        f.lead_servos(&nominal);
+        let l = &f.ws.links;
+        let ddtheta = [l[0].ddq - nominal.ddtheta0, l[1].ddq - l[0].ddq];
+        for k in 0..2 {
+            let want = 0.02 * ddtheta[k];
+            let got = f.joints.velocity_lead[k];
+            assert!(
+                (got - want).abs() < 1e-12,
+                "joint {k} at {at}: {got} vs {want}"
+            );
+            largest = largest.max(got.abs());
+        }
+    }
+    assert!(
+        largest > 0.01,
+        "the task accelerates the joints: lead {largest} rad/s"
+    );
+    // Off, no lead.
+    f.config.lag_compensation = LagCompensation::NONE;
+    let at = f.task_t0 + 1.3;
+    f.plan.eval(at, &mut f.ws.flat);
+    let nominal =
+        crate::flatness::from_flat_outputs(&f.vehicle, at, FeedForwardMode::Dynamic, &mut f.ws)
+            .unwrap();
+    f.lead_servos(&nominal);
+    assert_eq!(f.joints.velocity_lead, [0.0, 0.0]);
+}
+
+#[test]
+fn lag_compensation_lists_read_back_what_they_print() {
+    for text in [
+        "none",
+        "all",
+        "servo",
+        "rotor",
+        "latency",
+        "servo,rotor",
+        "rotor,latency",
+    ] {
+        let c = LagCompensation::parse(text).unwrap();
+        assert_eq!(c.to_string(), text);
+    }
+    assert_eq!(
+        LagCompensation::parse(" latency , servo ")
+            .unwrap()
+            .to_string(),
+        "servo,latency"
+    );
+    assert_eq!(
+        LagCompensation::parse("servo,rotor,latency").unwrap(),
+        LagCompensation::ALL
+    );
+    assert!(LagCompensation::parse("servo,").is_err());
+    let e = LagCompensation::parse("warp").unwrap_err();
+    assert!(
+        e.contains("`warp`") && e.contains("servo, rotor, latency"),
+        "{e}"
+    );
 }

@@ -169,6 +169,8 @@ impl Flight {
         // then the feed-forward's correction moves toward it at its bounded rate.
         self.estimate_thrust(t, pitch, base, fresh && finite && !on_ground);
         self.thrust.apply(dt, self.thrust_on);
+        // The state the controller sees: predicted over its latency, when compensated.
+        self.predict_state(t, link);
 
         // Commands for the phase.
         cmd.vtol_due = true;
@@ -270,6 +272,42 @@ impl Flight {
             airborne: free,
         };
         self.thrust.update(&sample);
+    }
+
+    /// The latency compensation (`FlightConfig::lag_compensation`): the controller's state is
+    /// the measured one moved forward over its age at its measured rates, first order:
+    /// p0 + v0 Δ, R0 exp([ω0 Δ]×), θ + θ̇ Δ, with Δ the tick's time less the newest stamp (at
+    /// most the stale-state limit). Without it, the measured state itself. Allocation-free.
+    fn predict_state(&mut self, t: f64, link: Option<&LinkMeasurement>) {
+        self.predicted.copy_from(&self.state);
+        if !self.config.lag_compensation.latency {
+            return;
+        }
+        let horizon = self.config.stale_state;
+        let age = |stamp: f64| {
+            let a = t - stamp;
+            if a.is_finite() {
+                a.clamp(0.0, horizon)
+            } else {
+                0.0
+            }
+        };
+        let dt_base = age(self.last_state);
+        // P0's acceleration from the thrust the last tick commanded (the collective along the
+        // measured −z0, over the best known mass) and gravity: a = g e3 − (Σ f_i / m) R0 e3.
+        let m = self.thrust.scale() * self.vehicle.total_mass();
+        let collective: f64 = self.thrusts.iter().sum();
+        let accel = GRAVITY * Vector3::z() - self.state.r0.column(2) * (collective / m);
+        let p = &mut self.predicted;
+        p.p0 += self.state.v0 * dt_base + accel * (0.5 * dt_base * dt_base);
+        p.v0 += accel * dt_base;
+        p.r0 = self.state.r0 * nalgebra::Rotation3::new(self.state.omega0 * dt_base).into_inner();
+        if let Some(l) = link {
+            let dt_arm = age(l.stamp);
+            for (th, rate) in p.theta.iter_mut().zip(&self.state.dtheta) {
+                *th += rate * dt_arm;
+            }
+        }
     }
 
     /// The divergence alarm: feeds the detector this tick's errors and actuator limits, raises
@@ -392,14 +430,18 @@ impl Flight {
         self.hold_arm(cmd);
     }
 
+    /// The controller on a nominal at reference time `at` [s] (`plan`: on the plan's clock, not
+    /// a stop transition's), then the mixer.
     pub(super) fn control(
         &mut self,
         nominal: &Nominal,
+        at: (f64, bool),
         dt: f64,
         arm_due: bool,
         cmd: &mut ActuatorCommand,
     ) -> Saturation {
         let mut ff = nominal.lift(&self.vehicle);
+        self.lead_rotors(&mut ff, at);
         // The thrust feed-forward with the estimated mass (1 with the estimate off).
         ff.f0_d *= self.thrust.scale();
         // Minimal mode turns the absolute link references into relative ones with the measured
@@ -421,15 +463,84 @@ impl Flight {
         for (t, l) in self.joints.tau_d.iter_mut().zip(&self.ws.links) {
             *t = l.tau_ff;
         }
+        self.lead_servos(nominal);
         self.controller.update(
             &self.vehicle,
-            &self.state,
+            &self.predicted,
             &ff,
             &self.joints,
             dt,
             &mut self.out,
         );
         self.actuate(arm_due, cmd)
+    }
+
+    /// The rotor lag's lead (`FlightConfig::lag_compensation`): the thrust's magnitude and the
+    /// base torque of the feed-forward plus τ_r times their rate, so that the rotors'
+    /// first-order response (time constant τ_r, the file's `rotors.time_constant`) delivers
+    /// them on time: u^d + τ_r u̇^d. Only the magnitude of f0^d leads: its direction is the
+    /// commanded attitude (eq. 5), which the base torque's lead already brings on time; leading
+    /// it too would ask the attitude for τ_r of lead twice. The rate is the backward difference
+    /// of two consecutive ticks' exact nominals on the reference clock, the derivative at half
+    /// a tick ago (a 1 ms delay against τ_r = 20 ms). The first tick of a reference, a held or
+    /// restarted clock, or a jump of more than two ticks gives no lead. Allocation-free.
+    fn lead_rotors(&mut self, ff: &mut crate::flatness::FeedForward3d, at: (f64, bool)) {
+        let now = LeadMemory {
+            at: at.0,
+            plan: at.1,
+            f0_d: ff.f0_d,
+            u_r_d: ff.u_r_d,
+        };
+        let last = self.lead.replace(now);
+        if !self.config.lag_compensation.rotor {
+            return;
+        }
+        let Some(last) = last else {
+            return;
+        };
+        let step = now.at - last.at;
+        let tick = 1.0 / self.config.vtol_rate;
+        if last.plan != now.plan || !(step > 0.0 && step <= 2.0 * tick + 1e-9) {
+            return;
+        }
+        let tau_r = self.vehicle.rotors.time_constant;
+        let (f, f_last) = (now.f0_d.norm(), last.f0_d.norm());
+        if f > crate::control::MIN_THRUST_VECTOR {
+            // ‖f0^d‖ (1 + τ_r (d‖f0^d‖/dt) / ‖f0^d‖) along f0^d.
+            ff.f0_d *= 1.0 + tau_r * (f - f_last) / step / f;
+        }
+        ff.u_r_d += (now.u_r_d - last.u_r_d) * (tau_r / step);
+    }
+
+    /// The servo lag's lead (`FlightConfig::lag_compensation`) into the joint references: each
+    /// velocity servo's command gets τ_s φ̈^d at its motor (τ_s its actuator's
+    /// `time_constant`), carried back to the joints, φ̈^d = T θ̈^d. Zero without it.
+    /// Allocation-free.
+    pub(super) fn lead_servos(&mut self, nominal: &Nominal) {
+        let lead = &mut self.joints.velocity_lead;
+        lead.iter_mut().for_each(|v| *v = 0.0);
+        if !self.config.lag_compensation.servo {
+            return;
+        }
+        let n = lead.len().min(MAX_LINKS);
+        let mut ddtheta = [0.0; MAX_LINKS];
+        crate::flatness::joint_accelerations(
+            &self.vehicle,
+            nominal,
+            &self.ws.links,
+            &mut ddtheta[..n],
+        );
+        let t = self.vehicle.transmissions();
+        let mut ddphi = [0.0; MAX_LINKS];
+        t.motor_from_joint(&ddtheta[..n], &mut ddphi[..n]);
+        let links = self.vehicle.arms.iter().flat_map(|a| a.links.iter());
+        for (a, link) in ddphi[..n].iter_mut().zip(links) {
+            *a *= match link.actuator.kind {
+                ActuatorKind::Velocity => link.actuator.time_constant,
+                ActuatorKind::Torque => 0.0,
+            };
+        }
+        t.joint_from_motor(&ddphi[..n], &mut lead[..n]);
     }
 
     /// Mixes the controller's output into rotor speeds, and passes the motor commands.
@@ -473,7 +584,7 @@ impl Flight {
         match crate::flatness::from_flat_outputs(&self.vehicle, at, self.config.mode, &mut self.ws)
         {
             Ok(nominal) => {
-                let saturation = self.control(&nominal, dt, arm_due, cmd);
+                let saturation = self.control(&nominal, (at, tau.is_some()), dt, arm_due, cmd);
                 self.nominal = Some(nominal);
                 saturation
             }
@@ -508,9 +619,10 @@ impl Flight {
         };
         // Hold the arm where it was when the descent began (hold.rs).
         self.hold_references();
+        self.lead = None;
         self.controller.update(
             &self.vehicle,
-            &self.state,
+            &self.predicted,
             &ff,
             &self.joints,
             dt,

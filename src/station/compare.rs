@@ -52,6 +52,8 @@ pub struct Table {
     pub identified: bool,
     /// The online thrust estimate corrected the thrust feed-forward.
     pub thrust_estimator: bool,
+    /// The lags the commands led (`none`, `all`, or the parts).
+    pub lag_compensation: String,
     pub rows: Vec<TableRow>,
     #[serde(skip)]
     pub seeds: Vec<u64>,
@@ -135,7 +137,9 @@ fn compare_threads() -> Option<usize> {
 
 /// Flies the table's runs on up to four threads; `progress(done, total, trajectory, mode,
 /// seed)` is called as each run ends. `thrust_estimator`: the flights correct their thrust
-/// feed-forward with the online estimate (off: as the paper).
+/// feed-forward with the online estimate; `lag`: the lags they lead (off and none: as the
+/// paper).
+#[allow(clippy::too_many_arguments)]
 pub fn table(
     vehicle: &Vehicle,
     gains: &Gains,
@@ -143,6 +147,7 @@ pub fn table(
     model: ModelKind,
     state: StatePath,
     thrust_estimator: bool,
+    lag: crate::flight::LagCompensation,
     identified: &[(u64, Vehicle)],
     progress: impl Fn(usize, usize, &str, FeedForwardMode, u64) + Sync,
 ) -> Result<Table, StationError> {
@@ -179,6 +184,7 @@ pub fn table(
                 run::StartOptions {
                     headless: true,
                     thrust_estimator,
+                    lag_compensation: lag,
                     ..run::StartOptions::default()
                 },
             )
@@ -227,6 +233,7 @@ pub fn table(
         gains: String::new(),
         identified: !identified.is_empty(),
         thrust_estimator,
+        lag_compensation: lag.to_string(),
         rows,
         seeds,
     })
@@ -245,7 +252,8 @@ pub struct DecomposeRow {
 
 /// The one-at-a-time table (issue 17): `task` in `mode` on the realistic model with each of its
 /// imperfections alone, with none, and with all, over seeds 1–5: what limits the accuracy.
-/// `thrust_estimator`: the flights correct their thrust feed-forward with the online estimate.
+/// `thrust_estimator`: the flights correct their thrust feed-forward with the online estimate;
+/// `lag`: the lags they lead.
 #[allow(clippy::too_many_arguments)]
 pub fn decompose(
     vehicle: &Vehicle,
@@ -255,6 +263,7 @@ pub fn decompose(
     mode: FeedForwardMode,
     state: StatePath,
     thrust_estimator: bool,
+    lag: crate::flight::LagCompensation,
     progress: impl Fn(usize, usize) + Sync,
 ) -> Result<Vec<DecomposeRow>, StationError> {
     use crate::sim::Imperfections;
@@ -286,6 +295,7 @@ pub fn decompose(
                 run::StartOptions {
                     headless: true,
                     thrust_estimator,
+                    lag_compensation: lag,
                     ..run::StartOptions::default()
                 },
             )

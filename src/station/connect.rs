@@ -44,6 +44,19 @@ impl LinkChoice {
         }
     }
 
+    /// The lag compensation a flight on this link makes unless told otherwise: none on the
+    /// ideal model, whose actuators have no lag and whose state no latency (CONVENTIONS §5),
+    /// [`crate::flight::LAG_COMPENSATION_DEFAULT`] on the realistic model and on hardware.
+    pub fn lag_compensation(&self) -> crate::flight::LagCompensation {
+        match self {
+            Self::Sim {
+                model: ModelKind::Ideal,
+                ..
+            } => crate::flight::LagCompensation::NONE,
+            _ => crate::flight::LAG_COMPENSATION_DEFAULT,
+        }
+    }
+
     /// The state path this link flies on.
     pub fn state(&self) -> StatePath {
         match self {

@@ -446,6 +446,7 @@ pub fn calibrate(
             Clock::Wall
         },
         stability_check: Some(choice.analysis_model()),
+        lag_compensation: choice.lag_compensation(),
         ..StartOptions::default()
     };
     let mut flight = super::start(setup, FeedForwardMode::Dynamic, connected.link, options)

@@ -29,6 +29,8 @@ pub struct Replay {
     /// Whether the online thrust estimate corrected the feed-forward (`off` for records from
     /// before it existed).
     pub thrust_estimator: bool,
+    /// The lags the commands led (none for records from before the compensation existed).
+    pub lag_compensation: crate::flight::LagCompensation,
 }
 
 fn bad(path: &std::path::Path, field: &str, why: impl std::fmt::Display) -> StationError {
@@ -191,6 +193,11 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
             faults.push((t, k));
         }
     }
+    let lag_compensation = match record.meta(key::LAG_COMPENSATION) {
+        None => crate::flight::LagCompensation::NONE,
+        Some(text) => crate::flight::LagCompensation::parse(text)
+            .map_err(|e| bad(path, key::LAG_COMPENSATION, e))?,
+    };
     let thrust_estimator = match record.meta(key::THRUST_ESTIMATOR) {
         None | Some("off") => false,
         Some("on") => true,
@@ -276,5 +283,6 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         faults,
         schedule,
         thrust_estimator,
+        lag_compensation,
     })
 }

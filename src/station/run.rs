@@ -57,6 +57,10 @@ pub struct StartOptions {
     /// (`FlightConfig::thrust_estimator`; `--thrust-estimator`), default
     /// [`crate::flight::THRUST_ESTIMATOR_DEFAULT`]. The record says which (`thrust_estimator`).
     pub thrust_estimator: bool,
+    /// Which lags the commands lead (`FlightConfig::lag_compensation`; `--lag-compensation`),
+    /// default none: a caller that knows its link sets the link's
+    /// ([`super::LinkChoice::lag_compensation`]). The record says which (`lag_compensation`).
+    pub lag_compensation: crate::flight::LagCompensation,
     /// The vehicle as built, for the stability check's plant, when the station's model of it
     /// differs (identified values, `pam-station identify`): the analysis adds the realistic
     /// model's offset to the plant's own attachment. `None`: the setup's vehicle.
@@ -78,6 +82,7 @@ impl Default for StartOptions {
             schedule: Vec::new(),
             headless: false,
             thrust_estimator: crate::flight::THRUST_ESTIMATOR_DEFAULT,
+            lag_compensation: crate::flight::LagCompensation::NONE,
             plant_vehicle: None,
         }
     }
@@ -162,6 +167,7 @@ pub fn start<P: Plant + 'static>(
         .unwrap_or_else(|| ready.plan.duration() + 30.0);
     let config = crate::flight::FlightConfig {
         thrust_estimator: options.thrust_estimator,
+        lag_compensation: options.lag_compensation,
         ..ready.config
     };
     let flight = match Flight::new(
@@ -175,7 +181,7 @@ pub fn start<P: Plant + 'static>(
             "--vtol-rate/--arm-rate: {e}"
         ))),
     };
-    let mut sinks = match record_sinks(&setup, options.thrust_estimator) {
+    let mut sinks = match record_sinks(&setup, options.thrust_estimator, options.lag_compensation) {
         Ok(s) => s,
         Err(e) => fail!(e),
     };
@@ -388,7 +394,11 @@ impl RunningFlight {
 }
 
 /// The record, Rerun and live-viewer sinks `setup` asks for.
-pub fn record_sinks(setup: &FlightSetup, thrust_estimator: bool) -> Result<Sinks, StationError> {
+pub fn record_sinks(
+    setup: &FlightSetup,
+    thrust_estimator: bool,
+    lag_compensation: crate::flight::LagCompensation,
+) -> Result<Sinks, StationError> {
     let v = &setup.vehicle;
     let (writer, rerun) = match &setup.record {
         Some((path, meta)) => {
@@ -397,6 +407,10 @@ pub fn record_sinks(setup: &FlightSetup, thrust_estimator: bool) -> Result<Sinks
             pairs.push((
                 super::setup::key::THRUST_ESTIMATOR,
                 super::setup::on_off(thrust_estimator).to_string(),
+            ));
+            pairs.push((
+                super::setup::key::LAG_COMPENSATION,
+                lag_compensation.to_string(),
             ));
             let pairs: Vec<(&str, &str)> = pairs.iter().map(|(k, v)| (*k, v.as_str())).collect();
             // A `.rrd` path gets the Rerun recording, with the text record beside it.

@@ -105,6 +105,9 @@ pub mod key {
     /// `on` or `off`: whether the online thrust estimate corrected the thrust feed-forward
     /// (absent in older records, which flew without it).
     pub const THRUST_ESTIMATOR: &str = "thrust_estimator";
+    /// `none`, `all` or the parts (`servo,rotor,latency`) the commands led (absent in older
+    /// records, which flew without it).
+    pub const LAG_COMPENSATION: &str = "lag_compensation";
     pub const IDENTIFIED_FILE: &str = "identified_file";
     pub const IDENTIFIED: &str = "identified";
     /// Written by the record writer itself.
@@ -127,6 +130,7 @@ pub struct RecordedMeta {
     pub station: Option<String>,
     pub without: Option<String>,
     pub thrust_estimator: Option<String>,
+    pub lag_compensation: Option<String>,
 }
 
 impl RecordedMeta {
@@ -197,6 +201,7 @@ impl RecordMeta {
             station: get(key::STATION),
             without: get(key::WITHOUT),
             thrust_estimator: get(key::THRUST_ESTIMATOR),
+            lag_compensation: get(key::LAG_COMPENSATION),
         }
     }
 }

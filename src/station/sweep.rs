@@ -825,12 +825,13 @@ pub fn fly_runs(
                 record: None,
                 viewer: None,
             };
-            // As `compare`: the paper's loop, without the online thrust estimate, so that a
-            // study of the model's imperfections sees them (docs/sweeps.md). Nobody reads the
-            // samples.
+            // As `compare`: the paper's loop, without the online thrust estimate or the lag
+            // compensation, so that a study of the model's imperfections sees them
+            // (docs/sweeps.md). Nobody reads the samples.
             let options = run::StartOptions {
                 headless: true,
                 thrust_estimator: false,
+                lag_compensation: crate::flight::LagCompensation::NONE,
                 ..run::StartOptions::default()
             };
             match run::start(setup, sweep.feedforward, link, options) {

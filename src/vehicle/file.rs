@@ -123,10 +123,15 @@ struct ActuatorFile {
     sign: f64,
     velocity_limit: f64,
     torque_limit: f64,
+    #[serde(default)]
+    time_constant: f64,
     bus_id: Option<u8>,
     #[serde(default)]
     model: String,
 }
+
+/// Largest servo speed-response time constant a vehicle file may declare [s].
+const MAX_SERVO_TIME_CONSTANT: f64 = 0.5;
 
 /// Largest tolerated gap between the feet and the ground in the rest pose [m].
 const REST_FOOT_TOLERANCE: f64 = 0.005;
@@ -467,6 +472,16 @@ impl ArmFile {
                 };
             positive(&at("actuator.velocity_limit"), a.velocity_limit)?;
             positive(&at("actuator.torque_limit"), a.torque_limit)?;
+            non_negative(&at("actuator.time_constant"), a.time_constant)?;
+            if a.time_constant > MAX_SERVO_TIME_CONSTANT {
+                return Err(DescError::new(
+                    at("actuator.time_constant"),
+                    format!(
+                        "must be at most {MAX_SERVO_TIME_CONSTANT} s (got {}): a servo that slow cannot fly a 250 Hz loop",
+                        a.time_constant
+                    ),
+                ));
+            }
             links.push(Link {
                 mass: l.mass,
                 inertia: l.inertia,
@@ -483,6 +498,7 @@ impl ArmFile {
                     transmission,
                     velocity_limit: a.velocity_limit,
                     torque_limit: a.torque_limit,
+                    time_constant: a.time_constant,
                     bus_id: a.bus_id,
                     model: a.model,
                 },

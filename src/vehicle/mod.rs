@@ -143,6 +143,9 @@ pub struct Actuator {
     pub velocity_limit: f64,
     /// Motor torque limit [N m] (at the motor).
     pub torque_limit: f64,
+    /// Speed-response time constant [s] of a velocity servo (first order; 0: not known). The
+    /// lag compensation leads the velocity command by it (`docs/control.md`).
+    pub time_constant: f64,
     /// Servo bus ID, for hardware links.
     pub bus_id: Option<u8>,
     /// Free-text model name, e.g. `MX-64`.

@@ -285,3 +285,29 @@ fn the_shipped_vehicles_fit_the_station() {
         assert!(v.rotors.count() <= MAX_ROTORS);
     }
 }
+
+#[test]
+fn servo_time_constants_are_read_and_checked() {
+    let v = paper();
+    let tau: Vec<f64> = v.arms[0]
+        .links
+        .iter()
+        .map(|l| l.actuator.time_constant)
+        .collect();
+    assert_eq!(tau, [0.02, 0.02]);
+    // Absent: not known, no lead.
+    let text = edited("time_constant = 0.02\n", "");
+    let v = Vehicle::from_toml(&text).unwrap();
+    assert_eq!(v.arms[0].links[1].actuator.time_constant, 0.0);
+    for bad in ["-0.01", "nan", "2.0"] {
+        let text = edited(
+            "time_constant = 0.02\n",
+            &format!("time_constant = {bad}\n"),
+        );
+        let e = Vehicle::from_toml(&text).unwrap_err();
+        assert_eq!(
+            e.field, "arms[0].links[1].actuator.time_constant",
+            "{bad}: {e}"
+        );
+    }
+}
