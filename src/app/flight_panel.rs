@@ -391,4 +391,11 @@ pub fn thrust_estimate_ui(
             ));
         }
     }
+    // What the loop leads (docs/control.md, "Lag compensation"): the link's default.
+    let lag = session.choice.lag_compensation();
+    ui.label(format!("Lag compensation: {lag}")).on_hover_text(
+        "servo: each velocity servo's command leads its speed response by τ_s θ̈ (the vehicle \
+         file's actuator time constant); none on the ideal model, which has no lags. `fly \
+         --lag-compensation` sets the parts (servo, rotor, latency).",
+    );
 }

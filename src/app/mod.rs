@@ -6,6 +6,7 @@
 
 pub mod designer;
 pub mod flight_panel;
+pub mod identify;
 pub mod inspector;
 pub mod live;
 pub mod preview;
@@ -22,6 +23,7 @@ use flight_panel::{
     alarm_banner_ui, banner_ui, flight_alarm_banner_ui, flight_bar_ui, kill_button_ui,
     readiness_ui, thrust_estimate_ui, FlightAction, FlightControls, ALARM_RED, KILL_SHORTCUT,
 };
+use identify::{identify_ui, IdentifyAction, IdentifyPanel};
 use inspector::{inspector_ui, Inspector};
 use live::{live_plots_ui, LivePlots};
 use pam_station::flatness::FeedForwardMode;
@@ -29,9 +31,10 @@ use pam_station::flight::stats::Histogram;
 use pam_station::flight::OperatorCommand;
 use pam_station::link::StatePath;
 use pam_station::sim::ModelKind;
+use pam_station::station::identify::{self as ident, UsedIdentified};
 use pam_station::station::{
     self, load_gains, load_site, load_trajectory, load_vehicle, FlightSetup, LinkKind, RecordMeta,
-    StationError as Fail, DEFAULT_RATES,
+    Source, StationError as Fail, DEFAULT_RATES,
 };
 use pam_station::vehicle::{Site, Vehicle};
 use preview::{drawing_ui, preview_ui, Preview};
@@ -90,9 +93,22 @@ pub const ACKNOWLEDGE_FIRST: &str = "acknowledge the last flight's failsafe firs
 
 /// The whole ground station.
 pub struct StationApp {
+    /// The vehicle file's values (what the preview shows and the calibration flies).
     pub vehicle: Vehicle,
     pub vehicle_file: String,
     pub vehicle_text: String,
+    /// The vehicle file's folder (its gains, calibration and identified files are beside it).
+    pub vehicle_dir: Option<PathBuf>,
+    /// What flights fly: the vehicle with the identified values applied, when there are some
+    /// for this link and the operator flies them (`identified`); else the file's values.
+    pub flight_vehicle: Vehicle,
+    pub identified: Option<UsedIdentified>,
+    /// The operator flies identified values when there are some (the panel's checkbox).
+    pub use_identified: bool,
+    /// Why an identified file is not flown (another link's, unreadable).
+    pub identified_note: Option<String>,
+    /// "Before the first flight": the identification.
+    pub identify: IdentifyPanel,
     pub gains_file: String,
     pub site: Site,
     pub vehicle_panel: VehiclePanel,
@@ -225,10 +241,17 @@ impl StationApp {
             retention_at: 0,
             vehicle_file: vsource.name,
             vehicle_text: vsource.text,
+            vehicle_dir: vsource.dir,
+            flight_vehicle: vehicle.clone(),
+            identified: None,
+            use_identified: true,
+            identified_note: None,
+            identify: IdentifyPanel::default(),
             gains_file: gsource.name,
             site,
             vehicle,
         };
+        app.resolve_identified();
         app.refresh_preview();
         Ok(app)
     }
@@ -248,11 +271,76 @@ impl StationApp {
         self.session.verdict.checked_at = None;
     }
 
-    /// The flight as it would be armed now: the designer's task, the tuned gains, a record in
-    /// the flights folder.
+    /// The vehicle file as read, for the files resolved beside it.
+    pub fn vehicle_source(&self) -> Source {
+        Source {
+            name: self.vehicle_file.clone(),
+            dir: self.vehicle_dir.clone(),
+            text: self.vehicle_text.clone(),
+        }
+    }
+
+    /// Which identified values flights fly on the current link (`station::identify::
+    /// for_flight`, as `fly` applies them): read again after a load, a new link, an accept, the
+    /// checkbox. The preview keeps the file's values; the arming checks and the flight use these.
+    pub fn resolve_identified(&mut self) {
+        let mut warnings = Vec::new();
+        let found = ident::for_flight(
+            &self.vehicle,
+            &self.vehicle_source(),
+            None,
+            !self.use_identified,
+            &ident::link_source(&self.session.choice),
+            &mut warnings,
+        );
+        (self.identified, self.identified_note) = match found {
+            Ok(u) => (u, warnings.into_iter().next()),
+            Err(e) => (None, Some(format!("{e}: flying the vehicle file's values"))),
+        };
+        self.flight_vehicle = match &self.identified {
+            Some(u) => u.params.apply(&self.vehicle),
+            None => self.vehicle.clone(),
+        };
+        self.session.verdict.checked_at = None;
+    }
+
+    /// The flight as it would be armed now: the designer's task, the tuned gains, the
+    /// identified values when flown, a record in the flights folder.
     pub fn setup(&self, record: bool) -> FlightSetup {
-        let task = self.designer.task();
-        let mode = self.tuning.mode;
+        self.setup_of(
+            self.designer.task(),
+            self.tuning.mode,
+            &self.flight_vehicle,
+            self.identified.as_ref(),
+            ("gui", "(the GUI's designer)"),
+            record,
+        )
+    }
+
+    /// The identification's calibration flight: the built-in excitation on the vehicle file's
+    /// values (what is identified is the file's error), dynamic mode, recorded.
+    pub fn calibration_setup(&self) -> FlightSetup {
+        self.setup_of(
+            ident::excitation(&self.vehicle),
+            FeedForwardMode::Dynamic,
+            &self.vehicle,
+            None,
+            ("identify", "(identify's excitation)"),
+            true,
+        )
+    }
+
+    /// A flight of `task` in `mode` on `vehicle` (with `identified` applied), `tag` the record's
+    /// station and trajectory file.
+    fn setup_of(
+        &self,
+        task: pam_station::flatness::Trajectory,
+        mode: FeedForwardMode,
+        vehicle: &Vehicle,
+        identified: Option<&UsedIdentified>,
+        tag: (&str, &str),
+        record: bool,
+    ) -> FlightSetup {
         let record = record.then(|| {
             let date = pam_station::telemetry::record::utc_now();
             let stamp: String = date
@@ -303,16 +391,16 @@ impl StationApp {
                 vehicle_text: self.vehicle_text.clone(),
                 gains_file: format!("{} (as tuned at arming)", self.gains_file),
                 gains_text: Tuning::to_toml(&self.tuning.edit),
-                trajectory_file: "(the GUI's designer)".to_string(),
+                trajectory_file: tag.1.to_string(),
                 trajectory_text: task.to_toml(&self.vehicle),
                 without: String::new(),
-                station: Some("gui".to_string()),
-                identified: None,
+                station: Some(tag.0.to_string()),
+                identified: identified.map(|u| (u.source.name.clone(), u.source.text.clone())),
             };
             (path, meta)
         });
         FlightSetup {
-            vehicle: self.vehicle.clone(),
+            vehicle: vehicle.clone(),
             gains: self.tuning.edit.clone(),
             task,
             site: self.site.clone(),
@@ -352,13 +440,119 @@ impl StationApp {
             return;
         }
         let setup = self.setup(true);
-        self.flight.message = Some(match self.session.arm(setup, self.tuning.mode) {
+        // The stability check's plant is the vehicle as built when the station flies identified
+        // values.
+        let plant = self.identified.is_some().then(|| self.vehicle.clone());
+        self.flight.message = Some(match self.session.arm(setup, self.tuning.mode, plant) {
             Ok(()) => {
                 self.tab = Tab::Fly;
                 ARMED_MESSAGE.into()
             }
             Err(e) => format!("arm refused: {e}"),
         });
+    }
+
+    /// Why the calibration flight cannot be armed now; `None`: it can.
+    pub fn calibration_blocker(&self) -> Option<String> {
+        if self.session.is_flying() {
+            Some("a flight is running".into())
+        } else if self.session.alarm.is_some() {
+            Some(ACKNOWLEDGE_FIRST.into())
+        } else if !self.session.is_connected() {
+            Some("connect the link first".into())
+        } else {
+            None
+        }
+    }
+
+    /// Arms the identification's calibration flight; the operator flies it from the Fly tab.
+    pub fn arm_calibration(&mut self) {
+        if let Err(e) = std::fs::create_dir_all(&self.flights_dir) {
+            self.identify.message = Some((
+                false,
+                format!(
+                    "cannot create the flights folder {}: {e}",
+                    self.flights_dir.display()
+                ),
+            ));
+            return;
+        }
+        let setup = self.calibration_setup();
+        if let Err(e) = ident::check_feasible(&self.vehicle, &setup.task) {
+            self.identify.message = Some((false, e.to_string()));
+            return;
+        }
+        let record = setup.record.as_ref().map(|(p, _)| p.clone());
+        match self.session.arm(setup, FeedForwardMode::Dynamic, None) {
+            Ok(()) => {
+                self.identify.flying = Some((record, self.session.flights_ended));
+                self.identify.message = None;
+                self.identify.result = None;
+                self.tab = Tab::Fly;
+                self.flight.message = Some(ARMED_MESSAGE.into());
+            }
+            Err(e) => self.identify.message = Some((false, format!("calibration refused: {e}"))),
+        }
+    }
+
+    /// After a poll: the calibration flight has ended, so identify from its record.
+    fn watch_calibration(&mut self) {
+        let Some((record, ended_before)) = self.identify.flying.clone() else {
+            return;
+        };
+        if self.session.is_flying() {
+            return;
+        }
+        let inputs = identify::Inputs {
+            vehicle: self.vehicle.clone(),
+            vehicle_source: self.vehicle_source(),
+            choice: self.session.choice.clone(),
+        };
+        match &self.session.last_flight {
+            Some(f) if self.session.flights_ended > ended_before => {
+                let failsafe = f
+                    .report
+                    .failsafe
+                    .map(|e| format!("{} at t = {:.2} s", e.reason.as_str(), e.t));
+                let record = f.record.clone().or(record);
+                self.identify
+                    .flight_ended(record.as_deref(), failsafe, inputs);
+            }
+            _ => {
+                self.identify.flying = None;
+                self.identify.result = Some(Err(
+                    "the calibration flight ended abnormally: nothing identified".into(),
+                ));
+            }
+        }
+    }
+
+    /// Writes accepted identified values and flies them from now on.
+    fn accept_identified(
+        &mut self,
+        params: &pam_station::vehicle::IdentifiedParams,
+        path: &std::path::Path,
+    ) {
+        match identify::write_params(params, path) {
+            Ok(()) => {
+                self.use_identified = true;
+                self.resolve_identified();
+                let flown = self.identified.is_some();
+                self.identify.message = Some((
+                    flown,
+                    if flown {
+                        format!("wrote {}: flights fly its values", path.display())
+                    } else {
+                        format!(
+                            "wrote {}, but flights do not fly it: {}",
+                            path.display(),
+                            self.identified_note.clone().unwrap_or_default()
+                        )
+                    },
+                ));
+            }
+            Err(e) => self.identify.message = Some((false, e)),
+        }
     }
 
     pub fn kill(&mut self) {
@@ -398,9 +592,11 @@ impl StationApp {
                     Some((true, format!("loaded {} and {}", vs.name, gs.name)));
                 self.vehicle_file = vs.name;
                 self.vehicle_text = vs.text;
+                self.vehicle_dir = vs.dir;
                 self.gains_file = gs.name;
                 self.vehicle = v;
                 self.session.reconnect = true;
+                self.resolve_identified();
                 self.refresh_preview();
             }
             Err(e) => self.vehicle_panel.message = Some((false, e.to_string())),
@@ -526,6 +722,7 @@ impl StationApp {
             self.refresh_preview();
         }
         self.session.poll(&self.vehicle);
+        self.watch_calibration();
         if self.session.flights_ended != self.retention_at {
             // A flight ended: its record is complete; keep the folder under its size.
             self.retention_at = self.session.flights_ended;
@@ -638,9 +835,30 @@ impl StationApp {
                             self.session.choice = choice;
                             self.session.reconnect = true;
                             self.session.connect(&self.vehicle);
+                            self.resolve_identified();
                         }
                         VehicleAction::Disconnect => {
                             self.session.disconnect();
+                        }
+                    }
+                    let blocker = self.calibration_blocker();
+                    let used = self.identified.as_ref().map(|u| u.source.name.clone());
+                    match identify_ui(
+                        ui,
+                        &mut self.identify,
+                        blocker.as_deref(),
+                        used.as_deref(),
+                        self.identified_note.as_deref(),
+                        self.use_identified,
+                    ) {
+                        IdentifyAction::None => {}
+                        IdentifyAction::Arm => self.arm_calibration(),
+                        IdentifyAction::Accept(params, path) => {
+                            self.accept_identified(&params, &path)
+                        }
+                        IdentifyAction::UseIdentified(on) => {
+                            self.use_identified = on;
+                            self.resolve_identified();
                         }
                     }
                     ui.separator();

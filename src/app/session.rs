@@ -345,7 +345,14 @@ impl Session {
     /// Arms: plans from the vehicle's ground pose, checks again, starts the telemetry thread
     /// (recording into `setup.record`) and the real-time loop, and spools the rotors up. The
     /// checks use the link's latest readings (the idle checks keep them fresh): nothing waits.
-    pub fn arm(&mut self, setup: FlightSetup, mode: FeedForwardMode) -> Result<(), String> {
+    /// `plant_vehicle`: the vehicle as built, for the stability check, when `setup` flies
+    /// identified values (`StartOptions::plant_vehicle`).
+    pub fn arm(
+        &mut self,
+        setup: FlightSetup,
+        mode: FeedForwardMode,
+        plant_vehicle: Option<Vehicle>,
+    ) -> Result<(), String> {
         let Conn::Connected(link) = std::mem::replace(&mut self.conn, Conn::Idle) else {
             return Err("not connected".into());
         };
@@ -361,7 +368,7 @@ impl Session {
             headless: false,
             thrust_estimator: self.thrust_estimator,
             lag_compensation: self.choice.lag_compensation(),
-            plant_vehicle: None,
+            plant_vehicle,
         };
         let recording = setup.record.as_ref().map(|(p, _)| p.clone());
         match station::start(setup, mode, *link, options) {

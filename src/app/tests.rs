@@ -877,3 +877,189 @@ fn the_thrust_estimate_switch_sets_the_next_flight() {
     h.run_steps(2);
     assert!(!h.state().session.thrust_estimator);
 }
+
+/// A copy of the paper vehicle and its gains in a scratch folder, so that an identification's
+/// file lands there and not beside the shipped assets: `(vehicle file, identified file)`.
+fn scratch_vehicle(name: &str) -> (PathBuf, PathBuf) {
+    let root = flights_dir(&format!("{name}-assets"));
+    for (sub, file, text) in [
+        (
+            "vehicles",
+            "paper-2dof.toml",
+            include_str!("../../assets/vehicles/paper-2dof.toml"),
+        ),
+        (
+            "gains",
+            "paper-robust.toml",
+            include_str!("../../assets/gains/paper-robust.toml"),
+        ),
+        (
+            "gains",
+            "paper.toml",
+            include_str!("../../assets/gains/paper.toml"),
+        ),
+    ] {
+        std::fs::create_dir_all(root.join(sub)).unwrap();
+        std::fs::write(root.join(sub).join(file), text).unwrap();
+    }
+    (
+        root.join("vehicles/paper-2dof.toml"),
+        root.join("calibration/paper-2dof-identified.toml"),
+    )
+}
+
+fn harness_with_vehicle(name: &str, vehicle: &std::path::Path) -> Harness<'static, StationApp> {
+    let app = StationApp::new(&GuiArgs {
+        trajectory: "c".into(),
+        vehicle: Some(vehicle.to_path_buf()),
+        flights: Some(flights_dir(name)),
+        ..Default::default()
+    })
+    .expect("the app starts with the scratch vehicle");
+    Harness::builder()
+        .with_size(egui::vec2(1600.0, 1000.0))
+        .with_max_steps(100_000)
+        .build_ui_state(|ui, app: &mut StationApp| app.ui(ui), app)
+}
+
+/// A calibration record of the app's link, flown by the station layer on the virtual clock
+/// (the window's own calibration flies on the wall clock, as any of its flights).
+fn calibration_record(app: &StationApp, name: &str) -> PathBuf {
+    let rec = flights_dir(name).join("calibration.rec");
+    std::fs::create_dir_all(rec.parent().unwrap()).unwrap();
+    let gains_source = Source {
+        name: app.gains_file.clone(),
+        dir: None,
+        text: Tuning::to_toml(&app.tuning.edit),
+    };
+    let spec = ident::CalibrationSpec {
+        vehicle: app.vehicle.clone(),
+        vehicle_source: app.vehicle_source(),
+        gains: app.tuning.edit.clone(),
+        gains_source,
+        site: app.site.clone(),
+        choice: app.session.choice.clone(),
+        joints: Vec::new(),
+        task: ident::excitation(&app.vehicle),
+        record: Some(rec.clone()),
+    };
+    match ident::calibrate(spec, |_| {}).expect("the calibration flies") {
+        ident::Calibrated::Done(_) => rec,
+        ident::Calibrated::Failsafe(why) => panic!("{why}"),
+    }
+}
+
+fn identify_inputs(app: &StationApp) -> identify::Inputs {
+    identify::Inputs {
+        vehicle: app.vehicle.clone(),
+        vehicle_source: app.vehicle_source(),
+        choice: app.session.choice.clone(),
+    }
+}
+
+/// "Before the first flight" → identify: the result of a calibration's record shows each
+/// estimate against the file and the plant's truth; Reject writes nothing; Accept writes the
+/// identified file beside the calibration, and from then on flights fly its values (the
+/// setup's vehicle and its record's metadata), until the operator unticks them.
+#[test]
+fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
+    let (vehicle, identified) = scratch_vehicle("identify");
+    let mut h = harness_with_vehicle("identify", &vehicle);
+    h.run_steps(2);
+    assert!(h.state().identified.is_none());
+    h.get_by_label_contains("nothing identified on this link yet");
+    let rec = calibration_record(h.state(), "identify-rec");
+
+    // Reject: nothing written.
+    let inputs = identify_inputs(h.state());
+    h.state_mut()
+        .identify
+        .flight_ended(Some(&rec), None, inputs);
+    step_until(&mut h, Duration::from_secs(30), "the identification", |a| {
+        a.identify.result.is_some()
+    });
+    h.run_steps(2);
+    h.get_by_label_contains("total mass");
+    assert!(h.query_all_by_label_contains("truth").count() >= 3);
+    h.get_by_label("Reject").click_accesskit();
+    h.run_steps(2);
+    h.get_by_label_contains("rejected: nothing written");
+    assert!(!identified.exists());
+    assert!(h.state().identified.is_none());
+
+    // Accept: written, flown.
+    let inputs = identify_inputs(h.state());
+    h.state_mut()
+        .identify
+        .flight_ended(Some(&rec), None, inputs);
+    step_until(&mut h, Duration::from_secs(30), "the identification", |a| {
+        a.identify.result.is_some()
+    });
+    h.run_steps(2);
+    h.get_by_label("Accept").click_accesskit();
+    h.run_steps(2);
+    assert!(identified.exists(), "{:?}", h.state().identify.message);
+    let app = h.state();
+    let used = app
+        .identified
+        .as_ref()
+        .expect("the identified values are flown");
+    assert!(used.source.name.contains("paper-2dof-identified.toml"));
+    // The realistic plant of seed 1 is 1.9 g lighter than the file, and the offset is 6 cm.
+    let (file, flown) = (app.vehicle.total_mass(), app.flight_vehicle.total_mass());
+    assert!(
+        (flown - file).abs() > 1e-4 && (flown - file).abs() < 0.01,
+        "{file} → {flown}"
+    );
+    assert!((app.flight_vehicle.arms[0].attachment[1] - 0.06).abs() < 0.005);
+    let setup = app.setup(true);
+    assert_eq!(setup.vehicle, app.flight_vehicle);
+    let meta = &setup.record.as_ref().expect("recorded").1;
+    assert!(meta
+        .identified
+        .as_ref()
+        .is_some_and(|(name, _)| name.contains("identified")));
+    // The preview and the calibration keep the file's values.
+    assert_eq!(app.calibration_setup().vehicle, app.vehicle);
+    h.get_by_label_contains("wrote ");
+    // Unticked: the file's values again, and the file stays.
+    h.get_by_label_contains("Fly the identified values of")
+        .click();
+    h.run_steps(2);
+    assert!(h.state().identified.is_none());
+    assert_eq!(h.state().setup(false).vehicle, h.state().vehicle);
+    assert!(identified.exists());
+}
+
+/// The panel arms the calibration as an ordinary flight of the window, flown from the Fly tab:
+/// the excitation on the vehicle file's values. A kill ends it in a failsafe, which identifies
+/// nothing and says why.
+#[test]
+fn the_calibration_arms_from_the_panel_and_a_kill_identifies_nothing() {
+    let (vehicle, identified) = scratch_vehicle("calibration");
+    let mut h = harness_with_vehicle("calibration", &vehicle);
+    step_until(&mut h, Duration::from_secs(10), "the link", |a| {
+        a.session.is_connected() && a.calibration_blocker().is_none()
+    });
+    h.run_steps(2);
+    h.get_by_label("Identify: arm the calibration flight")
+        .click();
+    h.run_steps(2);
+    let app = h.state();
+    assert!(app.session.is_flying(), "{:?}", app.identify.message);
+    assert_eq!(app.tab, Tab::Fly);
+    let task = app.session.flying_task().expect("the calibration's task");
+    assert_eq!(task.name, ident::excitation(&app.vehicle).name);
+    assert!(is_disabled(&h, "Identify: arm the calibration flight"));
+    h.get_by_label_contains("Calibration armed");
+    h.get_by_label_contains("KILL (").click();
+    step_until(&mut h, Duration::from_secs(20), "the end", |a| {
+        !a.session.is_flying() && a.identify.result.is_some()
+    });
+    h.run_steps(2);
+    h.get_by_label_contains("ended in a failsafe (kill");
+    h.get_by_label("Dismiss").click_accesskit();
+    h.run_steps(2);
+    assert!(h.state().identify.result.is_none());
+    assert!(!identified.exists());
+}

@@ -238,7 +238,7 @@ fn vals<const N: usize>(q: &Quantity<N>, std: bool) -> serde_json::Value {
 
 /// The human-readable report: each estimate ± σ against the file's value and, in simulation,
 /// the plant's truth.
-fn text(
+pub(crate) fn text(
     estimator_s: f64,
     vehicle: &Vehicle,
     id: &Identification,
