@@ -828,3 +828,59 @@ fn degraded_runs(f: &Flown) -> Vec<std::ops::Range<usize>> {
     }
     runs
 }
+
+/// `pam-station identify --link serial` over the HIL (issue 17, item 2): the calibration flies
+/// in real time over the serial links, and the least squares find the HIL plant's mass and
+/// attachment offset (seed 1 of the realistic model) within the issue's targets.
+#[test]
+fn identify_over_the_hil() {
+    let _turn = turn();
+    let hil = Hil::start(&[]);
+    let cal = calibrate(&hil);
+    let out_file = scratch("hil-identified.toml");
+    let o = bin()
+        .args([
+            "identify",
+            "--link",
+            "serial",
+            "--vtol",
+            &hil.vtol,
+            "--arm",
+            &hil.arm,
+            "--calibration",
+            &cal,
+            "--out",
+            &out_file,
+            "--json",
+            "--quiet",
+        ])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(0), "{out} {err}");
+    let vehicle = common::paper();
+    let truth = pam_station::station::identify::sim_truth(
+        &vehicle,
+        pam_station::sim::ModelKind::Realistic,
+        1,
+        pam_station::sim::Imperfections::default(),
+    );
+    let json: serde_json::Value = serde_json::from_str(&out).expect("identify --json");
+    let mass = json["total_mass_kg"].as_f64().unwrap_or(f64::NAN);
+    assert!(
+        (mass - truth.total_mass).abs() < 0.005 * truth.total_mass,
+        "mass {mass} kg, truth {} kg: {out}",
+        truth.total_mass
+    );
+    let text = std::fs::read_to_string(&out_file).unwrap();
+    assert!(text.contains("source = \"serial\""), "{text}");
+    // The attachment's z: the realistic model's +6 cm (the file says 0).
+    let z = json["attachment_offset_m"][1].as_f64().unwrap_or(f64::NAN);
+    let z_true = truth.attachments[0][1];
+    assert!(
+        (z - z_true).abs() < 0.005,
+        "offset z {z} m, truth {z_true} m: {out}"
+    );
+    drop(hil);
+}
