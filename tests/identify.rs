@@ -276,14 +276,25 @@ links = [ { offset_deg = 0.0, amplitude_deg = 0.0 }, { offset_deg = 0.0, amplitu
     assert!(!out.exists());
 }
 
-/// `compare --identify`: each seed identified first, then Table II flown on the identified
-/// values. The mass mismatch's height offset (Δm·g/K^P_p0: P0 errors of 21–23 mm with the file's
-/// values, `docs/results.md`) goes: the dynamic mode's P0 error falls below 10 mm everywhere
-/// (measured 3–9 mm; what is left is dynamic, the servos' lag and the latency).
+/// `compare --three-ways` (issue 17, item 6) with the designed gains, realistic model, seeds
+/// 1–5: "as the paper" keeps the mass mismatch's height offset (Δm·g/K^P_p0: dynamic P0 errors of
+/// 21–23 mm); "identified" (each seed identified first, as `--identify`) loses it (below 10 mm;
+/// measured 2–4 mm); "identified + compensated" (the thrust estimate and the servo lead) meets
+/// the issue's targets on the dynamic mode's end-effector error, ≤ 7 / 11 / 9 mm on (a) / (b) /
+/// (c) (measured 3.7 / 3.3 / 6.8 mm). The paper's orderings hold in all three.
 #[test]
-fn compare_on_the_identified_vehicles_loses_the_height_offset() {
+fn compare_three_ways_loses_the_height_offset_and_meets_the_targets() {
     let out = bin()
-        .args(["compare", "--model", "realistic", "--identify", "--json"])
+        .args([
+            "compare",
+            "--model",
+            "realistic",
+            "--gains",
+            "assets/gains/paper-robust.toml",
+            "--three-ways",
+            "--json",
+            "--quiet",
+        ])
         .output()
         .expect("compare runs");
     assert!(
@@ -291,18 +302,69 @@ fn compare_on_the_identified_vehicles_loses_the_height_offset() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let table: serde_json::Value =
+    let json: serde_json::Value =
         serde_json::from_slice(&out.stdout).expect("compare --json prints JSON");
-    assert_eq!(table["identified"], true);
-    let rows = table["rows"].as_array().expect("rows");
-    let dynamic: Vec<&serde_json::Value> = rows
-        .iter()
-        .filter(|r| r["feedforward"] == "dynamic")
-        .collect();
-    assert_eq!(dynamic.len(), 3);
-    for r in dynamic {
-        let p0 = r["com_error_mean_m"].as_f64().expect("a P0 error");
-        eprintln!("{}: P0 error {:.1} mm", r["trajectory"], p0 * 1e3);
-        assert!(p0 < 10e-3, "{}: P0 error {p0} m", r["trajectory"]);
+    let ways = json["three_ways"].as_array().expect("three tables");
+    let names: Vec<&str> = ways.iter().filter_map(|w| w["name"].as_str()).collect();
+    assert_eq!(
+        names,
+        ["as the paper", "identified", "identified + compensated"]
+    );
+    let dynamic = |w: &serde_json::Value, key: &str| -> Vec<f64> {
+        let rows = w["rows"].as_array().expect("rows");
+        ["a", "b", "c"]
+            .iter()
+            .map(|t| {
+                rows.iter()
+                    .find(|r| r["trajectory"] == *t && r["feedforward"] == "dynamic")
+                    .and_then(|r| r[key].as_f64())
+                    .unwrap_or(f64::NAN)
+            })
+            .collect()
+    };
+    for w in ways {
+        let o = &w["orderings"];
+        assert_eq!(
+            o["dynamic_best"],
+            serde_json::json!([true, true, true]),
+            "{w}"
+        );
+        assert_eq!(o["static_beats_minimal_on_a"], true, "{w}");
+        assert_eq!(o["minimal_beats_static_on_b"], true, "{w}");
+        eprintln!(
+            "{}: dynamic EE {:?} mm, P0 {:?} mm",
+            w["name"],
+            dynamic(w, "ee_error_mean_m")
+                .iter()
+                .map(|v| v * 1e3)
+                .collect::<Vec<_>>(),
+            dynamic(w, "com_error_mean_m")
+                .iter()
+                .map(|v| v * 1e3)
+                .collect::<Vec<_>>()
+        );
+    }
+    let (paper, identified, compensated) = (&ways[0], &ways[1], &ways[2]);
+    assert_eq!(
+        (
+            paper["identified"].as_bool(),
+            identified["identified"].as_bool()
+        ),
+        (Some(false), Some(true))
+    );
+    assert_eq!(compensated["thrust_estimator"], true);
+    assert_eq!(compensated["lag_compensation"], "servo");
+    for p0 in dynamic(paper, "com_error_mean_m") {
+        assert!(p0 > 15e-3, "as the paper: P0 error {p0} m");
+    }
+    for p0 in dynamic(identified, "com_error_mean_m") {
+        assert!(p0 < 10e-3, "identified: P0 error {p0} m");
+    }
+    let ee = dynamic(compensated, "ee_error_mean_m");
+    for (e, target) in ee.iter().zip([7e-3, 11e-3, 9e-3]) {
+        assert!(
+            *e <= target,
+            "identified + compensated: EE {ee:?} m against ≤ 7 / 11 / 9 mm"
+        );
     }
 }

@@ -198,6 +198,14 @@ pub struct CompareArgs {
     /// plant stays the realistic model; only the station's model of it changes.
     #[arg(long, conflicts_with = "decompose")]
     pub identify: bool,
+    /// Table II three ways, one after the other on the same seeds (issue 17): "as the paper"
+    /// (the vehicle file's values, no compensation), "identified" (as `--identify`), and
+    /// "identified + compensated" (also the online thrust estimate and the lag compensation's
+    /// default for the model, `servo` on the realistic one), each with its P0 error and whether
+    /// the paper's orderings hold.
+    /// `--thrust-estimator` and `--lag-compensation` do not apply.
+    #[arg(long, conflicts_with_all = ["decompose", "identify"])]
+    pub three_ways: bool,
     /// Correct the thrust feed-forward with the online estimate of the vehicle's effective mass
     /// (as `fly --thrust-estimator`). Off by default: Table II as the paper flew it.
     #[arg(long, value_enum, default_value = "off", value_name = "on|off")]
@@ -563,6 +571,9 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     let site = super::load_site(None)?;
     let model = ModelKind::from(args.model);
     let seeds = station::compare::seeds(model);
+    if args.three_ways {
+        return three_ways(&args, &vehicle, &vsource, &gains, &gsource.name, &site);
+    }
     let identified = if args.identify {
         let (fly_gains, fly_source) = super::load_gains(None, &vehicle, &vsource)?;
         eprintln!(
@@ -611,6 +622,99 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
         );
         for line in table_text(&table, args.state) {
             println!("{line}");
+        }
+    }
+    Ok(0)
+}
+
+/// `compare --three-ways`: Table II as the paper, identified, identified + compensated.
+fn three_ways(
+    args: &CompareArgs,
+    vehicle: &Vehicle,
+    vsource: &station::Source,
+    gains: &Gains,
+    gains_name: &str,
+    site: &pam_station::vehicle::Site,
+) -> Result<i32, Fail> {
+    use pam_station::flight::LagCompensation;
+    let model = ModelKind::from(args.model);
+    // The compensation a flight on this model gets by default (none on the ideal model).
+    let lag = LinkChoice::Sim {
+        model,
+        seed: 1,
+        state: args.state,
+        without: Imperfections::default(),
+    }
+    .lag_compensation();
+    let seeds = station::compare::seeds(model);
+    let (fly_gains, fly_source) = super::load_gains(None, vehicle, vsource)?;
+    eprintln!(
+        "compare: identifying seeds {seeds:?} (calibration flights with {})",
+        fly_source.name
+    );
+    let identified = station::identify::identify_seeds(
+        vehicle,
+        vsource,
+        (&fly_gains, &fly_source),
+        site,
+        (model, args.state),
+        &seeds,
+    )?;
+    let ways: [(&str, bool, bool, LagCompensation); 3] = [
+        ("as the paper", false, false, LagCompensation::NONE),
+        ("identified", true, false, LagCompensation::NONE),
+        ("identified + compensated", true, true, lag),
+    ];
+    let per_table = 9 * seeds.len();
+    let bar = super::progress::Bar::new(3 * per_table, "flights", args.quiet);
+    let mut tables = Vec::new();
+    for (k, (name, id, te, lag)) in ways.iter().enumerate() {
+        let none = Vec::new();
+        let mut t = station::compare::table(
+            vehicle,
+            gains,
+            site,
+            model,
+            args.state,
+            *te,
+            *lag,
+            if *id { &identified } else { &none },
+            |done, _, _, _, _| bar.set(k * per_table + done),
+        )?;
+        t.gains = gains_name.to_string();
+        tables.push((*name, t));
+    }
+    bar.finish();
+    if args.json {
+        #[derive(serde::Serialize)]
+        struct Way<'a> {
+            name: &'a str,
+            #[serde(flatten)]
+            table: &'a Table,
+        }
+        #[derive(serde::Serialize)]
+        struct Out<'a> {
+            three_ways: Vec<Way<'a>>,
+        }
+        let out = Out {
+            three_ways: tables
+                .iter()
+                .map(|(name, table)| Way { name, table })
+                .collect(),
+        };
+        println!("{}", station::report::to_json_line(&out));
+    } else {
+        println!("gains: {gains_name}");
+        for (name, t) in &tables {
+            println!();
+            println!(
+                "== {name}: online thrust estimate {}, lag compensation {}",
+                station::on_off(t.thrust_estimator),
+                t.lag_compensation
+            );
+            for line in table_text(t, args.state) {
+                println!("{line}");
+            }
         }
     }
     Ok(0)
@@ -744,6 +848,18 @@ fn table_text(table: &Table, state: StatePath) -> Vec<String> {
         }
         out.push(line);
     }
+    let mut line = "P0 error [mm]".to_string();
+    for traj in ["a", "b", "c"] {
+        let p0: Vec<String> = table
+            .rows
+            .iter()
+            .filter(|r| r.trajectory == traj)
+            .map(|r| format!("{:.1}", r.com_error_mean_m * 1e3))
+            .collect();
+        line.push_str(&format!("  ({traj}) {}", p0.join(" / ")));
+    }
+    out.push(format!("{line}  (minimal / static / dynamic)"));
+    out.push(table.orderings.text());
     for r in table.rows.iter().filter(|r| r.failsafes > 0) {
         out.push(format!(
             "* ({}) {}: {} of {seeds} runs lost control and ended in a failsafe; the mean covers the task until then",

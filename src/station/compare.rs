@@ -55,8 +55,67 @@ pub struct Table {
     /// The lags the commands led (`none`, `all`, or the parts).
     pub lag_compensation: String,
     pub rows: Vec<TableRow>,
+    /// Whether the paper's orderings hold in this table.
+    pub orderings: Orderings,
     #[serde(skip)]
     pub seeds: Vec<u64>,
+}
+
+/// The paper's orderings (Sec. V), read off a table's mean end-effector errors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Orderings {
+    /// Dynamic compensation has the lowest error, on (a), (b) and (c).
+    pub dynamic_best: [bool; 3],
+    /// Static compensation beats minimal on (a), the least dynamic trajectory.
+    pub static_beats_minimal_on_a: bool,
+    /// Minimal compensation beats static on (b), where the arm and the base move in opposite
+    /// phase.
+    pub minimal_beats_static_on_b: bool,
+}
+
+impl Orderings {
+    /// From the rows of a table (any row missing reads as not holding).
+    pub fn of(rows: &[TableRow]) -> Self {
+        let ee = |traj: &str, mode: FeedForwardMode| {
+            rows.iter()
+                .find(|r| r.trajectory == traj && r.feedforward == mode)
+                .map_or(f64::NAN, |r| r.ee_error_mean_m)
+        };
+        let best = |traj: &str| {
+            let d = ee(traj, FeedForwardMode::Dynamic);
+            d < ee(traj, FeedForwardMode::Static) && d < ee(traj, FeedForwardMode::Minimal)
+        };
+        Self {
+            dynamic_best: [best("a"), best("b"), best("c")],
+            static_beats_minimal_on_a: ee("a", FeedForwardMode::Static)
+                < ee("a", FeedForwardMode::Minimal),
+            minimal_beats_static_on_b: ee("b", FeedForwardMode::Minimal)
+                < ee("b", FeedForwardMode::Static),
+        }
+    }
+
+    pub fn all_hold(&self) -> bool {
+        self.dynamic_best.iter().all(|b| *b)
+            && self.static_beats_minimal_on_a
+            && self.minimal_beats_static_on_b
+    }
+
+    /// One line: each ordering, and whether it holds.
+    pub fn text(&self) -> String {
+        let yn = |b: bool| if b { "holds" } else { "DOES NOT hold" };
+        let traj = ["a", "b", "c"];
+        let best: Vec<String> = traj
+            .iter()
+            .zip(self.dynamic_best)
+            .map(|(t, b)| format!("({t}) {}", yn(b)))
+            .collect();
+        format!(
+            "the paper's orderings: dynamic lowest {}; static < minimal on (a) {}; minimal < static on (b) {}",
+            best.join(", "),
+            yn(self.static_beats_minimal_on_a),
+            yn(self.minimal_beats_static_on_b)
+        )
+    }
 }
 
 impl Serialize for ModelKind {
@@ -234,6 +293,7 @@ pub fn table(
         identified: !identified.is_empty(),
         thrust_estimator,
         lag_compensation: lag.to_string(),
+        orderings: Orderings::of(&rows),
         rows,
         seeds,
     })
