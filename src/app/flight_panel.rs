@@ -341,10 +341,13 @@ pub fn readiness_ui(ui: &mut Ui, fc: &FlightControls, session: &Session, not_rea
 /// The online thrust estimate (Fly tab): the switch for the next flight, and the running
 /// flight's estimate of the effective mass with its σ and the correction of the thrust
 /// feed-forward (`docs/control.md`, "Online thrust estimate").
+/// `vehicle`: what flights fly (`identified`: with identified values), whose mass the estimate
+/// starts from.
 pub fn thrust_estimate_ui(
     ui: &mut Ui,
     session: &mut Session,
     vehicle: &pam_station::vehicle::Vehicle,
+    identified: bool,
 ) {
     ui.heading("Thrust estimate");
     let flying = session.is_flying();
@@ -373,10 +376,11 @@ pub fn thrust_estimate_ui(
         }
     }
     let file = vehicle.total_mass();
+    let whose = if identified { "identified" } else { "file's" };
     match session.latest.filter(|_| flying) {
         Some(s) if s.thrust_mass.is_finite() => {
             ui.label(format!(
-                "Mass {:.3} kg ± {:.3} kg (σ); the file's {file:.3} kg",
+                "Mass {:.3} kg ± {:.3} kg (σ); the {whose} {file:.3} kg",
                 s.thrust_mass, s.thrust_mass_std
             ));
             ui.label(format!(
@@ -387,7 +391,7 @@ pub fn thrust_estimate_ui(
         }
         _ => {
             ui.label(format!(
-                "Mass: no estimate until a flight; the file's {file:.3} kg"
+                "Mass: no estimate until a flight; the {whose} {file:.3} kg"
             ));
         }
     }

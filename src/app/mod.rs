@@ -899,7 +899,12 @@ impl StationApp {
                                 &task,
                             );
                             ui.separator();
-                            thrust_estimate_ui(ui, &mut self.session, &self.vehicle);
+                            thrust_estimate_ui(
+                                ui,
+                                &mut self.session,
+                                &self.flight_vehicle,
+                                self.identified.is_some(),
+                            );
                         });
                     });
                 live_plots_ui(ui, &mut self.live, &self.session, &self.vehicle);
