@@ -163,9 +163,23 @@ const CHAIN_B: [&str; 6] = ["-t", "b", "--model", "realistic", "--state", "mocap
 /// the last pose; the stale-state failsafe follows 50 ms later.
 #[test]
 fn the_estimator_chain_flies_in_process() {
-    let (code, stand_in) = fly(&["-t", "b", "--model", "realistic"]);
+    // The same controller on both state paths: the lag compensation leads the stand-in's
+    // lags and the chain's differently (docs/control.md), and this compares the states.
+    let (code, stand_in) = fly(&[
+        "-t",
+        "b",
+        "--model",
+        "realistic",
+        "--lag-compensation",
+        "none",
+    ]);
     assert_eq!(code, 0, "{stand_in}");
-    let chain_args = [&["fly", "--json"][..], &CHAIN_B].concat();
+    let chain_args = [
+        &["fly", "--json"][..],
+        &CHAIN_B,
+        &["--lag-compensation", "none"],
+    ]
+    .concat();
     let (code, chain, err) = pam(&chain_args);
     assert_eq!(code, Some(0), "{chain} {err}");
     assert!(chain.contains("\"failsafe\": null"), "{chain}");
