@@ -160,6 +160,9 @@ fn defaults_follow_the_model_and_bad_lists_are_refused() {
     assert!(ideal.contains("lag compensation none"), "{ideal}");
     let realistic = text(&[&fly[..], &["realistic"]].concat());
     assert!(realistic.contains("lag compensation servo"), "{realistic}");
+    // The motion-capture chain flies without (docs/control.md: no part helped there).
+    let chain = text(&[&fly[..], &["realistic", "--state", "mocap"]].concat());
+    assert!(chain.contains("lag compensation none"), "{chain}");
     let o = run(&["fly", "-t", "a", "--lag-compensation", "servo,warp"]);
     assert_eq!(o.status.code(), Some(2));
     let err = stderr(&o);

@@ -140,9 +140,11 @@ pub struct FlyArgs {
     /// adds τ_s θ̈^d to each velocity servo's command (τ_s: the vehicle file's
     /// actuator.time_constant), `rotor` leads the thrust and base-torque feed-forward by
     /// rotors.time_constant times their rate, `latency` predicts the measured state forward
-    /// over its age. `all`, `none`, or a comma-separated list [default: `servo`, the part that
-    /// helps (on the realistic model, Table II's dynamic (b) 16.0 → 3.3 mm once identified);
-    /// `none` on the ideal model, which has no lags].
+    /// over its age. `all`, `none`, or a comma-separated list [default: `servo` on the
+    /// realistic model's measured state and on serial links without motion capture, where it
+    /// helps (Table II's identified dynamic (b) 16.0 → 3.3 mm); `none` on the ideal model,
+    /// which has no lags, and on the motion-capture chain (`--state mocap`, `--mocap`), where
+    /// every part measured worse than none].
     #[arg(long, value_name = "LIST", value_parser = super::parse_lag)]
     pub lag_compensation: Option<pam_station::flight::LagCompensation>,
 }

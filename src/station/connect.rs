@@ -44,15 +44,19 @@ impl LinkChoice {
         }
     }
 
-    /// The lag compensation a flight on this link makes unless told otherwise: none on the
-    /// ideal model, whose actuators have no lag and whose state no latency (CONVENTIONS §5),
-    /// [`crate::flight::LAG_COMPENSATION_DEFAULT`] on the realistic model and on hardware.
+    /// The lag compensation a flight on this link makes unless told otherwise, where it was
+    /// measured to help (`docs/control.md`, "Lag compensation"):
+    /// [`crate::flight::LAG_COMPENSATION_DEFAULT`] on the realistic model's measured state and
+    /// on hardware without motion capture; none on the ideal model, whose actuators have no lag
+    /// (CONVENTIONS §5), and none on the motion-capture + IMU chain, where every part measured
+    /// worse than none.
     pub fn lag_compensation(&self) -> crate::flight::LagCompensation {
         match self {
             Self::Sim {
                 model: ModelKind::Ideal,
                 ..
             } => crate::flight::LagCompensation::NONE,
+            _ if self.state() == StatePath::Mocap => crate::flight::LagCompensation::NONE,
             _ => crate::flight::LAG_COMPENSATION_DEFAULT,
         }
     }
