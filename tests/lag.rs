@@ -145,6 +145,26 @@ fn the_record_names_the_compensation_and_replay_repeats_it() {
         num(&again, "ee_error_mean_m").to_bits(),
         "{out}\n{again}"
     );
+    // A record from before the compensation existed (no `lag_compensation` line) replays
+    // without it, and the replay's record says so.
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let old: String = text
+        .lines()
+        .filter(|l| !l.contains("lag_compensation"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(old.len() < text.len(), "the record had the key");
+    let old_rec = scratch_in("lag", "old.rec", &old);
+    let again_rec = old_rec.with_file_name("old-again.rec");
+    let o = run(&[
+        "replay",
+        old_rec.to_str().unwrap(),
+        "--out",
+        again_rec.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let r = read_record_file(&again_rec).unwrap();
+    assert_eq!(r.meta("lag_compensation"), Some("none"));
     let _ = std::fs::remove_file(&rec);
 }
 

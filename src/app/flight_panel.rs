@@ -399,7 +399,8 @@ pub fn thrust_estimate_ui(
     let lag = session.choice.lag_compensation();
     ui.label(format!("Lag compensation: {lag}")).on_hover_text(
         "servo: each velocity servo's command leads its speed response by τ_s θ̈ (the vehicle \
-         file's actuator time constant); none on the ideal model, which has no lags. `fly \
+         file's actuator time constant); none on the ideal model, which has no lags, and on the \
+         motion-capture + IMU chain, where no part helped (docs/control.md). `fly \
          --lag-compensation` sets the parts (servo, rotor, latency).",
     );
 }

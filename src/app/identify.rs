@@ -44,9 +44,8 @@ pub enum IdentifyAction {
 
 #[derive(Default)]
 pub struct IdentifyPanel {
-    /// While the calibration flies: its record, and how many flights had ended when it armed
-    /// (the session's count), to know its end from another's.
-    pub flying: Option<(Option<PathBuf>, u64)>,
+    /// While the calibration flies: what it is.
+    pub flying: Option<Flying>,
     /// The identification running on its worker, from that record.
     working: Option<Receiver<Result<Identified, String>>>,
     /// The last result, until accepted or rejected.
@@ -55,7 +54,19 @@ pub struct IdentifyPanel {
     pub message: Option<(bool, String)>,
 }
 
-/// What the identification of a record needs, taken from the app when its flight ends.
+/// A calibration flight in the air.
+pub struct Flying {
+    /// Its record.
+    pub record: Option<PathBuf>,
+    /// How many flights had ended when it armed (the session's count), to know its end from
+    /// another's.
+    pub ended_before: u64,
+    /// The vehicle and link it flies, as they were at arming.
+    pub inputs: Inputs,
+}
+
+/// What the identification of a record needs, taken from the app when the calibration arms.
+#[derive(Clone)]
 pub struct Inputs {
     pub vehicle: Vehicle,
     pub vehicle_source: Source,
@@ -182,6 +193,7 @@ pub fn identify_ui(
     used: Option<&str>,
     note: Option<&str>,
     use_identified: bool,
+    flying: bool,
 ) -> IdentifyAction {
     let mut action = IdentifyAction::None;
     p.poll();
@@ -279,8 +291,12 @@ pub fn identify_ui(
         Some(name) => {
             let mut on = use_identified;
             if ui
-                .checkbox(&mut on, format!("Fly the identified values of {name}"))
+                .add_enabled(
+                    !flying,
+                    egui::Checkbox::new(&mut on, format!("Fly the identified values of {name}")),
+                )
                 .on_hover_text("Off: fly the vehicle file's values (the file is never changed)")
+                .on_disabled_hover_text("not in flight: the flying vehicle keeps its values")
                 .changed()
             {
                 action = IdentifyAction::UseIdentified(on);
@@ -289,7 +305,10 @@ pub fn identify_ui(
         None if !use_identified => {
             let mut on = false;
             if ui
-                .checkbox(&mut on, "Fly identified values when there are some")
+                .add_enabled(
+                    !flying,
+                    egui::Checkbox::new(&mut on, "Fly identified values when there are some"),
+                )
                 .changed()
             {
                 action = IdentifyAction::UseIdentified(true);

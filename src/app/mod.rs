@@ -483,9 +483,19 @@ impl StationApp {
             return;
         }
         let record = setup.record.as_ref().map(|(p, _)| p.clone());
+        // What the result will be of: this vehicle, on this link (whatever is loaded later).
+        let inputs = identify::Inputs {
+            vehicle: self.vehicle.clone(),
+            vehicle_source: self.vehicle_source(),
+            choice: self.session.choice.clone(),
+        };
         match self.session.arm(setup, FeedForwardMode::Dynamic, None) {
             Ok(()) => {
-                self.identify.flying = Some((record, self.session.flights_ended));
+                self.identify.flying = Some(identify::Flying {
+                    record,
+                    ended_before: self.session.flights_ended,
+                    inputs,
+                });
                 self.identify.message = None;
                 self.identify.result = None;
                 self.tab = Tab::Fly;
@@ -497,26 +507,30 @@ impl StationApp {
 
     /// After a poll: the calibration flight has ended, so identify from its record.
     fn watch_calibration(&mut self) {
-        let Some((record, ended_before)) = self.identify.flying.clone() else {
-            return;
-        };
-        if self.session.is_flying() {
+        if self.identify.flying.is_none() || self.session.is_flying() {
             return;
         }
-        let inputs = identify::Inputs {
-            vehicle: self.vehicle.clone(),
-            vehicle_source: self.vehicle_source(),
-            choice: self.session.choice.clone(),
+        let Some(flying) = self.identify.flying.take() else {
+            return;
         };
         match &self.session.last_flight {
-            Some(f) if self.session.flights_ended > ended_before => {
+            Some(f) if self.session.flights_ended > flying.ended_before => {
                 let failsafe = f
                     .report
                     .failsafe
                     .map(|e| format!("{} at t = {:.2} s", e.reason.as_str(), e.t));
-                let record = f.record.clone().or(record);
-                self.identify
-                    .flight_ended(record.as_deref(), failsafe, inputs);
+                let record = f.record.clone().or(flying.record);
+                match &f.record_error {
+                    // The telemetry thread could not finish the record: it may be cut short.
+                    Some(e) => {
+                        self.identify.result = Some(Err(format!(
+                            "the calibration's record is incomplete ({e}): nothing identified"
+                        )));
+                    }
+                    None => self
+                        .identify
+                        .flight_ended(record.as_deref(), failsafe, flying.inputs),
+                }
             }
             _ => {
                 self.identify.flying = None;
@@ -596,6 +610,7 @@ impl StationApp {
                 self.gains_file = gs.name;
                 self.vehicle = v;
                 self.session.reconnect = true;
+                self.identify.result = None;
                 self.resolve_identified();
                 self.refresh_preview();
             }
@@ -730,7 +745,8 @@ impl StationApp {
             self.inspector.refresh_recent(true);
         }
         let setup = self.setup(false);
-        self.session.check(&setup, self.tuning.mode, false);
+        let plant = self.identified.is_some().then_some(&self.vehicle);
+        self.session.check(&setup, self.tuning.mode, plant, false);
         if self.fly_on_start && !self.session.is_flying() && self.not_ready().is_empty() {
             self.fly_on_start = false;
             self.arm();
@@ -835,6 +851,8 @@ impl StationApp {
                             self.session.choice = choice;
                             self.session.reconnect = true;
                             self.session.connect(&self.vehicle);
+                            // A result from the last link is not this one's to accept.
+                            self.identify.result = None;
                             self.resolve_identified();
                         }
                         VehicleAction::Disconnect => {
@@ -850,6 +868,7 @@ impl StationApp {
                         used.as_deref(),
                         self.identified_note.as_deref(),
                         self.use_identified,
+                        self.session.is_flying(),
                     ) {
                         IdentifyAction::None => {}
                         IdentifyAction::Arm => self.arm_calibration(),

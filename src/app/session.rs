@@ -58,6 +58,8 @@ pub struct FlightResult {
     pub report: RunReport,
     pub stats: TelemetryStats,
     pub record: Option<PathBuf>,
+    /// Why the record could not be finished, if it could not (it may be cut short).
+    pub record_error: Option<String>,
 }
 
 impl FlightResult {
@@ -285,7 +287,15 @@ impl Session {
 
     /// Reruns the arming checks against the idle link (every half second, or when `force`).
     /// Never waits for the vehicle: the checks use its latest readings.
-    pub fn check(&mut self, setup: &FlightSetup, mode: FeedForwardMode, force: bool) {
+    /// `plant_vehicle`: the vehicle as built when `setup` flies identified values (the
+    /// stability check's plant, as at arming).
+    pub fn check(
+        &mut self,
+        setup: &FlightSetup,
+        mode: FeedForwardMode,
+        plant_vehicle: Option<&Vehicle>,
+        force: bool,
+    ) {
         let due = force
             || self
                 .verdict
@@ -325,7 +335,7 @@ impl Session {
                     Ok(mut r) => {
                         // The closed loop must be stable with these gains.
                         r.not_ready.extend(station::stability::arming_refusal(
-                            &setup.vehicle,
+                            plant_vehicle.unwrap_or(&setup.vehicle),
                             &setup.gains,
                             model,
                             state,
@@ -401,6 +411,7 @@ impl Session {
                     report: o.report,
                     stats: o.stats,
                     record,
+                    record_error: o.record_error,
                 });
             }
         }
@@ -493,14 +504,15 @@ impl Session {
         self.conn = Conn::Idle;
         match outcome {
             Ok(o) => {
-                if let Some(e) = o.record_error {
-                    self.last_error = Some(e);
+                if let Some(e) = &o.record_error {
+                    self.last_error = Some(e.clone());
                 }
                 let record = self.recording.take();
                 self.finished(FlightResult {
                     report: o.report,
                     stats: o.stats,
                     record,
+                    record_error: o.record_error,
                 });
             }
             Err(e) => {

@@ -1005,13 +1005,30 @@ fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
         .as_ref()
         .expect("the identified values are flown");
     assert!(used.source.name.contains("paper-2dof-identified.toml"));
-    // The realistic plant of seed 1 is 1.9 g lighter than the file, and the offset is 6 cm.
-    let (file, flown) = (app.vehicle.total_mass(), app.flight_vehicle.total_mass());
+    // The plant's truth: the realistic model of seed 1 (1.9 g lighter than the file, the arm
+    // 6 cm below the CoM); flown, the identified values are within the targets of it.
+    let truth = match &app.session.choice {
+        LinkChoice::Sim {
+            model,
+            seed,
+            without,
+            ..
+        } => ident::sim_truth(&app.vehicle, *model, *seed, *without),
+        LinkChoice::Serial { .. } => unreachable!("the window starts on the simulated vehicle"),
+    };
+    let flown = app.flight_vehicle.total_mass();
     assert!(
-        (flown - file).abs() > 1e-4 && (flown - file).abs() < 0.01,
-        "{file} → {flown}"
+        (flown - truth.total_mass).abs() < 0.005 * truth.total_mass,
+        "flown {flown} kg, truth {} kg",
+        truth.total_mass
     );
-    assert!((app.flight_vehicle.arms[0].attachment[1] - 0.06).abs() < 0.005);
+    assert!((app.vehicle.total_mass() - truth.total_mass).abs() > 1e-3);
+    let a = app.flight_vehicle.arms[0].attachment;
+    let a_true = truth.attachments[0];
+    assert!(
+        (a[0] - a_true[0]).hypot(a[1] - a_true[1]) < 0.005,
+        "attachment {a:?} m, truth {a_true:?} m"
+    );
     let setup = app.setup(true);
     assert_eq!(setup.vehicle, app.flight_vehicle);
     let meta = &setup.record.as_ref().expect("recorded").1;
@@ -1022,6 +1039,11 @@ fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
     // The preview and the calibration keep the file's values.
     assert_eq!(app.calibration_setup().vehicle, app.vehicle);
     h.get_by_label_contains("wrote ");
+    // The idle arming checks pass on the identified values: their stability check's plant is
+    // the vehicle as built (the model's offset added once, not onto the identified one).
+    step_until(&mut h, Duration::from_secs(20), "ready to arm", |a| {
+        a.session.verdict.checked_at.is_some() && a.not_ready().is_empty()
+    });
     // Unticked: the file's values again, and the file stays.
     h.get_by_label_contains("Fly the identified values of")
         .click();

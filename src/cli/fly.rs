@@ -143,7 +143,7 @@ pub struct FlyArgs {
     /// over its age. `all`, `none`, or a comma-separated list [default: `servo` on the
     /// realistic model's measured state and on serial links without motion capture, where it
     /// helps (Table II's identified dynamic (b) 16.0 → 3.3 mm); `none` on the ideal model,
-    /// which has no lags, and on the motion-capture chain (`--state mocap`, `--mocap`), where
+    /// which has no lags, and on the motion-capture chain (`--state mocap`), where
     /// every part measured worse than none].
     #[arg(long, value_name = "LIST", value_parser = super::parse_lag)]
     pub lag_compensation: Option<pam_station::flight::LagCompensation>,
@@ -203,10 +203,13 @@ pub struct CompareArgs {
     /// Table II three ways, one after the other on the same seeds (issue 17): "as the paper"
     /// (the vehicle file's values, no compensation), "identified" (as `--identify`), and
     /// "identified + compensated" (also the online thrust estimate and the lag compensation's
-    /// default for the model, `servo` on the realistic one), each with its P0 error and whether
-    /// the paper's orderings hold.
-    /// `--thrust-estimator` and `--lag-compensation` do not apply.
-    #[arg(long, conflicts_with_all = ["decompose", "identify"])]
+    /// default for the model and state path: `servo` on the realistic model's measured state,
+    /// none on the ideal model and with `--state mocap`), each with its P0 error and whether the
+    /// paper's orderings hold. It sets the thrust estimate and the lag compensation itself.
+    #[arg(
+        long,
+        conflicts_with_all = ["decompose", "identify", "thrust_estimator", "lag_compensation"]
+    )]
     pub three_ways: bool,
     /// Correct the thrust feed-forward with the online estimate of the vehicle's effective mass
     /// (as `fly --thrust-estimator`). Off by default: Table II as the paper flew it.

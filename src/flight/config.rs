@@ -124,8 +124,8 @@ impl fmt::Display for LagCompensation {
 /// What flights on a vehicle with lags compensate unless told otherwise (`--lag-compensation`):
 /// the part measured to help, the servo lead (`docs/control.md`, "Lag compensation": on the
 /// realistic model's measured state it takes Table II's identified dynamic (b) from 16.0 to
-/// 3.3 mm). The rotor lead and the latency prediction are exact alone but cost end-effector
-/// accuracy beside it. The station applies it per link (`LinkChoice::lag_compensation`): not on
+/// 3.3 mm). The rotor lead and the latency prediction are exact alone; beside it they help (c)
+/// and cost (b) (`docs/results.md`). The station applies it per link (`LinkChoice::lag_compensation`): not on
 /// the ideal model, nor on the motion-capture chain, where it measured worse.
 pub const LAG_COMPENSATION_DEFAULT: LagCompensation = LagCompensation {
     servo: true,

@@ -104,6 +104,11 @@ pub struct Flight {
     predicted: ControlState,
     /// The rotor lead's memory: the last tick's feed-forward, on its reference clock.
     lead: Option<LeadMemory>,
+    /// The last tick's rotor commands came from the mixer (`thrusts` is what was asked), not
+    /// from equal idle speeds or nothing: the latency prediction's thrust.
+    mixed: bool,
+    /// Stamp of the newest arm measurement [s].
+    last_arm: f64,
 }
 
 /// The feed-forward of the last tracking tick, for the rotor lead's derivative.
@@ -186,6 +191,8 @@ impl Flight {
             thrust_on: config.thrust_estimator,
             predicted: ControlState::at_rest(n),
             lead: None,
+            mixed: false,
+            last_arm: f64::NEG_INFINITY,
             vehicle,
             plan,
             config,

@@ -67,6 +67,8 @@ impl Flight {
         self.phase_start = t;
         // A hold in the new phase keeps the pose the arm has when it begins (hold.rs).
         self.hold_latched = false;
+        // The rotor lead never differentiates across a change of reference.
+        self.lead = None;
     }
 
     pub(super) fn start_plan(&mut self, t: f64) {
@@ -78,6 +80,9 @@ impl Flight {
     /// Starts the C⁴ return from the current reference to the task's rest pose; checks it for
     /// feasibility, lengthening it up to twice if needed.
     pub(super) fn begin_stop(&mut self, t: f64) {
+        // The stop's reference starts afresh (from the plan's pose, not a step test's target):
+        // no rotor lead across it.
+        self.lead = None;
         self.plan.eval(self.plan_t, &mut self.ws.flat);
         self.stop.set_start(&self.ws.flat);
         let mut duration = stop::DURATION;

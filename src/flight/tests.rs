@@ -454,8 +454,10 @@ fn the_thrust_estimate_finds_the_plants_mass_and_its_switch_ramps() {
 }
 
 /// The servo lead (`FlightConfig::lag_compensation`): each velocity servo's command gets τ_s φ̈^d
-/// at its motor, carried back through the belt; with both servos at 0.02 s that is 0.02 θ̈^d
-/// per joint, θ̈^d the relative accelerations of the dynamic references.
+/// at its motor, carried back through the belt. With the belt motor at 0.035 s and the direct
+/// one at 0.02 s: motor leads τ1 θ̈1 and τ2 (θ̈1 + θ̈2), so joint 1 leads τ1 θ̈1 and joint 2
+/// τ2 (θ̈1 + θ̈2) − τ1 θ̈1 (the belt motor's command is θ̇1 + θ̇2), θ̈^d the relative
+/// accelerations of the dynamic references.
 #[test]
 fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
     let lag = LagCompensation {
@@ -475,6 +477,8 @@ fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
         .flat_map(|a| a.links.iter().map(|l| l.actuator.time_constant))
         .collect();
     assert_eq!(tau_s, [0.02, 0.02]);
+    f.vehicle.arms[0].links[1].actuator.time_constant = 0.035;
+    let (tau1, tau2) = (0.02, 0.035);
     let mut largest: f64 = 0.0;
     for dt in [1.3, 2.2, 4.7] {
         let at = f.task_t0 + dt;
@@ -485,8 +489,12 @@ fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
         f.lead_servos(&nominal);
         let l = &f.ws.links;
         let ddtheta = [l[0].ddq - nominal.ddtheta0, l[1].ddq - l[0].ddq];
+        let lead = [
+            tau1 * ddtheta[0],
+            tau2 * (ddtheta[0] + ddtheta[1]) - tau1 * ddtheta[0],
+        ];
         for k in 0..2 {
-            let want = 0.02 * ddtheta[k];
+            let want = lead[k];
             let got = f.joints.velocity_lead[k];
             assert!(
                 (got - want).abs() < 1e-12,
@@ -540,4 +548,57 @@ fn lag_compensation_lists_read_back_what_they_print() {
         e.contains("`warp`") && e.contains("servo, rotor, latency"),
         "{e}"
     );
+}
+
+/// The rotor lead (`FlightConfig::lag_compensation`): τ_r times the backward difference of two
+/// consecutive ticks' feed-forward on the same reference clock, for the thrust's magnitude (its
+/// direction kept) and the base torque; none on a reference's first tick, on a held clock, across
+/// a jump of more than two ticks, from one clock to another, or after a phase change.
+#[test]
+fn the_rotor_lead_differentiates_one_reference_only() {
+    let lag = LagCompensation {
+        rotor: true,
+        ..LagCompensation::NONE
+    };
+    let config = FlightConfig {
+        lag_compensation: lag,
+        ..FlightConfig::default()
+    };
+    let mut rig = Rig::configured(ModelKind::Ideal, config);
+    let f = &mut rig.flight;
+    let tau_r = f.vehicle.rotors.time_constant;
+    let ff = |f0: Vector3<f64>, u_r: f64| crate::flatness::FeedForward3d {
+        p0_d: Vector3::zeros(),
+        dp0_d: Vector3::zeros(),
+        f0_d: f0,
+        r0_d: nalgebra::Matrix3::identity(),
+        omega0_d: Vector3::zeros(),
+        u_r_d: u_r * Vector3::y(),
+    };
+    let dt = 0.002;
+    let dir = Vector3::new(0.6, 0.0, -0.8);
+    let mut a = ff(15.0 * dir, 0.1);
+    f.lead_rotors(&mut a, (10.0, true));
+    assert_eq!(a.f0_d, 15.0 * dir, "the first tick leads nothing");
+    let mut b = ff(15.2 * dir, 0.12);
+    f.lead_rotors(&mut b, (10.0 + dt, true));
+    let want = (15.2 + tau_r * 0.2 / dt) * dir;
+    assert!((b.f0_d - want).norm() < 1e-9, "{} vs {want}", b.f0_d);
+    assert!((b.u_r_d.y - (0.12 + tau_r * 0.02 / dt)).abs() < 1e-12);
+    // A held clock: the reference is still.
+    let mut c = ff(15.4 * dir, 0.2);
+    f.lead_rotors(&mut c, (10.0 + dt, true));
+    assert_eq!((c.f0_d, c.u_r_d.y), (15.4 * dir, 0.2));
+    // A jump of three ticks, then another clock: no lead.
+    let mut d = ff(15.6 * dir, 0.3);
+    f.lead_rotors(&mut d, (10.0 + 4.0 * dt, true));
+    assert_eq!(d.f0_d, 15.6 * dir);
+    let mut e = ff(15.8 * dir, 0.4);
+    f.lead_rotors(&mut e, (10.0 + 5.0 * dt, false));
+    assert_eq!(e.f0_d, 15.8 * dir);
+    // A phase change forgets the last tick.
+    f.enter(Phase::Stopping, 10.0);
+    let mut g = ff(16.0 * dir, 0.5);
+    f.lead_rotors(&mut g, (10.0 + 6.0 * dt, false));
+    assert_eq!(g.f0_d, 16.0 * dir);
 }

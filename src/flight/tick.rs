@@ -49,6 +49,7 @@ impl Flight {
         let mut on_ground = false;
         let mut battery = f64::INFINITY;
         if let Some(l) = link {
+            self.last_arm = self.last_arm.max(l.stamp);
             self.state.theta.copy_from_slice(&l.theta[..n]);
             self.state.dtheta.copy_from_slice(&l.dtheta[..n]);
             finite &= l.theta[..n]
@@ -170,7 +171,7 @@ impl Flight {
         self.estimate_thrust(t, pitch, base, fresh && finite && !on_ground);
         self.thrust.apply(dt, self.thrust_on);
         // The state the controller sees: predicted over its latency, when compensated.
-        self.predict_state(t, link);
+        self.predict_state(t, on_ground);
 
         // Commands for the phase.
         cmd.vtol_due = true;
@@ -180,6 +181,8 @@ impl Flight {
         let mut saturation = Saturation::default();
         let mut plan_t = f64::NAN;
         self.nominal = None;
+        // Set again by the mixer, when this tick's phase mixes.
+        self.mixed = false;
         // The phases whose commands come from the controller and mixer (the alarm watches them).
         let controlled = match self.phase {
             Phase::Plan(_) | Phase::Stopping | Phase::StepTest | Phase::EmergencyLand => true,
@@ -278,7 +281,7 @@ impl Flight {
     /// the measured one moved forward over its age at its measured rates, first order:
     /// p0 + v0 Δ, R0 exp([ω0 Δ]×), θ + θ̇ Δ, with Δ the tick's time less the newest stamp (at
     /// most the stale-state limit). Without it, the measured state itself. Allocation-free.
-    fn predict_state(&mut self, t: f64, link: Option<&LinkMeasurement>) {
+    fn predict_state(&mut self, t: f64, on_ground: bool) {
         self.predicted.copy_from(&self.state);
         if !self.config.lag_compensation.latency {
             return;
@@ -295,18 +298,23 @@ impl Flight {
         let dt_base = age(self.last_state);
         // P0's acceleration from the thrust the last tick commanded (the collective along the
         // measured −z0, over the best known mass) and gravity: a = g e3 − (Σ f_i / m) R0 e3.
-        let m = self.thrust.scale() * self.vehicle.total_mass();
-        let collective: f64 = self.thrusts.iter().sum();
-        let accel = GRAVITY * Vector3::z() - self.state.r0.column(2) * (collective / m);
+        // Only in free flight on the mixer's thrusts: on the ground the ground carries the
+        // rest, and idle or cut rotors were not mixed.
+        let accel = if self.mixed && !on_ground {
+            let m = self.thrust.scale() * self.vehicle.total_mass();
+            let collective: f64 = self.thrusts.iter().sum();
+            GRAVITY * Vector3::z() - self.state.r0.column(2) * (collective / m)
+        } else {
+            Vector3::zeros()
+        };
         let p = &mut self.predicted;
         p.p0 += self.state.v0 * dt_base + accel * (0.5 * dt_base * dt_base);
         p.v0 += accel * dt_base;
         p.r0 = self.state.r0 * nalgebra::Rotation3::new(self.state.omega0 * dt_base).into_inner();
-        if let Some(l) = link {
-            let dt_arm = age(l.stamp);
-            for (th, rate) in p.theta.iter_mut().zip(&self.state.dtheta) {
-                *th += rate * dt_arm;
-            }
+        // The joints from their newest reading, whether or not one came this tick.
+        let dt_arm = age(self.last_arm);
+        for (th, rate) in p.theta.iter_mut().zip(&self.state.dtheta) {
+            *th += rate * dt_arm;
         }
     }
 
@@ -484,7 +492,7 @@ impl Flight {
     /// of two consecutive ticks' exact nominals on the reference clock, the derivative at half
     /// a tick ago (a 1 ms delay against τ_r = 20 ms). The first tick of a reference, a held or
     /// restarted clock, or a jump of more than two ticks gives no lead. Allocation-free.
-    fn lead_rotors(&mut self, ff: &mut crate::flatness::FeedForward3d, at: (f64, bool)) {
+    pub(super) fn lead_rotors(&mut self, ff: &mut crate::flatness::FeedForward3d, at: (f64, bool)) {
         let now = LeadMemory {
             at: at.0,
             plan: at.1,
@@ -554,6 +562,7 @@ impl Flight {
         );
         let r = self.thrusts.len();
         cmd.rotor_speed[..r].copy_from_slice(&self.speeds);
+        self.mixed = true;
         if arm_due {
             let n = o.motor.len();
             cmd.motor[..n].copy_from_slice(&o.motor);

@@ -48,8 +48,8 @@ impl LinkChoice {
     /// measured to help (`docs/control.md`, "Lag compensation"):
     /// [`crate::flight::LAG_COMPENSATION_DEFAULT`] on the realistic model's measured state and
     /// on hardware without motion capture; none on the ideal model, whose actuators have no lag
-    /// (CONVENTIONS §5), and none on the motion-capture + IMU chain, where every part measured
-    /// worse than none.
+    /// (CONVENTIONS §5), on a realistic model without its servo lag (`--without servo-lag`), and
+    /// on the motion-capture + IMU chain, where every part measured worse than none.
     pub fn lag_compensation(&self) -> crate::flight::LagCompensation {
         match self {
             Self::Sim {
@@ -57,6 +57,8 @@ impl LinkChoice {
                 ..
             } => crate::flight::LagCompensation::NONE,
             _ if self.state() == StatePath::Mocap => crate::flight::LagCompensation::NONE,
+            // A plant whose servos follow their command exactly has no lag to lead.
+            Self::Sim { without, .. } if without.servo_lag => crate::flight::LagCompensation::NONE,
             _ => crate::flight::LAG_COMPENSATION_DEFAULT,
         }
     }
