@@ -350,7 +350,9 @@ fn kept_its_rate(out: &str) {
 
 /// The in-process flight the serial ones are measured against: (b), 3 s, the realistic model
 /// with the same seed [m of mean end-effector error].
-fn in_process_reference() -> f64 {
+/// `lag`: the lag compensation the compared flight gets by default (the serial link's: `servo`
+/// without motion capture, `none` with it), so that both fly the same controller.
+fn in_process_reference(lag: &str) -> f64 {
     let o = bin()
         .args([
             "fly",
@@ -361,6 +363,8 @@ fn in_process_reference() -> f64 {
             "--json",
             "--model",
             "realistic",
+            "--lag-compensation",
+            lag,
         ])
         .output()
         .unwrap();
@@ -370,7 +374,7 @@ fn in_process_reference() -> f64 {
 #[test]
 fn serial_path_end_to_end() {
     let _turn = turn();
-    let reference = in_process_reference();
+    let reference = in_process_reference("servo");
     assert!(reference.is_finite());
     let period = 1.0 / FlightConfig::default().vtol_rate;
 
@@ -583,7 +587,7 @@ fn serial_link_refuses_a_missing_port() {
 #[test]
 fn mocap_estimator_over_the_hil() {
     let _turn = turn();
-    let reference = in_process_reference();
+    let reference = in_process_reference("none");
     let dir = std::env::temp_dir().join(format!("pam-mocap-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
 
@@ -838,6 +842,8 @@ fn identify_over_the_hil() {
     let hil = Hil::start(&[]);
     let cal = calibrate(&hil);
     let out_file = scratch("hil-identified.toml");
+    let rec_file = scratch("hil-identify.rec");
+    let started = unix_now();
     let o = bin()
         .args([
             "identify",
@@ -851,13 +857,40 @@ fn identify_over_the_hil() {
             &cal,
             "--out",
             &out_file,
+            "--record",
+            &rec_file,
             "--json",
             "--quiet",
         ])
         .output()
         .unwrap();
+    let exited = unix_now();
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    // A vehicle that fell behind real time answered the loop late: its data are the machine's,
+    // not the estimator's. They must still give a report (exit 1 names what is not identified),
+    // never garbage; the accuracy is not measured then.
+    let behind = hil.behind(started, exited);
+    let late = read_record_file(std::path::Path::new(&rec_file)).map_or(0.0, |r| {
+        r.values("period_error_us")
+            .map_or(0.0, |v| v.iter().fold(0.0f64, |a, e| a.max(e * 1e-6)))
+    });
+    if behind >= VEHICLE_LATE || late >= MACHINE_STALL {
+        eprintln!(
+            "identify over the HIL: OUT OF SCOPE, not measured: the vehicle fell {:.1} ms behind \
+             real time and the loop was up to {:.1} ms late during the calibration",
+            behind * 1e3,
+            late * 1e3
+        );
+        assert!(matches!(o.status.code(), Some(0 | 1)), "{out} {err}");
+        if o.status.code() == Some(1) {
+            assert!(
+                err.contains("do not identify") && out.contains("not_identified"),
+                "{err}"
+            );
+        }
+        return;
+    }
     assert_eq!(o.status.code(), Some(0), "{out} {err}");
     let vehicle = common::paper();
     let truth = pam_station::station::identify::sim_truth(
