@@ -487,4 +487,6 @@ impl Sim {
 }
 
 #[cfg(test)]
+mod reference;
+#[cfg(test)]
 mod tests;

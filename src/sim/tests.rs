@@ -657,3 +657,372 @@ fn a_payload_is_a_point_mass_at_the_first_arms_tip() {
     s.set_faults(Faults::default());
     assert!((s.total_mass() - m0).abs() < 1e-12);
 }
+
+// The fast path against the reference (the generic algorithms it replaced, `reference.rs`):
+// equal to the bit, every step, in every regime the step has (ground contact, lift-off, flight,
+// arm strikes and crashes, prescribed and free joints, wrench and torque inputs, faults).
+
+use super::reference::{self, RefScratch};
+
+fn same(a: f64, b: f64) -> bool {
+    a.to_bits() == b.to_bits()
+}
+
+fn assert_bits(what: &str, a: &[f64], b: &[f64]) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(same(*x, *y), "{what}[{i}]: fast {x:e} ≠ reference {y:e}");
+    }
+}
+
+fn assert_vec3(what: &str, a: &Vector3<f64>, b: &Vector3<f64>) {
+    assert_bits(what, a.as_slice(), b.as_slice());
+}
+
+/// A simulator stepped twice: by the fast path and, on a clone, by the reference.
+struct Twin {
+    fast: Sim,
+    slow: Sim,
+    rs: RefScratch,
+    steps: usize,
+}
+
+impl Twin {
+    fn new(sim: Sim) -> Self {
+        let rs = RefScratch::new(&sim.plant.mb);
+        Self {
+            slow: sim.clone(),
+            fast: sim,
+            rs,
+            steps: 0,
+        }
+    }
+
+    fn set_commands(&mut self, c: &Commands) {
+        self.fast.set_commands(c);
+        self.slow.set_commands(c);
+    }
+
+    fn set_faults(&mut self, f: Faults) {
+        self.fast.set_faults(f);
+        self.slow.set_faults(f);
+    }
+
+    fn step(&mut self) {
+        self.fast.step();
+        self.slow.step_ref(&mut self.rs);
+        self.steps += 1;
+        self.assert_same();
+    }
+
+    fn assert_same(&self) {
+        let (a, b) = (&self.fast, &self.slow);
+        let at = |what: &str| format!("step {} (t = {}): {what}", self.steps, b.t);
+        assert!(same(a.t, b.t), "{}", at("t"));
+        assert_bits(&at("x"), &a.x, &b.x);
+        for k in 0..4 {
+            assert_bits(&at(&format!("k[{k}]")), &a.k[k], &b.k[k]);
+        }
+        assert_bits(
+            &at("motor torques"),
+            &a.plant.motor_torque,
+            &b.plant.motor_torque,
+        );
+        assert_eq!(a.in_contact, b.in_contact, "{}", at("contacts"));
+        assert_eq!(
+            a.events().collect::<Vec<_>>(),
+            b.events().collect::<Vec<_>>(),
+            "{}",
+            at("events")
+        );
+        let (ta, tb) = (&a.truth, &b.truth);
+        assert_vec3(&at("truth p0"), &ta.p0_in_world, &tb.p0_in_world);
+        assert_vec3(&at("truth v0"), &ta.v0_in_world, &tb.v0_in_world);
+        assert_bits(
+            &at("truth q"),
+            ta.world_from_body.coords.as_slice(),
+            tb.world_from_body.coords.as_slice(),
+        );
+        for (k, (ea, eb)) in ta.link_ends.iter().zip(&tb.link_ends).enumerate() {
+            assert_vec3(&at(&format!("link end {k}")), ea, eb);
+        }
+        let (ma, mb) = (&a.measurement, &b.measurement);
+        assert_eq!(ma.available, mb.available, "{}", at("available"));
+        assert!(same(ma.stamp, mb.stamp), "{}", at("stamp"));
+        assert_vec3(&at("measured p0"), &ma.p0_in_world, &mb.p0_in_world);
+        assert_vec3(&at("measured v0"), &ma.v0_in_world, &mb.v0_in_world);
+        assert_vec3(&at("measured ω"), &ma.omega_in_body, &mb.omega_in_body);
+        assert_bits(
+            &at("measured q"),
+            ma.world_from_body.coords.as_slice(),
+            mb.world_from_body.coords.as_slice(),
+        );
+        assert_bits(&at("measured θ"), &ma.theta, &mb.theta);
+        assert_bits(&at("measured θ̇"), &ma.dtheta, &mb.dtheta);
+        assert_bits(&at("motor angles"), &ma.motor_angle, &mb.motor_angle);
+        assert_bits(&at("rotor speeds"), &ma.rotor_speed, &mb.rotor_speed);
+        assert_eq!(ma.contacts, mb.contacts, "{}", at("measured contacts"));
+        assert!(same(ma.battery_voltage, mb.battery_voltage));
+        assert_eq!(
+            format!("{:?}", a.rng),
+            format!("{:?}", b.rng),
+            "{}",
+            at("rng")
+        );
+    }
+}
+
+/// Commands of a vehicle flying about: rotor speeds around hover, joint commands swinging.
+fn busy_commands(v: &Vehicle, t: f64, lift: f64) -> Commands {
+    let mut c = Commands::idle(v);
+    let hover = v
+        .rotors
+        .speed_for_thrust(lift * v.total_mass() * GRAVITY / v.rotors.count() as f64);
+    for (i, w) in c.rotor_speed.iter_mut().enumerate() {
+        *w = hover * (1.0 + 0.03 * (7.0 * t + i as f64).sin());
+    }
+    for (k, j) in c.joint.iter_mut().enumerate() {
+        *j = 0.8 * (3.0 * t + k as f64).sin();
+    }
+    c
+}
+
+/// From the ground: spool-up, lift-off and flight with swinging joints, commands at 500 Hz.
+fn fly_twin(tw: &mut Twin, v: &Vehicle, steps: usize, lift: f64) {
+    for i in 0..steps {
+        if i % 2 == 0 {
+            let t = tw.fast.time();
+            let ramp = (t / 0.5).min(1.0);
+            tw.set_commands(&busy_commands(v, t, lift * ramp));
+        }
+        tw.step();
+    }
+}
+
+#[test]
+fn fast_path_matches_reference_from_the_ground_up() {
+    for (text, model) in [
+        (PAPER, ModelKind::Realistic),
+        (PAPER, ModelKind::Ideal),
+        (DUAL, ModelKind::Realistic),
+        (DUAL, ModelKind::Ideal),
+    ] {
+        let v = vehicle(text);
+        let mut tw = Twin::new(Sim::new(&v, SimConfig::seeded(model, 7)));
+        fly_twin(&mut tw, &v, 1500, 1.15);
+        assert!(
+            tw.fast
+                .events()
+                .any(|e| matches!(e, SimEvent::LiftOff { .. })),
+            "{model}: the scenario lifts off"
+        );
+    }
+}
+
+#[test]
+fn fast_path_matches_reference_with_the_lags_off() {
+    let v = vehicle(PAPER);
+    for without in [
+        Imperfections::ALL,
+        Imperfections {
+            servo_lag: true,
+            ..Default::default()
+        },
+        Imperfections {
+            rotor_lag: true,
+            ..Default::default()
+        },
+    ] {
+        let config = SimConfig {
+            without,
+            ..SimConfig::seeded(ModelKind::Realistic, 2)
+        };
+        let mut tw = Twin::new(Sim::new(&v, config));
+        fly_twin(&mut tw, &v, 800, 1.2);
+    }
+}
+
+#[test]
+fn fast_path_matches_reference_tumbling_striking_and_crashing() {
+    for (text, model) in [
+        (PAPER, ModelKind::Ideal),
+        (PAPER, ModelKind::Realistic),
+        (DUAL, ModelKind::Ideal),
+        (DUAL, ModelKind::Realistic),
+    ] {
+        let v = vehicle(text);
+        let n = v.link_count();
+        // Tumbling in the air, then falling onto the arm and the frame.
+        let mut tw = Twin::new(Sim::new(&v, SimConfig::seeded(model, 4)));
+        tumble(&mut tw.fast, n, -0.7);
+        tumble(&mut tw.slow, n, -0.7);
+        tw.assert_same();
+        let mut c = passive(&v);
+        for (k, j) in c.joint.iter_mut().enumerate() {
+            *j = 0.05 * (k as f64 - 1.0);
+            c.joint_slope[k] = 0.1;
+        }
+        tw.set_commands(&c);
+        for _ in 0..1200 {
+            tw.step();
+        }
+        assert!(
+            tw.fast
+                .events()
+                .any(|e| matches!(e, SimEvent::ArmStrike { .. } | SimEvent::Crash { .. })),
+            "{model}: {:?}",
+            tw.fast.events().collect::<Vec<_>>()
+        );
+        // Upside down onto the ground, motors on.
+        let mut tw = Twin::new(Sim::new(&v, SimConfig::seeded(model, 5)));
+        for s in [&mut tw.fast, &mut tw.slow] {
+            s.set_state(
+                Vector3::new(0.0, 0.0, -0.3),
+                Vector3::new(0.2, 0.1, 0.5),
+                UnitQuaternion::from_euler_angles(3.0, 0.1, 0.2),
+                Vector3::new(0.3, 0.2, -0.1),
+                &vec![0.3; n],
+                &vec![0.1; n],
+            );
+        }
+        tw.set_commands(&busy_commands(&v, 0.0, 0.3));
+        for _ in 0..800 {
+            tw.step();
+        }
+    }
+}
+
+#[test]
+fn fast_path_matches_reference_under_a_wrench_and_faults() {
+    let v = vehicle(PAPER);
+    let mut tw = Twin::new(Sim::new(&v, SimConfig::seeded(ModelKind::Realistic, 9)));
+    // Open-loop replay: a wrench with slopes and joint torques with slopes.
+    let mut c = passive(&v);
+    c.base = BaseInput::Wrench;
+    c.u_t = 1.1 * v.total_mass() * GRAVITY;
+    c.u_t_slope = -0.5;
+    c.u_r = Vector3::new(0.01, -0.02, 0.005);
+    c.u_r_slope = Vector3::new(-0.01, 0.03, 0.0);
+    c.joint = vec![0.05, -0.02];
+    c.joint_slope = vec![0.01, 0.02];
+    tw.set_commands(&c);
+    for _ in 0..600 {
+        tw.step();
+    }
+    // Motors again, then one fault after the other.
+    fly_twin(&mut tw, &v, 400, 1.2);
+    let faults = [
+        Faults {
+            payload_kg: 0.2,
+            ..Default::default()
+        },
+        Faults {
+            payload_kg: 0.2,
+            stuck_rotor: Some(2),
+            ..Default::default()
+        },
+        Faults {
+            stalled_joint: Some(1),
+            ..Default::default()
+        },
+        Faults {
+            state_freeze: true,
+            ..Default::default()
+        },
+        Faults {
+            state_drop: true,
+            ..Default::default()
+        },
+        Faults {
+            battery_cut: true,
+            ..Default::default()
+        },
+    ];
+    for f in faults {
+        tw.set_faults(f);
+        fly_twin(&mut tw, &v, 200, 1.2);
+    }
+    // Torque actuators.
+    let torque = PAPER.replace("kind = \"velocity\"", "kind = \"torque\"");
+    let v = vehicle(&torque);
+    let mut tw = Twin::new(Sim::new(&v, SimConfig::seeded(ModelKind::Realistic, 1)));
+    fly_twin(&mut tw, &v, 600, 1.2);
+}
+
+/// The fast algorithms one by one against the reference, on tumbling states.
+#[test]
+fn fast_algorithms_match_reference_one_by_one() {
+    for (text, model) in [
+        (PAPER, ModelKind::Ideal),
+        (PAPER, ModelKind::Realistic),
+        (DUAL, ModelKind::Ideal),
+    ] {
+        let (v, mut s) = sim(text, model, GRAVITY);
+        let n = v.link_count();
+        let mut rs = RefScratch::new(&s.plant.mb);
+        let mut rng = Rng::new(11);
+        for trial in 0..200 {
+            // A random state: the quaternion unnormalised, as RK4's stages have it.
+            let len = s.layout.len();
+            let mut x: Vec<f64> = (0..len).map(|_| rng.symmetric(2.0)).collect();
+            if trial == 0 {
+                // Level and at rest, with exact zeros.
+                x.iter_mut().for_each(|v| *v = 0.0);
+                x[Layout::Q] = 1.0;
+            }
+            s.plant.kinematics(&x, &s.layout);
+            s.plant.kinematics_ref(&x, &s.layout, &mut rs.kin);
+            let (ka, kb) = (&s.plant.scratch.kin, &rs.kin);
+            for i in 0..s.plant.mb.bodies.len() {
+                assert_bits(
+                    "R",
+                    ka.world_from_body[i].as_slice(),
+                    kb.world_from_body[i].as_slice(),
+                );
+                assert_vec3("origin", &ka.origin_in_world[i], &kb.origin_in_world[i]);
+                assert_vec3("ω", &ka.v[i].w, &kb.v[i].w);
+                assert_vec3("v", &ka.v[i].v, &kb.v[i].v);
+            }
+            let mb = s.plant.mb.clone();
+            let sc = &mut s.plant.scratch;
+            let g = Vector3::new(rng.symmetric(1.0), rng.symmetric(1.0), 9.81);
+            let tau: Vec<f64> = (0..n).map(|_| rng.symmetric(1.0)).collect();
+            let f_ext: Vec<Force> = (0..mb.bodies.len())
+                .map(|_| Force {
+                    n: Vector3::new(rng.symmetric(1.0), rng.symmetric(1.0), rng.symmetric(1.0)),
+                    f: Vector3::new(rng.symmetric(5.0), rng.symmetric(5.0), rng.symmetric(5.0)),
+                })
+                .collect();
+            for pattern in 0..(1usize << n.min(3)) {
+                let prescribed: Vec<bool> = (0..n).map(|k| pattern >> k & 1 == 1).collect();
+                let mut a = vec![0.0; mb.dofs()];
+                for k in 0..n {
+                    a[6 + k] = rng.symmetric(3.0);
+                }
+                let mut b = a.clone();
+                let ok_a = mb.forward(sc, &g, &tau, &f_ext, &prescribed, &mut a);
+                let ok_b = reference::forward(&mb, &mut rs, &g, &tau, &f_ext, &prescribed, &mut b);
+                assert_eq!(ok_a, ok_b);
+                assert_bits("forward", &a, &b);
+                let jump: Vec<f64> = (0..n).map(|_| rng.symmetric(1.0)).collect();
+                let (mut da, mut db) = (vec![0.1; mb.dofs()], vec![0.1; mb.dofs()]);
+                let ok_a = mb.velocity_jump(sc, &prescribed, &jump, &mut da);
+                let ok_b = reference::velocity_jump(&mb, &mut rs, &prescribed, &jump, &mut db);
+                assert_eq!(ok_a, ok_b);
+                assert_bits("velocity jump", &da, &db);
+            }
+            let accel = Motion::new(
+                Vector3::new(rng.symmetric(1.0), rng.symmetric(1.0), rng.symmetric(1.0)),
+                Vector3::new(rng.symmetric(1.0), rng.symmetric(1.0), rng.symmetric(1.0)),
+            );
+            let dd: Vec<f64> = (0..n).map(|_| rng.symmetric(1.0)).collect();
+            let (mut ta, mut tb) = (vec![0.0; mb.dofs()], vec![0.0; mb.dofs()]);
+            mb.rnea(sc, &g, &accel, &dd, &f_ext, &mut ta);
+            reference::rnea(&mb, &mut rs, &g, &accel, &dd, &f_ext, &mut tb);
+            assert_bits("rnea", &ta, &tb);
+            mb.crba(sc);
+            reference::crba(&mb, &mut rs);
+            assert_bits("mass matrix", &sc.mass, &rs.mass);
+        }
+    }
+}
