@@ -5,7 +5,7 @@
 //! parent's y axis. Generalized velocities are `[ω_b (3), v_b (3), θ̇ (n)]`: the base's spatial
 //! velocity in its own frame, then the relative joint rates.
 
-use super::spatial::{Force, Inertia, Motion, Xform};
+use super::spatial::{skew_mul, skew_skew, Force, Inertia, Motion, Xform};
 use nalgebra::{Matrix3, Vector3};
 
 /// One body of the tree.
@@ -48,10 +48,15 @@ pub struct Scratch {
     a: Vec<Motion>,
     f: Vec<Force>,
     composite: Vec<Inertia>,
-    /// Mass matrix, row-major dofs × dofs.
+    /// Mass matrix, row-major dofs × dofs (filled by [`Multibody::crba`]; the forward dynamics
+    /// use its blocks below instead).
     pub mass: Vec<f64>,
     /// Bias forces C(q, q̇) incl. gravity and external forces.
     pub bias: Vec<f64>,
+    /// The mass matrix's base–joint block: entry k is column 6 + k's base rows, M[0..6][6 + k].
+    b: Vec<[f64; 6]>,
+    /// The joint block M[6..][6..], row-major joints × joints.
+    dj: Vec<f64>,
     sys: Vec<f64>,
     rhs: Vec<f64>,
     dd: Vec<f64>,
@@ -85,6 +90,8 @@ impl Multibody {
             composite: vec![Inertia::zero(); nb],
             mass: vec![0.0; d * d],
             bias: vec![0.0; d],
+            b: vec![[0.0; 6]; nb - 1],
+            dj: vec![0.0; (nb - 1) * (nb - 1)],
             sys: vec![0.0; d * d],
             rhs: vec![0.0; d],
             free: Vec::with_capacity(d),
@@ -109,9 +116,10 @@ impl Multibody {
             let b = &self.bodies[i];
             let p = b.parent.unwrap_or(0);
             let x = Xform::revolute_y(theta[i - 1], b.joint_in_parent);
-            kin.world_from_body[i] = kin.world_from_body[p] * x.parent_from_child();
-            kin.origin_in_world[i] =
-                kin.origin_in_world[p] + kin.world_from_body[p] * b.joint_in_parent;
+            let r_p = kin.world_from_body[p];
+            // R_i = R_p R_y(θ), by the planar product (bit-equal to the full one).
+            kin.world_from_body[i] = x.right_of(&r_p);
+            kin.origin_in_world[i] = kin.origin_in_world[p] + r_p * b.joint_in_parent;
             kin.v[i] = x.motion_to_child(&kin.v[p]) + joint_motion(dtheta[i - 1]);
             kin.x[i] = x;
         }
@@ -136,10 +144,9 @@ impl Multibody {
         for i in 0..self.bodies.len() {
             if i > 0 {
                 let p = self.bodies[i].parent.unwrap_or(0);
-                let qd = joint_motion(kin.dtheta[i - 1]);
-                s.a[i] = kin.x[i].motion_to_child(&s.a[p])
-                    + joint_motion(ddtheta[i - 1])
-                    + kin.v[i].cross_motion(&qd);
+                // a_i = X_i a_p + S q̈_i + v_i ×m S q̇_i (RBDA eq. 5.7 with the joint's S = e_ωy).
+                s.a[i] = (kin.x[i].motion_to_child(&s.a[p]) + joint_motion(ddtheta[i - 1]))
+                    .add_cross_joint(&kin.v[i], kin.dtheta[i - 1]);
             }
             let inertia = &self.bodies[i].inertia;
             s.f[i] = inertia.mul_motion(&s.a[i])
@@ -157,10 +164,12 @@ impl Multibody {
         tau[3..6].copy_from_slice(f0.f.as_slice());
     }
 
-    /// The joint-space mass matrix by the composite-rigid-body algorithm, into `s.mass`.
-    pub fn crba(&self, s: &mut Scratch) {
-        let d = self.dofs();
+    /// The composite inertias (CRBA's backward pass, RBDA §6.2) and from them the mass matrix's
+    /// joint columns, into `s.composite`, `s.b` and `s.dj`; the base block is `s.composite[0]`
+    /// itself, `[[I_o, [h]×], [−[h]×, m 1]]`. Needs [`Multibody::kinematics`] first.
+    fn composite_blocks(&self, s: &mut Scratch) {
         let nb = self.bodies.len();
+        let n = nb - 1;
         for (c, b) in s.composite.iter_mut().zip(&self.bodies) {
             *c = b.inertia;
         }
@@ -169,6 +178,33 @@ impl Multibody {
             let up = s.composite[i].to_parent(&s.kin.x[i]);
             s.composite[p] += up;
         }
+        // Bodies on different branches do not couple: their entries stay 0.
+        s.dj.iter_mut().for_each(|v| *v = 0.0);
+        for i in 1..nb {
+            let di = i - 1;
+            // F = I^c_i S_i, carried to each ancestor j: M_ji = S_jᵀ F (RBDA Table 6.2).
+            let mut f = s.composite[i].mul_motion(&joint_motion(1.0));
+            s.dj[di * n + di] = f.n.y;
+            let mut j = i;
+            while let Some(p) = self.bodies[j].parent {
+                f = s.kin.x[j].force_to_parent(&f);
+                j = p;
+                if j == 0 {
+                    s.b[di] = [f.n.x, f.n.y, f.n.z, f.f.x, f.f.y, f.f.z];
+                    break;
+                }
+                let dj = j - 1;
+                s.dj[dj * n + di] = f.n.y;
+                s.dj[di * n + dj] = f.n.y;
+            }
+        }
+    }
+
+    /// The joint-space mass matrix by the composite-rigid-body algorithm, into `s.mass`.
+    pub fn crba(&self, s: &mut Scratch) {
+        self.composite_blocks(s);
+        let d = self.dofs();
+        let n = self.joints();
         let m = &mut s.mass;
         m.iter_mut().for_each(|v| *v = 0.0);
         // Base block: [[I_o, [h]×], [−[h]×, m 1]].
@@ -182,25 +218,13 @@ impl Multibody {
             }
             m[(3 + r) * d + 3 + r] = c0.m;
         }
-        for i in 1..nb {
-            let di = 6 + i - 1;
-            let mut f = s.composite[i].mul_motion(&joint_motion(1.0));
-            m[di * d + di] = f.n.y;
-            let mut j = i;
-            while let Some(p) = self.bodies[j].parent {
-                f = s.kin.x[j].force_to_parent(&f);
-                j = p;
-                if j == 0 {
-                    let col = [f.n.x, f.n.y, f.n.z, f.f.x, f.f.y, f.f.z];
-                    for (r, v) in col.iter().enumerate() {
-                        m[r * d + di] = *v;
-                        m[di * d + r] = *v;
-                    }
-                    break;
-                }
-                let dj = 6 + j - 1;
-                m[dj * d + di] = f.n.y;
-                m[di * d + dj] = f.n.y;
+        for k in 0..n {
+            for (r, v) in s.b[k].iter().enumerate() {
+                m[r * d + 6 + k] = *v;
+                m[(6 + k) * d + r] = *v;
+            }
+            for l in 0..n {
+                m[(6 + k) * d + 6 + l] = s.dj[k * n + l];
             }
         }
     }
@@ -229,7 +253,7 @@ impl Multibody {
         }
         self.rnea(s, g_in_base, &zero, &dd, f_ext, &mut bias);
         s.dd = dd;
-        self.crba(s);
+        self.composite_blocks(s);
         for r in 0..d {
             let tau = if r < 6 { 0.0 } else { tau_joint[r - 6] };
             s.rhs[r] = tau - bias[r];
@@ -248,20 +272,28 @@ impl Multibody {
     }
 
     /// Solves `M_FF x_F = rhs_F` in place in `s.rhs` (dofs long; the prescribed joints' entries
-    /// are ignored), with F the base and the free joints, using the mass matrix in `s.mass`.
+    /// are ignored), with F the base and the free joints, using the mass matrix's blocks from
+    /// [`Multibody::composite_blocks`].
     ///
     /// The base block A is the composite rigid-body inertia of the whole vehicle, so A⁻¹ is
     /// analytic (a 3×3 inverse about the CoM); the joints are eliminated by the Schur
     /// complement S = D − Bᵀ A⁻¹ B, only (free joints)² large. Cheaper than a dense Cholesky of
     /// M_FF, and exact.
     fn solve_free(&self, s: &mut Scratch, prescribed: &[bool]) -> bool {
-        let d = self.dofs();
+        let n = self.joints();
         let c0 = s.composite[0];
         if !(c0.m > 0.0) {
             return false;
         }
-        let hx = super::spatial::skew(&c0.h);
-        let i_c = c0.i_o + hx * hx / c0.m;
+        let (h, m) = (c0.h, c0.m);
+        // I_c = I_o + H H / m with H = [h]× (the rotational inertia about the CoM).
+        let hh = skew_skew(&h, &h);
+        let mut i_c = c0.i_o;
+        for r in 0..3 {
+            for c in 0..3 {
+                i_c[(r, c)] = c0.i_o[(r, c)] + hh[r][c] / m;
+            }
+        }
         let Some(i_c_inv) = i_c.try_inverse() else {
             return false;
         };
@@ -269,8 +301,8 @@ impl Multibody {
         let a_inv = |v: &[f64; 6]| -> [f64; 6] {
             let u = Vector3::new(v[0], v[1], v[2]);
             let w = Vector3::new(v[3], v[4], v[5]);
-            let x = i_c_inv * (u - hx * w / c0.m);
-            let y = (w + hx * x) / c0.m;
+            let x = i_c_inv * (u - skew_mul(&h, &w) / m);
+            let y = (w + skew_mul(&h, &x)) / m;
             [x.x, x.y, x.z, y.x, y.y, y.z]
         };
         s.free.clear();
@@ -278,25 +310,23 @@ impl Multibody {
             .extend((0..self.joints()).filter(|k| !prescribed[*k]));
         let f = s.free.len();
         for (a, &k) in s.free.iter().enumerate() {
-            let mut col = [0.0; 6];
-            for (r, c) in col.iter_mut().enumerate() {
-                *c = s.mass[r * d + 6 + k];
-            }
-            s.y[a] = a_inv(&col);
+            s.y[a] = a_inv(&s.b[k]);
         }
         let rb = [s.rhs[0], s.rhs[1], s.rhs[2], s.rhs[3], s.rhs[4], s.rhs[5]];
         let z = a_inv(&rb);
         // S = D − Bᵀ Y and t = r_J − Bᵀ z.
         for (a, &k) in s.free.iter().enumerate() {
+            let bk = &s.b[k];
             let mut t = s.rhs[6 + k];
             for r in 0..6 {
-                t -= s.mass[r * d + 6 + k] * z[r];
+                t -= bk[r] * z[r];
             }
             s.dd[a] = t;
             for (b, &l) in s.free.iter().enumerate() {
-                let mut v = s.mass[(6 + k) * d + 6 + l];
+                let mut v = s.dj[k * n + l];
+                let yb = &s.y[b];
                 for r in 0..6 {
-                    v -= s.mass[r * d + 6 + k] * s.y[b][r];
+                    v -= bk[r] * yb[r];
                 }
                 s.sys[a * f + b] = v;
             }
@@ -327,11 +357,18 @@ impl Multibody {
         dq: &mut [f64],
     ) -> bool {
         let d = self.dofs();
-        self.crba(s);
+        let n = self.joints();
+        self.composite_blocks(s);
         for r in 0..d {
             let mut rhs = 0.0;
-            for k in (0..self.joints()).filter(|k| prescribed[*k]) {
-                rhs -= s.mass[r * d + 6 + k] * jump[k];
+            for k in (0..n).filter(|k| prescribed[*k]) {
+                // M[r][6 + k]: the base rows from the joint columns, the joint rows from D.
+                let m_rk = if r < 6 {
+                    s.b[k][r]
+                } else {
+                    s.dj[(r - 6) * n + k]
+                };
+                rhs -= m_rk * jump[k];
             }
             s.rhs[r] = rhs;
         }

@@ -1026,3 +1026,79 @@ fn fast_algorithms_match_reference_one_by_one() {
         }
     }
 }
+
+/// Random finite values of both signs over several magnitudes; with `zeros`, some exact zeros
+/// (as the vehicles' planar geometry has: y offsets, xy and yz products of inertia).
+fn draw(rng: &mut Rng, zeros: bool) -> f64 {
+    if zeros && rng.uniform() < 0.3 {
+        return if rng.uniform() < 0.5 { 0.0 } else { -0.0 };
+    }
+    rng.symmetric(1.0) * 10f64.powi((rng.uniform() * 6.0) as i32 - 3)
+}
+
+fn draw3(rng: &mut Rng, zeros: bool) -> Vector3<f64> {
+    Vector3::new(draw(rng, zeros), draw(rng, zeros), draw(rng, zeros))
+}
+
+/// The specialised spatial algebra against the generic products it replaces, to the bit: on
+/// random values, and where exact zeros appear, equal up to the sign of a zero result.
+#[test]
+fn specialised_spatial_products_match_the_generic_ones() {
+    use super::spatial::{skew, skew_mul, skew_skew, Xform};
+    let mut rng = Rng::new(5);
+    let eq = |zeros: bool, a: f64, b: f64| {
+        if zeros {
+            a == b // +0 == −0
+        } else {
+            same(a, b)
+        }
+    };
+    for trial in 0..20_000 {
+        let zeros = trial % 2 == 1;
+        let x = Xform::revolute_y(rng.symmetric(7.0), draw3(&mut rng, zeros));
+        let mut m3 = Matrix3::zeros();
+        m3.iter_mut().for_each(|v| *v = draw(&mut rng, zeros));
+        let inertia = Inertia {
+            m: rng.uniform() * 3.0,
+            h: draw3(&mut rng, zeros),
+            i_o: m3,
+        };
+        let (fast, slow) = (inertia.to_parent(&x), reference::to_parent(&inertia, &x));
+        assert!(same(fast.m, slow.m));
+        for (a, b) in fast.h.iter().zip(slow.h.iter()) {
+            assert!(eq(zeros, *a, *b), "to_parent h: {a:e} vs {b:e}");
+        }
+        for (a, b) in fast.i_o.iter().zip(slow.i_o.iter()) {
+            assert!(eq(zeros, *a, *b), "to_parent I_o: {a:e} vs {b:e}");
+        }
+        let (fast, slow) = (x.right_of(&m3), m3 * x.parent_from_child());
+        for (a, b) in fast.iter().zip(slow.iter()) {
+            assert!(eq(zeros, *a, *b), "R P: {a:e} vs {b:e}");
+        }
+        let (a3, b3) = (draw3(&mut rng, zeros), draw3(&mut rng, zeros));
+        let (fast, slow) = (skew_skew(&a3, &b3), skew(&a3) * skew(&b3));
+        for r in 0..3 {
+            for c in 0..3 {
+                assert!(eq(zeros, fast[r][c], slow[(r, c)]), "[a]×[b]×");
+            }
+        }
+        let (fast, slow) = (skew_mul(&a3, &b3), skew(&a3) * b3);
+        for (a, b) in fast.iter().zip(slow.iter()) {
+            assert!(eq(zeros, *a, *b), "[a]× w");
+        }
+        let base = Motion::new(draw3(&mut rng, zeros), draw3(&mut rng, zeros));
+        let v = Motion::new(draw3(&mut rng, zeros), draw3(&mut rng, zeros));
+        let qd = draw(&mut rng, zeros);
+        let fast = base.add_cross_joint(&v, qd);
+        let s_qd = Motion::new(Vector3::new(0.0, qd, 0.0), Vector3::zeros());
+        let slow = base + v.cross_motion(&s_qd);
+        for (a, b) in fast
+            .w
+            .iter()
+            .chain(fast.v.iter())
+            .zip(slow.w.iter().chain(slow.v.iter()))
+        {
+            assert!(eq(zeros, *a, *b), "a + v × S q̇");
+        }
+    }
+}
