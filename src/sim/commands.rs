@@ -142,6 +142,8 @@ impl Sim {
         let x = std::mem::take(&mut self.x);
         self.plant.kinematics(&x, &l);
         self.x = x;
+        // The jump changes the velocities: the kinematics no longer describe `x`.
+        self.kinematics_of_x = false;
         let p = &mut self.plant;
         for v in p.ddq.iter_mut() {
             *v = 0.0;

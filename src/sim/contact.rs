@@ -22,6 +22,8 @@ impl Sim {
         let x = std::mem::take(&mut self.x);
         self.plant.kinematics(&x, &self.layout);
         self.x = x;
+        // The next step's first stage starts from this state: it reuses these kinematics.
+        self.kinematics_of_x = true;
         let feet_down = |s: &Sim| {
             s.in_contact
                 .iter()
@@ -31,9 +33,9 @@ impl Sim {
         let was_on_ground = feet_down(self);
         for i in 0..self.plant.contacts.len() {
             let cp = self.plant.contacts[i];
-            let (pos, vel) = self.plant.point_state(&cp);
-            let touching = pos.z > 0.0;
+            let touching = self.plant.point_height(&cp) > 0.0;
             if report && touching && !self.in_contact[i] {
+                let (_, vel) = self.plant.point_state(&cp);
                 let speed = vel.z.max(0.0);
                 let e = if cp.kind == ContactKind::LinkEnd {
                     SimEvent::ArmStrike {
@@ -72,6 +74,17 @@ impl Sim {
 }
 
 impl SimModel {
+    /// A contact point's depth below the ground, the world z of [`SimModel::point_state`]'s
+    /// position (kinematics already done). The same to the bit: nalgebra sums the row of
+    /// `R p` as `(R_20 p_x + R_21 p_y) + R_22 p_z`, then adds the origin's z.
+    #[inline]
+    pub(super) fn point_height(&self, cp: &ContactPoint) -> f64 {
+        let kin = &self.scratch.kin;
+        let r = &kin.world_from_body[cp.body];
+        let p = &cp.point;
+        kin.origin_in_world[cp.body].z + (r[(2, 0)] * p.x + r[(2, 1)] * p.y + r[(2, 2)] * p.z)
+    }
+
     /// World position and velocity of a contact point (kinematics already done).
     pub(super) fn point_state(&self, cp: &ContactPoint) -> (Vector3<f64>, Vector3<f64>) {
         let kin = &self.scratch.kin;

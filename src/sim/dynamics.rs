@@ -71,7 +71,8 @@ impl SimModel {
         }
     }
 
-    /// dx/dt at state `x`, `dt` after the commands were set.
+    /// dx/dt at state `x`, `dt` after the commands were set. With `kinematics_done`, the
+    /// scratch already holds the kinematics of this very `x` (the step's first stage).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn derivative(
         &mut self,
@@ -82,8 +83,11 @@ impl SimModel {
         dt: f64,
         x: &[f64],
         dx: &mut [f64],
+        kinematics_done: bool,
     ) {
-        self.kinematics(x, l);
+        if !kinematics_done {
+            self.kinematics(x, l);
+        }
         let realistic = self.kind == ModelKind::Realistic;
         let powered = !faults.battery_cut;
         for f in self.f_ext.iter_mut() {
@@ -122,10 +126,11 @@ impl SimModel {
         }
         // Ground contact.
         for cp in &self.contacts {
-            let (pos, vel) = self.point_state(cp);
-            if pos.z <= 0.0 {
+            // Most points are in the air: their height alone decides.
+            if self.point_height(cp) <= 0.0 {
                 continue;
             }
+            let (pos, vel) = self.point_state(cp);
             let normal = (contact::STIFFNESS * pos.z + contact::DAMPING * vel.z).max(0.0);
             let slip = Vector3::new(vel.x, vel.y, 0.0);
             let speed = slip.norm();

@@ -390,6 +390,10 @@ pub struct Sim {
     event_count: usize,
     battery_voltage: f64,
     stuck_speed: f64,
+    /// The plant's kinematics scratch holds the kinematics of `x` (set by the contact update
+    /// that ends a step, cleared by whatever changes `x`'s pose or velocities or hands the
+    /// scratch out): the next step's first RK4 stage then reuses them.
+    kinematics_of_x: bool,
 }
 
 /// Battery: a 4S LiPo at 16.0 V under load; 0 V when cut.
@@ -423,6 +427,7 @@ impl Sim {
     /// Adds `d_omega_in_body` [rad/s] to the base's body rates at once: an impulsive kick, for
     /// ring-down tests of the closed loop.
     pub fn kick(&mut self, d_omega_in_body: Vector3<f64>) {
+        self.kinematics_of_x = false;
         for (w, d) in self.x[Layout::W..Layout::W + 3]
             .iter_mut()
             .zip(d_omega_in_body.iter())
@@ -469,6 +474,7 @@ impl Sim {
 
     /// The multibody model and its scratch, for dynamics checks.
     pub fn multibody(&mut self) -> (&Multibody, &mut Scratch) {
+        self.kinematics_of_x = false;
         (&self.plant.mb, &mut self.plant.scratch)
     }
 

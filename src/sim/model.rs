@@ -241,6 +241,7 @@ impl Sim {
             event_count: 0,
             battery_voltage: BATTERY_VOLTAGE,
             stuck_speed: 0.0,
+            kinematics_of_x: false,
         };
         sim.reset_history();
         sim

@@ -6,31 +6,30 @@ impl Sim {
     /// Advances one physics step (RK4). Allocation-free.
     pub fn step(&mut self) {
         let h = self.h;
-        let len = self.layout.len();
         let t = self.t;
-        let stages = [(0.0, 0usize), (0.5, 0), (0.5, 1), (1.0, 2)];
-        for (s, &(c, from)) in stages.iter().enumerate() {
-            for i in 0..len {
-                self.xt[i] = if s == 0 {
-                    self.x[i]
-                } else {
-                    self.x[i] + c * h * self.k[from][i]
-                };
+        let [k0, k1, k2, k3] = &mut self.k;
+        let (l, cmd, faults, stuck) = (&self.layout, &self.cmd, &self.faults, self.stuck_speed);
+        let (x, xt, plant) = (&self.x, &mut self.xt, &mut self.plant);
+        // k0 = f(t, x): x itself, whose kinematics the last contact update already computed
+        // (unless x changed since).
+        plant.derivative(l, cmd, faults, stuck, 0.0 * h, x, k0, self.kinematics_of_x);
+        self.kinematics_of_x = false;
+        // k_s = f(t + c h, x + c h k_{s−1}), with c h k as (c h) k.
+        let mut stage = |c: f64, k_from: &[f64], k_s: &mut [f64]| {
+            let ch = c * h;
+            for ((xt, x), k) in xt.iter_mut().zip(x).zip(k_from) {
+                *xt = x + ch * k;
             }
-            let (_, tail) = self.k.split_at_mut(s);
-            self.plant.derivative(
-                &self.layout,
-                &self.cmd,
-                &self.faults,
-                self.stuck_speed,
-                c * h,
-                &self.xt,
-                &mut tail[0],
-            );
-        }
-        for i in 0..len {
-            self.x[i] +=
-                h / 6.0 * (self.k[0][i] + 2.0 * self.k[1][i] + 2.0 * self.k[2][i] + self.k[3][i]);
+            plant.derivative(l, cmd, faults, stuck, ch, xt, k_s, false);
+        };
+        stage(0.5, k0, k1);
+        stage(0.5, k1, k2);
+        stage(1.0, k2, k3);
+        // x += h/6 (k0 + 2 k1 + 2 k2 + k3), summed left to right.
+        let h6 = h / 6.0;
+        let ks = k0.iter().zip(k1.iter()).zip(k2.iter()).zip(k3.iter());
+        for (x, (((a, b), c), d)) in self.x.iter_mut().zip(ks) {
+            *x += h6 * (a + 2.0 * b + 2.0 * c + d);
         }
         // Renormalise the quaternion.
         let q = &mut self.x[Layout::Q..Layout::Q + 4];
