@@ -24,16 +24,15 @@ impl Sim {
         self.x = x;
         // The next step's first stage starts from this state: it reuses these kinematics.
         self.kinematics_of_x = true;
-        let feet_down = |s: &Sim| {
-            s.in_contact
-                .iter()
-                .zip(&s.plant.contacts)
-                .any(|(c, p)| *c && p.kind == ContactKind::Foot)
-        };
-        let was_on_ground = feet_down(self);
+        let mut was_on_ground = false;
+        let mut on_ground = false;
         for i in 0..self.plant.contacts.len() {
             let cp = self.plant.contacts[i];
-            let touching = self.plant.point_height(&cp) > 0.0;
+            let touching = !self.plant.point_clear(&cp) && self.plant.point_height(&cp) > 0.0;
+            if cp.kind == ContactKind::Foot {
+                was_on_ground |= self.in_contact[i];
+                on_ground |= touching;
+            }
             if report && touching && !self.in_contact[i] {
                 let (_, vel) = self.plant.point_state(&cp);
                 let speed = vel.z.max(0.0);
@@ -66,7 +65,6 @@ impl Sim {
             }
             self.in_contact[i] = touching;
         }
-        let on_ground = feet_down(self);
         if report && was_on_ground && !on_ground {
             self.push_event(SimEvent::LiftOff { t: self.t });
         }
@@ -74,6 +72,16 @@ impl Sim {
 }
 
 impl SimModel {
+    /// Whether a contact point is certainly above the ground (its world z < 0, NED) from its
+    /// body's origin alone: the origin is higher than the point's reach. Then its
+    /// [`SimModel::point_height`] is negative too, without computing it: |(R p)_z| ≤ |R_2·| |p|,
+    /// R's rows are unit to a few ulps and the sum's rounding adds a few more, far inside the
+    /// reach's 10⁻⁶ margin (and a NaN origin is never clear).
+    #[inline]
+    pub(super) fn point_clear(&self, cp: &ContactPoint) -> bool {
+        self.scratch.kin.origin_in_world[cp.body].z + cp.reach < 0.0
+    }
+
     /// A contact point's depth below the ground, the world z of [`SimModel::point_state`]'s
     /// position (kinematics already done). The same to the bit: nalgebra sums the row of
     /// `R p` as `(R_20 p_x + R_21 p_y) + R_22 p_z`, then adds the origin's z.

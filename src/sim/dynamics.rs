@@ -126,8 +126,8 @@ impl SimModel {
         }
         // Ground contact.
         for cp in &self.contacts {
-            // Most points are in the air: their height alone decides.
-            if self.point_height(cp) <= 0.0 {
+            // Most points are in the air: their body's height, or their own, decides.
+            if self.point_clear(cp) || self.point_height(cp) <= 0.0 {
                 continue;
             }
             let (pos, vel) = self.point_state(cp);

@@ -292,6 +292,21 @@ struct ContactPoint {
     /// Foot, link or rotor index.
     index: usize,
     kind: ContactKind,
+    /// |point| (1 + 10⁻⁶): no rotation takes the point farther than this from its body's
+    /// origin, whatever the rounding ([`SimModel::point_clear`]).
+    reach: f64,
+}
+
+impl ContactPoint {
+    fn new(body: usize, point: Vector3<f64>, index: usize, kind: ContactKind) -> Self {
+        Self {
+            body,
+            point,
+            index,
+            kind,
+            reach: point.norm() * (1.0 + 1e-6),
+        }
+    }
 }
 
 /// The simulated vehicle's model: constant parameters plus preallocated scratch (not the

@@ -36,12 +36,7 @@ impl Sim {
             .feet
             .iter()
             .enumerate()
-            .map(|(i, f)| ContactPoint {
-                body: 0,
-                point: *f,
-                index: i,
-                kind: ContactKind::Foot,
-            })
+            .map(|(i, f)| ContactPoint::new(0, *f, i, ContactKind::Foot))
             .collect();
         let offset_z = if realistic && !off.offset {
             config.sizes.offset()
@@ -90,12 +85,12 @@ impl Sim {
                     k_p: 0.0,
                     k_i: 0.0,
                 });
-                contacts.push(ContactPoint {
-                    body: bodies.len(),
-                    point: d_bar,
-                    index: link_index,
-                    kind: ContactKind::LinkEnd,
-                });
+                contacts.push(ContactPoint::new(
+                    bodies.len(),
+                    d_bar,
+                    link_index,
+                    ContactKind::LinkEnd,
+                ));
                 parent = bodies.len();
                 joint = d_bar;
                 link_index += 1;
@@ -121,12 +116,12 @@ impl Sim {
             }
         }
         for (i, p) in vehicle.rotors.positions.iter().enumerate() {
-            contacts.push(ContactPoint {
-                body: 0,
-                point: p + vehicle.base.d_g,
-                index: i,
-                kind: ContactKind::Rotor,
-            });
+            contacts.push(ContactPoint::new(
+                0,
+                p + vehicle.base.d_g,
+                i,
+                ContactKind::Rotor,
+            ));
         }
         let mb = Multibody { bodies: all };
         let n = mb.joints();

@@ -430,6 +430,51 @@ pub fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
     fn dot(x: &[f64], y: &[f64]) -> f64 {
         x.iter().zip(y).map(|(p, q)| p * q).sum()
     }
+    // The vehicles' one or two free joints, unrolled: the loops below with the same operations
+    // in the same order, `dot` of no terms being the empty sum and of one term `e + x y`.
+    let e: f64 = std::iter::empty::<f64>().sum();
+    match (n, a, b) {
+        (1, [a0], [b0]) => {
+            let diag = *a0 - e;
+            if !(diag > 0.0) {
+                return false;
+            }
+            *a0 = 1.0 / diag.sqrt();
+            *b0 = (*b0 - e) * *a0;
+            *b0 *= *a0;
+            return true;
+        }
+        (2, [a0, _, a2, a3], [b0, b1]) => {
+            let diag = *a0 - e;
+            if !(diag > 0.0) {
+                return false;
+            }
+            *a0 = 1.0 / diag.sqrt();
+            // L_10, then the second diagonal (the upper triangle is never read).
+            *a2 = (*a2 - e) * *a0;
+            let diag = *a3 - (e + *a2 * *a2);
+            if !(diag > 0.0) {
+                return false;
+            }
+            *a3 = 1.0 / diag.sqrt();
+            // L y = b, then Lᵀ x = y.
+            *b0 = (*b0 - e) * *a0;
+            *b1 = (*b1 - (e + *a2 * *b0)) * *a3;
+            *b1 *= *a3;
+            *b0 = (*b0 - *a2 * *b1) * *a0;
+            return true;
+        }
+        (_, a, b) => cholesky_general(a, b, n, dot),
+    }
+}
+
+/// [`cholesky_solve`]'s general case.
+fn cholesky_general(
+    a: &mut [f64],
+    b: &mut [f64],
+    n: usize,
+    dot: fn(&[f64], &[f64]) -> f64,
+) -> bool {
     for j in 0..n {
         let (done, rest) = a.split_at_mut(j * n);
         let row_j = &mut rest[..n];

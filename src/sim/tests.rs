@@ -1102,3 +1102,32 @@ fn specialised_spatial_products_match_the_generic_ones() {
         }
     }
 }
+
+/// The Cholesky solve's unrolled small cases and its general case against the reference, to the
+/// bit, on positive-definite matrices and on ones that are not (where `a` is left half-done).
+#[test]
+fn cholesky_matches_the_reference_for_every_size() {
+    let mut rng = Rng::new(8);
+    for n in 0..=7 {
+        for trial in 0..3000 {
+            let zeros = trial % 3 == 0;
+            let l: Vec<f64> = (0..n * n).map(|_| draw(&mut rng, zeros)).collect();
+            let mut a = vec![0.0; n * n];
+            for r in 0..n {
+                for c in 0..n {
+                    a[r * n + c] = (0..n).map(|k| l[r * n + k] * l[c * n + k]).sum::<f64>();
+                }
+                if trial % 5 != 0 {
+                    a[r * n + r] += 0.1; // positive definite; every fifth maybe not
+                }
+            }
+            let b: Vec<f64> = (0..n).map(|_| draw(&mut rng, zeros)).collect();
+            let (mut a1, mut b1, mut a2, mut b2) = (a.clone(), b.clone(), a, b);
+            let ok1 = multibody::cholesky_solve(&mut a1, &mut b1, n);
+            let ok2 = reference::cholesky_solve(&mut a2, &mut b2, n);
+            assert_eq!(ok1, ok2, "n = {n}");
+            assert_bits("L", &a1, &a2);
+            assert_bits("x", &b1, &b2);
+        }
+    }
+}
