@@ -5,6 +5,7 @@ use super::*;
 
 impl SimModel {
     /// Kinematics of the state `x` into the scratch.
+    #[inline(always)]
     pub(super) fn kinematics(&mut self, x: &[f64], l: &Layout) {
         let q = UnitQuaternion::from_quaternion(Quaternion::new(
             x[Layout::Q],

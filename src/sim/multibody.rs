@@ -100,6 +100,7 @@ impl Multibody {
     }
 
     /// Positions, orientations and velocities of every body.
+    #[inline(always)]
     pub fn kinematics(
         &self,
         world_from_base: &Matrix3<f64>,
@@ -129,6 +130,7 @@ impl Multibody {
     /// Inverse dynamics (RNEA): generalized forces `tau` (dofs) that give the generalized
     /// accelerations `[a_b; θ̈]` against gravity `g_in_base` and external forces `f_ext` (one per
     /// body, body coordinates). Needs [`Multibody::kinematics`] first.
+    #[inline(always)]
     pub fn rnea(
         &self,
         s: &mut Scratch,
@@ -167,6 +169,7 @@ impl Multibody {
     /// The composite inertias (CRBA's backward pass, RBDA §6.2) and from them the mass matrix's
     /// joint columns, into `s.composite`, `s.b` and `s.dj`; the base block is `s.composite[0]`
     /// itself, `[[I_o, [h]×], [−[h]×, m 1]]`. Needs [`Multibody::kinematics`] first.
+    #[inline(always)]
     fn composite_blocks(&self, s: &mut Scratch) {
         let nb = self.bodies.len();
         let n = nb - 1;
@@ -279,6 +282,7 @@ impl Multibody {
     /// analytic (a 3×3 inverse about the CoM); the joints are eliminated by the Schur
     /// complement S = D − Bᵀ A⁻¹ B, only (free joints)² large. Cheaper than a dense Cholesky of
     /// M_FF, and exact.
+    #[inline(always)]
     fn solve_free(&self, s: &mut Scratch, prescribed: &[bool]) -> bool {
         let n = self.joints();
         let c0 = s.composite[0];

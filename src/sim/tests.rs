@@ -1131,3 +1131,34 @@ fn cholesky_matches_the_reference_for_every_size() {
         }
     }
 }
+
+/// The first RK4 stage reuses the contact update's kinematics only while they still describe
+/// the state: a kick, the energy, and even garbage written into the scratch through
+/// `multibody()` between steps change nothing against the reference.
+#[test]
+fn fast_path_matches_reference_across_kicks_and_scratch_use() {
+    for model in [ModelKind::Realistic, ModelKind::Ideal] {
+        let v = vehicle(PAPER);
+        let mut tw = Twin::new(Sim::new(&v, SimConfig::seeded(model, 3)));
+        fly_twin(&mut tw, &v, 300, 1.2);
+        for i in 0..60 {
+            match i % 3 {
+                0 => {
+                    let kick = Vector3::new(0.3, -0.2, 0.1);
+                    tw.fast.kick(kick);
+                    tw.slow.kick(kick);
+                }
+                1 => {
+                    let _ = tw.fast.energy_and_momentum();
+                }
+                _ => {
+                    let (_, sc) = tw.fast.multibody();
+                    sc.kin.world_from_body[0] = Matrix3::zeros();
+                    sc.kin.origin_in_world[0] = Vector3::new(0.0, 0.0, 100.0);
+                    sc.kin.v[0] = Motion::ZERO;
+                }
+            }
+            fly_twin(&mut tw, &v, 7, 1.2);
+        }
+    }
+}
