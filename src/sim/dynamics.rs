@@ -106,23 +106,32 @@ impl SimModel {
                 }
             }
             BaseInput::RotorSpeeds => {
-                for i in 0..l.r {
-                    let w = x[l.rotor() + i];
+                let rotors = l.rotor()..l.rotor() + l.r;
+                let lagged = realistic && !self.without.rotor_lag;
+                // The rotors' forces summed in rotor order, as into f_ext[0] directly.
+                let mut base = self.f_ext[0];
+                let each = x[rotors.clone()]
+                    .iter()
+                    .zip(&mut dx[rotors])
+                    .zip(&self.rotor_positions)
+                    .zip(&self.spins)
+                    .zip(&cmd.rotor_speed);
+                for (i, ((((&w, dw), at), spin), &commanded)) in each.enumerate() {
                     let thrust = self.k_f * w * w;
-                    let mut f =
-                        Force::at_point(Vector3::new(0.0, 0.0, -thrust), &self.rotor_positions[i]);
+                    let mut f = Force::at_point(Vector3::new(0.0, 0.0, -thrust), at);
                     // Drag torque opposes the propeller's spin.
-                    f.n.z -= self.spins[i] * self.drag_ratio * thrust;
-                    self.f_ext[0] += f;
-                    dx[l.rotor() + i] = if faults.stuck_rotor == Some(i) {
+                    f.n.z -= spin * self.drag_ratio * thrust;
+                    base += f;
+                    *dw = if faults.stuck_rotor == Some(i) {
                         (stuck_speed - w) / self.rotor_time_constant
-                    } else if realistic && !self.without.rotor_lag {
-                        let target = if powered { cmd.rotor_speed[i] } else { 0.0 };
+                    } else if lagged {
+                        let target = if powered { commanded } else { 0.0 };
                         (target.clamp(0.0, self.rotor_speed_max) - w) / self.rotor_time_constant
                     } else {
                         0.0
                     };
                 }
+                self.f_ext[0] = base;
             }
         }
         // Ground contact.
@@ -156,9 +165,16 @@ impl SimModel {
                 }
             }
             JointInput::Motors => {
+                // Every per-joint slice exactly n long, so that indexing by k < n needs no checks.
+                let servos = &self.servos[..n];
+                let command = &cmd.joint[..n];
+                let prescribed = &self.prescribed[..n];
+                let motor_torque = &mut self.motor_torque[..n];
+                let (integ, vref) = x[l.integ()..l.vref() + n].split_at(n);
+                let (d_integ, d_vref) = dx[l.integ()..l.vref() + n].split_at_mut(n);
                 let mut prev_rate = 0.0;
                 for k in 0..n {
-                    let s = self.servos[k];
+                    let s = servos[k];
                     let prev = if s.first { 0.0 } else { prev_rate };
                     let dphi = s.transmission.motor_from_joint(prev, dth[k]);
                     prev_rate = dth[k];
@@ -166,21 +182,20 @@ impl SimModel {
                     let mut m = 0.0;
                     let mut di = 0.0;
                     let mut dv = 0.0;
-                    if alive && !self.prescribed[k] {
+                    if alive && !prescribed[k] {
                         match s.kind {
                             ActuatorKind::Torque => {
-                                m = cmd.joint[k].clamp(-s.torque_limit, s.torque_limit);
+                                m = command[k].clamp(-s.torque_limit, s.torque_limit);
                             }
                             ActuatorKind::Velocity => {
                                 // The command through the servo's first-order response, then its
                                 // stiff PI velocity loop, with the motor's speed–torque line: no
                                 // torque is left at the no-load speed.
-                                let target =
-                                    cmd.joint[k].clamp(-s.velocity_limit, s.velocity_limit);
-                                let v_ref = x[l.vref() + k];
+                                let target = command[k].clamp(-s.velocity_limit, s.velocity_limit);
+                                let v_ref = vref[k];
                                 dv = (target - v_ref) / self.servo_time_constant;
                                 let e = v_ref - dphi;
-                                let raw = s.k_p * e + s.k_i * x[l.integ() + k];
+                                let raw = s.k_p * e + s.k_i * integ[k];
                                 let avail = |dir: f64| {
                                     s.torque_limit
                                         * (1.0 - dir * dphi / s.velocity_limit).clamp(0.0, 1.0)
@@ -192,11 +207,11 @@ impl SimModel {
                         }
                     } else {
                         // A dead servo's reference decays with it.
-                        dv = -x[l.vref() + k] / self.servo_time_constant;
+                        dv = -vref[k] / self.servo_time_constant;
                     }
-                    dx[l.vref() + k] = dv;
-                    self.motor_torque[k] = m;
-                    dx[l.integ() + k] = di;
+                    d_vref[k] = dv;
+                    motor_torque[k] = m;
+                    d_integ[k] = di;
                 }
                 // τ = Tᵀ m: τ_k = b_k m_k + a_{k+1} m_{k+1} (same arm).
                 self.transmissions
