@@ -110,19 +110,26 @@ impl Multibody {
         dtheta: &[f64],
         kin: &mut Kinematics,
     ) {
-        kin.world_from_body[0] = *world_from_base;
-        kin.origin_in_world[0] = *base_in_world;
-        kin.v[0] = *base_velocity;
-        for i in 1..self.bodies.len() {
-            let b = &self.bodies[i];
+        // Every per-body slice exactly nb long (per-joint nb − 1), so that indexing by the body
+        // needs no checks; only the parent's index is checked.
+        let nb = self.bodies.len();
+        let (bodies, theta, dtheta) = (&self.bodies[..nb], &theta[..nb - 1], &dtheta[..nb - 1]);
+        let world_from_body = &mut kin.world_from_body[..nb];
+        let origin_in_world = &mut kin.origin_in_world[..nb];
+        let (v, xs) = (&mut kin.v[..nb], &mut kin.x[..nb]);
+        world_from_body[0] = *world_from_base;
+        origin_in_world[0] = *base_in_world;
+        v[0] = *base_velocity;
+        for i in 1..nb {
+            let b = &bodies[i];
             let p = b.parent.unwrap_or(0);
             let x = Xform::revolute_y(theta[i - 1], b.joint_in_parent);
-            let r_p = kin.world_from_body[p];
+            let r_p = world_from_body[p];
             // R_i = R_p R_y(θ), by the planar product (bit-equal to the full one).
-            kin.world_from_body[i] = x.right_of(&r_p);
-            kin.origin_in_world[i] = kin.origin_in_world[p] + r_p * b.joint_in_parent;
-            kin.v[i] = x.motion_to_child(&kin.v[p]) + joint_motion(dtheta[i - 1]);
-            kin.x[i] = x;
+            world_from_body[i] = x.right_of(&r_p);
+            origin_in_world[i] = origin_in_world[p] + r_p * b.joint_in_parent;
+            v[i] = x.motion_to_child(&v[p]) + joint_motion(dtheta[i - 1]);
+            xs[i] = x;
         }
         kin.dtheta.copy_from_slice(dtheta);
     }
@@ -141,27 +148,33 @@ impl Multibody {
         tau: &mut [f64],
     ) {
         let kin = &s.kin;
+        // Every per-body slice exactly nb long (per-joint nb − 1): no checks but the parent's.
+        let nb = self.bodies.len();
+        let (bodies, f_ext, ddtheta) = (&self.bodies[..nb], &f_ext[..nb], &ddtheta[..nb - 1]);
+        let (xs, v, dtheta) = (&kin.x[..nb], &kin.v[..nb], &kin.dtheta[..nb - 1]);
+        let (a, f) = (&mut s.a[..nb], &mut s.f[..nb]);
+        let tau_joints = &mut tau[6..6 + nb - 1];
         // Gravity as a fictitious upward acceleration of the base (RBDA §5.3).
-        s.a[0] = Motion::new(base_accel.w, base_accel.v - g_in_base);
-        for i in 0..self.bodies.len() {
+        a[0] = Motion::new(base_accel.w, base_accel.v - g_in_base);
+        for i in 0..nb {
             if i > 0 {
-                let p = self.bodies[i].parent.unwrap_or(0);
+                let p = bodies[i].parent.unwrap_or(0);
                 // a_i = X_i a_p + S q̈_i + v_i ×m S q̇_i (RBDA eq. 5.7 with the joint's S = e_ωy).
-                s.a[i] = (kin.x[i].motion_to_child(&s.a[p]) + joint_motion(ddtheta[i - 1]))
-                    .add_cross_joint(&kin.v[i], kin.dtheta[i - 1]);
+                a[i] = (xs[i].motion_to_child(&a[p]) + joint_motion(ddtheta[i - 1]))
+                    .add_cross_joint(&v[i], dtheta[i - 1]);
             }
-            let inertia = &self.bodies[i].inertia;
-            s.f[i] = inertia.mul_motion(&s.a[i])
-                + kin.v[i].cross_force(&inertia.mul_motion(&kin.v[i]))
-                - f_ext[i];
+            // f_i = I_i a_i + v_i ×f I_i v_i − f_ext,i (RBDA eq. 5.9).
+            let inertia = &bodies[i].inertia;
+            f[i] =
+                inertia.mul_motion(&a[i]) + v[i].cross_force(&inertia.mul_motion(&v[i])) - f_ext[i];
         }
-        for i in (1..self.bodies.len()).rev() {
-            tau[6 + i - 1] = s.f[i].n.y;
-            let p = self.bodies[i].parent.unwrap_or(0);
-            let up = kin.x[i].force_to_parent(&s.f[i]);
-            s.f[p] += up;
+        for i in (1..nb).rev() {
+            tau_joints[i - 1] = f[i].n.y;
+            let p = bodies[i].parent.unwrap_or(0);
+            let up = xs[i].force_to_parent(&f[i]);
+            f[p] += up;
         }
-        let f0 = s.f[0];
+        let f0 = f[0];
         tau[..3].copy_from_slice(f0.n.as_slice());
         tau[3..6].copy_from_slice(f0.f.as_slice());
     }
@@ -173,32 +186,36 @@ impl Multibody {
     fn composite_blocks(&self, s: &mut Scratch) {
         let nb = self.bodies.len();
         let n = nb - 1;
-        for (c, b) in s.composite.iter_mut().zip(&self.bodies) {
+        // Every per-body slice exactly nb long: no checks but the parents'.
+        let (bodies, xs) = (&self.bodies[..nb], &s.kin.x[..nb]);
+        let composite = &mut s.composite[..nb];
+        let (b_cols, dj) = (&mut s.b[..n], &mut s.dj[..n * n]);
+        for (c, b) in composite.iter_mut().zip(bodies) {
             *c = b.inertia;
         }
         for i in (1..nb).rev() {
-            let p = self.bodies[i].parent.unwrap_or(0);
-            let up = s.composite[i].to_parent(&s.kin.x[i]);
-            s.composite[p] += up;
+            let p = bodies[i].parent.unwrap_or(0);
+            let up = composite[i].to_parent(&xs[i]);
+            composite[p] += up;
         }
         // Bodies on different branches do not couple: their entries stay 0.
-        s.dj.iter_mut().for_each(|v| *v = 0.0);
+        dj.iter_mut().for_each(|v| *v = 0.0);
         for i in 1..nb {
             let di = i - 1;
             // F = I^c_i S_i, carried to each ancestor j: M_ji = S_jᵀ F (RBDA Table 6.2).
-            let mut f = s.composite[i].mul_motion(&joint_motion(1.0));
-            s.dj[di * n + di] = f.n.y;
+            let mut f = composite[i].mul_motion(&joint_motion(1.0));
+            dj[di * n + di] = f.n.y;
             let mut j = i;
-            while let Some(p) = self.bodies[j].parent {
-                f = s.kin.x[j].force_to_parent(&f);
+            while let Some(p) = bodies[j].parent {
+                f = xs[j].force_to_parent(&f);
                 j = p;
                 if j == 0 {
-                    s.b[di] = [f.n.x, f.n.y, f.n.z, f.f.x, f.f.y, f.f.z];
+                    b_cols[di] = [f.n.x, f.n.y, f.n.z, f.f.x, f.f.y, f.f.z];
                     break;
                 }
-                let dj = j - 1;
-                s.dj[dj * n + di] = f.n.y;
-                s.dj[di * n + dj] = f.n.y;
+                let ancestor = j - 1;
+                dj[ancestor * n + di] = f.n.y;
+                dj[di * n + ancestor] = f.n.y;
             }
         }
     }
