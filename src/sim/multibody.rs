@@ -263,28 +263,37 @@ impl Multibody {
         prescribed: &[bool],
         ddq: &mut [f64],
     ) -> bool {
-        let d = self.dofs();
+        let (d, n) = (self.dofs(), self.joints());
         let zero = Motion::ZERO;
+        let (prescribed, tau_joint) = (&prescribed[..n], &tau_joint[..n]);
         let mut bias = std::mem::take(&mut s.bias);
         // Prescribed accelerations enter the bias: C' = RNEA with q̈_P and the rest zero.
         let mut dd = std::mem::take(&mut s.dd);
-        for k in 0..self.joints() {
-            dd[k] = if prescribed[k] { ddq[6 + k] } else { 0.0 };
+        for ((v, &p), &a) in dd[..n].iter_mut().zip(prescribed).zip(&ddq[6..6 + n]) {
+            *v = if p { a } else { 0.0 };
         }
         self.rnea(s, g_in_base, &zero, &dd, f_ext, &mut bias);
         s.dd = dd;
         self.composite_blocks(s);
-        for r in 0..d {
-            let tau = if r < 6 { 0.0 } else { tau_joint[r - 6] };
-            s.rhs[r] = tau - bias[r];
+        // rhs = τ − C, the base's τ being 0.
+        let (rhs, c) = (&mut s.rhs[..d], &bias[..d]);
+        for r in 0..6 {
+            rhs[r] = 0.0 - c[r];
+        }
+        for ((v, &c), &tau) in rhs[6..].iter_mut().zip(&c[6..]).zip(tau_joint) {
+            *v = tau - c;
         }
         s.bias = bias;
         let ok = self.solve_free(s, prescribed);
         if ok {
             ddq[..6].copy_from_slice(&s.rhs[..6]);
-            for k in 0..self.joints() {
-                if !prescribed[k] {
-                    ddq[6 + k] = s.rhs[6 + k];
+            let free = ddq[6..6 + n]
+                .iter_mut()
+                .zip(&s.rhs[6..6 + n])
+                .zip(prescribed);
+            for ((v, &a), &p) in free {
+                if !p {
+                    *v = a;
                 }
             }
         }
@@ -330,40 +339,44 @@ impl Multibody {
         s.free
             .extend((0..self.joints()).filter(|k| !prescribed[*k]));
         let f = s.free.len();
-        for (a, &k) in s.free.iter().enumerate() {
-            s.y[a] = a_inv(&s.b[k]);
+        // Slices cut to their sizes, so that only the free joints' indices k are checked.
+        let free = &s.free[..f];
+        let (b_cols, dj, y) = (&s.b[..n], &s.dj[..n * n], &mut s.y[..f]);
+        let (rhs, sys, dd) = (&mut s.rhs[..6 + n], &mut s.sys[..f * f], &mut s.dd[..f]);
+        // Y = A⁻¹ B_F, z = A⁻¹ r_b.
+        for (ya, &k) in y.iter_mut().zip(free) {
+            *ya = a_inv(&b_cols[k]);
         }
-        let rb = [s.rhs[0], s.rhs[1], s.rhs[2], s.rhs[3], s.rhs[4], s.rhs[5]];
-        let z = a_inv(&rb);
+        let z = a_inv(&[rhs[0], rhs[1], rhs[2], rhs[3], rhs[4], rhs[5]]);
         // S = D − Bᵀ Y and t = r_J − Bᵀ z.
-        for (a, &k) in s.free.iter().enumerate() {
-            let bk = &s.b[k];
-            let mut t = s.rhs[6 + k];
+        for (a, &k) in free.iter().enumerate() {
+            let bk = &b_cols[k];
+            let mut t = rhs[6 + k];
             for r in 0..6 {
                 t -= bk[r] * z[r];
             }
-            s.dd[a] = t;
-            for (b, &l) in s.free.iter().enumerate() {
-                let mut v = s.dj[k * n + l];
-                let yb = &s.y[b];
+            dd[a] = t;
+            for (b, &l) in free.iter().enumerate() {
+                let mut v = dj[k * n + l];
+                let yb = &y[b];
                 for r in 0..6 {
                     v -= bk[r] * yb[r];
                 }
-                s.sys[a * f + b] = v;
+                sys[a * f + b] = v;
             }
         }
-        if !cholesky_solve(&mut s.sys[..f * f], &mut s.dd[..f], f) {
+        if !cholesky_solve(sys, dd, f) {
             return false;
         }
+        // q̈_F = S⁻¹ t, then the base's a = z − Y q̈_F.
         let mut base = z;
-        for (a, &k) in s.free.iter().enumerate() {
-            let qdd = s.dd[a];
-            s.rhs[6 + k] = qdd;
+        for ((&k, &qdd), ya) in free.iter().zip(dd.iter()).zip(y.iter()) {
+            rhs[6 + k] = qdd;
             for r in 0..6 {
-                base[r] -= s.y[a][r] * qdd;
+                base[r] -= ya[r] * qdd;
             }
         }
-        s.rhs[..6].copy_from_slice(&base);
+        rhs[..6].copy_from_slice(&base);
         true
     }
 
