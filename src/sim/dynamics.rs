@@ -7,6 +7,8 @@ impl SimModel {
     /// Kinematics of the state `x` into the scratch.
     #[inline(always)]
     pub(super) fn kinematics(&mut self, x: &[f64], l: &Layout) {
+        // The base's 13 entries as one slice (constant indices need no checks then).
+        let (x, joints) = x.split_at(Layout::TH);
         let q = UnitQuaternion::from_quaternion(Quaternion::new(
             x[Layout::Q],
             x[Layout::Q + 1],
@@ -19,14 +21,10 @@ impl SimModel {
             Vector3::new(x[Layout::W], x[Layout::W + 1], x[Layout::W + 2]),
             Vector3::new(x[Layout::V], x[Layout::V + 1], x[Layout::V + 2]),
         );
-        self.mb.kinematics(
-            &r,
-            &p,
-            &v,
-            &x[Layout::TH..Layout::TH + l.n],
-            &x[l.dth()..l.dth() + l.n],
-            &mut self.scratch.kin,
-        );
+        // θ then θ̇, right after the base's entries.
+        let (theta, rest) = joints.split_at(l.n);
+        self.mb
+            .kinematics(&r, &p, &v, theta, &rest[..l.n], &mut self.scratch.kin);
     }
 
     /// Servo inner-loop PI gains for a 2 ms response on the load each motor sees at the rest pose
@@ -222,9 +220,13 @@ impl SimModel {
         let r0 = self.scratch.kin.world_from_body[0];
         let g_base = r0.transpose() * Vector3::new(0.0, 0.0, self.gravity);
         let motors = cmd.joints == JointInput::Motors;
-        for k in 0..n {
-            self.prescribed[k] = motors && self.ideal_velocity[k];
-            self.ddq[6 + k] = 0.0; // prescribed joints keep their rate
+        let joints = self.prescribed[..n]
+            .iter_mut()
+            .zip(&self.ideal_velocity[..n])
+            .zip(&mut self.ddq[6..6 + n]);
+        for ((prescribed, &ideal), ddq) in joints {
+            *prescribed = motors && ideal;
+            *ddq = 0.0; // prescribed joints keep their rate
         }
         let ok = self.mb.forward(
             &mut self.scratch,
@@ -239,27 +241,31 @@ impl SimModel {
             dx.iter_mut().for_each(|v| *v = 0.0);
             return;
         }
+        // The base's 13 entries as one slice each (constant indices need no checks then).
+        let (xb, dxb) = (&x[..Layout::TH], &mut dx[..Layout::TH]);
         // Kinematics of the base: ṗ = R v_b, q̇ = ½ q ⊗ (0, ω_b).
-        let v_b = Vector3::new(x[Layout::V], x[Layout::V + 1], x[Layout::V + 2]);
+        let v_b = Vector3::new(xb[Layout::V], xb[Layout::V + 1], xb[Layout::V + 2]);
         let p_dot = r0 * v_b;
-        dx[..3].copy_from_slice(p_dot.as_slice());
+        dxb[..3].copy_from_slice(p_dot.as_slice());
         let (qw, qx, qy, qz) = (
-            x[Layout::Q],
-            x[Layout::Q + 1],
-            x[Layout::Q + 2],
-            x[Layout::Q + 3],
+            xb[Layout::Q],
+            xb[Layout::Q + 1],
+            xb[Layout::Q + 2],
+            xb[Layout::Q + 3],
         );
-        let (wx, wy, wz) = (x[Layout::W], x[Layout::W + 1], x[Layout::W + 2]);
-        dx[Layout::Q] = 0.5 * (-qx * wx - qy * wy - qz * wz);
-        dx[Layout::Q + 1] = 0.5 * (qw * wx + qy * wz - qz * wy);
-        dx[Layout::Q + 2] = 0.5 * (qw * wy + qz * wx - qx * wz);
-        dx[Layout::Q + 3] = 0.5 * (qw * wz + qx * wy - qy * wx);
+        let (wx, wy, wz) = (xb[Layout::W], xb[Layout::W + 1], xb[Layout::W + 2]);
+        dxb[Layout::Q] = 0.5 * (-qx * wx - qy * wy - qz * wz);
+        dxb[Layout::Q + 1] = 0.5 * (qw * wx + qy * wz - qz * wy);
+        dxb[Layout::Q + 2] = 0.5 * (qw * wy + qz * wx - qx * wz);
+        dxb[Layout::Q + 3] = 0.5 * (qw * wz + qx * wy - qy * wx);
         // Body-coordinate spatial acceleration is the rate of the body-coordinate velocity.
-        dx[Layout::W..Layout::W + 3].copy_from_slice(&self.ddq[..3]);
-        dx[Layout::V..Layout::V + 3].copy_from_slice(&self.ddq[3..6]);
+        dxb[Layout::W..Layout::W + 3].copy_from_slice(&self.ddq[..3]);
+        dxb[Layout::V..Layout::V + 3].copy_from_slice(&self.ddq[3..6]);
+        let (d_theta, d_rate) = dx[Layout::TH..Layout::TH + 2 * n].split_at_mut(n);
+        let ddq_joints = &self.ddq[6..6 + n];
         for k in 0..n {
-            dx[Layout::TH + k] = dth[k];
-            dx[l.dth() + k] = self.ddq[6 + k];
+            d_theta[k] = dth[k];
+            d_rate[k] = ddq_joints[k];
         }
     }
 }
