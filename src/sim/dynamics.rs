@@ -263,6 +263,8 @@ impl SimModel {
         dxb[Layout::V..Layout::V + 3].copy_from_slice(&self.ddq[3..6]);
         let (d_theta, d_rate) = dx[Layout::TH..Layout::TH + 2 * n].split_at_mut(n);
         let ddq_joints = &self.ddq[6..6 + n];
+        // Two interleaved copies of a few entries: one loop, not two library memcpy calls.
+        #[allow(clippy::manual_memcpy)]
         for k in 0..n {
             d_theta[k] = dth[k];
             d_rate[k] = ddq_joints[k];

@@ -476,7 +476,7 @@ pub fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
             *a0 = 1.0 / diag.sqrt();
             *b0 = (*b0 - e) * *a0;
             *b0 *= *a0;
-            return true;
+            true
         }
         (2, [a0, _, a2, a3], [b0, b1]) => {
             let diag = *a0 - e;
@@ -496,7 +496,7 @@ pub fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
             *b1 = (*b1 - (e + *a2 * *b0)) * *a3;
             *b1 *= *a3;
             *b0 = (*b0 - *a2 * *b1) * *a0;
-            return true;
+            true
         }
         (_, a, b) => cholesky_general(a, b, n, dot),
     }

@@ -1162,3 +1162,58 @@ fn fast_path_matches_reference_across_kicks_and_scratch_use() {
         }
     }
 }
+
+/// The criterion bench's four cases (`benches/sim.rs`: hovering, 1 s in), stepped 2000 times by
+/// the fast path and by the reference, for instruction counts under callgrind
+/// (docs/performance.md, "Simulator step"):
+///
+/// ```text
+/// valgrind --tool=callgrind --toggle-collect='*bench_steps_reference' <lib test binary> \
+///     --ignored bench_cases
+/// valgrind --tool=callgrind --toggle-collect='*bench_steps_fast' <lib test binary> \
+///     --ignored bench_cases
+/// ```
+#[test]
+#[ignore]
+fn bench_cases_for_instruction_counts() {
+    for text in [PAPER, DUAL] {
+        let v = vehicle(text);
+        for model in [ModelKind::Ideal, ModelKind::Realistic] {
+            let mut sim = Sim::new(
+                &v,
+                SimConfig {
+                    model,
+                    ..Default::default()
+                },
+            );
+            let mut cmd = Commands::idle(&v);
+            let hover = v
+                .rotors
+                .speed_for_thrust(v.total_mass() * 9.81 / v.rotors.count() as f64);
+            cmd.rotor_speed.iter_mut().for_each(|w| *w = hover);
+            sim.set_commands(&cmd);
+            sim.run_until(1.0);
+            let mut tw = Twin::new(sim);
+            bench_steps_fast(&mut tw.fast);
+            bench_steps_reference(&mut tw.slow, &mut tw.rs);
+            tw.assert_same();
+            eprintln!("{} {model}: z = {}", v.name, tw.fast.truth().p0_in_world.z);
+        }
+    }
+}
+
+/// 2000 steps by the fast path (a function of its own, for callgrind's `--toggle-collect`).
+#[inline(never)]
+fn bench_steps_fast(sim: &mut Sim) {
+    for _ in 0..2000 {
+        sim.step();
+    }
+}
+
+/// 2000 steps by the reference (a function of its own, for callgrind's `--toggle-collect`).
+#[inline(never)]
+fn bench_steps_reference(sim: &mut Sim, rs: &mut RefScratch) {
+    for _ in 0..2000 {
+        sim.step_ref(rs);
+    }
+}
