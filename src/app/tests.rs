@@ -106,6 +106,10 @@ fn preset_c_is_feasible_and_a_large_amplitude_names_the_limit_and_disables_arm()
     assert!(h.query_all_by_label_contains("Show ").count() >= 1);
 }
 
+/// A tick whose compute time passes this waited on something [µs]: a tenth of the test's 1 s GUI
+/// stall, above the machine's own stalls.
+const GUI_WAIT_BOUND_US: f64 = 100_000.0;
+
 /// A short task so that whole flights fit in a test: preset (c)'s 3 s ramps, a 1 s hold.
 fn shorten(h: &mut Harness<'static, StationApp>) {
     h.get_by_label("Duration [s]").set_value_accesskit(1.0);
@@ -235,8 +239,12 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
         "samples after the stall",
         |a| a.session.latest.is_some_and(|s| s.tick > before + 550),
     );
-    // The loop's own work never waited on the GUI: no tick's compute time reached the period.
-    // (Its wake-up jitter is the OS's, measured by the loop's statistics, not by this test.)
+    // The loop's own work never waited on the GUI: a tick that waited on the stalled frame
+    // would take what is left of its 1 s. No tick's compute time comes near that; the bound
+    // is above the 21–71 ms stalls of the whole shared machine (tests/hil.rs), which preempt
+    // the loop's thread mid-tick and once made a 10 µs tick read 2.3 ms under the parallel GUI
+    // tests. (The 2 ms period and the wake-up jitter are the loop's statistics' to measure,
+    // docs/performance.md, not this test's.)
     let window: Vec<_> = h
         .state()
         .session
@@ -246,10 +254,8 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
         .copied()
         .collect();
     let seen = window.len();
-    let overruns = window
-        .iter()
-        .filter(|s| s.compute_us > period * 1e6)
-        .count();
+    let waited = |s: &&pam_station::flight::Sample| s.compute_us > GUI_WAIT_BOUND_US;
+    let overruns = window.iter().filter(waited).count();
     let worst_compute = window.iter().map(|s| s.compute_us).fold(0.0, f64::max);
     let worst_wake = window.iter().map(|s| s.period_error_us).fold(0.0, f64::max);
     eprintln!("GUI stall: worst compute {worst_compute:.0} µs, worst wake-up {worst_wake:.0} µs");
@@ -259,7 +265,7 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     );
     assert_eq!(
         overruns, 0,
-        "the loop overran while the GUI stalled: worst compute {worst_compute} µs"
+        "a tick waited while the GUI stalled: worst compute {worst_compute} µs"
     );
 
     // After the task: hover, then land; the flight ends disarmed.
