@@ -137,9 +137,16 @@ fn the_record_names_the_compensation_and_replay_repeats_it() {
     assert_eq!(o.status.code(), Some(0), "{out} {}", stderr(&o));
     let r = read_record_file(&rec).unwrap();
     assert_eq!(r.meta("lag_compensation"), Some("servo,latency"));
+    // The summary says what flew, live, replayed and from the record alone.
+    let says = "\"lag_compensation\": \"servo,latency\"";
+    assert!(out.contains(says), "{out}");
     let o = run(&["replay", rec_s, "--json"]);
     let again = String::from_utf8_lossy(&o.stdout).into_owned();
     assert_eq!(o.status.code(), Some(0), "{again} {}", stderr(&o));
+    assert!(again.contains(says), "{again}");
+    let o = run(&["inspect", rec_s, "--json"]);
+    let inspected = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(inspected.contains(says), "{inspected}");
     assert_eq!(
         num(&out, "ee_error_mean_m").to_bits(),
         num(&again, "ee_error_mean_m").to_bits(),
@@ -155,6 +162,12 @@ fn the_record_names_the_compensation_and_replay_repeats_it() {
         .collect();
     assert!(old.len() < text.len(), "the record had the key");
     let old_rec = scratch_in("lag", "old.rec", &old);
+    let o = run(&["inspect", old_rec.to_str().unwrap(), "--json"]);
+    let inspected = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        inspected.contains("\"lag_compensation\": \"none\""),
+        "{inspected}"
+    );
     let again_rec = old_rec.with_file_name("old-again.rec");
     let o = run(&[
         "replay",

@@ -77,6 +77,11 @@ pub struct RunReport {
     /// The links' health at the end: frames and errors.
     pub vtol_health: crate::link::LinkHealth,
     pub arm_health: crate::link::LinkHealth,
+    /// What the loop flew with at the start (`FlightConfig`): the online thrust estimate's
+    /// correction, and the lag compensation (the operator may switch the estimate in flight;
+    /// the record has each switch).
+    pub thrust_estimator: bool,
+    pub lag_compensation: super::LagCompensation,
 }
 
 /// Starts the loop on its own thread. The returned handle joins it.
@@ -251,6 +256,8 @@ pub fn run<P: Plant>(
         events: Vec::new(),
         vtol_health: Default::default(),
         arm_health: Default::default(),
+        thrust_estimator: flight.config().thrust_estimator,
+        lag_compensation: flight.config().lag_compensation,
     };
     // Attachments of the true geometry, for the desired end effector (CONVENTIONS §3).
     let attachments: Vec<[f64; 2]> = (0..n_arms).map(|i| link.attachment(i)).collect();

@@ -32,6 +32,10 @@ pub struct RunSummary {
     pub links: LinksSummary,
     /// The divergence alarms, in order (`docs/safety.md`); empty when none.
     pub alarms: Vec<AlarmSummary>,
+    /// Whether the online thrust estimate corrected the feed-forward at the start (`on`,
+    /// `off`; `docs/control.md`), and which lags the commands led (`none`, `servo`, …).
+    pub thrust_estimator: String,
+    pub lag_compensation: String,
 }
 
 /// One divergence alarm: `{"kind": "oscillation" | "saturation", "t_s", "detail"}`.
@@ -139,6 +143,8 @@ impl RunSummary {
                 arm_frames: Some(report.arm_health.frames),
                 arm_errors: Some(report.arm_health.errors),
             },
+            thrust_estimator: super::on_off(report.thrust_estimator).to_string(),
+            lag_compensation: report.lag_compensation.to_string(),
             alarms: report.alarms.iter().map(AlarmSummary::from_alarm).collect(),
         }
     }
@@ -186,6 +192,15 @@ impl RunSummary {
                 .into_iter()
                 .map(|(kind, t_s, detail)| AlarmSummary { kind, t_s, detail })
                 .collect(),
+            // Records from before these settings flew without them (as a replay reads them).
+            thrust_estimator: record
+                .meta(super::setup::key::THRUST_ESTIMATOR)
+                .unwrap_or("off")
+                .to_string(),
+            lag_compensation: record
+                .meta(super::setup::key::LAG_COMPENSATION)
+                .unwrap_or("none")
+                .to_string(),
         }
     }
 
