@@ -52,6 +52,7 @@ fn a_stalled_live_viewer_drops_and_counts_while_the_record_stays_complete() {
         faults: Vec::new(),
         autostart: true,
         schedule: Vec::new(),
+        unread: false,
     };
     let report = LoopHandle::start(flight, SimLink::new(&v, sim), spec, tx)
         .unwrap()
@@ -289,6 +290,7 @@ fn fly_with_slow_rrd(
         faults: Vec::new(),
         autostart: true,
         schedule: Vec::new(),
+        unread: false,
     };
     let report = LoopHandle::start(flight, link, spec, tx)
         .unwrap()

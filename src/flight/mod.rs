@@ -99,6 +99,9 @@ pub struct Flight {
     /// feed-forward now (`FlightConfig::thrust_estimator`).
     thrust: ThrustEstimator,
     thrust_on: bool,
+    /// Fill the tick's telemetry sample (default); off when nobody reads it (a headless
+    /// flight: `RunSpec::unread`). Nothing the loop decides reads the sample.
+    sampling: bool,
     /// The state the controller closes the loop on: the measured state, predicted forward over
     /// its age with the latency compensation (`FlightConfig::lag_compensation`).
     predicted: ControlState,
@@ -189,6 +192,7 @@ impl Flight {
             commands: 0,
             thrust: ThrustEstimator::new(vehicle.total_mass(), ThrustEstimatorConfig::default()),
             thrust_on: config.thrust_estimator,
+            sampling: true,
             predicted: ControlState::at_rest(n),
             lead: None,
             mixed: false,
@@ -221,6 +225,11 @@ impl Flight {
     }
     pub fn config(&self) -> &FlightConfig {
         &self.config
+    }
+    /// Whether [`Flight::tick`] fills its telemetry sample (default true). Off, the sample is
+    /// left as it was; every command, failsafe and estimate is the same either way.
+    pub fn set_sampling(&mut self, on: bool) {
+        self.sampling = on;
     }
     /// Plan time [s] (where along the flight plan the reference is).
     pub fn plan_time(&self) -> f64 {

@@ -38,6 +38,9 @@ pub struct RunSpec {
     /// Operator commands given at ticks (a replay's): each at the start of its tick, before
     /// the operator's queue. With a schedule the loop does not start the plan itself.
     pub schedule: Vec<(u64, OperatorCommand)>,
+    /// Nobody reads the telemetry (the receiver is gone: a headless flight): the loop fills no
+    /// sample and sends none. The report is the same either way.
+    pub unread: bool,
 }
 
 /// Tracking errors against ground truth over the task's steady oscillation (CONVENTIONS §3).
@@ -275,6 +278,7 @@ pub fn run<P: Plant>(
     let mut meas = LinkMeasurement::default();
     let mut base = BaseState::default();
     let mut sample = Sample::empty();
+    flight.set_sampling(!spec.unread);
     // The schedule, in tick order, each command taken out as it is given (no allocation in
     // the loop: the commands are built before it starts).
     let mut schedule: Vec<(u64, Option<OperatorCommand>)> = spec
@@ -393,60 +397,64 @@ pub fn run<P: Plant>(
                 }
             }
         }
-        // Ground truth and the links' health, for the telemetry.
-        let n = vehicle.link_count();
-        match link.truth() {
-            Some(truth) => {
-                let p = truth.p0_in_world;
-                sample.true_p0 = [p.x, p.y, p.z];
-                sample.true_theta0 = truth.world_from_body.euler_angles().1;
-                sample.true_theta[..n].copy_from_slice(&truth.theta[..n]);
-                let mut k = 0;
-                for (ee, arm) in sample.true_ee.iter_mut().zip(&vehicle.arms) {
-                    k += arm.links.len();
-                    let e = truth.link_ends[k - 1];
-                    *ee = [e.x, e.z];
+        if !spec.unread {
+            // Ground truth and the links' health, for the telemetry.
+            let n = vehicle.link_count();
+            match link.truth() {
+                Some(truth) => {
+                    let p = truth.p0_in_world;
+                    sample.true_p0 = [p.x, p.y, p.z];
+                    sample.true_theta0 = truth.world_from_body.euler_angles().1;
+                    sample.true_theta[..n].copy_from_slice(&truth.theta[..n]);
+                    let mut k = 0;
+                    for (ee, arm) in sample.true_ee.iter_mut().zip(&vehicle.arms) {
+                        k += arm.links.len();
+                        let e = truth.link_ends[k - 1];
+                        *ee = [e.x, e.z];
+                    }
+                }
+                None => {
+                    sample.true_p0 = [f64::NAN; 3];
+                    sample.true_theta0 = f64::NAN;
+                    sample.true_theta = [f64::NAN; MAX_LINKS];
+                    sample.true_ee = [[f64::NAN; 2]; MAX_ARMS];
                 }
             }
-            None => {
-                sample.true_p0 = [f64::NAN; 3];
-                sample.true_theta0 = f64::NAN;
-                sample.true_theta = [f64::NAN; MAX_LINKS];
-                sample.true_ee = [[f64::NAN; 2]; MAX_ARMS];
-            }
+            let (vh, ah) = (link.vtol_health(), link.arm_health());
+            sample.vtol_age = t - vh.last_rx;
+            sample.arm_age = t - ah.last_rx;
+            sample.vtol_errors = vh.errors;
+            sample.arm_errors = ah.errors;
         }
-        let (vh, ah) = (link.vtol_health(), link.arm_health());
-        sample.vtol_age = t - vh.last_rx;
-        sample.arm_age = t - ah.last_rx;
-        sample.vtol_errors = vh.errors;
-        sample.arm_errors = ah.errors;
         let compute_us = t_compute.elapsed().as_secs_f64() * 1e6;
-        sample.compute_us = compute_us;
-        sample.period_error_us = period_error;
         if tick > 0 && spec.clock == Clock::Wall && compute_us + period_error > period * 1e6 {
             report.overruns += 1;
         }
-        sample.overruns = report.overruns;
-        if spec.clock == Clock::Virtual {
-            // Virtual time waits for nobody but itself: it may as well wait for the record, which
-            // then loses nothing however fast the loop runs.
-            // (Yield rather than block: crossbeam's blocking send allocates its waker.)
-            loop {
-                match telemetry.try_send(sample) {
-                    Ok(()) => {
-                        report.telemetry_sent += 1;
-                        break;
+        if !spec.unread {
+            sample.compute_us = compute_us;
+            sample.period_error_us = period_error;
+            sample.overruns = report.overruns;
+            if spec.clock == Clock::Virtual {
+                // Virtual time waits for nobody but itself: it may as well wait for the record, which
+                // then loses nothing however fast the loop runs.
+                // (Yield rather than block: crossbeam's blocking send allocates its waker.)
+                loop {
+                    match telemetry.try_send(sample) {
+                        Ok(()) => {
+                            report.telemetry_sent += 1;
+                            break;
+                        }
+                        Err(TrySendError::Full(_)) => std::thread::yield_now(),
+                        Err(TrySendError::Disconnected(_)) => break,
                     }
-                    Err(TrySendError::Full(_)) => std::thread::yield_now(),
-                    Err(TrySendError::Disconnected(_)) => break,
                 }
-            }
-        } else {
-            // Real time never waits: a full queue drops the sample and counts it.
-            match telemetry.try_send(sample) {
-                Ok(()) => report.telemetry_sent += 1,
-                Err(TrySendError::Full(_)) => report.telemetry_dropped += 1,
-                Err(TrySendError::Disconnected(_)) => {}
+            } else {
+                // Real time never waits: a full queue drops the sample and counts it.
+                match telemetry.try_send(sample) {
+                    Ok(()) => report.telemetry_sent += 1,
+                    Err(TrySendError::Full(_)) => report.telemetry_dropped += 1,
+                    Err(TrySendError::Disconnected(_)) => {}
+                }
             }
         }
         if tick == 0 {

@@ -232,6 +232,7 @@ fn dropping_the_operator_handle_lands_and_disarms() {
         faults: Vec::new(),
         autostart: false,
         schedule: Vec::new(),
+        unread: false,
     };
     let handle = LoopHandle::start(r.flight, r.link, spec, tx).unwrap();
     assert!(handle.send(OperatorCommand::Arm));

@@ -234,7 +234,9 @@ impl Flight {
             cmd.motor = [0.0; MAX_LINKS];
         }
         self.watch_divergence(t, dt, pitch, controlled && cmd.armed, arm_due, cmd);
-        self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
+        if self.sampling {
+            self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
+        }
     }
 
     /// Feeds the online thrust estimate (`estimation::thrust`) one sample: the measured vertical

@@ -222,6 +222,7 @@ pub fn start<P: Plant + 'static>(
         faults: options.faults,
         autostart: options.autostart,
         schedule: options.schedule,
+        unread,
     };
     let started = Instant::now();
     let handle = LoopHandle::start(flight, link, spec, tel_tx).map_err(|e| StartFailed {
