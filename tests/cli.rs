@@ -730,6 +730,71 @@ fn sweep_rows_are_the_same_whatever_the_thread_count() {
     assert!(read(&one.join("sweep.svg")).starts_with("<svg"));
 }
 
+/// `[pacing]` shortens the flight around the task, not the task: seed for seed the brisk
+/// flights' end-effector error over the steady oscillation is the paced ones' within a few
+/// tenths of a millimetre, in at least 10 s less flight. A take-off too brisk for the rotors is
+/// refused by the same arming checks, as a row.
+#[test]
+fn sweep_pacing_shortens_the_flight_not_the_task() {
+    let base = "trajectory = \"b\"\nramp = 3.0\nduration = 3.0\nseeds = { from = 1, to = 3 }\n";
+    let brisk = "[pacing]\nclimb_speed = 1.0\nspeed = 1.0\narm_rate = 4.0\nmin_segment = 0.8\n\
+                 hover = 0.0\nspool_up = 0.2\nauto_disarm = 0.2\n";
+    let rows = |name: &str, text: &str| -> Vec<Vec<String>> {
+        let file = scratch(&format!("{name}.toml"), text);
+        let dir = sweep_dir(name);
+        let o = run(&[
+            "sweep",
+            file.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        read(&dir.join("runs.csv"))
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect()
+    };
+    let paced = rows("paced", base);
+    let quick = rows("brisk", &format!("{base}{brisk}"));
+    // The summary says it was not a first flight's pacing.
+    let out_of = |name: &str| {
+        std::env::temp_dir().join(format!("pam-station-sweep-{}-{name}", std::process::id()))
+    };
+    let said = read(&out_of("brisk").join("summary.json"));
+    assert!(
+        said.contains("climb_speed 1 m/s") && said.contains("spool_up 0.2 s"),
+        "{said}"
+    );
+    assert!(!read(&out_of("paced").join("summary.json")).contains("pacing"));
+    assert_eq!((paced.len(), quick.len()), (3, 3));
+    // run, seed, ee_error_mean_m, ee_error_std_m, com, joint, failsafe, t, flight_time_s, refused
+    for (a, b) in paced.iter().zip(&quick) {
+        assert!(
+            a[6].is_empty() && b[6].is_empty() && b[9].is_empty(),
+            "{a:?} {b:?}"
+        );
+        let (ea, eb): (f64, f64) = (a[2].parse().unwrap(), b[2].parse().unwrap());
+        assert!(
+            (ea - eb).abs() < 5e-4,
+            "seed {}: {ea} m against {eb} m",
+            a[1]
+        );
+        let (ta, tb): (f64, f64) = (a[8].parse().unwrap(), b[8].parse().unwrap());
+        assert!(tb < ta - 10.0, "seed {}: {tb} s against {ta} s", a[1]);
+    }
+    let reckless = rows(
+        "reckless",
+        &format!("{base}[pacing]\nclimb_speed = 1.5\nmin_segment = 0.5\n"),
+    );
+    for r in &reckless {
+        assert!(
+            r[9].contains("infeasible") && r[9].contains("thrust"),
+            "{r:?}"
+        );
+    }
+}
+
 /// Bad sweeps exit 2 naming the field: an unknown parameter, an empty range, more runs than
 /// the cap without --yes, a gain the gains file does not have, an output over the input.
 #[test]

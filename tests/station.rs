@@ -48,6 +48,7 @@ fn setup(task: &str, record: Option<std::path::PathBuf>) -> FlightSetup {
         rates: DEFAULT_RATES,
         record: record.map(|p| (p, meta)),
         viewer: None,
+        pacing: pam_station::station::Pacing::default(),
     }
 }
 

@@ -407,6 +407,7 @@ impl StationApp {
             rates: DEFAULT_RATES,
             record,
             viewer: None,
+            pacing: pam_station::station::Pacing::default(),
         }
     }
 

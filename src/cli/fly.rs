@@ -469,6 +469,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         rates,
         record,
         viewer: args.viewer.clone(),
+        pacing: pam_station::station::Pacing::default(),
     };
     let options = StartOptions {
         clock,

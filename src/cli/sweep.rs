@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 #[derive(clap::Args, Debug)]
 pub struct SweepArgs {
     /// Sweep file (TOML, `docs/sweeps.md`): the trajectory, mode and model, the seeds, the
-    /// varied parameters and how they are sampled.
+    /// varied parameters and how they are sampled, and optionally `[pacing]`: how briskly each
+    /// whole flight takes off, unfolds, folds and lands around its task.
     #[arg(value_name = "FILE", required_unless_present = "collect")]
     pub file: Option<PathBuf>,
     /// Output folder: runs.csv and runs.json (one row per run), summary.txt and summary.json

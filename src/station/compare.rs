@@ -147,6 +147,7 @@ pub(crate) fn setup_for(
         rates: DEFAULT_RATES,
         record: None,
         viewer: None,
+        pacing: super::Pacing::default(),
     }
 }
 

@@ -438,6 +438,7 @@ pub fn calibrate(
         rates: DEFAULT_RATES,
         record: Some((path.clone(), meta)),
         viewer: None,
+        pacing: super::Pacing::default(),
     };
     let options = StartOptions {
         clock: if simulated {

@@ -48,8 +48,8 @@ pub use readiness::{readiness, readiness_cached, PlanChecks, Readiness};
 pub use report::RunSummary;
 pub use run::{fly, start, FlightOutcome, RunningFlight, StartFailed, StartOptions};
 pub use setup::{
-    companion, is_rrd, on_off, text_record_path, FlightSetup, LinkKind, RecordMeta, RecordedMeta,
-    DEFAULT_RATES,
+    companion, is_rrd, on_off, text_record_path, FlightSetup, LinkKind, Pacing, RecordMeta,
+    RecordedMeta, DEFAULT_RATES,
 };
 
 /// Whether two paths name the same existing file (same device and inode: symbolic and hard

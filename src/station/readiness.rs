@@ -35,6 +35,7 @@ pub struct PlanChecks {
     vehicle: Vehicle,
     task: Trajectory,
     site: crate::vehicle::Site,
+    plan_params: PlanParams,
     ground_cm: i64,
     plan: Plan,
     feasibility: crate::flatness::FeasibilityReport,
@@ -68,13 +69,17 @@ pub fn readiness_cached<P: Plant>(
     };
     let ground_cm = (base.p0_in_world.x * 100.0).round() as i64;
     let fresh = cache.as_ref().is_some_and(|c| {
-        c.ground_cm == ground_cm && c.vehicle == *v && c.task == setup.task && c.site == setup.site
+        c.ground_cm == ground_cm
+            && c.vehicle == *v
+            && c.task == setup.task
+            && c.site == setup.site
+            && c.plan_params == setup.pacing.plan
     });
     if !fresh {
         let mut ground = Pose::rest(v, base.p0_in_world.x);
         ground.z0 = v.rest.z0;
         let plan =
-            Plan::flight(v, setup.task.clone(), &ground, &PlanParams::default()).map_err(|e| {
+            Plan::flight(v, setup.task.clone(), &ground, &setup.pacing.plan).map_err(|e| {
                 StationError::BadInput(format!("trajectory `{}`: {e}", setup.task.name))
             })?;
         // Arming checks: the whole plan must be feasible and stay inside the geofence.
@@ -97,6 +102,7 @@ pub fn readiness_cached<P: Plant>(
             vehicle: v.clone(),
             task: setup.task.clone(),
             site: setup.site.clone(),
+            plan_params: setup.pacing.plan,
             ground_cm,
             plan,
             feasibility,
@@ -117,6 +123,8 @@ pub fn readiness_cached<P: Plant>(
             min: setup.site.geofence_min,
             max: setup.site.geofence_max,
         }),
+        spool_up: setup.pacing.spool_up,
+        auto_disarm: setup.pacing.auto_disarm,
         ..FlightConfig::default()
     };
     let timeout = config.link_timeout;

@@ -272,6 +272,7 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
             rates,
             record: None,
             viewer: None,
+            pacing: super::Pacing::default(),
         },
         mode,
         choice: LinkChoice::Sim {

@@ -22,6 +22,34 @@ pub struct FlightSetup {
     pub record: Option<(PathBuf, RecordMeta)>,
     /// Stream to a live viewer at this address (`spawn`: start one on loopback).
     pub viewer: Option<String>,
+    /// How briskly the flight gets to its task and back: the plan's transitions and the time
+    /// on the ground before take-off and after touchdown. The default everywhere but a sweep
+    /// file's `[pacing]` (`docs/sweeps.md`).
+    pub pacing: Pacing,
+}
+
+/// The parts of a whole flight around its task that a study may shorten: the transitions of
+/// the plan (take-off, unfolding, hover, folding, landing) and the idle time on the ground.
+/// The task itself, its ramps and every check are the same whatever the pacing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pacing {
+    pub plan: crate::flatness::PlanParams,
+    /// Rotors idle after arming before take-off [s] (`FlightConfig::spool_up`).
+    pub spool_up: f64,
+    /// Disarm this long after touchdown [s] (`FlightConfig::auto_disarm`).
+    pub auto_disarm: f64,
+}
+
+impl Default for Pacing {
+    /// A first flight's: [`crate::flatness::PlanParams::default`] and the loop's defaults.
+    fn default() -> Self {
+        let config = crate::flight::FlightConfig::default();
+        Self {
+            plan: crate::flatness::PlanParams::default(),
+            spool_up: config.spool_up,
+            auto_disarm: config.auto_disarm,
+        }
+    }
 }
 
 /// The propeller and arm command rates of CONVENTIONS §2 [Hz].

@@ -88,6 +88,62 @@ struct SweepFile {
     max_runs: usize,
     #[serde(default)]
     vary: Vec<VaryFile>,
+    pacing: Option<PacingFile>,
+}
+
+/// `[pacing]`: the whole flight around the task, briskly (`docs/sweeps.md`); each field
+/// defaults to a first flight's ([`super::Pacing::default`]).
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PacingFile {
+    climb_speed: Option<f64>,
+    speed: Option<f64>,
+    arm_rate: Option<f64>,
+    hover: Option<f64>,
+    min_segment: Option<f64>,
+    spool_up: Option<f64>,
+    auto_disarm: Option<f64>,
+}
+
+/// `[pacing]`'s fields: name, unit, the smallest and largest value taken, whether the smallest
+/// is allowed itself.
+const PACING_BOUNDS: [(&str, &str, f64, f64, bool); 7] = [
+    ("climb_speed", "m/s", 0.0, 5.0, false),
+    ("speed", "m/s", 0.0, 5.0, false),
+    ("arm_rate", "rad/s", 0.0, 10.0, false),
+    ("hover", "s", 0.0, 60.0, true),
+    ("min_segment", "s", 0.0, 60.0, false),
+    ("spool_up", "s", 0.0, 60.0, true),
+    ("auto_disarm", "s", 0.0, 60.0, true),
+];
+
+impl PacingFile {
+    fn pacing(&self, file: &str) -> Result<super::Pacing, StationError> {
+        let mut p = super::Pacing::default();
+        let fields = [
+            (self.climb_speed, &mut p.plan.climb_speed),
+            (self.speed, &mut p.plan.speed),
+            (self.arm_rate, &mut p.plan.arm_rate),
+            (self.hover, &mut p.plan.hover),
+            (self.min_segment, &mut p.plan.min_segment),
+            (self.spool_up, &mut p.spool_up),
+            (self.auto_disarm, &mut p.auto_disarm),
+        ];
+        for ((given, slot), (name, unit, lo, hi, closed)) in fields.into_iter().zip(PACING_BOUNDS) {
+            let Some(x) = given else { continue };
+            let above = if closed { x >= lo } else { x > lo };
+            if !(x.is_finite() && above && x <= hi) {
+                let low = if closed { "≥" } else { ">" };
+                return Err(bad(
+                    file,
+                    &format!("pacing.{name}"),
+                    format!("must be {low} {lo} and ≤ {hi} [{unit}] (got {x})"),
+                ));
+            }
+            *slot = x;
+        }
+        Ok(p)
+    }
 }
 
 fn default_feedforward() -> String {
@@ -196,6 +252,9 @@ pub struct Sweep {
     pub bins: usize,
     pub max_runs: usize,
     pub parameters: Vec<Parameter>,
+    /// How briskly each flight gets to its task and back (`[pacing]`, default a first
+    /// flight's).
+    pub pacing: super::Pacing,
 }
 
 /// One run to fly: its index, seed and each parameter's value (in the parameters' order).
@@ -426,6 +485,10 @@ impl Sweep {
             bins: f.bins,
             max_runs: f.max_runs,
             parameters,
+            pacing: match f.pacing {
+                Some(p) => p.pacing(file)?,
+                None => super::Pacing::default(),
+            },
         })
     }
 
@@ -824,6 +887,7 @@ pub fn fly_runs(
                 rates: super::DEFAULT_RATES,
                 record: None,
                 viewer: None,
+                pacing: sweep.pacing,
             };
             // As `compare`: the paper's loop, without the online thrust estimate or the lag
             // compensation, so that a study of the model's imperfections sees them
@@ -1003,6 +1067,9 @@ pub struct Summary {
     pub feedforward: String,
     pub model: String,
     pub gains: String,
+    /// The `[pacing]` flown, when it is not a first flight's (`climb_speed 1 m/s, …`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pacing: Option<String>,
     pub all: Stats,
     pub by_parameter: Vec<ParameterSummary>,
 }
@@ -1048,6 +1115,7 @@ pub fn summarize(sweep: &Sweep, gains_name: &str, rows: &[Row]) -> Summary {
         feedforward: sweep.feedforward.as_str().to_string(),
         model: sweep.model.as_str().to_string(),
         gains: gains_name.to_string(),
+        pacing: pacing_text(&sweep.pacing),
         all: Stats::of(rows.iter()),
         by_parameter: sweep
             .parameters
@@ -1059,6 +1127,28 @@ pub fn summarize(sweep: &Sweep, gains_name: &str, rows: &[Row]) -> Summary {
             })
             .collect(),
     }
+}
+
+/// The fields of a pacing that differ from a first flight's, with their units; `None` when
+/// none does.
+pub fn pacing_text(p: &super::Pacing) -> Option<String> {
+    let d = super::Pacing::default();
+    let fields = [
+        (p.plan.climb_speed, d.plan.climb_speed),
+        (p.plan.speed, d.plan.speed),
+        (p.plan.arm_rate, d.plan.arm_rate),
+        (p.plan.hover, d.plan.hover),
+        (p.plan.min_segment, d.plan.min_segment),
+        (p.spool_up, d.spool_up),
+        (p.auto_disarm, d.auto_disarm),
+    ];
+    let parts: Vec<String> = fields
+        .iter()
+        .zip(PACING_BOUNDS)
+        .filter(|((x, def), _)| x != def)
+        .map(|((x, _), (name, unit, ..))| format!("{name} {x} {unit}"))
+        .collect();
+    (!parts.is_empty()).then(|| parts.join(", "))
 }
 
 /// The summary as text: one table per parameter, errors in mm.
@@ -1090,6 +1180,9 @@ pub fn summary_text(s: &Summary) -> Vec<String> {
         header.clone(),
         line("all", &s.all),
     ];
+    if let Some(p) = &s.pacing {
+        out.insert(1, format!("pacing (the flight around the task): {p}"));
+    }
     for p in &s.by_parameter {
         out.push(String::new());
         out.push(format!("by {}", p.parameter));
@@ -1168,6 +1261,30 @@ mod tests {
         assert!(a.iter().all(|r| (0.0..=0.02).contains(&r.values[0])));
         let other = sweep(&text.replace("= 9", "= 10")).unwrap().runs();
         assert_ne!(a, other);
+    }
+
+    #[test]
+    fn pacing_defaults_to_a_first_flight_and_bad_values_name_the_field() {
+        assert_eq!(sweep("").unwrap().pacing, super::super::Pacing::default());
+        let p = sweep("[pacing]\nclimb_speed = 1.0\nhover = 0.0\nauto_disarm = 0.2\n")
+            .unwrap()
+            .pacing;
+        assert_eq!(p.plan.climb_speed, 1.0);
+        assert_eq!(p.plan.hover, 0.0);
+        assert_eq!(p.auto_disarm, 0.2);
+        // The others keep their defaults.
+        let d = super::super::Pacing::default();
+        assert_eq!((p.plan.arm_rate, p.spool_up), (d.plan.arm_rate, d.spool_up));
+        for (extra, field) in [
+            ("[pacing]\nclimb_speed = 0.0\n", "pacing.climb_speed"),
+            ("[pacing]\narm_rate = -1.0\n", "pacing.arm_rate"),
+            ("[pacing]\nspool_up = nan\n", "pacing.spool_up"),
+            ("[pacing]\nhover = 1e9\n", "pacing.hover"),
+            ("[pacing]\nclimb = 1.0\n", "climb"),
+        ] {
+            let e = sweep(extra).unwrap_err().to_string();
+            assert!(e.contains("s.toml") && e.contains(field), "{extra}: {e}");
+        }
     }
 
     #[test]
