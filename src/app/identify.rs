@@ -140,46 +140,20 @@ fn identify(rec_path: &Path, inputs: &Inputs) -> Result<Identified, String> {
     let rec = pam_station::telemetry::read_record_file(rec_path)
         .map_err(|e| format!("{}: {e}", rec_path.display()))?;
     let v = &inputs.vehicle;
-    let (lag, latencies) = ident::link_timing(&inputs.choice, v);
-    let clock = std::time::Instant::now();
-    let id = ident::identify_record(&rec, v, lag, &latencies).map_err(|e| e.to_string())?;
-    let estimator_s = clock.elapsed().as_secs_f64();
-    let truth = match &inputs.choice {
-        LinkChoice::Sim {
-            model,
-            seed,
-            without,
-            ..
-        } => Some(ident::sim_truth(v, *model, *seed, *without)),
-        LinkChoice::Serial { .. } => None,
-    };
-    let source = ident::link_source(&inputs.choice);
     let flight_s = rec.values("t").map_or(0.0, |t| {
         t.last().copied().unwrap_or(0.0) - t.first().copied().unwrap_or(0.0)
     });
-    let lines = crate::cli::identify::text(estimator_s, v, &id, truth.as_ref(), &source, flight_s);
-    let params = ident::params_of(v, &id, &source, &pam_station::telemetry::record::utc_now());
+    let outcome = ident::identify_from_record(&rec, v, &inputs.choice, flight_s)
+        .map_err(|e| e.to_string())?;
+    let source = ident::link_source(&inputs.choice);
+    let lines = ident::report_lines(v, &outcome, &source);
+    let id = &outcome.identification;
+    let params = ident::params_of(v, id, &source, &pam_station::telemetry::record::utc_now());
     Ok(Identified {
         lines,
         params,
         missing: id.properties.not_identified(),
         path: ident::identified_path(v, &inputs.vehicle_source),
-    })
-}
-
-/// Writes `params` to `path` whole: a temporary file beside it, then renamed over it, so that a
-/// crash never leaves half a file for the next flight to refuse.
-pub fn write_params(params: &IdentifiedParams, path: &Path) -> Result<(), String> {
-    let text = params.to_toml()?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| format!("{}: cannot create its folder: {e}", path.display()))?;
-    }
-    let tmp = path.with_extension("toml.partial");
-    std::fs::write(&tmp, text).map_err(|e| format!("{}: cannot write: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        format!("{}: cannot write: {e}", path.display())
     })
 }
 

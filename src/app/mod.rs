@@ -548,7 +548,7 @@ impl StationApp {
         params: &pam_station::vehicle::IdentifiedParams,
         path: &std::path::Path,
     ) {
-        match identify::write_params(params, path) {
+        match pam_station::station::identify::write_params(params, path) {
             Ok(()) => {
                 self.use_identified = true;
                 self.resolve_identified();

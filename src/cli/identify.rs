@@ -142,20 +142,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     let mut written = None;
     if let Some(p) = &params {
         if !args.no_write {
-            let text = p
-                .to_toml()
-                .map_err(|e| Fail::Runtime(format!("writing {}: {e}", out.display())))?;
-            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).map_err(|e| {
-                    Fail::BadInput(format!(
-                        "--out {}: cannot create its folder: {e}",
-                        out.display()
-                    ))
-                })?;
-            }
-            std::fs::write(&out, text).map_err(|e| {
-                Fail::BadInput(format!("--out {}: cannot write: {e}", out.display()))
-            })?;
+            ident::write_params(p, &out).map_err(|e| Fail::BadInput(format!("--out {e}")))?;
             written = Some(out.clone());
         }
     }
@@ -174,14 +161,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
             )
         );
     } else {
-        for line in text(
-            outcome.estimator_s,
-            &vehicle,
-            id,
-            outcome.truth.as_ref(),
-            &source,
-            outcome.flight_s,
-        ) {
+        for line in ident::report_lines(&vehicle, &outcome, &source) {
             println!("{line}");
         }
         match (&written, &params) {
@@ -200,29 +180,6 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     Ok(0)
 }
 
-/// `value ± σ` in `scale` units, or why it is not identified (its numbers mean nothing then).
-fn pm<const N: usize>(q: &Quantity<N>, scale: f64, digits: usize) -> String {
-    if let pam_station::identification::Status::NotIdentified(why) = &q.status {
-        return format!("not identified: {why};");
-    }
-    let parts: Vec<String> = (0..N)
-        .map(|i| {
-            format!(
-                "{:.*} ± {:.*}",
-                digits,
-                q.value[i] * scale,
-                digits,
-                q.std[i] * scale
-            )
-        })
-        .collect();
-    if N == 1 {
-        parts.join("")
-    } else {
-        format!("({})", parts.join(", "))
-    }
-}
-
 /// A quantity's values for JSON: `null` when not identified.
 fn vals<const N: usize>(q: &Quantity<N>, std: bool) -> serde_json::Value {
     if !q.status.is_identified() {
@@ -234,89 +191,6 @@ fn vals<const N: usize>(q: &Quantity<N>, std: bool) -> serde_json::Value {
     } else {
         serde_json::Value::Array(v.iter().map(|x| fin(*x)).collect())
     }
-}
-
-/// The human-readable report: each estimate ± σ against the file's value and, in simulation,
-/// the plant's truth.
-pub(crate) fn text(
-    estimator_s: f64,
-    vehicle: &Vehicle,
-    id: &Identification,
-    truth: Option<&Truth>,
-    source: &str,
-    flight_s: f64,
-) -> Vec<String> {
-    let p = &id.properties;
-    let mut out = vec![format!(
-        "identification of `{}` ({source}): {:.1} s flight, {} filtered samples over {:.1} s, state latency {:.0} ms, condition number {:.1}",
-        vehicle.name,
-        flight_s,
-        id.samples,
-        id.span,
-        id.latency * 1e3,
-        id.estimate.condition_number
-    )];
-    let t = |f: &dyn Fn(&Truth) -> String| {
-        truth.map_or(String::new(), |tr| format!(", truth {}", f(tr)))
-    };
-    out.push(format!(
-        "  total mass        {} g   (file {:.1} g{})",
-        pm(&p.total_mass, 1e3, 1),
-        vehicle.total_mass() * 1e3,
-        t(&|tr| format!("{:.1} g", tr.total_mass * 1e3))
-    ));
-    let mut k = 0;
-    for (i, (a, va)) in p.arms.iter().zip(&vehicle.arms).enumerate() {
-        out.push(format!(
-            "  arm {} attachment {} mm   (file ({:.1}, {:.1}) mm{})",
-            i + 1,
-            pm(&a.attachment, 1e3, 1),
-            va.attachment[0] * 1e3,
-            va.attachment[1] * 1e3,
-            t(&|tr| {
-                let x = tr.attachments.get(i).copied().unwrap_or([f64::NAN; 2]);
-                format!("({:.1}, {:.1}) mm", x[0] * 1e3, x[1] * 1e3)
-            })
-        ));
-        for (j, (l, vl)) in a.links.iter().zip(&va.links).enumerate() {
-            let kk = k;
-            out.push(format!(
-                "  link {}_{} m·d      {} g·m   (file ({:.2}, {:.2}) g·m{})",
-                i + 1,
-                j + 1,
-                pm(&l.first_moment, 1e3, 2),
-                vl.mass * vl.d[0] * 1e3,
-                vl.mass * vl.d[1] * 1e3,
-                t(&|tr| {
-                    let x = tr
-                        .link_first_moments
-                        .get(kk)
-                        .copied()
-                        .unwrap_or([f64::NAN; 2]);
-                    format!("({:.2}, {:.2}) g·m", x[0] * 1e3, x[1] * 1e3)
-                })
-            ));
-            out.push(format!(
-                "  link {}_{} mass     {} g   (file {:.1} g{})",
-                i + 1,
-                j + 1,
-                pm(&l.mass, 1e3, 1),
-                vl.mass * 1e3,
-                t(&|tr| format!(
-                    "{:.1} g",
-                    tr.link_masses.get(kk).copied().unwrap_or(f64::NAN) * 1e3
-                ))
-            ));
-            k += 1;
-        }
-    }
-    out.push(format!(
-        "  residual RMS: x {:.3} N, z {:.3} N; the estimator took {:.0} ms",
-        id.estimate.residual_rms[0],
-        id.estimate.residual_rms[1],
-        estimator_s * 1e3
-    ));
-    out
 }
 
 fn fin(v: f64) -> serde_json::Value {

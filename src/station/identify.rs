@@ -485,26 +485,9 @@ pub fn calibrate(
         progress(1.0);
         let rec = crate::telemetry::read_record_file(&path)
             .map_err(|e| StationError::Runtime(format!("{}: {e}", path.display())))?;
-        let (lag, latencies) = link_timing(&choice, &vehicle);
-        let clock = std::time::Instant::now();
-        let identification = identify_record(&rec, &vehicle, lag, &latencies)?;
-        let estimator_s = clock.elapsed().as_secs_f64();
-        let truth = match &choice {
-            LinkChoice::Sim {
-                model,
-                seed,
-                without,
-                ..
-            } => Some(sim_truth(&vehicle, *model, *seed, *without)),
-            LinkChoice::Serial { .. } => None,
-        };
-        Ok(Calibrated::Done(Box::new(CalibrationOutcome {
-            identification,
-            truth,
-            flight_s: outcome.report.duration,
-            estimator_s,
-            record: kept.then(|| path.clone()),
-        })))
+        let mut done = identify_from_record(&rec, &vehicle, &choice, outcome.report.duration)?;
+        done.record = kept.then(|| path.clone());
+        Ok(Calibrated::Done(Box::new(done)))
     })();
     if !kept {
         let _ = std::fs::remove_file(&path);
@@ -513,6 +496,154 @@ pub fn calibrate(
 }
 
 static TEMP_COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Identifies `vehicle` from the record of a calibration flown over `choice` for `flight_s`
+/// seconds: with the link's lag and latencies, the estimator timed, and the plant's truth on a
+/// simulated vehicle. The outcome names no kept record.
+pub fn identify_from_record(
+    rec: &Record,
+    vehicle: &Vehicle,
+    choice: &LinkChoice,
+    flight_s: f64,
+) -> Result<CalibrationOutcome, StationError> {
+    let (lag, latencies) = link_timing(choice, vehicle);
+    let clock = std::time::Instant::now();
+    let identification = identify_record(rec, vehicle, lag, &latencies)?;
+    let estimator_s = clock.elapsed().as_secs_f64();
+    let truth = match choice {
+        LinkChoice::Sim {
+            model,
+            seed,
+            without,
+            ..
+        } => Some(sim_truth(vehicle, *model, *seed, *without)),
+        LinkChoice::Serial { .. } => None,
+    };
+    Ok(CalibrationOutcome {
+        identification,
+        truth,
+        flight_s,
+        estimator_s,
+        record: None,
+    })
+}
+
+/// `value ± σ` in `scale` units, or why it is not identified (its numbers mean nothing then).
+fn pm<const N: usize>(q: &crate::identification::Quantity<N>, scale: f64, digits: usize) -> String {
+    if let crate::identification::Status::NotIdentified(why) = &q.status {
+        return format!("not identified: {why};");
+    }
+    let parts: Vec<String> = (0..N)
+        .map(|i| {
+            format!(
+                "{:.*} ± {:.*}",
+                digits,
+                q.value[i] * scale,
+                digits,
+                q.std[i] * scale
+            )
+        })
+        .collect();
+    if N == 1 {
+        parts.join("")
+    } else {
+        format!("({})", parts.join(", "))
+    }
+}
+
+/// The human-readable report: each estimate ± σ against the file's value and, in simulation,
+/// the plant's truth.
+pub fn report_lines(vehicle: &Vehicle, outcome: &CalibrationOutcome, source: &str) -> Vec<String> {
+    let (id, truth) = (&outcome.identification, outcome.truth.as_ref());
+    let (estimator_s, flight_s) = (outcome.estimator_s, outcome.flight_s);
+    let p = &id.properties;
+    let mut out = vec![format!(
+        "identification of `{}` ({source}): {:.1} s flight, {} filtered samples over {:.1} s, state latency {:.0} ms, condition number {:.1}",
+        vehicle.name,
+        flight_s,
+        id.samples,
+        id.span,
+        id.latency * 1e3,
+        id.estimate.condition_number
+    )];
+    let t = |f: &dyn Fn(&Truth) -> String| {
+        truth.map_or(String::new(), |tr| format!(", truth {}", f(tr)))
+    };
+    out.push(format!(
+        "  total mass        {} g   (file {:.1} g{})",
+        pm(&p.total_mass, 1e3, 1),
+        vehicle.total_mass() * 1e3,
+        t(&|tr| format!("{:.1} g", tr.total_mass * 1e3))
+    ));
+    let mut k = 0;
+    for (i, (a, va)) in p.arms.iter().zip(&vehicle.arms).enumerate() {
+        out.push(format!(
+            "  arm {} attachment {} mm   (file ({:.1}, {:.1}) mm{})",
+            i + 1,
+            pm(&a.attachment, 1e3, 1),
+            va.attachment[0] * 1e3,
+            va.attachment[1] * 1e3,
+            t(&|tr| {
+                let x = tr.attachments.get(i).copied().unwrap_or([f64::NAN; 2]);
+                format!("({:.1}, {:.1}) mm", x[0] * 1e3, x[1] * 1e3)
+            })
+        ));
+        for (j, (l, vl)) in a.links.iter().zip(&va.links).enumerate() {
+            let kk = k;
+            out.push(format!(
+                "  link {}_{} m·d      {} g·m   (file ({:.2}, {:.2}) g·m{})",
+                i + 1,
+                j + 1,
+                pm(&l.first_moment, 1e3, 2),
+                vl.mass * vl.d[0] * 1e3,
+                vl.mass * vl.d[1] * 1e3,
+                t(&|tr| {
+                    let x = tr
+                        .link_first_moments
+                        .get(kk)
+                        .copied()
+                        .unwrap_or([f64::NAN; 2]);
+                    format!("({:.2}, {:.2}) g·m", x[0] * 1e3, x[1] * 1e3)
+                })
+            ));
+            out.push(format!(
+                "  link {}_{} mass     {} g   (file {:.1} g{})",
+                i + 1,
+                j + 1,
+                pm(&l.mass, 1e3, 1),
+                vl.mass * 1e3,
+                t(&|tr| format!(
+                    "{:.1} g",
+                    tr.link_masses.get(kk).copied().unwrap_or(f64::NAN) * 1e3
+                ))
+            ));
+            k += 1;
+        }
+    }
+    out.push(format!(
+        "  residual RMS: x {:.3} N, z {:.3} N; the estimator took {:.0} ms",
+        id.estimate.residual_rms[0],
+        id.estimate.residual_rms[1],
+        estimator_s * 1e3
+    ));
+    out
+}
+
+/// Writes `params` to `path` whole: a temporary file beside it, then renamed over it, so that a
+/// crash never leaves half a file for the next flight to refuse.
+pub fn write_params(params: &IdentifiedParams, path: &Path) -> Result<(), String> {
+    let text = params.to_toml()?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("{}: cannot create its folder: {e}", path.display()))?;
+    }
+    let tmp = path.with_extension("toml.partial");
+    std::fs::write(&tmp, text).map_err(|e| format!("{}: cannot write: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        format!("{}: cannot write: {e}", path.display())
+    })
+}
 
 /// The identified-parameters file's contents from an identification in which every quantity
 /// is identified; `None` otherwise (no file is written from data that do not excite them).
