@@ -40,6 +40,48 @@ pub struct Pacing {
     pub auto_disarm: f64,
 }
 
+impl Pacing {
+    /// The fields as a sweep file's `[pacing]` names them, in the order of
+    /// [`Pacing::values`].
+    pub const NAMES: [&'static str; 7] = [
+        "climb_speed",
+        "speed",
+        "arm_rate",
+        "hover",
+        "min_segment",
+        "spool_up",
+        "auto_disarm",
+    ];
+
+    /// Every field, in the order of [`Pacing::NAMES`].
+    pub fn values(&self) -> [f64; 7] {
+        let p = &self.plan;
+        [
+            p.climb_speed,
+            p.speed,
+            p.arm_rate,
+            p.hover,
+            p.min_segment,
+            self.spool_up,
+            self.auto_disarm,
+        ]
+    }
+
+    /// Every field to set, in the order of [`Pacing::NAMES`].
+    pub fn values_mut(&mut self) -> [&mut f64; 7] {
+        let p = &mut self.plan;
+        [
+            &mut p.climb_speed,
+            &mut p.speed,
+            &mut p.arm_rate,
+            &mut p.hover,
+            &mut p.min_segment,
+            &mut self.spool_up,
+            &mut self.auto_disarm,
+        ]
+    }
+}
+
 impl Default for Pacing {
     /// A first flight's: [`crate::flatness::PlanParams::default`] and the loop's defaults.
     fn default() -> Self {

@@ -88,62 +88,52 @@ struct SweepFile {
     max_runs: usize,
     #[serde(default)]
     vary: Vec<VaryFile>,
-    pacing: Option<PacingFile>,
+    #[serde(default)]
+    pacing: std::collections::BTreeMap<String, f64>,
 }
 
-/// `[pacing]`: the whole flight around the task, briskly (`docs/sweeps.md`); each field
-/// defaults to a first flight's ([`super::Pacing::default`]).
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PacingFile {
-    climb_speed: Option<f64>,
-    speed: Option<f64>,
-    arm_rate: Option<f64>,
-    hover: Option<f64>,
-    min_segment: Option<f64>,
-    spool_up: Option<f64>,
-    auto_disarm: Option<f64>,
-}
-
-/// `[pacing]`'s fields: name, unit, the smallest and largest value taken, whether the smallest
-/// is allowed itself.
-const PACING_BOUNDS: [(&str, &str, f64, f64, bool); 7] = [
-    ("climb_speed", "m/s", 0.0, 5.0, false),
-    ("speed", "m/s", 0.0, 5.0, false),
-    ("arm_rate", "rad/s", 0.0, 10.0, false),
-    ("hover", "s", 0.0, 60.0, true),
-    ("min_segment", "s", 0.0, 60.0, false),
-    ("spool_up", "s", 0.0, 60.0, true),
-    ("auto_disarm", "s", 0.0, 60.0, true),
+/// `[pacing]`'s bounds, in the order of [`super::Pacing::NAMES`]: unit, the smallest and
+/// largest value taken, and whether the smallest is allowed itself.
+const PACING_BOUNDS: [(&str, f64, f64, bool); 7] = [
+    ("m/s", 0.0, 5.0, false),
+    ("m/s", 0.0, 5.0, false),
+    ("rad/s", 0.0, 10.0, false),
+    ("s", 0.0, 60.0, true),
+    ("s", 0.0, 60.0, false),
+    ("s", 0.0, 60.0, true),
+    ("s", 0.0, 60.0, true),
 ];
 
-impl PacingFile {
-    fn pacing(&self, file: &str) -> Result<super::Pacing, StationError> {
-        let mut p = super::Pacing::default();
-        let fields = [
-            (self.climb_speed, &mut p.plan.climb_speed),
-            (self.speed, &mut p.plan.speed),
-            (self.arm_rate, &mut p.plan.arm_rate),
-            (self.hover, &mut p.plan.hover),
-            (self.min_segment, &mut p.plan.min_segment),
-            (self.spool_up, &mut p.spool_up),
-            (self.auto_disarm, &mut p.auto_disarm),
-        ];
-        for ((given, slot), (name, unit, lo, hi, closed)) in fields.into_iter().zip(PACING_BOUNDS) {
-            let Some(x) = given else { continue };
-            let above = if closed { x >= lo } else { x > lo };
-            if !(x.is_finite() && above && x <= hi) {
-                let low = if closed { "≥" } else { ">" };
-                return Err(bad(
-                    file,
-                    &format!("pacing.{name}"),
-                    format!("must be {low} {lo} and ≤ {hi} [{unit}] (got {x})"),
-                ));
-            }
-            *slot = x;
+/// `[pacing]`: the whole flight around the task, briskly (`docs/sweeps.md`); a field not given
+/// keeps a first flight's value ([`super::Pacing::default`]).
+fn pacing_of(
+    file: &str,
+    table: &std::collections::BTreeMap<String, f64>,
+) -> Result<super::Pacing, StationError> {
+    let names = super::Pacing::NAMES;
+    let mut p = super::Pacing::default();
+    for (name, &x) in table {
+        let field = format!("pacing.{name}");
+        let Some(k) = names.iter().position(|n| n == name) else {
+            return Err(bad(
+                file,
+                &field,
+                format!("unknown field (expected one of {})", names.join(", ")),
+            ));
+        };
+        let (unit, lo, hi, closed) = PACING_BOUNDS[k];
+        let above = if closed { x >= lo } else { x > lo };
+        if !(x.is_finite() && above && x <= hi) {
+            let low = if closed { "≥" } else { ">" };
+            return Err(bad(
+                file,
+                &field,
+                format!("must be {low} {lo} and ≤ {hi} [{unit}] (got {x})"),
+            ));
         }
-        Ok(p)
+        *p.values_mut()[k] = x;
     }
+    Ok(p)
 }
 
 fn default_feedforward() -> String {
@@ -485,10 +475,7 @@ impl Sweep {
             bins: f.bins,
             max_runs: f.max_runs,
             parameters,
-            pacing: match f.pacing {
-                Some(p) => p.pacing(file)?,
-                None => super::Pacing::default(),
-            },
+            pacing: pacing_of(file, &f.pacing)?,
         })
     }
 
@@ -1132,21 +1119,13 @@ pub fn summarize(sweep: &Sweep, gains_name: &str, rows: &[Row]) -> Summary {
 /// The fields of a pacing that differ from a first flight's, with their units; `None` when
 /// none does.
 pub fn pacing_text(p: &super::Pacing) -> Option<String> {
-    let d = super::Pacing::default();
-    let fields = [
-        (p.plan.climb_speed, d.plan.climb_speed),
-        (p.plan.speed, d.plan.speed),
-        (p.plan.arm_rate, d.plan.arm_rate),
-        (p.plan.hover, d.plan.hover),
-        (p.plan.min_segment, d.plan.min_segment),
-        (p.spool_up, d.spool_up),
-        (p.auto_disarm, d.auto_disarm),
-    ];
-    let parts: Vec<String> = fields
+    let first = super::Pacing::default().values();
+    let parts: Vec<String> = super::Pacing::NAMES
         .iter()
+        .zip(p.values().iter().zip(first))
         .zip(PACING_BOUNDS)
-        .filter(|((x, def), _)| x != def)
-        .map(|((x, _), (name, unit, ..))| format!("{name} {x} {unit}"))
+        .filter(|((_, (x, def)), _)| **x != *def)
+        .map(|((name, (x, _)), (unit, ..))| format!("{name} {x} {unit}"))
         .collect();
     (!parts.is_empty()).then(|| parts.join(", "))
 }
