@@ -193,15 +193,14 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
             faults.push((t, k));
         }
     }
-    let lag_compensation = match record.meta(key::LAG_COMPENSATION) {
-        None => crate::flight::LagCompensation::NONE,
-        Some(text) => crate::flight::LagCompensation::parse(text)
-            .map_err(|e| bad(path, key::LAG_COMPENSATION, e))?,
-    };
-    let thrust_estimator = match record.meta(key::THRUST_ESTIMATOR) {
-        None | Some("off") => false,
-        Some("on") => true,
-        Some(other) => {
+    let recorded = super::RecordMeta::from_record(record);
+    let lag_compensation =
+        crate::flight::LagCompensation::parse(recorded.lag_compensation_or_before())
+            .map_err(|e| bad(path, key::LAG_COMPENSATION, e))?;
+    let thrust_estimator = match recorded.thrust_estimator_or_before() {
+        "off" => false,
+        "on" => true,
+        other => {
             return Err(bad(
                 path,
                 key::THRUST_ESTIMATOR,

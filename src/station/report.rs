@@ -192,15 +192,8 @@ impl RunSummary {
                 .into_iter()
                 .map(|(kind, t_s, detail)| AlarmSummary { kind, t_s, detail })
                 .collect(),
-            // Records from before these settings flew without them (as a replay reads them).
-            thrust_estimator: record
-                .meta(super::setup::key::THRUST_ESTIMATOR)
-                .unwrap_or("off")
-                .to_string(),
-            lag_compensation: record
-                .meta(super::setup::key::LAG_COMPENSATION)
-                .unwrap_or("none")
-                .to_string(),
+            thrust_estimator: meta.thrust_estimator_or_before().to_string(),
+            lag_compensation: meta.lag_compensation_or_before().to_string(),
         }
     }
 

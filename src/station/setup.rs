@@ -204,6 +204,18 @@ pub struct RecordedMeta {
 }
 
 impl RecordedMeta {
+    /// The online thrust estimate's switch at the start (`on`, `off`); a record from before the
+    /// key existed flew without it.
+    pub fn thrust_estimator_or_before(&self) -> &str {
+        self.thrust_estimator.as_deref().unwrap_or("off")
+    }
+
+    /// The lag compensation flown (`none`, `servo`, …); a record from before the key existed
+    /// flew without it.
+    pub fn lag_compensation_or_before(&self) -> &str {
+        self.lag_compensation.as_deref().unwrap_or("none")
+    }
+
     /// The model, or `serial` for a flight over the serial links (as `fly --json` names it).
     pub fn model_or_link(&self) -> &str {
         if self.link.as_deref() == Some("serial") {
