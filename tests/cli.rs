@@ -668,8 +668,14 @@ const SMALL_SWEEP: &str = "trajectory = \"b\"\nramp = 3.0\nduration = 2.0\n\
     [[vary]]\nparameter = \"sim.state_latency\"\nvalues = [0.0, 0.01]\n\
     [[vary]]\nparameter = \"gains.vtol.k_p0_p\"\nvalues = [12.0]\n";
 
+/// Where a test's sweep `name` writes.
+fn sweep_path(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("pam-station-sweep-{}-{name}", std::process::id()))
+}
+
+/// [`sweep_path`], emptied.
 fn sweep_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("pam-station-sweep-{}-{name}", std::process::id()));
+    let d = sweep_path(name);
     let _ = std::fs::remove_dir_all(&d);
     d
 }
@@ -758,15 +764,12 @@ fn sweep_pacing_shortens_the_flight_not_the_task() {
     let paced = rows("paced", base);
     let quick = rows("brisk", &format!("{base}{brisk}"));
     // The summary says it was not a first flight's pacing.
-    let out_of = |name: &str| {
-        std::env::temp_dir().join(format!("pam-station-sweep-{}-{name}", std::process::id()))
-    };
-    let said = read(&out_of("brisk").join("summary.json"));
+    let said = read(&sweep_path("brisk").join("summary.json"));
     assert!(
         said.contains("climb_speed 1 m/s") && said.contains("spool_up 0.2 s"),
         "{said}"
     );
-    assert!(!read(&out_of("paced").join("summary.json")).contains("pacing"));
+    assert!(!read(&sweep_path("paced").join("summary.json")).contains("pacing"));
     assert_eq!((paced.len(), quick.len()), (3, 3));
     // run, seed, ee_error_mean_m, ee_error_std_m, com, joint, failsafe, t, flight_time_s, refused
     for (a, b) in paced.iter().zip(&quick) {
