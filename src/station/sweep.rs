@@ -1211,6 +1211,31 @@ mod tests {
         Sweep::from_toml("s.toml", &format!("{BASE}{extra}"))
     }
 
+    /// A row read back from its JSON (`sweep --collect` merges the chunks' `runs.json`) is the
+    /// row written, to the bit: serde_json's default float parser may miss by an ulp, which
+    /// broke the collected CSV's byte identity on 0.009093622679406315 (read as …317).
+    #[test]
+    fn rows_read_back_from_json_are_the_rows_written() {
+        let mut rng = Rng::new(11);
+        let rows: Vec<Row> = (0..2000)
+            .map(|i| Row {
+                run: i,
+                seed: i as u64,
+                values: vec![rng.uniform() * 0.02, rng.gauss()],
+                ee_error_mean_m: Some(rng.uniform() * 0.1),
+                ee_error_std_m: Some(rng.uniform() * 1e-3),
+                com_error_mean_m: Some(0.009093622679406315),
+                joint_error_mean_rad: Some(rng.gauss() * 1e-7),
+                failsafe: None,
+                flight_time_s: 57.7 + rng.uniform(),
+                refused: None,
+            })
+            .collect();
+        let text = serde_json::to_string(&rows).unwrap();
+        let back: Vec<Row> = serde_json::from_str(&text).unwrap();
+        assert!(rows == back, "a float changed on its way through JSON");
+    }
+
     #[test]
     fn grid_lists_every_combination_first_parameter_outermost() {
         let s = sweep(
