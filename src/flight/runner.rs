@@ -15,6 +15,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// Rounding slack between the loop's clock and a link's [s].
+const CLOCK_SLACK: f64 = 1e-9;
+
 /// Which clock drives the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Clock {
@@ -349,7 +352,10 @@ pub fn run<P: Plant>(
         }
         let have_link = link.receive(&mut meas);
         let have_state = link.latest(&mut base);
-        let timeout = flight.config().link_timeout;
+        // A link is lost after `link_timeout` without a frame. The link's clock (the
+        // simulator's, summed step by step; a serial link's) and the loop's differ by rounding,
+        // so a frame exactly one timeout old is not lost on the last bit's say.
+        let timeout = flight.config().link_timeout + CLOCK_SLACK;
         let status = super::LinkStatus {
             vtol_ok: {
                 let h = link.vtol_health();
