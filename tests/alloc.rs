@@ -39,13 +39,19 @@ const DUAL: &str = include_str!("../assets/vehicles/dual-3dof.toml");
 
 #[test]
 fn sim_step_allocates_nothing() {
-    for text in [PAPER, DUAL] {
+    // At 1 kHz and at a flight's 500 Hz (the measured state from RK4's dense output).
+    let rates = [1000.0, SimConfig::FLIGHT_PHYSICS_RATE];
+    for (text, rate) in [PAPER, DUAL]
+        .into_iter()
+        .flat_map(|t| rates.map(|r| (t, r)))
+    {
         for model in [ModelKind::Ideal, ModelKind::Realistic] {
             let v = Vehicle::from_toml(text).unwrap();
             let mut sim = Sim::new(
                 &v,
                 SimConfig {
                     model,
+                    physics_rate: rate,
                     ..Default::default()
                 },
             );
@@ -62,7 +68,7 @@ fn sim_step_allocates_nothing() {
                 sim.step();
                 std::hint::black_box(sim.measurement());
             }
-            assert_eq!(allocations() - before, 0, "{} {model}", v.name);
+            assert_eq!(allocations() - before, 0, "{} {model} {rate} Hz", v.name);
             // Open loop it tumbles, but it ran: the state is finite and stays above ground.
             let t = sim.truth();
             assert!(t.p0_in_world.iter().all(|x| x.is_finite()));

@@ -65,8 +65,9 @@ impl Sim {
     /// Fills the latency history with the current true state, so that the first measurements
     /// describe it (and not an empty buffer).
     pub(super) fn reset_history(&mut self) {
+        self.xd.clone_from(&self.x);
         self.update_contacts(false);
-        self.observe();
+        self.observe(1);
         let newest = self.ring[self.ring_head].clone();
         for i in 0..self.ring.len() {
             self.ring[i].clone_from(&newest);
@@ -74,22 +75,17 @@ impl Sim {
         self.measurement.clone_from(&newest);
     }
 
-    /// Updates the truth and the measurement from the current state (kinematics already done).
-    pub(super) fn observe(&mut self) {
+    /// Updates the truth and the measurement from the current state (kinematics already done),
+    /// after `samples` 1 kHz measurement instants (the last one is shown).
+    pub(super) fn observe(&mut self, samples: usize) {
         let l = self.layout;
+        let (q, v0_in_world) = pose_of(&self.x);
         let x = &self.x;
-        let q = UnitQuaternion::from_quaternion(Quaternion::new(
-            x[Layout::Q],
-            x[Layout::Q + 1],
-            x[Layout::Q + 2],
-            x[Layout::Q + 3],
-        ));
-        let v_body = Vector3::new(x[Layout::V], x[Layout::V + 1], x[Layout::V + 2]);
         let tr = &mut self.truth;
         tr.t = self.t;
         tr.p0_in_world = Vector3::new(x[0], x[1], x[2]);
         tr.world_from_body = q;
-        tr.v0_in_world = q * v_body;
+        tr.v0_in_world = v0_in_world;
         tr.omega_in_body = Vector3::new(x[Layout::W], x[Layout::W + 1], x[Layout::W + 2]);
         tr.theta.copy_from_slice(&x[Layout::TH..Layout::TH + l.n]);
         tr.dtheta.copy_from_slice(&x[l.dth()..l.dth() + l.n]);
@@ -101,24 +97,36 @@ impl Sim {
             tr.link_ends[k] = kin.origin_in_world[k + 1] + kin.world_from_body[k + 1] * b.tip;
         }
 
-        // The newest true sample goes into the latency ring.
+        // The newest sample goes into the latency ring: the step's end state, or its dense
+        // output at the sampled instant inside the step.
         self.ring_head = (self.ring_head + 1) % self.ring.len();
         let realistic = self.config.model == ModelKind::Realistic;
         {
+            let xs = if self.dense.is_some() {
+                &self.xd
+            } else {
+                &self.x
+            };
+            let (q, v0_in_world) = if self.dense.is_some() {
+                pose_of(xs)
+            } else {
+                (tr.world_from_body, tr.v0_in_world)
+            };
             let m = &mut self.ring[self.ring_head];
-            m.stamp = tr.t;
+            m.stamp = tr.t - self.sample_lag;
             m.available = true;
-            m.p0_in_world = tr.p0_in_world;
-            m.world_from_body = tr.world_from_body;
-            m.v0_in_world = tr.v0_in_world;
-            m.omega_in_body = tr.omega_in_body;
-            m.rotor_speed.copy_from_slice(&tr.rotor_speed);
+            m.p0_in_world = Vector3::new(xs[0], xs[1], xs[2]);
+            m.world_from_body = q;
+            m.v0_in_world = v0_in_world;
+            m.omega_in_body = Vector3::new(xs[Layout::W], xs[Layout::W + 1], xs[Layout::W + 2]);
+            m.rotor_speed
+                .copy_from_slice(&xs[l.rotor()..l.rotor() + l.r]);
             m.contacts.copy_from_slice(&self.in_contact);
             m.battery_voltage = self.battery_voltage;
             // Encoders read the motors: φ = T θ, quantised in the realistic model.
             let t = &self.plant.transmissions;
-            t.motor_from_joint(&tr.theta, &mut m.motor_angle);
-            t.motor_from_joint(&tr.dtheta, &mut m.motor_velocity);
+            t.motor_from_joint(&xs[Layout::TH..Layout::TH + l.n], &mut m.motor_angle);
+            t.motor_from_joint(&xs[l.dth()..l.dth() + l.n], &mut m.motor_velocity);
             if realistic && !self.config.without.encoders {
                 let tick = std::f64::consts::TAU / realistic::ENCODER_TICKS;
                 for phi in m.motor_angle.iter_mut() {
@@ -157,6 +165,12 @@ impl Sim {
         m.battery_voltage = src.battery_voltage;
         if realistic && !self.config.without.noise {
             let r = &mut self.rng;
+            // The 1 kHz samples inside this step that nobody is shown still draw their noise.
+            for _ in 1..samples {
+                for _ in 0..12 {
+                    r.gauss();
+                }
+            }
             let k = self.config.sizes.noise_scale();
             let mut noise = |s: f64| {
                 let s = s * k;
@@ -179,4 +193,16 @@ impl Sim {
     pub fn truth(&self) -> &TrueState {
         &self.truth
     }
+}
+
+/// The base's attitude and world velocity in a state vector (its quaternion normalised).
+fn pose_of(x: &[f64]) -> (UnitQuaternion<f64>, Vector3<f64>) {
+    let q = UnitQuaternion::from_quaternion(Quaternion::new(
+        x[Layout::Q],
+        x[Layout::Q + 1],
+        x[Layout::Q + 2],
+        x[Layout::Q + 3],
+    ));
+    let v_body = Vector3::new(x[Layout::V], x[Layout::V + 1], x[Layout::V + 2]);
+    (q, q * v_body)
 }

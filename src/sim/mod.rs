@@ -60,7 +60,9 @@ pub struct SimConfig {
     pub model: ModelKind,
     /// Seed of the mass mismatch and the measurement noise.
     pub seed: u64,
-    /// Physics rate [Hz], default 1000.
+    /// Physics rate [Hz], default 1000. Below 1 kHz the measured state (1 kHz, with its
+    /// latency) is sampled inside the steps by RK4's dense output; see
+    /// [`SimConfig::FLIGHT_PHYSICS_RATE`].
     pub physics_rate: f64,
     /// Gravity [m/s²] along +z_W, default 9.81 (tests turn it off).
     pub gravity: f64,
@@ -81,7 +83,8 @@ pub struct Sizes {
     /// Half-width of the mass and inertia mismatch, a fraction: each body scaled by
     /// 1 + U(−a, a) [-], default 0.05. The seed's draws are the same whatever `a`: a scales them.
     pub mass_mismatch: Option<f64>,
-    /// Measured-state latency [s], default 0.005; rounded to whole physics steps.
+    /// Measured-state latency [s], default 0.005; any value (between physics steps the
+    /// sample is RK4's dense output).
     pub state_latency: Option<f64>,
     /// Servo speed-response time constant [s], default 0.02.
     pub servo_lag: Option<f64>,
@@ -251,6 +254,13 @@ impl Default for SimConfig {
 
 impl SimConfig {
     /// `model` with `seed`, at the default rate and gravity.
+    /// The physics rate of a simulated flight [Hz]: the propellers' command rate (500 Hz), so
+    /// that every command holds for whole steps. The frozen models keep their 1 kHz measured
+    /// state with its 5 ms latency (CONVENTIONS §5): each sample falls inside a step and is
+    /// read off RK4's dense output. A flight through the motion-capture chain integrates at
+    /// 1 kHz instead, since its IMU samples the truth every millisecond.
+    pub const FLIGHT_PHYSICS_RATE: f64 = 500.0;
+
     pub fn seeded(model: ModelKind, seed: u64) -> Self {
         Self {
             model,
@@ -394,10 +404,22 @@ pub struct Sim {
     cmd: Commands,
     faults: Faults,
     rng: Rng,
-    /// Past true samples for the latency, newest at `ring_head`.
+    /// Past true samples for the latency, newest at `ring_head`: one per step, each describing
+    /// the instant `sample_lag` before its step's end.
     ring: Vec<Measurement>,
     ring_head: usize,
+    /// Whole steps between the newest sample and the one the measurement shows.
     latency_steps: usize,
+    /// RK4's dense-output weights at the sampled instant inside a step, when the latency is not
+    /// a whole number of steps (`None`: the samples are the steps' end states).
+    dense: Option<[f64; 4]>,
+    /// How long before its step's end a ring sample lies [s] (0 without `dense`).
+    sample_lag: f64,
+    /// The state at the sampled instant inside the last step (with `dense`).
+    xd: Vec<f64>,
+    /// Measured-state samples (1 kHz) per physics step: the noise of each is drawn, the last
+    /// one's is shown, so the noise stream does not depend on the physics rate.
+    draws: usize,
     measurement: Measurement,
     truth: TrueState,
     in_contact: Vec<bool>,

@@ -187,11 +187,13 @@ impl Sim {
         plant.tune_servos(&x, &layout);
 
         let h = 1.0 / config.physics_rate;
-        let latency_steps = if realistic && !off.latency {
-            (config.sizes.state_latency() * config.physics_rate).round() as usize
+        let latency = if realistic && !off.latency {
+            config.sizes.state_latency()
         } else {
-            0
+            0.0
         };
+        let (latency_steps, dense, sample_lag) = latency_samples(latency, h);
+        let draws = ((h * realistic::MEASUREMENT_RATE).round() as usize).max(1);
         let empty = Measurement {
             stamp: 0.0,
             available: true,
@@ -230,6 +232,10 @@ impl Sim {
             ring: vec![empty.clone(); latency_steps + 1],
             ring_head: 0,
             latency_steps,
+            dense,
+            sample_lag,
+            xd: vec![0.0; len],
+            draws,
             measurement: empty,
             truth,
             events: [None; EVENTS],
@@ -241,4 +247,31 @@ impl Sim {
         sim.reset_history();
         sim
     }
+}
+
+/// Where the measured state's samples lie for a latency `latency` [s] at step `h` [s]: whole
+/// steps back, RK4's dense-output weights at the instant inside a step (when the latency is not
+/// a whole number of steps) and how long before its step's end that instant is [s].
+///
+/// The weights are classical RK4's third-order continuous extension at θ ∈ (0, 1):
+/// b₁ = θ − 3θ²/2 + 2θ³/3, b₂ = b₃ = θ² − 2θ³/3, b₄ = −θ²/2 + 2θ³/3 (Hairer, Nørsett and
+/// Wanner, *Solving ODEs I*, II.6), so x(t + θh) ≈ x + h Σ bᵢ kᵢ from the step's own stages.
+pub(super) fn latency_samples(latency: f64, h: f64) -> (usize, Option<[f64; 4]>, f64) {
+    let m = latency / h;
+    let whole = m.round();
+    if (m - whole).abs() < 1e-6 {
+        return (whole as usize, None, 0.0);
+    }
+    let steps = m.floor();
+    let frac = m - steps;
+    let th = 1.0 - frac;
+    let (t2, t3) = (th * th, th * th * th);
+    let b23 = t2 - 2.0 * t3 / 3.0;
+    let weights = [
+        th - 1.5 * t2 + 2.0 * t3 / 3.0,
+        b23,
+        b23,
+        -0.5 * t2 + 2.0 * t3 / 3.0,
+    ];
+    (steps as usize, Some(weights), frac * h)
 }

@@ -20,6 +20,8 @@ pub const ENCODER_TICKS: f64 = 4096.0;
 pub const VELOCITY_UNIT: f64 = 0.229 * std::f64::consts::TAU / 60.0;
 /// Measured-state latency [s].
 pub const STATE_LATENCY: f64 = 0.005;
+/// Measured-state rate [Hz].
+pub const MEASUREMENT_RATE: f64 = 1000.0;
 /// Measured-state noise σ: position [m], velocity [m/s], attitude [rad], rate [rad/s].
 pub const NOISE_POSITION: f64 = 0.001;
 pub const NOISE_VELOCITY: f64 = 0.01;

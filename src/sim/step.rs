@@ -25,6 +25,14 @@ impl Sim {
         stage(0.5, k0, k1);
         stage(0.5, k1, k2);
         stage(1.0, k2, k3);
+        // The measured state's sample inside this step, by RK4's dense output (model.rs,
+        // `latency_samples`), from the stages before x moves on.
+        if let Some([b0, b1, b2, b3]) = self.dense {
+            let ks = k0.iter().zip(k1.iter()).zip(k2.iter()).zip(k3.iter());
+            for ((xd, x), (((a, b), c), d)) in self.xd.iter_mut().zip(&self.x).zip(ks) {
+                *xd = x + h * (b0 * a + b1 * b + b2 * c + b3 * d);
+            }
+        }
         // x += h/6 (k0 + 2 k1 + 2 k2 + k3), summed left to right.
         let h6 = h / 6.0;
         let ks = k0.iter().zip(k1.iter()).zip(k2.iter()).zip(k3.iter());
@@ -49,7 +57,7 @@ impl Sim {
             self.battery_voltage = 0.0;
         }
         self.update_contacts(true);
-        self.observe();
+        self.observe(self.draws);
     }
 
     /// Steps until the simulator's time reaches `t` [s].

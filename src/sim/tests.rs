@@ -188,13 +188,27 @@ fn hover_at_weight_stays_put() {
     assert!(t.world_from_body.angle() < 1e-9);
 }
 
+/// On its feet, at 1 kHz and at a flight's 500 Hz (the window's simulated vehicle waits there
+/// for as long as the operator likes): the feet's stiff contact and shear stay within RK4's
+/// stability at either step.
 #[test]
 fn resting_on_the_ground_stays_put_then_lifts_off() {
-    for model in [ModelKind::Ideal, ModelKind::Realistic] {
-        let (v, mut s) = sim(PAPER, model, GRAVITY);
+    let cases = [1000.0, SimConfig::FLIGHT_PHYSICS_RATE]
+        .into_iter()
+        .flat_map(|rate| [(rate, ModelKind::Ideal), (rate, ModelKind::Realistic)]);
+    for (rate, model) in cases {
+        let v = vehicle(PAPER);
+        let mut s = Sim::new(
+            &v,
+            SimConfig {
+                model,
+                physics_rate: rate,
+                ..SimConfig::default()
+            },
+        );
         s.run_until(0.5);
         let settled = s.truth().p0_in_world;
-        s.run_until(5.0);
+        s.run_until(30.0);
         let t = s.truth();
         assert!(
             (t.p0_in_world - settled).norm() < 5e-4,
@@ -216,7 +230,7 @@ fn resting_on_the_ground_stays_put_then_lifts_off() {
         let mut c = Commands::idle(&v);
         c.rotor_speed = speeds_for(&v, [1.2 * s.total_mass() * GRAVITY, 0.0, 0.0, 0.0]);
         s.set_commands(&c);
-        s.run_until(6.0);
+        s.run_until(31.0);
         assert!(
             s.truth().p0_in_world.z < v.rest.z0 - 0.2,
             "{model}: did not climb"
@@ -405,6 +419,99 @@ fn measurements_follow_the_model() {
     assert!(
         (sigma_att / realistic::NOISE_ATTITUDE - 1.0).abs() < 0.1,
         "σ_att = {sigma_att}"
+    );
+}
+
+/// At the flights' 500 Hz physics the measured state is still the 1 kHz one with its 5 ms
+/// latency (CONVENTIONS §5): each sample falls inside a step and comes from RK4's dense output,
+/// and every 1 kHz sample draws its noise. So, seen every 2 ms, it is the 1 kHz simulator's
+/// measurement: the same stamps, the same noise, the physics within micrometres.
+#[test]
+fn measured_state_at_500_hz_is_the_1_khz_one() {
+    let v = vehicle(PAPER);
+    let make = |rate: f64, sizes: Sizes, without: &str| {
+        let mut s = Sim::new(
+            &v,
+            SimConfig {
+                model: ModelKind::Realistic,
+                seed: 4,
+                physics_rate: rate,
+                sizes,
+                without: Imperfections::parse(without).unwrap(),
+                ..Default::default()
+            },
+        );
+        tumble(&mut s, 2, -3.0);
+        let mut c = Commands::idle(&v);
+        c.rotor_speed.iter_mut().for_each(|w| *w = 520.0);
+        c.joint.iter_mut().for_each(|j| *j = 0.4);
+        s.set_commands(&c);
+        s
+    };
+    let (mut fine, mut coarse) = (
+        make(1000.0, Sizes::default(), ""),
+        make(500.0, Sizes::default(), ""),
+    );
+    let (mut dp, mut dv, mut dq, mut dth) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let mut dv_start = 0.0f64;
+    // From the first sample after the start-up history on.
+    for k in 3..=250 {
+        let t = k as f64 * 0.002;
+        fine.run_until(t);
+        coarse.run_until(t);
+        let (a, b) = (fine.measurement().unwrap(), coarse.measurement().unwrap());
+        assert!((a.stamp - b.stamp).abs() < 1e-12 && (t - b.stamp - 0.005).abs() < 1e-9);
+        dp = dp.max((a.p0_in_world - b.p0_in_world).norm());
+        let e = (a.v0_in_world - b.v0_in_world).norm();
+        if t < 0.02 {
+            dv_start = dv_start.max(e);
+        } else {
+            dv = dv.max(e);
+        }
+        dq = dq.max(a.world_from_body.angle_to(&b.world_from_body));
+        for (x, y) in a.theta.iter().zip(&b.theta) {
+            dth = dth.max((x - y).abs());
+        }
+    }
+    // The noise is 1 mm, 1 cm/s, 0.3° (5 mrad): a different draw would show at once. The
+    // first milliseconds hold the servos' 2 ms inner-loop transient from the commands' jump at
+    // the start, which 2 ms steps resolve less well (measured 0.2 mm/s there, 1 µm/s after).
+    assert!(
+        dp < 1e-6 && dv < 1e-5 && dq < 1e-5,
+        "{dp} m, {dv} m/s, {dq} rad"
+    );
+    assert!(dv_start < 1e-3, "{dv_start} m/s in the first 20 ms");
+    // Encoders: at most one tick (1.5 mrad) where the two physics straddle a tick's edge.
+    assert!(
+        dth <= std::f64::consts::TAU / realistic::ENCODER_TICKS + 1e-9,
+        "{dth} rad"
+    );
+
+    // A latency of no whole number of steps (7.3 ms): the sample is the truth at its stamp,
+    // here against a 10 kHz simulator's (noise and encoders off); a straight line between the
+    // steps would be off by about h²/8 |a| ≈ 5 µm.
+    let sizes = Sizes {
+        state_latency: Some(0.0073),
+        ..Sizes::default()
+    };
+    let mut coarse = make(500.0, sizes, "noise,encoders");
+    let mut truth = make(10_000.0, Sizes::default(), "noise,encoders");
+    let (mut dp, mut dv, mut dq) = (0.0f64, 0.0f64, 0.0f64);
+    for k in 5..=250 {
+        let t = k as f64 * 0.002;
+        coarse.run_until(t);
+        let m = coarse.measurement().unwrap().clone();
+        assert!((t - m.stamp - 0.0073).abs() < 1e-9, "{}", m.stamp);
+        truth.run_until(m.stamp);
+        let tr = truth.truth();
+        assert!((tr.t - m.stamp).abs() < 1e-9);
+        dp = dp.max((tr.p0_in_world - m.p0_in_world).norm());
+        dv = dv.max((tr.v0_in_world - m.v0_in_world).norm());
+        dq = dq.max(tr.world_from_body.angle_to(&m.world_from_body));
+    }
+    assert!(
+        dp < 5e-7 && dv < 1e-4 && dq < 1e-5,
+        "{dp} m, {dv} m/s, {dq} rad"
     );
 }
 

@@ -165,7 +165,18 @@ pub fn sim_link_without(
 }
 
 /// The in-process simulated vehicle of any configuration (`sweep` sizes its imperfections).
+/// Its physics runs at [`SimConfig::FLIGHT_PHYSICS_RATE`] with the simulator's measured state,
+/// and at the IMU's 1 kHz through the motion-capture chain (its IMU samples the truth every
+/// millisecond); `config.physics_rate` is set accordingly.
 pub fn sim_link_with(vehicle: &Vehicle, config: SimConfig, state: StatePath) -> SimLink {
+    let physics_rate = match state {
+        StatePath::Sim => SimConfig::FLIGHT_PHYSICS_RATE,
+        StatePath::Mocap => crate::sim::realistic::IMU_RATE,
+    };
+    let config = SimConfig {
+        physics_rate,
+        ..config
+    };
     SimLink::with_state(vehicle, Sim::new(vehicle, config), state)
 }
 
