@@ -31,6 +31,8 @@ struct Cli {
     command: Option<Command>,
 }
 
+// Parsed once at start-up and matched at once: the size of its largest variant costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand, Debug)]
 enum Command {
     /// The ground station's window (also what a bare `pam-station` opens): design and preview

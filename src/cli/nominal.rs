@@ -137,7 +137,7 @@ pub fn run(args: NominalArgs) -> Result<(), Fail> {
             return;
         }
         written += 1;
-        if written % 4096 == 0 {
+        if written.is_multiple_of(4096) {
             bar.set(written);
         }
         line.clear();

@@ -27,7 +27,11 @@ pub fn run(args: ReplayArgs) -> Result<i32, Fail> {
     if let Some(out) = &args.out {
         super::refuse_overwrite("--out", out, &[args.record.clone(), text.clone()])?;
         if station::is_rrd(out) {
-            super::refuse_overwrite("--out", &station::text_record_path(out), &[text.clone()])?;
+            super::refuse_overwrite(
+                "--out",
+                &station::text_record_path(out),
+                std::slice::from_ref(&text),
+            )?;
         }
     }
     let mut setup = r.setup;

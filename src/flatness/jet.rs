@@ -6,7 +6,7 @@
 //! need for a protocentric vehicle; the non-protocentric nominal solves its implicit pitch on
 //! longer jets ([`HIGH_ORDER`], docs/flatness.md).
 
-use std::ops::{Add, AddAssign, Mul, Neg, Sub};
+use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
 
 /// Number of coefficients of a [`Jet`]: value plus derivatives 1 to 4.
 pub const ORDER: usize = 5;
@@ -150,21 +150,6 @@ impl<const N: usize> JetN<N> {
         JetN(r)
     }
 
-    /// The quotient `self / o` by the recurrence `q_k = (a_k − Σ_{j≥1} b_j q_{k−j}) / b_0`.
-    /// Infinite or NaN where `o.v() = 0`: callers check the denominator.
-    pub fn div(self, o: Self) -> Self {
-        let (a, b) = (&self.0, &o.0);
-        let mut q = [0.0; N];
-        for k in 0..N {
-            let mut r = a[k];
-            for j in 1..=k {
-                r -= b[j] * q[k - j];
-            }
-            q[k] = r / b[0];
-        }
-        JetN(q)
-    }
-
     /// `atan2(y, x)` as a jet: the value from `f64::atan2`, the rest from
     /// `θ' = (x y' − y x') / (x² + y²)` integrated term by term. Only the first N−1 coefficients
     /// of `y'` and `x'` are exact, which is what θ's N coefficients need.
@@ -179,7 +164,7 @@ impl<const N: usize> JetN<N> {
     /// assert!(theta.d(2).abs() < 1e-13);
     /// ```
     pub fn atan2(y: Self, x: Self) -> Self {
-        let rate = (x * y.derivative() - y * x.derivative()).div(x * x + y * y);
+        let rate = (x * y.derivative() - y * x.derivative()) / (x * x + y * y);
         let mut th = [0.0; N];
         th[0] = y.0[0].atan2(x.0[0]);
         for k in 1..N {
@@ -228,6 +213,24 @@ impl<const N: usize> Neg for JetN<N> {
     type Output = Self;
     fn neg(self) -> Self {
         self.scale(-1.0)
+    }
+}
+
+impl<const N: usize> Div for JetN<N> {
+    type Output = Self;
+    /// The quotient `self / o` by the recurrence `q_k = (a_k − Σ_{j≥1} b_j q_{k−j}) / b_0`.
+    /// Infinite or NaN where `o.v() = 0`: callers check the denominator.
+    fn div(self, o: Self) -> Self {
+        let (a, b) = (&self.0, &o.0);
+        let mut q = [0.0; N];
+        for k in 0..N {
+            let mut r = a[k];
+            for j in 1..=k {
+                r -= b[j] * q[k - j];
+            }
+            q[k] = r / b[0];
+        }
+        JetN(q)
     }
 }
 
@@ -285,7 +288,7 @@ mod tests {
         let x =
             JetN::<11>::from_derivatives([-2.0, 0.5, 0.0, 1.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
         // The quotient times the denominator is the numerator, to every order.
-        let back = y.div(x) * x;
+        let back = y / x * x;
         for k in 0..11 {
             assert!((back.0[k] - y.0[k]).abs() < 1e-14, "coefficient {k}");
         }

@@ -188,8 +188,8 @@ mod tests {
 
     fn record(dir: &Path, name: &str, ticks: u64, outcome: &str, pad: usize) -> PathBuf {
         let p = dir.join(format!("{name}.rec"));
-        let mut text = format!(
-            "# pam-station flight record, format 1\n# software: test\n# date: x\n# trajectory: c\n# duration_s: 1.0\n# feedforward: dynamic\n# vtol_rate_hz: 500.0\ntick,t\n"
+        let mut text = String::from(
+            "# pam-station flight record, format 1\n# software: test\n# date: x\n# trajectory: c\n# duration_s: 1.0\n# feedforward: dynamic\n# vtol_rate_hz: 500.0\ntick,t\n",
         );
         text.push_str(&"0,0.0\n".repeat(pad));
         if !outcome.is_empty() {

@@ -369,7 +369,7 @@ impl Sweep {
             } else if name == "trajectory.omega" {
                 Target::TrajectoryOmega
             } else if let Some((p, _, _)) = PARAMETERS.iter().find(|(p, _, _)| *p == name) {
-                Target::Sim(*p)
+                Target::Sim(p)
             } else {
                 return Err(bad(
                     file,

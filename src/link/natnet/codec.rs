@@ -763,7 +763,7 @@ mod tests {
                     // Skeletons, labeled markers, plates, devices: mostly none (their data is
                     // not generated), now and then a count with nothing behind it.
                     for _ in 0..4 {
-                        let n = if rng.next_u64() % 8 == 0 {
+                        let n = if rng.next_u64().is_multiple_of(8) {
                             count(&mut rng)
                         } else {
                             0
@@ -783,7 +783,7 @@ mod tests {
                     p.extend_from_slice(&n.to_le_bytes());
                     for _ in 0..n.clamp(0, 3) {
                         p.extend_from_slice(&((rng.next_u64() % 3) as i32).to_le_bytes());
-                        p.extend_from_slice(if rng.next_u64() % 2 == 0 {
+                        p.extend_from_slice(if rng.next_u64().is_multiple_of(2) {
                             b"pam\0"
                         } else {
                             b"wand\0"
@@ -800,7 +800,7 @@ mod tests {
                     p.extend_from_slice(&[3, 1, 0, 0]);
                     p.extend_from_slice(&[(rng.next_u64() % 6) as u8, 1, 0, 0]);
                     p.extend_from_slice(&(rng.next_u64() >> (rng.next_u64() % 64)).to_le_bytes());
-                    if rng.next_u64() % 2 == 0 {
+                    if rng.next_u64().is_multiple_of(2) {
                         p.extend_from_slice(&(rng.next_u64() as u16).to_le_bytes());
                         p.push(rng.next_u64() as u8);
                         p.extend_from_slice(&(rng.next_u64() as u32).to_le_bytes());

@@ -283,15 +283,17 @@ fn servo_readings_become_relative_joint_angles_on_the_loop_side() {
     assert!(link.arm_health().last_rx > -1.0 && !link.arm_health().lost);
 }
 
-/// The VTOL side over an in-memory port that says nothing, and the loop side of its slots.
-fn vtol_over_memory(
-    v: &Vehicle,
-) -> (
+/// What [`vtol_over_memory`] hands a test: the shared slots, an outbox, the VTOL's I/O side
+/// and the loop's link.
+type VtolOverMemory = (
     Arc<Mutex<IoSlots>>,
     Mutex<Outbox>,
     VtolIo<MemPort<Responder>>,
     SerialLink,
-) {
+);
+
+/// The VTOL side over an in-memory port that says nothing, and the loop side of its slots.
+fn vtol_over_memory(v: &Vehicle) -> VtolOverMemory {
     let slots = Arc::new(Mutex::new(IoSlots::default()));
     let io = VtolIo::new(MemPort::new(silent()), 4, None);
     let link = loop_side(v, &slots);
