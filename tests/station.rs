@@ -39,6 +39,7 @@ fn setup(task: &str, record: Option<std::path::PathBuf>) -> FlightSetup {
         station: None,
         without: String::new(),
         identified: None,
+        physics_rate_hz: None,
     };
     FlightSetup {
         site: station::load_site(None).expect("the lab site"),
@@ -285,10 +286,17 @@ fn a_record_replays_to_the_same_rows() {
 
     let r = station::replay::from_record(&rec, &original).expect("replayable");
     assert_eq!(r.schedule.len(), 3);
+    assert_eq!(
+        r.physics_rate_hz,
+        pam_station::sim::SimConfig::FLIGHT_PHYSICS_RATE
+    );
     let again = dir.join("again.rec");
+    let link = r
+        .connect(&r.setup.vehicle)
+        .expect("the record's vehicle")
+        .link;
     let mut setup = r.setup;
     setup.record = Some((again.clone(), r.meta.clone()));
-    let link = station::sim_link(&setup.vehicle, ModelKind::Realistic, 2, StatePath::Sim);
     let options = StartOptions {
         autostart: false,
         faults: r.faults,
@@ -298,6 +306,23 @@ fn a_record_replays_to_the_same_rows() {
     let second = station::fly(setup, r.mode, link, options).expect("replays");
     assert_eq!(first.report.ticks, second.report.ticks);
     let replayed = station::load_record(&again).expect("the replay's record");
+    assert_same_rows(&original, &replayed);
+    assert_eq!(replayed.events().len(), events.len());
+    // A record without its vehicle cannot be replayed: the field is named.
+    let bare = pam_station::telemetry::Record::default();
+    let e = station::replay::from_record(&rec, &bare)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("field `link`"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every column of two records the same, tick for tick, but the measured compute time.
+fn assert_same_rows(
+    original: &pam_station::telemetry::Record,
+    replayed: &pam_station::telemetry::Record,
+) {
     assert_eq!(original.columns, replayed.columns);
     assert_eq!(original.len(), replayed.len());
     for c in &original.columns {
@@ -326,14 +351,80 @@ fn a_record_replays_to_the_same_rows() {
             }
         }
     }
-    assert_eq!(replayed.events().len(), events.len());
-    // A record without its vehicle cannot be replayed: the field is named.
-    let bare = pam_station::telemetry::Record::default();
-    let e = station::replay::from_record(&rec, &bare)
+}
+
+/// A record from before the physics rate was written (those stepped at 1 kHz) replays at 1 kHz,
+/// to the same rows; flown at today's 500 Hz it would not be (micrometres apart), so the rate
+/// is what makes it exact. A rate the record's state path cannot fly is refused by name.
+#[test]
+fn an_older_record_replays_at_its_1_khz_physics() {
+    let dir = temp("replay-1khz");
+    let rec = dir.join("old.rec");
+    // The helper's record names (c) as its trajectory's text.
+    let mut s = setup("c", Some(rec.clone()));
+    if let Some((_, meta)) = s.record.as_mut() {
+        meta.model = Some(ModelKind::Realistic);
+        meta.seed = Some(3);
+        meta.physics_rate_hz = Some(1000.0);
+    }
+    let config = pam_station::sim::SimConfig::seeded(ModelKind::Realistic, 3);
+    let link = station::connect::sim_link_at(&s.vehicle, config, StatePath::Sim, 1000.0);
+    let options = StartOptions {
+        autostart: false,
+        schedule: vec![(0, OperatorCommand::Fly)],
+        ..StartOptions::default()
+    };
+    station::fly(s, FeedForwardMode::Dynamic, link, options).expect("flies");
+    // As an older record: without the key.
+    let text = std::fs::read_to_string(&rec).expect("the record");
+    assert!(text.contains("# physics_rate_hz: 1000.0\n"));
+    std::fs::write(&rec, text.replace("# physics_rate_hz: 1000.0\n", "")).expect("rewritten");
+    let original = station::load_record(&rec).expect("the record");
+    let replay = |rate: Option<f64>, name: &str| {
+        let mut r = station::replay::from_record(&rec, &original).expect("replayable");
+        assert_eq!(
+            r.physics_rate_hz, 1000.0,
+            "a record without the key stepped at 1 kHz"
+        );
+        if let Some(rate) = rate {
+            r.physics_rate_hz = rate;
+        }
+        let out = dir.join(name);
+        let link = r.connect(&r.setup.vehicle).expect("the vehicle").link;
+        let mut setup = r.setup;
+        setup.record = Some((out.clone(), r.meta.clone()));
+        let options = StartOptions {
+            autostart: false,
+            faults: r.faults,
+            schedule: r.schedule,
+            ..StartOptions::default()
+        };
+        station::fly(setup, r.mode, link, options).expect("replays");
+        station::load_record(&out).expect("the replay's record")
+    };
+    assert_same_rows(&original, &replay(None, "again.rec"));
+    let at_500 = replay(Some(500.0), "at-500.rec");
+    let (a, b) = (original.values("x0").unwrap(), at_500.values("x0").unwrap());
+    let gap = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(gap > 0.0 && gap < 1e-4, "x0 at 500 Hz differs by {gap} m");
+
+    // A rate that the mocap chain cannot fly at, named.
+    let bad = text
+        .replace("# state: sim\n", "# state: mocap\n")
+        .replace("# physics_rate_hz: 1000.0\n", "# physics_rate_hz: 500.0\n");
+    let record = pam_station::telemetry::read_record(&bad).expect("parses");
+    let e = station::replay::from_record(&rec, &record)
         .err()
         .expect("refused")
         .to_string();
-    assert!(e.contains("field `link`"), "{e}");
+    assert!(
+        e.contains("field `physics_rate_hz`") && e.contains("mocap"),
+        "{e}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -396,6 +396,7 @@ impl StationApp {
                 without: String::new(),
                 station: Some(tag.0.to_string()),
                 identified: identified.map(|u| (u.source.name.clone(), u.source.text.clone())),
+                physics_rate_hz: None,
             };
             (path, meta)
         });

@@ -435,6 +435,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                 identified: identified
                     .as_ref()
                     .map(|u| (u.source.name.clone(), u.source.text.clone())),
+                physics_rate_hz: None,
             };
             Some((path.clone(), meta))
         }

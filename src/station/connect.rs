@@ -164,15 +164,30 @@ pub fn sim_link_without(
     )
 }
 
-/// The in-process simulated vehicle of any configuration (`sweep` sizes its imperfections).
-/// Its physics runs at [`SimConfig::FLIGHT_PHYSICS_RATE`] with the simulator's measured state,
-/// and at the IMU's 1 kHz through the motion-capture chain (its IMU samples the truth every
-/// millisecond); `config.physics_rate` is set accordingly.
-pub fn sim_link_with(vehicle: &Vehicle, config: SimConfig, state: StatePath) -> SimLink {
-    let physics_rate = match state {
+/// The physics rate a simulated flight steps at [Hz]: [`SimConfig::FLIGHT_PHYSICS_RATE`] with
+/// the simulator's measured state, the IMU's 1 kHz through the motion-capture chain (its IMU
+/// samples the truth every millisecond). Records say which (`physics_rate_hz`).
+pub fn flight_physics_rate(state: StatePath) -> f64 {
+    match state {
         StatePath::Sim => SimConfig::FLIGHT_PHYSICS_RATE,
         StatePath::Mocap => crate::sim::realistic::IMU_RATE,
-    };
+    }
+}
+
+/// The in-process simulated vehicle of any configuration (`sweep` sizes its imperfections),
+/// at [`flight_physics_rate`] (`config.physics_rate` is set accordingly).
+pub fn sim_link_with(vehicle: &Vehicle, config: SimConfig, state: StatePath) -> SimLink {
+    sim_link_at(vehicle, config, state, flight_physics_rate(state))
+}
+
+/// [`sim_link_with`] at a given physics rate [Hz] (a replay flies its record's). Through the
+/// motion-capture chain the rate must be 1 kHz or more ([`SimLink::with_state`]).
+pub fn sim_link_at(
+    vehicle: &Vehicle,
+    config: SimConfig,
+    state: StatePath,
+    physics_rate: f64,
+) -> SimLink {
     let config = SimConfig {
         physics_rate,
         ..config

@@ -428,6 +428,7 @@ pub fn calibrate(
         station: Some("identify".into()),
         without: String::new(),
         identified: None,
+        physics_rate_hz: None,
     };
     let connected = connect(&choice, &vehicle, &joints)?;
     let setup = FlightSetup {

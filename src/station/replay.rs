@@ -31,6 +31,41 @@ pub struct Replay {
     pub thrust_estimator: bool,
     /// The lags the commands led (none for records from before the compensation existed).
     pub lag_compensation: crate::flight::LagCompensation,
+    /// The simulated vehicle's physics rate [Hz], the record's (1 kHz for records from before
+    /// the key existed, which stepped at 1 kHz).
+    pub physics_rate_hz: f64,
+}
+
+/// The physics rate of records without `physics_rate_hz` [Hz].
+pub const PHYSICS_RATE_BEFORE: f64 = 1000.0;
+
+impl Replay {
+    /// Opens the simulated vehicle the record flew: its model, seed, state path, imperfections
+    /// and physics rate.
+    pub fn connect(&self, vehicle: &Vehicle) -> Result<super::Connected, StationError> {
+        let LinkChoice::Sim {
+            model,
+            seed,
+            state,
+            without,
+        } = self.choice
+        else {
+            return super::connect(&self.choice, vehicle, &[]);
+        };
+        let config = crate::sim::SimConfig {
+            without,
+            ..crate::sim::SimConfig::seeded(model, seed)
+        };
+        let link = super::connect::sim_link_at(vehicle, config, state, self.physics_rate_hz);
+        let estimator = link
+            .estimator_status()
+            .map(crate::link::estimator::EstimatorMonitor::in_process);
+        Ok(super::Connected {
+            link: super::AnyLink::Sim(Box::new(link)),
+            warnings: Vec::new(),
+            estimator,
+        })
+    }
 }
 
 fn bad(path: &std::path::Path, field: &str, why: impl std::fmt::Display) -> StationError {
@@ -208,6 +243,30 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
             ))
         }
     };
+    let physics_rate_hz = match record.meta(key::PHYSICS_RATE) {
+        None => PHYSICS_RATE_BEFORE,
+        Some(v) => {
+            let r: f64 = v
+                .parse()
+                .map_err(|_| bad(path, key::PHYSICS_RATE, format!("`{v}` is not a number")))?;
+            // Through the mocap chain the IMU samples the truth every millisecond.
+            let least = match state {
+                StatePath::Sim => 100.0,
+                StatePath::Mocap => crate::sim::realistic::IMU_RATE,
+            };
+            if !(least..=100_000.0).contains(&r) {
+                return Err(bad(
+                    path,
+                    key::PHYSICS_RATE,
+                    format!(
+                        "{r} Hz is outside {least}–100000 Hz for state `{}`",
+                        state.as_str()
+                    ),
+                ));
+            }
+            r
+        }
+    };
     let mut schedule = Vec::new();
     let mut current = gains.clone();
     for e in record.events() {
@@ -259,6 +318,7 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         station: Some(format!("replay of {}", path.display())),
         without: without.names(),
         identified,
+        physics_rate_hz: Some(physics_rate_hz),
     };
     Ok(Replay {
         meta,
@@ -284,5 +344,6 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         schedule,
         thrust_estimator,
         lag_compensation,
+        physics_rate_hz,
     })
 }

@@ -151,6 +151,9 @@ pub struct RecordMeta {
     /// identify`): its name and text; `None` when it flew the vehicle file's values (the record
     /// then says `identified_file: none`).
     pub identified: Option<(String, String)>,
+    /// The simulated vehicle's physics rate [Hz]; `None`: the flight's default for its state
+    /// path ([`super::connect::flight_physics_rate`]). Written for simulated flights only.
+    pub physics_rate_hz: Option<f64>,
 }
 
 /// The metadata keys, as written in a record.
@@ -178,6 +181,9 @@ pub mod key {
     /// `none`, `all` or the parts (`servo,rotor,latency`) the commands led (absent in older
     /// records, which flew without it).
     pub const LAG_COMPENSATION: &str = "lag_compensation";
+    /// The simulated vehicle's physics rate [Hz] (absent in older records, which stepped at
+    /// 1 kHz).
+    pub const PHYSICS_RATE: &str = "physics_rate_hz";
     pub const IDENTIFIED_FILE: &str = "identified_file";
     pub const IDENTIFIED: &str = "identified";
     /// Written by the record writer itself.
@@ -252,6 +258,12 @@ impl RecordMeta {
             (key::TRAJECTORY_FILE, self.trajectory_file.clone()),
             (key::TRAJECTORY_TEXT, self.trajectory_text.clone()),
         ];
+        if self.link == LinkKind::Sim {
+            let rate = self
+                .physics_rate_hz
+                .unwrap_or_else(|| super::connect::flight_physics_rate(self.state));
+            p.push((key::PHYSICS_RATE, format!("{rate:?}")));
+        }
         if let Some(s) = &self.station {
             p.push((key::STATION, s.clone()));
         }
@@ -341,6 +353,7 @@ mod tests {
             station: None,
             without: String::new(),
             identified: None,
+            physics_rate_hz: None,
         };
         let pairs = meta.pairs();
         assert_eq!(pairs[0], ("trajectory", "c".to_string()));
@@ -371,6 +384,15 @@ mod tests {
         let p = hw.pairs();
         assert_eq!(p[4].1, "hardware");
         assert_eq!(p[5].1, "-");
+        // The physics rate: a simulated flight's (1 kHz through the mocap chain), none for
+        // hardware.
+        let rate = |p: &[(&str, String)]| {
+            p.iter()
+                .find(|(k, _)| *k == key::PHYSICS_RATE)
+                .map(|(_, v)| v.clone())
+        };
+        assert_eq!(rate(&pairs).as_deref(), Some("1000.0"));
+        assert_eq!(rate(&p), None);
     }
 
     #[test]
