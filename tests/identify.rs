@@ -25,6 +25,7 @@ fn calibrate(model: ModelKind, seed: u64) -> CalibrationOutcome {
             seed,
             state: StatePath::Sim,
             without: Imperfections::default(),
+            physics_rate: None,
         },
         joints: Vec::new(),
         record: None,

@@ -287,25 +287,11 @@ fn a_record_replays_to_the_same_rows() {
     let r = station::replay::from_record(&rec, &original).expect("replayable");
     assert_eq!(r.schedule.len(), 3);
     assert_eq!(
-        r.physics_rate_hz,
+        physics_rate(&r),
         pam_station::sim::SimConfig::FLIGHT_PHYSICS_RATE
     );
-    let again = dir.join("again.rec");
-    let link = r
-        .connect(&r.setup.vehicle)
-        .expect("the record's vehicle")
-        .link;
-    let mut setup = r.setup;
-    setup.record = Some((again.clone(), r.meta.clone()));
-    let options = StartOptions {
-        autostart: false,
-        faults: r.faults,
-        schedule: r.schedule,
-        ..StartOptions::default()
-    };
-    let second = station::fly(setup, r.mode, link, options).expect("replays");
-    assert_eq!(first.report.ticks, second.report.ticks);
-    let replayed = station::load_record(&again).expect("the replay's record");
+    let (ticks, replayed) = fly_replay(r, &dir.join("again.rec"));
+    assert_eq!(first.report.ticks, ticks);
     assert_same_rows(&original, &replayed);
     assert_eq!(replayed.events().len(), events.len());
     // A record without its vehicle cannot be replayed: the field is named.
@@ -316,6 +302,38 @@ fn a_record_replays_to_the_same_rows() {
         .to_string();
     assert!(e.contains("field `link`"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The physics rate a replay's simulated vehicle steps at [Hz].
+fn physics_rate(r: &station::replay::Replay) -> f64 {
+    match r.choice {
+        station::LinkChoice::Sim {
+            physics_rate: Some(rate),
+            ..
+        } => rate,
+        _ => panic!("a replay flies the simulated vehicle at its record's rate"),
+    }
+}
+
+/// Flies a replay on its link into the record `out`: its ticks and that record.
+fn fly_replay(
+    r: station::replay::Replay,
+    out: &std::path::Path,
+) -> (u64, pam_station::telemetry::Record) {
+    let mut setup = r.setup;
+    setup.record = Some((out.to_path_buf(), r.meta.clone()));
+    let link = station::connect(&r.choice, &setup.vehicle, &[])
+        .expect("the record's vehicle")
+        .link;
+    let options = StartOptions {
+        autostart: false,
+        faults: r.faults,
+        schedule: r.schedule,
+        ..StartOptions::default()
+    };
+    let done = station::fly(setup, r.mode, link, options).expect("replays");
+    let record = station::load_record(out).expect("the replay's record");
+    (done.report.ticks, record)
 }
 
 /// Every column of two records the same, tick for tick, but the measured compute time.
@@ -383,24 +401,14 @@ fn an_older_record_replays_at_its_1_khz_physics() {
     let replay = |rate: Option<f64>, name: &str| {
         let mut r = station::replay::from_record(&rec, &original).expect("replayable");
         assert_eq!(
-            r.physics_rate_hz, 1000.0,
+            physics_rate(&r),
+            1000.0,
             "a record without the key stepped at 1 kHz"
         );
-        if let Some(rate) = rate {
-            r.physics_rate_hz = rate;
+        if let (Some(rate), station::LinkChoice::Sim { physics_rate, .. }) = (rate, &mut r.choice) {
+            *physics_rate = Some(rate);
         }
-        let out = dir.join(name);
-        let link = r.connect(&r.setup.vehicle).expect("the vehicle").link;
-        let mut setup = r.setup;
-        setup.record = Some((out.clone(), r.meta.clone()));
-        let options = StartOptions {
-            autostart: false,
-            faults: r.faults,
-            schedule: r.schedule,
-            ..StartOptions::default()
-        };
-        station::fly(setup, r.mode, link, options).expect("replays");
-        station::load_record(&out).expect("the replay's record")
+        fly_replay(r, &dir.join(name)).1
     };
     assert_same_rows(&original, &replay(None, "again.rec"));
     let at_500 = replay(Some(500.0), "at-500.rec");

@@ -206,6 +206,7 @@ impl StationApp {
             seed: 1,
             state: StatePath::Mocap,
             without: pam_station::sim::Imperfections::default(),
+            physics_rate: None,
         });
         session.set_calibration(station::load_calibration(
             None,

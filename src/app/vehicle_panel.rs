@@ -133,6 +133,7 @@ impl VehiclePanel {
         } else {
             LinkChoice::Sim {
                 without: pam_station::sim::Imperfections::default(),
+                physics_rate: None,
                 model: self.model,
                 seed: self.seed,
                 state: if self.sim_mocap {

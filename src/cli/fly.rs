@@ -364,6 +364,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             seed: args.seed,
             state: args.state,
             without,
+            physics_rate: None,
         },
         LinkArg::Serial => {
             let mocap = match args.state {
@@ -651,6 +652,7 @@ fn three_ways(
         seed: 1,
         state: args.state,
         without: Imperfections::default(),
+        physics_rate: None,
     }
     .lag_compensation();
     let seeds = station::compare::seeds(model);

@@ -73,6 +73,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
             seed: args.seed,
             state: StatePath::Sim,
             without: Imperfections::default(),
+            physics_rate: None,
         },
         super::fly::LinkArg::Serial => {
             let (Some(vtol), Some(arm)) = (args.vtol.clone(), args.arm.clone()) else {

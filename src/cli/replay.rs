@@ -34,9 +34,9 @@ pub fn run(args: ReplayArgs) -> Result<i32, Fail> {
             )?;
         }
     }
-    let connected = r.connect(&r.setup.vehicle)?;
     let mut setup = r.setup;
     setup.record = args.out.clone().map(|p| (p, r.meta.clone()));
+    let connected = station::connect(&r.choice, &setup.vehicle, &[])?;
     let name = setup.task.name.clone();
     let model = match &r.choice {
         station::LinkChoice::Sim { model, .. } => model.as_str(),

@@ -65,7 +65,8 @@ impl SimLink {
 
     /// The simulator with the base state from `state`. With [`StatePath::Mocap`] the
     /// simulator must step at 1 kHz or finer: the chain's IMU samples its truth every
-    /// millisecond (`station::connect::sim_link_with` sees to it).
+    /// millisecond (`station::connect::flight_physics_rate` gives it that; a replay checks
+    /// its record's rate).
     pub fn with_state(vehicle: &Vehicle, sim: Sim, state: StatePath) -> Self {
         let chain = (state == StatePath::Mocap)
             .then(|| Box::new(Chain::new(sim.config().seed, sim.truth(), sim.time())));

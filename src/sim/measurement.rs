@@ -102,15 +102,9 @@ impl Sim {
         self.ring_head = (self.ring_head + 1) % self.ring.len();
         let realistic = self.config.model == ModelKind::Realistic;
         {
-            let xs = if self.dense.is_some() {
-                &self.xd
-            } else {
-                &self.x
-            };
-            let (q, v0_in_world) = if self.dense.is_some() {
-                pose_of(xs)
-            } else {
-                (tr.world_from_body, tr.v0_in_world)
+            let (xs, (q, v0_in_world)) = match self.dense {
+                Some(_) => (&self.xd, pose_of(&self.xd)),
+                None => (&self.x, (tr.world_from_body, tr.v0_in_world)),
             };
             let m = &mut self.ring[self.ring_head];
             m.stamp = tr.t - self.sample_lag;

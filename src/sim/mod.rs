@@ -253,7 +253,6 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
-    /// `model` with `seed`, at the default rate and gravity.
     /// The physics rate of a simulated flight [Hz]: the propellers' command rate (500 Hz), so
     /// that every command holds for whole steps. The frozen models keep their 1 kHz measured
     /// state with its 5 ms latency (CONVENTIONS §5): each sample falls inside a step and is
@@ -261,6 +260,7 @@ impl SimConfig {
     /// 1 kHz instead, since its IMU samples the truth every millisecond.
     pub const FLIGHT_PHYSICS_RATE: f64 = 500.0;
 
+    /// `model` with `seed`, at the default rate and gravity.
     pub fn seeded(model: ModelKind, seed: u64) -> Self {
         Self {
             model,

@@ -24,6 +24,9 @@ pub enum LinkChoice {
         state: StatePath,
         /// The realistic model's imperfections switched off (`--without`, `--only`).
         without: Imperfections,
+        /// The physics rate [Hz]; `None`: [`flight_physics_rate`] for `state` (a replay flies
+        /// its record's).
+        physics_rate: Option<f64>,
     },
     /// The hardware (or the HIL simulator) over two serial ports; the state from the vehicle's
     /// own stream (`None`), or from motion capture fused with the IMU by the station.
@@ -208,8 +211,14 @@ pub fn connect(
             seed,
             state,
             without,
+            physics_rate,
         } => {
-            let link = sim_link_without(vehicle, *model, *seed, *state, *without);
+            let config = SimConfig {
+                without: *without,
+                ..SimConfig::seeded(*model, *seed)
+            };
+            let rate = physics_rate.unwrap_or_else(|| flight_physics_rate(*state));
+            let link = sim_link_at(vehicle, config, *state, rate);
             let estimator = link.estimator_status().map(EstimatorMonitor::in_process);
             Ok(Connected {
                 link: AnyLink::Sim(Box::new(link)),

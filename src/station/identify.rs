@@ -714,6 +714,7 @@ pub fn identify_seeds(
                     seed,
                     state,
                     without: Imperfections::default(),
+                    physics_rate: None,
                 },
                 joints: Vec::new(),
                 task: task.clone(),

@@ -31,42 +31,10 @@ pub struct Replay {
     pub thrust_estimator: bool,
     /// The lags the commands led (none for records from before the compensation existed).
     pub lag_compensation: crate::flight::LagCompensation,
-    /// The simulated vehicle's physics rate [Hz], the record's (1 kHz for records from before
-    /// the key existed, which stepped at 1 kHz).
-    pub physics_rate_hz: f64,
 }
 
 /// The physics rate of records without `physics_rate_hz` [Hz].
 pub const PHYSICS_RATE_BEFORE: f64 = 1000.0;
-
-impl Replay {
-    /// Opens the simulated vehicle the record flew: its model, seed, state path, imperfections
-    /// and physics rate.
-    pub fn connect(&self, vehicle: &Vehicle) -> Result<super::Connected, StationError> {
-        let LinkChoice::Sim {
-            model,
-            seed,
-            state,
-            without,
-        } = self.choice
-        else {
-            return super::connect(&self.choice, vehicle, &[]);
-        };
-        let config = crate::sim::SimConfig {
-            without,
-            ..crate::sim::SimConfig::seeded(model, seed)
-        };
-        let link = super::connect::sim_link_at(vehicle, config, state, self.physics_rate_hz);
-        let estimator = link
-            .estimator_status()
-            .map(crate::link::estimator::EstimatorMonitor::in_process);
-        Ok(super::Connected {
-            link: super::AnyLink::Sim(Box::new(link)),
-            warnings: Vec::new(),
-            estimator,
-        })
-    }
-}
 
 fn bad(path: &std::path::Path, field: &str, why: impl std::fmt::Display) -> StationError {
     StationError::BadInput(format!("{}: field `{field}`: {why}", path.display()))
@@ -339,11 +307,11 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
             seed,
             state,
             without,
+            physics_rate: Some(physics_rate_hz),
         },
         faults,
         schedule,
         thrust_estimator,
         lag_compensation,
-        physics_rate_hz,
     })
 }
