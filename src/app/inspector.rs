@@ -688,6 +688,9 @@ fn plots_ui(ui: &mut Ui, ins: &mut Inspector) {
         Plot::new(format!("inspect-plot-{name}"))
             .legend(super::legend())
             .link_axis(group, [true, false])
+            .x_axis_formatter(super::tick_label)
+            .y_axis_formatter(super::tick_label)
+            .allow_scroll(false)
             .x_axis_label(if align {
                 "t − task start [s]"
             } else {

@@ -110,6 +110,21 @@ pub fn y_range(lines: &[&[[f64; 2]]], min: MinSpan) -> Option<(f64, f64)> {
     Some((mid - half, mid + half))
 }
 
+/// Height of one legend row, and the legend's margins [points] (small text).
+const LEGEND_ROW: f64 = 13.0;
+const LEGEND_MARGIN: f64 = 12.0;
+
+/// The top of a y range `lo..hi` that leaves room for a legend of `entries` rows at the top
+/// of a plot `height` points tall, so that the legend never sits on the data (at most 60 % of
+/// the plot goes to it).
+pub fn legend_headroom(lo: f64, hi: f64, entries: usize, height: f32) -> f64 {
+    if entries == 0 {
+        return hi;
+    }
+    let f = ((entries as f64 * LEGEND_ROW + LEGEND_MARGIN) / f64::from(height.max(1.0))).min(0.6);
+    lo + (hi - lo) / (1.0 - f)
+}
+
 /// One live plot: its lines, horizontal marks, at least `span` tall, its x axis shared with
 /// every other live plot, its legend shown or not.
 #[allow(clippy::too_many_arguments)]
@@ -124,22 +139,24 @@ fn live_plot(
     lines: Vec<Series>,
     hlines: Vec<HLine>,
 ) {
-    let mut plot = egui_plot::Plot::new(id.to_string())
-        .height(height)
-        .link_axis(group, [true, false])
-        .x_axis_label("t [s]")
-        .y_axis_label(y.to_string())
+    // Ticks at 1, 5, 25… (and 0.2, 0.04…): short plots still get three or four labels.
+    let mut plot = super::time_plot(id, y, height, group)
         .y_axis_min_width(36.0)
-        // Ticks at 1, 5, 25… (and 0.2, 0.04…): short plots still get three or four labels.
-        .x_grid_spacer(egui_plot::log_grid_spacer(5))
-        .y_grid_spacer(egui_plot::log_grid_spacer(5))
         .auto_bounds([true, true]);
     if legends {
         plot = plot.legend(super::legend());
     }
     let points: Vec<&[[f64; 2]]> = lines.iter().map(|l| l.points.as_slice()).collect();
     if let Some((lo, hi)) = y_range(&points, span) {
-        plot = plot.include_y(lo).include_y(hi);
+        // The legend sits in the plot's top rows: the data stays below it.
+        let entries = if legends {
+            lines.len() + hlines.len()
+        } else {
+            0
+        };
+        plot = plot
+            .include_y(lo)
+            .include_y(legend_headroom(lo, hi, entries, height));
     }
     plot.show(ui, |pu| {
         for l in lines {
@@ -284,15 +301,13 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
         let mut rotors: Vec<Series> = (0..r)
             .map(|k| series(&format!("f_{} [N]", k + 1), &data, move |s| s.thrust[k]))
             .collect();
-        // Saturation drawn on the thrust axis: a thick mark at the limit while it lasts.
+        // Saturation drawn on the thrust axis: a thick mark at the limit a rotor is at, while
+        // it lasts and the controller flies (on the ground the rotors idle by design).
         let max = vehicle.rotors.thrust_max;
+        let min = vehicle.rotors.thrust_min;
         rotors.push(
             series("saturated (at the limit)", &data, move |s| {
-                if s.saturation.saturated() || s.saturation.any_rotor_at_limit {
-                    max
-                } else {
-                    f64::NAN
-                }
+                saturation_mark(s, r, min, max)
             })
             .color(red)
             .width(4.0),
@@ -337,9 +352,71 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
     });
 }
 
+/// Where the saturation mark goes for sample `s`: at the limit (max, else min) that one of
+/// its `r` rotors is at while the controller flies; NaN (no mark) otherwise.
+fn saturation_mark(s: &Sample, r: usize, min: f64, max: f64) -> f64 {
+    let tol = 1e-6 * max.abs().max(1.0);
+    let thrust = &s.thrust[..r.min(s.thrust.len())];
+    if !s.phase.airborne_control() {
+        f64::NAN
+    } else if thrust.iter().any(|f| *f >= max - tol) {
+        max
+    } else if thrust.iter().any(|f| *f <= min + tol) {
+        min
+    } else {
+        f64::NAN
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Tick labels at a 0.05 step read 0.05 apart, and zero never reads "-0".
+    #[test]
+    fn tick_labels_never_repeat_and_zero_has_no_sign() {
+        let label = |value: f64, step_size: f64| {
+            super::super::tick_label(egui_plot::GridMark { value, step_size }, &(0.0..=1.0))
+        };
+        let ticks: Vec<String> = [0.0, -0.05, -0.1, -0.15]
+            .iter()
+            .map(|v| label(*v, 0.05))
+            .collect();
+        assert_eq!(ticks, ["0.00", "-0.05", "-0.10", "-0.15"]);
+        assert_eq!(label(-1e-17, 0.1), "0.0");
+        assert_eq!(label(-0.0, 1.0), "0");
+        assert_eq!(label(25.0, 25.0), "25");
+    }
+
+    /// The legend's rows get their share of the plot: 5 rows on 200 points take 0.385 of it.
+    #[test]
+    fn the_legend_headroom_keeps_the_data_below_the_legend() {
+        let hi = legend_headroom(0.0, 1.0, 5, 200.0);
+        let f = (5.0 * LEGEND_ROW + LEGEND_MARGIN) / 200.0;
+        assert!((1.0 / hi - (1.0 - f)).abs() < 1e-12, "{hi}");
+        assert_eq!(legend_headroom(0.0, 1.0, 0, 200.0), 1.0);
+        // Never more than 60 % of the plot.
+        assert!((legend_headroom(0.0, 1.0, 100, 100.0) - 2.5).abs() < 1e-12);
+    }
+
+    /// Issue 30: after touchdown the rotors idle at 3.65 N and no mark is drawn at the limit;
+    /// in flight the mark sits at the limit the rotor is at.
+    #[test]
+    fn saturation_mark_only_at_the_limit_a_rotor_is_at_in_flight() {
+        use pam_station::flatness::SegmentKind;
+        use pam_station::flight::Phase;
+        let mut s = Sample::empty();
+        s.thrust[..4].copy_from_slice(&[3.65; 4]);
+        s.saturation.kept[0] = 0.5;
+        s.phase = Phase::Disarmed;
+        assert!(saturation_mark(&s, 4, 0.2, 5.26).is_nan());
+        s.phase = Phase::Plan(SegmentKind::Task);
+        assert!(saturation_mark(&s, 4, 0.2, 5.26).is_nan());
+        s.thrust[2] = 5.26;
+        assert_eq!(saturation_mark(&s, 4, 0.2, 5.26), 5.26);
+        s.thrust[2] = 0.2;
+        assert_eq!(saturation_mark(&s, 4, 0.2, 5.26), 0.2);
+    }
 
     /// A tenth of a degree of quantisation shows on a 2° axis; a large swing keeps its range.
     #[test]

@@ -66,14 +66,18 @@ pub struct GuiArgs {
     /// ~/.local/share/pam-station/flights].
     #[arg(long, value_name = "DIR")]
     pub flights: Option<PathBuf>,
-    /// Arm, take off and start the task as soon as the simulated vehicle is ready (for demos and
-    /// screenshots); the operator still lands, or the plan does.
-    #[arg(long)]
-    pub fly_on_start: bool,
-    /// Close the window after this many seconds (for measurements).
+    /// The demo, and the only flag that commands a flight: as soon as the simulated vehicle is
+    /// ready, arm, take off and start the loaded task, each command sent once; the plan then
+    /// hovers, folds, lands and disarms by itself. Simulated link only (a serial link is never
+    /// armed by a flag). Kill and every flight button work as usual.
+    #[arg(long, alias = "fly-on-start")]
+    pub demo: bool,
+    /// Close the window after this many seconds (for measurements). It commands nothing by
+    /// itself: a flight still running at the deadline is landed (or disarmed on the ground), and
+    /// the window closes once the loop has disarmed and the record's summary is written.
     #[arg(long, value_name = "S")]
     pub exit_after: Option<f64>,
-    /// On exit, print the frame-time statistics as JSON on standard output.
+    /// On exit, print the frame-time statistics as JSON on standard output. It commands nothing.
     #[arg(long)]
     pub frame_report: bool,
 }
@@ -85,8 +89,20 @@ pub enum Tab {
     Inspect,
 }
 
+/// What `--demo` sends next: each command once, in this order, when the loop can take it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DemoStep {
+    Arm,
+    TakeOff,
+    StartTask,
+    Done,
+}
+
 /// How often an idle window over the simulated vehicle repaints with no input [ms].
 pub const IDLE_REPAINT_MS: u64 = 2000;
+
+/// Why Arm waits a moment after a gain edit on the ground.
+pub const GAIN_BOUNDS_PENDING: &str = "computing the gains' stable intervals…";
 
 /// Why Arm is disabled while the last flight's alarm is not acknowledged.
 pub const ACKNOWLEDGE_FIRST: &str = "acknowledge the last flight's failsafe first";
@@ -131,8 +147,14 @@ pub struct StationApp {
     pub stall_next_frame: Option<Duration>,
     pub viewer_url: String,
     pub viewer_message: Option<(bool, String)>,
-    fly_on_start: bool,
+    /// `--demo`: the next command the demo sends, once each.
+    demo: Option<DemoStep>,
     exit_at: Option<Instant>,
+    /// The window is closing (the deadline, or a second close): it landed the flight and waits
+    /// for the loop to disarm and the record to be finished, then closes.
+    closing: bool,
+    /// The closing's Land reached the loop.
+    land_sent: bool,
     pub frame_report: bool,
     /// Set when a kill was sent (for the banner and tests).
     pub killed_at: Option<Instant>,
@@ -141,16 +163,43 @@ pub struct StationApp {
     retention_at: u64,
 }
 
-/// A plot over time [s] of `height`, its x axis linked to the others of `group`.
+/// A plot over time [s] of `height`, its x axis linked to the others of `group`, without a
+/// legend (add [`legend`]). The mouse
+/// wheel scrolls the page, not the plot (drag to pan, Ctrl + wheel to zoom, double-click to
+/// reset).
 pub fn time_plot(id: &str, y: &str, height: f32, group: egui::Id) -> egui_plot::Plot<'static> {
     egui_plot::Plot::new(id.to_string())
         .height(height)
-        .legend(legend())
         .link_axis(group, [true, false])
         .x_axis_label("t [s]")
         .y_axis_label(y.to_string())
         .x_grid_spacer(egui_plot::log_grid_spacer(5))
         .y_grid_spacer(egui_plot::log_grid_spacer(5))
+        .x_axis_formatter(tick_label)
+        .y_axis_formatter(tick_label)
+        .allow_scroll(false)
+}
+
+/// A tick's label with as many decimals as its grid step needs, so that neighbouring ticks
+/// never read alike ("0, -0.0, -0.1, -0.1"), and never "-0".
+pub fn tick_label(mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>) -> String {
+    let step = mark.step_size.abs();
+    let decimals = if step > 0.0 && step.is_finite() {
+        (-step.log10().floor()).clamp(0.0, 12.0) as usize
+    } else {
+        0
+    };
+    // A tick at zero computed as -1e-17 reads 0.
+    let v = if mark.value.abs() < 1e-9 * step.max(f64::MIN_POSITIVE) {
+        0.0
+    } else {
+        mark.value
+    };
+    let text = format!("{v:.decimals$}");
+    match text.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => text,
+    }
 }
 
 /// The plots' legend: small, top left, see-through.
@@ -232,7 +281,9 @@ impl StationApp {
             stall_next_frame: None,
             viewer_url: pam_station::telemetry::LOOPBACK_VIEWER.into(),
             viewer_message: None,
-            fly_on_start: args.fly_on_start,
+            demo: args.demo.then_some(DemoStep::Arm),
+            closing: false,
+            land_sent: false,
             exit_at: args
                 .exit_after
                 .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0))),
@@ -431,6 +482,9 @@ impl StationApp {
         if self.session.verdict.checked_at.is_none() && why.is_empty() {
             why.push("checking…".into());
         }
+        if why.is_empty() && !self.gain_bounds_ready() {
+            why.push(GAIN_BOUNDS_PENDING.into());
+        }
         why
     }
 
@@ -455,10 +509,18 @@ impl StationApp {
         });
     }
 
+    /// True when the gains being edited have their stable intervals (or none exist): a flight
+    /// is armed only then, so that every gain edited in it is bounded by its interval.
+    pub fn gain_bounds_ready(&self) -> bool {
+        self.tuning.margins.bounds_ready(&self.tuning.edit)
+    }
+
     /// Why the calibration flight cannot be armed now; `None`: it can.
     pub fn calibration_blocker(&self) -> Option<String> {
         if self.session.is_flying() {
             Some("a flight is running".into())
+        } else if !self.gain_bounds_ready() {
+            Some(GAIN_BOUNDS_PENDING.into())
         } else if self.session.alarm.is_some() {
             Some(ACKNOWLEDGE_FIRST.into())
         } else if !self.session.is_connected() {
@@ -726,6 +788,99 @@ impl StationApp {
         }
     }
 
+    /// `--demo`: arms, takes off and starts the task, each command sent once and only when the
+    /// loop can take it (the task starts from the unfold's hold). Nothing else ever commands a
+    /// flight but the operator.
+    fn demo_ui(&mut self) {
+        use pam_station::flatness::SegmentKind;
+        use pam_station::flight::Phase;
+        let Some(step) = self.demo else {
+            return;
+        };
+        let phase = self
+            .session
+            .latest
+            .filter(|_| self.session.is_flying())
+            .map(|s| s.phase);
+        let next = match step {
+            DemoStep::Arm if self.closing => DemoStep::Done,
+            DemoStep::Arm if !self.session.is_flying() && self.not_ready().is_empty() => {
+                if !matches!(self.session.choice, LinkChoice::Sim { .. }) {
+                    self.flight.message =
+                        Some("--demo flies the simulated vehicle only: arm by hand".into());
+                    DemoStep::Done
+                } else {
+                    self.arm();
+                    if self.session.is_flying() {
+                        DemoStep::TakeOff
+                    } else {
+                        DemoStep::Done
+                    }
+                }
+            }
+            DemoStep::TakeOff if phase == Some(Phase::Armed) => {
+                if self.session.send(OperatorCommand::TakeOff) {
+                    DemoStep::StartTask
+                } else {
+                    step
+                }
+            }
+            DemoStep::StartTask if phase == Some(Phase::Plan(SegmentKind::Unfold)) => {
+                if self.session.send(OperatorCommand::StartTask) {
+                    DemoStep::Done
+                } else {
+                    step
+                }
+            }
+            // The flight ended (a kill, a failsafe) before the demo's next step: it is over.
+            DemoStep::TakeOff | DemoStep::StartTask if !self.session.is_flying() => DemoStep::Done,
+            _ => step,
+        };
+        self.demo = (next != DemoStep::Done).then_some(next);
+    }
+
+    /// Closing: the window never exits with a flight running. A close request in flight (the
+    /// operator's first one is refused with a word; `--exit-after`'s deadline is not) lands the
+    /// vehicle, or disarms it on the ground, once; the window then closes when the loop has
+    /// disarmed and the record is finished, its summary written.
+    fn close_ui(&mut self, ctx: &egui::Context) {
+        let requested = ctx.input(|i| i.viewport().close_requested());
+        let deadline = self.exit_at.is_some_and(|t| Instant::now() >= t);
+        let flying = self.session.is_flying();
+        if requested && flying {
+            ctx.send_viewport_cmd(egui::ViewportCommand::CancelClose);
+            if !self.close_warned && !deadline && !self.closing {
+                self.close_warned = true;
+                self.flight.message = Some(
+                    "A flight is in progress: land and disarm before closing. Closing again lands the vehicle, and the window closes once it has disarmed."
+                        .into(),
+                );
+                return;
+            }
+        }
+        if (requested || deadline) && !self.closing {
+            self.closing = true;
+            if flying {
+                self.flight.message = Some(
+                    "Closing: landing; the window closes once the vehicle has disarmed.".into(),
+                );
+            }
+        }
+        if !self.closing {
+            return;
+        }
+        if flying {
+            // Land once (a full command queue is asked again next frame), then keep polling
+            // the loop while it lands.
+            if !self.land_sent {
+                self.land_sent = self.session.send(OperatorCommand::Land);
+            }
+            ctx.request_repaint_after(Duration::from_millis(50));
+        } else {
+            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        }
+    }
+
     /// One frame of the whole window.
     pub fn ui(&mut self, ui: &mut Ui) {
         let started = Instant::now();
@@ -747,13 +902,12 @@ impl StationApp {
             self.inspector.apply_retention(None);
             self.inspector.refresh_recent(true);
         }
+        // The gains' analysis and stable intervals, whatever tab is open.
+        self.tuning.update_margins(&self.session, &self.vehicle);
         let setup = self.setup(false);
         let plant = self.identified.is_some().then_some(&self.vehicle);
         self.session.check(&setup, self.tuning.mode, plant, false);
-        if self.fly_on_start && !self.session.is_flying() && self.not_ready().is_empty() {
-            self.fly_on_start = false;
-            self.arm();
-        }
+        self.demo_ui();
         // The answer to Arm is true while the rotors spool up, not for the rest of the flight.
         if self.flight.message.as_deref() == Some(ARMED_MESSAGE)
             && self.session.is_flying()
@@ -764,25 +918,6 @@ impl StationApp {
         {
             self.flight.message = None;
         }
-        if self.session.is_flying() {
-            if let Some(s) = self.session.latest {
-                use pam_station::flatness::SegmentKind;
-                use pam_station::flight::Phase;
-                // --fly-on-start: take off and start as soon as the loop allows.
-                if self.exit_at.is_some() || self.frame_report {
-                    match s.phase {
-                        Phase::Armed => {
-                            self.session.send(OperatorCommand::TakeOff);
-                        }
-                        Phase::Plan(SegmentKind::Unfold) => {
-                            self.session.send(OperatorCommand::StartTask);
-                        }
-                        _ => {}
-                    }
-                }
-            }
-        }
-
         // The flight bar: never scrolls, never moves. Row 1: the kill switch, the phase, the
         // spool-up and the failsafe, the tabs; row 2: every flight control. Alarm banners go
         // below it, so they shift nothing in it.
@@ -946,24 +1081,7 @@ impl StationApp {
             };
             ui.ctx().request_repaint_after(Duration::from_millis(every));
         }
-        // Closing the window mid-flight: refuse once and say why; a second close lands (the loop
-        // lands when its operator goes away) and waits for it.
-        if ui.ctx().input(|i| i.viewport().close_requested())
-            && self.session.is_flying()
-            && self.exit_at.is_none()
-            && !self.close_warned
-        {
-            self.close_warned = true;
-            ui.ctx()
-                .send_viewport_cmd(egui::ViewportCommand::CancelClose);
-            self.flight.message = Some(
-                "A flight is in progress: land and disarm before closing. Closing again lands the vehicle and waits up to 10 s."
-                    .into(),
-            );
-        }
-        if self.exit_at.is_some_and(|t| Instant::now() >= t) {
-            ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
-        }
+        self.close_ui(ui.ctx());
         let us = started.elapsed().as_secs_f64() * 1e6;
         self.last_frame_us = us;
         self.frame_us.record(us);

@@ -354,7 +354,7 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
         }
         plot_ui.vline(VLine::new("", scrub).color(Color32::GRAY));
     };
-    let plot = |id: &str, y: &str| super::time_plot(id, y, height, group);
+    let plot = |id: &str, y: &str| super::time_plot(id, y, height, group).legend(super::legend());
     // One line per item (rotor, joint, motor), named by `label`.
     let lines =
         |pu: &mut egui_plot::PlotUi, items: &[Vec<f64>], label: &dyn Fn(usize) -> String| {

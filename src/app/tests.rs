@@ -68,7 +68,7 @@ fn preset_c_is_feasible_and_a_large_amplitude_names_the_limit_and_disables_arm()
     h.get_by_label("(c)").click();
     h.run_steps(3);
     h.get_by_label("Verdict: feasible");
-    step_until(&mut h, Duration::from_secs(5), "the arming checks", |a| {
+    step_until(&mut h, ARMING_WAIT, "the arming checks", |a| {
         a.not_ready().is_empty()
     });
     h.run_steps(2);
@@ -118,10 +118,13 @@ fn shorten(h: &mut Harness<'static, StationApp>) {
     assert_eq!((d.ramp, d.duration), (3.0, 1.0));
 }
 
+/// How long a test waits for the arming checks: they include the gains' stable intervals,
+/// about a second of arithmetic on a worker at the lowest priority, slower while the other GUI
+/// tests run. A wait, not a measurement.
+const ARMING_WAIT: Duration = Duration::from_secs(60);
+
 fn arm_by_sliding(h: &mut Harness<'static, StationApp>) {
-    step_until(h, Duration::from_secs(5), "ready to arm", |a| {
-        a.not_ready().is_empty()
-    });
+    step_until(h, ARMING_WAIT, "ready to arm", |a| a.not_ready().is_empty());
     h.run_steps(2);
     h.get_by_label("Arm").click();
     h.run_steps(2);
@@ -552,7 +555,7 @@ fn serial_link_with_motion_capture_shows_the_estimator_health() {
     h.get_by_label_contains("Mocap: ");
     h.get_by_label_contains("NIS");
     // Uncalibrated servos: the arming checks say so, by name.
-    step_until(&mut h, Duration::from_secs(3), "the arming checks", |a| {
+    step_until(&mut h, ARMING_WAIT, "the arming checks", |a| {
         a.not_ready().iter().any(|w| w.contains("link 1_2"))
     });
     h.get_by_label("Disconnect").click();
@@ -583,7 +586,7 @@ fn simulated_vehicle_with_the_estimator_chain_shows_its_health() {
     );
     h.get_by_label("Estimator: VALID");
     h.get_by_label_contains("Poses: ");
-    step_until(&mut h, Duration::from_secs(3), "the arming checks", |a| {
+    step_until(&mut h, ARMING_WAIT, "the arming checks", |a| {
         a.not_ready().is_empty()
     });
     h.get_by_label("Disconnect").click();
@@ -1047,7 +1050,7 @@ fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
     h.get_by_label_contains("wrote ");
     // The idle arming checks pass on the identified values: their stability check's plant is
     // the vehicle as built (the model's offset added once, not onto the identified one).
-    step_until(&mut h, Duration::from_secs(20), "ready to arm", |a| {
+    step_until(&mut h, ARMING_WAIT, "ready to arm", |a| {
         a.session.verdict.checked_at.is_some() && a.not_ready().is_empty()
     });
     // Unticked: the file's values again, and the file stays.
@@ -1066,7 +1069,7 @@ fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
 fn the_calibration_arms_from_the_panel_and_a_kill_identifies_nothing() {
     let (vehicle, identified) = scratch_vehicle("calibration");
     let mut h = harness_with_vehicle("calibration", &vehicle);
-    step_until(&mut h, Duration::from_secs(10), "the link", |a| {
+    step_until(&mut h, ARMING_WAIT, "the link and the gains' bounds", |a| {
         a.session.is_connected() && a.calibration_blocker().is_none()
     });
     h.run_steps(2);
@@ -1090,4 +1093,393 @@ fn the_calibration_arms_from_the_panel_and_a_kill_identifies_nothing() {
     h.run_steps(2);
     assert!(h.state().identify.result.is_none());
     assert!(!identified.exists());
+}
+
+fn harness_with(name: &str, edit: impl FnOnce(&mut GuiArgs)) -> Harness<'static, StationApp> {
+    let mut args = GuiArgs {
+        trajectory: "c".into(),
+        flights: Some(flights_dir(name)),
+        ..Default::default()
+    };
+    edit(&mut args);
+    let app = StationApp::new(&args).expect("the app starts with the shipped assets");
+    Harness::builder()
+        .with_size(egui::vec2(1600.0, 1000.0))
+        .with_max_steps(100_000)
+        .build_ui_state(|ui, app: &mut StationApp| app.ui(ui), app)
+}
+
+/// The record of the last flight, read as `inspect` reads it.
+fn last_record(app: &StationApp) -> pam_station::telemetry::Record {
+    let result = app.session.last_flight.as_ref().expect("a finished flight");
+    let rrd = result.record.as_ref().expect("the flight was recorded");
+    pam_station::station::load_record(&pam_station::station::companion(rrd))
+        .expect("the record loads")
+}
+
+/// The operator commands a record holds, by name, in order.
+fn recorded_commands(rec: &pam_station::telemetry::Record) -> Vec<String> {
+    rec.events()
+        .into_iter()
+        .filter(|e| e.kind == "command")
+        .map(|e| e.detail)
+        .collect()
+}
+
+/// The window closed itself: a Close went out in the last frame.
+fn sent_close(h: &Harness<'static, StationApp>) -> bool {
+    h.output()
+        .viewport_output
+        .get(&egui::ViewportId::ROOT)
+        .is_some_and(|v| v.commands.contains(&egui::ViewportCommand::Close))
+}
+
+/// Typing a gain digit by digit in flight sends nothing until Enter: the loop and the record
+/// see only the committed value (issue 25: "20" flew 2.0 for 36 ms before 20.0 arrived).
+#[test]
+fn a_gain_typed_digit_by_digit_reaches_the_loop_only_when_committed() {
+    let mut h = harness("typed-gain");
+    shorten(&mut h);
+    take_off(&mut h);
+    let file = h.state().tuning.file.vtol.k_p0_p[0];
+    // A stable value with two digits (the flying default's 1.2x, as the other test sends).
+    let target = (file * 1.2).round();
+    let digits = format!("{target:.0}");
+    assert!(digits.len() >= 2, "{digits}");
+    let label = "K^P_p0 x [N/m]";
+    h.get_by_label(label).click();
+    h.run_steps(3);
+    let typed_from = h.state().session.latest.map_or(0, |s| s.tick);
+    for (k, d) in digits.chars().enumerate() {
+        h.event(egui::Event::Text(d.to_string()));
+        h.run_steps(2);
+        // Let the loop run a few ticks on whatever it was sent.
+        std::thread::sleep(Duration::from_millis(20));
+        h.run_steps(1);
+        assert!(
+            h.state().tuning.sent_at.is_none(),
+            "a half-typed gain was sent after digit {k} of {digits}"
+        );
+        assert!(
+            (h.state().tuning.edit.vtol.k_p0_p[0] - file).abs() < 1e-12,
+            "the edit took the half-typed text"
+        );
+    }
+    h.key_press(egui::Key::Enter);
+    h.run_steps(2);
+    assert!(
+        h.state().tuning.pending.is_none(),
+        "{:?}",
+        h.state().tuning.pending
+    );
+    assert!(h.state().tuning.sent_at.is_some(), "Enter sent the gain");
+    assert_eq!(h.state().tuning.edit.vtol.k_p0_p[0], target);
+    step_until(
+        &mut h,
+        Duration::from_secs(2),
+        "the gain in the loop",
+        |a| {
+            a.session
+                .latest
+                .is_some_and(|s| s.gains.vtol.k_p0_p[0] == target)
+        },
+    );
+    // Every tick since typing began flew the file's value or the committed one.
+    let flown: Vec<f64> = h
+        .state()
+        .session
+        .history
+        .iter()
+        .filter(|s| s.tick >= typed_from)
+        .map(|s| s.gains.vtol.k_p0_p[0])
+        .collect();
+    assert!(
+        flown.iter().all(|&k| k == file || k == target),
+        "the loop flew another value: {:?}",
+        flown.iter().find(|&&k| k != file && k != target)
+    );
+    // The − button commits a step at once, one event.
+    h.get_by_label(&format!("{label} −")).click();
+    h.run_steps(2);
+    let stepped = h.state().tuning.edit.vtol.k_p0_p[0];
+    assert!((stepped - target * (1.0 - tuning::GAIN_STEP)).abs() < 1e-9);
+    step_until(&mut h, Duration::from_secs(2), "the stepped gain", |a| {
+        a.session
+            .latest
+            .is_some_and(|s| s.gains.vtol.k_p0_p[0] == stepped)
+    });
+    h.get_by_label("Land").click();
+    h.run_steps(1);
+    step_until(&mut h, Duration::from_secs(60), "the end", |a| {
+        !a.session.is_flying() && a.session.last_flight.is_some()
+    });
+    // The record's gain changes: the committed value, then the step; nothing half-typed.
+    let rec = last_record(h.state());
+    let changes: Vec<String> = rec
+        .events()
+        .into_iter()
+        .filter(|e| e.kind == "gains")
+        .map(|e| e.detail)
+        .collect();
+    let kp_x = |d: &str| -> Option<f64> {
+        let rest = d.split("k_p0_p=[").nth(1)?;
+        rest.split([',', ']']).next()?.trim().parse().ok()
+    };
+    let values: Vec<Option<f64>> = changes.iter().map(|d| kp_x(d)).collect();
+    assert_eq!(
+        values,
+        vec![Some(target), Some(stepped)],
+        "the record's gain changes: {changes:?}"
+    );
+}
+
+/// `--exit-after` and `--frame-report` measure; they never fly. Armed by the button, the
+/// vehicle stays on the ground: no take-off, task start or landing comes from the window.
+#[test]
+fn the_measurement_flags_never_command_a_flight() {
+    for (name, edit) in [
+        (
+            "exit-after",
+            (|a: &mut GuiArgs| a.exit_after = Some(600.0)) as fn(&mut GuiArgs),
+        ),
+        ("frame-report", |a: &mut GuiArgs| a.frame_report = true),
+    ] {
+        let mut h = harness_with(name, edit);
+        shorten(&mut h);
+        arm_and_wait(&mut h);
+        let armed_at = h.state().session.latest.map_or(0, |s| s.tick);
+        // Three seconds on the ground, armed, at the window's frame rate.
+        let until = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < until {
+            h.step();
+            std::thread::sleep(Duration::from_millis(16));
+        }
+        let s = h.state().session.latest.expect("samples");
+        assert!(s.tick > armed_at + 500, "{name}: the loop ran");
+        assert_eq!(s.phase, Phase::Armed, "{name}: the window flew by itself");
+        h.get_by_label("Disarm").click();
+        h.run_steps(1);
+        wait_for_the_end(&mut h);
+        let rec = last_record(h.state());
+        let commands = recorded_commands(&rec);
+        assert!(
+            commands
+                .iter()
+                .all(|c| !matches!(c.as_str(), "takeoff" | "start-task" | "land" | "fly")),
+            "{name}: the window commanded {commands:?}"
+        );
+        assert_eq!(
+            commands.iter().filter(|c| c.as_str() == "disarm").count(),
+            1,
+            "{name}: {commands:?}"
+        );
+    }
+}
+
+/// `--demo` flies by itself, and sends each command once: one take-off, one task start.
+#[test]
+fn the_demo_sends_each_command_once() {
+    let mut h = harness_with("demo", |a| a.demo = true);
+    shorten(&mut h);
+    step_until(&mut h, Duration::from_secs(60), "the demo's task", |a| {
+        phase(a) == Some(Phase::Plan(SegmentKind::Task))
+    });
+    // A second of the task at the window's rate: no command repeats.
+    for _ in 0..60 {
+        h.step();
+        std::thread::sleep(Duration::from_millis(16));
+    }
+    h.get_by_label_contains("KILL (").click();
+    wait_for_the_end(&mut h);
+    let commands = recorded_commands(&last_record(h.state()));
+    for c in ["takeoff", "start-task"] {
+        assert_eq!(
+            commands.iter().filter(|x| x.as_str() == c).count(),
+            1,
+            "{c}: {commands:?}"
+        );
+    }
+}
+
+/// The exit deadline in flight lands the vehicle; the window closes only once the loop has
+/// disarmed and the record holds its summary.
+#[test]
+fn the_exit_deadline_in_flight_lands_and_closes_with_the_record_complete() {
+    let mut h = harness_with("deadline", |a| a.exit_after = Some(600.0));
+    shorten(&mut h);
+    take_off(&mut h);
+    h.state_mut().exit_at = Some(Instant::now());
+    let until = Instant::now() + Duration::from_secs(90);
+    let mut closed = false;
+    while !closed {
+        assert!(Instant::now() < until, "the window never closed");
+        h.step();
+        closed = sent_close(&h);
+        assert!(
+            !closed || !h.state().session.is_flying(),
+            "the window closed with a flight running: {:?}",
+            phase(h.state())
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let result = h
+        .state()
+        .session
+        .last_flight
+        .clone()
+        .expect("the flight ended");
+    assert_eq!(result.report.end_phase, Phase::Disarmed);
+    assert!(
+        result.report.failsafe.is_none(),
+        "{:?}",
+        result.report.failsafe
+    );
+    let rec = last_record(h.state());
+    assert_eq!(
+        rec.summary("outcome"),
+        Some("disarmed"),
+        "{:?}",
+        rec.summary
+    );
+    let commands = recorded_commands(&rec);
+    assert_eq!(
+        commands.iter().filter(|c| c.as_str() == "land").count(),
+        1,
+        "{commands:?}"
+    );
+}
+
+/// Armed from the Design tab, without opening Fly first, every planar gain is bounded by its
+/// stable interval: the field's range ends at the interval's end (times the confirmation
+/// margin), not at the generic 5x the file's value.
+#[test]
+fn arming_from_design_bounds_the_gains_by_their_stable_interval() {
+    let mut h = harness("bounds");
+    shorten(&mut h);
+    assert_eq!(h.state().tab, Tab::Design);
+    arm_and_wait(&mut h);
+    assert_eq!(h.state().tab, Tab::Fly, "arming opens the Fly tab");
+    h.run_steps(2);
+    let armed = h.state().tuning.edit.clone();
+    assert!(h.state().tuning.margins.bounds_ready(&armed));
+    let b = h
+        .state()
+        .tuning
+        .margins
+        .bound("vtol.k_p0_p[0]")
+        .cloned()
+        .expect("K^P_p0 x has a stable interval");
+    assert!(
+        b.min <= armed.vtol.k_p0_p[0] && armed.vtol.k_p0_p[0] <= b.max,
+        "{b:?}"
+    );
+    let node = h.get_by_label("K^P_p0 x [N/m]");
+    let hi = node
+        .accesskit_node()
+        .max_numeric_value()
+        .expect("the field's range");
+    let expected = (b.max * tuning::PAST_STABLE).max(armed.vtol.k_p0_p[0]);
+    assert!(
+        (hi - expected).abs() < 1e-9,
+        "range to {hi}, interval {b:?}"
+    );
+    h.get_by_label("Disarm").click();
+    h.run_steps(1);
+    wait_for_the_end(&mut h);
+}
+
+/// The vehicle panel's arm scan runs in-process (no child process) and lists each servo's
+/// protocol, model and firmware: the HIL's stock Protocol 1.0 servos (57142 bps, found at the
+/// standard 57600 within the UART's tolerance).
+#[test]
+fn the_vehicle_panel_scans_a_stock_arm() {
+    let mut h = harness("arm-scan");
+    let v = h.state().vehicle.clone();
+    let options = pam_station::hil::HilOptions {
+        servos: pam_station::hil::ServoSetup::stock(pam_station::vehicle::ArmProtocol::V1),
+        ..pam_station::hil::HilOptions::for_vehicle(&v)
+    };
+    let hil = pam_station::hil::Hil::start_with(&v, ModelKind::Ideal, 1, options)
+        .expect("the HIL starts");
+    h.get_by_label("Disconnect").click();
+    h.run_steps(2);
+    h.get_by_label("Serial ports (hardware or HIL)").click();
+    h.run_steps(1);
+    h.get_by_label("Arm port path").focus();
+    h.get_by_label("Arm port path").type_text(&hil.arm_path);
+    h.run_steps(1);
+    h.get_by_label("Arm scan: IDs up to")
+        .set_value_accesskit(3.0);
+    h.run_steps(1);
+    assert_eq!(h.state().vehicle_panel.scan_max_id, 3);
+    h.get_by_label("Arm scan").click();
+    h.run_steps(1);
+    h.get_by_label("Confirm: run the arm scan").click();
+    h.run_steps(1);
+    let until = Instant::now() + Duration::from_secs(60);
+    while h.query_by_label_contains("Arm scan finished").is_none() {
+        assert!(Instant::now() < until, "the scan never finished");
+        h.step();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    h.run_steps(1);
+    let found = &h.state().vehicle_panel.scanned;
+    let ids: Vec<u8> = found.iter().map(|s| s.id).collect();
+    let expected: Vec<u8> = v
+        .link_indices()
+        .enumerate()
+        .map(|(k, (i, j))| v.arms[i].links[j].actuator.bus_id.unwrap_or(k as u8 + 1))
+        .collect();
+    assert_eq!(ids, expected, "{found:?}");
+    for s in found {
+        assert_eq!(s.protocol, pam_station::vehicle::ArmProtocol::V1);
+        assert_eq!(s.baud, 57_600);
+        assert!(s.model().is_some(), "an MX model: {s:?}");
+    }
+    h.get_by_label_contains("Arm scan finished: 2 servo(s) found");
+    assert!(h.query_all_by_label("Protocol 1.0").count() >= 2);
+    drop(hil);
+}
+
+/// The HIL without motion capture: its truth side channel's address in the panel, the serial
+/// link connects on the stand-in pose; without it the connection is refused, naming the
+/// side channel.
+#[test]
+fn the_hil_connects_on_its_truth_side_channel() {
+    let mut h = harness("hil-truth");
+    let v = h.state().vehicle.clone();
+    let hil = pam_station::hil::Hil::start(&v, ModelKind::Realistic, 1).expect("the HIL starts");
+    h.get_by_label("Disconnect").click();
+    h.run_steps(2);
+    h.get_by_label("Serial ports (hardware or HIL)").click();
+    h.run_steps(1);
+    h.get_by_label("VTOL port path").focus();
+    h.get_by_label("VTOL port path").type_text(&hil.vtol_path);
+    h.get_by_label("Arm port path").focus();
+    h.get_by_label("Arm port path").type_text(&hil.arm_path);
+    h.run_steps(1);
+    h.get_by_label("Connect").click();
+    step_until(&mut h, Duration::from_secs(20), "the refusal", |a| {
+        a.session.last_error.is_some() && !a.session.is_connected()
+    });
+    h.run_steps(1);
+    let e = h.state().session.last_error.clone().unwrap_or_default();
+    assert!(e.contains("--truth") || e.contains("side channel"), "{e}");
+    h.get_by_label("HIL truth side channel address").focus();
+    h.get_by_label("HIL truth side channel address")
+        .type_text(&hil.truth_addr.to_string());
+    h.run_steps(1);
+    h.get_by_label("Connect").click();
+    step_until(&mut h, Duration::from_secs(20), "the link", |a| {
+        a.session.is_connected() && !a.session.is_connecting()
+    });
+    assert!(
+        h.state().session.last_error.is_none(),
+        "{:?}",
+        h.state().session.last_error
+    );
+    h.run_steps(2);
+    h.get_by_label("Disconnect").click();
+    h.run_steps(2);
+    drop(hil);
 }

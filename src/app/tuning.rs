@@ -108,6 +108,11 @@ impl Margins {
         }
     }
 
+    /// True when the stable intervals are those of `gains` (computed, or found not to exist).
+    pub fn bounds_ready(&self, gains: &Gains) -> bool {
+        self.bounds_for.as_ref() == Some(gains)
+    }
+
     /// The stable interval of a gains-file field, if known.
     pub fn bound(&self, field: &str) -> Option<&GainBound> {
         self.bounds.iter().find(|b| b.field == field)
@@ -178,6 +183,15 @@ impl Tuning {
         }
     }
 
+    /// Keeps the closed-loop analysis and the stable intervals current for the gains being
+    /// edited, on the model the session flies: every frame, whatever tab is open, so that the
+    /// bounds are there whenever a gain can be edited (arming waits for them).
+    pub fn update_margins(&mut self, session: &Session, vehicle: &Vehicle) {
+        self.margins.model = session.choice.analysis_model();
+        self.margins
+            .update(vehicle, &self.edit, session.is_flying());
+    }
+
     pub fn bound(file_value: f64) -> f64 {
         if file_value > 0.0 {
             file_value * BOUND_FACTOR
@@ -224,7 +238,21 @@ impl Tuning {
     }
 }
 
-fn gain(ui: &mut Ui, name: &str, v: &mut f64, file: f64, bound: Option<&GainBound>) -> bool {
+/// The fraction of a gain that its − and + buttons step by.
+pub const GAIN_STEP: f64 = 0.1;
+
+/// One gain's field with its − and + buttons. Returns true when an edit is *committed*: Enter or
+/// leaving the field after typing, the end of a drag, a button. A value being typed or dragged
+/// is never reported, so it never reaches the loop. `computing`: the stable intervals are
+/// being computed for these gains (the range shown until then is not one).
+fn gain(
+    ui: &mut Ui,
+    name: &str,
+    v: &mut f64,
+    file: f64,
+    bound: Option<&GainBound>,
+    computing: bool,
+) -> bool {
     let (hi, hint) = match bound {
         Some(b) => {
             let hi = (b.max * PAST_STABLE).max(*v).max(1e-3);
@@ -236,42 +264,73 @@ fn gain(ui: &mut Ui, name: &str, v: &mut f64, file: f64, bound: Option<&GainBoun
                 ),
             )
         }
+        None if computing => {
+            let hi = Tuning::bound(file).max(*v);
+            (
+                hi,
+                format!("{name}: its stable interval is being computed (file value {file})"),
+            )
+        }
         None => {
             let hi = Tuning::bound(file).max(*v);
-            (hi, format!("{name}: 0 to {hi} (file value {file})"))
+            (
+                hi,
+                format!(
+                    "{name}: 0 to {hi}, no stable interval from the planar analysis (file value {file})"
+                ),
+            )
         }
     };
     // An edited gain stands out against the file's values (a blue field, the file's value on
     // hover), so the operator sees at a glance what the flight flies differently.
     let edited = (*v - file).abs() > 1e-12 * file.abs().max(1.0);
-    let mut r = ui
-        .scope(|ui| {
-            if edited {
-                let w = &mut ui.visuals_mut().widgets;
-                let tint = egui::Color32::from_rgb(40, 80, 150);
-                w.inactive.bg_fill = tint;
-                w.inactive.weak_bg_fill = tint;
+    let step = GAIN_STEP * v.abs().max(file.abs()).max(1e-3);
+    let mut committed = false;
+    ui.horizontal(|ui| {
+        ui.spacing_mut().item_spacing.x = 2.0;
+        let mut r = ui
+            .scope(|ui| {
+                if edited {
+                    let w = &mut ui.visuals_mut().widgets;
+                    let tint = egui::Color32::from_rgb(40, 80, 150);
+                    w.inactive.bg_fill = tint;
+                    w.inactive.weak_bg_fill = tint;
+                }
+                ui.add(
+                    DragValue::new(v)
+                        .range(0.0..=hi)
+                        .speed((hi / 500.0).max(1e-4))
+                        .max_decimals(4)
+                        // Typed text becomes the value on Enter or when the field is left.
+                        .update_while_editing(false),
+                )
+            })
+            .inner
+            .accessible_name(name.to_string())
+            .on_hover_text(if edited {
+                format!("{hint}; EDITED: the file has {file}")
+            } else {
+                hint
+            });
+        if let Some(b) = bound {
+            if *v > b.max || *v < b.min {
+                r = r.highlight();
             }
-            ui.add(
-                DragValue::new(v)
-                    .range(0.0..=hi)
-                    .speed((hi / 500.0).max(1e-4))
-                    .max_decimals(4),
-            )
-        })
-        .inner
-        .accessible_name(name.to_string())
-        .on_hover_text(if edited {
-            format!("{hint}; EDITED: the file has {file}")
-        } else {
-            hint
-        });
-    if let Some(b) = bound {
-        if *v > b.max || *v < b.min {
-            r = r.highlight();
         }
-    }
-    r.changed()
+        committed = (r.changed() && !r.dragged()) || r.drag_stopped();
+        for (label, sign) in [("−", -1.0), ("+", 1.0)] {
+            if ui
+                .small_button(label)
+                .accessible_name(format!("{name} {label}"))
+                .on_hover_text(format!("{label}{:.0} %", GAIN_STEP * 100.0))
+                .clicked()
+            {
+                *v = (*v + sign * step).clamp(0.0, hi);
+                committed = true;
+            }
+        }
+    });
+    committed
 }
 
 /// The tuning panel; sends changed gains and mode to a running flight.
@@ -307,8 +366,8 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
             ));
         }
     }
-    t.margins.model = session.choice.analysis_model();
-    t.margins.update(vehicle, &t.edit, session.is_flying());
+    t.update_margins(session, vehicle);
+    let computing = !t.margins.bounds_ready(&t.edit) && !session.is_flying();
     ui.heading("Gains (eq. 3, 6, 7, 8)");
     ui.label(
         "Each gain's range comes from the closed-loop analysis (hover over a field for its stable interval). Changes apply at the loop's next tick, bumplessly.",
@@ -332,7 +391,14 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
             ui.label(format!("{label} [{unit}]"));
             for (k, axis) in ["x", "y", "z"].iter().enumerate() {
                 let b = planar_field(field, k).and_then(|n| margins.bound(&n));
-                changed |= gain(ui, &format!("{label} {axis} [{unit}]"), &mut v[k], fv[k], b);
+                changed |= gain(
+                    ui,
+                    &format!("{label} {axis} [{unit}]"),
+                    &mut v[k],
+                    fv[k],
+                    b,
+                    computing,
+                );
             }
             ui.end_row();
         }
@@ -360,6 +426,7 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
                     &mut ea.k_p[j],
                     fa.k_p[j],
                     t.margins.bound(&format!("arms[{i}].k_p[{j}]")),
+                    computing,
                 );
                 changed |= gain(
                     ui,
@@ -367,6 +434,7 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
                     &mut ea.k_d[j],
                     fa.k_d[j],
                     t.margins.bound(&format!("arms[{i}].k_d[{j}]")),
+                    computing,
                 );
                 ui.end_row();
             }

@@ -1,6 +1,7 @@
 //! The vehicle and link panel: the vehicle and gains files, the link (the simulated vehicle or
-//! two serial ports), connect and disconnect, the link's health, and the motor test and joint
-//! calibration (each behind a confirmation, run as this program's own subcommands).
+//! two serial ports), connect and disconnect, the link's health, and the motor test, the joint
+//! calibration (each behind a confirmation, run as this program's own subcommands) and the arm
+//! scan (in-process, `station::workflows::scan`, on a worker with a cancel button).
 
 use super::session::{LinkChoice, Session};
 use crossbeam_channel::Receiver;
@@ -14,6 +15,7 @@ use pam_station::telemetry::TelemetryStats;
 pub enum Workflow {
     MotorTest,
     Calibrate,
+    ArmScan,
 }
 
 impl Workflow {
@@ -21,12 +23,14 @@ impl Workflow {
         match self {
             Self::MotorTest => "Motor test",
             Self::Calibrate => "Joint calibration",
+            Self::ArmScan => "Arm scan",
         }
     }
     fn warning(&self) -> &'static str {
         match self {
             Self::MotorTest => "Each rotor spins alone at low speed for 1 s. Propellers off or the vehicle tied down.",
             Self::Calibrate => "Hold the arm in the vehicle's rest pose. The servos' zeros are written to the calibration file.",
+            Self::ArmScan => "Pings every ID up to the highest below at every standard baud rate, Protocol 1.0 then 2.0; nothing is written, nothing moves. Each rate takes about 10 ms an ID.",
         }
     }
 }
@@ -50,6 +54,9 @@ pub struct VehiclePanel {
     /// The simulated vehicle flies on the mocap state path (its cameras and IMU through the UKF).
     pub sim_mocap: bool,
     pub natnet_server: String,
+    /// The HIL's truth side channel (`truth: 127.0.0.1:Q`, as `fly --truth`); empty on real
+    /// hardware, which has none.
+    pub truth_addr: String,
     pub body: String,
     pub axes: pam_station::link::natnet::Axes,
     /// Poses counted at the last rate measurement, and when.
@@ -61,6 +68,13 @@ pub struct VehiclePanel {
     pub confirm: Option<Workflow>,
     workflow_output: Vec<String>,
     workflow_rx: Option<Receiver<String>>,
+    /// The arm scan's highest ID to ping (stock servos are all ID 1).
+    pub scan_max_id: u8,
+    /// Stops the running arm scan between two pings.
+    scan_cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    /// The servos the last arm scan found.
+    pub scanned: Vec<pam_station::station::workflows::FoundServo>,
+    scan_rx: Option<Receiver<pam_station::station::workflows::FoundServo>>,
 }
 
 /// What the panel asks the app to do.
@@ -90,6 +104,7 @@ impl VehiclePanel {
             mocap: false,
             sim_mocap: true,
             natnet_server: "127.0.0.1:1510".into(),
+            truth_addr: String::new(),
             body: "pam".into(),
             axes: pam_station::link::natnet::Axes::YUp,
             rate_mark: None,
@@ -99,6 +114,10 @@ impl VehiclePanel {
             confirm: None,
             workflow_output: Vec::new(),
             workflow_rx: None,
+            scan_max_id: 10,
+            scan_cancel: None,
+            scanned: Vec::new(),
+            scan_rx: None,
         }
     }
 
@@ -129,6 +148,8 @@ impl VehiclePanel {
                 vtol: self.vtol_port.trim().to_string(),
                 arm: self.arm_port.trim().to_string(),
                 mocap,
+                // Real hardware has no truth; the HIL serves it on its side channel.
+                truth: self.truth_addr.trim().parse().ok(),
             }
         } else {
             LinkChoice::Sim {
@@ -148,6 +169,10 @@ impl VehiclePanel {
     /// Runs `pam-station motor-test` or `calibrate` as a child process, its output streamed
     /// into the panel.
     fn run(&mut self, w: Workflow) {
+        if w == Workflow::ArmScan {
+            self.scan();
+            return;
+        }
         let exe = match std::env::current_exe() {
             Ok(e) => e,
             Err(e) => {
@@ -163,6 +188,7 @@ impl VehiclePanel {
             Workflow::Calibrate => {
                 cmd.args(["calibrate", "--arm", self.arm_port.trim()]);
             }
+            Workflow::ArmScan => return,
         }
         if !self.vehicle_path.trim().is_empty() {
             cmd.args(["--vehicle", self.vehicle_path.trim()]);
@@ -204,6 +230,60 @@ impl VehiclePanel {
                 }
             }
             Err(e) => self.message = Some((false, format!("{}: {e}", w.label()))),
+        }
+    }
+}
+
+impl VehiclePanel {
+    /// The arm scan, in-process on a worker: its progress as lines, the servos it finds, a
+    /// cancel token the panel's button sets.
+    fn scan(&mut self) {
+        use pam_station::station::workflows::{scan, ScanEvent, ScanOptions};
+        let port = match pam_station::link::serial::resolve_port(self.arm_port.trim()) {
+            Ok(p) => p,
+            Err(e) => {
+                self.message = Some((false, format!("Arm scan: {e}")));
+                return;
+            }
+        };
+        let cancel = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (tx, rx) = crossbeam_channel::unbounded();
+        let (found_tx, found_rx) = crossbeam_channel::unbounded();
+        let options = ScanOptions {
+            max_id: self.scan_max_id.min(252),
+            ..ScanOptions::default()
+        };
+        let stop = cancel.clone();
+        self.workflow_output = vec![format!(
+            "Arm scan started on {port}: IDs 0 to {}, every standard rate, Protocol 1.0 then 2.0",
+            options.max_id
+        )];
+        self.scanned.clear();
+        let spawned = std::thread::Builder::new()
+            .name("pam-arm-scan".into())
+            .spawn(move || {
+                let result = scan(&port, &options, &stop, |e| match e {
+                    ScanEvent::Trying { protocol, baud } => {
+                        let _ = tx.send(format!("trying Protocol {protocol} at {baud} bps"));
+                    }
+                    ScanEvent::Found(s) | ScanEvent::Changed(s) => {
+                        let _ = tx.send(format!("found {}", s.describe()));
+                        let _ = found_tx.send(s);
+                    }
+                });
+                let _ = tx.send(match result {
+                    Ok(v) if v.is_empty() => "Arm scan finished: no servo answered (the servos' power, the adapter, the port)".to_string(),
+                    Ok(v) => format!("Arm scan finished: {} servo(s) found", v.len()),
+                    Err(e) => format!("Arm scan finished: {e}"),
+                });
+            });
+        match spawned {
+            Ok(_) => {
+                self.workflow_rx = Some(rx);
+                self.scan_rx = Some(found_rx);
+                self.scan_cancel = Some(cancel);
+            }
+            Err(e) => self.message = Some((false, format!("Arm scan: cannot start: {e}"))),
         }
     }
 }
@@ -334,6 +414,24 @@ pub fn vehicle_panel_ui(
     });
     ui.add_enabled_ui(!connected && vp.serial, |ui| {
         ui.indent("mocap", |ui| {
+            ui.horizontal(|ui| {
+                ui.label("HIL truth");
+                ui.add(
+                    egui::TextEdit::singleline(&mut vp.truth_addr)
+                        .desired_width(140.0)
+                        .hint_text("none (real hardware)"),
+                )
+                .accessible_name("HIL truth side channel address")
+                .on_hover_text("The HIL's `truth: 127.0.0.1:Q`: errors measured against its truth, and without motion capture the state is its stand-in pose. Real hardware has none: leave it empty.");
+            });
+            if !vp.truth_addr.trim().is_empty()
+                && vp.truth_addr.trim().parse::<std::net::SocketAddr>().is_err()
+            {
+                ui.colored_label(
+                    ui.visuals().error_fg_color,
+                    format!("HIL truth: `{}` is not an address such as 127.0.0.1:40123", vp.truth_addr.trim()),
+                );
+            }
             ui.checkbox(&mut vp.mocap, "State from motion capture (NatNet) + IMU");
             if vp.mocap {
                 ui.horizontal(|ui| {
@@ -524,7 +622,7 @@ pub fn vehicle_panel_ui(
     ui.heading("Before the first flight");
     let can_run = vp.serial && !connected && vp.workflow_rx.is_none();
     ui.horizontal(|ui| {
-        for w in [Workflow::MotorTest, Workflow::Calibrate] {
+        for w in [Workflow::MotorTest, Workflow::Calibrate, Workflow::ArmScan] {
             if ui
                 .add_enabled(can_run, egui::Button::new(w.label()))
                 .on_disabled_hover_text("serial ports, disconnected")
@@ -533,6 +631,11 @@ pub fn vehicle_panel_ui(
                 vp.confirm = Some(w);
             }
         }
+    });
+    ui.horizontal(|ui| {
+        let l = ui.label("Arm scan: IDs up to");
+        ui.add(egui::DragValue::new(&mut vp.scan_max_id).range(0..=252))
+            .labelled_by(l.id);
     });
     if let Some(w) = vp.confirm {
         ui.colored_label(Color32::from_rgb(220, 140, 0), w.warning());
@@ -549,6 +652,17 @@ pub fn vehicle_panel_ui(
             }
         });
     }
+    if let Some(rx) = &vp.scan_rx {
+        vp.scanned.extend(rx.try_iter());
+    }
+    if vp.scan_cancel.is_some()
+        && vp.workflow_rx.is_some()
+        && ui.button("Cancel the arm scan").clicked()
+    {
+        if let Some(c) = &vp.scan_cancel {
+            c.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
     if let Some(rx) = &vp.workflow_rx {
         let mut done = false;
         while let Ok(l) = rx.try_recv() {
@@ -557,12 +671,34 @@ pub fn vehicle_panel_ui(
         }
         if done {
             vp.workflow_rx = None;
+            vp.scan_cancel = None;
+            if let Some(rx) = vp.scan_rx.take() {
+                vp.scanned.extend(rx.try_iter());
+            }
         }
         ui.ctx()
             .request_repaint_after(std::time::Duration::from_millis(100));
     }
     for l in &vp.workflow_output {
         ui.monospace(l);
+    }
+    if !vp.scanned.is_empty() {
+        egui::Grid::new("scanned-servos")
+            .striped(true)
+            .show(ui, |ui| {
+                for h in ["ID", "model", "firmware", "protocol", "baud [bps]"] {
+                    ui.strong(h);
+                }
+                ui.end_row();
+                for s in &vp.scanned {
+                    ui.label(s.id.to_string());
+                    ui.label(pam_station::vehicle::describe_model_number(s.model_number));
+                    ui.label(s.firmware.to_string());
+                    ui.label(format!("Protocol {}", s.protocol));
+                    ui.label(s.baud.to_string());
+                    ui.end_row();
+                }
+            });
     }
     action
 }
