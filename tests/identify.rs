@@ -11,6 +11,15 @@ use pam_station::station::{self, LinkChoice};
 use std::path::PathBuf;
 
 fn calibrate(model: ModelKind, seed: u64) -> CalibrationOutcome {
+    calibrate_on(model, seed, StatePath::Sim, None)
+}
+
+fn calibrate_on(
+    model: ModelKind,
+    seed: u64,
+    state: StatePath,
+    record: Option<PathBuf>,
+) -> CalibrationOutcome {
     let (vehicle, vsource) = station::load_vehicle(None).unwrap();
     let (gains, gsource) = station::load_gains(None, &vehicle, &vsource).unwrap();
     let spec = CalibrationSpec {
@@ -23,12 +32,12 @@ fn calibrate(model: ModelKind, seed: u64) -> CalibrationOutcome {
         choice: LinkChoice::Sim {
             model,
             seed,
-            state: StatePath::Sim,
+            state,
             without: Imperfections::default(),
             physics_rate: None,
         },
         joints: Vec::new(),
-        record: None,
+        record,
     };
     match identify::calibrate(spec, |_| {}).expect("the calibration flies") {
         Calibrated::Done(o) => *o,
@@ -81,6 +90,61 @@ fn the_realistic_calibration_meets_the_targets_on_the_largest_mismatch() {
     // The plant's latency is 5 ms: the search finds it within a millisecond or two.
     let l = o.identification.latency;
     assert!((0.003..=0.008).contains(&l), "latency {l}");
+}
+
+/// Issue 27: on the real chain (simulated mocap + IMU through the UKF) seed 2's calibration
+/// identifies everything. With the default kernel the same record left link 1_1's first moment
+/// unidentified (σ 1.67 % of it, 1.5 % needed): the UKF's position error is coloured, in the
+/// band of the regressor's second derivative, and the chain's wider kernel keeps it out. The
+/// refusal names the quantity, its σ, the condition number and what would help.
+#[test]
+fn the_chain_calibration_identifies_the_largest_mismatch() {
+    let dir = std::env::temp_dir().join(format!("pam-chain-identify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rec = dir.join("seed2.rec");
+    let o = calibrate_on(ModelKind::Realistic, 2, StatePath::Mocap, Some(rec.clone()));
+    let p = &o.identification.properties;
+    assert!(p.all_identified(), "{:?}", p.not_identified());
+    let (mass, offset, md) = errors(&o);
+    assert!(mass < 0.005, "mass error {:.3} %", mass * 100.0);
+    assert!(md < 0.03, "first-moment error {:.2} %", md * 100.0);
+    // The UKF's position error follows the base's acceleration, which the force equation cannot
+    // tell from the offset's moment: the offset comes out 5–7 mm short on this chain
+    // (docs/identification.md).
+    assert!(offset < 0.01, "offset error {:.1} mm", offset * 1e3);
+
+    let (vehicle, _) = station::load_vehicle(None).unwrap();
+    let record = pam_station::telemetry::read_record_file(&rec).unwrap();
+    let choice = LinkChoice::Sim {
+        model: ModelKind::Realistic,
+        seed: 2,
+        state: StatePath::Mocap,
+        without: Imperfections::default(),
+        physics_rate: None,
+    };
+    let (lag, latencies) = identify::link_timing(&choice, &vehicle);
+    assert_eq!(
+        identify::estimator_options(&choice).filter_sigma,
+        identify::CHAIN_FILTER_SIGMA
+    );
+    let narrow = identify::identify_record(
+        &record,
+        &vehicle,
+        lag,
+        &latencies,
+        &pam_station::identification::Options::default(),
+    )
+    .unwrap();
+    assert!(!narrow.properties.all_identified());
+    let why = identify::unidentified_report(&narrow);
+    for needle in [
+        "link 1_1 first moment: σ = ",
+        " g·m exceeds the ",
+        "condition number 1.",
+        "a longer or richer excitation would help",
+    ] {
+        assert!(why.contains(needle), "`{needle}` in: {why}");
+    }
 }
 
 fn scratch(name: &str, text: &str) -> PathBuf {

@@ -51,8 +51,9 @@ impl Flight {
             | FailsafeReason::NotANumber
             | FailsafeReason::Panic => Phase::Cut,
             FailsafeReason::StateStale => Phase::BlindDescent,
-            // Nothing can be commanded: the vehicle's own watchdog stops it; we record it and
-            // stop the arm.
+            // Nothing reaches the vehicle: its board's own watchdog drops the motors to their
+            // slowest speed, still spinning (CONVENTIONS §6.1), and the vehicle falls. We cut,
+            // so that the stop is what the board hears if the line comes back, and stop the arm.
             FailsafeReason::VtolLinkLost => Phase::Cut,
             // Land without folding: the arm cannot be commanded.
             FailsafeReason::ArmLinkLost => Phase::EmergencyLand,

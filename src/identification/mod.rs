@@ -907,7 +907,8 @@ pub fn mass_properties(vehicle: &Vehicle, est: &Estimate, acc: &Acceptance) -> M
     let zero_col = |j: usize| est.unexcited[j];
     // The better of a parameter pair's columns (x and z of one vector).
     let snr = |j: usize| est.snr[j].max(est.snr.get(j + 1).copied().unwrap_or(0.0));
-    let judge = |std: &[f64], limit: &[f64], unmoved: bool, what: &str| -> Status {
+    // `unit`: the scale and name σ is reported in (g, mm, g·m).
+    let judge = |std: &[f64], limit: &[f64], unmoved: bool, what: &str, unit: (f64, &str)| {
         if unmoved {
             return Status::NotIdentified(format!(
                 "the data never move {what}, or only together with other parameters (a zero or collinear regressor column)"
@@ -916,17 +917,21 @@ pub fn mass_properties(vehicle: &Vehicle, est: &Estimate, acc: &Acceptance) -> M
         match std.iter().zip(limit).find(|(s, l)| !(**s <= **l)) {
             None => Status::Identified,
             Some((s, l)) => Status::NotIdentified(format!(
-                "σ = {} exceeds the {} it needs: the data do not excite it (it needs {what} to move)",
-                fmt_sig(*s),
-                fmt_sig(*l)
+                "σ = {} {u} exceeds the {} {u} it needs: the data do not excite it enough (it needs {what} to move more, or for longer)",
+                fmt_sig(*s * unit.0),
+                fmt_sig(*l * unit.0),
+                u = unit.1
             )),
         }
     };
+    const GRAM: (f64, &str) = (1e3, "g");
+    const MM: (f64, &str) = (1e3, "mm");
+    const GRAM_METRE: (f64, &str) = (1e3, "g·m");
     let m_lim = acc.mass_rel * d[0].abs();
     let total_mass = Quantity {
         value: [d[0]],
         std: [s[0]],
-        status: judge(&[s[0]], &[m_lim], zero_col(0), "the vehicle"),
+        status: judge(&[s[0]], &[m_lim], zero_col(0), "the vehicle", GRAM),
     };
     let mut arms = Vec::new();
     let mut at = 1;
@@ -943,6 +948,7 @@ pub fn mass_properties(vehicle: &Vehicle, est: &Estimate, acc: &Acceptance) -> M
                     &[acc.offset, acc.offset],
                     unmoved,
                     "the base's pitch",
+                    MM,
                 )
             }),
         };
@@ -958,9 +964,9 @@ pub fn mass_properties(vehicle: &Vehicle, est: &Estimate, acc: &Acceptance) -> M
             let first_moment = Quantity {
                 value: [d[at + 1], d[at + 2]],
                 std: [s[at + 1], s[at + 2]],
-                status: noisy
-                    .clone()
-                    .unwrap_or_else(|| judge(&s[at + 1..at + 3], &[lim, lim], unmoved, &what)),
+                status: noisy.clone().unwrap_or_else(|| {
+                    judge(&s[at + 1..at + 3], &[lim, lim], unmoved, &what, GRAM_METRE)
+                }),
             };
             let mass = Quantity {
                 value: [d[at]],
@@ -971,6 +977,7 @@ pub fn mass_properties(vehicle: &Vehicle, est: &Estimate, acc: &Acceptance) -> M
                         &[acc.first_moment_rel * nominal[at].abs()],
                         unmoved,
                         &what,
+                        GRAM,
                     )
                 }),
             };
@@ -993,8 +1000,10 @@ fn noise_only(snr: f64, what: &str) -> Option<Status> {
 }
 
 fn fmt_sig(v: f64) -> String {
-    if v.is_finite() {
-        format!("{v:.3e}")
+    if v.is_finite() && v >= 0.01 {
+        format!("{v:.3}")
+    } else if v.is_finite() {
+        format!("{v:.2e}")
     } else {
         "∞".into()
     }

@@ -26,13 +26,24 @@ pub struct LinkFaults {
     pub arm_lost: bool,
     /// The state source hands out NaN.
     pub nan_state: bool,
+    /// The base state stops arriving after this time [s] (the state-drop fault; the state of
+    /// the fault's own tick is still read): the vehicle's own links, its encoders and rotor
+    /// speeds, go on, as they do when motion capture drops on a rig.
+    pub state_lost_after: Option<f64>,
     /// The battery reads this voltage instead [V].
     pub battery_override: Option<f64>,
 }
 
-/// The VTOL's own watchdog stops the motors after this long without commands [s]
-/// (CONVENTIONS §6).
+/// The VTOL board's own command watchdog [s]: after this long without a velocity command,
+/// each ESC falls back to its slowest closed-loop speed, [`VTOL_SLOWEST_SPEED`], and keeps
+/// spinning; it does not stop the motor (CONVENTIONS §6.1, "The board's own watchdog"). On a
+/// real board it is a firmware setting (`settings.wdog`); the simulated link and the HIL use
+/// 0.5 s.
 pub const VTOL_WATCHDOG: f64 = 0.5;
+/// The slowest closed-loop speed of a tk3 ESC [rad/s]: the velocity word 32767, a half-period of
+/// 32767 µs, i.e. 1e6 / (2 · 32767) ≈ 15.26 Hz (CONVENTIONS §6.1), about 95.9 rad/s: some
+/// 0.11 N a rotor on the paper's vehicle, far below its weight.
+pub const VTOL_SLOWEST_SPEED: f64 = std::f64::consts::TAU * 1e6 / (2.0 * 32767.0);
 /// The servos' bus watchdog stops them after this long without commands [s].
 pub const ARM_WATCHDOG: f64 = 0.1;
 
@@ -121,9 +132,14 @@ impl Link for SimLink {
             self.last_arm_cmd = now;
         }
         if self.faults.vtol_lost {
-            // The vehicle's watchdog: no commands for 0.5 s, motors stop.
+            // The board's watchdog: no command for VTOL_WATCHDOG, and every motor that spins
+            // falls back to the slowest speed and keeps spinning (a stopped one stays stopped).
             if now - self.last_vtol_cmd >= VTOL_WATCHDOG {
-                self.cmd.rotor_speed.iter_mut().for_each(|w| *w = 0.0);
+                self.cmd
+                    .rotor_speed
+                    .iter_mut()
+                    .filter(|w| **w > 0.0)
+                    .for_each(|w| *w = VTOL_SLOWEST_SPEED);
             }
         } else if cmd.vtol_due || !cmd.armed {
             for i in 0..self.r {
@@ -204,6 +220,13 @@ impl StateSource for SimLink {
             }
             return true;
         }
+        if self
+            .faults
+            .state_lost_after
+            .is_some_and(|t| self.sim.time() > t)
+        {
+            return false;
+        }
         let Some(m) = self.sim.measurement() else {
             return false;
         };
@@ -255,7 +278,9 @@ impl Plant for SimLink {
         let f = &mut self.sim_faults;
         match fault {
             FaultKind::StateFreeze => f.state_freeze = true,
-            FaultKind::StateDrop => f.state_drop = true,
+            // The state drops, not the vehicle's own links (the simulator's own `state_drop`
+            // would silence its encoders too, and the VTOL link with them).
+            FaultKind::StateDrop => self.faults.state_lost_after = Some(self.sim.time()),
             FaultKind::StuckRotor(i) => f.stuck_rotor = Some(i),
             FaultKind::StallJoint(k) => f.stalled_joint = Some(k),
             FaultKind::BatteryCut => f.battery_cut = true,
@@ -475,6 +500,49 @@ mod tests {
         let mut y = BaseState::default();
         f.latest(&mut y);
         assert_eq!(x, y);
+    }
+
+    /// Issue 27: a tk3 board that hears no velocity command for its watchdog's timeout falls
+    /// back to its slowest speed and keeps spinning; it never stops a motor by itself. Before
+    /// the timeout the last command holds.
+    #[test]
+    fn vtol_watchdog_falls_back_to_the_slowest_speed_and_keeps_spinning() {
+        let (v, mut l) = link(StatePath::Sim);
+        let r = v.rotors.count();
+        let hover = v
+            .rotors
+            .speed_for_thrust(v.total_mass() * crate::vehicle::GRAVITY / r as f64);
+        let mut cmd = ActuatorCommand {
+            armed: true,
+            ..ActuatorCommand::default()
+        };
+        cmd.rotor_speed[..r].iter_mut().for_each(|w| *w = hover);
+        let dt = 0.002;
+        let mut t = 0.0;
+        let mut fly_until = |l: &mut SimLink, until: f64, cmd: &ActuatorCommand| {
+            while t < until - 1e-9 {
+                l.send(cmd);
+                t += dt;
+                l.advance_to(t);
+            }
+        };
+        fly_until(&mut l, 0.3, &cmd);
+        assert!(l.inject(FaultKind::VtolLinkLoss));
+        // The station, having lost the line, cuts: the board hears none of it.
+        let cut = ActuatorCommand::default();
+        fly_until(&mut l, 0.3 + VTOL_WATCHDOG - 0.05, &cut);
+        for w in &l.truth().rotor_speed {
+            assert!((w - hover).abs() < 1e-4 * hover, "held: {w} for {hover}");
+        }
+        fly_until(&mut l, 0.3 + VTOL_WATCHDOG + 0.5, &cut);
+        for w in &l.truth().rotor_speed {
+            // 25 rotor time constants after the fallback: at the slowest speed, not stopped.
+            assert!(
+                (w - VTOL_SLOWEST_SPEED).abs() < 1e-3,
+                "{w} rad/s, slowest {VTOL_SLOWEST_SPEED}"
+            );
+        }
+        assert!((VTOL_SLOWEST_SPEED / std::f64::consts::TAU - 15.259).abs() < 1e-3);
     }
 
     /// The seam's ground truth is the simulator's, joint by joint.

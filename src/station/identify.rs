@@ -231,6 +231,40 @@ pub fn link_timing(choice: &LinkChoice, vehicle: &Vehicle) -> (f64, Vec<f64>) {
     }
 }
 
+/// The estimator's kernel σ on the motion-capture chain [s]: wider than the default 0.08 s.
+/// The UKF's position error is not white like the measured-state stand-in's: it sits at 0.2–3 Hz,
+/// in the band of the regressor's second derivative, so the default kernel passes it into the
+/// force equation and the first moments' σ grows about twice as large as on the stand-in (seed 2:
+/// link 1_1's σ 1.11 of the 1.5 % it may have). At 0.12 s the worst σ of seeds 1–5 is 0.93 of its
+/// limit (seed 2). Wider would cut σ further (0.81 at 0.15 s) but lengthens the offset's bias
+/// (`docs/identification.md`, "On the motion-capture chain").
+pub const CHAIN_FILTER_SIGMA: f64 = 0.12;
+
+/// The estimator's options for a calibration flown over `choice`: the defaults on the
+/// simulator's measured state and on a serial link without motion capture, the wider kernel
+/// [`CHAIN_FILTER_SIGMA`] on the motion-capture chain (in-process or over serial).
+pub fn estimator_options(choice: &LinkChoice) -> Options {
+    match choice.state() {
+        crate::link::StatePath::Mocap => Options {
+            filter_sigma: CHAIN_FILTER_SIGMA,
+            ..Options::default()
+        },
+        crate::link::StatePath::Sim => Options::default(),
+    }
+}
+
+/// What a calibration that leaves quantities unidentified says: each quantity with why (its σ
+/// against the σ it needs, or the signal that does not move it), the data's condition number,
+/// and what would help.
+pub fn unidentified_report(id: &Identification) -> String {
+    format!(
+        "the calibration left {} unidentified (condition number {:.2}, latency {:.0} ms); a longer or richer excitation would help: a longer hold, or larger amplitudes of what moves it, as far as the feasibility check allows (`identify --excitation FILE`)",
+        id.properties.not_identified().join("; "),
+        id.estimate.condition_number,
+        id.latency * 1e3
+    )
+}
+
 /// The estimator's data from a calibration record: the rows of [`CALIBRATION_SEGMENTS`] (one
 /// contiguous stretch), the measured P0, pitch and joint angles, and the thrust from the
 /// commanded rotor speeds through the rotor model (run over the whole record, so that its lag
@@ -289,16 +323,17 @@ pub fn data_from_record(
     })
 }
 
-/// Identifies from a calibration record (the estimator's options, the latency searched among
-/// `latencies`).
+/// Identifies from a calibration record with the estimator's `options`, the latency searched
+/// among `latencies`.
 pub fn identify_record(
     record: &Record,
     vehicle: &Vehicle,
     rotor_lag: f64,
     latencies: &[f64],
+    options: &Options,
 ) -> Result<Identification, StationError> {
     let data = data_from_record(record, vehicle, rotor_lag)?;
-    identify_latency_search(vehicle, &data, &Options::default(), latencies)
+    identify_latency_search(vehicle, &data, options, latencies)
         .map_err(|e| StationError::Runtime(format!("the calibration data cannot be used: {e}")))
 }
 
@@ -509,7 +544,8 @@ pub fn identify_from_record(
 ) -> Result<CalibrationOutcome, StationError> {
     let (lag, latencies) = link_timing(choice, vehicle);
     let clock = std::time::Instant::now();
-    let identification = identify_record(rec, vehicle, lag, &latencies)?;
+    let identification =
+        identify_record(rec, vehicle, lag, &latencies, &estimator_options(choice))?;
     let estimator_s = clock.elapsed().as_secs_f64();
     let truth = match choice {
         LinkChoice::Sim {
@@ -731,7 +767,9 @@ pub fn identify_seeds(
             let params =
                 params_of(vehicle, &outcome.identification, "compare", "").ok_or_else(|| {
                     StationError::Runtime(format!(
-                        "seed {seed}: the calibration left a quantity unidentified"
+                        "seed {seed} ({} state): {}",
+                        state.as_str(),
+                        unidentified_report(&outcome.identification)
                     ))
                 })?;
             Ok((seed, params.apply(vehicle)))
