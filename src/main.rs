@@ -116,6 +116,19 @@ enum Command {
     /// 1 s, after a confirmation, and checks the order and spin direction against the motor
     /// telemetry. Exit code 1 when a rotor fails.
     MotorTest(cli::workflows::MotorTestArgs),
+    /// The station's own tk3 codec (the VTOL line's protocol, `docs/protocol-vtol.md`), with no
+    /// port: `tk3 encode TYPE [VALUES...]` prints the frame the station writes, `tk3 decode HEX`
+    /// the messages the framing completes. Standard output carries only lowercase hex; texts
+    /// and counters go to standard error. Exit 0.
+    Tk3(cli::tk3::Tk3Args),
+    /// The serial ports of this machine, with their USB vendor and product ids and serial
+    /// numbers. `--vtol` and `--arm` take a path or `usb:SERIAL`, the adapter's serial number.
+    Ports,
+    /// Find the arm's servos, as Dynamixel Wizard does: every standard baud rate under either
+    /// protocol, every ID; lists each servo's ID, model, firmware, protocol and baud.
+    /// `--set-id N` renumbers the only servo on the bus, `--set-baud B` moves every servo found
+    /// to B; each change is read back. Exit 1 when no servo answers.
+    ArmScan(cli::workflows::ArmScanArgs),
 }
 
 fn main() {
@@ -134,6 +147,9 @@ fn main() {
         Some(Command::Calibrate(args)) => cli::workflows::calibrate(args),
         Some(Command::Identify(args)) => cli::identify::run(args).map(exit_with),
         Some(Command::MotorTest(args)) => cli::workflows::motor_test(args).map(exit_with),
+        Some(Command::Tk3(args)) => cli::tk3::run(args),
+        Some(Command::Ports) => cli::ports::run(),
+        Some(Command::ArmScan(args)) => cli::workflows::arm_scan(args),
         Some(Command::Gui(args)) => app::run(args),
         None => app::run(app::GuiArgs {
             trajectory: "c".into(),

@@ -48,6 +48,20 @@ fn help_lists_the_gui_and_every_command() {
     }
 }
 
+/// The window's `--help` names the one flag that commands a flight, and says the measurement
+/// flags command nothing (issue 25).
+#[test]
+fn gui_help_names_the_flag_that_flies() {
+    let o = run(&["gui", "--help"]);
+    assert!(o.status.success());
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        s.contains("--demo") && s.contains("the only flag that commands a flight"),
+        "{s}"
+    );
+    assert_eq!(s.matches("commands nothing").count(), 2, "{s}");
+}
+
 #[test]
 fn nominal_columns_follow_the_conventions() {
     let o = run(&["nominal", "-t", "a", "--rate", "10", "--duration", "1"]);

@@ -142,14 +142,63 @@ fn table_two_on_the_real_chain_keeps_its_ordering() {
 
 #[test]
 fn stale_state_triggers_blind_descent_within_100_ms() {
+    let dir = std::env::temp_dir().join(format!("pam-blind-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
     for fault in ["state-freeze@20", "state-drop@20"] {
-        let (code, j) = fly(&["-t", "a", "--fault", fault]);
+        let rec = dir.join(format!("{}.rec", fault.replace('@', "-")));
+        let (code, j) = fly(&[
+            "-t",
+            "a",
+            "--fault",
+            fault,
+            "--record",
+            rec.to_str().unwrap(),
+        ]);
         assert_eq!(code, 4, "failsafe exit code: {j}");
         assert!(j.contains("\"reason\": \"state-stale\""), "{j}");
         let t = num(&j, "t_s");
         // The threshold is 50 ms of silence; the action within 100 ms of it.
         assert!((20.05..20.15).contains(&t), "{fault}: fired at {t}");
         assert!(num(&j, "ee_error_mean_m").is_finite());
+        // The action is the blind descent (docs/safety.md), entered on the failsafe's tick:
+        // the task until then, equal rotor speeds in it, and a cut once its 2 s are over
+        // without fresh state.
+        let r = pam_station::telemetry::read_record_file(&rec).unwrap();
+        let times = r.values("t").unwrap();
+        let phase = |i: usize| r.text("phase", i).unwrap_or("");
+        let first = (0..times.len())
+            .find(|&i| phase(i) == "blind-descent")
+            .unwrap_or_else(|| panic!("{fault}: no blind descent in the record"));
+        assert!(
+            (times[first] - t).abs() < 1e-9,
+            "{fault}: blind descent from {}, failsafe at {t}",
+            times[first]
+        );
+        assert_eq!(
+            phase(first - 1),
+            "task",
+            "{fault}: before the blind descent"
+        );
+        let end = (first..times.len())
+            .find(|&i| phase(i) != "blind-descent")
+            .unwrap_or_else(|| panic!("{fault}: the blind descent never ended"));
+        assert_eq!(phase(end), "cut", "{fault}: after the blind descent");
+        let held = times[end] - times[first];
+        assert!(
+            held > 2.0 && held <= 2.0 + 0.002 + 1e-9,
+            "{fault}: blind descent held {held} s, its limit is 2 s"
+        );
+        let w: Vec<&[f64]> = (1..=4)
+            .map(|k| r.values(&format!("w_{k}")).unwrap())
+            .collect();
+        for i in first..end {
+            assert!(
+                w.iter().all(|c| c[i] == w[0][i] && c[i] > 0.0),
+                "{fault}: rotor speeds at {} s not equal: {:?}",
+                times[i],
+                w.iter().map(|c| c[i]).collect::<Vec<_>>()
+            );
+        }
     }
 }
 

@@ -31,6 +31,8 @@ struct Hil {
     arm: String,
     /// The HIL's NatNet server on loopback.
     natnet: String,
+    /// Its truth side channel on loopback: the ground truth and the stand-in pose.
+    truth: String,
     /// Its standard error: the episodes when the simulated vehicle fell behind real time.
     log: String,
 }
@@ -41,7 +43,8 @@ impl Hil {
         let n = STARTED.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let log = scratch(&format!("hil-{n}.err"));
         let mut child = bin()
-            .args(["hil", "--model", "realistic"])
+            // Servos already at the bus's rate, as after `arm-scan --set-baud 1000000`.
+            .args(["hil", "--model", "realistic", "--arm-baud", "1000000"])
             .args(extra)
             .stdout(Stdio::piped())
             .stderr(std::fs::File::create(&log).unwrap())
@@ -57,11 +60,13 @@ impl Hil {
         let vtol = path("vtol: ");
         let arm = path("arm: ");
         let natnet = path("natnet: ");
+        let truth = path("truth: ");
         Self {
             child,
             vtol,
             arm,
             natnet,
+            truth,
             log,
         }
     }
@@ -135,7 +140,9 @@ fn fly_serial_with(hil: &Hil, extra: &[&str]) -> std::process::Child {
             "--link",
             "serial",
         ])
-        .args(["--vtol", &hil.vtol, "--arm", &hil.arm])
+        .args([
+            "--vtol", &hil.vtol, "--arm", &hil.arm, "--truth", &hil.truth,
+        ])
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -523,6 +530,34 @@ fn serial_path_end_to_end() {
     }
 }
 
+/// The paper's arm on Protocol 2.0 (MX(2.0) firmware; `serial_path_end_to_end` flies the
+/// vehicle file's 1.0): a whole serial flight, calibrated under 2.0, with no failsafe.
+#[test]
+fn a_serial_flight_under_protocol_2() {
+    let _turn = turn();
+    // The paper's vehicle file on 2.0, its gains named where they are.
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/");
+    let text = include_str!("../assets/vehicles/paper-2dof.toml")
+        .replace("protocol = \"1.0\"", "protocol = \"2.0\"")
+        .replace("\"../", &format!("\"{assets}"));
+    let vehicle = scratch("paper-2dof-2.0.toml");
+    std::fs::write(&vehicle, text).unwrap();
+    let vehicle = vehicle.as_str();
+    let hil = Hil::start(&["--vehicle", vehicle]);
+    let cal = calibrate_into(&hil, &["--vehicle", vehicle], "calibration-2.0.toml");
+    let text = std::fs::read_to_string(&cal).unwrap();
+    assert!(text.contains("protocol = \"2.0\""), "{text}");
+    let f = fly_recorded(
+        &hil,
+        &["--vehicle", vehicle, "--calibration", &cal],
+        "serial-2.0.rec",
+    );
+    if let Some(f) = completed(f, &hil, "serial flight under 2.0") {
+        assert!(f.out.contains("\"failsafe\": null"), "{}", f.out);
+        assert!(num(&f.out, "arm_frames") > 1000.0, "{}", f.out);
+    }
+}
+
 #[test]
 fn motor_test_finds_a_motor_wired_backwards() {
     let _turn = turn();
@@ -853,6 +888,8 @@ fn identify_over_the_hil() {
             &hil.vtol,
             "--arm",
             &hil.arm,
+            "--truth",
+            &hil.truth,
             "--calibration",
             &cal,
             "--out",
@@ -916,4 +953,47 @@ fn identify_over_the_hil() {
         "offset z {z} m, truth {z_true} m: {out}"
     );
     drop(hil);
+}
+
+/// The VTOL terminal is a tk3 board, and the station refuses one that is not the vehicle file's
+/// (exit 2, naming both and the fix) or whose motor fails its start (exit 1, naming the motor;
+/// nothing spins).
+#[test]
+fn tk3_refusals_over_the_hil() {
+    let _turn = turn();
+    for (flags, says) in [
+        (
+            &["--vtol-ident", "hello"][..],
+            "unsupported hardware device `hello'",
+        ),
+        (&["--vtol-ident", "mkfl1.7"][..], "1.8 or newer is required"),
+        (
+            &["--vtol-device", "flymu"][..],
+            "the board is `flymu` but the vehicle file names `mkfl`",
+        ),
+    ] {
+        let hil = Hil::start(flags);
+        let (code, out, err) = finish(fly_serial_with(&hil, &[]));
+        assert_eq!(code, Some(2), "{flags:?}: {out} {err}");
+        assert!(
+            err.contains(says) && err.contains("fix:"),
+            "{flags:?}: {err}"
+        );
+        assert_eq!(
+            err.trim()
+                .lines()
+                .filter(|l| l.starts_with("error:"))
+                .count(),
+            1,
+            "{err}"
+        );
+    }
+    let hil = Hil::start(&["--fail-motor", "2"]);
+    let cal = calibrate(&hil);
+    let (code, out, err) = finish(fly_serial_with(&hil, &["--calibration", &cal]));
+    assert_eq!(code, Some(1), "{out} {err}");
+    assert!(
+        err.contains("the motors did not start: rotor 2 (motor 2) raised emergency"),
+        "{err}"
+    );
 }

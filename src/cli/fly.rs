@@ -68,6 +68,11 @@ pub struct FlyArgs {
     /// Where the base's state comes from.
     #[arg(long, value_enum, default_value = "sim")]
     pub state: StatePath,
+    /// With `--link serial`: the HIL's truth side channel (it prints `truth: 127.0.0.1:Q`):
+    /// the ground truth to measure the error against, and the stand-in pose that `--state sim`
+    /// flies on. A real board streams neither.
+    #[arg(long, value_name = "ADDR")]
+    pub truth: Option<std::net::SocketAddr>,
     /// With `--state mocap`: the NatNet server's command address (Motive: HOST:1510; the HIL
     /// prints its own). Its frames are received unicast on an ephemeral port.
     #[arg(long, value_name = "ADDR")]
@@ -385,7 +390,12 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                         .into(),
                 ));
             }
-            LinkChoice::Serial { vtol, arm, mocap }
+            LinkChoice::Serial {
+                vtol,
+                arm,
+                mocap,
+                truth: args.truth,
+            }
         }
     };
     // The identified values, applied to a copy of the vehicle (the file keeps its own).
@@ -646,15 +656,15 @@ fn three_ways(
 ) -> Result<i32, Fail> {
     use pam_station::flight::LagCompensation;
     let model = ModelKind::from(args.model);
-    // The compensation a flight on this model gets by default (none on the ideal model).
-    let lag = LinkChoice::Sim {
-        model,
-        seed: 1,
-        state: args.state,
-        without: Imperfections::default(),
-        physics_rate: None,
-    }
-    .lag_compensation();
+    // The compensation: the servo lead wherever the plant has lags (none on the ideal model).
+    // On the simulator's measured state that is the link's default. On the motion-capture
+    // chain the link's default is none, since no part helped the file's values there, but once
+    // the vehicle is identified the servo lead pays there too: dynamic (a) / (b) / (c) 8.7 /
+    // 12.7 / 8.5 mm without it, 3.9 / 6.5 / 3.5 mm with it (docs/results.md).
+    let lag = match model {
+        ModelKind::Ideal => LagCompensation::NONE,
+        ModelKind::Realistic => pam_station::flight::LAG_COMPENSATION_DEFAULT,
+    };
     let seeds = station::compare::seeds(model);
     let (fly_gains, fly_source) = super::load_gains(None, vehicle, vsource)?;
     eprintln!(

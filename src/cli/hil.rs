@@ -1,9 +1,10 @@
 //! `pam-station hil`: the hardware-in-the-loop simulator on pseudo-terminals.
 
 use super::{load_vehicle, Fail};
-use pam_station::hil::{Hil, HilFaults};
+use pam_station::hil::{Hil, HilFaults, ServoSetup};
 use pam_station::sim::ModelKind;
 use pam_station::station::faults::MAX_FAULT_T_S;
+use pam_station::vehicle::ArmProtocol;
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -29,9 +30,21 @@ pub struct HilArgs {
     /// tests.
     #[arg(long, value_name = "S")]
     pub stall_servos_after: Option<f64>,
-    /// The servo with this bus ID reports an overload (hardware alert) from the start.
+    /// The servo with this bus ID reports an overload from the start (2.0: a hardware alert,
+    /// torque off; 1.0: the overload bit in every status, torque off and Torque Limit 0, as the
+    /// real alarm shutdown does).
     #[arg(long, value_name = "ID")]
     pub overload_servo: Option<u8>,
+    /// The servos' protocol: 1.0 (stock MX firmware) or 2.0 (MX(2.0)) [default: the vehicle
+    /// file's `[arm_bus] protocol`].
+    #[arg(long, value_name = "1.0|2.0")]
+    pub arm_protocol: Option<String>,
+    /// The rate the servos' Baud Rate register starts at [bps]: a standard Dynamixel rate.
+    /// Default: stock, 57142 under 1.0 (register 34), 57600 under 2.0 (register 1), as shipped:
+    /// `pam-station arm-scan --set-baud 1000000` first, as on a new arm. The servos answer only
+    /// a station whose port is at their rate.
+    #[arg(long, value_name = "BPS")]
+    pub arm_baud: Option<u32>,
     /// This rotor (1-based) is wired backwards: its speed telemetry is negative.
     #[arg(long, value_name = "N")]
     pub reverse_rotor: Option<u64>,
@@ -53,6 +66,20 @@ pub struct HilArgs {
     /// also sends every client random datagrams, 4 a second on average (seeded).
     #[arg(long, value_name = "T")]
     pub mocap_garbage_at: Option<f64>,
+    /// The tk3 board on the VTOL terminal, as it answers `?`: `mkfl` (`?mkfl1.8`), `flymu`
+    /// (`?flymu1.8`), `chimera` (`?chimera1.1`, its own IMU scales), or `mkfl1.7`, the ICRA-era
+    /// two-port board, which also prints `vtol-aux: PATH` [default: the vehicle file's].
+    #[arg(long, value_name = "D")]
+    pub vtol_device: Option<String>,
+    /// Answer `?` with this string instead (for refusal tests), at the device's scales.
+    #[arg(long, value_name = "STR")]
+    pub vtol_ident: Option<String>,
+    /// Motor N (1-based) raises emergency 0.2 s after its `g`, for fault tests.
+    #[arg(long, value_name = "N")]
+    pub fail_motor: Option<usize>,
+    /// The IMU streams at F times the requested rate (0.7: too slow), for fault tests.
+    #[arg(long, value_name = "F")]
+    pub imu_rate_factor: Option<f64>,
 }
 
 pub fn run(args: HilArgs) -> Result<(), Fail> {
@@ -78,7 +105,58 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
     let restart_at = at("mocap-restart-at", args.mocap_restart_at)?;
     let garbage_at = at("mocap-garbage-at", args.mocap_garbage_at)?;
     let (vehicle, _) = load_vehicle(args.vehicle.as_deref())?;
-    let hil = Hil::start(&vehicle, ModelKind::from(args.model), args.seed)
+    let mut options = pam_station::hil::HilOptions::for_vehicle(&vehicle);
+    if let Some(d) = &args.vtol_device {
+        options.board =
+            pam_station::hil::tk3_board::BoardIdentity::from_name(d).ok_or_else(|| {
+                Fail::BadInput(format!(
+                    "--vtol-device {d}: one of mkfl, flymu, chimera, mkfl1.7"
+                ))
+            })?;
+    }
+    if let Some(s) = &args.vtol_ident {
+        if s.len() > 63 {
+            return Err(Fail::BadInput(format!(
+                "--vtol-ident: at most 63 bytes, what a tk3 message holds (got {})",
+                s.len()
+            )));
+        }
+        options.board.ident = s.clone();
+    }
+    let rotors = vehicle.rotors.count();
+    if let Some(n) = args.fail_motor {
+        if n == 0 || n > rotors {
+            return Err(Fail::BadInput(format!(
+                "--fail-motor: a motor from 1 to {rotors} (got {n})"
+            )));
+        }
+        options.board_faults.fail_motor = n;
+    }
+    if let Some(f) = args.imu_rate_factor {
+        let f = super::check_flag("imu-rate-factor", f, 0.0, true)?;
+        if f > 2.0 {
+            return Err(Fail::BadInput(format!(
+                "--imu-rate-factor: above 0 and at most 2 (got {f})"
+            )));
+        }
+        options.board_faults.imu_rate_factor = f;
+    }
+    let protocol = match &args.arm_protocol {
+        None => vehicle.arm_bus.protocol,
+        Some(p) => ArmProtocol::parse(p)
+            .ok_or_else(|| Fail::BadInput(format!("--arm-protocol: `{p}` is not 1.0 or 2.0")))?,
+    };
+    let mut setup = ServoSetup::stock(protocol);
+    if let Some(b) = args.arm_baud {
+        if pam_station::hil::servos::baud_register(protocol, b).is_none() {
+            return Err(Fail::BadInput(format!(
+                "--arm-baud: {b} bps is not a rate of the Protocol {protocol} Baud Rate register"
+            )));
+        }
+        setup.baud = b;
+    }
+    options.servos = setup;
+    let hil = Hil::start_with(&vehicle, ModelKind::from(args.model), args.seed, options)
         .map_err(|e| Fail::Runtime(format!("cannot open pseudo-terminals: {e}")))?;
     hil.faults.corrupt_ppm.store(
         (corrupt * 1e6).round() as u64,
@@ -132,6 +210,11 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
     let _ = writeln!(out, "vtol: {}", hil.vtol_path);
     let _ = writeln!(out, "arm: {}", hil.arm_path);
     let _ = writeln!(out, "natnet: {}", hil.natnet);
+    let _ = writeln!(out, "truth: {}", hil.truth_addr);
+    if let Some(p) = &hil.vtol_aux_path {
+        let _ = writeln!(out, "vtol-aux: {p}");
+    }
+    let _ = writeln!(out, "arm servos: Protocol {protocol}, {} bps", setup.baud);
     let _ = out.flush();
     // Run until the process is stopped.
     loop {

@@ -27,6 +27,10 @@ pub struct IdentifyArgs {
     /// Which vehicle flies the calibration.
     #[arg(long, value_enum, default_value = "sim")]
     pub link: super::fly::LinkArg,
+    /// Where the simulated vehicle's base state comes from (with `--link sim`): the
+    /// simulator's measured state, or the real chain (simulated mocap + IMU through the UKF).
+    #[arg(long, value_enum, default_value = "sim")]
+    pub state: StatePath,
     /// The VTOL's serial port (with `--link serial`).
     #[arg(long, value_name = "PATH")]
     pub vtol: Option<String>,
@@ -36,6 +40,10 @@ pub struct IdentifyArgs {
     /// Joint calibration file (with `--link serial`) [default: the one the vehicle names].
     #[arg(long, value_name = "F")]
     pub calibration: Option<PathBuf>,
+    /// With `--link serial`: the HIL's truth side channel (`truth: 127.0.0.1:Q`): the stand-in
+    /// pose the calibration flight flies on, and the truth its estimates are compared with.
+    #[arg(long, value_name = "ADDR")]
+    pub truth: Option<std::net::SocketAddr>,
     /// The excitation to fly instead of the built-in one: a preset name or a trajectory file
     /// (its task is what the estimator sees, with the unfolding and folding around it).
     #[arg(long, value_name = "T")]
@@ -71,11 +79,16 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
         super::fly::LinkArg::Sim => LinkChoice::Sim {
             model,
             seed: args.seed,
-            state: StatePath::Sim,
+            state: args.state,
             without: Imperfections::default(),
             physics_rate: None,
         },
         super::fly::LinkArg::Serial => {
+            if args.state == StatePath::Mocap {
+                return Err(Fail::BadInput(
+                    "--state mocap: a calibration over --link serial takes the state the link streams; --state applies to --link sim".into(),
+                ));
+            }
             let (Some(vtol), Some(arm)) = (args.vtol.clone(), args.arm.clone()) else {
                 return Err(Fail::BadInput(
                     "--link serial needs --vtol PATH and --arm PATH".into(),
@@ -85,6 +98,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
                 vtol,
                 arm,
                 mocap: None,
+                truth: args.truth,
             }
         }
     };
@@ -174,7 +188,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     if !missing.is_empty() {
         eprintln!(
             "error: the calibration data do not identify everything, so no file was written: {}",
-            missing.join("; ")
+            ident::unidentified_report(id)
         );
         return Ok(1);
     }

@@ -7,10 +7,12 @@ pub mod identify;
 pub mod inspect;
 pub mod nominal;
 pub mod plot;
+pub mod ports;
 pub mod progress;
 pub mod replay;
 pub mod sim;
 pub mod sweep;
+pub mod tk3;
 pub mod tune;
 pub mod workflows;
 

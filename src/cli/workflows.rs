@@ -1,14 +1,16 @@
-//! Workflows before the first flight: joint calibration and the motor test.
+//! Workflows before the first flight: the arm's scan (IDs, baud), joint calibration and the
+//! motor test.
 
 use super::{load_vehicle, Fail};
-use pam_station::link::serial::{bus_ids_and_limits, ArmBus, ArmReading, SerialError};
-use pam_station::link::vtol_proto::{self as vp, kind};
+use pam_station::link::serial::{bus_config, ArmBus, ArmReading, SerialError};
+use pam_station::link::tk3::codec::Message;
+use pam_station::link::tk3::connect::{Host, Tk3Setup};
 use pam_station::link::MAX_LINKS;
 use pam_station::station::calibration as cal;
 use pam_station::vehicle::calibration_to_toml;
 #[allow(unused_imports)]
 use std::io::BufRead as _;
-use std::io::{Read, Write};
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -55,12 +57,99 @@ pub struct MotorTestArgs {
     pub yes: bool,
 }
 
+#[derive(clap::Args, Debug)]
+pub struct ArmScanArgs {
+    /// The arm bus's serial port.
+    #[arg(long, value_name = "PATH")]
+    pub arm: String,
+    /// Scan only this protocol: 1.0 or 2.0 [default: both].
+    #[arg(long, value_name = "1.0|2.0")]
+    pub protocol: Option<String>,
+    /// Scan only this rate [bps] [default: every standard rate].
+    #[arg(long, value_name = "BPS")]
+    pub baud: Option<u32>,
+    /// Ping IDs 0 to this one [0–252].
+    #[arg(long, default_value_t = 252, value_name = "ID")]
+    pub max_id: u8,
+    /// Renumber the servo found to this ID (with exactly one servo on the bus).
+    #[arg(long, value_name = "N")]
+    pub set_id: Option<u8>,
+    /// Move every servo found to this rate [bps], e.g. 1000000.
+    #[arg(long, value_name = "BPS")]
+    pub set_baud: Option<u32>,
+}
+
+/// `pam-station arm-scan`: the station's scan workflow, printed as it goes.
+pub fn arm_scan(args: ArmScanArgs) -> Result<(), Fail> {
+    use pam_station::station::workflows::{self as wf, ScanError, ScanEvent, ScanOptions};
+    use pam_station::vehicle::ArmProtocol;
+    let mut options = ScanOptions {
+        max_id: args.max_id,
+        ..ScanOptions::default()
+    };
+    if args.max_id > 252 {
+        return Err(Fail::BadInput(format!(
+            "--max-id: an ID is 0 to 252 (got {})",
+            args.max_id
+        )));
+    }
+    if let Some(p) = &args.protocol {
+        let p = ArmProtocol::parse(p)
+            .ok_or_else(|| Fail::BadInput(format!("--protocol: `{p}` is not 1.0 or 2.0")))?;
+        options.protocols = vec![p];
+    }
+    if let Some(b) = args.baud {
+        options.bauds = vec![b];
+    }
+    if let Some(w) = pam_station::link::serial::port::latency_warning(&args.arm) {
+        eprintln!("warning: {w}");
+    }
+    let fail = |e: ScanError| match e {
+        ScanError::Open { .. } | ScanError::Refused(_) => Fail::BadInput(e.to_string()),
+        _ => Fail::Runtime(e.to_string()),
+    };
+    let show = |e: ScanEvent| match e {
+        ScanEvent::Trying { protocol, baud } => {
+            eprintln!("scanning Protocol {protocol} at {baud} bps");
+        }
+        ScanEvent::Found(f) => println!("found {}", f.describe()),
+        ScanEvent::Changed(f) => println!("read back {}", f.describe()),
+    };
+    let cancel = std::sync::atomic::AtomicBool::new(false);
+    let found = wf::scan(&args.arm, &options, &cancel, show).map_err(fail)?;
+    if found.is_empty() {
+        return Err(Fail::Runtime(format!(
+            "{}: no servo answered (check the servos' power, the adapter's wiring and that nothing else has the port open)",
+            args.arm
+        )));
+    }
+    println!("{} servo(s) on {}", found.len(), args.arm);
+    let mut found = found;
+    if let Some(id) = args.set_id {
+        if found.len() != 1 {
+            return Err(Fail::BadInput(format!(
+                "--set-id {id}: {} servos answered; connect only the one to renumber (servos with the same ID would all take the new one)",
+                found.len()
+            )));
+        }
+        let f = wf::set_id(&args.arm, &found[0], id, show).map_err(fail)?;
+        println!("servo {} is now ID {}", found[0].id, f.id);
+        found = vec![f];
+    }
+    if let Some(b) = args.set_baud {
+        let moved = wf::set_baud(&args.arm, &found, b, show).map_err(fail)?;
+        println!("{} servo(s) now at {b} bps", moved.len());
+    }
+    Ok(())
+}
+
 pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
     let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
-    let (ids, limits) = bus_ids_and_limits(&vehicle);
+    let config = bus_config(&vehicle);
+    let ids = config.ids.clone();
     let n = ids.len();
-    let mut bus = ArmBus::open(&args.arm, &ids, &limits).map_err(|e| match e {
-        SerialError::Open { .. } => Fail::BadInput(e.to_string()),
+    let mut bus = ArmBus::open(&args.arm, &config).map_err(|e| match e {
+        SerialError::Open { .. } | SerialError::Refused { .. } => Fail::BadInput(e.to_string()),
         _ => Fail::Runtime(e.to_string()),
     })?;
     if args.mocap.is_none() {
@@ -138,6 +227,8 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
         .iter()
         .map(|id| bus.read_load(*id).map(i32::from))
         .collect();
+    // Speed 0, and under 1.0 (no bus watchdog) torque off: the arm rests in its pose.
+    let _ = bus.stop();
     let results = cal::calibrate_joints(&vehicle, &mean_ticks, &theta, &loads);
     for (k, r) in results.iter().enumerate() {
         println!(
@@ -201,63 +292,87 @@ pub fn motor_test(args: MotorTestArgs) -> Result<i32, Fail> {
             ));
         }
     }
-    let mut port = serialport::new(&args.vtol, vp::BAUD)
-        .timeout(Duration::from_millis(2))
-        .open_native()
-        .map_err(|e| Fail::BadInput(format!("{}: cannot open: {e}", args.vtol)))?;
-    let r = vehicle.rotors.count();
-    let mut wire = [0u8; vp::MAX_WIRE];
-    let mut payload = [0u8; 64];
-    let mut send = |port: &mut serialport::TTYPort, k: u8, p: &[u8]| {
-        if let Some(n) = vp::encode(k, p, &mut wire) {
-            let _ = port.write_all(&wire[..n]);
+    let path = pam_station::link::serial::resolve_port(&args.vtol)
+        .map_err(|e| Fail::BadInput(e.to_string()))?;
+    let setup = Tk3Setup::from_vehicle(&vehicle, pam_station::link::serial::COMMAND_HZ);
+    let port = pam_station::link::serial::port::open(
+        &path,
+        pam_station::link::serial::port::open_baud(setup.baud),
+    )
+    .map_err(|e| Fail::BadInput(e.to_string()))?;
+    pam_station::link::serial::port::low_latency(&port, &path)
+        .map_err(|e| Fail::BadInput(e.to_string()))?;
+    let mut host = Host::connect(port, &path, setup).map_err(|e| {
+        if e.is_bad_input() {
+            Fail::BadInput(e.to_string())
+        } else {
+            Fail::Runtime(e.to_string())
         }
-    };
-    send(&mut port, kind::MOTOR_PERIOD, &20_000u32.to_be_bytes());
-    let mut rx = vp::Decoder::new();
-    let mut buf = [0u8; 256];
+    })?;
+    let r = host.setup.rotors;
     let mut failures = 0;
     println!("motor test at {speed} rad/s, 1 s each (rotor order and spin direction from the motor telemetry)");
-    for i in 0..r {
-        let mut cmd = vec![0.0; r];
-        cmd[i] = speed;
-        send(&mut port, kind::GO, &[]);
-        let start = Instant::now();
-        let mut last = vec![0.0; r];
+    // Polls the board for `d`, keeping the latest measured speed of every rotor [rad/s],
+    // signed by its own direction (a motor wired backwards reads negative).
+    let run = |host: &mut Host<_>, d: Duration, hz: &[f64], last: &mut [f64]| -> bool {
+        let t0 = Instant::now();
         let mut seen = false;
-        while start.elapsed() < Duration::from_secs(1) {
-            let len = vp::speeds_payload(&cmd, &mut payload);
-            send(&mut port, kind::SPEEDS, &payload[..len]);
-            let t0 = Instant::now();
-            while t0.elapsed() < Duration::from_millis(20) {
-                let k = port.read(&mut buf).unwrap_or_default();
-                for &b in &buf[..k] {
-                    if let Some((kd, p)) = rx.push(b) {
-                        let mut s = vec![0.0; r];
-                        if kd == kind::MOTORS
-                            && vp::parse_motors(p, &mut s).is_some()
-                            && start.elapsed() > Duration::from_millis(500)
-                        {
-                            last = s;
-                            seen = true;
-                        }
-                    }
+        let mut sent = Instant::now() - Duration::from_secs(1);
+        while t0.elapsed() < d {
+            if !hz.is_empty() && sent.elapsed() >= Duration::from_millis(20) {
+                host.velocity(hz);
+                sent = Instant::now();
+            }
+            if host.poll(|_, _, _| {}).is_err() {
+                return seen;
+            }
+            for (k, l) in last.iter_mut().enumerate() {
+                let m = host.motor(k);
+                if m.reports > 0 {
+                    *l = m.velocity_hz * std::f64::consts::TAU * host.setup.sign[k];
+                    seen = true;
                 }
             }
+            std::thread::sleep(Duration::from_millis(1));
         }
-        send(&mut port, kind::STOP, &[]);
-        std::thread::sleep(Duration::from_millis(300));
+        seen
+    };
+    for i in 0..r {
+        let id = host.setup.ids[i];
+        let mut last = vec![0.0; r];
+        // The ESC's own start: open-loop spin-up, then spinning.
+        host.send(&Message::start(Some(id)));
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(3) && !host.motor(i).spinning {
+            if host.poll(|_, _, _| {}).is_err() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let started = host.motor(i).spinning;
+        let mut cmd = vec![0.0; r];
+        cmd[i] = speed / std::f64::consts::TAU;
+        let mut seen = false;
+        if started {
+            // Half a second to settle, then the reading.
+            run(&mut host, Duration::from_millis(500), &cmd, &mut last);
+            seen = run(&mut host, Duration::from_millis(500), &cmd, &mut last);
+        }
+        host.send(&Message::stop(Some(id)));
+        let mut rest = vec![0.0; r];
+        run(&mut host, Duration::from_millis(300), &[], &mut rest);
         let spinning: Vec<usize> = (0..r).filter(|&j| last[j].abs() > 0.3 * speed).collect();
         let order_ok = seen && spinning == [i];
         let direction_ok = seen && last[i] > 0.0;
-        let verdict = match (seen, order_ok, direction_ok) {
-            (false, _, _) => "FAIL: no motor telemetry".to_string(),
-            (_, false, _) => format!(
+        let verdict = match (started, seen, order_ok, direction_ok) {
+            (false, _, _, _) => format!("FAIL: motor {id} did not start"),
+            (_, false, _, _) => "FAIL: no motor telemetry".to_string(),
+            (_, _, false, _) => format!(
                 "FAIL: commanded rotor {} but rotors {:?} spin",
                 i + 1,
                 spinning.iter().map(|j| j + 1).collect::<Vec<_>>()
             ),
-            (_, _, false) => format!(
+            (_, _, _, false) => format!(
                 "FAIL: rotor {} spins backwards ({:.0} rad/s)",
                 i + 1,
                 last[i]
@@ -280,6 +395,7 @@ pub fn motor_test(args: MotorTestArgs) -> Result<i32, Fail> {
             p.y
         );
     }
+    host.begin_stop();
     if failures > 0 {
         println!("{failures} of {r} rotors failed: check the wiring before flying");
         Ok(1)

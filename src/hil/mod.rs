@@ -1,16 +1,20 @@
 //! The hardware-in-the-loop simulator: the simulated vehicle behind two pseudo-terminals that
-//! answer exactly as the hardware would. The VTOL side emulates the MikroKopter controller (its
-//! framing, streams and 0.5 s command watchdog); the arm side emulates each Dynamixel MX(2.0)
-//! servo (control table, ping, read, write, sync read/write, status packets, bus watchdog). The
-//! VTOL side also streams the base's pose and twist (the model's measured state, `--state sim`),
-//! and [`mocap`] serves NatNet on loopback for the station's own estimator (`--state mocap`).
+//! answer exactly as the hardware would. The VTOL side is a tk3 board ([`tk3_board`]: mkfl,
+//! flymu or chimera, and nothing else on that line); the arm side, [`servos`], emulates each
+//! Dynamixel MX servo in Protocol 1.0 or 2.0 (control table, instructions, status packets). The
+//! ground truth and the stand-in pose (the model's measured state, `--state sim`) go out on a
+//! loopback side channel ([`crate::link::truth`]), and [`mocap`] serves NatNet on loopback for
+//! the station's own estimator (`--state mocap`).
 //!
 //! It runs the simulator in real time, driven only by the bytes it receives.
 
 pub mod mocap;
+pub mod servos;
+pub mod tk3_board;
 
-use crate::link::dxl::{self, inst, reg};
-use crate::link::vtol_proto::{self as vp, kind};
+pub use servos::{zero_offset_ticks, ServoRegisters, ServoSetup};
+
+use crate::link::truth::{TruthFrame, TruthServer};
 use crate::sim::{Commands, ModelKind, Sim, SimConfig, TrueState};
 use crate::vehicle::Vehicle;
 use serialport::{SerialPort, TTYPort};
@@ -18,15 +22,7 @@ use std::io::{Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-
-/// Encoder zero of emulated servo k [ticks]: each is assembled at its own angle, as real ones
-/// are, so that the station must calibrate (`pam-station calibrate`).
-pub fn zero_offset_ticks(k: usize) -> i32 {
-    crate::vehicle::DEFAULT_ZERO_TICKS + 371 * k as i32
-}
-/// Model numbers of the MX-64(2.0) and MX-28(2.0).
-const MODEL_MX64: u16 = 311;
-const MODEL_MX28: u16 = 30;
+use tk3_board::{BoardFaults, BoardIdentity, BoardSensors, Tk3Board};
 
 /// What to break, for fault tests. Settable while running.
 #[derive(Debug, Default)]
@@ -62,13 +58,77 @@ pub struct Hil {
     pub truth: Arc<Mutex<TrueState>>,
     /// The NatNet server's address on loopback (`fly --state mocap --natnet ADDR`).
     pub natnet: std::net::SocketAddr,
+    /// The truth side channel's address on loopback (`fly --truth ADDR`).
+    pub truth_addr: std::net::SocketAddr,
+    /// The ICRA-era board's second port (motors, battery), with `--vtol-device mkfl1.7`.
+    pub vtol_aux_path: Option<String>,
+    /// The servos' registers the station drives, as of the last step.
+    pub servos: Arc<Mutex<Vec<ServoRegisters>>>,
     join: Option<std::thread::JoinHandle<()>>,
 }
 
+/// How the HIL's VTOL board answers, and what breaks on it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HilOptions {
+    pub board: BoardIdentity,
+    pub board_faults: BoardFaults,
+    /// The emulated servos' protocol and settings.
+    pub servos: ServoSetup,
+}
+
+impl HilOptions {
+    /// The board the vehicle file names (`[vtol] device`; the ICRA-era mkfl with an `aux_port`).
+    pub fn for_vehicle(vehicle: &Vehicle) -> Self {
+        let name = match vehicle.vtol.device.as_str() {
+            "mkfl" if vehicle.vtol.aux_port.is_some() => "mkfl1.7",
+            d @ ("flymu" | "chimera") => d,
+            _ => "mkfl",
+        };
+        Self {
+            board: BoardIdentity::from_name(name).unwrap_or(BoardIdentity {
+                device: crate::link::tk3::device::Device::Mkfl,
+                ident: "mkfl1.8".into(),
+                icra: false,
+            }),
+            board_faults: BoardFaults {
+                imu_rate_factor: 1.0,
+                ..Default::default()
+            },
+            servos: ServoSetup::for_flight(vehicle),
+        }
+    }
+}
+
+/// Sub-steps of the VTOL board per simulator step: 0.5 ms at the 500 Hz physics, so that a
+/// 1 kHz IMU (up to 2 kHz) streams evenly spaced.
+const VTOL_SUBSTEPS: u32 = 4;
+/// The Earth's field in the world frame (NED) [T], for the magnetometer.
+const EARTH_FIELD: [f64; 3] = [2.0e-5, 0.0, 4.4e-5];
+
 impl Hil {
-    /// Opens the pseudo-terminals and starts the simulator thread.
+    /// Opens the pseudo-terminals and starts the simulator thread, with the board the vehicle
+    /// file names and its servos in the file's protocol, already at its bus's rate
+    /// ([`ServoSetup::for_flight`]).
     pub fn start(vehicle: &Vehicle, model: ModelKind, seed: u64) -> std::io::Result<Self> {
+        Self::start_with(vehicle, model, seed, HilOptions::for_vehicle(vehicle))
+    }
+
+    /// As [`Hil::start`], with this board and these servos (e.g. [`ServoSetup::stock`]).
+    pub fn start_with(
+        vehicle: &Vehicle,
+        model: ModelKind,
+        seed: u64,
+        options: HilOptions,
+    ) -> std::io::Result<Self> {
         let (vtol_master, vtol_slave) = TTYPort::pair().map_err(io_err)?;
+        let aux = if options.board.icra {
+            let (m, s) = TTYPort::pair().map_err(io_err)?;
+            let p = s.name().unwrap_or_default();
+            drop(s);
+            Some((m, p))
+        } else {
+            None
+        };
         let (arm_master, arm_slave) = TTYPort::pair().map_err(io_err)?;
         let vtol_path = vtol_slave.name().unwrap_or_default();
         let arm_path = arm_slave.name().unwrap_or_default();
@@ -82,8 +142,15 @@ impl Hil {
         let faults = Arc::new(HilFaults::default());
         let server = mocap::MocapServer::bind(seed, vehicle)?;
         let natnet = server.addr;
-        let mut state = State::new(vehicle, sim, vtol_master, arm_master);
+        let truth_server = TruthServer::bind()?;
+        let truth_addr = truth_server.addr;
+        let mut state = State::new(vehicle, sim, vtol_master, arm_master, options.servos);
         state.mocap = Some(server);
+        state.truth_server = Some(truth_server);
+        state.board = Tk3Board::new(options.board, vehicle.rotors.count(), options.board_faults);
+        let vtol_aux_path = aux.as_ref().map(|a| a.1.clone());
+        state.vtol_aux = aux.map(|a| a.0);
+        let registers = Arc::new(Mutex::new(Vec::new()));
         if model == ModelKind::Realistic {
             // The real chain's IMU: white noise and a constant bias per axis, drawn per seed.
             state.imu_bias = crate::sim::realistic::imu_biases(seed);
@@ -93,9 +160,10 @@ impl Hil {
             );
         }
         let (stop2, faults2, truth2) = (stop.clone(), faults.clone(), truth.clone());
+        let registers2 = registers.clone();
         let join = std::thread::Builder::new()
             .name("pam-hil".into())
-            .spawn(move || state.run(&stop2, &faults2, &truth2))?;
+            .spawn(move || state.run(&stop2, &faults2, &truth2, &registers2))?;
         Ok(Self {
             vtol_path,
             arm_path,
@@ -103,6 +171,9 @@ impl Hil {
             faults,
             truth,
             natnet,
+            truth_addr,
+            vtol_aux_path,
+            servos: registers,
             join: Some(join),
         })
     }
@@ -162,54 +233,25 @@ fn io_err(e: serialport::Error) -> std::io::Error {
     std::io::Error::other(e.to_string())
 }
 
-/// One emulated servo.
-struct EmulatedServo {
-    id: u8,
-    table: [u8; reg::TABLE_SIZE],
-    last_rx: Instant,
-}
-
-impl EmulatedServo {
-    fn read_u8(&self, a: u16) -> u8 {
-        self.table[a as usize]
-    }
-    fn read_i32(&self, a: u16) -> i32 {
-        let a = a as usize;
-        i32::from_le_bytes([
-            self.table[a],
-            self.table[a + 1],
-            self.table[a + 2],
-            self.table[a + 3],
-        ])
-    }
-    fn write_i32(&mut self, a: u16, v: i32) {
-        let a = a as usize;
-        self.table[a..a + 4].copy_from_slice(&v.to_le_bytes());
-    }
-}
-
 struct State {
     sim: Sim,
     cmd: Commands,
     vtol: TTYPort,
-    arm: TTYPort,
-    vtol_rx: vp::Decoder,
-    arm_rx: dxl::Decoder,
-    servos: Vec<EmulatedServo>,
-    started: bool,
-    last_speeds: Instant,
-    periods_us: [u32; 5],
-    next_due: [f64; 5],
+    servos: servos::ServoBus,
+    joint_speed: Vec<f64>,
+    /// The VTOL terminal's tk3 board, its second port (ICRA-era), its clock's start.
+    board: Tk3Board,
+    vtol_aux: Option<TTYPort>,
+    board_epoch: Instant,
+    /// The board's clock [s]: simulator time, plus the sub-steps between simulator steps.
+    board_clock: f64,
+    /// The true acceleration of the last simulator step (world) [m/s²], for the IMU.
+    accel: nalgebra::Vector3<f64>,
+    truth_server: Option<TruthServer>,
     arms: usize,
-    wire: [u8; vp::MAX_WIRE],
-    payload: [u8; vp::MAX_BODY],
-    packet: [u8; dxl::MAX_PACKET],
     rx: [u8; 512],
-    prev_v: nalgebra::Vector3<f64>,
     rng: crate::sim::Rng,
     rotors: usize,
-    /// Stall torque of each servo [N m].
-    stall: Vec<f64>,
     reversed_rotor: usize,
     mocap: Option<mocap::MocapServer>,
     /// IMU biases (gyro, accelerometer) and white-noise levels per sample (realistic model).
@@ -218,54 +260,30 @@ struct State {
 }
 
 impl State {
-    fn new(vehicle: &Vehicle, sim: Sim, vtol: TTYPort, arm: TTYPort) -> Self {
-        let mut servos = Vec::new();
-        for (k, (i, j)) in vehicle.link_indices().enumerate() {
-            let link = &vehicle.arms[i].links[j];
-            let id = link.actuator.bus_id.unwrap_or(k as u8 + 1);
-            let mut table = [0u8; reg::TABLE_SIZE];
-            let model = if link.actuator.model.contains("28") {
-                MODEL_MX28
-            } else {
-                MODEL_MX64
-            };
-            table[0..2].copy_from_slice(&model.to_le_bytes());
-            table[reg::RETURN_DELAY as usize] = 250;
-            table[reg::OPERATING_MODE as usize] = 3; // position mode, as shipped
-            let limit = (link.actuator.velocity_limit / dxl::VELOCITY_UNIT).round() as i32;
-            let mut s = EmulatedServo {
-                id,
-                table,
-                last_rx: Instant::now(),
-            };
-            s.write_i32(reg::VELOCITY_LIMIT, limit);
-            servos.push(s);
-        }
-        let stall = vehicle
-            .link_indices()
-            .map(|(i, j)| vehicle.arms[i].links[j].actuator.torque_limit)
-            .collect();
+    fn new(vehicle: &Vehicle, sim: Sim, vtol: TTYPort, arm: TTYPort, setup: ServoSetup) -> Self {
         Self {
-            stall,
             reversed_rotor: 0,
             cmd: Commands::idle(vehicle),
             rotors: vehicle.rotors.count(),
             sim,
             vtol,
-            arm,
-            vtol_rx: vp::Decoder::new(),
-            arm_rx: dxl::Decoder::new(),
-            servos,
-            started: false,
-            last_speeds: Instant::now(),
-            periods_us: [0; 5],
-            next_due: [0.0; 5],
+            servos: servos::ServoBus::new(vehicle, arm, setup),
+            joint_speed: vec![0.0; vehicle.link_count()],
+            board: Tk3Board::new(
+                HilOptions::for_vehicle(vehicle).board,
+                vehicle.rotors.count(),
+                BoardFaults {
+                    imu_rate_factor: 1.0,
+                    ..Default::default()
+                },
+            ),
+            vtol_aux: None,
+            board_epoch: Instant::now(),
+            board_clock: 0.0,
+            accel: nalgebra::Vector3::zeros(),
+            truth_server: None,
             arms: vehicle.arms.len(),
-            wire: [0; vp::MAX_WIRE],
-            payload: [0; vp::MAX_BODY],
-            packet: [0; dxl::MAX_PACKET],
             rx: [0; 512],
-            prev_v: nalgebra::Vector3::zeros(),
             rng: crate::sim::Rng::new(0xC0FFEE),
             mocap: None,
             imu_bias: (nalgebra::Vector3::zeros(), nalgebra::Vector3::zeros()),
@@ -273,10 +291,20 @@ impl State {
         }
     }
 
-    fn run(&mut self, stop: &AtomicBool, faults: &HilFaults, truth: &Mutex<TrueState>) {
+    fn run(
+        &mut self,
+        stop: &AtomicBool,
+        faults: &HilFaults,
+        truth: &Mutex<TrueState>,
+        registers: &Mutex<Vec<ServoRegisters>>,
+    ) {
         let _ = self.vtol.set_timeout(Duration::ZERO);
-        let _ = self.arm.set_timeout(Duration::ZERO);
+        self.servos.set_nonblocking();
+        if let Some(a) = self.vtol_aux.as_mut() {
+            let _ = a.set_timeout(Duration::ZERO);
+        }
         let start = Instant::now();
+        self.board_epoch = start;
         let h = self.sim.step_size();
         let mut k: u64 = 0;
         let mut behind = Lateness::default();
@@ -289,18 +317,24 @@ impl State {
             behind.step(now.saturating_duration_since(deadline));
             let corrupt = faults.corrupt_ppm.load(Ordering::Relaxed);
             self.reversed_rotor = faults.reversed_rotor.load(Ordering::Relaxed) as usize;
+            self.board.faults.reversed_motor = self.reversed_rotor;
+            self.board_clock = self.sim.time();
             self.service_vtol(corrupt);
             let overload = faults.overload_id.load(Ordering::Relaxed) as u8;
-            if overload != 0 {
-                if let Some(s) = self.servos.iter_mut().find(|s| s.id == overload) {
-                    s.table[reg::HARDWARE_ERROR as usize] = 0x20;
-                    s.table[reg::TORQUE_ENABLE as usize] = 0;
-                }
-            }
-            self.service_arm(corrupt, faults.stall_servos.load(Ordering::Relaxed));
+            self.servos.service(
+                corrupt,
+                faults.stall_servos.load(Ordering::Relaxed),
+                overload,
+            );
             self.apply_commands();
+            if let Ok(mut r) = registers.try_lock() {
+                self.servos.registers(&mut r);
+            }
+            let v_before = self.sim.truth().v0_in_world;
             self.sim.step();
-            self.stream(corrupt);
+            self.accel = (self.sim.truth().v0_in_world - v_before) / h;
+            self.board_clock = self.sim.time();
+            self.stream_vtol(corrupt);
             let gap = faults.mocap_gap_ms.swap(0, Ordering::Relaxed);
             if let Some(m) = self.mocap.as_mut() {
                 let t = self.sim.time();
@@ -326,6 +360,19 @@ impl State {
             if let Ok(mut t) = truth.try_lock() {
                 t.clone_from(self.sim.truth());
             }
+            self.send_truth();
+            // The board between simulator steps: its streams stay evenly spaced.
+            for sub in 1..VTOL_SUBSTEPS {
+                let at = start
+                    + Duration::from_secs_f64((k as f64 + sub as f64 / VTOL_SUBSTEPS as f64) * h);
+                let now = Instant::now();
+                if at > now {
+                    std::thread::sleep(at - now);
+                }
+                self.board_clock = self.sim.time() + sub as f64 / VTOL_SUBSTEPS as f64 * h;
+                self.service_vtol(corrupt);
+                self.stream_vtol(corrupt);
+            }
             k += 1;
         }
     }
@@ -342,383 +389,136 @@ impl State {
         let _ = port.write_all(bytes);
     }
 
+    /// The board's clock [s]: the simulator's, so that a sample's sequence number says when
+    /// the simulated vehicle took it even when the HIL runs late (as a real board's does).
+    fn board_now(&self) -> f64 {
+        self.board_clock
+    }
+
+    /// The VTOL terminal: what the station sent, through the board; the ESCs' targets into the
+    /// simulator's commands.
     fn service_vtol(&mut self, ppm: u64) {
+        let now = self.board_now();
         let n = self.vtol.read(&mut self.rx).unwrap_or_default();
-        let mut speeds = [0.0f64; crate::link::MAX_ROTORS];
-        for i in 0..n {
-            let b = self.rx[i];
-            let Some((kd, payload)) = self.vtol_rx.push(b) else {
-                continue;
-            };
-            match kd {
-                kind::SPEEDS if vp::parse_speeds(payload, &mut speeds[..self.rotors]).is_some() => {
-                    self.last_speeds = Instant::now();
-                    if self.started {
-                        self.cmd.rotor_speed.copy_from_slice(&speeds[..self.rotors]);
-                    }
-                }
-                kind::GO => {
-                    self.started = true;
-                    self.last_speeds = Instant::now();
-                }
-                kind::STOP => {
-                    self.started = false;
-                    self.cmd.rotor_speed.iter_mut().for_each(|w| *w = 0.0);
-                }
-                kind::IMU_PERIOD
-                | kind::MOTOR_PERIOD
-                | kind::BATTERY_PERIOD
-                | kind::POSE_PERIOD
-                | kind::TRUTH_PERIOD
-                    if payload.len() == 4 =>
-                {
-                    let p = u32::from_be_bytes([payload[0], payload[1], payload[2], payload[3]]);
-                    let slot = match kd {
-                        kind::IMU_PERIOD => 0,
-                        kind::MOTOR_PERIOD => 1,
-                        kind::BATTERY_PERIOD => 2,
-                        kind::POSE_PERIOD => 3,
-                        _ => 4,
-                    };
-                    self.periods_us[slot] = p;
-                    self.next_due[slot] = self.sim.time();
-                }
-                _ => {}
-            }
+        self.board.receive(&self.rx[..n], now);
+        if let Some(a) = self.vtol_aux.as_mut() {
+            // The second port carries nothing the board obeys; drain it.
+            let _ = a.read(&mut self.rx);
         }
-        // The MikroKopter's watchdog: no speed command for 0.5 s ramps the motors down.
-        if self.last_speeds.elapsed() > Duration::from_millis(500) {
-            self.cmd.rotor_speed.iter_mut().for_each(|w| *w = 0.0);
+        self.board.update(now);
+        for k in 0..self.rotors.min(crate::link::MAX_ROTORS) {
+            let hz = self.board.rotor_target_hz(k, now);
+            // An infinite speed (word 0) is the rotor's top: the simulator clamps it.
+            self.cmd.rotor_speed[k] = (hz * std::f64::consts::TAU).min(1e6);
         }
-        let _ = ppm;
+        self.flush_vtol(ppm);
     }
 
-    fn status(&mut self, id: u8, error: u8, data: &[u8], ppm: u64) {
-        let mut params = [0u8; 64];
-        let alert = self
-            .servos
-            .iter()
-            .any(|s| s.id == id && s.table[reg::HARDWARE_ERROR as usize] != 0);
-        params[0] = error | if alert { 0x80 } else { 0 };
-        params[1..1 + data.len()].copy_from_slice(data);
-        if let Some(n) = dxl::encode(
-            id,
-            inst::STATUS,
-            &params[..1 + data.len()],
-            &mut self.packet,
-        ) {
-            let mut out = self.packet;
-            Self::send(&mut self.arm, &mut out[..n], ppm, &mut self.rng);
+    /// Writes what the board has to send (corrupting as asked).
+    fn flush_vtol(&mut self, ppm: u64) {
+        if !self.board.out.main.is_empty() {
+            Self::send(&mut self.vtol, &mut self.board.out.main, ppm, &mut self.rng);
+            self.board.out.main.clear();
         }
-    }
-
-    fn service_arm(&mut self, ppm: u64, stalled: bool) {
-        let n = self.arm.read(&mut self.rx).unwrap_or_default();
-        let mut requests: [(u8, u8, [u8; 64], usize); 4] = [(0, 0, [0; 64], 0); 4];
-        let mut count = 0;
-        for i in 0..n {
-            let b = self.rx[i];
-            if let Some(p) = self.arm_rx.push(b) {
-                if count < requests.len() && p.params.len() <= 64 {
-                    let mut buf = [0u8; 64];
-                    buf[..p.params.len()].copy_from_slice(p.params);
-                    requests[count] = (p.id, p.instruction, buf, p.params.len());
-                    count += 1;
-                }
+        if !self.board.out.aux.is_empty() {
+            if let Some(a) = self.vtol_aux.as_mut() {
+                Self::send(a, &mut self.board.out.aux, ppm, &mut self.rng);
             }
-        }
-        for r in requests.iter().take(count) {
-            let (id, instr, buf, len) = *r;
-            self.handle(id, instr, &buf[..len], ppm, stalled);
-        }
-        // Bus watchdog: no instruction for its period stops the motor.
-        for s in &mut self.servos {
-            let wd = s.read_u8(reg::BUS_WATCHDOG);
-            if wd > 0
-                && wd != 0xFF
-                && s.last_rx.elapsed().as_secs_f64() > wd as f64 * dxl::WATCHDOG_UNIT
-            {
-                s.write_i32(reg::GOAL_VELOCITY, 0);
-                s.table[reg::BUS_WATCHDOG as usize] = 0xFF; // tripped: Goal Velocity ignored
-            }
-        }
-    }
-
-    fn handle(&mut self, id: u8, instr: u8, params: &[u8], ppm: u64, stalled: bool) {
-        let now = Instant::now();
-        match instr {
-            inst::SYNC_WRITE if params.len() >= 4 => {
-                let addr = u16::from_le_bytes([params[0], params[1]]);
-                let len = u16::from_le_bytes([params[2], params[3]]) as usize;
-                let mut i = 4;
-                while i + 1 + len <= params.len() {
-                    let sid = params[i];
-                    if let Some(s) = self.servos.iter_mut().find(|s| s.id == sid) {
-                        s.last_rx = now;
-                        let a = addr as usize;
-                        if a + len <= reg::TABLE_SIZE && s.read_u8(reg::BUS_WATCHDOG) != 0xFF {
-                            s.table[a..a + len].copy_from_slice(&params[i + 1..i + 1 + len]);
-                        }
-                    }
-                    i += 1 + len;
-                }
-            }
-            inst::SYNC_READ if params.len() >= 4 => {
-                if stalled {
-                    return;
-                }
-                let addr = u16::from_le_bytes([params[0], params[1]]) as usize;
-                let len = u16::from_le_bytes([params[2], params[3]]) as usize;
-                for &sid in &params[4..] {
-                    if let Some(k) = self.servos.iter().position(|s| s.id == sid) {
-                        self.servos[k].last_rx = now;
-                        if addr + len <= reg::TABLE_SIZE {
-                            let data: [u8; 64] = {
-                                let mut d = [0u8; 64];
-                                d[..len.min(64)].copy_from_slice(
-                                    &self.servos[k].table[addr..addr + len.min(64)],
-                                );
-                                d
-                            };
-                            self.status(sid, 0, &data[..len.min(64)], ppm);
-                        }
-                    }
-                }
-            }
-            _ => {
-                let Some(k) = self.servos.iter().position(|s| s.id == id) else {
-                    return;
-                };
-                if stalled {
-                    return;
-                }
-                self.servos[k].last_rx = now;
-                match instr {
-                    inst::PING => {
-                        let m = [self.servos[k].table[0], self.servos[k].table[1], 0x2C];
-                        self.status(id, 0, &m, ppm);
-                    }
-                    inst::READ if params.len() == 4 => {
-                        let addr = u16::from_le_bytes([params[0], params[1]]) as usize;
-                        let len = u16::from_le_bytes([params[2], params[3]]) as usize;
-                        if addr + len <= reg::TABLE_SIZE && len <= 32 {
-                            let mut d = [0u8; 32];
-                            d[..len].copy_from_slice(&self.servos[k].table[addr..addr + len]);
-                            self.status(id, 0, &d[..len], ppm);
-                        } else {
-                            self.status(id, 7, &[], ppm); // access error
-                        }
-                    }
-                    inst::WRITE if params.len() >= 3 => {
-                        let addr = u16::from_le_bytes([params[0], params[1]]) as usize;
-                        let data = &params[2..];
-                        let torque_on = self.servos[k].read_u8(reg::TORQUE_ENABLE) == 1;
-                        let eeprom = addr < reg::TORQUE_ENABLE as usize;
-                        if addr + data.len() > reg::TABLE_SIZE {
-                            self.status(id, 7, &[], ppm);
-                        } else if eeprom && torque_on {
-                            // EEPROM (mode, limits) is locked while the torque is on.
-                            self.status(id, 7, &[], ppm);
-                        } else {
-                            self.servos[k].table[addr..addr + data.len()].copy_from_slice(data);
-                            if addr == reg::BUS_WATCHDOG as usize {
-                                self.servos[k].last_rx = now;
-                            }
-                            self.status(id, 0, &[], ppm);
-                        }
-                    }
-                    _ => self.status(id, 2, &[], ppm), // instruction error
-                }
-            }
+            self.board.out.aux.clear();
         }
     }
 
     fn apply_commands(&mut self) {
-        for (k, s) in self.servos.iter().enumerate() {
-            let on = s.read_u8(reg::TORQUE_ENABLE) == 1
-                && s.read_u8(reg::OPERATING_MODE) == dxl::MODE_VELOCITY;
-            let limit = s.read_i32(reg::VELOCITY_LIMIT);
-            let goal = s
-                .read_i32(reg::GOAL_VELOCITY)
-                .clamp(-limit.abs(), limit.abs());
-            // A servo without torque, or not in velocity mode, holds still here.
-            self.cmd.joint[k] = if on {
-                goal as f64 * dxl::VELOCITY_UNIT
-            } else {
-                0.0
-            };
-        }
+        // A servo without torque, or not in velocity (wheel) mode, holds still here.
+        self.servos.joint_commands(&mut self.joint_speed);
+        let n = self.joint_speed.len().min(self.cmd.joint.len());
+        self.cmd.joint[..n].copy_from_slice(&self.joint_speed[..n]);
         self.sim.set_commands(&self.cmd);
         // Present values from the encoders.
         let torques = self.sim.motor_torques();
         if let Some(m) = self.sim.measurement() {
-            for (k, s) in self.servos.iter_mut().enumerate() {
-                let pos =
-                    (m.motor_angle[k] / dxl::POSITION_UNIT).round() as i32 + zero_offset_ticks(k);
-                let vel = (m.motor_velocity[k] / dxl::VELOCITY_UNIT).round() as i32;
-                s.write_i32(reg::PRESENT_POSITION, pos);
-                s.write_i32(reg::PRESENT_VELOCITY, vel);
-                // Present Load: 0.1 % of the stall torque per unit, signed.
-                let load = (torques[k] / self.stall[k] * 1000.0)
-                    .round()
-                    .clamp(-1000.0, 1000.0) as i16;
-                let a = reg::PRESENT_LOAD as usize;
-                s.table[a..a + 2].copy_from_slice(&load.to_le_bytes());
-            }
+            self.servos
+                .set_present(&m.motor_angle, &m.motor_velocity, torques);
         }
     }
 
-    fn frame(&mut self, kd: u8, len: usize, ppm: u64) {
-        if let Some(n) = vp::encode(kd, &self.payload[..len], &mut self.wire) {
-            let mut w = self.wire;
-            Self::send(&mut self.vtol, &mut w[..n], ppm, &mut self.rng);
+    /// What the board's sensors read now: the IMU from the truth (with the realistic model's
+    /// bias and noise), the rotors' measured speeds, the battery.
+    fn board_sensors(&mut self) -> BoardSensors {
+        let tr = self.sim.truth();
+        let (bg, ba) = self.imu_bias;
+        let (ng, na) = self.imu_noise;
+        let rng = &mut self.rng;
+        let mut noise = |s: f64| {
+            if s > 0.0 {
+                nalgebra::Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * s
+            } else {
+                nalgebra::Vector3::zeros()
+            }
+        };
+        let f = crate::sim::realistic::specific_force(&tr.world_from_body, &self.accel)
+            + ba
+            + noise(na);
+        let w = tr.omega_in_body + bg + noise(ng);
+        let m = tr.world_from_body.inverse()
+            * nalgebra::Vector3::new(EARTH_FIELD[0], EARTH_FIELD[1], EARTH_FIELD[2]);
+        let mut rotor_hz = [0.0; crate::link::tk3::codec::MAX_MOTORS];
+        let meas = self.sim.measurement();
+        let speeds: &[f64] = match meas {
+            Some(m) => &m.rotor_speed,
+            None => &tr.rotor_speed,
+        };
+        for (d, w) in rotor_hz.iter_mut().zip(speeds) {
+            *d = w.abs() / std::f64::consts::TAU;
+        }
+        BoardSensors {
+            gyro: [w.x, w.y, w.z],
+            acc: [f.x, f.y, f.z],
+            mag: [m.x, m.y, m.z],
+            rotor_hz,
+            battery_v: meas.map_or(0.0, |m| m.battery_voltage),
         }
     }
 
-    fn stream(&mut self, ppm: u64) {
-        let t = self.sim.time();
-        let stamp_us = (t * 1e6) as u32;
-        for slot in 0..5 {
-            let p = self.periods_us[slot];
-            if p == 0 || t + 1e-9 < self.next_due[slot] {
-                continue;
-            }
-            self.next_due[slot] += p as f64 * 1e-6;
-            let tr = self.sim.truth();
-            match slot {
-                0 => {
-                    // Specific force in the body frame from the true acceleration.
-                    let v = tr.v0_in_world;
-                    let a = (v - self.prev_v) / self.sim.step_size();
-                    self.prev_v = v;
-                    let (bg, ba) = self.imu_bias;
-                    let (ng, na) = self.imu_noise;
-                    let w = tr.omega_in_body;
-                    let mut noise = |s: f64| {
-                        if s > 0.0 {
-                            nalgebra::Vector3::new(
-                                self.rng.gauss(),
-                                self.rng.gauss(),
-                                self.rng.gauss(),
-                            ) * s
-                        } else {
-                            nalgebra::Vector3::zeros()
-                        }
-                    };
-                    let f = crate::sim::realistic::specific_force(&tr.world_from_body, &a)
-                        + ba
-                        + noise(na);
-                    let w = w + bg + noise(ng);
-                    let imu = vp::Imu {
-                        stamp_us,
-                        accel: [f.x, f.y, f.z],
-                        gyro: [w.x, w.y, w.z],
-                    };
-                    let n = vp::imu_payload(&imu, &mut self.payload);
-                    self.frame(kind::IMU, n, ppm);
-                }
-                1 => {
-                    let mut speeds = self.sim.truth().rotor_speed.clone_into_array();
-                    let rev = self.reversed_rotor;
-                    if rev > 0 && rev <= self.rotors {
-                        speeds[rev - 1] = -speeds[rev - 1];
-                    }
-                    let n = vp::motors_payload(
-                        stamp_us,
-                        self.started,
-                        &speeds[..self.rotors],
-                        &mut self.payload,
-                    );
-                    self.frame(kind::MOTORS, n, ppm);
-                }
-                2 => {
-                    let v = self.sim.measurement().map_or(0.0, |m| m.battery_voltage);
-                    let b = vp::Battery {
-                        stamp_us,
-                        voltage: v,
-                        current: 0.0,
-                    };
-                    let n = vp::battery_payload(&b, &mut self.payload);
-                    self.frame(kind::BATTERY, n, ppm);
-                }
-                4 => {
-                    let tr = self.sim.truth();
-                    let q = tr.world_from_body.quaternion();
-                    let mut theta = [0f32; crate::link::MAX_LINKS];
-                    let mut ends = [[0f32; 3]; crate::link::MAX_LINKS];
-                    let n = tr.theta.len().min(crate::link::MAX_LINKS);
-                    for k in 0..n {
-                        theta[k] = tr.theta[k] as f32;
-                        let e = tr.link_ends[k];
-                        ends[k] = [e.x as f32, e.y as f32, e.z as f32];
-                    }
-                    let mut att = [[0f32; 2]; crate::vehicle::MAX_ARMS];
-                    let arms = self.arms.min(crate::vehicle::MAX_ARMS);
-                    for (i, a) in att.iter_mut().enumerate().take(arms) {
-                        let x = self.sim.attachment(i);
-                        *a = [x[0] as f32, x[1] as f32];
-                    }
-                    let p0 = [
-                        tr.p0_in_world.x as f32,
-                        tr.p0_in_world.y as f32,
-                        tr.p0_in_world.z as f32,
-                    ];
-                    let quat = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
-                    if let Some(len) = vp::truth_payload(
-                        stamp_us,
-                        p0,
-                        quat,
-                        &theta[..n],
-                        &ends[..n],
-                        &att[..arms],
-                        &mut self.payload,
-                    ) {
-                        self.frame(kind::TRUTH, len, ppm);
-                    }
-                }
-                _ => {
-                    let Some(m) = self.sim.measurement() else {
-                        continue;
-                    };
-                    let q = m.world_from_body.quaternion();
-                    let pose = vp::Pose {
-                        stamp_us,
-                        position: [
-                            m.p0_in_world.x as f32,
-                            m.p0_in_world.y as f32,
-                            m.p0_in_world.z as f32,
-                        ],
-                        quaternion: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-                        velocity: [
-                            m.v0_in_world.x as f32,
-                            m.v0_in_world.y as f32,
-                            m.v0_in_world.z as f32,
-                        ],
-                        omega: [
-                            m.omega_in_body.x as f32,
-                            m.omega_in_body.y as f32,
-                            m.omega_in_body.z as f32,
-                        ],
-                    };
-                    let n = vp::pose_payload(&pose, &mut self.payload);
-                    self.frame(kind::POSE, n, ppm);
-                }
-            }
-        }
+    /// The board's streams that are due.
+    fn stream_vtol(&mut self, ppm: u64) {
+        let now = self.board_now();
+        let sensors = self.board_sensors();
+        self.board.stream(now, &sensors);
+        self.flush_vtol(ppm);
     }
-}
 
-/// A fixed-size copy of up to `MAX_ROTORS` values.
-trait IntoArray {
-    fn clone_into_array(&self) -> [f64; crate::link::MAX_ROTORS];
-}
-
-impl IntoArray for Vec<f64> {
-    fn clone_into_array(&self) -> [f64; crate::link::MAX_ROTORS] {
-        let mut a = [0.0; crate::link::MAX_ROTORS];
-        for (d, s) in a.iter_mut().zip(self) {
-            *d = *s;
+    /// The truth side channel: the simulator's truth and the stand-in pose, every step.
+    fn send_truth(&mut self) {
+        let Some(server) = self.truth_server.as_mut() else {
+            return;
+        };
+        let tr = self.sim.truth();
+        let q = tr.world_from_body.quaternion();
+        let mut f = TruthFrame {
+            t: self.sim.time(),
+            p0: [tr.p0_in_world.x, tr.p0_in_world.y, tr.p0_in_world.z],
+            q: [q.w, q.i, q.j, q.k],
+            links: tr.theta.len().min(crate::link::MAX_LINKS),
+            arms: self.arms.min(crate::vehicle::MAX_ARMS),
+            ..TruthFrame::default()
+        };
+        for k in 0..f.links {
+            f.theta[k] = tr.theta[k];
+            let e = tr.link_ends[k];
+            f.link_ends[k] = [e.x, e.y, e.z];
         }
-        a
+        for i in 0..f.arms {
+            f.attachments[i] = self.sim.attachment(i);
+        }
+        if let Some(m) = self.sim.measurement() {
+            let q = m.world_from_body.quaternion();
+            f.pose_valid = true;
+            f.pose_p0 = [m.p0_in_world.x, m.p0_in_world.y, m.p0_in_world.z];
+            f.pose_q = [q.w, q.i, q.j, q.k];
+            f.pose_v0 = [m.v0_in_world.x, m.v0_in_world.y, m.v0_in_world.z];
+            f.pose_omega = [m.omega_in_body.x, m.omega_in_body.y, m.omega_in_body.z];
+        }
+        server.step(self.board_epoch.elapsed().as_secs_f64(), &f);
     }
 }

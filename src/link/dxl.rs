@@ -1,6 +1,6 @@
-//! Dynamixel Protocol 2.0 (CONVENTIONS §6): packets, byte stuffing, CRC, the MX(2.0) control
+//! Dynamixel Protocol 2.0 (CONVENTIONS §6.2): packets, byte stuffing, CRC, the MX(2.0) control
 //! table, status errors and units. Pure and allocation-free; used by the arm link and by the HIL's
-//! servo emulator.
+//! servo emulator. Protocol 1.0 (the stock firmware) lives in [`super::dxl1`].
 //!
 //! Packet: `FF FF FD 00 | ID | LEN_L LEN_H | INST | params | CRC_L CRC_H`, LEN = stuffed params + 3.
 //! Inside INST and params, `FF FF FD` is sent as `FF FF FD FD`.
@@ -30,6 +30,32 @@ pub mod reg {
     pub const PRESENT_POSITION: u16 = 132;
     /// Size of the emulated table [bytes].
     pub const TABLE_SIZE: usize = 147;
+}
+
+/// The Baud Rate register's rates (address 8) [bps], by value 0–7.
+pub const BAUD_RATES: [u32; 8] = [
+    9_600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000,
+];
+/// Baud Rate register (address 8), ID (7) and Firmware Version (6) of the MX(2.0) table.
+pub const REG_BAUD_RATE: u16 = 8;
+pub const REG_ID: u16 = 7;
+pub const REG_FIRMWARE: u16 = 6;
+
+/// The rate of a Baud Rate register value [bps].
+///
+/// ```
+/// # use pam_station::link::dxl::baud_from_register;
+/// assert_eq!(baud_from_register(1), Some(57_600)); // as shipped
+/// assert_eq!(baud_from_register(3), Some(1_000_000));
+/// assert_eq!(baud_from_register(8), None);
+/// ```
+pub fn baud_from_register(value: u8) -> Option<u32> {
+    BAUD_RATES.get(usize::from(value)).copied()
+}
+
+/// The Baud Rate register value of a rate [bps], if the register has it.
+pub fn register_for_baud(bps: u32) -> Option<u8> {
+    BAUD_RATES.iter().position(|b| *b == bps).map(|i| i as u8)
 }
 
 /// Operating Mode 1: velocity control.

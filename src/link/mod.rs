@@ -7,18 +7,21 @@
 //! The loop never does I/O itself: a hardware link runs its own I/O threads and exchanges
 //! preallocated latest-value slots with the loop. The implementations:
 //! - [`sim`]: the in-process simulator (the simulator itself never imports this module);
-//! - [`serial`]: the hardware (or the HIL) over two serial ports, with the codecs
-//!   [`vtol_proto`] (the VTOL) and [`dxl`] (the Dynamixel arm bus);
+//! - [`serial`]: the hardware (or the HIL) over two serial ports, with the protocols
+//!   [`tk3`] (the VTOL's board) and [`dxl`] / [`dxl1`] (the Dynamixel arm bus, Protocol 2.0 /
+//!   1.0), and the HIL's [`truth`] side channel;
 //! - [`natnet`]: the motion-capture client; [`estimator`]: the station's UKF behind the seam,
 //!   shared by both chains.
 
 pub mod dxl;
+pub mod dxl1;
 pub mod estimator;
 pub mod natnet;
 pub mod realtime;
 pub mod serial;
 pub mod sim;
-pub mod vtol_proto;
+pub mod tk3;
+pub mod truth;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -223,5 +226,10 @@ pub trait Plant: Link + StateSource + Send {
     /// What happened to the vehicle (touchdowns, strikes…), as text, when known.
     fn events(&self) -> Vec<String> {
         Vec::new()
+    }
+    /// Starts the motors before the flight (a tk3 board's start step: every motor spinning,
+    /// the streams at rate); blocks, and says why it failed. A simulated vehicle needs none.
+    fn start_motors(&mut self) -> Result<(), String> {
+        Ok(())
     }
 }

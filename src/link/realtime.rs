@@ -9,6 +9,9 @@ pub const LOOP_PRIORITY: i32 = 50;
 pub const ESTIMATOR_PRIORITY: i32 = 49;
 /// The NatNet receiver's thread.
 pub const RECEIVER_PRIORITY: i32 = 48;
+/// The VTOL link's I/O thread: it carries the IMU to the estimator, and the slots it shares
+/// with it must never be held by a thread a loaded machine has descheduled.
+pub const VTOL_IO_PRIORITY: i32 = 47;
 
 /// Puts the thread behind `handle` on SCHED_FIFO at `priority`; says why not if refused.
 pub fn make_realtime<T>(handle: &std::thread::JoinHandle<T>, priority: i32) -> Result<(), String> {

@@ -6,7 +6,7 @@
 
 use crate::flatness::{from_flat_outputs, FeedForwardMode, Jet, Workspace};
 use crate::link::dxl;
-use crate::vehicle::{JointCalibration, Vehicle};
+use crate::vehicle::{zero_modulo_turn, ArmProtocol, JointCalibration, Vehicle};
 use nalgebra::UnitQuaternion;
 
 /// The rigid bodies motion capture must follow to measure the arm: the base's `body`, then
@@ -138,6 +138,12 @@ pub fn calibrate_joints(
                     )
                 };
             let zero = raw - (direction * expected[k] / dxl::POSITION_UNIT).round() as i32;
+            // Under 1.0 (wheel mode) positions wrap every turn: only the zero's place in its
+            // turn means anything, and the bus unwraps the readings around it.
+            let zero = match vehicle.arm_bus.protocol {
+                ArmProtocol::V1 => zero_modulo_turn(zero),
+                ArmProtocol::V2 => zero,
+            };
             JointResult {
                 calibration: JointCalibration {
                     zero_ticks: zero,

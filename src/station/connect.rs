@@ -34,6 +34,9 @@ pub enum LinkChoice {
         vtol: String,
         arm: String,
         mocap: Option<crate::link::natnet::ReceiverConfig>,
+        /// The HIL's truth side channel (`--truth`): the ground truth, and the stand-in pose
+        /// that `--state sim` flies on.
+        truth: Option<std::net::SocketAddr>,
     },
 }
 
@@ -133,6 +136,9 @@ impl Plant for AnyLink {
     fn events(&self) -> Vec<String> {
         both!(self, l => Plant::events(l.as_ref()))
     }
+    fn start_motors(&mut self) -> Result<(), String> {
+        both!(self, l => Plant::start_motors(l.as_mut()))
+    }
 }
 
 /// An open link, with what the operator should know of it.
@@ -226,15 +232,27 @@ pub fn connect(
                 estimator,
             })
         }
-        LinkChoice::Serial { vtol, arm, mocap } => {
-            let l = SerialLink::open_with_state(vehicle, vtol, arm, calibration, mocap.clone())
-                .map_err(|e| match e {
-                    // A port that cannot be opened is the operator's to mend: the path.
-                    SerialError::Open { .. } => StationError::BadInput(e.to_string()),
-                    SerialError::Servo { .. } | SerialError::Start { .. } => {
-                        StationError::Runtime(e.to_string())
-                    }
-                })?;
+        LinkChoice::Serial {
+            vtol,
+            arm,
+            mocap,
+            truth,
+        } => {
+            let l =
+                SerialLink::open_with_state(vehicle, vtol, arm, calibration, mocap.clone(), *truth)
+                    .map_err(|e| match &e {
+                        // A port that cannot be opened, a board or a file the station refuses:
+                        // the operator's to mend.
+                        SerialError::Open { .. }
+                        | SerialError::Refused { .. }
+                        | SerialError::Truth { .. } => StationError::BadInput(e.to_string()),
+                        SerialError::Vtol(c) if c.is_bad_input() => {
+                            StationError::BadInput(e.to_string())
+                        }
+                        SerialError::Vtol(_)
+                        | SerialError::Servo { .. }
+                        | SerialError::Start { .. } => StationError::Runtime(e.to_string()),
+                    })?;
             Ok(Connected {
                 warnings: l.warnings.clone(),
                 estimator: l.estimator_monitor(),

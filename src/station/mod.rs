@@ -36,6 +36,7 @@ pub mod run;
 pub mod setup;
 pub mod stability;
 pub mod sweep;
+pub mod workflows;
 
 pub use assets::{
     load_calibration, load_gains, load_published_gains, load_site, load_trajectory, load_vehicle,

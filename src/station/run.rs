@@ -162,6 +162,13 @@ pub fn start<P: Plant + 'static>(
             not_ready.join("; ")
         )));
     }
+    // A tk3 board's start step: every motor spinning and the streams at rate, or not a flight
+    // (every motor is sent `x`).
+    if let Err(e) = link.start_motors() {
+        fail!(StationError::Runtime(format!(
+            "the motors did not start: {e}"
+        )));
+    }
     let max_time = options
         .max_time
         .unwrap_or_else(|| ready.plan.duration() + 30.0);

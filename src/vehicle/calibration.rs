@@ -2,8 +2,23 @@
 //! `pam-station calibrate`, named by the vehicle file (`calibration = "…"`).
 
 use super::error::{parse_toml, DescError};
-use super::Vehicle;
+use super::{ArmProtocol, Vehicle};
 use serde::{Deserialize, Serialize};
+
+/// Encoder ticks per turn (both protocols): a Protocol 1.0 zero is taken modulo this.
+pub const TICKS_PER_TURN: i32 = 4096;
+
+/// A joint zero [ticks] taken modulo one turn, 0–4095: under wheel mode (Protocol 1.0)
+/// positions wrap every turn, so only the zero's place in its turn means anything.
+///
+/// ```
+/// # use pam_station::vehicle::zero_modulo_turn;
+/// assert_eq!(zero_modulo_turn(5000), 904);
+/// assert_eq!(zero_modulo_turn(-1), 4095);
+/// ```
+pub fn zero_modulo_turn(zero: i32) -> i32 {
+    zero.rem_euclid(TICKS_PER_TURN)
+}
 
 /// Default encoder zero [ticks] (the middle of a turn), used when no calibration exists.
 pub const DEFAULT_ZERO_TICKS: i32 = 2048;
@@ -30,6 +45,8 @@ impl Default for JointCalibration {
 #[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct CalibrationFile {
+    /// The arm bus's protocol when calibrated: `1.0` or `2.0` (absent: 2.0, the only one before).
+    protocol: Option<String>,
     joints: Vec<JointCalibration>,
 }
 
@@ -39,6 +56,23 @@ pub fn calibration_from_toml(
     vehicle: &Vehicle,
 ) -> Result<Vec<JointCalibration>, DescError> {
     let f: CalibrationFile = parse_toml(text)?;
+    let protocol = match f.protocol.as_deref() {
+        None => ArmProtocol::V2,
+        Some(p) => ArmProtocol::parse(p).ok_or_else(|| {
+            DescError::new("protocol", format!("`{p}` is not \"1.0\" or \"2.0\""))
+        })?,
+    };
+    // Zeros are positions read in one protocol's units and ranges: under 1.0 one turn, wrapped;
+    // under 2.0 a multi-turn count. A calibration of the other protocol is no calibration.
+    if protocol != vehicle.arm_bus.protocol {
+        return Err(DescError::new(
+            "protocol",
+            format!(
+                "the joints were calibrated under Protocol {protocol}, but `{}`'s arm bus speaks {}: recalibrate with `pam-station calibrate --arm PORT`",
+                vehicle.name, vehicle.arm_bus.protocol
+            ),
+        ));
+    }
     if f.joints.len() != vehicle.link_count() {
         return Err(DescError::new(
             "joints",
@@ -57,6 +91,16 @@ pub fn calibration_from_toml(
                 format!("must be +1 or -1 (got {})", j.direction),
             ));
         }
+        if protocol == ArmProtocol::V1 && !(0..TICKS_PER_TURN).contains(&j.zero_ticks) {
+            return Err(DescError::new(
+                format!("joints[{k}].zero_ticks"),
+                format!(
+                    "under Protocol 1.0 a zero is taken modulo one turn, 0 to {} (got {})",
+                    TICKS_PER_TURN - 1,
+                    j.zero_ticks
+                ),
+            ));
+        }
     }
     Ok(f.joints)
 }
@@ -64,8 +108,8 @@ pub fn calibration_from_toml(
 /// The TOML text of a calibration, with a comment saying where it came from.
 pub fn calibration_to_toml(vehicle: &Vehicle, joints: &[JointCalibration], how: &str) -> String {
     let mut s = format!(
-        "# Joint calibration of `{}`: each motor's encoder zero [ticks] and direction (+1/-1).\n# {how}\n",
-        vehicle.name
+        "# Joint calibration of `{}`: each motor's encoder zero [ticks] and direction (+1/-1).\n# {how}\nprotocol = \"{}\"                  # the arm bus's, when calibrated\n",
+        vehicle.name, vehicle.arm_bus.protocol
     );
     for (k, j) in joints.iter().enumerate() {
         let (i, l) = vehicle.link_indices().nth(k).unwrap_or((0, k));

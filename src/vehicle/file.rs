@@ -15,11 +15,14 @@ pub(super) struct VehicleFile {
     gains: String,
     published_gains: Option<String>,
     calibration: Option<String>,
+    arm_bus: Option<super::arm_bus::ArmBusFile>,
     base: BaseFile,
     rotors: RotorsFile,
     rest: RestFile,
     #[serde(default)]
     arms: Vec<ArmFile>,
+    /// The tk3 board (`[vtol]`); defaults when absent.
+    vtol: Option<super::vtol::VtolFile>,
 }
 
 #[derive(Deserialize)]
@@ -145,11 +148,14 @@ impl VehicleFile {
             gains,
             published_gains,
             calibration,
+            arm_bus,
             base,
             rotors,
             rest,
             arms,
+            vtol,
         } = self;
+        let arm_bus = arm_bus.map_or(Ok(Default::default()), |b| b.validate())?;
         if name.trim().is_empty() {
             return Err(DescError::new("name", "must not be empty"));
         }
@@ -184,6 +190,10 @@ impl VehicleFile {
         let max_pitch = base.1;
         let base = base.0;
         let rest = rest.validate(&base, &arms_v)?;
+        let vtol = match vtol {
+            Some(f) => f.validate(&rotors.spins)?,
+            None => super::vtol::VtolConfig::default_for(&rotors.spins),
+        };
         Ok(Vehicle {
             name,
             gains_file: gains,
@@ -194,6 +204,8 @@ impl VehicleFile {
             arms: arms_v,
             rest,
             max_pitch,
+            vtol,
+            arm_bus,
             allocation,
         })
     }
@@ -440,6 +452,16 @@ impl ArmFile {
                 finite(&at(&format!("d[{k}]")), l.d[k])?;
                 finite(&at(&format!("d_tilde[{k}]")), l.d_tilde[k])?;
             }
+            if l.d == [0.0; 2] && l.d_tilde == [0.0; 2] {
+                return Err(DescError::new(
+                    at("d"),
+                    format!(
+                        "link {}_{} has zero length (d = d_tilde = (0, 0)): its CoM and its far joint sit on its own joint, so its angle moves nothing; give the joint -> CoM offset d and the CoM -> next joint offset d_tilde",
+                        i + 1,
+                        j + 1
+                    ),
+                ));
+            }
             non_negative(&at("motor_mass"), l.motor_mass)?;
             ordered(
                 &at("joint_min_deg"),
@@ -455,6 +477,20 @@ impl ArmFile {
                     format!("must be +1 or -1 (got {})", a.sign),
                 ));
             }
+            // A model the bus checks at connect: one it knows, or none named.
+            let servo = if a.model.trim().is_empty() {
+                None
+            } else {
+                Some(super::ServoModel::parse(&a.model).ok_or_else(|| {
+                    DescError::new(
+                        at("actuator.model"),
+                        format!(
+                            "`{}` is not a servo the arm bus drives (MX-28, MX-64 or MX-106; leave it out for any of them)",
+                            a.model
+                        ),
+                    )
+                })?)
+            };
             let transmission =
                 match a.transmission {
                     TransmissionFile::Direct => Transmission::Direct {
@@ -500,6 +536,7 @@ impl ArmFile {
                     torque_limit: a.torque_limit,
                     time_constant: a.time_constant,
                     bus_id: a.bus_id,
+                    servo,
                     model: a.model,
                 },
             });

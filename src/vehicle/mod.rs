@@ -11,6 +11,7 @@
 //! [`Transmissions`].
 
 mod allocation;
+mod arm_bus;
 mod calibration;
 mod error;
 mod file;
@@ -18,10 +19,13 @@ mod gains;
 mod identified;
 mod kinematics;
 mod site;
+mod vtol;
 
 pub use allocation::Allocation;
+pub use arm_bus::{describe_model_number, ArmBusSpec, ArmProtocol, ServoModel, DEFAULT_ARM_BAUD};
 pub use calibration::{
-    calibration_from_toml, calibration_to_toml, JointCalibration, DEFAULT_ZERO_TICKS,
+    calibration_from_toml, calibration_to_toml, zero_modulo_turn, JointCalibration,
+    DEFAULT_ZERO_TICKS, TICKS_PER_TURN,
 };
 pub(crate) use error::finite as finite_field;
 pub use error::{parse_toml, DescError};
@@ -31,6 +35,7 @@ pub use identified::{
 };
 pub use kinematics::{rotate_xz, Transmissions, MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 pub use site::Site;
+pub use vtol::{AxisCalibration, VtolConfig, VTOL_BAUDS, VTOL_DEVICES};
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -55,6 +60,10 @@ pub struct Vehicle {
     pub rest: RestPose,
     /// Largest |θ0| a plan may ask for [rad] (feasibility).
     pub max_pitch: f64,
+    /// The tk3 board that flies the rotors (`[vtol]`).
+    pub vtol: VtolConfig,
+    /// The arm bus's protocol and rate (`[arm_bus]`; default 2.0 at 1 Mbps).
+    pub arm_bus: ArmBusSpec,
     allocation: Allocation,
 }
 
@@ -150,6 +159,8 @@ pub struct Actuator {
     pub bus_id: Option<u8>,
     /// Free-text model name, e.g. `MX-64`.
     pub model: String,
+    /// The servo model that name is, checked at connect; `None` when the file names none.
+    pub servo: Option<ServoModel>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

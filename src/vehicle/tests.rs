@@ -150,6 +150,24 @@ fn rest_pose_must_stand_on_the_feet() {
     assert_eq!(e.field, "rest.z0");
 }
 
+/// Issue 29: a link of zero length (d = d~ = 0) is refused, naming the link, as the other
+/// degenerate vehicles are.
+#[test]
+fn zero_length_link_is_rejected() {
+    let e = rejects(&edited(
+        "d = [0.0, 0.125]\nd_tilde = [0.0, 0.125]",
+        "d = [0.0, 0.0]\nd_tilde = [0.0, 0.0]",
+    ));
+    assert_eq!(e.field, "arms[0].links[1].d");
+    assert!(e.reason.contains("link 1_2 has zero length"), "{e}");
+    // A link whose CoM sits on its joint but which reaches a next joint is a vehicle.
+    assert!(Vehicle::from_toml(&edited(
+        "d = [0.0, 0.125]\nd_tilde = [0.0, 0.125]",
+        "d = [0.0, 0.0]\nd_tilde = [0.0, 0.25]",
+    ))
+    .is_ok());
+}
+
 #[test]
 fn belt_on_first_joint_is_rejected() {
     let e = rejects(&edited(

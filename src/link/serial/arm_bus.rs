@@ -1,20 +1,23 @@
-//! The Dynamixel arm bus: the servos' setup, one 250 Hz cycle (Sync Write of Goal Velocity,
-//! Sync Read of Present Velocity + Position), single reads, and the joint angles from the
-//! readings (θ = T⁻¹ φ through each joint's calibration). Synchronous; the arm's I/O thread and
-//! the calibration workflow drive it.
+//! The Dynamixel arm bus: the servos' setup, one 250 Hz cycle, single reads, and the joint
+//! angles from the readings (θ = T⁻¹ φ through each joint's calibration). Synchronous; the arm's
+//! I/O thread and the calibration workflow drive it. The bus speaks the protocol the vehicle
+//! file names (CONVENTIONS §6.2): this file has what is shared and Protocol 2.0 (Sync Write of
+//! Goal Velocity, Sync Read of Present Velocity + Position); [`super::arm_bus1`] has 1.0.
 
 use super::port::{open, Port, PortGone};
 use super::SerialError;
 use crate::link::dxl::{self, inst, reg};
-use crate::link::MAX_LINKS;
-use crate::vehicle::{JointCalibration, Transmissions, Vehicle};
+use crate::link::{dxl1, MAX_LINKS};
+use crate::vehicle::{ArmProtocol, JointCalibration, ServoModel, Transmissions, Vehicle};
 use serialport::TTYPort;
 use std::time::{Duration, Instant};
 
 /// Default arm-bus baud rate.
-pub const ARM_BAUD: u32 = 1_000_000;
+pub const ARM_BAUD: u32 = crate::vehicle::DEFAULT_ARM_BAUD;
+/// The arm's cycle period [s]: 250 Hz (CONVENTIONS §2).
+pub const ARM_PERIOD: f64 = 0.004;
 /// How long the arm thread waits for the servos' status packets [s].
-const ARM_REPLY_TIMEOUT: Duration = Duration::from_millis(3);
+pub(super) const ARM_REPLY_TIMEOUT: Duration = Duration::from_millis(3);
 /// Bus Watchdog setting: 100 ms (5 × 20 ms).
 const BUS_WATCHDOG: u8 = 5;
 
@@ -34,6 +37,83 @@ pub fn bus_ids_and_limits(vehicle: &Vehicle) -> (Vec<u8>, Vec<f64>) {
         .unzip()
 }
 
+/// What the station needs to bring an arm bus up: the vehicle file's protocol and rate, each
+/// servo's ID, the model the file names (`None`: any MX) and its speed limit [rad/s].
+#[derive(Debug, Clone, PartialEq)]
+pub struct BusConfig {
+    pub protocol: ArmProtocol,
+    pub baud: u32,
+    pub ids: Vec<u8>,
+    pub models: Vec<Option<ServoModel>>,
+    pub velocity_limits: Vec<f64>,
+}
+
+impl BusConfig {
+    /// A Protocol 2.0 bus at 1 Mbps of any MX servos with these IDs and speed limits.
+    pub fn v2(ids: &[u8], velocity_limits: &[f64]) -> Self {
+        Self {
+            protocol: ArmProtocol::V2,
+            baud: ARM_BAUD,
+            ids: ids.to_vec(),
+            models: vec![None; ids.len()],
+            velocity_limits: velocity_limits.to_vec(),
+        }
+    }
+}
+
+/// The vehicle's arm bus ([`BusConfig`]): `[arm_bus]`, and each joint's bus ID (the file's, or
+/// 1, 2, … in order), model and motor speed limit.
+pub fn bus_config(vehicle: &Vehicle) -> BusConfig {
+    let (ids, velocity_limits) = bus_ids_and_limits(vehicle);
+    let models = vehicle
+        .link_indices()
+        .take(MAX_LINKS)
+        .map(|(i, j)| vehicle.arms[i].links[j].actuator.servo)
+        .collect();
+    BusConfig {
+        protocol: vehicle.arm_bus.protocol,
+        baud: vehicle.arm_bus.baud,
+        ids,
+        models,
+        velocity_limits,
+    }
+}
+
+/// The bytes on the wire of one 250 Hz cycle of `servos` servos under `protocol`: requests and
+/// replies together. 2.0: a Sync Write of 4 bytes (14 + 5 n), a Sync Read (14 + n) and each reply
+/// (19). 1.0: [`dxl1::cycle_bytes`].
+pub fn cycle_bytes(protocol: ArmProtocol, servos: usize) -> usize {
+    match protocol {
+        ArmProtocol::V1 => dxl1::cycle_bytes(servos),
+        ArmProtocol::V2 => 28 + 25 * servos,
+    }
+}
+
+/// Checks at connect that one cycle of `servos` servos at `baud` fits in half the 4 ms arm
+/// period (the other half is the USB adapter's latency, at least 1 ms each way at its best
+/// setting); returns the cycle's wire time [s], or the refusal with the numbers and the
+/// command that fixes it. 10 bits a byte.
+pub fn check_budget(
+    protocol: ArmProtocol,
+    servos: usize,
+    baud: u32,
+    port: &str,
+) -> Result<f64, SerialError> {
+    let bytes = cycle_bytes(protocol, servos);
+    let t = bytes as f64 * 10.0 / f64::from(baud.max(1));
+    if t <= ARM_PERIOD / 2.0 {
+        return Ok(t);
+    }
+    Err(SerialError::Refused {
+        port: port.to_string(),
+        reason: format!(
+            "one arm cycle ({servos} servos under Protocol {protocol}: {bytes} bytes, 10 bits each) takes {:.1} ms at {baud} baud, more than half the {:.0} ms cycle at 250 Hz; the bus must run at 1000000 baud: set the servos with `pam-station arm-scan --arm {port} --set-baud 1000000` and `[arm_bus] baud = 1000000` in the vehicle file",
+            t * 1e3,
+            ARM_PERIOD * 1e3
+        ),
+    })
+}
+
 /// How far a motor may read beyond the angles its joint limits allow [rad]: one turn, so that a
 /// calibration zero off by up to a turn (an uncalibrated servo, whose zero is somewhere in its
 /// first turn) or a joint pushed past its limit still reads, while garbage does not.
@@ -47,6 +127,10 @@ pub struct ServoBounds {
     pub phi_min: f64,
     pub phi_max: f64,
     pub velocity_limit: f64,
+    /// The joint's own limits [rad] (the vehicle file's), which the station enforces under
+    /// Protocol 1.0's wheel mode.
+    pub joint_min: f64,
+    pub joint_max: f64,
 }
 
 impl Default for ServoBounds {
@@ -56,6 +140,8 @@ impl Default for ServoBounds {
             phi_min: f64::NEG_INFINITY,
             phi_max: f64::INFINITY,
             velocity_limit: f64::INFINITY,
+            joint_min: f64::NEG_INFINITY,
+            joint_max: f64::INFINITY,
         }
     }
 }
@@ -67,6 +153,15 @@ impl ServoBounds {
         phi >= self.phi_min
             && phi <= self.phi_max
             && dphi.abs() <= dxl::JUMP_SPEED_FACTOR * self.velocity_limit + dxl::VELOCITY_UNIT
+    }
+
+    /// The middle of the motor's range [rad]: where an unwrapped 1.0 position starts.
+    pub fn middle(&self) -> f64 {
+        if self.phi_min.is_finite() && self.phi_max.is_finite() {
+            0.5 * (self.phi_min + self.phi_max)
+        } else {
+            0.0
+        }
     }
 }
 
@@ -106,6 +201,8 @@ pub fn servo_bounds(vehicle: &Vehicle) -> Vec<ServoBounds> {
                 phi_min: lo - RANGE_MARGIN,
                 phi_max: hi + RANGE_MARGIN,
                 velocity_limit: links[k].actuator.velocity_limit,
+                joint_min: links[k].joint_min,
+                joint_max: links[k].joint_max,
             }
         })
         .collect()
@@ -177,7 +274,7 @@ impl ReadCheck {
         for k in 0..n {
             let c = cal.get(k).copied().unwrap_or_default();
             let phi = dxl::motor_angle(reading.position[k], c.zero_ticks, c.direction);
-            let dphi = c.direction * f64::from(reading.velocity[k]) * dxl::VELOCITY_UNIT;
+            let dphi = c.direction * f64::from(reading.velocity[k]) * reading.velocity_unit;
             let b = &self.bounds[k];
             if !b.in_range(phi, dphi) {
                 self.counts.out_of_range += 1;
@@ -204,45 +301,97 @@ impl ReadCheck {
     }
 }
 
-/// The arm bus, synchronously: one 250 Hz cycle is a Sync Write of Goal Velocity and a Sync Read
-/// of Present Velocity + Position (8 bytes at 128). Preallocated; used by the arm's I/O thread and
-/// by the calibration workflow.
+/// The arm bus, synchronously. Under 2.0 one 250 Hz cycle is a Sync Write of Goal Velocity and
+/// a Sync Read of Present Velocity + Position (8 bytes at 128); under 1.0 a Sync Write of Moving
+/// Speed and a Bulk Read of Present Position + Speed (4 bytes at 36). Preallocated; used by the
+/// arm's I/O thread and by the calibration workflow.
 pub struct ArmBus<P: Port = TTYPort> {
-    port: P,
-    ids: Vec<u8>,
+    pub(super) port: P,
+    pub(super) protocol: ArmProtocol,
+    pub(super) ids: Vec<u8>,
     rx: dxl::Decoder,
+    pub(super) rx1: dxl1::Decoder,
     out: [u8; dxl::MAX_PACKET],
-    params: [u8; 128],
-    buf: [u8; 256],
-    got: [bool; MAX_LINKS],
+    pub(super) out1: [u8; dxl1::MAX_PACKET],
+    pub(super) params: [u8; 128],
+    pub(super) buf: [u8; 256],
+    pub(super) got: [bool; MAX_LINKS],
+    /// 1.0: each servo's unwrapped position [ticks] (the last one read, or where the first
+    /// reading is unwrapped to: [`ArmBus::set_unwrap_reference`]).
+    pub(super) unwrapped: [i32; MAX_LINKS],
+    pub(super) have_position: [bool; MAX_LINKS],
 }
 
 /// What one cycle read.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 pub struct ArmReading {
-    /// Raw Present Position [ticks] and Present Velocity [0.229 rpm].
+    /// Present Position [ticks] (under 1.0 unwrapped across turns) and Present Velocity/Speed
+    /// [`velocity_unit`](Self::velocity_unit), signed.
     pub position: [i32; MAX_LINKS],
     pub velocity: [i32; MAX_LINKS],
-    /// Hardware Error Status bits | 0x80 of servos in alert.
+    /// One unit of `velocity` [rad/s]: 0.229 rpm under 2.0, 0.114 rpm under 1.0.
+    pub velocity_unit: f64,
+    /// 2.0: Hardware Error Status bits | 0x80 of servos in alert. 1.0: the status error bits.
     pub alerts: [u8; MAX_LINKS],
 }
 
+impl Default for ArmReading {
+    fn default() -> Self {
+        Self {
+            position: [0; MAX_LINKS],
+            velocity: [0; MAX_LINKS],
+            velocity_unit: dxl::VELOCITY_UNIT,
+            alerts: [0; MAX_LINKS],
+        }
+    }
+}
+
+/// A servo's alert bits as named text: under 2.0 the Hardware Error Status bits, under 1.0 the
+/// status error bits (CONVENTIONS §6.2).
+pub fn alert_names(protocol: ArmProtocol, bits: u8) -> String {
+    let names: Vec<&str> = match protocol {
+        ArmProtocol::V2 => dxl::hardware_error_names(bits & 0x7F).collect(),
+        ArmProtocol::V1 => dxl1::StatusError(bits).names().collect(),
+    };
+    if names.is_empty() {
+        "unknown".to_string()
+    } else {
+        names.join(", ")
+    }
+}
+
 impl ArmBus<TTYPort> {
-    /// Opens the bus and sets the servos up (ping, torque off, velocity mode, return delay 0,
-    /// velocity limit, bus watchdog, torque on).
-    pub fn open(port_name: &str, ids: &[u8], velocity_limits: &[f64]) -> Result<Self, SerialError> {
-        Self::set_up(open(port_name, ARM_BAUD)?, port_name, ids, velocity_limits)
+    /// Checks the bus budget, opens the bus at its rate and sets the servos up in their
+    /// protocol, each checked for its model first ([`ArmBus::set_up_with`]).
+    pub fn open(port_name: &str, config: &BusConfig) -> Result<Self, SerialError> {
+        check_budget(config.protocol, config.ids.len(), config.baud, port_name)?;
+        Self::set_up_with(open(port_name, config.baud)?, port_name, config)
     }
 }
 
 impl<P: Port> ArmBus<P> {
-    /// Sets the servos on `port` (named `port_name` in errors) up, as [`ArmBus::open`] does.
+    /// Sets up Protocol 2.0 servos of any MX model on `port` (named `port_name` in errors).
     pub fn set_up(
-        mut port: P,
+        port: P,
         port_name: &str,
         ids: &[u8],
         velocity_limits: &[f64],
     ) -> Result<Self, SerialError> {
+        Self::set_up_with(port, port_name, &BusConfig::v2(ids, velocity_limits))
+    }
+
+    /// Sets the servos of `config` on `port` up in its protocol. Every servo is first checked
+    /// for its model number: one that answers only the other protocol, or is of another model
+    /// than the file names, is refused by name with the fix, before anything is written.
+    /// 2.0: ping, torque off, velocity mode, return delay 0, velocity limit, bus watchdog,
+    /// torque on. 1.0: [`super::arm_bus1`].
+    pub fn set_up_with(
+        mut port: P,
+        port_name: &str,
+        config: &BusConfig,
+    ) -> Result<Self, SerialError> {
+        let ids = &config.ids[..];
+        let velocity_limits = &config.velocity_limits[..];
         if ids.len() > MAX_LINKS {
             return Err(SerialError::Open {
                 port: port_name.to_string(),
@@ -271,21 +420,91 @@ impl<P: Port> ArmBus<P> {
                 }
             }
         }
-        setup_servos(&mut port, port_name, ids, &limits)?;
-        Ok(Self::with_port(port, ids))
+        match config.protocol {
+            ArmProtocol::V2 => {
+                setup_servos(&mut port, port_name, ids, &config.models, &limits)?;
+                Ok(Self::with_port(port, ids))
+            }
+            ArmProtocol::V1 => {
+                let mut bus = Self::with_protocol(port, ids, ArmProtocol::V1);
+                bus.set_up_v1(port_name, &config.models)?;
+                Ok(bus)
+            }
+        }
     }
 
-    /// The bus on `port`, its servos `ids` already set up (the first [`MAX_LINKS`] of them:
-    /// [`ArmBus::set_up`] refuses more).
+    /// The Protocol 2.0 bus on `port`, its servos `ids` already set up (the first
+    /// [`MAX_LINKS`] of them: [`ArmBus::set_up`] refuses more).
     pub fn with_port(port: P, ids: &[u8]) -> Self {
+        Self::with_protocol(port, ids, ArmProtocol::V2)
+    }
+
+    /// The bus on `port` in `protocol`, its servos `ids` already set up.
+    pub fn with_protocol(port: P, ids: &[u8], protocol: ArmProtocol) -> Self {
         Self {
             port,
+            protocol,
             ids: ids[..ids.len().min(MAX_LINKS)].to_vec(),
             rx: dxl::Decoder::new(),
+            rx1: dxl1::Decoder::new(),
             out: [0; dxl::MAX_PACKET],
+            out1: [0; dxl1::MAX_PACKET],
             params: [0; 128],
             buf: [0; 256],
             got: [false; MAX_LINKS],
+            unwrapped: [0; MAX_LINKS],
+            have_position: [false; MAX_LINKS],
+        }
+    }
+
+    /// The bus's protocol.
+    pub fn protocol(&self) -> ArmProtocol {
+        self.protocol
+    }
+
+    /// The bus's servo IDs.
+    pub fn ids(&self) -> &[u8] {
+        &self.ids
+    }
+
+    /// Under 1.0, where each servo's first reading is unwrapped to [ticks]: the turn whose
+    /// position is nearest (normally the calibration zero plus the middle of the motor's range).
+    /// Without it the first reading is taken in its own turn, 0–4095.
+    pub fn set_unwrap_reference(&mut self, reference: &[i32]) {
+        for (k, r) in reference.iter().enumerate().take(MAX_LINKS) {
+            self.unwrapped[k] = *r;
+            self.have_position[k] = true;
+        }
+    }
+
+    /// One unit of the speed registers [rad/s].
+    pub fn velocity_unit(&self) -> f64 {
+        match self.protocol {
+            ArmProtocol::V1 => dxl1::SPEED_UNIT,
+            ArmProtocol::V2 => dxl::VELOCITY_UNIT,
+        }
+    }
+
+    /// A speed [rad/s] in the bus's speed units, signed; `None` when it does not fit the
+    /// register (2.0: 4 signed bytes; 1.0: 1023 units either way).
+    pub fn speed_units(&self, v: f64) -> Option<i32> {
+        match self.protocol {
+            ArmProtocol::V1 => dxl1::speed_to_register(v).map(dxl1::signed_speed),
+            ArmProtocol::V2 => dxl::velocity_to_register(v),
+        }
+    }
+
+    /// The end of a flight: every servo speed 0, then (1.0, which has no bus watchdog) torque
+    /// off. 2.0 stops at speed 0 and its watchdog does the rest. Errors are the port's.
+    pub fn stop(&mut self) -> Result<(), PortGone> {
+        match self.protocol {
+            ArmProtocol::V1 => self.stop_v1(),
+            ArmProtocol::V2 => {
+                let zeros = [0i32; MAX_LINKS];
+                let n = self.ids.len();
+                let mut r = ArmReading::default();
+                self.cycle_v2(&zeros[..n], &mut r).map(|_| ())
+            }
         }
     }
 
@@ -299,13 +518,33 @@ impl<P: Port> ArmBus<P> {
         &mut self.port
     }
 
+    /// Decoder counters (under 1.0 a checksum error counts as a CRC error).
     pub fn counters(&self) -> dxl::Counters {
-        self.rx.counters
+        match self.protocol {
+            ArmProtocol::V2 => self.rx.counters,
+            ArmProtocol::V1 => {
+                let c = self.rx1.counters;
+                dxl::Counters {
+                    packets: c.packets,
+                    crc_errors: c.checksum_errors,
+                    format_errors: c.format_errors,
+                    skipped: c.skipped,
+                }
+            }
+        }
     }
 
-    /// One cycle: Goal Velocity `goal` [raw units] out, positions and velocities in. `Ok(true)`
-    /// when every servo answered, `Err` when the port is gone.
+    /// One cycle: speeds `goal` [the bus's units, signed] out, positions and velocities in.
+    /// `Ok(true)` when every servo answered, `Err` when the port is gone.
     pub fn cycle(&mut self, goal: &[i32], reading: &mut ArmReading) -> Result<bool, PortGone> {
+        match self.protocol {
+            ArmProtocol::V1 => self.cycle_v1(goal, reading),
+            ArmProtocol::V2 => self.cycle_v2(goal, reading),
+        }
+    }
+
+    fn cycle_v2(&mut self, goal: &[i32], reading: &mut ArmReading) -> Result<bool, PortGone> {
+        reading.velocity_unit = dxl::VELOCITY_UNIT;
         let n = self.ids.len();
         let addr = reg::GOAL_VELOCITY.to_le_bytes();
         self.params[..4].copy_from_slice(&[addr[0], addr[1], 4, 0]);
@@ -373,15 +612,29 @@ impl<P: Port> ArmBus<P> {
         Ok(self.got[..n].iter().all(|g| *g))
     }
 
-    /// Reads Present Load of servo `id` [0.1 % of stall torque, signed].
+    /// Reads Present Load of servo `id` [0.1 % of stall torque, signed; under 1.0 positive
+    /// counter-clockwise, as its speeds].
     pub fn read_load(&mut self, id: u8) -> Option<i16> {
         let mut d = [0u8; 2];
-        self.read(id, reg::PRESENT_LOAD, &mut d)?;
-        Some(i16::from_le_bytes(d))
+        match self.protocol {
+            ArmProtocol::V2 => {
+                self.read(id, reg::PRESENT_LOAD, &mut d)?;
+                Some(i16::from_le_bytes(d))
+            }
+            ArmProtocol::V1 => {
+                self.read_v1(id, dxl1::reg::PRESENT_LOAD, &mut d)?;
+                // Bits 0–9 the load, bit 10 clockwise: as a speed. |load| ≤ 1023 fits i16.
+                Some(dxl1::signed_speed(u16::from_le_bytes(d)) as i16)
+            }
+        }
     }
 
-    /// Reads `out.len()` bytes of a servo's control table at `addr`.
+    /// Reads `out.len()` bytes of a servo's control table at `addr` (in the bus's protocol;
+    /// a 1.0 address is below 256).
     pub fn read(&mut self, id: u8, addr: u16, out: &mut [u8]) -> Option<()> {
+        if self.protocol == ArmProtocol::V1 {
+            return self.read_v1(id, u8::try_from(addr).ok()?, out);
+        }
         let p = dxl::addr_len(addr, out.len() as u16);
         let m = dxl::encode(id, inst::READ, &p, &mut self.out)?;
         self.rx.reset();
@@ -428,7 +681,7 @@ pub fn joints_from_reading(
         // A joint without a calibration entry reads through the default one.
         let c = cal.get(k).copied().unwrap_or_default();
         phi[k] = dxl::motor_angle(reading.position[k], c.zero_ticks, c.direction);
-        dphi[k] = c.direction * f64::from(reading.velocity[k]) * dxl::VELOCITY_UNIT;
+        dphi[k] = c.direction * f64::from(reading.velocity[k]) * reading.velocity_unit;
     }
     transmissions.joint_from_motor(&phi[..n], &mut theta[..n]);
     transmissions.joint_from_motor(&dphi[..n], &mut dtheta[..n]);
@@ -438,8 +691,10 @@ fn setup_servos<P: Port>(
     arm: &mut P,
     port: &str,
     ids: &[u8],
+    models: &[Option<ServoModel>],
     limits: &[i32],
 ) -> Result<(), SerialError> {
+    super::arm_bus1::identify_servos(arm, port, ArmProtocol::V2, ids, models)?;
     let mut rx = dxl::Decoder::new();
     let mut out = [0u8; dxl::MAX_PACKET];
     let servo_err = |id: u8, what: String| SerialError::Servo {

@@ -1,13 +1,14 @@
-//! The arm link's I/O: each new arm command becomes one bus cycle (Goal Velocity out through
-//! each joint's calibration; positions and velocities in, as relative joint angles), published
-//! into the shared slot. One [`ArmIo::cycle`] is one turn of its thread.
+//! The arm link's I/O: each new arm command becomes one bus cycle (the speeds out through each
+//! joint's calibration; positions and velocities in, as relative joint angles), published into
+//! the shared slot. One [`ArmIo::cycle`] is one turn of its thread. Under Protocol 1.0 (wheel
+//! mode) the joint limits are the station's alone to enforce, and the thread stops the arm
+//! itself on its way out: the servos have no bus watchdog.
 
 use super::arm_bus::{joints_from_reading, ArmBus, ArmChecks, ArmReading, ReadCheck, ServoBounds};
 use super::port::{Port, PortGone};
 use super::slots::{IoSlots, Outbox};
-use crate::link::dxl;
 use crate::link::{ActuatorCommand, MAX_LINKS};
-use crate::vehicle::{JointCalibration, Transmissions};
+use crate::vehicle::{ArmProtocol, JointCalibration, Transmissions};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -23,34 +24,42 @@ pub(super) struct ArmIo<P: Port> {
     seq: u64,
     current: ActuatorCommand,
     goal: [i32; MAX_LINKS],
-    /// Each servo's Velocity Limit [0.229 rpm units], as written at set-up.
+    /// Each servo's speed limit [the bus's units]: under 2.0 the Velocity Limit written at
+    /// set-up; under 1.0 (no such register) the station's own.
     limits: [i32; MAX_LINKS],
+    /// Each joint's limits [rad] (1.0: enforced here), and the motor speeds' workspace.
+    joint_limits: [(f64, f64); MAX_LINKS],
+    rates: [f64; MAX_LINKS],
+    /// Commands held at a joint limit (1.0), so far.
+    pub(super) held_at_limit: u64,
     reading: ArmReading,
     check: ReadCheck,
     theta: [f64; MAX_LINKS],
     dtheta: [f64; MAX_LINKS],
 }
 
-/// Goal Velocity [raw units] of each motor for `cmd`, in the motor frame through each joint's
-/// calibration: zero while disarmed. Checked, never wrapped: a goal that does not fit the 4-byte
-/// register (not finite, or beyond `i32`) is refused, that servo is sent 0, and it is counted in
-/// `counts.goals_refused`; one beyond the servo's Velocity Limit `limits[k]` is sent as the limit
-/// (`counts.goals_limited`).
-pub(super) fn goal_velocities(
+/// Each servo's goal speed [the bus's units, which `to_units` gives] for the motor speeds
+/// `motor` [rad/s] of `cmd`, in the motor frame through each joint's calibration: zero while
+/// disarmed. Checked, never wrapped: a goal that does not fit the register (not finite, or
+/// beyond it) is refused, that servo is sent 0, and it is counted in `counts.goals_refused`;
+/// one beyond the servo's speed limit `limits[k]` is sent as the limit (`counts.goals_limited`).
+fn goal_speeds(
     cmd: &ActuatorCommand,
+    motor: &[f64],
     cal: &[JointCalibration],
     limits: &[i32],
+    to_units: impl Fn(f64) -> Option<i32>,
     goal: &mut [i32],
     counts: &mut ArmChecks,
 ) {
     for (k, g) in goal.iter_mut().enumerate().take(MAX_LINKS) {
         let v = if cmd.armed {
-            cmd.motor[k] * cal.get(k).map_or(1.0, |c| c.direction)
+            motor.get(k).copied().unwrap_or(0.0) * cal.get(k).map_or(1.0, |c| c.direction)
         } else {
             0.0
         };
         let limit = limits.get(k).copied().unwrap_or(i32::MAX).saturating_abs();
-        *g = match dxl::velocity_to_register(v) {
+        *g = match to_units(v) {
             None => {
                 counts.goals_refused += 1;
                 0
@@ -68,7 +77,7 @@ impl<P: Port> ArmIo<P> {
     /// The arm side over `bus`: each joint's transmission, calibration (a joint without one
     /// reads through the default) and bounds ([`super::arm_bus::servo_bounds`]).
     pub fn new(
-        bus: ArmBus<P>,
+        mut bus: ArmBus<P>,
         transmissions: Transmissions,
         cal: Vec<JointCalibration>,
         bounds: &[ServoBounds],
@@ -79,10 +88,35 @@ impl<P: Port> ArmIo<P> {
             .collect();
         let mut limits = [i32::MAX; MAX_LINKS];
         for (l, b) in limits.iter_mut().zip(bounds) {
-            // The limit set_up wrote; one that does not fit was refused there.
-            *l = dxl::velocity_to_register(b.velocity_limit).unwrap_or(i32::MAX);
+            // 2.0: the limit set_up wrote (one that does not fit was refused there). 1.0: the
+            // station's, at most the register's 1023 units.
+            *l = bus
+                .speed_units(b.velocity_limit)
+                .unwrap_or(match bus.protocol() {
+                    ArmProtocol::V2 => i32::MAX,
+                    ArmProtocol::V1 => i32::from(crate::link::dxl1::SPEED_MAX),
+                });
+        }
+        if bus.protocol() == ArmProtocol::V1 {
+            // A 1.0 position is one turn: unwrap each servo's first reading to the turn
+            // nearest the middle of its range through the calibration.
+            let mut reference = [0i32; MAX_LINKS];
+            for (k, r) in reference.iter_mut().enumerate().take(n) {
+                let c = cal[k];
+                let mid = bounds.get(k).map_or(0.0, |b| b.middle());
+                let ticks = (c.direction * mid / crate::link::dxl1::POSITION_UNIT).round();
+                *r = c.zero_ticks.saturating_add(ticks as i32);
+            }
+            bus.set_unwrap_reference(&reference[..n]);
+        }
+        let mut joint_limits = [(f64::NEG_INFINITY, f64::INFINITY); MAX_LINKS];
+        for (d, s) in joint_limits.iter_mut().zip(bounds) {
+            *d = (s.joint_min, s.joint_max);
         }
         Self {
+            joint_limits,
+            rates: [0.0; MAX_LINKS],
+            held_at_limit: 0,
             bus,
             transmissions,
             cal,
@@ -122,10 +156,33 @@ impl<P: Port> ArmIo<P> {
     /// port is gone (then `slots` says so).
     pub fn cycle(&mut self, slots: &Mutex<IoSlots>) -> Result<(), PortGone> {
         let n = self.transmissions.len().min(MAX_LINKS);
-        goal_velocities(
+        let mut motor = self.current.motor;
+        if self.bus.protocol() == ArmProtocol::V1 {
+            // Wheel mode has no angle limits: a joint at its limit may only come back.
+            self.transmissions
+                .joint_from_motor(&motor[..n], &mut self.rates[..n]);
+            let mut held = false;
+            for k in 0..n {
+                let (lo, hi) = self.joint_limits[k];
+                let th = self.theta[k];
+                if (th >= hi && self.rates[k] > 0.0) || (th <= lo && self.rates[k] < 0.0) {
+                    self.rates[k] = 0.0;
+                    held = true;
+                }
+            }
+            if held {
+                self.held_at_limit += 1;
+                self.transmissions
+                    .motor_from_joint(&self.rates[..n], &mut motor[..n]);
+            }
+        }
+        let bus = &self.bus;
+        goal_speeds(
             &self.current,
+            &motor[..n],
             &self.cal,
             &self.limits,
+            |v| bus.speed_units(v),
             &mut self.goal[..n],
             &mut self.check.counts,
         );
@@ -185,7 +242,14 @@ pub(super) fn arm_thread<P: Port>(
     stop: &AtomicBool,
 ) {
     let mut last_cycle = Instant::now() - ARM_IDLE_PERIOD;
+    let stop_guard = super::arm_stop::register(io.bus.protocol());
     while !stop.load(Ordering::Relaxed) {
+        if stop_guard.requested() {
+            // A signal or a panic ends the process: stop the arm first (1.0 only).
+            let _ = io.bus.stop();
+            stop_guard.done();
+            break;
+        }
         if !io.take_command(outbox) && last_cycle.elapsed() < ARM_IDLE_PERIOD {
             std::thread::sleep(Duration::from_micros(200));
             continue;
@@ -198,4 +262,10 @@ pub(super) fn arm_thread<P: Port>(
             std::thread::sleep(Duration::from_millis(1));
         }
     }
+    // Every way out (landed, cut, Kill, the link dropped): speed 0, then under 1.0 torque off.
+    // The link's drop has already sent a disarm (speed 0) through the outbox.
+    if io.bus.protocol() == ArmProtocol::V1 {
+        let _ = io.bus.stop();
+    }
+    stop_guard.done();
 }

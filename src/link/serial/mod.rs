@@ -1,14 +1,17 @@
-//! The hardware links over serial ports: the VTOL (rotor speeds out; IMU, motors, battery and,
-//! from the HIL, pose in) and the Dynamixel arm bus (velocity commands out; positions and
-//! velocities in), and, with motion capture, the station's estimator.
+//! The hardware links over serial ports: the VTOL's tk3 board (rotor speeds out; IMU, motors
+//! and battery in) and the Dynamixel arm bus (velocity commands out; positions and velocities
+//! in), and, with motion capture, the station's estimator. With the HIL, its truth side channel
+//! ([`super::truth`]) gives the ground truth and, for `--state sim`, the stand-in pose.
 //!
 //! Each link runs its own I/O thread ([`vtol_io`], [`arm_io`], [`estimator_io`]). The loop only
 //! copies latest-value slots ([`slots`]) under `try_lock`, so a slow port can never delay a tick:
-//! if a slot is busy, the loop keeps its previous copy. The codecs are [`super::vtol_proto`] and
+//! if a slot is busy, the loop keeps its previous copy. The protocols are [`super::tk3`] and
 //! [`super::dxl`]; [`port`] opens the ports.
 
 pub mod arm_bus;
+mod arm_bus1;
 mod arm_io;
+mod arm_stop;
 mod estimator_io;
 pub mod port;
 mod slots;
@@ -19,15 +22,17 @@ mod tests;
 
 pub use crate::vehicle::JointCalibration;
 pub use arm_bus::{
-    bus_ids_and_limits, joints_from_reading, servo_bounds, ArmBus, ArmChecks, ArmReading,
-    ServoBounds, ARM_BAUD,
+    alert_names, bus_config, bus_ids_and_limits, check_budget, cycle_bytes, joints_from_reading,
+    servo_bounds, ArmBus, ArmChecks, ArmReading, BusConfig, ServoBounds, ARM_BAUD,
 };
-pub use port::{available_ports, latency_timer_ms, PortGone};
+pub use arm_bus1::{identify, identify_servos, write_register, ServoIdentity, WriteError};
+pub use port::{available_ports, latency_timer_ms, resolve_port, PortGone};
 
 use super::dxl;
 use super::estimator::{EstimatorCell, EstimatorMonitor};
 use super::natnet::{Receiver, ReceiverConfig, ReceiverStats};
-use super::vtol_proto as vp;
+use super::tk3::connect::{ConnectError, Host, MotorsState, Tk3Setup, Tk3Status};
+use super::truth::{TruthClient, TruthFrame};
 use super::{
     ActuatorCommand, BaseState, GroundTruth, Link, LinkHealth, LinkMeasurement, Plant, StateSource,
     MAX_LINKS,
@@ -50,6 +55,15 @@ pub enum SerialError {
     Start { port: String, reason: String },
     #[error("{port}: servo {id} {what}")]
     Servo { port: String, id: u8, what: String },
+    /// A port, board or bus the station refuses (latency timer, device, line budget, gravity;
+    /// the servos' protocol or model, too slow a baud rate): bad input, with the fix.
+    #[error("{port}: {reason}")]
+    Refused { port: String, reason: String },
+    #[error(transparent)]
+    Vtol(#[from] ConnectError),
+    /// The truth side channel cannot be reached.
+    #[error("--truth {addr}: {reason}")]
+    Truth { addr: String, reason: String },
 }
 
 /// The serial vehicle.
@@ -72,38 +86,79 @@ pub struct SerialLink {
     /// The motion-capture receiver and the estimator's health, with `--state mocap`.
     mocap: Option<Receiver>,
     estimator: Arc<EstimatorCell>,
+    /// The HIL's truth side channel (`--truth`), and whether the base's state is its stand-in
+    /// pose (`--state sim`).
+    truth_client: Option<TruthClient>,
+    truth_frame: Option<(Instant, TruthFrame)>,
+    state_from_truth: bool,
+    /// The arm bus's protocol (how its alerts are named).
+    arm_protocol: crate::vehicle::ArmProtocol,
 }
 
+/// What arming says of a Protocol 1.0 arm.
+pub fn no_watchdog_warning(arm_port: &str) -> String {
+    format!(
+        "{arm_port}: the arm's servos (Dynamixel Protocol 1.0) have no bus watchdog: a servo that stops hearing the station keeps turning; the station sends speed 0 then torque off on every way out, but keep the servos' power on a kill switch"
+    )
+}
+
+/// How long opening waits for the truth side channel's first frame.
+pub const TRUTH_FIRST_FRAME: Duration = Duration::from_secs(2);
+
+/// The `w` rate the line budget assumes [Hz]: the paper's 500 Hz VTOL loop.
+pub const COMMAND_HZ: f64 = 500.0;
+
 impl SerialLink {
-    /// Opens both ports, sets the servos up (ping, torque off, velocity mode, return delay 0,
-    /// velocity limit, bus watchdog, torque on) and starts the I/O threads; the base's state is
-    /// the one the vehicle streams.
+    /// Opens both ports: the tk3 board connected (`?`, device, periods, gravity), the servos
+    /// set up (ping, torque off, velocity mode, return delay 0, velocity limit, bus watchdog,
+    /// torque on), then the I/O threads. The base's state is the HIL's stand-in pose from its
+    /// truth side channel at `truth`.
     pub fn open(
         vehicle: &Vehicle,
         vtol_port: &str,
         arm_port: &str,
         calibration: &[JointCalibration],
+        truth: Option<std::net::SocketAddr>,
     ) -> Result<Self, SerialError> {
-        Self::open_with_state(vehicle, vtol_port, arm_port, calibration, None)
+        Self::open_with_state(vehicle, vtol_port, arm_port, calibration, None, truth)
     }
 
     /// As [`SerialLink::open`], with the base's state from motion capture when `mocap` is given
     /// ([`super::StatePath::Mocap`]): a NatNet receiver and an estimator thread (the UKF over the
-    /// VTOL's IMU) are started too. `None` is the vehicle's own stream ([`super::StatePath::Sim`]).
+    /// VTOL's IMU) are started too. `None` is the HIL's stand-in pose ([`super::StatePath::Sim`]),
+    /// which needs `truth`. With `truth`, the ground truth is read from the HIL's side channel.
     pub fn open_with_state(
         vehicle: &Vehicle,
         vtol_port: &str,
         arm_port: &str,
         calibration: &[JointCalibration],
         mocap: Option<ReceiverConfig>,
+        truth: Option<std::net::SocketAddr>,
     ) -> Result<Self, SerialError> {
         let mut warnings = Vec::new();
-        warnings.extend(port::latency_warning(vtol_port));
-        warnings.extend(port::latency_warning(arm_port));
-        let vtol = port::open(vtol_port, vp::BAUD)?;
+        let vtol_path = port::resolve_port(vtol_port)?;
+        let setup = Tk3Setup::from_vehicle(vehicle, COMMAND_HZ);
+        let vtol = port::open(&vtol_path, port::open_baud(setup.baud))?;
+        port::low_latency(&vtol, &vtol_path)?;
+        if mocap.is_none() && truth.is_none() {
+            return Err(SerialError::Refused {
+                port: vtol_port.to_string(),
+                reason: "--state sim over serial flies the HIL's stand-in pose: give its side channel with --truth ADDR (a real board streams no pose: use --state mocap)".into(),
+            });
+        }
+        let host = Host::connect(vtol, &vtol_path, setup)?;
         let n = vehicle.link_count().min(MAX_LINKS);
-        let (ids, limits) = bus_ids_and_limits(vehicle);
-        let bus = ArmBus::open(arm_port, &ids, &limits)?;
+        let arm_path = port::resolve_port(arm_port)?;
+        port::check_latency(
+            &arm_path,
+            latency_timer_ms(&arm_path),
+            "the arm bus",
+            "the 250 Hz cycle",
+        )?;
+        let bus = ArmBus::open(&arm_path, &bus_config(vehicle))?;
+        if bus.protocol() == crate::vehicle::ArmProtocol::V1 {
+            warnings.push(no_watchdog_warning(arm_port));
+        }
         let slots = Arc::new(Mutex::new(IoSlots::default()));
         let outbox = Arc::new(Mutex::new(Outbox::default()));
         let stop = Arc::new(AtomicBool::new(false));
@@ -111,6 +166,14 @@ impl SerialLink {
         let mut threads = Vec::new();
         let mut receiver = None;
         let mut imu_tx = None;
+        let truth_client = match truth {
+            Some(a) => Some(TruthClient::start(a).map_err(|e| SerialError::Truth {
+                addr: a.to_string(),
+                reason: e.to_string(),
+            })?),
+            None => None,
+        };
+        let state_from_truth = mocap.is_none();
         if let Some(cfg) = mocap {
             // Poses are judged against this vehicle's reach, whatever the caller assumed.
             let cfg = crate::link::natnet::ReceiverConfig {
@@ -152,16 +215,20 @@ impl SerialLink {
         }
         {
             let (slots, outbox, stop) = (slots.clone(), outbox.clone(), stop.clone());
-            let io = vtol_io::VtolIo::new(vtol, vehicle.rotors.count(), imu_tx);
-            threads.push(
-                std::thread::Builder::new()
-                    .name("pam-vtol-io".into())
-                    .spawn(move || vtol_io::vtol_thread(io, &slots, &outbox, &stop))
-                    .map_err(|e| SerialError::Start {
-                        port: vtol_port.to_string(),
-                        reason: e.to_string(),
-                    })?,
-            );
+            let io = vtol_io::VtolIo::new(host, imu_tx);
+            let t = std::thread::Builder::new()
+                .name("pam-vtol-io".into())
+                .spawn(move || vtol_io::vtol_thread(io, &slots, &outbox, &stop))
+                .map_err(|e| SerialError::Start {
+                    port: vtol_port.to_string(),
+                    reason: e.to_string(),
+                })?;
+            if let Err(e) =
+                crate::link::realtime::make_realtime(&t, crate::link::realtime::VTOL_IO_PRIORITY)
+            {
+                warnings.push(format!("the VTOL I/O thread runs at normal priority: {e}"));
+            }
+            threads.push(t);
         }
         {
             let (slots, outbox, stop) = (slots.clone(), outbox.clone(), stop.clone());
@@ -183,6 +250,27 @@ impl SerialLink {
         link.threads = threads;
         link.warnings = warnings;
         link.mocap = receiver;
+        link.truth_client = truth_client;
+        link.state_from_truth = state_from_truth;
+        if let Some(addr) = truth {
+            // The flight reads the true attachments once, before its first tick (the desired
+            // end effector's geometry, CONVENTIONS §3): the side channel's first frame must be
+            // in by then, or every error would be measured against a zero attachment.
+            let until = Instant::now() + TRUTH_FIRST_FRAME;
+            while link.truth_frame.is_none() && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(5));
+                link.refresh_truth();
+            }
+            if link.truth_frame.is_none() {
+                return Err(SerialError::Truth {
+                    addr: addr.to_string(),
+                    reason: format!(
+                        "no truth frame within {:.0} s: is `pam-station hil` running, and is this the address it printed as `truth:`?",
+                        TRUTH_FIRST_FRAME.as_secs_f64()
+                    ),
+                });
+            }
+        }
         Ok(link)
     }
 
@@ -211,6 +299,10 @@ impl SerialLink {
             warnings: Vec::new(),
             mocap: None,
             estimator,
+            truth_client: None,
+            truth_frame: None,
+            state_from_truth: false,
+            arm_protocol: vehicle.arm_bus.protocol,
         }
     }
 
@@ -228,9 +320,76 @@ impl SerialLink {
         Some((h, u, m.stats()))
     }
 
-    /// Decoder counters of both links.
-    pub fn counters(&self) -> (vp::Counters, dxl::Counters) {
-        (self.cache.vtol_counters, self.cache.arm_counters)
+    /// What the VTOL link measures (rates, motor flags, counts), and the arm bus's counters.
+    pub fn counters(&self) -> (Tk3Status, dxl::Counters) {
+        (self.cache.vtol, self.cache.arm_counters)
+    }
+
+    /// Starts the motors (tk3's start step, on the VTOL thread): `g<id>` to each, re-sent every
+    /// 100 ms to a motor not yet starting, until every motor spins and the IMU, magnetometer
+    /// and motor streams reach 80 % of their rates, within 30 s. On failure every motor is sent
+    /// `x` and the reason is returned. Blocks (not for the real-time loop).
+    pub fn start_motors(&mut self) -> Result<(), String> {
+        match self.outbox.lock() {
+            Ok(mut o) => o.start_seq += 1,
+            Err(_) => return Err("the VTOL thread is gone".into()),
+        }
+        let t0 = Instant::now();
+        let limit = Duration::from_secs_f64(super::tk3::connect::START_TIMEOUT_S + 2.0);
+        let mut seen_starting = false;
+        while t0.elapsed() < limit {
+            std::thread::sleep(Duration::from_millis(5));
+            let state = match self.slots.lock() {
+                Ok(s) => s.vtol.state,
+                Err(_) => return Err("the VTOL thread is gone".into()),
+            };
+            match state {
+                MotorsState::Starting => seen_starting = true,
+                MotorsState::Running => return Ok(()),
+                MotorsState::Failed(f)
+                    if seen_starting || t0.elapsed() > Duration::from_millis(200) =>
+                {
+                    return Err(f.to_string())
+                }
+                _ => {}
+            }
+        }
+        Err("the VTOL thread did not finish the start".into())
+    }
+
+    /// The latest truth frame from the side channel (copied under `try_lock`).
+    fn refresh_truth(&mut self) {
+        if let Some(c) = &self.truth_client {
+            if let Ok(g) = c.slot.try_lock() {
+                if g.is_some() {
+                    self.truth_frame = *g;
+                }
+            }
+        }
+    }
+
+    /// The base's state: the estimator's, or the HIL's stand-in pose.
+    fn base(&mut self) -> Option<BaseState> {
+        if !self.state_from_truth {
+            return self.cache.have_base.then_some(self.cache.base);
+        }
+        self.refresh_truth();
+        let (at, f) = self.truth_frame?;
+        if !f.pose_valid {
+            return None;
+        }
+        let v = |a: &[f64; 3]| nalgebra::Vector3::new(a[0], a[1], a[2]);
+        let q = f.pose_q;
+        Some(BaseState {
+            stamp: self.loop_time(Some(at)),
+            p0_in_world: v(&f.pose_p0),
+            v0_in_world: v(&f.pose_v0),
+            world_from_body: nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                q[0], q[1], q[2], q[3],
+            )),
+            omega_in_body: v(&f.pose_omega),
+            degraded: false,
+        })
     }
 
     /// Arm readings and goals the checks refused, so far.
@@ -329,10 +488,9 @@ impl Link for SerialLink {
         out.rotor_speed = self.cache.meas.rotor_speed;
         out.battery_voltage = self.cache.meas.battery_voltage;
         // No contact sensor on the wire: down when resting at the ground altitude.
-        let b = &self.cache.base;
-        out.on_ground = self.cache.have_base
-            && b.p0_in_world.z > self.rest_z0 - 0.02
-            && b.v0_in_world.norm() < 0.05;
+        out.on_ground = self
+            .base()
+            .is_some_and(|b| b.p0_in_world.z > self.rest_z0 - 0.02 && b.v0_in_world.norm() < 0.05);
         out.stamp = self.loop_time(self.cache.arm_rx) + Self::stall(self.cache.arm_poll);
         true
     }
@@ -340,8 +498,11 @@ impl Link for SerialLink {
     fn vtol_health(&self) -> LinkHealth {
         LinkHealth {
             last_rx: self.loop_time(self.cache.vtol_rx) + Self::stall(self.cache.vtol_poll),
-            frames: self.cache.vtol_counters.frames,
-            errors: self.cache.vtol_counters.crc_errors + self.cache.vtol_counters.format_errors,
+            frames: self.cache.vtol.frames.messages,
+            errors: {
+                let (f, c) = (self.cache.vtol.frames, self.cache.vtol.counts);
+                f.aborted + f.overlong + c.unknown_type + c.wrong_length + c.implausible
+            },
             lost: self.cache.vtol_lost,
         }
     }
@@ -366,19 +527,23 @@ impl Link for SerialLink {
 impl StateSource for SerialLink {
     fn latest(&mut self, out: &mut BaseState) -> bool {
         self.refresh();
-        if !self.cache.have_base {
+        let Some(b) = self.base() else {
             return false;
+        };
+        *out = b;
+        if !self.state_from_truth {
+            out.stamp = self.loop_time(self.cache.base_rx) + Self::stall(self.cache.vtol_poll);
         }
-        *out = self.cache.base;
-        out.stamp = self.loop_time(self.cache.base_rx) + Self::stall(self.cache.vtol_poll);
         true
     }
 }
 
 impl Plant for SerialLink {
-    /// Ground truth, when the vehicle is the HIL (it streams it); real hardware has none.
+    /// Ground truth, when the vehicle is the HIL (its side channel, `--truth`); real hardware
+    /// has none.
     fn truth(&mut self) -> Option<&GroundTruth> {
-        let f = self.cache.truth?;
+        self.refresh_truth();
+        let f = slots::HilTruth::from_frame(&self.truth_frame?.1);
         let n = self.n;
         let tr = &mut self.truth;
         tr.p0_in_world = f.p0;
@@ -390,26 +555,28 @@ impl Plant for SerialLink {
 
     fn attachment(&self, arm: usize) -> [f64; 2] {
         // Beyond the arms the HIL streams (at most MAX_ARMS): unknown, as on real hardware.
-        self.cache
-            .truth
-            .and_then(|t| t.attachments.get(arm).copied())
+        self.truth_frame
+            .and_then(|(_, t)| (arm < t.arms).then(|| t.attachments[arm]))
             .unwrap_or([0.0, 0.0])
     }
 
-    /// Servo hardware alerts, by name.
+    fn start_motors(&mut self) -> Result<(), String> {
+        SerialLink::start_motors(self)
+    }
+
+    /// Servo hardware alerts, by name; the VTOL link's counters.
     fn events(&self) -> Vec<String> {
         let mut out = Vec::new();
         for (k, a) in self.cache.arm_alerts.iter().enumerate().take(self.n) {
             if *a != 0 {
-                let names: Vec<&str> = dxl::hardware_error_names(*a & 0x7F).collect();
                 out.push(format!(
-                    "servo of joint {}: hardware alert: {}",
+                    "servo of joint {}: {}: {}",
                     k + 1,
-                    if names.is_empty() {
-                        "unknown".to_string()
-                    } else {
-                        names.join(", ")
-                    }
+                    match self.arm_protocol {
+                        crate::vehicle::ArmProtocol::V2 => "hardware alert",
+                        crate::vehicle::ArmProtocol::V1 => "status error",
+                    },
+                    alert_names(self.arm_protocol, *a)
                 ));
             }
         }
@@ -421,6 +588,18 @@ impl Plant for SerialLink {
         out.push(format!(
             "arm reads rejected: {} out of range, {} impossible jumps; arm goals: {} refused (not a number or beyond the register), {} held at the velocity limit",
             c.out_of_range, c.impossible_jumps, c.goals_refused, c.goals_limited
+        ));
+        let v = &self.cache.vtol;
+        out.push(format!(
+            "vtol: {} {}; rates imu {:.0}/{} Hz, mag {:.0}/{} Hz, motor {:.0}/{} Hz; {} messages, dropped {} unknown, {} wrong length, {} duplicate, {} implausible; lost imu {}, motor {}; frames aborted {}, over-long {}, bytes outside {}; texts {} info, {} warnings, {} errors; {} non-finite commands held",
+            v.device, v.revision,
+            v.rates[0].measured, v.rates[0].requested,
+            v.rates[1].measured, v.rates[1].requested,
+            v.rates[2].measured, v.rates[2].requested,
+            v.counts.taken, v.counts.unknown_type, v.counts.wrong_length, v.counts.duplicate, v.counts.implausible,
+            v.counts.lost[0], v.counts.lost[2],
+            v.frames.aborted, v.frames.overlong, v.frames.outside,
+            v.texts[0], v.texts[1], v.texts[2], v.nonfinite_commands
         ));
         if let Some((h, u, m)) = self.estimator_status() {
             out.push(format!(

@@ -48,25 +48,142 @@ pub fn latency_timer_ms(port: &str) -> Option<u32> {
     std::fs::read_to_string(path).ok()?.trim().parse().ok()
 }
 
-/// A warning when the port's FTDI latency timer is above 1 ms.
+/// A warning when the port's FTDI latency timer is above 1 ms (the arm bus).
 pub fn latency_warning(port: &str) -> Option<String> {
     let ms = latency_timer_ms(port)?;
     (ms > 1).then(|| {
-        let name = std::path::Path::new(port)
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("ttyUSB0");
         format!(
-            "{port}: FTDI latency timer is {ms} ms, which makes 250 Hz impossible; fix: echo 1 | sudo tee /sys/bus/usb-serial/devices/{name}/latency_timer"
+            "{port}: FTDI latency timer is {ms} ms, which makes 250 Hz impossible; fix: {}",
+            latency_fix(port)
         )
     })
 }
 
+fn latency_fix(port: &str) -> String {
+    let name = std::path::Path::new(port)
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("ttyUSB0");
+    format!("echo 1 | sudo tee /sys/bus/usb-serial/devices/{name}/latency_timer")
+}
+
+/// The baud rate to open a port at: a tk3 rate, or, for 0 (a USB CDC board, which ignores
+/// it), 115200 so that the line is not hung up by B0.
+pub fn open_baud(baud: u32) -> u32 {
+    if baud == 0 {
+        115_200
+    } else {
+        baud
+    }
+}
+
+/// As LAAS's `mk_open_tty`: ASYNC_LOW_LATENCY is tried first (a pseudo-terminal or a CDC port
+/// has no such setting, and passes), then an ftdi_sio port's latency timer above 1 ms is
+/// refused with the one-line fix.
+pub fn low_latency(port: &TTYPort, path: &str) -> Result<(), SerialError> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        // struct serial_struct is 72 bytes on Linux; `flags` is the int at offset 16.
+        const TIOCGSERIAL: libc::c_ulong = 0x541E;
+        const TIOCSSERIAL: libc::c_ulong = 0x541F;
+        const ASYNC_LOW_LATENCY: i32 = 1 << 13;
+        let mut ss = [0i32; 18];
+        let fd = port.as_raw_fd();
+        // SAFETY: the buffer is as large as the kernel's serial_struct; a failure leaves it.
+        let got = unsafe { libc::ioctl(fd, TIOCGSERIAL as _, ss.as_mut_ptr()) } == 0;
+        if got && ss[4] & ASYNC_LOW_LATENCY == 0 {
+            ss[4] |= ASYNC_LOW_LATENCY;
+            // SAFETY: as above; the kernel reads the struct it wrote.
+            let _ = unsafe { libc::ioctl(fd, TIOCSSERIAL as _, ss.as_ptr()) };
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = port;
+    check_latency(path, latency_timer_ms(path), "the VTOL line", "500 Hz")
+}
+
+/// Refuses a port whose FTDI latency timer (`ms`, read from sysfs; `None`: not an FTDI port,
+/// e.g. a pseudo-terminal or a CDC board) is above 1 ms: the default 16 ms makes `rate`
+/// impossible on `line` (CONVENTIONS §6.1, §6.2: both buses).
+pub fn check_latency(
+    path: &str,
+    ms: Option<u32>,
+    line: &str,
+    rate: &str,
+) -> Result<(), SerialError> {
+    match ms {
+        Some(ms) if ms > 1 => Err(SerialError::Refused {
+            port: path.to_string(),
+            reason: format!(
+                "FTDI latency timer is {ms} ms, at most 1 ms for {line} (16 ms makes {rate} impossible); fix: {}",
+                latency_fix(path)
+            ),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// One serial port of this machine.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PortInfo {
+    pub path: String,
+    /// USB vendor and product ids, serial number, maker and product, for a USB adapter.
+    pub usb: Option<(u16, u16, Option<String>, Option<String>, Option<String>)>,
+}
+
+/// The serial ports of this machine. Without libudev, serialport scans sysfs, and it panics
+/// where `/sys/class/tty` is absent (a container): that is checked first.
+pub fn list_ports() -> Result<Vec<PortInfo>, String> {
+    #[cfg(target_os = "linux")]
+    if !std::path::Path::new("/sys/class/tty").is_dir() {
+        return Err("/sys/class/tty is absent: no serial ports can be listed here".into());
+    }
+    let ports = serialport::available_ports().map_err(|e| e.to_string())?;
+    Ok(ports
+        .into_iter()
+        .map(|p| PortInfo {
+            path: p.port_name,
+            usb: match p.port_type {
+                serialport::SerialPortType::UsbPort(u) => {
+                    Some((u.vid, u.pid, u.serial_number, u.manufacturer, u.product))
+                }
+                _ => None,
+            },
+        })
+        .collect())
+}
+
 /// The serial ports of this machine, for the GUI.
 pub fn available_ports() -> Vec<String> {
-    serialport::available_ports()
-        .map(|v| v.into_iter().map(|p| p.port_name).collect())
+    list_ports()
+        .map(|v| v.into_iter().map(|p| p.path).collect())
         .unwrap_or_default()
+}
+
+/// A port named by its path, or by its USB adapter's serial number (`usb:SERIAL`).
+pub fn resolve_port(name: &str) -> Result<String, SerialError> {
+    let Some(serial) = name.strip_prefix("usb:") else {
+        return Ok(name.to_string());
+    };
+    let ports = list_ports().map_err(|reason| SerialError::Open {
+        port: name.to_string(),
+        reason,
+    })?;
+    ports
+        .into_iter()
+        .find(|p| {
+            p.usb
+                .as_ref()
+                .is_some_and(|u| u.2.as_deref() == Some(serial))
+        })
+        .map(|p| p.path)
+        .ok_or_else(|| SerialError::Open {
+            port: name.to_string(),
+            reason: format!(
+                "no USB serial adapter with serial number `{serial}` (`pam-station ports` lists them)"
+            ),
+        })
 }
 
 /// An in-memory port for the tests: what the station writes is logged and handed to a
@@ -82,7 +199,8 @@ pub(crate) mod mem {
         pub written: Vec<u8>,
         /// Bytes waiting to be read by the station.
         pub incoming: VecDeque<u8>,
-        /// The device end: called with each write, pushes its replies.
+        /// The device end: called with each write, and with nothing on a read that finds
+        /// nothing; pushes its replies.
         pub respond: F,
         /// The port is gone: reads and writes fail.
         pub gone: bool,
@@ -103,6 +221,10 @@ pub(crate) mod mem {
         fn read(&mut self, buf: &mut [u8]) -> Result<usize> {
             if self.gone {
                 return Err(Error::from(ErrorKind::BrokenPipe));
+            }
+            if self.incoming.is_empty() {
+                // A read gives the device its turn too (a board streams unasked).
+                (self.respond)(&[], &mut self.incoming);
             }
             if self.incoming.is_empty() {
                 return Err(Error::from(ErrorKind::TimedOut));

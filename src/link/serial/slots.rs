@@ -3,7 +3,8 @@
 //! The loop only copies them under `try_lock`, so a slow port can never delay a tick.
 
 use super::super::dxl;
-use super::super::vtol_proto as vp;
+use super::super::tk3::connect::Tk3Status;
+use super::super::truth::TruthFrame;
 use super::super::{ActuatorCommand, BaseState, LinkMeasurement, MAX_ARMS, MAX_LINKS};
 use super::arm_bus::ArmChecks;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -19,7 +20,8 @@ pub(super) struct IoSlots {
     pub vtol_rx: Option<Instant>,
     pub arm_rx: Option<Instant>,
     pub base_rx: Option<Instant>,
-    pub vtol_counters: vp::Counters,
+    /// What the VTOL link measures (rates, motor flags, counts).
+    pub vtol: Tk3Status,
     pub arm_counters: dxl::Counters,
     /// Arm readings and goals refused by the checks.
     pub arm_checks: ArmChecks,
@@ -33,8 +35,6 @@ pub(super) struct IoSlots {
     pub arm_alerts: [u8; MAX_LINKS],
     /// Arm round-trip time of the last cycle [s].
     pub arm_rtt: f64,
-    /// Ground truth, when the vehicle is the HIL.
-    pub truth: Option<HilTruth>,
 }
 
 impl Default for IoSlots {
@@ -46,7 +46,7 @@ impl Default for IoSlots {
             vtol_rx: None,
             arm_rx: None,
             base_rx: None,
-            vtol_counters: vp::Counters::default(),
+            vtol: Tk3Status::default(),
             arm_counters: dxl::Counters::default(),
             arm_checks: ArmChecks::default(),
             vtol_lost: false,
@@ -55,7 +55,6 @@ impl Default for IoSlots {
             arm_poll: None,
             arm_alerts: [0; MAX_LINKS],
             arm_rtt: 0.0,
-            truth: None,
         }
     }
 }
@@ -71,28 +70,20 @@ pub(super) struct HilTruth {
 }
 
 impl HilTruth {
-    /// From the wire's single precision.
-    pub fn from_wire(t: &vp::Truth) -> Self {
+    /// From the side channel's frame.
+    pub fn from_frame(t: &TruthFrame) -> Self {
+        let v = |a: &[f64; 3]| Vector3::new(a[0], a[1], a[2]);
         let mut f = Self {
-            p0: Vector3::new(t.p0[0] as f64, t.p0[1] as f64, t.p0[2] as f64),
-            q: UnitQuaternion::from_quaternion(Quaternion::new(
-                t.quaternion[0] as f64,
-                t.quaternion[1] as f64,
-                t.quaternion[2] as f64,
-                t.quaternion[3] as f64,
-            )),
+            p0: v(&t.p0),
+            q: UnitQuaternion::from_quaternion(Quaternion::new(t.q[0], t.q[1], t.q[2], t.q[3])),
             theta: [0.0; MAX_LINKS],
             ends: [Vector3::zeros(); MAX_LINKS],
-            attachments: [[0.0; 2]; MAX_ARMS],
+            attachments: t.attachments,
         };
-        for (k, v) in t.theta.iter().enumerate().take(MAX_LINKS) {
-            f.theta[k] = *v as f64;
-        }
-        for (k, e) in t.link_ends.iter().enumerate().take(MAX_LINKS) {
-            f.ends[k] = Vector3::new(e[0] as f64, e[1] as f64, e[2] as f64);
-        }
-        for (k, a) in t.attachments.iter().enumerate().take(MAX_ARMS) {
-            f.attachments[k] = [a[0] as f64, a[1] as f64];
+        let n = t.links.min(MAX_LINKS);
+        f.theta[..n].copy_from_slice(&t.theta[..n]);
+        for k in 0..n {
+            f.ends[k] = v(&t.link_ends[k]);
         }
         f
     }
@@ -104,8 +95,10 @@ pub(super) struct Outbox {
     pub cmd: ActuatorCommand,
     pub vtol_seq: u64,
     pub arm_seq: u64,
+    /// Bumped to ask the VTOL thread to start the motors.
+    pub start_seq: u64,
 }
 
-/// One IMU sample as the VTOL thread hands it to the estimator: its arrival, the vehicle's
-/// stamp [µs], rates, specific force.
-pub(super) type ImuMsg = (Instant, u32, [f64; 3], [f64; 3]);
+/// One IMU sample as the VTOL thread hands it to the estimator: its arrival, its stamp from
+/// the sequence numbers (passive synchronisation), rates [rad/s], specific force [m/s²].
+pub(super) type ImuMsg = (Instant, Instant, [f64; 3], [f64; 3]);

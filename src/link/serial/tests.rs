@@ -8,8 +8,11 @@ use super::port::mem::MemPort;
 use super::slots::{IoSlots, Outbox};
 use super::vtol_io::VtolIo;
 use super::*;
+use crate::hil::tk3_board::{BoardFaults, BoardIdentity, BoardSensors, Tk3Board};
 use crate::link::dxl::{self, inst, reg};
-use crate::link::vtol_proto::{self as vp, kind};
+use crate::link::tk3::codec::{parse_host, Deframer, Framed, HostMsg, Message, Stream};
+use crate::link::tk3::connect::{ConnectError, Host, MotorsState, StartFailure, Tk3Setup};
+use crate::link::tk3::device::{Device, IdentError, Identified};
 use crate::link::{
     ActuatorCommand, BaseState, Link, LinkMeasurement, Plant, StateSource, MAX_LINKS,
 };
@@ -17,8 +20,10 @@ use std::collections::VecDeque;
 
 const PAPER: &str = include_str!("../../../assets/vehicles/paper-2dof.toml");
 
+/// The paper's vehicle on a Protocol 2.0 bus: these tests are of the 2.0 bus (1.0 is tested
+/// against the HIL's servos in `tests/arm_bus.rs`).
 fn paper() -> Vehicle {
-    Vehicle::from_toml(PAPER).unwrap()
+    Vehicle::from_toml(&PAPER.replace("protocol = \"1.0\"", "protocol = \"2.0\"")).unwrap()
 }
 
 type Responder = Box<dyn FnMut(&[u8], &mut VecDeque<u8>) + Send>;
@@ -27,10 +32,89 @@ fn silent() -> Responder {
     Box::new(|_: &[u8], _: &mut VecDeque<u8>| {})
 }
 
-fn frame(k: u8, payload: &[u8]) -> Vec<u8> {
-    let mut w = [0u8; vp::MAX_WIRE];
-    let n = vp::encode(k, payload, &mut w).unwrap();
-    w[..n].to_vec()
+/// The paper's vehicle with the IMU at 200 Hz: the start's 80 % rate check then holds on a
+/// loaded machine, where an in-memory board is only polled every millisecond or so.
+fn paper_slow_imu() -> Vehicle {
+    Vehicle::from_toml(&PAPER.replace("imu_hz = 1000.0", "imu_hz = 200.0")).unwrap()
+}
+
+/// The HIL's own tk3 board (`hil::tk3_board`) behind an in-memory port, on the ground: each
+/// write is received, and each read first lets it stream what is due. Its rotors follow their
+/// ESCs' targets at once; `acc` is what its accelerometer reads.
+fn board_port(
+    name: &str,
+    ident: Option<&str>,
+    faults: BoardFaults,
+    acc: [f64; 3],
+) -> MemPort<Responder> {
+    let mut id = BoardIdentity::from_name(name).unwrap();
+    if let Some(i) = ident {
+        id.ident = i.into();
+    }
+    let mut board = Tk3Board::new(
+        id,
+        4,
+        BoardFaults {
+            imu_rate_factor: 1.0,
+            ..faults
+        },
+    );
+    let t0 = std::time::Instant::now();
+    MemPort::new(Box::new(move |b: &[u8], out: &mut VecDeque<u8>| {
+        let now = t0.elapsed().as_secs_f64();
+        board.receive(b, now);
+        board.update(now);
+        let mut s = BoardSensors {
+            acc,
+            battery_v: 15.5,
+            ..Default::default()
+        };
+        for k in 0..4 {
+            s.rotor_hz[k] = board.rotor_target_hz(k, now);
+        }
+        board.stream(now, &s);
+        out.extend(board.out.main.drain(..));
+    }) as Responder)
+}
+
+/// The messages in what the station wrote.
+fn host_messages(written: &[u8]) -> Vec<Vec<u8>> {
+    let mut d = Deframer::new();
+    let mut v = Vec::new();
+    for &b in written {
+        if let Some(Framed::Message(m)) = d.push(b) {
+            v.push(m.to_vec());
+        }
+    }
+    assert_eq!(d.counters.outside, 0, "a station byte outside a frame");
+    v
+}
+
+/// A host connected to a board, as `SerialLink::open` connects it.
+fn connected(
+    v: &Vehicle,
+    port: MemPort<Responder>,
+) -> Result<Host<MemPort<Responder>>, ConnectError> {
+    Host::connect(port, "mem", Tk3Setup::from_vehicle(v, 500.0))
+}
+
+/// Turns the VTOL side until `done` holds of the slots (at most `secs`).
+fn turn_until(
+    io: &mut VtolIo<MemPort<Responder>>,
+    slots: &Mutex<IoSlots>,
+    outbox: &Mutex<Outbox>,
+    secs: f64,
+    done: impl Fn(&IoSlots) -> bool,
+) -> bool {
+    let t0 = std::time::Instant::now();
+    while t0.elapsed().as_secs_f64() < secs {
+        io.poll(slots, outbox).unwrap();
+        if done(&slots.lock().unwrap()) {
+            return true;
+        }
+        std::thread::sleep(std::time::Duration::from_micros(500));
+    }
+    false
 }
 
 fn packet(id: u8, instruction: u8, params: &[u8]) -> Vec<u8> {
@@ -72,6 +156,8 @@ impl Servos {
                     }
                 }
                 inst::SYNC_WRITE => {}
+                // MX-64(2.0), model 311, firmware 44.
+                inst::PING if self.ids.contains(&id) => self.reply(id, &[0x37, 0x01, 44], out),
                 inst::READ if u16::from_le_bytes([params[0], params[1]]) == reg::HARDWARE_ERROR => {
                     let e = if id == self.alert_id {
                         self.hw_error
@@ -131,69 +217,6 @@ fn loop_side(v: &Vehicle, slots: &Arc<Mutex<IoSlots>>) -> SerialLink {
     );
     l.advance_to(0.0);
     l
-}
-
-#[test]
-fn vtol_asks_for_its_streams_without_the_pose_under_mocap() {
-    let periods = |io: &mut VtolIo<MemPort<Responder>>| {
-        io.request_streams();
-        std::mem::take(&mut io.port_mut().written)
-    };
-    let mut own = VtolIo::new(MemPort::new(silent()), 4, None);
-    let (tx, _rx) = crossbeam_channel::bounded(1);
-    let mut mocap = VtolIo::new(MemPort::new(silent()), 4, Some(tx));
-    let expect = |pose: u32| -> Vec<u8> {
-        [
-            frame(kind::IMU_PERIOD, &1000u32.to_be_bytes()),
-            frame(kind::MOTOR_PERIOD, &2000u32.to_be_bytes()),
-            frame(kind::BATTERY_PERIOD, &100_000u32.to_be_bytes()),
-            frame(kind::POSE_PERIOD, &pose.to_be_bytes()),
-            frame(kind::TRUTH_PERIOD, &2000u32.to_be_bytes()),
-        ]
-        .concat()
-    };
-    assert_eq!(periods(&mut own), expect(1000));
-    assert_eq!(periods(&mut mocap), expect(0));
-}
-
-/// Armed: GO once, then the speeds each VTOL tick (0.1 rad/s units, big-endian); disarmed: STOP
-/// and no speeds.
-#[test]
-fn rotor_commands_go_out_as_go_speeds_and_stop_frames() {
-    let (slots, outbox) = (
-        Mutex::new(IoSlots::default()),
-        Mutex::new(Outbox::default()),
-    );
-    let mut io = VtolIo::new(MemPort::new(silent()), 4, None);
-    let w = [500.0, 512.34, 0.0, 1234.5];
-    post(&outbox, armed(&w, &[]));
-    io.poll(&slots, &outbox).unwrap();
-    let mut payload = [0u8; 64];
-    let len = vp::speeds_payload(&w, &mut payload);
-    assert_eq!(len, 8);
-    assert_eq!(
-        &payload[..4],
-        &[0x13, 0x88, 0x14, 0x03],
-        "500.0 → 5000, 512.34 → 5123"
-    );
-    let mut expect = frame(kind::GO, &[]);
-    expect.extend(frame(kind::SPEEDS, &payload[..len]));
-    assert_eq!(std::mem::take(&mut io.port_mut().written), expect);
-    // The same command again (no new sequence number): nothing.
-    io.poll(&slots, &outbox).unwrap();
-    assert!(io.port_mut().written.is_empty());
-    // A tick without new rotor speeds (VTOL rate is half the loop's): nothing either.
-    let mut c = armed(&w, &[]);
-    c.vtol_due = false;
-    post(&outbox, c);
-    io.poll(&slots, &outbox).unwrap();
-    assert!(io.port_mut().written.is_empty());
-    post(&outbox, ActuatorCommand::default());
-    io.poll(&slots, &outbox).unwrap();
-    assert_eq!(
-        std::mem::take(&mut io.port_mut().written),
-        frame(kind::STOP, &[])
-    );
 }
 
 /// A cycle is a Sync Write of Goal Velocity (address 104, 4 bytes per servo, in 0.229 rpm
@@ -283,80 +306,297 @@ fn servo_readings_become_relative_joint_angles_on_the_loop_side() {
     assert!(link.arm_health().last_rx > -1.0 && !link.arm_health().lost);
 }
 
-/// What [`vtol_over_memory`] hands a test: the shared slots, an outbox, the VTOL's I/O side
-/// and the loop's link.
-type VtolOverMemory = (
-    Arc<Mutex<IoSlots>>,
-    Mutex<Outbox>,
-    VtolIo<MemPort<Responder>>,
-    SerialLink,
-);
-
-/// The VTOL side over an in-memory port that says nothing, and the loop side of its slots.
-fn vtol_over_memory(v: &Vehicle) -> VtolOverMemory {
-    let slots = Arc::new(Mutex::new(IoSlots::default()));
-    let io = VtolIo::new(MemPort::new(silent()), 4, None);
-    let link = loop_side(v, &slots);
-    (slots, Mutex::new(Outbox::default()), io, link)
-}
-
-/// Motors, battery, pose and the HIL's truth frames reach the loop's measurement, state and
-/// ground truth; a corrupted frame counts as an error.
+/// Connect: `?` first, the board's reply matched, then the periods as LAAS sends them
+/// (`b`, `m`, `i`, `c`, each 1e6 / rate µs, the magnetometer off), then the gravity check.
 #[test]
-fn vtol_telemetry_reaches_the_measurement_state_and_truth() {
-    let (slots, outbox, mut io, mut link) = vtol_over_memory(&paper());
-    let mut p = [0u8; vp::MAX_BODY];
-    let mut wire = Vec::new();
-    let n = vp::motors_payload(7, true, &[100.0, 200.0, 300.0, 400.0], &mut p);
-    wire.extend(frame(kind::MOTORS, &p[..n]));
-    let bat = vp::Battery {
-        stamp_us: 7,
-        voltage: 15.5,
-        current: 0.0,
-    };
-    let n = vp::battery_payload(&bat, &mut p);
-    wire.extend(frame(kind::BATTERY, &p[..n]));
-    let pose = vp::Pose {
-        stamp_us: 7,
-        position: [0.5, -0.25, -1.0],
-        quaternion: [1.0, 0.0, 0.0, 0.0],
-        velocity: [0.1, 0.0, 0.0],
-        omega: [0.0, 0.2, 0.0],
-    };
-    let n = vp::pose_payload(&pose, &mut p);
-    wire.extend(frame(kind::POSE, &p[..n]));
-    let n = vp::truth_payload(
-        7,
-        [0.5, 0.0, -1.0],
-        [1.0, 0.0, 0.0, 0.0],
-        &[0.25, -0.5],
-        &[[0.1, 0.0, -0.7], [0.2, 0.0, -0.5]],
-        &[[0.0, 0.06]],
-        &mut p,
+fn connect_identifies_the_board_then_sends_the_periods() {
+    let v = paper_slow_imu();
+    let h = connected(
+        &v,
+        board_port("mkfl", None, BoardFaults::default(), [0.0, 0.0, -9.81]),
     )
     .unwrap();
-    wire.extend(frame(kind::TRUTH, &p[..n]));
-    let mut bad = frame(kind::BATTERY, &[0; 10]);
-    bad[3] ^= 0x01; // a payload byte: the CRC no longer matches
-    wire.extend(bad);
-    io.port_mut().incoming.extend(wire);
-    io.poll(&slots, &outbox).unwrap();
+    assert_eq!(
+        (h.identified.device, h.identified.revision),
+        (Device::Mkfl, 1.8)
+    );
+    let m = host_messages(&h.port.written);
+    assert_eq!(m[0], b"?");
+    let periods: Vec<(Stream, u32)> = m[1..5]
+        .iter()
+        .map(|x| match parse_host(x) {
+            Ok(HostMsg::Period(s, us)) => (s, us),
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(
+        periods,
+        [
+            (Stream::Battery, 1_000_000),
+            (Stream::Motor, 10_000),
+            (Stream::Imu, 5_000),
+            (Stream::Mag, 0)
+        ]
+    );
+}
 
+/// The refusals, each naming what to fix: an unknown device, a revision too old, another
+/// device than the file's, a board upside down for its calibration, a line too slow.
+#[test]
+fn connect_refuses_what_is_not_the_files_board() {
+    let v = paper_slow_imu();
+    let up = [0.0, 0.0, -9.81];
+    let e = connected(
+        &v,
+        board_port("mkfl", Some("hello"), BoardFaults::default(), up),
+    )
+    .err();
+    assert!(
+        matches!(&e, Some(ConnectError::Device { error: IdentError::Unknown(s), .. }) if s == "hello"),
+        "{e:?}"
+    );
+    let e = connected(
+        &v,
+        board_port("mkfl", Some("mkfl1.7"), BoardFaults::default(), up),
+    )
+    .err();
+    assert!(
+        matches!(
+            &e,
+            Some(ConnectError::Device {
+                error: IdentError::TooOld { .. },
+                ..
+            })
+        ),
+        "{e:?}"
+    );
+    assert!(e.unwrap().to_string().contains("1.8 or newer"));
+    let e = connected(&v, board_port("flymu", None, BoardFaults::default(), up)).err();
+    assert!(
+        matches!(
+            &e,
+            Some(ConnectError::OtherDevice {
+                board: Device::Flymu,
+                file: Device::Mkfl,
+                ..
+            })
+        ),
+        "{e:?}"
+    );
+    let e = connected(
+        &v,
+        board_port("mkfl", None, BoardFaults::default(), [0.0, 0.0, 9.81]),
+    )
+    .err();
+    assert!(matches!(&e, Some(ConnectError::Gravity { .. })), "{e:?}");
+    assert!(e.as_ref().unwrap().is_bad_input() && e.unwrap().to_string().contains("fix:"));
+    // 1 kHz of IMU does not fit 115200 baud: refused with the numbers, before any byte.
+    let mut s = Tk3Setup::from_vehicle(&paper(), 500.0);
+    s.baud = 115_200;
+    let e = crate::link::tk3::connect::line_budget("mem", &s)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("carries 11520") && e.contains("bytes/s"), "{e}");
+    s.baud = 0;
+    assert!(
+        crate::link::tk3::connect::line_budget("mem", &s).is_ok(),
+        "a USB CDC port is not checked"
+    );
+}
+
+/// The start, the servo and the stop over the HIL's board: `g<id>` to each motor until all
+/// spin with the streams at rate; then one `w` word per motor in Hz, signed by the file's
+/// reversed list; a non-finite command holds the last words; the disarm sends the slowest
+/// word in all 8 slots, then `x`, and waits until nothing spins.
+#[test]
+fn start_servo_and_stop_as_laas_does() {
+    let v = paper_slow_imu();
+    let h = connected(
+        &v,
+        board_port("mkfl", None, BoardFaults::default(), [0.0, 0.0, -9.81]),
+    )
+    .unwrap();
+    let (slots, outbox) = (
+        Mutex::new(IoSlots::default()),
+        Mutex::new(Outbox::default()),
+    );
+    let mut io = VtolIo::new(h, None);
+    io.host.port.written.clear();
+    outbox.lock().unwrap().start_seq += 1;
+    assert!(turn_until(&mut io, &slots, &outbox, 10.0, |s| s.vtol.state
+        == MotorsState::Running));
+    let m = host_messages(&std::mem::take(&mut io.host.port.written));
+    for id in 1..=4u8 {
+        assert!(m.iter().any(|x| x[..] == [b'g', id]), "g{id} sent");
+    }
+    let hz = std::f64::consts::TAU * 60.0;
+    post(&outbox, armed(&[hz; 4], &[]));
+    io.poll(&slots, &outbox).unwrap();
+    let words = |written: &[u8]| -> Vec<Vec<i16>> {
+        host_messages(written)
+            .iter()
+            .filter_map(|x| match parse_host(x) {
+                Ok(HostMsg::Velocity(w)) => Some(w.iter().collect()),
+                _ => None,
+            })
+            .collect()
+    };
+    assert_eq!(
+        words(&io.host.port.written),
+        vec![vec![8333, -8333, 8333, -8333]]
+    );
+    io.host.port.written.clear();
+    post(&outbox, armed(&[f64::NAN, hz, hz, hz], &[]));
+    io.poll(&slots, &outbox).unwrap();
+    assert_eq!(
+        words(&io.host.port.written),
+        vec![vec![8333, -8333, 8333, -8333]]
+    );
+    assert_eq!(slots.lock().unwrap().vtol.nonfinite_commands, 1);
+    // The measurement: every rotor at +60 Hz in its own direction, the battery.
+    assert!(turn_until(&mut io, &slots, &outbox, 2.0, |s| {
+        s.meas.rotor_speed[..4].iter().all(|w| (w - hz).abs() < 1.0)
+    }));
+    let mut link = loop_side(&v, &Arc::new(Mutex::new(*slots.lock().unwrap())));
+    let mut meas = LinkMeasurement::default();
+    assert!(link.receive(&mut meas));
+    assert!((meas.battery_voltage - 15.5).abs() < 1e-9);
+    io.host.port.written.clear();
+    post(&outbox, ActuatorCommand::default());
+    assert!(turn_until(&mut io, &slots, &outbox, 5.0, |s| s.vtol.state
+        == MotorsState::Idle));
+    let m = host_messages(&io.host.port.written);
+    assert_eq!(m[0], Message::words(b'w', &[32767; 8]).unwrap().as_bytes());
+    assert_eq!(m[1], b"x");
+    assert!(!io.host.any_spinning());
+}
+
+/// A motor that raises emergency after its `g` fails the start, naming it; every motor is sent
+/// `x`.
+#[test]
+fn a_motor_in_emergency_fails_the_start_naming_it() {
+    let v = paper_slow_imu();
+    let faults = BoardFaults {
+        fail_motor: 3,
+        ..Default::default()
+    };
+    let h = connected(&v, board_port("mkfl", None, faults, [0.0, 0.0, -9.81])).unwrap();
+    let (slots, outbox) = (
+        Mutex::new(IoSlots::default()),
+        Mutex::new(Outbox::default()),
+    );
+    let mut io = VtolIo::new(h, None);
+    outbox.lock().unwrap().start_seq += 1;
+    assert!(turn_until(&mut io, &slots, &outbox, 10.0, |s| matches!(
+        s.vtol.state,
+        MotorsState::Failed(_)
+    )));
+    let state = slots.lock().unwrap().vtol.state;
+    assert_eq!(
+        state,
+        MotorsState::Failed(StartFailure::Emergency { rotor: 3, id: 3 })
+    );
+    assert!(host_messages(&io.host.port.written)
+        .iter()
+        .any(|m| m == b"x"));
+    assert!(StartFailure::Emergency { rotor: 3, id: 3 }
+        .to_string()
+        .contains("rotor 3"));
+}
+
+/// With the HIL, the ground truth and the stand-in pose come from its side channel: they reach
+/// the loop's state and truth.
+#[test]
+fn the_truth_side_channel_reaches_the_state_and_the_truth() {
+    let v = paper();
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let mut link = loop_side(&v, &slots);
+    let mut server = crate::link::truth::TruthServer::bind().unwrap();
+    link.truth_client = Some(TruthClient::start(server.addr).unwrap());
+    link.state_from_truth = true;
+    let mut f = TruthFrame {
+        links: 2,
+        arms: 1,
+        pose_valid: true,
+        pose_p0: [0.5, -0.25, -1.0],
+        pose_omega: [0.0, 0.2, 0.0],
+        ..Default::default()
+    };
+    f.theta[..2].copy_from_slice(&[0.25, -0.5]);
+    f.link_ends[1] = [0.2, 0.0, -0.5];
+    f.attachments[0] = [0.0, 0.06];
+    let mut b = BaseState::default();
+    let t0 = std::time::Instant::now();
+    while !link.latest(&mut b) && t0.elapsed().as_secs() < 5 {
+        server.step(t0.elapsed().as_secs_f64(), &f);
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    assert!((b.p0_in_world - nalgebra::Vector3::new(0.5, -0.25, -1.0)).norm() < 1e-12);
+    assert!((b.omega_in_body.y - 0.2).abs() < 1e-12 && b.stamp > -1.0);
+    let t = link.truth().expect("the HIL's truth");
+    assert_eq!((t.theta[0], t.theta[1]), (0.25, -0.5));
+    assert!((t.link_ends[1] - nalgebra::Vector3::new(0.2, 0.0, -0.5)).norm() < 1e-12);
+    assert!((link.attachment(0)[1] - 0.06).abs() < 1e-12);
+    assert_eq!(link.attachment(3), [0.0, 0.0], "arms the HIL did not send");
+}
+
+/// Corrupted bytes (as `hil --corrupt 0.01` sends): tk3 has no checksum, so what it catches is
+/// what the message layer and the plausibility checks catch. Nothing panics, every message is
+/// taken or dropped by a counted cause, and the good ones keep arriving.
+#[test]
+fn a_corrupted_stream_is_counted_by_cause_and_never_panics() {
+    let v = paper();
+    let slots = Arc::new(Mutex::new(IoSlots::default()));
+    let outbox = Mutex::new(Outbox::default());
+    let host = Host::assume(
+        MemPort::new(silent()),
+        "mem",
+        Tk3Setup::from_vehicle(&v, 500.0),
+        Identified {
+            device: Device::Mkfl,
+            revision: 1.8,
+        },
+    );
+    let mut io = VtolIo::new(host, None);
+    let mut link = loop_side(&v, &slots);
+    let mut rng = 0x2545_f491_4f6c_dd1du64;
+    let mut next = move || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        rng
+    };
+    let mut wire = [0u8; crate::link::tk3::codec::MAX_WIRE];
+    for k in 0..5000u32 {
+        let m = Message::motor(&crate::link::tk3::codec::MotorRaw {
+            seq: (k / 4) as u8,
+            state: 0x20 | (k % 4 + 1) as u8,
+            period: 5000,
+            throttle: 100,
+            current_ma: 500,
+        });
+        let n = m.frame(&mut wire);
+        for b in wire[..n].iter_mut() {
+            if next() % 100 == 0 {
+                *b ^= 1 << (next() % 8);
+            }
+        }
+        io.host.port.incoming.extend(&wire[..n]);
+        io.poll(&slots, &outbox).unwrap();
+    }
+    let s = slots.lock().unwrap().vtol;
+    let c = s.counts;
+    assert_eq!(
+        c.taken + c.unknown_type + c.wrong_length + c.duplicate + c.implausible + c.unexpected,
+        s.frames.messages
+    );
+    assert!(
+        c.taken > 3500 && c.wrong_length + c.implausible + c.unknown_type > 0,
+        "{c:?}"
+    );
     let mut m = LinkMeasurement::default();
     assert!(link.receive(&mut m));
-    assert_eq!(&m.rotor_speed[..4], &[100.0, 200.0, 300.0, 400.0]);
-    assert!((m.battery_voltage - 15.5).abs() < 1e-6);
-    let mut b = BaseState::default();
-    assert!(link.latest(&mut b));
-    assert!((b.p0_in_world - nalgebra::Vector3::new(0.5, -0.25, -1.0)).norm() < 1e-7);
-    assert!((b.omega_in_body.y - 0.2).abs() < 1e-7 && b.stamp > -1.0);
-    let h = link.vtol_health();
-    assert_eq!((h.frames, h.errors, h.lost), (4, 1, false));
-    let t = link.truth().expect("the HIL streams its truth");
-    assert_eq!((t.theta[0], t.theta[1]), (0.25, -0.5));
-    assert!((t.link_ends[1] - nalgebra::Vector3::new(0.2, 0.0, -0.5)).norm() < 1e-7);
-    assert!((link.attachment(0)[1] - 0.06).abs() < 1e-7);
-    assert_eq!(link.attachment(3), [0.0, 0.0], "arms the HIL did not send");
+    assert!(link.vtol_health().errors > 0 && !link.vtol_health().lost);
 }
 
 /// A servo in alert: the alert bit in its status makes the bus read Hardware Error Status,
@@ -428,10 +668,19 @@ fn a_port_that_goes_away_is_a_lost_link() {
         l.receive(&mut m);
         (l.vtol_health().lost, l.arm_health().lost)
     };
-    let mut vtol = VtolIo::new(MemPort::new(silent()), 4, None);
+    let host = Host::assume(
+        MemPort::new(silent()),
+        "mem",
+        Tk3Setup::from_vehicle(&v, 500.0),
+        Identified {
+            device: Device::Mkfl,
+            revision: 1.8,
+        },
+    );
+    let mut vtol = VtolIo::new(host, None);
     vtol.poll(&slots, &outbox).unwrap();
     assert_eq!(link_health(&slots), (false, false), "silence is not a loss");
-    vtol.port_mut().gone = true;
+    vtol.host.port.gone = true;
     assert_eq!(vtol.poll(&slots, &outbox), Err(PortGone));
     assert_eq!(link_health(&slots), (true, false));
     let mut port = MemPort::new(servos(vec![(0, 0); 2], 0, 0));
@@ -497,55 +746,6 @@ fn a_vtol_tick_never_overwrites_the_servos_command_regression() {
     let o = outbox.lock().unwrap();
     assert_eq!(&o.cmd.motor[..2], &[0.0, 0.0]);
     assert_eq!(o.arm_seq, 3);
-}
-
-/// A telemetry stream with 1 % of its bytes corrupted (as `hil --corrupt 0.01` sends): every
-/// corrupted frame is rejected and counted, never taken for a good one, and the decoder finds
-/// the next frame, so the good ones keep arriving. (This was a real-time HIL flight; the
-/// protocol logic needs no clock.)
-#[test]
-fn a_stream_with_one_percent_corrupted_bytes_loses_only_the_corrupted_frames() {
-    let (slots, outbox, mut io, mut link) = vtol_over_memory(&paper());
-    let mut p = [0u8; vp::MAX_BODY];
-    let mut rng = 0x2545_f491_4f6c_dd1du64;
-    let mut next = move || {
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        rng
-    };
-    let (mut sent, mut corrupted) = (0u64, 0u64);
-    for k in 0..5000u32 {
-        let speeds = [100.0 + f64::from(k % 7), 200.0, 300.0, 400.0];
-        let n = vp::motors_payload(k, true, &speeds, &mut p);
-        let mut f = frame(kind::MOTORS, &p[..n]);
-        let mut hit = false;
-        for b in f.iter_mut() {
-            if next() % 100 == 0 {
-                *b ^= 1 << (next() % 8);
-                hit = true;
-            }
-        }
-        sent += 1;
-        corrupted += u64::from(hit);
-        io.port_mut().incoming.extend(f);
-        io.poll(&slots, &outbox).unwrap();
-    }
-    let mut m = LinkMeasurement::default();
-    assert!(link.receive(&mut m));
-    assert!(m.rotor_speed[1] == 200.0 && m.rotor_speed[3] == 400.0);
-    let h = link.vtol_health();
-    // Every clean frame arrives; a corrupted one may also wreck its neighbour's start marker,
-    // so allow a few of those, but no more frames than were clean.
-    assert!(corrupted > 500, "{corrupted} of {sent} frames corrupted");
-    assert!(h.frames <= sent - corrupted, "{} frames taken", h.frames);
-    assert!(
-        h.frames >= sent - corrupted - corrupted / 5,
-        "{} good frames of {} clean",
-        h.frames,
-        sent - corrupted
-    );
-    assert!(h.errors > 0 && !h.lost);
 }
 
 /// The paper's servos' bounds: joint 1 direct (±110°), joint 2 on the belt (φ2 = θ1 + θ2, so
@@ -795,18 +995,6 @@ fn servo_setup_refuses_limits_and_counts_that_do_not_fit() {
 /// (which a loaded vehicle never has) are cut to that size, never indexed past it.
 #[test]
 fn counts_beyond_the_buffers_are_cut_not_indexed_past() {
-    let (slots, outbox) = (
-        Mutex::new(IoSlots::default()),
-        Mutex::new(Outbox::default()),
-    );
-    let mut vtol = VtolIo::new(MemPort::new(silent()), 1000, None);
-    post(&outbox, armed(&[100.0; crate::link::MAX_ROTORS], &[]));
-    vtol.poll(&slots, &outbox).unwrap();
-    let mut payload = [0u8; 64];
-    let len = vp::speeds_payload(&[100.0; crate::link::MAX_ROTORS], &mut payload);
-    let mut expect = frame(kind::GO, &[]);
-    expect.extend(frame(kind::SPEEDS, &payload[..len]));
-    assert_eq!(vtol.port_mut().written, expect, "MAX_ROTORS speeds");
     let ids: Vec<u8> = (1..=40).collect();
     let mut bus = ArmBus::with_port(MemPort::new(silent()), &ids);
     let mut reading = ArmReading::default();
@@ -819,4 +1007,23 @@ fn counts_beyond_the_buffers_are_cut_not_indexed_past() {
     }
     let expect = packet(dxl::BROADCAST, inst::SYNC_WRITE, &write);
     assert_eq!(&bus.port().written[..expect.len()], &expect[..]);
+}
+
+/// Both buses refuse an FTDI latency timer above 1 ms, with the one-line fix; a port without
+/// one (a pseudo-terminal, a CDC board) and one at 1 ms pass.
+#[test]
+fn an_ftdi_latency_timer_above_1_ms_is_refused_on_either_bus() {
+    let e = port::check_latency("/dev/ttyUSB3", Some(16), "the arm bus", "the 250 Hz cycle")
+        .expect_err("16 ms is refused");
+    let s = e.to_string();
+    assert!(
+        s.contains("/dev/ttyUSB3")
+            && s.contains("16 ms")
+            && s.contains("the arm bus")
+            && s.contains("echo 1 | sudo tee /sys/bus/usb-serial/devices/ttyUSB3/latency_timer"),
+        "{s}"
+    );
+    assert!(matches!(e, SerialError::Refused { .. }));
+    assert!(port::check_latency("/dev/ttyUSB3", Some(1), "the arm bus", "x").is_ok());
+    assert!(port::check_latency("/dev/pts/4", None, "the VTOL line", "500 Hz").is_ok());
 }

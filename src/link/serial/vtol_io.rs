@@ -1,216 +1,245 @@
-//! The VTOL link's I/O: rotor speeds (and start/stop) out; IMU, motors, battery and, from the
-//! HIL, pose and ground truth in. One pass of [`VtolIo::poll`] is one turn of its thread.
+//! The VTOL link's I/O on tk3 (CONVENTIONS §6.1): the host's start, servo and stop steps
+//! ([`crate::link::tk3::connect`]) turned by the loop's commands; IMU, motors and battery in.
+//! One pass of [`VtolIo::poll`] is one turn of its thread.
 
 use super::port::{Port, PortGone};
-use super::slots::{HilTruth, ImuMsg, IoSlots, Outbox};
-use crate::link::vtol_proto::{self as vp, kind};
+use super::slots::{ImuMsg, IoSlots, Outbox};
+use crate::link::tk3::codec::Message;
+use crate::link::tk3::connect::{Host, MotorsState, StartProgress, STOP_TIMEOUT_S};
+use crate::link::tk3::inbound::Reading;
 use crate::link::MAX_ROTORS;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use std::f64::consts::TAU;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+/// While stopping, `x` is sent again this often [s] until no motor spins.
+const STOP_RESEND_S: f64 = 0.1;
+
 /// The VTOL side of the link (preallocated).
 pub(super) struct VtolIo<P: Port> {
-    port: P,
-    rotors: usize,
-    rx: vp::Decoder,
-    wire: [u8; vp::MAX_WIRE],
-    payload: [u8; 64],
-    buf: [u8; 512],
-    /// The last command's sequence number, and whether the motors were told to run.
+    pub host: Host<P>,
+    /// The last command's and start request's sequence numbers.
     seq: u64,
-    started: bool,
-    speeds: [f64; MAX_ROTORS],
-    truth: vp::Truth,
+    start_seq: u64,
+    state: MotorsState,
+    /// The loop has armed since the start: its disarm is the stop.
+    armed_seen: bool,
+    /// When the stop began, and `x` was last sent [s].
+    stop_since: f64,
+    last_x: f64,
+    /// The last finite speeds [Hz, magnitudes], held when a command is not.
+    hold: [f64; MAX_ROTORS],
+    nonfinite: u64,
     /// IMU samples for the station's estimator, with motion capture.
     imu_tx: Option<crossbeam_channel::Sender<ImuMsg>>,
 }
 
 impl<P: Port> VtolIo<P> {
-    /// The VTOL side over `port` for `rotors` rotors (at most [`MAX_ROTORS`], the size of every
-    /// rotor buffer; a loaded vehicle has no more).
-    pub fn new(port: P, rotors: usize, imu_tx: Option<crossbeam_channel::Sender<ImuMsg>>) -> Self {
+    /// The VTOL side over a connected host.
+    pub fn new(host: Host<P>, imu_tx: Option<crossbeam_channel::Sender<ImuMsg>>) -> Self {
         Self {
-            port,
-            rotors: rotors.min(MAX_ROTORS),
-            rx: vp::Decoder::new(),
-            wire: [0; vp::MAX_WIRE],
-            payload: [0; 64],
-            buf: [0; 512],
+            host,
             seq: 0,
-            started: false,
-            speeds: [0.0; MAX_ROTORS],
-            truth: vp::Truth::default(),
+            start_seq: 0,
+            state: MotorsState::Idle,
+            armed_seen: false,
+            stop_since: 0.0,
+            last_x: 0.0,
+            hold: [0.0; MAX_ROTORS],
+            nonfinite: 0,
             imu_tx,
         }
     }
 
-    fn write(&mut self, k: u8, payload_len: usize) {
-        if let Some(n) = vp::encode(k, &self.payload[..payload_len], &mut self.wire) {
-            let _ = self.port.write_all(&self.wire[..n]);
+    fn begin_stop(&mut self) {
+        self.host.begin_stop();
+        let now = self.host.now();
+        self.stop_since = now;
+        self.last_x = now;
+        self.state = MotorsState::Stopping;
+    }
+
+    /// Whether the motors may still be turning (the thread's exit stops them).
+    pub fn motors_engaged(&self) -> bool {
+        matches!(
+            self.state,
+            MotorsState::Starting | MotorsState::Running | MotorsState::Stopping
+        ) || self.host.any_spinning()
+    }
+
+    /// The loop's newest command, as the current step takes it.
+    fn command(&mut self, outbox: &Mutex<Outbox>) {
+        let Some((seq, start, c)) = outbox.lock().ok().map(|o| (o.vtol_seq, o.start_seq, o.cmd))
+        else {
+            return;
+        };
+        if start != self.start_seq {
+            self.start_seq = start;
+            if matches!(self.state, MotorsState::Idle | MotorsState::Failed(_)) {
+                self.host.begin_start();
+                self.state = MotorsState::Starting;
+                self.armed_seen = false;
+            }
+        }
+        if seq == self.seq {
+            return;
+        }
+        self.seq = seq;
+        if self.state != MotorsState::Running {
+            return;
+        }
+        if c.armed {
+            self.armed_seen = true;
+            if c.vtol_due {
+                let r = self.host.setup.rotors.min(MAX_ROTORS);
+                let speeds = &c.rotor_speed[..r];
+                // A non-finite command never reaches the codec: the last speeds hold.
+                if speeds.iter().all(|w| w.is_finite()) {
+                    for (h, w) in self.hold.iter_mut().zip(speeds) {
+                        *h = w.abs() / TAU;
+                    }
+                } else {
+                    self.nonfinite += 1;
+                }
+                let hold = self.hold;
+                self.host.velocity(&hold[..r]);
+            }
+        } else if self.armed_seen {
+            self.begin_stop();
+        } else {
+            // Started, not yet armed: the slowest speed keeps the ESCs fed.
+            self.hold = [0.0; MAX_ROTORS];
+            let hold = self.hold;
+            self.host
+                .velocity(&hold[..self.host.setup.rotors.min(MAX_ROTORS)]);
         }
     }
 
-    /// Asks for the streams: IMU at 1 kHz, motors at 500 Hz, battery at 10 Hz, pose at 1 kHz
-    /// (none with motion capture: the station estimates the state itself), and ground truth at
-    /// 500 Hz (only the HIL answers it).
-    pub fn request_streams(&mut self) {
-        for (k, p) in [
-            (kind::IMU_PERIOD, 1000u32),
-            (kind::MOTOR_PERIOD, 2000),
-            (kind::BATTERY_PERIOD, 100_000),
-            (
-                kind::POSE_PERIOD,
-                if self.imu_tx.is_some() { 0 } else { 1000 },
-            ),
-            (kind::TRUTH_PERIOD, 2000),
-        ] {
-            self.payload[..4].copy_from_slice(&p.to_be_bytes());
-            self.write(k, 4);
-        }
-    }
-
-    #[cfg(test)]
-    pub(crate) fn port_mut(&mut self) -> &mut P {
-        &mut self.port
-    }
-
-    /// Stops the motors (when leaving).
-    pub fn stop_motors(&mut self) {
-        self.write(kind::STOP, 0);
-    }
-
-    /// One turn: the newest command out (if there is one), then whatever has arrived in,
+    /// One turn: the newest command through the current step, then whatever has arrived,
     /// published into `slots`. `Err` when the port is gone (then `slots` says so).
-    #[allow(clippy::collapsible_match)]
     pub fn poll(&mut self, slots: &Mutex<IoSlots>, outbox: &Mutex<Outbox>) -> Result<(), PortGone> {
-        let cmd = outbox
-            .lock()
-            .ok()
-            .and_then(|o| (o.vtol_seq != self.seq).then(|| (o.vtol_seq, o.cmd)));
-        if let Some((s, c)) = cmd {
-            self.seq = s;
-            if c.armed != self.started {
-                self.started = c.armed;
-                self.write(if self.started { kind::GO } else { kind::STOP }, 0);
-            }
-            if self.started && c.vtol_due {
-                let len = vp::speeds_payload(&c.rotor_speed[..self.rotors], &mut self.payload);
-                self.write(kind::SPEEDS, len);
-            }
-        }
-        let n = match self.port.read(&mut self.buf) {
-            Ok(n) => n,
-            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
-            Err(_) => {
-                // The port is gone (unplugged, or the HIL died).
-                if let Ok(mut s) = slots.lock() {
-                    s.vtol_lost = true;
-                    s.vtol_poll = Some(Instant::now());
-                }
-                return Err(PortGone);
-            }
-        };
-        let now = Instant::now();
-        let update = |f: &mut dyn FnMut(&mut IoSlots)| {
-            if let Ok(mut s) = slots.lock() {
-                f(&mut s);
-            }
-        };
-        let rotors = self.rotors;
-        for &b in &self.buf[..n] {
-            let Some((k, p)) = self.rx.push(b) else {
-                continue;
-            };
-            match k {
-                kind::MOTORS => {
-                    if vp::parse_motors(p, &mut self.speeds[..rotors]).is_some() {
-                        let speeds = &self.speeds;
-                        update(&mut |s| {
-                            s.meas.rotor_speed[..rotors].copy_from_slice(&speeds[..rotors]);
-                            s.vtol_rx = Some(now);
-                        });
+        self.command(outbox);
+        let (rotors, ids, sign) = (
+            self.host.setup.rotors.min(MAX_ROTORS),
+            self.host.setup.ids,
+            self.host.setup.sign,
+        );
+        let epoch = Instant::now() - Duration::from_secs_f64(self.host.now());
+        let imu_tx = &self.imu_tx;
+        // Gathered here and published under one lock at the end of the turn: the slots are
+        // shared with the estimator, which must never wait behind this thread.
+        let mut rx_at: Option<Instant> = None;
+        let mut speeds: [Option<f64>; MAX_ROTORS] = [None; MAX_ROTORS];
+        let mut battery: Option<f64> = None;
+        let polled = self.host.poll(|r, inbound, _now| {
+            let at = Instant::now();
+            rx_at = Some(at);
+            match *r {
+                Reading::Imu { stamp, gyro, acc } => {
+                    if let Some(tx) = imu_tx {
+                        let stamp = epoch + Duration::from_secs_f64(stamp.max(0.0));
+                        let _ = tx.try_send((at, stamp, gyro, acc));
                     }
                 }
-                kind::BATTERY => {
-                    if let Some(bat) = vp::parse_battery(p) {
-                        update(&mut |s| {
-                            s.meas.battery_voltage = bat.voltage;
-                            s.vtol_rx = Some(now);
-                        });
-                    }
-                }
-                kind::IMU => {
-                    if let Some(imu) = vp::parse_imu(p) {
-                        update(&mut |s| s.vtol_rx = Some(now));
-                        if let Some(tx) = &self.imu_tx {
-                            let _ = tx.try_send((now, imu.stamp_us, imu.gyro, imu.accel));
+                Reading::Motor { index } => {
+                    let m = inbound.motors[index];
+                    for k in 0..rotors {
+                        if ids[k] as usize == index + 1 {
+                            // Signed by the rotor's own direction: a motor wired backwards
+                            // reads negative.
+                            speeds[k] = Some(m.velocity_hz * TAU * sign[k]);
                         }
                     }
                 }
-                kind::TRUTH => {
-                    if vp::parse_truth(p, &mut self.truth).is_some() {
-                        let f = HilTruth::from_wire(&self.truth);
-                        update(&mut |s| s.truth = Some(f));
-                    }
+                Reading::Battery { volts } => battery = Some(volts),
+                Reading::Mag { .. } | Reading::Clock { .. } | Reading::Ident(_) => {}
+            }
+        });
+        if polled.is_err() {
+            if let Ok(mut s) = slots.lock() {
+                s.vtol_lost = true;
+                s.vtol_poll = Some(Instant::now());
+                if self.state == MotorsState::Starting {
+                    s.vtol.state =
+                        MotorsState::Failed(crate::link::tk3::connect::StartFailure::PortGone);
                 }
-                kind::POSE => {
-                    if let Some(m) = vp::parse_pose(p) {
-                        update(&mut |s| {
-                            let q = UnitQuaternion::from_quaternion(Quaternion::new(
-                                m.quaternion[0] as f64,
-                                m.quaternion[1] as f64,
-                                m.quaternion[2] as f64,
-                                m.quaternion[3] as f64,
-                            ));
-                            s.base.p0_in_world = Vector3::new(
-                                m.position[0] as f64,
-                                m.position[1] as f64,
-                                m.position[2] as f64,
-                            );
-                            s.base.v0_in_world = Vector3::new(
-                                m.velocity[0] as f64,
-                                m.velocity[1] as f64,
-                                m.velocity[2] as f64,
-                            );
-                            s.base.world_from_body = q;
-                            s.base.omega_in_body = Vector3::new(
-                                m.omega[0] as f64,
-                                m.omega[1] as f64,
-                                m.omega[2] as f64,
-                            );
-                            s.have_base = true;
-                            s.base_rx = Some(now);
-                            s.vtol_rx = Some(now);
-                        });
-                    }
+            }
+            if self.state == MotorsState::Starting {
+                self.state = MotorsState::Failed(crate::link::tk3::connect::StartFailure::PortGone);
+            }
+            return Err(PortGone);
+        }
+        match self.state {
+            MotorsState::Starting => match self.host.start_step() {
+                StartProgress::Running => {}
+                StartProgress::Done => self.state = MotorsState::Running,
+                StartProgress::Failed(f) => self.state = MotorsState::Failed(f),
+            },
+            MotorsState::Stopping => {
+                let now = self.host.now();
+                if !self.host.any_spinning() || now - self.stop_since > STOP_TIMEOUT_S {
+                    self.state = MotorsState::Idle;
+                } else if now - self.last_x >= STOP_RESEND_S {
+                    self.host.send(&Message::stop(None));
+                    self.last_x = now;
                 }
-                _ => {}
+            }
+            _ => {}
+        }
+        let status = self.host.status(self.state, self.nonfinite);
+        let seen_battery = self.host.inbound.battery_volts;
+        if let Ok(mut s) = slots.lock() {
+            s.vtol = status;
+            s.vtol_poll = Some(Instant::now());
+            if rx_at.is_some() {
+                s.vtol_rx = rx_at;
+            }
+            for (d, v) in s.meas.rotor_speed.iter_mut().zip(&speeds) {
+                if let Some(v) = v {
+                    *d = *v;
+                }
+            }
+            if let Some(v) = battery {
+                s.meas.battery_voltage = v;
+            }
+            // A reading taken while connecting (the first `B` answers the periods at once).
+            if s.meas.battery_voltage == 0.0 {
+                if let Some(v) = seen_battery {
+                    s.meas.battery_voltage = v;
+                }
             }
         }
-        let c = self.rx.counters;
-        update(&mut |s| {
-            s.vtol_counters = c;
-            s.vtol_poll = Some(now);
-        });
         Ok(())
+    }
+
+    /// Stops the motors and waits until none spins (at most [`STOP_TIMEOUT_S`]).
+    pub fn stop_motors(&mut self, slots: &Mutex<IoSlots>, outbox: &Mutex<Outbox>) {
+        if !self.motors_engaged() {
+            self.host.send(&Message::stop(None));
+            return;
+        }
+        self.begin_stop();
+        while self.state == MotorsState::Stopping {
+            if self.poll(slots, outbox).is_err() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 }
 
-/// The VTOL's I/O thread: streams asked for, then [`VtolIo::poll`] until `stop`, then the
-/// motors stopped.
+/// The VTOL's I/O thread: [`VtolIo::poll`] until `stop`, then the motors stopped.
 pub(super) fn vtol_thread<P: Port>(
     mut io: VtolIo<P>,
     slots: &Mutex<IoSlots>,
     outbox: &Mutex<Outbox>,
     stop: &AtomicBool,
 ) {
-    io.request_streams();
     while !stop.load(Ordering::Relaxed) {
         if io.poll(slots, outbox).is_err() {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
-    io.stop_motors();
+    io.stop_motors(slots, outbox);
 }
