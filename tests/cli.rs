@@ -607,6 +607,10 @@ fn ports_that_cannot_be_opened_exit_2() {
         "/nonexistent-v",
         "--arm",
         "/nonexistent-a",
+        "--state",
+        "sim",
+        "--truth",
+        "127.0.0.1:9",
     ]);
     assert_bad_port(&o, &["/nonexistent-"]);
     assert_bad_port(

@@ -35,6 +35,8 @@ struct Hil {
     truth: String,
     /// Its standard error: the episodes when the simulated vehicle fell behind real time.
     log: String,
+    /// The ICRA-era board's second port (`--vtol-device mkfl1.7`).
+    vtol_aux: Option<String>,
 }
 
 impl Hil {
@@ -61,6 +63,8 @@ impl Hil {
         let arm = path("arm: ");
         let natnet = path("natnet: ");
         let truth = path("truth: ");
+        let next = lines.next().unwrap().unwrap();
+        let vtol_aux = next.strip_prefix("vtol-aux: ").map(str::to_string);
         Self {
             child,
             vtol,
@@ -68,6 +72,7 @@ impl Hil {
             natnet,
             truth,
             log,
+            vtol_aux,
         }
     }
 
@@ -143,6 +148,12 @@ fn fly_serial_with(hil: &Hil, extra: &[&str]) -> std::process::Child {
         .args([
             "--vtol", &hil.vtol, "--arm", &hil.arm, "--truth", &hil.truth,
         ])
+        // Over serial the default state is motion capture's; these flights name theirs.
+        .args(if extra.contains(&"--state") {
+            &[][..]
+        } else {
+            &["--state", "sim"][..]
+        })
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -157,6 +168,28 @@ fn finish(child: std::process::Child) -> (Option<i32>, String, String) {
         String::from_utf8_lossy(&o.stdout).into_owned(),
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
+}
+
+/// The JSON object of `key` in `text` (its first occurrence), braces balanced.
+fn json_object(text: &str, key: &str) -> String {
+    let at = text
+        .find(&format!("\"{key}\": {{"))
+        .unwrap_or_else(|| panic!("no object `{key}` in {text}"));
+    let start = at + key.len() + 4;
+    let mut depth = 0;
+    for (i, c) in text[start..].char_indices() {
+        match c {
+            '{' => depth += 1,
+            '}' => {
+                depth -= 1;
+                if depth == 0 {
+                    return text[start..=start + i].to_string();
+                }
+            }
+            _ => {}
+        }
+    }
+    panic!("unbalanced `{key}` in {text}")
 }
 
 /// A scratch file of this test process.
@@ -411,6 +444,22 @@ fn serial_path_end_to_end() {
         if let Some(f) = completed(f, &hil, "serial flight") {
             let out = &f.out;
             assert!(out.contains("\"failsafe\": null"), "{out}");
+            // The board and bus as measured (issue 27's report), the errors against the HIL's
+            // truth, and the record says the same.
+            assert!(out.contains("\"error_source\": \"truth\""), "{out}");
+            let link = json_object(out, "link");
+            assert!(
+                link.starts_with(
+                    "{\"device\": \"mkfl\", \"revision\": 1.8, \"arm_protocol\": \"1.0\""
+                ),
+                "{link}"
+            );
+            let imu = json_object(&link, "imu");
+            assert!(imu.contains("\"requested_hz\": 1000.0"), "{imu}");
+            assert!(num(&imu, "measured_hz") > 800.0, "{imu}");
+            let o = bin().args(["inspect", "--json", &f.path]).output().unwrap();
+            let inspected = String::from_utf8_lossy(&o.stdout);
+            assert_eq!(json_object(&inspected, "link"), link, "{inspected}");
             kept_its_rate(out);
             assert_eq!(num(out, "allocations"), 0.0);
             assert!(
@@ -491,6 +540,14 @@ fn serial_path_end_to_end() {
         let i = f.row_at(t_fail);
         let silent_for = f.col("vtol_age")[i];
         let silence = t_fail - silent_for;
+        // The loop's t = 0 is after the spin-up ramp, on the test's clock `ramp` later.
+        let ramp = pam_station::vehicle::Vehicle::from_toml(include_str!(
+            "../assets/vehicles/paper-2dof.toml"
+        ))
+        .unwrap()
+        .vtol
+        .ramp_s;
+        let killed = killed - ramp;
         if silence < killed - 1.5 {
             // A failsafe before the kill: only the machine may explain it.
             match out_of_scope(&f, &hil) {
@@ -520,8 +577,8 @@ fn serial_path_end_to_end() {
             "the link came back at {:?} s",
             heard.map(|k| t[k])
         );
-        // And it is the kill's: the loop's clock started after the process (this bound is the
-        // test's clock, loose by the station's start-up).
+        // And it is the kill's: the loop's clock started after the process and its ramp (this
+        // bound is the test's clock, loose by the station's start-up).
         assert!(
             silence > killed - 1.5 && silence < killed + 0.1,
             "silence from {silence} s, killed at {killed} s: {}",
@@ -600,6 +657,10 @@ fn serial_link_refuses_a_missing_port() {
             "/dev/does-not-exist",
             "--arm",
             "/dev/null",
+            "--state",
+            "sim",
+            "--truth",
+            "127.0.0.1:9",
         ])
         .output()
         .unwrap();
@@ -615,6 +676,34 @@ fn serial_link_refuses_a_missing_port() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
+    // Over serial the state is motion capture's by default, and that needs its server ...
+    let serial = [
+        "fly",
+        "-t",
+        "b",
+        "--link",
+        "serial",
+        "--vtol",
+        "/dev/null",
+        "--arm",
+        "/dev/null",
+    ];
+    let o = bin().args(serial).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--state mocap needs --natnet"), "{e}");
+    // ... and the stand-in pose exists only on the HIL's truth side channel.
+    let o = bin()
+        .args(serial)
+        .args(["--state", "sim"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--state sim over --link serial") && e.contains("--truth ADDR"),
+        "{e}"
+    );
 }
 
 /// The estimator in the loop (issue 8): the HIL streams NatNet on loopback and its IMU over the
@@ -996,4 +1085,67 @@ fn tk3_refusals_over_the_hil() {
         err.contains("the motors did not start: rotor 2 (motor 2) raised emergency"),
         "{err}"
     );
+    drop(hil);
+    // An IMU at 70 % of its rate: the start's 80 % check refuses it, naming the stream and
+    // both rates; nothing flies.
+    let hil = Hil::start(&["--imu-rate-factor", "0.7"]);
+    let cal = calibrate(&hil);
+    let (code, out, err) = finish(fly_serial_with(&hil, &["--calibration", &cal]));
+    assert_eq!(code, Some(1), "{out} {err}");
+    let line = err
+        .lines()
+        .find(|l| l.contains("the motors did not start"))
+        .unwrap_or_else(|| panic!("{err}"));
+    assert!(
+        line.contains("the imu stream measured") && line.contains("below 80 % of 1000 Hz"),
+        "{line}"
+    );
+}
+
+/// The ICRA-era board (`mkfl1.7`, two ports, as in the paper's 2016 flights): refused without
+/// its second port, naming the fix; with it (`--vtol-aux`), the motor test starts, checks and
+/// stops every motor, and a whole serial flight flies with no failsafe.
+#[test]
+fn the_icra_era_board_on_two_ports() {
+    let _turn = turn();
+    let hil = Hil::start(&["--vtol-device", "mkfl1.7"]);
+    let aux = hil.vtol_aux.clone().expect("the HIL prints vtol-aux");
+    let o = bin()
+        .args(["motor-test", "--vtol", &hil.vtol, "--yes"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("1.8 or newer") && err.contains("--vtol-aux") && err.contains("fix:"),
+        "{err}"
+    );
+    let o = bin()
+        .args([
+            "motor-test",
+            "--vtol",
+            &hil.vtol,
+            "--vtol-aux",
+            &aux,
+            "--yes",
+        ])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{out} {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(out.matches(": ok (").count(), 4, "{out}");
+    let cal = calibrate(&hil);
+    let f = fly_recorded(
+        &hil,
+        &["--vtol-aux", &aux, "--calibration", &cal],
+        "serial-icra.rec",
+    );
+    if let Some(f) = completed(f, &hil, "serial flight over the ICRA-era board") {
+        assert!(f.out.contains("\"failsafe\": null"), "{}", f.out);
+    }
 }

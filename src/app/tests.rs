@@ -1055,7 +1055,7 @@ fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
     });
     // Unticked: the file's values again, and the file stays.
     h.get_by_label_contains("Fly the identified values of")
-        .click();
+        .click_accesskit();
     h.run_steps(2);
     assert!(h.state().identified.is_none());
     assert_eq!(h.state().setup(false).vehicle, h.state().vehicle);

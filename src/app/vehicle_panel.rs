@@ -146,6 +146,8 @@ impl VehiclePanel {
             });
             LinkChoice::Serial {
                 vtol: self.vtol_port.trim().to_string(),
+                // The ICRA-era board's second port is the vehicle file's `[vtol] aux_port`.
+                vtol_aux: None,
                 arm: self.arm_port.trim().to_string(),
                 mocap,
                 // Real hardware has no truth; the HIL serves it on its side channel.

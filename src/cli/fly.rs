@@ -56,18 +56,24 @@ pub struct FlyArgs {
     /// Which vehicle to fly.
     #[arg(long, value_enum, default_value = "sim")]
     pub link: LinkArg,
-    /// The VTOL's serial port (with `--link serial`).
+    /// The VTOL's serial port (with `--link serial`): a path, or `usb:SERIAL`.
     #[arg(long, value_name = "PATH")]
     pub vtol: Option<String>,
+    /// The ICRA-era board's second port (`mkfl1.7`: motors and battery), over the vehicle
+    /// file's `[vtol] aux_port` (with `--link serial`).
+    #[arg(long, value_name = "PATH")]
+    pub vtol_aux: Option<String>,
     /// The arm bus's serial port (with `--link serial`).
     #[arg(long, value_name = "PATH")]
     pub arm: Option<String>,
     /// Joint calibration file (with `--link serial`) [default: the one the vehicle names].
     #[arg(long, value_name = "F")]
     pub calibration: Option<PathBuf>,
-    /// Where the base's state comes from.
-    #[arg(long, value_enum, default_value = "sim")]
-    pub state: StatePath,
+    /// Where the base's state comes from [default: `sim` with `--link sim`; `mocap` with
+    /// `--link serial`, the real rig's chain, which needs `--natnet`]. `--state sim` over
+    /// `--link serial` flies on the HIL's stand-in pose and needs `--truth`.
+    #[arg(long, value_enum)]
+    pub state: Option<StatePath>,
     /// With `--link serial`: the HIL's truth side channel (it prints `truth: 127.0.0.1:Q`):
     /// the ground truth to measure the error against, and the stand-in pose that `--state sim`
     /// flies on. A real board streams neither.
@@ -335,6 +341,17 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         LinkArg::Sim => LinkKind::Sim,
         LinkArg::Serial => LinkKind::Serial,
     };
+    // Over serial the state is the real rig's (motion capture + the board's IMU) unless the
+    // stand-in pose is asked for, and that exists only on the HIL's side channel.
+    let state = args.state.unwrap_or(match args.link {
+        LinkArg::Sim => StatePath::Sim,
+        LinkArg::Serial => StatePath::Mocap,
+    });
+    if args.link == LinkArg::Serial && state == StatePath::Sim && args.truth.is_none() {
+        return Err(Fail::BadInput(
+            "--state sim over --link serial flies on the HIL's stand-in pose, which only its truth side channel carries: add --truth ADDR (`pam-station hil` prints it as `truth:`), or fly a real rig with --state mocap --natnet ADDR".into(),
+        ));
+    }
     // The flags of each link, checked before anything opens.
     let clock = match args.link {
         LinkArg::Sim => {
@@ -367,12 +384,12 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         LinkArg::Sim => LinkChoice::Sim {
             model,
             seed: args.seed,
-            state: args.state,
+            state,
             without,
             physics_rate: None,
         },
         LinkArg::Serial => {
-            let mocap = match args.state {
+            let mocap = match state {
                 StatePath::Sim => None,
                 StatePath::Mocap => Some(natnet_config(&args, &vehicle)?),
             };
@@ -392,6 +409,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             }
             LinkChoice::Serial {
                 vtol,
+                vtol_aux: args.vtol_aux.clone(),
                 arm,
                 mocap,
                 truth: args.truth,
@@ -432,7 +450,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
                 link: link_kind,
                 model: simulated.then_some(model),
                 seed: simulated.then_some(args.seed),
-                state: args.state,
+                state,
                 vtol_rate_hz: rates.0,
                 faults: args.fault.clone(),
                 vehicle_file: vsource.name,
@@ -530,6 +548,9 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             r.duration
         );
         println!("  station: {compensation}");
+        if let Some(l) = &summary.link {
+            println!("  {}", l.text());
+        }
         if r.tracking.ee.first().is_some_and(|e| e.count() > 0) {
             println!("  {}", summary.tracking_line());
         } else {

@@ -31,9 +31,13 @@ pub struct IdentifyArgs {
     /// simulator's measured state, or the real chain (simulated mocap + IMU through the UKF).
     #[arg(long, value_enum, default_value = "sim")]
     pub state: StatePath,
-    /// The VTOL's serial port (with `--link serial`).
+    /// The VTOL's serial port (with `--link serial`): a path, or `usb:SERIAL`.
     #[arg(long, value_name = "PATH")]
     pub vtol: Option<String>,
+    /// The ICRA-era board's second port (`mkfl1.7`: motors and battery), over the vehicle
+    /// file's `[vtol] aux_port` (with `--link serial`).
+    #[arg(long, value_name = "PATH")]
+    pub vtol_aux: Option<String>,
     /// The arm bus's serial port (with `--link serial`).
     #[arg(long, value_name = "PATH")]
     pub arm: Option<String>,
@@ -96,6 +100,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
             };
             LinkChoice::Serial {
                 vtol,
+                vtol_aux: args.vtol_aux.clone(),
                 arm,
                 mocap: None,
                 truth: args.truth,

@@ -11,12 +11,14 @@ pub fn run() -> Result<(), Fail> {
     }
     for p in ports {
         match p.usb {
-            Some((vid, pid, serial, maker, product)) => println!(
-                "{}  usb {vid:04x}:{pid:04x}  serial {}  {}{}",
+            Some(u) => println!(
+                "{}  usb {:04x}:{:04x}  serial {}  {}{}",
                 p.path,
-                serial.as_deref().unwrap_or("-"),
-                maker.as_deref().unwrap_or(""),
-                product.map(|s| format!(" {s}")).unwrap_or_default()
+                u.vid,
+                u.pid,
+                u.serial.as_deref().unwrap_or("-"),
+                u.maker.as_deref().unwrap_or(""),
+                u.product.map(|s| format!(" {s}")).unwrap_or_default()
             ),
             None => println!("{}", p.path),
         }

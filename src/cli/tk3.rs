@@ -203,7 +203,7 @@ fn describe(m: &[u8]) -> String {
 
 fn decode(text: &str) -> Result<(), Fail> {
     let digits: Vec<u8> = text.bytes().filter(|b| !b.is_ascii_whitespace()).collect();
-    if digits.len() % 2 != 0 {
+    if !digits.len().is_multiple_of(2) {
         return Err(Fail::BadInput(format!(
             "tk3 decode: HEX has an odd number of digits ({})",
             digits.len()

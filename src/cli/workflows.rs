@@ -42,9 +42,13 @@ pub struct CalibrateArgs {
 
 #[derive(clap::Args, Debug)]
 pub struct MotorTestArgs {
-    /// The VTOL's serial port.
+    /// The VTOL's serial port: a path, or `usb:SERIAL`.
     #[arg(long, value_name = "PATH")]
     pub vtol: String,
+    /// The ICRA-era board's second port (`mkfl1.7`: motors and battery), over the vehicle
+    /// file's `[vtol] aux_port`.
+    #[arg(long, value_name = "PATH")]
+    pub vtol_aux: Option<String>,
     /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
     #[arg(long, value_name = "F")]
     pub vehicle: Option<PathBuf>,
@@ -271,7 +275,10 @@ pub fn calibrate(args: CalibrateArgs) -> Result<(), Fail> {
 }
 
 pub fn motor_test(args: MotorTestArgs) -> Result<i32, Fail> {
-    let (vehicle, _) = load_vehicle(args.vehicle.as_deref())?;
+    let (mut vehicle, _) = load_vehicle(args.vehicle.as_deref())?;
+    if let Some(a) = &args.vtol_aux {
+        vehicle.vtol.aux_port = Some(a.clone());
+    }
     let speed = super::check_flag("speed", args.speed, 0.0, true)?;
     let lift = vehicle
         .rotors
@@ -302,13 +309,14 @@ pub fn motor_test(args: MotorTestArgs) -> Result<i32, Fail> {
     .map_err(|e| Fail::BadInput(e.to_string()))?;
     pam_station::link::serial::port::low_latency(&port, &path)
         .map_err(|e| Fail::BadInput(e.to_string()))?;
-    let mut host = Host::connect(port, &path, setup).map_err(|e| {
-        if e.is_bad_input() {
-            Fail::BadInput(e.to_string())
-        } else {
-            Fail::Runtime(e.to_string())
-        }
-    })?;
+    let mut host = pam_station::link::serial::connect_vtol(&vehicle, port, &path, setup).map_err(
+        |e| match &e {
+            pam_station::link::serial::SerialError::Vtol(c) if !c.is_bad_input() => {
+                Fail::Runtime(e.to_string())
+            }
+            _ => Fail::BadInput(e.to_string()),
+        },
+    )?;
     let r = host.setup.rotors;
     let mut failures = 0;
     println!("motor test at {speed} rad/s, 1 s each (rotor order and spin direction from the motor telemetry)");

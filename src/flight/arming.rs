@@ -35,6 +35,9 @@ pub fn not_ready(input: &ArmingInput) -> Vec<String> {
     if !input.status.arm_ok {
         why.push("the arm link is not healthy".to_string());
     }
+    if let Some(a) = input.status.vtol_alarm {
+        why.push(a.to_string());
+    }
     match input.base {
         None => why.push("there is no state estimate".to_string()),
         Some(b) if input.now - b.stamp > input.config.stale_state => why.push(format!(

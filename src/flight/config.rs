@@ -155,12 +155,15 @@ impl Geofence {
 pub struct LinkStatus {
     pub vtol_ok: bool,
     pub arm_ok: bool,
+    /// What the VTOL board's monitors raise (hardware links only).
+    pub vtol_alarm: Option<crate::link::VtolAlarm>,
 }
 
 impl LinkStatus {
     pub const OK: LinkStatus = LinkStatus {
         vtol_ok: true,
         arm_ok: true,
+        vtol_alarm: None,
     };
 }
 

@@ -232,6 +232,11 @@ impl Flight {
         self.sampling = on;
     }
     /// Plan time [s] (where along the flight plan the reference is).
+    /// The state the controller flies on (the estimate, or the simulator's measured state).
+    pub fn state(&self) -> &ControlState {
+        &self.state
+    }
+
     pub fn plan_time(&self) -> f64 {
         self.plan_t
     }

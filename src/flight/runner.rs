@@ -88,6 +88,12 @@ pub struct RunReport {
     /// the record has each switch).
     pub thrust_estimator: bool,
     pub lag_compensation: super::LagCompensation,
+    /// What the tracking errors were measured against: `truth` (a simulator's, or the HIL's
+    /// side channel), or `estimate`, the station's own state where no truth exists (a real rig:
+    /// the figure its operator has).
+    pub error_source: &'static str,
+    /// What a hardware link measured of its board and bus, at the end (none in simulation).
+    pub link: Option<crate::link::LinkCounts>,
 }
 
 /// Starts the loop on its own thread. The returned handle joins it.
@@ -264,7 +270,11 @@ pub fn run<P: Plant>(
         arm_health: Default::default(),
         thrust_estimator: flight.config().thrust_estimator,
         lag_compensation: flight.config().lag_compensation,
+        error_source: "truth",
+        link: None,
     };
+    // The station's own state as a stand-in truth, for a vehicle that has none (preallocated).
+    let mut estimated = crate::link::GroundTruth::new(vehicle.link_count());
     // Attachments of the true geometry, for the desired end effector (CONVENTIONS §3).
     let attachments: Vec<[f64; 2]> = (0..n_arms).map(|i| link.attachment(i)).collect();
     let task_start = flight.plan().task_start();
@@ -365,6 +375,7 @@ pub fn run<P: Plant>(
                 let h = link.arm_health();
                 !h.lost && t - h.last_rx <= timeout
             },
+            vtol_alarm: link.vtol_alarm(),
         };
         // A panic in the flight code must not leave the motors running: cut them.
         let ticked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -393,7 +404,15 @@ pub fn run<P: Plant>(
         if let Phase::Plan(SegmentKind::Task) = flight.phase() {
             let tau = flight.plan_time();
             if tau >= steady_from - 1e-9 && tau <= steady_to + 1e-9 {
-                if let (Some((nom, ws)), Some(truth)) = (flight.nominal(), link.truth()) {
+                if link.truth().is_none() {
+                    estimate_as_truth(&vehicle, &attachments, flight.state(), &mut estimated);
+                    report.error_source = "estimate";
+                }
+                let truth = match link.truth() {
+                    Some(t) => Some(t),
+                    None => Some(&estimated),
+                };
+                if let (Some((nom, ws)), Some(truth)) = (flight.nominal(), truth) {
                     let e =
                         accumulate(&vehicle, &attachments, nom, ws, truth, &mut report.tracking);
                     sample.tracked = true;
@@ -486,6 +505,7 @@ pub fn run<P: Plant>(
     report.events = link.events();
     report.vtol_health = link.vtol_health();
     report.arm_health = link.arm_health();
+    report.link = link.link_counts();
     report
 }
 
@@ -498,6 +518,45 @@ fn sleep_until(deadline: Instant) {
     }
     while Instant::now() < deadline {
         std::hint::spin_loop();
+    }
+}
+
+/// The station's own state written as a [`crate::link::GroundTruth`]: P0, R0, the joints and
+/// each arm's end effector from the forward kinematics of eq. (1) with the absolute angles
+/// q = θ0 + Σθ (CONVENTIONS §1). Only the arms' last links' ends are filled: the end effectors
+/// are what the tracking reads. No allocation.
+fn estimate_as_truth(
+    vehicle: &crate::vehicle::Vehicle,
+    attachments: &[[f64; 2]],
+    s: &crate::control::ControlState,
+    out: &mut crate::link::GroundTruth,
+) {
+    let n = vehicle.link_count().min(MAX_LINKS);
+    out.p0_in_world = s.p0;
+    let r = nalgebra::Rotation3::from_matrix_unchecked(s.r0);
+    out.world_from_body = nalgebra::UnitQuaternion::from_rotation_matrix(&r);
+    out.theta[..n].copy_from_slice(&s.theta[..n]);
+    let theta0 = r.euler_angles().1;
+    let mut q = [0.0; MAX_LINKS];
+    let mut k = 0;
+    for arm in &vehicle.arms {
+        let mut a = theta0;
+        for _ in &arm.links {
+            if k < n {
+                a += s.theta[k];
+                q[k] = a;
+            }
+            k += 1;
+        }
+    }
+    let mut ee = [[f64::NAN; 2]; MAX_ARMS];
+    vehicle.end_effectors([s.p0.x, s.p0.z], theta0, attachments, &q[..n], &mut ee);
+    let mut k = 0;
+    for (i, arm) in vehicle.arms.iter().enumerate().take(MAX_ARMS) {
+        k += arm.links.len();
+        if (1..=n).contains(&k) {
+            out.link_ends[k - 1] = nalgebra::Vector3::new(ee[i][0], 0.0, ee[i][1]);
+        }
     }
 }
 
@@ -534,4 +593,94 @@ fn accumulate(
     }
     tracking.joint.push(e / n as f64);
     (ee, com, e / n as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flatness::{Plan, PlanParams, Pose, Trajectory};
+    use crate::link::sim::SimLink;
+    use crate::link::{GroundTruth, Link, LinkHealth, StateSource};
+    use crate::sim::{ModelKind, Sim, SimConfig};
+    use crate::vehicle::{Gains, Vehicle};
+
+    /// A simulated vehicle that, like a real rig, has no ground truth to give.
+    struct NoTruth(SimLink);
+
+    impl Link for NoTruth {
+        fn send(&mut self, cmd: &ActuatorCommand) {
+            self.0.send(cmd)
+        }
+        fn receive(&mut self, out: &mut LinkMeasurement) -> bool {
+            self.0.receive(out)
+        }
+        fn vtol_health(&self) -> LinkHealth {
+            self.0.vtol_health()
+        }
+        fn arm_health(&self) -> LinkHealth {
+            self.0.arm_health()
+        }
+        fn advance_to(&mut self, t: f64) {
+            self.0.advance_to(t)
+        }
+    }
+    impl StateSource for NoTruth {
+        fn latest(&mut self, out: &mut BaseState) -> bool {
+            self.0.latest(out)
+        }
+    }
+    impl Plant for NoTruth {
+        fn truth(&mut self) -> Option<&GroundTruth> {
+            None
+        }
+    }
+
+    fn fly<P: Plant>(link: impl FnOnce(&Vehicle) -> P) -> RunReport {
+        let v = Vehicle::from_toml(include_str!("../../assets/vehicles/paper-2dof.toml")).unwrap();
+        let g = Gains::from_toml(include_str!("../../assets/gains/paper.toml"), &v).unwrap();
+        let task = Trajectory::from_toml(include_str!("../../assets/trajectories/c.toml"), &v)
+            .unwrap()
+            .with_duration(6.0)
+            .unwrap();
+        let plan = Plan::flight(&v, task, &Pose::rest(&v, 0.0), &PlanParams::default()).unwrap();
+        let l = link(&v);
+        let flight = Flight::new(v, g, plan, super::super::FlightConfig::default()).unwrap();
+        let (_ctx, crx) = crossbeam_channel::bounded(1);
+        let (ttx, _trx) = crossbeam_channel::bounded(1);
+        let spec = RunSpec {
+            clock: Clock::Virtual,
+            max_time: 120.0,
+            faults: Vec::new(),
+            autostart: true,
+            schedule: Vec::new(),
+            unread: true,
+        };
+        run(flight, l, spec, crx, &AtomicBool::new(false), ttx)
+    }
+
+    /// Issue 27: where no truth exists the errors are measured against the station's own state
+    /// and say so. On the ideal model the measured state is the truth, so both figures agree to
+    /// a small fraction of the error itself: the estimate's kinematics are the truth's.
+    #[test]
+    fn without_truth_the_errors_are_the_estimates_and_say_so() {
+        let sim =
+            |v: &Vehicle| SimLink::new(v, Sim::new(v, SimConfig::seeded(ModelKind::Ideal, 1)));
+        let truth = fly(sim);
+        let est = fly(|v| NoTruth(sim(v)));
+        assert_eq!(
+            (truth.error_source, est.error_source),
+            ("truth", "estimate")
+        );
+        assert_eq!(truth.end_phase, Phase::Disarmed);
+        assert_eq!(est.end_phase, Phase::Disarmed);
+        let (a, b) = (truth.tracking.ee[0].mean(), est.tracking.ee[0].mean());
+        assert!(a > 1e-5 && b > 1e-5, "truth {a} m, estimate {b} m");
+        assert!((a - b).abs() < 0.05 * a, "truth {a} m, estimate {b} m");
+        assert_eq!(truth.tracking.ee[0].count(), est.tracking.ee[0].count());
+        let (c, d) = (truth.tracking.com.mean(), est.tracking.com.mean());
+        assert!(
+            (c - d).abs() < 0.05 * c + 1e-6,
+            "P0: truth {c} m, estimate {d} m"
+        );
+    }
 }

@@ -16,6 +16,8 @@ struct Rig {
     base: BaseState,
     sample: Sample,
     tick: u64,
+    /// What the links say, every tick.
+    status: LinkStatus,
 }
 
 impl Rig {
@@ -55,6 +57,7 @@ impl Rig {
             base: BaseState::default(),
             sample: Sample::empty(),
             tick: 0,
+            status: LinkStatus::OK,
         }
     }
 
@@ -73,7 +76,7 @@ impl Rig {
                 t,
                 l.then_some(&self.meas),
                 b.then_some(&self.base),
-                LinkStatus::OK,
+                self.status,
                 &mut self.cmd,
                 &mut self.sample,
             );
@@ -602,4 +605,50 @@ fn the_rotor_lead_differentiates_one_reference_only() {
     let mut g = ff(16.0 * dir, 0.5);
     f.lead_rotors(&mut g, (10.0 + 6.0 * dt, false));
     assert_eq!(g.f0_d, 16.0 * dir);
+}
+
+/// Issue 27: a board's stream below 80 % of its rate, raised in flight, lands at once from
+/// where the vehicle is (`imu-rate`), down to the ground and disarmed; a motor in emergency cuts
+/// at once (`motor-emergency:3`). Neither is raised again by a second alarm.
+#[test]
+fn a_slow_board_stream_lands_and_a_failing_motor_cuts() {
+    use crate::link::{VtolAlarm, WatchedStream};
+    let mut r = Rig::new(ModelKind::Ideal);
+    r.command(OperatorCommand::Fly);
+    r.run(5.0);
+    assert!(r.flight.phase().airborne_control(), "{}", r.flight.phase());
+    r.status.vtol_alarm = Some(VtolAlarm::Rate {
+        stream: WatchedStream::Imu,
+        measured: 700.0,
+        requested: 1000.0,
+    });
+    r.run(5.01);
+    assert_eq!(r.flight.phase(), Phase::EmergencyLand);
+    let f = r.flight.failsafe().unwrap();
+    assert_eq!(f.reason.as_str(), "imu-rate");
+    assert!((f.t - 5.0).abs() < 0.005, "{}", f.t);
+    r.run(40.0);
+    assert_eq!(r.flight.phase(), Phase::Disarmed);
+    assert!(r
+        .link
+        .sim()
+        .events()
+        .all(|e| !matches!(e, crate::sim::SimEvent::Crash { .. })));
+    assert_eq!(r.flight.failsafe().unwrap().t, f.t, "fired once");
+
+    let mut r = Rig::new(ModelKind::Ideal);
+    r.command(OperatorCommand::Fly);
+    r.run(5.0);
+    r.status.vtol_alarm = Some(VtolAlarm::MotorEmergency { rotor: 3, id: 3 });
+    r.run(5.004);
+    assert_eq!(r.flight.phase(), Phase::Cut);
+    assert!(!r.cmd.armed);
+    assert_eq!(
+        r.flight.failsafe().unwrap().reason.as_str(),
+        "motor-emergency:3"
+    );
+    assert_eq!(
+        FailsafeReason::from(VtolAlarm::MotorStopped { rotor: 2, id: 4 }).as_str(),
+        "motor-stopped:2"
+    );
 }

@@ -71,6 +71,8 @@ impl Flight {
                 self.fire(FailsafeReason::Tilt, t);
             } else if !links.vtol_ok {
                 self.fire(FailsafeReason::VtolLinkLost, t);
+            } else if let Some(a) = links.vtol_alarm.filter(|a| self.alarm_acts(a)) {
+                self.fire(a.into(), t);
             } else if !fresh
                 && !matches!(
                     self.phase,

@@ -402,8 +402,9 @@ impl State {
         let n = self.vtol.read(&mut self.rx).unwrap_or_default();
         self.board.receive(&self.rx[..n], now);
         if let Some(a) = self.vtol_aux.as_mut() {
-            // The second port carries nothing the board obeys; drain it.
-            let _ = a.read(&mut self.rx);
+            // The second port: `?` and the motor and battery periods.
+            let n = a.read(&mut self.rx).unwrap_or_default();
+            self.board.receive_aux(&self.rx[..n], now);
         }
         self.board.update(now);
         for k in 0..self.rotors.min(crate::link::MAX_ROTORS) {

@@ -137,6 +137,10 @@ pub struct Tk3Board {
     pub faults: BoardFaults,
     motors: usize,
     deframer: Deframer,
+    /// The ICRA-era board's second port's framing.
+    aux_deframer: Deframer,
+    /// Whether the message being handled came on the second port (its answers go back there).
+    on_aux: bool,
     esc: [Motor; MAX_MOTORS],
     period_us: [u32; 4],
     next_due: [f64; 4],
@@ -157,6 +161,8 @@ impl Tk3Board {
             faults,
             motors: motors.min(MAX_MOTORS),
             deframer: Deframer::new(),
+            aux_deframer: Deframer::new(),
+            on_aux: false,
             esc: [Motor::off(); MAX_MOTORS],
             period_us: [0; 4],
             next_due: [0.0; 4],
@@ -184,14 +190,33 @@ impl Tk3Board {
 
     fn text(&mut self, kind: TextKind, text: &str) {
         self.counts.refused += u64::from(kind != TextKind::Info);
-        self.send(&Message::text(kind, text.as_bytes()), false);
+        let aux = self.on_aux;
+        self.send(&Message::text(kind, text.as_bytes()), aux);
     }
 
     /// Bytes from the host's main port at `now` [s].
     pub fn receive(&mut self, bytes: &[u8], now: f64) {
+        self.receive_on(bytes, now, false);
+    }
+
+    /// Bytes from the host on the ICRA-era board's second port at `now` [s]: it answers `?`
+    /// and takes the motor and battery periods, as LAAS's 2016 host sends them there
+    /// (`mk_set_sensor_rate`, Release 1.5). A board with one port ignores them.
+    pub fn receive_aux(&mut self, bytes: &[u8], now: f64) {
+        if self.identity.icra {
+            self.receive_on(bytes, now, true);
+        }
+    }
+
+    fn receive_on(&mut self, bytes: &[u8], now: f64, aux: bool) {
         for &b in bytes {
             let mut msg = [0u8; crate::link::tk3::codec::MAX_MESSAGE];
-            let len = match self.deframer.push(b) {
+            let framer = if aux {
+                &mut self.aux_deframer
+            } else {
+                &mut self.deframer
+            };
+            let len = match framer.push(b) {
                 Some(Framed::Message(m)) => {
                     msg[..m.len()].copy_from_slice(m);
                     m.len()
@@ -200,7 +225,9 @@ impl Tk3Board {
                 _ => continue,
             };
             self.counts.messages += 1;
+            self.on_aux = aux;
             self.handle(&msg[..len], now);
+            self.on_aux = false;
         }
     }
 
@@ -235,10 +262,29 @@ impl Tk3Board {
                 return;
             }
         };
+        // The ICRA-era board's ports split the work: the second one identifies itself and takes
+        // the motor and battery periods, nothing else; the main one takes everything else.
+        if self.identity.icra {
+            let motors_or_battery =
+                matches!(m, HostMsg::Period(Stream::Motor | Stream::Battery, _));
+            let here = matches!(m, HostMsg::Identify) || motors_or_battery == self.on_aux;
+            if !here {
+                self.text(
+                    TextKind::Error,
+                    if self.on_aux {
+                        "this port streams motors and battery only"
+                    } else {
+                        "motors and battery are on the second port"
+                    },
+                );
+                return;
+            }
+        }
         match m {
             HostMsg::Identify => {
                 let ident = Message::ident(self.identity.ident.as_bytes());
-                self.send(&ident, false);
+                let aux = self.on_aux;
+                self.send(&ident, aux);
             }
             HostMsg::Velocity(w) => {
                 self.last_w = now;
@@ -644,15 +690,37 @@ mod tests {
         assert!(m3.emergency() && !m3.spinning());
     }
 
+    /// The ICRA-era board, as LAAS's 2016 host talks to it: `?` answered on each port, the
+    /// motor and battery periods taken on the second one only, the IMU's on the main one only,
+    /// each stream on its own port, and no `q`.
     #[test]
     fn the_icra_board_puts_motors_and_battery_on_its_second_port_and_refuses_q() {
         let mut b = board("mkfl1.7");
+        let aux = |b: &mut Tk3Board, m: &Message| {
+            let mut w = [0u8; MAX_WIRE];
+            let n = frame(m.as_bytes(), &mut w).unwrap();
+            b.receive_aux(&w[..n], 0.0);
+        };
+        aux(&mut b, &Message::identify());
+        send(&mut b, &Message::identify(), 0.0);
+        assert_eq!(messages(&b.out.aux), vec![b"?mkfl1.7".to_vec()]);
+        assert_eq!(messages(&b.out.main), vec![b"?mkfl1.7".to_vec()]);
+        b.out.main.clear();
+        b.out.aux.clear();
+        // On the wrong port each period is refused, on its own port's line.
         send(&mut b, &Message::period(Stream::Motor, 10_000), 0.0);
+        aux(&mut b, &Message::period(Stream::Imu, 1000));
+        assert_eq!(b.counts.refused, 2);
+        assert!(messages(&b.out.main).iter().all(|m| m[0] == b'E'));
+        assert!(messages(&b.out.aux).iter().all(|m| m[0] == b'E'));
+        b.out.main.clear();
+        b.out.aux.clear();
+        aux(&mut b, &Message::period(Stream::Motor, 10_000));
         send(&mut b, &Message::period(Stream::Imu, 1000), 0.0);
         b.stream(0.0, &BoardSensors::default());
         assert!(messages(&b.out.main).iter().all(|m| m[0] == b'I'));
         assert_eq!(messages(&b.out.aux).len(), 4);
         send(&mut b, &Message::words(b'q', &[0; 4]).unwrap(), 0.0);
-        assert!(b.counts.refused == 1);
+        assert_eq!(b.counts.refused, 3);
     }
 }

@@ -169,6 +169,108 @@ pub struct LinkHealth {
     pub lost: bool,
 }
 
+/// A stream whose rate the flight watches (the battery's never is: its voltage feeds the
+/// low-battery checks).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WatchedStream {
+    Imu,
+    Mag,
+    Motor,
+}
+
+impl WatchedStream {
+    pub fn label(&self) -> &'static str {
+        match self {
+            Self::Imu => "IMU",
+            Self::Mag => "magnetometer",
+            Self::Motor => "motor",
+        }
+    }
+}
+
+/// What a hardware VTOL link raises about its board (issue 27's monitors; CONVENTIONS §4):
+/// a stream below 80 % of its rate for more than 0.2 s, or a motor in emergency or stopped
+/// while it should spin. The flight decides what to do (`flight::failsafe`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VtolAlarm {
+    /// Both rates [Hz].
+    Rate {
+        stream: WatchedStream,
+        measured: f64,
+        requested: f64,
+    },
+    /// Rotor (1-based) and the board's motor id.
+    MotorEmergency { rotor: u8, id: u8 },
+    /// Neither starting nor spinning while the motors run.
+    MotorStopped { rotor: u8, id: u8 },
+}
+
+impl std::fmt::Display for VtolAlarm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Rate {
+                stream,
+                measured,
+                requested,
+            } => write!(
+                f,
+                "the {} stream runs at {measured:.0} Hz, below 80 % of its {requested:.0} Hz",
+                stream.label()
+            ),
+            Self::MotorEmergency { rotor, id } => {
+                write!(f, "rotor {rotor} (motor {id}) is in emergency")
+            }
+            Self::MotorStopped { rotor, id } => {
+                write!(
+                    f,
+                    "rotor {rotor} (motor {id}) is neither starting nor spinning"
+                )
+            }
+        }
+    }
+}
+
+/// One board stream over a flight: requested and measured rates [Hz], samples lost.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StreamCounts {
+    pub requested_hz: f64,
+    pub measured_hz: f64,
+    pub lost: u64,
+}
+
+/// What a hardware link measured of its board and bus, for the flight's report (`fly --json`'s
+/// `"link"`; CONVENTIONS §4): the board, the streams, and what was dropped, by cause.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LinkCounts {
+    /// The tk3 board's device (`mkfl`, …) and the revision it answered.
+    pub device: &'static str,
+    pub revision: f64,
+    /// The arm bus's Dynamixel protocol: `1.0` or `2.0`.
+    pub arm_protocol: &'static str,
+    /// IMU, magnetometer, motors, battery.
+    pub streams: [StreamCounts; 4],
+    /// Repeated sequence numbers, dropped.
+    pub duplicates: u64,
+    /// What was dropped, by cause.
+    pub dropped: DropCounts,
+}
+
+/// What a tk3 link dropped, by cause: the message layer's (an unknown type, a known one at
+/// another length, an implausible value, a sensor the board should not have), then the
+/// framing's (aborted `!` and restarted `^` frames, over-long ones, bytes outside any frame).
+/// `fly --json`'s `"link"."dropped"`, field for field.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct DropCounts {
+    pub unknown_type: u64,
+    pub wrong_length: u64,
+    pub implausible: u64,
+    pub unexpected: u64,
+    pub aborted: u64,
+    pub restarted: u64,
+    pub overlong: u64,
+    pub outside_bytes: u64,
+}
+
 /// Actuator commands out, the vehicle's sensors in. Implementations never block.
 pub trait Link {
     /// Hands over this tick's commands (latest value wins).
@@ -177,6 +279,15 @@ pub trait Link {
     fn receive(&mut self, out: &mut LinkMeasurement) -> bool;
     fn vtol_health(&self) -> LinkHealth;
     fn arm_health(&self) -> LinkHealth;
+    /// What the VTOL board's monitors raise now (a hardware link's; none in simulation).
+    fn vtol_alarm(&self) -> Option<VtolAlarm> {
+        None
+    }
+    /// What a hardware link measured of its board and bus (none in simulation). Not for the
+    /// tick: the loop asks once, at the end.
+    fn link_counts(&self) -> Option<LinkCounts> {
+        None
+    }
     /// A simulated vehicle under the virtual clock steps to `t` [s]; real links ignore it.
     fn advance_to(&mut self, _t: f64) {}
 }

@@ -13,8 +13,9 @@ use crate::link::{
 use crate::sim::{Imperfections, ModelKind, Sim, SimConfig};
 use crate::vehicle::{JointCalibration, Vehicle};
 
-/// What the vehicle is.
+/// What the vehicle is. (Built once per flight, so the serial variant's size does not matter.)
 #[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)]
 pub enum LinkChoice {
     /// The simulated vehicle, in-process.
     Sim {
@@ -32,6 +33,9 @@ pub enum LinkChoice {
     /// own stream (`None`), or from motion capture fused with the IMU by the station.
     Serial {
         vtol: String,
+        /// The ICRA-era board's second port (`--vtol-aux`), over the vehicle file's
+        /// `[vtol] aux_port`.
+        vtol_aux: Option<String>,
         arm: String,
         mocap: Option<crate::link::natnet::ReceiverConfig>,
         /// The HIL's truth side channel (`--truth`): the ground truth, and the stand-in pose
@@ -111,6 +115,12 @@ impl Link for AnyLink {
     }
     fn arm_health(&self) -> LinkHealth {
         both!(self, l => l.arm_health())
+    }
+    fn vtol_alarm(&self) -> Option<crate::link::VtolAlarm> {
+        both!(self, l => l.vtol_alarm())
+    }
+    fn link_counts(&self) -> Option<crate::link::LinkCounts> {
+        both!(self, l => l.link_counts())
     }
     fn advance_to(&mut self, t: f64) {
         both!(self, l => l.advance_to(t))
@@ -234,10 +244,21 @@ pub fn connect(
         }
         LinkChoice::Serial {
             vtol,
+            vtol_aux,
             arm,
             mocap,
             truth,
         } => {
+            let with_aux;
+            let vehicle = match vtol_aux {
+                Some(a) => {
+                    let mut v = vehicle.clone();
+                    v.vtol.aux_port = Some(a.clone());
+                    with_aux = v;
+                    &with_aux
+                }
+                None => vehicle,
+            };
             let l =
                 SerialLink::open_with_state(vehicle, vtol, arm, calibration, mocap.clone(), *truth)
                     .map_err(|e| match &e {

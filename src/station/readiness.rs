@@ -132,6 +132,7 @@ pub fn readiness_cached<P: Plant>(
     let status = crate::flight::LinkStatus {
         vtol_ok: healthy(link.vtol_health()),
         arm_ok: healthy(link.arm_health()),
+        vtol_alarm: link.vtol_alarm(),
     };
     let not_ready = crate::flight::arming::not_ready(&crate::flight::arming::ArmingInput {
         vehicle: v,

@@ -25,6 +25,10 @@ pub struct RunSummary {
     pub com_error_mean_m: f64,
     /// Mean absolute relative joint-angle error [rad].
     pub joint_error_mean_rad: f64,
+    /// What the errors above were measured against: `truth` (the simulator's, or the HIL's
+    /// side channel) or `estimate` (the station's own state: a real rig has no truth). `None`
+    /// for a record that ended without its summary.
+    pub error_source: Option<String>,
     #[serde(rename = "loop")]
     pub loop_stats: LoopSummary,
     pub telemetry: TelemetrySummary,
@@ -36,6 +40,107 @@ pub struct RunSummary {
     /// `off`; `docs/control.md`), and which lags the commands led (`none`, `servo`, …).
     pub thrust_estimator: String,
     pub lag_compensation: String,
+    /// A hardware link's board and bus: device, revision, arm protocol, each stream's rates
+    /// and losses, duplicates and drops by cause; `None` in simulation.
+    pub link: Option<LinkSummary>,
+}
+
+/// `fly --json`'s `"link"` (CONVENTIONS §4, issue 27).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct LinkSummary {
+    pub device: String,
+    pub revision: f64,
+    pub arm_protocol: String,
+    pub streams: StreamsSummary,
+    pub duplicates: u64,
+    pub dropped: DroppedSummary,
+}
+
+/// The board's streams, each `{"requested_hz", "measured_hz", "lost"}`.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct StreamsSummary {
+    pub imu: StreamSummary,
+    pub mag: StreamSummary,
+    pub motor: StreamSummary,
+    pub battery: StreamSummary,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+pub struct StreamSummary {
+    pub requested_hz: f64,
+    /// At the end of the flight (the running median of §6.1; 0 after 10 silent periods).
+    pub measured_hz: f64,
+    pub lost: u64,
+}
+
+/// What was dropped, by cause: the message layer's, then the framing's.
+pub type DroppedSummary = crate::link::DropCounts;
+
+impl LinkSummary {
+    pub fn from_counts(c: &crate::link::LinkCounts) -> Self {
+        let s = |k: usize| StreamSummary {
+            requested_hz: c.streams[k].requested_hz,
+            measured_hz: c.streams[k].measured_hz,
+            lost: c.streams[k].lost,
+        };
+        Self {
+            device: c.device.to_string(),
+            revision: c.revision,
+            arm_protocol: c.arm_protocol.to_string(),
+            streams: StreamsSummary {
+                imu: s(0),
+                mag: s(1),
+                motor: s(2),
+                battery: s(3),
+            },
+            duplicates: c.duplicates,
+            dropped: c.dropped,
+        }
+    }
+
+    /// The record's summary value: compact JSON (no spaces, so it is one `key=value`).
+    pub fn to_record_value(&self) -> String {
+        serde_json::to_string(self).unwrap_or_else(|_| "null".into())
+    }
+
+    /// Read back from a record's summary value; `None` for `null` or what does not parse.
+    pub fn from_record_value(v: &str) -> Option<Self> {
+        serde_json::from_str(v).ok()
+    }
+
+    /// The end-of-flight text: "link: mkfl 1.8, arm on Protocol 1.0; imu 1000/999.8 Hz …".
+    pub fn text(&self) -> String {
+        let st = |name: &str, s: &StreamSummary| {
+            if s.requested_hz > 0.0 {
+                format!(
+                    "{name} {:.0}/{:.1} Hz (lost {})",
+                    s.requested_hz, s.measured_hz, s.lost
+                )
+            } else {
+                format!("{name} off")
+            }
+        };
+        let d = &self.dropped;
+        format!(
+            "link: {} {}, arm on Protocol {}; streams requested/measured: {}, {}, {}, {}; {} duplicates; dropped: {} unknown type, {} wrong length, {} implausible, {} unexpected, {} aborted, {} restarted, {} over-long frames, {} bytes outside frames",
+            self.device,
+            self.revision,
+            self.arm_protocol,
+            st("imu", &self.streams.imu),
+            st("mag", &self.streams.mag),
+            st("motor", &self.streams.motor),
+            st("battery", &self.streams.battery),
+            self.duplicates,
+            d.unknown_type,
+            d.wrong_length,
+            d.implausible,
+            d.unexpected,
+            d.aborted,
+            d.restarted,
+            d.overlong,
+            d.outside_bytes
+        )
+    }
 }
 
 /// One divergence alarm: `{"kind": "oscillation" | "saturation", "t_s", "detail"}`.
@@ -121,6 +226,7 @@ impl RunSummary {
             ee_error_std_m: ee.std(),
             com_error_mean_m: report.tracking.com.mean(),
             joint_error_mean_rad: report.tracking.joint.mean(),
+            error_source: Some(report.error_source.to_string()),
             loop_stats: LoopSummary {
                 ticks: report.ticks,
                 period_error_p50_us: report.period_error.quantile(0.5),
@@ -145,6 +251,7 @@ impl RunSummary {
             },
             thrust_estimator: super::on_off(report.thrust_estimator).to_string(),
             lag_compensation: report.lag_compensation.to_string(),
+            link: report.link.as_ref().map(LinkSummary::from_counts),
             alarms: report.alarms.iter().map(AlarmSummary::from_alarm).collect(),
         }
     }
@@ -165,6 +272,12 @@ impl RunSummary {
             ee_error_std_m: m.ee.std(),
             com_error_mean_m: m.com.mean(),
             joint_error_mean_rad: m.joint.mean(),
+            // Records from before the key was written measured against truth (the simulator's
+            // or the HIL's): no serial flight without truth was recorded before it.
+            error_source: record
+                .summary("error_source")
+                .map(|s| s.to_string())
+                .or_else(|| record.summary("ticks").map(|_| "truth".to_string())),
             loop_stats: LoopSummary {
                 ticks: m.ticks,
                 period_error_p50_us: m.period_error.quantile(0.5),
@@ -194,6 +307,9 @@ impl RunSummary {
                 .collect(),
             thrust_estimator: meta.thrust_estimator_or_before().to_string(),
             lag_compensation: meta.lag_compensation_or_before().to_string(),
+            link: record
+                .summary("link")
+                .and_then(LinkSummary::from_record_value),
         }
     }
 
@@ -211,7 +327,11 @@ impl RunSummary {
             self.ee_error_std_m * 1e3,
             self.com_error_mean_m * 1e3,
             self.joint_error_mean_rad.to_degrees()
-        )
+        ) + if self.error_source.as_deref() == Some("estimate") {
+            " (against the station's own estimate: no ground truth)"
+        } else {
+            ""
+        }
     }
 }
 

@@ -502,6 +502,13 @@ pub fn finish_record(
         ("vtol_errors", report.vtol_health.errors.to_string()),
         ("arm_frames", report.arm_health.frames.to_string()),
         ("arm_errors", report.arm_health.errors.to_string()),
+        ("error_source", report.error_source.to_string()),
+        (
+            "link",
+            report.link.as_ref().map_or("null".into(), |c| {
+                super::report::LinkSummary::from_counts(c).to_record_value()
+            }),
+        ),
     ];
     writer
         .finish(&summary)

@@ -329,3 +329,38 @@ fn servo_time_constants_are_read_and_checked() {
         );
     }
 }
+
+/// `[vtol] aux_port` names the ICRA-era mkfl 1.7's second port: taken with `mkfl`, refused
+/// with another device or empty, naming the field.
+#[test]
+fn the_vtol_aux_port_is_the_icra_mkfls_only() {
+    let v = Vehicle::from_toml(&edited(
+        "device = \"mkfl\"",
+        "device = \"mkfl\"\naux_port = \"usb:A5069RR4\"",
+    ))
+    .unwrap();
+    assert_eq!(v.vtol.aux_port.as_deref(), Some("usb:A5069RR4"));
+    let e = rejects(&edited(
+        "device = \"mkfl\"",
+        "device = \"flymu\"\naux_port = \"/dev/ttyUSB1\"",
+    ));
+    assert_eq!(e.field, "vtol.aux_port");
+    assert!(e.reason.contains("mkfl 1.7"), "{e}");
+    let e = rejects(&edited(
+        "device = \"mkfl\"",
+        "device = \"mkfl\"\naux_port = \" \"",
+    ));
+    assert_eq!(e.field, "vtol.aux_port");
+}
+
+#[test]
+fn the_spin_up_ramp_is_three_seconds_unless_the_file_says() {
+    assert_eq!(Vehicle::from_toml(PAPER).unwrap().vtol.ramp_s, 3.0);
+    let v = Vehicle::from_toml(&edited("ramp_s = 3.0", "ramp_s = 0")).unwrap();
+    assert_eq!(v.vtol.ramp_s, 0.0);
+    for bad in ["-1", "nan", "31"] {
+        let e = rejects(&edited("ramp_s = 3.0", &format!("ramp_s = {bad}")));
+        assert_eq!(e.field, "vtol.ramp_s");
+        assert!(e.reason.contains("0 (none) to 30 s"), "{e}");
+    }
+}

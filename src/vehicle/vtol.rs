@@ -12,6 +12,9 @@ pub const VTOL_DEVICES: [&str; 5] = ["mkbl", "mkfl", "flymu", "chimera", "teensy
 pub const VTOL_BAUDS: [u32; 5] = [57_600, 115_200, 500_000, 2_000_000, 0];
 /// The fastest stream a board sends [Hz].
 pub const MAX_STREAM_HZ: f64 = 2000.0;
+/// The spin-up ramp's default duration [s], and its longest.
+pub const DEFAULT_RAMP_S: f64 = 3.0;
+pub const MAX_RAMP_S: f64 = 30.0;
 
 /// One sensor's calibration in the board's axes: M (row-major) and b [SI].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,6 +56,9 @@ pub struct VtolConfig {
     pub mag: AxisCalibration,
     /// The ICRA-era two-port mkfl 1.7: its second port (motors, battery), when the board is one.
     pub aux_port: Option<String>,
+    /// The spin-up ramp [s] from the slowest speed to ground idle (`rotors.thrust_min` a
+    /// rotor) after every motor spins, before take-off (serial link only); 0: none. Default 3.
+    pub ramp_s: f64,
 }
 
 impl VtolConfig {
@@ -77,6 +83,7 @@ impl VtolConfig {
             acc: AxisCalibration::default(),
             mag: AxisCalibration::default(),
             aux_port: None,
+            ramp_s: DEFAULT_RAMP_S,
         }
     }
 
@@ -112,6 +119,7 @@ pub(super) struct VtolFile {
     #[serde(default)]
     mag: CalibrationFile,
     aux_port: Option<String>,
+    ramp_s: Option<f64>,
 }
 
 fn calibration(field: &str, f: CalibrationFile) -> Result<AxisCalibration, DescError> {
@@ -210,6 +218,25 @@ impl VtolFile {
                 ),
             ));
         }
+        if let Some(a) = &self.aux_port {
+            if device != "mkfl" || a.trim().is_empty() {
+                return Err(DescError::new(
+                    "vtol.aux_port",
+                    format!(
+                        "the second port of the ICRA-era mkfl 1.7 board: a port path or usb:SERIAL, with device = \"mkfl\" (got `{a}` for `{device}`)"
+                    ),
+                ));
+            }
+        }
+        let ramp_s = self.ramp_s.unwrap_or(d.ramp_s);
+        if !(ramp_s.is_finite() && (0.0..=MAX_RAMP_S).contains(&ramp_s)) {
+            return Err(DescError::new(
+                "vtol.ramp_s",
+                format!(
+                    "the spin-up ramp's duration, from 0 (none) to {MAX_RAMP_S} s (got {ramp_s})"
+                ),
+            ));
+        }
         Ok(VtolConfig {
             device,
             min_revision: self.min_revision,
@@ -224,6 +251,7 @@ impl VtolFile {
             acc: calibration("acc", self.acc)?,
             mag: calibration("mag", self.mag)?,
             aux_port: self.aux_port,
+            ramp_s,
         })
     }
 }

@@ -39,6 +39,7 @@ use super::{
 };
 use crate::estimation::{Health, UkfStats};
 use crate::vehicle::Vehicle;
+use serialport::TTYPort;
 use slots::{ImuMsg, IoSlots, Outbox};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -93,6 +94,8 @@ pub struct SerialLink {
     state_from_truth: bool,
     /// The arm bus's protocol (how its alerts are named).
     arm_protocol: crate::vehicle::ArmProtocol,
+    /// The spin-up ramp [s] that the start includes.
+    ramp_s: f64,
 }
 
 /// What arming says of a Protocol 1.0 arm.
@@ -100,6 +103,30 @@ pub fn no_watchdog_warning(arm_port: &str) -> String {
     format!(
         "{arm_port}: the arm's servos (Dynamixel Protocol 1.0) have no bus watchdog: a servo that stops hearing the station keeps turning; the station sends speed 0 then torque off on every way out, but keep the servos' power on a kill switch"
     )
+}
+
+/// Connects the tk3 host on the opened main port; the ICRA-era board's second port
+/// (`[vtol] aux_port`, a path or `usb:SERIAL`) is opened and checked as the main one is.
+pub fn connect_vtol(
+    vehicle: &Vehicle,
+    main: TTYPort,
+    main_path: &str,
+    setup: Tk3Setup,
+) -> Result<Host<TTYPort>, SerialError> {
+    let aux = match vehicle.vtol.aux_port.as_deref() {
+        Some(name) => {
+            let path = port::resolve_port(name)?;
+            let p = port::open(&path, port::open_baud(setup.baud))?;
+            port::low_latency(&p, &path)?;
+            Some((p, path))
+        }
+        None => None,
+    };
+    let host = match aux {
+        Some((p, path)) => Host::connect_with_aux(main, main_path, Some((p, &path)), setup)?,
+        None => Host::connect_with_aux(main, main_path, None, setup)?,
+    };
+    Ok(host)
 }
 
 /// How long opening waits for the truth side channel's first frame.
@@ -138,6 +165,15 @@ impl SerialLink {
         let mut warnings = Vec::new();
         let vtol_path = port::resolve_port(vtol_port)?;
         let setup = Tk3Setup::from_vehicle(vehicle, COMMAND_HZ);
+        if mocap.is_some() && setup.device.info().gyro_scale.is_none() {
+            return Err(SerialError::Refused {
+                port: vtol_port.to_string(),
+                reason: format!(
+                    "the `{}` board has no IMU, and --state mocap fuses the board's IMU with the motion capture in the station's UKF; fix: a board with an IMU (mkfl, flymu, chimera) in [vtol] device",
+                    setup.device
+                ),
+            });
+        }
         let vtol = port::open(&vtol_path, port::open_baud(setup.baud))?;
         port::low_latency(&vtol, &vtol_path)?;
         if mocap.is_none() && truth.is_none() {
@@ -146,7 +182,7 @@ impl SerialLink {
                 reason: "--state sim over serial flies the HIL's stand-in pose: give its side channel with --truth ADDR (a real board streams no pose: use --state mocap)".into(),
             });
         }
-        let host = Host::connect(vtol, &vtol_path, setup)?;
+        let host = connect_vtol(vehicle, vtol, &vtol_path, setup)?;
         let n = vehicle.link_count().min(MAX_LINKS);
         let arm_path = port::resolve_port(arm_port)?;
         port::check_latency(
@@ -303,6 +339,7 @@ impl SerialLink {
             truth_frame: None,
             state_from_truth: false,
             arm_protocol: vehicle.arm_bus.protocol,
+            ramp_s: vehicle.vtol.ramp_s,
         }
     }
 
@@ -327,15 +364,17 @@ impl SerialLink {
 
     /// Starts the motors (tk3's start step, on the VTOL thread): `g<id>` to each, re-sent every
     /// 100 ms to a motor not yet starting, until every motor spins and the IMU, magnetometer
-    /// and motor streams reach 80 % of their rates, within 30 s. On failure every motor is sent
-    /// `x` and the reason is returned. Blocks (not for the real-time loop).
+    /// and motor streams reach 80 % of their rates, within 30 s; then the spin-up ramp to ground
+    /// idle over `[vtol] ramp_s`, so that the flight's t = 0 is after it. On failure every motor
+    /// is sent `x` and the reason is returned. Blocks (not for the real-time loop).
     pub fn start_motors(&mut self) -> Result<(), String> {
         match self.outbox.lock() {
             Ok(mut o) => o.start_seq += 1,
             Err(_) => return Err("the VTOL thread is gone".into()),
         }
         let t0 = Instant::now();
-        let limit = Duration::from_secs_f64(super::tk3::connect::START_TIMEOUT_S + 2.0);
+        let limit =
+            Duration::from_secs_f64(super::tk3::connect::START_TIMEOUT_S + 2.0 + self.ramp_s);
         let mut seen_starting = false;
         while t0.elapsed() < limit {
             std::thread::sleep(Duration::from_millis(5));
@@ -344,7 +383,7 @@ impl SerialLink {
                 Err(_) => return Err("the VTOL thread is gone".into()),
             };
             match state {
-                MotorsState::Starting => seen_starting = true,
+                MotorsState::Starting | MotorsState::Ramping => seen_starting = true,
                 MotorsState::Running => return Ok(()),
                 MotorsState::Failed(f)
                     if seen_starting || t0.elapsed() > Duration::from_millis(200) =>
@@ -505,6 +544,40 @@ impl Link for SerialLink {
             },
             lost: self.cache.vtol_lost,
         }
+    }
+
+    fn vtol_alarm(&self) -> Option<crate::link::VtolAlarm> {
+        self.cache.vtol_alarm
+    }
+
+    fn link_counts(&self) -> Option<crate::link::LinkCounts> {
+        let v = &self.cache.vtol;
+        let (f, c) = (v.frames, v.counts);
+        let mut streams = [crate::link::StreamCounts::default(); 4];
+        for (k, s) in streams.iter_mut().enumerate() {
+            *s = crate::link::StreamCounts {
+                requested_hz: v.rates[k].requested,
+                measured_hz: v.rates[k].measured,
+                lost: c.lost[k],
+            };
+        }
+        Some(crate::link::LinkCounts {
+            device: v.device.name(),
+            revision: v.revision,
+            arm_protocol: self.arm_protocol.as_str(),
+            streams,
+            duplicates: c.duplicate,
+            dropped: crate::link::DropCounts {
+                unknown_type: c.unknown_type,
+                wrong_length: c.wrong_length,
+                implausible: c.implausible,
+                unexpected: c.unexpected,
+                aborted: f.aborted,
+                restarted: f.restarted,
+                overlong: f.overlong,
+                outside_bytes: f.outside,
+            },
+        })
     }
 
     fn arm_health(&self) -> LinkHealth {

@@ -128,8 +128,18 @@ pub fn check_latency(
 #[derive(Debug, Clone, PartialEq)]
 pub struct PortInfo {
     pub path: String,
-    /// USB vendor and product ids, serial number, maker and product, for a USB adapter.
-    pub usb: Option<(u16, u16, Option<String>, Option<String>, Option<String>)>,
+    /// A USB adapter's ids and names.
+    pub usb: Option<UsbIds>,
+}
+
+/// A USB serial adapter's vendor and product ids, serial number, maker and product.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UsbIds {
+    pub vid: u16,
+    pub pid: u16,
+    pub serial: Option<String>,
+    pub maker: Option<String>,
+    pub product: Option<String>,
 }
 
 /// The serial ports of this machine. Without libudev, serialport scans sysfs, and it panics
@@ -145,9 +155,13 @@ pub fn list_ports() -> Result<Vec<PortInfo>, String> {
         .map(|p| PortInfo {
             path: p.port_name,
             usb: match p.port_type {
-                serialport::SerialPortType::UsbPort(u) => {
-                    Some((u.vid, u.pid, u.serial_number, u.manufacturer, u.product))
-                }
+                serialport::SerialPortType::UsbPort(u) => Some(UsbIds {
+                    vid: u.vid,
+                    pid: u.pid,
+                    serial: u.serial_number,
+                    maker: u.manufacturer,
+                    product: u.product,
+                }),
                 _ => None,
             },
         })
@@ -175,7 +189,7 @@ pub fn resolve_port(name: &str) -> Result<String, SerialError> {
         .find(|p| {
             p.usb
                 .as_ref()
-                .is_some_and(|u| u.2.as_deref() == Some(serial))
+                .is_some_and(|u| u.serial.as_deref() == Some(serial))
         })
         .map(|p| p.path)
         .ok_or_else(|| SerialError::Open {

@@ -35,6 +35,8 @@ pub(super) struct IoSlots {
     pub arm_alerts: [u8; MAX_LINKS],
     /// Arm round-trip time of the last cycle [s].
     pub arm_rtt: f64,
+    /// What the board's monitors raise ([`crate::link::tk3::monitor`]).
+    pub vtol_alarm: Option<crate::link::VtolAlarm>,
 }
 
 impl Default for IoSlots {
@@ -55,6 +57,7 @@ impl Default for IoSlots {
             arm_poll: None,
             arm_alerts: [0; MAX_LINKS],
             arm_rtt: 0.0,
+            vtol_alarm: None,
         }
     }
 }

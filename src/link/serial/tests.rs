@@ -10,9 +10,12 @@ use super::vtol_io::VtolIo;
 use super::*;
 use crate::hil::tk3_board::{BoardFaults, BoardIdentity, BoardSensors, Tk3Board};
 use crate::link::dxl::{self, inst, reg};
-use crate::link::tk3::codec::{parse_host, Deframer, Framed, HostMsg, Message, Stream};
+use crate::link::tk3::codec::{
+    parse_host, velocity_word, Deframer, Framed, HostMsg, Message, Stream, SLOWEST_HZ,
+};
 use crate::link::tk3::connect::{ConnectError, Host, MotorsState, StartFailure, Tk3Setup};
 use crate::link::tk3::device::{Device, IdentError, Identified};
+use crate::link::tk3::inbound::Reading;
 use crate::link::{
     ActuatorCommand, BaseState, Link, LinkMeasurement, Plant, StateSource, MAX_LINKS,
 };
@@ -404,13 +407,126 @@ fn connect_refuses_what_is_not_the_files_board() {
     );
 }
 
+/// The ICRA-era board (`mkfl1.7`) on its two in-memory ports, sharing one HIL board: the main
+/// port's responder and the second port's, each draining its own port's output.
+fn icra_ports(acc: [f64; 3]) -> (MemPort<Responder>, MemPort<Responder>, Arc<Mutex<Tk3Board>>) {
+    let board = Arc::new(Mutex::new(Tk3Board::new(
+        BoardIdentity::from_name("mkfl1.7").unwrap(),
+        4,
+        BoardFaults {
+            imu_rate_factor: 1.0,
+            ..Default::default()
+        },
+    )));
+    let t0 = std::time::Instant::now();
+    let port = |aux: bool| {
+        let board = board.clone();
+        MemPort::new(Box::new(move |b: &[u8], out: &mut VecDeque<u8>| {
+            let now = t0.elapsed().as_secs_f64();
+            let mut board = board.lock().unwrap();
+            if aux {
+                board.receive_aux(b, now);
+            } else {
+                board.receive(b, now);
+            }
+            board.update(now);
+            let mut s = BoardSensors {
+                acc,
+                battery_v: 15.5,
+                ..Default::default()
+            };
+            for k in 0..4 {
+                s.rotor_hz[k] = board.rotor_target_hz(k, now);
+            }
+            board.stream(now, &s);
+            if aux {
+                out.extend(board.out.aux.drain(..));
+            } else {
+                out.extend(board.out.main.drain(..));
+            }
+        }) as Responder)
+    };
+    (port(false), port(true), board)
+}
+
+/// The ICRA-era board connects as LAAS's 2016 host connected it (Release 1.5): `?` on each
+/// port, the motor and battery periods on the second port and the IMU's on the main one (the
+/// board refuses either on the wrong port, so no refusal means each went where it belongs),
+/// the gravity check on the main port's IMU; then every motor's `M` and the battery arrive
+/// through the second port, and `w` goes out on the main one. Without the second port the
+/// connection is refused, naming the fix.
+#[test]
+fn the_icra_board_connects_on_two_ports() {
+    let v = Vehicle::from_toml(&PAPER.replace("imu_hz = 1000.0", "imu_hz = 200.0").replace(
+        "device = \"mkfl\"",
+        "device = \"mkfl\"\naux_port = \"/dev/ttyUSB1\"",
+    ))
+    .unwrap();
+    let setup = Tk3Setup::from_vehicle(&v, 500.0);
+    assert!(setup.icra && (setup.min_revision - 1.7).abs() < 1e-12);
+    let (main, aux, board) = icra_ports([0.0, 0.0, -9.81]);
+    let mut h = Host::connect_with_aux(main, "mem", Some((aux, "mem-aux")), setup.clone())
+        .expect("the ICRA board connects");
+    assert_eq!(h.identified.device, Device::Mkfl);
+    assert!((h.identified.revision - 1.7).abs() < 1e-9);
+    assert_eq!(
+        board.lock().unwrap().counts.refused,
+        0,
+        "a message on the wrong port"
+    );
+    let (mut motors, mut battery, mut imu) = ([0u32; 4], 0u32, 0u32);
+    let t0 = std::time::Instant::now();
+    while t0.elapsed().as_secs_f64() < 0.5 {
+        h.poll(|r, _, _| match r {
+            Reading::Motor { index } => motors[*index] += 1,
+            Reading::Battery { .. } => battery += 1,
+            Reading::Imu { .. } => imu += 1,
+            _ => {}
+        })
+        .unwrap();
+        std::thread::sleep(std::time::Duration::from_micros(500));
+    }
+    assert!(motors.iter().all(|&n| n >= 10), "M per motor: {motors:?}");
+    // The battery at 1 Hz: its first `B` answers the period at once, during the connection.
+    assert!(
+        (battery >= 1 || h.inbound.battery_volts.is_some()) && imu >= 20,
+        "B {battery}, I {imu}"
+    );
+    // What each port carried: the periods split, `?` on both.
+    let aux_sent = host_messages(&h.aux.as_ref().unwrap().port.written);
+    let main_sent = host_messages(&h.port.written);
+    let types = |v: &[Vec<u8>]| v.iter().map(|m| m[0]).collect::<Vec<u8>>();
+    assert_eq!(types(&aux_sent), b"?bm");
+    assert!(
+        types(&main_sent).starts_with(b"?ic"),
+        "{:?}",
+        types(&main_sent)
+    );
+    h.velocity(&[60.0; 4]);
+    assert_eq!(host_messages(&h.port.written).last().unwrap()[0], b'w');
+    assert_eq!(
+        host_messages(&h.aux.as_ref().unwrap().port.written).len(),
+        3
+    );
+    // No second port: refused before any byte.
+    let (main, _, _) = icra_ports([0.0, 0.0, -9.81]);
+    let e = Host::connect_with_aux(main, "mem", None, setup).err();
+    assert!(matches!(e, Some(ConnectError::NoAuxPort { .. })), "{e:?}");
+    assert!(e.unwrap().to_string().contains("aux_port"));
+}
+
 /// The start, the servo and the stop over the HIL's board: `g<id>` to each motor until all
 /// spin with the streams at rate; then one `w` word per motor in Hz, signed by the file's
 /// reversed list; a non-finite command holds the last words; the disarm sends the slowest
 /// word in all 8 slots, then `x`, and waits until nothing spins.
 #[test]
 fn start_servo_and_stop_as_laas_does() {
-    let v = paper_slow_imu();
+    let v = Vehicle::from_toml(
+        &PAPER
+            .replace("imu_hz = 1000.0", "imu_hz = 200.0")
+            .replace("ramp_s = 3.0", "ramp_s = 0.5"),
+    )
+    .unwrap();
     let h = connected(
         &v,
         board_port("mkfl", None, BoardFaults::default(), [0.0, 0.0, -9.81]),
@@ -423,15 +539,6 @@ fn start_servo_and_stop_as_laas_does() {
     let mut io = VtolIo::new(h, None);
     io.host.port.written.clear();
     outbox.lock().unwrap().start_seq += 1;
-    assert!(turn_until(&mut io, &slots, &outbox, 10.0, |s| s.vtol.state
-        == MotorsState::Running));
-    let m = host_messages(&std::mem::take(&mut io.host.port.written));
-    for id in 1..=4u8 {
-        assert!(m.iter().any(|x| x[..] == [b'g', id]), "g{id} sent");
-    }
-    let hz = std::f64::consts::TAU * 60.0;
-    post(&outbox, armed(&[hz; 4], &[]));
-    io.poll(&slots, &outbox).unwrap();
     let words = |written: &[u8]| -> Vec<Vec<i16>> {
         host_messages(written)
             .iter()
@@ -441,6 +548,44 @@ fn start_servo_and_stop_as_laas_does() {
             })
             .collect()
     };
+    // Every motor spins first (no `w` yet), then the spin-up ramp.
+    assert!(turn_until(&mut io, &slots, &outbox, 10.0, |s| s.vtol.state
+        == MotorsState::Ramping));
+    let ramp_began = std::time::Instant::now();
+    let started = std::mem::take(&mut io.host.port.written);
+    let m = host_messages(&started);
+    for id in 1..=4u8 {
+        assert!(m.iter().any(|x| x[..] == [b'g', id]), "g{id} sent");
+    }
+    // The ramp's first `w`, at the slowest speed, goes out as the last motor spins.
+    let first = words(&started);
+    assert_eq!(first.len(), 1, "{first:?}");
+    assert_eq!(first[0][0], velocity_word(SLOWEST_HZ));
+    assert!(turn_until(&mut io, &slots, &outbox, 5.0, |s| s.vtol.state
+        == MotorsState::Running));
+    // The ramp takes its `ramp_s` (a stall only lengthens it) ...
+    assert!(ramp_began.elapsed().as_secs_f64() >= 0.45);
+    // ... from the slowest speed to ground idle (0.2 N a rotor), never slowing, each rotor in
+    // its own direction.
+    let ramp = words(&std::mem::take(&mut io.host.port.written));
+    assert!(ramp.len() >= 2, "{} ramp frames", ramp.len());
+    let speed = |w: i16| 5e5 / f64::from(w).abs();
+    let idle = io.host.setup.ramp_hz(f64::INFINITY);
+    let idle_expected = v.rotors.speed_for_thrust(0.2) / std::f64::consts::TAU;
+    assert!(
+        (idle - idle_expected).abs() < 1e-9 && idle > SLOWEST_HZ + 1.0,
+        "idle {idle} Hz"
+    );
+    assert!(speed(ramp[0][0]) < SLOWEST_HZ + 0.3 * (idle - SLOWEST_HZ));
+    assert_eq!(ramp.last().unwrap()[0], velocity_word(idle));
+    for pair in ramp.windows(2) {
+        assert!(speed(pair[1][0]) >= speed(pair[0][0]) - 1e-9);
+        assert_eq!(pair[1][0].signum(), 1);
+        assert_eq!(pair[1][1].signum(), -1);
+    }
+    let hz = std::f64::consts::TAU * 60.0;
+    post(&outbox, armed(&[hz; 4], &[]));
+    io.poll(&slots, &outbox).unwrap();
     assert_eq!(
         words(&io.host.port.written),
         vec![vec![8333, -8333, 8333, -8333]]
@@ -1026,4 +1171,36 @@ fn an_ftdi_latency_timer_above_1_ms_is_refused_on_either_bus() {
     assert!(matches!(e, SerialError::Refused { .. }));
     assert!(port::check_latency("/dev/ttyUSB3", Some(1), "the arm bus", "x").is_ok());
     assert!(port::check_latency("/dev/pts/4", None, "the VTOL line", "500 Hz").is_ok());
+}
+
+/// A board with no IMU (`teensy`) cannot feed the station's UKF: the motion-capture chain is
+/// refused before any port is opened, naming the reason and the fix.
+#[test]
+fn a_board_without_an_imu_cannot_fly_the_mocap_chain() {
+    let v = Vehicle::from_toml(&PAPER.replace("device = \"mkfl\"", "device = \"teensy\"")).unwrap();
+    let mocap = crate::link::natnet::ReceiverConfig {
+        local: "127.0.0.1:0".parse().unwrap(),
+        multicast: None,
+        server: Some("127.0.0.1:1510".parse().unwrap()),
+        body: crate::link::natnet::BodySelector::Id(1),
+        axes: crate::link::natnet::Axes::YUp,
+        default_latency: 0.0,
+        plausibility: crate::link::natnet::Plausibility::default(),
+    };
+    let e = SerialLink::open_with_state(
+        &v,
+        "/nonexistent-vtol",
+        "/nonexistent-arm",
+        &[],
+        Some(mocap),
+        None,
+    )
+    .err()
+    .expect("refused");
+    let text = e.to_string();
+    assert!(matches!(e, SerialError::Refused { .. }), "{text}");
+    assert!(
+        text.contains("has no IMU") && text.contains("fix:"),
+        "{text}"
+    );
 }

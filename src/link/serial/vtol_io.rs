@@ -7,6 +7,8 @@ use super::slots::{ImuMsg, IoSlots, Outbox};
 use crate::link::tk3::codec::Message;
 use crate::link::tk3::connect::{Host, MotorsState, StartProgress, STOP_TIMEOUT_S};
 use crate::link::tk3::inbound::Reading;
+use crate::link::tk3::monitor::VtolMonitor;
+use crate::link::VtolAlarm;
 use crate::link::MAX_ROTORS;
 use std::f64::consts::TAU;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -33,6 +35,12 @@ pub(super) struct VtolIo<P: Port> {
     nonfinite: u64,
     /// IMU samples for the station's estimator, with motion capture.
     imu_tx: Option<crossbeam_channel::Sender<ImuMsg>>,
+    /// The watch on the streams and the motors, and whether a motor alarm's `x` went out.
+    monitor: VtolMonitor,
+    motor_alarm_stopped: bool,
+    /// When the spin-up ramp began, and its `w` was last sent [s].
+    ramp_since: f64,
+    last_ramp_w: f64,
 }
 
 impl<P: Port> VtolIo<P> {
@@ -49,6 +57,10 @@ impl<P: Port> VtolIo<P> {
             hold: [0.0; MAX_ROTORS],
             nonfinite: 0,
             imu_tx,
+            monitor: VtolMonitor::default(),
+            motor_alarm_stopped: false,
+            ramp_since: 0.0,
+            last_ramp_w: f64::NEG_INFINITY,
         }
     }
 
@@ -64,8 +76,33 @@ impl<P: Port> VtolIo<P> {
     pub fn motors_engaged(&self) -> bool {
         matches!(
             self.state,
-            MotorsState::Starting | MotorsState::Running | MotorsState::Stopping
+            MotorsState::Starting
+                | MotorsState::Ramping
+                | MotorsState::Running
+                | MotorsState::Stopping
         ) || self.host.any_spinning()
+    }
+
+    /// One step of the spin-up ramp (CONVENTIONS §6.1's start, then `[vtol] ramp_s` from the
+    /// slowest speed to ground idle): `w` at the command rate, then `Running` at idle.
+    fn ramp_step(&mut self) {
+        let now = self.host.now();
+        let elapsed = now - self.ramp_since;
+        let setup = &self.host.setup;
+        let done = elapsed >= setup.ramp_s;
+        let period = 1.0 / setup.command_hz.max(1.0);
+        if !done && now - self.last_ramp_w < period {
+            return;
+        }
+        let hz = setup.ramp_hz(elapsed);
+        let r = setup.rotors.min(MAX_ROTORS);
+        self.hold = [hz; MAX_ROTORS];
+        let hold = self.hold;
+        self.host.velocity(&hold[..r]);
+        self.last_ramp_w = now;
+        if done {
+            self.state = MotorsState::Running;
+        }
     }
 
     /// The loop's newest command, as the current step takes it.
@@ -108,8 +145,8 @@ impl<P: Port> VtolIo<P> {
         } else if self.armed_seen {
             self.begin_stop();
         } else {
-            // Started, not yet armed: the slowest speed keeps the ESCs fed.
-            self.hold = [0.0; MAX_ROTORS];
+            // Started and ramped, not yet armed: ground idle keeps the ESCs fed.
+            self.hold = [self.host.setup.ramp_hz(f64::INFINITY); MAX_ROTORS];
             let hold = self.hold;
             self.host
                 .velocity(&hold[..self.host.setup.rotors.min(MAX_ROTORS)]);
@@ -173,9 +210,15 @@ impl<P: Port> VtolIo<P> {
         match self.state {
             MotorsState::Starting => match self.host.start_step() {
                 StartProgress::Running => {}
-                StartProgress::Done => self.state = MotorsState::Running,
+                StartProgress::Done => {
+                    self.ramp_since = self.host.now();
+                    self.last_ramp_w = f64::NEG_INFINITY;
+                    self.state = MotorsState::Ramping;
+                    self.ramp_step();
+                }
                 StartProgress::Failed(f) => self.state = MotorsState::Failed(f),
             },
+            MotorsState::Ramping => self.ramp_step(),
             MotorsState::Stopping => {
                 let now = self.host.now();
                 if !self.host.any_spinning() || now - self.stop_since > STOP_TIMEOUT_S {
@@ -188,9 +231,27 @@ impl<P: Port> VtolIo<P> {
             _ => {}
         }
         let status = self.host.status(self.state, self.nonfinite);
+        let alarm = self.monitor.update(&status, &ids, rotors, self.host.now());
+        // A motor in emergency, or stopped while the motors run: `x` at once (the flight cuts
+        // too). While starting, the start decides (it waits out an earlier emergency).
+        let motor_alarm = matches!(
+            alarm,
+            Some(VtolAlarm::MotorEmergency { .. } | VtolAlarm::MotorStopped { .. })
+        );
+        if motor_alarm && !self.motor_alarm_stopped {
+            match self.state {
+                MotorsState::Ramping | MotorsState::Running => self.begin_stop(),
+                MotorsState::Idle | MotorsState::Failed(_) => self.host.send(&Message::stop(None)),
+                MotorsState::Starting | MotorsState::Stopping => {}
+            }
+            self.motor_alarm_stopped = self.state != MotorsState::Starting;
+        } else if !motor_alarm {
+            self.motor_alarm_stopped = false;
+        }
         let seen_battery = self.host.inbound.battery_volts;
         if let Ok(mut s) = slots.lock() {
             s.vtol = status;
+            s.vtol_alarm = alarm;
             s.vtol_poll = Some(Instant::now());
             if rx_at.is_some() {
                 s.vtol_rx = rx_at;

@@ -785,7 +785,9 @@ impl Message {
 mod tests {
     use super::*;
 
-    fn deframe_all(bytes: &[u8]) -> (Vec<Vec<u8>>, Vec<(TextKind, Vec<u8>)>, FrameCounters) {
+    type Deframed = (Vec<Vec<u8>>, Vec<(TextKind, Vec<u8>)>, FrameCounters);
+
+    fn deframe_all(bytes: &[u8]) -> Deframed {
         let mut d = Deframer::new();
         let (mut m, mut t) = (Vec::new(), Vec::new());
         for &b in bytes {
@@ -874,7 +876,7 @@ mod tests {
         );
         assert_eq!(parse_host(b"?x"), Err(DropCause::WrongLength));
         assert_eq!(parse_host(&[b'g', 3]), Ok(HostMsg::Start(Some(3))));
-        assert_eq!(parse_host(&[b'x']), Ok(HostMsg::Stop(None)));
+        assert_eq!(parse_host(b"x"), Ok(HostMsg::Stop(None)));
         assert_eq!(parse_host(&[b'w', 1, 2, 3]), Err(DropCause::WrongLength));
         assert_eq!(
             parse_host(&[b'i', 0, 0, 3, 0xe8]),

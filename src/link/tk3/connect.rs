@@ -11,7 +11,7 @@ use super::codec::{
 };
 use super::device::{identify, Device, IdentError, Identified};
 use super::inbound::{Calibration, Inbound, InboundConfig, Reading};
-use crate::link::serial::port::Port;
+use crate::link::serial::port::{Port, PortGone};
 use crate::vehicle::{AxisCalibration, Vehicle, GRAVITY};
 use std::time::{Duration, Instant};
 
@@ -53,6 +53,10 @@ pub struct Tk3Setup {
     pub baud: u32,
     /// The `w` rate [Hz] (the loop's VTOL rate).
     pub command_hz: f64,
+    /// The spin-up ramp [s] (0: none) and the ground idle it ends at [Hz, every rotor]:
+    /// `rotors.thrust_min` a rotor.
+    pub ramp_s: f64,
+    pub idle_hz: f64,
     pub gyro: Calibration,
     pub acc: Calibration,
     pub mag: Calibration,
@@ -78,7 +82,12 @@ impl Tk3Setup {
         }
         Self {
             device,
-            min_revision: t.min_revision.unwrap_or(device.info().min_revision),
+            // The two-port board is the ICRA-era 1.7, which the 2016 host accepted.
+            min_revision: t.min_revision.unwrap_or(if t.aux_port.is_some() {
+                super::device::ICRA_MKFL_REVISION
+            } else {
+                device.info().min_revision
+            }),
             icra: t.aux_port.is_some(),
             rotors,
             ids,
@@ -86,10 +95,24 @@ impl Tk3Setup {
             rates: [t.imu_hz, t.mag_hz, t.motor_hz, t.battery_hz],
             baud: t.baud,
             command_hz,
+            ramp_s: t.ramp_s,
+            idle_hz: v.rotors.speed_for_thrust(v.rotors.thrust_min) / std::f64::consts::TAU,
             gyro: cal(&t.gyro),
             acc: cal(&t.acc),
             mag: cal(&t.mag),
         }
+    }
+
+    /// The spin-up ramp's speed [Hz] `elapsed` seconds into it: linear from the slowest speed
+    /// tk3 can command to ground idle over `ramp_s`, then idle. (Never below the slowest: the
+    /// board's own floor.)
+    pub fn ramp_hz(&self, elapsed: f64) -> f64 {
+        let idle = self.idle_hz.max(super::codec::SLOWEST_HZ);
+        if !(self.ramp_s > 0.0) || elapsed >= self.ramp_s {
+            return idle;
+        }
+        let a = (elapsed / self.ramp_s).clamp(0.0, 1.0);
+        super::codec::SLOWEST_HZ + a * (idle - super::codec::SLOWEST_HZ)
     }
 
     /// The largest motor id: the number of words in `w`.
@@ -132,6 +155,8 @@ pub enum ConnectError {
         available: f64,
         baud: u32,
     },
+    #[error("{port}: the ICRA-era board (mkfl1.7) streams its motors and battery on a second port, and none was given; fix: name it in the vehicle file's [vtol] aux_port, or with --vtol-aux PATH")]
+    NoAuxPort { port: String },
     #[error("{port}: {reason}")]
     Io { port: String, reason: String },
 }
@@ -272,13 +297,34 @@ struct Starting {
     last_g: [f64; MAX_MOTORS],
 }
 
-/// The station's tk3 host on one port.
+/// The ICRA-era board's second port (its motors and battery), with its own framing.
+pub struct AuxPort<P: Port> {
+    pub port: P,
+    pub port_name: String,
+    pub deframer: Deframer,
+    buf: [u8; 512],
+}
+
+impl<P: Port> AuxPort<P> {
+    pub fn new(port: P, port_name: &str) -> Self {
+        Self {
+            port,
+            port_name: port_name.into(),
+            deframer: Deframer::new(),
+            buf: [0; 512],
+        }
+    }
+}
+
+/// The station's tk3 host on one port (two for the ICRA-era board).
 pub struct Host<P: Port> {
     pub port: P,
     pub port_name: String,
     pub setup: Tk3Setup,
     pub identified: Identified,
     pub deframer: Deframer,
+    /// The ICRA-era board's second port: `?`, `b` and `m` go there, `M` and `B` come from it.
+    pub aux: Option<AuxPort<P>>,
     pub inbound: Inbound,
     epoch: Instant,
     buf: [u8; 512],
@@ -297,35 +343,65 @@ impl<P: Port> Host<P> {
     /// messages, the device matched against the table and `setup`, the periods sent (`b`, `m`,
     /// `i`, `c`), then the gravity check on the ground.
     pub fn connect(port: P, port_name: &str, setup: Tk3Setup) -> Result<Self, ConnectError> {
+        Self::connect_with_aux(port, port_name, None, setup)
+    }
+
+    /// As [`Host::connect`], with the ICRA-era board's second port when `setup.icra`: each port
+    /// identified as LAAS's 2016 host did (Release 1.5, `mk_connect`), the motor and battery
+    /// periods sent to the second port and the IMU's to the main one (`mk_set_sensor_rate`).
+    pub fn connect_with_aux(
+        port: P,
+        port_name: &str,
+        aux: Option<(P, &str)>,
+        setup: Tk3Setup,
+    ) -> Result<Self, ConnectError> {
         line_budget(port_name, &setup)?;
+        if setup.icra && aux.is_none() {
+            return Err(ConnectError::NoAuxPort {
+                port: port_name.into(),
+            });
+        }
         let identified = Identified {
             device: setup.device,
             revision: 0.0,
         };
         let mut h = Self::assume(port, port_name, setup, identified);
         h.port.clear_input();
-        h.identified = h.handshake()?;
-        let board = h.identified.device;
-        if board != h.setup.device {
-            return Err(ConnectError::OtherDevice {
-                port: h.port_name.clone(),
-                board,
-                file: h.setup.device,
-            });
-        }
-        if h.identified.revision < h.setup.min_revision {
-            return Err(ConnectError::Device {
-                port: h.port_name.clone(),
-                error: IdentError::TooOld {
-                    device: board,
-                    revision: h.identified.revision,
-                    min: h.setup.min_revision,
-                },
-            });
+        h.identified = h.handshake(false)?;
+        h.check_identified(h.identified, &h.port_name)?;
+        if let Some((p, name)) = aux.filter(|_| h.setup.icra) {
+            h.aux = Some(AuxPort::new(p, name));
+            if let Some(a) = h.aux.as_mut() {
+                a.port.clear_input();
+            }
+            let second = h.handshake(true)?;
+            h.check_identified(second, name)?;
         }
         h.send_periods();
         h.gravity_check()?;
         Ok(h)
+    }
+
+    /// The device the board named against the file's, and its revision against the minimum.
+    fn check_identified(&self, id: Identified, port: &str) -> Result<(), ConnectError> {
+        if id.device != self.setup.device {
+            return Err(ConnectError::OtherDevice {
+                port: port.into(),
+                board: id.device,
+                file: self.setup.device,
+            });
+        }
+        if id.revision < self.setup.min_revision {
+            return Err(ConnectError::Device {
+                port: port.into(),
+                error: IdentError::TooOld {
+                    device: id.device,
+                    revision: id.revision,
+                    min: self.setup.min_revision,
+                },
+            });
+        }
+        Ok(())
     }
 
     /// A host over a board already identified as `identified`, with no handshake (tests of
@@ -345,6 +421,7 @@ impl<P: Port> Host<P> {
             identified,
             setup,
             deframer: Deframer::new(),
+            aux: None,
             inbound,
             epoch: Instant::now(),
             buf: [0; 512],
@@ -382,26 +459,57 @@ impl<P: Port> Host<P> {
         }
     }
 
-    fn handshake(&mut self) -> Result<Identified, ConnectError> {
+    /// Writes one message on the ICRA-era board's second port (on the main one without it).
+    pub fn send_aux(&mut self, m: &Message) {
+        let n = m.frame(&mut self.wire);
+        let ok = match self.aux.as_mut() {
+            Some(a) => a.port.write_all(&self.wire[..n]).is_ok(),
+            None => self.port.write_all(&self.wire[..n]).is_ok(),
+        };
+        if !ok {
+            self.write_errors += 1;
+        }
+    }
+
+    /// `?` on the main port, or on the second one (`aux`), until the board answers.
+    fn handshake(&mut self, aux: bool) -> Result<Identified, ConnectError> {
+        let icra = self.setup.icra;
         for _ in 0..IDENTIFY_TRIES {
-            self.send(&Message::identify());
+            if aux {
+                self.send_aux(&Message::identify());
+            } else {
+                self.send(&Message::identify());
+            }
             let asked = Instant::now();
             while asked.elapsed() < IDENTIFY_INTERVAL {
-                let n = match self.port.read(&mut self.buf) {
+                let (port, deframer, buf, name) = match self.aux.as_mut() {
+                    Some(a) if aux => (&mut a.port, &mut a.deframer, &mut a.buf, &a.port_name),
+                    _ => (
+                        &mut self.port,
+                        &mut self.deframer,
+                        &mut self.buf,
+                        &self.port_name,
+                    ),
+                };
+                let n = match port.read(buf) {
                     Ok(n) => n,
                     Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
-                    Err(e) => return Err(self.io_error(e)),
+                    Err(e) => {
+                        return Err(ConnectError::Io {
+                            port: name.clone(),
+                            reason: e.to_string(),
+                        })
+                    }
                 };
-                for k in 0..n {
-                    let b = self.buf[k];
+                for &b in &buf[..n] {
                     // Anything else is skipped: a board may still stream from an earlier
                     // connection.
-                    if let Some(Framed::Message(m)) = self.deframer.push(b) {
+                    if let Some(Framed::Message(m)) = deframer.push(b) {
                         if m[0] == b'?' {
                             let end = m.iter().position(|&c| c == 0).unwrap_or(m.len());
-                            return identify(&m[1..end], self.setup.icra).map_err(|error| {
+                            return identify(&m[1..end], icra).map_err(|error| {
                                 ConnectError::Device {
-                                    port: self.port_name.clone(),
+                                    port: name.clone(),
                                     error,
                                 }
                             });
@@ -419,27 +527,54 @@ impl<P: Port> Host<P> {
         })
     }
 
-    /// Sends the periods, as `mk_set_sensor_rate`: `b`, `m`, `i`, `c`.
+    /// Sends the periods, as `mk_set_sensor_rate`: `b`, `m`, `i`, `c`; the ICRA-era board's
+    /// `b` and `m` on its second port.
     pub fn send_periods(&mut self) {
         let p = |hz: f64| super::codec::period_us(hz);
         let r = self.setup.rates;
         for s in [Stream::Battery, Stream::Motor, Stream::Imu, Stream::Mag] {
-            self.send(&Message::period(s, p(r[s.index()])));
+            let m = Message::period(s, p(r[s.index()]));
+            if matches!(s, Stream::Battery | Stream::Motor) {
+                self.send_aux(&m);
+            } else {
+                self.send(&m);
+            }
         }
         self.inbound.set_rates(r);
     }
 
-    /// Reads what has arrived and hands each reading to `f`. `Err` when the port is gone.
-    pub fn poll(&mut self, mut f: impl FnMut(&Reading<'_>, &Inbound, f64)) -> Result<usize, ()> {
-        let n = match self.port.read(&mut self.buf) {
+    /// Reads what has arrived (on both ports of the ICRA-era board) and hands each reading to
+    /// `f`. `Err` when a port is gone.
+    pub fn poll(
+        &mut self,
+        mut f: impl FnMut(&Reading<'_>, &Inbound, f64),
+    ) -> Result<usize, PortGone> {
+        let mut total = self.absorb(false, &mut f)?;
+        if self.aux.is_some() {
+            total += self.absorb(true, &mut f)?;
+        }
+        self.inbound.check_rates(self.now());
+        Ok(total)
+    }
+
+    /// One read of the main port, or of the second one (`aux`), through its own framing.
+    fn absorb(
+        &mut self,
+        aux: bool,
+        f: &mut impl FnMut(&Reading<'_>, &Inbound, f64),
+    ) -> Result<usize, PortGone> {
+        let now = self.now();
+        let (port, deframer, buf) = match self.aux.as_mut() {
+            Some(a) if aux => (&mut a.port, &mut a.deframer, &mut a.buf),
+            _ => (&mut self.port, &mut self.deframer, &mut self.buf),
+        };
+        let n = match port.read(buf) {
             Ok(n) => n,
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
-            Err(_) => return Err(()),
+            Err(_) => return Err(PortGone),
         };
-        let now = self.now();
-        for k in 0..n {
-            let b = self.buf[k];
-            match self.deframer.push(b) {
+        for &b in &buf[..n] {
+            match deframer.push(b) {
                 Some(Framed::Message(m)) => {
                     if let Some(r) = self.inbound.receive(m, now) {
                         f(&r, &self.inbound, now);
@@ -459,7 +594,6 @@ impl<P: Port> Host<P> {
                 None => {}
             }
         }
-        self.inbound.check_rates(now);
         Ok(n)
     }
 
@@ -632,7 +766,9 @@ pub enum MotorsState {
     #[default]
     Idle,
     Starting,
-    /// Started: `w` follows the loop's commands.
+    /// Every motor spins: the spin-up ramp to ground idle (`[vtol] ramp_s`).
+    Ramping,
+    /// Started and ramped: `w` follows the loop's commands (ground idle until it arms).
     Running,
     /// The slowest speed, `x`, and waiting until no motor spins.
     Stopping,

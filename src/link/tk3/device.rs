@@ -130,7 +130,7 @@ pub struct Identified {
 pub enum IdentError {
     #[error("unsupported hardware device `{0}'")]
     Unknown(String),
-    #[error("{device} revision {revision} is too old: {min} or newer is required")]
+    #[error("{device} revision {revision} is too old: {min} or newer is required{}", if *device == Device::Mkfl && (*revision - 1.7).abs() < 1e-9 { " (an ICRA-era mkfl 1.7 is taken on its two ports: name the second one with [vtol] aux_port or --vtol-aux)" } else { "" })]
     TooOld {
         device: Device,
         revision: f64,

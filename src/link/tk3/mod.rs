@@ -5,7 +5,8 @@
 //!   types at their lengths, the velocity word;
 //! - [`device`]: the boards (`rc_devices`): matching a `?` reply, minimum revisions, IMU scales;
 //! - [`sync`]: time from sequence numbers (`mk_get_ts`) and measured stream rates;
-//! - [`inbound`]: the host's message layer (`mk_comm_recv_msg`): scaled, stamped, counted.
+//! - [`inbound`]: the host's message layer (`mk_comm_recv_msg`): scaled, stamped, counted;
+//! - [`monitor`]: the watch on the streams' rates and the motors' flags, as the flight's.
 //!
 //! All of it is pure (time is passed in) and allocation-free; the station's I/O thread and the
 //! HIL's emulated board (`hil::tk3_board`) share it.
@@ -14,6 +15,7 @@ pub mod codec;
 pub mod connect;
 pub mod device;
 pub mod inbound;
+pub mod monitor;
 pub mod sync;
 
 #[cfg(test)]
