@@ -1102,6 +1102,56 @@ fn tk3_refusals_over_the_hil() {
     );
 }
 
+/// The board's IMU stream stops in flight (the HIL's board goes silent on `I` 6 s after every
+/// motor spins: 3 s of spin-up ramp, then about 3 s into the flight, airborne): the station's
+/// monitor names it within its 0.2 s and 10 silent periods, the flight lands on the state it
+/// still has (`imu-rate`, exit 4), and the record is complete, its summary saying the IMU
+/// measured 0 Hz at the end.
+#[test]
+fn the_imu_stopping_in_flight_lands_on_imu_rate() {
+    let _turn = turn();
+    let hil = Hil::start(&["--imu-stop-after-spin", "6"]);
+    let cal = calibrate(&hil);
+    let f = fly_recorded(&hil, &["--calibration", &cal], "imu-stop.rec");
+    assert_eq!(f.code, Some(4), "{} {}", f.out, f.err);
+    assert_eq!(f.reason(), "imu-rate", "{}", f.out);
+    let t_fail = num(&f.out, "t_s");
+    // 3 s after the ramp, the monitor's 0.2 s and 10 periods of 1 ms later, give or take the
+    // start's own reporting (the station sees "all spin" within a motor period, 10 ms).
+    assert!(
+        (3.0..3.6).contains(&t_fail),
+        "imu-rate at {t_fail} s: {}",
+        f.out
+    );
+    // Airborne when it fired, then the controlled landing, not a cut.
+    let i = f.row_at(t_fail);
+    let phase = |k: usize| f.rec.text("phase", k).unwrap_or("").to_string();
+    assert!(
+        !matches!(
+            phase(i - 1).as_str(),
+            "armed" | "spool-up" | "landed" | "disarmed"
+        ),
+        "before the failsafe: {}",
+        phase(i - 1)
+    );
+    let after: Vec<String> = (i..f.col("t").len()).map(phase).collect();
+    assert!(after.iter().any(|p| p == "emergency-land"), "{after:?}");
+    assert!(
+        !after.iter().any(|p| p == "cut"),
+        "cut after imu-rate: {after:?}"
+    );
+    // The record is whole, and its link object says what the IMU did.
+    assert!(f.rec.summary("link").is_some(), "{:?}", f.rec.summary);
+    let outcome = f.rec.summary("outcome").unwrap_or("");
+    assert!(outcome.starts_with("failsafe:imu-rate@"), "{outcome}");
+    let link = json_object(&f.out, "link");
+    let imu = json_object(&link, "imu");
+    assert!(
+        num(&imu, "requested_hz") == 1000.0 && num(&imu, "measured_hz") == 0.0,
+        "{imu}"
+    );
+}
+
 /// The ICRA-era board (`mkfl1.7`, two ports, as in the paper's 2016 flights): refused without
 /// its second port, naming the fix; with it (`--vtol-aux`), the motor test starts, checks and
 /// stops every motor, and a whole serial flight flies with no failsafe.

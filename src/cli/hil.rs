@@ -80,6 +80,11 @@ pub struct HilArgs {
     /// The IMU streams at F times the requested rate (0.7: too slow), for fault tests.
     #[arg(long, value_name = "F")]
     pub imu_rate_factor: Option<f64>,
+    /// The IMU stream stops T seconds (at most 7200) after every motor spins, for fault tests.
+    /// The station's spin-up ramp is the first `[vtol] ramp_s` of them (3 s in
+    /// `paper-2dof.toml`), so the flight's own time is T minus the ramp.
+    #[arg(long, value_name = "T")]
+    pub imu_stop_after_spin: Option<f64>,
 }
 
 pub fn run(args: HilArgs) -> Result<(), Fail> {
@@ -141,6 +146,7 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
         }
         options.board_faults.imu_rate_factor = f;
     }
+    options.board_faults.imu_stop_after_spin = at("imu-stop-after-spin", args.imu_stop_after_spin)?;
     let protocol = match &args.arm_protocol {
         None => vehicle.arm_bus.protocol,
         Some(p) => ArmProtocol::parse(p)

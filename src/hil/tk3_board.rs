@@ -67,6 +67,9 @@ pub struct BoardFaults {
     pub imu_rate_factor: f64,
     /// This motor (1-based) reports its speed with the wrong sign (wired backwards); 0: none.
     pub reversed_motor: usize,
+    /// The IMU stream stops this long [s] after every motor spins (the station's spin-up ramp
+    /// is the first `[vtol] ramp_s` of it); `None`: never.
+    pub imu_stop_after_spin: Option<f64>,
 }
 
 /// What the simulated vehicle's sensors read this instant, in the board's axes (F0 here).
@@ -148,6 +151,8 @@ pub struct Tk3Board {
     last_w: f64,
     /// Whether any `w` has come since the last watchdog fall-back.
     fresh_w: bool,
+    /// Since when every motor spins [s].
+    all_spinning_since: Option<f64>,
     pub out: BoardOutput,
     pub counts: BoardCounts,
     wire: [u8; MAX_WIRE],
@@ -169,6 +174,7 @@ impl Tk3Board {
             seq: [0; 4],
             last_w: f64::NEG_INFINITY,
             fresh_w: false,
+            all_spinning_since: None,
             out: BoardOutput {
                 main: Vec::with_capacity(4096),
                 aux: Vec::with_capacity(4096),
@@ -388,6 +394,23 @@ impl Tk3Board {
             self.fresh_w = false;
             self.text(TextKind::Warning, "no velocity command: slowest speed");
         }
+        let all = self.motors > 0
+            && self.esc[..self.motors]
+                .iter()
+                .all(|m| m.esc == Esc::Spinning);
+        self.all_spinning_since = match (all, self.all_spinning_since) {
+            (true, None) => Some(now),
+            (true, since) => since,
+            (false, _) => None,
+        };
+    }
+
+    /// Whether the IMU has stopped by [`BoardFaults::imu_stop_after_spin`].
+    fn imu_stopped(&self, now: f64) -> bool {
+        match (self.faults.imu_stop_after_spin, self.all_spinning_since) {
+            (Some(after), Some(since)) => now >= since + after,
+            _ => false,
+        }
     }
 
     /// What motor `k` (0-based) asks of the rotor [Hz, magnitude]: the open-loop spin-up
@@ -417,6 +440,9 @@ impl Tk3Board {
             let i = s.index();
             let p = self.period_us[i];
             if p == 0 {
+                continue;
+            }
+            if s == Stream::Imu && self.imu_stopped(now) {
                 continue;
             }
             let mut period = p as f64 * 1e-6;
