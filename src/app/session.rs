@@ -43,6 +43,8 @@ pub struct IdleHealth {
     pub arm: LinkHealth,
     pub battery: f64,
     pub have_state: bool,
+    /// A hardware link's board, streams and drops (`fly --json`'s `"link"`), live.
+    pub link: Option<pam_station::link::LinkCounts>,
 }
 
 /// The arming checks' latest verdict.
@@ -324,6 +326,7 @@ impl Session {
                         f64::NAN
                     },
                     have_state: link.latest(&mut base),
+                    link: link.link_counts(),
                 };
                 match station::readiness_cached(
                     setup,

@@ -1478,7 +1478,18 @@ fn the_hil_connects_on_its_truth_side_channel() {
         "{:?}",
         h.state().session.last_error
     );
+    // The board and its streams, live: the IMU reaches its 1 kHz (the 80 % that arming asks).
+    step_until(&mut h, Duration::from_secs(10), "the IMU at rate", |a| {
+        a.session.idle.link.is_some_and(|c| {
+            c.streams[0].requested_hz == 1000.0 && c.streams[0].measured_hz > 800.0
+        })
+    });
     h.run_steps(2);
+    h.get_by_label_contains("Board: mkfl 1.8, arm bus on Dynamixel Protocol 1.0");
+    h.get_by_label_contains("IMU: ");
+    h.get_by_label_contains("Hz of 1000 Hz requested");
+    h.get_by_label_contains("Magnetometer: off");
+    h.get_by_label_contains("Dropped: ");
     h.get_by_label("Disconnect").click();
     h.run_steps(2);
     drop(hil);

@@ -313,6 +313,45 @@ fn health_line(ui: &mut Ui, name: &str, h: &pam_station::link::LinkHealth, now: 
     ui.colored_label(color, text);
 }
 
+/// The board and its streams, as `fly --json`'s `"link"` has them: a stream under 80 % of its
+/// rate (what arming refuses) in the error colour.
+fn link_lines(ui: &mut Ui, c: &pam_station::link::LinkCounts) {
+    ui.label(format!(
+        "Board: {} {}, arm bus on Dynamixel Protocol {}",
+        c.device, c.revision, c.arm_protocol
+    ));
+    for (name, s) in ["IMU", "Magnetometer", "Motors", "Battery"]
+        .iter()
+        .zip(&c.streams)
+    {
+        if s.requested_hz <= 0.0 {
+            ui.weak(format!("{name}: off"));
+            continue;
+        }
+        let text = format!(
+            "{name}: {:.1} Hz of {:.0} Hz requested, {} lost",
+            s.measured_hz, s.requested_hz, s.lost
+        );
+        // The battery is never rate-checked (issue 27's table).
+        if *name != "Battery" && s.measured_hz < 0.8 * s.requested_hz {
+            ui.colored_label(ui.visuals().error_fg_color, text);
+        } else {
+            ui.label(text);
+        }
+    }
+    let d = &c.dropped;
+    let layer = d.unknown_type + d.wrong_length + d.implausible + d.unexpected;
+    let framing = d.aborted + d.restarted + d.overlong;
+    ui.label(format!(
+        "Dropped: {layer} messages, {framing} frames, {} bytes outside frames; {} duplicates",
+        d.outside_bytes, c.duplicates
+    ))
+    .on_hover_text(format!(
+        "unknown type {}, wrong length {}, implausible {}, unexpected {}; aborted {}, restarted {}, over-long {}",
+        d.unknown_type, d.wrong_length, d.implausible, d.unexpected, d.aborted, d.restarted, d.overlong
+    ));
+}
+
 pub fn vehicle_panel_ui(
     ui: &mut Ui,
     vp: &mut VehiclePanel,
@@ -506,6 +545,9 @@ pub fn vehicle_panel_ui(
         });
         if h.battery.is_finite() {
             ui.label(format!("Battery: {:.2} V", h.battery));
+        }
+        if let Some(c) = &h.link {
+            link_lines(ui, c);
         }
     } else {
         ui.label("Not connected.");
