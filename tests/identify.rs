@@ -6,11 +6,13 @@ mod common;
 use common::{bin, run, scratch_in, stderr};
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
-use pam_station::station::identify::{self, Calibrated, CalibrationOutcome, CalibrationSpec};
+use pam_station::station::identify::{
+    self, IdentificationEnd, IdentificationOutcome, IdentificationSpec,
+};
 use pam_station::station::{self, LinkChoice};
 use std::path::PathBuf;
 
-fn calibrate(model: ModelKind, seed: u64) -> CalibrationOutcome {
+fn calibrate(model: ModelKind, seed: u64) -> IdentificationOutcome {
     calibrate_on(model, seed, StatePath::Sim, None)
 }
 
@@ -19,10 +21,10 @@ fn calibrate_on(
     seed: u64,
     state: StatePath,
     record: Option<PathBuf>,
-) -> CalibrationOutcome {
+) -> IdentificationOutcome {
     let (vehicle, vsource) = station::load_vehicle(None).unwrap();
     let (gains, gsource) = station::load_gains(None, &vehicle, &vsource).unwrap();
-    let spec = CalibrationSpec {
+    let spec = IdentificationSpec {
         task: identify::excitation(&vehicle),
         vehicle,
         vehicle_source: vsource,
@@ -39,15 +41,15 @@ fn calibrate_on(
         joints: Vec::new(),
         record,
     };
-    match identify::calibrate(spec, |_| {}).expect("the calibration flies") {
-        Calibrated::Done(o) => *o,
-        Calibrated::Failsafe(why) => panic!("{why}"),
+    match identify::fly_identification(spec, |_| {}).expect("the calibration flies") {
+        IdentificationEnd::Done(o) => *o,
+        IdentificationEnd::Failsafe(why) => panic!("{why}"),
     }
 }
 
 /// Errors against the truth: total mass [relative], attachment offset [m] (worst component),
 /// link first moments [relative to their norm] (worst link).
-fn errors(o: &CalibrationOutcome) -> (f64, f64, f64) {
+fn errors(o: &IdentificationOutcome) -> (f64, f64, f64) {
     let p = &o.identification.properties;
     let t = o.truth.as_ref().expect("a simulated vehicle has a truth");
     let mass = (p.total_mass.value[0] - t.total_mass).abs() / t.total_mass;

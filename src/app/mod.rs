@@ -371,7 +371,7 @@ impl StationApp {
 
     /// The identification's calibration flight: the built-in excitation on the vehicle file's
     /// values (what is identified is the file's error), dynamic mode, recorded.
-    pub fn calibration_setup(&self) -> FlightSetup {
+    pub fn identification_setup(&self) -> FlightSetup {
         self.setup_of(
             ident::excitation(&self.vehicle),
             FeedForwardMode::Dynamic,
@@ -442,7 +442,7 @@ impl StationApp {
                 vehicle_file: self.vehicle_file.clone(),
                 vehicle_text: self.vehicle_text.clone(),
                 gains_file: format!("{} (as tuned at arming)", self.gains_file),
-                gains_text: Tuning::to_toml(&self.tuning.edit),
+                gains_text: Tuning::to_toml(&self.tuning.edit, &self.vehicle),
                 trajectory_file: tag.1.to_string(),
                 trajectory_text: task.to_toml(&self.vehicle),
                 without: String::new(),
@@ -542,7 +542,7 @@ impl StationApp {
             ));
             return;
         }
-        let setup = self.calibration_setup();
+        let setup = self.identification_setup();
         if let Err(e) = ident::check_feasible(&self.vehicle, &setup.task) {
             self.identify.message = Some((false, e.to_string()));
             return;
@@ -690,8 +690,8 @@ impl StationApp {
                     // The flight's health so far, not this tick's: a late tick shows until the
                     // flight ends.
                     let text = format!(
-                        "Loop 500 Hz · t {:.1} s · {} overruns · worst period error {:.0} µs · compute {:.0} µs",
-                        s.t, s.overruns, self.session.worst_period_error_us, s.compute_us
+                        "Loop {:.0} Hz · t {:.1} s · {} overruns · worst period error {:.0} µs · compute {:.0} µs",
+                        DEFAULT_RATES.0, s.t, s.overruns, self.session.worst_period_error_us, s.compute_us
                     );
                     if s.overruns > 0 {
                         ui.colored_label(egui::Color32::from_rgb(220, 140, 0), text);

@@ -939,9 +939,9 @@ fn calibration_record(app: &StationApp, name: &str) -> PathBuf {
     let gains_source = Source {
         name: app.gains_file.clone(),
         dir: None,
-        text: Tuning::to_toml(&app.tuning.edit),
+        text: Tuning::to_toml(&app.tuning.edit, &app.vehicle),
     };
-    let spec = ident::CalibrationSpec {
+    let spec = ident::IdentificationSpec {
         vehicle: app.vehicle.clone(),
         vehicle_source: app.vehicle_source(),
         gains: app.tuning.edit.clone(),
@@ -952,9 +952,9 @@ fn calibration_record(app: &StationApp, name: &str) -> PathBuf {
         task: ident::excitation(&app.vehicle),
         record: Some(rec.clone()),
     };
-    match ident::calibrate(spec, |_| {}).expect("the calibration flies") {
-        ident::Calibrated::Done(_) => rec,
-        ident::Calibrated::Failsafe(why) => panic!("{why}"),
+    match ident::fly_identification(spec, |_| {}).expect("the calibration flies") {
+        ident::IdentificationEnd::Done(_) => rec,
+        ident::IdentificationEnd::Failsafe(why) => panic!("{why}"),
     }
 }
 
@@ -1046,7 +1046,7 @@ fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
         .as_ref()
         .is_some_and(|(name, _)| name.contains("identified")));
     // The preview and the calibration keep the file's values.
-    assert_eq!(app.calibration_setup().vehicle, app.vehicle);
+    assert_eq!(app.identification_setup().vehicle, app.vehicle);
     h.get_by_label_contains("wrote ");
     // The idle arming checks pass on the identified values: their stability check's plant is
     // the vehicle as built (the model's offset added once, not onto the identified one).

@@ -200,41 +200,12 @@ impl Tuning {
         }
     }
 
-    /// The gains as a TOML gains file (the format `Gains::from_toml` reads).
-    pub fn to_toml(g: &Gains) -> String {
-        let arr = |a: &[f64]| {
-            a.iter()
-                .map(|v| format!("{v:?}"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
-        let mut s = String::from(
-            "# Controller gains (Table I), saved by pam-station's tuning panel.\n\n[vtol]\n",
-        );
-        s += &format!(
-            "k_p0_p = [{}]   # K^P_p0, eq. (3) [N/m]\n",
-            arr(&g.vtol.k_p0_p)
-        );
-        s += &format!(
-            "k_p0_d = [{}]   # K^D_p0, eq. (3) [N s/m]\n",
-            arr(&g.vtol.k_p0_d)
-        );
-        s += &format!(
-            "k_r0_p = [{}]   # K^P_R0, eq. (6) [N m/rad]\n",
-            arr(&g.vtol.k_r0_p)
-        );
-        s += &format!(
-            "k_r0_d = [{}]   # K^D_R0, eq. (6) [N m s/rad]\n",
-            arr(&g.vtol.k_r0_d)
-        );
-        for a in &g.arms {
-            s += &format!(
-                "\n[[arms]]\nk_p = [{}]\nk_d = [{}]\n",
-                arr(&a.k_p),
-                arr(&a.k_d)
-            );
-        }
-        s
+    /// The gains as a gains file, through the one writer beside its parser.
+    pub fn to_toml(g: &Gains, vehicle: &Vehicle) -> String {
+        g.to_toml(
+            vehicle,
+            &["Controller gains (Table I), saved by pam-station's tuning panel.".to_string()],
+        )
     }
 }
 
@@ -460,7 +431,7 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
             let mut check = t.edit.clone();
             t.message = Some(match check.validate(vehicle) {
                 Err(e) => (false, format!("gains: {e}")),
-                Ok(()) => match std::fs::write(&path, Tuning::to_toml(&t.edit)) {
+                Ok(()) => match std::fs::write(&path, Tuning::to_toml(&t.edit, vehicle)) {
                     Ok(()) => (true, format!("saved {path}")),
                     Err(e) => (false, format!("{path}: cannot write: {e}")),
                 },

@@ -5,7 +5,7 @@ use super::{load_gains, load_trajectory, load_vehicle, Fail};
 use pam_station::identification::{Identification, Quantity};
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
-use pam_station::station::identify::{self as ident, CalibrationSpec, Truth};
+use pam_station::station::identify::{self as ident, IdentificationSpec, Truth};
 use pam_station::station::{self, LinkChoice};
 use pam_station::vehicle::Vehicle;
 use std::path::PathBuf;
@@ -130,8 +130,8 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     }
     let source = ident::link_source(&choice);
     let bar = super::progress::Bar::new(1000, "‰ of the calibration flight", args.quiet);
-    let outcome = ident::calibrate(
-        CalibrationSpec {
+    let outcome = ident::fly_identification(
+        IdentificationSpec {
             vehicle: vehicle.clone(),
             vehicle_source: vsource.clone(),
             gains,
@@ -146,8 +146,8 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     );
     bar.finish();
     let outcome = match outcome? {
-        ident::Calibrated::Done(o) => o,
-        ident::Calibrated::Failsafe(why) => {
+        ident::IdentificationEnd::Done(o) => o,
+        ident::IdentificationEnd::Failsafe(why) => {
             eprintln!("error: {why}");
             return Ok(4);
         }

@@ -185,55 +185,6 @@ pub fn text_report(a: &Analysis, m: Option<&Margins>) -> Vec<String> {
     out
 }
 
-/// The designed gains as TOML, with their margins as comments.
-fn gains_toml(vehicle: &Vehicle, g: &Gains, header: &[String]) -> String {
-    let mut s = String::new();
-    for line in header {
-        s.push_str("# ");
-        s.push_str(line);
-        s.push('\n');
-    }
-    let arr = |a: [f64; 3]| format!("[{:?}, {:?}, {:?}]", a[0], a[1], a[2]);
-    s.push_str("[vtol]\n");
-    s.push_str(&format!(
-        "k_p0_p = {}         # K^P_p0, eq. (3) [N/m]\n",
-        arr(g.vtol.k_p0_p)
-    ));
-    s.push_str(&format!(
-        "k_p0_d = {}         # K^D_p0, eq. (3) [N s/m]\n",
-        arr(g.vtol.k_p0_d)
-    ));
-    s.push_str(&format!(
-        "k_r0_p = {}         # K^P_R0, eq. (6) [N m/rad]\n",
-        arr(g.vtol.k_r0_p)
-    ));
-    s.push_str(&format!(
-        "k_r0_d = {}         # K^D_R0, eq. (6) [N m s/rad]\n",
-        arr(g.vtol.k_r0_d)
-    ));
-    for (arm, a) in vehicle.arms.iter().zip(&g.arms) {
-        let list = |v: &[f64]| {
-            v.iter()
-                .map(|x| format!("{x:?}"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
-        s.push_str(&format!(
-            "\n[[arms]]                            # {}\n",
-            arm.name
-        ));
-        s.push_str(&format!(
-            "k_p = [{}]   # eq. (7) [N m/rad] or eq. (8) [1/s], per joint\n",
-            list(&a.k_p)
-        ));
-        s.push_str(&format!(
-            "k_d = [{}]   # eq. (7) [N m s/rad]; unused by velocity joints\n",
-            list(&a.k_d)
-        ));
-    }
-    s
-}
-
 fn round_gains(g: &mut Gains) {
     // Three significant figures: a file people read and edit.
     let r = |x: f64| {
@@ -331,7 +282,7 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
             );
         }
         let mut o = Output::open(Some(out))?;
-        o.write(gains_toml(&vehicle, &g, &header).as_bytes())?;
+        o.write(g.to_toml(&vehicle, &header).as_bytes())?;
         o.finish()?;
         for l in &lines {
             eprintln!("{l}");

@@ -280,9 +280,9 @@ pub fn motor_test(args: MotorTestArgs) -> Result<i32, Fail> {
         vehicle.vtol.aux_port = Some(a.clone());
     }
     let speed = super::check_flag("speed", args.speed, 0.0, true)?;
-    let lift = vehicle
-        .rotors
-        .speed_for_thrust(vehicle.total_mass() * 9.81 / vehicle.rotors.count() as f64 / 2.0);
+    let lift = vehicle.rotors.speed_for_thrust(
+        vehicle.total_mass() * pam_station::vehicle::GRAVITY / vehicle.rotors.count() as f64 / 2.0,
+    );
     if speed > lift {
         return Err(Fail::BadInput(format!(
             "--speed: {speed} rad/s is too fast for a motor test (keep it below {lift:.0} rad/s, half the hover thrust)"

@@ -19,8 +19,8 @@ use crate::link::tk3::device::Device;
 
 /// The board's own watchdog [s]: without a velocity command for this long, each spinning ESC
 /// falls back to the slowest word (32767, about 15.26 Hz) and keeps spinning. A firmware setting
-/// (`settings.wdog`) on the real board; this is the HIL's.
-pub const WATCHDOG_S: f64 = 0.5;
+/// (`settings.wdog`) on the real board; the HIL and the simulated link share one value.
+pub const WATCHDOG_S: f64 = crate::link::sim::VTOL_WATCHDOG;
 /// An ESC's open-loop spin-up: from `g` to spinning [s].
 pub const SPIN_UP_S: f64 = 0.5;
 /// A motor that fails (`--fail-motor`) raises its emergency this long after its `g` [s].

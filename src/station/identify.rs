@@ -369,8 +369,8 @@ pub fn check_feasible(vehicle: &Vehicle, task: &Trajectory) -> Result<(), Statio
     Ok(())
 }
 
-/// What a calibration flight flies.
-pub struct CalibrationSpec {
+/// What an identification flight flies.
+pub struct IdentificationSpec {
     pub vehicle: Vehicle,
     pub vehicle_source: Source,
     pub gains: Gains,
@@ -384,9 +384,9 @@ pub struct CalibrationSpec {
     pub record: Option<PathBuf>,
 }
 
-/// A finished calibration.
+/// A finished identification flight.
 #[derive(Debug, Clone)]
-pub struct CalibrationOutcome {
+pub struct IdentificationOutcome {
     pub identification: Identification,
     /// The plant's truth, on a simulated vehicle.
     pub truth: Option<Truth>,
@@ -398,21 +398,21 @@ pub struct CalibrationOutcome {
     pub record: Option<PathBuf>,
 }
 
-/// How a calibration ended, when nothing was wrong with its inputs.
+/// How an identification flight ended, when nothing was wrong with its inputs.
 #[derive(Debug, Clone)]
-pub enum Calibrated {
-    Done(Box<CalibrationOutcome>),
+pub enum IdentificationEnd {
+    Done(Box<IdentificationOutcome>),
     /// The flight ended in a failsafe (what and when): nothing identified.
     Failsafe(String),
 }
 
-/// Flies the calibration (checked for feasibility first) and identifies from its record.
+/// Flies the identification flight (checked for feasibility first) and identifies from its record.
 /// `progress` gets the fraction of the flight done, now and then.
-pub fn calibrate(
-    spec: CalibrationSpec,
+pub fn fly_identification(
+    spec: IdentificationSpec,
     mut progress: impl FnMut(f64),
-) -> Result<Calibrated, StationError> {
-    let CalibrationSpec {
+) -> Result<IdentificationEnd, StationError> {
+    let IdentificationSpec {
         vehicle,
         vehicle_source,
         gains,
@@ -512,7 +512,7 @@ pub fn calibrate(
             )));
         }
         if let Some(f) = outcome.report.failsafe {
-            return Ok(Calibrated::Failsafe(format!(
+            return Ok(IdentificationEnd::Failsafe(format!(
                 "the calibration flight ended in a failsafe ({}) at t = {:.2} s: nothing identified, no file written",
                 f.reason.as_str(),
                 f.t
@@ -523,7 +523,7 @@ pub fn calibrate(
             .map_err(|e| StationError::Runtime(format!("{}: {e}", path.display())))?;
         let mut done = identify_from_record(&rec, &vehicle, &choice, outcome.report.duration)?;
         done.record = kept.then(|| path.clone());
-        Ok(Calibrated::Done(Box::new(done)))
+        Ok(IdentificationEnd::Done(Box::new(done)))
     })();
     if !kept {
         let _ = std::fs::remove_file(&path);
@@ -541,7 +541,7 @@ pub fn identify_from_record(
     vehicle: &Vehicle,
     choice: &LinkChoice,
     flight_s: f64,
-) -> Result<CalibrationOutcome, StationError> {
+) -> Result<IdentificationOutcome, StationError> {
     let (lag, latencies) = link_timing(choice, vehicle);
     let clock = std::time::Instant::now();
     let identification =
@@ -556,7 +556,7 @@ pub fn identify_from_record(
         } => Some(sim_truth(vehicle, *model, *seed, *without)),
         LinkChoice::Serial { .. } => None,
     };
-    Ok(CalibrationOutcome {
+    Ok(IdentificationOutcome {
         identification,
         truth,
         flight_s,
@@ -590,7 +590,11 @@ fn pm<const N: usize>(q: &crate::identification::Quantity<N>, scale: f64, digits
 
 /// The human-readable report: each estimate ± σ against the file's value and, in simulation,
 /// the plant's truth.
-pub fn report_lines(vehicle: &Vehicle, outcome: &CalibrationOutcome, source: &str) -> Vec<String> {
+pub fn report_lines(
+    vehicle: &Vehicle,
+    outcome: &IdentificationOutcome,
+    source: &str,
+) -> Vec<String> {
     let (id, truth) = (&outcome.identification, outcome.truth.as_ref());
     let (estimator_s, flight_s) = (outcome.estimator_s, outcome.flight_s);
     let p = &id.properties;
@@ -739,7 +743,7 @@ pub fn identify_seeds(
         seeds,
         None,
         |&seed| {
-            let spec = CalibrationSpec {
+            let spec = IdentificationSpec {
                 vehicle: vehicle.clone(),
                 vehicle_source: vehicle_source.clone(),
                 gains: gains.clone(),
@@ -756,9 +760,9 @@ pub fn identify_seeds(
                 task: task.clone(),
                 record: None,
             };
-            let outcome = match calibrate(spec, |_| {})? {
-                Calibrated::Done(o) => o,
-                Calibrated::Failsafe(why) => {
+            let outcome = match fly_identification(spec, |_| {})? {
+                IdentificationEnd::Done(o) => o,
+                IdentificationEnd::Failsafe(why) => {
                     return Err(StationError::Runtime(format!(
                         "seed {seed}: the calibration flight ended in a failsafe: {why}"
                     )))

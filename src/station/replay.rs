@@ -196,7 +196,7 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
             faults.push((t, k));
         }
     }
-    let recorded = super::RecordMeta::from_record(record);
+    let recorded = super::RecordedMeta::from_record(record);
     let lag_compensation =
         crate::flight::LagCompensation::parse(recorded.lag_compensation_or_before())
             .map_err(|e| bad(path, key::LAG_COMPENSATION, e))?;

@@ -3,7 +3,6 @@
 //! reproduces exactly) and to text.
 
 use super::setup::RecordedMeta;
-use super::RecordMeta;
 use crate::flatness::FeedForwardMode;
 use crate::flight::runner::RunReport;
 use crate::telemetry::Record;
@@ -261,7 +260,7 @@ impl RunSummary {
     /// those fields are then `None`).
     pub fn from_record(record: &Record) -> Self {
         let m = record.metrics();
-        let meta: RecordedMeta = RecordMeta::from_record(record);
+        let meta = RecordedMeta::from_record(record);
         let count = |k: &str| record.summary(k).and_then(|v| v.parse::<u64>().ok());
         Self {
             trajectory: meta.trajectory.clone().unwrap_or_else(|| "?".into()),
@@ -405,7 +404,7 @@ impl serde_json::ser::Formatter for Spaced {
 /// The text `inspect` prints for one record: what flew, the metrics, the phases, any failsafe.
 pub fn describe(path: &std::path::Path, rec: &Record) -> Vec<String> {
     let m = rec.metrics();
-    let meta = RecordMeta::from_record(rec);
+    let meta = RecordedMeta::from_record(rec);
     let q = |v: &Option<String>| v.clone().unwrap_or_else(|| "?".into());
     let duration = m.ticks as f64 * record_period(rec);
     let summary = |k: &str| rec.summary(k).unwrap_or("null").to_string();

@@ -118,7 +118,7 @@ impl LinkKind {
 /// A record's metadata: what is needed to reproduce the flight (`docs/telemetry.md`).
 ///
 /// Written by [`RecordMeta::pairs`] as `# key: value` lines, in this order, and read back by
-/// [`RecordMeta::from_record`]. The record writer adds `software` and `date` itself.
+/// [`RecordedMeta::from_record`]. The record writer adds `software` and `date` itself.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordMeta {
     /// The trajectory's name.
@@ -210,6 +210,25 @@ pub struct RecordedMeta {
 }
 
 impl RecordedMeta {
+    /// What `record` says of its flight.
+    pub fn from_record(record: &Record) -> Self {
+        let get = |k: &str| record.meta(k).map(str::to_string);
+        RecordedMeta {
+            trajectory: get(key::TRAJECTORY),
+            feedforward: get(key::FEEDFORWARD),
+            link: get(key::LINK),
+            model: get(key::MODEL),
+            seed: get(key::SEED),
+            state: get(key::STATE),
+            software: get(key::SOFTWARE),
+            date: get(key::DATE),
+            station: get(key::STATION),
+            without: get(key::WITHOUT),
+            thrust_estimator: get(key::THRUST_ESTIMATOR),
+            lag_compensation: get(key::LAG_COMPENSATION),
+        }
+    }
+
     /// The online thrust estimate's switch at the start (`on`, `off`); a record from before the
     /// key existed flew without it.
     pub fn thrust_estimator_or_before(&self) -> &str {
@@ -278,25 +297,6 @@ impl RecordMeta {
             None => p.push((key::IDENTIFIED_FILE, "none".into())),
         }
         p
-    }
-
-    /// What `record` says of its flight.
-    pub fn from_record(record: &Record) -> RecordedMeta {
-        let get = |k: &str| record.meta(k).map(str::to_string);
-        RecordedMeta {
-            trajectory: get(key::TRAJECTORY),
-            feedforward: get(key::FEEDFORWARD),
-            link: get(key::LINK),
-            model: get(key::MODEL),
-            seed: get(key::SEED),
-            state: get(key::STATE),
-            software: get(key::SOFTWARE),
-            date: get(key::DATE),
-            station: get(key::STATION),
-            without: get(key::WITHOUT),
-            thrust_estimator: get(key::THRUST_ESTIMATOR),
-            lag_compensation: get(key::LAG_COMPENSATION),
-        }
     }
 }
 
@@ -368,7 +368,7 @@ mod tests {
         }
         text.push_str("tick,t\n0,0.0\n");
         let rec = crate::telemetry::read_record(&text).unwrap();
-        let back = RecordMeta::from_record(&rec);
+        let back = RecordedMeta::from_record(&rec);
         assert_eq!(back.trajectory.as_deref(), Some("c"));
         assert_eq!(back.feedforward.as_deref(), Some("static"));
         assert_eq!(back.model_or_link(), "realistic");

@@ -59,6 +59,50 @@ impl Gains {
         }
     }
 
+    /// The gains as a gains file, the one [`Gains::from_toml`] reads back to the bit: each
+    /// `header` line as a comment, then `[vtol]` and one `[[arms]]` per arm (named after the
+    /// vehicle's), each gain with its equation and unit. The only gains writer: the tuning
+    /// panel's Save and `tune --design` both write through it.
+    pub fn to_toml(&self, vehicle: &Vehicle, header: &[String]) -> String {
+        let mut s = String::new();
+        for line in header {
+            s.push_str("# ");
+            s.push_str(line);
+            s.push('\n');
+        }
+        if !header.is_empty() {
+            s.push('\n');
+        }
+        let list = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        s.push_str("[vtol]\n");
+        for (key, v, what) in [
+            ("k_p0_p", &self.vtol.k_p0_p, "K^P_p0, eq. (3) [N/m]"),
+            ("k_p0_d", &self.vtol.k_p0_d, "K^D_p0, eq. (3) [N s/m]"),
+            ("k_r0_p", &self.vtol.k_r0_p, "K^P_R0, eq. (6) [N m/rad]"),
+            ("k_r0_d", &self.vtol.k_r0_d, "K^D_R0, eq. (6) [N m s/rad]"),
+        ] {
+            s.push_str(&format!("{key} = [{}]   # {what}\n", list(v)));
+        }
+        for (k, a) in self.arms.iter().enumerate() {
+            let name = vehicle.arms.get(k).map_or("", |arm| arm.name.as_str());
+            s.push_str(&format!("\n[[arms]]                            # {name}\n"));
+            s.push_str(&format!(
+                "k_p = [{}]   # eq. (7) [N m/rad] or eq. (8) [1/s], per joint\n",
+                list(&a.k_p)
+            ));
+            s.push_str(&format!(
+                "k_d = [{}]   # eq. (7) [N m s/rad]; unused by velocity joints\n",
+                list(&a.k_d)
+            ));
+        }
+        s
+    }
+
     /// Parses gains from TOML text and checks them against the vehicle they are for.
     pub fn from_toml(text: &str, vehicle: &Vehicle) -> Result<Self, DescError> {
         let mut g: Gains = parse_toml(text)?;

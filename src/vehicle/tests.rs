@@ -364,3 +364,23 @@ fn the_spin_up_ramp_is_three_seconds_unless_the_file_says() {
         assert!(e.reason.contains("0 (none) to 30 s"), "{e}");
     }
 }
+
+/// Issue 29: one gains writer beside its parser. What it writes reads back to the bit, for the
+/// paper's gains and for gains nobody would type (17 significant digits, zeros).
+#[test]
+fn the_gains_writer_reads_back_to_the_bit() {
+    let v = paper();
+    let g = Gains::from_toml(PAPER_GAINS, &v).unwrap();
+    let header = ["designed by a test".to_string(), "second line".to_string()];
+    let text = g.to_toml(&v, &header);
+    assert!(
+        text.starts_with("# designed by a test\n# second line\n"),
+        "{text}"
+    );
+    assert!(text.contains("# arm"), "{text}");
+    assert_eq!(Gains::from_toml(&text, &v).unwrap(), g);
+    let mut odd = g.clone();
+    odd.vtol.k_p0_p = [0.1 + 0.2, 1.0 / 3.0, 0.0];
+    odd.arms[0].k_d = vec![0.0; odd.arms[0].k_p.len()];
+    assert_eq!(Gains::from_toml(&odd.to_toml(&v, &[]), &v).unwrap(), odd);
+}
