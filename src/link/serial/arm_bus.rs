@@ -305,6 +305,29 @@ impl ReadCheck {
 /// a Sync Read of Present Velocity + Position (8 bytes at 128); under 1.0 a Sync Write of Moving
 /// Speed and a Bulk Read of Present Position + Speed (4 bytes at 36). Preallocated; used by the
 /// arm's I/O thread and by the calibration workflow.
+/// One cycle's replies, under either protocol: reads until every `got` is set or `deadline`,
+/// each byte to `take`, which sets `got[j]` once servo j's reply is complete. `Err` when the
+/// port is gone. Allocation-free (the arm's I/O thread runs it every cycle).
+pub(super) fn collect_replies<P: Port>(
+    port: &mut P,
+    buf: &mut [u8],
+    got: &mut [bool],
+    deadline: Instant,
+    mut take: impl FnMut(u8, &mut [bool]),
+) -> Result<(), PortGone> {
+    while got.iter().any(|g| !g) && Instant::now() < deadline {
+        let k = match port.read(buf) {
+            Ok(k) => k,
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
+            Err(_) => return Err(PortGone),
+        };
+        for &b in &buf[..k] {
+            take(b, got);
+        }
+    }
+    Ok(())
+}
+
 pub struct ArmBus<P: Port = TTYPort> {
     pub(super) port: P,
     pub(super) protocol: ArmProtocol,
@@ -579,19 +602,19 @@ impl<P: Port> ArmBus<P> {
         self.got[..n].iter_mut().for_each(|g| *g = false);
         reading.alerts[..n].iter_mut().for_each(|a| *a = 0);
         let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
-        while self.got[..n].iter().any(|g| !g) && Instant::now() < deadline {
-            let k = match self.port.read(&mut self.buf) {
-                Ok(k) => k,
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
-                Err(_) => return Err(PortGone),
-            };
-            for &b in &self.buf[..k] {
-                let Some(pk) = self.rx.push(b) else { continue };
-                let Some(j) = self.ids.iter().position(|id| *id == pk.id) else {
-                    continue;
+        let (rx, ids) = (&mut self.rx, &self.ids);
+        collect_replies(
+            &mut self.port,
+            &mut self.buf,
+            &mut self.got[..n],
+            deadline,
+            |b, got| {
+                let Some(pk) = rx.push(b) else { return };
+                let Some(j) = ids.iter().position(|id| *id == pk.id) else {
+                    return;
                 };
                 if pk.instruction != inst::STATUS || pk.params.len() != 9 {
-                    continue;
+                    return;
                 }
                 if dxl::StatusError::from_byte(pk.params[0]).alert {
                     reading.alerts[j] = 0x80;
@@ -599,9 +622,9 @@ impl<P: Port> ArmBus<P> {
                 let d = &pk.params[1..];
                 reading.velocity[j] = i32::from_le_bytes([d[0], d[1], d[2], d[3]]);
                 reading.position[j] = i32::from_le_bytes([d[4], d[5], d[6], d[7]]);
-                self.got[j] = true;
-            }
-        }
+                got[j] = true;
+            },
+        )?;
         // A hardware alert: read Hardware Error Status to say what it is.
         for j in 0..n {
             if reading.alerts[j] != 0 {

@@ -9,7 +9,7 @@
 //! 36), positions unwrapped across turns. 1.0 has no bus watchdog: [`ArmBus::stop`] sends speed
 //! 0, then torque off.
 
-use super::arm_bus::{ArmBus, ArmReading, ARM_REPLY_TIMEOUT};
+use super::arm_bus::{collect_replies, ArmBus, ArmReading, ARM_REPLY_TIMEOUT};
 use super::port::{Port, PortGone};
 use super::SerialError;
 use crate::link::dxl::{self, inst as inst2};
@@ -351,37 +351,38 @@ impl<P: Port> ArmBus<P> {
         self.got[..n].iter_mut().for_each(|g| *g = false);
         reading.alerts[..n].iter_mut().for_each(|a| *a = 0);
         let deadline = Instant::now() + ARM_REPLY_TIMEOUT;
-        while self.got[..n].iter().any(|g| !g) && Instant::now() < deadline {
-            let k = match self.port.read(&mut self.buf) {
-                Ok(k) => k,
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
-                Err(_) => return Err(PortGone),
-            };
-            for &b in &self.buf[..k] {
-                let Some(pk) = self.rx1.push(b) else { continue };
-                let Some(j) = self.ids.iter().position(|id| *id == pk.id) else {
-                    continue;
+        let (rx, ids) = (&mut self.rx1, &self.ids);
+        let (unwrapped, have_position) = (&mut self.unwrapped, &mut self.have_position);
+        collect_replies(
+            &mut self.port,
+            &mut self.buf,
+            &mut self.got[..n],
+            deadline,
+            |b, got| {
+                let Some(pk) = rx.push(b) else { return };
+                let Some(j) = ids.iter().position(|id| *id == pk.id) else {
+                    return;
                 };
                 if pk.params.len() != 4 {
-                    continue;
+                    return;
                 }
                 let d = pk.params;
                 let raw = u16::from_le_bytes([d[0], d[1]]);
-                let pos = if self.have_position[j] {
-                    dxl1::unwrap_position(self.unwrapped[j], raw)
+                let pos = if have_position[j] {
+                    dxl1::unwrap_position(unwrapped[j], raw)
                 } else {
                     (raw < 4096).then_some(i32::from(raw))
                 };
                 // A position beyond one turn is no reading.
-                let Some(pos) = pos else { continue };
-                self.unwrapped[j] = pos;
-                self.have_position[j] = true;
+                let Some(pos) = pos else { return };
+                unwrapped[j] = pos;
+                have_position[j] = true;
                 reading.alerts[j] = pk.instruction;
                 reading.position[j] = pos;
                 reading.velocity[j] = dxl1::signed_speed(u16::from_le_bytes([d[2], d[3]]));
-                self.got[j] = true;
-            }
-        }
+                got[j] = true;
+            },
+        )?;
         Ok(self.got[..n].iter().all(|g| *g))
     }
 

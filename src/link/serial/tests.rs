@@ -64,19 +64,7 @@ fn board_port(
     );
     let t0 = std::time::Instant::now();
     MemPort::new(Box::new(move |b: &[u8], out: &mut VecDeque<u8>| {
-        let now = t0.elapsed().as_secs_f64();
-        board.receive(b, now);
-        board.update(now);
-        let mut s = BoardSensors {
-            acc,
-            battery_v: 15.5,
-            ..Default::default()
-        };
-        for k in 0..4 {
-            s.rotor_hz[k] = board.rotor_target_hz(k, now);
-        }
-        board.stream(now, &s);
-        out.extend(board.out.main.drain(..));
+        respond(&mut board, false, b, t0.elapsed().as_secs_f64(), acc, out)
     }) as Responder)
 }
 
@@ -91,6 +79,39 @@ fn host_messages(written: &[u8]) -> Vec<Vec<u8>> {
     }
     assert_eq!(d.counters.outside, 0, "a station byte outside a frame");
     v
+}
+
+/// One turn of an in-memory board: the station's bytes `b` received on its main port (or on
+/// the ICRA-era board's second, `aux`), its ESCs updated, what is due streamed on the ground with
+/// the rotors at their targets, and that port's output drained into `out`.
+fn respond(
+    board: &mut Tk3Board,
+    aux: bool,
+    b: &[u8],
+    now: f64,
+    acc: [f64; 3],
+    out: &mut VecDeque<u8>,
+) {
+    if aux {
+        board.receive_aux(b, now);
+    } else {
+        board.receive(b, now);
+    }
+    board.update(now);
+    let mut s = BoardSensors {
+        acc,
+        battery_v: 15.5,
+        ..Default::default()
+    };
+    for k in 0..4 {
+        s.rotor_hz[k] = board.rotor_target_hz(k, now);
+    }
+    board.stream(now, &s);
+    if aux {
+        out.extend(board.out.aux.drain(..));
+    } else {
+        out.extend(board.out.main.drain(..));
+    }
 }
 
 /// A host connected to a board, as `SerialLink::open` connects it.
@@ -423,27 +444,7 @@ fn icra_ports(acc: [f64; 3]) -> (MemPort<Responder>, MemPort<Responder>, Arc<Mut
         let board = board.clone();
         MemPort::new(Box::new(move |b: &[u8], out: &mut VecDeque<u8>| {
             let now = t0.elapsed().as_secs_f64();
-            let mut board = board.lock().unwrap();
-            if aux {
-                board.receive_aux(b, now);
-            } else {
-                board.receive(b, now);
-            }
-            board.update(now);
-            let mut s = BoardSensors {
-                acc,
-                battery_v: 15.5,
-                ..Default::default()
-            };
-            for k in 0..4 {
-                s.rotor_hz[k] = board.rotor_target_hz(k, now);
-            }
-            board.stream(now, &s);
-            if aux {
-                out.extend(board.out.aux.drain(..));
-            } else {
-                out.extend(board.out.main.drain(..));
-            }
+            respond(&mut board.lock().unwrap(), aux, b, now, acc, out)
         }) as Responder)
     };
     (port(false), port(true), board)
