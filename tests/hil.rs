@@ -3,6 +3,8 @@
 //! real-time runs never share the two cores with each other.
 
 mod common;
+#[path = "hil/observer.rs"]
+mod observer;
 
 use common::num;
 use pam_station::flight::FlightConfig;
@@ -19,8 +21,12 @@ fn turn() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// The binary under test: this build's, or `PAM_STATION_BIN` (to run these tests again and again
+/// against one build while the tree is rebuilt, as the ten-runs-in-a-row check does).
 fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_pam-station"));
+    let exe = std::env::var_os("PAM_STATION_BIN")
+        .unwrap_or_else(|| env!("CARGO_BIN_EXE_pam-station").into());
+    let mut c = Command::new(exe);
     c.current_dir(env!("CARGO_MANIFEST_DIR"));
     c
 }
@@ -65,6 +71,9 @@ impl Hil {
         let truth = path("truth: ");
         let next = lines.next().unwrap().unwrap();
         let vtol_aux = next.strip_prefix("vtol-aux: ").map(str::to_string);
+        // The HIL said, before its paths, whether it runs at real-time priority.
+        let said = std::fs::read_to_string(&log).unwrap_or_default();
+        assert_real_time(&said, "the HIL");
         Self {
             child,
             vtol,
@@ -95,6 +104,19 @@ impl Hil {
             .map(|(l, _, _)| l)
             .fold(0.0, f64::max)
     }
+}
+
+/// The vehicle and the station run at SCHED_FIFO in these tests, as in flight, so that each
+/// scenario measures the station and not the machine's other load: a refusal fails the test,
+/// saying so (CI runs as root; elsewhere, grant CAP_SYS_NICE).
+fn assert_real_time(stderr: &str, who: &str) {
+    assert!(
+        !stderr.contains("real time refused")
+            && !stderr.contains("at normal priority")
+            && !stderr.contains("SCHED_FIFO 50 refused"),
+        "{who} could not run at real-time priority (SCHED_FIFO); these tests need it: run them \
+         as root or with CAP_SYS_NICE:\n{stderr}"
+    );
 }
 
 /// Now, in Unix time [s].
@@ -135,16 +157,13 @@ fn calibrate_into(hil: &Hil, extra: &[&str], name: &str) -> String {
 
 fn fly_serial_with(hil: &Hil, extra: &[&str]) -> std::process::Child {
     bin()
-        .args([
-            "fly",
-            "-t",
-            "b",
-            "--duration",
-            "3",
-            "--json",
-            "--link",
-            "serial",
-        ])
+        .args(["fly", "-t", "b", "--json", "--link", "serial"])
+        // Three seconds of (b) unless the flight names its own.
+        .args(if extra.contains(&"--duration") {
+            &[][..]
+        } else {
+            &["--duration", "3"][..]
+        })
         .args([
             "--vtol", &hil.vtol, "--arm", &hil.arm, "--truth", &hil.truth,
         ])
@@ -221,6 +240,7 @@ fn fly_recorded(hil: &Hil, args: &[&str], name: &str) -> Flown {
         &[args, &["--record", path.as_str()]].concat(),
     ));
     let exited = unix_now();
+    assert_real_time(&err, "the station");
     let rec = read_record_file(std::path::Path::new(&path))
         .unwrap_or_else(|e| panic!("{path}: {e}; {out} {err}"));
     Flown {
@@ -290,96 +310,62 @@ impl Flown {
     }
 }
 
-/// The loop's own lateness that shows a stall of the whole machine [s]. Stalls of 21–71 ms of
-/// every thread were seen on the shared 2-core machines (git log of this file); otherwise the
-/// loop's wake-up p99 is tens of µs.
-const MACHINE_STALL: f64 = 0.02;
-
-/// How long the station's arm thread waits for the servos' replies (`ARM_REPLY_TIMEOUT` in
-/// `src/link/serial.rs`) [s]: a vehicle this far behind real time misses every arm cycle.
-const ARM_REPLY: f64 = 0.003;
-
-/// A flight meant to fly through ended in a failsafe. Over pseudo-terminals the vehicle is a
-/// process on the same two shared cores as the station: the station's loop runs at SCHED_FIFO,
-/// the simulated vehicle does not, and on a loaded machine it falls behind real time or stops
-/// for tens of milliseconds, when it is really late or silent, and the failsafe is right; but
-/// what the flight meant to measure is gone. That is out of scope, and only when measured: a
-/// silence failsafe fired on a silence longer than its threshold, during which either the loop
-/// itself was [`MACHINE_STALL`] late on its own clock (the whole machine stalled), or the
-/// vehicle reported itself behind real time by enough to be silent that long (its own clock,
-/// [`Hil::behind`]; [`ARM_REPLY`] for the arm bus). `Ok` says so with the numbers; anything
-/// else is a defect.
-fn out_of_scope(f: &Flown, hil: &Hil) -> Result<String, String> {
+/// What the machine did around a failsafe that a flight did not mean to meet, for its failure
+/// message: the silence that fired it and, meanwhile, the loop's lateness on its own clock and
+/// how far the vehicle fell behind real time by its own. Both run at SCHED_FIFO
+/// ([`assert_real_time`]), so a flight must fly through whatever else the machine does.
+fn diagnose(f: &Flown, hil: &Hil) -> String {
     let cfg = FlightConfig::default();
     let reason = f.reason();
     let t_fail = num(&f.out, "t_s");
     let i = f.row_at(t_fail);
-    let (age, limit, enough) = match reason {
-        "state-stale" => (f.col("state_age")[i], cfg.stale_state, MACHINE_STALL),
-        "vtol-link-lost" => (f.col("vtol_age")[i], cfg.link_timeout, MACHINE_STALL),
-        "arm-link-lost" => (f.col("arm_age")[i], cfg.link_timeout, ARM_REPLY),
-        _ => return Err(format!("{reason} at {t_fail} s is not a silence")),
+    let (age, limit) = match reason {
+        "state-stale" => (f.col("state_age")[i], cfg.stale_state),
+        "vtol-link-lost" => (f.col("vtol_age")[i], cfg.link_timeout),
+        "arm-link-lost" => (f.col("arm_age")[i], cfg.link_timeout),
+        _ => return format!("{reason} at {t_fail} s (record {})", f.path),
     };
-    // A NaN age is no silence either.
-    if age.is_nan() || age <= limit {
-        return Err(format!(
-            "{reason} at {t_fail} s on a {age} s silence, under its {limit} s threshold"
-        ));
-    }
-    let late = f.worst_lateness(t_fail - age, t_fail);
-    let behind = hil.behind(f.unix_of(t_fail - age).0, f.unix_of(t_fail).1);
-    let what = format!(
+    let from = if age.is_finite() {
+        t_fail - age
+    } else {
+        t_fail
+    };
+    format!(
         "{reason} at {t_fail} s on a {:.1} ms silence (threshold {:.0} ms); meanwhile the loop \
-         was at most {:.1} ms late and the vehicle up to {:.1} ms behind real time",
+         was at most {:.1} ms late and the vehicle up to {:.1} ms behind real time (record {})",
         age * 1e3,
         limit * 1e3,
-        late * 1e3,
-        behind * 1e3
+        f.worst_lateness(from, t_fail) * 1e3,
+        hil.behind(f.unix_of(from).0, f.unix_of(t_fail).1) * 1e3,
+        f.path
+    )
+}
+
+/// A flight meant to complete: it did (exit 0), or the test fails with what the machine did.
+fn completed(f: Flown, hil: &Hil, what: &str) -> Flown {
+    assert_eq!(
+        f.code,
+        Some(0),
+        "{what}: {}\n{} {}",
+        diagnose(&f, hil),
+        f.out,
+        f.err
     );
-    if late >= MACHINE_STALL || behind >= enough {
-        Ok(format!("{what}: the machine, not the station"))
-    } else {
-        Err(format!("{what}: the vehicle went silent while both ran"))
-    }
+    f
 }
 
-/// How far behind real time the vehicle may fall while a flight's tracking or timing is measured
-/// [s]: ten ticks. A vehicle later than that answers the controller late: with the machine
-/// loaded, (b) over the HIL with the estimator measured 43–45 mm of mean EE error against
-/// 10–13 mm (470 mm once), which measures the machine.
-const VEHICLE_LATE: f64 = 0.02;
-
-/// A flight meant to complete: `Some` if it did; `None`, after saying why with the numbers, if
-/// the machine is to blame ([`out_of_scope`]); a test failure for anything else.
-fn completed(f: Flown, hil: &Hil, what: &str) -> Option<Flown> {
-    if f.code == Some(0) {
-        return Some(f);
-    }
-    match out_of_scope(&f, hil) {
-        Ok(why) => {
-            eprintln!("{what}: OUT OF SCOPE, not measured: {why}");
-            None
-        }
-        Err(why) => panic!(
-            "{what}: exit {:?}: {why} (record {})\n{} {}",
-            f.code, f.path, f.out, f.err
-        ),
-    }
-}
-
-/// Whether the vehicle kept real time (to [`VEHICLE_LATE`], by its own clock) over the loop
-/// times [from, to] whose tracking or timing a test measures; if not, says so with the numbers.
-fn vehicle_kept_time(f: &Flown, hil: &Hil, from: f64, to: f64, what: &str) -> bool {
-    let behind = f.vehicle_behind(hil, from, to);
-    if behind >= VEHICLE_LATE {
-        eprintln!(
-            "{what}: OUT OF SCOPE, not measured: the vehicle fell {:.1} ms behind real time \
-             between {from:.2} s and {to:.2} s (record {})",
-            behind * 1e3,
-            f.path
-        );
-    }
-    behind < VEHICLE_LATE
+/// Says how far the vehicle fell behind real time (by its own clock) over the loop times
+/// [from, to] whose tracking or timing a test measures, and how late the loop was. Both run at
+/// SCHED_FIFO, so what is left is the whole machine stalling (a virtual machine's CPU taken
+/// away: the loop's own clock shows it too), which a flight must ride through: the measurement
+/// that follows holds whatever this says.
+fn report_timing(f: &Flown, hil: &Hil, from: f64, to: f64, what: &str) {
+    eprintln!(
+        "{what}: between {from:.2} s and {to:.2} s the vehicle fell up to {:.1} ms behind real \
+         time and the loop was up to {:.1} ms late",
+        f.vehicle_behind(hil, from, to) * 1e3,
+        f.worst_lateness(from, to) * 1e3
+    );
 }
 
 /// The loop kept 500 Hz: 99 % of the ticks woke within 1 ms of their absolute deadline k × 2 ms
@@ -441,7 +427,8 @@ fn serial_path_end_to_end() {
             "{text}"
         );
         let f = fly_recorded(&hil, &["--calibration", &cal], "serial.rec");
-        if let Some(f) = completed(f, &hil, "serial flight") {
+        {
+            let f = completed(f, &hil, "serial flight");
             let out = &f.out;
             assert!(out.contains("\"failsafe\": null"), "{out}");
             // The board and bus as measured (issue 27's report), the errors against the HIL's
@@ -467,7 +454,8 @@ fn serial_path_end_to_end() {
                 "{out}"
             );
             let (a, b) = f.tracked_span();
-            if vehicle_kept_time(&f, &hil, a, b, "serial flight's tracking") {
+            report_timing(&f, &hil, a, b, "serial flight's tracking");
+            {
                 let ee = num(out, "ee_error_mean_m");
                 eprintln!("serial (b): {ee} m, {reference} m in-process");
                 assert!(
@@ -494,11 +482,11 @@ fn serial_path_end_to_end() {
         if f.out.contains("\"reason\": \"arm-link-lost\"") {
             kept_its_rate(&f.out);
         } else {
-            // Another failsafe came first: only the machine may explain it.
-            match out_of_scope(&f, &hil) {
-                Ok(why) => eprintln!("stalled servos: OUT OF SCOPE, not measured: {why}"),
-                Err(why) => panic!("stalled servos: {why} (record {})\n{}", f.path, f.out),
-            }
+            panic!(
+                "stalled servos: another failsafe first: {}\n{}",
+                diagnose(&f, &hil),
+                f.out
+            );
         }
     }
 
@@ -549,14 +537,11 @@ fn serial_path_end_to_end() {
         .ramp_s;
         let killed = killed - ramp;
         if silence < killed - 1.5 {
-            // A failsafe before the kill: only the machine may explain it.
-            match out_of_scope(&f, &hil) {
-                Ok(why) => {
-                    eprintln!("HIL killed: OUT OF SCOPE, not measured: {why}");
-                    return;
-                }
-                Err(why) => panic!("before the kill: {why} (record {})\n{}", f.path, f.out),
-            }
+            panic!(
+                "a failsafe before the kill: {}\n{}",
+                diagnose(&f, &hil),
+                f.out
+            );
         }
         eprintln!(
             "HIL killed: failsafe {} at {t_fail} s, {:.1} ms after the last frame",
@@ -609,7 +594,8 @@ fn a_serial_flight_under_protocol_2() {
         &["--vehicle", vehicle, "--calibration", &cal],
         "serial-2.0.rec",
     );
-    if let Some(f) = completed(f, &hil, "serial flight under 2.0") {
+    {
+        let f = completed(f, &hil, "serial flight under 2.0");
         assert!(f.out.contains("\"failsafe\": null"), "{}", f.out);
         assert!(num(&f.out, "arm_frames") > 1000.0, "{}", f.out);
     }
@@ -733,11 +719,13 @@ fn mocap_estimator_over_the_hil() {
             "{zeros:?}"
         );
         let f = fly_recorded(&hil, &mocap_args(&hil, &cal), "mocap.rec");
-        if let Some(f) = completed(f, &hil, "mocap (b)") {
+        {
+            let f = completed(f, &hil, "mocap (b)");
             let (out, err) = (&f.out, &f.err);
             assert!(out.contains("\"failsafe\": null"), "{out}");
             let (a, b) = f.tracked_span();
-            if vehicle_kept_time(&f, &hil, a, b, "mocap (b)'s tracking") {
+            report_timing(&f, &hil, a, b, "mocap (b)'s tracking");
+            {
                 let ee = num(out, "ee_error_mean_m");
                 assert!(
                     ee < 1.5 * reference,
@@ -762,14 +750,16 @@ fn mocap_estimator_over_the_hil() {
         let hil = Hil::start(&["--mocap-gap", "10:0.05"]);
         let cal = calibrate(&hil);
         let f = fly_recorded(&hil, &mocap_args(&hil, &cal), "gap50.rec");
-        if let Some(f) = completed(f, &hil, "mocap 50 ms gap") {
+        {
+            let f = completed(f, &hil, "mocap 50 ms gap");
             // The gap's degraded run is the longest; a loaded machine may flag a tick or two
             // elsewhere (a late pose), which is not the gap.
             let runs = degraded_runs(&f);
             let gap = runs.iter().max_by_key(|r| r.len()).cloned().unwrap_or(0..0);
             let t = f.col("t");
             let (from, to) = (t[gap.start] - 0.1, t[gap.end.min(t.len() - 1)] + 0.1);
-            if vehicle_kept_time(&f, &hil, from, to, "mocap 50 ms gap") {
+            report_timing(&f, &hil, from, to, "mocap 50 ms gap");
+            {
                 // Degraded from 25 ms after the last pose before the gap until the first pose
                 // after it arrives (the gap's end, up to a camera period, plus 8 ms latency):
                 // about 20 ticks.
@@ -793,33 +783,25 @@ fn mocap_estimator_over_the_hil() {
         let cal = calibrate(&hil);
         let f = fly_recorded(&hil, &mocap_args(&hil, &cal), "gap300.rec");
         assert_eq!(f.code, Some(4), "{} {}", f.out, f.err);
-        if f.reason() != "state-stale" {
-            match out_of_scope(&f, &hil) {
-                Ok(why) => {
-                    eprintln!("mocap 300 ms gap: OUT OF SCOPE, not measured: {why}");
-                    return;
-                }
-                Err(why) => panic!("mocap 300 ms gap: {why} (record {})\n{}", f.path, f.out),
-            }
-        }
+        assert_eq!(
+            f.reason(),
+            "state-stale",
+            "mocap 300 ms gap: {}\n{}",
+            diagnose(&f, &hil),
+            f.out
+        );
         let failsafe_t = num(&f.out, "t_s");
         let t = f.col("t");
         // The degraded run that leads into the failsafe: a loaded machine may flag a tick or
         // two degraded earlier in the flight (a late pose), which is not the gap.
         let runs = degraded_runs(&f);
         let Some(gap) = runs.iter().rev().find(|r| t[r.start] <= failsafe_t + 1e-9) else {
-            // No degraded state before it: the failsafe is not the gap's. Only a stall of the
-            // whole machine, shown by the record, may explain that; anything else is a defect.
-            match out_of_scope(&f, &hil) {
-                Ok(why) => {
-                    eprintln!("mocap 300 ms gap: OUT OF SCOPE, not measured: {why}");
-                    return;
-                }
-                Err(why) => panic!(
-                    "state-stale before the gap: {why} (record {})\n{}",
-                    f.path, f.out
-                ),
-            }
+            // No degraded state before it: the failsafe is not the gap's.
+            panic!(
+                "state-stale before the gap: {}\n{}",
+                diagnose(&f, &hil),
+                f.out
+            );
         };
         let earlier: usize = runs
             .iter()
@@ -886,9 +868,7 @@ fn mocap_under_attack_over_the_hil() {
     ] {
         assert!(log.contains(started), "the HIL's faults began: {log}");
     }
-    let Some(f) = completed(f, &hil, "mocap under attack") else {
-        return;
-    };
+    let f = completed(f, &hil, "mocap under attack");
     assert!(f.out.contains("\"failsafe\": null"), "{}", f.out);
     let line = f
         .err
@@ -960,11 +940,13 @@ fn degraded_runs(f: &Flown) -> Vec<std::ops::Range<usize>> {
 /// `pam-station identify --link serial` over the HIL (issue 17, item 2): the calibration flies
 /// in real time over the serial links, and the least squares find the HIL plant's mass and
 /// attachment offset (seed 1 of the realistic model) within the issue's targets.
+/// The identification flight on the real chain over the tk3 HIL: motion capture (NatNet) fused
+/// with the board's IMU through the UKF, as on a real rig, and every quantity identified.
 #[test]
 fn identify_over_the_hil() {
     let _turn = turn();
     let hil = Hil::start(&[]);
-    let cal = calibrate(&hil);
+    let cal = calibrate_into(&hil, &["--mocap", &hil.natnet], "identify-calibration.toml");
     let out_file = scratch("hil-identified.toml");
     let rec_file = scratch("hil-identify.rec");
     let started = unix_now();
@@ -977,6 +959,8 @@ fn identify_over_the_hil() {
             &hil.vtol,
             "--arm",
             &hil.arm,
+            "--natnet",
+            &hil.natnet,
             "--truth",
             &hil.truth,
             "--calibration",
@@ -993,30 +977,12 @@ fn identify_over_the_hil() {
     let exited = unix_now();
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    // A vehicle that fell behind real time answered the loop late: its data are the machine's,
-    // not the estimator's. They must still give a report (exit 1 names what is not identified),
-    // never garbage; the accuracy is not measured then.
-    let behind = hil.behind(started, exited);
-    let late = read_record_file(std::path::Path::new(&rec_file)).map_or(0.0, |r| {
-        r.values("period_error_us")
-            .map_or(0.0, |v| v.iter().fold(0.0f64, |a, e| a.max(e * 1e-6)))
-    });
-    if behind >= VEHICLE_LATE || late >= MACHINE_STALL {
-        eprintln!(
-            "identify over the HIL: OUT OF SCOPE, not measured: the vehicle fell {:.1} ms behind \
-             real time and the loop was up to {:.1} ms late during the calibration",
-            behind * 1e3,
-            late * 1e3
-        );
-        assert!(matches!(o.status.code(), Some(0 | 1)), "{out} {err}");
-        if o.status.code() == Some(1) {
-            assert!(
-                err.contains("do not identify") && out.contains("not_identified"),
-                "{err}"
-            );
-        }
-        return;
-    }
+    // Both at SCHED_FIFO: a stall of the whole machine (seen: the loop 19.7 ms late, the
+    // vehicle 21.6 ms behind) is a few ticks of a 60 s hold, and the identification must hold.
+    eprintln!(
+        "identify over the HIL: the vehicle fell up to {:.1} ms behind real time",
+        hil.behind(started, exited) * 1e3
+    );
     assert_eq!(o.status.code(), Some(0), "{out} {err}");
     let vehicle = common::paper();
     let truth = pam_station::station::identify::sim_truth(
@@ -1034,11 +1000,14 @@ fn identify_over_the_hil() {
     );
     let text = std::fs::read_to_string(&out_file).unwrap();
     assert!(text.contains("source = \"serial\""), "{text}");
-    // The attachment's z: the realistic model's +6 cm (the file says 0).
+    // The attachment's z: the realistic model's +6 cm (the file says 0). On the motion-capture
+    // chain it is off by a few millimetres, a bias of the UKF's position error
+    // (docs/identification.md, "Not solved"), which tests/identify.rs allows 10 mm too; over
+    // the HIL, seeds 1–5 gave −3.1 to +6.6 mm (seed 1: +4.9 mm, and +8.3 mm on another run).
     let z = json["attachment_offset_m"][1].as_f64().unwrap_or(f64::NAN);
     let z_true = truth.attachments[0][1];
     assert!(
-        (z - z_true).abs() < 0.005,
+        (z - z_true).abs() < 0.010,
         "offset z {z} m, truth {z_true} m: {out}"
     );
     drop(hil);
@@ -1195,7 +1164,77 @@ fn the_icra_era_board_on_two_ports() {
         &["--vtol-aux", &aux, "--calibration", &cal],
         "serial-icra.rec",
     );
-    if let Some(f) = completed(f, &hil, "serial flight over the ICRA-era board") {
+    {
+        let f = completed(f, &hil, "serial flight over the ICRA-era board");
         assert!(f.out.contains("\"failsafe\": null"), "{}", f.out);
+    }
+}
+
+/// The station and the HIL's board with an independent observer between them on the VTOL line
+/// (tests/hil/observer.rs): every frame decoded both ways by a decoder written from the
+/// published protocol, and junk a tk3 host must ignore injected towards the station every
+/// 100 ms. (b) in dynamic mode for 8 s on the real chain (motion capture + IMU through the UKF)
+/// ends with no failsafe, within 30 % + 1 mm of the in-process flight on the same chain.
+#[test]
+fn an_observer_on_the_vtol_line_sees_only_tk3() {
+    let _turn = turn();
+    let o = bin()
+        .args(["fly", "-t", "b", "--duration", "8", "--json"])
+        .args(["--model", "realistic", "--state", "mocap", "--seed", "1"])
+        .output()
+        .unwrap();
+    let reference = num(&String::from_utf8_lossy(&o.stdout), "ee_error_mean_m");
+    let mut hil = Hil::start(&[]);
+    let cal = calibrate_into(&hil, &["--mocap", &hil.natnet], "observer-calibration.toml");
+    let watcher = observer::Observer::start(&hil.vtol, 4);
+    hil.vtol = watcher.path.clone();
+    let args = [&mocap_args(&hil, &cal)[..], &["--duration", "8"]].concat();
+    let f = fly_recorded(&hil, &args, "observer.rec");
+    let seen = watcher.finish();
+
+    // What crossed towards the board is tk3, and the session is a host's.
+    let violations = seen.session_violations(4);
+    assert!(violations.is_empty(), "{violations:#?}");
+    assert!(seen.count(b'w') > 4000, "{} w", seen.count(b'w'));
+    assert!(seen.board_messages > 10_000, "{}", seen.board_messages);
+    // Junk went in all along: connect, spin-up, the ramp, the flight and the landing (> 14 s).
+    let junk: usize = seen.junk.iter().sum();
+    assert!(
+        junk > 140 && seen.junk.iter().all(|k| *k > 25),
+        "{:?}",
+        seen.junk
+    );
+    eprintln!(
+        "observer: {} station messages ({} w, {} g, {} x), {} board messages, junk {:?}",
+        seen.station.len(),
+        seen.count(b'w'),
+        seen.count(b'g'),
+        seen.count(b'x'),
+        seen.board_messages,
+        seen.junk
+    );
+    {
+        let f = completed(f, &hil, "observed (b)");
+        let out = &f.out;
+        assert!(out.contains("\"failsafe\": null"), "{out}");
+        // The station ignored the junk, and counted it by cause.
+        let dropped = json_object(&json_object(out, "link"), "dropped");
+        for cause in ["aborted", "overlong", "outside_bytes"] {
+            assert!(num(&dropped, cause) >= 20.0, "{cause}: {dropped}");
+        }
+        for cause in ["unknown_type", "wrong_length", "implausible"] {
+            assert_eq!(num(&dropped, cause), 0.0, "{cause}: {dropped}");
+        }
+        let (a, b) = f.tracked_span();
+        report_timing(&f, &hil, a, b, "observed (b)'s tracking");
+        {
+            let ee = num(out, "ee_error_mean_m");
+            eprintln!("observed (b): {ee} m over tk3, {reference} m in-process");
+            assert!(
+                (ee - reference).abs() <= 0.3 * reference + 0.001,
+                "over tk3 {ee} m against in-process {reference} m (record {})",
+                f.path
+            );
+        }
     }
 }

@@ -1,4 +1,4 @@
-//! Identification of the mass properties from a calibration flight (`pam-station identify`,
+//! Identification of the mass properties from an identification flight (`pam-station identify`,
 //! `docs/identification.md`): the calibration flown on the simulated vehicle, the estimates
 //! against the plant's truth, and the identified-parameters file's refusals.
 
@@ -13,19 +13,22 @@ use pam_station::station::{self, LinkChoice};
 use std::path::PathBuf;
 
 fn calibrate(model: ModelKind, seed: u64) -> IdentificationOutcome {
-    calibrate_on(model, seed, StatePath::Sim, None)
+    calibrate_on(model, seed, StatePath::Sim, StatePath::Sim, None)
 }
 
+/// The identification flight on `state`, flying the excitation designed for `excitation`'s
+/// state path (its hold and heave).
 fn calibrate_on(
     model: ModelKind,
     seed: u64,
     state: StatePath,
+    excitation: StatePath,
     record: Option<PathBuf>,
 ) -> IdentificationOutcome {
     let (vehicle, vsource) = station::load_vehicle(None).unwrap();
     let (gains, gsource) = station::load_gains(None, &vehicle, &vsource).unwrap();
     let spec = IdentificationSpec {
-        task: identify::excitation(&vehicle),
+        task: identify::excitation(&vehicle, excitation),
         vehicle,
         vehicle_source: vsource,
         gains,
@@ -94,17 +97,24 @@ fn the_realistic_calibration_meets_the_targets_on_the_largest_mismatch() {
     assert!((0.003..=0.008).contains(&l), "latency {l}");
 }
 
-/// Issue 27: on the real chain (simulated mocap + IMU through the UKF) seed 2's calibration
-/// identifies everything. With the default kernel the same record left link 1_1's first moment
-/// unidentified (σ 1.67 % of it, 1.5 % needed): the UKF's position error is coloured, in the
-/// band of the regressor's second derivative, and the chain's wider kernel keeps it out. The
-/// refusal names the quantity, its σ, the condition number and what would help.
+/// Issue 27: on the real chain (simulated mocap + IMU through the UKF) seed 2's identification
+/// flight (the chain's 60 s hold) identifies everything. With the measured state's 25 s hold and
+/// default kernel, link 1_1's first moment was left unidentified (σ 1.67 % of it, 1.5 % needed):
+/// the UKF's position error is coloured, in the band of the regressor's second derivative, and
+/// the chain's wider kernel keeps it out. The refusal names the quantity, its σ, the condition
+/// number and what would help.
 #[test]
 fn the_chain_calibration_identifies_the_largest_mismatch() {
     let dir = std::env::temp_dir().join(format!("pam-chain-identify-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let rec = dir.join("seed2.rec");
-    let o = calibrate_on(ModelKind::Realistic, 2, StatePath::Mocap, Some(rec.clone()));
+    let o = calibrate_on(
+        ModelKind::Realistic,
+        2,
+        StatePath::Mocap,
+        StatePath::Mocap,
+        None,
+    );
     let p = &o.identification.properties;
     assert!(p.all_identified(), "{:?}", p.not_identified());
     let (mass, offset, md) = errors(&o);
@@ -115,6 +125,15 @@ fn the_chain_calibration_identifies_the_largest_mismatch() {
     // (docs/identification.md).
     assert!(offset < 0.01, "offset error {:.1} mm", offset * 1e3);
 
+    // The measured state's shorter excitation (25 s hold) on the chain, with the measured
+    // state's narrower kernel: refused, and the refusal says why and what would help.
+    let _ = calibrate_on(
+        ModelKind::Realistic,
+        2,
+        StatePath::Mocap,
+        StatePath::Sim,
+        Some(rec.clone()),
+    );
     let (vehicle, _) = station::load_vehicle(None).unwrap();
     let record = pam_station::telemetry::read_record_file(&rec).unwrap();
     let choice = LinkChoice::Sim {

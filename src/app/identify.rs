@@ -1,7 +1,7 @@
 //! "Before the first flight": identifying the vehicle's mass properties (`pam-station
 //! identify`, `docs/identification.md`) from the window.
 //!
-//! The calibration is an ordinary flight of the session: the built-in excitation (a hover, then
+//! The identification flight is an ordinary flight of the session: the built-in excitation (a hover, then
 //! the arm and the base excited inside the limits) on the vehicle file's values, armed from here
 //! and flown from the Fly tab, so that its live plots, KILL and every failsafe are the usual
 //! ones, on the simulated vehicle and on hardware alike. When it has landed, the least squares
@@ -34,7 +34,7 @@ pub struct Identified {
 #[derive(Debug, Clone, PartialEq)]
 pub enum IdentifyAction {
     None,
-    /// Arm the calibration flight.
+    /// Arm the identification flight.
     Arm,
     /// Write these parameters to the path and fly them.
     Accept(Box<IdentifiedParams>, PathBuf),
@@ -44,7 +44,7 @@ pub enum IdentifyAction {
 
 #[derive(Default)]
 pub struct IdentifyPanel {
-    /// While the calibration flies: what it is.
+    /// While the identification flight flies: what it is.
     pub flying: Option<Flying>,
     /// The identification running on its worker, from that record.
     working: Option<Receiver<Result<Identified, String>>>,
@@ -54,7 +54,7 @@ pub struct IdentifyPanel {
     pub message: Option<(bool, String)>,
 }
 
-/// A calibration flight in the air.
+/// An identification flight in the air.
 pub struct Flying {
     /// Its record.
     pub record: Option<PathBuf>,
@@ -65,7 +65,7 @@ pub struct Flying {
     pub inputs: Inputs,
 }
 
-/// What the identification of a record needs, taken from the app when the calibration arms.
+/// What the identification of a record needs, taken from the app when the identification flight arms.
 #[derive(Clone)]
 pub struct Inputs {
     pub vehicle: Vehicle,
@@ -74,12 +74,12 @@ pub struct Inputs {
 }
 
 impl IdentifyPanel {
-    /// Whether the calibration is flying or being identified.
+    /// Whether the identification flight is flying or being identified.
     pub fn busy(&self) -> bool {
         self.flying.is_some() || self.working.is_some()
     }
 
-    /// The calibration flight has ended with `record` (`None`: it left none) and `failsafe` (why
+    /// The identification flight has ended with `record` (`None`: it left none) and `failsafe` (why
     /// it ended early, if it did): identify from the record on a worker thread. The GUI thread
     /// never waits for it ([`IdentifyPanel::poll`] collects the result).
     pub fn flight_ended(
@@ -92,12 +92,12 @@ impl IdentifyPanel {
         self.message = None;
         if let Some(why) = failsafe {
             self.result = Some(Err(format!(
-                "the calibration flight ended in a failsafe ({why}): nothing identified"
+                "the identification flight ended in a failsafe ({why}): nothing identified"
             )));
             return;
         }
         let Some(record) = record else {
-            self.result = Some(Err("the calibration flight left no record".into()));
+            self.result = Some(Err("the identification flight left no record".into()));
             return;
         };
         let rec_path = station::text_record_path(record);
@@ -135,7 +135,7 @@ impl IdentifyPanel {
     }
 }
 
-/// Identifies `inputs.vehicle` from the calibration record at `rec_path`.
+/// Identifies `inputs.vehicle` from the identification flight's record at `rec_path`.
 fn identify(rec_path: &Path, inputs: &Inputs) -> Result<Identified, String> {
     let rec = pam_station::telemetry::read_record_file(rec_path)
         .map_err(|e| format!("{}: {e}", rec_path.display()))?;
@@ -157,7 +157,7 @@ fn identify(rec_path: &Path, inputs: &Inputs) -> Result<Identified, String> {
     })
 }
 
-/// The panel, under "Before the first flight". `can_arm`: why the calibration cannot be armed
+/// The panel, under "Before the first flight". `can_arm`: why the identification flight cannot be armed
 /// now (`None`: it can); `used`: the identified file flights fly now, if any; `use_identified`:
 /// the operator's choice to fly it.
 pub fn identify_ui(
@@ -175,7 +175,7 @@ pub fn identify_ui(
     let button = ui
         .add_enabled(
             can_arm.is_none() && !p.busy(),
-            egui::Button::new("Identify: arm the calibration flight"),
+            egui::Button::new("Identify: arm the identification flight"),
         )
         .on_hover_text(
             "A hover, then the arm and the base excited inside their limits (about 40 s of flight); \
@@ -193,7 +193,7 @@ pub fn identify_ui(
     if p.working.is_some() {
         ui.horizontal(|ui| {
             ui.spinner();
-            ui.label("identifying from the calibration's record…");
+            ui.label("identifying from the identification flight's record…");
         });
         ui.ctx()
             .request_repaint_after(std::time::Duration::from_millis(100));

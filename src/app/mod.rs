@@ -109,7 +109,7 @@ pub const ACKNOWLEDGE_FIRST: &str = "acknowledge the last flight's failsafe firs
 
 /// The whole ground station.
 pub struct StationApp {
-    /// The vehicle file's values (what the preview shows and the calibration flies).
+    /// The vehicle file's values (what the preview shows and the identification flight flies).
     pub vehicle: Vehicle,
     pub vehicle_file: String,
     pub vehicle_text: String,
@@ -369,11 +369,11 @@ impl StationApp {
         )
     }
 
-    /// The identification's calibration flight: the built-in excitation on the vehicle file's
+    /// The identification's identification flight: the built-in excitation on the vehicle file's
     /// values (what is identified is the file's error), dynamic mode, recorded.
     pub fn identification_setup(&self) -> FlightSetup {
         self.setup_of(
-            ident::excitation(&self.vehicle),
+            ident::excitation(&self.vehicle, self.session.choice.state()),
             FeedForwardMode::Dynamic,
             &self.vehicle,
             None,
@@ -515,8 +515,8 @@ impl StationApp {
         self.tuning.margins.bounds_ready(&self.tuning.edit)
     }
 
-    /// Why the calibration flight cannot be armed now; `None`: it can.
-    pub fn calibration_blocker(&self) -> Option<String> {
+    /// Why the identification flight cannot be armed now; `None`: it can.
+    pub fn identification_blocker(&self) -> Option<String> {
         if self.session.is_flying() {
             Some("a flight is running".into())
         } else if !self.gain_bounds_ready() {
@@ -530,8 +530,8 @@ impl StationApp {
         }
     }
 
-    /// Arms the identification's calibration flight; the operator flies it from the Fly tab.
-    pub fn arm_calibration(&mut self) {
+    /// Arms the identification's identification flight; the operator flies it from the Fly tab.
+    pub fn arm_identification(&mut self) {
         if let Err(e) = std::fs::create_dir_all(&self.flights_dir) {
             self.identify.message = Some((
                 false,
@@ -566,12 +566,14 @@ impl StationApp {
                 self.tab = Tab::Fly;
                 self.flight.message = Some(ARMED_MESSAGE.into());
             }
-            Err(e) => self.identify.message = Some((false, format!("calibration refused: {e}"))),
+            Err(e) => {
+                self.identify.message = Some((false, format!("identification flight refused: {e}")))
+            }
         }
     }
 
-    /// After a poll: the calibration flight has ended, so identify from its record.
-    fn watch_calibration(&mut self) {
+    /// After a poll: the identification flight has ended, so identify from its record.
+    fn watch_identification(&mut self) {
         if self.identify.flying.is_none() || self.session.is_flying() {
             return;
         }
@@ -589,7 +591,7 @@ impl StationApp {
                     // The telemetry thread could not finish the record: it may be cut short.
                     Some(e) => {
                         self.identify.result = Some(Err(format!(
-                            "the calibration's record is incomplete ({e}): nothing identified"
+                            "the identification flight's record is incomplete ({e}): nothing identified"
                         )));
                     }
                     None => self
@@ -600,7 +602,7 @@ impl StationApp {
             _ => {
                 self.identify.flying = None;
                 self.identify.result = Some(Err(
-                    "the calibration flight ended abnormally: nothing identified".into(),
+                    "the identification flight ended abnormally: nothing identified".into(),
                 ));
             }
         }
@@ -895,7 +897,7 @@ impl StationApp {
             self.refresh_preview();
         }
         self.session.poll(&self.vehicle);
-        self.watch_calibration();
+        self.watch_identification();
         if self.session.flights_ended != self.retention_at {
             // A flight ended: its record is complete; keep the folder under its size.
             self.retention_at = self.session.flights_ended;
@@ -997,7 +999,7 @@ impl StationApp {
                             self.session.disconnect();
                         }
                     }
-                    let blocker = self.calibration_blocker();
+                    let blocker = self.identification_blocker();
                     let used = self.identified.as_ref().map(|u| u.source.name.clone());
                     match identify_ui(
                         ui,
@@ -1009,7 +1011,7 @@ impl StationApp {
                         self.session.is_flying(),
                     ) {
                         IdentifyAction::None => {}
-                        IdentifyAction::Arm => self.arm_calibration(),
+                        IdentifyAction::Arm => self.arm_identification(),
                         IdentifyAction::Accept(params, path) => {
                             self.accept_identified(&params, &path)
                         }

@@ -1,14 +1,12 @@
 //! `pam-station fly` and `pam-station compare`: closed-loop flights of the simulated vehicle.
 
-use super::{
-    check_flag, check_rate, load_gains, load_trajectory, load_vehicle, AxesArg, Fail, OnOff,
-};
+use super::{check_flag, check_rate, load_gains, load_trajectory, load_vehicle, Fail, OnOff};
 use pam_station::flatness::{FeedForwardMode, Trajectory};
 use pam_station::flight::runner::Clock;
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::{
-    self, compare::Table, FlightSetup, LinkChoice, LinkKind, RecordMeta, RunSummary, StartOptions,
+    self, compare::Table, FlightSetup, LinkKind, RecordMeta, RunSummary, StartOptions,
 };
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
@@ -19,13 +17,7 @@ pub enum ClockArg {
     Wall,
 }
 
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum LinkArg {
-    /// The in-process simulated vehicle.
-    Sim,
-    /// Serial ports: the VTOL (`--vtol`) and the arm bus (`--arm`), e.g. from `pam-station hil`.
-    Serial,
-}
+pub use super::link_args::LinkArg;
 
 #[derive(clap::Args, Debug)]
 #[command(allow_negative_numbers = true)]
@@ -53,46 +45,8 @@ pub struct FlyArgs {
     /// Default: virtual with `--link sim`, wall with `--link serial` (the only one it allows).
     #[arg(long, value_enum)]
     pub clock: Option<ClockArg>,
-    /// Which vehicle to fly.
-    #[arg(long, value_enum, default_value = "sim")]
-    pub link: LinkArg,
-    /// The VTOL's serial port (with `--link serial`): a path, or `usb:SERIAL`.
-    #[arg(long, value_name = "PATH")]
-    pub vtol: Option<String>,
-    /// The ICRA-era board's second port (`mkfl1.7`: motors and battery), over the vehicle
-    /// file's `[vtol] aux_port` (with `--link serial`).
-    #[arg(long, value_name = "PATH")]
-    pub vtol_aux: Option<String>,
-    /// The arm bus's serial port (with `--link serial`).
-    #[arg(long, value_name = "PATH")]
-    pub arm: Option<String>,
-    /// Joint calibration file (with `--link serial`) [default: the one the vehicle names].
-    #[arg(long, value_name = "F")]
-    pub calibration: Option<PathBuf>,
-    /// Where the base's state comes from [default: `sim` with `--link sim`; `mocap` with
-    /// `--link serial`, the real rig's chain, which needs `--natnet`]. `--state sim` over
-    /// `--link serial` flies on the HIL's stand-in pose and needs `--truth`.
-    #[arg(long, value_enum)]
-    pub state: Option<StatePath>,
-    /// With `--link serial`: the HIL's truth side channel (it prints `truth: 127.0.0.1:Q`):
-    /// the ground truth to measure the error against, and the stand-in pose that `--state sim`
-    /// flies on. A real board streams neither.
-    #[arg(long, value_name = "ADDR")]
-    pub truth: Option<std::net::SocketAddr>,
-    /// With `--state mocap`: the NatNet server's command address (Motive: HOST:1510; the HIL
-    /// prints its own). Its frames are received unicast on an ephemeral port.
-    #[arg(long, value_name = "ADDR")]
-    pub natnet: Option<std::net::SocketAddr>,
-    /// With `--state mocap`: receive the frames from this multicast group on port 1511 instead
-    /// (Motive's multicast default is 239.255.42.99).
-    #[arg(long, value_name = "GROUP")]
-    pub natnet_multicast: Option<std::net::Ipv4Addr>,
-    /// With `--state mocap`: the rigid body to follow, by name or by ID.
-    #[arg(long, default_value = "pam", value_name = "NAME|ID")]
-    pub body: String,
-    /// With `--state mocap`: the motion capture's axes.
-    #[arg(long, value_enum, default_value = "y-up")]
-    pub axes: AxesArg,
+    #[command(flatten)]
+    pub links: super::link_args::LinkArgs,
     /// Seed of the realistic model's mismatch and noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -274,42 +228,6 @@ fn setup(
     Ok((vehicle, gains, task))
 }
 
-/// The motion-capture receiver `--state mocap` asks for over the serial links.
-fn natnet_config(
-    args: &FlyArgs,
-    vehicle: &Vehicle,
-) -> Result<pam_station::link::natnet::ReceiverConfig, Fail> {
-    use pam_station::link::natnet::{BodySelector, Plausibility, ReceiverConfig};
-    if args.natnet.is_none() {
-        return Err(Fail::BadInput(
-            if args.natnet_multicast.is_some() {
-                "--natnet-multicast needs --natnet ADDR too: the server's command address, the only sender whose frames are trusted"
-            } else {
-                "--state mocap needs --natnet ADDR (the server's command address)"
-            }
-            .into(),
-        ));
-    }
-    let local = match (args.natnet_multicast, args.natnet) {
-        (Some(_), _) => "0.0.0.0:1511".parse(),
-        (None, Some(a)) if a.ip().is_loopback() => "127.0.0.1:0".parse(),
-        _ => "0.0.0.0:0".parse(),
-    }
-    .map_err(|e| Fail::Runtime(format!("natnet address: {e}")))?;
-    Ok(ReceiverConfig {
-        local,
-        multicast: args.natnet_multicast,
-        server: args.natnet,
-        body: match args.body.parse::<i32>() {
-            Ok(id) => BodySelector::Id(id),
-            Err(_) => BodySelector::Name(args.body.clone()),
-        },
-        axes: args.axes.into(),
-        default_latency: 0.0,
-        plausibility: Plausibility::for_vehicle(vehicle),
-    })
-}
-
 pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
     let (vehicle, gains, task) = setup(
         args.vehicle.as_deref(),
@@ -337,34 +255,17 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
     }
     let mode = FeedForwardMode::from(args.feedforward);
     let model = ModelKind::from(args.model);
-    let link_kind = match args.link {
+    let link_kind = match args.links.link {
         LinkArg::Sim => LinkKind::Sim,
         LinkArg::Serial => LinkKind::Serial,
     };
-    // Over serial the state is the real rig's (motion capture + the board's IMU) unless the
-    // stand-in pose is asked for, and that exists only on the HIL's side channel.
-    let state = args.state.unwrap_or(match args.link {
-        LinkArg::Sim => StatePath::Sim,
-        LinkArg::Serial => StatePath::Mocap,
-    });
-    if args.link == LinkArg::Serial && state == StatePath::Sim && args.truth.is_none() {
-        return Err(Fail::BadInput(
-            "--state sim over --link serial flies on the HIL's stand-in pose, which only its truth side channel carries: add --truth ADDR (`pam-station hil` prints it as `truth:`), or fly a real rig with --state mocap --natnet ADDR".into(),
-        ));
-    }
+    let state = args.links.state();
     // The flags of each link, checked before anything opens.
-    let clock = match args.link {
-        LinkArg::Sim => {
-            if args.natnet.is_some() || args.natnet_multicast.is_some() {
-                return Err(Fail::BadInput(
-                    "--natnet: the in-process simulator has its own simulated cameras; a NatNet server is for --link serial".into(),
-                ));
-            }
-            match args.clock {
-                Some(ClockArg::Wall) => Clock::Wall,
-                _ => Clock::Virtual,
-            }
-        }
+    let clock = match args.links.link {
+        LinkArg::Sim => match args.clock {
+            Some(ClockArg::Wall) => Clock::Wall,
+            _ => Clock::Virtual,
+        },
         LinkArg::Serial => {
             if args.clock == Some(ClockArg::Virtual) {
                 return Err(Fail::BadInput(
@@ -375,47 +276,16 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         }
     };
     let without = imperfections(args.without.as_deref(), args.only.as_deref(), model)?;
-    if without != Imperfections::default() && args.link == LinkArg::Serial {
+    let choice = args.links.choice(&vehicle, model, args.seed, without)?;
+    if args.links.is_serial()
+        && faults
+            .iter()
+            .any(|(_, k)| !station::faults::injectable_over_serial(*k))
+    {
         return Err(Fail::BadInput(
-            "--without/--only: switch the simulated vehicle's imperfections, not the hardware's (use --link sim)".into(),
+            "--fault: over a serial link only kill and loop-panic can be injected here".into(),
         ));
     }
-    let choice = match args.link {
-        LinkArg::Sim => LinkChoice::Sim {
-            model,
-            seed: args.seed,
-            state,
-            without,
-            physics_rate: None,
-        },
-        LinkArg::Serial => {
-            let mocap = match state {
-                StatePath::Sim => None,
-                StatePath::Mocap => Some(natnet_config(&args, &vehicle)?),
-            };
-            let (Some(vtol), Some(arm)) = (args.vtol.clone(), args.arm.clone()) else {
-                return Err(Fail::BadInput(
-                    "--link serial needs --vtol PATH and --arm PATH".into(),
-                ));
-            };
-            if faults
-                .iter()
-                .any(|(_, k)| !station::faults::injectable_over_serial(*k))
-            {
-                return Err(Fail::BadInput(
-                    "--fault: over a serial link only kill and loop-panic can be injected here"
-                        .into(),
-                ));
-            }
-            LinkChoice::Serial {
-                vtol,
-                vtol_aux: args.vtol_aux.clone(),
-                arm,
-                mocap,
-                truth: args.truth,
-            }
-        }
-    };
     // The identified values, applied to a copy of the vehicle (the file keeps its own).
     let (_, vsource) = load_vehicle(args.vehicle.as_deref())?;
     let mut id_warnings = Vec::new();
@@ -470,21 +340,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         }
         None => None,
     };
-    let calibration = match &choice {
-        LinkChoice::Serial { .. } => {
-            let (_, vsource) = load_vehicle(args.vehicle.as_deref())?;
-            let cal = station::load_calibration(
-                args.calibration.as_deref(),
-                &vehicle,
-                vsource.dir.as_deref(),
-            )?;
-            if let Some(w) = &cal.warning {
-                eprintln!("warning: {w}");
-            }
-            cal.joints
-        }
-        LinkChoice::Sim { .. } => Vec::new(),
-    };
+    let calibration = args.links.joints(&vehicle, args.vehicle.as_deref())?;
     // The plant is the vehicle as built (the simulator draws its own mismatch on the file's
     // values); only the station's model takes the identified ones.
     let connected = station::connect(&choice, &file_vehicle, &calibration)?;
@@ -518,11 +374,17 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         options.lag_compensation
     );
     let r = station::fly(s, mode, connected.link, options)?.report;
-    let model_name = match args.link {
+    let model_name = match args.links.link {
         LinkArg::Sim => model.as_str(),
         LinkArg::Serial => "serial",
     };
     let summary = RunSummary::from_report(&r, &name, mode, model_name);
+    if clock == Clock::Wall && !r.realtime.starts_with("SCHED_FIFO") {
+        eprintln!(
+            "warning: the loop ran at normal priority ({}): on a loaded machine its ticks are late",
+            r.realtime
+        );
+    }
     if args.json {
         // The events (servo alerts, the estimator's summary) go to standard error.
         for e in &r.events {
@@ -530,7 +392,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         }
         println!("{}", summary.to_json());
     } else {
-        let vehicle = match args.link {
+        let vehicle = match args.links.link {
             LinkArg::Sim => format!("{model} model"),
             LinkArg::Serial => "serial link".to_string(),
         };
@@ -576,7 +438,7 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             "  telemetry: {} sent, {} dropped",
             r.telemetry_sent, r.telemetry_dropped
         );
-        if args.link == LinkArg::Serial {
+        if args.links.link == LinkArg::Serial {
             println!(
                 "  links: VTOL {} frames, {} rejected; arm {} packets, {} rejected",
                 r.vtol_health.frames,
@@ -616,7 +478,7 @@ pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {
     let identified = if args.identify {
         let (fly_gains, fly_source) = super::load_gains(None, &vehicle, &vsource)?;
         eprintln!(
-            "compare: identifying seeds {seeds:?} (calibration flights with {})",
+            "compare: identifying seeds {seeds:?} (identification flights with {})",
             fly_source.name
         );
         station::identify::identify_seeds(
@@ -689,7 +551,7 @@ fn three_ways(
     let seeds = station::compare::seeds(model);
     let (fly_gains, fly_source) = super::load_gains(None, vehicle, vsource)?;
     eprintln!(
-        "compare: identifying seeds {seeds:?} (calibration flights with {})",
+        "compare: identifying seeds {seeds:?} (identification flights with {})",
         fly_source.name
     );
     let identified = station::identify::identify_seeds(

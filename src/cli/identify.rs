@@ -1,12 +1,10 @@
-//! `pam-station identify`: the calibration flight that identifies the vehicle's mass
+//! `pam-station identify`: the identification flight that identifies the vehicle's mass
 //! properties (`docs/identification.md`).
 
 use super::{load_gains, load_trajectory, load_vehicle, Fail};
 use pam_station::identification::{Identification, Quantity};
-use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::identify::{self as ident, IdentificationSpec, Truth};
-use pam_station::station::{self, LinkChoice};
 use pam_station::vehicle::Vehicle;
 use std::path::PathBuf;
 
@@ -15,7 +13,7 @@ pub struct IdentifyArgs {
     /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
     #[arg(long, value_name = "F")]
     pub vehicle: Option<PathBuf>,
-    /// Gains file the calibration flies [default: the one the vehicle file names].
+    /// Gains file the identification flight flies [default: the one the vehicle file names].
     #[arg(long, value_name = "G")]
     pub gains: Option<PathBuf>,
     /// Simulation model (identification is what the realistic model's mismatch calls for).
@@ -24,30 +22,11 @@ pub struct IdentifyArgs {
     /// Seed of the realistic model's mismatch and noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Which vehicle flies the calibration.
-    #[arg(long, value_enum, default_value = "sim")]
-    pub link: super::fly::LinkArg,
-    /// Where the simulated vehicle's base state comes from (with `--link sim`): the
-    /// simulator's measured state, or the real chain (simulated mocap + IMU through the UKF).
-    #[arg(long, value_enum, default_value = "sim")]
-    pub state: StatePath,
-    /// The VTOL's serial port (with `--link serial`): a path, or `usb:SERIAL`.
-    #[arg(long, value_name = "PATH")]
-    pub vtol: Option<String>,
-    /// The ICRA-era board's second port (`mkfl1.7`: motors and battery), over the vehicle
-    /// file's `[vtol] aux_port` (with `--link serial`).
-    #[arg(long, value_name = "PATH")]
-    pub vtol_aux: Option<String>,
-    /// The arm bus's serial port (with `--link serial`).
-    #[arg(long, value_name = "PATH")]
-    pub arm: Option<String>,
-    /// Joint calibration file (with `--link serial`) [default: the one the vehicle names].
-    #[arg(long, value_name = "F")]
-    pub calibration: Option<PathBuf>,
-    /// With `--link serial`: the HIL's truth side channel (`truth: 127.0.0.1:Q`): the stand-in
-    /// pose the calibration flight flies on, and the truth its estimates are compared with.
-    #[arg(long, value_name = "ADDR")]
-    pub truth: Option<std::net::SocketAddr>,
+    /// The vehicle that flies the identification flight, and where its state comes from: on a real rig
+    /// (`--link serial`) the state always comes through the UKF, motion capture + the board's
+    /// IMU (`--state mocap --natnet ADDR`).
+    #[command(flatten)]
+    pub links: super::link_args::LinkArgs,
     /// The excitation to fly instead of the built-in one: a preset name or a trajectory file
     /// (its task is what the estimator sees, with the unfolding and folding around it).
     #[arg(long, value_name = "T")]
@@ -59,7 +38,7 @@ pub struct IdentifyArgs {
     /// Estimate and print, but write no file.
     #[arg(long)]
     pub no_write: bool,
-    /// Keep the calibration flight's record here (read it with `pam-station inspect`).
+    /// Keep the identification flight's record here (read it with `pam-station inspect`).
     #[arg(long, value_name = "F")]
     pub record: Option<PathBuf>,
     /// Print the result as JSON.
@@ -76,51 +55,13 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     let site = super::load_site(None)?;
     let task = match &args.excitation {
         Some(t) => load_trajectory(t, &vehicle)?.0,
-        None => ident::excitation(&vehicle),
+        None => ident::excitation(&vehicle, args.links.state()),
     };
     let model = ModelKind::from(args.model);
-    let choice = match args.link {
-        super::fly::LinkArg::Sim => LinkChoice::Sim {
-            model,
-            seed: args.seed,
-            state: args.state,
-            without: Imperfections::default(),
-            physics_rate: None,
-        },
-        super::fly::LinkArg::Serial => {
-            if args.state == StatePath::Mocap {
-                return Err(Fail::BadInput(
-                    "--state mocap: a calibration over --link serial takes the state the link streams; --state applies to --link sim".into(),
-                ));
-            }
-            let (Some(vtol), Some(arm)) = (args.vtol.clone(), args.arm.clone()) else {
-                return Err(Fail::BadInput(
-                    "--link serial needs --vtol PATH and --arm PATH".into(),
-                ));
-            };
-            LinkChoice::Serial {
-                vtol,
-                vtol_aux: args.vtol_aux.clone(),
-                arm,
-                mocap: None,
-                truth: args.truth,
-            }
-        }
-    };
-    let joints = match &choice {
-        LinkChoice::Serial { .. } => {
-            let cal = station::load_calibration(
-                args.calibration.as_deref(),
-                &vehicle,
-                vsource.dir.as_deref(),
-            )?;
-            if let Some(w) = &cal.warning {
-                eprintln!("warning: {w}");
-            }
-            cal.joints
-        }
-        LinkChoice::Sim { .. } => Vec::new(),
-    };
+    let choice = args
+        .links
+        .choice(&vehicle, model, args.seed, Imperfections::default())?;
+    let joints = args.links.joints(&vehicle, args.vehicle.as_deref())?;
     let out = args
         .out
         .clone()
@@ -129,7 +70,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
         super::refuse_overwrite("--record", r, std::slice::from_ref(&out))?;
     }
     let source = ident::link_source(&choice);
-    let bar = super::progress::Bar::new(1000, "‰ of the calibration flight", args.quiet);
+    let bar = super::progress::Bar::new(1000, "‰ of the identification flight", args.quiet);
     let outcome = ident::fly_identification(
         IdentificationSpec {
             vehicle: vehicle.clone(),
@@ -192,7 +133,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     }
     if !missing.is_empty() {
         eprintln!(
-            "error: the calibration data do not identify everything, so no file was written: {}",
+            "error: the identification data do not identify everything, so no file was written: {}",
             ident::unidentified_report(id)
         );
         return Ok(1);

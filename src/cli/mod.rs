@@ -5,6 +5,7 @@ pub mod fly;
 pub mod hil;
 pub mod identify;
 pub mod inspect;
+pub mod link_args;
 pub mod nominal;
 pub mod plot;
 pub mod ports;

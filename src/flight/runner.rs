@@ -450,6 +450,7 @@ pub fn run<P: Plant>(
             sample.arm_age = t - ah.last_rx;
             sample.vtol_errors = vh.errors;
             sample.arm_errors = ah.errors;
+            sample.link = link.link_counts();
         }
         let compute_us = t_compute.elapsed().as_secs_f64() * 1e6;
         if tick > 0 && spec.clock == Clock::Wall && compute_us + period_error > period * 1e6 {
@@ -604,38 +605,85 @@ mod tests {
     use crate::sim::{ModelKind, Sim, SimConfig};
     use crate::vehicle::{Gains, Vehicle};
 
-    /// A simulated vehicle that, like a real rig, has no ground truth to give.
-    struct NoTruth(SimLink);
+    /// A simulated vehicle that behaves as a real rig in one way or two: it has no ground truth
+    /// to give (`truth: false`), and it reports its board as a tk3 link does (`board: true`):
+    /// the IMU's measured rate and the messages it received so far (as duplicates, to watch them
+    /// grow).
+    struct RigLike {
+        sim: SimLink,
+        truth: bool,
+        board: bool,
+        received: u64,
+    }
 
-    impl Link for NoTruth {
+    impl RigLike {
+        fn new(v: &Vehicle, truth: bool, board: bool) -> Self {
+            let sim = SimLink::new(v, Sim::new(v, SimConfig::seeded(ModelKind::Ideal, 1)));
+            Self {
+                sim,
+                truth,
+                board,
+                received: 0,
+            }
+        }
+    }
+
+    impl Link for RigLike {
         fn send(&mut self, cmd: &ActuatorCommand) {
-            self.0.send(cmd)
+            self.sim.send(cmd)
         }
         fn receive(&mut self, out: &mut LinkMeasurement) -> bool {
-            self.0.receive(out)
+            self.received += 1;
+            self.sim.receive(out)
         }
         fn vtol_health(&self) -> LinkHealth {
-            self.0.vtol_health()
+            self.sim.vtol_health()
         }
         fn arm_health(&self) -> LinkHealth {
-            self.0.arm_health()
+            self.sim.arm_health()
         }
         fn advance_to(&mut self, t: f64) {
-            self.0.advance_to(t)
+            self.sim.advance_to(t)
+        }
+        fn link_counts(&self) -> Option<crate::link::LinkCounts> {
+            let mut c = crate::link::LinkCounts {
+                device: "mkfl",
+                revision: 1.8,
+                arm_protocol: "1.0",
+                duplicates: self.received,
+                ..Default::default()
+            };
+            c.streams[0].requested_hz = 1000.0;
+            c.streams[0].measured_hz = 990.0;
+            self.board.then_some(c)
         }
     }
-    impl StateSource for NoTruth {
+    impl StateSource for RigLike {
         fn latest(&mut self, out: &mut BaseState) -> bool {
-            self.0.latest(out)
+            self.sim.latest(out)
         }
     }
-    impl Plant for NoTruth {
+    impl Plant for RigLike {
         fn truth(&mut self) -> Option<&GroundTruth> {
-            None
+            if self.truth {
+                Plant::truth(&mut self.sim)
+            } else {
+                None
+            }
         }
     }
 
     fn fly<P: Plant>(link: impl FnOnce(&Vehicle) -> P) -> RunReport {
+        let (ttx, _trx) = crossbeam_channel::bounded(1);
+        fly_into(link, ttx, true)
+    }
+
+    /// Flies (c) for 6 s on `link`, its telemetry into `telemetry` unless `unread`.
+    fn fly_into<P: Plant>(
+        link: impl FnOnce(&Vehicle) -> P,
+        telemetry: Sender<Sample>,
+        unread: bool,
+    ) -> RunReport {
         let v = Vehicle::from_toml(include_str!("../../assets/vehicles/paper-2dof.toml")).unwrap();
         let g = Gains::from_toml(include_str!("../../assets/gains/paper.toml"), &v).unwrap();
         let task = Trajectory::from_toml(include_str!("../../assets/trajectories/c.toml"), &v)
@@ -646,16 +694,43 @@ mod tests {
         let l = link(&v);
         let flight = Flight::new(v, g, plan, super::super::FlightConfig::default()).unwrap();
         let (_ctx, crx) = crossbeam_channel::bounded(1);
-        let (ttx, _trx) = crossbeam_channel::bounded(1);
         let spec = RunSpec {
             clock: Clock::Virtual,
             max_time: 120.0,
             faults: Vec::new(),
             autostart: true,
             schedule: Vec::new(),
-            unread: true,
+            unread,
         };
-        run(flight, l, spec, crx, &AtomicBool::new(false), ttx)
+        run(flight, l, spec, crx, &AtomicBool::new(false), telemetry)
+    }
+
+    /// Issue 27: a hardware link's board, streams and drops ride on every telemetry sample, as
+    /// they stand at that tick, so the window shows them live in flight (not only at the end).
+    #[test]
+    fn a_boards_counts_ride_on_every_sample_as_they_stand() {
+        let (ttx, trx) = crossbeam_channel::bounded(256);
+        let drain = std::thread::spawn(move || {
+            trx.iter()
+                .map(|s: Sample| s.link.map(|c| (c.duplicates, c.streams[0].measured_hz)))
+                .collect::<Vec<_>>()
+        });
+        let report = fly_into(|v| RigLike::new(v, true, true), ttx, false);
+        let seen = drain.join().expect("the drain");
+        assert_eq!(report.end_phase, Phase::Disarmed);
+        assert!(seen.len() > 1000, "{} samples", seen.len());
+        let counts: Vec<u64> = seen
+            .iter()
+            .map(|s| {
+                let (n, hz) = s.expect("every sample carries the board's counts");
+                assert_eq!(hz, 990.0);
+                n
+            })
+            .collect();
+        // Live: each sample has what the link had received by its tick, so the count grows
+        // along the flight, and the end-of-flight report has at least the last sample's.
+        assert!(counts.windows(2).all(|w| w[1] > w[0]), "{counts:?}");
+        assert!(report.link.map(|c| c.duplicates) >= counts.last().copied());
     }
 
     /// Issue 27: where no truth exists the errors are measured against the station's own state
@@ -663,10 +738,8 @@ mod tests {
     /// a small fraction of the error itself: the estimate's kinematics are the truth's.
     #[test]
     fn without_truth_the_errors_are_the_estimates_and_say_so() {
-        let sim =
-            |v: &Vehicle| SimLink::new(v, Sim::new(v, SimConfig::seeded(ModelKind::Ideal, 1)));
-        let truth = fly(sim);
-        let est = fly(|v| NoTruth(sim(v)));
+        let truth = fly(|v| RigLike::new(v, true, false));
+        let est = fly(|v| RigLike::new(v, false, false));
         assert_eq!(
             (truth.error_source, est.error_source),
             ("truth", "estimate")

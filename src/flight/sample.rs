@@ -82,6 +82,9 @@ pub struct Sample {
     pub thrust_mass_std: f64,
     pub thrust_correction: f64,
     pub thrust_on: bool,
+    /// A hardware link's board, streams and drops as they stand (`fly --json`'s `"link"`),
+    /// filled by the runner; none in simulation. The window's vehicle panel shows it live.
+    pub link: Option<crate::link::LinkCounts>,
 }
 
 /// The controller's gains as a sample carries them: the VTOL's, and each joint's in the
@@ -162,6 +165,7 @@ impl Sample {
             thrust_mass_std: f64::NAN,
             thrust_correction: 0.0,
             thrust_on: false,
+            link: None,
         }
     }
 }

@@ -283,8 +283,8 @@ pub trait Link {
     fn vtol_alarm(&self) -> Option<VtolAlarm> {
         None
     }
-    /// What a hardware link measured of its board and bus (none in simulation). Not for the
-    /// tick: the loop asks once, at the end.
+    /// What a hardware link measured of its board and bus (none in simulation): a copy of what
+    /// its I/O threads last handed over, so the tick may ask (no allocation, no lock).
     fn link_counts(&self) -> Option<LinkCounts> {
         None
     }

@@ -1,4 +1,4 @@
-//! The calibration flight and the identified-parameters file (`pam-station identify`,
+//! The identification flight and the identified-parameters file (`pam-station identify`,
 //! `docs/identification.md`): a hover, then an excitation of the arm and the base designed here
 //! and checked by the feasibility sweep; flown through the one way to fly ([`super::start`]),
 //! recorded, and read back into the estimator of [`crate::identification`]. The values go to a
@@ -22,26 +22,47 @@ use crate::vehicle::{
 };
 use std::path::{Path, PathBuf};
 
-/// The calibration task's ramp-in and ramp-out [s], and its hold at full amplitude [s]: 29 s
-/// in all, and with the hover after it the 30 s a calibration may take.
+/// The identification task's ramp-in and ramp-out [s], and its hold at full amplitude [s]: 29 s
+/// in all, and with the hover after it 30 s of data, on the simulator's measured state.
 pub const EXCITATION_RAMP_S: f64 = 2.0;
 pub const EXCITATION_HOLD_S: f64 = 25.0;
 
-/// The plan's segments whose samples the estimator uses: the calibration task (from hover,
+/// The hold on the motion-capture chain (`--state mocap`, in-process or over serial) [s]. The
+/// UKF's position error is coloured, in the band the regressor's second derivative passes, so
+/// the same σ takes more data. Over the tk3 HIL with the 25 s hold, link 1_1's first moment came
+/// out at σ = 0.316 g·m (seed 1) and 0.328 g·m (seed 2) for the 0.315 g·m it needs; with 45 s,
+/// 0.231–0.295 g·m on seeds 1–5 (up to 0.94 of the limit, and σ varies by several per cent from
+/// run to run over the HIL). σ falls as 1/√T: 60 s leaves a fifth of the limit in hand
+/// (`docs/identification.md`, "On the motion-capture chain").
+pub const CHAIN_EXCITATION_HOLD_S: f64 = 60.0;
+
+/// The heave amplitude of the excitation [m]: 5 cm on the measured state; 2 cm on the chain,
+/// whose longer hold reaches, at t = 33.2 s, a phase of the incommensurate sinusoids that asks
+/// a rotor for 5.29 N at 5 cm (its maximum is 5.26 N), 5.20 N at 2 cm. The heave only helps the
+/// total mass, whose σ is already a hundredth of what it needs.
+const EXCITATION_HEAVE_M: f64 = 0.05;
+const CHAIN_EXCITATION_HEAVE_M: f64 = 0.02;
+
+/// The plan's segments whose samples the estimator uses: the identification task (from hover,
 /// the excitation ramps in, holds and ramps out) and the hover after it; the take-off,
-/// unfolding, folding and landing around it are not the calibration's.
+/// unfolding, folding and landing around it are not the identification's.
 pub const CALIBRATION_SEGMENTS: [&str; 2] = ["task", "hover"];
 
-/// The calibration's excitation for `vehicle`: from hover at 1 m with the arm hanging, each
+/// The identification flight's excitation for `vehicle`: from hover at 1 m with the arm hanging, each
 /// flat output one sinusoid at its own frequency (so that no parameter's regressor column is a
 /// combination of the others'): P0 ±0.12 m in x at 4.5 rad/s (it pitches the base about
-/// ±14°, which is what shows the attachment offset), ±5 cm in z at 2.7 rad/s, each link
+/// ±14°, which is what shows the attachment offset), ±5 cm in z at 2.7 rad/s (2 cm on the
+/// motion-capture chain, whose hold is longer), each link
 /// ±60–70° (within 55 % of its joint range) at 2.5, 3.3, … rad/s. Larger amplitudes ask the
 /// rotors for more than 5.26 N (`docs/identification.md`).
-pub fn excitation(vehicle: &Vehicle) -> Trajectory {
+pub fn excitation(vehicle: &Vehicle, state: crate::link::StatePath) -> Trajectory {
     const LINK_OMEGA: [f64; 6] = [2.5, 3.3, 2.9, 3.7, 2.2, 4.1];
     const LINK_AMPLITUDE_DEG: [f64; 2] = [60.0, 70.0];
     const LINK_PHASE: [f64; 3] = [0.0, 0.5, 1.1];
+    let (hold, heave) = match state {
+        crate::link::StatePath::Sim => (EXCITATION_HOLD_S, EXCITATION_HEAVE_M),
+        crate::link::StatePath::Mocap => (CHAIN_EXCITATION_HOLD_S, CHAIN_EXCITATION_HEAVE_M),
+    };
     let mut q = Vec::new();
     for arm in &vehicle.arms {
         for (j, link) in arm.links.iter().enumerate() {
@@ -61,7 +82,7 @@ pub fn excitation(vehicle: &Vehicle) -> Trajectory {
         form: Form::Base,
         envelope: Envelope {
             ramp: EXCITATION_RAMP_S,
-            duration: EXCITATION_HOLD_S,
+            duration: hold,
         },
         x: Sinusoid {
             offset: 0.0,
@@ -71,7 +92,7 @@ pub fn excitation(vehicle: &Vehicle) -> Trajectory {
         },
         z: Sinusoid {
             offset: -1.0,
-            amplitude: 0.05,
+            amplitude: heave,
             omega: 2.7,
             phase: 0.3,
         },
@@ -240,7 +261,7 @@ pub fn link_timing(choice: &LinkChoice, vehicle: &Vehicle) -> (f64, Vec<f64>) {
 /// (`docs/identification.md`, "On the motion-capture chain").
 pub const CHAIN_FILTER_SIGMA: f64 = 0.12;
 
-/// The estimator's options for a calibration flown over `choice`: the defaults on the
+/// The estimator's options for an identification flight flown over `choice`: the defaults on the
 /// simulator's measured state and on a serial link without motion capture, the wider kernel
 /// [`CHAIN_FILTER_SIGMA`] on the motion-capture chain (in-process or over serial).
 pub fn estimator_options(choice: &LinkChoice) -> Options {
@@ -253,19 +274,19 @@ pub fn estimator_options(choice: &LinkChoice) -> Options {
     }
 }
 
-/// What a calibration that leaves quantities unidentified says: each quantity with why (its σ
+/// What an identification flight that leaves quantities unidentified says: each quantity with why (its σ
 /// against the σ it needs, or the signal that does not move it), the data's condition number,
 /// and what would help.
 pub fn unidentified_report(id: &Identification) -> String {
     format!(
-        "the calibration left {} unidentified (condition number {:.2}, latency {:.0} ms); a longer or richer excitation would help: a longer hold, or larger amplitudes of what moves it, as far as the feasibility check allows (`identify --excitation FILE`)",
+        "the identification flight left {} unidentified (condition number {:.2}, latency {:.0} ms); a longer or richer excitation would help: a longer hold, or larger amplitudes of what moves it, as far as the feasibility check allows (`identify --excitation FILE`)",
         id.properties.not_identified().join("; "),
         id.estimate.condition_number,
         id.latency * 1e3
     )
 }
 
-/// The estimator's data from a calibration record: the rows of [`CALIBRATION_SEGMENTS`] (one
+/// The estimator's data from an identification flight's record: the rows of [`CALIBRATION_SEGMENTS`] (one
 /// contiguous stretch), the measured P0, pitch and joint angles, and the thrust from the
 /// commanded rotor speeds through the rotor model (run over the whole record, so that its lag
 /// starts from the flight's own history).
@@ -276,7 +297,9 @@ pub fn data_from_record(
 ) -> Result<FlightData, StationError> {
     let col = |name: &str| {
         record.values(name).ok_or_else(|| {
-            StationError::Runtime(format!("the calibration record has no `{name}` column"))
+            StationError::Runtime(format!(
+                "the identification flight's record has no `{name}` column"
+            ))
         })
     };
     let t = col("t")?;
@@ -290,12 +313,12 @@ pub fn data_from_record(
         .collect();
     let (Some(&first), Some(&last)) = (rows.first(), rows.last()) else {
         return Err(StationError::Runtime(
-            "the calibration record has no sample of the task".into(),
+            "the identification flight's record has no sample of the task".into(),
         ));
     };
     if last + 1 - first != rows.len() {
         return Err(StationError::Runtime(
-            "the calibration flight left its plan during the task: no contiguous data".into(),
+            "the identification flight left its plan during the task: no contiguous data".into(),
         ));
     }
     let dt = if last > first {
@@ -323,7 +346,7 @@ pub fn data_from_record(
     })
 }
 
-/// Identifies from a calibration record with the estimator's `options`, the latency searched
+/// Identifies from an identification flight's record with the estimator's `options`, the latency searched
 /// among `latencies`.
 pub fn identify_record(
     record: &Record,
@@ -334,10 +357,10 @@ pub fn identify_record(
 ) -> Result<Identification, StationError> {
     let data = data_from_record(record, vehicle, rotor_lag)?;
     identify_latency_search(vehicle, &data, options, latencies)
-        .map_err(|e| StationError::Runtime(format!("the calibration data cannot be used: {e}")))
+        .map_err(|e| StationError::Runtime(format!("the identification data cannot be used: {e}")))
 }
 
-/// The feasibility of the whole calibration flight from the rest pose; infeasible is bad input
+/// The feasibility of the whole identification flight from the rest pose; infeasible is bad input
 /// (the excitation asks for more than the vehicle can do), named limit by limit.
 pub fn check_feasible(vehicle: &Vehicle, task: &Trajectory) -> Result<(), StationError> {
     let plan = Plan::flight(
@@ -347,7 +370,7 @@ pub fn check_feasible(vehicle: &Vehicle, task: &Trajectory) -> Result<(), Statio
         &PlanParams::default(),
     )
     .map_err(|e| {
-        StationError::BadInput(format!("the calibration flight cannot be planned: {e}"))
+        StationError::BadInput(format!("the identification flight cannot be planned: {e}"))
     })?;
     let mut ws = Workspace::new(vehicle);
     let report = sweep(
@@ -358,11 +381,11 @@ pub fn check_feasible(vehicle: &Vehicle, task: &Trajectory) -> Result<(), Statio
         &mut ws,
         |_, _| {},
     )
-    .map_err(|e| StationError::BadInput(format!("the calibration flight: {e}")))?;
+    .map_err(|e| StationError::BadInput(format!("the identification flight: {e}")))?;
     if !report.is_feasible() {
         let why: Vec<String> = report.violations().map(|c| c.plain()).collect();
         return Err(StationError::BadInput(format!(
-            "the calibration flight fails its feasibility check: {}",
+            "the identification flight fails its feasibility check: {}",
             why.join("; ")
         )));
     }
@@ -380,7 +403,7 @@ pub struct IdentificationSpec {
     /// The joint calibration (serial links).
     pub joints: Vec<JointCalibration>,
     pub task: Trajectory,
-    /// Keep the calibration's flight record here; `None`: a temporary file, removed after.
+    /// Keep the identification flight's record here; `None`: a temporary file, removed after.
     pub record: Option<PathBuf>,
 }
 
@@ -508,12 +531,12 @@ pub fn fly_identification(
         let outcome = outcome?;
         if let Some(e) = &outcome.record_error {
             return Err(StationError::Runtime(format!(
-                "the calibration record: {e}"
+                "the identification flight's record: {e}"
             )));
         }
         if let Some(f) = outcome.report.failsafe {
             return Ok(IdentificationEnd::Failsafe(format!(
-                "the calibration flight ended in a failsafe ({}) at t = {:.2} s: nothing identified, no file written",
+                "the identification flight ended in a failsafe ({}) at t = {:.2} s: nothing identified, no file written",
                 f.reason.as_str(),
                 f.t
             )));
@@ -533,7 +556,7 @@ pub fn fly_identification(
 
 static TEMP_COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
-/// Identifies `vehicle` from the record of a calibration flown over `choice` for `flight_s`
+/// Identifies `vehicle` from the record of an identification flight flown over `choice` for `flight_s`
 /// seconds: with the link's lag and latencies, the estimator timed, and the plant's truth on a
 /// simulated vehicle. The outcome names no kept record.
 pub fn identify_from_record(
@@ -725,8 +748,8 @@ pub fn params_of(
     })
 }
 
-/// Identifies each seed's simulated plant (`compare --identify`): the built-in calibration on
-/// `model` and `state`, flown with `gains` (the vehicle's flying default: a calibration hovers,
+/// Identifies each seed's simulated plant (`compare --identify`): the built-in identification flight on
+/// `model` and `state`, flown with `gains` (the vehicle's flying default: an identification flight hovers,
 /// and Table I's gains are unstable in hover on the realistic model), every seed on its own
 /// thread. Returns, per seed, the vehicle with the identified values applied. A calibration
 /// that ends in a failsafe or leaves a quantity unidentified stops it, naming the seed.
@@ -738,7 +761,7 @@ pub fn identify_seeds(
     (model, state): (ModelKind, crate::link::StatePath),
     seeds: &[u64],
 ) -> Result<Vec<(u64, Vehicle)>, StationError> {
-    let task = excitation(vehicle);
+    let task = excitation(vehicle, state);
     super::compare::run_jobs(
         seeds,
         None,
@@ -764,7 +787,7 @@ pub fn identify_seeds(
                 IdentificationEnd::Done(o) => o,
                 IdentificationEnd::Failsafe(why) => {
                     return Err(StationError::Runtime(format!(
-                        "seed {seed}: the calibration flight ended in a failsafe: {why}"
+                        "seed {seed}: the identification flight ended in a failsafe: {why}"
                     )))
                 }
             };

@@ -13,7 +13,7 @@
 //! - [`figures`]: figures from records and sweeps (SVG, PNG);
 //! - [`sweep`]: parameter studies over seeds, imperfection sizes, gains and the task;
 //! - [`calibration`]: the joint calibration's maths;
-//! - [`identify`]: the calibration flight that identifies the mass properties, and the
+//! - [`identify`]: the identification flight that identifies the mass properties, and the
 //!   identified-parameters file a flight applies.
 //!
 //! Below it: `flight` (the loop), `link` (the seam to the vehicle), `telemetry`, and the pure

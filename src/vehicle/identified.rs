@@ -1,5 +1,5 @@
 //! The identified-parameters file: the mass properties `pam-station identify` found from a
-//! calibration flight, written beside the joint calibration and named for its vehicle. The
+//! identification flight, written beside the joint calibration and named for its vehicle. The
 //! vehicle file is never changed: a flight applies these values to a copy of the vehicle
 //! ([`IdentifiedParams::apply`]).
 
