@@ -523,15 +523,7 @@ fn serial_link_with_motion_capture_shows_the_estimator_health() {
     let v = h.state().vehicle.clone();
     let hil = pam_station::hil::Hil::start(&v, pam_station::sim::ModelKind::Realistic, 1)
         .expect("the HIL starts");
-    h.get_by_label("Disconnect").click();
-    h.run_steps(2);
-    h.get_by_label("Serial ports (hardware or HIL)").click();
-    h.run_steps(1);
-    h.get_by_label("VTOL port path").focus();
-    h.get_by_label("VTOL port path").type_text(&hil.vtol_path);
-    h.get_by_label("Arm port path").focus();
-    h.get_by_label("Arm port path").type_text(&hil.arm_path);
-    h.run_steps(1);
+    choose_the_hil(&mut h, &hil);
     h.get_by_label("State from motion capture (NatNet) + IMU")
         .click();
     h.run_steps(1);
@@ -603,6 +595,20 @@ fn simulated_vehicle_with_the_estimator_chain_shows_its_health() {
         "the stand-in has none"
     );
     assert!(h.query_by_label("Estimator: VALID").is_none());
+}
+
+/// Disconnects the simulated vehicle and types the HIL's two ports into the panel, as an
+/// operator does.
+fn choose_the_hil(h: &mut Harness<'static, StationApp>, hil: &pam_station::hil::Hil) {
+    h.get_by_label("Disconnect").click();
+    h.run_steps(2);
+    h.get_by_label("Serial ports (hardware or HIL)").click();
+    h.run_steps(1);
+    h.get_by_label("VTOL port path").focus();
+    h.get_by_label("VTOL port path").type_text(&hil.vtol_path);
+    h.get_by_label("Arm port path").focus();
+    h.get_by_label("Arm port path").type_text(&hil.arm_path);
+    h.run_steps(1);
 }
 
 /// Arms by sliding and waits for the Armed phase.
@@ -949,7 +955,7 @@ fn calibration_record(app: &StationApp, name: &str) -> PathBuf {
         site: app.site.clone(),
         choice: app.session.choice.clone(),
         joints: Vec::new(),
-        task: ident::excitation(&app.vehicle),
+        task: ident::excitation(&app.vehicle, app.session.choice.state()),
         record: Some(rec.clone()),
     };
     match ident::fly_identification(spec, |_| {}).expect("the calibration flies") {
@@ -1070,18 +1076,21 @@ fn the_calibration_arms_from_the_panel_and_a_kill_identifies_nothing() {
     let (vehicle, identified) = scratch_vehicle("calibration");
     let mut h = harness_with_vehicle("calibration", &vehicle);
     step_until(&mut h, ARMING_WAIT, "the link and the gains' bounds", |a| {
-        a.session.is_connected() && a.calibration_blocker().is_none()
+        a.session.is_connected() && a.identification_blocker().is_none()
     });
     h.run_steps(2);
-    h.get_by_label("Identify: arm the calibration flight")
+    h.get_by_label("Identify: arm the identification flight")
         .click();
     h.run_steps(2);
     let app = h.state();
     assert!(app.session.is_flying(), "{:?}", app.identify.message);
     assert_eq!(app.tab, Tab::Fly);
     let task = app.session.flying_task().expect("the calibration's task");
-    assert_eq!(task.name, ident::excitation(&app.vehicle).name);
-    assert!(is_disabled(&h, "Identify: arm the calibration flight"));
+    assert_eq!(
+        task.name,
+        ident::excitation(&app.vehicle, app.session.choice.state()).name
+    );
+    assert!(is_disabled(&h, "Identify: arm the identification flight"));
     h.get_by_label_contains("Calibration armed");
     h.get_by_label_contains("KILL (").click();
     step_until(&mut h, Duration::from_secs(20), "the end", |a| {
@@ -1449,15 +1458,7 @@ fn the_hil_connects_on_its_truth_side_channel() {
     let mut h = harness("hil-truth");
     let v = h.state().vehicle.clone();
     let hil = pam_station::hil::Hil::start(&v, ModelKind::Realistic, 1).expect("the HIL starts");
-    h.get_by_label("Disconnect").click();
-    h.run_steps(2);
-    h.get_by_label("Serial ports (hardware or HIL)").click();
-    h.run_steps(1);
-    h.get_by_label("VTOL port path").focus();
-    h.get_by_label("VTOL port path").type_text(&hil.vtol_path);
-    h.get_by_label("Arm port path").focus();
-    h.get_by_label("Arm port path").type_text(&hil.arm_path);
-    h.run_steps(1);
+    choose_the_hil(&mut h, &hil);
     h.get_by_label("Connect").click();
     step_until(&mut h, Duration::from_secs(20), "the refusal", |a| {
         a.session.last_error.is_some() && !a.session.is_connected()
@@ -1492,5 +1493,73 @@ fn the_hil_connects_on_its_truth_side_channel() {
     h.get_by_label_contains("Dropped: ");
     h.get_by_label("Disconnect").click();
     h.run_steps(2);
+    drop(hil);
+}
+
+/// Issue 29: the joint calibration and the motor test run in-process from the panel (no child
+/// process), their progress as lines: the calibration writes the file beside the vehicle's, and
+/// a motor test cancelled after its first rotor stops every motor and says so.
+#[test]
+fn the_panel_calibrates_the_joints_and_cancels_a_motor_test_in_process() {
+    let (vehicle, _) = scratch_vehicle("panel-workflows");
+    let cal_file = vehicle
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("the scratch assets")
+        .join("calibration/paper-2dof.toml");
+    let mut h = harness_with_vehicle("panel-workflows", &vehicle);
+    let v = h.state().vehicle.clone();
+    let hil = pam_station::hil::Hil::start(&v, ModelKind::Realistic, 1).expect("the HIL starts");
+    choose_the_hil(&mut h, &hil);
+    let wait_for = |h: &mut Harness<'static, StationApp>, text: &str, secs: u64| {
+        let until = Instant::now() + Duration::from_secs(secs);
+        while h.query_by_label_contains(text).is_none() {
+            assert!(
+                Instant::now() < until,
+                "never saw {text:?}: {:?}",
+                h.state().vehicle_panel.workflow_output
+            );
+            h.step();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        h.run_steps(1);
+    };
+
+    h.get_by_label("Joint calibration").click_accesskit();
+    h.run_steps(1);
+    h.get_by_label("Confirm: run the joint calibration")
+        .click_accesskit();
+    h.run_steps(1);
+    wait_for(&mut h, "Joint calibration finished", 30);
+    h.get_by_label_contains("calibrating `paper-2dof` with the arm held in its rest pose");
+    h.get_by_label_contains("Joint calibration finished: wrote ");
+    h.get_by_label_contains("calibration/paper-2dof.toml");
+    let zeros: Vec<i32> = std::fs::read_to_string(&cal_file)
+        .expect("the calibration file")
+        .lines()
+        .filter_map(|l| l.strip_prefix("zero_ticks = "))
+        .map(|z| z.parse().expect("ticks"))
+        .collect();
+    // The HIL's servos: zero at 2048 and 2419 ticks (the realistic model's encoder offset).
+    assert!(
+        zeros.len() == 2 && (zeros[0] - 2048).abs() < 30 && (zeros[1] - 2419).abs() < 30,
+        "{zeros:?}"
+    );
+
+    h.get_by_label("Motor test").click_accesskit();
+    h.run_steps(1);
+    h.get_by_label("Confirm: run the motor test")
+        .click_accesskit();
+    h.run_steps(1);
+    wait_for(&mut h, "rotor 1 at", 30);
+    h.get_by_label_contains("seen from above: ok (");
+    h.get_by_label("Cancel").click_accesskit();
+    h.run_steps(1);
+    wait_for(&mut h, "Motor test finished", 10);
+    h.get_by_label_contains("Motor test finished: cancelled, every motor stopped");
+    assert!(
+        h.query_by_label_contains("rotor 4 at").is_none(),
+        "cancelled before the last rotor"
+    );
     drop(hil);
 }

@@ -1,7 +1,7 @@
 //! The vehicle and link panel: the vehicle and gains files, the link (the simulated vehicle or
 //! two serial ports), connect and disconnect, the link's health, and the motor test, the joint
-//! calibration (each behind a confirmation, run as this program's own subcommands) and the arm
-//! scan (in-process, `station::workflows::scan`, on a worker with a cancel button).
+//! calibration and the arm scan: each behind a confirmation, in-process (`station::workflows`)
+//! on a worker thread, its progress as lines, with a cancel button.
 
 use super::session::{LinkChoice, Session};
 use crossbeam_channel::Receiver;
@@ -9,6 +9,7 @@ use egui::{Color32, Ui};
 use pam_station::link::serial::{available_ports, latency_timer_ms};
 use pam_station::sim::ModelKind;
 use pam_station::telemetry::TelemetryStats;
+use std::path::Path;
 
 /// A workflow the panel runs after a confirmation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -29,7 +30,7 @@ impl Workflow {
     fn warning(&self) -> &'static str {
         match self {
             Self::MotorTest => "Each rotor spins alone at low speed for 1 s. Propellers off or the vehicle tied down.",
-            Self::Calibrate => "Hold the arm in the vehicle's rest pose. The servos' zeros are written to the calibration file.",
+            Self::Calibrate => "Hold the arm in the vehicle's rest pose (or, with motion capture ticked, anywhere the cameras see the links). The servos' zeros are written to the calibration file.",
             Self::ArmScan => "Pings every ID up to the highest below at every standard baud rate, Protocol 1.0 then 2.0; nothing is written, nothing moves. Each rate takes about 10 ms an ID.",
         }
     }
@@ -66,12 +67,12 @@ pub struct VehiclePanel {
     last_pose: Option<(u64, std::time::Instant)>,
     pub message: Option<(bool, String)>,
     pub confirm: Option<Workflow>,
-    workflow_output: Vec<String>,
+    pub workflow_output: Vec<String>,
     workflow_rx: Option<Receiver<String>>,
     /// The arm scan's highest ID to ping (stock servos are all ID 1).
     pub scan_max_id: u8,
     /// Stops the running arm scan between two pings.
-    scan_cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    workflow_cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
     /// The servos the last arm scan found.
     pub scanned: Vec<pam_station::station::workflows::FoundServo>,
     scan_rx: Option<Receiver<pam_station::station::workflows::FoundServo>>,
@@ -115,7 +116,7 @@ impl VehiclePanel {
             workflow_output: Vec::new(),
             workflow_rx: None,
             scan_max_id: 10,
-            scan_cancel: None,
+            workflow_cancel: None,
             scanned: Vec::new(),
             scan_rx: None,
         }
@@ -168,70 +169,95 @@ impl VehiclePanel {
         }
     }
 
-    /// Runs `pam-station motor-test` or `calibrate` as a child process, its output streamed
-    /// into the panel.
+    /// Runs the motor test or the joint calibration in-process on a worker thread
+    /// (`station::workflows`): its events as lines in the panel, a cancel token the panel's
+    /// button sets, and its end by kind.
     fn run(&mut self, w: Workflow) {
+        use pam_station::station::workflows::{self as wf, JointReference, WorkflowEvent};
         if w == Workflow::ArmScan {
             self.scan();
             return;
         }
-        let exe = match std::env::current_exe() {
-            Ok(e) => e,
+        let path = self.vehicle_path.trim();
+        let loaded =
+            pam_station::station::load_vehicle((!path.is_empty()).then(|| Path::new(path)));
+        let (vehicle, vsource) = match loaded {
+            Ok(v) => v,
             Err(e) => {
-                self.message = Some((false, format!("cannot find this program: {e}")));
+                self.message = Some((false, format!("{}: {e}", w.label())));
                 return;
             }
         };
-        let mut cmd = std::process::Command::new(exe);
-        match w {
-            Workflow::MotorTest => {
-                cmd.args(["motor-test", "--yes", "--vtol", self.vtol_port.trim()]);
-            }
-            Workflow::Calibrate => {
-                cmd.args(["calibrate", "--arm", self.arm_port.trim()]);
-            }
-            Workflow::ArmScan => return,
-        }
-        if !self.vehicle_path.trim().is_empty() {
-            cmd.args(["--vehicle", self.vehicle_path.trim()]);
-        }
-        cmd.stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped());
+        let (vtol, arm) = (
+            self.vtol_port.trim().to_string(),
+            self.arm_port.trim().to_string(),
+        );
+        let reference = match self.natnet_server.trim().parse() {
+            Ok(server) if self.mocap => JointReference::Mocap {
+                server,
+                body: self.body.trim().to_string(),
+                axes: self.axes,
+            },
+            _ => JointReference::RestPose,
+        };
+        let cancel = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stop = cancel.clone();
         let (tx, rx) = crossbeam_channel::unbounded();
-        self.workflow_output = vec![format!("{} started", w.label())];
-        match cmd.spawn() {
-            Ok(mut child) => {
-                let out = child.stdout.take();
-                let err = child.stderr.take();
-                let label = w.label();
-                let spawned = std::thread::Builder::new()
-                    .name("pam-workflow".into())
-                    .spawn(move || {
-                        use std::io::BufRead;
-                        let tx2 = tx.clone();
-                        let errs = err.map(|e| {
-                            std::thread::spawn(move || {
-                                for l in std::io::BufReader::new(e).lines().map_while(Result::ok) {
-                                    let _ = tx2.send(l);
-                                }
-                            })
-                        });
-                        if let Some(o) = out {
-                            for l in std::io::BufReader::new(o).lines().map_while(Result::ok) {
-                                let _ = tx.send(l);
-                            }
-                        }
-                        if let Some(h) = errs {
-                            let _ = h.join();
-                        }
-                        let status = child.wait().map_or("unknown".into(), |s| s.to_string());
-                        let _ = tx.send(format!("{label} finished: {status}"));
+        let label = w.label();
+        self.workflow_output = vec![format!("{label} started")];
+        let spawned = std::thread::Builder::new()
+            .name("pam-workflow".into())
+            .spawn(move || {
+                let line = |e: WorkflowEvent| {
+                    let _ = tx.send(match e {
+                        WorkflowEvent::Line(l) => l,
+                        WorkflowEvent::Rotor(r) => r.text,
                     });
-                if spawned.is_ok() {
-                    self.workflow_rx = Some(rx);
-                }
+                };
+                let end = match w {
+                    Workflow::MotorTest => {
+                        let speed = wf::MOTOR_TEST_SPEED.min(wf::motor_test_speed_limit(&vehicle));
+                        wf::motor_test(&vehicle, &vtol, speed, &stop, line).map(|checks| {
+                            let failed = checks.iter().filter(|c| !c.ok).count();
+                            if failed == 0 {
+                                format!(
+                                    "all {} rotors in order and spinning the right way",
+                                    checks.len()
+                                )
+                            } else {
+                                format!(
+                                    "{failed} of {} rotors failed: check the wiring before flying",
+                                    checks.len()
+                                )
+                            }
+                        })
+                    }
+                    _ => wf::calibrate_joints(&vehicle, &arm, &reference, &stop, line).and_then(
+                        |done| {
+                            let out =
+                                wf::default_calibration_path(&vehicle, vsource.dir.as_deref());
+                            done.write(&vehicle, &out)?;
+                            Ok(format!("wrote {}", out.display()))
+                        },
+                    ),
+                };
+                let _ = tx.send(match end {
+                    Ok(summary) => format!("{label} finished: {summary}"),
+                    Err(wf::WorkflowError::Cancelled) => {
+                        format!("{label} finished: cancelled, every motor stopped")
+                    }
+                    Err(wf::WorkflowError::BadInput(e)) => {
+                        format!("{label} finished: refused: {e}")
+                    }
+                    Err(e) => format!("{label} finished: failed: {e}"),
+                });
+            });
+        match spawned {
+            Ok(_) => {
+                self.workflow_rx = Some(rx);
+                self.workflow_cancel = Some(cancel);
             }
-            Err(e) => self.message = Some((false, format!("{}: {e}", w.label()))),
+            Err(e) => self.message = Some((false, format!("{label}: cannot start: {e}"))),
         }
     }
 }
@@ -283,7 +309,7 @@ impl VehiclePanel {
             Ok(_) => {
                 self.workflow_rx = Some(rx);
                 self.scan_rx = Some(found_rx);
-                self.scan_cancel = Some(cancel);
+                self.workflow_cancel = Some(cancel);
             }
             Err(e) => self.message = Some((false, format!("Arm scan: cannot start: {e}"))),
         }
@@ -534,6 +560,9 @@ pub fn vehicle_panel_ui(
             age * 1e3,
             s.t
         ));
+        if let Some(c) = &s.link {
+            link_lines(ui, c);
+        }
     } else if connected {
         let h = &session.idle;
         health_line(ui, "VTOL link", &h.vtol, 0.0);
@@ -699,11 +728,8 @@ pub fn vehicle_panel_ui(
     if let Some(rx) = &vp.scan_rx {
         vp.scanned.extend(rx.try_iter());
     }
-    if vp.scan_cancel.is_some()
-        && vp.workflow_rx.is_some()
-        && ui.button("Cancel the arm scan").clicked()
-    {
-        if let Some(c) = &vp.scan_cancel {
+    if vp.workflow_cancel.is_some() && vp.workflow_rx.is_some() && ui.button("Cancel").clicked() {
+        if let Some(c) = &vp.workflow_cancel {
             c.store(true, std::sync::atomic::Ordering::Relaxed);
         }
     }
@@ -715,7 +741,7 @@ pub fn vehicle_panel_ui(
         }
         if done {
             vp.workflow_rx = None;
-            vp.scan_cancel = None;
+            vp.workflow_cancel = None;
             if let Some(rx) = vp.scan_rx.take() {
                 vp.scanned.extend(rx.try_iter());
             }

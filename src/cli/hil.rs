@@ -164,6 +164,16 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
     options.servos = setup;
     let hil = Hil::start_with(&vehicle, ModelKind::from(args.model), args.seed, options)
         .map_err(|e| Fail::Runtime(format!("cannot open pseudo-terminals: {e}")))?;
+    // Said before the paths, so that whoever reads them can read this too.
+    match &hil.realtime {
+        Ok(()) => eprintln!(
+            "hil: real time: SCHED_FIFO {}",
+            pam_station::link::realtime::HIL_PRIORITY
+        ),
+        Err(e) => eprintln!(
+            "hil: real time refused, the simulated vehicle runs at normal priority and may fall behind on a loaded machine: {e}"
+        ),
+    }
     hil.faults.corrupt_ppm.store(
         (corrupt * 1e6).round() as u64,
         std::sync::atomic::Ordering::Relaxed,

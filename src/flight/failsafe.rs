@@ -78,6 +78,88 @@ impl FailsafeReason {
     }
 }
 
+/// What the monitors read at a tick: the measurements as the tick found them, and where the
+/// flight is. Built once per tick, on the stack.
+pub(super) struct Watch {
+    /// Every measured value is finite.
+    pub finite: bool,
+    pub roll: f64,
+    pub pitch: f64,
+    pub links: LinkStatus,
+    /// The state is no older than the stale-state limit.
+    pub fresh: bool,
+    pub phase: Phase,
+    /// A failsafe already fired in this flight.
+    pub fired: bool,
+    /// Inside the site's geofence (true without one).
+    pub inside: bool,
+    pub battery: f64,
+    /// The board's alarm, if it acts now ([`Flight::alarm_acts`]).
+    pub alarm: Option<VtolAlarm>,
+}
+
+/// One monitor: the condition it watches, and its one check.
+pub(super) struct Monitor {
+    /// What it watches, as `docs/safety.md`'s table names it (a test holds them together; the
+    /// loop itself needs only the check).
+    #[cfg_attr(not(test), allow(dead_code))]
+    pub watches: &'static str,
+    pub check: fn(&Watch, &FlightConfig) -> Option<FailsafeReason>,
+}
+
+/// The monitors, in their order of priority (`docs/safety.md`, "Monitors"): at each tick the
+/// first that fires decides; the kill and a panic act outside the tick (an operator command and
+/// the runner's unwind guard), before all of these. A new failsafe is one more entry here.
+pub(super) const MONITORS: [Monitor; 8] = [
+    Monitor {
+        watches: "a non-finite measurement",
+        check: |w, _| (!w.finite).then_some(FailsafeReason::NotANumber),
+    },
+    Monitor {
+        watches: "roll or pitch beyond the tilt limit",
+        check: |w, c| {
+            (w.roll.abs() > c.max_tilt || w.pitch.abs() > c.max_tilt)
+                .then_some(FailsafeReason::Tilt)
+        },
+    },
+    Monitor {
+        watches: "the VTOL line silent for 100 ms, or its port gone",
+        check: |w, _| (!w.links.vtol_ok).then_some(FailsafeReason::VtolLinkLost),
+    },
+    Monitor {
+        watches: "the board's motors and streams (tk3)",
+        check: |w, _| w.alarm.map(FailsafeReason::from),
+    },
+    Monitor {
+        watches: "a stale state",
+        check: |w, _| {
+            (!w.fresh && !matches!(w.phase, Phase::BlindDescent | Phase::SpoolUp | Phase::Armed))
+                .then_some(FailsafeReason::StateStale)
+        },
+    },
+    Monitor {
+        watches: "the arm bus silent",
+        check: |w, _| {
+            (!w.links.arm_ok && w.phase != Phase::EmergencyLand)
+                .then_some(FailsafeReason::ArmLinkLost)
+        },
+    },
+    Monitor {
+        watches: "the geofence",
+        check: |w, _| {
+            (!w.fired && w.phase.airborne_control() && !w.inside)
+                .then_some(FailsafeReason::Geofence)
+        },
+    },
+    Monitor {
+        watches: "the battery below its low voltage",
+        check: |w, c| {
+            (!w.fired && w.phase.airborne_control() && w.battery < c.battery_low)
+                .then_some(FailsafeReason::LowBattery)
+        },
+    },
+];
+
 /// A failsafe and when it fired [s since the start of the flight].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FailsafeEvent {

@@ -25,6 +25,7 @@ pub use config::{
 };
 pub use divergence::{Alarm, AlarmAction};
 pub use failsafe::{FailsafeEvent, FailsafeReason};
+use failsafe::{Watch, MONITORS};
 pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
 

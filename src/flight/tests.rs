@@ -652,3 +652,74 @@ fn a_slow_board_stream_lands_and_a_failing_motor_cuts() {
         "motor-stopped:2"
     );
 }
+
+/// Issue 29: the monitors are a table asked in a fixed order of priority (docs/safety.md). With
+/// every condition failing at once the first decides; clearing each in turn hands the decision
+/// to the next, in the documented order.
+#[test]
+fn the_monitors_decide_in_their_documented_order() {
+    use super::failsafe::{Watch, MONITORS};
+    use crate::link::VtolAlarm;
+    let cfg = FlightConfig::default();
+    let mut w = Watch {
+        finite: false,
+        roll: 2.0 * cfg.max_tilt,
+        pitch: 0.0,
+        links: LinkStatus {
+            vtol_ok: false,
+            arm_ok: false,
+            vtol_alarm: None,
+        },
+        fresh: false,
+        phase: Phase::Plan(crate::flatness::SegmentKind::Task),
+        fired: false,
+        inside: false,
+        battery: cfg.battery_low - 1.0,
+        alarm: Some(VtolAlarm::MotorEmergency { rotor: 2, id: 2 }),
+    };
+    let decide = |w: &Watch| {
+        MONITORS
+            .iter()
+            .find_map(|m| (m.check)(w, &cfg))
+            .map(|r| r.as_str())
+    };
+    let mut order = Vec::new();
+    let clears: [&dyn Fn(&mut Watch); 8] = [
+        &|w| w.finite = true,
+        &|w| w.roll = 0.0,
+        &|w| w.links.vtol_ok = true,
+        &|w| w.alarm = None,
+        &|w| w.fresh = true,
+        &|w| w.links.arm_ok = true,
+        &|w| w.inside = true,
+        &|w| w.battery = cfg.battery_low + 1.0,
+    ];
+    for clear in clears {
+        order.push(decide(&w).unwrap_or("none"));
+        clear(&mut w);
+    }
+    assert_eq!(decide(&w), None, "all clear");
+    assert_eq!(
+        order,
+        [
+            "nan",
+            "tilt",
+            "vtol-link-lost",
+            "motor-emergency:2",
+            "state-stale",
+            "arm-link-lost",
+            "geofence",
+            "low-battery"
+        ]
+    );
+    assert_eq!(MONITORS.len(), order.len());
+    // The docs' table names each monitor in this order.
+    let safety = include_str!("../../docs/safety.md");
+    let mut at = 0;
+    for m in &MONITORS {
+        let found = safety[at..]
+            .find(&format!("| {} |", m.watches))
+            .unwrap_or_else(|| panic!("docs/safety.md lacks `{}` after byte {at}", m.watches));
+        at += found + 1;
+    }
+}

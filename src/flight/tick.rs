@@ -6,6 +6,17 @@ use super::*;
 /// Descent rate after the plan's end until touchdown [m/s].
 const LANDING_SETTLE_RATE: f64 = 0.1;
 
+/// What a tick measured: whether the state is fresh and every value finite, the feet on the
+/// ground, the battery [V], and the attitude's roll and pitch [rad].
+struct Measured {
+    fresh: bool,
+    finite: bool,
+    on_ground: bool,
+    battery: f64,
+    roll: f64,
+    pitch: f64,
+}
+
 impl Flight {
     /// One tick at time `t` [s] with the latest measurements (`None` when absent).
     /// Allocation-free.
@@ -20,12 +31,36 @@ impl Flight {
     ) {
         let dt = (t - self.last_t).max(0.0);
         self.last_t = t;
-        let n = self.vehicle.link_count();
-        let r = self.vehicle.rotors.count();
         let arm_due = self.tick.is_multiple_of(self.arm_every);
         self.tick += 1;
+        let m = self.take_measurements(t, link, base, sample);
+        // Safety decides; the controller only computes.
+        self.watch_safety(t, &m, links);
+        self.advance_phase(t, dt, &m);
+        // The online thrust estimate: the last tick's thrust against the measured acceleration;
+        // then the feed-forward's correction moves toward it at its bounded rate.
+        self.estimate_thrust(t, m.pitch, base, m.fresh && m.finite && !m.on_ground);
+        self.thrust.apply(dt, self.thrust_on);
+        // The state the controller sees: predicted over its latency, when compensated.
+        self.predict_state(t, m.on_ground);
 
-        // Measurements into the controller's state; note freshness and NaN.
+        let (saturation, plan_t, controlled) = self.command_phase(t, dt, arm_due, cmd);
+        self.watch_divergence(t, dt, m.pitch, controlled && cmd.armed, arm_due, cmd);
+        if self.sampling {
+            self.fill_sample(t, plan_t, m.roll, m.pitch, saturation, cmd, sample);
+        }
+    }
+
+    /// The measurements into the controller's state, with their freshness and whether every
+    /// value is finite.
+    fn take_measurements(
+        &mut self,
+        t: f64,
+        link: Option<&LinkMeasurement>,
+        base: Option<&BaseState>,
+        sample: &mut Sample,
+    ) -> Measured {
+        let n = self.vehicle.link_count();
         if let Some(b) = base {
             self.last_state = self.last_state.max(b.stamp);
         }
@@ -62,40 +97,48 @@ impl Flight {
         let (roll, pitch, _) =
             nalgebra::Rotation3::from_matrix_unchecked(self.state.r0).euler_angles();
 
-        // Safety decides; the controller only computes.
+        Measured {
+            fresh,
+            finite,
+            on_ground,
+            battery,
+            roll,
+            pitch,
+        }
+    }
+
+    /// The monitors, in their order of priority (`failsafe::MONITORS`): the first that fires
+    /// decides.
+    fn watch_safety(&mut self, t: f64, m: &Measured, links: LinkStatus) {
         let flying = !matches!(self.phase, Phase::Disarmed | Phase::Cut);
         if flying {
-            if !finite {
-                self.fire(FailsafeReason::NotANumber, t);
-            } else if roll.abs() > self.config.max_tilt || pitch.abs() > self.config.max_tilt {
-                self.fire(FailsafeReason::Tilt, t);
-            } else if !links.vtol_ok {
-                self.fire(FailsafeReason::VtolLinkLost, t);
-            } else if let Some(a) = links.vtol_alarm.filter(|a| self.alarm_acts(a)) {
-                self.fire(a.into(), t);
-            } else if !fresh
-                && !matches!(
-                    self.phase,
-                    Phase::BlindDescent | Phase::SpoolUp | Phase::Armed
-                )
-            {
-                self.fire(FailsafeReason::StateStale, t);
-            } else if !links.arm_ok && self.phase != Phase::EmergencyLand {
-                self.fire(FailsafeReason::ArmLinkLost, t);
-            } else if self.failsafe.is_none() && self.phase.airborne_control() {
-                if self
+            let watch = Watch {
+                finite: m.finite,
+                roll: m.roll,
+                pitch: m.pitch,
+                links,
+                fresh: m.fresh,
+                phase: self.phase,
+                fired: self.failsafe.is_some(),
+                inside: self
                     .config
                     .geofence
-                    .is_some_and(|g| !g.contains(&self.state.p0))
-                {
-                    self.fire(FailsafeReason::Geofence, t);
-                } else if battery < self.config.battery_low {
-                    self.fire(FailsafeReason::LowBattery, t);
-                }
+                    .is_none_or(|g| g.contains(&self.state.p0)),
+                battery: m.battery,
+                alarm: links.vtol_alarm.filter(|a| self.alarm_acts(a)),
+            };
+            if let Some(reason) = MONITORS
+                .iter()
+                .find_map(|monitor| (monitor.check)(&watch, &self.config))
+            {
+                self.fire(reason, t);
             }
         }
+    }
 
-        // Phase transitions.
+    /// The phase transitions of this tick: the plan's clock, the stop, the cut's disarm, the
+    /// blind descent, and the disarm after a touchdown.
+    fn advance_phase(&mut self, t: f64, dt: f64, m: &Measured) {
         match self.phase {
             Phase::SpoolUp if t - self.phase_start >= self.config.spool_up => {
                 if self.auto {
@@ -145,7 +188,7 @@ impl Flight {
                 self.enter(Phase::Disarmed, t);
             }
             Phase::BlindDescent => {
-                if fresh && finite {
+                if m.fresh && m.finite {
                     self.descent_from = [self.state.p0.x, self.state.p0.z];
                     self.enter(Phase::EmergencyLand, t);
                 } else if t - self.phase_start > self.config.blind_time {
@@ -155,7 +198,7 @@ impl Flight {
             _ => {}
         }
         if matches!(self.phase, Phase::Landed | Phase::EmergencyLand) {
-            match (on_ground, self.touchdown) {
+            match (m.on_ground, self.touchdown) {
                 (true, None) => self.touchdown = Some(t),
                 (false, _) if self.phase == Phase::EmergencyLand => self.touchdown = None,
                 _ => {}
@@ -167,15 +210,18 @@ impl Flight {
                 self.enter(Phase::Disarmed, t);
             }
         }
+    }
 
-        // The online thrust estimate: the last tick's thrust against the measured acceleration;
-        // then the feed-forward's correction moves toward it at its bounded rate.
-        self.estimate_thrust(t, pitch, base, fresh && finite && !on_ground);
-        self.thrust.apply(dt, self.thrust_on);
-        // The state the controller sees: predicted over its latency, when compensated.
-        self.predict_state(t, on_ground);
-
-        // Commands for the phase.
+    /// This tick's commands for its phase: the saturation, the plan time (NaN outside the
+    /// plan) and whether the controller and mixer made them (what the divergence alarm watches).
+    fn command_phase(
+        &mut self,
+        t: f64,
+        dt: f64,
+        arm_due: bool,
+        cmd: &mut ActuatorCommand,
+    ) -> (Saturation, f64, bool) {
+        let r = self.vehicle.rotors.count();
         cmd.vtol_due = true;
         cmd.arm_due = arm_due;
         cmd.rotor_speed = [0.0; MAX_ROTORS];
@@ -235,10 +281,7 @@ impl Flight {
             cmd.rotor_speed = [0.0; MAX_ROTORS];
             cmd.motor = [0.0; MAX_LINKS];
         }
-        self.watch_divergence(t, dt, pitch, controlled && cmd.armed, arm_due, cmd);
-        if self.sampling {
-            self.fill_sample(t, plan_t, roll, pitch, saturation, cmd, sample);
-        }
+        (saturation, plan_t, controlled)
     }
 
     /// Feeds the online thrust estimate (`estimation::thrust`) one sample: the measured vertical

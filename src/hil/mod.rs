@@ -14,6 +14,7 @@ pub mod tk3_board;
 
 pub use servos::{zero_offset_ticks, ServoRegisters, ServoSetup};
 
+use crate::link::realtime::HIL_PRIORITY;
 use crate::link::truth::{TruthFrame, TruthServer};
 use crate::sim::{Commands, ModelKind, Sim, SimConfig, TrueState};
 use crate::vehicle::Vehicle;
@@ -64,6 +65,8 @@ pub struct Hil {
     pub vtol_aux_path: Option<String>,
     /// The servos' registers the station drives, as of the last step.
     pub servos: Arc<Mutex<Vec<ServoRegisters>>>,
+    /// Whether its thread runs at real-time priority (SCHED_FIFO [`HIL_PRIORITY`]), or why not.
+    pub realtime: Result<(), String>,
     join: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -164,6 +167,7 @@ impl Hil {
         let join = std::thread::Builder::new()
             .name("pam-hil".into())
             .spawn(move || state.run(&stop2, &faults2, &truth2, &registers2))?;
+        let realtime = crate::link::realtime::make_realtime(&join, HIL_PRIORITY);
         Ok(Self {
             vtol_path,
             arm_path,
@@ -174,6 +178,7 @@ impl Hil {
             truth_addr,
             vtol_aux_path,
             servos: registers,
+            realtime,
             join: Some(join),
         })
     }

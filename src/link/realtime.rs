@@ -12,6 +12,12 @@ pub const RECEIVER_PRIORITY: i32 = 48;
 /// The VTOL link's I/O thread: it carries the IMU to the estimator, and the slots it shares
 /// with it must never be held by a thread a loaded machine has descheduled.
 pub const VTOL_IO_PRIORITY: i32 = 47;
+/// The arm bus's I/O thread: its replies carry the joint angles the loop closes on.
+pub const ARM_IO_PRIORITY: i32 = 46;
+/// The hardware-in-the-loop simulator's thread (`pam-station hil`): below every thread of the
+/// station, above everything else, so that the simulated vehicle keeps real time on a loaded
+/// machine, as a real vehicle does.
+pub const HIL_PRIORITY: i32 = 45;
 
 /// Puts the thread behind `handle` on SCHED_FIFO at `priority`; says why not if refused.
 pub fn make_realtime<T>(handle: &std::thread::JoinHandle<T>, priority: i32) -> Result<(), String> {

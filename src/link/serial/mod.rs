@@ -272,15 +272,21 @@ impl SerialLink {
                 .map(|k| calibration.get(k).copied().unwrap_or_default())
                 .collect();
             let io = arm_io::ArmIo::new(bus, vehicle.transmissions(), cal, &servo_bounds(vehicle));
-            threads.push(
-                std::thread::Builder::new()
-                    .name("pam-arm-io".into())
-                    .spawn(move || arm_io::arm_thread(io, &slots, &outbox, &stop))
-                    .map_err(|e| SerialError::Start {
-                        port: arm_port.to_string(),
-                        reason: e.to_string(),
-                    })?,
-            );
+            let t = std::thread::Builder::new()
+                .name("pam-arm-io".into())
+                .spawn(move || arm_io::arm_thread(io, &slots, &outbox, &stop))
+                .map_err(|e| SerialError::Start {
+                    port: arm_port.to_string(),
+                    reason: e.to_string(),
+                })?;
+            if let Err(e) =
+                crate::link::realtime::make_realtime(&t, crate::link::realtime::ARM_IO_PRIORITY)
+            {
+                warnings.push(format!(
+                    "the arm bus's I/O thread runs at normal priority: {e}"
+                ));
+            }
+            threads.push(t);
         }
         let mut link = Self::from_slots(vehicle, slots, outbox, stop, estimator);
         link.threads = threads;
