@@ -24,7 +24,7 @@ pub use design::{design, DesignReport, DesignTargets, Scenario};
 pub use lifted::Lifted;
 pub use margins::{gain_bounds, margins, GainBound, LoopMargin, Margins};
 pub use modes::{Mode, ModeKind};
-pub use plant::{Plant, PlantParams};
+pub use plant::{PlantModel, PlantParams};
 
 use crate::control::{ControlOutput, ControlState, Controller, JointReference};
 use crate::flatness::{
@@ -309,7 +309,7 @@ pub fn linearise(
 ) -> Result<Linearised, AnalysisError> {
     cfg.validate()?;
     check_gains(vehicle, gains)?;
-    let plant = Plant::new(vehicle, cfg.plant);
+    let plant = PlantModel::new(vehicle, cfg.plant);
     // The servos' inner loops are tuned on their load at the rest pose (as the simulator's).
     let servo_loop = if cfg.plant.servo_inner_lag > 0.0 {
         let mut rest = vec![0.0; plant.nq];
@@ -433,7 +433,7 @@ fn select(m: &DMatrix<f64>, rows: &[usize], cols: &[usize]) -> DMatrix<f64> {
 
 /// Ẋ = f(X, U) of the planar plant with its lags.
 fn dynamics(
-    plant: &Plant,
+    plant: &PlantModel,
     layout: &StateLayout,
     x: &DVector<f64>,
     u: &DVector<f64>,

@@ -57,9 +57,10 @@ struct Body {
     terms: Vec<(usize, [f64; 2])>,
 }
 
-/// The chain, ready to evaluate. Frames: 0 = base, 1 + k = link k (vehicle order).
+/// The linearised chain the closed-loop analysis evaluates (the analysis model; the link
+/// trait the loop flies is `link::Plant`). Frames: 0 = base, 1 + k = link k (vehicle order).
 #[derive(Debug, Clone)]
-pub struct Plant {
+pub struct PlantModel {
     bodies: Vec<Body>,
     /// Per frame, the coordinate indices whose sum is its angle.
     frames: Vec<Vec<usize>>,
@@ -81,7 +82,7 @@ pub struct Plant {
 /// command within this time, so that the reaction on the base is an impulse, as in the ideal model.
 pub const IDEAL_SERVO_LAG: f64 = 5e-5;
 
-impl Plant {
+impl PlantModel {
     pub fn new(vehicle: &Vehicle, params: PlantParams) -> Self {
         let n = vehicle.link_count();
         let nq = 3 + n;
@@ -302,7 +303,7 @@ mod tests {
         let v = paper();
         let q = vec![0.0; 5];
         for (offset, expect) in [(0.0, 0.053), (0.06, 0.061)] {
-            let p = Plant::new(
+            let p = PlantModel::new(
                 &v,
                 PlantParams {
                     attachment_offset_z: offset,
@@ -317,7 +318,7 @@ mod tests {
     #[test]
     fn hover_balances_gravity_and_mass_matrix_is_symmetric() {
         let v = paper();
-        let p = Plant::new(&v, PlantParams::IDEAL);
+        let p = PlantModel::new(&v, PlantParams::IDEAL);
         let q = vec![0.0, -1.0, 0.0, 0.3, 0.5];
         let (m, h) = p.mass_and_bias(&q, &[0.0; 5]);
         assert!((&m - m.transpose()).norm() < 1e-12);

@@ -206,75 +206,55 @@ fn imperfections(
 }
 
 /// Loads the vehicle, its gains and (with `trajectory`) the task, `--duration` applied.
-fn setup(
-    vehicle: Option<&std::path::Path>,
-    gains: Option<&std::path::Path>,
-    trajectory: Option<(&str, Option<f64>)>,
-) -> Result<(Vehicle, Gains, Option<Trajectory>), Fail> {
-    let (vehicle, vsource) = load_vehicle(vehicle)?;
-    let (gains, _) = load_gains(gains, &vehicle, &vsource)?;
-    let task = match trajectory {
-        Some((t, duration)) => {
-            let (mut task, _) = load_trajectory(t, &vehicle)?;
-            if let Some(d) = duration {
-                task = task
-                    .with_duration(check_flag("duration", d, 0.0, false)?)
-                    .map_err(|e| Fail::BadInput(format!("--duration: {e}")))?;
-            }
-            Some(task)
-        }
-        None => None,
-    };
-    Ok((vehicle, gains, task))
+/// A flight's files, each read once: the vehicle, the gains and the trajectory, with their
+/// sources (name and text, for the record).
+struct FlyFiles {
+    vehicle: Vehicle,
+    vsource: station::Source,
+    gains: Gains,
+    gsource: station::Source,
+    task: Trajectory,
+    tsource: station::Source,
+}
+
+fn load_files(args: &FlyArgs) -> Result<FlyFiles, Fail> {
+    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
+    let (gains, gsource) = load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
+    let (mut task, tsource) = load_trajectory(&args.trajectory, &vehicle)?;
+    if let Some(d) = args.duration {
+        task = task
+            .with_duration(check_flag("duration", d, 0.0, false)?)
+            .map_err(|e| Fail::BadInput(format!("--duration: {e}")))?;
+    }
+    Ok(FlyFiles {
+        vehicle,
+        vsource,
+        gains,
+        gsource,
+        task,
+        tsource,
+    })
 }
 
 pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
-    let (vehicle, gains, task) = setup(
-        args.vehicle.as_deref(),
-        args.gains.as_deref(),
-        Some((&args.trajectory, args.duration)),
-    )?;
+    let FlyFiles {
+        vehicle,
+        vsource,
+        gains,
+        gsource,
+        task,
+        tsource,
+    } = load_files(&args)?;
     let faults = args
         .fault
         .iter()
         .map(|f| station::parse_fault(f, &vehicle))
         .collect::<Result<Vec<_>, _>>()?;
-    let task = task.ok_or_else(|| Fail::Runtime("no trajectory".into()))?;
     let name = task.name.clone();
     let site = super::load_site(args.site.as_deref())?;
-    let rates = (
-        check_rate("vtol-rate", args.vtol_rate)?,
-        check_rate("arm-rate", args.arm_rate)?,
-    );
-    let ratio = rates.0 / rates.1;
-    if !(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
-        return Err(Fail::BadInput(format!(
-            "--arm-rate: must divide --vtol-rate (got {} Hz and {} Hz)",
-            rates.1, rates.0
-        )));
-    }
+    let (rates, clock) = loop_flags(&args)?;
     let mode = FeedForwardMode::from(args.feedforward);
     let model = ModelKind::from(args.model);
-    let link_kind = match args.links.link {
-        LinkArg::Sim => LinkKind::Sim,
-        LinkArg::Serial => LinkKind::Serial,
-    };
-    let state = args.links.state();
-    // The flags of each link, checked before anything opens.
-    let clock = match args.links.link {
-        LinkArg::Sim => match args.clock {
-            Some(ClockArg::Wall) => Clock::Wall,
-            _ => Clock::Virtual,
-        },
-        LinkArg::Serial => {
-            if args.clock == Some(ClockArg::Virtual) {
-                return Err(Fail::BadInput(
-                    "--clock virtual: a serial vehicle runs in real time; use --clock wall".into(),
-                ));
-            }
-            Clock::Wall
-        }
-    };
     let without = imperfections(args.without.as_deref(), args.only.as_deref(), model)?;
     let choice = args.links.choice(&vehicle, model, args.seed, without)?;
     if args.links.is_serial()
@@ -287,60 +267,22 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         ));
     }
     // The identified values, applied to a copy of the vehicle (the file keeps its own).
-    let (_, vsource) = load_vehicle(args.vehicle.as_deref())?;
-    let mut id_warnings = Vec::new();
-    let identified = station::identify::for_flight(
-        &vehicle,
-        &vsource,
-        args.identified.as_deref(),
-        args.no_identified,
-        &station::identify::link_source(&choice),
-        &mut id_warnings,
-    )?;
-    for w in &id_warnings {
-        eprintln!("warning: {w}");
-    }
     let file_vehicle = vehicle.clone();
-    let vehicle = match &identified {
-        Some(u) => {
-            eprintln!("identified: flying the values of {}", u.source.name);
-            u.params.apply(&vehicle)
-        }
-        None => vehicle,
-    };
+    let (vehicle, identified) = identified_for(&args, vehicle, &vsource, &choice)?;
     let record = match &args.record {
         Some(path) => {
-            let (_, gsource) = load_gains(args.gains.as_deref(), &file_vehicle, &vsource)?;
-            let (_, tsource) = load_trajectory(&args.trajectory, &file_vehicle)?;
-            let simulated = link_kind == LinkKind::Sim;
-            let meta = RecordMeta {
-                trajectory: task.name.clone(),
-                duration_s: task.envelope.duration,
-                feedforward: mode,
-                link: link_kind,
-                model: simulated.then_some(model),
-                seed: simulated.then_some(args.seed),
-                state,
-                vtol_rate_hz: rates.0,
-                faults: args.fault.clone(),
-                vehicle_file: vsource.name,
-                vehicle_text: vsource.text,
-                gains_file: gsource.name,
-                gains_text: gsource.text,
-                trajectory_file: tsource.name,
-                trajectory_text: tsource.text,
-                station: None,
-                without: without.names(),
-                identified: identified
-                    .as_ref()
-                    .map(|u| (u.source.name.clone(), u.source.text.clone())),
-                physics_rate_hz: None,
-            };
+            let meta = record_meta(
+                &args,
+                (&task, mode, rates.0),
+                [&vsource, &gsource, &tsource],
+                &choice,
+                identified.as_ref().map(|u| &u.source),
+            );
             Some((path.clone(), meta))
         }
         None => None,
     };
-    let calibration = args.links.joints(&vehicle, args.vehicle.as_deref())?;
+    let calibration = args.links.joints(&vehicle, vsource.dir.as_deref())?;
     // The plant is the vehicle as built (the simulator draws its own mismatch on the file's
     // values); only the station's model takes the identified ones.
     let connected = station::connect(&choice, &file_vehicle, &calibration)?;
@@ -374,11 +316,24 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
         options.lag_compensation
     );
     let r = station::fly(s, mode, connected.link, options)?.report;
+    report_flight(&args, &r, (&name, mode, model), clock, &compensation);
+    Ok(if r.failsafe.is_some() { 4 } else { 0 })
+}
+
+/// The flight's report: `--json`'s summary (events on standard error) or the text, and a
+/// warning when the loop could not run at real-time priority.
+fn report_flight(
+    args: &FlyArgs,
+    r: &pam_station::flight::runner::RunReport,
+    (name, mode, model): (&str, FeedForwardMode, ModelKind),
+    clock: Clock,
+    compensation: &str,
+) {
     let model_name = match args.links.link {
         LinkArg::Sim => model.as_str(),
         LinkArg::Serial => "serial",
     };
-    let summary = RunSummary::from_report(&r, &name, mode, model_name);
+    let summary = RunSummary::from_report(r, name, mode, model_name);
     if clock == Clock::Wall && !r.realtime.starts_with("SCHED_FIFO") {
         eprintln!(
             "warning: the loop ran at normal priority ({}): on a loaded machine its ticks are late",
@@ -396,68 +351,182 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
             LinkArg::Sim => format!("{model} model"),
             LinkArg::Serial => "serial link".to_string(),
         };
-        // The outcome first (a failsafe says so), then where the vehicle is at the end.
-        let end = r.end_phase.as_str();
-        let outcome =
-            station::report::outcome_text(end, r.failsafe.map(|f| (f.reason.as_str(), f.t)));
-        let after = if r.failsafe.is_some() {
-            format!("; {end}")
-        } else {
-            String::new()
-        };
-        println!(
-            "flight of `{name}` ({mode} feed-forward, {vehicle}): {:.1} s, {outcome}{after}",
-            r.duration
+        print_flight(
+            r,
+            &summary,
+            (name, mode, &vehicle),
+            compensation,
+            args.links.is_serial(),
         );
-        println!("  station: {compensation}");
-        if let Some(l) = &summary.link {
-            println!("  {}", l.text());
-        }
-        if r.tracking.ee.first().is_some_and(|e| e.count() > 0) {
-            println!("  {}", summary.tracking_line());
-        } else {
-            println!("  tracking: the flight never reached the task's steady oscillation");
-        }
-        println!(
-            "  loop: {} ticks, period error p50 {} µs, p99 {} µs, max {:.0} µs, {} overruns, {} allocations ({})",
-            r.ticks,
-            r.period_error.quantile(0.5),
-            r.period_error.quantile(0.99),
-            r.period_error.max(),
-            r.overruns,
-            r.allocations.map_or("not counted".into(), |a| a.to_string()),
-            r.realtime
-        );
-        println!(
-            "  tick compute time: p50 {} µs, p99 {} µs, max {:.0} µs",
-            r.compute.quantile(0.5),
-            r.compute.quantile(0.99),
-            r.compute.max()
-        );
-        println!(
-            "  telemetry: {} sent, {} dropped",
-            r.telemetry_sent, r.telemetry_dropped
-        );
-        if args.links.link == LinkArg::Serial {
-            println!(
-                "  links: VTOL {} frames, {} rejected; arm {} packets, {} rejected",
-                r.vtol_health.frames,
-                r.vtol_health.errors,
-                r.arm_health.frames,
-                r.arm_health.errors
-            );
-        }
-        for e in &r.events {
-            println!("  event: {e}");
-        }
-        for a in &summary.alarms {
-            println!("  {}", a.text());
-        }
-        if let Some(f) = r.failsafe {
-            println!("  FAILSAFE: {} at t = {:.3} s", f.reason.as_str(), f.t);
-        }
     }
-    Ok(if r.failsafe.is_some() { 4 } else { 0 })
+}
+
+/// The identified values this flight flies (`--identified`, or the vehicle's file when it was
+/// identified on this link), said on standard error, and the vehicle with them applied.
+fn identified_for(
+    args: &FlyArgs,
+    vehicle: Vehicle,
+    vsource: &station::Source,
+    choice: &station::LinkChoice,
+) -> Result<(Vehicle, Option<station::identify::UsedIdentified>), Fail> {
+    let mut warnings = Vec::new();
+    let identified = station::identify::for_flight(
+        &vehicle,
+        vsource,
+        args.identified.as_deref(),
+        args.no_identified,
+        &station::identify::link_source(choice),
+        &mut warnings,
+    )?;
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(match identified {
+        Some(u) => {
+            eprintln!("identified: flying the values of {}", u.source.name);
+            (u.params.apply(&vehicle), Some(u))
+        }
+        None => (vehicle, None),
+    })
+}
+
+/// What the record of a `fly` says about it: the files as given (the vehicle's own values, not
+/// the identified ones), the link, the model and seed of a simulated one, and the flags.
+fn record_meta(
+    args: &FlyArgs,
+    (task, mode, vtol_rate): (&Trajectory, FeedForwardMode, f64),
+    [vsource, gsource, tsource]: [&station::Source; 3],
+    choice: &station::LinkChoice,
+    identified: Option<&station::Source>,
+) -> RecordMeta {
+    let (link, model, seed, without) = match choice {
+        station::LinkChoice::Sim {
+            model,
+            seed,
+            without,
+            ..
+        } => (LinkKind::Sim, Some(*model), Some(*seed), without.names()),
+        station::LinkChoice::Serial { .. } => (LinkKind::Serial, None, None, String::new()),
+    };
+    RecordMeta {
+        trajectory: task.name.clone(),
+        duration_s: task.envelope.duration,
+        feedforward: mode,
+        link,
+        model,
+        seed,
+        state: choice.state(),
+        vtol_rate_hz: vtol_rate,
+        faults: args.fault.clone(),
+        vehicle_file: vsource.name.clone(),
+        vehicle_text: vsource.text.clone(),
+        gains_file: gsource.name.clone(),
+        gains_text: gsource.text.clone(),
+        trajectory_file: tsource.name.clone(),
+        trajectory_text: tsource.text.clone(),
+        station: None,
+        without,
+        identified: identified.map(|u| (u.name.clone(), u.text.clone())),
+        physics_rate_hz: None,
+    }
+}
+
+/// The end-of-flight text: the outcome, the station's compensation, the link, the tracking,
+/// the loop's timing, the telemetry, the links' counts over serial, events, alarms, failsafe.
+fn print_flight(
+    r: &pam_station::flight::runner::RunReport,
+    summary: &RunSummary,
+    (name, mode, vehicle): (&str, FeedForwardMode, &str),
+    compensation: &str,
+    serial: bool,
+) {
+    // The outcome first (a failsafe says so), then where the vehicle is at the end.
+    let end = r.end_phase.as_str();
+    let outcome = station::report::outcome_text(end, r.failsafe.map(|f| (f.reason.as_str(), f.t)));
+    let after = if r.failsafe.is_some() {
+        format!("; {end}")
+    } else {
+        String::new()
+    };
+    println!(
+        "flight of `{name}` ({mode} feed-forward, {vehicle}): {:.1} s, {outcome}{after}",
+        r.duration
+    );
+    println!("  station: {compensation}");
+    if let Some(l) = &summary.link {
+        println!("  {}", l.text());
+    }
+    if r.tracking.ee.first().is_some_and(|e| e.count() > 0) {
+        println!("  {}", summary.tracking_line());
+    } else {
+        println!("  tracking: the flight never reached the task's steady oscillation");
+    }
+    println!(
+        "  loop: {} ticks, period error p50 {} µs, p99 {} µs, max {:.0} µs, {} overruns, {} allocations ({})",
+        r.ticks,
+        r.period_error.quantile(0.5),
+        r.period_error.quantile(0.99),
+        r.period_error.max(),
+        r.overruns,
+        r.allocations.map_or("not counted".into(), |a| a.to_string()),
+        r.realtime
+    );
+    println!(
+        "  tick compute time: p50 {} µs, p99 {} µs, max {:.0} µs",
+        r.compute.quantile(0.5),
+        r.compute.quantile(0.99),
+        r.compute.max()
+    );
+    println!(
+        "  telemetry: {} sent, {} dropped",
+        r.telemetry_sent, r.telemetry_dropped
+    );
+    if serial {
+        println!(
+            "  links: VTOL {} frames, {} rejected; arm {} packets, {} rejected",
+            r.vtol_health.frames, r.vtol_health.errors, r.arm_health.frames, r.arm_health.errors
+        );
+    }
+    for e in &r.events {
+        println!("  event: {e}");
+    }
+    for a in &summary.alarms {
+        println!("  {}", a.text());
+    }
+    if let Some(f) = r.failsafe {
+        println!("  FAILSAFE: {} at t = {:.3} s", f.reason.as_str(), f.t);
+    }
+}
+
+/// The loop's flags: the command rates (the arm's must divide the VTOL's) and the clock (a
+/// serial vehicle runs in real time).
+fn loop_flags(args: &FlyArgs) -> Result<((f64, f64), Clock), Fail> {
+    let rates = (
+        check_rate("vtol-rate", args.vtol_rate)?,
+        check_rate("arm-rate", args.arm_rate)?,
+    );
+    let ratio = rates.0 / rates.1;
+    if !(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
+        return Err(Fail::BadInput(format!(
+            "--arm-rate: must divide --vtol-rate (got {} Hz and {} Hz)",
+            rates.1, rates.0
+        )));
+    }
+    let clock = match args.links.link {
+        LinkArg::Sim => match args.clock {
+            Some(ClockArg::Wall) => Clock::Wall,
+            _ => Clock::Virtual,
+        },
+        LinkArg::Serial => {
+            if args.clock == Some(ClockArg::Virtual) {
+                return Err(Fail::BadInput(
+                    "--clock virtual: a serial vehicle runs in real time; use --clock wall".into(),
+                ));
+            }
+            Clock::Wall
+        }
+    };
+    Ok((rates, clock))
 }
 
 pub fn run_compare(args: CompareArgs) -> Result<i32, Fail> {

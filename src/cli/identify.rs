@@ -61,7 +61,7 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     let choice = args
         .links
         .choice(&vehicle, model, args.seed, Imperfections::default())?;
-    let joints = args.links.joints(&vehicle, args.vehicle.as_deref())?;
+    let joints = args.links.joints(&vehicle, vsource.dir.as_deref())?;
     let out = args
         .out
         .clone()

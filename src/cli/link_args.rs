@@ -2,7 +2,7 @@
 //! (`fly`, `identify`): `--link` and the serial link's ports, where the state comes from, the
 //! motion capture, the HIL's truth, and the joint calibration. One parser, one set of errors.
 
-use super::{load_vehicle, AxesArg, Fail};
+use super::{AxesArg, Fail};
 use pam_station::link::natnet::{BodySelector, Plausibility, ReceiverConfig};
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
@@ -146,21 +146,17 @@ impl LinkArgs {
     }
 
     /// The joints' calibration a serial flight needs (none for the simulator), loaded from
-    /// `--calibration` or the file the vehicle names; its warning is printed.
+    /// `--calibration` or the file the vehicle names (beside the vehicle file, in
+    /// `vehicle_dir`); its warning is printed.
     pub fn joints(
         &self,
         vehicle: &Vehicle,
-        vehicle_file: Option<&std::path::Path>,
+        vehicle_dir: Option<&std::path::Path>,
     ) -> Result<Vec<pam_station::vehicle::JointCalibration>, Fail> {
         if !self.is_serial() {
             return Ok(Vec::new());
         }
-        let (_, vsource) = load_vehicle(vehicle_file)?;
-        let cal = station::load_calibration(
-            self.calibration.as_deref(),
-            vehicle,
-            vsource.dir.as_deref(),
-        )?;
+        let cal = station::load_calibration(self.calibration.as_deref(), vehicle, vehicle_dir)?;
         if let Some(w) = &cal.warning {
             eprintln!("warning: {w}");
         }

@@ -371,13 +371,13 @@ mod tests {
 
     /// A vehicle of true mass `m` hovering with thrust `f_z` [N], observed without noise: the
     /// velocity integrates (g + f_z/m) exactly.
-    struct Plant {
+    struct ToyPlant {
         m: f64,
         v: f64,
         t: f64,
     }
 
-    impl Plant {
+    impl ToyPlant {
         fn step(&mut self, f_z: f64, dt: f64) {
             self.v += (GRAVITY + f_z / self.m) * dt;
             self.t += dt;
@@ -395,7 +395,7 @@ mod tests {
 
     /// A thrust that keeps the velocity near zero (a PD on velocity), plus a wobble that
     /// excites the filter.
-    fn thrust(plant: &Plant, m_file: f64) -> f64 {
+    fn thrust(plant: &ToyPlant, m_file: f64) -> f64 {
         -m_file * GRAVITY + 2.0 * plant.v + 0.5 * (7.0 * plant.t).sin()
     }
 
@@ -403,7 +403,7 @@ mod tests {
     fn converges_to_the_true_mass_on_synthetic_data() {
         let (m_file, m_true, dt) = (1.568, 1.62, 0.002);
         let mut e = ThrustEstimator::new(m_file, ThrustEstimatorConfig::default());
-        let mut plant = Plant {
+        let mut plant = ToyPlant {
             m: m_true,
             v: 0.0,
             t: 0.0,
@@ -429,12 +429,12 @@ mod tests {
     fn a_payload_step_is_found_within_a_second() {
         let (m_file, dt) = (1.568, 0.002);
         let mut e = ThrustEstimator::new(m_file, ThrustEstimatorConfig::default());
-        let mut plant = Plant {
+        let mut plant = ToyPlant {
             m: m_file,
             v: 0.0,
             t: 0.0,
         };
-        let run = |e: &mut ThrustEstimator, plant: &mut Plant, ticks: usize| {
+        let run = |e: &mut ThrustEstimator, plant: &mut ToyPlant, ticks: usize| {
             for _ in 0..ticks {
                 let f = thrust(plant, m_file);
                 plant.step(f, dt);
@@ -458,7 +458,7 @@ mod tests {
     fn holds_on_nan_and_rejects_a_jump() {
         let (m_file, dt) = (1.568, 0.002);
         let mut e = ThrustEstimator::new(m_file, ThrustEstimatorConfig::default());
-        let mut plant = Plant {
+        let mut plant = ToyPlant {
             m: 1.6,
             v: 0.0,
             t: 0.0,
