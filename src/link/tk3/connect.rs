@@ -295,7 +295,15 @@ struct Starting {
     seen_starting: [bool; MAX_MOTORS],
     sent_g: [bool; MAX_MOTORS],
     last_g: [f64; MAX_MOTORS],
+    /// Since when every watched stream has been at 80 % of its rate, once all motors spin.
+    rates_ok_since: Option<f64>,
 }
+
+/// How long every watched stream must hold 80 % of its rate before the start is done [s]: the
+/// airborne monitor's 0.2 s (`monitor::LOW_RATE_S`). LAAS's start takes a single reading; a
+/// burst of frames delivered together after a stall of the machine pulls the running median
+/// up for a moment, and a stream at 70 % of its rate was seen to pass on it.
+pub const START_RATE_HOLD_S: f64 = super::monitor::LOW_RATE_S;
 
 /// The ICRA-era board's second port (its motors and battery), with its own framing.
 pub struct AuxPort<P: Port> {
@@ -563,7 +571,6 @@ impl<P: Port> Host<P> {
         aux: bool,
         f: &mut impl FnMut(&Reading<'_>, &Inbound, f64),
     ) -> Result<usize, PortGone> {
-        let now = self.now();
         let (port, deframer, buf) = match self.aux.as_mut() {
             Some(a) if aux => (&mut a.port, &mut a.deframer, &mut a.buf),
             _ => (&mut self.port, &mut self.deframer, &mut self.buf),
@@ -573,6 +580,10 @@ impl<P: Port> Host<P> {
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
             Err(_) => return Err(PortGone),
         };
+        // The bytes' arrival: when the read returned them, as LAAS's host stamps a message
+        // when it completes (before the read, a frame that came during the wait was stamped
+        // up to the read's timeout early).
+        let now = self.epoch.elapsed().as_secs_f64();
         for &b in &buf[..n] {
             match deframer.push(b) {
                 Some(Framed::Message(m)) => {
@@ -656,6 +667,7 @@ impl<P: Port> Host<P> {
             seen_starting: [false; MAX_MOTORS],
             sent_g: [false; MAX_MOTORS],
             last_g: [f64::NEG_INFINITY; MAX_MOTORS],
+            rates_ok_since: None,
         };
         for k in 0..self.setup.rotors {
             let id = self.setup.ids[k];
@@ -707,11 +719,13 @@ impl<P: Port> Host<P> {
                 return StartProgress::Failed(StartFailure::NotSpinning { rotor: k + 1, id });
             }
         }
-        self.starting = Some(st);
         if !complete {
+            self.starting = Some(st);
             return StartProgress::Running;
         }
         if let Some(s) = self.inbound.slow_stream() {
+            st.rates_ok_since = None;
+            self.starting = Some(st);
             if timed_out {
                 self.send(&Message::stop(None));
                 self.starting = None;
@@ -722,6 +736,11 @@ impl<P: Port> Host<P> {
                     requested: r.requested,
                 });
             }
+            return StartProgress::Running;
+        }
+        let since = *st.rates_ok_since.get_or_insert(now);
+        self.starting = Some(st);
+        if now - since < START_RATE_HOLD_S {
             return StartProgress::Running;
         }
         self.starting = None;
