@@ -1085,10 +1085,21 @@ fn the_imu_stopping_in_flight_lands_on_imu_rate() {
     assert_eq!(f.code, Some(4), "{} {}", f.out, f.err);
     assert_eq!(f.reason(), "imu-rate", "{}", f.out);
     let t_fail = num(&f.out, "t_s");
-    // 3 s after the ramp, the monitor's 0.2 s and 10 periods of 1 ms later, give or take the
-    // start's own reporting (the station sees "all spin" within a motor period, 10 ms).
+    // The IMU stops 6 s after the HIL's motors all spin; the flight's t = 0 comes after the
+    // start's rate hold (0.2 s) and the 3 s ramp, so at 2.8 s, give or take the start's own
+    // reporting (the station sees "all spin" within a motor period, 10 ms, and polls its start
+    // every few ms). The monitor fires 10 silent periods of 1 ms and its 0.2 s later: 3.01 s.
+    let stop = 6.0
+        - pam_station::vehicle::Vehicle::from_toml(include_str!(
+            "../assets/vehicles/paper-2dof.toml"
+        ))
+        .unwrap()
+        .vtol
+        .ramp_s
+        - pam_station::link::tk3::connect::START_RATE_HOLD_S;
+    let expected = stop + 0.01 + pam_station::link::tk3::monitor::LOW_RATE_S;
     assert!(
-        (3.0..3.6).contains(&t_fail),
+        (expected - 0.1..expected + 0.5).contains(&t_fail),
         "imu-rate at {t_fail} s: {}",
         f.out
     );

@@ -9,7 +9,7 @@
 
 use crossbeam_channel::Receiver;
 use pam_station::flatness::FeedForwardMode;
-use pam_station::flight::runner::{self, Clock, RunReport};
+use pam_station::flight::runner::{self, Clock};
 use pam_station::flight::{OperatorCommand, Sample};
 use pam_station::link::estimator::EstimatorMonitor;
 use pam_station::link::{BaseState, Link, LinkHealth, LinkMeasurement, StateSource};
@@ -54,57 +54,9 @@ pub struct Verdict {
     pub checked_at: Option<Instant>,
 }
 
-/// A finished flight.
-#[derive(Debug, Clone)]
-pub struct FlightResult {
-    pub report: RunReport,
-    pub stats: TelemetryStats,
-    pub record: Option<PathBuf>,
-    /// Why the record could not be finished, if it could not (it may be cut short).
-    pub record_error: Option<String>,
-}
-
-impl FlightResult {
-    /// How the flight ended: "ended in failsafe: kill at t = 23.86 s", "ended disarmed on the
-    /// ground", …
-    pub fn outcome(&self) -> String {
-        let r = &self.report;
-        station::report::outcome_text(
-            r.end_phase.as_str(),
-            r.failsafe.map(|f| (f.reason.as_str(), f.t)),
-        )
-    }
-
-    /// What the operator must acknowledge before arming again: a failsafe (a kill is one) or a
-    /// crash; `None` for a flight that ended as planned.
-    /// A divergence alarm counts too: the gains it flew may be unstable.
-    pub fn alarm(&self) -> Option<String> {
-        let crashed = self.report.events.iter().any(|e| e.starts_with("Crash"));
-        let ended = match (self.report.failsafe, crashed) {
-            (Some(_), true) => Some(format!("{}; the vehicle crashed", self.outcome())),
-            (Some(_), false) => Some(self.outcome()),
-            (None, true) => Some(format!(
-                "{}, but the vehicle crashed (a rotor struck the ground)",
-                self.outcome()
-            )),
-            (None, false) => None,
-        };
-        let alarms = &self.report.alarms;
-        let Some(last) = alarms.last() else {
-            return ended;
-        };
-        let n = match alarms.len() {
-            1 => "a divergence alarm".to_string(),
-            n => format!("{n} divergence alarms, the last"),
-        };
-        Some(format!(
-            "{}, after {n} at t = {:.2} s: {}",
-            ended.unwrap_or_else(|| self.outcome()),
-            last.t,
-            last.detail()
-        ))
-    }
-}
+/// How the last flight ended, as the window shows it: the station's outcome, its record the
+/// session's own path.
+pub type FlightResult = pam_station::station::FlightOutcome;
 
 pub struct Session {
     pub choice: LinkChoice,
@@ -335,16 +287,13 @@ impl Session {
                     Duration::ZERO,
                     &mut self.plan_checks,
                 ) {
-                    Ok(mut r) => {
-                        // The closed loop must be stable with these gains.
-                        r.not_ready.extend(station::stability::arming_refusal(
-                            plant_vehicle.unwrap_or(&setup.vehicle),
-                            &setup.gains,
-                            model,
-                            state,
-                        ));
-                        r.not_ready
-                    }
+                    // The closed loop must be stable with these gains.
+                    Ok(r) => station::stability::arming_findings(
+                        r.not_ready,
+                        setup,
+                        plant_vehicle,
+                        Some((model, state)),
+                    ),
                     Err(e) => vec![e.to_string()],
                 }
             }
@@ -410,12 +359,7 @@ impl Session {
         if let Conn::Flying(f) = std::mem::replace(&mut self.conn, Conn::Idle) {
             if let Some(Ok(o)) = f.land_and_wait(runner::SHUTDOWN_WAIT) {
                 let record = self.recording.take();
-                self.finished(FlightResult {
-                    report: o.report,
-                    stats: o.stats,
-                    record,
-                    record_error: o.record_error,
-                });
+                self.finished(FlightResult { record, ..o });
             }
         }
     }
@@ -511,12 +455,7 @@ impl Session {
                     self.last_error = Some(e.clone());
                 }
                 let record = self.recording.take();
-                self.finished(FlightResult {
-                    report: o.report,
-                    stats: o.stats,
-                    record,
-                    record_error: o.record_error,
-                });
+                self.finished(FlightResult { record, ..o });
             }
             Err(e) => {
                 self.alarm = Some(format!("the flight ended abnormally: {e}"));

@@ -384,6 +384,17 @@ pub fn vehicle_panel_ui(
     session: &Session,
     telemetry: Option<TelemetryStats>,
 ) -> VehicleAction {
+    let mut action = files_section(ui, vp, session);
+    if let Some(a) = link_section(ui, vp, session) {
+        action = a;
+    }
+    health_section(ui, vp, session, telemetry);
+    workflows_section(ui, vp, session.is_connected());
+    action
+}
+
+/// The vehicle and gains files, and loading them.
+fn files_section(ui: &mut Ui, vp: &mut VehiclePanel, session: &Session) -> VehicleAction {
     let mut action = VehicleAction::None;
     ui.heading("Vehicle");
     egui::Grid::new("files").num_columns(2).show(ui, |ui| {
@@ -422,6 +433,12 @@ pub fn vehicle_panel_ui(
             ui.colored_label(ui.visuals().error_fg_color, m);
         }
     }
+    action
+}
+
+/// The link: the simulated vehicle or the serial ports, the state path, connect and disconnect.
+fn link_section(ui: &mut Ui, vp: &mut VehiclePanel, session: &Session) -> Option<VehicleAction> {
+    let mut action = None;
     ui.separator();
     ui.heading("Link");
     let connected = session.is_connected();
@@ -479,56 +496,18 @@ pub fn vehicle_panel_ui(
             }
         });
     });
-    ui.add_enabled_ui(!connected && vp.serial, |ui| {
-        ui.indent("mocap", |ui| {
-            ui.horizontal(|ui| {
-                ui.label("HIL truth");
-                ui.add(
-                    egui::TextEdit::singleline(&mut vp.truth_addr)
-                        .desired_width(140.0)
-                        .hint_text("none (real hardware)"),
-                )
-                .accessible_name("HIL truth side channel address")
-                .on_hover_text("The HIL's `truth: 127.0.0.1:Q`: errors measured against its truth, and without motion capture the state is its stand-in pose. Real hardware has none: leave it empty.");
-            });
-            if !vp.truth_addr.trim().is_empty()
-                && vp.truth_addr.trim().parse::<std::net::SocketAddr>().is_err()
-            {
-                ui.colored_label(
-                    ui.visuals().error_fg_color,
-                    format!("HIL truth: `{}` is not an address such as 127.0.0.1:40123", vp.truth_addr.trim()),
-                );
-            }
-            ui.checkbox(&mut vp.mocap, "State from motion capture (NatNet) + IMU");
-            if vp.mocap {
-                ui.horizontal(|ui| {
-                    ui.label("NatNet server");
-                    ui.add(egui::TextEdit::singleline(&mut vp.natnet_server).desired_width(140.0))
-                        .accessible_name("NatNet server address");
-                });
-                ui.horizontal(|ui| {
-                    ui.label("Rigid body");
-                    ui.add(egui::TextEdit::singleline(&mut vp.body).desired_width(80.0))
-                        .accessible_name("Rigid body name or ID");
-                    use pam_station::link::natnet::Axes;
-                    for (a, n) in [(Axes::YUp, "Y up"), (Axes::ZUp, "Z up"), (Axes::Ned, "NED")] {
-                        ui.radio_value(&mut vp.axes, a, n);
-                    }
-                });
-            }
-        });
-    });
+    ui.add_enabled_ui(!connected && vp.serial, |ui| state_path_ui(ui, vp));
     ui.horizontal(|ui| {
         if !connected {
             if ui.button("Connect").clicked() {
-                action = VehicleAction::Connect(vp.choice());
+                action = Some(VehicleAction::Connect(vp.choice()));
             }
         } else if ui
             .add_enabled(!session.is_flying(), egui::Button::new("Disconnect"))
             .on_disabled_hover_text("land and disarm first")
             .clicked()
         {
-            action = VehicleAction::Disconnect;
+            action = Some(VehicleAction::Disconnect);
         }
         if session.is_connecting() {
             ui.spinner();
@@ -549,6 +528,60 @@ pub fn vehicle_panel_ui(
     for w in &session.warnings {
         ui.colored_label(Color32::from_rgb(220, 140, 0), w);
     }
+    action
+}
+
+/// A serial link's truth side channel and motion capture: the HIL's truth address, and the
+/// NatNet server, rigid body and axes when the state comes from motion capture.
+fn state_path_ui(ui: &mut Ui, vp: &mut VehiclePanel) {
+    ui.indent("mocap", |ui| {
+        ui.horizontal(|ui| {
+            ui.label("HIL truth");
+            ui.add(
+                egui::TextEdit::singleline(&mut vp.truth_addr)
+                    .desired_width(140.0)
+                    .hint_text("none (real hardware)"),
+            )
+            .accessible_name("HIL truth side channel address")
+            .on_hover_text("The HIL's `truth: 127.0.0.1:Q`: errors measured against its truth, and without motion capture the state is its stand-in pose. Real hardware has none: leave it empty.");
+        });
+        if !vp.truth_addr.trim().is_empty()
+            && vp.truth_addr.trim().parse::<std::net::SocketAddr>().is_err()
+        {
+            ui.colored_label(
+                ui.visuals().error_fg_color,
+                format!("HIL truth: `{}` is not an address such as 127.0.0.1:40123", vp.truth_addr.trim()),
+            );
+        }
+        ui.checkbox(&mut vp.mocap, "State from motion capture (NatNet) + IMU");
+        if vp.mocap {
+            ui.horizontal(|ui| {
+                ui.label("NatNet server");
+                ui.add(egui::TextEdit::singleline(&mut vp.natnet_server).desired_width(140.0))
+                    .accessible_name("NatNet server address");
+            });
+            ui.horizontal(|ui| {
+                ui.label("Rigid body");
+                ui.add(egui::TextEdit::singleline(&mut vp.body).desired_width(80.0))
+                    .accessible_name("Rigid body name or ID");
+                use pam_station::link::natnet::Axes;
+                for (a, n) in [(Axes::YUp, "Y up"), (Axes::ZUp, "Z up"), (Axes::Ned, "NED")] {
+                    ui.radio_value(&mut vp.axes, a, n);
+                }
+            });
+        }
+    });
+}
+
+/// The links' health, the board and its streams, the estimator, the telemetry and the last
+/// flight.
+fn health_section(
+    ui: &mut Ui,
+    vp: &mut VehiclePanel,
+    session: &Session,
+    telemetry: Option<TelemetryStats>,
+) {
+    let connected = session.is_connected();
     ui.separator();
     ui.heading("Health");
     if let Some(s) = session.latest.filter(|_| session.is_flying()) {
@@ -581,6 +614,43 @@ pub fn vehicle_panel_ui(
     } else {
         ui.label("Not connected.");
     }
+    estimator_health(ui, vp, session);
+    if let Some(s) = session.latest.filter(|_| session.is_flying()) {
+        if s.state_degraded {
+            ui.colored_label(
+                Color32::from_rgb(220, 140, 0),
+                "State DEGRADED: no recent mocap pose, riding on the IMU",
+            );
+        }
+        // The estimator's state is stamped at the tick itself: rounding may make it a hair
+        // "younger" than the loop's clock.
+        ui.label(format!("State age: {:.0} ms", (s.state_age * 1e3).max(0.0)));
+    }
+    if let Some(t) = telemetry {
+        ui.label(format!(
+            "Telemetry: {} written, drops: loop {}, viewer {}, plots {}",
+            t.written, t.loop_dropped, t.live_dropped, t.gui_dropped
+        ));
+    }
+    if let Some(f) = &session.last_flight {
+        ui.label(format!(
+            "Last flight: {:.1} s, {}, VTOL link {} frames / {} errors, arm link {} / {}",
+            f.report.duration,
+            f.outcome(),
+            f.report.vtol_health.frames,
+            f.report.vtol_health.errors,
+            f.report.arm_health.frames,
+            f.report.arm_health.errors
+        ));
+        if let Some(r) = &f.record {
+            ui.label(format!("Recorded: {}", r.display()));
+        }
+    }
+}
+
+/// The estimator's health on the motion-capture chain: its verdict, the poses' rate, age and
+/// latency, the innovation and the covariance.
+fn estimator_health(ui: &mut Ui, vp: &mut VehiclePanel, session: &Session) {
     if let Some(st) = session.estimator.as_ref().and_then(|m| m.try_status()) {
         let now = std::time::Instant::now();
         match vp.rate_mark {
@@ -660,37 +730,10 @@ pub fn vehicle_panel_ui(
                 .request_repaint_after(std::time::Duration::from_millis(250));
         }
     }
-    if let Some(s) = session.latest.filter(|_| session.is_flying()) {
-        if s.state_degraded {
-            ui.colored_label(
-                Color32::from_rgb(220, 140, 0),
-                "State DEGRADED: no recent mocap pose, riding on the IMU",
-            );
-        }
-        // The estimator's state is stamped at the tick itself: rounding may make it a hair
-        // "younger" than the loop's clock.
-        ui.label(format!("State age: {:.0} ms", (s.state_age * 1e3).max(0.0)));
-    }
-    if let Some(t) = telemetry {
-        ui.label(format!(
-            "Telemetry: {} written, drops: loop {}, viewer {}, plots {}",
-            t.written, t.loop_dropped, t.live_dropped, t.gui_dropped
-        ));
-    }
-    if let Some(f) = &session.last_flight {
-        ui.label(format!(
-            "Last flight: {:.1} s, {}, VTOL link {} frames / {} errors, arm link {} / {}",
-            f.report.duration,
-            f.outcome(),
-            f.report.vtol_health.frames,
-            f.report.vtol_health.errors,
-            f.report.arm_health.frames,
-            f.report.arm_health.errors
-        ));
-        if let Some(r) = &f.record {
-            ui.label(format!("Recorded: {}", r.display()));
-        }
-    }
+}
+
+/// The workflows before the first flight: each behind a confirmation, their lines, Cancel.
+fn workflows_section(ui: &mut Ui, vp: &mut VehiclePanel, connected: bool) {
     ui.separator();
     ui.heading("Before the first flight");
     let can_run = vp.serial && !connected && vp.workflow_rx.is_none();
@@ -770,5 +813,4 @@ pub fn vehicle_panel_ui(
                 }
             });
     }
-    action
 }

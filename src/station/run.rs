@@ -113,6 +113,48 @@ pub struct FlightOutcome {
     pub record_error: Option<String>,
 }
 
+impl FlightOutcome {
+    /// How the flight ended: "ended in failsafe: kill at t = 23.86 s", "ended disarmed on the
+    /// ground", …
+    pub fn outcome(&self) -> String {
+        let r = &self.report;
+        super::report::outcome_text(
+            r.end_phase.as_str(),
+            r.failsafe.map(|f| (f.reason.as_str(), f.t)),
+        )
+    }
+
+    /// What the operator must acknowledge before arming again: a failsafe (a kill is one) or a
+    /// crash; `None` for a flight that ended as planned.
+    /// A divergence alarm counts too: the gains it flew may be unstable.
+    pub fn alarm(&self) -> Option<String> {
+        let crashed = self.report.events.iter().any(|e| e.starts_with("Crash"));
+        let ended = match (self.report.failsafe, crashed) {
+            (Some(_), true) => Some(format!("{}; the vehicle crashed", self.outcome())),
+            (Some(_), false) => Some(self.outcome()),
+            (None, true) => Some(format!(
+                "{}, but the vehicle crashed (a rotor struck the ground)",
+                self.outcome()
+            )),
+            (None, false) => None,
+        };
+        let alarms = &self.report.alarms;
+        let Some(last) = alarms.last() else {
+            return ended;
+        };
+        let n = match alarms.len() {
+            1 => "a divergence alarm".to_string(),
+            n => format!("{n} divergence alarms, the last"),
+        };
+        Some(format!(
+            "{}, after {n} at t = {:.2} s: {}",
+            ended.unwrap_or_else(|| self.outcome()),
+            last.t,
+            last.detail()
+        ))
+    }
+}
+
 type Outcome = Result<FlightOutcome, StationError>;
 
 /// A running flight. Every method returns at once.
@@ -147,15 +189,12 @@ pub fn start<P: Plant + 'static>(
         Ok(r) => r,
         Err(e) => fail!(e),
     };
-    let mut not_ready = ready.not_ready.clone();
-    if let Some((model, state)) = options.stability_check {
-        not_ready.extend(super::stability::arming_refusal(
-            options.plant_vehicle.as_ref().unwrap_or(&setup.vehicle),
-            &setup.gains,
-            model,
-            state,
-        ));
-    }
+    let not_ready = super::stability::arming_findings(
+        ready.not_ready.clone(),
+        &setup,
+        options.plant_vehicle.as_ref(),
+        options.stability_check,
+    );
     if !not_ready.is_empty() {
         fail!(StationError::BadInput(format!(
             "not ready because {}",

@@ -128,6 +128,26 @@ pub fn worst_instant(
 /// Least damping a flight may arm with, and below which an edit in flight asks first.
 pub const MIN_SAFE_DAMPING: f64 = 0.05;
 
+/// Why a flight may not arm: readiness's findings, then the closed loop's stability refusal
+/// of `setup`'s gains on `plant` (the vehicle as built; `None`: the setup's) when `check`
+/// names the model and state path. The one place both front-ends compose them.
+pub fn arming_findings(
+    mut not_ready: Vec<String>,
+    setup: &super::FlightSetup,
+    plant: Option<&Vehicle>,
+    check: Option<(ModelKind, StatePath)>,
+) -> Vec<String> {
+    if let Some((model, state)) = check {
+        not_ready.extend(arming_refusal(
+            plant.unwrap_or(&setup.vehicle),
+            &setup.gains,
+            model,
+            state,
+        ));
+    }
+    not_ready
+}
+
 /// The arming check: `Some(reason)` when the gains leave a mode unstable in hover on `model`.
 pub fn arming_refusal(
     vehicle: &Vehicle,
