@@ -906,9 +906,13 @@ impl StationApp {
         }
         // The gains' analysis and stable intervals, whatever tab is open.
         self.tuning.update_margins(&self.session, &self.vehicle);
-        let setup = self.setup(false);
-        let plant = self.identified.is_some().then_some(&self.vehicle);
-        self.session.check(&setup, self.tuning.mode, plant, false);
+        // The flight the checks judge is built only when they are due (twice a second), not
+        // every frame.
+        if self.session.check_due(false) {
+            let setup = self.setup(false);
+            let plant = self.identified.is_some().then_some(&self.vehicle);
+            self.session.check(&setup, self.tuning.mode, plant, false);
+        }
         self.demo_ui();
         // The answer to Arm is true while the rotors spool up, not for the rest of the flight.
         if self.flight.message.as_deref() == Some(ARMED_MESSAGE)
@@ -920,10 +924,38 @@ impl StationApp {
         {
             self.flight.message = None;
         }
-        // The flight bar: never scrolls, never moves. Row 1: the kill switch, the phase, the
-        // spool-up and the failsafe, the tabs; row 2: every flight control. Alarm banners go
-        // below it, so they shift nothing in it.
+        // The flight bar, then the alarm banners below it, so that they shift nothing in it.
         let why = self.not_ready();
+        if self.top_bar_ui(ui, &why) {
+            self.arm();
+        }
+        self.alarm_banners_ui(ui);
+        egui::Panel::bottom("status").show(ui, |ui| self.status_bar_ui(ui));
+        self.side_panel_ui(ui, &why);
+        self.central_ui(ui);
+        if self.session.is_flying() {
+            // Live plots and banners follow the telemetry.
+            ui.ctx().request_repaint_after(Duration::from_millis(16));
+        } else if self.session.is_connected() {
+            // Idle costs nothing: the window repaints on input, and otherwise only as often as
+            // the idle arming checks can change their verdict (a real vehicle's readings move
+            // every 0.5 s; the simulated one stands still on the ground).
+            let every = match self.session.choice {
+                LinkChoice::Serial { .. } => 500,
+                LinkChoice::Sim { .. } => IDLE_REPAINT_MS,
+            };
+            ui.ctx().request_repaint_after(Duration::from_millis(every));
+        }
+        self.close_ui(ui.ctx());
+        let us = started.elapsed().as_secs_f64() * 1e6;
+        self.last_frame_us = us;
+        self.frame_us.record(us);
+        self.frame_started = Some(started);
+    }
+
+    /// The flight bar: never scrolls, never moves. Row 1: the kill switch, the tabs, the phase,
+    /// the spool-up; row 2: every flight control. True when Arm was asked for.
+    fn top_bar_ui(&mut self, ui: &mut Ui, why: &[String]) -> bool {
         let mut armed = false;
         egui::Panel::top("top").show(ui, |ui| {
             ui.horizontal(|ui| {
@@ -950,12 +982,15 @@ impl StationApp {
             });
             ui.horizontal(|ui| {
                 armed =
-                    flight_bar_ui(ui, &mut self.flight, &self.session, &why) == FlightAction::Arm;
+                    flight_bar_ui(ui, &mut self.flight, &self.session, why) == FlightAction::Arm;
             });
         });
-        if armed {
-            self.arm();
-        }
+        armed
+    }
+
+    /// The red banners under the flight bar, across the window, until acknowledged: the last
+    /// flight's alarm, and a divergence alarm in flight. They shift nothing in the bar.
+    fn alarm_banners_ui(&mut self, ui: &mut Ui) {
         if let Some(alarm) = self.session.alarm.clone() {
             // Right under the top bar, across the window, until acknowledged.
             egui::Panel::top("alarm")
@@ -977,7 +1012,10 @@ impl StationApp {
                     }
                 });
         }
-        egui::Panel::bottom("status").show(ui, |ui| self.status_bar_ui(ui));
+    }
+
+    /// The left panel: the vehicle and its link, the identification, the readiness.
+    fn side_panel_ui(&mut self, ui: &mut Ui, why: &[String]) {
         egui::Panel::left("vehicle")
             .default_size(340.0)
             .resizable(true)
@@ -1021,9 +1059,13 @@ impl StationApp {
                         }
                     }
                     ui.separator();
-                    readiness_ui(ui, &self.flight, &self.session, &why);
+                    readiness_ui(ui, &self.flight, &self.session, why);
                 });
             });
+    }
+
+    /// The tab's own content: the designer, the flight's tuning and live plots, the inspector.
+    fn central_ui(&mut self, ui: &mut Ui) {
         egui::CentralPanel::default_margins().show(ui, |ui| match self.tab {
             Tab::Design => {
                 egui::ScrollArea::vertical().show(ui, |ui| {
@@ -1070,24 +1112,6 @@ impl StationApp {
             }
             Tab::Inspect => inspector_ui(ui, &mut self.inspector),
         });
-        if self.session.is_flying() {
-            // Live plots and banners follow the telemetry.
-            ui.ctx().request_repaint_after(Duration::from_millis(16));
-        } else if self.session.is_connected() {
-            // Idle costs nothing: the window repaints on input, and otherwise only as often as
-            // the idle arming checks can change their verdict (a real vehicle's readings move
-            // every 0.5 s; the simulated one stands still on the ground).
-            let every = match self.session.choice {
-                LinkChoice::Serial { .. } => 500,
-                LinkChoice::Sim { .. } => IDLE_REPAINT_MS,
-            };
-            ui.ctx().request_repaint_after(Duration::from_millis(every));
-        }
-        self.close_ui(ui.ctx());
-        let us = started.elapsed().as_secs_f64() * 1e6;
-        self.last_frame_us = us;
-        self.frame_us.record(us);
-        self.frame_started = Some(started);
     }
 
     /// The frame-time statistics as a JSON object.

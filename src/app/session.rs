@@ -58,6 +58,9 @@ pub struct Verdict {
 /// session's own path.
 pub type FlightResult = pam_station::station::FlightOutcome;
 
+/// How often the idle arming checks run.
+const CHECK_EVERY: Duration = Duration::from_millis(500);
+
 pub struct Session {
     pub choice: LinkChoice,
     conn: Conn,
@@ -243,6 +246,15 @@ impl Session {
     /// Never waits for the vehicle: the checks use its latest readings.
     /// `plant_vehicle`: the vehicle as built when `setup` flies identified values (the
     /// stability check's plant, as at arming).
+    /// Whether the arming checks are due: forced, never run, or older than 0.5 s.
+    pub fn check_due(&self, force: bool) -> bool {
+        force
+            || self
+                .verdict
+                .checked_at
+                .is_none_or(|t| t.elapsed() > CHECK_EVERY)
+    }
+
     pub fn check(
         &mut self,
         setup: &FlightSetup,
@@ -250,12 +262,7 @@ impl Session {
         plant_vehicle: Option<&Vehicle>,
         force: bool,
     ) {
-        let due = force
-            || self
-                .verdict
-                .checked_at
-                .is_none_or(|t| t.elapsed() > Duration::from_millis(500));
-        if !due {
+        if !self.check_due(force) {
             return;
         }
         let (model, state) = self.choice.analysis_model();
