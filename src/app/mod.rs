@@ -33,8 +33,8 @@ use pam_station::link::StatePath;
 use pam_station::sim::ModelKind;
 use pam_station::station::identify::{self as ident, UsedIdentified};
 use pam_station::station::{
-    self, load_gains, load_site, load_trajectory, load_vehicle, FlightSetup, LinkKind, RecordMeta,
-    Source, StationError as Fail, DEFAULT_RATES,
+    self, load_gains, load_site, load_trajectory, load_vehicle, FlightSetup, RecordMeta, Source,
+    StationError as Fail, DEFAULT_RATES,
 };
 use pam_station::vehicle::{Site, Vehicle};
 use preview::{drawing_ui, preview_ui, Preview};
@@ -425,43 +425,31 @@ impl StationApp {
                 ),
                 "rrd",
             );
-            let (link, model, seed) = match &self.session.choice {
-                LinkChoice::Sim { model, seed, .. } => (LinkKind::Sim, Some(*model), Some(*seed)),
-                LinkChoice::Serial { .. } => (LinkKind::Serial, None, None),
-            };
-            let meta = RecordMeta {
-                trajectory: task.name.clone(),
-                duration_s: task.envelope.duration,
-                feedforward: mode,
-                link,
-                model,
-                seed,
-                state: self.session.choice.state(),
-                vtol_rate_hz: DEFAULT_RATES.0,
-                faults: Vec::new(),
-                vehicle_file: self.vehicle_file.clone(),
-                vehicle_text: self.vehicle_text.clone(),
-                gains_file: format!("{} (as tuned at arming)", self.gains_file),
-                gains_text: Tuning::to_toml(&self.tuning.edit, &self.vehicle),
-                trajectory_file: tag.1.to_string(),
-                trajectory_text: task.to_toml(&self.vehicle),
-                without: String::new(),
-                station: Some(tag.0.to_string()),
-                identified: identified.map(|u| (u.source.name.clone(), u.source.text.clone())),
-                physics_rate_hz: None,
-            };
+            let mut meta = RecordMeta::for_flight(
+                &task,
+                mode,
+                &self.session.choice,
+                [
+                    (self.vehicle_file.clone(), self.vehicle_text.clone()),
+                    (
+                        format!("{} (as tuned at arming)", self.gains_file),
+                        Tuning::to_toml(&self.tuning.edit, &self.vehicle),
+                    ),
+                    (tag.1.to_string(), task.to_toml(&self.vehicle)),
+                ],
+                identified.map(|u| (u.source.name.clone(), u.source.text.clone())),
+            );
+            meta.station = Some(tag.0.to_string());
             (path, meta)
         });
-        FlightSetup {
-            vehicle: vehicle.clone(),
-            gains: self.tuning.edit.clone(),
+        let mut setup = FlightSetup::new(
+            vehicle.clone(),
+            self.tuning.edit.clone(),
             task,
-            site: self.site.clone(),
-            rates: DEFAULT_RATES,
-            record,
-            viewer: None,
-            pacing: pam_station::station::Pacing::default(),
-        }
+            self.site.clone(),
+        );
+        setup.record = record;
+        setup
     }
 
     /// Why the vehicle may not arm now: the preview's verdict, then the loop's own checks.

@@ -6,7 +6,7 @@ use pam_station::flight::runner::Clock;
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::{
-    self, compare::Table, FlightSetup, LinkKind, RecordMeta, RunSummary, StartOptions,
+    self, compare::Table, FlightSetup, RecordMeta, RunSummary, StartOptions,
 };
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
@@ -289,16 +289,10 @@ pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
     for w in &connected.warnings {
         eprintln!("warning: {w}");
     }
-    let s = FlightSetup {
-        vehicle,
-        gains,
-        task,
-        site,
-        rates,
-        record,
-        viewer: args.viewer.clone(),
-        pacing: pam_station::station::Pacing::default(),
-    };
+    let mut s = FlightSetup::new(vehicle, gains, task, site);
+    s.rates = rates;
+    s.record = record;
+    s.viewer = args.viewer.clone();
     let options = StartOptions {
         clock,
         faults,
@@ -399,36 +393,16 @@ fn record_meta(
     choice: &station::LinkChoice,
     identified: Option<&station::Source>,
 ) -> RecordMeta {
-    let (link, model, seed, without) = match choice {
-        station::LinkChoice::Sim {
-            model,
-            seed,
-            without,
-            ..
-        } => (LinkKind::Sim, Some(*model), Some(*seed), without.names()),
-        station::LinkChoice::Serial { .. } => (LinkKind::Serial, None, None, String::new()),
-    };
-    RecordMeta {
-        trajectory: task.name.clone(),
-        duration_s: task.envelope.duration,
-        feedforward: mode,
-        link,
-        model,
-        seed,
-        state: choice.state(),
-        vtol_rate_hz: vtol_rate,
-        faults: args.fault.clone(),
-        vehicle_file: vsource.name.clone(),
-        vehicle_text: vsource.text.clone(),
-        gains_file: gsource.name.clone(),
-        gains_text: gsource.text.clone(),
-        trajectory_file: tsource.name.clone(),
-        trajectory_text: tsource.text.clone(),
-        station: None,
-        without,
-        identified: identified.map(|u| (u.name.clone(), u.text.clone())),
-        physics_rate_hz: None,
-    }
+    let mut meta = RecordMeta::for_flight(
+        task,
+        mode,
+        choice,
+        [vsource, gsource, tsource].map(|f| (f.name.clone(), f.text.clone())),
+        identified.map(|u| (u.name.clone(), u.text.clone())),
+    );
+    meta.vtol_rate_hz = vtol_rate;
+    meta.faults = args.fault.clone();
+    meta
 }
 
 /// The end-of-flight text: the outcome, the station's compensation, the link, the tracking,

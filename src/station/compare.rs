@@ -2,7 +2,7 @@
 //! feed-forward modes, 30 s of oscillation each with a 3 s ramp, one seed on the ideal model and
 //! seeds 1–5 on the realistic one.
 
-use super::{load_trajectory, run, FlightSetup, StationError, DEFAULT_RATES};
+use super::{load_trajectory, run, FlightSetup, StationError};
 use crate::flatness::{FeedForwardMode, Trajectory};
 use crate::flight::runner::RunReport;
 use crate::link::StatePath;
@@ -139,16 +139,7 @@ pub(crate) fn setup_for(
     site: &Site,
     task: &Trajectory,
 ) -> FlightSetup {
-    FlightSetup {
-        vehicle: vehicle.clone(),
-        gains: gains.clone(),
-        task: task.clone(),
-        site: site.clone(),
-        rates: DEFAULT_RATES,
-        record: None,
-        viewer: None,
-        pacing: super::Pacing::default(),
-    }
+    FlightSetup::new(vehicle.clone(), gains.clone(), task.clone(), site.clone())
 }
 
 /// The most threads `compare` flies on.

@@ -5,8 +5,7 @@
 //! file beside the joint calibration, named for the vehicle; the vehicle file is never changed.
 
 use super::{
-    connect, FlightSetup, LinkChoice, LinkKind, RecordMeta, Source, StartOptions, StationError,
-    DEFAULT_RATES,
+    connect, FlightSetup, LinkChoice, RecordMeta, Source, StartOptions, StationError, DEFAULT_RATES,
 };
 use crate::flatness::{
     sweep, Envelope, FeedForwardMode, Form, Plan, PlanParams, Pose, Sinusoid, Trajectory, Workspace,
@@ -459,46 +458,21 @@ pub fn fly_identification(
         ),
     };
     let simulated = matches!(choice, LinkChoice::Sim { .. });
-    let (model, seed) = match &choice {
-        LinkChoice::Sim { model, seed, .. } => (Some(*model), Some(*seed)),
-        LinkChoice::Serial { .. } => (None, None),
-    };
-    let meta = RecordMeta {
-        trajectory: task.name.clone(),
-        duration_s: task.envelope.duration,
-        feedforward: FeedForwardMode::Dynamic,
-        link: if simulated {
-            LinkKind::Sim
-        } else {
-            LinkKind::Serial
-        },
-        model,
-        seed,
-        state: choice.state(),
-        vtol_rate_hz: DEFAULT_RATES.0,
-        faults: Vec::new(),
-        vehicle_file: vehicle_source.name.clone(),
-        vehicle_text: vehicle_source.text.clone(),
-        gains_file: gains_source.name.clone(),
-        gains_text: gains_source.text.clone(),
-        trajectory_file: "(identify's excitation)".into(),
-        trajectory_text: task.to_toml(&vehicle),
-        station: Some("identify".into()),
-        without: String::new(),
-        identified: None,
-        physics_rate_hz: None,
-    };
+    let mut meta = RecordMeta::for_flight(
+        &task,
+        FeedForwardMode::Dynamic,
+        &choice,
+        [
+            (vehicle_source.name.clone(), vehicle_source.text.clone()),
+            (gains_source.name.clone(), gains_source.text.clone()),
+            ("(identify's excitation)".into(), task.to_toml(&vehicle)),
+        ],
+        None,
+    );
+    meta.station = Some("identify".into());
     let connected = connect(&choice, &vehicle, &joints)?;
-    let setup = FlightSetup {
-        vehicle: vehicle.clone(),
-        gains,
-        task,
-        site,
-        rates: DEFAULT_RATES,
-        record: Some((path.clone(), meta)),
-        viewer: None,
-        pacing: super::Pacing::default(),
-    };
+    let mut setup = FlightSetup::new(vehicle.clone(), gains, task, site);
+    setup.record = Some((path.clone(), meta));
     let options = StartOptions {
         clock: if simulated {
             Clock::Virtual

@@ -4,9 +4,7 @@
 //! record's (`pam-station replay RECORD`).
 
 use super::setup::key;
-use super::{
-    parse_fault, FlightSetup, LinkChoice, LinkKind, RecordMeta, StationError, DEFAULT_RATES,
-};
+use super::{parse_fault, FlightSetup, LinkChoice, RecordMeta, StationError, DEFAULT_RATES};
 use crate::flatness::{FeedForwardMode, Trajectory};
 use crate::flight::{CommandEcho, OperatorCommand};
 use crate::link::FaultKind;
@@ -262,53 +260,49 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
             "no command events (a record from before they were written): fly it with `fly` instead",
         ));
     }
-    let meta = RecordMeta {
-        trajectory: task.name.clone(),
-        duration_s: task.envelope.duration,
-        feedforward: mode,
-        link: LinkKind::Sim,
-        model: Some(model),
-        seed: Some(seed),
+    let choice = LinkChoice::Sim {
+        model,
+        seed,
         state,
-        vtol_rate_hz: vtol_rate,
-        faults: record
-            .meta(key::FAULTS)
-            .unwrap_or("")
-            .split_whitespace()
-            .map(str::to_string)
-            .collect(),
-        vehicle_file: record.meta(key::VEHICLE_FILE).unwrap_or("").to_string(),
-        vehicle_text,
-        gains_file: record.meta(key::GAINS_FILE).unwrap_or("").to_string(),
-        gains_text,
-        trajectory_file: record.meta(key::TRAJECTORY_FILE).unwrap_or("").to_string(),
-        trajectory_text: task_text,
-        station: Some(format!("replay of {}", path.display())),
-        without: without.names(),
-        identified,
-        physics_rate_hz: Some(physics_rate_hz),
+        without,
+        physics_rate: Some(physics_rate_hz),
     };
+    let mut meta = RecordMeta::for_flight(
+        &task,
+        mode,
+        &choice,
+        [
+            (
+                record.meta(key::VEHICLE_FILE).unwrap_or("").to_string(),
+                vehicle_text,
+            ),
+            (
+                record.meta(key::GAINS_FILE).unwrap_or("").to_string(),
+                gains_text,
+            ),
+            (
+                record.meta(key::TRAJECTORY_FILE).unwrap_or("").to_string(),
+                task_text,
+            ),
+        ],
+        identified,
+    );
+    meta.vtol_rate_hz = vtol_rate;
+    meta.faults = record
+        .meta(key::FAULTS)
+        .unwrap_or("")
+        .split_whitespace()
+        .map(str::to_string)
+        .collect();
+    meta.station = Some(format!("replay of {}", path.display()));
+    // The site is not recorded: the lab's, as every front-end's default.
+    let mut setup = FlightSetup::new(vehicle, gains, task, super::load_site(None)?);
+    setup.rates = rates;
     Ok(Replay {
         meta,
-        setup: FlightSetup {
-            vehicle,
-            gains,
-            task,
-            // The site is not recorded: the lab's, as every front-end's default.
-            site: super::load_site(None)?,
-            rates,
-            record: None,
-            viewer: None,
-            pacing: super::Pacing::default(),
-        },
+        setup,
         mode,
-        choice: LinkChoice::Sim {
-            model,
-            seed,
-            state,
-            without,
-            physics_rate: Some(physics_rate_hz),
-        },
+        choice,
         faults,
         schedule,
         thrust_estimator,

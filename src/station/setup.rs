@@ -8,7 +8,7 @@ use crate::telemetry::Record;
 use crate::vehicle::{Gains, Site, Vehicle};
 use std::path::{Path, PathBuf};
 
-/// One flight, ready to be checked and started.
+/// One flight, ready to be checked and started. [`FlightSetup::new`] builds one.
 #[derive(Debug, Clone)]
 pub struct FlightSetup {
     pub vehicle: Vehicle,
@@ -26,6 +26,23 @@ pub struct FlightSetup {
     /// on the ground before take-off and after touchdown. The default everywhere but a sweep
     /// file's `[pacing]` (`docs/sweeps.md`).
     pub pacing: Pacing,
+}
+
+impl FlightSetup {
+    /// A flight of `task` on `vehicle` with `gains` in `site`: the paper's rates, no record,
+    /// no viewer, the default pacing. The one constructor outside tests; set what differs.
+    pub fn new(vehicle: Vehicle, gains: Gains, task: Trajectory, site: Site) -> Self {
+        Self {
+            vehicle,
+            gains,
+            task,
+            site,
+            rates: DEFAULT_RATES,
+            record: None,
+            viewer: None,
+            pacing: Pacing::default(),
+        }
+    }
 }
 
 /// The parts of a whole flight around its task that a study may shorten: the transitions of
@@ -251,7 +268,62 @@ impl RecordedMeta {
     }
 }
 
+/// A file as a record keeps it: its name (or a description, such as "(the GUI's designer)")
+/// and its text.
+pub type NamedText = (String, String);
+
 impl RecordMeta {
+    /// The metadata of a flight of `task` in `mode` over `choice`: the link, model, seed,
+    /// state path, imperfections and physics rate from the choice; the vehicle, gains and
+    /// trajectory as given (`files`), and the identified values applied, if any. No faults, no
+    /// station tag, the paper's 500 Hz: the caller sets what differs. The one constructor
+    /// outside tests.
+    pub fn for_flight(
+        task: &Trajectory,
+        mode: FeedForwardMode,
+        choice: &super::LinkChoice,
+        [vehicle, gains, trajectory]: [NamedText; 3],
+        identified: Option<NamedText>,
+    ) -> Self {
+        let (link, model, seed, without, physics_rate_hz) = match choice {
+            super::LinkChoice::Sim {
+                model,
+                seed,
+                without,
+                physics_rate,
+                ..
+            } => (
+                LinkKind::Sim,
+                Some(*model),
+                Some(*seed),
+                without.names(),
+                *physics_rate,
+            ),
+            super::LinkChoice::Serial { .. } => (LinkKind::Serial, None, None, String::new(), None),
+        };
+        Self {
+            trajectory: task.name.clone(),
+            duration_s: task.envelope.duration,
+            feedforward: mode,
+            link,
+            model,
+            seed,
+            state: choice.state(),
+            vtol_rate_hz: DEFAULT_RATES.0,
+            faults: Vec::new(),
+            vehicle_file: vehicle.0,
+            vehicle_text: vehicle.1,
+            gains_file: gains.0,
+            gains_text: gains.1,
+            trajectory_file: trajectory.0,
+            trajectory_text: trajectory.1,
+            station: None,
+            without,
+            identified,
+            physics_rate_hz,
+        }
+    }
+
     /// The `(key, value)` pairs for the record writer, in the record's order.
     pub fn pairs(&self) -> Vec<(&'static str, String)> {
         let mut p = vec![

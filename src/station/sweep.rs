@@ -866,16 +866,13 @@ pub fn fly_runs(
                 ..SimConfig::seeded(sweep.model, r.point.seed)
             };
             let link = super::connect::sim_link_with(&loaded.vehicle, config, sweep.state);
-            let setup = FlightSetup {
-                vehicle: loaded.vehicle.clone(),
-                gains: r.gains.clone(),
-                task: r.task.clone(),
-                site: loaded.site.clone(),
-                rates: super::DEFAULT_RATES,
-                record: None,
-                viewer: None,
-                pacing: sweep.pacing,
-            };
+            let mut setup = FlightSetup::new(
+                loaded.vehicle.clone(),
+                r.gains.clone(),
+                r.task.clone(),
+                loaded.site.clone(),
+            );
+            setup.pacing = sweep.pacing;
             // As `compare`: the paper's loop, without the online thrust estimate or the lag
             // compensation, so that a study of the model's imperfections sees them
             // (docs/sweeps.md). Nobody reads the samples.
