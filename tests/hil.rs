@@ -1,6 +1,8 @@
 //! The serial path end to end: `pam-station hil` on pseudo-terminals, flown by
-//! `pam-station fly --link serial`, in real time. One test, sequential scenarios, so that the
-//! real-time runs never share the two cores with each other.
+//! `pam-station fly --link serial` (and `identify`, `calibrate`, `motor-test`), in real time.
+//! The tests take turns on one process-wide lock, so that the real-time runs never share the
+//! two cores with each other; the HIL and the station run at SCHED_FIFO, and a test that cannot
+//! have them fails. No scenario passes without measuring what it is for.
 
 mod common;
 #[path = "hil/observer.rs"]
