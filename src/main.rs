@@ -101,7 +101,7 @@ enum Command {
     /// records each servo's encoder zero and checks its direction against the gravity load, into
     /// the calibration file that the vehicle file names.
     Calibrate(cli::workflows::CalibrateArgs),
-    /// Identify the vehicle's mass properties before the first flight: a short calibration
+    /// Identify the vehicle's mass properties before the first flight: a short identification
     /// flight (hover, then an excitation of the arm and the base, checked for feasibility),
     /// and least squares on the floating base's force equation, linear in the total mass, the
     /// arm's attachment offset and each link's first moment. Prints each estimate ± σ against

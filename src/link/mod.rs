@@ -33,7 +33,7 @@ pub use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum StatePath {
     /// The stand-in for mocap + estimator: in-process, the simulator's measured state; over
-    /// serial, the pose and twist the vehicle (the HIL) streams.
+    /// serial, the HIL's stand-in pose and twist, from its truth side channel (`--truth`).
     #[default]
     Sim,
     /// Motion capture fused with the IMU by the station's UKF: over serial, NatNet frames
