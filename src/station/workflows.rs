@@ -502,12 +502,11 @@ pub enum JointReference {
     },
 }
 
-/// A joint calibration's result: the calibration of each joint, and what was measured.
+/// A joint calibration's result: the calibration of each joint, and where its angles came
+/// from (each servo's reading, zero and direction went out as progress lines).
 #[derive(Debug, Clone)]
 pub struct CalibratedJoints {
     pub joints: Vec<crate::vehicle::JointCalibration>,
-    /// One line per servo: its reading, the zero and the direction, and how it was decided.
-    pub lines: Vec<String>,
     pub reference: JointReference,
 }
 
@@ -624,28 +623,20 @@ pub fn calibrate_joints(
     // Speed 0, and under 1.0 (no bus watchdog) torque off: the arm rests in its pose.
     let _ = bus.stop();
     let results = cal::calibrate_joints(vehicle, &mean_ticks, &theta, &loads);
-    let lines: Vec<String> = results
-        .iter()
-        .enumerate()
-        .map(|(k, r)| {
-            format!(
-                "servo {} (joint {}): reads {} ticks at {:.1}°, zero {} ticks, direction {:+} ({})",
-                ids[k],
-                k + 1,
-                r.raw_ticks,
-                r.motor_angle.to_degrees(),
-                r.calibration.zero_ticks,
-                r.calibration.direction as i32,
-                r.how
-            )
-        })
-        .collect();
-    for l in &lines {
-        progress(WorkflowEvent::Line(l.clone()));
+    for (k, r) in results.iter().enumerate() {
+        progress(WorkflowEvent::Line(format!(
+            "servo {} (joint {}): reads {} ticks at {:.1}°, zero {} ticks, direction {:+} ({})",
+            ids[k],
+            k + 1,
+            r.raw_ticks,
+            r.motor_angle.to_degrees(),
+            r.calibration.zero_ticks,
+            r.calibration.direction as i32,
+            r.how
+        )));
     }
     Ok(CalibratedJoints {
         joints: results.iter().map(|r| r.calibration).collect(),
-        lines,
         reference: reference.clone(),
     })
 }
