@@ -9,48 +9,61 @@ use pam_station::flight::{FailsafeReason, OperatorCommand, Phase};
 use pam_station::link::StatePath;
 use pam_station::sim::ModelKind;
 use pam_station::station::{
-    self, FlightSetup, LinkKind, RecordMeta, RunSummary, StartOptions, DEFAULT_RATES,
+    self, FlightRequest, IdentifiedInput, Input, PreparedFlight, RunSummary, Source, StartOptions,
+    TaskInput,
 };
 use pam_station::vehicle::Gains;
 use std::time::{Duration, Instant};
 
-fn setup(task: &str, record: Option<std::path::PathBuf>) -> FlightSetup {
+/// The paper's vehicle and gains flying `task` for 3 s on the ideal simulated vehicle (seed 1),
+/// recorded to `record`; as `compare` flies: no stability check, no lag compensation.
+fn request(task: &str, record: Option<std::path::PathBuf>) -> FlightRequest {
     let v = paper();
     let gains = Gains::from_toml(PAPER_GAINS, &v).expect("gains");
-    let task = Trajectory::from_toml(preset(task), &v)
+    let t = Trajectory::from_toml(preset(task), &v)
         .and_then(|t| t.with_duration(3.0))
         .expect("preset");
-    let meta = RecordMeta {
-        trajectory: task.name.clone(),
-        duration_s: task.envelope.duration,
-        feedforward: FeedForwardMode::Dynamic,
-        link: LinkKind::Sim,
-        model: Some(ModelKind::Ideal),
-        seed: Some(1),
-        state: StatePath::Sim,
-        vtol_rate_hz: DEFAULT_RATES.0,
-        faults: Vec::new(),
-        vehicle_file: "paper-2dof.toml".into(),
-        vehicle_text: PAPER.into(),
-        gains_file: "paper.toml".into(),
-        gains_text: PAPER_GAINS.into(),
-        trajectory_file: "c.toml".into(),
-        trajectory_text: preset("c").into(),
-        station: None,
-        without: String::new(),
-        identified: None,
-        physics_rate_hz: None,
+    let named = |name: &str, text: &str| Source {
+        name: name.into(),
+        dir: None,
+        text: text.into(),
     };
-    FlightSetup {
-        site: station::load_site(None).expect("the lab site"),
-        vehicle: v,
-        gains,
-        task,
-        rates: DEFAULT_RATES,
-        record: record.map(|p| (p, meta)),
-        viewer: None,
-        pacing: pam_station::station::Pacing::default(),
+    let mut r = FlightRequest::new(
+        TaskInput::Given(t, named(&format!("{task}.toml"), preset(task))),
+        FeedForwardMode::Dynamic,
+        sim(ModelKind::Ideal, 1, None),
+    );
+    r.vehicle = Input::Given(v, named("paper-2dof.toml", PAPER));
+    r.gains = Input::Given(gains, named("paper.toml", PAPER_GAINS));
+    r.identified = IdentifiedInput::Off;
+    r.record = record;
+    r.stability_check = false;
+    r.lag_compensation = Some(pam_station::flight::LagCompensation::NONE);
+    r
+}
+
+/// The simulated vehicle's link: `model`, `seed`, the measured state, at `physics_rate` [Hz]
+/// (`None`: the flight's default).
+fn sim(model: ModelKind, seed: u64, physics_rate: Option<f64>) -> station::LinkChoice {
+    station::LinkChoice::Sim {
+        model,
+        seed,
+        state: StatePath::Sim,
+        without: pam_station::sim::Imperfections::default(),
+        physics_rate,
     }
+}
+
+/// `request` with the loop's `options`, prepared.
+fn prepared(mut request: FlightRequest, options: StartOptions) -> PreparedFlight {
+    request.run = options;
+    station::prepare(request).expect("prepared")
+}
+
+/// Starts `p` on its own link.
+fn start(p: PreparedFlight) -> station::RunningFlight {
+    let link = p.connect().expect("the simulated vehicle").link;
+    p.start(link).expect("starts")
 }
 
 fn temp(name: &str) -> std::path::PathBuf {
@@ -61,10 +74,10 @@ fn temp(name: &str) -> std::path::PathBuf {
 
 #[test]
 fn the_arming_checks_pass_on_the_ground_and_refuse_a_task_outside_the_geofence() {
-    let s = setup("c", None);
-    let mut link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
+    let p = prepared(request("c", None), StartOptions::default());
+    let mut link = p.connect().expect("the simulated vehicle").link;
     let r = station::readiness(
-        &s,
+        &p.setup,
         FeedForwardMode::Dynamic,
         &mut link,
         Duration::from_secs(1),
@@ -74,7 +87,7 @@ fn the_arming_checks_pass_on_the_ground_and_refuse_a_task_outside_the_geofence()
     // The plan takes off before the task and lands after it.
     assert!(r.plan.task_start() > 0.0 && r.plan.duration() > r.plan.task_start() + 3.0);
     // 40 m of x amplitude leaves the lab: refused, with the reason.
-    let mut far = setup("c", None);
+    let mut far = p.setup.clone();
     let text = preset("c").replace("amplitude = 0.5 ", "amplitude = 40.0 ");
     assert_ne!(text, preset("c"));
     far.task = Trajectory::from_toml(&text, &far.vehicle).expect("still a trajectory");
@@ -87,9 +100,8 @@ fn the_arming_checks_pass_on_the_ground_and_refuse_a_task_outside_the_geofence()
 fn a_flight_reports_the_same_summary_live_and_from_its_record() {
     let dir = temp("summary");
     let rec = dir.join("c.rec");
-    let s = setup("c", Some(rec.clone()));
-    let link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
-    let o = station::fly(s, FeedForwardMode::Dynamic, link, StartOptions::default())
+    let o = prepared(request("c", Some(rec.clone())), StartOptions::default())
+        .fly()
         .expect("the flight");
     assert_eq!(o.report.end_phase, Phase::Disarmed);
     assert!(o.report.failsafe.is_none());
@@ -109,14 +121,12 @@ fn a_flight_reports_the_same_summary_live_and_from_its_record() {
 
 #[test]
 fn the_kill_switch_cuts_the_motors_and_the_outcome_says_kill() {
-    let s = setup("c", None);
-    let link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
     let options = StartOptions {
         // The loop arms and waits for the operator; nothing takes off.
         autostart: false,
         ..StartOptions::default()
     };
-    let mut f = station::start(s, FeedForwardMode::Dynamic, link, options).expect("starts");
+    let mut f = start(prepared(request("c", None), options));
     assert!(f.send(OperatorCommand::TakeOff));
     f.kill();
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -136,15 +146,13 @@ fn the_kill_switch_cuts_the_motors_and_the_outcome_says_kill() {
 fn an_absent_live_viewer_never_blocks_the_flight_handle_and_the_record_completes() {
     let dir = temp("viewer");
     let rec = dir.join("c.rec");
-    let s = setup("c", Some(rec.clone()));
-    let link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
     let options = StartOptions {
         clock: Clock::Wall,
         autostart: false,
         readiness_wait: Duration::from_secs(1),
         ..StartOptions::default()
     };
-    let mut f = station::start(s, FeedForwardMode::Dynamic, link, options).expect("starts");
+    let mut f = start(prepared(request("c", Some(rec.clone())), options));
     // Nothing listens on this port: the viewer's sink can never flush.
     let _ = f.attach_viewer("rerun+http://127.0.0.1:9/proxy");
     std::thread::sleep(Duration::from_millis(300));
@@ -197,17 +205,16 @@ fn an_absent_live_viewer_never_blocks_the_flight_handle_and_the_record_completes
 fn a_divergence_alarm_is_in_the_report_the_record_and_inspect() {
     let dir = temp("alarm");
     let rec = dir.join("alarm.rec");
-    let s = setup("c", Some(rec.clone()));
-    let mut unstable = s.gains.clone();
+    let p = prepared(request("c", Some(rec.clone())), StartOptions::default());
+    let mut unstable = p.setup.gains.clone();
     unstable.vtol.k_r0_d = [0.05; 3];
-    let link = station::sim_link(&s.vehicle, ModelKind::Ideal, 1, StatePath::Sim);
     let options = StartOptions {
         autostart: false,
         max_time: Some(120.0),
         live_samples: true,
         ..StartOptions::default()
     };
-    let f = station::start(s, FeedForwardMode::Dynamic, link, options).expect("starts");
+    let f = start(PreparedFlight { options, ..p });
     // After the Arm that start sends: the new gains; once armed, take off and hold.
     assert!(f.send(OperatorCommand::Gains(Box::new(unstable))));
     let samples = f.samples().expect("live samples").clone();
@@ -242,16 +249,16 @@ fn a_divergence_alarm_is_in_the_report_the_record_and_inspect() {
 fn a_record_replays_to_the_same_rows() {
     let dir = temp("replay");
     let rec = dir.join("orig.rec");
-    let mut s = setup("c", Some(rec.clone()));
-    if let Some((_, meta)) = s.record.as_mut() {
-        meta.model = Some(ModelKind::Realistic);
-        meta.seed = Some(2);
-    }
-    let mut softer = s.gains.clone();
+    let mut original_request = request("c", Some(rec.clone()));
+    original_request.link = sim(ModelKind::Realistic, 2, None);
+    let gains = match &original_request.gains {
+        Input::Given(g, _) => g.clone(),
+        Input::File(_) => unreachable!("the helper gives its gains"),
+    };
+    let mut softer = gains;
     softer.vtol.k_p0_p = [4.0; 3];
     softer.arms[0].k_p[0] *= 0.8;
     let (gain_tick, mode_tick) = (6_000, 7_500);
-    let link = station::sim_link(&s.vehicle, ModelKind::Realistic, 2, StatePath::Sim);
     let options = StartOptions {
         autostart: false,
         schedule: vec![
@@ -264,7 +271,7 @@ fn a_record_replays_to_the_same_rows() {
         ],
         ..StartOptions::default()
     };
-    let first = station::fly(s, FeedForwardMode::Dynamic, link, options).expect("flies");
+    let first = prepared(original_request, options).fly().expect("flies");
     let original = station::load_record(&rec).expect("the record");
     let events = original.events();
     let kinds: Vec<(&str, u64)> = events.iter().map(|e| (e.kind.as_str(), e.tick)).collect();
@@ -285,7 +292,7 @@ fn a_record_replays_to_the_same_rows() {
     assert_eq!(events[2].detail, "static");
 
     let r = station::replay::from_record(&rec, &original).expect("replayable");
-    assert_eq!(r.schedule.len(), 3);
+    assert_eq!(r.run.schedule.len(), 3);
     assert_eq!(
         physics_rate(&r),
         pam_station::sim::SimConfig::FLIGHT_PHYSICS_RATE
@@ -297,16 +304,15 @@ fn a_record_replays_to_the_same_rows() {
     // A record without its vehicle cannot be replayed: the field is named.
     let bare = pam_station::telemetry::Record::default();
     let e = station::replay::from_record(&rec, &bare)
-        .err()
-        .expect("refused")
+        .expect_err("refused")
         .to_string();
     assert!(e.contains("field `link`"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The physics rate a replay's simulated vehicle steps at [Hz].
-fn physics_rate(r: &station::replay::Replay) -> f64 {
-    match r.choice {
+fn physics_rate(r: &FlightRequest) -> f64 {
+    match r.link {
         station::LinkChoice::Sim {
             physics_rate: Some(rate),
             ..
@@ -315,23 +321,16 @@ fn physics_rate(r: &station::replay::Replay) -> f64 {
     }
 }
 
-/// Flies a replay on its link into the record `out`: its ticks and that record.
+/// Flies a replay's request into the record `out`: its ticks and that record.
 fn fly_replay(
-    r: station::replay::Replay,
+    mut r: FlightRequest,
     out: &std::path::Path,
 ) -> (u64, pam_station::telemetry::Record) {
-    let mut setup = r.setup;
-    setup.record = Some((out.to_path_buf(), r.meta.clone()));
-    let link = station::connect(&r.choice, &setup.vehicle, &[])
-        .expect("the record's vehicle")
-        .link;
-    let options = StartOptions {
-        autostart: false,
-        faults: r.faults,
-        schedule: r.schedule,
-        ..StartOptions::default()
-    };
-    let done = station::fly(setup, r.mode, link, options).expect("replays");
+    r.record = Some(out.to_path_buf());
+    let done = station::prepare(r)
+        .expect("the record's flight")
+        .fly()
+        .expect("replays");
     let record = station::load_record(out).expect("the replay's record");
     (done.report.ticks, record)
 }
@@ -379,20 +378,14 @@ fn an_older_record_replays_at_its_1_khz_physics() {
     let dir = temp("replay-1khz");
     let rec = dir.join("old.rec");
     // The helper's record names (c) as its trajectory's text.
-    let mut s = setup("c", Some(rec.clone()));
-    if let Some((_, meta)) = s.record.as_mut() {
-        meta.model = Some(ModelKind::Realistic);
-        meta.seed = Some(3);
-        meta.physics_rate_hz = Some(1000.0);
-    }
-    let config = pam_station::sim::SimConfig::seeded(ModelKind::Realistic, 3);
-    let link = station::connect::sim_link_at(&s.vehicle, config, StatePath::Sim, 1000.0);
+    let mut old = request("c", Some(rec.clone()));
+    old.link = sim(ModelKind::Realistic, 3, Some(1000.0));
     let options = StartOptions {
         autostart: false,
         schedule: vec![(0, OperatorCommand::Fly)],
         ..StartOptions::default()
     };
-    station::fly(s, FeedForwardMode::Dynamic, link, options).expect("flies");
+    prepared(old, options).fly().expect("flies");
     // As an older record: without the key.
     let text = std::fs::read_to_string(&rec).expect("the record");
     assert!(text.contains("# physics_rate_hz: 1000.0\n"));
@@ -405,7 +398,7 @@ fn an_older_record_replays_at_its_1_khz_physics() {
             1000.0,
             "a record without the key stepped at 1 kHz"
         );
-        if let (Some(rate), station::LinkChoice::Sim { physics_rate, .. }) = (rate, &mut r.choice) {
+        if let (Some(rate), station::LinkChoice::Sim { physics_rate, .. }) = (rate, &mut r.link) {
             *physics_rate = Some(rate);
         }
         fly_replay(r, &dir.join(name)).1
@@ -426,8 +419,7 @@ fn an_older_record_replays_at_its_1_khz_physics() {
         .replace("# physics_rate_hz: 1000.0\n", "# physics_rate_hz: 500.0\n");
     let record = pam_station::telemetry::read_record(&bad).expect("parses");
     let e = station::replay::from_record(&rec, &record)
-        .err()
-        .expect("refused")
+        .expect_err("refused")
         .to_string();
     assert!(
         e.contains("field `physics_rate_hz`") && e.contains("mocap"),
@@ -441,16 +433,13 @@ fn an_older_record_replays_at_its_1_khz_physics() {
 #[test]
 fn a_headless_flight_is_the_same_flight_without_its_samples() {
     let fly = |headless: bool| {
-        let s = setup("b", None);
-        let link = station::sim_link(&s.vehicle, ModelKind::Realistic, 2, StatePath::Sim);
+        let mut r = request("b", None);
+        r.link = sim(ModelKind::Realistic, 2, None);
         let options = StartOptions {
             headless,
             ..StartOptions::default()
         };
-        station::start(s, FeedForwardMode::Dynamic, link, options)
-            .expect("starts")
-            .finish()
-            .expect("an outcome")
+        start(prepared(r, options)).finish().expect("an outcome")
     };
     let (read, unread) = (fly(false), fly(true));
     assert_eq!(read.report.ticks, unread.report.ticks);

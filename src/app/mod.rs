@@ -33,8 +33,8 @@ use pam_station::link::StatePath;
 use pam_station::sim::ModelKind;
 use pam_station::station::identify::{self as ident, UsedIdentified};
 use pam_station::station::{
-    self, load_gains, load_site, load_trajectory, load_vehicle, FlightSetup, RecordMeta, Source,
-    StationError as Fail, DEFAULT_RATES,
+    self, load_gains, load_site, load_trajectory, load_vehicle, FlightRequest, IdentifiedInput,
+    Input, JointsInput, PreparedFlight, Source, StationError as Fail, TaskInput, DEFAULT_RATES,
 };
 use pam_station::vehicle::{Site, Vehicle};
 use preview::{drawing_ui, preview_ui, Preview};
@@ -356,100 +356,105 @@ impl StationApp {
         self.session.verdict.checked_at = None;
     }
 
-    /// The flight as it would be armed now: the designer's task, the tuned gains, the
-    /// identified values when flown, a record in the flights folder.
-    pub fn setup(&self, record: bool) -> FlightSetup {
-        self.setup_of(
+    /// The flight as it would be armed now, prepared by the station: the designer's task, the
+    /// tuned gains, the identified values when flown, a record in the flights folder.
+    pub fn prepared(&self, record: bool) -> Result<PreparedFlight, Fail> {
+        self.prepare(
             self.designer.task(),
             self.tuning.mode,
-            &self.flight_vehicle,
-            self.identified.as_ref(),
+            self.identified.clone(),
             ("gui", "(the GUI's designer)"),
             record,
         )
     }
 
-    /// The identification's identification flight: the built-in excitation on the vehicle file's
-    /// values (what is identified is the file's error), dynamic mode, recorded.
-    pub fn identification_setup(&self) -> FlightSetup {
-        self.setup_of(
+    /// The identification flight: the built-in excitation on the vehicle file's values (what
+    /// is identified is the file's error), dynamic mode, recorded.
+    pub fn prepared_identification(&self) -> Result<PreparedFlight, Fail> {
+        self.prepare(
             ident::excitation(&self.vehicle, self.session.choice.state()),
             FeedForwardMode::Dynamic,
-            &self.vehicle,
             None,
             ("identify", "(identify's excitation)"),
             true,
         )
     }
 
-    /// A flight of `task` in `mode` on `vehicle` (with `identified` applied), `tag` the record's
-    /// station and trajectory file.
-    fn setup_of(
+    /// The station's request for a flight of `task` in `mode` on the loaded vehicle (with
+    /// `identified` applied) over the session's link, in the window's way (the wall clock, the
+    /// operator's Take off, live plots), `tag` the record's station and trajectory file.
+    fn prepare(
         &self,
         task: pam_station::flatness::Trajectory,
         mode: FeedForwardMode,
-        vehicle: &Vehicle,
-        identified: Option<&UsedIdentified>,
+        identified: Option<UsedIdentified>,
         tag: (&str, &str),
         record: bool,
-    ) -> FlightSetup {
-        let record = record.then(|| {
-            let date = pam_station::telemetry::record::utc_now();
-            let stamp: String = date
-                .chars()
-                .map(|c| if c == ':' { '-' } else { c })
-                .collect();
-            let safe = |name: &str| -> String {
-                name.chars()
-                    .map(|c| {
-                        if c.is_ascii_alphanumeric() || c == '-' {
-                            c
-                        } else {
-                            '_'
-                        }
-                    })
-                    .collect()
-            };
-            let gains = std::path::Path::new(&self.gains_file)
-                .file_stem()
-                .map_or_else(|| "gains".to_string(), |s| s.to_string_lossy().into_owned());
-            // The trajectory, the mode, the gains file; then the time and a suffix that makes
-            // the name unique even for two flights armed within the same second.
-            let path = unique_path(
-                &self.flights_dir,
-                &format!(
-                    "{}_{}_{}_{stamp}",
-                    safe(&task.name),
-                    mode.as_str(),
-                    safe(&gains)
-                ),
-                "rrd",
-            );
-            let mut meta = RecordMeta::for_flight(
-                &task,
-                mode,
-                &self.session.choice,
-                [
-                    (self.vehicle_file.clone(), self.vehicle_text.clone()),
-                    (
-                        format!("{} (as tuned at arming)", self.gains_file),
-                        Tuning::to_toml(&self.tuning.edit, &self.vehicle),
-                    ),
-                    (tag.1.to_string(), task.to_toml(&self.vehicle)),
-                ],
-                identified.map(|u| (u.source.name.clone(), u.source.text.clone())),
-            );
-            meta.station = Some(tag.0.to_string());
-            (path, meta)
-        });
-        let mut setup = FlightSetup::new(
-            vehicle.clone(),
-            self.tuning.edit.clone(),
-            task,
-            self.site.clone(),
+    ) -> Result<PreparedFlight, Fail> {
+        let record = record.then(|| self.record_path(&task, mode));
+        let task_source = Source {
+            name: tag.1.to_string(),
+            dir: None,
+            text: task.to_toml(&self.vehicle),
+        };
+        let gains_source = Source {
+            name: format!("{} (as tuned at arming)", self.gains_file),
+            dir: None,
+            text: Tuning::to_toml(&self.tuning.edit, &self.vehicle),
+        };
+        let mut request = FlightRequest::new(
+            TaskInput::Given(task, task_source),
+            mode,
+            self.session.choice.clone(),
         );
-        setup.record = record;
-        setup
+        request.vehicle = Input::Given(self.vehicle.clone(), self.vehicle_source());
+        request.gains = Input::Given(self.tuning.edit.clone(), gains_source);
+        request.site = Input::Given(self.site.clone(), Source::in_memory("the window's site"));
+        request.identified = identified.map_or(IdentifiedInput::Off, IdentifiedInput::Given);
+        request.joints = JointsInput::Given(self.session.calibration.clone());
+        request.record = record;
+        request.station = Some(tag.0.to_string());
+        request.run = self.session.window_options();
+        station::prepare(request)
+    }
+
+    /// A new record's path in the flights folder: the trajectory, the mode, the gains file;
+    /// then the time and a suffix that makes the name unique even for two flights armed within
+    /// the same second.
+    fn record_path(
+        &self,
+        task: &pam_station::flatness::Trajectory,
+        mode: FeedForwardMode,
+    ) -> PathBuf {
+        let date = pam_station::telemetry::record::utc_now();
+        let stamp: String = date
+            .chars()
+            .map(|c| if c == ':' { '-' } else { c })
+            .collect();
+        let safe = |name: &str| -> String {
+            name.chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '-' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .collect()
+        };
+        let gains = std::path::Path::new(&self.gains_file)
+            .file_stem()
+            .map_or_else(|| "gains".to_string(), |s| s.to_string_lossy().into_owned());
+        unique_path(
+            &self.flights_dir,
+            &format!(
+                "{}_{}_{}_{stamp}",
+                safe(&task.name),
+                mode.as_str(),
+                safe(&gains)
+            ),
+            "rrd",
+        )
     }
 
     /// Why the vehicle may not arm now: the preview's verdict, then the loop's own checks.
@@ -484,11 +489,11 @@ impl StationApp {
             ));
             return;
         }
-        let setup = self.setup(true);
-        // The stability check's plant is the vehicle as built when the station flies identified
-        // values.
-        let plant = self.identified.is_some().then(|| self.vehicle.clone());
-        self.flight.message = Some(match self.session.arm(setup, self.tuning.mode, plant) {
+        let armed = self
+            .prepared(true)
+            .map_err(|e| e.to_string())
+            .and_then(|p| self.session.arm(p));
+        self.flight.message = Some(match armed {
             Ok(()) => {
                 self.tab = Tab::Fly;
                 ARMED_MESSAGE.into()
@@ -530,19 +535,25 @@ impl StationApp {
             ));
             return;
         }
-        let setup = self.identification_setup();
-        if let Err(e) = ident::check_feasible(&self.vehicle, &setup.task) {
+        let prepared = match self.prepared_identification() {
+            Ok(p) => p,
+            Err(e) => {
+                self.identify.message = Some((false, e.to_string()));
+                return;
+            }
+        };
+        if let Err(e) = ident::check_feasible(&self.vehicle, &prepared.setup.task) {
             self.identify.message = Some((false, e.to_string()));
             return;
         }
-        let record = setup.record.as_ref().map(|(p, _)| p.clone());
+        let record = prepared.setup.record.as_ref().map(|(p, _)| p.clone());
         // What the result will be of: this vehicle, on this link (whatever is loaded later).
         let inputs = identify::Inputs {
             vehicle: self.vehicle.clone(),
             vehicle_source: self.vehicle_source(),
             choice: self.session.choice.clone(),
         };
-        match self.session.arm(setup, FeedForwardMode::Dynamic, None) {
+        match self.session.arm(prepared) {
             Ok(()) => {
                 self.identify.flying = Some(identify::Flying {
                     record,
@@ -897,9 +908,8 @@ impl StationApp {
         // The flight the checks judge is built only when they are due (twice a second), not
         // every frame.
         if self.session.check_due(false) {
-            let setup = self.setup(false);
-            let plant = self.identified.is_some().then_some(&self.vehicle);
-            self.session.check(&setup, self.tuning.mode, plant, false);
+            let prepared = self.prepared(false).map_err(|e| e.to_string());
+            self.session.check(&prepared, false);
         }
         self.demo_ui();
         // The answer to Arm is true while the rotors spool up, not for the rest of the flight.

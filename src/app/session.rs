@@ -8,13 +8,12 @@
 //! the session connects again.
 
 use crossbeam_channel::Receiver;
-use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::runner::{self, Clock};
 use pam_station::flight::{OperatorCommand, Sample};
 use pam_station::link::estimator::EstimatorMonitor;
 use pam_station::link::{BaseState, Link, LinkHealth, LinkMeasurement, StateSource};
 use pam_station::station::{
-    self, AnyLink, Connected, FlightSetup, LoadedCalibration, PlanChecks, RunningFlight,
+    self, AnyLink, Connected, LoadedCalibration, PlanChecks, PreparedFlight, RunningFlight,
     StartOptions, StationError,
 };
 use pam_station::telemetry::TelemetryStats;
@@ -242,10 +241,6 @@ impl Session {
         true
     }
 
-    /// Reruns the arming checks against the idle link (every half second, or when `force`).
-    /// Never waits for the vehicle: the checks use its latest readings.
-    /// `plant_vehicle`: the vehicle as built when `setup` flies identified values (the
-    /// stability check's plant, as at arming).
     /// Whether the arming checks are due: forced, never run, or older than 0.5 s.
     pub fn check_due(&self, force: bool) -> bool {
         force
@@ -255,17 +250,14 @@ impl Session {
                 .is_none_or(|t| t.elapsed() > CHECK_EVERY)
     }
 
-    pub fn check(
-        &mut self,
-        setup: &FlightSetup,
-        mode: FeedForwardMode,
-        plant_vehicle: Option<&Vehicle>,
-        force: bool,
-    ) {
+    /// Reruns the arming checks of `prepared` against the idle link (every half second, or when
+    /// `force`): readiness, then the closed loop's stability. Never waits for the vehicle: the
+    /// checks use its latest readings. A flight the station could not prepare is not ready,
+    /// for that reason.
+    pub fn check(&mut self, prepared: &Result<PreparedFlight, String>, force: bool) {
         if !self.check_due(force) {
             return;
         }
-        let (model, state) = self.choice.analysis_model();
         let verdict = match &mut self.conn {
             Conn::Idle => vec!["the vehicle is not connected".to_string()],
             Conn::Connecting(_) => vec!["the link is opening".to_string()],
@@ -287,21 +279,11 @@ impl Session {
                     have_state: link.latest(&mut base),
                     link: link.link_counts(),
                 };
-                match station::readiness_cached(
-                    setup,
-                    mode,
-                    link,
-                    Duration::ZERO,
-                    &mut self.plan_checks,
-                ) {
-                    // The closed loop must be stable with these gains.
-                    Ok(r) => station::stability::arming_findings(
-                        r.not_ready,
-                        setup,
-                        plant_vehicle,
-                        Some((model, state)),
-                    ),
-                    Err(e) => vec![e.to_string()],
+                match prepared {
+                    Ok(p) => p
+                        .findings(link, &mut self.plan_checks)
+                        .unwrap_or_else(|e| vec![e.to_string()]),
+                    Err(e) => vec![e.clone()],
                 }
             }
         };
@@ -311,36 +293,30 @@ impl Session {
         };
     }
 
-    /// Arms: plans from the vehicle's ground pose, checks again, starts the telemetry thread
-    /// (recording into `setup.record`) and the real-time loop, and spools the rotors up. The
-    /// checks use the link's latest readings (the idle checks keep them fresh): nothing waits.
-    /// `plant_vehicle`: the vehicle as built, for the stability check, when `setup` flies
-    /// identified values (`StartOptions::plant_vehicle`).
-    pub fn arm(
-        &mut self,
-        setup: FlightSetup,
-        mode: FeedForwardMode,
-        plant_vehicle: Option<Vehicle>,
-    ) -> Result<(), String> {
-        let Conn::Connected(link) = std::mem::replace(&mut self.conn, Conn::Idle) else {
-            return Err("not connected".into());
-        };
-        let options = StartOptions {
+    /// How the window flies ([`pam_station::station::FlightRequest::run`]): on the wall clock,
+    /// armed and waiting for the operator's Take off, with live samples, for at most the
+    /// session's time limit.
+    pub fn window_options(&self) -> StartOptions {
+        StartOptions {
             clock: Clock::Wall,
             max_time: Some(self.max_time),
-            faults: Vec::new(),
             autostart: false,
             readiness_wait: Duration::ZERO,
             live_samples: true,
-            stability_check: Some(self.choice.analysis_model()),
-            schedule: Vec::new(),
-            headless: false,
             thrust_estimator: self.thrust_estimator,
-            lag_compensation: self.choice.lag_compensation(),
-            plant_vehicle,
+            ..StartOptions::default()
+        }
+    }
+
+    /// Arms: plans from the vehicle's ground pose, checks again, starts the telemetry thread
+    /// (recording where `prepared` asks) and the real-time loop, and spools the rotors up. The
+    /// checks use the link's latest readings (the idle checks keep them fresh): nothing waits.
+    pub fn arm(&mut self, prepared: PreparedFlight) -> Result<(), String> {
+        let Conn::Connected(link) = std::mem::replace(&mut self.conn, Conn::Idle) else {
+            return Err("not connected".into());
         };
-        let recording = setup.record.as_ref().map(|(p, _)| p.clone());
-        match station::start(setup, mode, *link, options) {
+        let recording = prepared.setup.record.as_ref().map(|(p, _)| p.clone());
+        match prepared.start(*link) {
             Ok(flight) => {
                 self.loop_started = Some(flight.started());
                 self.recording = recording;

@@ -1044,15 +1044,24 @@ fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
         (a[0] - a_true[0]).hypot(a[1] - a_true[1]) < 0.005,
         "attachment {a:?} m, truth {a_true:?} m"
     );
-    let setup = app.setup(true);
+    let prepared = app.prepared(true).expect("prepared");
+    let setup = &prepared.setup;
     assert_eq!(setup.vehicle, app.flight_vehicle);
+    // The plant stays the vehicle as built: only the station's model takes the identified values.
+    assert_eq!(prepared.plant, app.vehicle);
     let meta = &setup.record.as_ref().expect("recorded").1;
     assert!(meta
         .identified
         .as_ref()
         .is_some_and(|(name, _)| name.contains("identified")));
     // The preview and the calibration keep the file's values.
-    assert_eq!(app.identification_setup().vehicle, app.vehicle);
+    assert_eq!(
+        app.prepared_identification()
+            .expect("prepared")
+            .setup
+            .vehicle,
+        app.vehicle
+    );
     h.get_by_label_contains("wrote ");
     // The idle arming checks pass on the identified values: their stability check's plant is
     // the vehicle as built (the model's offset added once, not onto the identified one).
@@ -1064,7 +1073,10 @@ fn an_identification_is_shown_then_rejected_or_accepted_and_flown() {
         .click_accesskit();
     h.run_steps(2);
     assert!(h.state().identified.is_none());
-    assert_eq!(h.state().setup(false).vehicle, h.state().vehicle);
+    assert_eq!(
+        h.state().prepared(false).expect("prepared").setup.vehicle,
+        h.state().vehicle
+    );
     assert!(identified.exists());
 }
 

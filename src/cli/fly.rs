@@ -1,12 +1,12 @@
 //! `pam-station fly` and `pam-station compare`: closed-loop flights of the simulated vehicle.
 
-use super::{check_flag, check_rate, load_gains, load_trajectory, load_vehicle, Fail, OnOff};
-use pam_station::flatness::{FeedForwardMode, Trajectory};
+use super::{check_flag, check_rate, load_trajectory, load_vehicle, Fail, OnOff};
+use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::runner::Clock;
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::{
-    self, compare::Table, FlightSetup, RecordMeta, RunSummary, StartOptions,
+    self, compare::Table, FlightRequest, IdentifiedInput, Input, JointsInput, RunSummary, TaskInput,
 };
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
@@ -205,113 +205,62 @@ fn imperfections(
     parsed.map_err(|e| Fail::BadInput(format!("{flag}: {e}")))
 }
 
-/// Loads the vehicle, its gains and (with `trajectory`) the task, `--duration` applied.
-/// A flight's files, each read once: the vehicle, the gains and the trajectory, with their
-/// sources (name and text, for the record).
-struct FlyFiles {
-    vehicle: Vehicle,
-    vsource: station::Source,
-    gains: Gains,
-    gsource: station::Source,
-    task: Trajectory,
-    tsource: station::Source,
-}
-
-fn load_files(args: &FlyArgs) -> Result<FlyFiles, Fail> {
-    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
-    let (gains, gsource) = load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
-    let (mut task, tsource) = load_trajectory(&args.trajectory, &vehicle)?;
-    if let Some(d) = args.duration {
-        task = task
-            .with_duration(check_flag("duration", d, 0.0, false)?)
-            .map_err(|e| Fail::BadInput(format!("--duration: {e}")))?;
-    }
-    Ok(FlyFiles {
-        vehicle,
-        vsource,
-        gains,
-        gsource,
-        task,
-        tsource,
-    })
-}
-
+/// `fly`: the flags → the station's request → the flight → the report.
 pub fn run_fly(args: FlyArgs) -> Result<i32, Fail> {
-    let FlyFiles {
-        vehicle,
-        vsource,
-        gains,
-        gsource,
-        task,
-        tsource,
-    } = load_files(&args)?;
-    let faults = args
-        .fault
-        .iter()
-        .map(|f| station::parse_fault(f, &vehicle))
-        .collect::<Result<Vec<_>, _>>()?;
-    let name = task.name.clone();
-    let site = super::load_site(args.site.as_deref())?;
-    let (rates, clock) = loop_flags(&args)?;
-    let mode = FeedForwardMode::from(args.feedforward);
-    let model = ModelKind::from(args.model);
-    let without = imperfections(args.without.as_deref(), args.only.as_deref(), model)?;
-    let choice = args.links.choice(&vehicle, model, args.seed, without)?;
-    if args.links.is_serial()
-        && faults
-            .iter()
-            .any(|(_, k)| !station::faults::injectable_over_serial(*k))
-    {
-        return Err(Fail::BadInput(
-            "--fault: over a serial link only kill and loop-panic can be injected here".into(),
-        ));
+    let prepared = station::prepare(fly_request(&args)?)?;
+    for w in &prepared.warnings {
+        eprintln!("warning: {w}");
     }
-    // The identified values, applied to a copy of the vehicle (the file keeps its own).
-    let file_vehicle = vehicle.clone();
-    let (vehicle, identified) = identified_for(&args, vehicle, &vsource, &choice)?;
-    let record = match &args.record {
-        Some(path) => {
-            let meta = record_meta(
-                &args,
-                (&task, mode, rates.0),
-                [&vsource, &gsource, &tsource],
-                &choice,
-                identified.as_ref().map(|u| &u.source),
-            );
-            Some((path.clone(), meta))
-        }
-        None => None,
-    };
-    let calibration = args.links.joints(&vehicle, vsource.dir.as_deref())?;
-    // The plant is the vehicle as built (the simulator draws its own mismatch on the file's
-    // values); only the station's model takes the identified ones.
-    let connected = station::connect(&choice, &file_vehicle, &calibration)?;
+    if let Some(u) = &prepared.identified {
+        eprintln!("identified: flying the values of {}", u.source.name);
+    }
+    let connected = prepared.connect()?;
     for w in &connected.warnings {
         eprintln!("warning: {w}");
     }
-    let mut s = FlightSetup::new(vehicle, gains, task, site);
-    s.rates = rates;
-    s.record = record;
-    s.viewer = args.viewer.clone();
-    let options = StartOptions {
-        clock,
-        faults,
-        stability_check: Some(choice.analysis_model()),
-        thrust_estimator: args.thrust_estimator.is_on(),
-        lag_compensation: args
-            .lag_compensation
-            .unwrap_or_else(|| choice.lag_compensation()),
-        plant_vehicle: identified.is_some().then(|| file_vehicle.clone()),
-        ..StartOptions::default()
-    };
-    let compensation = format!(
-        "online thrust estimate {}, lag compensation {}",
-        station::on_off(options.thrust_estimator),
-        options.lag_compensation
-    );
-    let r = station::fly(s, mode, connected.link, options)?.report;
+    let name = prepared.setup.task.name.clone();
+    let (mode, clock) = (prepared.mode, prepared.options.clock);
+    let model = ModelKind::from(args.model);
+    let compensation = prepared.compensation();
+    let r = prepared.fly_on(connected.link)?.report;
     report_flight(&args, &r, (&name, mode, model), clock, &compensation);
     Ok(if r.failsafe.is_some() { 4 } else { 0 })
+}
+
+/// The flags in the operator's words: what to fly, on which link, with which files. The
+/// vehicle is read here (the link's motion-capture plausibility is the vehicle's); the station
+/// reads the rest ([`station::prepare`]).
+fn fly_request(args: &FlyArgs) -> Result<FlightRequest, Fail> {
+    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
+    if let Some(d) = args.duration {
+        check_flag("duration", d, 0.0, false)?;
+    }
+    let (rates, clock) = loop_flags(args)?;
+    let model = ModelKind::from(args.model);
+    let without = imperfections(args.without.as_deref(), args.only.as_deref(), model)?;
+    let choice = args.links.choice(&vehicle, model, args.seed, without)?;
+    let task = TaskInput::Named {
+        spec: args.trajectory.clone(),
+        duration: args.duration,
+    };
+    let mut request = FlightRequest::new(task, FeedForwardMode::from(args.feedforward), choice);
+    request.vehicle = Input::Given(vehicle, vsource);
+    request.gains = Input::File(args.gains.clone());
+    request.site = Input::File(args.site.clone());
+    request.identified = match (&args.identified, args.no_identified) {
+        (_, true) => IdentifiedInput::Off,
+        (Some(p), false) => IdentifiedInput::File(p.clone()),
+        (None, false) => IdentifiedInput::Auto,
+    };
+    request.joints = JointsInput::File(args.links.calibration.clone());
+    request.faults = args.fault.clone();
+    request.rates = rates;
+    request.record = args.record.clone();
+    request.viewer = args.viewer.clone();
+    request.lag_compensation = args.lag_compensation;
+    request.run.clock = clock;
+    request.run.thrust_estimator = args.thrust_estimator.is_on();
+    Ok(request)
 }
 
 /// The flight's report: `--json`'s summary (events on standard error) or the text, and a
@@ -353,56 +302,6 @@ fn report_flight(
             args.links.is_serial(),
         );
     }
-}
-
-/// The identified values this flight flies (`--identified`, or the vehicle's file when it was
-/// identified on this link), said on standard error, and the vehicle with them applied.
-fn identified_for(
-    args: &FlyArgs,
-    vehicle: Vehicle,
-    vsource: &station::Source,
-    choice: &station::LinkChoice,
-) -> Result<(Vehicle, Option<station::identify::UsedIdentified>), Fail> {
-    let mut warnings = Vec::new();
-    let identified = station::identify::for_flight(
-        &vehicle,
-        vsource,
-        args.identified.as_deref(),
-        args.no_identified,
-        &station::identify::link_source(choice),
-        &mut warnings,
-    )?;
-    for w in &warnings {
-        eprintln!("warning: {w}");
-    }
-    Ok(match identified {
-        Some(u) => {
-            eprintln!("identified: flying the values of {}", u.source.name);
-            (u.params.apply(&vehicle), Some(u))
-        }
-        None => (vehicle, None),
-    })
-}
-
-/// What the record of a `fly` says about it: the files as given (the vehicle's own values, not
-/// the identified ones), the link, the model and seed of a simulated one, and the flags.
-fn record_meta(
-    args: &FlyArgs,
-    (task, mode, vtol_rate): (&Trajectory, FeedForwardMode, f64),
-    [vsource, gsource, tsource]: [&station::Source; 3],
-    choice: &station::LinkChoice,
-    identified: Option<&station::Source>,
-) -> RecordMeta {
-    let mut meta = RecordMeta::for_flight(
-        task,
-        mode,
-        choice,
-        [vsource, gsource, tsource].map(|f| (f.name.clone(), f.text.clone())),
-        identified.map(|u| (u.name.clone(), u.text.clone())),
-    );
-    meta.vtol_rate_hz = vtol_rate;
-    meta.faults = args.fault.clone();
-    meta
 }
 
 /// The end-of-flight text: the outcome, the station's compensation, the link, the tracking,

@@ -2,7 +2,7 @@
 //! every operator command, gain change and feed-forward switch at the tick it took effect.
 
 use super::Fail;
-use pam_station::station::{self, replay, RunSummary, StartOptions};
+use pam_station::station::{self, replay, RunSummary};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -23,7 +23,7 @@ pub struct ReplayArgs {
 pub fn run(args: ReplayArgs) -> Result<i32, Fail> {
     let record = station::load_record(&args.record)?;
     let text = station::text_record_path(&args.record);
-    let r = replay::from_record(&text, &record)?;
+    let mut request = replay::from_record(&text, &record)?;
     if let Some(out) = &args.out {
         super::refuse_overwrite("--out", out, &[args.record.clone(), text.clone()])?;
         if station::is_rrd(out) {
@@ -34,24 +34,16 @@ pub fn run(args: ReplayArgs) -> Result<i32, Fail> {
             )?;
         }
     }
-    let mut setup = r.setup;
-    setup.record = args.out.clone().map(|p| (p, r.meta.clone()));
-    let connected = station::connect(&r.choice, &setup.vehicle, &[])?;
-    let name = setup.task.name.clone();
-    let model = match &r.choice {
+    request.record = args.out.clone();
+    let prepared = station::prepare(request)?;
+    let name = prepared.setup.task.name.clone();
+    let mode = prepared.mode;
+    let model = match &prepared.choice {
         station::LinkChoice::Sim { model, .. } => model.as_str(),
         station::LinkChoice::Serial { .. } => "serial",
     };
-    let options = StartOptions {
-        faults: r.faults,
-        schedule: r.schedule,
-        thrust_estimator: r.thrust_estimator,
-        lag_compensation: r.lag_compensation,
-        autostart: false,
-        ..StartOptions::default()
-    };
-    let report = station::fly(setup, r.mode, connected.link, options)?.report;
-    let summary = RunSummary::from_report(&report, &name, r.mode, model);
+    let report = prepared.fly()?.report;
+    let summary = RunSummary::from_report(&report, &name, mode, model);
     if args.json {
         println!("{}", summary.to_json());
     } else {
@@ -62,7 +54,7 @@ pub fn run(args: ReplayArgs) -> Result<i32, Fail> {
         println!(
             "replay of {}: `{name}` ({} feed-forward, {model} model): {:.1} s, {} ticks, {outcome}",
             args.record.display(),
-            r.mode.as_str(),
+            mode.as_str(),
             report.duration,
             report.ticks
         );

@@ -62,6 +62,18 @@ pub struct Source {
     pub text: String,
 }
 
+impl Source {
+    /// Contents held in memory with no file of their own (a table's runs, which record
+    /// nothing): `name` says what they are.
+    pub fn in_memory(name: &str) -> Self {
+        Self {
+            name: name.to_string(),
+            dir: None,
+            text: String::new(),
+        }
+    }
+}
+
 /// Reads `path`; a missing shipped asset falls back to its built-in copy.
 pub fn read_source(path: &Path) -> Result<Source, StationError> {
     match std::fs::read_to_string(path) {

@@ -2,7 +2,11 @@
 //! feed-forward modes, 30 s of oscillation each with a 3 s ramp, one seed on the ideal model and
 //! seeds 1–5 on the realistic one.
 
-use super::{load_trajectory, run, FlightSetup, StationError};
+use super::identify::UsedIdentified;
+use super::{
+    load_trajectory, run, FlightRequest, IdentifiedInput, Input, LinkChoice, Source, StationError,
+    TaskInput,
+};
 use crate::flatness::{FeedForwardMode, Trajectory};
 use crate::flight::runner::RunReport;
 use crate::link::StatePath;
@@ -132,14 +136,39 @@ pub fn seeds(model: ModelKind) -> Vec<u64> {
     }
 }
 
-/// A flight of `task` with the table's settings: no record, the paper's rates.
-pub(crate) fn setup_for(
+/// One of a table's flights, to its end: `task` in `mode` on the simulated vehicle `link`, the
+/// paper's rates, no record and no stability check (the tables fly the published gains as the
+/// paper did), headless; `identified` gives the station's model of the vehicle. `thrust_estimator`
+/// and `lag` are the station's compensation.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn fly_table_run(
     vehicle: &Vehicle,
     gains: &Gains,
     site: &Site,
     task: &Trajectory,
-) -> FlightSetup {
-    FlightSetup::new(vehicle.clone(), gains.clone(), task.clone(), site.clone())
+    mode: FeedForwardMode,
+    link: LinkChoice,
+    identified: Option<&UsedIdentified>,
+    (thrust_estimator, lag): (bool, crate::flight::LagCompensation),
+) -> Result<RunReport, StationError> {
+    let mut request = FlightRequest::new(
+        TaskInput::Given(task.clone(), Source::in_memory(&task.name)),
+        mode,
+        link,
+    );
+    request.vehicle = Input::Given(vehicle.clone(), Source::in_memory("the table's vehicle"));
+    request.gains = Input::Given(gains.clone(), Source::in_memory("the table's gains"));
+    request.site = Input::Given(site.clone(), Source::in_memory("the table's site"));
+    request.identified =
+        identified.map_or(IdentifiedInput::Off, |u| IdentifiedInput::Given(u.clone()));
+    request.stability_check = false;
+    request.lag_compensation = Some(lag);
+    request.run = run::StartOptions {
+        headless: true,
+        thrust_estimator,
+        ..run::StartOptions::default()
+    };
+    Ok(super::prepare(request)?.fly()?.report)
 }
 
 /// The most threads `compare` flies on.
@@ -199,7 +228,7 @@ pub fn table(
     state: StatePath,
     thrust_estimator: bool,
     lag: crate::flight::LagCompensation,
-    identified: &[(u64, Vehicle)],
+    identified: &[(u64, UsedIdentified)],
     progress: impl Fn(usize, usize, &str, FeedForwardMode, u64) + Sync,
 ) -> Result<Table, StationError> {
     let seeds = seeds(model);
@@ -223,23 +252,24 @@ pub fn table(
         |(_, mode, seed, task)| {
             // The plant is the vehicle as built; the station flies its own model of it, the
             // seed's identified values when given (`identify_seeds`).
-            let link = super::sim_link(vehicle, model, *seed, state);
-            let station = identified
-                .iter()
-                .find(|(s, _)| s == seed)
-                .map_or(vehicle, |(_, v)| v);
-            run::fly(
-                setup_for(station, gains, site, task),
+            let link = LinkChoice::Sim {
+                model,
+                seed: *seed,
+                state,
+                without: crate::sim::Imperfections::default(),
+                physics_rate: None,
+            };
+            let used = identified.iter().find(|(s, _)| s == seed).map(|(_, u)| u);
+            fly_table_run(
+                vehicle,
+                gains,
+                site,
+                task,
                 *mode,
                 link,
-                run::StartOptions {
-                    headless: true,
-                    thrust_estimator,
-                    lag_compensation: lag,
-                    ..run::StartOptions::default()
-                },
+                used,
+                (thrust_estimator, lag),
             )
-            .map(|o| o.report)
         },
         |done, total, (traj, mode, seed, _)| progress(done, total, traj, *mode, *seed),
     )?;
@@ -333,25 +363,23 @@ pub fn decompose(
         &jobs,
         compare_threads(),
         |(c, seed)| {
-            let link = super::connect::sim_link_without(
-                vehicle,
-                ModelKind::Realistic,
-                *seed,
+            let link = LinkChoice::Sim {
+                model: ModelKind::Realistic,
+                seed: *seed,
                 state,
-                cases[*c].1,
-            );
-            run::fly(
-                setup_for(vehicle, gains, site, task),
+                without: cases[*c].1,
+                physics_rate: None,
+            };
+            fly_table_run(
+                vehicle,
+                gains,
+                site,
+                task,
                 mode,
                 link,
-                run::StartOptions {
-                    headless: true,
-                    thrust_estimator,
-                    lag_compensation: lag,
-                    ..run::StartOptions::default()
-                },
+                None,
+                (thrust_estimator, lag),
             )
-            .map(|o| o.report)
         },
         |done, total, _| progress(done, total),
     )?;

@@ -5,7 +5,8 @@
 //! file beside the joint calibration, named for the vehicle; the vehicle file is never changed.
 
 use super::{
-    connect, FlightSetup, LinkChoice, RecordMeta, Source, StartOptions, StationError, DEFAULT_RATES,
+    FlightRequest, IdentifiedInput, Input, JointsInput, LinkChoice, Source, StationError,
+    TaskInput, DEFAULT_RATES,
 };
 use crate::flatness::{
     sweep, Envelope, FeedForwardMode, Form, Plan, PlanParams, Pose, Sinusoid, Trajectory, Workspace,
@@ -458,33 +459,34 @@ pub fn fly_identification(
         ),
     };
     let simulated = matches!(choice, LinkChoice::Sim { .. });
-    let mut meta = RecordMeta::for_flight(
-        &task,
+    let mut request = FlightRequest::new(
+        TaskInput::Given(
+            task.clone(),
+            Source {
+                name: "(identify's excitation)".into(),
+                dir: None,
+                text: task.to_toml(&vehicle),
+            },
+        ),
         FeedForwardMode::Dynamic,
-        &choice,
-        [
-            (vehicle_source.name.clone(), vehicle_source.text.clone()),
-            (gains_source.name.clone(), gains_source.text.clone()),
-            ("(identify's excitation)".into(), task.to_toml(&vehicle)),
-        ],
-        None,
+        choice.clone(),
     );
-    meta.station = Some("identify".into());
-    let connected = connect(&choice, &vehicle, &joints)?;
-    let mut setup = FlightSetup::new(vehicle.clone(), gains, task, site);
-    setup.record = Some((path.clone(), meta));
-    let options = StartOptions {
-        clock: if simulated {
-            Clock::Virtual
-        } else {
-            Clock::Wall
-        },
-        stability_check: Some(choice.analysis_model()),
-        lag_compensation: choice.lag_compensation(),
-        ..StartOptions::default()
+    request.vehicle = Input::Given(vehicle.clone(), vehicle_source);
+    request.gains = Input::Given(gains, gains_source);
+    request.site = Input::Given(site, Source::in_memory("the identification's site"));
+    // The identification flight flies the vehicle file's values: it is what finds new ones.
+    request.identified = IdentifiedInput::Off;
+    request.joints = JointsInput::Given(joints);
+    request.record = Some(path.clone());
+    request.station = Some("identify".into());
+    request.run.clock = if simulated {
+        Clock::Virtual
+    } else {
+        Clock::Wall
     };
-    let mut flight = super::start(setup, FeedForwardMode::Dynamic, connected.link, options)
-        .map_err(|f| f.error)?;
+    let prepared = super::prepare(request)?;
+    let connected = prepared.connect()?;
+    let mut flight = prepared.start(connected.link).map_err(|f| f.error)?;
     let expected = {
         let plan = Plan::flight(
             &vehicle,
@@ -725,8 +727,8 @@ pub fn params_of(
 /// Identifies each seed's simulated plant (`compare --identify`): the built-in identification flight on
 /// `model` and `state`, flown with `gains` (the vehicle's flying default: an identification flight hovers,
 /// and Table I's gains are unstable in hover on the realistic model), every seed on its own
-/// thread. Returns, per seed, the vehicle with the identified values applied. A calibration
-/// that ends in a failsafe or leaves a quantity unidentified stops it, naming the seed.
+/// thread. Returns, per seed, the identified values, for a flight's model of the vehicle. A
+/// flight that ends in a failsafe or leaves a quantity unidentified stops it, naming the seed.
 pub fn identify_seeds(
     vehicle: &Vehicle,
     vehicle_source: &Source,
@@ -734,7 +736,7 @@ pub fn identify_seeds(
     site: &Site,
     (model, state): (ModelKind, crate::link::StatePath),
     seeds: &[u64],
-) -> Result<Vec<(u64, Vehicle)>, StationError> {
+) -> Result<Vec<(u64, UsedIdentified)>, StationError> {
     let task = excitation(vehicle, state);
     super::compare::run_jobs(
         seeds,
@@ -773,7 +775,12 @@ pub fn identify_seeds(
                         unidentified_report(&outcome.identification)
                     ))
                 })?;
-            Ok((seed, params.apply(vehicle)))
+            let source = Source {
+                name: format!("identified in-process, seed {seed}"),
+                dir: None,
+                text: params.to_toml().unwrap_or_default(),
+            };
+            Ok((seed, UsedIdentified { params, source }))
         },
         |_, _, _| {},
     )

@@ -6,8 +6,10 @@
 //! - [`setup`]: one flight ([`FlightSetup`]) and its record's metadata ([`RecordMeta`]);
 //! - [`connect`]: which vehicle, and the link to it ([`LinkChoice`], [`AnyLink`]);
 //! - [`readiness`]: the arming checks and the plan they approve;
-//! - [`run`]: the one way to fly ([`start`] → [`RunningFlight`] → [`FlightOutcome`]), whose
-//!   handle never blocks its caller;
+//! - [`request`]: a flight as the operator asks for it ([`FlightRequest`] → [`prepare`] →
+//!   [`PreparedFlight`]), every file read once, the setup and record metadata derived once;
+//! - [`run`]: the one way to fly ([`PreparedFlight::start`] → [`RunningFlight`] →
+//!   [`FlightOutcome`]), whose handle never blocks its caller;
 //! - [`report`]: one [`RunSummary`], as `fly --json` prints it and `inspect` reads it back;
 //! - [`compare`]: the paper's Table II in simulation;
 //! - [`figures`]: figures from records and sweeps (SVG, PNG);
@@ -32,6 +34,7 @@ pub mod identify;
 pub mod readiness;
 pub mod replay;
 pub mod report;
+pub mod request;
 pub mod run;
 pub mod setup;
 pub mod stability;
@@ -47,7 +50,10 @@ pub use error::StationError;
 pub use faults::parse_fault;
 pub use readiness::{readiness, readiness_cached, PlanChecks, Readiness};
 pub use report::RunSummary;
-pub use run::{fly, start, FlightOutcome, RunningFlight, StartFailed, StartOptions};
+pub use request::{
+    prepare, FlightRequest, IdentifiedInput, Input, JointsInput, PreparedFlight, TaskInput,
+};
+pub use run::{FlightOutcome, RunningFlight, StartFailed, StartOptions};
 pub use setup::{
     companion, is_rrd, on_off, text_record_path, FlightSetup, LinkKind, Pacing, RecordMeta,
     RecordedMeta, DEFAULT_RATES,

@@ -4,32 +4,16 @@
 //! record's (`pam-station replay RECORD`).
 
 use super::setup::key;
-use super::{parse_fault, FlightSetup, LinkChoice, RecordMeta, StationError, DEFAULT_RATES};
+use super::{
+    parse_fault, FlightRequest, IdentifiedInput, Input, LinkChoice, Source, StationError,
+    TaskInput, DEFAULT_RATES,
+};
 use crate::flatness::{FeedForwardMode, Trajectory};
 use crate::flight::{CommandEcho, OperatorCommand};
-use crate::link::FaultKind;
 use crate::link::StatePath;
 use crate::sim::{Imperfections, ModelKind};
 use crate::telemetry::Record;
 use crate::vehicle::{Gains, Vehicle};
-
-/// What a record needs to be flown again.
-pub struct Replay {
-    pub setup: FlightSetup,
-    pub mode: FeedForwardMode,
-    pub choice: LinkChoice,
-    /// Faults of the record but its kills (those are operator commands in the schedule).
-    pub faults: Vec<(f64, FaultKind)>,
-    /// Every command at the tick it took effect.
-    pub schedule: Vec<(u64, OperatorCommand)>,
-    /// The record's metadata, for the replay's own record.
-    pub meta: RecordMeta,
-    /// Whether the online thrust estimate corrected the feed-forward (`off` for records from
-    /// before it existed).
-    pub thrust_estimator: bool,
-    /// The lags the commands led (none for records from before the compensation existed).
-    pub lag_compensation: crate::flight::LagCompensation,
-}
 
 /// The physics rate of records without `physics_rate_hz` [Hz].
 pub const PHYSICS_RATE_BEFORE: f64 = 1000.0;
@@ -111,9 +95,11 @@ pub fn parse_gains_event(detail: &str, base: &Gains, vehicle: &Vehicle) -> Resul
     Ok(g)
 }
 
-/// Reads what flying `record` (read from `path`) again takes. A record of a flight over the
+/// The request that flies `record` (read from `path`) again, with every command at the tick it
+/// took effect and the record's own compensation; it records nothing unless the caller sets
+/// `record`. A record of a flight over the
 /// serial links, or one without the metadata (an older format), is refused naming the field.
-pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, StationError> {
+pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequest, StationError> {
     let get = |k: &str| {
         record
             .meta(k)
@@ -130,15 +116,24 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         text(record, key::VEHICLE).ok_or_else(|| bad(path, key::VEHICLE, "missing"))?;
     let file_vehicle = Vehicle::from_toml(&vehicle_text).map_err(|e| bad(path, key::VEHICLE, e))?;
     // The identified values the flight applied to its vehicle, applied again.
-    let identified = text(record, key::IDENTIFIED).map(|t| {
-        let file = record.meta(key::IDENTIFIED_FILE).unwrap_or("(recorded)");
-        (file.to_string(), t)
-    });
+    let identified = match text(record, key::IDENTIFIED) {
+        Some(t) => Some(super::identify::UsedIdentified {
+            params: crate::vehicle::IdentifiedParams::from_toml(&t, &file_vehicle)
+                .map_err(|e| bad(path, key::IDENTIFIED, e))?,
+            source: Source {
+                name: record
+                    .meta(key::IDENTIFIED_FILE)
+                    .unwrap_or("(recorded)")
+                    .to_string(),
+                dir: None,
+                text: t,
+            },
+        }),
+        None => None,
+    };
     let vehicle = match &identified {
-        Some((_, t)) => crate::vehicle::IdentifiedParams::from_toml(t, &file_vehicle)
-            .map_err(|e| bad(path, key::IDENTIFIED, e))?
-            .apply(&file_vehicle),
-        None => file_vehicle,
+        Some(u) => u.params.apply(&file_vehicle),
+        None => file_vehicle.clone(),
     };
     let gains_text = text(record, key::GAINS).ok_or_else(|| bad(path, key::GAINS, "missing"))?;
     let gains = Gains::from_toml(&gains_text, &vehicle).map_err(|e| bad(path, key::GAINS, e))?;
@@ -186,13 +181,16 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         .map_err(|_| bad(path, key::VTOL_RATE, "not a number"))?;
     // The arm's rate is not recorded: the default, which every front-end flies.
     let rates = (vtol_rate, DEFAULT_RATES.1);
-    let mut faults = Vec::new();
-    for f in record.meta(key::FAULTS).unwrap_or("").split_whitespace() {
-        let (t, k) = parse_fault(f, &vehicle)?;
-        // A kill is an operator command: the schedule has it at its tick.
-        if k != FaultKind::Kill {
-            faults.push((t, k));
-        }
+    // As written: the flight's request parses them (and leaves the kills to the schedule,
+    // where they are operator commands at their ticks). Checked here, naming the field.
+    let faults: Vec<String> = record
+        .meta(key::FAULTS)
+        .unwrap_or("")
+        .split_whitespace()
+        .map(str::to_string)
+        .collect();
+    for f in &faults {
+        parse_fault(f, &vehicle).map_err(|e| bad(path, key::FAULTS, e))?;
     }
     let recorded = super::RecordedMeta::from_record(record);
     let lag_compensation =
@@ -267,45 +265,29 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<Replay, St
         without,
         physics_rate: Some(physics_rate_hz),
     };
-    let mut meta = RecordMeta::for_flight(
-        &task,
-        mode,
-        &choice,
-        [
-            (
-                record.meta(key::VEHICLE_FILE).unwrap_or("").to_string(),
-                vehicle_text,
-            ),
-            (
-                record.meta(key::GAINS_FILE).unwrap_or("").to_string(),
-                gains_text,
-            ),
-            (
-                record.meta(key::TRAJECTORY_FILE).unwrap_or("").to_string(),
-                task_text,
-            ),
-        ],
-        identified,
-    );
-    meta.vtol_rate_hz = vtol_rate;
-    meta.faults = record
-        .meta(key::FAULTS)
-        .unwrap_or("")
-        .split_whitespace()
-        .map(str::to_string)
-        .collect();
-    meta.station = Some(format!("replay of {}", path.display()));
-    // The site is not recorded: the lab's, as every front-end's default.
-    let mut setup = FlightSetup::new(vehicle, gains, task, super::load_site(None)?);
-    setup.rates = rates;
-    Ok(Replay {
-        meta,
-        setup,
+    let named = |k: &str, text: String| Source {
+        name: record.meta(k).unwrap_or("").to_string(),
+        dir: None,
+        text,
+    };
+    let mut request = FlightRequest::new(
+        TaskInput::Given(task, named(key::TRAJECTORY_FILE, task_text)),
         mode,
         choice,
-        faults,
-        schedule,
-        thrust_estimator,
-        lag_compensation,
-    })
+    );
+    request.vehicle = Input::Given(file_vehicle, named(key::VEHICLE_FILE, vehicle_text));
+    request.gains = Input::Given(gains, named(key::GAINS_FILE, gains_text));
+    request.identified = identified.map_or(IdentifiedInput::Off, IdentifiedInput::Given);
+    // The site is not recorded: the lab's, as every front-end's default.
+    request.site = Input::File(None);
+    request.rates = rates;
+    request.faults = faults;
+    request.station = Some(format!("replay of {}", path.display()));
+    // As the record flew: its commands (the loop starts nothing itself), its compensation.
+    request.stability_check = false;
+    request.lag_compensation = Some(lag_compensation);
+    request.run.schedule = schedule;
+    request.run.thrust_estimator = thrust_estimator;
+    request.run.autostart = false;
+    Ok(request)
 }

@@ -1,6 +1,7 @@
-//! The one way to fly: [`start`] checks the vehicle, starts the telemetry thread and the
-//! real-time loop and returns a [`RunningFlight`]; [`RunningFlight::try_finish`] (a window,
-//! every frame) or [`RunningFlight::finish`] (the command line) gives its outcome.
+//! The one way to fly: [`start`] (reached through [`super::PreparedFlight::start`]) checks
+//! the vehicle, starts the telemetry thread and the real-time loop and returns a
+//! [`RunningFlight`]; [`RunningFlight::try_finish`] (a window, every frame) or
+//! [`RunningFlight::finish`] (the command line) gives its outcome.
 //!
 //! Nothing in a running flight's handle blocks: commands and the kill switch reach the loop
 //! without waiting ([`LoopControl`]), and the threads are joined by a supervisor thread of its
@@ -8,8 +9,7 @@
 //! stalled live viewer can delay the outcome by at most the telemetry thread's bounded
 //! shutdown; it can never freeze the caller.
 
-use super::{FlightSetup, RecordMeta, StationError};
-use crate::flatness::FeedForwardMode;
+use super::{FlightSetup, PreparedFlight, RecordMeta, StationError};
 use crate::flight::runner::{Clock, LoopControl, LoopHandle, RunReport, RunSpec};
 use crate::flight::{Flight, OperatorCommand, Sample};
 use crate::link::{FaultKind, Plant};
@@ -169,13 +169,12 @@ pub struct RunningFlight {
     loop_done: Arc<std::sync::atomic::AtomicBool>,
 }
 
-/// Checks the vehicle, starts the telemetry thread (with the record and viewers `setup` asks
-/// for) and the real-time loop, and arms. The arming checks refuse with "not ready because …".
-pub fn start<P: Plant + 'static>(
-    setup: FlightSetup,
-    mode: FeedForwardMode,
+/// Checks the vehicle, starts the telemetry thread (with the record and viewers the flight
+/// asks for) and the real-time loop, and arms. The arming checks refuse with "not ready
+/// because …". Reached through [`super::PreparedFlight::start`].
+pub(super) fn start<P: Plant + 'static>(
+    prepared: PreparedFlight,
     mut link: P,
-    options: StartOptions,
 ) -> Result<RunningFlight, StartFailed<P>> {
     macro_rules! fail {
         ($e:expr) => {
@@ -185,22 +184,23 @@ pub fn start<P: Plant + 'static>(
             })
         };
     }
-    let ready = match super::readiness(&setup, mode, &mut link, options.readiness_wait) {
+    let ready = match super::readiness(
+        &prepared.setup,
+        prepared.mode,
+        &mut link,
+        prepared.options.readiness_wait,
+    ) {
         Ok(r) => r,
         Err(e) => fail!(e),
     };
-    let not_ready = super::stability::arming_findings(
-        ready.not_ready.clone(),
-        &setup,
-        options.plant_vehicle.as_ref(),
-        options.stability_check,
-    );
+    let not_ready = prepared.refusals(ready.not_ready.clone());
     if !not_ready.is_empty() {
         fail!(StationError::BadInput(format!(
             "not ready because {}",
             not_ready.join("; ")
         )));
     }
+    let PreparedFlight { setup, options, .. } = prepared;
     // A tk3 board's start step: every motor spinning and the streams at rate, or not a flight
     // (every motor is sent `x`).
     if let Err(e) = link.start_motors() {
@@ -339,18 +339,6 @@ pub fn start<P: Plant + 'static>(
         started,
         loop_done,
     })
-}
-
-/// Starts a flight and waits for its outcome (the command line, `compare`, tests).
-pub fn fly<P: Plant + 'static>(
-    setup: FlightSetup,
-    mode: FeedForwardMode,
-    link: P,
-    options: StartOptions,
-) -> Result<FlightOutcome, StationError> {
-    start(setup, mode, link, options)
-        .map_err(|f| f.error)?
-        .finish()
 }
 
 impl RunningFlight {

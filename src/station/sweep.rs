@@ -8,7 +8,10 @@
 //! clock, and rows are kept in the runs' order. So a sweep split into chunks on a cluster
 //! ([`chunk_range`], [`Manifest`]) and collected gives the rows of a local run, byte for byte.
 
-use super::{compare, run, FlightSetup, StationError};
+use super::{
+    compare, run, FlightRequest, IdentifiedInput, Input, LinkChoice, Source, StationError,
+    TaskInput,
+};
 use crate::flatness::{FeedForwardMode, Trajectory};
 use crate::flight::runner::RunReport;
 use crate::link::StatePath;
@@ -865,24 +868,40 @@ pub fn fly_runs(
                 sizes: r.sizes,
                 ..SimConfig::seeded(sweep.model, r.point.seed)
             };
+            // The link is this run's own: the sweep sizes its model's imperfections.
             let link = super::connect::sim_link_with(&loaded.vehicle, config, sweep.state);
-            let mut setup = FlightSetup::new(
-                loaded.vehicle.clone(),
-                r.gains.clone(),
-                r.task.clone(),
-                loaded.site.clone(),
+            let choice = LinkChoice::Sim {
+                model: sweep.model,
+                seed: r.point.seed,
+                state: sweep.state,
+                without: crate::sim::Imperfections::default(),
+                physics_rate: None,
+            };
+            let mut request = FlightRequest::new(
+                TaskInput::Given(r.task.clone(), Source::in_memory(&r.task.name)),
+                sweep.feedforward,
+                choice,
             );
-            setup.pacing = sweep.pacing;
+            request.vehicle = Input::Given(
+                loaded.vehicle.clone(),
+                Source::in_memory("the sweep's vehicle"),
+            );
+            request.gains = Input::Given(r.gains.clone(), Source::in_memory("the run's gains"));
+            request.site = Input::Given(loaded.site.clone(), Source::in_memory("the sweep's site"));
+            request.identified = IdentifiedInput::Off;
+            request.pacing = sweep.pacing;
             // As `compare`: the paper's loop, without the online thrust estimate or the lag
             // compensation, so that a study of the model's imperfections sees them
             // (docs/sweeps.md). Nobody reads the samples.
-            let options = run::StartOptions {
+            request.stability_check = false;
+            request.lag_compensation = Some(crate::flight::LagCompensation::NONE);
+            request.run = run::StartOptions {
                 headless: true,
                 thrust_estimator: false,
-                lag_compensation: crate::flight::LagCompensation::NONE,
                 ..run::StartOptions::default()
             };
-            match run::start(setup, sweep.feedforward, link, options) {
+            let prepared = super::prepare(request)?;
+            match prepared.start(link) {
                 Ok(f) => f.finish().map(|o| Ok(o.report)),
                 // Refused at arming (bad input): a row, not the end of the sweep.
                 Err(failed) if failed.error.is_bad_input() => Ok(Err(failed.error.to_string())),

@@ -1,0 +1,420 @@
+//! A flight as the operator asks for it, and the one way it becomes a flight.
+//!
+//! A [`FlightRequest`] says what to fly in the operator's words: the vehicle, its gains, the
+//! task, the feed-forward mode, the link and state path, the identified values, the faults, the
+//! record. [`prepare`] reads each file once, resolves the identified values and the joint
+//! calibration, and derives the [`FlightSetup`] and its [`RecordMeta`] in one place. The
+//! [`PreparedFlight`] it returns is checked ([`PreparedFlight::findings`]: readiness and the
+//! closed loop's stability) and started ([`PreparedFlight::start`], or [`PreparedFlight::fly`]
+//! for a flight flown to its end).
+//!
+//! Every front-end goes through it: `fly`, `compare`, `identify`, `replay`, `sweep` and the
+//! window. A caller that already holds a file's contents (a window's edits, a record's copy, a
+//! table that flies one vehicle many times) gives them as [`Input::Given`], with the name and
+//! text the record keeps.
+
+use super::identify::UsedIdentified;
+use super::{
+    connect, Connected, FlightOutcome, FlightSetup, LinkChoice, Pacing, PlanChecks, RecordMeta,
+    RunningFlight, Source, StartFailed, StartOptions, StationError, DEFAULT_RATES,
+};
+use crate::flatness::{FeedForwardMode, Trajectory};
+use crate::link::Plant;
+use crate::vehicle::{Gains, JointCalibration, Site, Vehicle};
+use std::path::PathBuf;
+
+/// One of a flight's description files.
+#[derive(Debug, Clone)]
+pub enum Input<T> {
+    /// Read this file; `None`: the default (the vehicle: [`super::DEFAULT_VEHICLE`]; the gains:
+    /// the file the vehicle names, beside it; the site: [`super::DEFAULT_SITE`]).
+    File(Option<PathBuf>),
+    /// Already in memory, with the name and text the record keeps (the site is not recorded).
+    Given(T, Source),
+}
+
+/// The task a flight flies.
+#[derive(Debug, Clone)]
+pub enum TaskInput {
+    /// A preset name (`a`, `b`, `c`) or a trajectory file, with its oscillation time replaced by
+    /// `duration` [s] when given (`--duration`).
+    Named { spec: String, duration: Option<f64> },
+    /// Already in memory (the window's designer, identification's excitation, a record).
+    Given(Trajectory, Source),
+}
+
+/// Which identified values (`pam-station identify`) the station's model of the vehicle takes.
+#[derive(Debug, Clone)]
+pub enum IdentifiedInput {
+    /// The vehicle's identified-parameters file, when present and identified on this same link
+    /// (otherwise the vehicle file's values, with a warning).
+    Auto,
+    /// This file, whichever link it was identified on (a warning when another).
+    File(PathBuf),
+    /// The vehicle file's values.
+    Off,
+    /// Already loaded.
+    Given(UsedIdentified),
+}
+
+/// The joints' calibration a serial flight needs (the simulator has none).
+#[derive(Debug, Clone)]
+pub enum JointsInput {
+    /// This file, or the one the vehicle names (`None`), or the defaults with a warning.
+    File(Option<PathBuf>),
+    Given(Vec<JointCalibration>),
+}
+
+/// What the operator asks for. [`FlightRequest::new`] gives a command-line flight of the
+/// default files; set what differs.
+#[derive(Debug, Clone)]
+pub struct FlightRequest {
+    pub vehicle: Input<Vehicle>,
+    pub gains: Input<Gains>,
+    pub task: TaskInput,
+    pub mode: FeedForwardMode,
+    /// Which vehicle, and where its base's state comes from.
+    pub link: LinkChoice,
+    pub identified: IdentifiedInput,
+    pub joints: JointsInput,
+    pub site: Input<Site>,
+    /// Injected faults as the operator wrote them (`KIND@T`, `docs/faults.md`): parsed against
+    /// the vehicle, and kept as written in the record.
+    pub faults: Vec<String>,
+    /// Propeller and arm command rates [Hz].
+    pub rates: (f64, f64),
+    pub pacing: Pacing,
+    /// Record the flight here (`F.rrd`: a Rerun recording and the text record `F.rec`; any
+    /// other name: the text record only).
+    pub record: Option<PathBuf>,
+    /// Which front-end asks, when not the command line (the record's `station`).
+    pub station: Option<String>,
+    /// Stream to a live viewer at this address (`spawn`: start one on loopback).
+    pub viewer: Option<String>,
+    /// Which lags the commands lead; `None`: the link's default
+    /// ([`LinkChoice::lag_compensation`]).
+    pub lag_compensation: Option<crate::flight::LagCompensation>,
+    /// Refuse to arm when the gains leave a closed-loop mode unstable in hover, on the link's
+    /// model and state path (`fly`, `identify`, the window). `compare` and `sweep` fly the
+    /// published gains as the paper did, without it.
+    pub stability_check: bool,
+    /// How the loop runs: its clock, time limit, autostart, readiness wait, live samples,
+    /// headlessness, thrust estimate and replay schedule. Its `faults`, `stability_check`,
+    /// `lag_compensation` and `plant_vehicle` are derived by [`prepare`] from the fields above.
+    pub run: StartOptions,
+}
+
+impl FlightRequest {
+    /// A flight of `task` in `mode` over `link`, of the default vehicle with the gains it names,
+    /// its identified values when they exist for this link, the lab's site, the paper's rates,
+    /// the stability check on, no record, no faults.
+    pub fn new(task: TaskInput, mode: FeedForwardMode, link: LinkChoice) -> Self {
+        Self {
+            vehicle: Input::File(None),
+            gains: Input::File(None),
+            task,
+            mode,
+            link,
+            identified: IdentifiedInput::Auto,
+            joints: JointsInput::File(None),
+            site: Input::File(None),
+            faults: Vec::new(),
+            rates: DEFAULT_RATES,
+            pacing: Pacing::default(),
+            record: None,
+            station: None,
+            viewer: None,
+            lag_compensation: None,
+            stability_check: true,
+            run: StartOptions::default(),
+        }
+    }
+}
+
+/// A flight ready to be checked and started: every file read, every value resolved.
+#[derive(Debug, Clone)]
+pub struct PreparedFlight {
+    /// What the loop flies: the station's model of the vehicle (identified values applied),
+    /// the gains, the task, the site, the rates and the record with its metadata.
+    pub setup: FlightSetup,
+    pub mode: FeedForwardMode,
+    /// The loop's options, faults, stability check and lag compensation resolved.
+    pub options: StartOptions,
+    pub choice: LinkChoice,
+    /// The vehicle as built (its file's values): what the link opens and the simulator flies.
+    pub plant: Vehicle,
+    /// The vehicle file as read (its folder holds the calibration and identified files).
+    pub vehicle_source: Source,
+    /// The joints' calibration the serial link needs (empty for the simulator).
+    pub joints: Vec<JointCalibration>,
+    /// The identified values the station's model took, if any.
+    pub identified: Option<UsedIdentified>,
+    /// What the operator should know before it flies (a calibration's defaults, an identified
+    /// file of another link, …).
+    pub warnings: Vec<String>,
+}
+
+fn bad(msg: String) -> StationError {
+    StationError::BadInput(msg)
+}
+
+/// A request's description files, each read once, with the sources the record keeps.
+struct Files {
+    /// The vehicle as its file describes it (the plant).
+    plant: Vehicle,
+    vehicle: Source,
+    gains: (Gains, Source),
+    task: (Trajectory, Source),
+    site: Site,
+}
+
+impl Files {
+    fn load(
+        vehicle: Input<Vehicle>,
+        gains: Input<Gains>,
+        task: TaskInput,
+        site: Input<Site>,
+    ) -> Result<Self, StationError> {
+        let (plant, vehicle) = match vehicle {
+            Input::File(path) => super::load_vehicle(path.as_deref())?,
+            Input::Given(v, s) => (v, s),
+        };
+        let gains = match gains {
+            Input::File(path) => super::load_gains(path.as_deref(), &plant, &vehicle)?,
+            Input::Given(g, s) => (g, s),
+        };
+        let task = match task {
+            TaskInput::Named { spec, duration } => {
+                let (mut t, s) = super::load_trajectory(&spec, &plant)?;
+                if let Some(d) = duration {
+                    t = t
+                        .with_duration(d)
+                        .map_err(|e| bad(format!("--duration: {e}")))?;
+                }
+                (t, s)
+            }
+            TaskInput::Given(t, s) => (t, s),
+        };
+        let site = match site {
+            Input::File(path) => super::load_site(path.as_deref())?,
+            Input::Given(s, _) => s,
+        };
+        Ok(Self {
+            plant,
+            vehicle,
+            gains,
+            task,
+            site,
+        })
+    }
+
+    /// The identified values the station's model takes (warnings for a file of another link).
+    fn identified(
+        &self,
+        input: IdentifiedInput,
+        choice: &LinkChoice,
+        warnings: &mut Vec<String>,
+    ) -> Result<Option<UsedIdentified>, StationError> {
+        let explicit = match input {
+            IdentifiedInput::Off => return Ok(None),
+            IdentifiedInput::Given(u) => return Ok(Some(u)),
+            IdentifiedInput::Auto => None,
+            IdentifiedInput::File(p) => Some(p),
+        };
+        super::identify::for_flight(
+            &self.plant,
+            &self.vehicle,
+            explicit.as_deref(),
+            false,
+            &super::identify::link_source(choice),
+            warnings,
+        )
+    }
+
+    /// The joints' calibration a serial link needs (a warning when the defaults stand in).
+    fn joints(
+        &self,
+        input: JointsInput,
+        choice: &LinkChoice,
+        warnings: &mut Vec<String>,
+    ) -> Result<Vec<JointCalibration>, StationError> {
+        Ok(match (choice, input) {
+            (LinkChoice::Sim { .. }, _) => Vec::new(),
+            (LinkChoice::Serial { .. }, JointsInput::Given(j)) => j,
+            (LinkChoice::Serial { .. }, JointsInput::File(path)) => {
+                let dir = self.vehicle.dir.as_deref();
+                let cal = super::load_calibration(path.as_deref(), &self.plant, dir)?;
+                warnings.extend(cal.warning);
+                cal.joints
+            }
+        })
+    }
+}
+
+/// The faults as written, parsed against `vehicle`; over serial only those the link can inject.
+fn parse_faults(
+    faults: &[String],
+    vehicle: &Vehicle,
+    choice: &LinkChoice,
+) -> Result<Vec<(f64, crate::link::FaultKind)>, StationError> {
+    let parsed = faults
+        .iter()
+        .map(|f| super::parse_fault(f, vehicle))
+        .collect::<Result<Vec<_>, _>>()?;
+    if matches!(choice, LinkChoice::Serial { .. })
+        && parsed
+            .iter()
+            .any(|(_, k)| !super::faults::injectable_over_serial(*k))
+    {
+        return Err(bad(
+            "--fault: over a serial link only kill and loop-panic can be injected here".into(),
+        ));
+    }
+    Ok(parsed)
+}
+
+/// Reads each of `request`'s files once, resolves the identified values and the joint
+/// calibration, and derives the flight's setup and record metadata.
+pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
+    let FlightRequest {
+        vehicle,
+        gains,
+        task,
+        mode,
+        link: choice,
+        identified,
+        joints,
+        site,
+        faults,
+        rates,
+        pacing,
+        record,
+        station,
+        viewer,
+        lag_compensation,
+        stability_check,
+        run,
+    } = request;
+    let files = Files::load(vehicle, gains, task, site)?;
+    let mut warnings = Vec::new();
+    let identified = files.identified(identified, &choice, &mut warnings)?;
+    let joints = files.joints(joints, &choice, &mut warnings)?;
+    let parsed_faults = parse_faults(&faults, &files.plant, &choice)?;
+    let Files {
+        plant,
+        vehicle: vehicle_source,
+        gains: (gains, gains_source),
+        task: (task, task_source),
+        site,
+    } = files;
+    let meta = record.as_ref().map(|_| {
+        let mut meta = RecordMeta::for_flight(
+            &task,
+            mode,
+            &choice,
+            [&vehicle_source, &gains_source, &task_source]
+                .map(|s| (s.name.clone(), s.text.clone())),
+            identified
+                .as_ref()
+                .map(|u| (u.source.name.clone(), u.source.text.clone())),
+        );
+        meta.vtol_rate_hz = rates.0;
+        meta.faults = faults;
+        meta.station = station;
+        meta
+    });
+    // The station's model of the vehicle takes the identified values; the plant keeps its own.
+    let model = match &identified {
+        Some(u) => u.params.apply(&plant),
+        None => plant.clone(),
+    };
+    let mut setup = FlightSetup::new(model, gains, task, site);
+    setup.rates = rates;
+    setup.pacing = pacing;
+    setup.viewer = viewer;
+    setup.record = record.zip(meta);
+    let replaying = !run.schedule.is_empty();
+    let options = StartOptions {
+        faults: parsed_faults
+            .into_iter()
+            // A replay's kill is an operator command: its schedule has it at its tick.
+            .filter(|(_, k)| !(replaying && *k == crate::link::FaultKind::Kill))
+            .collect(),
+        stability_check: stability_check.then(|| choice.analysis_model()),
+        lag_compensation: lag_compensation.unwrap_or_else(|| choice.lag_compensation()),
+        plant_vehicle: identified.is_some().then(|| plant.clone()),
+        ..run
+    };
+    Ok(PreparedFlight {
+        setup,
+        mode,
+        options,
+        choice,
+        plant,
+        vehicle_source,
+        joints,
+        identified,
+        warnings,
+    })
+}
+
+impl PreparedFlight {
+    /// Opens the link the request chose, for the vehicle as built.
+    pub fn connect(&self) -> Result<Connected, StationError> {
+        connect(&self.choice, &self.plant, &self.joints)
+    }
+
+    /// Why the vehicle may not arm now, from `link`'s latest readings (nothing waits): the
+    /// arming checks, then the closed loop's stability refusal. Empty: it may arm. `cache`
+    /// keeps the plan's sweep between checks of the same flight.
+    pub fn findings<P: Plant>(
+        &self,
+        link: &mut P,
+        cache: &mut Option<PlanChecks>,
+    ) -> Result<Vec<String>, StationError> {
+        let r = super::readiness_cached(
+            &self.setup,
+            self.mode,
+            link,
+            std::time::Duration::ZERO,
+            cache,
+        )?;
+        Ok(self.refusals(r.not_ready))
+    }
+
+    /// `not_ready` with the closed loop's stability refusal added, when the request asked for it.
+    pub(super) fn refusals(&self, not_ready: Vec<String>) -> Vec<String> {
+        super::stability::arming_findings(
+            not_ready,
+            &self.setup,
+            self.options.plant_vehicle.as_ref(),
+            self.options.stability_check,
+        )
+    }
+
+    /// Checks and starts the flight on `link` (see [`super::run::start`]).
+    pub fn start<P: Plant + 'static>(self, link: P) -> Result<RunningFlight, StartFailed<P>> {
+        super::run::start(self, link)
+    }
+
+    /// Connects, flies to the end and gives the outcome (the command line's flight).
+    pub fn fly(self) -> Result<FlightOutcome, StationError> {
+        let connected = self.connect()?;
+        self.fly_on(connected.link)
+    }
+
+    /// Flies on `link` to the end (a caller that opened its own link: a table, a sweep).
+    pub fn fly_on<P: Plant + 'static>(self, link: P) -> Result<FlightOutcome, StationError> {
+        self.start(link).map_err(|f| f.error)?.finish()
+    }
+
+    /// "online thrust estimate on, lag compensation servo": what the station adds to the
+    /// paper's controller in this flight.
+    pub fn compensation(&self) -> String {
+        format!(
+            "online thrust estimate {}, lag compensation {}",
+            super::on_off(self.options.thrust_estimator),
+            self.options.lag_compensation
+        )
+    }
+}
