@@ -134,6 +134,27 @@ impl Designer {
 
 /// The designer panel.
 pub fn designer_ui(ui: &mut Ui, d: &mut Designer, vehicle: &Vehicle) {
+    file_row_ui(ui, d, vehicle);
+    if let Some((ok, m)) = &d.message {
+        let color = if *ok {
+            ui.visuals().text_color()
+        } else {
+            ui.visuals().error_fg_color
+        };
+        ui.colored_label(color, m);
+    }
+    let mut changed = envelope_row_ui(ui, d);
+    ui.label(
+        "Each output is offset + amplitude · e(t) · sin(ω t + phase), e the C⁴ ramp envelope.",
+    );
+    changed |= outputs_grid_ui(ui, d);
+    if changed {
+        d.dirty = true;
+    }
+}
+
+/// The row of presets and the trajectory file with its Load and Save buttons.
+fn file_row_ui(ui: &mut Ui, d: &mut Designer, vehicle: &Vehicle) {
     ui.horizontal(|ui| {
         ui.label("Preset:");
         for p in ["a", "b", "c"] {
@@ -165,14 +186,11 @@ pub fn designer_ui(ui: &mut Ui, d: &mut Designer, vehicle: &Vehicle) {
             d.save(vehicle);
         }
     });
-    if let Some((ok, m)) = &d.message {
-        let color = if *ok {
-            ui.visuals().text_color()
-        } else {
-            ui.visuals().error_fg_color
-        };
-        ui.colored_label(color, m);
-    }
+}
+
+/// The row of the task's name, what its outputs are, its ramp and its duration. True when
+/// one of them was edited.
+fn envelope_row_ui(ui: &mut Ui, d: &mut Designer) -> bool {
     let mut changed = false;
     ui.horizontal(|ui| {
         ui.label("Name");
@@ -211,9 +229,13 @@ pub fn designer_ui(ui: &mut Ui, d: &mut Designer, vehicle: &Vehicle) {
             .labelled_by(l.id)
             .changed();
     });
-    ui.label(
-        "Each output is offset + amplitude · e(t) · sin(ω t + phase), e the C⁴ ramp envelope.",
-    );
+    changed
+}
+
+/// The grid of flat outputs: one row each, its offset, amplitude, ω and phase. True when a
+/// value was edited.
+fn outputs_grid_ui(ui: &mut Ui, d: &mut Designer) -> bool {
+    let mut changed = false;
     egui::Grid::new("outputs")
         .striped(true)
         .num_columns(5)
@@ -252,7 +274,5 @@ pub fn designer_ui(ui: &mut Ui, d: &mut Designer, vehicle: &Vehicle) {
                 ui.end_row();
             }
         });
-    if changed {
-        d.dirty = true;
-    }
+    changed
 }
