@@ -194,49 +194,104 @@ pub fn flight_bar_ui(
     not_ready: &[String],
 ) -> FlightAction {
     let mut action = FlightAction::None;
-    let phase = current_phase(session);
     let flying = session.is_flying();
     if !flying {
-        let ready = not_ready.is_empty();
-        if !fc.confirming {
-            let arm = ui
-                .add_enabled(ready, egui::Button::new(RichText::new("Arm").size(15.0)))
-                .on_disabled_hover_text("not ready: see the list in the vehicle panel");
-            if arm.clicked() {
-                fc.confirming = true;
-                fc.slide = 0.0;
-            }
-        } else {
-            let l = ui.label("Slide to arm >>");
-            let r = ui
-                .add(
-                    egui::Slider::new(&mut fc.slide, 0.0..=CONFIRM_AT)
-                        .show_value(false)
-                        .step_by(10.0),
-                )
-                .labelled_by(l.id)
-                .on_hover_text("Slide to the end to confirm: the rotors will spin.");
-            if fc.slide >= CONFIRM_AT {
-                fc.confirming = false;
-                fc.slide = 0.0;
-                if ready {
-                    action = FlightAction::Arm;
-                }
-            } else if r.drag_stopped() {
-                // Let go before the end: no arming.
-                fc.slide = 0.0;
-            }
-            if ui.button("Cancel").clicked() || !ready {
-                fc.confirming = false;
-                fc.slide = 0.0;
-            }
+        if arm_ui(ui, fc, not_ready.is_empty()) {
+            action = FlightAction::Arm;
         }
     } else {
         // Kept in its place, so that the buttons after it never move.
         ui.add_enabled(false, egui::Button::new(RichText::new("Arm").size(15.0)))
             .on_disabled_hover_text("armed: the loop is running");
     }
-    let mut send = |ui: &mut Ui, enabled: bool, label: &str, cmd: OperatorCommand, hint: &str| {
+    commands_ui(ui, fc, session);
+    if !flying {
+        not_ready_ui(ui, not_ready);
+    } else if let Some(m) = &fc.message {
+        ui.add(egui::Label::new(m.as_str()).truncate());
+    }
+    action
+}
+
+/// On the ground: the Arm button, or once clicked the slide that confirms it with its Cancel.
+/// True when the slide reached its end while `ready`.
+fn arm_ui(ui: &mut Ui, fc: &mut FlightControls, ready: bool) -> bool {
+    let mut armed = false;
+    if !fc.confirming {
+        let arm = ui
+            .add_enabled(ready, egui::Button::new(RichText::new("Arm").size(15.0)))
+            .on_disabled_hover_text("not ready: see the list in the vehicle panel");
+        if arm.clicked() {
+            fc.confirming = true;
+            fc.slide = 0.0;
+        }
+    } else {
+        let l = ui.label("Slide to arm >>");
+        let r = ui
+            .add(
+                egui::Slider::new(&mut fc.slide, 0.0..=CONFIRM_AT)
+                    .show_value(false)
+                    .step_by(10.0),
+            )
+            .labelled_by(l.id)
+            .on_hover_text("Slide to the end to confirm: the rotors will spin.");
+        if fc.slide >= CONFIRM_AT {
+            fc.confirming = false;
+            fc.slide = 0.0;
+            armed = ready;
+        } else if r.drag_stopped() {
+            // Let go before the end: no arming.
+            fc.slide = 0.0;
+        }
+        if ui.button("Cancel").clicked() || !ready {
+            fc.confirming = false;
+            fc.slide = 0.0;
+        }
+    }
+    armed
+}
+
+/// The flight's commands, each a button enabled in the phases it applies to (all disabled on
+/// the ground): Take off, Start task, Stop, Land, Disarm. The loop's answer becomes the message.
+fn commands_ui(ui: &mut Ui, fc: &mut FlightControls, session: &Session) {
+    let phase = current_phase(session);
+    let flying = session.is_flying();
+    for (enabled, label, cmd, hint) in [
+        (
+            phase == Phase::Armed,
+            "Take off",
+            OperatorCommand::TakeOff,
+            "Climb, unfold the arm, hold at the task's start",
+        ),
+        (
+            phase == Phase::Plan(SegmentKind::Unfold),
+            "Start task",
+            OperatorCommand::StartTask,
+            "Fly the trajectory from its start pose",
+        ),
+        (
+            phase == Phase::Plan(SegmentKind::Task),
+            "Stop",
+            OperatorCommand::Stop,
+            "Return to the task's rest pose through a C⁴ transition, then hover",
+        ),
+        // On the ground there is nothing to land: Disarm is the button.
+        (
+            phase.airborne_control() && phase != Phase::Landed,
+            "Land",
+            OperatorCommand::Land,
+            "Fold the arm and land",
+        ),
+        (
+            matches!(
+                phase,
+                Phase::Armed | Phase::SpoolUp | Phase::Landed | Phase::Cut
+            ),
+            "Disarm",
+            OperatorCommand::Disarm,
+            "Motors off (on the ground only)",
+        ),
+    ] {
         if ui
             .add_enabled(
                 flying && enabled,
@@ -251,70 +306,30 @@ pub fn flight_bar_ui(
                 format!("{label}: the loop did not take it (ended or busy)")
             });
         }
-    };
-    send(
-        ui,
-        phase == Phase::Armed,
-        "Take off",
-        OperatorCommand::TakeOff,
-        "Climb, unfold the arm, hold at the task's start",
-    );
-    send(
-        ui,
-        phase == Phase::Plan(SegmentKind::Unfold),
-        "Start task",
-        OperatorCommand::StartTask,
-        "Fly the trajectory from its start pose",
-    );
-    send(
-        ui,
-        phase == Phase::Plan(SegmentKind::Task),
-        "Stop",
-        OperatorCommand::Stop,
-        "Return to the task's rest pose through a C⁴ transition, then hover",
-    );
-    // On the ground there is nothing to land: Disarm is the button.
-    send(
-        ui,
-        phase.airborne_control() && phase != Phase::Landed,
-        "Land",
-        OperatorCommand::Land,
-        "Fold the arm and land",
-    );
-    send(
-        ui,
-        matches!(
-            phase,
-            Phase::Armed | Phase::SpoolUp | Phase::Landed | Phase::Cut
-        ),
-        "Disarm",
-        OperatorCommand::Disarm,
-        "Motors off (on the ground only)",
-    );
-    if !flying {
-        match not_ready.first() {
-            None => {
-                ui.colored_label(Color32::from_rgb(40, 160, 60), "Ready to arm.");
-            }
-            Some(first) => {
-                let more = not_ready.len() - 1;
-                let text = if more > 0 {
-                    format!("Not ready: {first} (+{more} more)")
-                } else {
-                    format!("Not ready: {first}")
-                };
-                // Truncated to the bar; the whole list is in the vehicle panel.
-                ui.add(
-                    egui::Label::new(RichText::new(text).color(ui.visuals().error_fg_color))
-                        .truncate(),
-                )
-                .on_hover_text(not_ready.join("\n"));
-            }
-        }
-    } else if let Some(m) = &fc.message {
-        ui.add(egui::Label::new(m.as_str()).truncate());
     }
-    action
+}
+
+/// On the ground, after the buttons: "Ready to arm.", or the first reason arming is refused
+/// (truncated to the bar; the whole list on hover and in the vehicle panel).
+fn not_ready_ui(ui: &mut Ui, not_ready: &[String]) {
+    match not_ready.first() {
+        None => {
+            ui.colored_label(Color32::from_rgb(40, 160, 60), "Ready to arm.");
+        }
+        Some(first) => {
+            let more = not_ready.len() - 1;
+            let text = if more > 0 {
+                format!("Not ready: {first} (+{more} more)")
+            } else {
+                format!("Not ready: {first}")
+            };
+            // Truncated to the bar; the whole list is in the vehicle panel.
+            ui.add(
+                egui::Label::new(RichText::new(text).color(ui.visuals().error_fg_color)).truncate(),
+            )
+            .on_hover_text(not_ready.join("\n"));
+        }
+    }
 }
 
 /// The readiness list under the vehicle panel: why arming is refused, or that it is not, and
