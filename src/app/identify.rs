@@ -172,6 +172,32 @@ pub fn identify_ui(
     let mut action = IdentifyAction::None;
     p.poll();
     ui.label(egui::RichText::new("Mass properties").strong());
+    if arm_ui(ui, p, can_arm) {
+        action = IdentifyAction::Arm;
+    }
+    progress_ui(ui, p);
+    if let Some(accepted) = result_ui(ui, &p.result).and_then(|d| decide(p, d)) {
+        action = accepted;
+    }
+    if let Some((ok, m)) = &p.message {
+        if *ok {
+            ui.label(m);
+        } else {
+            ui.colored_label(ui.visuals().error_fg_color, m);
+        }
+    }
+    if let Some(on) = use_identified_ui(ui, used, use_identified, flying) {
+        action = IdentifyAction::UseIdentified(on);
+    }
+    if let Some(n) = note {
+        ui.colored_label(egui::Color32::from_rgb(220, 140, 0), n);
+    }
+    action
+}
+
+/// The button that arms the identification flight, disabled with the reason on hover while it
+/// cannot be armed (or one is flying or being identified). True when it was clicked.
+fn arm_ui(ui: &mut Ui, p: &IdentifyPanel, can_arm: Option<&str>) -> bool {
     let button = ui
         .add_enabled(
             can_arm.is_none() && !p.busy(),
@@ -184,9 +210,15 @@ pub fn identify_ui(
         );
     if let Some(why) = can_arm.filter(|_| !p.busy()) {
         button.on_disabled_hover_text(why);
-    } else if button.clicked() {
-        action = IdentifyAction::Arm;
+        false
+    } else {
+        button.clicked()
     }
+}
+
+/// Where the identification is: armed and waiting to be flown, or being identified on its
+/// worker (a spinner, and a repaint until it is done).
+fn progress_ui(ui: &mut Ui, p: &IdentifyPanel) {
     if p.flying.is_some() {
         ui.label("Calibration armed: take off and fly it in the Fly tab (Fly the whole plan); it is identified when it has landed.");
     }
@@ -198,8 +230,21 @@ pub fn identify_ui(
         ui.ctx()
             .request_repaint_after(std::time::Duration::from_millis(100));
     }
+}
+
+/// What the operator decided about the last result.
+enum Decision {
+    /// Write these parameters to the path and fly them.
+    Accept(IdentifiedParams, PathBuf),
+    /// Rejected or dismissed: nothing is written.
+    Drop,
+}
+
+/// The last result: the report with Accept and Reject, or what was not identified, or the
+/// error, with Dismiss. The operator's decision, if one was made this frame.
+fn result_ui(ui: &mut Ui, result: &Option<Result<Identified, String>>) -> Option<Decision> {
     let mut decided = None;
-    match &p.result {
+    match result {
         Some(Ok(r)) => {
             for l in &r.lines {
                 ui.monospace(l);
@@ -213,7 +258,7 @@ pub fn identify_ui(
                     ),
                 );
                 if ui.button("Dismiss").clicked() {
-                    decided = Some(None);
+                    decided = Some(Decision::Drop);
                 }
             } else if let Some(params) = &r.params {
                 ui.horizontal(|ui| {
@@ -225,10 +270,10 @@ pub fn identify_ui(
                         ))
                         .clicked()
                     {
-                        decided = Some(Some((params.clone(), r.path.clone())));
+                        decided = Some(Decision::Accept(params.clone(), r.path.clone()));
                     }
                     if ui.button("Reject").clicked() {
-                        decided = Some(None);
+                        decided = Some(Decision::Drop);
                     }
                 });
             }
@@ -236,64 +281,64 @@ pub fn identify_ui(
         Some(Err(e)) => {
             ui.colored_label(ui.visuals().error_fg_color, e);
             if ui.button("Dismiss").clicked() {
-                decided = Some(None);
+                decided = Some(Decision::Drop);
             }
         }
         None => {}
     }
-    match decided {
-        Some(Some((params, path))) => {
+    decided
+}
+
+/// Applies the operator's decision: the result goes either way; a rejected result that could
+/// have been accepted says that nothing was written. The action for the app when accepted.
+fn decide(p: &mut IdentifyPanel, d: Decision) -> Option<IdentifyAction> {
+    match d {
+        Decision::Accept(params, path) => {
             p.result = None;
-            action = IdentifyAction::Accept(Box::new(params), path);
+            Some(IdentifyAction::Accept(Box::new(params), path))
         }
-        Some(None) => {
+        Decision::Drop => {
             if matches!(&p.result, Some(Ok(r)) if r.missing.is_empty()) {
                 p.message = Some((true, "rejected: nothing written".into()));
             }
             p.result = None;
-        }
-        None => {}
-    }
-    if let Some((ok, m)) = &p.message {
-        if *ok {
-            ui.label(m);
-        } else {
-            ui.colored_label(ui.visuals().error_fg_color, m);
+            None
         }
     }
+}
+
+/// The switch between the identified values and the vehicle file's (fixed in flight), or that
+/// nothing is identified on this link yet. The new choice when the operator changed it.
+fn use_identified_ui(
+    ui: &mut Ui,
+    used: Option<&str>,
+    use_identified: bool,
+    flying: bool,
+) -> Option<bool> {
     match used {
         Some(name) => {
             let mut on = use_identified;
-            if ui
-                .add_enabled(
-                    !flying,
-                    egui::Checkbox::new(&mut on, format!("Fly the identified values of {name}")),
-                )
-                .on_hover_text("Off: fly the vehicle file's values (the file is never changed)")
-                .on_disabled_hover_text("not in flight: the flying vehicle keeps its values")
-                .changed()
-            {
-                action = IdentifyAction::UseIdentified(on);
-            }
+            ui.add_enabled(
+                !flying,
+                egui::Checkbox::new(&mut on, format!("Fly the identified values of {name}")),
+            )
+            .on_hover_text("Off: fly the vehicle file's values (the file is never changed)")
+            .on_disabled_hover_text("not in flight: the flying vehicle keeps its values")
+            .changed()
+            .then_some(on)
         }
         None if !use_identified => {
             let mut on = false;
-            if ui
-                .add_enabled(
-                    !flying,
-                    egui::Checkbox::new(&mut on, "Fly identified values when there are some"),
-                )
-                .changed()
-            {
-                action = IdentifyAction::UseIdentified(true);
-            }
+            ui.add_enabled(
+                !flying,
+                egui::Checkbox::new(&mut on, "Fly identified values when there are some"),
+            )
+            .changed()
+            .then_some(true)
         }
         None => {
             ui.weak("Flights fly the vehicle file's values: nothing identified on this link yet.");
+            None
         }
     }
-    if let Some(n) = note {
-        ui.colored_label(egui::Color32::from_rgb(220, 140, 0), n);
-    }
-    action
 }
