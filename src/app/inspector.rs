@@ -446,12 +446,49 @@ fn message_ui(ui: &mut Ui, m: &Option<(bool, String)>) {
     }
 }
 
+/// The inspector tab: the records to open and those being read, the recent flights, then the
+/// open records' plots, metrics, comparison and exports.
 pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
     if ins.poll() | ins.poll_figure() {
         ui.ctx()
             .request_repaint_after(std::time::Duration::from_millis(100));
     }
     ins.refresh_recent(false);
+    open_row_ui(ui, ins);
+    pending_ui(ui, &ins.pending);
+    message_ui(ui, &ins.message);
+    egui::CollapsingHeader::new(format!(
+        "Recent flights in {} ({})",
+        ins.flights_dir.display(),
+        ins.recent.len()
+    ))
+    .default_open(ins.loaded.is_empty())
+    .show(ui, |ui| {
+        retention_ui(ui, ins);
+        recent_ui(ui, ins);
+    });
+    if ins.loaded.is_empty() {
+        ui.label("No record open. Every GUI flight is recorded into the flights folder.");
+        return;
+    }
+    ui.separator();
+    egui::ScrollArea::vertical().show(ui, |ui| {
+        plots_ui(ui, ins);
+        egui::CollapsingHeader::new("Metrics")
+            .default_open(true)
+            .show(ui, |ui| metrics_ui(ui, &ins.loaded));
+        if ins.loaded.len() > 1 {
+            egui::CollapsingHeader::new("Comparison: one row per record")
+                .default_open(true)
+                .show(ui, |ui| comparison_ui(ui, ins));
+        }
+        csv_ui(ui, ins);
+        figure_ui(ui, ins);
+    });
+}
+
+/// The row of records to open: their paths, Open, and Close all.
+fn open_row_ui(ui: &mut Ui, ins: &mut Inspector) {
     ui.horizontal(|ui| {
         ui.label("Records:");
         ui.add(
@@ -470,7 +507,11 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
             ins.loaded.clear();
         }
     });
-    for p in &ins.pending {
+}
+
+/// One spinner line per record still being read: its path, size and how long it has taken.
+fn pending_ui(ui: &mut Ui, pending: &[Pending]) {
+    for p in pending {
         ui.horizontal(|ui| {
             ui.spinner();
             ui.label(format!(
@@ -481,87 +522,77 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
             ));
         });
     }
-    message_ui(ui, &ins.message);
-    egui::CollapsingHeader::new(format!(
-        "Recent flights in {} ({})",
-        ins.flights_dir.display(),
-        ins.recent.len()
-    ))
-    .default_open(ins.loaded.is_empty())
-    .show(ui, |ui| {
-        ui.horizontal(|ui| {
-            let l = ui.label("Keep the folder under");
-            let r = ui
-                .add(
-                    egui::DragValue::new(&mut ins.keep_mb)
-                        .range(10..=1_000_000)
-                        .suffix(" MB"),
-                )
-                .labelled_by(l.id)
-                .on_hover_text("The oldest flights are removed first; open records and the flight being recorded stay");
-            if r.drag_stopped() || r.lost_focus() {
-                match pam_station::station::flights::set_keep_mb(&ins.flights_dir, ins.keep_mb) {
-                    Ok(()) => ins.apply_retention(None),
-                    Err(e) => ins.retention_message = Some((false, e)),
-                }
+}
+
+/// The flights folder's retention: the size to keep it under (applied when edited), its size
+/// now, and what the last pass removed.
+fn retention_ui(ui: &mut Ui, ins: &mut Inspector) {
+    ui.horizontal(|ui| {
+        let l = ui.label("Keep the folder under");
+        let r = ui
+            .add(
+                egui::DragValue::new(&mut ins.keep_mb)
+                    .range(10..=1_000_000)
+                    .suffix(" MB"),
+            )
+            .labelled_by(l.id)
+            .on_hover_text("The oldest flights are removed first; open records and the flight being recorded stay");
+        if r.drag_stopped() || r.lost_focus() {
+            match pam_station::station::flights::set_keep_mb(&ins.flights_dir, ins.keep_mb) {
+                Ok(()) => ins.apply_retention(None),
+                Err(e) => ins.retention_message = Some((false, e)),
             }
-            let total: u64 = ins.recent.iter().map(|f| f.bytes).sum();
-            ui.label(format!("(now {:.0} MB)", total as f64 / 1e6));
-        });
-        message_ui(ui, &ins.retention_message);
-        let recent = ins.recent.iter().take(20).cloned().collect::<Vec<_>>();
-        egui::Grid::new("recent").striped(true).show(ui, |ui| {
-            for h in ["record", "trajectory", "mode", "duration", "outcome"] {
-                ui.strong(h);
-            }
-            ui.end_row();
-            for f in recent {
-                let name = f
-                    .path
-                    .file_name()
-                    .map_or(String::new(), |n| n.to_string_lossy().into_owned());
-                if ui.link(name).clicked() {
-                    ins.open(&f.path);
-                }
-                ui.label(f.trajectory.as_deref().unwrap_or("?"));
-                ui.label(f.feedforward.as_deref().unwrap_or("?"));
-                ui.label(f.duration_s.map_or("?".into(), |d| format!("{d:.1} s")));
-                ui.label(&f.outcome);
-                ui.end_row();
-            }
-        });
-    });
-    if ins.loaded.is_empty() {
-        ui.label("No record open. Every GUI flight is recorded into the flights folder.");
-        return;
-    }
-    ui.separator();
-    egui::ScrollArea::vertical().show(ui, |ui| {
-        plots_ui(ui, ins);
-        egui::CollapsingHeader::new("Metrics")
-            .default_open(true)
-            .show(ui, |ui| {
-                for l in &ins.loaded {
-                    for line in &l.lines {
-                        ui.monospace(line);
-                    }
-                }
-            });
-        if ins.loaded.len() > 1 {
-            egui::CollapsingHeader::new("Comparison: one row per record")
-                .default_open(true)
-                .show(ui, |ui| comparison_ui(ui, ins));
         }
-        ui.horizontal(|ui| {
-            ui.label("CSV to");
-            ui.add(egui::TextEdit::singleline(&mut ins.csv_out).desired_width(300.0))
-                .accessible_name("CSV output");
-            if ui.button("Export CSV").clicked() {
-                ins.export();
+        let total: u64 = ins.recent.iter().map(|f| f.bytes).sum();
+        ui.label(format!("(now {:.0} MB)", total as f64 / 1e6));
+    });
+    message_ui(ui, &ins.retention_message);
+}
+
+/// The grid of the 20 most recent flights, each record's name a link that opens it.
+fn recent_ui(ui: &mut Ui, ins: &mut Inspector) {
+    let recent = ins.recent.iter().take(20).cloned().collect::<Vec<_>>();
+    egui::Grid::new("recent").striped(true).show(ui, |ui| {
+        for h in ["record", "trajectory", "mode", "duration", "outcome"] {
+            ui.strong(h);
+        }
+        ui.end_row();
+        for f in recent {
+            let name = f
+                .path
+                .file_name()
+                .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+            if ui.link(name).clicked() {
+                ins.open(&f.path);
             }
-            message_ui(ui, &ins.csv_message);
-        });
-        figure_ui(ui, ins);
+            ui.label(f.trajectory.as_deref().unwrap_or("?"));
+            ui.label(f.feedforward.as_deref().unwrap_or("?"));
+            ui.label(f.duration_s.map_or("?".into(), |d| format!("{d:.1} s")));
+            ui.label(&f.outcome);
+            ui.end_row();
+        }
+    });
+}
+
+/// `inspect`'s text of every open record, in monospace.
+fn metrics_ui(ui: &mut Ui, loaded: &[Loaded]) {
+    for l in loaded {
+        for line in &l.lines {
+            ui.monospace(line);
+        }
+    }
+}
+
+/// The CSV export row: where to, the button, and its result beside it.
+fn csv_ui(ui: &mut Ui, ins: &mut Inspector) {
+    ui.horizontal(|ui| {
+        ui.label("CSV to");
+        ui.add(egui::TextEdit::singleline(&mut ins.csv_out).desired_width(300.0))
+            .accessible_name("CSV output");
+        if ui.button("Export CSV").clicked() {
+            ins.export();
+        }
+        message_ui(ui, &ins.csv_message);
     });
 }
 
