@@ -125,60 +125,72 @@ pub fn legend_headroom(lo: f64, hi: f64, entries: usize, height: f32) -> f64 {
     lo + (hi - lo) / (1.0 - f)
 }
 
-/// One live plot: its lines, horizontal marks, at least `span` tall, its x axis shared with
-/// every other live plot, its legend shown or not.
-#[allow(clippy::too_many_arguments)]
-fn live_plot(
-    ui: &mut Ui,
-    id: &str,
-    y: &str,
-    height: f32,
-    group: egui::Id,
-    legends: bool,
-    span: MinSpan,
-    lines: Vec<Series>,
-    hlines: Vec<HLine>,
-) {
-    // Ticks at 1, 5, 25… (and 0.2, 0.04…): short plots still get three or four labels.
-    let mut plot = super::time_plot(id, y, height, group)
-        .y_axis_min_width(36.0)
-        .auto_bounds([true, true]);
-    if legends {
-        plot = plot.legend(super::legend());
-    }
-    let points: Vec<&[[f64; 2]]> = lines.iter().map(|l| l.points.as_slice()).collect();
-    if let Some((lo, hi)) = y_range(&points, span) {
-        // The legend sits in the plot's top rows: the data stays below it.
-        let entries = if legends {
-            lines.len() + hlines.len()
-        } else {
-            0
-        };
-        plot = plot
-            .include_y(lo)
-            .include_y(legend_headroom(lo, hi, entries, height));
-    }
-    plot.show(ui, |pu| {
-        for l in lines {
-            let mut line = Line::new(l.name, PlotPoints::from(l.points));
-            if let Some(c) = l.color {
-                line = line.color(c);
-            }
-            if let Some(w) = l.width {
-                line = line.width(w);
-            }
-            pu.line(line);
-        }
-        for h in hlines {
-            pu.hline(h);
-        }
-    });
-}
-
 /// The fraction of a rotor's maximum thrust the feasibility warnings speak of.
 pub const HEADROOM: f64 = 0.9;
 
+/// The Fly tab's live plots: the window and pause controls, a status line, then the plots of
+/// the reference against the measurement and of the inputs, in two columns.
 pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle: &Vehicle) {
+    controls_ui(ui, lp, session);
+    let data = if lp.paused {
+        lp.frozen.clone()
+    } else {
+        window_of(session, lp.window)
+    };
+    lp.shown = data.len();
+    status_ui(ui, &data, lp.paused);
+    let n = vehicle.link_count();
+    let f = PlotFrame {
+        height: ((ui.available_height() - 30.0) / 4.0).clamp(90.0, 240.0),
+        group: ui.scope_id().with("live-time"),
+        legends: lp.legends,
+    };
+    ui.columns(2, |cols| {
+        f.plot(
+            &mut cols[0],
+            "live-pos",
+            "x0, altitude −z0 [m]",
+            POSITION_SPAN,
+            vec![
+                series("x0 ref [m]", &data, |s| s.p0_d[0]),
+                series("x0 [m]", &data, |s| s.p0[0]),
+                series("altitude ref [m]", &data, |s| -s.p0_d[2]),
+                series("altitude [m]", &data, |s| -s.p0[2]),
+            ],
+            vec![],
+        );
+        f.plot(
+            &mut cols[1],
+            "live-pitch",
+            "pitch θ0 [deg]",
+            ANGLE_SPAN,
+            vec![
+                series("θ0 ref [deg]", &data, |s| s.theta0_d.to_degrees()),
+                series("θ0 [deg]", &data, |s| s.theta0.to_degrees()),
+            ],
+            vec![],
+        );
+        joints_plot_ui(&mut cols[0], &f, &data, n);
+        ee_plot_ui(&mut cols[1], &f, &data, vehicle.arms.len());
+        f.plot(
+            &mut cols[0],
+            "live-thrust",
+            "total thrust u_t [N]",
+            THRUST_SPAN,
+            vec![
+                series("u_t nominal [N]", &data, |s| s.u_t_d),
+                series("u_t commanded [N]", &data, |s| s.u_t),
+            ],
+            vec![],
+        );
+        rotors_plot_ui(&mut cols[1], &f, &data, vehicle);
+        torques_plot_ui(&mut cols[0], &f, &data, n);
+    });
+}
+
+/// The row above the plots: the sliding window's length, Pause/Resume (pausing freezes the
+/// window as it is), and whether the plots show their legends.
+fn controls_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session) {
     ui.horizontal(|ui| {
         let l = ui.label("Window [s]");
         ui.add(
@@ -197,159 +209,184 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
         ui.checkbox(&mut lp.legends, "Legends")
             .on_hover_text("Show each plot's legend (click a name to hide its line)");
     });
-    let data = if lp.paused {
-        lp.frozen.clone()
-    } else {
-        window_of(session, lp.window)
-    };
-    lp.shown = data.len();
+}
+
+/// The status line: how many samples are drawn, the latest time and phase, or that there is
+/// no telemetry yet.
+fn status_ui(ui: &mut Ui, data: &[Sample], paused: bool) {
     match data.last() {
         Some(s) => ui.label(format!(
             "Live: {} samples drawn, latest t = {:.2} s, phase {}{} · altitude is −z (NED: z points down)",
             data.len(),
             s.t,
             s.phase,
-            if lp.paused { " (paused)" } else { "" }
+            if paused { " (paused)" } else { "" }
         )),
         None => ui.label("Live: no telemetry yet (arm to start the loop)"),
     };
-    let n = vehicle.link_count();
-    let arms = vehicle.arms.len();
-    let r = vehicle.rotors.count();
-    let height = ((ui.available_height() - 30.0) / 4.0).clamp(90.0, 240.0);
-    let group = ui.scope_id().with("live-time");
-    let legends = lp.legends;
+}
+
+/// What every live plot shares: its height, the group that links the time axes, and whether
+/// legends are shown.
+struct PlotFrame {
+    height: f32,
+    group: egui::Id,
+    legends: bool,
+}
+
+impl PlotFrame {
+    /// One live plot: its lines, horizontal marks, at least `span` tall, its x axis shared with
+    /// every other live plot, its legend shown or not.
+    fn plot(
+        &self,
+        ui: &mut Ui,
+        id: &str,
+        y: &str,
+        span: MinSpan,
+        lines: Vec<Series>,
+        hlines: Vec<HLine>,
+    ) {
+        // Ticks at 1, 5, 25… (and 0.2, 0.04…): short plots still get three or four labels.
+        let mut plot = super::time_plot(id, y, self.height, self.group)
+            .y_axis_min_width(36.0)
+            .auto_bounds([true, true]);
+        if self.legends {
+            plot = plot.legend(super::legend());
+        }
+        let points: Vec<&[[f64; 2]]> = lines.iter().map(|l| l.points.as_slice()).collect();
+        if let Some((lo, hi)) = y_range(&points, span) {
+            // The legend sits in the plot's top rows: the data stays below it.
+            let entries = if self.legends {
+                lines.len() + hlines.len()
+            } else {
+                0
+            };
+            plot = plot
+                .include_y(lo)
+                .include_y(legend_headroom(lo, hi, entries, self.height));
+        }
+        plot.show(ui, |pu| {
+            for l in lines {
+                let mut line = Line::new(l.name, PlotPoints::from(l.points));
+                if let Some(c) = l.color {
+                    line = line.color(c);
+                }
+                if let Some(w) = l.width {
+                    line = line.width(w);
+                }
+                pu.line(line);
+            }
+            for h in hlines {
+                pu.hline(h);
+            }
+        });
+    }
+}
+
+/// The joint angles θ_k, each reference against its measurement [deg].
+fn joints_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], n: usize) {
+    let mut joints = Vec::new();
+    for k in 0..n {
+        joints.push(series(&format!("θ_{} ref [deg]", k + 1), data, move |s| {
+            s.theta_d[k].to_degrees()
+        }));
+        joints.push(series(&format!("θ_{} [deg]", k + 1), data, move |s| {
+            s.theta[k].to_degrees()
+        }));
+    }
+    f.plot(
+        ui,
+        "live-joints",
+        "joint angle θ [deg]",
+        ANGLE_SPAN,
+        joints,
+        vec![],
+    );
+}
+
+/// Each arm's end-effector error [mm], left out while the end effector is not tracked.
+fn ee_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], arms: usize) {
+    let ee = (0..arms.min(pam_station::vehicle::MAX_ARMS))
+        .map(|a| {
+            series(&format!("EE {} error [mm]", a + 1), data, move |s| {
+                if s.tracked {
+                    s.ee_error[a] * 1e3
+                } else {
+                    f64::NAN
+                }
+            })
+        })
+        .collect();
+    f.plot(
+        ui,
+        "live-ee",
+        "end-effector error [mm]",
+        EE_SPAN,
+        ee,
+        vec![],
+    );
+}
+
+/// Each rotor's thrust against its limits and the headroom line, with the saturation mark.
+fn rotors_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], vehicle: &Vehicle) {
     let red = Color32::from_rgb(230, 60, 60);
     let amber = Color32::from_rgb(230, 150, 30);
-    ui.columns(2, |cols| {
-        let plot = |ui: &mut Ui, id: &str, y: &str, span, lines, hlines| {
-            live_plot(ui, id, y, height, group, legends, span, lines, hlines)
-        };
-        plot(
-            &mut cols[0],
-            "live-pos",
-            "x0, altitude −z0 [m]",
-            POSITION_SPAN,
-            vec![
-                series("x0 ref [m]", &data, |s| s.p0_d[0]),
-                series("x0 [m]", &data, |s| s.p0[0]),
-                series("altitude ref [m]", &data, |s| -s.p0_d[2]),
-                series("altitude [m]", &data, |s| -s.p0[2]),
-            ],
-            vec![],
-        );
-        plot(
-            &mut cols[1],
-            "live-pitch",
-            "pitch θ0 [deg]",
-            ANGLE_SPAN,
-            vec![
-                series("θ0 ref [deg]", &data, |s| s.theta0_d.to_degrees()),
-                series("θ0 [deg]", &data, |s| s.theta0.to_degrees()),
-            ],
-            vec![],
-        );
-        let mut joints = Vec::new();
-        for k in 0..n {
-            joints.push(series(
-                &format!("θ_{} ref [deg]", k + 1),
-                &data,
-                move |s| s.theta_d[k].to_degrees(),
-            ));
-            joints.push(series(&format!("θ_{} [deg]", k + 1), &data, move |s| {
-                s.theta[k].to_degrees()
-            }));
-        }
-        plot(
-            &mut cols[0],
-            "live-joints",
-            "joint angle θ [deg]",
-            ANGLE_SPAN,
-            joints,
-            vec![],
-        );
-        let ee = (0..arms.min(pam_station::vehicle::MAX_ARMS))
-            .map(|a| {
-                series(&format!("EE {} error [mm]", a + 1), &data, move |s| {
-                    if s.tracked {
-                        s.ee_error[a] * 1e3
-                    } else {
-                        f64::NAN
-                    }
-                })
-            })
-            .collect();
-        plot(
-            &mut cols[1],
-            "live-ee",
-            "end-effector error [mm]",
-            EE_SPAN,
-            ee,
-            vec![],
-        );
-        plot(
-            &mut cols[0],
-            "live-thrust",
-            "total thrust u_t [N]",
-            THRUST_SPAN,
-            vec![
-                series("u_t nominal [N]", &data, |s| s.u_t_d),
-                series("u_t commanded [N]", &data, |s| s.u_t),
-            ],
-            vec![],
-        );
-        let mut rotors: Vec<Series> = (0..r)
-            .map(|k| series(&format!("f_{} [N]", k + 1), &data, move |s| s.thrust[k]))
-            .collect();
-        // Saturation drawn on the thrust axis: a thick mark at the limit a rotor is at, while
-        // it lasts and the controller flies (on the ground the rotors idle by design).
-        let max = vehicle.rotors.thrust_max;
-        let min = vehicle.rotors.thrust_min;
-        rotors.push(
-            series("saturated (at the limit)", &data, move |s| {
-                saturation_mark(s, r, min, max)
-            })
-            .color(red)
-            .width(4.0),
-        );
-        plot(
-            &mut cols[1],
-            "live-rotors",
-            "rotor thrust f [N]",
-            THRUST_SPAN,
-            rotors,
-            vec![
-                HLine::new(format!("max {max:.2} N"), max).color(red),
-                HLine::new(format!("{:.0} % of max", HEADROOM * 100.0), HEADROOM * max)
-                    .color(amber)
-                    .style(egui_plot::LineStyle::dashed_loose()),
-                HLine::new(
-                    format!("min {:.2} N", vehicle.rotors.thrust_min),
-                    vehicle.rotors.thrust_min,
-                )
-                .color(red),
-            ],
-        );
-        let mut torques = vec![
-            series("u_r nominal [N m]", &data, |s| s.u_r_d),
-            series("u_r pitch commanded [N m]", &data, |s| s.u_r[1]),
-        ];
-        for k in 0..n {
-            torques.push(series(
-                &format!("τ_{} nominal [N m]", k + 1),
-                &data,
-                move |s| s.tau_d[k],
-            ));
-        }
-        plot(
-            &mut cols[0],
-            "live-torques",
-            "torques u_r, τ [N m]",
-            TORQUE_SPAN,
-            torques,
-            vec![],
-        );
-    });
+    let r = vehicle.rotors.count();
+    let mut rotors: Vec<Series> = (0..r)
+        .map(|k| series(&format!("f_{} [N]", k + 1), data, move |s| s.thrust[k]))
+        .collect();
+    // Saturation drawn on the thrust axis: a thick mark at the limit a rotor is at, while
+    // it lasts and the controller flies (on the ground the rotors idle by design).
+    let max = vehicle.rotors.thrust_max;
+    let min = vehicle.rotors.thrust_min;
+    rotors.push(
+        series("saturated (at the limit)", data, move |s| {
+            saturation_mark(s, r, min, max)
+        })
+        .color(red)
+        .width(4.0),
+    );
+    f.plot(
+        ui,
+        "live-rotors",
+        "rotor thrust f [N]",
+        THRUST_SPAN,
+        rotors,
+        vec![
+            HLine::new(format!("max {max:.2} N"), max).color(red),
+            HLine::new(format!("{:.0} % of max", HEADROOM * 100.0), HEADROOM * max)
+                .color(amber)
+                .style(egui_plot::LineStyle::dashed_loose()),
+            HLine::new(
+                format!("min {:.2} N", vehicle.rotors.thrust_min),
+                vehicle.rotors.thrust_min,
+            )
+            .color(red),
+        ],
+    );
+}
+
+/// The torques: the base's nominal and commanded pitch torque, each joint's nominal τ_k.
+fn torques_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], n: usize) {
+    let mut torques = vec![
+        series("u_r nominal [N m]", data, |s| s.u_r_d),
+        series("u_r pitch commanded [N m]", data, |s| s.u_r[1]),
+    ];
+    for k in 0..n {
+        torques.push(series(
+            &format!("τ_{} nominal [N m]", k + 1),
+            data,
+            move |s| s.tau_d[k],
+        ));
+    }
+    f.plot(
+        ui,
+        "live-torques",
+        "torques u_r, τ [N m]",
+        TORQUE_SPAN,
+        torques,
+        vec![],
+    );
 }
 
 /// Where the saturation mark goes for sample `s`: at the limit (max, else min) that one of
