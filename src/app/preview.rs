@@ -280,44 +280,9 @@ fn series(t: &[f64], y: &[f64], scale: f64) -> PlotPoints<'static> {
 pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
     let problems = p.problems();
     if p.is_feasible() {
-        ui.colored_label(Color32::from_rgb(40, 160, 60), "Verdict: feasible");
-        if let Some(r) = &p.report {
-            for w in r.warnings() {
-                ui.colored_label(
-                    Color32::from_rgb(200, 140, 0),
-                    format!("Warning: {}: little headroom left for feedback", w.plain()),
-                );
-            }
-        }
+        feasible_ui(ui, p.report.as_ref());
     } else {
-        let err = ui.visuals().error_fg_color;
-        ui.colored_label(
-            err,
-            format!(
-                "Verdict: infeasible, {} problem{} (root cause first; shaded on the plots)",
-                problems.len(),
-                if problems.len() == 1 { "" } else { "s" }
-            ),
-        );
-        const FIRST: usize = 3;
-        let shown = if p.show_all_problems {
-            problems.len()
-        } else {
-            FIRST
-        };
-        for m in problems.iter().take(shown) {
-            ui.colored_label(err, format!("• {m}"));
-        }
-        if problems.len() > FIRST {
-            let label = if p.show_all_problems {
-                "Show the first 3 only".to_string()
-            } else {
-                format!("Show {} more", problems.len() - FIRST)
-            };
-            if ui.small_button(label).clicked() {
-                p.show_all_problems = !p.show_all_problems;
-            }
-        }
+        problems_ui(ui, &problems, &mut p.show_all_problems);
     }
     if let Some((line, bad)) = &p.margins {
         if *bad {
@@ -339,49 +304,133 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
     if p.t.is_empty() {
         return;
     }
-    let marks = p.violation_times();
-    let scrub = p.scrub;
+    let p: &Preview = p;
     // The Design tab scrolls: fixed heights read better than squeezing into the window.
-    let height = 190.0;
-    let group = ui.scope_id().with("preview-time");
-    let add_marks = |plot_ui: &mut egui_plot::PlotUi| {
-        for t in &marks {
-            plot_ui.vline(
+    let kit = PlotKit {
+        p,
+        marks: p.violation_times(),
+        shaded: p.violation_intervals(),
+        height: 190.0,
+        group: ui.scope_id().with("preview-time"),
+    };
+    let deg = 180.0 / std::f64::consts::PI;
+    ui.columns(2, |cols| {
+        pitch_plot_ui(&mut cols[0], &kit, vehicle);
+        kit.plot("pv-ut", "total thrust u_t [N]")
+            .show(&mut cols[1], |pu| {
+                pu.line(Line::new("u_t [N]", series(&p.t, &p.u_t, 1.0)));
+                kit.add_marks(pu);
+            });
+        rotor_thrust_plot_ui(&mut cols[0], &kit, vehicle);
+        kit.plot("pv-ur", "base torque u_r [N m]")
+            .show(&mut cols[1], |pu| {
+                pu.line(Line::new("u_r [N m]", series(&p.t, &p.u_r, 1.0)));
+                kit.add_marks(pu);
+            });
+        kit.plot("pv-joint", "joint angle θ [deg]")
+            .show(&mut cols[0], |pu| {
+                kit.lines(pu, &p.theta, deg, &|k| format!("θ_{} [deg]", k + 1));
+                let (lo, hi) = value_range(&p.theta, deg);
+                kit.shade(pu, PlotKind::Joint, lo, hi);
+                kit.add_marks(pu);
+            });
+        kit.plot("pv-tau", "joint torque τ [N m]")
+            .show(&mut cols[1], |pu| {
+                kit.lines(pu, &p.tau, 1.0, &|k| format!("τ_{} [N m]", k + 1));
+                kit.add_marks(pu);
+            });
+        motor_plot_ui(&mut cols[0], &kit, vehicle, Motor::Speed);
+        motor_plot_ui(&mut cols[1], &kit, vehicle, Motor::Torque);
+    });
+}
+
+/// The feasible verdict, and a warning for each limit left with little headroom for feedback.
+fn feasible_ui(ui: &mut Ui, report: Option<&FeasibilityReport>) {
+    ui.colored_label(Color32::from_rgb(40, 160, 60), "Verdict: feasible");
+    if let Some(r) = report {
+        for w in r.warnings() {
+            ui.colored_label(
+                Color32::from_rgb(200, 140, 0),
+                format!("Warning: {}: little headroom left for feedback", w.plain()),
+            );
+        }
+    }
+}
+
+/// The infeasible verdict with its problems, root cause first: the first three, and a button
+/// that unfolds (`show_all`) or folds the rest.
+fn problems_ui(ui: &mut Ui, problems: &[String], show_all: &mut bool) {
+    let err = ui.visuals().error_fg_color;
+    ui.colored_label(
+        err,
+        format!(
+            "Verdict: infeasible, {} problem{} (root cause first; shaded on the plots)",
+            problems.len(),
+            if problems.len() == 1 { "" } else { "s" }
+        ),
+    );
+    const FIRST: usize = 3;
+    let shown = if *show_all { problems.len() } else { FIRST };
+    for m in problems.iter().take(shown) {
+        ui.colored_label(err, format!("• {m}"));
+    }
+    if problems.len() > FIRST {
+        let label = if *show_all {
+            "Show the first 3 only".to_string()
+        } else {
+            format!("Show {} more", problems.len() - FIRST)
+        };
+        if ui.small_button(label).clicked() {
+            *show_all = !*show_all;
+        }
+    }
+}
+
+/// What every plot of the preview shares: the series, the times a limit is first exceeded and
+/// the scrubbed time (marked on each), the violated intervals (shaded), the plots' height and
+/// the group that links their time axes.
+struct PlotKit<'a> {
+    p: &'a Preview,
+    marks: Vec<f64>,
+    shaded: Vec<(PlotKind, f64, f64)>,
+    height: f32,
+    group: egui::Id,
+}
+
+impl PlotKit<'_> {
+    /// A time plot of the preview, with its legend.
+    fn plot(&self, id: &str, y: &str) -> egui_plot::Plot<'static> {
+        super::time_plot(id, y, self.height, self.group).legend(super::legend())
+    }
+
+    /// The marks every plot carries: where a limit is first exceeded, and the scrubbed time.
+    fn add_marks(&self, pu: &mut egui_plot::PlotUi) {
+        for t in &self.marks {
+            pu.vline(
                 VLine::new("limit exceeded", *t)
                     .color(Color32::RED)
                     .width(1.5),
             );
         }
-        plot_ui.vline(VLine::new("", scrub).color(Color32::GRAY));
-    };
-    let plot = |id: &str, y: &str| super::time_plot(id, y, height, group).legend(super::legend());
-    // One line per item (rotor, joint, motor), named by `label`.
-    let lines =
-        |pu: &mut egui_plot::PlotUi, items: &[Vec<f64>], label: &dyn Fn(usize) -> String| {
-            for (k, y) in items.iter().enumerate() {
-                pu.line(Line::new(label(k), series(&p.t, y, 1.0)));
-            }
-        };
-    let lines_scaled = |pu: &mut egui_plot::PlotUi,
-                        items: &[Vec<f64>],
-                        scale: f64,
-                        label: &dyn Fn(usize) -> String| {
+        pu.vline(VLine::new("", self.p.scrub).color(Color32::GRAY));
+    }
+
+    /// One line per item (rotor, joint, motor), scaled by `scale`, named by `label`.
+    fn lines(
+        &self,
+        pu: &mut egui_plot::PlotUi,
+        items: &[Vec<f64>],
+        scale: f64,
+        label: &dyn Fn(usize) -> String,
+    ) {
         for (k, y) in items.iter().enumerate() {
-            pu.line(Line::new(label(k), series(&p.t, y, scale)));
+            pu.line(Line::new(label(k), series(&self.p.t, y, scale)));
         }
-    };
-    // Symmetric limits: the tightest of the joints' (all motors are drawn against it).
-    let links: Vec<_> = vehicle.arms.iter().flat_map(|a| a.links.iter()).collect();
-    let limit = |pu: &mut egui_plot::PlotUi, name: &str, lim: Option<f64>| {
-        if let Some(lim) = lim {
-            pu.hline(HLine::new(name, lim).color(Color32::RED));
-            pu.hline(HLine::new(name, -lim).color(Color32::RED));
-        }
-    };
-    // Each violated interval, shaded on the plot that shows the violated quantity.
-    let shaded = p.violation_intervals();
-    let shade = |pu: &mut egui_plot::PlotUi, kind: PlotKind, lo: f64, hi: f64| {
-        for (_, a, b) in shaded.iter().filter(|(k, _, _)| *k == kind) {
+    }
+
+    /// Each violated interval of the quantity `kind` plots, shaded from `lo` to `hi`.
+    fn shade(&self, pu: &mut egui_plot::PlotUi, kind: PlotKind, lo: f64, hi: f64) {
+        for (_, a, b) in self.shaded.iter().filter(|(k, _, _)| *k == kind) {
             pu.polygon(
                 egui_plot::Polygon::new(
                     "limit exceeded",
@@ -391,94 +440,116 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
                 .stroke(Stroke::NONE),
             );
         }
-    };
-    let range = |items: &[Vec<f64>], scale: f64| {
-        items
-            .iter()
-            .flatten()
-            .filter(|v| v.is_finite())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-                (lo.min(v * scale), hi.max(v * scale))
-            })
-    };
+    }
+}
+
+/// The smallest and largest finite value of `items`, times `scale`.
+fn value_range(items: &[Vec<f64>], scale: f64) -> (f64, f64) {
+    items
+        .iter()
+        .flatten()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v * scale), hi.max(v * scale))
+        })
+}
+
+/// The pitch θ0 against the vehicle's ± limit, its violations shaded.
+fn pitch_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle) {
+    let p = kit.p;
     let deg = 180.0 / std::f64::consts::PI;
-    ui.columns(2, |cols| {
-        plot("pv-theta", "pitch θ0 [deg]").show(&mut cols[0], |pu| {
-            pu.line(Line::new("θ0 [deg]", series(&p.t, &p.theta0, deg)));
-            let lim = vehicle.max_pitch.to_degrees();
-            pu.hline(HLine::new(format!("±{lim:.0}° limit"), lim).color(Color32::RED));
-            pu.hline(HLine::new(format!("±{lim:.0}° limit"), -lim).color(Color32::RED));
-            let (lo, hi) = range(std::slice::from_ref(&p.theta0), deg);
-            shade(pu, PlotKind::Pitch, lo.min(-lim), hi.max(lim));
-            add_marks(pu);
-        });
-        plot("pv-ut", "total thrust u_t [N]").show(&mut cols[1], |pu| {
-            pu.line(Line::new("u_t [N]", series(&p.t, &p.u_t, 1.0)));
-            add_marks(pu);
-        });
-        plot("pv-thrust", "rotor thrust [N]").show(&mut cols[0], |pu| {
-            lines(pu, &p.thrust, &|k| format!("f_{} [N]", k + 1));
-            let max = vehicle.rotors.thrust_max;
-            pu.hline(HLine::new(format!("max {max:.2} N"), max).color(Color32::RED));
-            pu.hline(
-                HLine::new("90 % of max", 0.9 * max)
-                    .color(Color32::from_rgb(230, 150, 30))
-                    .style(egui_plot::LineStyle::dashed_loose()),
-            );
-            pu.hline(
-                HLine::new(
-                    format!("min {:.2} N", vehicle.rotors.thrust_min),
-                    vehicle.rotors.thrust_min,
-                )
-                .color(Color32::RED),
-            );
-            let (lo, hi) = range(&p.thrust, 1.0);
-            shade(
-                pu,
-                PlotKind::Thrust,
-                lo.min(vehicle.rotors.thrust_min),
-                hi.max(max),
-            );
-            add_marks(pu);
-        });
-        plot("pv-ur", "base torque u_r [N m]").show(&mut cols[1], |pu| {
-            pu.line(Line::new("u_r [N m]", series(&p.t, &p.u_r, 1.0)));
-            add_marks(pu);
-        });
-        plot("pv-joint", "joint angle θ [deg]").show(&mut cols[0], |pu| {
-            lines_scaled(pu, &p.theta, deg, &|k| format!("θ_{} [deg]", k + 1));
-            let (lo, hi) = range(&p.theta, deg);
-            shade(pu, PlotKind::Joint, lo, hi);
-            add_marks(pu);
-        });
-        plot("pv-tau", "joint torque τ [N m]").show(&mut cols[1], |pu| {
-            lines(pu, &p.tau, &|k| format!("τ_{} [N m]", k + 1));
-            add_marks(pu);
-        });
-        plot("pv-motor-speed", "motor speed [rad/s]").show(&mut cols[0], |pu| {
-            lines(pu, &p.motor_speed, &|k| format!("motor {} [rad/s]", k + 1));
-            let lim = links
-                .iter()
-                .map(|l| l.actuator.velocity_limit)
-                .reduce(f64::min);
-            limit(pu, "speed limit", lim);
-            let (lo, hi) = range(&p.motor_speed, 1.0);
-            let l = lim.unwrap_or(0.0);
-            shade(pu, PlotKind::MotorSpeed, lo.min(-l), hi.max(l));
-            add_marks(pu);
-        });
-        plot("pv-motor-torque", "motor torque [N m]").show(&mut cols[1], |pu| {
-            lines(pu, &p.motor_torque, &|k| format!("motor {} [N m]", k + 1));
-            let lim = links
-                .iter()
-                .map(|l| l.actuator.torque_limit)
-                .reduce(f64::min);
-            limit(pu, "torque limit", lim);
-            let (lo, hi) = range(&p.motor_torque, 1.0);
-            let l = lim.unwrap_or(0.0);
-            shade(pu, PlotKind::MotorTorque, lo.min(-l), hi.max(l));
-            add_marks(pu);
-        });
+    kit.plot("pv-theta", "pitch θ0 [deg]").show(ui, |pu| {
+        pu.line(Line::new("θ0 [deg]", series(&p.t, &p.theta0, deg)));
+        let lim = vehicle.max_pitch.to_degrees();
+        pu.hline(HLine::new(format!("±{lim:.0}° limit"), lim).color(Color32::RED));
+        pu.hline(HLine::new(format!("±{lim:.0}° limit"), -lim).color(Color32::RED));
+        let (lo, hi) = value_range(std::slice::from_ref(&p.theta0), deg);
+        kit.shade(pu, PlotKind::Pitch, lo.min(-lim), hi.max(lim));
+        kit.add_marks(pu);
+    });
+}
+
+/// Each rotor's thrust against the rotors' maximum, 90 % of it and their minimum, the
+/// violations shaded.
+fn rotor_thrust_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle) {
+    let p = kit.p;
+    kit.plot("pv-thrust", "rotor thrust [N]").show(ui, |pu| {
+        kit.lines(pu, &p.thrust, 1.0, &|k| format!("f_{} [N]", k + 1));
+        let max = vehicle.rotors.thrust_max;
+        pu.hline(HLine::new(format!("max {max:.2} N"), max).color(Color32::RED));
+        pu.hline(
+            HLine::new("90 % of max", 0.9 * max)
+                .color(Color32::from_rgb(230, 150, 30))
+                .style(egui_plot::LineStyle::dashed_loose()),
+        );
+        pu.hline(
+            HLine::new(
+                format!("min {:.2} N", vehicle.rotors.thrust_min),
+                vehicle.rotors.thrust_min,
+            )
+            .color(Color32::RED),
+        );
+        let (lo, hi) = value_range(&p.thrust, 1.0);
+        kit.shade(
+            pu,
+            PlotKind::Thrust,
+            lo.min(vehicle.rotors.thrust_min),
+            hi.max(max),
+        );
+        kit.add_marks(pu);
+    });
+}
+
+/// The two plots of the joints' motors, drawn alike: each motor's speed, or its torque.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Motor {
+    Speed,
+    Torque,
+}
+
+/// Each motor's speed or torque against the symmetric limit of the tightest of the joints'
+/// actuators (all motors are drawn against it), the violations shaded.
+fn motor_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle, motor: Motor) {
+    let p = kit.p;
+    // The plot's id and y axis, the unit in its lines' names, its limit's name.
+    let (id, y, unit, limit_name) = match motor {
+        Motor::Speed => (
+            "pv-motor-speed",
+            "motor speed [rad/s]",
+            "rad/s",
+            "speed limit",
+        ),
+        Motor::Torque => (
+            "pv-motor-torque",
+            "motor torque [N m]",
+            "N m",
+            "torque limit",
+        ),
+    };
+    let (items, kind) = match motor {
+        Motor::Speed => (&p.motor_speed, PlotKind::MotorSpeed),
+        Motor::Torque => (&p.motor_torque, PlotKind::MotorTorque),
+    };
+    let limit = |a: &pam_station::vehicle::Actuator| match motor {
+        Motor::Speed => a.velocity_limit,
+        Motor::Torque => a.torque_limit,
+    };
+    kit.plot(id, y).show(ui, |pu| {
+        kit.lines(pu, items, 1.0, &|k| format!("motor {} [{unit}]", k + 1));
+        let lim = vehicle
+            .arms
+            .iter()
+            .flat_map(|a| a.links.iter())
+            .map(|l| limit(&l.actuator))
+            .reduce(f64::min);
+        if let Some(lim) = lim {
+            pu.hline(HLine::new(limit_name, lim).color(Color32::RED));
+            pu.hline(HLine::new(limit_name, -lim).color(Color32::RED));
+        }
+        let (lo, hi) = value_range(items, 1.0);
+        let l = lim.unwrap_or(0.0);
+        kit.shade(pu, kind, lo.min(-l), hi.max(l));
+        kit.add_marks(pu);
     });
 }
 
