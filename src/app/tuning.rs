@@ -306,7 +306,64 @@ fn gain(
 
 /// The tuning panel; sends changed gains and mode to a running flight.
 pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehicle) {
-    let mut changed = false;
+    follow_loop(t, session);
+    t.update_margins(session, vehicle);
+    let computing = !t.margins.bounds_ready(&t.edit) && !session.is_flying();
+    ui.heading("Gains (eq. 3, 6, 7, 8)");
+    ui.label(
+        "Each gain's range comes from the closed-loop analysis (hover over a field for its stable interval). Changes apply at the loop's next tick, bumplessly.",
+    );
+    margins_ui(ui, &t.margins);
+    let ranges = Ranges {
+        file: &t.file,
+        margins: &t.margins,
+        computing,
+    };
+    let mut changed = vtol_gains_ui(ui, &mut t.edit.vtol, &ranges);
+    changed |= joint_gains_ui(ui, &mut t.edit.arms, vehicle, &ranges);
+    ui.horizontal(|ui| {
+        ui.label("Feed-forward");
+        for m in FeedForwardMode::ALL {
+            if ui.selectable_value(&mut t.mode, m, m.as_str()).changed() && session.is_flying() {
+                session.send(OperatorCommand::FeedForward(m));
+            }
+        }
+    });
+    changed |= file_row_ui(ui, t, vehicle);
+    if changed && session.is_flying() {
+        // The analysis of the new gains runs now (a few ms), before anything is sent.
+        t.margins.update(vehicle, &t.edit, session.is_flying());
+        match t.margins.warning() {
+            Some(why) => t.pending = Some((t.edit.clone(), why)),
+            None => {
+                t.pending = None;
+                send_gains(t, session);
+            }
+        }
+    }
+    if !session.is_flying() {
+        t.pending = None;
+    }
+    pending_ui(ui, t, session);
+    if let Some((ok, m)) = &t.message {
+        if *ok {
+            ui.label(m);
+        } else {
+            ui.colored_label(ui.visuals().error_fg_color, m);
+        }
+    }
+    if let Some(s) = session.latest.filter(|_| session.is_flying()) {
+        let g = s.gains.vtol;
+        ui.label(format!(
+            "Controller reports (tick {}): K^P_p0 = [{}, {}, {}] N/m, k^P_1 = {}",
+            s.tick, g.k_p0_p[0], g.k_p0_p[1], g.k_p0_p[2], s.gains.k_p[0]
+        ));
+    }
+}
+
+/// Keeps the panel on what the loop flies: the armed gains until an edit is sent, and after
+/// the divergence alarm reverted the gains, the loop's gains in place of the edit.
+fn follow_loop(t: &mut Tuning, session: &Session) {
     // What the loop flies: the armed gains until an edit is sent.
     if !session.is_flying() {
         t.sent = None;
@@ -337,22 +394,26 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
             ));
         }
     }
-    t.update_margins(session, vehicle);
-    let computing = !t.margins.bounds_ready(&t.edit) && !session.is_flying();
-    ui.heading("Gains (eq. 3, 6, 7, 8)");
-    ui.label(
-        "Each gain's range comes from the closed-loop analysis (hover over a field for its stable interval). Changes apply at the loop's next tick, bumplessly.",
-    );
-    margins_ui(ui, &t.margins);
+}
+
+/// What the gain grids bound their fields by: the file's values, the stable intervals, and
+/// whether those are still being computed.
+struct Ranges<'a> {
+    file: &'a Gains,
+    margins: &'a Margins,
+    computing: bool,
+}
+
+/// The VTOL's gains, one row per gain and a column per axis. True when an edit was committed.
+fn vtol_gains_ui(ui: &mut Ui, e: &mut pam_station::vehicle::VtolGains, r: &Ranges) -> bool {
+    let mut changed = false;
     egui::Grid::new("vtol-gains").striped(true).show(ui, |ui| {
         ui.strong("VTOL");
         for axis in ["x", "y", "z"] {
             ui.strong(axis);
         }
         ui.end_row();
-        let f = t.file.vtol;
-        let e = &mut t.edit.vtol;
-        let margins = &t.margins;
+        let f = r.file.vtol;
         for (label, field, unit, v, fv) in [
             ("K^P_p0", "k_p0_p", "N/m", &mut e.k_p0_p, f.k_p0_p),
             ("K^D_p0", "k_p0_d", "N s/m", &mut e.k_p0_d, f.k_p0_d),
@@ -361,19 +422,31 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
         ] {
             ui.label(format!("{label} [{unit}]"));
             for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-                let b = planar_field(field, k).and_then(|n| margins.bound(&n));
+                let b = planar_field(field, k).and_then(|n| r.margins.bound(&n));
                 changed |= gain(
                     ui,
                     &format!("{label} {axis} [{unit}]"),
                     &mut v[k],
                     fv[k],
                     b,
-                    computing,
+                    r.computing,
                 );
             }
             ui.end_row();
         }
     });
+    changed
+}
+
+/// The joints' gains, one row per link of each arm of `vehicle`: k^P (its unit by the
+/// actuator's kind) and k^D. True when an edit was committed.
+fn joint_gains_ui(
+    ui: &mut Ui,
+    edit: &mut [pam_station::vehicle::ArmGains],
+    vehicle: &Vehicle,
+    r: &Ranges,
+) -> bool {
+    let mut changed = false;
     egui::Grid::new("joint-gains").striped(true).show(ui, |ui| {
         ui.strong("joint");
         ui.strong("k^P");
@@ -382,7 +455,7 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
         for (i, (arm, (ea, fa))) in vehicle
             .arms
             .iter()
-            .zip(t.edit.arms.iter_mut().zip(&t.file.arms))
+            .zip(edit.iter_mut().zip(&r.file.arms))
             .enumerate()
         {
             for (j, link) in arm.links.iter().enumerate() {
@@ -396,29 +469,28 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
                     &format!("k^P {}_{} [{unit}]", i + 1, j + 1),
                     &mut ea.k_p[j],
                     fa.k_p[j],
-                    t.margins.bound(&format!("arms[{i}].k_p[{j}]")),
-                    computing,
+                    r.margins.bound(&format!("arms[{i}].k_p[{j}]")),
+                    r.computing,
                 );
                 changed |= gain(
                     ui,
                     &format!("k^D {}_{} [N m s/rad]", i + 1, j + 1),
                     &mut ea.k_d[j],
                     fa.k_d[j],
-                    t.margins.bound(&format!("arms[{i}].k_d[{j}]")),
-                    computing,
+                    r.margins.bound(&format!("arms[{i}].k_d[{j}]")),
+                    r.computing,
                 );
                 ui.end_row();
             }
         }
     });
-    ui.horizontal(|ui| {
-        ui.label("Feed-forward");
-        for m in FeedForwardMode::ALL {
-            if ui.selectable_value(&mut t.mode, m, m.as_str()).changed() && session.is_flying() {
-                session.send(OperatorCommand::FeedForward(m));
-            }
-        }
-    });
+    changed
+}
+
+/// Reset to file, and the gains file to save to with its Save button (the gains are checked
+/// first). True when the reset changed the edit.
+fn file_row_ui(ui: &mut Ui, t: &mut Tuning, vehicle: &Vehicle) -> bool {
+    let mut changed = false;
     ui.horizontal(|ui| {
         if ui.button("Reset to file").clicked() {
             t.edit = t.file.clone();
@@ -438,20 +510,12 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
             });
         }
     });
-    if changed && session.is_flying() {
-        // The analysis of the new gains runs now (a few ms), before anything is sent.
-        t.margins.update(vehicle, &t.edit, session.is_flying());
-        match t.margins.warning() {
-            Some(why) => t.pending = Some((t.edit.clone(), why)),
-            None => {
-                t.pending = None;
-                send_gains(t, session);
-            }
-        }
-    }
-    if !session.is_flying() {
-        t.pending = None;
-    }
+    changed
+}
+
+/// An edit held back in flight: why, Send anyway, and Undo the edit (back to what the loop
+/// was last sent).
+fn pending_ui(ui: &mut Ui, t: &mut Tuning, session: &Session) {
     if let Some((_, why)) = t.pending.clone() {
         ui.colored_label(
             ui.visuals().warn_fg_color,
@@ -475,20 +539,6 @@ pub fn tuning_ui(ui: &mut Ui, t: &mut Tuning, session: &Session, vehicle: &Vehic
                 t.pending = None;
             }
         });
-    }
-    if let Some((ok, m)) = &t.message {
-        if *ok {
-            ui.label(m);
-        } else {
-            ui.colored_label(ui.visuals().error_fg_color, m);
-        }
-    }
-    if let Some(s) = session.latest.filter(|_| session.is_flying()) {
-        let g = s.gains.vtol;
-        ui.label(format!(
-            "Controller reports (tick {}): K^P_p0 = [{}, {}, {}] N/m, k^P_1 = {}",
-            s.tick, g.k_p0_p[0], g.k_p0_p[1], g.k_p0_p[2], s.gains.k_p[0]
-        ));
     }
 }
 
@@ -630,6 +680,22 @@ impl StepTest {
             self.delta
         }
     }
+
+    /// Collects the response from the samples that arrived since the last frame: those of the
+    /// step test, timed from the step's start.
+    fn collect(&mut self, session: &Session, vehicle: &Vehicle) {
+        let since = self.last_tick;
+        for s in session.history.iter().filter(|s| s.tick > since) {
+            self.last_tick = s.tick;
+            if s.phase == pam_station::flight::Phase::StepTest {
+                let (y, r) = output_of(vehicle, s, self.output);
+                let (t0, _) = *self.started.get_or_insert((s.t, r));
+                self.t.push(s.t - t0);
+                self.y.push(y);
+                self.y_ref.push(r);
+            }
+        }
+    }
 }
 
 /// Measured and reference value of flat output `output` in a sample: x0, z0, or link k's
@@ -660,8 +726,6 @@ pub fn step_test_ui(
     vehicle: &Vehicle,
     task: &pam_station::flatness::Trajectory,
 ) {
-    use pam_station::flatness::SegmentKind;
-    use pam_station::flight::Phase;
     ui.heading("Step test (in hover)");
     let mut names = vec!["x [m]".to_string(), "z [m]".to_string()];
     for (i, arm) in vehicle.arms.iter().enumerate() {
@@ -669,6 +733,33 @@ pub fn step_test_ui(
             names.push(format!("q_{}_{} [deg]", i + 1, j + 1));
         }
     }
+    let changed = step_settings_ui(ui, st, &names);
+    if changed || st.check.is_none() {
+        st.check = Some(pam_station::flight::check_step(
+            vehicle,
+            task,
+            st.output,
+            st.delta_si(),
+            st.duration,
+        ));
+    }
+    match &st.check {
+        Some(Ok(())) => {
+            ui.label("The smoothed (C⁴) step is feasible.");
+        }
+        Some(Err(e)) => {
+            ui.colored_label(ui.visuals().error_fg_color, format!("Step infeasible: {e}"));
+        }
+        None => {}
+    }
+    step_buttons_ui(ui, st, session);
+    st.collect(session, vehicle);
+    step_response_ui(ui, st, &names);
+}
+
+/// The step's settings in one row: which output, the step, its duration. True when one of
+/// them was edited.
+fn step_settings_ui(ui: &mut Ui, st: &mut StepTest, names: &[String]) -> bool {
     let mut changed = false;
     ui.horizontal(|ui| {
         ui.label("Output");
@@ -701,29 +792,19 @@ pub fn step_test_ui(
             .labelled_by(l.id)
             .changed();
     });
-    if changed || st.check.is_none() {
-        st.check = Some(pam_station::flight::check_step(
-            vehicle,
-            task,
-            st.output,
-            st.delta_si(),
-            st.duration,
-        ));
-    }
+    changed
+}
+
+/// Step (while holding in hover, a feasible step) and Step back (during the step test). A
+/// step that goes out starts a new response.
+fn step_buttons_ui(ui: &mut Ui, st: &mut StepTest, session: &Session) {
+    use pam_station::flatness::SegmentKind;
+    use pam_station::flight::Phase;
     let phase = session
         .latest
         .filter(|_| session.is_flying())
         .map(|s| s.phase);
     let in_hover = phase == Some(Phase::Plan(SegmentKind::Hover));
-    match &st.check {
-        Some(Ok(())) => {
-            ui.label("The smoothed (C⁴) step is feasible.");
-        }
-        Some(Err(e)) => {
-            ui.colored_label(ui.visuals().error_fg_color, format!("Step infeasible: {e}"));
-        }
-        None => {}
-    }
     let feasible = matches!(st.check, Some(Ok(())));
     ui.horizontal(|ui| {
         if ui
@@ -755,49 +836,43 @@ pub fn step_test_ui(
             session.send(pam_station::flight::OperatorCommand::Stop);
         }
     });
-    // Collect the response from the samples that arrived since the last frame.
-    let since = st.last_tick;
-    for s in session.history.iter().filter(|s| s.tick > since) {
-        st.last_tick = s.tick;
-        if s.phase == Phase::StepTest {
-            let (y, r) = output_of(vehicle, s, st.output);
-            let (t0, _) = *st.started.get_or_insert((s.t, r));
-            st.t.push(s.t - t0);
-            st.y.push(y);
-            st.y_ref.push(r);
-        }
-    }
-    if let Some((_, y0)) = st.started {
-        let m = step_metrics(&st.t, &st.y, y0, st.delta_si());
-        let r = step_metrics(&st.t, &st.y_ref, y0, st.delta_si());
-        let scale = if st.output >= 2 {
-            180.0 / std::f64::consts::PI
-        } else {
-            1.0
-        };
-        ui.label(format!(
-            "Response: rise time (10–90 %) {} (reference {}), overshoot {:.1} %",
-            m.rise_time.map_or("–".into(), |t| format!("{t:.2} s")),
-            r.rise_time.map_or("–".into(), |t| format!("{t:.2} s")),
-            m.overshoot_pct
-        ));
-        let pts = |v: &[f64]| -> egui_plot::PlotPoints<'static> {
-            st.t.iter()
-                .zip(v)
-                .map(|(t, y)| [*t, y * scale])
-                .collect::<Vec<_>>()
-                .into()
-        };
-        egui_plot::Plot::new("step-response")
-            .height(180.0)
-            .legend(super::legend())
-            .x_axis_label("t − step start [s]")
-            .y_axis_label(names[st.output].clone())
-            .show(ui, |pu| {
-                pu.line(egui_plot::Line::new("reference", pts(&st.y_ref)));
-                pu.line(egui_plot::Line::new("measured", pts(&st.y)));
-            });
-    }
+}
+
+/// Once a response has started: its rise time and overshoot against the reference's, and
+/// the plot of both (`names`: the outputs' axis labels).
+fn step_response_ui(ui: &mut Ui, st: &StepTest, names: &[String]) {
+    let Some((_, y0)) = st.started else {
+        return;
+    };
+    let m = step_metrics(&st.t, &st.y, y0, st.delta_si());
+    let r = step_metrics(&st.t, &st.y_ref, y0, st.delta_si());
+    let scale = if st.output >= 2 {
+        180.0 / std::f64::consts::PI
+    } else {
+        1.0
+    };
+    ui.label(format!(
+        "Response: rise time (10–90 %) {} (reference {}), overshoot {:.1} %",
+        m.rise_time.map_or("–".into(), |t| format!("{t:.2} s")),
+        r.rise_time.map_or("–".into(), |t| format!("{t:.2} s")),
+        m.overshoot_pct
+    ));
+    let pts = |v: &[f64]| -> egui_plot::PlotPoints<'static> {
+        st.t.iter()
+            .zip(v)
+            .map(|(t, y)| [*t, y * scale])
+            .collect::<Vec<_>>()
+            .into()
+    };
+    egui_plot::Plot::new("step-response")
+        .height(180.0)
+        .legend(super::legend())
+        .x_axis_label("t − step start [s]")
+        .y_axis_label(names[st.output].clone())
+        .show(ui, |pu| {
+            pu.line(egui_plot::Line::new("reference", pts(&st.y_ref)));
+            pu.line(egui_plot::Line::new("measured", pts(&st.y)));
+        });
 }
 
 #[cfg(test)]
