@@ -418,3 +418,186 @@ impl PreparedFlight {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::{FaultKind, StatePath};
+    use crate::sim::{Imperfections, ModelKind};
+    use crate::vehicle::{IdentifiedArm, IdentifiedLink, IdentifiedParams};
+
+    fn sim(model: ModelKind) -> LinkChoice {
+        LinkChoice::Sim {
+            model,
+            seed: 1,
+            state: StatePath::Sim,
+            without: Imperfections::default(),
+            physics_rate: None,
+        }
+    }
+
+    fn serial() -> LinkChoice {
+        LinkChoice::Serial {
+            vtol: "/dev/null".into(),
+            vtol_aux: None,
+            arm: "/dev/null".into(),
+            mocap: None,
+            truth: None,
+        }
+    }
+
+    fn named(spec: &str, duration: Option<f64>) -> TaskInput {
+        TaskInput::Named {
+            spec: spec.into(),
+            duration,
+        }
+    }
+
+    /// Identified values 10 % heavier than the file's, the attachment 2 cm below P0.
+    fn heavier(vehicle: &Vehicle) -> UsedIdentified {
+        let params = IdentifiedParams {
+            vehicle: vehicle.name.clone(),
+            source: "sim ideal seed 1".into(),
+            date: "2026-12-25T00:00:00Z".into(),
+            total_mass_kg: 1.1 * vehicle.total_mass(),
+            total_mass_std_kg: 1e-4,
+            condition_number: 1.2,
+            arms: vehicle
+                .arms
+                .iter()
+                .map(|a| IdentifiedArm {
+                    attachment_m: [0.0, 0.02],
+                    attachment_std_m: [1e-4; 2],
+                    links: a
+                        .links
+                        .iter()
+                        .map(|l| IdentifiedLink {
+                            mass_kg: l.mass,
+                            first_moment_kg_m: [0.0, l.mass * 0.1],
+                            first_moment_std_kg_m: [1e-5; 2],
+                        })
+                        .collect(),
+                })
+                .collect(),
+        };
+        let text = params.to_toml().unwrap_or_default();
+        UsedIdentified {
+            params,
+            source: Source {
+                name: "heavier.toml".into(),
+                dir: None,
+                text,
+            },
+        }
+    }
+
+    #[test]
+    fn identified_values_go_to_the_stations_model_and_the_record_not_to_the_plant() {
+        let mut r = FlightRequest::new(
+            named("b", None),
+            FeedForwardMode::Dynamic,
+            sim(ModelKind::Ideal),
+        );
+        let (file, _) = super::super::load_vehicle(None).expect("the paper's vehicle");
+        let used = heavier(&file);
+        r.identified = IdentifiedInput::Given(used.clone());
+        r.record = Some("/tmp/never-written.rec".into());
+        let p = prepare(r).expect("prepared");
+        // The plant is the file's, what the link opens; the loop flies the identified model.
+        assert_eq!(p.plant, file);
+        assert_eq!(p.setup.vehicle, used.params.apply(&file));
+        let heavier_by = p.setup.vehicle.total_mass() / file.total_mass();
+        assert!((heavier_by - 1.1).abs() < 1e-9, "{heavier_by}");
+        // The stability check's plant is the vehicle as built.
+        assert_eq!(p.options.plant_vehicle.as_ref(), Some(&file));
+        let meta = &p.setup.record.as_ref().expect("recorded").1;
+        assert_eq!(
+            meta.identified.as_ref().map(|(n, _)| n.as_str()),
+            Some("heavier.toml")
+        );
+        // The record keeps the vehicle file as written, not the identified one.
+        assert!(meta.vehicle_text.contains("paper"), "{}", meta.vehicle_file);
+        assert_eq!(meta.trajectory, "b");
+    }
+
+    #[test]
+    fn the_link_chooses_the_lag_compensation_unless_the_request_does() {
+        let p = |model, lag| {
+            let mut r = FlightRequest::new(named("b", None), FeedForwardMode::Dynamic, sim(model));
+            r.identified = IdentifiedInput::Off;
+            r.lag_compensation = lag;
+            prepare(r).expect("prepared").options.lag_compensation
+        };
+        use crate::flight::{LagCompensation, LAG_COMPENSATION_DEFAULT};
+        assert_eq!(p(ModelKind::Ideal, None), LagCompensation::NONE);
+        assert_eq!(p(ModelKind::Realistic, None), LAG_COMPENSATION_DEFAULT);
+        assert_eq!(
+            p(ModelKind::Realistic, Some(LagCompensation::NONE)),
+            LagCompensation::NONE
+        );
+    }
+
+    #[test]
+    fn faults_are_parsed_once_kept_as_written_and_a_replays_kill_is_its_schedules() {
+        let mut r = FlightRequest::new(
+            named("c", Some(4.0)),
+            FeedForwardMode::Static,
+            sim(ModelKind::Ideal),
+        );
+        r.identified = IdentifiedInput::Off;
+        r.faults = vec!["kill@9".into(), "state-freeze@2.5".into()];
+        r.record = Some("/tmp/never-written.rec".into());
+        let p = prepare(r.clone()).expect("prepared");
+        assert_eq!(p.setup.task.envelope.duration, 4.0, "--duration applied");
+        assert_eq!(p.options.faults.len(), 2);
+        let meta = &p.setup.record.as_ref().expect("recorded").1;
+        assert_eq!(meta.faults, ["kill@9", "state-freeze@2.5"]);
+        // A replay: the kill is an operator command in the schedule, not a fault to inject.
+        r.run.schedule = vec![(0, crate::flight::OperatorCommand::Fly)];
+        let replay = prepare(r).expect("prepared");
+        assert_eq!(
+            replay
+                .options
+                .faults
+                .iter()
+                .map(|(t, k)| (*t, *k))
+                .collect::<Vec<_>>(),
+            [(2.5, FaultKind::StateFreeze)]
+        );
+        let meta = &replay.setup.record.as_ref().expect("recorded").1;
+        assert_eq!(meta.faults.len(), 2, "the record keeps both as written");
+    }
+
+    #[test]
+    fn bad_inputs_are_refused_naming_what_is_wrong() {
+        let refused = |r: FlightRequest| prepare(r).expect_err("refused").to_string();
+        let base = || {
+            FlightRequest::new(
+                named("b", None),
+                FeedForwardMode::Dynamic,
+                sim(ModelKind::Ideal),
+            )
+        };
+        let mut r = base();
+        r.faults = vec!["stuck-rotor:9@3".into()];
+        let e = refused(r);
+        assert!(e.contains("--fault stuck-rotor:9@3"), "{e}");
+        let mut r = base();
+        r.task = named("no-such-trajectory.toml", None);
+        let e = refused(r);
+        assert!(e.contains("no-such-trajectory.toml"), "{e}");
+        let mut r = base();
+        r.task = named("b", Some(-1.0));
+        let e = refused(r);
+        assert!(e.contains("--duration"), "{e}");
+        // Over serial only what the link can inject.
+        let mut r = FlightRequest::new(named("b", None), FeedForwardMode::Dynamic, serial());
+        r.identified = IdentifiedInput::Off;
+        r.faults = vec!["state-freeze@2".into()];
+        let e = refused(r);
+        assert!(
+            e.contains("over a serial link only kill and loop-panic"),
+            "{e}"
+        );
+    }
+}
