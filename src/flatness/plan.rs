@@ -1,11 +1,14 @@
-//! A whole flight as one flat-output plan: take-off, unfold, the task, hover, fold, land.
+//! A whole flight as one flat-output plan: take-off, unfold, the task, hover, fold, land; or,
+//! for `goto`, take-off, unfold, the transfers to each target, hold, fold, land.
 //!
 //! Every segment but the task is a rest-to-rest transition `y = y_a + (y_b − y_a) s(τ)` with the
 //! degree-9 smoothstep s, so the plan is C⁴ everywhere: take-off and landing get exact
 //! feed-forward too.
 
 use super::jet::JetN;
-use super::trajectory::{smoothstep9, FlatOutputs, Form, Trajectory, SMOOTHSTEP9_PEAK_RATE};
+use super::trajectory::{
+    smoothstep9, Envelope, FlatOutputs, Form, Sinusoid, Trajectory, SMOOTHSTEP9_PEAK_RATE,
+};
 use crate::vehicle::Vehicle;
 use std::fmt;
 
@@ -62,6 +65,8 @@ pub enum SegmentKind {
     Takeoff,
     Unfold,
     Task,
+    /// A rest-to-rest transfer to a target (`goto`, [`super::transfer`]).
+    Transfer,
     Hover,
     Fold,
     Land,
@@ -73,6 +78,7 @@ impl SegmentKind {
             Self::Takeoff => "takeoff",
             Self::Unfold => "unfold",
             Self::Task => "task",
+            Self::Transfer => "transfer",
             Self::Hover => "hover",
             Self::Fold => "fold",
             Self::Land => "land",
@@ -102,23 +108,41 @@ enum Motion {
     Task,
 }
 
+impl Segment {
+    /// The poses a rest-to-rest segment goes from and to; `None` for the task.
+    pub fn endpoints(&self) -> Option<(&Pose, &Pose)> {
+        match &self.motion {
+            Motion::Transition { from, to } => Some((from, to)),
+            Motion::Task => None,
+        }
+    }
+}
+
 /// Why a flight plan cannot be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
     #[error("a flight plan needs the task to start at rest (ramp > 0): a pure sine (ramp = 0) starts moving and cannot be joined to the take-off")]
     TaskStartsMoving,
-    #[error("the ground pose has {got} link angles, the vehicle has {expected} links")]
+    #[error("a pose of the plan has {got} link angles, the vehicle has {expected} links")]
     PoseSize { got: usize, expected: usize },
     #[error("plan parameter `{0}` must be positive and finite")]
     BadParam(&'static str),
+    #[error("a transfer plan needs at least one transfer")]
+    NoTransfer,
+    #[error("transfer {0}'s duration must be positive and finite")]
+    BadTransfer(usize),
 }
 
 /// A sequence of segments covering [0, duration].
+///
+/// A plan built from transfers ([`Plan::transfers`], [`Plan::transfer_only`]) has no task
+/// segment: its [`Plan::task`] is the stationary hold at the last transfer's pose (every
+/// amplitude zero), and its [`Plan::task_start`] the start of the first transfer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
     segments: Vec<Segment>,
     task: Trajectory,
-    /// Start of the task on the plan's clock [s].
+    /// Start of the task (or of the first transfer) on the plan's clock [s].
     task_start: f64,
 }
 
@@ -146,80 +170,94 @@ impl Plan {
         ground: &Pose,
         params: &PlanParams,
     ) -> Result<Self, PlanError> {
-        let n = vehicle.link_count();
-        if ground.q.len() != n {
-            return Err(PlanError::PoseSize {
-                got: ground.q.len(),
-                expected: n,
-            });
-        }
-        for (name, v) in [
-            ("climb_speed", params.climb_speed),
-            ("speed", params.speed),
-            ("arm_rate", params.arm_rate),
-            ("min_segment", params.min_segment),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(PlanError::BadParam(name));
-            }
-        }
-        if !(params.hover.is_finite() && params.hover >= 0.0) {
-            return Err(PlanError::BadParam("hover"));
-        }
+        check_pose(vehicle, ground)?;
+        params.check()?;
         if task.envelope.ramp <= 0.0 {
             return Err(PlanError::TaskStartsMoving);
         }
         let start = task_pose(vehicle, &task, 0.0);
         let end = task_pose(vehicle, &task, task.total());
+        let middle = vec![(SegmentKind::Task, Motion::Task, task.total())];
+        let parts = around(ground, &start, middle, &end, params.hover, params);
+        Ok(Self::assemble(parts, task, SegmentKind::Task))
+    }
 
-        let lifted = Pose {
-            x0: ground.x0,
-            z0: start.z0,
-            q: ground.q.clone(),
-        };
-        let above_ground = Pose {
-            x0: ground.x0,
-            z0: end.z0,
-            q: ground.q.clone(),
-        };
-        let dur = |a: &Pose, b: &Pose| transition_time(a, b, params);
-        let go = |from: &Pose, to: &Pose| Motion::Transition {
-            from: from.clone(),
-            to: to.clone(),
-        };
-        let mut parts = vec![
-            (
-                SegmentKind::Takeoff,
-                go(ground, &lifted),
-                dur(ground, &lifted),
-            ),
-            (
-                SegmentKind::Unfold,
-                go(&lifted, &start),
-                dur(&lifted, &start),
-            ),
-            (SegmentKind::Task, Motion::Task, task.total()),
-        ];
-        if params.hover > 0.0 {
-            parts.push((SegmentKind::Hover, go(&end, &end), params.hover));
+    /// A whole `goto` flight from the `ground` pose: take-off to the altitude of `start`, unfold
+    /// to `start` (a hover pose), then each transfer in turn, rest to rest, to `legs[i].0` in
+    /// `legs[i].1` seconds, hold the last pose for `hold` [s], fold and return above the take-off
+    /// point, land. Take-off, unfold, fold and landing are paced by `params` as in
+    /// [`Plan::flight`]; the transfers keep the durations given (the planner's shortest,
+    /// [`super::transfer`]).
+    pub fn transfers(
+        vehicle: &Vehicle,
+        ground: &Pose,
+        start: &Pose,
+        legs: &[(Pose, f64)],
+        hold: f64,
+        params: &PlanParams,
+    ) -> Result<Self, PlanError> {
+        check_pose(vehicle, ground)?;
+        check_pose(vehicle, start)?;
+        params.check()?;
+        if !(hold.is_finite() && hold >= 0.0) {
+            return Err(PlanError::BadParam("hold"));
         }
-        parts.push((
-            SegmentKind::Fold,
-            go(&end, &above_ground),
-            dur(&end, &above_ground),
-        ));
-        parts.push((
-            SegmentKind::Land,
-            go(&above_ground, ground),
-            dur(&above_ground, ground),
-        ));
+        let Some((end, _)) = legs.last() else {
+            return Err(PlanError::NoTransfer);
+        };
+        for (i, (pose, d)) in legs.iter().enumerate() {
+            check_pose(vehicle, pose)?;
+            if !(d.is_finite() && *d > 0.0) {
+                return Err(PlanError::BadTransfer(i + 1));
+            }
+        }
+        let mut middle = Vec::with_capacity(legs.len());
+        let mut from = start;
+        for (to, d) in legs {
+            middle.push((SegmentKind::Transfer, go(from, to), *d));
+            from = to;
+        }
+        let parts = around(ground, start, middle, end, hold, params);
+        Ok(Self::assemble(
+            parts,
+            hold_task(end, hold),
+            SegmentKind::Transfer,
+        ))
+    }
+
+    /// One rest-to-rest transfer from `from` to `to` in `duration` [s], from t = 0 (what the
+    /// planner checks, and what a preview draws). Before 0 and after the end it holds its poses.
+    ///
+    /// ```
+    /// # use pam_station::flatness::{FlatOutputs, Plan, Pose};
+    /// let a = Pose { x0: 0.0, z0: -1.0, q: vec![0.0, 0.0] };
+    /// let b = Pose { x0: 0.5, z0: -1.0, q: vec![0.0, 0.0] };
+    /// let plan = Plan::transfer_only(&a, &b, 2.0);
+    /// let mut out = FlatOutputs::new(2);
+    /// plan.eval(1.0, &mut out);
+    /// assert!((out.p[0].v() - 0.25).abs() < 1e-12); // half-way at mid-time (smoothstep symmetry)
+    /// ```
+    pub fn transfer_only(from: &Pose, to: &Pose, duration: f64) -> Self {
+        Self::assemble(
+            vec![(SegmentKind::Transfer, go(from, to), duration)],
+            hold_task(to, 0.0),
+            SegmentKind::Transfer,
+        )
+    }
+
+    /// Lays `parts` end to end from t = 0; the task starts at the first part of `first`.
+    fn assemble(
+        parts: Vec<(SegmentKind, Motion, f64)>,
+        task: Trajectory,
+        first: SegmentKind,
+    ) -> Self {
         let mut t = 0.0;
-        let mut task_start = 0.0;
+        let mut task_start = None;
         let segments = parts
             .into_iter()
             .map(|(kind, motion, duration)| {
-                if kind == SegmentKind::Task {
-                    task_start = t;
+                if kind == first && task_start.is_none() {
+                    task_start = Some(t);
                 }
                 let seg = Segment {
                     kind,
@@ -231,11 +269,11 @@ impl Plan {
                 seg
             })
             .collect();
-        Ok(Self {
+        Self {
             segments,
             task,
-            task_start,
-        })
+            task_start: task_start.unwrap_or(0.0),
+        }
     }
 
     /// Total length [s].
@@ -290,6 +328,62 @@ impl Plan {
     }
 }
 
+/// A rest-to-rest transition from `from` to `to`.
+fn go(from: &Pose, to: &Pose) -> Motion {
+    Motion::Transition {
+        from: from.clone(),
+        to: to.clone(),
+    }
+}
+
+/// The segments of a flight around its `middle` (the task, or the transfers): take-off from
+/// `ground` to the altitude of `start`, unfold to `start`, the middle, hover `hover` [s] at
+/// `end`, fold and return above the take-off point, land. The transitions are paced by
+/// `params`.
+fn around(
+    ground: &Pose,
+    start: &Pose,
+    middle: Vec<(SegmentKind, Motion, f64)>,
+    end: &Pose,
+    hover: f64,
+    params: &PlanParams,
+) -> Vec<(SegmentKind, Motion, f64)> {
+    let lifted = Pose {
+        x0: ground.x0,
+        z0: start.z0,
+        q: ground.q.clone(),
+    };
+    let above_ground = Pose {
+        x0: ground.x0,
+        z0: end.z0,
+        q: ground.q.clone(),
+    };
+    let dur = |a: &Pose, b: &Pose| transition_time(a, b, params);
+    let mut parts = vec![
+        (
+            SegmentKind::Takeoff,
+            go(ground, &lifted),
+            dur(ground, &lifted),
+        ),
+        (SegmentKind::Unfold, go(&lifted, start), dur(&lifted, start)),
+    ];
+    parts.extend(middle);
+    if hover > 0.0 {
+        parts.push((SegmentKind::Hover, go(end, end), hover));
+    }
+    parts.push((
+        SegmentKind::Fold,
+        go(end, &above_ground),
+        dur(end, &above_ground),
+    ));
+    parts.push((
+        SegmentKind::Land,
+        go(&above_ground, ground),
+        dur(&above_ground, ground),
+    ));
+    parts
+}
+
 /// A rest-to-rest transition's flat outputs at plan time `t`, as jets of any order.
 fn transition<const N: usize>(
     seg: &Segment,
@@ -307,6 +401,60 @@ fn transition<const N: usize>(
     *p = [lerp(from.x0, to.x0), lerp(from.z0, to.z0)];
     for (o, (a, b)) in q.iter_mut().zip(from.q.iter().zip(&to.q)) {
         *o = lerp(*a, *b);
+    }
+}
+
+impl PlanParams {
+    /// Every pace positive and finite, the hover not negative.
+    fn check(&self) -> Result<(), PlanError> {
+        for (name, v) in [
+            ("climb_speed", self.climb_speed),
+            ("speed", self.speed),
+            ("arm_rate", self.arm_rate),
+            ("min_segment", self.min_segment),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(PlanError::BadParam(name));
+            }
+        }
+        if !(self.hover.is_finite() && self.hover >= 0.0) {
+            return Err(PlanError::BadParam("hover"));
+        }
+        Ok(())
+    }
+}
+
+/// A pose with one angle per link of `vehicle`.
+fn check_pose(vehicle: &Vehicle, pose: &Pose) -> Result<(), PlanError> {
+    let n = vehicle.link_count();
+    if pose.q.len() != n {
+        return Err(PlanError::PoseSize {
+            got: pose.q.len(),
+            expected: n,
+        });
+    }
+    Ok(())
+}
+
+/// The stationary "task" of a plan without one: `pose` held for `duration` [s], every
+/// amplitude zero.
+fn hold_task(pose: &Pose, duration: f64) -> Trajectory {
+    let still = |offset: f64| Sinusoid {
+        offset,
+        amplitude: 0.0,
+        omega: 0.0,
+        phase: 0.0,
+    };
+    Trajectory {
+        name: "hold".into(),
+        form: Form::Base,
+        envelope: Envelope {
+            ramp: 0.0,
+            duration,
+        },
+        x: still(pose.x0),
+        z: still(pose.z0),
+        q: pose.q.iter().map(|q| still(*q)).collect(),
     }
 }
 
