@@ -5,13 +5,15 @@
 //! - [`trajectory`]: sinusoidal flat outputs with the C⁴ envelope (CONVENTIONS §3);
 //! - [`plan`]: a whole flight as one C⁴ flat-output plan;
 //! - [`nominal`]: eq. (9)–(17) and the three feed-forward modes;
-//! - [`feasibility`]: the nominal against the vehicle's limits.
+//! - [`feasibility`]: the nominal against the vehicle's limits;
+//! - [`transfer`]: rest-to-rest transfers to a target in the shortest feasible time (`goto`).
 
 pub mod feasibility;
 mod jet;
 pub mod nominal;
 pub mod plan;
 pub mod trajectory;
+pub mod transfer;
 
 pub use feasibility::{Check, Feasibility, FeasibilityReport, Limit};
 pub use jet::{Jet, Jet2, JetN, HIGH_ORDER};
