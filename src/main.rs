@@ -61,6 +61,17 @@ enum Command {
     /// Reports the end-effector tracking error over the steady oscillation (ground truth), the
     /// loop's statistics and any failsafe. Exit code 4 when the flight ended in a failsafe.
     Fly(cli::fly::FlyArgs),
+    /// Plan the transfer to a target, as the window's click to fly will: the end effector
+    /// (`--ee X,Z`) or P0 (`--base X,Z`) to a point of the world x–z plane (NED), or a queue of
+    /// `--waypoints`, each rest to rest (C⁴: derivatives 1–4 zero at both ends) in the shortest
+    /// duration for which every limit of the feasibility check, the site's geofence and the
+    /// ground clearance (0.05 m, every point of the vehicle) hold. Prints each one's duration and binding limit, and the whole
+    /// flight (take-off, unfold, the transfers, hold 2 s, fold, land). It plans only.
+    ///
+    /// Exit 2 when a target is refused: the message names the split and the binding constraint
+    /// (out of reach, a joint limit, the site's geofence, the ground, or a limit no duration
+    /// satisfies), and for a waypoint file the file and the waypoint's field.
+    Goto(cli::goto::GotoArgs),
     /// The paper's Table II in simulation: trajectories (a), (b), (c) × the three feed-forward
     /// modes, 30 s of oscillation each with a 3 s ramp; the realistic model averages seeds 1–5.
     Compare(cli::fly::CompareArgs),
@@ -137,6 +148,7 @@ fn main() {
         Some(Command::Nominal(args)) => cli::nominal::run(args),
         Some(Command::Sim(args)) => cli::sim::run(args),
         Some(Command::Fly(args)) => cli::fly::run_fly(args).map(exit_with),
+        Some(Command::Goto(args)) => cli::goto::run(args),
         Some(Command::Compare(args)) => cli::fly::run_compare(args).map(exit_with),
         Some(Command::Sweep(args)) => cli::sweep::run(args),
         Some(Command::Plot(args)) => cli::plot::run(args),

@@ -38,6 +38,7 @@ fn help_lists_the_gui_and_every_command() {
         "gui",
         "nominal",
         "fly",
+        "goto",
         "compare",
         "hil",
         "inspect",
@@ -1022,4 +1023,158 @@ fn plot_draws_each_kind_and_names_a_missing_series() {
         ]),
         &["--out", ".svg or .png"],
     );
+}
+
+/// `goto --json`: one object with the contract's keys, whose duration is the library's and
+/// whose binding limit is named; an array for a waypoint file, in order (issue 30).
+#[test]
+fn goto_json_has_the_target_split_duration_and_binding_limit() {
+    use pam_station::flatness::transfer::{self, Split, Target};
+    let o = run(&["goto", "--ee", "0.3,-0.7", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let keys: Vec<&String> = j.as_object().unwrap().keys().collect();
+    assert_eq!(keys.len(), 4, "{j}");
+    assert_eq!(j["target"]["ee"], serde_json::json!([0.3, -0.7]));
+    assert_eq!(j["split"], "both");
+    let site =
+        pam_station::vehicle::Site::from_toml(include_str!("../assets/sites/lab.toml")).unwrap();
+    let v = paper();
+    let start = transfer::hover_pose(&v, [0.0, -1.0]);
+    let t = transfer::plan_transfer(
+        &v,
+        &site,
+        &start,
+        Target::EndEffector([0.3, -0.7]),
+        Split::Both,
+        &Default::default(),
+    )
+    .unwrap();
+    assert_eq!(j["duration_s"].as_f64(), Some(t.duration));
+    assert_eq!(j["binding_limit"]["kind"], t.binding.kind());
+    assert_eq!(j["binding_limit"]["subject"], t.binding.subject());
+    assert!(j["binding_limit"]["text"]
+        .as_str()
+        .unwrap()
+        .contains(" at its "));
+
+    let wp = scratch(
+        "goto.toml",
+        "[[waypoint]]\nee = [0.3, -0.7]\nsplit = \"arm\"\n\n[[waypoint]]\nbase = [0.5, -1.2]\n",
+    );
+    let o = run(&["goto", "--waypoints", wp.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = j.as_array().expect("an array for a waypoint file");
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["split"], "arm");
+    assert_eq!(rows[1]["target"]["base"], serde_json::json!([0.5, -1.2]));
+    assert_eq!(rows[1]["split"], "base");
+    for r in rows {
+        assert!(r["duration_s"].as_f64().unwrap() > 0.0, "{r}");
+    }
+}
+
+/// `goto` in words: the duration with its unit, the binding limit, the whole flight.
+#[test]
+fn goto_prints_the_duration_and_binding_limit_in_words() {
+    let o = run(&["goto", "--ee", "0.3,-0.7", "--split", "arm"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        s.contains("split arm: ") && s.contains(" s, bound by "),
+        "{s}"
+    );
+    assert!(s.contains("P0 holds"), "{s}");
+    assert!(
+        s.contains("flight: take-off, unfold, 1 transfer, hold 2.0 s, fold, land"),
+        "{s}"
+    );
+    let o = run(&["goto", "--help"]);
+    let h = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        h.contains("(0.1 m)²") && h.contains("(1 rad)²"),
+        "the cost is stated: {h}"
+    );
+}
+
+/// A refused target exits 2 with one line naming the split and the binding constraint.
+#[test]
+fn goto_refusals_name_the_split_and_the_constraint() {
+    assert_bad_input(
+        &run(&["goto", "--ee", "0.3,0.1"]),
+        &["split `both`", "the ground", "below the ground"],
+    );
+    assert_bad_input(
+        &run(&["goto", "--ee", "0.5,-0.5", "--split", "arm"]),
+        &["split `arm`", "out of reach"],
+    );
+    assert_bad_input(
+        &run(&["goto", "--ee", "0,-0.9", "--split", "arm"]),
+        &["split `arm`", "a joint limit", "joint 1_2"],
+    );
+    assert_bad_input(
+        &run(&["goto", "--base", "3.5,-1"]),
+        &["split `base`", "geofence", "P0 (x)"],
+    );
+    let site = scratch(
+        "small-site.toml",
+        "name = \"small\"\ngeofence_min = [-0.2, -1.0, -3.0]\ngeofence_max = [0.2, 1.0, 0.1]\n",
+    );
+    assert_bad_input(
+        &run(&["goto", "--ee", "0.9,-0.9", "--site", site.to_str().unwrap()]),
+        &["split `both`", "geofence"],
+    );
+}
+
+/// Bad flags and waypoint files exit 2 with one line naming the flag, or the file and field;
+/// nothing panics.
+#[test]
+fn goto_bad_input_names_the_flag_or_the_file_and_field() {
+    for (args, needles) in [
+        (vec!["goto", "--ee", "abc"], vec!["--ee", "X,Z"]),
+        (vec!["goto", "--ee", "0.3,nan"], vec!["--ee"]),
+        (vec!["goto", "--ee", "1,2,3"], vec!["--ee"]),
+        (
+            vec!["goto", "--base", "0,-1", "--split", "arm"],
+            vec!["--split", "end-effector"],
+        ),
+        (vec!["goto"], vec!["--ee", "--base", "--waypoints"]),
+        (
+            vec!["goto", "--waypoints", "/nonexistent/w.toml"],
+            vec!["/nonexistent/w.toml"],
+        ),
+    ] {
+        let o = run(&args);
+        assert_bad_input(&o, &needles);
+        assert!(!stderr(&o).contains("panicked"));
+    }
+    for (name, text, field) in [
+        ("empty.toml", "", "waypoint"),
+        (
+            "none.toml",
+            "[[waypoint]]\nsplit = \"arm\"\n",
+            "waypoint[0]",
+        ),
+        (
+            "split.toml",
+            "[[waypoint]]\nee = [0.3, -0.7]\n[[waypoint]]\nee = [0.2, -0.7]\nsplit = \"elbow\"\n",
+            "waypoint[1].split",
+        ),
+        ("short.toml", "[[waypoint]]\nee = [0.3]\n", "waypoint[0].ee"),
+        (
+            "typo.toml",
+            "[[waypoint]]\nee = [0.3, -0.7]\nspeed = 1.0\n",
+            "waypoint[0]",
+        ),
+        (
+            "refused.toml",
+            "[[waypoint]]\nee = [0.3, -0.7]\n[[waypoint]]\nee = [0.3, 0.2]\n",
+            "waypoint[1]",
+        ),
+    ] {
+        let p = scratch(name, text);
+        let o = run(&["goto", "--waypoints", p.to_str().unwrap()]);
+        assert_bad_input(&o, &[name, field]);
+    }
 }

@@ -2,6 +2,7 @@
 //! (CONVENTIONS §4: 0 success, 1 runtime failure, 2 bad input).
 
 pub mod fly;
+pub mod goto;
 pub mod hil;
 pub mod identify;
 pub mod inspect;

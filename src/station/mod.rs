@@ -14,7 +14,9 @@
 //! - [`sweep`]: parameter studies over seeds, imperfection sizes, gains and the task;
 //! - [`calibration`]: the joint calibration's maths;
 //! - [`identify`]: the identification flight that identifies the mass properties, and the
-//!   identified-parameters file a flight applies.
+//!   identified-parameters file a flight applies;
+//! - [`goto`]: click to fly's targets and waypoint files, planned into transfers and one
+//!   whole flight (nothing flies).
 //!
 //! Below it: `flight` (the loop), `link` (the seam to the vehicle), `telemetry`, and the pure
 //! maths (`vehicle`, `flatness`, `control`, `sim`, `estimation`). `docs/architecture.md` draws
@@ -28,6 +30,7 @@ mod error;
 pub mod faults;
 pub mod figures;
 pub mod flights;
+pub mod goto;
 pub mod identify;
 pub mod readiness;
 pub mod replay;

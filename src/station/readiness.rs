@@ -7,6 +7,32 @@ use crate::flight::FlightConfig;
 use crate::link::{BaseState, LinkMeasurement, Plant};
 use crate::vehicle::Vehicle;
 
+/// Sweeps `plan`'s dynamic nominal at `rate` [Hz] through the feasibility check, and finds
+/// the first plan time [s] at which P0 leaves `site`'s geofence, if it does: what the arming
+/// checks ask of a whole flight.
+pub fn check_in_site(
+    vehicle: &Vehicle,
+    plan: &Plan,
+    site: &crate::vehicle::Site,
+    rate: f64,
+) -> Result<(crate::flatness::FeasibilityReport, Option<f64>), crate::flatness::FlatnessError> {
+    let mut ws = Workspace::new(vehicle);
+    let mut outside = None;
+    let feasibility = sweep(
+        vehicle,
+        plan,
+        FeedForwardMode::Dynamic,
+        rate,
+        &mut ws,
+        |n, _| {
+            if outside.is_none() && !site.contains([n.p0[0], 0.0, n.p0[1]]) {
+                outside = Some(n.t);
+            }
+        },
+    )?;
+    Ok((feasibility, outside))
+}
+
 /// Whether a vehicle may arm for a flight of `setup`'s task, and the plan it would fly.
 pub struct Readiness {
     /// The whole flight, anchored at the measured ground pose.
@@ -83,21 +109,9 @@ pub fn readiness_cached<P: Plant>(
                 StationError::BadInput(format!("trajectory `{}`: {e}", setup.task.name))
             })?;
         // Arming checks: the whole plan must be feasible and stay inside the geofence.
-        let mut ws = Workspace::new(v);
-        let mut outside = None;
-        let feasibility = sweep(
-            v,
-            &plan,
-            FeedForwardMode::Dynamic,
-            100.0,
-            &mut ws,
-            |n, _| {
-                if outside.is_none() && !setup.site.contains([n.p0[0], 0.0, n.p0[1]]) {
-                    outside = Some(n.t);
-                }
-            },
-        )
-        .map_err(|e| StationError::BadInput(format!("trajectory `{}`: {e}", setup.task.name)))?;
+        let (feasibility, outside) = check_in_site(v, &plan, &setup.site, 100.0).map_err(|e| {
+            StationError::BadInput(format!("trajectory `{}`: {e}", setup.task.name))
+        })?;
         *cache = Some(PlanChecks {
             vehicle: v.clone(),
             task: setup.task.clone(),
