@@ -241,12 +241,13 @@ impl GotoRow {
 /// One transfer in words, with units: "end-effector target (0.300, -0.700) m, split both:
 /// 0.585 s, bound by motor 1_2 speed at its ±5.80 rad/s limit (…)".
 pub fn describe(t: &Transfer) -> String {
+    let why = match &t.binding {
+        transfer::Binding::Shortest(_) => "the planner's shortest transfer: no limit binds".into(),
+        b => format!("bound by {}", b.plain()),
+    };
     format!(
-        "{}, split {}: {:.3} s, bound by {}",
-        t.target,
-        t.split,
-        t.duration,
-        t.binding.plain()
+        "{}, split {}: {:.3} s, {why}",
+        t.target, t.split, t.duration
     )
 }
 
