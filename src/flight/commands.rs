@@ -1,6 +1,10 @@
 //! The operator's commands to a flight, and the check of a step test before it is sent.
 
-use super::*;
+use super::failsafe::FailsafeReason;
+use super::phases::Phase;
+use super::{stop, Flight};
+use crate::flatness::{FeedForwardMode, SegmentKind, Workspace};
+use crate::vehicle::{Gains, Vehicle};
 
 /// Commands from the operator to the loop.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,7 +1,9 @@
 //! What a flight is configured with: rates, limits, the geofence, the links' status for the
 //! arming checks.
 
-use super::*;
+use crate::flatness::FeedForwardMode;
+use nalgebra::Vector3;
+use std::fmt;
 
 /// Loop and safety settings. Defaults are CONVENTIONS §2 and the failsafe table of
 /// `docs/safety.md`.

@@ -676,7 +676,7 @@ impl Detector {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use super::{Actuator, Channel, Detector, Finding, Limit, FLOOR};
 
     /// Feeds `f(t)` as the pitch error at 500 Hz for `seconds`; the first finding's time.
     fn first_alarm(seconds: f64, f: impl Fn(f64) -> f64) -> Option<(f64, Finding)> {

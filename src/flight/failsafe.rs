@@ -1,6 +1,9 @@
 //! Failsafes: why one fired, when, and firing it.
 
-use super::*;
+use super::config::{FlightConfig, LinkStatus};
+use super::phases::Phase;
+use super::Flight;
+use crate::flatness::SegmentKind;
 use crate::link::{VtolAlarm, WatchedStream};
 
 /// Why a failsafe fired.

@@ -6,7 +6,9 @@
 //! after a landing). So torque joints hold the pose latched when the phase began, by eq. (7)
 //! with the gravity torques of that pose as τ^d (eq. 14 with all derivatives zero).
 
-use super::*;
+use super::Flight;
+use crate::link::ActuatorCommand;
+use crate::vehicle::{ActuatorKind, MAX_LINKS};
 
 impl Flight {
     /// The joint references of a hold: the pose latched at the phase's first hold tick, at

@@ -25,18 +25,15 @@ pub use config::{
 };
 pub use divergence::{Alarm, AlarmAction};
 pub use failsafe::{FailsafeEvent, FailsafeReason};
-use failsafe::{Watch, MONITORS};
 pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
 
-use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer, Saturation};
+use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer};
 use crate::estimation::thrust::{ThrustEstimator, ThrustEstimatorConfig};
-use crate::flatness::{joint_references, FeedForwardMode, Nominal, Plan, SegmentKind, Workspace};
-use crate::link::{ActuatorCommand, BaseState, LinkMeasurement};
-use crate::vehicle::{ActuatorKind, Gains, Vehicle, GRAVITY};
-use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
+use crate::flatness::{Nominal, Plan, SegmentKind, Workspace};
+use crate::vehicle::{Gains, Vehicle};
+use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
 use nalgebra::Vector3;
-use std::fmt;
 
 /// The flight: constant vehicle and plan, preallocated workspaces.
 pub struct Flight {

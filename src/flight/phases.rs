@@ -1,7 +1,9 @@
 //! The flight's phases along the plan, and moving between them (the plan, the stop
 //! transition).
 
-use super::*;
+use super::{stop, Flight};
+use crate::flatness::{FeedForwardMode, SegmentKind};
+use std::fmt;
 
 /// Where the flight is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

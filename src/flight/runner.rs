@@ -598,12 +598,16 @@ fn accumulate(
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use super::{run, Clock, RunReport, RunSpec};
     use crate::flatness::{Plan, PlanParams, Pose, Trajectory};
+    use crate::flight::{Flight, Phase, Sample};
     use crate::link::sim::SimLink;
+    use crate::link::{ActuatorCommand, BaseState, LinkMeasurement, Plant};
     use crate::link::{GroundTruth, Link, LinkHealth, StateSource};
     use crate::sim::{ModelKind, Sim, SimConfig};
     use crate::vehicle::{Gains, Vehicle};
+    use crossbeam_channel::Sender;
+    use std::sync::atomic::AtomicBool;
 
     /// A simulated vehicle that behaves as a real rig in one way or two: it has no ground truth
     /// to give (`truth: false`), and it reports its board as a tk3 link does (`board: true`):

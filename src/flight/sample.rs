@@ -1,6 +1,13 @@
 //! The fixed-size telemetry sample each tick fills.
 
-use super::*;
+use super::divergence::Alarm;
+use super::failsafe::FailsafeEvent;
+use super::phases::Phase;
+use super::Flight;
+use crate::control::Saturation;
+use crate::flatness::FeedForwardMode;
+use crate::link::ActuatorCommand;
+use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 
 /// One tick's telemetry: fixed size, no heap.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -104,7 +104,7 @@ impl Running {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use super::{Histogram, Running};
 
     #[test]
     fn quantiles_and_moments() {

@@ -173,8 +173,8 @@ impl Transition {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
-    use crate::flatness::{Envelope, Sinusoid};
+    use super::Transition;
+    use crate::flatness::{Envelope, FlatOutputs, Form, Sinusoid, Trajectory};
 
     #[test]
     fn matches_the_start_to_fourth_order_and_ends_at_rest() {

@@ -1,8 +1,14 @@
-use super::*;
-use crate::flatness::{Plan, PlanParams, Pose, Trajectory};
+use super::divergence;
+use super::{
+    CommandEcho, FailsafeReason, Flight, FlightConfig, Geofence, LagCompensation, LinkStatus,
+    OperatorCommand, Phase, Sample,
+};
+use crate::flatness::{FeedForwardMode, Plan, PlanParams, Pose, SegmentKind, Trajectory};
 use crate::link::sim::SimLink;
-use crate::link::{Link, StateSource};
+use crate::link::{ActuatorCommand, BaseState, Link, LinkMeasurement, StateSource};
 use crate::sim::{ModelKind, Sim, SimConfig};
+use crate::vehicle::{Gains, Vehicle};
+use nalgebra::Vector3;
 
 const PAPER: &str = include_str!("../../assets/vehicles/paper-2dof.toml");
 const GAINS: &str = include_str!("../../assets/gains/paper.toml");

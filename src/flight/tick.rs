@@ -1,7 +1,17 @@
 //! One control tick at the VTOL rate: phase logic, failsafes, the nominal, the controller and
 //! the mixer.
 
-use super::*;
+use super::config::LinkStatus;
+use super::divergence::{self, Alarm};
+use super::failsafe::{FailsafeReason, Watch, MONITORS};
+use super::phases::Phase;
+use super::sample::Sample;
+use super::{Flight, LeadMemory};
+use crate::control::Saturation;
+use crate::flatness::{joint_references, Nominal, SegmentKind};
+use crate::link::{ActuatorCommand, BaseState, LinkMeasurement};
+use crate::vehicle::{ActuatorKind, GRAVITY, MAX_LINKS, MAX_ROTORS};
+use nalgebra::Vector3;
 
 /// Descent rate after the plan's end until touchdown [m/s].
 const LANDING_SETTLE_RATE: f64 = 0.1;
