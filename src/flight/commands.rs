@@ -208,10 +208,7 @@ pub fn check_step(
 impl Flight {
     /// An operator command, between ticks.
     pub fn command(&mut self, cmd: OperatorCommand, t: f64) {
-        if let Some(e) = CommandEcho::of(&cmd) {
-            self.last_command = Some(e);
-            self.commands = self.commands.wrapping_add(1);
-        }
+        self.counters.received(&cmd);
         match cmd {
             OperatorCommand::Fly | OperatorCommand::Arm => {
                 if self.phase == Phase::Disarmed {

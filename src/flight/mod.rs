@@ -8,6 +8,7 @@
 pub mod arming;
 mod commands;
 mod config;
+mod counters;
 pub mod divergence;
 mod failsafe;
 mod hold;
@@ -27,6 +28,8 @@ pub use divergence::{Alarm, AlarmAction};
 pub use failsafe::{FailsafeEvent, FailsafeReason};
 pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
+
+use counters::Counters;
 
 use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer};
 use crate::estimation::thrust::{ThrustEstimator, ThrustEstimatorConfig};
@@ -66,9 +69,6 @@ pub struct Flight {
     failsafe: Option<FailsafeEvent>,
     /// Emergency landing start (x, z) [m].
     descent_from: [f64; 2],
-    tick: u64,
-    arm_every: u64,
-    last_t: f64,
     /// The last nominal, for telemetry.
     nominal: Option<Nominal>,
     idle_speed: f64,
@@ -90,16 +90,10 @@ pub struct Flight {
     unproven_since: Option<f64>,
     /// The operator changed the gains since arming.
     gains_changed: bool,
-    /// The last operator command received (the gains and mode aside), and how many so far.
-    last_command: Option<CommandEcho>,
-    commands: u32,
     /// The online thrust estimate (`estimation::thrust`) and whether it corrects the thrust
     /// feed-forward now (`FlightConfig::thrust_estimator`).
     thrust: ThrustEstimator,
     thrust_on: bool,
-    /// Fill the tick's telemetry sample (default); off when nobody reads it (a headless
-    /// flight: `RunSpec::unread`). Nothing the loop decides reads the sample.
-    sampling: bool,
     /// The state the controller closes the loop on: the measured state, predicted forward over
     /// its age with the latency compensation (`FlightConfig::lag_compensation`).
     predicted: ControlState,
@@ -110,6 +104,8 @@ pub struct Flight {
     mixed: bool,
     /// Stamp of the newest arm measurement [s].
     last_arm: f64,
+    /// The ticks, the operator commands received, and whether the sample is filled.
+    counters: Counters,
 }
 
 /// The feed-forward of the last tracking tick, for the rotor lead's derivative.
@@ -171,9 +167,6 @@ impl Flight {
             touchdown: None,
             failsafe: None,
             descent_from: [0.0; 2],
-            tick: 0,
-            arm_every: ratio.round() as u64,
-            last_t: 0.0,
             nominal: None,
             idle_speed,
             last_state: f64::NEG_INFINITY,
@@ -186,15 +179,13 @@ impl Flight {
             calm_known: false,
             unproven_since: None,
             gains_changed: false,
-            last_command: None,
-            commands: 0,
             thrust: ThrustEstimator::new(vehicle.total_mass(), ThrustEstimatorConfig::default()),
             thrust_on: config.thrust_estimator,
-            sampling: true,
             predicted: ControlState::at_rest(n),
             lead: None,
             mixed: false,
             last_arm: f64::NEG_INFINITY,
+            counters: Counters::new(ratio.round() as u64),
             vehicle,
             plan,
             config,
@@ -227,7 +218,7 @@ impl Flight {
     /// Whether [`Flight::tick`] fills its telemetry sample (default true). Off, the sample is
     /// left as it was; every command, failsafe and estimate is the same either way.
     pub fn set_sampling(&mut self, on: bool) {
-        self.sampling = on;
+        self.counters.set_sampling(on);
     }
     /// Plan time [s] (where along the flight plan the reference is).
     /// The state the controller flies on (the estimate, or the simulator's measured state).

@@ -192,7 +192,7 @@ impl Flight {
         let n = self.vehicle.link_count();
         let r = self.vehicle.rotors.count();
         s.t = t;
-        s.tick = self.tick - 1;
+        self.counters.fill(s);
         s.phase = self.phase;
         s.mode = self.config.mode;
         s.plan_t = plan_t;
@@ -232,8 +232,6 @@ impl Flight {
         s.failsafe = self.failsafe;
         s.alarm = self.alarms.last();
         s.alarms = self.alarms.raised;
-        s.command = self.last_command;
-        s.commands = self.commands;
         s.thrust_mass = self.thrust.mass();
         s.thrust_mass_std = self.thrust.mass_std();
         s.thrust_correction = self.thrust.correction();

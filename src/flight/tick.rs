@@ -39,10 +39,7 @@ impl Flight {
         cmd: &mut ActuatorCommand,
         sample: &mut Sample,
     ) {
-        let dt = (t - self.last_t).max(0.0);
-        self.last_t = t;
-        let arm_due = self.tick.is_multiple_of(self.arm_every);
-        self.tick += 1;
+        let (dt, arm_due) = self.counters.start_tick(t);
         let m = self.take_measurements(t, link, base, sample);
         // Safety decides; the controller only computes.
         self.watch_safety(t, &m, links);
@@ -56,7 +53,7 @@ impl Flight {
 
         let (saturation, plan_t, controlled) = self.command_phase(t, dt, arm_due, cmd);
         self.watch_divergence(t, dt, m.pitch, controlled && cmd.armed, arm_due, cmd);
-        if self.sampling {
+        if self.counters.sampling() {
             self.fill_sample(t, plan_t, m.roll, m.pitch, saturation, cmd, sample);
         }
     }
