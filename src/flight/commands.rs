@@ -292,7 +292,7 @@ impl Flight {
                 }
             }
             OperatorCommand::Kill => self.fire(FailsafeReason::Kill, t),
-            OperatorCommand::ThrustEstimator(on) => self.thrust_on = on,
+            OperatorCommand::ThrustEstimator(on) => self.intake.set_thrust_on(on),
             OperatorCommand::Gains(g) => {
                 // New gains are unproven until they fly calm (the divergence alarm's revert).
                 self.controller.set_gains(*g);

@@ -207,7 +207,7 @@ impl Flight {
             }
         };
         if next == Phase::EmergencyLand {
-            self.descent_from = [self.state.p0.x, self.state.p0.z];
+            self.descent_from = [self.intake.state().p0.x, self.intake.state().p0.z];
         }
         self.enter(next, t);
     }

@@ -15,14 +15,14 @@ impl Flight {
     /// rest, with the gravity torques of that pose at the measured base pitch. Allocation-free.
     pub(super) fn hold_references(&mut self) {
         if !self.hold_latched {
-            self.hold_theta.copy_from_slice(&self.state.theta);
+            self.hold_theta.copy_from_slice(&self.intake.state().theta);
             self.hold_latched = true;
         }
         self.joints.theta_d.copy_from_slice(&self.hold_theta);
         self.joints.dtheta_d.iter_mut().for_each(|v| *v = 0.0);
         self.joints.velocity_lead.iter_mut().for_each(|v| *v = 0.0);
         let n = self.hold_theta.len().min(MAX_LINKS);
-        let pitch = nalgebra::Rotation3::from_matrix_unchecked(self.state.r0)
+        let pitch = nalgebra::Rotation3::from_matrix_unchecked(self.intake.state().r0)
             .euler_angles()
             .1;
         let mut q = [0.0; MAX_LINKS];
@@ -52,7 +52,7 @@ impl Flight {
         crate::control::joint_commands(
             &self.vehicle,
             self.controller.gains(),
-            &self.predicted,
+            self.intake.predicted(),
             &self.joints,
             &mut self.out.joint,
             &mut self.out.motor,

@@ -12,6 +12,7 @@ mod counters;
 pub mod divergence;
 mod failsafe;
 mod hold;
+mod intake;
 mod phases;
 pub mod runner;
 mod sample;
@@ -30,9 +31,10 @@ pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
 
 use counters::Counters;
+use intake::Intake;
 
 use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer};
-use crate::estimation::thrust::{ThrustEstimator, ThrustEstimatorConfig};
+use crate::estimation::thrust::ThrustEstimator;
 use crate::flatness::{Nominal, Plan, SegmentKind, Workspace};
 use crate::vehicle::{Gains, Vehicle};
 use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
@@ -47,7 +49,6 @@ pub struct Flight {
     controller: Controller,
     mixer: Mixer,
     out: ControlOutput,
-    state: ControlState,
     joints: JointReference,
     thrusts: Vec<f64>,
     speeds: Vec<f64>,
@@ -72,8 +73,6 @@ pub struct Flight {
     /// The last nominal, for telemetry.
     nominal: Option<Nominal>,
     idle_speed: f64,
-    /// Stamp of the last base state received [s].
-    last_state: f64,
     /// The relative joint angles the arm holds outside the plan [rad] (hold.rs), latched at
     /// the first hold tick of each phase.
     hold_theta: Vec<f64>,
@@ -90,20 +89,13 @@ pub struct Flight {
     unproven_since: Option<f64>,
     /// The operator changed the gains since arming.
     gains_changed: bool,
-    /// The online thrust estimate (`estimation::thrust`) and whether it corrects the thrust
-    /// feed-forward now (`FlightConfig::thrust_estimator`).
-    thrust: ThrustEstimator,
-    thrust_on: bool,
-    /// The state the controller closes the loop on: the measured state, predicted forward over
-    /// its age with the latency compensation (`FlightConfig::lag_compensation`).
-    predicted: ControlState,
     /// The rotor lead's memory: the last tick's feed-forward, on its reference clock.
     lead: Option<LeadMemory>,
     /// The last tick's rotor commands came from the mixer (`thrusts` is what was asked), not
     /// from equal idle speeds or nothing: the latency prediction's thrust.
     mixed: bool,
-    /// Stamp of the newest arm measurement [s].
-    last_arm: f64,
+    /// The measured state, its staleness, its latency prediction and the thrust estimate.
+    intake: Intake,
     /// The ticks, the operator commands received, and whether the sample is filled.
     counters: Counters,
 }
@@ -148,7 +140,6 @@ impl Flight {
             controller: Controller::new(&vehicle, gains.clone()),
             mixer: Mixer::new(&vehicle),
             out: ControlOutput::new(&vehicle),
-            state: ControlState::at_rest(n),
             joints: JointReference::new(n),
             thrusts: vec![0.0; r],
             speeds: vec![0.0; r],
@@ -169,7 +160,6 @@ impl Flight {
             descent_from: [0.0; 2],
             nominal: None,
             idle_speed,
-            last_state: f64::NEG_INFINITY,
             hold_theta: vec![0.0; n],
             hold_latched: false,
             divergence: divergence::Detector::new(),
@@ -179,12 +169,9 @@ impl Flight {
             calm_known: false,
             unproven_since: None,
             gains_changed: false,
-            thrust: ThrustEstimator::new(vehicle.total_mass(), ThrustEstimatorConfig::default()),
-            thrust_on: config.thrust_estimator,
-            predicted: ControlState::at_rest(n),
             lead: None,
             mixed: false,
-            last_arm: f64::NEG_INFINITY,
+            intake: Intake::new(&vehicle, config.thrust_estimator),
             counters: Counters::new(ratio.round() as u64),
             vehicle,
             plan,
@@ -223,7 +210,7 @@ impl Flight {
     /// Plan time [s] (where along the flight plan the reference is).
     /// The state the controller flies on (the estimate, or the simulator's measured state).
     pub fn state(&self) -> &ControlState {
-        &self.state
+        self.intake.state()
     }
 
     pub fn plan_time(&self) -> f64 {
@@ -231,7 +218,7 @@ impl Flight {
     }
     /// The online thrust estimate, and whether it corrects the thrust feed-forward now.
     pub fn thrust_estimate(&self) -> (&ThrustEstimator, bool) {
-        (&self.thrust, self.thrust_on)
+        self.intake.thrust()
     }
     /// The last nominal evaluated (dynamic state, mode's inputs) and its links.
     pub fn nominal(&self) -> Option<(&Nominal, &Workspace)> {

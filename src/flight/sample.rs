@@ -196,10 +196,14 @@ impl Flight {
         s.phase = self.phase;
         s.mode = self.config.mode;
         s.plan_t = plan_t;
-        s.p0 = [self.state.p0.x, self.state.p0.y, self.state.p0.z];
+        s.p0 = [
+            self.intake.state().p0.x,
+            self.intake.state().p0.y,
+            self.intake.state().p0.z,
+        ];
         s.theta0 = pitch;
         s.roll = roll;
-        s.theta[..n].copy_from_slice(&self.state.theta);
+        s.theta[..n].copy_from_slice(&self.intake.state().theta);
         if let Some(nom) = &self.nominal {
             s.p0_d = [nom.p0[0], 0.0, nom.p0[1]];
             s.theta0_d = nom.theta0;
@@ -232,16 +236,17 @@ impl Flight {
         s.failsafe = self.failsafe;
         s.alarm = self.alarms.last();
         s.alarms = self.alarms.raised;
-        s.thrust_mass = self.thrust.mass();
-        s.thrust_mass_std = self.thrust.mass_std();
-        s.thrust_correction = self.thrust.correction();
-        s.thrust_on = self.thrust_on;
+        let (thrust, thrust_on) = self.intake.thrust();
+        s.thrust_mass = thrust.mass();
+        s.thrust_mass_std = thrust.mass_std();
+        s.thrust_correction = thrust.correction();
+        s.thrust_on = thrust_on;
         // End effectors by forward kinematics in the x–z plane: the measured state's (pitch and
         // relative joint angles) and the reference's (θ0^d and the absolute angles q^d).
         let v = &self.vehicle;
         let attachments = v.attachments();
         let mut q = [0.0; MAX_LINKS];
-        v.absolute_from_relative(pitch, &self.state.theta[..n], &mut q[..n]);
+        v.absolute_from_relative(pitch, &self.intake.state().theta[..n], &mut q[..n]);
         v.end_effectors([s.p0[0], s.p0[2]], pitch, &attachments, &q[..n], &mut s.ee);
         if self.nominal.is_some() {
             let q = crate::flatness::LinkNominal::gather(&self.ws.links, |l| l.q);

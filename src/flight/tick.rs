@@ -4,6 +4,7 @@
 use super::config::LinkStatus;
 use super::divergence::{self, Alarm};
 use super::failsafe::{FailsafeReason, Watch, MONITORS};
+use super::intake::Measured;
 use super::phases::Phase;
 use super::sample::Sample;
 use super::{Flight, LeadMemory};
@@ -15,17 +16,6 @@ use nalgebra::Vector3;
 
 /// Descent rate after the plan's end until touchdown [m/s].
 const LANDING_SETTLE_RATE: f64 = 0.1;
-
-/// What a tick measured: whether the state is fresh and every value finite, the feet on the
-/// ground, the battery [V], and the attitude's roll and pitch [rad].
-struct Measured {
-    fresh: bool,
-    finite: bool,
-    on_ground: bool,
-    battery: f64,
-    roll: f64,
-    pitch: f64,
-}
 
 impl Flight {
     /// One tick at time `t` [s] with the latest measurements (`None` when absent).
@@ -40,77 +30,40 @@ impl Flight {
         sample: &mut Sample,
     ) {
         let (dt, arm_due) = self.counters.start_tick(t);
-        let m = self.take_measurements(t, link, base, sample);
+        let m = self.intake.take(
+            t,
+            link,
+            base,
+            self.vehicle.link_count(),
+            self.config.stale_state,
+            sample,
+        );
         // Safety decides; the controller only computes.
         self.watch_safety(t, &m, links);
         self.advance_phase(t, dt, &m);
         // The online thrust estimate: the last tick's thrust against the measured acceleration;
         // then the feed-forward's correction moves toward it at its bounded rate.
-        self.estimate_thrust(t, m.pitch, base, m.fresh && m.finite && !m.on_ground);
-        self.thrust.apply(dt, self.thrust_on);
-        // The state the controller sees: predicted over its latency, when compensated.
-        self.predict_state(t, m.on_ground);
+        // Only free flight along the plan: not the take-off or the landing, where the ground
+        // carries part of the weight.
+        let free = m.fresh && m.finite && !m.on_ground && self.free_flight();
+        self.intake
+            .estimate_thrust(t, m.pitch, base, free, &self.thrusts, &self.vehicle);
+        self.intake.apply_thrust(dt);
+        // The state the controller sees: predicted over its latency, when compensated: on the
+        // thrusts the mixer gave last tick, in free flight.
+        let mixed = (self.mixed && !m.on_ground).then_some(&self.thrusts[..]);
+        self.intake.predict(
+            t,
+            self.config.lag_compensation.latency,
+            self.config.stale_state,
+            mixed,
+            self.vehicle.total_mass(),
+        );
 
         let (saturation, plan_t, controlled) = self.command_phase(t, dt, arm_due, cmd);
         self.watch_divergence(t, dt, m.pitch, controlled && cmd.armed, arm_due, cmd);
         if self.counters.sampling() {
             self.fill_sample(t, plan_t, m.roll, m.pitch, saturation, cmd, sample);
-        }
-    }
-
-    /// The measurements into the controller's state, with their freshness and whether every
-    /// value is finite.
-    fn take_measurements(
-        &mut self,
-        t: f64,
-        link: Option<&LinkMeasurement>,
-        base: Option<&BaseState>,
-        sample: &mut Sample,
-    ) -> Measured {
-        let n = self.vehicle.link_count();
-        if let Some(b) = base {
-            self.last_state = self.last_state.max(b.stamp);
-        }
-        let fresh = t - self.last_state <= self.config.stale_state;
-        sample.state_age = t - self.last_state;
-        sample.state_degraded = base.is_some_and(|b| b.degraded);
-        let mut finite = true;
-        if let Some(b) = base {
-            self.state.p0 = b.p0_in_world;
-            self.state.v0 = b.v0_in_world;
-            self.state.r0 = b.world_from_body.to_rotation_matrix().into_inner();
-            self.state.omega0 = b.omega_in_body;
-            finite &= b
-                .p0_in_world
-                .iter()
-                .chain(b.v0_in_world.iter())
-                .all(|v| v.is_finite())
-                && b.omega_in_body.iter().all(|v| v.is_finite())
-                && b.world_from_body.coords.iter().all(|v| v.is_finite());
-        }
-        let mut on_ground = false;
-        let mut battery = f64::INFINITY;
-        if let Some(l) = link {
-            self.last_arm = self.last_arm.max(l.stamp);
-            self.state.theta.copy_from_slice(&l.theta[..n]);
-            self.state.dtheta.copy_from_slice(&l.dtheta[..n]);
-            finite &= l.theta[..n]
-                .iter()
-                .chain(&l.dtheta[..n])
-                .all(|v| v.is_finite());
-            on_ground = l.on_ground;
-            battery = l.battery_voltage;
-        }
-        let (roll, pitch, _) =
-            nalgebra::Rotation3::from_matrix_unchecked(self.state.r0).euler_angles();
-
-        Measured {
-            fresh,
-            finite,
-            on_ground,
-            battery,
-            roll,
-            pitch,
         }
     }
 
@@ -130,7 +83,7 @@ impl Flight {
                 inside: self
                     .config
                     .geofence
-                    .is_none_or(|g| g.contains(&self.state.p0)),
+                    .is_none_or(|g| g.contains(&self.intake.state().p0)),
                 battery: m.battery,
                 alarm: links.vtol_alarm.filter(|a| self.alarm_acts(a)),
             };
@@ -141,6 +94,18 @@ impl Flight {
                 self.fire(reason, t);
             }
         }
+    }
+
+    /// Whether the flight is free along the plan, where the thrust estimate learns: the
+    /// unfold, the task, the hover, the fold, and the operator's transitions.
+    fn free_flight(&self) -> bool {
+        matches!(
+            self.phase,
+            Phase::Plan(
+                SegmentKind::Unfold | SegmentKind::Task | SegmentKind::Hover | SegmentKind::Fold
+            ) | Phase::Stopping
+                | Phase::StepTest
+        )
     }
 
     /// The phase transitions of this tick: the plan's clock, the stop, the cut's disarm, the
@@ -169,7 +134,7 @@ impl Flight {
                     self.plan_t = self.plan.duration();
                     // Keep descending gently from the plan's end until the feet are down: the
                     // model's ground pose is never exact.
-                    self.descent_from = [self.state.p0.x, self.plan.eval_z_end()];
+                    self.descent_from = [self.intake.state().p0.x, self.plan.eval_z_end()];
                     self.enter(Phase::Landed, t);
                 } else if !self.auto
                     && !self.task_started
@@ -196,7 +161,7 @@ impl Flight {
             }
             Phase::BlindDescent => {
                 if m.fresh && m.finite {
-                    self.descent_from = [self.state.p0.x, self.state.p0.z];
+                    self.descent_from = [self.intake.state().p0.x, self.intake.state().p0.z];
                     self.enter(Phase::EmergencyLand, t);
                 } else if t - self.phase_start > self.config.blind_time {
                     self.enter(Phase::Cut, t);
@@ -258,7 +223,7 @@ impl Flight {
             }
             Phase::BlindDescent => {
                 // The best known mass: the file's, corrected by the thrust estimate.
-                let m = self.thrust.scale() * self.vehicle.total_mass();
+                let m = self.intake.mass(self.vehicle.total_mass());
                 let f = self.config.blind_thrust * m * GRAVITY / r as f64;
                 self.equal_speeds(self.vehicle.rotors.speed_for_thrust(f), cmd);
             }
@@ -291,87 +256,6 @@ impl Flight {
         (saturation, plan_t, controlled)
     }
 
-    /// Feeds the online thrust estimate (`estimation::thrust`) one sample: the measured vertical
-    /// velocity of the system's CoM (P0's plus the arm's share, from the measured pitch, joint
-    /// angles and rates), and the thrust the last tick commanded along the measured body axis.
-    /// Only free flight along the plan (not the take-off or the landing, where the ground
-    /// carries part of the weight) updates it. Allocation-free.
-    fn estimate_thrust(&mut self, t: f64, pitch: f64, base: Option<&BaseState>, usable: bool) {
-        let Some(b) = base else {
-            return;
-        };
-        let free = usable
-            && matches!(
-                self.phase,
-                Phase::Plan(
-                    SegmentKind::Unfold
-                        | SegmentKind::Task
-                        | SegmentKind::Hover
-                        | SegmentKind::Fold
-                ) | Phase::Stopping
-                    | Phase::StepTest
-            );
-        // f0 = −u_t R0 e3 (CONVENTIONS §1): its world z part, with the collective the mixer gave.
-        let u_t: f64 = self.thrusts.iter().sum();
-        let thrust_z = -u_t * self.state.r0[(2, 2)];
-        // ṗ_C = ṗ_0 + Σ m_i ṙ_i / m_s (eq. 11–13).
-        let moment = self.vehicle.arms_first_moment_rate(
-            pitch,
-            self.state.omega0.y,
-            &self.state.theta,
-            &self.state.dtheta,
-        );
-        let sample = crate::estimation::thrust::ThrustSample {
-            stamp: b.stamp,
-            vc_z: b.v0_in_world.z + moment[1] / self.vehicle.total_mass(),
-            thrust_z,
-            lag: self.vehicle.rotors.time_constant + (t - b.stamp).clamp(0.0, 0.05),
-            airborne: free,
-        };
-        self.thrust.update(&sample);
-    }
-
-    /// The latency compensation (`FlightConfig::lag_compensation`): the controller's state is
-    /// the measured one moved forward over its age at its measured rates, first order:
-    /// p0 + v0 Δ, R0 exp([ω0 Δ]×), θ + θ̇ Δ, with Δ the tick's time less the newest stamp (at
-    /// most the stale-state limit). Without it, the measured state itself. Allocation-free.
-    fn predict_state(&mut self, t: f64, on_ground: bool) {
-        self.predicted.copy_from(&self.state);
-        if !self.config.lag_compensation.latency {
-            return;
-        }
-        let horizon = self.config.stale_state;
-        let age = |stamp: f64| {
-            let a = t - stamp;
-            if a.is_finite() {
-                a.clamp(0.0, horizon)
-            } else {
-                0.0
-            }
-        };
-        let dt_base = age(self.last_state);
-        // P0's acceleration from the thrust the last tick commanded (the collective along the
-        // measured −z0, over the best known mass) and gravity: a = g e3 − (Σ f_i / m) R0 e3.
-        // Only in free flight on the mixer's thrusts: on the ground the ground carries the
-        // rest, and idle or cut rotors were not mixed.
-        let accel = if self.mixed && !on_ground {
-            let m = self.thrust.scale() * self.vehicle.total_mass();
-            let collective: f64 = self.thrusts.iter().sum();
-            GRAVITY * Vector3::z() - self.state.r0.column(2) * (collective / m)
-        } else {
-            Vector3::zeros()
-        };
-        let p = &mut self.predicted;
-        p.p0 += self.state.v0 * dt_base + accel * (0.5 * dt_base * dt_base);
-        p.v0 += accel * dt_base;
-        p.r0 = self.state.r0 * nalgebra::Rotation3::new(self.state.omega0 * dt_base).into_inner();
-        // The joints from their newest reading, whether or not one came this tick.
-        let dt_arm = age(self.last_arm);
-        for (th, rate) in p.theta.iter_mut().zip(&self.state.dtheta) {
-            *th += rate * dt_arm;
-        }
-    }
-
     /// The divergence alarm: feeds the detector this tick's errors and actuator limits, raises
     /// what it finds, and promotes gains that flew calm long enough to the set an alarm reverts
     /// to (`docs/safety.md`, "Divergence alarm"). Allocation-free.
@@ -394,8 +278,8 @@ impl Flight {
             if let Some(nom) = &self.nominal {
                 errors = [
                     pitch - nom.theta0,
-                    self.state.p0.x - nom.p0[0],
-                    self.state.p0.z - nom.p0[1],
+                    self.intake.state().p0.x - nom.p0[0],
+                    self.intake.state().p0.z - nom.p0[1],
                 ];
             }
             let (lo, hi) = (
@@ -505,14 +389,14 @@ impl Flight {
         let mut ff = nominal.lift(&self.vehicle);
         self.lead_rotors(&mut ff, at);
         // The thrust feed-forward with the estimated mass (1 with the estimate off).
-        ff.f0_d *= self.thrust.scale();
+        ff.f0_d *= self.intake.thrust_scale();
         // Minimal mode turns the absolute link references into relative ones with the measured
         // base pitch (CONVENTIONS §3).
         let measured = (
-            nalgebra::Rotation3::from_matrix_unchecked(self.state.r0)
+            nalgebra::Rotation3::from_matrix_unchecked(self.intake.state().r0)
                 .euler_angles()
                 .1,
-            self.state.omega0.y,
+            self.intake.state().omega0.y,
         );
         joint_references(
             &self.vehicle,
@@ -528,7 +412,7 @@ impl Flight {
         self.lead_servos(nominal);
         self.controller.update(
             &self.vehicle,
-            &self.predicted,
+            self.intake.predicted(),
             &ff,
             &self.joints,
             dt,
@@ -669,7 +553,7 @@ impl Flight {
         cmd: &mut ActuatorCommand,
     ) -> Saturation {
         // The file's mass, corrected by the thrust estimate.
-        let m_s = self.thrust.scale() * self.vehicle.total_mass();
+        let m_s = self.intake.mass(self.vehicle.total_mass());
         let z =
             (self.descent_from[1] + rate * (t - self.phase_start)).min(self.vehicle.rest.z0 + 0.05);
         let ff = crate::flatness::FeedForward3d {
@@ -685,7 +569,7 @@ impl Flight {
         self.lead = None;
         self.controller.update(
             &self.vehicle,
-            &self.predicted,
+            self.intake.predicted(),
             &ff,
             &self.joints,
             dt,
