@@ -216,11 +216,7 @@ impl Flight {
                     self.auto = cmd == OperatorCommand::Fly;
                     self.task_started = false;
                     self.land_requested = false;
-                    self.failsafe = None;
-                    self.divergence.reset();
-                    self.calm_known = false;
-                    self.unproven_since = Some(t);
-                    self.gains_changed = false;
+                    self.safety.arm(t);
                     self.enter(Phase::SpoolUp, t);
                 }
             }
@@ -296,8 +292,7 @@ impl Flight {
             OperatorCommand::Gains(g) => {
                 // New gains are unproven until they fly calm (the divergence alarm's revert).
                 self.controller.set_gains(*g);
-                self.unproven_since = Some(t);
-                self.gains_changed = true;
+                self.safety.gains_changed(t);
             }
             OperatorCommand::FeedForward(m) => {
                 if m != self.config.mode {

@@ -172,9 +172,7 @@ pub struct FailsafeEvent {
 
 impl Flight {
     pub(super) fn fire(&mut self, reason: FailsafeReason, t: f64) {
-        if self.failsafe.is_none() {
-            self.failsafe = Some(FailsafeEvent { reason, t });
-        }
+        self.safety.latch(reason, t);
         let next = match reason {
             FailsafeReason::Kill
             | FailsafeReason::Tilt

@@ -6,6 +6,7 @@
 //! nothing, does no I/O and never panics on bad data: an error becomes a safe command and a flag.
 
 pub mod arming;
+mod calm;
 mod commands;
 mod config;
 mod counters;
@@ -15,6 +16,7 @@ mod hold;
 mod intake;
 mod phases;
 pub mod runner;
+mod safety;
 mod sample;
 pub mod stats;
 mod stop;
@@ -32,6 +34,7 @@ pub use sample::{GainsEcho, Sample};
 
 use counters::Counters;
 use intake::Intake;
+use safety::Safety;
 
 use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer};
 use crate::estimation::thrust::ThrustEstimator;
@@ -67,7 +70,6 @@ pub struct Flight {
     stop: stop::Transition,
     feasibility: crate::flatness::Feasibility,
     touchdown: Option<f64>,
-    failsafe: Option<FailsafeEvent>,
     /// Emergency landing start (x, z) [m].
     descent_from: [f64; 2],
     /// The last nominal, for telemetry.
@@ -77,18 +79,8 @@ pub struct Flight {
     /// the first hold tick of each phase.
     hold_theta: Vec<f64>,
     hold_latched: bool,
-    /// The divergence alarm (`docs/safety.md`): its detector, each arm motor's limit at the last
-    /// arm tick, the alarms raised.
-    divergence: divergence::Detector,
-    motor_limits: [divergence::Limit; MAX_LINKS],
-    alarms: divergence::AlarmLog,
-    /// The last gains that flew calm for [`divergence::PROVE_TIME`], when `calm_known`.
-    calm_gains: Gains,
-    calm_known: bool,
-    /// Since when the controller's gains have flown, while they have not yet proved calm.
-    unproven_since: Option<f64>,
-    /// The operator changed the gains since arming.
-    gains_changed: bool,
+    /// The failsafe latch and the divergence alarm's state.
+    safety: Safety,
     /// The rotor lead's memory: the last tick's feed-forward, on its reference clock.
     lead: Option<LeadMemory>,
     /// The last tick's rotor commands came from the mixer (`thrusts` is what was asked), not
@@ -156,19 +148,12 @@ impl Flight {
             stop: stop::Transition::new(),
             feasibility: crate::flatness::Feasibility::new(&vehicle),
             touchdown: None,
-            failsafe: None,
             descent_from: [0.0; 2],
             nominal: None,
             idle_speed,
             hold_theta: vec![0.0; n],
             hold_latched: false,
-            divergence: divergence::Detector::new(),
-            motor_limits: [divergence::Limit::None; MAX_LINKS],
-            alarms: divergence::AlarmLog::new(),
-            calm_gains: gains,
-            calm_known: false,
-            unproven_since: None,
-            gains_changed: false,
+            safety: Safety::new(gains),
             lead: None,
             mixed: false,
             intake: Intake::new(&vehicle, config.thrust_estimator),
@@ -183,11 +168,11 @@ impl Flight {
         self.phase
     }
     pub fn failsafe(&self) -> Option<FailsafeEvent> {
-        self.failsafe
+        self.safety.failsafe()
     }
     /// The divergence alarms raised so far (the first [`divergence::MAX_ALARMS`]).
     pub fn alarms(&self) -> &[Alarm] {
-        self.alarms.as_slice()
+        self.safety.alarms()
     }
     /// The gains the controller flies now.
     pub fn gains(&self) -> &Gains {

@@ -233,9 +233,7 @@ impl Flight {
         s.motor_cmd = cmd.motor;
         s.rotor_speed = cmd.rotor_speed;
         s.saturation = saturation;
-        s.failsafe = self.failsafe;
-        s.alarm = self.alarms.last();
-        s.alarms = self.alarms.raised;
+        self.safety.fill(s);
         let (thrust, thrust_on) = self.intake.thrust();
         s.thrust_mass = thrust.mass();
         s.thrust_mass_std = thrust.mass_std();

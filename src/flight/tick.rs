@@ -2,10 +2,11 @@
 //! the mixer.
 
 use super::config::LinkStatus;
-use super::divergence::{self, Alarm};
+use super::divergence::{self, Limit};
 use super::failsafe::{FailsafeReason, Watch, MONITORS};
 use super::intake::Measured;
 use super::phases::Phase;
+use super::safety::AlarmInput;
 use super::sample::Sample;
 use super::{Flight, LeadMemory};
 use crate::control::Saturation;
@@ -79,7 +80,7 @@ impl Flight {
                 links,
                 fresh: m.fresh,
                 phase: self.phase,
-                fired: self.failsafe.is_some(),
+                fired: self.safety.fired(),
                 inside: self
                     .config
                     .geofence
@@ -256,9 +257,9 @@ impl Flight {
         (saturation, plan_t, controlled)
     }
 
-    /// The divergence alarm: feeds the detector this tick's errors and actuator limits, raises
-    /// what it finds, and promotes gains that flew calm long enough to the set an alarm reverts
-    /// to (`docs/safety.md`, "Divergence alarm"). Allocation-free.
+    /// The divergence alarm: gathers this tick's errors, actuator limits, the reference's
+    /// ramp-in and its own frequencies for the safety's detector (`docs/safety.md`,
+    /// "Divergence alarm"). Allocation-free.
     fn watch_divergence(
         &mut self,
         t: f64,
@@ -268,13 +269,10 @@ impl Flight {
         arm_due: bool,
         cmd: &ActuatorCommand,
     ) {
-        use divergence::{Finding, Limit};
         let (r, n) = (self.vehicle.rotors.count(), self.vehicle.link_count());
         let mut errors = [f64::NAN; divergence::CHANNELS];
         let mut rotors = [Limit::None; MAX_ROTORS];
-        if !controlled {
-            self.motor_limits = [Limit::None; MAX_LINKS];
-        } else {
+        if controlled {
             if let Some(nom) = &self.nominal {
                 errors = [
                     pitch - nom.theta0,
@@ -296,18 +294,9 @@ impl Flight {
                     Limit::None
                 };
             }
-            if arm_due {
-                let links = self.vehicle.arms.iter().flat_map(|a| a.links.iter());
-                for ((limit, m), link) in self.motor_limits.iter_mut().zip(&cmd.motor).zip(links) {
-                    let a = &link.actuator;
-                    *limit = match a.kind {
-                        ActuatorKind::Velocity if m.abs() >= a.velocity_limit => Limit::Velocity,
-                        ActuatorKind::Torque if m.abs() >= a.torque_limit => Limit::Torque,
-                        _ => Limit::None,
-                    };
-                }
-            }
         }
+        self.safety
+            .motor_limits(controlled, arm_due, &cmd.motor, &self.vehicle);
         // The task's ramp-in, and the operator's transitions (Stop, a step test).
         let ramp = self.plan.task().envelope.ramp;
         let ramping = match self.phase {
@@ -315,14 +304,11 @@ impl Flight {
             Phase::Stopping | Phase::StepTest => t <= self.stop.t0 + self.stop.duration,
             _ => false,
         };
-        if ramping {
-            self.divergence.reference_ramping(t);
-        }
         // The task's own frequencies are its forced response, not the loop's modes.
+        let mut hz = [0.0; divergence::FORCED];
+        let mut count = 0;
         if self.phase == Phase::Plan(SegmentKind::Task) {
             let task = self.plan.task();
-            let mut hz = [0.0; divergence::FORCED];
-            let mut count = 0;
             for s in [&task.x, &task.z].into_iter().chain(task.q.iter()) {
                 let f = s.omega / std::f64::consts::TAU;
                 if s.amplitude != 0.0 && count < hz.len() && !hz[..count].contains(&f) {
@@ -330,41 +316,21 @@ impl Flight {
                     count += 1;
                 }
             }
-            self.divergence.forced(&hz[..count]);
-        } else {
-            self.divergence.forced(&[]);
         }
-        let found = self
-            .divergence
-            .update(t, dt, errors, &rotors[..r], &self.motor_limits[..n]);
-        if let Some(finding) = found {
-            let mut action = divergence::AlarmAction::AlarmOnly;
-            if let Finding::Oscillation { .. } = finding {
-                if !self.config.revert_on_divergence {
-                    action = divergence::AlarmAction::RevertOff;
-                } else if !self.gains_changed {
-                    action = divergence::AlarmAction::AlarmOnly;
-                } else if self.unproven_since.is_none() {
-                    action = divergence::AlarmAction::GainsFlewCalm;
-                } else if !self.calm_known {
-                    action = divergence::AlarmAction::NoStableSet;
-                } else {
-                    self.controller.set_gains_from(&self.calm_gains);
-                    self.unproven_since = None;
-                    action = divergence::AlarmAction::RevertedGains;
-                }
-            }
-            self.alarms.push(Alarm { t, finding, action });
-        }
-        // Gains that flew calm for PROVE_TIME become the set an alarm reverts to.
-        if let Some(t0) = self.unproven_since {
-            let calm = self.divergence.flew_calm(t).min(t - t0);
-            if calm >= divergence::PROVE_TIME {
-                self.calm_gains.copy_from(self.controller.gains());
-                self.calm_known = true;
-                self.unproven_since = None;
-            }
-        }
+        let input = AlarmInput {
+            errors,
+            rotors: &rotors[..r],
+            links: n,
+            ramping,
+            forced: &hz[..count],
+        };
+        self.safety.watch_divergence(
+            t,
+            dt,
+            &input,
+            self.config.revert_on_divergence,
+            &mut self.controller,
+        );
     }
 
     /// Armed, every rotor at `speed` [rad/s], the arm holding still (hold.rs).
