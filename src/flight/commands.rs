@@ -212,7 +212,7 @@ impl Flight {
         match cmd {
             OperatorCommand::Fly | OperatorCommand::Arm => {
                 if self.phase == Phase::Disarmed {
-                    self.controller.reset();
+                    self.actuation.controller_mut().reset();
                     self.auto = cmd == OperatorCommand::Fly;
                     self.task_started = false;
                     self.land_requested = false;
@@ -291,13 +291,13 @@ impl Flight {
             OperatorCommand::ThrustEstimator(on) => self.intake.set_thrust_on(on),
             OperatorCommand::Gains(g) => {
                 // New gains are unproven until they fly calm (the divergence alarm's revert).
-                self.controller.set_gains(*g);
+                self.actuation.controller_mut().set_gains(*g);
                 self.safety.gains_changed(t);
             }
             OperatorCommand::FeedForward(m) => {
                 if m != self.config.mode {
                     self.config.mode = m;
-                    self.controller.mode_changed();
+                    self.actuation.controller_mut().mode_changed();
                     // The rotor lead must not differentiate across the mode's jump.
                     self.lead = None;
                 }

@@ -49,16 +49,8 @@ impl Flight {
             return;
         }
         self.hold_references();
-        crate::control::joint_commands(
-            &self.vehicle,
-            self.controller.gains(),
-            self.intake.predicted(),
-            &self.joints,
-            &mut self.out.joint,
-            &mut self.out.motor,
-        );
-        let n = self.out.motor.len().min(MAX_LINKS);
-        cmd.motor[..n].copy_from_slice(&self.out.motor[..n]);
+        self.actuation
+            .joint_commands(&self.vehicle, self.intake.predicted(), &self.joints, cmd);
         self.hold_velocity_servos_in(cmd);
     }
 

@@ -232,4 +232,12 @@ impl Intake {
             *th += rate * dt_arm;
         }
     }
+
+    /// Its part of the tick's sample besides the state's age: the thrust estimate.
+    pub(super) fn fill(&self, s: &mut Sample) {
+        s.thrust_mass = self.thrust.mass();
+        s.thrust_mass_std = self.thrust.mass_std();
+        s.thrust_correction = self.thrust.correction();
+        s.thrust_on = self.thrust_on;
+    }
 }

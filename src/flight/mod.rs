@@ -5,6 +5,7 @@
 //! and the mixer, and returns the commands and a fixed-size telemetry sample. It allocates
 //! nothing, does no I/O and never panics on bad data: an error becomes a safe command and a flag.
 
+mod actuation;
 pub mod arming;
 mod calm;
 mod commands;
@@ -32,11 +33,12 @@ pub use failsafe::{FailsafeEvent, FailsafeReason};
 pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
 
+use actuation::Actuation;
 use counters::Counters;
 use intake::Intake;
 use safety::Safety;
 
-use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer};
+use crate::control::{ControlState, JointReference};
 use crate::estimation::thrust::ThrustEstimator;
 use crate::flatness::{Nominal, Plan, SegmentKind, Workspace};
 use crate::vehicle::{Gains, Vehicle};
@@ -49,12 +51,7 @@ pub struct Flight {
     plan: Plan,
     config: FlightConfig,
     ws: Workspace,
-    controller: Controller,
-    mixer: Mixer,
-    out: ControlOutput,
     joints: JointReference,
-    thrusts: Vec<f64>,
-    speeds: Vec<f64>,
     phase: Phase,
     phase_start: f64,
     /// Plan time [s]: advances with the loop's clock, except while holding.
@@ -74,18 +71,16 @@ pub struct Flight {
     descent_from: [f64; 2],
     /// The last nominal, for telemetry.
     nominal: Option<Nominal>,
-    idle_speed: f64,
     /// The relative joint angles the arm holds outside the plan [rad] (hold.rs), latched at
     /// the first hold tick of each phase.
     hold_theta: Vec<f64>,
     hold_latched: bool,
+    /// The controller, the mixer and what they commanded.
+    actuation: Actuation,
     /// The failsafe latch and the divergence alarm's state.
     safety: Safety,
     /// The rotor lead's memory: the last tick's feed-forward, on its reference clock.
     lead: Option<LeadMemory>,
-    /// The last tick's rotor commands came from the mixer (`thrusts` is what was asked), not
-    /// from equal idle speeds or nothing: the latency prediction's thrust.
-    mixed: bool,
     /// The measured state, its staleness, its latency prediction and the thrust estimate.
     intake: Intake,
     /// The ticks, the operator commands received, and whether the sample is filled.
@@ -126,15 +121,10 @@ impl Flight {
         if !(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
             return Err(FlightError::Rates(config.vtol_rate, config.arm_rate));
         }
-        let idle_speed = vehicle.rotors.speed_for_thrust(vehicle.rotors.thrust_min);
         Ok(Self {
             ws: Workspace::new(&vehicle),
-            controller: Controller::new(&vehicle, gains.clone()),
-            mixer: Mixer::new(&vehicle),
-            out: ControlOutput::new(&vehicle),
+            actuation: Actuation::new(&vehicle, gains.clone()),
             joints: JointReference::new(n),
-            thrusts: vec![0.0; r],
-            speeds: vec![0.0; r],
             phase: Phase::Disarmed,
             phase_start: 0.0,
             plan_t: 0.0,
@@ -150,12 +140,10 @@ impl Flight {
             touchdown: None,
             descent_from: [0.0; 2],
             nominal: None,
-            idle_speed,
             hold_theta: vec![0.0; n],
             hold_latched: false,
             safety: Safety::new(gains),
             lead: None,
-            mixed: false,
             intake: Intake::new(&vehicle, config.thrust_estimator),
             counters: Counters::new(ratio.round() as u64),
             vehicle,
@@ -176,7 +164,7 @@ impl Flight {
     }
     /// The gains the controller flies now.
     pub fn gains(&self) -> &Gains {
-        self.controller.gains()
+        self.actuation.gains()
     }
     pub fn plan(&self) -> &Plan {
         &self.plan

@@ -190,7 +190,6 @@ impl Flight {
         s: &mut Sample,
     ) {
         let n = self.vehicle.link_count();
-        let r = self.vehicle.rotors.count();
         s.t = t;
         self.counters.fill(s);
         s.phase = self.phase;
@@ -220,25 +219,12 @@ impl Flight {
             s.u_t_d = f64::NAN;
             s.u_r_d = f64::NAN;
         }
-        if cmd.armed {
-            s.u_t = self.out.u_t;
-            s.u_r = [self.out.u_r.x, self.out.u_r.y, self.out.u_r.z];
-            s.thrust[..r].copy_from_slice(&self.thrusts);
-        } else {
-            // Motors cut or off: nothing is commanded, whatever the controller last computed.
-            s.u_t = 0.0;
-            s.u_r = [0.0; 3];
-            s.thrust[..r].fill(0.0);
-        }
+        self.actuation.fill(cmd.armed, s);
         s.motor_cmd = cmd.motor;
         s.rotor_speed = cmd.rotor_speed;
         s.saturation = saturation;
         self.safety.fill(s);
-        let (thrust, thrust_on) = self.intake.thrust();
-        s.thrust_mass = thrust.mass();
-        s.thrust_mass_std = thrust.mass_std();
-        s.thrust_correction = thrust.correction();
-        s.thrust_on = thrust_on;
+        self.intake.fill(s);
         // End effectors by forward kinematics in the x–z plane: the measured state's (pitch and
         // relative joint angles) and the reference's (θ0^d and the absolute angles q^d).
         let v = &self.vehicle;
@@ -253,18 +239,6 @@ impl Flight {
         } else {
             for (ee, _) in s.ee_d.iter_mut().zip(&v.arms) {
                 *ee = [f64::NAN; 2];
-            }
-        }
-        let g = self.controller.gains();
-        s.gains.vtol = g.vtol;
-        let mut k = 0;
-        for arm in &g.arms {
-            for (p, d) in arm.k_p.iter().zip(&arm.k_d) {
-                if k < MAX_LINKS {
-                    s.gains.k_p[k] = *p;
-                    s.gains.k_d[k] = *d;
-                }
-                k += 1;
             }
         }
     }

@@ -47,12 +47,18 @@ impl Flight {
         // Only free flight along the plan: not the take-off or the landing, where the ground
         // carries part of the weight.
         let free = m.fresh && m.finite && !m.on_ground && self.free_flight();
-        self.intake
-            .estimate_thrust(t, m.pitch, base, free, &self.thrusts, &self.vehicle);
+        self.intake.estimate_thrust(
+            t,
+            m.pitch,
+            base,
+            free,
+            self.actuation.thrusts(),
+            &self.vehicle,
+        );
         self.intake.apply_thrust(dt);
         // The state the controller sees: predicted over its latency, when compensated: on the
         // thrusts the mixer gave last tick, in free flight.
-        let mixed = (self.mixed && !m.on_ground).then_some(&self.thrusts[..]);
+        let mixed = self.actuation.mixed().filter(|_| !m.on_ground);
         self.intake.predict(
             t,
             self.config.lag_compensation.latency,
@@ -203,7 +209,7 @@ impl Flight {
         let mut plan_t = f64::NAN;
         self.nominal = None;
         // Set again by the mixer, when this tick's phase mixes.
-        self.mixed = false;
+        self.actuation.start_tick();
         // The phases whose commands come from the controller and mixer (the alarm watches them).
         let controlled = match self.phase {
             Phase::Plan(_) | Phase::Stopping | Phase::StepTest | Phase::EmergencyLand => true,
@@ -216,8 +222,10 @@ impl Flight {
             }
             // On the ground: rotors at idle, servos holding still (after a touchdown too, until
             // the disarm).
-            Phase::SpoolUp | Phase::Armed => self.equal_speeds(self.idle_speed, cmd),
-            Phase::Landed if self.touchdown.is_some() => self.equal_speeds(self.idle_speed, cmd),
+            Phase::SpoolUp | Phase::Armed => self.equal_speeds(self.actuation.idle_speed(), cmd),
+            Phase::Landed if self.touchdown.is_some() => {
+                self.equal_speeds(self.actuation.idle_speed(), cmd)
+            }
             Phase::Stopping | Phase::StepTest => {
                 cmd.armed = true;
                 saturation = self.track(t, None, dt, arm_due, cmd);
@@ -284,7 +292,7 @@ impl Flight {
                 self.vehicle.rotors.thrust_min,
                 self.vehicle.rotors.thrust_max,
             );
-            for (limit, f) in rotors.iter_mut().zip(&self.thrusts) {
+            for (limit, f) in rotors.iter_mut().zip(self.actuation.thrusts()) {
                 // The mixer clamps into [lo, hi]: at a bound means at the limit.
                 *limit = if *f >= hi - 1e-9 {
                     Limit::Max
@@ -329,7 +337,7 @@ impl Flight {
             dt,
             &input,
             self.config.revert_on_divergence,
-            &mut self.controller,
+            self.actuation.controller_mut(),
         );
     }
 
@@ -376,15 +384,14 @@ impl Flight {
             *t = l.tau_ff;
         }
         self.lead_servos(nominal);
-        self.controller.update(
+        self.actuation.update(
             &self.vehicle,
             self.intake.predicted(),
             &ff,
             &self.joints,
             dt,
-            &mut self.out,
         );
-        self.actuate(arm_due, cmd)
+        self.actuation.actuate(&self.vehicle, arm_due, cmd)
     }
 
     /// The rotor lag's lead (`FlightConfig::lag_compensation`): the thrust's magnitude and the
@@ -455,25 +462,6 @@ impl Flight {
         t.joint_from_motor(&ddphi[..n], &mut lead[..n]);
     }
 
-    /// Mixes the controller's output into rotor speeds, and passes the motor commands.
-    pub(super) fn actuate(&mut self, arm_due: bool, cmd: &mut ActuatorCommand) -> Saturation {
-        let o = &self.out;
-        let sat = self.mixer.mix(
-            &self.vehicle,
-            [o.u_t.max(0.0), o.u_r.x, o.u_r.y, o.u_r.z],
-            &mut self.thrusts,
-            &mut self.speeds,
-        );
-        let r = self.thrusts.len();
-        cmd.rotor_speed[..r].copy_from_slice(&self.speeds);
-        self.mixed = true;
-        if arm_due {
-            let n = o.motor.len();
-            cmd.motor[..n].copy_from_slice(&o.motor);
-        }
-        sat
-    }
-
     /// Follows the flight plan at plan time `tau`, or the operator's stop transition (`None`):
     /// flat outputs, nominal, controller, mixer.
     pub(super) fn track(
@@ -533,15 +521,14 @@ impl Flight {
         // Hold the arm where it was when the descent began (hold.rs).
         self.hold_references();
         self.lead = None;
-        self.controller.update(
+        self.actuation.update(
             &self.vehicle,
             self.intake.predicted(),
             &ff,
             &self.joints,
             dt,
-            &mut self.out,
         );
-        let sat = self.actuate(arm_due, cmd);
+        let sat = self.actuation.actuate(&self.vehicle, arm_due, cmd);
         // Servos in velocity mode hold still; torque joints keep their PD output.
         self.hold_velocity_servos_in(cmd);
         sat
