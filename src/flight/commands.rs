@@ -299,7 +299,7 @@ impl Flight {
                     self.config.mode = m;
                     self.actuation.controller_mut().mode_changed();
                     // The rotor lead must not differentiate across the mode's jump.
-                    self.lead = None;
+                    self.reference.drop_lead();
                 }
             }
         }

@@ -16,6 +16,7 @@ mod failsafe;
 mod hold;
 mod intake;
 mod phases;
+mod reference;
 pub mod runner;
 mod safety;
 mod sample;
@@ -36,14 +37,14 @@ pub use sample::{GainsEcho, Sample};
 use actuation::Actuation;
 use counters::Counters;
 use intake::Intake;
+use reference::Reference;
 use safety::Safety;
 
-use crate::control::{ControlState, JointReference};
+use crate::control::ControlState;
 use crate::estimation::thrust::ThrustEstimator;
 use crate::flatness::{Nominal, Plan, SegmentKind, Workspace};
 use crate::vehicle::{Gains, Vehicle};
 use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
-use nalgebra::Vector3;
 
 /// The flight: constant vehicle and plan, preallocated workspaces.
 pub struct Flight {
@@ -51,7 +52,6 @@ pub struct Flight {
     plan: Plan,
     config: FlightConfig,
     ws: Workspace,
-    joints: JointReference,
     phase: Phase,
     phase_start: f64,
     /// Plan time [s]: advances with the loop's clock, except while holding.
@@ -69,32 +69,16 @@ pub struct Flight {
     touchdown: Option<f64>,
     /// Emergency landing start (x, z) [m].
     descent_from: [f64; 2],
-    /// The last nominal, for telemetry.
-    nominal: Option<Nominal>,
-    /// The relative joint angles the arm holds outside the plan [rad] (hold.rs), latched at
-    /// the first hold tick of each phase.
-    hold_theta: Vec<f64>,
-    hold_latched: bool,
+    /// The nominal, the joint references, the rotor lead's memory and the hold pose.
+    reference: Reference,
     /// The controller, the mixer and what they commanded.
     actuation: Actuation,
     /// The failsafe latch and the divergence alarm's state.
     safety: Safety,
-    /// The rotor lead's memory: the last tick's feed-forward, on its reference clock.
-    lead: Option<LeadMemory>,
     /// The measured state, its staleness, its latency prediction and the thrust estimate.
     intake: Intake,
     /// The ticks, the operator commands received, and whether the sample is filled.
     counters: Counters,
-}
-
-/// The feed-forward of the last tracking tick, for the rotor lead's derivative.
-#[derive(Debug, Clone, Copy)]
-struct LeadMemory {
-    /// Reference time [s] and whether it was the plan's clock (not a stop transition's).
-    at: f64,
-    plan: bool,
-    f0_d: Vector3<f64>,
-    u_r_d: Vector3<f64>,
 }
 
 /// Why a flight cannot be built.
@@ -123,8 +107,8 @@ impl Flight {
         }
         Ok(Self {
             ws: Workspace::new(&vehicle),
+            reference: Reference::new(n),
             actuation: Actuation::new(&vehicle, gains.clone()),
-            joints: JointReference::new(n),
             phase: Phase::Disarmed,
             phase_start: 0.0,
             plan_t: 0.0,
@@ -139,11 +123,7 @@ impl Flight {
             feasibility: crate::flatness::Feasibility::new(&vehicle),
             touchdown: None,
             descent_from: [0.0; 2],
-            nominal: None,
-            hold_theta: vec![0.0; n],
-            hold_latched: false,
             safety: Safety::new(gains),
-            lead: None,
             intake: Intake::new(&vehicle, config.thrust_estimator),
             counters: Counters::new(ratio.round() as u64),
             vehicle,
@@ -195,7 +175,7 @@ impl Flight {
     }
     /// The last nominal evaluated (dynamic state, mode's inputs) and its links.
     pub fn nominal(&self) -> Option<(&Nominal, &Workspace)> {
-        self.nominal.as_ref().map(|n| (n, &self.ws))
+        self.reference.nominal().map(|n| (n, &self.ws))
     }
 }
 

@@ -67,10 +67,9 @@ impl Flight {
     pub(super) fn enter(&mut self, phase: Phase, t: f64) {
         self.phase = phase;
         self.phase_start = t;
-        // A hold in the new phase keeps the pose the arm has when it begins (hold.rs).
-        self.hold_latched = false;
-        // The rotor lead never differentiates across a change of reference.
-        self.lead = None;
+        // A hold in the new phase keeps the pose the arm has when it begins (hold.rs), and the
+        // rotor lead never differentiates across a change of reference.
+        self.reference.new_phase();
     }
 
     pub(super) fn start_plan(&mut self, t: f64) {
@@ -84,7 +83,7 @@ impl Flight {
     pub(super) fn begin_stop(&mut self, t: f64) {
         // The stop's reference starts afresh (from the plan's pose, not a step test's target):
         // no rotor lead across it.
-        self.lead = None;
+        self.reference.drop_lead();
         self.plan.eval(self.plan_t, &mut self.ws.flat);
         self.stop.set_start(&self.ws.flat);
         let mut duration = stop::DURATION;

@@ -203,14 +203,14 @@ impl Flight {
         s.theta0 = pitch;
         s.roll = roll;
         s.theta[..n].copy_from_slice(&self.intake.state().theta);
-        if let Some(nom) = &self.nominal {
+        if let Some(nom) = self.reference.nominal() {
             s.p0_d = [nom.p0[0], 0.0, nom.p0[1]];
             s.theta0_d = nom.theta0;
             for (k, l) in self.ws.links.iter().enumerate() {
                 s.q_d[k] = l.q;
                 s.tau_d[k] = l.tau_ff;
             }
-            s.theta_d[..n].copy_from_slice(&self.joints.theta_d);
+            s.theta_d[..n].copy_from_slice(&self.reference.joints().theta_d);
             s.u_t_d = nom.u_t_ff;
             s.u_r_d = nom.u_r_ff;
         } else {
@@ -232,7 +232,7 @@ impl Flight {
         let mut q = [0.0; MAX_LINKS];
         v.absolute_from_relative(pitch, &self.intake.state().theta[..n], &mut q[..n]);
         v.end_effectors([s.p0[0], s.p0[2]], pitch, &attachments, &q[..n], &mut s.ee);
-        if self.nominal.is_some() {
+        if self.reference.nominal().is_some() {
             let q = crate::flatness::LinkNominal::gather(&self.ws.links, |l| l.q);
             let p0_d = [s.p0_d[0], s.p0_d[2]];
             v.end_effectors(p0_d, s.theta0_d, &attachments, &q[..n], &mut s.ee_d);

@@ -496,7 +496,8 @@ fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
         let nominal =
             crate::flatness::from_flat_outputs(&f.vehicle, at, FeedForwardMode::Dynamic, &mut f.ws)
                 .unwrap();
-        f.lead_servos(&nominal);
+        f.reference
+            .lead_servos(&nominal, &f.ws.links, &f.config, &f.vehicle);
         let l = &f.ws.links;
         let ddtheta = [l[0].ddq - nominal.ddtheta0, l[1].ddq - l[0].ddq];
         let lead = [
@@ -505,7 +506,7 @@ fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
         ];
         for k in 0..2 {
             let want = lead[k];
-            let got = f.joints.velocity_lead[k];
+            let got = f.reference.joints().velocity_lead[k];
             assert!(
                 (got - want).abs() < 1e-12,
                 "joint {k} at {at}: {got} vs {want}"
@@ -524,8 +525,9 @@ fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
     let nominal =
         crate::flatness::from_flat_outputs(&f.vehicle, at, FeedForwardMode::Dynamic, &mut f.ws)
             .unwrap();
-    f.lead_servos(&nominal);
-    assert_eq!(f.joints.velocity_lead, [0.0, 0.0]);
+    f.reference
+        .lead_servos(&nominal, &f.ws.links, &f.config, &f.vehicle);
+    assert_eq!(f.reference.joints().velocity_lead, [0.0, 0.0]);
 }
 
 #[test]
@@ -588,28 +590,34 @@ fn the_rotor_lead_differentiates_one_reference_only() {
     let dt = 0.002;
     let dir = Vector3::new(0.6, 0.0, -0.8);
     let mut a = ff(15.0 * dir, 0.1);
-    f.lead_rotors(&mut a, (10.0, true));
+    f.reference
+        .lead_rotors(&mut a, (10.0, true), &f.config, &f.vehicle);
     assert_eq!(a.f0_d, 15.0 * dir, "the first tick leads nothing");
     let mut b = ff(15.2 * dir, 0.12);
-    f.lead_rotors(&mut b, (10.0 + dt, true));
+    f.reference
+        .lead_rotors(&mut b, (10.0 + dt, true), &f.config, &f.vehicle);
     let want = (15.2 + tau_r * 0.2 / dt) * dir;
     assert!((b.f0_d - want).norm() < 1e-9, "{} vs {want}", b.f0_d);
     assert!((b.u_r_d.y - (0.12 + tau_r * 0.02 / dt)).abs() < 1e-12);
     // A held clock: the reference is still.
     let mut c = ff(15.4 * dir, 0.2);
-    f.lead_rotors(&mut c, (10.0 + dt, true));
+    f.reference
+        .lead_rotors(&mut c, (10.0 + dt, true), &f.config, &f.vehicle);
     assert_eq!((c.f0_d, c.u_r_d.y), (15.4 * dir, 0.2));
     // A jump of three ticks, then another clock: no lead.
     let mut d = ff(15.6 * dir, 0.3);
-    f.lead_rotors(&mut d, (10.0 + 4.0 * dt, true));
+    f.reference
+        .lead_rotors(&mut d, (10.0 + 4.0 * dt, true), &f.config, &f.vehicle);
     assert_eq!(d.f0_d, 15.6 * dir);
     let mut e = ff(15.8 * dir, 0.4);
-    f.lead_rotors(&mut e, (10.0 + 5.0 * dt, false));
+    f.reference
+        .lead_rotors(&mut e, (10.0 + 5.0 * dt, false), &f.config, &f.vehicle);
     assert_eq!(e.f0_d, 15.8 * dir);
     // A phase change forgets the last tick.
     f.enter(Phase::Stopping, 10.0);
     let mut g = ff(16.0 * dir, 0.5);
-    f.lead_rotors(&mut g, (10.0 + 6.0 * dt, false));
+    f.reference
+        .lead_rotors(&mut g, (10.0 + 6.0 * dt, false), &f.config, &f.vehicle);
     assert_eq!(g.f0_d, 16.0 * dir);
 }
 

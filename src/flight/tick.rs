@@ -8,11 +8,11 @@ use super::intake::Measured;
 use super::phases::Phase;
 use super::safety::AlarmInput;
 use super::sample::Sample;
-use super::{Flight, LeadMemory};
+use super::{hold, Flight};
 use crate::control::Saturation;
-use crate::flatness::{joint_references, Nominal, SegmentKind};
+use crate::flatness::{Nominal, SegmentKind};
 use crate::link::{ActuatorCommand, BaseState, LinkMeasurement};
-use crate::vehicle::{ActuatorKind, GRAVITY, MAX_LINKS, MAX_ROTORS};
+use crate::vehicle::{GRAVITY, MAX_LINKS, MAX_ROTORS};
 use nalgebra::Vector3;
 
 /// Descent rate after the plan's end until touchdown [m/s].
@@ -207,7 +207,7 @@ impl Flight {
         cmd.motor = [0.0; MAX_LINKS];
         let mut saturation = Saturation::default();
         let mut plan_t = f64::NAN;
-        self.nominal = None;
+        self.reference.set_nominal(None);
         // Set again by the mixer, when this tick's phase mixes.
         self.actuation.start_tick();
         // The phases whose commands come from the controller and mixer (the alarm watches them).
@@ -281,7 +281,7 @@ impl Flight {
         let mut errors = [f64::NAN; divergence::CHANNELS];
         let mut rotors = [Limit::None; MAX_ROTORS];
         if controlled {
-            if let Some(nom) = &self.nominal {
+            if let Some(nom) = self.reference.nominal() {
                 errors = [
                     pitch - nom.theta0,
                     self.intake.state().p0.x - nom.p0[0],
@@ -350,6 +350,23 @@ impl Flight {
         self.hold_arm(cmd);
     }
 
+    /// The motor commands of a hold into `cmd`: torque joints by the hold's references
+    /// (hold.rs) and eq. (7), velocity servos at zero velocity. Allocation-free.
+    pub(super) fn hold_arm(&mut self, cmd: &mut ActuatorCommand) {
+        if !hold::has_torque_joints(&self.vehicle) {
+            return;
+        }
+        self.reference
+            .hold(&self.vehicle, self.intake.state(), &mut self.ws);
+        self.actuation.joint_commands(
+            &self.vehicle,
+            self.intake.predicted(),
+            self.reference.joints(),
+            cmd,
+        );
+        hold::hold_velocity_servos_in(&self.vehicle, cmd);
+    }
+
     /// The controller on a nominal at reference time `at` [s] (`plan`: on the plan's clock, not
     /// a stop transition's), then the mixer.
     pub(super) fn control(
@@ -361,7 +378,8 @@ impl Flight {
         cmd: &mut ActuatorCommand,
     ) -> Saturation {
         let mut ff = nominal.lift(&self.vehicle);
-        self.lead_rotors(&mut ff, at);
+        self.reference
+            .lead_rotors(&mut ff, at, &self.config, &self.vehicle);
         // The thrust feed-forward with the estimated mass (1 with the estimate off).
         ff.f0_d *= self.intake.thrust_scale();
         // Minimal mode turns the absolute link references into relative ones with the measured
@@ -372,94 +390,18 @@ impl Flight {
                 .1,
             self.intake.state().omega0.y,
         );
-        joint_references(
-            &self.vehicle,
-            nominal,
-            &self.ws.links,
-            measured,
-            &mut self.joints.theta_d,
-            &mut self.joints.dtheta_d,
-        );
-        for (t, l) in self.joints.tau_d.iter_mut().zip(&self.ws.links) {
-            *t = l.tau_ff;
-        }
-        self.lead_servos(nominal);
+        self.reference
+            .track(&self.vehicle, nominal, &self.ws.links, measured);
+        self.reference
+            .lead_servos(nominal, &self.ws.links, &self.config, &self.vehicle);
         self.actuation.update(
             &self.vehicle,
             self.intake.predicted(),
             &ff,
-            &self.joints,
+            self.reference.joints(),
             dt,
         );
         self.actuation.actuate(&self.vehicle, arm_due, cmd)
-    }
-
-    /// The rotor lag's lead (`FlightConfig::lag_compensation`): the thrust's magnitude and the
-    /// base torque of the feed-forward plus τ_r times their rate, so that the rotors'
-    /// first-order response (time constant τ_r, the file's `rotors.time_constant`) delivers
-    /// them on time: u^d + τ_r u̇^d. Only the magnitude of f0^d leads: its direction is the
-    /// commanded attitude (eq. 5), which the base torque's lead already brings on time; leading
-    /// it too would ask the attitude for τ_r of lead twice. The rate is the backward difference
-    /// of two consecutive ticks' exact nominals on the reference clock, the derivative at half
-    /// a tick ago (a 1 ms delay against τ_r = 20 ms). The first tick of a reference, a held or
-    /// restarted clock, or a jump of more than two ticks gives no lead. Allocation-free.
-    pub(super) fn lead_rotors(&mut self, ff: &mut crate::flatness::FeedForward3d, at: (f64, bool)) {
-        let now = LeadMemory {
-            at: at.0,
-            plan: at.1,
-            f0_d: ff.f0_d,
-            u_r_d: ff.u_r_d,
-        };
-        let last = self.lead.replace(now);
-        if !self.config.lag_compensation.rotor {
-            return;
-        }
-        let Some(last) = last else {
-            return;
-        };
-        let step = now.at - last.at;
-        let tick = 1.0 / self.config.vtol_rate;
-        if last.plan != now.plan || !(step > 0.0 && step <= 2.0 * tick + 1e-9) {
-            return;
-        }
-        let tau_r = self.vehicle.rotors.time_constant;
-        let (f, f_last) = (now.f0_d.norm(), last.f0_d.norm());
-        if f > crate::control::MIN_THRUST_VECTOR {
-            // ‖f0^d‖ (1 + τ_r (d‖f0^d‖/dt) / ‖f0^d‖) along f0^d.
-            ff.f0_d *= 1.0 + tau_r * (f - f_last) / step / f;
-        }
-        ff.u_r_d += (now.u_r_d - last.u_r_d) * (tau_r / step);
-    }
-
-    /// The servo lag's lead (`FlightConfig::lag_compensation`) into the joint references: each
-    /// velocity servo's command gets τ_s φ̈^d at its motor (τ_s its actuator's
-    /// `time_constant`), carried back to the joints, φ̈^d = T θ̈^d. Zero without it.
-    /// Allocation-free.
-    pub(super) fn lead_servos(&mut self, nominal: &Nominal) {
-        let lead = &mut self.joints.velocity_lead;
-        lead.iter_mut().for_each(|v| *v = 0.0);
-        if !self.config.lag_compensation.servo {
-            return;
-        }
-        let n = lead.len().min(MAX_LINKS);
-        let mut ddtheta = [0.0; MAX_LINKS];
-        crate::flatness::joint_accelerations(
-            &self.vehicle,
-            nominal,
-            &self.ws.links,
-            &mut ddtheta[..n],
-        );
-        let t = self.vehicle.transmissions();
-        let mut ddphi = [0.0; MAX_LINKS];
-        t.motor_from_joint(&ddtheta[..n], &mut ddphi[..n]);
-        let links = self.vehicle.arms.iter().flat_map(|a| a.links.iter());
-        for (a, link) in ddphi[..n].iter_mut().zip(links) {
-            *a *= match link.actuator.kind {
-                ActuatorKind::Velocity => link.actuator.time_constant,
-                ActuatorKind::Torque => 0.0,
-            };
-        }
-        t.joint_from_motor(&ddphi[..n], &mut lead[..n]);
     }
 
     /// Follows the flight plan at plan time `tau`, or the operator's stop transition (`None`):
@@ -486,7 +428,7 @@ impl Flight {
         {
             Ok(nominal) => {
                 let saturation = self.control(&nominal, (at, tau.is_some()), dt, arm_due, cmd);
-                self.nominal = Some(nominal);
+                self.reference.set_nominal(Some(nominal));
                 saturation
             }
             // A plan that passed its checks cannot fail here; if it does, cut rather than guess.
@@ -519,18 +461,19 @@ impl Flight {
             u_r_d: Vector3::zeros(),
         };
         // Hold the arm where it was when the descent began (hold.rs).
-        self.hold_references();
-        self.lead = None;
+        self.reference
+            .hold(&self.vehicle, self.intake.state(), &mut self.ws);
+        self.reference.drop_lead();
         self.actuation.update(
             &self.vehicle,
             self.intake.predicted(),
             &ff,
-            &self.joints,
+            self.reference.joints(),
             dt,
         );
         let sat = self.actuation.actuate(&self.vehicle, arm_due, cmd);
         // Servos in velocity mode hold still; torque joints keep their PD output.
-        self.hold_velocity_servos_in(cmd);
+        hold::hold_velocity_servos_in(&self.vehicle, cmd);
         sat
     }
 }
