@@ -209,29 +209,28 @@ impl Flight {
     /// An operator command, between ticks.
     pub fn command(&mut self, cmd: OperatorCommand, t: f64) {
         self.counters.received(&cmd);
+        let phase = self.phases.phase();
         match cmd {
             OperatorCommand::Fly | OperatorCommand::Arm => {
-                if self.phase == Phase::Disarmed {
+                if phase == Phase::Disarmed {
                     self.actuation.controller_mut().reset();
-                    self.auto = cmd == OperatorCommand::Fly;
-                    self.task_started = false;
-                    self.land_requested = false;
+                    self.phases.clock_mut().arm(cmd == OperatorCommand::Fly);
                     self.safety.arm(t);
                     self.enter(Phase::SpoolUp, t);
                 }
             }
             OperatorCommand::TakeOff => {
-                if self.phase == Phase::Armed {
+                if phase == Phase::Armed {
                     self.start_plan(t);
                 }
             }
             OperatorCommand::StartTask => {
-                if self.phase == Phase::Plan(SegmentKind::Unfold) && !self.task_started {
-                    self.task_started = true;
+                if self.phases.before_task() {
+                    self.phases.clock_mut().start_task();
                 }
             }
             OperatorCommand::Stop => {
-                if matches!(self.phase, Phase::Plan(SegmentKind::Task) | Phase::StepTest) {
+                if self.phases.stoppable() {
                     self.begin_stop(t);
                 }
             }
@@ -240,11 +239,8 @@ impl Flight {
                 delta,
                 duration,
             } => {
-                let holding_hover = self.phase == Phase::Plan(SegmentKind::Hover)
-                    && !self.auto
-                    && !self.land_requested;
                 let n = self.vehicle.link_count();
-                if holding_hover
+                if self.phases.holding_hover()
                     && output < 2 + n
                     && delta.is_finite()
                     && duration.is_finite()
@@ -252,36 +248,40 @@ impl Flight {
                 {
                     let mut target = stop::rest_targets(self.plan.task());
                     target[output] += delta;
-                    self.plan.eval(self.plan_t, &mut self.ws.flat);
-                    self.stop.set_start(&self.ws.flat);
-                    self.stop.plan_to(t, duration, &target);
-                    if self.stop_is_feasible() {
+                    if self.phases.plan_step(
+                        t,
+                        duration,
+                        &target,
+                        &self.plan,
+                        &self.vehicle,
+                        &mut self.ws,
+                    ) {
                         self.enter(Phase::StepTest, t);
                     }
                 }
             }
-            OperatorCommand::Land => match self.phase {
+            OperatorCommand::Land => match phase {
                 Phase::Plan(SegmentKind::Task) | Phase::StepTest => {
-                    self.land_requested = true;
+                    self.phases.clock_mut().request_land();
                     self.begin_stop(t);
                 }
-                Phase::Plan(SegmentKind::Unfold) if !self.task_started => {
+                Phase::Plan(SegmentKind::Unfold) if self.phases.before_task() => {
                     // Holding at the task's start pose, which is also its end pose: fold.
-                    self.land_requested = true;
-                    self.plan_t = self.fold_t0;
+                    self.phases.clock_mut().request_land();
+                    self.phases.clock_mut().fold_now();
                 }
                 Phase::Plan(SegmentKind::Takeoff)
                 | Phase::Plan(SegmentKind::Unfold)
                 | Phase::Stopping
                 | Phase::Plan(SegmentKind::Hover) => {
-                    self.land_requested = true;
+                    self.phases.clock_mut().request_land();
                 }
                 Phase::Armed | Phase::SpoolUp => self.enter(Phase::Disarmed, t),
                 _ => {}
             },
             OperatorCommand::Disarm => {
                 if matches!(
-                    self.phase,
+                    phase,
                     Phase::Landed | Phase::SpoolUp | Phase::Armed | Phase::Cut
                 ) {
                     self.enter(Phase::Disarmed, t);
@@ -303,5 +303,10 @@ impl Flight {
                 }
             }
         }
+    }
+
+    /// Records that the real-time code panicked: the motors are cut (the caller sends the cut).
+    pub fn panicked(&mut self, t: f64) {
+        self.fire(FailsafeReason::Panic, t);
     }
 }

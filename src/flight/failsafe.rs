@@ -2,8 +2,6 @@
 
 use super::config::{FlightConfig, LinkStatus};
 use super::phases::Phase;
-use super::Flight;
-use crate::flatness::SegmentKind;
 use crate::link::{VtolAlarm, WatchedStream};
 
 /// Why a failsafe fired.
@@ -97,7 +95,7 @@ pub(super) struct Watch {
     /// Inside the site's geofence (true without one).
     pub inside: bool,
     pub battery: f64,
-    /// The board's alarm, if it acts now ([`Flight::alarm_acts`]).
+    /// The board's alarm, if it acts now ([`alarm_acts`]).
     pub alarm: Option<VtolAlarm>,
 }
 
@@ -170,64 +168,52 @@ pub struct FailsafeEvent {
     pub t: f64,
 }
 
-impl Flight {
-    pub(super) fn fire(&mut self, reason: FailsafeReason, t: f64) {
-        self.safety.latch(reason, t);
-        let next = match reason {
-            FailsafeReason::Kill
-            | FailsafeReason::Tilt
-            | FailsafeReason::NotANumber
-            | FailsafeReason::Panic => Phase::Cut,
+/// What the flight does when a failsafe fires.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Response {
+    /// Enter this phase at once.
+    Enter(Phase),
+    /// Stop the task, hover back at its rest pose (inside the fence: the whole plan was
+    /// checked against it), fold and land, along the plan.
+    LandAlongPlan,
+}
+
+impl FailsafeReason {
+    /// What the flight does when this fires (`docs/safety.md`'s failsafe table).
+    pub(super) fn response(&self) -> Response {
+        let next = match self {
+            Self::Kill | Self::Tilt | Self::NotANumber | Self::Panic => Phase::Cut,
             // The board stopped a motor, or one fails: `x` at once (the link sends it too).
-            FailsafeReason::MotorEmergency(_) | FailsafeReason::MotorStopped(_) => Phase::Cut,
+            Self::MotorEmergency(_) | Self::MotorStopped(_) => Phase::Cut,
             // The board's streams are failing: land now, from where the vehicle is, while the
             // state holds (a state that goes stale on the way becomes the blind descent); the
             // landing's disarm is the `x`.
-            FailsafeReason::StreamRate(_) => Phase::EmergencyLand,
-            FailsafeReason::StateStale => Phase::BlindDescent,
+            Self::StreamRate(_) => Phase::EmergencyLand,
+            Self::StateStale => Phase::BlindDescent,
             // Nothing reaches the vehicle: its board's own watchdog drops the motors to their
             // slowest speed, still spinning (CONVENTIONS §6.1), and the vehicle falls. We cut,
             // so that the stop is what the board hears if the line comes back, and stop the arm.
-            FailsafeReason::VtolLinkLost => Phase::Cut,
+            Self::VtolLinkLost => Phase::Cut,
             // Land without folding: the arm cannot be commanded.
-            FailsafeReason::ArmLinkLost => Phase::EmergencyLand,
-            // Stop the task, hover back at its rest pose (inside the fence: the whole plan was
-            // checked against it), fold and land, along the plan.
-            FailsafeReason::Geofence | FailsafeReason::LowBattery => {
-                self.land_requested = true;
-                self.auto = true;
-                if matches!(self.phase, Phase::Plan(SegmentKind::Task) | Phase::StepTest) {
-                    self.begin_stop(t);
-                } else if self.phase == Phase::Plan(SegmentKind::Unfold) && !self.task_started {
-                    self.plan_t = self.fold_t0;
-                }
-                return;
-            }
+            Self::ArmLinkLost => Phase::EmergencyLand,
+            Self::Geofence | Self::LowBattery => return Response::LandAlongPlan,
         };
-        if next == Phase::EmergencyLand {
-            self.descent_from = [self.intake.state().p0.x, self.intake.state().p0.z];
-        }
-        self.enter(next, t);
+        Response::Enter(next)
     }
+}
 
-    /// Whether the board's alarm `a` acts now: a motor's whenever the motors may spin (it cuts);
-    /// a stream's while the vehicle is airborne and not already coming down (on the ground the
-    /// arming check and the start refuse it).
-    pub(super) fn alarm_acts(&self, a: &VtolAlarm) -> bool {
-        match a {
-            VtolAlarm::MotorEmergency { .. } | VtolAlarm::MotorStopped { .. } => true,
-            VtolAlarm::Rate { .. } => {
-                self.phase.airborne_control()
-                    && !matches!(
-                        self.phase,
-                        Phase::EmergencyLand | Phase::BlindDescent | Phase::Landed
-                    )
-            }
+/// Whether the board's alarm `a` acts in `phase`: a motor's whenever the motors may spin (it
+/// cuts); a stream's while the vehicle is airborne and not already coming down (on the ground
+/// the arming check and the start refuse it).
+pub(super) fn alarm_acts(phase: Phase, a: &VtolAlarm) -> bool {
+    match a {
+        VtolAlarm::MotorEmergency { .. } | VtolAlarm::MotorStopped { .. } => true,
+        VtolAlarm::Rate { .. } => {
+            phase.airborne_control()
+                && !matches!(
+                    phase,
+                    Phase::EmergencyLand | Phase::BlindDescent | Phase::Landed
+                )
         }
-    }
-
-    /// Records that the real-time code panicked: the motors are cut (the caller sends the cut).
-    pub fn panicked(&mut self, t: f64) {
-        self.fire(FailsafeReason::Panic, t);
     }
 }

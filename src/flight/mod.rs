@@ -16,6 +16,7 @@ mod failsafe;
 mod hold;
 mod intake;
 mod phases;
+mod plan_clock;
 mod reference;
 pub mod runner;
 mod safety;
@@ -37,12 +38,13 @@ pub use sample::{GainsEcho, Sample};
 use actuation::Actuation;
 use counters::Counters;
 use intake::Intake;
+use phases::PhaseMachine;
 use reference::Reference;
 use safety::Safety;
 
 use crate::control::ControlState;
 use crate::estimation::thrust::ThrustEstimator;
-use crate::flatness::{Nominal, Plan, SegmentKind, Workspace};
+use crate::flatness::{Nominal, Plan, Workspace};
 use crate::vehicle::{Gains, Vehicle};
 use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
 
@@ -52,23 +54,8 @@ pub struct Flight {
     plan: Plan,
     config: FlightConfig,
     ws: Workspace,
-    phase: Phase,
-    phase_start: f64,
-    /// Plan time [s]: advances with the loop's clock, except while holding.
-    plan_t: f64,
-    /// Fly the plan without pauses (OperatorCommand::Fly).
-    auto: bool,
-    task_started: bool,
-    land_requested: bool,
-    /// Plan times of the task's start, the hover after it and the fold.
-    task_t0: f64,
-    hover_t0: f64,
-    fold_t0: f64,
-    stop: stop::Transition,
-    feasibility: crate::flatness::Feasibility,
-    touchdown: Option<f64>,
-    /// Emergency landing start (x, z) [m].
-    descent_from: [f64; 2],
+    /// The phase, the plan's clock, the stop transition and the landing's progress.
+    phases: PhaseMachine,
     /// The nominal, the joint references, the rotor lead's memory and the hold pose.
     reference: Reference,
     /// The controller, the mixer and what they commanded.
@@ -109,20 +96,7 @@ impl Flight {
             ws: Workspace::new(&vehicle),
             reference: Reference::new(n),
             actuation: Actuation::new(&vehicle, gains.clone()),
-            phase: Phase::Disarmed,
-            phase_start: 0.0,
-            plan_t: 0.0,
-            auto: false,
-            task_started: false,
-            land_requested: false,
-            task_t0: plan.task_start(),
-            hover_t0: segment_start(&plan, SegmentKind::Hover)
-                .unwrap_or(plan.task_start() + plan.task().total()),
-            fold_t0: segment_start(&plan, SegmentKind::Fold).unwrap_or(plan.duration()),
-            stop: stop::Transition::new(),
-            feasibility: crate::flatness::Feasibility::new(&vehicle),
-            touchdown: None,
-            descent_from: [0.0; 2],
+            phases: PhaseMachine::new(&vehicle, &plan),
             safety: Safety::new(gains),
             intake: Intake::new(&vehicle, config.thrust_estimator),
             counters: Counters::new(ratio.round() as u64),
@@ -133,7 +107,7 @@ impl Flight {
     }
 
     pub fn phase(&self) -> Phase {
-        self.phase
+        self.phases.phase()
     }
     pub fn failsafe(&self) -> Option<FailsafeEvent> {
         self.safety.failsafe()
@@ -167,7 +141,7 @@ impl Flight {
     }
 
     pub fn plan_time(&self) -> f64 {
-        self.plan_t
+        self.phases.clock().t()
     }
     /// The online thrust estimate, and whether it corrects the thrust feed-forward now.
     pub fn thrust_estimate(&self) -> (&ThrustEstimator, bool) {
@@ -177,14 +151,6 @@ impl Flight {
     pub fn nominal(&self) -> Option<(&Nominal, &Workspace)> {
         self.reference.nominal().map(|n| (n, &self.ws))
     }
-}
-
-/// Start of the first segment of `kind` on the plan's clock.
-fn segment_start(plan: &Plan, kind: SegmentKind) -> Option<f64> {
-    plan.segments()
-        .iter()
-        .find(|s| s.kind == kind)
-        .map(|s| s.t0)
 }
 
 #[cfg(test)]

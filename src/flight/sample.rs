@@ -192,7 +192,7 @@ impl Flight {
         let n = self.vehicle.link_count();
         s.t = t;
         self.counters.fill(s);
-        s.phase = self.phase;
+        s.phase = self.phases.phase();
         s.mode = self.config.mode;
         s.plan_t = plan_t;
         s.p0 = [

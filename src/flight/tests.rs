@@ -491,7 +491,7 @@ fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
     let (tau1, tau2) = (0.02, 0.035);
     let mut largest: f64 = 0.0;
     for dt in [1.3, 2.2, 4.7] {
-        let at = f.task_t0 + dt;
+        let at = f.phases.clock().task_t0() + dt;
         f.plan.eval(at, &mut f.ws.flat);
         let nominal =
             crate::flatness::from_flat_outputs(&f.vehicle, at, FeedForwardMode::Dynamic, &mut f.ws)
@@ -520,7 +520,7 @@ fn the_servo_lead_is_the_time_constant_times_the_reference_acceleration() {
     );
     // Off, no lead.
     f.config.lag_compensation = LagCompensation::NONE;
-    let at = f.task_t0 + 1.3;
+    let at = f.phases.clock().task_t0() + 1.3;
     f.plan.eval(at, &mut f.ws.flat);
     let nominal =
         crate::flatness::from_flat_outputs(&f.vehicle, at, FeedForwardMode::Dynamic, &mut f.ws)

@@ -3,7 +3,7 @@
 
 use super::config::LinkStatus;
 use super::divergence::{self, Limit};
-use super::failsafe::{FailsafeReason, Watch, MONITORS};
+use super::failsafe::{alarm_acts, FailsafeReason, Response, Watch, MONITORS};
 use super::intake::Measured;
 use super::phases::Phase;
 use super::safety::AlarmInput;
@@ -46,7 +46,7 @@ impl Flight {
         // then the feed-forward's correction moves toward it at its bounded rate.
         // Only free flight along the plan: not the take-off or the landing, where the ground
         // carries part of the weight.
-        let free = m.fresh && m.finite && !m.on_ground && self.free_flight();
+        let free = m.fresh && m.finite && !m.on_ground && self.phases.free_flight();
         self.intake.estimate_thrust(
             t,
             m.pitch,
@@ -77,22 +77,23 @@ impl Flight {
     /// The monitors, in their order of priority (`failsafe::MONITORS`): the first that fires
     /// decides.
     fn watch_safety(&mut self, t: f64, m: &Measured, links: LinkStatus) {
-        let flying = !matches!(self.phase, Phase::Disarmed | Phase::Cut);
-        if flying {
+        if self.phases.flying() {
             let watch = Watch {
                 finite: m.finite,
                 roll: m.roll,
                 pitch: m.pitch,
                 links,
                 fresh: m.fresh,
-                phase: self.phase,
+                phase: self.phases.phase(),
                 fired: self.safety.fired(),
                 inside: self
                     .config
                     .geofence
                     .is_none_or(|g| g.contains(&self.intake.state().p0)),
                 battery: m.battery,
-                alarm: links.vtol_alarm.filter(|a| self.alarm_acts(a)),
+                alarm: links
+                    .vtol_alarm
+                    .filter(|a| alarm_acts(self.phases.phase(), a)),
             };
             if let Some(reason) = MONITORS
                 .iter()
@@ -103,90 +104,96 @@ impl Flight {
         }
     }
 
-    /// Whether the flight is free along the plan, where the thrust estimate learns: the
-    /// unfold, the task, the hover, the fold, and the operator's transitions.
-    fn free_flight(&self) -> bool {
-        matches!(
-            self.phase,
-            Phase::Plan(
-                SegmentKind::Unfold | SegmentKind::Task | SegmentKind::Hover | SegmentKind::Fold
-            ) | Phase::Stopping
-                | Phase::StepTest
-        )
-    }
-
     /// The phase transitions of this tick: the plan's clock, the stop, the cut's disarm, the
     /// blind descent, and the disarm after a touchdown.
     fn advance_phase(&mut self, t: f64, dt: f64, m: &Measured) {
-        match self.phase {
-            Phase::SpoolUp if t - self.phase_start >= self.config.spool_up => {
-                if self.auto {
+        match self.phases.phase() {
+            Phase::SpoolUp if t - self.phases.since() >= self.config.spool_up => {
+                if self.phases.clock().auto() {
                     self.start_plan(t);
                 } else {
                     self.enter(Phase::Armed, t);
                 }
             }
             Phase::Plan(_) => {
-                let mut next = self.plan_t + dt;
-                // Manual flights hold at the task's start until StartTask, and before folding
-                // until Land.
-                if !self.auto && !self.task_started && !self.land_requested {
-                    next = next.min(self.task_t0);
-                }
-                if !self.auto && !self.land_requested && self.plan_t <= self.fold_t0 {
-                    next = next.min(self.fold_t0);
-                }
-                self.plan_t = next;
-                if self.plan_t >= self.plan.duration() {
-                    self.plan_t = self.plan.duration();
+                if self.phases.advance_plan(dt, &self.plan) {
                     // Keep descending gently from the plan's end until the feet are down: the
                     // model's ground pose is never exact.
-                    self.descent_from = [self.intake.state().p0.x, self.plan.eval_z_end()];
+                    self.phases
+                        .land_from([self.intake.state().p0.x, self.plan.eval_z_end()]);
                     self.enter(Phase::Landed, t);
-                } else if !self.auto
-                    && !self.task_started
-                    && !self.land_requested
-                    && self.plan_t >= self.task_t0
-                {
-                    // Holding at the end of the unfold, at the task's start pose.
-                    self.phase = Phase::Plan(SegmentKind::Unfold);
-                } else if !self.auto && !self.land_requested && self.plan_t >= self.fold_t0 {
-                    // Holding in hover before folding.
-                    self.phase = Phase::Plan(SegmentKind::Hover);
-                } else {
-                    self.phase = Phase::Plan(self.plan.segment_at(self.plan_t).kind);
                 }
             }
-            Phase::Stopping if t >= self.stop.t0 + self.stop.duration => {
+            Phase::Stopping if self.phases.stop_done(t) => {
                 // Back at the task's rest pose: go on with the plan's hover.
-                self.plan_t = self.hover_t0;
-                self.phase = Phase::Plan(self.plan.segment_at(self.plan_t).kind);
+                self.phases.resume_after_stop(&self.plan);
             }
-            Phase::Cut if t - self.phase_start >= self.config.auto_disarm => {
+            Phase::Cut if t - self.phases.since() >= self.config.auto_disarm => {
                 // The motors have been off for a while: the vehicle is down; disarm.
                 self.enter(Phase::Disarmed, t);
             }
             Phase::BlindDescent => {
                 if m.fresh && m.finite {
-                    self.descent_from = [self.intake.state().p0.x, self.intake.state().p0.z];
+                    let p0 = self.intake.state().p0;
+                    self.phases.land_from([p0.x, p0.z]);
                     self.enter(Phase::EmergencyLand, t);
-                } else if t - self.phase_start > self.config.blind_time {
+                } else if t - self.phases.since() > self.config.blind_time {
                     self.enter(Phase::Cut, t);
                 }
             }
             _ => {}
         }
-        if matches!(self.phase, Phase::Landed | Phase::EmergencyLand) {
-            match (m.on_ground, self.touchdown) {
-                (true, None) => self.touchdown = Some(t),
-                (false, _) if self.phase == Phase::EmergencyLand => self.touchdown = None,
-                _ => {}
+        if self
+            .phases
+            .watch_touchdown(t, m.on_ground, self.config.auto_disarm)
+        {
+            self.enter(Phase::Disarmed, t);
+        }
+    }
+
+    /// Enters `phase` at `t` [s]: a hold in the new phase keeps the pose the arm has when it
+    /// begins (hold.rs), and the rotor lead never differentiates across a change of reference.
+    pub(super) fn enter(&mut self, phase: Phase, t: f64) {
+        self.phases.enter(phase, t);
+        self.reference.new_phase();
+    }
+
+    /// The take-off, from the plan's start.
+    pub(super) fn start_plan(&mut self, t: f64) {
+        self.phases.restart_plan();
+        self.enter(Phase::Plan(SegmentKind::Takeoff), t);
+    }
+
+    /// Starts the C⁴ return from the current reference to the task's rest pose (checked for
+    /// feasibility, lengthened up to twice if needed).
+    pub(super) fn begin_stop(&mut self, t: f64) {
+        // The stop's reference starts afresh (from the plan's pose, not a step test's target):
+        // no rotor lead across it.
+        self.reference.drop_lead();
+        self.phases
+            .plan_stop(t, &self.plan, &self.vehicle, &mut self.ws);
+        self.enter(Phase::Stopping, t);
+    }
+
+    /// Fires the failsafe `reason` at `t` [s]: latched (the first of the flight stays), then
+    /// its response (`FailsafeReason::response`).
+    pub(super) fn fire(&mut self, reason: FailsafeReason, t: f64) {
+        self.safety.latch(reason, t);
+        match reason.response() {
+            Response::Enter(next) => {
+                if next == Phase::EmergencyLand {
+                    let p0 = self.intake.state().p0;
+                    self.phases.land_from([p0.x, p0.z]);
+                }
+                self.enter(next, t);
             }
-            if self
-                .touchdown
-                .is_some_and(|t0| t - t0 >= self.config.auto_disarm)
-            {
-                self.enter(Phase::Disarmed, t);
+            Response::LandAlongPlan => {
+                self.phases.clock_mut().land_along_plan();
+                if self.phases.stoppable() {
+                    self.begin_stop(t);
+                } else if self.phases.before_task() {
+                    self.phases.clock_mut().fold_now();
+                }
             }
         }
     }
@@ -211,19 +218,15 @@ impl Flight {
         // Set again by the mixer, when this tick's phase mixes.
         self.actuation.start_tick();
         // The phases whose commands come from the controller and mixer (the alarm watches them).
-        let controlled = match self.phase {
-            Phase::Plan(_) | Phase::Stopping | Phase::StepTest | Phase::EmergencyLand => true,
-            Phase::Landed => self.touchdown.is_none(),
-            _ => false,
-        };
-        match self.phase {
+        let controlled = self.phases.controlled();
+        match self.phases.phase() {
             Phase::Disarmed | Phase::Cut => {
                 cmd.armed = false;
             }
             // On the ground: rotors at idle, servos holding still (after a touchdown too, until
             // the disarm).
             Phase::SpoolUp | Phase::Armed => self.equal_speeds(self.actuation.idle_speed(), cmd),
-            Phase::Landed if self.touchdown.is_some() => {
+            Phase::Landed if self.phases.touched_down() => {
                 self.equal_speeds(self.actuation.idle_speed(), cmd)
             }
             Phase::Stopping | Phase::StepTest => {
@@ -242,7 +245,7 @@ impl Flight {
             }
             Phase::Plan(_) => {
                 cmd.armed = true;
-                let tau = self.plan_t.min(self.plan.duration());
+                let tau = self.phases.clock().t().min(self.plan.duration());
                 plan_t = tau;
                 saturation = self.track(t, Some(tau), dt, arm_due, cmd);
             }
@@ -307,15 +310,11 @@ impl Flight {
             .motor_limits(controlled, arm_due, &cmd.motor, &self.vehicle);
         // The task's ramp-in, and the operator's transitions (Stop, a step test).
         let ramp = self.plan.task().envelope.ramp;
-        let ramping = match self.phase {
-            Phase::Plan(SegmentKind::Task) => self.plan_t <= self.task_t0 + ramp,
-            Phase::Stopping | Phase::StepTest => t <= self.stop.t0 + self.stop.duration,
-            _ => false,
-        };
+        let ramping = self.phases.ramping(t, ramp);
         // The task's own frequencies are its forced response, not the loop's modes.
         let mut hz = [0.0; divergence::FORCED];
         let mut count = 0;
-        if self.phase == Phase::Plan(SegmentKind::Task) {
+        if self.phases.phase() == Phase::Plan(SegmentKind::Task) {
             let task = self.plan.task();
             for s in [&task.x, &task.z].into_iter().chain(task.q.iter()) {
                 let f = s.omega / std::f64::consts::TAU;
@@ -420,7 +419,7 @@ impl Flight {
                 tau
             }
             None => {
-                self.stop.eval(t, &mut self.ws.flat);
+                self.phases.eval_stop(t, &mut self.ws.flat);
                 t
             }
         };
@@ -450,10 +449,9 @@ impl Flight {
     ) -> Saturation {
         // The file's mass, corrected by the thrust estimate.
         let m_s = self.intake.mass(self.vehicle.total_mass());
-        let z =
-            (self.descent_from[1] + rate * (t - self.phase_start)).min(self.vehicle.rest.z0 + 0.05);
+        let [x, z] = self.phases.descent(t, rate, self.vehicle.rest.z0 + 0.05);
         let ff = crate::flatness::FeedForward3d {
-            p0_d: Vector3::new(self.descent_from[0], 0.0, z),
+            p0_d: Vector3::new(x, 0.0, z),
             dp0_d: Vector3::new(0.0, 0.0, rate),
             f0_d: -m_s * GRAVITY * Vector3::z(),
             r0_d: nalgebra::Matrix3::identity(),
