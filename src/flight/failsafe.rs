@@ -1,4 +1,4 @@
-//! Failsafes: why one fired, when, and firing it.
+//! Failsafes: why one fired and when, the monitors that fire them, and what each does.
 
 use super::config::{FlightConfig, LinkStatus};
 use super::phases::Phase;

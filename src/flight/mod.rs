@@ -4,6 +4,13 @@
 //! measurements, decides the phase and any failsafe, runs the nominal (flatness), the controller
 //! and the mixer, and returns the commands and a fixed-size telemetry sample. It allocates
 //! nothing, does no I/O and never panics on bad data: an error becomes a safe command and a flag.
+//!
+//! [`Flight`] is a composition by owner: the measurement intake (`intake.rs`), the phase
+//! machine and its plan clock (`phases.rs`, `plan_clock.rs`), the reference and its hold
+//! (`reference.rs`, `hold.rs`), the actuation (`actuation.rs`), the safety and its calm gains
+//! (`safety.rs`, `calm.rs`) and the counters (`counters.rs`). Each owns its state and the
+//! methods that touch only it; what touches several parts is on `Flight` and borrows them: the
+//! tick's stages (`tick.rs`), the operator's commands (`commands.rs`), the sample (`sample.rs`).
 
 mod actuation;
 pub mod arming;
@@ -48,11 +55,15 @@ use crate::flatness::{Nominal, Plan, Workspace};
 use crate::vehicle::{Gains, Vehicle};
 use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
 
-/// The flight: constant vehicle and plan, preallocated workspaces.
+/// The flight: the constant vehicle and plan, the configuration (the operator may switch its
+/// feed-forward mode), the flatness workspace the parts evaluate in, and the parts that own
+/// the rest of its state.
 pub struct Flight {
     vehicle: Vehicle,
     plan: Plan,
     config: FlightConfig,
+    /// Preallocated flatness workspace: the nominal's links (read with it), and scratch for the
+    /// stop's feasibility check and the hold's torques.
     ws: Workspace,
     /// The phase, the plan's clock, the stop transition and the landing's progress.
     phases: PhaseMachine,
@@ -134,12 +145,12 @@ impl Flight {
     pub fn set_sampling(&mut self, on: bool) {
         self.counters.set_sampling(on);
     }
-    /// Plan time [s] (where along the flight plan the reference is).
     /// The state the controller flies on (the estimate, or the simulator's measured state).
     pub fn state(&self) -> &ControlState {
         self.intake.state()
     }
 
+    /// Plan time [s] (where along the flight plan the reference is).
     pub fn plan_time(&self) -> f64 {
         self.phases.clock().t()
     }

@@ -1,3 +1,6 @@
+//! The flight's tests: whole flights of a simulated vehicle, its failsafes, alarms, leads and
+//! monitors.
+
 use super::divergence;
 use super::{
     CommandEcho, FailsafeReason, Flight, FlightConfig, Geofence, LagCompensation, LinkStatus,

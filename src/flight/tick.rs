@@ -1,5 +1,8 @@
-//! One control tick at the VTOL rate: phase logic, failsafes, the nominal, the controller and
-//! the mixer.
+//! One control tick at the VTOL rate, in its stages: the intake (the measurements and the
+//! thrust estimate), the safety (the monitors), the transitions (the phase machine, failsafes)
+//! and the commands (the nominal, the controller and the mixer), then the divergence alarm and
+//! the sample. What here touches several of the flight's parts is on `Flight` and borrows them;
+//! each part's own work is in its file.
 
 use super::config::LinkStatus;
 use super::divergence::{self, Limit};
@@ -42,10 +45,10 @@ impl Flight {
         // Safety decides; the controller only computes.
         self.watch_safety(t, &m, links);
         self.advance_phase(t, dt, &m);
-        // The online thrust estimate: the last tick's thrust against the measured acceleration;
-        // then the feed-forward's correction moves toward it at its bounded rate.
-        // Only free flight along the plan: not the take-off or the landing, where the ground
-        // carries part of the weight.
+        // The online thrust estimate: the last tick's thrust against the measured acceleration,
+        // in free flight along the plan only (not the take-off or the landing, where the ground
+        // carries part of the weight); then the feed-forward's correction moves toward it at
+        // its bounded rate.
         let free = m.fresh && m.finite && !m.on_ground && self.phases.free_flight();
         self.intake.estimate_thrust(
             t,
@@ -341,7 +344,7 @@ impl Flight {
     }
 
     /// Armed, every rotor at `speed` [rad/s], the arm holding still (hold.rs).
-    pub(super) fn equal_speeds(&mut self, speed: f64, cmd: &mut ActuatorCommand) {
+    fn equal_speeds(&mut self, speed: f64, cmd: &mut ActuatorCommand) {
         let r = self.vehicle.rotors.count();
         cmd.armed = true;
         cmd.rotor_speed[..r].iter_mut().for_each(|w| *w = speed);
@@ -351,7 +354,7 @@ impl Flight {
 
     /// The motor commands of a hold into `cmd`: torque joints by the hold's references
     /// (hold.rs) and eq. (7), velocity servos at zero velocity. Allocation-free.
-    pub(super) fn hold_arm(&mut self, cmd: &mut ActuatorCommand) {
+    fn hold_arm(&mut self, cmd: &mut ActuatorCommand) {
         if !hold::has_torque_joints(&self.vehicle) {
             return;
         }
@@ -368,7 +371,7 @@ impl Flight {
 
     /// The controller on a nominal at reference time `at` [s] (`plan`: on the plan's clock, not
     /// a stop transition's), then the mixer.
-    pub(super) fn control(
+    fn control(
         &mut self,
         nominal: &Nominal,
         at: (f64, bool),
@@ -405,7 +408,7 @@ impl Flight {
 
     /// Follows the flight plan at plan time `tau`, or the operator's stop transition (`None`):
     /// flat outputs, nominal, controller, mixer.
-    pub(super) fn track(
+    fn track(
         &mut self,
         t: f64,
         tau: Option<f64>,
@@ -438,8 +441,8 @@ impl Flight {
         }
     }
 
-    /// Vertical descent at `rate` [m/s] from `descent_from`, arm held.
-    pub(super) fn descend(
+    /// Vertical descent at `rate` [m/s] from where it began (the phase machine's), arm held.
+    fn descend(
         &mut self,
         t: f64,
         rate: f64,
