@@ -119,7 +119,8 @@ impl Flight {
                 }
             }
             Phase::Plan(_) => {
-                if self.phases.advance_plan(dt, &self.plan) {
+                let ended = self.phases.advance_plan(dt, &self.plan);
+                if ended {
                     // Keep descending gently from the plan's end until the feet are down: the
                     // model's ground pose is never exact.
                     self.phases
