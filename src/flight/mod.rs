@@ -4,15 +4,29 @@
 //! measurements, decides the phase and any failsafe, runs the nominal (flatness), the controller
 //! and the mixer, and returns the commands and a fixed-size telemetry sample. It allocates
 //! nothing, does no I/O and never panics on bad data: an error becomes a safe command and a flag.
+//!
+//! [`Flight`] is a composition by owner: the measurement intake (`intake.rs`), the phase
+//! machine and its plan clock (`phases.rs`, `plan_clock.rs`), the reference and its hold
+//! (`reference.rs`, `hold.rs`), the actuation (`actuation.rs`), the safety and its calm gains
+//! (`safety.rs`, `calm.rs`) and the counters (`counters.rs`). Each owns its state and the
+//! methods that touch only it; what touches several parts is on `Flight` and borrows them: the
+//! tick's stages (`tick.rs`), the operator's commands (`commands.rs`), the sample (`sample.rs`).
 
+mod actuation;
 pub mod arming;
+mod calm;
 mod commands;
 mod config;
+mod counters;
 pub mod divergence;
 mod failsafe;
 mod hold;
+mod intake;
 mod phases;
+mod plan_clock;
+mod reference;
 pub mod runner;
+mod safety;
 mod sample;
 pub mod stats;
 mod stop;
@@ -25,104 +39,44 @@ pub use config::{
 };
 pub use divergence::{Alarm, AlarmAction};
 pub use failsafe::{FailsafeEvent, FailsafeReason};
-use failsafe::{Watch, MONITORS};
 pub use phases::Phase;
 pub use sample::{GainsEcho, Sample};
 
-use crate::control::{ControlOutput, ControlState, Controller, JointReference, Mixer, Saturation};
-use crate::estimation::thrust::{ThrustEstimator, ThrustEstimatorConfig};
-use crate::flatness::{joint_references, FeedForwardMode, Nominal, Plan, SegmentKind, Workspace};
-use crate::link::{ActuatorCommand, BaseState, LinkMeasurement};
-use crate::vehicle::{ActuatorKind, Gains, Vehicle, GRAVITY};
-use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
-use nalgebra::Vector3;
-use std::fmt;
+use actuation::Actuation;
+use counters::Counters;
+use intake::Intake;
+use phases::PhaseMachine;
+use reference::Reference;
+use safety::Safety;
 
-/// The flight: constant vehicle and plan, preallocated workspaces.
+use crate::control::ControlState;
+use crate::estimation::thrust::ThrustEstimator;
+use crate::flatness::{Nominal, Plan, Workspace};
+use crate::vehicle::{Gains, Vehicle};
+use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
+
+/// The flight: the constant vehicle and plan, the configuration (the operator may switch its
+/// feed-forward mode), the flatness workspace the parts evaluate in, and the parts that own
+/// the rest of its state.
 pub struct Flight {
     vehicle: Vehicle,
     plan: Plan,
     config: FlightConfig,
+    /// Preallocated flatness workspace: the nominal's links (read with it), and scratch for the
+    /// stop's feasibility check and the hold's torques.
     ws: Workspace,
-    controller: Controller,
-    mixer: Mixer,
-    out: ControlOutput,
-    state: ControlState,
-    joints: JointReference,
-    thrusts: Vec<f64>,
-    speeds: Vec<f64>,
-    phase: Phase,
-    phase_start: f64,
-    /// Plan time [s]: advances with the loop's clock, except while holding.
-    plan_t: f64,
-    /// Fly the plan without pauses (OperatorCommand::Fly).
-    auto: bool,
-    task_started: bool,
-    land_requested: bool,
-    /// Plan times of the task's start, the hover after it and the fold.
-    task_t0: f64,
-    hover_t0: f64,
-    fold_t0: f64,
-    stop: stop::Transition,
-    feasibility: crate::flatness::Feasibility,
-    touchdown: Option<f64>,
-    failsafe: Option<FailsafeEvent>,
-    /// Emergency landing start (x, z) [m].
-    descent_from: [f64; 2],
-    tick: u64,
-    arm_every: u64,
-    last_t: f64,
-    /// The last nominal, for telemetry.
-    nominal: Option<Nominal>,
-    idle_speed: f64,
-    /// Stamp of the last base state received [s].
-    last_state: f64,
-    /// The relative joint angles the arm holds outside the plan [rad] (hold.rs), latched at
-    /// the first hold tick of each phase.
-    hold_theta: Vec<f64>,
-    hold_latched: bool,
-    /// The divergence alarm (`docs/safety.md`): its detector, each arm motor's limit at the last
-    /// arm tick, the alarms raised.
-    divergence: divergence::Detector,
-    motor_limits: [divergence::Limit; MAX_LINKS],
-    alarms: divergence::AlarmLog,
-    /// The last gains that flew calm for [`divergence::PROVE_TIME`], when `calm_known`.
-    calm_gains: Gains,
-    calm_known: bool,
-    /// Since when the controller's gains have flown, while they have not yet proved calm.
-    unproven_since: Option<f64>,
-    /// The operator changed the gains since arming.
-    gains_changed: bool,
-    /// The last operator command received (the gains and mode aside), and how many so far.
-    last_command: Option<CommandEcho>,
-    commands: u32,
-    /// The online thrust estimate (`estimation::thrust`) and whether it corrects the thrust
-    /// feed-forward now (`FlightConfig::thrust_estimator`).
-    thrust: ThrustEstimator,
-    thrust_on: bool,
-    /// Fill the tick's telemetry sample (default); off when nobody reads it (a headless
-    /// flight: `RunSpec::unread`). Nothing the loop decides reads the sample.
-    sampling: bool,
-    /// The state the controller closes the loop on: the measured state, predicted forward over
-    /// its age with the latency compensation (`FlightConfig::lag_compensation`).
-    predicted: ControlState,
-    /// The rotor lead's memory: the last tick's feed-forward, on its reference clock.
-    lead: Option<LeadMemory>,
-    /// The last tick's rotor commands came from the mixer (`thrusts` is what was asked), not
-    /// from equal idle speeds or nothing: the latency prediction's thrust.
-    mixed: bool,
-    /// Stamp of the newest arm measurement [s].
-    last_arm: f64,
-}
-
-/// The feed-forward of the last tracking tick, for the rotor lead's derivative.
-#[derive(Debug, Clone, Copy)]
-struct LeadMemory {
-    /// Reference time [s] and whether it was the plan's clock (not a stop transition's).
-    at: f64,
-    plan: bool,
-    f0_d: Vector3<f64>,
-    u_r_d: Vector3<f64>,
+    /// The phase, the plan's clock, the stop transition and the landing's progress.
+    phases: PhaseMachine,
+    /// The nominal, the joint references, the rotor lead's memory and the hold pose.
+    reference: Reference,
+    /// The controller, the mixer and what they commanded.
+    actuation: Actuation,
+    /// The failsafe latch and the divergence alarm's state.
+    safety: Safety,
+    /// The measured state, its staleness, its latency prediction and the thrust estimate.
+    intake: Intake,
+    /// The ticks, the operator commands received, and whether the sample is filled.
+    counters: Counters,
 }
 
 /// Why a flight cannot be built.
@@ -149,55 +103,14 @@ impl Flight {
         if !(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
             return Err(FlightError::Rates(config.vtol_rate, config.arm_rate));
         }
-        let idle_speed = vehicle.rotors.speed_for_thrust(vehicle.rotors.thrust_min);
         Ok(Self {
             ws: Workspace::new(&vehicle),
-            controller: Controller::new(&vehicle, gains.clone()),
-            mixer: Mixer::new(&vehicle),
-            out: ControlOutput::new(&vehicle),
-            state: ControlState::at_rest(n),
-            joints: JointReference::new(n),
-            thrusts: vec![0.0; r],
-            speeds: vec![0.0; r],
-            phase: Phase::Disarmed,
-            phase_start: 0.0,
-            plan_t: 0.0,
-            auto: false,
-            task_started: false,
-            land_requested: false,
-            task_t0: plan.task_start(),
-            hover_t0: segment_start(&plan, SegmentKind::Hover)
-                .unwrap_or(plan.task_start() + plan.task().total()),
-            fold_t0: segment_start(&plan, SegmentKind::Fold).unwrap_or(plan.duration()),
-            stop: stop::Transition::new(),
-            feasibility: crate::flatness::Feasibility::new(&vehicle),
-            touchdown: None,
-            failsafe: None,
-            descent_from: [0.0; 2],
-            tick: 0,
-            arm_every: ratio.round() as u64,
-            last_t: 0.0,
-            nominal: None,
-            idle_speed,
-            last_state: f64::NEG_INFINITY,
-            hold_theta: vec![0.0; n],
-            hold_latched: false,
-            divergence: divergence::Detector::new(),
-            motor_limits: [divergence::Limit::None; MAX_LINKS],
-            alarms: divergence::AlarmLog::new(),
-            calm_gains: gains,
-            calm_known: false,
-            unproven_since: None,
-            gains_changed: false,
-            last_command: None,
-            commands: 0,
-            thrust: ThrustEstimator::new(vehicle.total_mass(), ThrustEstimatorConfig::default()),
-            thrust_on: config.thrust_estimator,
-            sampling: true,
-            predicted: ControlState::at_rest(n),
-            lead: None,
-            mixed: false,
-            last_arm: f64::NEG_INFINITY,
+            reference: Reference::new(n),
+            actuation: Actuation::new(&vehicle, gains.clone()),
+            phases: PhaseMachine::new(&vehicle, &plan),
+            safety: Safety::new(gains),
+            intake: Intake::new(&vehicle, config.thrust_estimator),
+            counters: Counters::new(ratio.round() as u64),
             vehicle,
             plan,
             config,
@@ -205,18 +118,18 @@ impl Flight {
     }
 
     pub fn phase(&self) -> Phase {
-        self.phase
+        self.phases.phase()
     }
     pub fn failsafe(&self) -> Option<FailsafeEvent> {
-        self.failsafe
+        self.safety.failsafe()
     }
     /// The divergence alarms raised so far (the first [`divergence::MAX_ALARMS`]).
     pub fn alarms(&self) -> &[Alarm] {
-        self.alarms.as_slice()
+        self.safety.alarms()
     }
     /// The gains the controller flies now.
     pub fn gains(&self) -> &Gains {
-        self.controller.gains()
+        self.actuation.gains()
     }
     pub fn plan(&self) -> &Plan {
         &self.plan
@@ -230,33 +143,25 @@ impl Flight {
     /// Whether [`Flight::tick`] fills its telemetry sample (default true). Off, the sample is
     /// left as it was; every command, failsafe and estimate is the same either way.
     pub fn set_sampling(&mut self, on: bool) {
-        self.sampling = on;
+        self.counters.set_sampling(on);
     }
-    /// Plan time [s] (where along the flight plan the reference is).
     /// The state the controller flies on (the estimate, or the simulator's measured state).
     pub fn state(&self) -> &ControlState {
-        &self.state
+        self.intake.state()
     }
 
+    /// Plan time [s] (where along the flight plan the reference is).
     pub fn plan_time(&self) -> f64 {
-        self.plan_t
+        self.phases.clock().t()
     }
     /// The online thrust estimate, and whether it corrects the thrust feed-forward now.
     pub fn thrust_estimate(&self) -> (&ThrustEstimator, bool) {
-        (&self.thrust, self.thrust_on)
+        self.intake.thrust()
     }
     /// The last nominal evaluated (dynamic state, mode's inputs) and its links.
     pub fn nominal(&self) -> Option<(&Nominal, &Workspace)> {
-        self.nominal.as_ref().map(|n| (n, &self.ws))
+        self.reference.nominal().map(|n| (n, &self.ws))
     }
-}
-
-/// Start of the first segment of `kind` on the plan's clock.
-fn segment_start(plan: &Plan, kind: SegmentKind) -> Option<f64> {
-    plan.segments()
-        .iter()
-        .find(|s| s.kind == kind)
-        .map(|s| s.t0)
 }
 
 #[cfg(test)]

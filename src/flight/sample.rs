@@ -1,6 +1,13 @@
 //! The fixed-size telemetry sample each tick fills.
 
-use super::*;
+use super::divergence::Alarm;
+use super::failsafe::FailsafeEvent;
+use super::phases::Phase;
+use super::Flight;
+use crate::control::Saturation;
+use crate::flatness::FeedForwardMode;
+use crate::link::ActuatorCommand;
+use crate::vehicle::{MAX_ARMS, MAX_LINKS, MAX_ROTORS};
 
 /// One tick's telemetry: fixed size, no heap.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -183,24 +190,27 @@ impl Flight {
         s: &mut Sample,
     ) {
         let n = self.vehicle.link_count();
-        let r = self.vehicle.rotors.count();
         s.t = t;
-        s.tick = self.tick - 1;
-        s.phase = self.phase;
+        self.counters.fill(s);
+        s.phase = self.phases.phase();
         s.mode = self.config.mode;
         s.plan_t = plan_t;
-        s.p0 = [self.state.p0.x, self.state.p0.y, self.state.p0.z];
+        s.p0 = [
+            self.intake.state().p0.x,
+            self.intake.state().p0.y,
+            self.intake.state().p0.z,
+        ];
         s.theta0 = pitch;
         s.roll = roll;
-        s.theta[..n].copy_from_slice(&self.state.theta);
-        if let Some(nom) = &self.nominal {
+        s.theta[..n].copy_from_slice(&self.intake.state().theta);
+        if let Some(nom) = self.reference.nominal() {
             s.p0_d = [nom.p0[0], 0.0, nom.p0[1]];
             s.theta0_d = nom.theta0;
             for (k, l) in self.ws.links.iter().enumerate() {
                 s.q_d[k] = l.q;
                 s.tau_d[k] = l.tau_ff;
             }
-            s.theta_d[..n].copy_from_slice(&self.joints.theta_d);
+            s.theta_d[..n].copy_from_slice(&self.reference.joints().theta_d);
             s.u_t_d = nom.u_t_ff;
             s.u_r_d = nom.u_r_ff;
         } else {
@@ -209,54 +219,26 @@ impl Flight {
             s.u_t_d = f64::NAN;
             s.u_r_d = f64::NAN;
         }
-        if cmd.armed {
-            s.u_t = self.out.u_t;
-            s.u_r = [self.out.u_r.x, self.out.u_r.y, self.out.u_r.z];
-            s.thrust[..r].copy_from_slice(&self.thrusts);
-        } else {
-            // Motors cut or off: nothing is commanded, whatever the controller last computed.
-            s.u_t = 0.0;
-            s.u_r = [0.0; 3];
-            s.thrust[..r].fill(0.0);
-        }
+        self.actuation.fill(cmd.armed, s);
         s.motor_cmd = cmd.motor;
         s.rotor_speed = cmd.rotor_speed;
         s.saturation = saturation;
-        s.failsafe = self.failsafe;
-        s.alarm = self.alarms.last();
-        s.alarms = self.alarms.raised;
-        s.command = self.last_command;
-        s.commands = self.commands;
-        s.thrust_mass = self.thrust.mass();
-        s.thrust_mass_std = self.thrust.mass_std();
-        s.thrust_correction = self.thrust.correction();
-        s.thrust_on = self.thrust_on;
+        self.safety.fill(s);
+        self.intake.fill(s);
         // End effectors by forward kinematics in the x–z plane: the measured state's (pitch and
         // relative joint angles) and the reference's (θ0^d and the absolute angles q^d).
         let v = &self.vehicle;
         let attachments = v.attachments();
         let mut q = [0.0; MAX_LINKS];
-        v.absolute_from_relative(pitch, &self.state.theta[..n], &mut q[..n]);
+        v.absolute_from_relative(pitch, &self.intake.state().theta[..n], &mut q[..n]);
         v.end_effectors([s.p0[0], s.p0[2]], pitch, &attachments, &q[..n], &mut s.ee);
-        if self.nominal.is_some() {
+        if self.reference.nominal().is_some() {
             let q = crate::flatness::LinkNominal::gather(&self.ws.links, |l| l.q);
             let p0_d = [s.p0_d[0], s.p0_d[2]];
             v.end_effectors(p0_d, s.theta0_d, &attachments, &q[..n], &mut s.ee_d);
         } else {
             for (ee, _) in s.ee_d.iter_mut().zip(&v.arms) {
                 *ee = [f64::NAN; 2];
-            }
-        }
-        let g = self.controller.gains();
-        s.gains.vtol = g.vtol;
-        let mut k = 0;
-        for arm in &g.arms {
-            for (p, d) in arm.k_p.iter().zip(&arm.k_d) {
-                if k < MAX_LINKS {
-                    s.gains.k_p[k] = *p;
-                    s.gains.k_d[k] = *d;
-                }
-                k += 1;
             }
         }
     }

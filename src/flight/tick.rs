@@ -1,21 +1,25 @@
-//! One control tick at the VTOL rate: phase logic, failsafes, the nominal, the controller and
-//! the mixer.
+//! One control tick at the VTOL rate, in its stages: the intake (the measurements and the
+//! thrust estimate), the safety (the monitors), the transitions (the phase machine, failsafes)
+//! and the commands (the nominal, the controller and the mixer), then the divergence alarm and
+//! the sample. What here touches several of the flight's parts is on `Flight` and borrows them;
+//! each part's own work is in its file.
 
-use super::*;
+use super::config::LinkStatus;
+use super::divergence::{self, Limit};
+use super::failsafe::{alarm_acts, FailsafeReason, Response, Watch, MONITORS};
+use super::intake::Measured;
+use super::phases::Phase;
+use super::safety::AlarmInput;
+use super::sample::Sample;
+use super::{hold, Flight};
+use crate::control::Saturation;
+use crate::flatness::{Nominal, SegmentKind};
+use crate::link::{ActuatorCommand, BaseState, LinkMeasurement};
+use crate::vehicle::{GRAVITY, MAX_LINKS, MAX_ROTORS};
+use nalgebra::Vector3;
 
 /// Descent rate after the plan's end until touchdown [m/s].
 const LANDING_SETTLE_RATE: f64 = 0.1;
-
-/// What a tick measured: whether the state is fresh and every value finite, the feet on the
-/// ground, the battery [V], and the attitude's roll and pitch [rad].
-struct Measured {
-    fresh: bool,
-    finite: bool,
-    on_ground: bool,
-    battery: f64,
-    roll: f64,
-    pitch: f64,
-}
 
 impl Flight {
     /// One tick at time `t` [s] with the latest measurements (`None` when absent).
@@ -29,103 +33,70 @@ impl Flight {
         cmd: &mut ActuatorCommand,
         sample: &mut Sample,
     ) {
-        let dt = (t - self.last_t).max(0.0);
-        self.last_t = t;
-        let arm_due = self.tick.is_multiple_of(self.arm_every);
-        self.tick += 1;
-        let m = self.take_measurements(t, link, base, sample);
+        let (dt, arm_due) = self.counters.start_tick(t);
+        let m = self.intake.take(
+            t,
+            link,
+            base,
+            self.vehicle.link_count(),
+            self.config.stale_state,
+            sample,
+        );
         // Safety decides; the controller only computes.
         self.watch_safety(t, &m, links);
         self.advance_phase(t, dt, &m);
-        // The online thrust estimate: the last tick's thrust against the measured acceleration;
-        // then the feed-forward's correction moves toward it at its bounded rate.
-        self.estimate_thrust(t, m.pitch, base, m.fresh && m.finite && !m.on_ground);
-        self.thrust.apply(dt, self.thrust_on);
-        // The state the controller sees: predicted over its latency, when compensated.
-        self.predict_state(t, m.on_ground);
+        // The online thrust estimate: the last tick's thrust against the measured acceleration,
+        // in free flight along the plan only (not the take-off or the landing, where the ground
+        // carries part of the weight); then the feed-forward's correction moves toward it at
+        // its bounded rate.
+        let free = m.fresh && m.finite && !m.on_ground && self.phases.free_flight();
+        self.intake.estimate_thrust(
+            t,
+            m.pitch,
+            base,
+            free,
+            self.actuation.thrusts(),
+            &self.vehicle,
+        );
+        self.intake.apply_thrust(dt);
+        // The state the controller sees: predicted over its latency, when compensated: on the
+        // thrusts the mixer gave last tick, in free flight.
+        let mixed = self.actuation.mixed().filter(|_| !m.on_ground);
+        self.intake.predict(
+            t,
+            self.config.lag_compensation.latency,
+            self.config.stale_state,
+            mixed,
+            self.vehicle.total_mass(),
+        );
 
         let (saturation, plan_t, controlled) = self.command_phase(t, dt, arm_due, cmd);
         self.watch_divergence(t, dt, m.pitch, controlled && cmd.armed, arm_due, cmd);
-        if self.sampling {
+        if self.counters.sampling() {
             self.fill_sample(t, plan_t, m.roll, m.pitch, saturation, cmd, sample);
-        }
-    }
-
-    /// The measurements into the controller's state, with their freshness and whether every
-    /// value is finite.
-    fn take_measurements(
-        &mut self,
-        t: f64,
-        link: Option<&LinkMeasurement>,
-        base: Option<&BaseState>,
-        sample: &mut Sample,
-    ) -> Measured {
-        let n = self.vehicle.link_count();
-        if let Some(b) = base {
-            self.last_state = self.last_state.max(b.stamp);
-        }
-        let fresh = t - self.last_state <= self.config.stale_state;
-        sample.state_age = t - self.last_state;
-        sample.state_degraded = base.is_some_and(|b| b.degraded);
-        let mut finite = true;
-        if let Some(b) = base {
-            self.state.p0 = b.p0_in_world;
-            self.state.v0 = b.v0_in_world;
-            self.state.r0 = b.world_from_body.to_rotation_matrix().into_inner();
-            self.state.omega0 = b.omega_in_body;
-            finite &= b
-                .p0_in_world
-                .iter()
-                .chain(b.v0_in_world.iter())
-                .all(|v| v.is_finite())
-                && b.omega_in_body.iter().all(|v| v.is_finite())
-                && b.world_from_body.coords.iter().all(|v| v.is_finite());
-        }
-        let mut on_ground = false;
-        let mut battery = f64::INFINITY;
-        if let Some(l) = link {
-            self.last_arm = self.last_arm.max(l.stamp);
-            self.state.theta.copy_from_slice(&l.theta[..n]);
-            self.state.dtheta.copy_from_slice(&l.dtheta[..n]);
-            finite &= l.theta[..n]
-                .iter()
-                .chain(&l.dtheta[..n])
-                .all(|v| v.is_finite());
-            on_ground = l.on_ground;
-            battery = l.battery_voltage;
-        }
-        let (roll, pitch, _) =
-            nalgebra::Rotation3::from_matrix_unchecked(self.state.r0).euler_angles();
-
-        Measured {
-            fresh,
-            finite,
-            on_ground,
-            battery,
-            roll,
-            pitch,
         }
     }
 
     /// The monitors, in their order of priority (`failsafe::MONITORS`): the first that fires
     /// decides.
     fn watch_safety(&mut self, t: f64, m: &Measured, links: LinkStatus) {
-        let flying = !matches!(self.phase, Phase::Disarmed | Phase::Cut);
-        if flying {
+        if self.phases.flying() {
             let watch = Watch {
                 finite: m.finite,
                 roll: m.roll,
                 pitch: m.pitch,
                 links,
                 fresh: m.fresh,
-                phase: self.phase,
-                fired: self.failsafe.is_some(),
+                phase: self.phases.phase(),
+                fired: self.safety.fired(),
                 inside: self
                     .config
                     .geofence
-                    .is_none_or(|g| g.contains(&self.state.p0)),
+                    .is_none_or(|g| g.contains(&self.intake.state().p0)),
                 battery: m.battery,
-                alarm: links.vtol_alarm.filter(|a| self.alarm_acts(a)),
+                alarm: links
+                    .vtol_alarm
+                    .filter(|a| alarm_acts(self.phases.phase(), a)),
             };
             if let Some(reason) = MONITORS
                 .iter()
@@ -139,75 +110,94 @@ impl Flight {
     /// The phase transitions of this tick: the plan's clock, the stop, the cut's disarm, the
     /// blind descent, and the disarm after a touchdown.
     fn advance_phase(&mut self, t: f64, dt: f64, m: &Measured) {
-        match self.phase {
-            Phase::SpoolUp if t - self.phase_start >= self.config.spool_up => {
-                if self.auto {
+        match self.phases.phase() {
+            Phase::SpoolUp if t - self.phases.since() >= self.config.spool_up => {
+                if self.phases.clock().auto() {
                     self.start_plan(t);
                 } else {
                     self.enter(Phase::Armed, t);
                 }
             }
             Phase::Plan(_) => {
-                let mut next = self.plan_t + dt;
-                // Manual flights hold at the task's start until StartTask, and before folding
-                // until Land.
-                if !self.auto && !self.task_started && !self.land_requested {
-                    next = next.min(self.task_t0);
-                }
-                if !self.auto && !self.land_requested && self.plan_t <= self.fold_t0 {
-                    next = next.min(self.fold_t0);
-                }
-                self.plan_t = next;
-                if self.plan_t >= self.plan.duration() {
-                    self.plan_t = self.plan.duration();
+                let ended = self.phases.advance_plan(dt, &self.plan);
+                if ended {
                     // Keep descending gently from the plan's end until the feet are down: the
                     // model's ground pose is never exact.
-                    self.descent_from = [self.state.p0.x, self.plan.eval_z_end()];
+                    self.phases
+                        .land_from([self.intake.state().p0.x, self.plan.eval_z_end()]);
                     self.enter(Phase::Landed, t);
-                } else if !self.auto
-                    && !self.task_started
-                    && !self.land_requested
-                    && self.plan_t >= self.task_t0
-                {
-                    // Holding at the end of the unfold, at the task's start pose.
-                    self.phase = Phase::Plan(SegmentKind::Unfold);
-                } else if !self.auto && !self.land_requested && self.plan_t >= self.fold_t0 {
-                    // Holding in hover before folding.
-                    self.phase = Phase::Plan(SegmentKind::Hover);
-                } else {
-                    self.phase = Phase::Plan(self.plan.segment_at(self.plan_t).kind);
                 }
             }
-            Phase::Stopping if t >= self.stop.t0 + self.stop.duration => {
+            Phase::Stopping if self.phases.stop_done(t) => {
                 // Back at the task's rest pose: go on with the plan's hover.
-                self.plan_t = self.hover_t0;
-                self.phase = Phase::Plan(self.plan.segment_at(self.plan_t).kind);
+                self.phases.resume_after_stop(&self.plan);
             }
-            Phase::Cut if t - self.phase_start >= self.config.auto_disarm => {
+            Phase::Cut if t - self.phases.since() >= self.config.auto_disarm => {
                 // The motors have been off for a while: the vehicle is down; disarm.
                 self.enter(Phase::Disarmed, t);
             }
             Phase::BlindDescent => {
                 if m.fresh && m.finite {
-                    self.descent_from = [self.state.p0.x, self.state.p0.z];
+                    let p0 = self.intake.state().p0;
+                    self.phases.land_from([p0.x, p0.z]);
                     self.enter(Phase::EmergencyLand, t);
-                } else if t - self.phase_start > self.config.blind_time {
+                } else if t - self.phases.since() > self.config.blind_time {
                     self.enter(Phase::Cut, t);
                 }
             }
             _ => {}
         }
-        if matches!(self.phase, Phase::Landed | Phase::EmergencyLand) {
-            match (m.on_ground, self.touchdown) {
-                (true, None) => self.touchdown = Some(t),
-                (false, _) if self.phase == Phase::EmergencyLand => self.touchdown = None,
-                _ => {}
+        if self
+            .phases
+            .watch_touchdown(t, m.on_ground, self.config.auto_disarm)
+        {
+            self.enter(Phase::Disarmed, t);
+        }
+    }
+
+    /// Enters `phase` at `t` [s]: a hold in the new phase keeps the pose the arm has when it
+    /// begins (hold.rs), and the rotor lead never differentiates across a change of reference.
+    pub(super) fn enter(&mut self, phase: Phase, t: f64) {
+        self.phases.enter(phase, t);
+        self.reference.new_phase();
+    }
+
+    /// The take-off, from the plan's start.
+    pub(super) fn start_plan(&mut self, t: f64) {
+        self.phases.restart_plan();
+        self.enter(Phase::Plan(SegmentKind::Takeoff), t);
+    }
+
+    /// Starts the C⁴ return from the current reference to the task's rest pose (checked for
+    /// feasibility, lengthened up to twice if needed).
+    pub(super) fn begin_stop(&mut self, t: f64) {
+        // The stop's reference starts afresh (from the plan's pose, not a step test's target):
+        // no rotor lead across it.
+        self.reference.drop_lead();
+        self.phases
+            .plan_stop(t, &self.plan, &self.vehicle, &mut self.ws);
+        self.enter(Phase::Stopping, t);
+    }
+
+    /// Fires the failsafe `reason` at `t` [s]: latched (the first of the flight stays), then
+    /// its response (`FailsafeReason::response`).
+    pub(super) fn fire(&mut self, reason: FailsafeReason, t: f64) {
+        self.safety.latch(reason, t);
+        match reason.response() {
+            Response::Enter(next) => {
+                if next == Phase::EmergencyLand {
+                    let p0 = self.intake.state().p0;
+                    self.phases.land_from([p0.x, p0.z]);
+                }
+                self.enter(next, t);
             }
-            if self
-                .touchdown
-                .is_some_and(|t0| t - t0 >= self.config.auto_disarm)
-            {
-                self.enter(Phase::Disarmed, t);
+            Response::LandAlongPlan => {
+                self.phases.clock_mut().land_along_plan();
+                if self.phases.stoppable() {
+                    self.begin_stop(t);
+                } else if self.phases.before_task() {
+                    self.phases.clock_mut().fold_now();
+                }
             }
         }
     }
@@ -228,30 +218,28 @@ impl Flight {
         cmd.motor = [0.0; MAX_LINKS];
         let mut saturation = Saturation::default();
         let mut plan_t = f64::NAN;
-        self.nominal = None;
+        self.reference.set_nominal(None);
         // Set again by the mixer, when this tick's phase mixes.
-        self.mixed = false;
+        self.actuation.start_tick();
         // The phases whose commands come from the controller and mixer (the alarm watches them).
-        let controlled = match self.phase {
-            Phase::Plan(_) | Phase::Stopping | Phase::StepTest | Phase::EmergencyLand => true,
-            Phase::Landed => self.touchdown.is_none(),
-            _ => false,
-        };
-        match self.phase {
+        let controlled = self.phases.controlled();
+        match self.phases.phase() {
             Phase::Disarmed | Phase::Cut => {
                 cmd.armed = false;
             }
             // On the ground: rotors at idle, servos holding still (after a touchdown too, until
             // the disarm).
-            Phase::SpoolUp | Phase::Armed => self.equal_speeds(self.idle_speed, cmd),
-            Phase::Landed if self.touchdown.is_some() => self.equal_speeds(self.idle_speed, cmd),
+            Phase::SpoolUp | Phase::Armed => self.equal_speeds(self.actuation.idle_speed(), cmd),
+            Phase::Landed if self.phases.touched_down() => {
+                self.equal_speeds(self.actuation.idle_speed(), cmd)
+            }
             Phase::Stopping | Phase::StepTest => {
                 cmd.armed = true;
                 saturation = self.track(t, None, dt, arm_due, cmd);
             }
             Phase::BlindDescent => {
                 // The best known mass: the file's, corrected by the thrust estimate.
-                let m = self.thrust.scale() * self.vehicle.total_mass();
+                let m = self.intake.mass(self.vehicle.total_mass());
                 let f = self.config.blind_thrust * m * GRAVITY / r as f64;
                 self.equal_speeds(self.vehicle.rotors.speed_for_thrust(f), cmd);
             }
@@ -261,7 +249,7 @@ impl Flight {
             }
             Phase::Plan(_) => {
                 cmd.armed = true;
-                let tau = self.plan_t.min(self.plan.duration());
+                let tau = self.phases.clock().t().min(self.plan.duration());
                 plan_t = tau;
                 saturation = self.track(t, Some(tau), dt, arm_due, cmd);
             }
@@ -284,90 +272,9 @@ impl Flight {
         (saturation, plan_t, controlled)
     }
 
-    /// Feeds the online thrust estimate (`estimation::thrust`) one sample: the measured vertical
-    /// velocity of the system's CoM (P0's plus the arm's share, from the measured pitch, joint
-    /// angles and rates), and the thrust the last tick commanded along the measured body axis.
-    /// Only free flight along the plan (not the take-off or the landing, where the ground
-    /// carries part of the weight) updates it. Allocation-free.
-    fn estimate_thrust(&mut self, t: f64, pitch: f64, base: Option<&BaseState>, usable: bool) {
-        let Some(b) = base else {
-            return;
-        };
-        let free = usable
-            && matches!(
-                self.phase,
-                Phase::Plan(
-                    SegmentKind::Unfold
-                        | SegmentKind::Task
-                        | SegmentKind::Hover
-                        | SegmentKind::Fold
-                ) | Phase::Stopping
-                    | Phase::StepTest
-            );
-        // f0 = −u_t R0 e3 (CONVENTIONS §1): its world z part, with the collective the mixer gave.
-        let u_t: f64 = self.thrusts.iter().sum();
-        let thrust_z = -u_t * self.state.r0[(2, 2)];
-        // ṗ_C = ṗ_0 + Σ m_i ṙ_i / m_s (eq. 11–13).
-        let moment = self.vehicle.arms_first_moment_rate(
-            pitch,
-            self.state.omega0.y,
-            &self.state.theta,
-            &self.state.dtheta,
-        );
-        let sample = crate::estimation::thrust::ThrustSample {
-            stamp: b.stamp,
-            vc_z: b.v0_in_world.z + moment[1] / self.vehicle.total_mass(),
-            thrust_z,
-            lag: self.vehicle.rotors.time_constant + (t - b.stamp).clamp(0.0, 0.05),
-            airborne: free,
-        };
-        self.thrust.update(&sample);
-    }
-
-    /// The latency compensation (`FlightConfig::lag_compensation`): the controller's state is
-    /// the measured one moved forward over its age at its measured rates, first order:
-    /// p0 + v0 Δ, R0 exp([ω0 Δ]×), θ + θ̇ Δ, with Δ the tick's time less the newest stamp (at
-    /// most the stale-state limit). Without it, the measured state itself. Allocation-free.
-    fn predict_state(&mut self, t: f64, on_ground: bool) {
-        self.predicted.copy_from(&self.state);
-        if !self.config.lag_compensation.latency {
-            return;
-        }
-        let horizon = self.config.stale_state;
-        let age = |stamp: f64| {
-            let a = t - stamp;
-            if a.is_finite() {
-                a.clamp(0.0, horizon)
-            } else {
-                0.0
-            }
-        };
-        let dt_base = age(self.last_state);
-        // P0's acceleration from the thrust the last tick commanded (the collective along the
-        // measured −z0, over the best known mass) and gravity: a = g e3 − (Σ f_i / m) R0 e3.
-        // Only in free flight on the mixer's thrusts: on the ground the ground carries the
-        // rest, and idle or cut rotors were not mixed.
-        let accel = if self.mixed && !on_ground {
-            let m = self.thrust.scale() * self.vehicle.total_mass();
-            let collective: f64 = self.thrusts.iter().sum();
-            GRAVITY * Vector3::z() - self.state.r0.column(2) * (collective / m)
-        } else {
-            Vector3::zeros()
-        };
-        let p = &mut self.predicted;
-        p.p0 += self.state.v0 * dt_base + accel * (0.5 * dt_base * dt_base);
-        p.v0 += accel * dt_base;
-        p.r0 = self.state.r0 * nalgebra::Rotation3::new(self.state.omega0 * dt_base).into_inner();
-        // The joints from their newest reading, whether or not one came this tick.
-        let dt_arm = age(self.last_arm);
-        for (th, rate) in p.theta.iter_mut().zip(&self.state.dtheta) {
-            *th += rate * dt_arm;
-        }
-    }
-
-    /// The divergence alarm: feeds the detector this tick's errors and actuator limits, raises
-    /// what it finds, and promotes gains that flew calm long enough to the set an alarm reverts
-    /// to (`docs/safety.md`, "Divergence alarm"). Allocation-free.
+    /// The divergence alarm: gathers this tick's errors, actuator limits, the reference's
+    /// ramp-in and its own frequencies for the safety's detector (`docs/safety.md`,
+    /// "Divergence alarm"). Allocation-free.
     fn watch_divergence(
         &mut self,
         t: f64,
@@ -377,25 +284,22 @@ impl Flight {
         arm_due: bool,
         cmd: &ActuatorCommand,
     ) {
-        use divergence::{Finding, Limit};
         let (r, n) = (self.vehicle.rotors.count(), self.vehicle.link_count());
         let mut errors = [f64::NAN; divergence::CHANNELS];
         let mut rotors = [Limit::None; MAX_ROTORS];
-        if !controlled {
-            self.motor_limits = [Limit::None; MAX_LINKS];
-        } else {
-            if let Some(nom) = &self.nominal {
+        if controlled {
+            if let Some(nom) = self.reference.nominal() {
                 errors = [
                     pitch - nom.theta0,
-                    self.state.p0.x - nom.p0[0],
-                    self.state.p0.z - nom.p0[1],
+                    self.intake.state().p0.x - nom.p0[0],
+                    self.intake.state().p0.z - nom.p0[1],
                 ];
             }
             let (lo, hi) = (
                 self.vehicle.rotors.thrust_min,
                 self.vehicle.rotors.thrust_max,
             );
-            for (limit, f) in rotors.iter_mut().zip(&self.thrusts) {
+            for (limit, f) in rotors.iter_mut().zip(self.actuation.thrusts()) {
                 // The mixer clamps into [lo, hi]: at a bound means at the limit.
                 *limit = if *f >= hi - 1e-9 {
                     Limit::Max
@@ -405,33 +309,17 @@ impl Flight {
                     Limit::None
                 };
             }
-            if arm_due {
-                let links = self.vehicle.arms.iter().flat_map(|a| a.links.iter());
-                for ((limit, m), link) in self.motor_limits.iter_mut().zip(&cmd.motor).zip(links) {
-                    let a = &link.actuator;
-                    *limit = match a.kind {
-                        ActuatorKind::Velocity if m.abs() >= a.velocity_limit => Limit::Velocity,
-                        ActuatorKind::Torque if m.abs() >= a.torque_limit => Limit::Torque,
-                        _ => Limit::None,
-                    };
-                }
-            }
         }
+        self.safety
+            .motor_limits(controlled, arm_due, &cmd.motor, &self.vehicle);
         // The task's ramp-in, and the operator's transitions (Stop, a step test).
         let ramp = self.plan.task().envelope.ramp;
-        let ramping = match self.phase {
-            Phase::Plan(SegmentKind::Task) => self.plan_t <= self.task_t0 + ramp,
-            Phase::Stopping | Phase::StepTest => t <= self.stop.t0 + self.stop.duration,
-            _ => false,
-        };
-        if ramping {
-            self.divergence.reference_ramping(t);
-        }
+        let ramping = self.phases.ramping(t, ramp);
         // The task's own frequencies are its forced response, not the loop's modes.
-        if self.phase == Phase::Plan(SegmentKind::Task) {
+        let mut hz = [0.0; divergence::FORCED];
+        let mut count = 0;
+        if self.phases.phase() == Phase::Plan(SegmentKind::Task) {
             let task = self.plan.task();
-            let mut hz = [0.0; divergence::FORCED];
-            let mut count = 0;
             for s in [&task.x, &task.z].into_iter().chain(task.q.iter()) {
                 let f = s.omega / std::f64::consts::TAU;
                 if s.amplitude != 0.0 && count < hz.len() && !hz[..count].contains(&f) {
@@ -439,45 +327,25 @@ impl Flight {
                     count += 1;
                 }
             }
-            self.divergence.forced(&hz[..count]);
-        } else {
-            self.divergence.forced(&[]);
         }
-        let found = self
-            .divergence
-            .update(t, dt, errors, &rotors[..r], &self.motor_limits[..n]);
-        if let Some(finding) = found {
-            let mut action = divergence::AlarmAction::AlarmOnly;
-            if let Finding::Oscillation { .. } = finding {
-                if !self.config.revert_on_divergence {
-                    action = divergence::AlarmAction::RevertOff;
-                } else if !self.gains_changed {
-                    action = divergence::AlarmAction::AlarmOnly;
-                } else if self.unproven_since.is_none() {
-                    action = divergence::AlarmAction::GainsFlewCalm;
-                } else if !self.calm_known {
-                    action = divergence::AlarmAction::NoStableSet;
-                } else {
-                    self.controller.set_gains_from(&self.calm_gains);
-                    self.unproven_since = None;
-                    action = divergence::AlarmAction::RevertedGains;
-                }
-            }
-            self.alarms.push(Alarm { t, finding, action });
-        }
-        // Gains that flew calm for PROVE_TIME become the set an alarm reverts to.
-        if let Some(t0) = self.unproven_since {
-            let calm = self.divergence.flew_calm(t).min(t - t0);
-            if calm >= divergence::PROVE_TIME {
-                self.calm_gains.copy_from(self.controller.gains());
-                self.calm_known = true;
-                self.unproven_since = None;
-            }
-        }
+        let input = AlarmInput {
+            errors,
+            rotors: &rotors[..r],
+            links: n,
+            ramping,
+            forced: &hz[..count],
+        };
+        self.safety.watch_divergence(
+            t,
+            dt,
+            &input,
+            self.config.revert_on_divergence,
+            self.actuation.controller_mut(),
+        );
     }
 
     /// Armed, every rotor at `speed` [rad/s], the arm holding still (hold.rs).
-    pub(super) fn equal_speeds(&mut self, speed: f64, cmd: &mut ActuatorCommand) {
+    fn equal_speeds(&mut self, speed: f64, cmd: &mut ActuatorCommand) {
         let r = self.vehicle.rotors.count();
         cmd.armed = true;
         cmd.rotor_speed[..r].iter_mut().for_each(|w| *w = speed);
@@ -485,9 +353,26 @@ impl Flight {
         self.hold_arm(cmd);
     }
 
+    /// The motor commands of a hold into `cmd`: torque joints by the hold's references
+    /// (hold.rs) and eq. (7), velocity servos at zero velocity. Allocation-free.
+    fn hold_arm(&mut self, cmd: &mut ActuatorCommand) {
+        if !hold::has_torque_joints(&self.vehicle) {
+            return;
+        }
+        self.reference
+            .hold(&self.vehicle, self.intake.state(), &mut self.ws);
+        self.actuation.joint_commands(
+            &self.vehicle,
+            self.intake.predicted(),
+            self.reference.joints(),
+            cmd,
+        );
+        hold::hold_velocity_servos_in(&self.vehicle, cmd);
+    }
+
     /// The controller on a nominal at reference time `at` [s] (`plan`: on the plan's clock, not
     /// a stop transition's), then the mixer.
-    pub(super) fn control(
+    fn control(
         &mut self,
         nominal: &Nominal,
         at: (f64, bool),
@@ -496,130 +381,35 @@ impl Flight {
         cmd: &mut ActuatorCommand,
     ) -> Saturation {
         let mut ff = nominal.lift(&self.vehicle);
-        self.lead_rotors(&mut ff, at);
+        self.reference
+            .lead_rotors(&mut ff, at, &self.config, &self.vehicle);
         // The thrust feed-forward with the estimated mass (1 with the estimate off).
-        ff.f0_d *= self.thrust.scale();
+        ff.f0_d *= self.intake.thrust_scale();
         // Minimal mode turns the absolute link references into relative ones with the measured
         // base pitch (CONVENTIONS §3).
         let measured = (
-            nalgebra::Rotation3::from_matrix_unchecked(self.state.r0)
+            nalgebra::Rotation3::from_matrix_unchecked(self.intake.state().r0)
                 .euler_angles()
                 .1,
-            self.state.omega0.y,
+            self.intake.state().omega0.y,
         );
-        joint_references(
+        self.reference
+            .track(&self.vehicle, nominal, &self.ws.links, measured);
+        self.reference
+            .lead_servos(nominal, &self.ws.links, &self.config, &self.vehicle);
+        self.actuation.update(
             &self.vehicle,
-            nominal,
-            &self.ws.links,
-            measured,
-            &mut self.joints.theta_d,
-            &mut self.joints.dtheta_d,
-        );
-        for (t, l) in self.joints.tau_d.iter_mut().zip(&self.ws.links) {
-            *t = l.tau_ff;
-        }
-        self.lead_servos(nominal);
-        self.controller.update(
-            &self.vehicle,
-            &self.predicted,
+            self.intake.predicted(),
             &ff,
-            &self.joints,
+            self.reference.joints(),
             dt,
-            &mut self.out,
         );
-        self.actuate(arm_due, cmd)
-    }
-
-    /// The rotor lag's lead (`FlightConfig::lag_compensation`): the thrust's magnitude and the
-    /// base torque of the feed-forward plus τ_r times their rate, so that the rotors'
-    /// first-order response (time constant τ_r, the file's `rotors.time_constant`) delivers
-    /// them on time: u^d + τ_r u̇^d. Only the magnitude of f0^d leads: its direction is the
-    /// commanded attitude (eq. 5), which the base torque's lead already brings on time; leading
-    /// it too would ask the attitude for τ_r of lead twice. The rate is the backward difference
-    /// of two consecutive ticks' exact nominals on the reference clock, the derivative at half
-    /// a tick ago (a 1 ms delay against τ_r = 20 ms). The first tick of a reference, a held or
-    /// restarted clock, or a jump of more than two ticks gives no lead. Allocation-free.
-    pub(super) fn lead_rotors(&mut self, ff: &mut crate::flatness::FeedForward3d, at: (f64, bool)) {
-        let now = LeadMemory {
-            at: at.0,
-            plan: at.1,
-            f0_d: ff.f0_d,
-            u_r_d: ff.u_r_d,
-        };
-        let last = self.lead.replace(now);
-        if !self.config.lag_compensation.rotor {
-            return;
-        }
-        let Some(last) = last else {
-            return;
-        };
-        let step = now.at - last.at;
-        let tick = 1.0 / self.config.vtol_rate;
-        if last.plan != now.plan || !(step > 0.0 && step <= 2.0 * tick + 1e-9) {
-            return;
-        }
-        let tau_r = self.vehicle.rotors.time_constant;
-        let (f, f_last) = (now.f0_d.norm(), last.f0_d.norm());
-        if f > crate::control::MIN_THRUST_VECTOR {
-            // ‖f0^d‖ (1 + τ_r (d‖f0^d‖/dt) / ‖f0^d‖) along f0^d.
-            ff.f0_d *= 1.0 + tau_r * (f - f_last) / step / f;
-        }
-        ff.u_r_d += (now.u_r_d - last.u_r_d) * (tau_r / step);
-    }
-
-    /// The servo lag's lead (`FlightConfig::lag_compensation`) into the joint references: each
-    /// velocity servo's command gets τ_s φ̈^d at its motor (τ_s its actuator's
-    /// `time_constant`), carried back to the joints, φ̈^d = T θ̈^d. Zero without it.
-    /// Allocation-free.
-    pub(super) fn lead_servos(&mut self, nominal: &Nominal) {
-        let lead = &mut self.joints.velocity_lead;
-        lead.iter_mut().for_each(|v| *v = 0.0);
-        if !self.config.lag_compensation.servo {
-            return;
-        }
-        let n = lead.len().min(MAX_LINKS);
-        let mut ddtheta = [0.0; MAX_LINKS];
-        crate::flatness::joint_accelerations(
-            &self.vehicle,
-            nominal,
-            &self.ws.links,
-            &mut ddtheta[..n],
-        );
-        let t = self.vehicle.transmissions();
-        let mut ddphi = [0.0; MAX_LINKS];
-        t.motor_from_joint(&ddtheta[..n], &mut ddphi[..n]);
-        let links = self.vehicle.arms.iter().flat_map(|a| a.links.iter());
-        for (a, link) in ddphi[..n].iter_mut().zip(links) {
-            *a *= match link.actuator.kind {
-                ActuatorKind::Velocity => link.actuator.time_constant,
-                ActuatorKind::Torque => 0.0,
-            };
-        }
-        t.joint_from_motor(&ddphi[..n], &mut lead[..n]);
-    }
-
-    /// Mixes the controller's output into rotor speeds, and passes the motor commands.
-    pub(super) fn actuate(&mut self, arm_due: bool, cmd: &mut ActuatorCommand) -> Saturation {
-        let o = &self.out;
-        let sat = self.mixer.mix(
-            &self.vehicle,
-            [o.u_t.max(0.0), o.u_r.x, o.u_r.y, o.u_r.z],
-            &mut self.thrusts,
-            &mut self.speeds,
-        );
-        let r = self.thrusts.len();
-        cmd.rotor_speed[..r].copy_from_slice(&self.speeds);
-        self.mixed = true;
-        if arm_due {
-            let n = o.motor.len();
-            cmd.motor[..n].copy_from_slice(&o.motor);
-        }
-        sat
+        self.actuation.actuate(&self.vehicle, arm_due, cmd)
     }
 
     /// Follows the flight plan at plan time `tau`, or the operator's stop transition (`None`):
     /// flat outputs, nominal, controller, mixer.
-    pub(super) fn track(
+    fn track(
         &mut self,
         t: f64,
         tau: Option<f64>,
@@ -633,7 +423,7 @@ impl Flight {
                 tau
             }
             None => {
-                self.stop.eval(t, &mut self.ws.flat);
+                self.phases.eval_stop(t, &mut self.ws.flat);
                 t
             }
         };
@@ -641,7 +431,7 @@ impl Flight {
         {
             Ok(nominal) => {
                 let saturation = self.control(&nominal, (at, tau.is_some()), dt, arm_due, cmd);
-                self.nominal = Some(nominal);
+                self.reference.set_nominal(Some(nominal));
                 saturation
             }
             // A plan that passed its checks cannot fail here; if it does, cut rather than guess.
@@ -652,8 +442,8 @@ impl Flight {
         }
     }
 
-    /// Vertical descent at `rate` [m/s] from `descent_from`, arm held.
-    pub(super) fn descend(
+    /// Vertical descent at `rate` [m/s] from where it began (the phase machine's), arm held.
+    fn descend(
         &mut self,
         t: f64,
         rate: f64,
@@ -662,11 +452,10 @@ impl Flight {
         cmd: &mut ActuatorCommand,
     ) -> Saturation {
         // The file's mass, corrected by the thrust estimate.
-        let m_s = self.thrust.scale() * self.vehicle.total_mass();
-        let z =
-            (self.descent_from[1] + rate * (t - self.phase_start)).min(self.vehicle.rest.z0 + 0.05);
+        let m_s = self.intake.mass(self.vehicle.total_mass());
+        let [x, z] = self.phases.descent(t, rate, self.vehicle.rest.z0 + 0.05);
         let ff = crate::flatness::FeedForward3d {
-            p0_d: Vector3::new(self.descent_from[0], 0.0, z),
+            p0_d: Vector3::new(x, 0.0, z),
             dp0_d: Vector3::new(0.0, 0.0, rate),
             f0_d: -m_s * GRAVITY * Vector3::z(),
             r0_d: nalgebra::Matrix3::identity(),
@@ -674,19 +463,19 @@ impl Flight {
             u_r_d: Vector3::zeros(),
         };
         // Hold the arm where it was when the descent began (hold.rs).
-        self.hold_references();
-        self.lead = None;
-        self.controller.update(
+        self.reference
+            .hold(&self.vehicle, self.intake.state(), &mut self.ws);
+        self.reference.drop_lead();
+        self.actuation.update(
             &self.vehicle,
-            &self.predicted,
+            self.intake.predicted(),
             &ff,
-            &self.joints,
+            self.reference.joints(),
             dt,
-            &mut self.out,
         );
-        let sat = self.actuate(arm_due, cmd);
+        let sat = self.actuation.actuate(&self.vehicle, arm_due, cmd);
         // Servos in velocity mode hold still; torque joints keep their PD output.
-        self.hold_velocity_servos_in(cmd);
+        hold::hold_velocity_servos_in(&self.vehicle, cmd);
         sat
     }
 }
