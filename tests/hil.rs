@@ -980,7 +980,7 @@ fn identify_over_the_hil() {
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     // Both at SCHED_FIFO: a stall of the whole machine (seen: the loop 19.7 ms late, the
-    // vehicle 21.6 ms behind) is a few ticks of a 90 s hold, and the identification must hold.
+    // vehicle 21.6 ms behind) is a few ticks of a 60 s hold, and the identification must hold.
     eprintln!(
         "identify over the HIL: the vehicle fell up to {:.1} ms behind real time",
         hil.behind(started, exited) * 1e3

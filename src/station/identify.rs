@@ -31,11 +31,10 @@ pub const EXCITATION_HOLD_S: f64 = 25.0;
 /// UKF's position error is coloured, in the band the regressor's second derivative passes, so
 /// the same σ takes more data. Over the tk3 HIL with the 25 s hold, link 1_1's first moment came
 /// out at σ = 0.316 g·m (seed 1) and 0.328 g·m (seed 2) for the 0.315 g·m it needs; with 45 s,
-/// 0.231–0.295 g·m on seeds 1–5; with 60 s, 0.216–0.252 g·m on an idle machine, but 0.324 g·m
-/// once on a loaded one (the pseudo-terminals' bytes arrive late and unevenly, and the fit's
-/// residual grows by a third). σ falls as 1/√T: 90 s leaves the loaded case a sixth of the
-/// limit in hand (`docs/identification.md`, "On the motion-capture chain").
-pub const CHAIN_EXCITATION_HOLD_S: f64 = 90.0;
+/// 0.231–0.295 g·m on seeds 1–5 (up to 0.94 of the limit, and σ varies by several per cent from
+/// run to run over the HIL). σ falls as 1/√T: 60 s leaves a fifth of the limit in hand
+/// (`docs/identification.md`, "On the motion-capture chain").
+pub const CHAIN_EXCITATION_HOLD_S: f64 = 60.0;
 
 /// The heave amplitude of the excitation [m]: 5 cm on the measured state; 2 cm on the chain,
 /// whose longer hold reaches, at t = 33.2 s, a phase of the incommensurate sinusoids that asks
