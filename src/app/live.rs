@@ -1,11 +1,18 @@
 //! Live plots while flying: the reference against the measurement, the end-effector error, the
 //! inputs and the rotors' saturation, over a sliding window of the telemetry the session keeps.
+//!
+//! The plots sit in a scrolling page: the mouse wheel scrolls the page, never a plot (drag to
+//! pan, Ctrl + wheel to zoom, double-click to reset). Every plot shows the same time window, its
+//! legend below it, and lines break where their signal has a gap.
 
+use super::plots::{self, gapped_line, y_range, Entry, MinSpan};
 use super::session::Session;
 use egui::{Color32, Ui};
-use egui_plot::{HLine, Line, PlotPoints};
+use egui_plot::{HLine, PlotPoint};
+use pam_station::flatness::feasibility::THRUST_HEADROOM_WARNING as HEADROOM;
 use pam_station::flight::Sample;
 use pam_station::vehicle::Vehicle;
+use std::collections::BTreeSet;
 
 /// Most points drawn per line: the frame time stays flat whatever the window.
 const MAX_POINTS: usize = 600;
@@ -18,8 +25,16 @@ pub struct LivePlots {
     frozen: Vec<Sample>,
     /// Samples in the window last drawn (for the status line and tests).
     pub shown: usize,
-    /// Whether each plot shows its legend (they can cover the data).
+    /// Whether each plot shows its legend (a row under it).
     pub legends: bool,
+    /// The lines hidden by a click on their legend entry, by name.
+    pub hidden: BTreeSet<String>,
+    /// The window's samples, refilled every frame into the same buffer.
+    data: Vec<Sample>,
+    /// The page's scroll offset [points], and each plot's bounds and place on the screen, as
+    /// last drawn (for tests).
+    pub scroll: f32,
+    pub bounds: Vec<(&'static str, egui_plot::PlotBounds, egui::Rect)>,
 }
 
 impl Default for LivePlots {
@@ -30,30 +45,32 @@ impl Default for LivePlots {
             frozen: Vec::new(),
             shown: 0,
             legends: true,
+            hidden: BTreeSet::new(),
+            data: Vec::with_capacity(MAX_POINTS + 1),
+            scroll: 0.0,
+            bounds: Vec::new(),
         }
     }
 }
 
-fn window_of(session: &Session, window: f64) -> Vec<Sample> {
+/// The last `window` seconds of the session's telemetry, at most [`MAX_POINTS`] of them evenly
+/// spaced, into `out` (cleared first; its capacity is reused).
+fn window_of(session: &Session, window: f64, out: &mut Vec<Sample>) {
+    out.clear();
     let Some(last) = session.history.back() else {
-        return Vec::new();
+        return;
     };
     let from = last.t - window;
     let start = session.history.partition_point(|s| s.t < from);
     let n = session.history.len() - start;
-    let step = (n / MAX_POINTS).max(1);
-    session
-        .history
-        .range(start..)
-        .step_by(step)
-        .copied()
-        .collect()
+    let step = n.div_ceil(MAX_POINTS).max(1);
+    out.extend(session.history.range(start..).step_by(step).copied());
 }
 
-/// A named series of (t, y) points, its non-finite values left out.
+/// A named series of (t, y) points; a non-finite y is a gap.
 struct Series {
     name: String,
-    points: Vec<[f64; 2]>,
+    points: Vec<PlotPoint>,
     color: Option<Color32>,
     width: Option<f32>,
 }
@@ -61,11 +78,7 @@ struct Series {
 fn series(name: &str, data: &[Sample], f: impl Fn(&Sample) -> f64) -> Series {
     Series {
         name: name.to_string(),
-        points: data
-            .iter()
-            .map(|s| [s.t, f(s)])
-            .filter(|p| p[1].is_finite())
-            .collect(),
+        points: data.iter().map(|s| PlotPoint::new(s.t, f(s))).collect(),
         color: None,
         width: None,
     }
@@ -82,10 +95,13 @@ impl Series {
     }
 }
 
-/// The y range a plot shows at least, around its data's middle: autoscale never blows a tenth
-/// of a degree of encoder quantisation up to full scale.
-#[derive(Debug, Clone, Copy)]
-pub struct MinSpan(pub f64);
+/// A horizontal mark across a plot: a limit, drawn and named in the legend.
+struct Mark {
+    name: String,
+    y: f64,
+    color: Color32,
+    dashed: bool,
+}
 
 /// The smallest y span of each live plot, in its own unit.
 pub const POSITION_SPAN: MinSpan = MinSpan(0.05); // m
@@ -94,98 +110,96 @@ pub const EE_SPAN: MinSpan = MinSpan(5.0); // mm
 pub const THRUST_SPAN: MinSpan = MinSpan(1.0); // N
 pub const TORQUE_SPAN: MinSpan = MinSpan(0.05); // N m
 
-/// The y interval that holds every point and spans at least `min` about their middle.
-pub fn y_range(lines: &[&[[f64; 2]]], min: MinSpan) -> Option<(f64, f64)> {
-    let (lo, hi) = lines
-        .iter()
-        .flat_map(|l| l.iter())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            (lo.min(p[1]), hi.max(p[1]))
-        });
-    if !(lo.is_finite() && hi.is_finite()) {
-        return None;
-    }
-    let mid = 0.5 * (lo + hi);
-    let half = 0.5 * (hi - lo).max(min.0);
-    Some((mid - half, mid + half))
-}
-
-/// Height of one legend row, and the legend's margins [points] (small text).
-const LEGEND_ROW: f64 = 13.0;
-const LEGEND_MARGIN: f64 = 12.0;
-
-/// The top of a y range `lo..hi` that leaves room for a legend of `entries` rows at the top
-/// of a plot `height` points tall, so that the legend never sits on the data (at most 60 % of
-/// the plot goes to it).
-pub fn legend_headroom(lo: f64, hi: f64, entries: usize, height: f32) -> f64 {
-    if entries == 0 {
-        return hi;
-    }
-    let f = ((entries as f64 * LEGEND_ROW + LEGEND_MARGIN) / f64::from(height.max(1.0))).min(0.6);
-    lo + (hi - lo) / (1.0 - f)
-}
-
-/// The fraction of a rotor's maximum thrust the feasibility warnings speak of.
-pub const HEADROOM: f64 = 0.9;
+/// The smallest height of one live plot [points]: short enough for two rows at 720p, tall
+/// enough for four tick labels.
+const MIN_HEIGHT: f32 = 150.0;
 
 /// The Fly tab's live plots: the window and pause controls, a status line, then the plots of
-/// the reference against the measurement and of the inputs, in two columns.
+/// the reference against the measurement and of the inputs, in two columns of a scrolling page.
 pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle: &Vehicle) {
     controls_ui(ui, lp, session);
-    let data = if lp.paused {
-        lp.frozen.clone()
+    let LivePlots {
+        paused,
+        frozen,
+        shown,
+        legends,
+        hidden,
+        data,
+        scroll,
+        bounds,
+        window,
+    } = lp;
+    let data: &[Sample] = if *paused {
+        frozen
     } else {
-        window_of(session, lp.window)
+        window_of(session, *window, data);
+        data
     };
-    lp.shown = data.len();
-    status_ui(ui, &data, lp.paused);
+    *shown = data.len();
+    status_ui(ui, data, *paused);
     let n = vehicle.link_count();
-    let f = PlotFrame {
-        height: ((ui.available_height() - 30.0) / 4.0).clamp(90.0, 240.0),
-        group: ui.scope_id().with("live-time"),
-        legends: lp.legends,
+    bounds.clear();
+    // Every plot spans the same window, whatever its own data covers (the end-effector error
+    // has none outside the task): the time axes line up without relying on a link.
+    let x = match (data.first(), data.last()) {
+        (Some(a), Some(b)) => Some((a.t.min(b.t - *window), b.t)),
+        _ => None,
     };
-    ui.columns(2, |cols| {
-        f.plot(
-            &mut cols[0],
-            "live-pos",
-            "x0, altitude −z0 [m]",
-            POSITION_SPAN,
-            vec![
-                series("x0 ref [m]", &data, |s| s.p0_d[0]),
-                series("x0 [m]", &data, |s| s.p0[0]),
-                series("altitude ref [m]", &data, |s| -s.p0_d[2]),
-                series("altitude [m]", &data, |s| -s.p0[2]),
-            ],
-            vec![],
-        );
-        f.plot(
-            &mut cols[1],
-            "live-pitch",
-            "pitch θ0 [deg]",
-            ANGLE_SPAN,
-            vec![
-                series("θ0 ref [deg]", &data, |s| s.theta0_d.to_degrees()),
-                series("θ0 [deg]", &data, |s| s.theta0.to_degrees()),
-            ],
-            vec![],
-        );
-        joints_plot_ui(&mut cols[0], &f, &data, n);
-        ee_plot_ui(&mut cols[1], &f, &data, vehicle.arms.len());
-        f.plot(
-            &mut cols[0],
-            "live-thrust",
-            "total thrust u_t [N]",
-            THRUST_SPAN,
-            vec![
-                series("u_t nominal [N]", &data, |s| s.u_t_d),
-                series("u_t commanded [N]", &data, |s| s.u_t),
-            ],
-            vec![],
-        );
-        rotors_plot_ui(&mut cols[1], &f, &data, vehicle);
-        torques_plot_ui(&mut cols[0], &f, &data, n);
-    });
+    let mut f = PlotFrame {
+        height: ((ui.available_height() - 60.0) / 4.0).clamp(MIN_HEIGHT, 260.0),
+        group: ui.scope_id().with("live-time"),
+        legends: *legends,
+        x,
+        hidden,
+        bounds,
+    };
+    let out = egui::ScrollArea::vertical()
+        .id_salt("live-page")
+        .auto_shrink([false, false])
+        .show(ui, |ui| {
+            ui.columns(2, |cols| {
+                f.plot(
+                    &mut cols[0],
+                    "live-pos",
+                    "x0, altitude −z0 [m]",
+                    POSITION_SPAN,
+                    vec![
+                        series("x0 ref [m]", data, |s| s.p0_d[0]),
+                        series("x0 [m]", data, |s| s.p0[0]),
+                        series("altitude ref [m]", data, |s| -s.p0_d[2]),
+                        series("altitude [m]", data, |s| -s.p0[2]),
+                    ],
+                    vec![],
+                );
+                f.plot(
+                    &mut cols[1],
+                    "live-pitch",
+                    "pitch θ0 [deg]",
+                    ANGLE_SPAN,
+                    vec![
+                        series("θ0 ref [deg]", data, |s| s.theta0_d.to_degrees()),
+                        series("θ0 [deg]", data, |s| s.theta0.to_degrees()),
+                    ],
+                    vec![],
+                );
+                joints_plot_ui(&mut cols[0], &mut f, data, n);
+                ee_plot_ui(&mut cols[1], &mut f, data, vehicle.arms.len());
+                f.plot(
+                    &mut cols[0],
+                    "live-thrust",
+                    "total thrust u_t [N]",
+                    THRUST_SPAN,
+                    vec![
+                        series("u_t nominal [N]", data, |s| s.u_t_d),
+                        series("u_t commanded [N]", data, |s| s.u_t),
+                    ],
+                    vec![],
+                );
+                rotors_plot_ui(&mut cols[1], &mut f, data, vehicle);
+                torques_plot_ui(&mut cols[0], &mut f, data, n);
+            });
+        });
+    *scroll = out.state.clamped_offset().y;
 }
 
 /// The row above the plots: the sliding window's length, Pause/Resume (pausing freezes the
@@ -203,12 +217,14 @@ fn controls_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session) {
         if ui.button(label).clicked() {
             lp.paused = !lp.paused;
             if lp.paused {
-                lp.frozen = window_of(session, lp.window);
+                window_of(session, lp.window, &mut lp.frozen);
             }
         }
         ui.checkbox(&mut lp.legends, "Legends")
-            .on_hover_text("Show each plot's legend (click a name to hide its line)");
-    });
+            .on_hover_text("Show each plot's legend under it (click a name to hide its line)");
+    })
+    .response
+    .on_hover_text("Wheel: scroll the page · drag: pan · Ctrl + wheel: zoom · double-click: reset");
 }
 
 /// The status line: how many samples are drawn, the latest time and phase, or that there is
@@ -226,65 +242,94 @@ fn status_ui(ui: &mut Ui, data: &[Sample], paused: bool) {
     };
 }
 
-/// What every live plot shares: its height, the group that links the time axes, and whether
-/// legends are shown.
-struct PlotFrame {
+/// What every live plot shares: its height, the group that links the time axes, whether
+/// legends are shown, the time window every plot spans, the lines hidden from the legends, and
+/// where each plot's bounds are reported.
+struct PlotFrame<'a> {
     height: f32,
     group: egui::Id,
     legends: bool,
+    x: Option<(f64, f64)>,
+    hidden: &'a mut BTreeSet<String>,
+    bounds: &'a mut Vec<(&'static str, egui_plot::PlotBounds, egui::Rect)>,
 }
 
-impl PlotFrame {
-    /// One live plot: its lines, horizontal marks, at least `span` tall, its x axis shared with
-    /// every other live plot, its legend shown or not.
+impl PlotFrame<'_> {
+    /// One live plot: its lines, horizontal marks, at least `span` tall, over the frame's time
+    /// window, its legend under it.
     fn plot(
-        &self,
+        &mut self,
         ui: &mut Ui,
-        id: &str,
+        id: &'static str,
         y: &str,
         span: MinSpan,
         lines: Vec<Series>,
-        hlines: Vec<HLine>,
+        marks: Vec<Mark>,
     ) {
-        // Ticks at 1, 5, 25… (and 0.2, 0.04…): short plots still get three or four labels.
         let mut plot = super::time_plot(id, y, self.height, self.group)
             .y_axis_min_width(36.0)
             .auto_bounds([true, true]);
-        if self.legends {
-            plot = plot.legend(super::legend());
+        if let Some((a, b)) = self.x {
+            plot = plot.include_x(a).include_x(b);
         }
-        let points: Vec<&[[f64; 2]]> = lines.iter().map(|l| l.points.as_slice()).collect();
-        if let Some((lo, hi)) = y_range(&points, span) {
-            // The legend sits in the plot's top rows: the data stays below it.
-            let entries = if self.legends {
-                lines.len() + hlines.len()
-            } else {
-                0
-            };
-            plot = plot
-                .include_y(lo)
-                .include_y(legend_headroom(lo, hi, entries, self.height));
+        let shown = |name: &str| !self.hidden.contains(name);
+        let ys = lines
+            .iter()
+            .filter(|l| shown(&l.name))
+            .flat_map(|l| l.points.iter().map(|p| p.y));
+        if let Some((lo, hi)) = y_range(ys, span) {
+            plot = plot.include_y(lo).include_y(hi);
         }
-        plot.show(ui, |pu| {
-            for l in lines {
-                let mut line = Line::new(l.name, PlotPoints::from(l.points));
-                if let Some(c) = l.color {
-                    line = line.color(c);
+        let colors: Vec<Color32> = lines
+            .iter()
+            .enumerate()
+            .map(|(i, l)| l.color.unwrap_or_else(|| plots::color(i)))
+            .collect();
+        let hidden = &*self.hidden;
+        let r = plot.show(ui, |pu| {
+            for (l, c) in lines.iter().zip(&colors) {
+                if hidden.contains(&l.name) {
+                    continue;
                 }
-                if let Some(w) = l.width {
-                    line = line.width(w);
-                }
-                pu.line(line);
+                gapped_line(pu, &l.name, &l.points, |line| {
+                    let line = line.color(*c);
+                    match l.width {
+                        Some(w) => line.width(w),
+                        None => line,
+                    }
+                });
             }
-            for h in hlines {
+            for m in marks.iter().filter(|m| !hidden.contains(&m.name)) {
+                let mut h = HLine::new(m.name.as_str(), m.y).color(m.color);
+                if m.dashed {
+                    h = h.style(egui_plot::LineStyle::dashed_loose());
+                }
                 pu.hline(h);
             }
         });
+        self.bounds
+            .push((id, *r.transform.bounds(), r.response.rect));
+        if self.legends {
+            let entries = lines
+                .iter()
+                .zip(&colors)
+                .map(|(l, c)| Entry {
+                    name: &l.name,
+                    color: *c,
+                    dashed: false,
+                })
+                .chain(marks.iter().map(|m| Entry {
+                    name: &m.name,
+                    color: m.color,
+                    dashed: m.dashed,
+                }));
+            plots::legend_row_ui(ui, entries, Some(self.hidden));
+        }
     }
 }
 
 /// The joint angles θ_k, each reference against its measurement [deg].
-fn joints_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], n: usize) {
+fn joints_plot_ui(ui: &mut Ui, f: &mut PlotFrame, data: &[Sample], n: usize) {
     let mut joints = Vec::new();
     for k in 0..n {
         joints.push(series(&format!("θ_{} ref [deg]", k + 1), data, move |s| {
@@ -304,8 +349,8 @@ fn joints_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], n: usize) {
     );
 }
 
-/// Each arm's end-effector error [mm], left out while the end effector is not tracked.
-fn ee_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], arms: usize) {
+/// Each arm's end-effector error [mm], a gap while the end effector is not tracked.
+fn ee_plot_ui(ui: &mut Ui, f: &mut PlotFrame, data: &[Sample], arms: usize) {
     let ee = (0..arms.min(pam_station::vehicle::MAX_ARMS))
         .map(|a| {
             series(&format!("EE {} error [mm]", a + 1), data, move |s| {
@@ -328,15 +373,16 @@ fn ee_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], arms: usize) {
 }
 
 /// Each rotor's thrust against its limits and the headroom line, with the saturation mark.
-fn rotors_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], vehicle: &Vehicle) {
+fn rotors_plot_ui(ui: &mut Ui, f: &mut PlotFrame, data: &[Sample], vehicle: &Vehicle) {
     let red = Color32::from_rgb(230, 60, 60);
     let amber = Color32::from_rgb(230, 150, 30);
     let r = vehicle.rotors.count();
     let mut rotors: Vec<Series> = (0..r)
         .map(|k| series(&format!("f_{} [N]", k + 1), data, move |s| s.thrust[k]))
         .collect();
-    // Saturation drawn on the thrust axis: a thick mark at the limit a rotor is at, while
-    // it lasts and the controller flies (on the ground the rotors idle by design).
+    // Saturation drawn on the thrust axis: a thick mark at the limit a rotor is at, only while
+    // it is there and the vehicle flies under the controller (on the ground the rotors idle
+    // by design). The mark breaks where the saturation ends.
     let max = vehicle.rotors.thrust_max;
     let min = vehicle.rotors.thrust_min;
     rotors.push(
@@ -346,6 +392,12 @@ fn rotors_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], vehicle: &Vehicle
         .color(red)
         .width(4.0),
     );
+    let limit = |name: String, y: f64, color: Color32, dashed: bool| Mark {
+        name,
+        y,
+        color,
+        dashed,
+    };
     f.plot(
         ui,
         "live-rotors",
@@ -353,21 +405,20 @@ fn rotors_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], vehicle: &Vehicle
         THRUST_SPAN,
         rotors,
         vec![
-            HLine::new(format!("max {max:.2} N"), max).color(red),
-            HLine::new(format!("{:.0} % of max", HEADROOM * 100.0), HEADROOM * max)
-                .color(amber)
-                .style(egui_plot::LineStyle::dashed_loose()),
-            HLine::new(
-                format!("min {:.2} N", vehicle.rotors.thrust_min),
-                vehicle.rotors.thrust_min,
-            )
-            .color(red),
+            limit(format!("max {max:.2} N"), max, red, false),
+            limit(
+                format!("{:.0} % of max", HEADROOM * 100.0),
+                HEADROOM * max,
+                amber,
+                true,
+            ),
+            limit(format!("min {min:.2} N"), min, red, false),
         ],
     );
 }
 
 /// The torques: the base's nominal and commanded pitch torque, each joint's nominal τ_k.
-fn torques_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], n: usize) {
+fn torques_plot_ui(ui: &mut Ui, f: &mut PlotFrame, data: &[Sample], n: usize) {
     let mut torques = vec![
         series("u_r nominal [N m]", data, |s| s.u_r_d),
         series("u_r pitch commanded [N m]", data, |s| s.u_r[1]),
@@ -390,11 +441,14 @@ fn torques_plot_ui(ui: &mut Ui, f: &PlotFrame, data: &[Sample], n: usize) {
 }
 
 /// Where the saturation mark goes for sample `s`: at the limit (max, else min) that one of
-/// its `r` rotors is at while the controller flies; NaN (no mark) otherwise.
+/// its `r` rotors is at while the controller flies the vehicle; NaN (no mark) otherwise. On
+/// the ground (landed, armed, spooling up, disarmed, cut) there is none, whatever the rotors
+/// read.
 fn saturation_mark(s: &Sample, r: usize, min: f64, max: f64) -> f64 {
+    use pam_station::flight::Phase;
     let tol = 1e-6 * max.abs().max(1.0);
     let thrust = &s.thrust[..r.min(s.thrust.len())];
-    if !s.phase.airborne_control() {
+    if !s.phase.airborne_control() || s.phase == Phase::Landed {
         f64::NAN
     } else if thrust.iter().any(|f| *f >= max - tol) {
         max
@@ -409,7 +463,8 @@ fn saturation_mark(s: &Sample, r: usize, min: f64, max: f64) -> f64 {
 mod tests {
     use super::*;
 
-    /// Tick labels at a 0.05 step read 0.05 apart, and zero never reads "-0".
+    /// Tick labels at a 0.05 step read 0.05 apart, and zero never reads "-0"; a 5-based grid's
+    /// steps (0.25, 0.0016) keep every digit they need.
     #[test]
     fn tick_labels_never_repeat_and_zero_has_no_sign() {
         let label = |value: f64, step_size: f64| {
@@ -423,21 +478,18 @@ mod tests {
         assert_eq!(label(-1e-17, 0.1), "0.0");
         assert_eq!(label(-0.0, 1.0), "0");
         assert_eq!(label(25.0, 25.0), "25");
-    }
-
-    /// The legend's rows get their share of the plot: 5 rows on 200 points take 0.385 of it.
-    #[test]
-    fn the_legend_headroom_keeps_the_data_below_the_legend() {
-        let hi = legend_headroom(0.0, 1.0, 5, 200.0);
-        let f = (5.0 * LEGEND_ROW + LEGEND_MARGIN) / 200.0;
-        assert!((1.0 / hi - (1.0 - f)).abs() < 1e-12, "{hi}");
-        assert_eq!(legend_headroom(0.0, 1.0, 0, 200.0), 1.0);
-        // Never more than 60 % of the plot.
-        assert!((legend_headroom(0.0, 1.0, 100, 100.0) - 2.5).abs() < 1e-12);
+        let fine: Vec<String> = [0.0016, 0.0032, 0.0048]
+            .iter()
+            .map(|v| label(*v, 0.0016))
+            .collect();
+        assert_eq!(fine, ["0.0016", "0.0032", "0.0048"]);
+        assert_eq!(label(-0.25, 0.25), "-0.25");
+        assert_eq!(label(-0.2, 5f64.powi(-1)), "-0.2");
     }
 
     /// Issue 30: after touchdown the rotors idle at 3.65 N and no mark is drawn at the limit;
-    /// in flight the mark sits at the limit the rotor is at.
+    /// in flight the mark sits at the limit the rotor is at; landed, even a rotor at its
+    /// minimum draws none.
     #[test]
     fn saturation_mark_only_at_the_limit_a_rotor_is_at_in_flight() {
         use pam_station::flatness::SegmentKind;
@@ -453,16 +505,35 @@ mod tests {
         assert_eq!(saturation_mark(&s, 4, 0.2, 5.26), 5.26);
         s.thrust[2] = 0.2;
         assert_eq!(saturation_mark(&s, 4, 0.2, 5.26), 0.2);
+        s.phase = Phase::Landed;
+        assert!(saturation_mark(&s, 4, 0.2, 5.26).is_nan());
     }
 
-    /// A tenth of a degree of quantisation shows on a 2° axis; a large swing keeps its range.
+    /// Issue 30: two saturations ten seconds apart are two marks, not one bar along the limit
+    /// line between them.
     #[test]
-    fn autoscale_keeps_a_minimum_span() {
-        let flat = [[0.0, 10.0], [1.0, 10.1]];
-        let (lo, hi) = y_range(&[&flat], ANGLE_SPAN).unwrap();
-        assert!((hi - lo - 2.0).abs() < 1e-12 && (0.5 * (lo + hi) - 10.05).abs() < 1e-12);
-        let wide = [[0.0, -30.0], [1.0, 30.0]];
-        assert_eq!(y_range(&[&flat, &wide], ANGLE_SPAN), Some((-30.0, 30.0)));
-        assert_eq!(y_range(&[&[]], ANGLE_SPAN), None);
+    fn a_mark_breaks_where_the_saturation_ends() {
+        use pam_station::flatness::SegmentKind;
+        use pam_station::flight::Phase;
+        let data: Vec<Sample> = (0..30)
+            .map(|k| {
+                let mut s = Sample::empty();
+                s.t = k as f64;
+                s.phase = Phase::Plan(SegmentKind::Task);
+                s.thrust[..4].copy_from_slice(&[3.65; 4]);
+                if k < 3 || k > 25 {
+                    s.thrust[0] = 5.26;
+                }
+                s
+            })
+            .collect();
+        let mark = series("saturated", &data, |s| saturation_mark(s, 4, 0.2, 5.26));
+        let runs: Vec<usize> = mark
+            .points
+            .split(|p| !p.y.is_finite())
+            .filter(|r| !r.is_empty())
+            .map(<[PlotPoint]>::len)
+            .collect();
+        assert_eq!(runs, [3, 4]);
     }
 }

@@ -9,6 +9,7 @@ pub mod flight_panel;
 pub mod identify;
 pub mod inspector;
 pub mod live;
+pub mod plots;
 pub mod preview;
 pub mod session;
 pub mod tuning;
@@ -184,11 +185,14 @@ pub fn time_plot(id: &str, y: &str, height: f32, group: egui::Id) -> egui_plot::
 /// never read alike ("0, -0.0, -0.1, -0.1"), and never "-0".
 pub fn tick_label(mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f64>) -> String {
     let step = mark.step_size.abs();
-    let decimals = if step > 0.0 && step.is_finite() {
-        (-step.log10().floor()).clamp(0.0, 12.0) as usize
-    } else {
-        0
-    };
+    // The fewest decimals that write the step itself exactly: 0.25 takes two, 0.0016 four
+    // (a 5-based grid), so that neighbouring ticks never round alike.
+    let decimals = (0..=12usize)
+        .find(|d| {
+            let scaled = step * 10f64.powi(*d as i32);
+            (scaled - scaled.round()).abs() <= 1e-6 * scaled.max(1.0)
+        })
+        .unwrap_or_else(|| (-step.log10().floor()).clamp(0.0, 12.0) as usize);
     // A tick at zero computed as -1e-17 reads 0.
     let v = if mark.value.abs() < 1e-9 * step.max(f64::MIN_POSITIVE) {
         0.0

@@ -1,8 +1,10 @@
 //! The preview of the whole flight plan: the nominal inputs against the vehicle's limits, the
 //! feasibility verdict, and a 2D drawing of the vehicle that scrubs along the plan.
 
+use super::plots::{self, Entry};
 use egui::{Color32, Pos2, Stroke, Ui};
 use egui_plot::{HLine, Line, PlotPoints, VLine};
+use pam_station::flatness::feasibility::THRUST_HEADROOM_WARNING as HEADROOM;
 use pam_station::flatness::feasibility::{motor_rates_and_torques, Check, Limit};
 use pam_station::flatness::{
     sweep, FeasibilityReport, FeedForwardMode, Plan, PlanParams, Pose, Trajectory, Workspace,
@@ -314,31 +316,26 @@ pub fn preview_ui(ui: &mut Ui, p: &mut Preview, vehicle: &Vehicle) {
         group: ui.scope_id().with("preview-time"),
     };
     let deg = 180.0 / std::f64::consts::PI;
+    let named = |n: usize, name: &dyn Fn(usize) -> String| -> Vec<Legend> {
+        (0..n).map(|k| (name(k), plots::color(k), false)).collect()
+    };
     ui.columns(2, |cols| {
         pitch_plot_ui(&mut cols[0], &kit, vehicle);
-        kit.plot("pv-ut", "total thrust u_t [N]")
-            .show(&mut cols[1], |pu| {
-                pu.line(Line::new("u_t [N]", series(&p.t, &p.u_t, 1.0)));
-                kit.add_marks(pu);
-            });
+        let ut = named(1, &|_| "u_t [N]".into());
+        kit.show(&mut cols[1], "pv-ut", "total thrust u_t [N]", &ut, |pu| {
+            pu.line(Line::new("u_t [N]", series(&p.t, &p.u_t, 1.0)).color(plots::color(0)));
+        });
         rotor_thrust_plot_ui(&mut cols[0], &kit, vehicle);
-        kit.plot("pv-ur", "base torque u_r [N m]")
-            .show(&mut cols[1], |pu| {
-                pu.line(Line::new("u_r [N m]", series(&p.t, &p.u_r, 1.0)));
-                kit.add_marks(pu);
-            });
-        kit.plot("pv-joint", "joint angle θ [deg]")
-            .show(&mut cols[0], |pu| {
-                kit.lines(pu, &p.theta, deg, &|k| format!("θ_{} [deg]", k + 1));
-                let (lo, hi) = value_range(&p.theta, deg);
-                kit.shade(pu, PlotKind::Joint, lo, hi);
-                kit.add_marks(pu);
-            });
-        kit.plot("pv-tau", "joint torque τ [N m]")
-            .show(&mut cols[1], |pu| {
-                kit.lines(pu, &p.tau, 1.0, &|k| format!("τ_{} [N m]", k + 1));
-                kit.add_marks(pu);
-            });
+        let ur = named(1, &|_| "u_r [N m]".into());
+        kit.show(&mut cols[1], "pv-ur", "base torque u_r [N m]", &ur, |pu| {
+            pu.line(Line::new("u_r [N m]", series(&p.t, &p.u_r, 1.0)).color(plots::color(0)));
+        });
+        let theta = |k: usize| format!("θ_{} [deg]", k + 1);
+        let joints = (&mut cols[0], "pv-joint", "joint angle θ [deg]");
+        kit.items_ui(joints, &p.theta, deg, &theta, Some(PlotKind::Joint));
+        let tau = |k: usize| format!("τ_{} [N m]", k + 1);
+        let torques = (&mut cols[1], "pv-tau", "joint torque τ [N m]");
+        kit.items_ui(torques, &p.tau, 1.0, &tau, None);
         motor_plot_ui(&mut cols[0], &kit, vehicle, Motor::Speed);
         motor_plot_ui(&mut cols[1], &kit, vehicle, Motor::Torque);
     });
@@ -397,10 +394,35 @@ struct PlotKit<'a> {
     group: egui::Id,
 }
 
+/// A legend entry of the preview: a line's name, its colour, and whether it is dashed.
+type Legend = (String, Color32, bool);
+
 impl PlotKit<'_> {
-    /// A time plot of the preview, with its legend.
-    fn plot(&self, id: &str, y: &str) -> egui_plot::Plot<'static> {
-        super::time_plot(id, y, self.height, self.group).legend(super::legend())
+    /// A time plot of the preview drawn by `draw`, with the marks every plot carries, and its
+    /// legend under it (the plot's `legend`, then the limit-exceeded mark if there is one).
+    fn show<'b>(
+        &'b self,
+        ui: &mut Ui,
+        id: &str,
+        y: &str,
+        legend: &[Legend],
+        draw: impl FnOnce(&mut egui_plot::PlotUi<'b>) + 'b,
+    ) {
+        super::time_plot(id, y, self.height, self.group).show(ui, |pu| {
+            draw(pu);
+            self.add_marks(pu);
+        });
+        let exceeded = (!self.marks.is_empty()).then(|| Entry {
+            name: "limit exceeded",
+            color: Color32::RED,
+            dashed: false,
+        });
+        let entries = legend.iter().map(|(name, color, dashed)| Entry {
+            name,
+            color: *color,
+            dashed: *dashed,
+        });
+        plots::legend_row_ui(ui, entries.chain(exceeded), None);
     }
 
     /// The marks every plot carries: where a limit is first exceeded, and the scrubbed time.
@@ -415,6 +437,28 @@ impl PlotKit<'_> {
         pu.vline(VLine::new("", self.p.scrub).color(Color32::GRAY));
     }
 
+    /// The plot (in `ui`, with its id and y axis) of one line per item (joint angle, torque),
+    /// scaled by `scale`, named by `label`, their violations of `shade` shaded.
+    fn items_ui(
+        &self,
+        (ui, id, y): (&mut Ui, &str, &str),
+        items: &[Vec<f64>],
+        scale: f64,
+        label: &dyn Fn(usize) -> String,
+        shade: Option<PlotKind>,
+    ) {
+        let legend: Vec<Legend> = (0..items.len())
+            .map(|k| (label(k), plots::color(k), false))
+            .collect();
+        self.show(ui, id, y, &legend, |pu| {
+            self.lines(pu, items, scale, label);
+            if let Some(kind) = shade {
+                let (lo, hi) = value_range(items, scale);
+                self.shade(pu, kind, lo, hi);
+            }
+        });
+    }
+
     /// One line per item (rotor, joint, motor), scaled by `scale`, named by `label`.
     fn lines(
         &self,
@@ -424,7 +468,7 @@ impl PlotKit<'_> {
         label: &dyn Fn(usize) -> String,
     ) {
         for (k, y) in items.iter().enumerate() {
-            pu.line(Line::new(label(k), series(&self.p.t, y, scale)));
+            pu.line(Line::new(label(k), series(&self.p.t, y, scale)).color(plots::color(k)));
         }
     }
 
@@ -458,14 +502,18 @@ fn value_range(items: &[Vec<f64>], scale: f64) -> (f64, f64) {
 fn pitch_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle) {
     let p = kit.p;
     let deg = 180.0 / std::f64::consts::PI;
-    kit.plot("pv-theta", "pitch θ0 [deg]").show(ui, |pu| {
-        pu.line(Line::new("θ0 [deg]", series(&p.t, &p.theta0, deg)));
-        let lim = vehicle.max_pitch.to_degrees();
-        pu.hline(HLine::new(format!("±{lim:.0}° limit"), lim).color(Color32::RED));
-        pu.hline(HLine::new(format!("±{lim:.0}° limit"), -lim).color(Color32::RED));
+    let lim = vehicle.max_pitch.to_degrees();
+    let name = format!("±{lim:.0}° limit");
+    let legend = [
+        ("θ0 [deg]".to_string(), plots::color(0), false),
+        (name.clone(), Color32::RED, false),
+    ];
+    kit.show(ui, "pv-theta", "pitch θ0 [deg]", &legend, |pu| {
+        pu.line(Line::new("θ0 [deg]", series(&p.t, &p.theta0, deg)).color(plots::color(0)));
+        pu.hline(HLine::new(name.as_str(), lim).color(Color32::RED));
+        pu.hline(HLine::new(name.as_str(), -lim).color(Color32::RED));
         let (lo, hi) = value_range(std::slice::from_ref(&p.theta0), deg);
         kit.shade(pu, PlotKind::Pitch, lo.min(-lim), hi.max(lim));
-        kit.add_marks(pu);
     });
 }
 
@@ -473,22 +521,29 @@ fn pitch_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle) {
 /// violations shaded.
 fn rotor_thrust_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle) {
     let p = kit.p;
-    kit.plot("pv-thrust", "rotor thrust [N]").show(ui, |pu| {
-        kit.lines(pu, &p.thrust, 1.0, &|k| format!("f_{} [N]", k + 1));
-        let max = vehicle.rotors.thrust_max;
-        pu.hline(HLine::new(format!("max {max:.2} N"), max).color(Color32::RED));
+    let f = |k: usize| format!("f_{} [N]", k + 1);
+    let max = vehicle.rotors.thrust_max;
+    let min = vehicle.rotors.thrust_min;
+    let amber = Color32::from_rgb(230, 150, 30);
+    let (max_name, min_name) = (format!("max {max:.2} N"), format!("min {min:.2} N"));
+    let headroom = format!("{:.0} % of max", HEADROOM * 100.0);
+    let mut legend: Vec<Legend> = (0..p.thrust.len())
+        .map(|k| (f(k), plots::color(k), false))
+        .collect();
+    legend.extend([
+        (max_name.clone(), Color32::RED, false),
+        (headroom.clone(), amber, true),
+        (min_name.clone(), Color32::RED, false),
+    ]);
+    kit.show(ui, "pv-thrust", "rotor thrust [N]", &legend, |pu| {
+        kit.lines(pu, &p.thrust, 1.0, &f);
+        pu.hline(HLine::new(max_name, max).color(Color32::RED));
         pu.hline(
-            HLine::new("90 % of max", 0.9 * max)
-                .color(Color32::from_rgb(230, 150, 30))
+            HLine::new(headroom, HEADROOM * max)
+                .color(amber)
                 .style(egui_plot::LineStyle::dashed_loose()),
         );
-        pu.hline(
-            HLine::new(
-                format!("min {:.2} N", vehicle.rotors.thrust_min),
-                vehicle.rotors.thrust_min,
-            )
-            .color(Color32::RED),
-        );
+        pu.hline(HLine::new(min_name, min).color(Color32::RED));
         let (lo, hi) = value_range(&p.thrust, 1.0);
         kit.shade(
             pu,
@@ -496,7 +551,6 @@ fn rotor_thrust_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle) {
             lo.min(vehicle.rotors.thrust_min),
             hi.max(max),
         );
-        kit.add_marks(pu);
     });
 }
 
@@ -534,14 +588,19 @@ fn motor_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle, motor: Motor) {
         Motor::Speed => a.velocity_limit,
         Motor::Torque => a.torque_limit,
     };
-    kit.plot(id, y).show(ui, |pu| {
-        kit.lines(pu, items, 1.0, &|k| format!("motor {} [{unit}]", k + 1));
-        let lim = vehicle
-            .arms
-            .iter()
-            .flat_map(|a| a.links.iter())
-            .map(|l| limit(&l.actuator))
-            .reduce(f64::min);
+    let name = |k: usize| format!("motor {} [{unit}]", k + 1);
+    let lim = vehicle
+        .arms
+        .iter()
+        .flat_map(|a| a.links.iter())
+        .map(|l| limit(&l.actuator))
+        .reduce(f64::min);
+    let mut legend: Vec<Legend> = (0..items.len())
+        .map(|k| (name(k), plots::color(k), false))
+        .collect();
+    legend.extend(lim.map(|_| (limit_name.to_string(), Color32::RED, false)));
+    kit.show(ui, id, y, &legend, |pu| {
+        kit.lines(pu, items, 1.0, &name);
         if let Some(lim) = lim {
             pu.hline(HLine::new(limit_name, lim).color(Color32::RED));
             pu.hline(HLine::new(limit_name, -lim).color(Color32::RED));
@@ -549,7 +608,6 @@ fn motor_plot_ui(ui: &mut Ui, kit: &PlotKit, vehicle: &Vehicle, motor: Motor) {
         let (lo, hi) = value_range(items, 1.0);
         let l = lim.unwrap_or(0.0);
         kit.shade(pu, kind, lo.min(-l), hi.max(l));
-        kit.add_marks(pu);
     });
 }
 

@@ -1563,3 +1563,49 @@ fn the_panel_calibrates_the_joints_and_cancels_a_motor_test_in_process() {
     );
     drop(hil);
 }
+
+/// Sends one mouse-wheel notch of `dy` points (negative: scroll down) at `pos`, with `modifiers`.
+fn wheel_at(
+    h: &mut Harness<'static, StationApp>,
+    pos: egui::Pos2,
+    dy: f32,
+    modifiers: egui::Modifiers,
+) {
+    h.hover_at(pos);
+    h.run_steps(1);
+    h.event(egui::Event::MouseWheel {
+        unit: egui::MouseWheelUnit::Point,
+        delta: egui::vec2(0.0, dy),
+        phase: egui::TouchPhase::Move,
+        source: egui::MouseWheelSource::Wheel,
+        modifiers,
+    });
+    h.run_steps(30);
+}
+
+/// Issue 30: the wheel over a live plot scrolls the page; the plot's bounds stay where they
+/// were (pan is a drag, zoom Ctrl + wheel).
+#[test]
+fn the_wheel_over_a_live_plot_scrolls_the_page_and_leaves_the_plot() {
+    let mut h = harness_sized("wheel-live", egui::vec2(1280.0, 720.0));
+    h.get_by_label("Fly").click();
+    h.run_steps(3);
+    let plot = |h: &Harness<'static, StationApp>| {
+        h.state()
+            .live
+            .bounds
+            .iter()
+            .find(|b| b.0 == "live-pos")
+            .map(|b| (b.1, b.2))
+            .expect("the position plot is drawn")
+    };
+    let (before, rect) = plot(&h);
+    assert_eq!(h.state().live.scroll, 0.0);
+    wheel_at(&mut h, rect.center(), -120.0, egui::Modifiers::NONE);
+    assert!(
+        h.state().live.scroll > 20.0,
+        "the page scrolled by {}",
+        h.state().live.scroll
+    );
+    assert_eq!(plot(&h).0, before, "the wheel moved the plot's bounds");
+}
