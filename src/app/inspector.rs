@@ -3,8 +3,9 @@
 //! same figures as `pam-station plot` (SVG or PNG, drawn on a worker thread). It reads
 //! records with the same reader and prints the same text as `pam-station inspect`.
 
+use super::signals::{self, Band, Mark, Overlays, Signal, Source, View, ViewState};
 use egui::Ui;
-use egui_plot::{Line, Plot, PlotPoints};
+use egui_plot::PlotPoint;
 use pam_station::station::figures::{self, Format, Kind};
 use pam_station::station::load_record as load;
 use pam_station::station::report::{comparison_row, describe, sorted_rows};
@@ -22,6 +23,11 @@ pub struct Loaded {
     pub task_start: Option<f64>,
     /// Its operator commands, gain changes and feed-forward switches, drawn on the time axis.
     pub events: Vec<pam_station::telemetry::record::RecordEvent>,
+    /// Its flight phases, each from its first tick to the next phase's [s].
+    pub phases: Vec<Band>,
+    /// Its feed-forward mode and its model (or `serial`), as the metadata says.
+    pub mode: String,
+    pub model: String,
 }
 
 impl Loaded {
@@ -64,9 +70,16 @@ pub struct Inspector {
     /// Records being read in the background (a 50 MB record takes a second or more; the
     /// window never waits for it).
     pub pending: Vec<Pending>,
-    /// The series plotted, each in its own plot (one unit per axis), their time axes linked.
-    pub series: Vec<String>,
+    /// The signals plotted: one plot per unit, stacked, their time axes linked.
+    pub view: View,
+    pub view_state: ViewState,
+    /// Runs overlaid with their times shifted so that each trajectory (the task) starts at 0.
     pub align: bool,
+    /// The time cursors A and B, on the plots' time axis [s].
+    pub cursors: [Option<f64>; 2],
+    /// Whether the plots show the flight phases as bands and the events as marks.
+    pub bands: bool,
+    pub marks: bool,
     pub csv_out: String,
     pub message: Option<(bool, String)>,
     /// The CSV export's own result, shown beside its button.
@@ -87,52 +100,6 @@ pub struct Inspector {
     pub retention_message: Option<(bool, String)>,
 }
 
-/// How a record's column is shown: its label with the unit, and the factor from the file's SI
-/// value (angles in degrees on screen, errors in mm).
-pub fn display_unit(column: &str) -> (String, f64) {
-    let deg = 180.0 / std::f64::consts::PI;
-    let angle = column.starts_with("theta")
-        || column.starts_with("q_d")
-        || column.starts_with("true_theta")
-        || column == "roll";
-    if angle {
-        return (format!("{column} [deg]"), deg);
-    }
-    if column == "joint_error" {
-        return (format!("{column} [deg]"), deg);
-    }
-    if column.starts_with("ee_error") || column == "com_error" {
-        return (format!("{column} [mm]"), 1e3);
-    }
-    let unit =
-        if column.starts_with("u_t") || column.starts_with("f_") || column.starts_with("kept_") {
-            "N"
-        } else if column.starts_with("u_r") || column.starts_with("tau") {
-            "N m"
-        } else if column.starts_with("w_") {
-            "rad/s"
-        } else if column.ends_with("_us") {
-            "µs"
-        } else if column.ends_with("_age") || column == "plan_t" || column == "failsafe_t" {
-            "s"
-        } else if column.starts_with('x')
-            || column.starts_with('z')
-            || column.starts_with("ee_")
-            || column.starts_with("true_x")
-            || column.starts_with("true_z")
-            || column.starts_with("true_ee")
-        {
-            "m"
-        } else {
-            ""
-        };
-    if unit.is_empty() {
-        (column.to_string(), 1.0)
-    } else {
-        (format!("{column} [{unit}]"), 1.0)
-    }
-}
-
 impl Inspector {
     pub fn new(flights_dir: PathBuf) -> Self {
         let (keep_mb, retention_message) =
@@ -147,8 +114,12 @@ impl Inspector {
             paths: String::new(),
             loaded: Vec::new(),
             pending: Vec::new(),
-            series: vec!["x0".into()],
+            view: View::new("inspect", &["x0"]),
+            view_state: ViewState::default(),
             align: true,
+            cursors: [None, None],
+            bands: true,
+            marks: true,
             csv_out: String::new(),
             message: None,
             csv_message: None,
@@ -395,13 +366,44 @@ fn read(path: &Path) -> Result<Loaded, String> {
         .find(|&k| record.text("phase", k) == Some("task"))
         .and_then(|k| record.values("t")?.get(k).copied());
     let events = record.events();
+    let phases = phase_bands(&record);
+    let meta = pam_station::station::setup::RecordedMeta::from_record(&record);
     Ok(Loaded {
         path: path.to_path_buf(),
-        record: Arc::new(record),
         lines,
         task_start,
         events,
+        phases,
+        mode: meta.feedforward.clone().unwrap_or_else(|| "?".into()),
+        model: meta.model_or_link().to_string(),
+        record: Arc::new(record),
     })
+}
+
+/// The record's phases as bands: each from the time of its first tick to the next phase's
+/// first, the last to the record's end.
+fn phase_bands(record: &Record) -> Vec<Band> {
+    let t = record.values("t").unwrap_or(&[]);
+    let mut out: Vec<Band> = Vec::new();
+    for (k, t) in t.iter().enumerate() {
+        let Some(p) = record.text("phase", k) else {
+            continue;
+        };
+        match out.last_mut() {
+            Some(b) if b.name == p => b.to = *t,
+            last => {
+                if let Some(b) = last {
+                    b.to = *t;
+                }
+                out.push(Band {
+                    from: *t,
+                    to: *t,
+                    name: p.to_string(),
+                });
+            }
+        }
+    }
+    out
 }
 
 /// The figure export's work (on its worker thread): draws, then writes `out` beside its name
@@ -647,10 +649,18 @@ fn comparison_ui(ui: &mut Ui, ins: &Inspector) {
         .iter()
         .map(|l| comparison_row(&l.name(), &l.record))
         .collect();
+    // The row's own record (two records may share a file name).
+    let model = |r: &pam_station::station::report::ComparisonRow| {
+        rows.iter()
+            .position(|x| std::ptr::eq(x, r))
+            .and_then(|i| ins.loaded.get(i))
+            .map_or("?", |l| l.model.as_str())
+    };
     egui::Grid::new("comparison").striped(true).show(ui, |ui| {
         for h in [
             "trajectory",
             "mode",
+            "model",
             "EE error [mm], mean (std)",
             "P0 error [mm]",
             "outcome",
@@ -662,6 +672,7 @@ fn comparison_ui(ui: &mut Ui, ins: &Inspector) {
         for r in sorted_rows(&rows) {
             ui.label(&r.trajectory);
             ui.label(&r.feedforward);
+            ui.label(model(r));
             ui.label(format!(
                 "{:.1} ({:.1})",
                 r.ee_mean_m * 1e3,
@@ -675,100 +686,231 @@ fn comparison_ui(ui: &mut Ui, ins: &Inspector) {
     });
 }
 
-/// The chosen series, one plot each (one unit per axis), runs overlaid, time axes linked.
+/// The open records as a view's source: one run each, its times shifted to the task's start
+/// when aligned.
+pub struct Records<'a> {
+    pub loaded: &'a [Loaded],
+    pub align: bool,
+}
+
+/// Most points drawn per run and line: a 10-minute record is 300 000 ticks.
+const MAX_POINTS: usize = 4000;
+
+impl Records<'_> {
+    /// The time shift of run `run` [s]: its task's start when aligned (0 if it never got there).
+    fn shift(&self, run: usize) -> f64 {
+        match self.loaded.get(run) {
+            Some(l) if self.align => l.task_start.unwrap_or(0.0),
+            _ => 0.0,
+        }
+    }
+}
+
+impl Source for Records<'_> {
+    fn runs(&self) -> usize {
+        self.loaded.len()
+    }
+    fn run_name(&self, run: usize) -> String {
+        self.loaded
+            .get(run)
+            .map_or(String::new(), |l| format!("{} ({})", l.name(), l.mode))
+    }
+    fn points(&self, run: usize, signal: &Signal, out: &mut Vec<PlotPoint>) -> bool {
+        out.clear();
+        let Some(l) = self.loaded.get(run) else {
+            return false;
+        };
+        let (Some(t), Some(v)) = (l.record.values("t"), l.record.values(&signal.column)) else {
+            return false;
+        };
+        let shift = self.shift(run);
+        let step = l.record.len().div_ceil(MAX_POINTS).max(1);
+        out.extend(
+            t.iter()
+                .zip(v)
+                .step_by(step)
+                .map(|(t, v)| PlotPoint::new(t - shift, v * signal.scale)),
+        );
+        true
+    }
+    fn value_at(&self, run: usize, signal: &Signal, t: f64) -> Option<f64> {
+        let l = self.loaded.get(run)?;
+        let ts = l.record.values("t")?;
+        let v = l.record.values(&signal.column)?;
+        signals::interpolate(ts, v, t + self.shift(run)).map(|v| v * signal.scale)
+    }
+    fn time_range(&self) -> Option<(f64, f64)> {
+        (0..self.loaded.len())
+            .filter_map(|r| {
+                let t = self.loaded[r].record.values("t")?;
+                Some((t.first()? - self.shift(r), t.last()? - self.shift(r)))
+            })
+            .reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
+    }
+}
+
+/// The events of every record as marks on the time axis (gain changes, mode switches,
+/// operator commands, targets, alarms), shifted as its run.
+fn event_marks(src: &Records) -> Vec<Mark> {
+    let mut out = Vec::new();
+    for (r, l) in src.loaded.iter().enumerate() {
+        let shift = src.shift(r);
+        for e in &l.events {
+            let (name, color) = match e.kind.as_str() {
+                "gains" => (
+                    "gains changed".to_string(),
+                    egui::Color32::from_rgb(60, 120, 220),
+                ),
+                "feedforward" => (
+                    format!("feed-forward → {}", e.detail),
+                    egui::Color32::from_rgb(160, 80, 200),
+                ),
+                "command" => (format!("command: {}", e.detail), egui::Color32::GRAY),
+                kind => (
+                    format!("{kind}: {}", e.detail),
+                    egui::Color32::from_rgb(60, 170, 90),
+                ),
+            };
+            out.push(Mark {
+                t: e.t - shift,
+                name,
+                color,
+            });
+        }
+        for (kind, t, _) in l.record.alarms() {
+            out.push(Mark {
+                t: t - shift,
+                name: format!("alarm: {kind}"),
+                color: egui::Color32::from_rgb(230, 60, 60),
+            });
+        }
+    }
+    out
+}
+
+/// The picker of signals to plot, the alignment, the bands and marks, the cursors; then the
+/// plots, one per unit, runs overlaid, time axes linked; then what the cursors read.
 fn plots_ui(ui: &mut Ui, ins: &mut Inspector) {
+    series_row_ui(ui, ins);
+    cursor_row_ui(ui, ins);
+    let src = Records {
+        loaded: &ins.loaded,
+        align: ins.align,
+    };
+    // The first record's phases, shifted as its run: the others' differ by their alignment.
+    let shift = src.shift(0);
+    let bands: Vec<Band> = match (ins.bands, ins.loaded.first()) {
+        (true, Some(l)) => l
+            .phases
+            .iter()
+            .map(|b| Band {
+                from: b.from - shift,
+                to: b.to - shift,
+                name: b.name.clone(),
+            })
+            .collect(),
+        _ => Vec::new(),
+    };
+    let marks = if ins.marks {
+        event_marks(&src)
+    } else {
+        Vec::new()
+    };
+    let overlays = Overlays {
+        bands: &bands,
+        marks: &marks,
+        cursors: ins.cursors,
+    };
+    let n = ins.view.axes.len().max(1) as f32;
+    let height = ((ui.available_height() - 80.0) / n).clamp(160.0, 300.0);
+    let click = signals::view_ui(
+        ui,
+        "inspect",
+        &ins.view,
+        &src,
+        &overlays,
+        &mut ins.view_state,
+        height,
+    );
+    if let Some(c) = click {
+        ins.cursors[usize::from(c.second)] = Some(c.t);
+    }
+    signals::readout_ui(ui, &ins.view, &src, ins.cursors);
+}
+
+/// The signals to plot (each in the plot of its unit), and how the runs and the flight's
+/// phases and events are drawn.
+fn series_row_ui(ui: &mut Ui, ins: &mut Inspector) {
     let columns: Vec<String> = ins.loaded[0]
         .record
         .columns
         .iter()
-        .filter(|c| !matches!(c.as_str(), "phase" | "failsafe" | "t" | "tick"))
+        .filter(|c| signals::is_signal(c))
         .cloned()
         .collect();
-    ui.horizontal(|ui| {
+    ui.horizontal_wrapped(|ui| {
         ui.label("Series");
-        let shown = if ins.series.is_empty() {
+        let shown: Vec<&str> = ins.view.columns().collect();
+        let shown = if shown.is_empty() {
             "none".to_string()
         } else {
-            ins.series.join(", ")
+            shown.join(", ")
         };
         egui::ComboBox::from_id_salt("series")
             .selected_text(shown)
             .height(400.0)
             .show_ui(ui, |ui| {
                 for c in &columns {
-                    let mut on = ins.series.contains(c);
-                    if ui.checkbox(&mut on, display_unit(c).0).changed() {
+                    let mut on = ins.view.contains(c);
+                    if ui.checkbox(&mut on, Signal::of(c).label()).changed() {
                         if on {
-                            ins.series.push(c.clone());
+                            ins.view.add(c);
                         } else {
-                            ins.series.retain(|s| s != c);
+                            ins.view.remove(c);
                         }
                     }
                 }
             })
             .response
             .accessible_name("Series");
-        ui.checkbox(&mut ins.align, "Align runs at the task's start");
+        ui.checkbox(&mut ins.align, "Align runs at the trajectory's start")
+            .on_hover_text("Each run's time is shifted so that its task starts at t = 0");
+        ui.checkbox(&mut ins.bands, "Phases")
+            .on_hover_text("The first record's flight phases as bands");
+        ui.checkbox(&mut ins.marks, "Events")
+            .on_hover_text("Gain changes, mode switches, commands and alarms as marks");
     });
-    let align = ins.align;
-    let group = ui.scope_id().with("inspect-time");
-    let n = ins.series.len().max(1) as f32;
-    let height = ((ui.available_height() - 40.0) / n).clamp(160.0, 320.0);
-    for name in ins.series.clone() {
-        let (label, scale) = display_unit(&name);
-        Plot::new(format!("inspect-plot-{name}"))
-            .legend(super::legend())
-            .link_axis(group, [true, false])
-            .x_axis_formatter(super::tick_label)
-            .y_axis_formatter(super::tick_label)
-            .allow_scroll(false)
-            .x_axis_label(if align {
-                "t − task start [s]"
-            } else {
-                "t [s]"
-            })
-            .y_axis_label(label)
-            .height(height)
-            .show(ui, |pu| {
-                for l in &ins.loaded {
-                    let (Some(t), Some(v)) = (l.record.values("t"), l.record.values(&name)) else {
-                        continue;
-                    };
-                    let shift = if align {
-                        l.task_start.unwrap_or(0.0)
-                    } else {
-                        0.0
-                    };
-                    let step = (l.record.len() / 4000).max(1);
-                    let pts: Vec<[f64; 2]> = t
-                        .iter()
-                        .zip(v)
-                        .step_by(step)
-                        .map(|(t, v)| [t - shift, *v * scale])
-                        .filter(|p| p[1].is_finite())
-                        .collect();
-                    let label = l
-                        .path
-                        .file_name()
-                        .map_or(String::new(), |n| n.to_string_lossy().into_owned());
-                    pu.line(Line::new(label, PlotPoints::from(pts)));
-                    // The record's events on the time axis: gain changes, mode switches,
-                    // operator commands.
-                    for e in &l.events {
-                        let (name, color) = match e.kind.as_str() {
-                            "gains" => (
-                                "gains changed".to_string(),
-                                egui::Color32::from_rgb(60, 120, 220),
-                            ),
-                            "feedforward" => (
-                                format!("feed-forward → {}", e.detail),
-                                egui::Color32::from_rgb(160, 80, 200),
-                            ),
-                            _ => (format!("command: {}", e.detail), egui::Color32::GRAY),
-                        };
-                        pu.vline(egui_plot::VLine::new(name, e.t - shift).color(color));
+}
+
+/// The cursors: each one's time (click a plot for A, Shift + click or right-click for B, or
+/// type it), and Clear.
+fn cursor_row_ui(ui: &mut Ui, ins: &mut Inspector) {
+    ui.horizontal_wrapped(|ui| {
+        for (i, name) in ["Cursor A t [s]", "Cursor B t [s]"].into_iter().enumerate() {
+            let l = ui.colored_label(signals::CURSOR_COLORS[i], name);
+            match &mut ins.cursors[i] {
+                Some(t) => {
+                    ui.add(egui::DragValue::new(t).speed(0.01).suffix(" s"))
+                        .labelled_by(l.id);
+                }
+                None => {
+                    if ui.small_button("place").labelled_by(l.id).clicked() {
+                        let mid = Records {
+                            loaded: &ins.loaded,
+                            align: ins.align,
+                        }
+                        .time_range()
+                        .map_or(0.0, |(a, b)| 0.5 * (a + b));
+                        ins.cursors[i] = Some(mid);
                     }
                 }
-            });
-    }
+            }
+        }
+        if ui.button("Clear cursors").clicked() {
+            ins.cursors = [None, None];
+        }
+        ui.weak(
+            "click a plot: A · Shift + click or right-click: B · drag: pan · Ctrl + wheel: zoom",
+        );
+    });
 }

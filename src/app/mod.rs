@@ -12,6 +12,7 @@ pub mod live;
 pub mod plots;
 pub mod preview;
 pub mod session;
+pub mod signals;
 pub mod tuning;
 pub mod vehicle_panel;
 

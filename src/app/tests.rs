@@ -1609,3 +1609,96 @@ fn the_wheel_over_a_live_plot_scrolls_the_page_and_leaves_the_plot() {
     );
     assert_eq!(plot(&h).0, before, "the wheel moved the plot's bounds");
 }
+
+/// A small record of known values in the flights folder: t = k / 100 s for k = 0..=200, the
+/// take-off until 0.5 s then the task, x0 = 2 t [m], theta0 = t [rad], a gain change at 1 s.
+fn known_record(dir: &std::path::Path, name: &str, mode: &str) -> PathBuf {
+    std::fs::create_dir_all(dir).expect("the folder");
+    let mut text = format!(
+        "{}\n# trajectory: b\n# feedforward: {mode}\n# link: sim\n# model: ideal\n",
+        pam_station::telemetry::record::FORMAT_LINE
+    );
+    text.push_str("# event: gains 100 1.0 k_p0_p=[1.0,1.0,1.0]\ntick,t,phase,x0,theta0\n");
+    for k in 0..=200 {
+        let t = k as f64 / 100.0;
+        let phase = if t < 0.5 { "takeoff" } else { "task" };
+        text.push_str(&format!("{k},{t:?},{phase},{:?},{t:?}\n", 2.0 * t));
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).expect("the record written");
+    path
+}
+
+fn open_records(h: &mut Harness<'static, StationApp>, paths: &[&std::path::Path]) {
+    h.get_by_label("Inspect").click();
+    h.run_steps(2);
+    for p in paths {
+        h.state_mut().inspector.open(p);
+    }
+    let n = paths.len();
+    step_until(h, Duration::from_secs(10), "the records read", |a| {
+        a.inspector.pending.is_empty() && a.inspector.loaded.len() == n
+    });
+    h.run_steps(3);
+}
+
+/// Issue 30: the cursors read every plotted value at their instant (aligned at the task's
+/// start), and Δt and Δvalue between them; a click on a plot places cursor A there. The
+/// record's phases are bands and its gain change a mark.
+#[test]
+fn two_cursors_read_a_known_record_and_their_differences() {
+    let mut h = harness_sized("cursors", egui::vec2(1280.0, 720.0));
+    let dir = h.state().flights_dir.join("known");
+    let rec = known_record(&dir, "known.rec", "static");
+    open_records(&mut h, &[&rec]);
+    let l = &h.state().inspector.loaded[0];
+    assert_eq!(l.task_start, Some(0.5));
+    let phases: Vec<(f64, f64, &str)> = l
+        .phases
+        .iter()
+        .map(|b| (b.from, b.to, b.name.as_str()))
+        .collect();
+    assert_eq!(phases, [(0.0, 0.5, "takeoff"), (0.5, 2.0, "task")]);
+
+    // A click at the plot's middle places A at the time under the pointer.
+    let (_, bounds, rect) = h.state().inspector.view_state.drawn[0].clone();
+    h.hover_at(rect.center());
+    h.run_steps(1);
+    h.event(egui::Event::PointerButton {
+        pos: rect.center(),
+        button: egui::PointerButton::Primary,
+        pressed: true,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.event(egui::Event::PointerButton {
+        pos: rect.center(),
+        button: egui::PointerButton::Primary,
+        pressed: false,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.run_steps(2);
+    let a = h.state().inspector.cursors[0].expect("the click placed A");
+    let mid = 0.5 * (bounds.min()[0] + bounds.max()[0]);
+    assert!(
+        (a - mid).abs() < 0.02 * bounds.width(),
+        "A at {a}, middle {mid}"
+    );
+
+    // Typed times read exact values: t − 0.5 = 0.25 s is t = 0.75 s, x0 = 1.5 m.
+    h.state_mut().inspector.cursors = [Some(0.25), Some(0.75)];
+    h.run_steps(2);
+    h.get_by_label("Δt = 0.5000 s");
+    h.get_by_label("1.500 m");
+    h.get_by_label("2.500 m");
+    h.get_by_label("1.000 m");
+    assert_eq!(
+        h.query_all_by_label("x0 [m]").count(),
+        2,
+        "the legend and the readout's row"
+    );
+    // Add the pitch: a second unit, a second plot; the cursors read it in degrees.
+    h.state_mut().inspector.view.add("theta0");
+    h.run_steps(2);
+    assert_eq!(h.state().inspector.view_state.drawn.len(), 2);
+    h.get_by_label(&format!("{:.2} deg", 0.75f64.to_degrees()));
+}

@@ -16,6 +16,7 @@
 //! Under the virtual clock ([`Sinks::rerun_lossless`]) the thread waits for the `.rrd` instead:
 //! the loop waits for the telemetry thread there anyway, so both files keep every tick.
 
+pub mod columns;
 pub mod record;
 pub mod rerun_sink;
 
