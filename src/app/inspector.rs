@@ -3,6 +3,7 @@
 //! same figures as `pam-station plot` (SVG or PNG, drawn on a worker thread). It reads
 //! records with the same reader and prints the same text as `pam-station inspect`.
 
+use super::file_dialog::{Answer, FileDialog, Mode};
 use super::signals::{self, Band, Mark, Overlays, Signal, Source, View, ViewState};
 use egui::Ui;
 use egui_plot::PlotPoint;
@@ -98,6 +99,19 @@ pub struct Inspector {
     /// Retention: the folder is kept under this size [MB].
     pub keep_mb: u64,
     pub retention_message: Option<(bool, String)>,
+    /// The file dialog, while one is open, and what its choice is for.
+    pub dialog: Option<(Chosen, FileDialog)>,
+}
+
+/// What the file dialog's choice is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Chosen {
+    /// A record to open.
+    Record,
+    /// The CSV export's file (or folder, for several records).
+    Csv,
+    /// The figure's `.svg` or `.png`.
+    Figure,
 }
 
 impl Inspector {
@@ -132,6 +146,7 @@ impl Inspector {
             recent_read: None,
             keep_mb,
             retention_message,
+            dialog: None,
         }
     }
 
@@ -188,16 +203,7 @@ impl Inspector {
             ));
             return;
         }
-        let inputs: Vec<PathBuf> = self
-            .loaded
-            .iter()
-            .flat_map(|l| {
-                [
-                    l.path.clone(),
-                    pam_station::station::text_record_path(&l.path),
-                ]
-            })
-            .collect();
+        let inputs = self.open_files();
         if let Err(e) = pam_station::station::refuse_overwrite("figure", &out, &inputs) {
             self.figure_message = refuse(e.to_string());
             return;
@@ -321,40 +327,159 @@ impl Inspector {
         }
     }
 
+    /// The open records' files (each record and its text companion): what an export must
+    /// never write over.
+    fn open_files(&self) -> Vec<PathBuf> {
+        self.loaded
+            .iter()
+            .flat_map(|l| {
+                [
+                    l.path.clone(),
+                    pam_station::station::text_record_path(&l.path),
+                ]
+            })
+            .collect()
+    }
+
+    /// Exports the open records as CSV, each column's unit in its header. One record, or a name
+    /// ending in `.csv`, makes that one file (several records one after another, each row
+    /// starting with its record's name, when their columns agree); another name is a folder
+    /// with one file per record. It never writes over an open record.
     fn export(&mut self) {
         let out = PathBuf::from(self.csv_out.trim());
         if self.csv_out.trim().is_empty() {
             self.csv_message = Some((
                 false,
-                "type an output file (one record) or folder first".into(),
+                "choose the CSV file (CSV file…) or type one: export.csv".into(),
             ));
             return;
         }
-        let result = if self.loaded.len() == 1 {
-            self.loaded[0]
-                .record
-                .export_csv(&out)
-                .map(|_| format!("wrote {}", out.display()))
+        let inputs = self.open_files();
+        let one_file = self.loaded.len() == 1
+            || out
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+        let result = if one_file {
+            pam_station::station::refuse_overwrite("CSV", &out, &inputs)
+                .map_err(std::io::Error::other)
+                .and_then(|_| self.export_one_file(&out))
         } else {
-            std::fs::create_dir_all(&out).and_then(|_| {
-                for l in &self.loaded {
-                    let name = l
-                        .path
-                        .file_stem()
-                        .map_or("record".into(), |s| s.to_string_lossy().into_owned());
-                    l.record.export_csv(&out.join(format!("{name}.csv")))?;
-                }
-                Ok(format!(
-                    "wrote {} CSV files into {}",
-                    self.loaded.len(),
-                    out.display()
-                ))
-            })
+            self.export_folder(&out)
         };
         self.csv_message = Some(match result {
             Ok(m) => (true, m),
             Err(e) => (false, format!("{}: {e}", out.display())),
         });
+    }
+
+    /// Every open record into the one CSV file `out`.
+    fn export_one_file(&self, out: &Path) -> std::io::Result<String> {
+        use std::io::Write;
+        if let [l] = &self.loaded[..] {
+            l.record.export_csv_with_units(out)?;
+            return Ok(format!("wrote {} (units in its header)", out.display()));
+        }
+        let columns = &self.loaded[0].record.columns;
+        if let Some(other) = self.loaded.iter().find(|l| &l.record.columns != columns) {
+            return Err(std::io::Error::other(format!(
+                "{} has other columns than {}: choose a folder (a name without .csv) for one file each",
+                other.name(),
+                self.loaded[0].name()
+            )));
+        }
+        let mut w = std::io::BufWriter::new(std::fs::File::create(out)?);
+        for (k, l) in self.loaded.iter().enumerate() {
+            let mut rows = Vec::new();
+            l.record.write_csv_with_units(&mut rows, Some(&l.name()))?;
+            // The header once, at the top.
+            let skip = if k == 0 {
+                0
+            } else {
+                rows.iter()
+                    .position(|b| *b == b'\n')
+                    .map_or(rows.len(), |i| i + 1)
+            };
+            w.write_all(&rows[skip..])?;
+        }
+        w.flush()?;
+        Ok(format!(
+            "wrote {} records into {} (a record column first, units in the header)",
+            self.loaded.len(),
+            out.display()
+        ))
+    }
+
+    /// One CSV file per open record into the folder `out`.
+    fn export_folder(&self, out: &Path) -> std::io::Result<String> {
+        std::fs::create_dir_all(out)?;
+        for l in &self.loaded {
+            let name = l
+                .path
+                .file_stem()
+                .map_or("record".into(), |s| s.to_string_lossy().into_owned());
+            l.record
+                .export_csv_with_units(&out.join(format!("{name}.csv")))?;
+        }
+        Ok(format!(
+            "wrote {} CSV files into {} (units in their headers)",
+            self.loaded.len(),
+            out.display()
+        ))
+    }
+
+    /// Opens the file dialog for `what`, in the folder of what was chosen last.
+    pub fn choose(&mut self, what: Chosen) {
+        let (title, mode, current, exts): (&str, Mode, &str, &[&'static str]) = match what {
+            Chosen::Record => ("Open a record", Mode::Open, "", &["rec", "rrd"]),
+            Chosen::Csv => ("Export CSV to", Mode::Save, self.csv_out.trim(), &["csv"]),
+            Chosen::Figure => (
+                "Export the figure to",
+                Mode::Save,
+                self.figure_out.trim(),
+                &["svg", "png"],
+            ),
+        };
+        let current = Path::new(current);
+        let dir = current
+            .parent()
+            .filter(|d| d.is_dir())
+            .map_or(self.flights_dir.clone(), Path::to_path_buf);
+        let name = current
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        let name = match (what, name.is_empty()) {
+            (Chosen::Csv, true) => "export.csv".to_string(),
+            (Chosen::Figure, true) => "figure.svg".to_string(),
+            _ => name,
+        };
+        self.dialog = Some((what, FileDialog::new(title, mode, &dir, &name, exts)));
+    }
+
+    /// Shows the file dialog while one is open, and acts on its choice: opens the record, or
+    /// sets the export's file and exports.
+    fn dialog_ui(&mut self, ctx: &egui::Context) {
+        let Some((what, dialog)) = &mut self.dialog else {
+            return;
+        };
+        let what = *what;
+        let Some(answer) = dialog.show(ctx) else {
+            return;
+        };
+        self.dialog = None;
+        let Answer::Chosen(path) = answer else {
+            return;
+        };
+        match what {
+            Chosen::Record => self.open(&path),
+            Chosen::Csv => {
+                self.csv_out = path.display().to_string();
+                self.export();
+            }
+            Chosen::Figure => {
+                self.figure_out = path.display().to_string();
+                self.export_figure();
+            }
+        }
     }
 }
 
@@ -368,16 +493,36 @@ fn read(path: &Path) -> Result<Loaded, String> {
     let events = record.events();
     let phases = phase_bands(&record);
     let meta = pam_station::station::setup::RecordedMeta::from_record(&record);
+    let mode = own_mode(meta.feedforward.as_deref(), &events, task_start);
     Ok(Loaded {
         path: path.to_path_buf(),
         lines,
         task_start,
         events,
         phases,
-        mode: meta.feedforward.clone().unwrap_or_else(|| "?".into()),
+        mode,
         model: meta.model_or_link().to_string(),
         record: Arc::new(record),
     })
+}
+
+/// The mode a run flew its task in: the one it was armed with, or the last it was switched to
+/// before the task began, then each switch during it (`static → dynamic`).
+fn own_mode(
+    armed: Option<&str>,
+    events: &[pam_station::telemetry::record::RecordEvent],
+    task_start: Option<f64>,
+) -> String {
+    let mut mode = armed.unwrap_or("?").to_string();
+    for e in events.iter().filter(|e| e.kind == "feedforward") {
+        if task_start.is_some_and(|t| e.t > t) {
+            mode.push_str(" → ");
+        } else {
+            mode.clear();
+        }
+        mode.push_str(&e.detail);
+    }
+    mode
 }
 
 /// The record's phases as bands: each from the time of its first tick to the next phase's
@@ -456,6 +601,7 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
             .request_repaint_after(std::time::Duration::from_millis(100));
     }
     ins.refresh_recent(false);
+    ins.dialog_ui(ui.ctx());
     open_row_ui(ui, ins);
     pending_ui(ui, &ins.pending);
     message_ui(ui, &ins.message);
@@ -504,6 +650,13 @@ fn open_row_ui(ui: &mut Ui, ins: &mut Inspector) {
             for p in paths {
                 ins.open(&p);
             }
+        }
+        if ui
+            .button("Browse…")
+            .on_hover_text("Choose a record in a file dialog")
+            .clicked()
+        {
+            ins.choose(Chosen::Record);
         }
         if ui.button("Close all").clicked() {
             ins.loaded.clear();
@@ -589,8 +742,19 @@ fn metrics_ui(ui: &mut Ui, loaded: &[Loaded]) {
 fn csv_ui(ui: &mut Ui, ins: &mut Inspector) {
     ui.horizontal(|ui| {
         ui.label("CSV to");
-        ui.add(egui::TextEdit::singleline(&mut ins.csv_out).desired_width(300.0))
-            .accessible_name("CSV output");
+        ui.add(
+            egui::TextEdit::singleline(&mut ins.csv_out)
+                .desired_width(300.0)
+                .hint_text("export.csv (or a folder for one file per record)"),
+        )
+        .accessible_name("CSV output");
+        if ui
+            .button("CSV file…")
+            .on_hover_text("Choose the CSV file in a file dialog, then export")
+            .clicked()
+        {
+            ins.choose(Chosen::Csv);
+        }
         if ui.button("Export CSV").clicked() {
             ins.export();
         }
@@ -623,6 +787,13 @@ fn figure_ui(ui: &mut Ui, ins: &mut Inspector) {
         )
         .accessible_name("Figure output");
         let busy = ins.figure_job.is_some();
+        if ui
+            .add_enabled(!busy, egui::Button::new("Figure file…"))
+            .on_hover_text("Choose the figure's file in a file dialog, then export")
+            .clicked()
+        {
+            ins.choose(Chosen::Figure);
+        }
         if ui
             .add_enabled(!busy, egui::Button::new("Export figure"))
             .on_hover_text("The same figure as `pam-station plot --kind …`, of every open record")

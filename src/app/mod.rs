@@ -5,6 +5,7 @@
 //! The GUI never blocks the real-time loop and never waits on it ([`session`]).
 
 pub mod designer;
+pub mod file_dialog;
 pub mod flight_panel;
 pub mod identify;
 pub mod inspector;

@@ -1702,3 +1702,55 @@ fn two_cursors_read_a_known_record_and_their_differences() {
     assert_eq!(h.state().inspector.view_state.drawn.len(), 2);
     h.get_by_label(&format!("{:.2} deg", 0.75f64.to_degrees()));
 }
+
+/// Issue 30: `export.csv` typed with two records open is one file, not a folder, its header
+/// in units and each row naming its record; the file dialog saves a name typed without its
+/// extension as a `.csv`. The comparison says each record's model, the legends its own mode.
+#[test]
+fn export_csv_typed_or_chosen_is_a_file_with_units_in_its_header() {
+    let mut h = harness_sized("export", egui::vec2(1280.0, 720.0));
+    let dir = h.state().flights_dir.join("known");
+    let a = known_record(&dir, "a.rec", "static");
+    let b = known_record(&dir, "b.rec", "dynamic");
+    open_records(&mut h, &[&a, &b]);
+    let out = dir.join("export.csv");
+    h.state_mut().inspector.csv_out = out.display().to_string();
+    h.get_by_label("Export CSV").scroll_to_me();
+    h.run_steps(3);
+    h.get_by_label("Export CSV").click();
+    h.run_steps(2);
+    assert!(out.is_file(), "{:?}", h.state().inspector.csv_message);
+    let csv = std::fs::read_to_string(&out).expect("the CSV");
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "record,tick [-],t [s],phase,x0 [m],theta0 [rad]");
+    assert_eq!(lines.len(), 1 + 2 * 201, "one header, every row of both");
+    assert_eq!(lines[1], "a.rec,0,0.0,takeoff,0.0,0.0");
+    assert!(lines[202].starts_with("b.rec,0,"), "{}", lines[202]);
+
+    h.get_by_label("CSV file…").scroll_to_me();
+    h.run_steps(3);
+    h.get_by_label("CSV file…").click();
+    h.run_steps(4);
+    assert!(h.state().inspector.dialog.is_some());
+    h.get_by_label("export.csv");
+    h.state_mut()
+        .inspector
+        .dialog
+        .as_mut()
+        .expect("the dialog")
+        .1
+        .name = "chosen".into();
+    h.get_by_label("Save file").click();
+    h.run_steps(3);
+    assert!(h.state().inspector.dialog.is_none());
+    let chosen = dir.join("chosen.csv");
+    assert!(chosen.is_file(), "{:?}", h.state().inspector.csv_message);
+
+    assert!(h.query_all_by_label("model").count() >= 1);
+    assert!(
+        h.query_all_by_label("ideal").count() >= 2,
+        "each row's model"
+    );
+    h.get_by_label_contains("a.rec (static)");
+    h.get_by_label_contains("b.rec (dynamic)");
+}

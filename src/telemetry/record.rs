@@ -86,6 +86,43 @@ fn num(out: &mut String, v: f64) {
     let _ = write!(out, "{v:?}");
 }
 
+/// The record's header for `vehicle`: every column's name, in order (`docs/telemetry.md`).
+pub fn header(vehicle: &Vehicle) -> String {
+    let r = vehicle.rotors.count();
+    let arms = vehicle.arms.len().min(crate::vehicle::MAX_ARMS);
+    let mut h = String::from(
+        "tick,t,phase,plan_t,x0_d,z0_d,x0,z0,theta0_d,theta0,roll,u_t_d,u_r_d,u_t,u_rx,u_ry,u_rz",
+    );
+    for (i, j) in vehicle.link_indices() {
+        let l = Vehicle::link_label(i, j);
+        for c in ["q_d", "theta_d", "theta", "tau_d", "motor_cmd"] {
+            h.push_str(&format!(",{c}_{l}"));
+        }
+    }
+    for k in 1..=r {
+        h.push_str(&format!(",f_{k},w_{k}"));
+    }
+    h.push_str(",kept_thrust,kept_roll,kept_pitch,kept_yaw,failsafe,failsafe_t,period_error_us,compute_us,tracked");
+    for a in 1..=arms {
+        h.push_str(&format!(",ee_error_{a}"));
+    }
+    h.push_str(",com_error,joint_error,overruns,vtol_age,arm_age,vtol_errors,arm_errors,state_age,state_degraded");
+    for a in 1..=arms {
+        h.push_str(&format!(",ee_x_d_{a},ee_z_d_{a},ee_x_{a},ee_z_{a}"));
+    }
+    h.push_str(",true_x0,true_z0,true_theta0");
+    for (i, j) in vehicle.link_indices() {
+        h.push_str(&format!(",true_theta_{}", Vehicle::link_label(i, j)));
+    }
+    for a in 1..=arms {
+        h.push_str(&format!(",true_ee_x_{a},true_ee_z_{a}"));
+    }
+    // Last, so that readers of older records (which end before them) find every other
+    // column where it was.
+    h.push_str(",thrust_mass_kg,thrust_mass_std_kg,thrust_correction");
+    h
+}
+
 impl RecordWriter {
     /// Creates the record with its metadata: `(key, value)` pairs, multi-line values allowed.
     pub fn create(
@@ -106,36 +143,7 @@ impl RecordWriter {
         let n = vehicle.link_count();
         let r = vehicle.rotors.count();
         let arms = vehicle.arms.len().min(crate::vehicle::MAX_ARMS);
-        let mut h = String::from(
-            "tick,t,phase,plan_t,x0_d,z0_d,x0,z0,theta0_d,theta0,roll,u_t_d,u_r_d,u_t,u_rx,u_ry,u_rz",
-        );
-        for (i, j) in vehicle.link_indices() {
-            let l = Vehicle::link_label(i, j);
-            for c in ["q_d", "theta_d", "theta", "tau_d", "motor_cmd"] {
-                h.push_str(&format!(",{c}_{l}"));
-            }
-        }
-        for k in 1..=r {
-            h.push_str(&format!(",f_{k},w_{k}"));
-        }
-        h.push_str(",kept_thrust,kept_roll,kept_pitch,kept_yaw,failsafe,failsafe_t,period_error_us,compute_us,tracked");
-        for a in 1..=arms {
-            h.push_str(&format!(",ee_error_{a}"));
-        }
-        h.push_str(",com_error,joint_error,overruns,vtol_age,arm_age,vtol_errors,arm_errors,state_age,state_degraded");
-        for a in 1..=arms {
-            h.push_str(&format!(",ee_x_d_{a},ee_z_d_{a},ee_x_{a},ee_z_{a}"));
-        }
-        h.push_str(",true_x0,true_z0,true_theta0");
-        for (i, j) in vehicle.link_indices() {
-            h.push_str(&format!(",true_theta_{}", Vehicle::link_label(i, j)));
-        }
-        for a in 1..=arms {
-            h.push_str(&format!(",true_ee_x_{a},true_ee_z_{a}"));
-        }
-        // Last, so that readers of older records (which end before them) find every other
-        // column where it was.
-        h.push_str(",thrust_mass_kg,thrust_mass_std_kg,thrust_correction");
+        let h = header(vehicle);
         writeln!(out, "{h}")?;
         Ok(Self {
             out,
@@ -711,6 +719,48 @@ impl Record {
     /// Writes the time series without the metadata, as plain CSV: the header and the rows read,
     /// copied from the record file as written (exact), a line at a time.
     pub fn export_csv(&self, out: &std::path::Path) -> std::io::Result<()> {
+        let mut w = BufWriter::new(std::fs::File::create(out)?);
+        self.each_line(|_, line| writeln!(w, "{line}"))?;
+        w.flush()
+    }
+
+    /// The same CSV with every column's unit in its header (`x0 [m]`, `t [s]`,
+    /// [`super::columns::with_unit`]); the rows as written.
+    pub fn export_csv_with_units(&self, out: &std::path::Path) -> std::io::Result<()> {
+        let mut w = BufWriter::new(std::fs::File::create(out)?);
+        self.write_csv_with_units(&mut w, None)?;
+        w.flush()
+    }
+
+    /// Writes the header with units and the rows as written to `w`. With `record`, each line
+    /// starts with that column: `record` in the header, the record's name in each row (several
+    /// records in one file).
+    pub fn write_csv_with_units(
+        &self,
+        w: &mut impl Write,
+        record: Option<&str>,
+    ) -> std::io::Result<()> {
+        self.each_line(|header, line| {
+            match (record, header) {
+                (Some(_), true) => write!(w, "record,")?,
+                (Some(name), false) => write!(w, "{name},")?,
+                (None, _) => {}
+            }
+            if header {
+                let names: Vec<String> = line.split(',').map(super::columns::with_unit).collect();
+                writeln!(w, "{}", names.join(","))
+            } else {
+                writeln!(w, "{line}")
+            }
+        })
+    }
+
+    /// Calls `f(is_header, line)` for the header and each row read, from the record file as
+    /// written, a line at a time.
+    fn each_line(
+        &self,
+        mut f: impl FnMut(bool, &str) -> std::io::Result<()>,
+    ) -> std::io::Result<()> {
         use std::io::BufRead;
         let Some(src) = &self.source else {
             return Err(std::io::Error::other(
@@ -718,7 +768,6 @@ impl Record {
             ));
         };
         let input = std::io::BufReader::new(std::fs::File::open(src)?);
-        let mut w = BufWriter::new(std::fs::File::create(out)?);
         let mut rows = 0usize;
         let mut header = false;
         for line in input.lines() {
@@ -732,10 +781,10 @@ impl Record {
                 }
                 rows += 1;
             }
+            f(!header, &line)?;
             header = true;
-            writeln!(w, "{line}")?;
         }
-        w.flush()
+        Ok(())
     }
 }
 
@@ -797,6 +846,23 @@ mod tests {
         let expected: Vec<&str> = TEXT.lines().skip(2).take(3).collect();
         assert_eq!(csv.lines().collect::<Vec<_>>(), expected);
         assert!(read_record(TEXT).unwrap().export_csv(&out).is_err());
+        // With units: the header says them, the rows are the same.
+        r.export_csv_with_units(&out).unwrap();
+        let csv = std::fs::read_to_string(&out).unwrap();
+        let mut lines = csv.lines();
+        assert_eq!(
+            lines.next(),
+            Some("tick [-],t [s],phase,x0 [m],failsafe,failsafe_t [s],tracked [-],ee_error_1 [m],period_error_us [µs]")
+        );
+        assert_eq!(lines.collect::<Vec<_>>(), expected[1..]);
+        let mut both = Vec::new();
+        r.write_csv_with_units(&mut both, Some("cut")).unwrap();
+        let both = String::from_utf8(both).unwrap();
+        assert!(both.starts_with("record,tick [-],"), "{both}");
+        assert!(
+            both.lines().nth(1).unwrap().starts_with("cut,0,0.0,"),
+            "{both}"
+        );
         let e = read_record_file(&dir.join("absent.rec")).unwrap_err();
         assert!(e.to_string().starts_with("cannot read: "), "{e}");
     }
