@@ -150,7 +150,7 @@ impl FileDialog {
             let r = ui
                 .add(egui::TextEdit::singleline(&mut self.dir_text).desired_width(380.0))
                 .labelled_by(l.id);
-            if r.lost_focus() && PathBuf::from(&self.dir_text) != self.dir {
+            if r.lost_focus() && Path::new(self.dir_text.trim()) != self.dir {
                 let dir = PathBuf::from(self.dir_text.trim());
                 self.enter(dir);
             }

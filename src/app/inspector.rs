@@ -4,7 +4,7 @@
 //! records with the same reader and prints the same text as `pam-station inspect`.
 
 use super::file_dialog::{Answer, FileDialog, Mode};
-use super::signals::{self, Band, Mark, Overlays, Signal, Source, View, ViewState};
+use super::signals::{self, Band, Composer, Mark, Overlays, Signal, Source, View};
 use egui::Ui;
 use egui_plot::PlotPoint;
 use pam_station::station::figures::{self, Format, Kind};
@@ -71,9 +71,10 @@ pub struct Inspector {
     /// Records being read in the background (a 50 MB record takes a second or more; the
     /// window never waits for it).
     pub pending: Vec<Pending>,
-    /// The signals plotted: one plot per unit, stacked, their time axes linked.
-    pub view: View,
-    pub view_state: ViewState,
+    /// The plots, as tabs of signals (one plot per unit, stacked, their time axes linked), and
+    /// whether the signal browser is shown beside them.
+    pub composer: Composer,
+    pub browser: bool,
     /// Runs overlaid with their times shifted so that each trajectory (the task) starts at 0.
     pub align: bool,
     /// The time cursors A and B, on the plots' time axis [s].
@@ -128,8 +129,8 @@ impl Inspector {
             paths: String::new(),
             loaded: Vec::new(),
             pending: Vec::new(),
-            view: View::new("inspect", &["x0"]),
-            view_state: ViewState::default(),
+            composer: Composer::new(vec![View::new("Plot 1", &["x0"])]),
+            browser: true,
             align: true,
             cursors: [None, None],
             bands: true,
@@ -593,8 +594,8 @@ fn message_ui(ui: &mut Ui, m: &Option<(bool, String)>) {
     }
 }
 
-/// The inspector tab: the records to open and those being read, the recent flights, then the
-/// open records' plots, metrics, comparison and exports.
+/// The inspector tab: the records to open and those being read, the recent flights, the
+/// exports, then the open records' plots, metrics and comparison.
 pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
     if ins.poll() | ins.poll_figure() {
         ui.ctx()
@@ -619,6 +620,9 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
         ui.label("No record open. Every GUI flight is recorded into the flights folder.");
         return;
     }
+    // The exports stay in view above the page that scrolls.
+    csv_ui(ui, ins);
+    figure_ui(ui, ins);
     ui.separator();
     egui::ScrollArea::vertical().show(ui, |ui| {
         plots_ui(ui, ins);
@@ -630,8 +634,6 @@ pub fn inspector_ui(ui: &mut Ui, ins: &mut Inspector) {
                 .default_open(true)
                 .show(ui, |ui| comparison_ui(ui, ins));
         }
-        csv_ui(ui, ins);
-        figure_ui(ui, ins);
     });
 }
 
@@ -959,11 +961,14 @@ fn event_marks(src: &Records) -> Vec<Mark> {
     out
 }
 
-/// The picker of signals to plot, the alignment, the bands and marks, the cursors; then the
-/// plots, one per unit, runs overlaid, time axes linked; then what the cursors read.
+/// The tabs of plots, how runs, phases and events are drawn, the cursors; then the signal
+/// browser beside the plots of the tab shown (one per unit, runs overlaid, time axes linked);
+/// then what the cursors read.
 fn plots_ui(ui: &mut Ui, ins: &mut Inspector) {
-    series_row_ui(ui, ins);
+    signals::tabs_ui(ui, &mut ins.composer, None);
+    options_row_ui(ui, ins);
     cursor_row_ui(ui, ins);
+    let columns = ins.loaded[0].record.columns.clone();
     let src = Records {
         loaded: &ins.loaded,
         align: ins.align,
@@ -992,58 +997,46 @@ fn plots_ui(ui: &mut Ui, ins: &mut Inspector) {
         marks: &marks,
         cursors: ins.cursors,
     };
-    let n = ins.view.axes.len().max(1) as f32;
-    let height = ((ui.available_height() - 80.0) / n).clamp(160.0, 300.0);
-    let click = signals::view_ui(
-        ui,
-        "inspect",
-        &ins.view,
-        &src,
-        &overlays,
-        &mut ins.view_state,
-        height,
-    );
+    let composer = &mut ins.composer;
+    let mut click = None;
+    ui.horizontal_top(|ui| {
+        if ins.browser {
+            ui.vertical(|ui| {
+                ui.set_width(230.0);
+                egui::ScrollArea::vertical()
+                    .id_salt("inspect-browser")
+                    .max_height(480.0)
+                    .show(ui, |ui| signals::browser_ui(ui, &columns, composer));
+            });
+        }
+        ui.vertical(|ui| {
+            let (view, state) = composer.view_mut();
+            let n = view.axes.len().max(1) as f32;
+            let height = ((ui.available_height() - 80.0) / n).clamp(160.0, 300.0);
+            if view.axes.is_empty() {
+                ui.label("No signal on this plot: tick some in the browser.");
+            }
+            click = signals::view_ui(ui, "inspect", view, &src, &overlays, state, height);
+        });
+    });
     if let Some(c) = click {
         ins.cursors[usize::from(c.second)] = Some(c.t);
     }
-    signals::readout_ui(ui, &ins.view, &src, ins.cursors);
+    if let Some(view) = ins.composer.view() {
+        let src = Records {
+            loaded: &ins.loaded,
+            align: ins.align,
+        };
+        signals::readout_ui(ui, view, &src, ins.cursors);
+    }
 }
 
-/// The signals to plot (each in the plot of its unit), and how the runs and the flight's
-/// phases and events are drawn.
-fn series_row_ui(ui: &mut Ui, ins: &mut Inspector) {
-    let columns: Vec<String> = ins.loaded[0]
-        .record
-        .columns
-        .iter()
-        .filter(|c| signals::is_signal(c))
-        .cloned()
-        .collect();
+/// Whether the browser is shown, and how the runs and the flight's phases and events are
+/// drawn.
+fn options_row_ui(ui: &mut Ui, ins: &mut Inspector) {
     ui.horizontal_wrapped(|ui| {
-        ui.label("Series");
-        let shown: Vec<&str> = ins.view.columns().collect();
-        let shown = if shown.is_empty() {
-            "none".to_string()
-        } else {
-            shown.join(", ")
-        };
-        egui::ComboBox::from_id_salt("series")
-            .selected_text(shown)
-            .height(400.0)
-            .show_ui(ui, |ui| {
-                for c in &columns {
-                    let mut on = ins.view.contains(c);
-                    if ui.checkbox(&mut on, Signal::of(c).label()).changed() {
-                        if on {
-                            ins.view.add(c);
-                        } else {
-                            ins.view.remove(c);
-                        }
-                    }
-                }
-            })
-            .response
-            .accessible_name("Series");
+        ui.checkbox(&mut ins.browser, "Signal browser")
+            .on_hover_text("Every recorded signal with its unit, by group: tick one to plot it");
         ui.checkbox(&mut ins.align, "Align runs at the trajectory's start")
             .on_hover_text("Each run's time is shifted so that its task starts at t = 0");
         ui.checkbox(&mut ins.bands, "Phases")

@@ -7,10 +7,12 @@
 
 use super::plots::{self, gapped_line, y_range, Entry, MinSpan};
 use super::session::Session;
+use super::signals::{self, Composer, Overlays, Signal, Source};
 use egui::{Color32, Ui};
 use egui_plot::{HLine, PlotPoint};
 use pam_station::flatness::feasibility::THRUST_HEADROOM_WARNING as HEADROOM;
 use pam_station::flight::Sample;
+use pam_station::telemetry::columns::Field;
 use pam_station::vehicle::Vehicle;
 use std::collections::BTreeSet;
 
@@ -35,6 +37,15 @@ pub struct LivePlots {
     /// last drawn (for tests).
     pub scroll: f32,
     pub bounds: Vec<(&'static str, egui_plot::PlotBounds, egui::Rect)>,
+    /// The standard plots are shown (else the composed tab of `composer`).
+    pub standard: bool,
+    /// The operator's own tabs of signals, composed in the signal browser.
+    pub composer: Composer,
+    /// The vehicle's record columns and each numeric one's field in a sample, resolved when
+    /// the vehicle's shape changes (`fields_for`), not per frame.
+    pub columns: Vec<String>,
+    fields: Vec<(String, Field)>,
+    fields_for: Option<Vec<usize>>,
 }
 
 impl Default for LivePlots {
@@ -49,6 +60,11 @@ impl Default for LivePlots {
             data: Vec::with_capacity(MAX_POINTS + 1),
             scroll: 0.0,
             bounds: Vec::new(),
+            standard: true,
+            composer: Composer::new(Vec::new()),
+            columns: Vec::new(),
+            fields: Vec::new(),
+            fields_for: None,
         }
     }
 }
@@ -118,6 +134,8 @@ const MIN_HEIGHT: f32 = 150.0;
 /// the reference against the measurement and of the inputs, in two columns of a scrolling page.
 pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle: &Vehicle) {
     controls_ui(ui, lp, session);
+    signals::tabs_ui(ui, &mut lp.composer, Some(&mut lp.standard));
+    resolve_fields(lp, vehicle);
     let LivePlots {
         paused,
         frozen,
@@ -128,6 +146,11 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
         scroll,
         bounds,
         window,
+        standard,
+        composer,
+        columns,
+        fields,
+        fields_for: _,
     } = lp;
     let data: &[Sample] = if *paused {
         frozen
@@ -137,6 +160,15 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
     };
     *shown = data.len();
     status_ui(ui, data, *paused);
+    if !*standard {
+        let src = Live {
+            data,
+            fields,
+            window: *window,
+        };
+        composed_ui(ui, composer, columns, &src);
+        return;
+    }
     let n = vehicle.link_count();
     bounds.clear();
     // Every plot spans the same window, whatever its own data covers (the end-effector error
@@ -200,6 +232,109 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
             });
         });
     *scroll = out.state.clamped_offset().y;
+}
+
+/// The record columns of `vehicle` and their fields, resolved again only when the vehicle's
+/// shape (links per arm, rotors) changed.
+fn resolve_fields(lp: &mut LivePlots, vehicle: &Vehicle) {
+    let shape_matches = lp.fields_for.as_ref().is_some_and(|s| {
+        s.len() == vehicle.arms.len() + 1
+            && s[0] == vehicle.rotors.count()
+            && s[1..]
+                .iter()
+                .zip(&vehicle.arms)
+                .all(|(n, a)| *n == a.links.len())
+    });
+    if shape_matches {
+        return;
+    }
+    let mut shape = vec![vehicle.rotors.count()];
+    shape.extend(vehicle.arms.iter().map(|a| a.links.len()));
+    lp.fields_for = Some(shape);
+    lp.columns = pam_station::telemetry::record::header(vehicle)
+        .split(',')
+        .map(String::from)
+        .collect();
+    lp.fields = lp
+        .columns
+        .iter()
+        .filter_map(|c| Field::of(c, vehicle).map(|f| (c.clone(), f)))
+        .collect();
+}
+
+/// The live telemetry's window as a view's source: one run.
+struct Live<'a> {
+    data: &'a [Sample],
+    fields: &'a [(String, Field)],
+    window: f64,
+}
+
+impl Live<'_> {
+    fn field(&self, column: &str) -> Option<Field> {
+        self.fields
+            .iter()
+            .find(|(c, _)| c == column)
+            .map(|(_, f)| *f)
+    }
+}
+
+impl Source for Live<'_> {
+    fn runs(&self) -> usize {
+        1
+    }
+    fn run_name(&self, _: usize) -> String {
+        "live".into()
+    }
+    fn points(&self, _: usize, signal: &Signal, out: &mut Vec<PlotPoint>) -> bool {
+        out.clear();
+        let Some(f) = self.field(&signal.column) else {
+            return false;
+        };
+        out.extend(
+            self.data
+                .iter()
+                .map(|s| PlotPoint::new(s.t, f.get(s) * signal.scale)),
+        );
+        true
+    }
+    fn value_at(&self, _: usize, signal: &Signal, t: f64) -> Option<f64> {
+        let f = self.field(&signal.column)?;
+        let d = self.data;
+        signals::interpolate_with(d.len(), |k| d[k].t, |k| f.get(&d[k]), t)
+            .map(|v| v * signal.scale)
+    }
+    fn time_range(&self) -> Option<(f64, f64)> {
+        let last = self.data.last()?.t;
+        Some((last - self.window, last))
+    }
+}
+
+/// The composed tab shown: the signal browser beside its plots, stacked one per unit, over
+/// the live window.
+fn composed_ui(ui: &mut Ui, composer: &mut Composer, columns: &[String], src: &Live) {
+    ui.horizontal_top(|ui| {
+        ui.vertical(|ui| {
+            ui.set_width(230.0);
+            egui::ScrollArea::vertical()
+                .id_salt("live-browser")
+                .show(ui, |ui| signals::browser_ui(ui, columns, composer));
+        });
+        ui.vertical(|ui| {
+            egui::ScrollArea::vertical()
+                .id_salt("live-composed")
+                .auto_shrink([false, false])
+                .show(ui, |ui| {
+                    let (view, state) = composer.view_mut();
+                    if view.axes.is_empty() {
+                        ui.label("No signal on this plot: tick some in the browser.");
+                    }
+                    let n = view.axes.len().max(1) as f32;
+                    let height = ((ui.available_height() - 40.0) / n).clamp(MIN_HEIGHT, 320.0);
+                    let none = Overlays::default();
+                    signals::view_ui(ui, "live-view", view, src, &none, state, height);
+                });
+        });
+    });
 }
 
 /// The row above the plots: the sliding window's length, Pause/Resume (pausing freezes the
@@ -521,7 +656,7 @@ mod tests {
                 s.t = k as f64;
                 s.phase = Phase::Plan(SegmentKind::Task);
                 s.thrust[..4].copy_from_slice(&[3.65; 4]);
-                if k < 3 || k > 25 {
+                if !(3..=25).contains(&k) {
                     s.thrust[0] = 5.26;
                 }
                 s

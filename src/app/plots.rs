@@ -39,9 +39,7 @@ pub fn legend_row_ui<'a>(
             }
             seen.push(e.name);
             let off = hidden.as_ref().is_some_and(|h| h.contains(e.name));
-            let r = ui
-                .horizontal(|ui| entry_ui(ui, &e, off, hidden.is_some()))
-                .inner;
+            let r = entry_ui(ui, &e, off, hidden.is_some());
             if let Some(hidden) = hidden.as_deref_mut().filter(|_| r.clicked()) {
                 if off {
                     hidden.remove(e.name);
@@ -53,10 +51,10 @@ pub fn legend_row_ui<'a>(
     });
 }
 
-/// One legend entry: a short stroke in the line's colour (dashed for a dashed line), then its
-/// name; greyed when the line is hidden. Clickable when `toggles`.
+/// One legend entry, one widget (so that the row wraps between entries): a short stroke in
+/// the line's colour (dashed for a dashed line), then its name; greyed when the line is
+/// hidden. Clickable when `toggles`.
 fn entry_ui(ui: &mut Ui, e: &Entry, off: bool, toggles: bool) -> egui::Response {
-    ui.spacing_mut().item_spacing.x = 3.0;
     let (swatch, text) = if off {
         (
             ui.visuals().weak_text_color(),
@@ -65,13 +63,22 @@ fn entry_ui(ui: &mut Ui, e: &Entry, off: bool, toggles: bool) -> egui::Response 
     } else {
         (e.color, ui.visuals().text_color())
     };
+    let font = egui::TextStyle::Small.resolve(ui.style());
+    let galley = ui.painter().layout_no_wrap(e.name.to_string(), font, text);
+    let stroke_w = 18.0;
+    let gap = 3.0;
+    let size = egui::vec2(stroke_w + gap + galley.size().x, galley.size().y.max(10.0));
     let sense = if toggles {
         egui::Sense::click()
     } else {
         egui::Sense::hover()
     };
-    let (rect, line) = ui.allocate_exact_size(egui::vec2(18.0, 10.0), sense);
-    let ends = [rect.left_center(), rect.right_center()];
+    let (rect, r) = ui.allocate_exact_size(size, sense);
+    let y = rect.center().y;
+    let ends = [
+        egui::pos2(rect.left(), y),
+        egui::pos2(rect.left() + stroke_w, y),
+    ];
     let stroke = egui::Stroke::new(2.5, swatch);
     if e.dashed {
         ui.painter()
@@ -79,8 +86,13 @@ fn entry_ui(ui: &mut Ui, e: &Entry, off: bool, toggles: bool) -> egui::Response 
     } else {
         ui.painter().line_segment(ends, stroke);
     }
-    let label = egui::Label::new(egui::RichText::new(e.name).small().color(text)).sense(sense);
-    let r = ui.add(label).union(line);
+    let text_pos = egui::pos2(
+        rect.left() + stroke_w + gap,
+        rect.center().y - 0.5 * galley.size().y,
+    );
+    ui.painter().galley(text_pos, galley, text);
+    let name = e.name.to_string();
+    r.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Label, true, &name));
     if !toggles {
         return r;
     }

@@ -412,7 +412,7 @@ impl PlotKit<'_> {
             draw(pu);
             self.add_marks(pu);
         });
-        let exceeded = (!self.marks.is_empty()).then(|| Entry {
+        let exceeded = (!self.marks.is_empty()).then_some(Entry {
             name: "limit exceeded",
             color: Color32::RED,
             dashed: false,

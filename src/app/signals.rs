@@ -128,15 +128,35 @@ pub trait Source {
 /// Linear interpolation of `v` over the sorted times `ts` at `t`; `None` outside them or next
 /// to a NaN. Exact at a sample.
 pub fn interpolate(ts: &[f64], v: &[f64], t: f64) -> Option<f64> {
-    let n = ts.len().min(v.len());
-    if n == 0 || !(ts[0]..=ts[n - 1]).contains(&t) {
+    interpolate_with(ts.len().min(v.len()), |k| ts[k], |k| v[k], t)
+}
+
+/// [`interpolate`] over `n` samples given by index: their sorted times `t_of` and values
+/// `v_of`.
+pub fn interpolate_with(
+    n: usize,
+    t_of: impl Fn(usize) -> f64,
+    v_of: impl Fn(usize) -> f64,
+    t: f64,
+) -> Option<f64> {
+    if n == 0 || !(t_of(0)..=t_of(n - 1)).contains(&t) {
         return None;
     }
-    let k = ts[..n].partition_point(|x| *x < t).min(n - 1);
-    if ts[k] == t || k == 0 {
-        return Some(v[k]).filter(|x| x.is_finite());
+    // The first sample at or after t.
+    let (mut lo, mut hi) = (0, n - 1);
+    while lo < hi {
+        let mid = (lo + hi) / 2;
+        if t_of(mid) < t {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
     }
-    let (t0, t1, v0, v1) = (ts[k - 1], ts[k], v[k - 1], v[k]);
+    let k = lo;
+    if t_of(k) == t || k == 0 {
+        return Some(v_of(k)).filter(|x| x.is_finite());
+    }
+    let (t0, t1, v0, v1) = (t_of(k - 1), t_of(k), v_of(k - 1), v_of(k));
     let f = if t1 > t0 { (t - t0) / (t1 - t0) } else { 1.0 };
     Some(v0 + f * (v1 - v0)).filter(|x| x.is_finite())
 }
@@ -394,6 +414,202 @@ pub fn readout_ui(ui: &mut Ui, view: &View, source: &dyn Source, cursors: [Optio
                 }
             }
         });
+}
+
+/// Several views (tabs), the one shown, their states, and the browser's filter.
+pub struct Composer {
+    pub views: Vec<View>,
+    pub current: usize,
+    pub states: Vec<ViewState>,
+    /// Only signals whose name contains this are listed.
+    pub filter: String,
+}
+
+impl Composer {
+    pub fn new(views: Vec<View>) -> Self {
+        let states = views.iter().map(|_| ViewState::default()).collect();
+        Self {
+            views,
+            current: 0,
+            states,
+            filter: String::new(),
+        }
+    }
+
+    /// The view shown (a new empty one if there is none), and its state.
+    pub fn view_mut(&mut self) -> (&mut View, &mut ViewState) {
+        if self.views.is_empty() {
+            self.add_view();
+        }
+        self.current = self.current.min(self.views.len() - 1);
+        self.states
+            .resize_with(self.views.len(), ViewState::default);
+        (
+            &mut self.views[self.current],
+            &mut self.states[self.current],
+        )
+    }
+
+    pub fn view(&self) -> Option<&View> {
+        self.views.get(self.current)
+    }
+
+    /// A new empty view, shown.
+    pub fn add_view(&mut self) {
+        let n = (1..)
+            .map(|k| format!("Plot {k}"))
+            .find(|n| !self.views.iter().any(|v| &v.name == n))
+            .unwrap_or_default();
+        self.views.push(View::new(&n, &[]));
+        self.states.push(ViewState::default());
+        self.current = self.views.len() - 1;
+    }
+
+    /// Closes the view shown.
+    pub fn close_view(&mut self) {
+        if self.current < self.views.len() {
+            self.views.remove(self.current);
+            self.states.remove(self.current);
+        }
+        self.current = self.current.saturating_sub(1);
+    }
+}
+
+/// The tabs of the composer's views, `New plot` and `Close plot`. `standard`, when given, is
+/// a first tab of fixed plots before the composed ones (the live plots'), true while it is
+/// the one shown.
+pub fn tabs_ui(ui: &mut Ui, c: &mut Composer, mut standard: Option<&mut bool>) {
+    ui.horizontal_wrapped(|ui| {
+        if let Some(on) = standard.as_deref_mut() {
+            if ui.selectable_label(*on, "Standard").clicked() {
+                *on = true;
+            }
+        }
+        let on_standard = standard.as_deref().copied().unwrap_or(false);
+        let mut chosen = None;
+        for (i, v) in c.views.iter().enumerate() {
+            if ui
+                .selectable_label(!on_standard && i == c.current, &v.name)
+                .clicked()
+            {
+                chosen = Some(i);
+            }
+        }
+        if let Some(i) = chosen {
+            c.current = i;
+            if let Some(on) = standard.as_deref_mut() {
+                *on = false;
+            }
+        }
+        if ui
+            .button("New plot")
+            .on_hover_text("A new tab of plots: add signals to it from the browser")
+            .clicked()
+        {
+            c.add_view();
+            if let Some(on) = standard {
+                *on = false;
+            }
+        }
+        if !on_standard
+            && !c.views.is_empty()
+            && ui
+                .button("Close plot")
+                .on_hover_text("Close this tab")
+                .clicked()
+        {
+            c.close_view();
+        }
+    });
+}
+
+/// A sub-group of the browser (a link, an arm; `None`: the group's own signals) and its
+/// columns.
+type SubGroup<'a> = (Option<String>, Vec<&'a str>);
+
+/// The browser's groups, in the order it lists them (`columns::group`'s names).
+const GROUPS: [&str; 9] = [
+    "base",
+    "base inputs",
+    "arms and links",
+    "end effectors",
+    "rotors",
+    "tracking errors",
+    "estimator",
+    "links",
+    "loop",
+];
+
+/// The signal browser: every signal of `columns`, with its unit, as a tree by group (base,
+/// arms and links, end effectors, rotors, tracking errors, estimator, links, loop), each
+/// ticked when on the view shown. Ticking one puts it on the plot of its unit, or on a new
+/// plot stacked under the others.
+pub fn browser_ui(ui: &mut Ui, columns: &[String], c: &mut Composer) {
+    ui.strong("Signals");
+    ui.add(
+        egui::TextEdit::singleline(&mut c.filter)
+            .hint_text("filter: theta, f_, ee…")
+            .desired_width(f32::INFINITY),
+    )
+    .accessible_name("Filter signals");
+    let filter = c.filter.trim().to_lowercase();
+    let (view, _) = c.view_mut();
+    // Each group with its sub-groups, each in the order of the record's columns.
+    let mut groups: Vec<(&str, Vec<SubGroup>)> = Vec::new();
+    for col in columns.iter().map(String::as_str).filter(|c| is_signal(c)) {
+        if !filter.is_empty() && !col.to_lowercase().contains(&filter) {
+            continue;
+        }
+        let (g, sub) = columns::group(col);
+        let gi = match groups.iter().position(|(n, _)| *n == g) {
+            Some(i) => i,
+            None => {
+                groups.push((g, Vec::new()));
+                groups.len() - 1
+            }
+        };
+        let subs = &mut groups[gi].1;
+        match subs.iter_mut().find(|(s, _)| *s == sub) {
+            Some((_, cols)) => cols.push(col),
+            None => subs.push((sub, vec![col])),
+        }
+    }
+    // Groups in a fixed order, the base first, the loop's own counters last.
+    let rank = |g: &str| GROUPS.iter().position(|x| *x == g).unwrap_or(GROUPS.len());
+    groups.sort_by_key(|(g, _)| rank(g));
+    for (g, subs) in groups {
+        let n: usize = subs.iter().map(|(_, c)| c.len()).sum();
+        egui::CollapsingHeader::new(format!("{g} ({n})"))
+            .id_salt(("signals", g))
+            .default_open(g == "base" || !filter.is_empty())
+            .show(ui, |ui| {
+                for (sub, cols) in subs {
+                    match sub {
+                        Some(sub) => {
+                            egui::CollapsingHeader::new(sub.as_str())
+                                .id_salt(("signals", g, sub.as_str()))
+                                .default_open(!filter.is_empty())
+                                .show(ui, |ui| signal_rows_ui(ui, &cols, view));
+                        }
+                        None => signal_rows_ui(ui, &cols, view),
+                    }
+                }
+            });
+    }
+}
+
+/// One checkbox per signal, its unit in its label, ticked when on `view`.
+fn signal_rows_ui(ui: &mut Ui, cols: &[&str], view: &mut View) {
+    for col in cols {
+        let mut on = view.contains(col);
+        if ui.checkbox(&mut on, Signal::of(col).label()).changed() {
+            if on {
+                view.add(col);
+            } else {
+                view.remove(col);
+            }
+        }
+    }
 }
 
 #[cfg(test)]

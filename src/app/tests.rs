@@ -1642,15 +1642,21 @@ fn open_records(h: &mut Harness<'static, StationApp>, paths: &[&std::path::Path]
     h.run_steps(3);
 }
 
+/// A 1280×720 window inspecting one known record (`known_record`, static mode).
+fn inspecting_a_known_record(name: &str) -> Harness<'static, StationApp> {
+    let mut h = harness_sized(name, egui::vec2(1280.0, 720.0));
+    let dir = h.state().flights_dir.join("known");
+    let rec = known_record(&dir, "known.rec", "static");
+    open_records(&mut h, &[&rec]);
+    h
+}
+
 /// Issue 30: the cursors read every plotted value at their instant (aligned at the task's
 /// start), and Δt and Δvalue between them; a click on a plot places cursor A there. The
 /// record's phases are bands and its gain change a mark.
 #[test]
 fn two_cursors_read_a_known_record_and_their_differences() {
-    let mut h = harness_sized("cursors", egui::vec2(1280.0, 720.0));
-    let dir = h.state().flights_dir.join("known");
-    let rec = known_record(&dir, "known.rec", "static");
-    open_records(&mut h, &[&rec]);
+    let mut h = inspecting_a_known_record("cursors");
     let l = &h.state().inspector.loaded[0];
     assert_eq!(l.task_start, Some(0.5));
     let phases: Vec<(f64, f64, &str)> = l
@@ -1661,7 +1667,7 @@ fn two_cursors_read_a_known_record_and_their_differences() {
     assert_eq!(phases, [(0.0, 0.5, "takeoff"), (0.5, 2.0, "task")]);
 
     // A click at the plot's middle places A at the time under the pointer.
-    let (_, bounds, rect) = h.state().inspector.view_state.drawn[0].clone();
+    let (_, bounds, rect) = h.state().inspector.composer.states[0].drawn[0].clone();
     h.hover_at(rect.center());
     h.run_steps(1);
     h.event(egui::Event::PointerButton {
@@ -1693,13 +1699,13 @@ fn two_cursors_read_a_known_record_and_their_differences() {
     h.get_by_label("1.000 m");
     assert_eq!(
         h.query_all_by_label("x0 [m]").count(),
-        2,
-        "the legend and the readout's row"
+        3,
+        "the browser's row, the legend and the readout's row"
     );
     // Add the pitch: a second unit, a second plot; the cursors read it in degrees.
-    h.state_mut().inspector.view.add("theta0");
+    h.state_mut().inspector.composer.views[0].add("theta0");
     h.run_steps(2);
-    assert_eq!(h.state().inspector.view_state.drawn.len(), 2);
+    assert_eq!(h.state().inspector.composer.states[0].drawn.len(), 2);
     h.get_by_label(&format!("{:.2} deg", 0.75f64.to_degrees()));
 }
 
@@ -1753,4 +1759,53 @@ fn export_csv_typed_or_chosen_is_a_file_with_units_in_its_header() {
     );
     h.get_by_label_contains("a.rec (static)");
     h.get_by_label_contains("b.rec (dynamic)");
+}
+
+/// Issue 30: a signal ticked in the inspector's browser appears in a plot; a signal of a
+/// second unit stacks a second plot, its time axis the first's; a new tab starts empty.
+#[test]
+fn a_signal_from_the_browser_is_plotted_and_a_second_unit_stacks_a_plot() {
+    let mut h = inspecting_a_known_record("browser");
+    assert_eq!(h.state().inspector.composer.states[0].drawn.len(), 1);
+    h.get_by_label("theta0 [deg]").click();
+    h.run_steps(3);
+    let c = &h.state().inspector.composer;
+    assert_eq!(c.views[0].axes.len(), 2, "{:?}", c.views[0]);
+    assert_eq!(c.views[0].axes[1].columns, ["theta0"]);
+    let drawn = &c.states[0].drawn;
+    assert_eq!(drawn.len(), 2, "two plots, one unit each");
+    assert_eq!(
+        (drawn[0].1.min()[0], drawn[0].1.max()[0]),
+        (drawn[1].1.min()[0], drawn[1].1.max()[0]),
+        "one time axis"
+    );
+    assert!(drawn[1].2.top() > drawn[0].2.bottom(), "stacked under it");
+    h.get_by_label("New plot").click();
+    h.run_steps(3);
+    assert_eq!(h.state().inspector.composer.views.len(), 2);
+    h.get_by_label_contains("No signal on this plot");
+}
+
+/// Issue 30: the live plots compose too: a new tab, the vehicle's every signal in the
+/// browser, a signal ticked there is plotted, and the standard plots are a tab away.
+#[test]
+fn the_live_plots_take_any_signal_from_the_browser() {
+    let mut h = harness_sized("live-browser", egui::vec2(1280.0, 720.0));
+    h.get_by_label("Fly").click();
+    h.run_steps(2);
+    h.get_by_label("New plot").click();
+    h.run_steps(3);
+    assert!(!h.state().live.standard);
+    assert!(h.state().live.columns.len() > 60, "every recorded signal");
+    h.get_by_label("x0 [m]").click();
+    h.run_steps(2);
+    h.get_by_label("theta0 [deg]").click();
+    h.run_steps(3);
+    let lp = &h.state().live;
+    assert_eq!(lp.composer.views[0].axes.len(), 2);
+    assert_eq!(lp.composer.states[0].drawn.len(), 2);
+    h.get_by_label("Standard").click();
+    h.run_steps(2);
+    assert!(h.state().live.standard);
+    assert!(h.state().live.bounds.iter().any(|b| b.0 == "live-rotors"));
 }
