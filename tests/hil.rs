@@ -1004,7 +1004,7 @@ fn identify_over_the_hil() {
     assert!(text.contains("source = \"serial\""), "{text}");
     // The attachment's z: the realistic model's +6 cm (the file says 0). On the motion-capture
     // chain it is off by a few millimetres, a bias of the UKF's position error
-    // (docs/identification.md, "Not solved"), which tests/identify.rs allows 10 mm too; over
+    // (docs/identification.md, "Not solved"), which tests/it/identify.rs allows 10 mm too; over
     // the HIL, seeds 1–5 gave −3.1 to +6.6 mm (seed 1: +4.9 mm, and +8.3 mm on another run).
     let z = json["attachment_offset_m"][1].as_f64().unwrap_or(f64::NAN);
     let z_true = truth.attachments[0][1];

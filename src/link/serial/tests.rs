@@ -24,7 +24,7 @@ use std::collections::VecDeque;
 const PAPER: &str = include_str!("../../../assets/vehicles/paper-2dof.toml");
 
 /// The paper's vehicle on a Protocol 2.0 bus: these tests are of the 2.0 bus (1.0 is tested
-/// against the HIL's servos in `tests/arm_bus.rs`).
+/// against the HIL's servos in `tests/it/arm_bus.rs`).
 fn paper() -> Vehicle {
     Vehicle::from_toml(&PAPER.replace("protocol = \"1.0\"", "protocol = \"2.0\"")).unwrap()
 }

@@ -34,8 +34,8 @@ fn allocations() -> u64 {
     ALLOCATIONS.with(|c| c.get())
 }
 
-const PAPER: &str = include_str!("../assets/vehicles/paper-2dof.toml");
-const DUAL: &str = include_str!("../assets/vehicles/dual-3dof.toml");
+const PAPER: &str = include_str!("../../assets/vehicles/paper-2dof.toml");
+const DUAL: &str = include_str!("../../assets/vehicles/dual-3dof.toml");
 
 #[test]
 fn sim_step_allocates_nothing() {
@@ -80,9 +80,10 @@ fn sim_step_allocates_nothing() {
 /// Also with the arm off P0, where the pitch is a fixed point on long jets (issue 17).
 #[test]
 fn nominal_allocates_nothing() {
-    for text in [PAPER, include_str!("data/paper-2dof-offset.toml")] {
+    for text in [PAPER, include_str!("../data/paper-2dof-offset.toml")] {
         let v = Vehicle::from_toml(text).unwrap();
-        let t = Trajectory::from_toml(include_str!("../assets/trajectories/c.toml"), &v).unwrap();
+        let t =
+            Trajectory::from_toml(include_str!("../../assets/trajectories/c.toml"), &v).unwrap();
         let plan = Plan::task_only(t);
         let mut ws = Workspace::new(&v);
         let before = allocations();
@@ -106,11 +107,11 @@ fn a_tick_with_a_divergence_alarm_and_its_revert_allocates_nothing() {
     use pam_station::link::{ActuatorCommand, BaseState, Link, LinkMeasurement, StateSource};
     use pam_station::vehicle::Gains;
     let v = Vehicle::from_toml(PAPER).unwrap();
-    let mut stable = Gains::from_toml(include_str!("../assets/gains/paper.toml"), &v).unwrap();
+    let mut stable = Gains::from_toml(include_str!("../../assets/gains/paper.toml"), &v).unwrap();
     stable.vtol.k_r0_d = [0.8; 3];
     let mut unstable = stable.clone();
     unstable.vtol.k_r0_d = [0.05; 3];
-    let task = Trajectory::from_toml(include_str!("../assets/trajectories/c.toml"), &v).unwrap();
+    let task = Trajectory::from_toml(include_str!("../../assets/trajectories/c.toml"), &v).unwrap();
     let plan = Plan::flight(&v, task, &Pose::rest(&v, 0.0), &PlanParams::default()).unwrap();
     let mut link = SimLink::new(&v, Sim::new(&v, SimConfig::seeded(ModelKind::Ideal, 1)));
     let mut flight = Flight::new(v, stable, plan, FlightConfig::default()).unwrap();

@@ -3,8 +3,6 @@
 //! model's actuators (lags, belt, offset, latency; without the per-seed mass draw and the noise,
 //! so that one flight measures the mode).
 
-mod common;
-
 use nalgebra::{DMatrix, DVector, Vector3};
 use pam_station::analysis::{analyse, LoopConfig, OperatingPoint};
 use pam_station::flatness::{FeedForwardMode, Plan, PlanParams, Pose, Trajectory};
@@ -142,7 +140,7 @@ fn fit(dt: f64, y: &[f64], f_guess: f64) -> (f64, f64) {
 }
 
 fn gains(k_r0_p: f64, k_r0_d: f64) -> Gains {
-    let v = common::paper();
+    let v = crate::common::paper();
     let mut g = Gains::from_toml(
         &std::fs::read_to_string(concat!(
             env!("CARGO_MANIFEST_DIR"),
@@ -160,7 +158,7 @@ fn gains(k_r0_p: f64, k_r0_d: f64) -> Gains {
 fn config(model: ModelKind) -> LoopConfig {
     let mut c = LoopConfig::ideal(500.0, 250.0);
     if model == ModelKind::Realistic {
-        let v = common::paper();
+        let v = crate::common::paper();
         c.plant.rotor_lag = v.rotors.time_constant;
         c.plant.servo_lag = realistic::SERVO_TIME_CONSTANT;
         c.plant.servo_inner_lag = realistic::SERVO_INNER_TIME_CONSTANT;
@@ -173,7 +171,7 @@ fn config(model: ModelKind) -> LoopConfig {
 
 #[test]
 fn predicted_modes_match_the_simulated_ring_down() {
-    let v = common::paper();
+    let v = crate::common::paper();
     let op = OperatingPoint::hover(&v, -1.0, &[0.0, 0.0], FeedForwardMode::Dynamic).unwrap();
     let mut report = String::new();
     for (kp, kd) in [(3.0, 0.3), (3.0, 0.6), (5.0, 0.8)] {

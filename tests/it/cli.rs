@@ -1,7 +1,6 @@
 //! The command line as a user meets it: columns, exact numbers, exit codes, one-line errors.
 
-mod common;
-use common::*;
+use crate::common::*;
 use pam_station::flatness::{evaluate, FeedForwardMode, Workspace};
 use std::path::PathBuf;
 use std::process::{Command, Output};
@@ -1038,7 +1037,7 @@ fn goto_json_has_the_target_split_duration_and_binding_limit() {
     assert_eq!(j["target"]["ee"], serde_json::json!([0.3, -0.7]));
     assert_eq!(j["split"], "both");
     let site =
-        pam_station::vehicle::Site::from_toml(include_str!("../assets/sites/lab.toml")).unwrap();
+        pam_station::vehicle::Site::from_toml(include_str!("../../assets/sites/lab.toml")).unwrap();
     let v = paper();
     let start = transfer::hover_pose(&v, [0.0, -1.0]);
     let t = transfer::plan_transfer(

@@ -1,8 +1,7 @@
 //! The station layer without real time: the arming checks, the one way to fly, its reports, and
 //! a flight handle that never blocks its caller, whatever the live viewer does.
 
-mod common;
-use common::*;
+use crate::common::*;
 use pam_station::flatness::{FeedForwardMode, Trajectory};
 use pam_station::flight::runner::Clock;
 use pam_station::flight::{FailsafeReason, OperatorCommand, Phase};

@@ -2,8 +2,7 @@
 //! `docs/identification.md`): the calibration flown on the simulated vehicle, the estimates
 //! against the plant's truth, and the identified-parameters file's refusals.
 
-mod common;
-use common::{bin, run, scratch_in, stderr};
+use crate::common::{bin, run, scratch_in, stderr};
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::identify::{

@@ -4,9 +4,7 @@
 //! any imperfection, and costs nothing in allocations. The ideal model, which has no lags, flies
 //! without it unless told.
 
-mod common;
-
-use common::{num, run, scratch_in, stderr};
+use crate::common::{num, run, scratch_in, stderr};
 use pam_station::telemetry::read_record_file;
 
 /// `fly -t b --model realistic --only ONLY --lag-compensation LAG --seed 1 --json`: the EE, P0

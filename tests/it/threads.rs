@@ -1,5 +1,6 @@
-//! Threads that outlive a flight's Rerun sinks, counted by name in /proc/self/task. One test in
-//! its own process, so that no other test's threads are counted.
+//! Threads that outlive a flight's Rerun sinks, counted by name in /proc/self/task. The test
+//! reruns itself alone in a child process of this binary, so that no other test's threads are
+//! counted.
 //!
 //! `rerun::blueprint::Blueprint::send` (re_sdk 0.36.3, `blueprint/api.rs`, `to_log_msgs`)
 //! builds the layout in a `.memory()` recording stream, and `MemorySinkStorage` holds a strong
@@ -9,8 +10,7 @@
 //! sinks now build the blueprint's messages once per process and replay them, so that pair is
 //! left once per process, whatever the number of flights; every other thread ends.
 
-mod common;
-use common::*;
+use crate::common::*;
 use pam_station::telemetry::RerunSink;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -38,8 +38,32 @@ fn settle(want: &BTreeMap<String, usize>) -> BTreeMap<String, usize> {
     now
 }
 
+/// Set in the child process that runs the test alone.
+const ALONE: &str = "PAM_THREADS_ALONE";
+
+/// Runs the test `name` of this binary alone, in a child process, and fails with its output
+/// unless exactly that one test ran and passed.
+fn run_alone(name: &str) {
+    let exe = std::env::current_exe().expect("the test binary's path");
+    let out = std::process::Command::new(exe)
+        .args([name, "--exact", "--test-threads=1", "--nocapture"])
+        .env(ALONE, "1")
+        .output()
+        .expect("run the test binary");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprint!("{stderr}");
+    assert!(
+        out.status.success() && stdout.contains("1 passed"),
+        "{name}, alone in its own process:\n{stdout}\n{stderr}"
+    );
+}
+
 #[test]
 fn rerun_sinks_leave_no_thread_behind_per_flight() {
+    if std::env::var_os(ALONE).is_none() {
+        return run_alone("threads::rerun_sinks_leave_no_thread_behind_per_flight");
+    }
     let v = paper();
     let dir = std::env::temp_dir().join(format!("pam-threads-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");

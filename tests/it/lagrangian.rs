@@ -8,8 +8,7 @@
 //! links and the motors (point masses at their joints), and the inputs enter through virtual work.
 //! Each arm's chain starts at its attachment a, a vector of the base: p0 + R(θ0) a.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::{DMatrix, DVector};
 use pam_station::flatness::*;
 use pam_station::vehicle::{Vehicle, GRAVITY};

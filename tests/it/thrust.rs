@@ -2,9 +2,7 @@
 //! (`--fault payload@T:KG`) on the realistic model. With the estimator the height error returns
 //! within 5 mm in under 5 s; without it the PD of eq. (3) keeps its offset Δm·g/K^P_p0.
 
-mod common;
-
-use common::num;
+use crate::common::num;
 use pam_station::telemetry::{read_record_file, Record};
 use std::process::Command;
 

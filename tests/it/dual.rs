@@ -2,9 +2,7 @@
 //! hold still on the ground, its 250 Hz torque loop tracks as well as a 500 Hz one, and ten
 //! minutes on the realistic model end without a failsafe or an arm strike (issue 13, item 6).
 
-mod common;
-
-use common::num;
+use crate::common::num;
 use pam_station::flatness::{holding_torques, Workspace};
 use pam_station::sim::{Commands, JointInput, ModelKind, Sim, SimConfig};
 use std::process::Command;
@@ -39,7 +37,7 @@ fn impacts(events: &str) -> Vec<&str> {
 /// command.
 #[test]
 fn holding_torques_keep_the_resting_arm_up_and_zero_torque_drops_it() {
-    let v = common::dual();
+    let v = crate::common::dual();
     let n = v.link_count();
     let mut theta = vec![0.0; n];
     v.rest_joint_angles(&mut theta);

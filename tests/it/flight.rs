@@ -1,9 +1,7 @@
 //! Closed-loop flights of the simulated vehicle through the `fly` and `compare` commands, as
 //! a user runs them: tracking, whole flights, Table II's ordering, failsafes, allocations.
 
-mod common;
-
-use common::num;
+use crate::common::num;
 use std::process::Command;
 
 fn pam(args: &[&str]) -> (Option<i32>, String, String) {

@@ -1,8 +1,7 @@
 //! Sec. IV: golden values, hover, symmetry, exact derivatives, envelope and plan continuity,
 //! the three feed-forward modes, free fall, feasibility.
 
-mod common;
-use common::*;
+use crate::common::*;
 use pam_station::flatness::*;
 use pam_station::vehicle::{Vehicle, GRAVITY};
 
@@ -155,7 +154,7 @@ type Pick = Box<dyn Fn(&Nominal, &Workspace) -> (f64, f64)>;
 
 /// The exact derivatives agree with high-order finite differences of the lower derivative. With
 /// the arms off P0 this checks the fixed point's θ̇0 and θ̈0 against its own θ0 over time: the
-/// pointwise equations alone (tests/lagrangian.rs) do not tie them together.
+/// pointwise equations alone (tests/it/lagrangian.rs) do not tie them together.
 #[test]
 fn derivatives_match_finite_differences() {
     let offset = || with_attachments(PAPER, &[[0.0, 0.06]]);
@@ -571,7 +570,7 @@ fn trajectory_must_match_the_vehicle() {
 /// vehicles, with phases and per-output rates that differ from the file's default.
 #[test]
 fn trajectory_file_round_trip() {
-    let dual_wave = include_str!("data/dual-wave.toml");
+    let dual_wave = include_str!("../data/dual-wave.toml");
     for (v, text) in [(paper(), preset("c")), (dual(), dual_wave)] {
         let mut t = Trajectory::from_toml(text, &v).expect("preset parses");
         t.x.phase = 0.3;

@@ -16,7 +16,7 @@ use pam_station::vehicle::{ArmProtocol, Vehicle};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-const PAPER: &str = include_str!("../assets/vehicles/paper-2dof.toml");
+const PAPER: &str = include_str!("../../assets/vehicles/paper-2dof.toml");
 
 fn paper() -> Vehicle {
     Vehicle::from_toml(PAPER).unwrap()

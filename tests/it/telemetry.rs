@@ -1,8 +1,7 @@
 //! The telemetry thread under a stalled live viewer and a slow `.rrd` encoder: the Rerun side
 //! drops and counts, the record stays complete, and the loop's work never waits.
 
-mod common;
-use common::*;
+use crate::common::*;
 use pam_station::flatness::{Plan, PlanParams, Pose, Trajectory};
 use pam_station::flight::runner::{Clock, LoopHandle, RunSpec};
 use pam_station::flight::{Flight, FlightConfig};
