@@ -90,8 +90,11 @@ enum Command {
     /// latency; prints the modes (frequency, damping), the delay margin, each loop's gain
     /// margins and the inertia margin. With `--out`, designs gains for the vehicle (ζ ≥ 0.3,
     /// ≥ 30 ms of delay margin on the realistic lags) and writes them, margins as comments.
+    /// With `--step x|z|q1…`, predicts a reference step's response (rise time, overshoot,
+    /// settling time), and with `--fly` flies it and compares.
     ///
-    /// Exit 2 when the gains leave a mode unstable (one line on stderr names the mode).
+    /// Exit 2 when the gains leave a mode unstable (one line on stderr names the mode); with
+    /// `--fly`, exit 1 when the step was not flown or the flight ended in a failsafe.
     Tune(cli::tune::TuneArgs),
     /// Hardware-in-the-loop simulator: the simulated vehicle behind two pseudo-terminals that
     /// answer as the MikroKopter and the Dynamixel servos would, and a NatNet motion-capture

@@ -19,6 +19,7 @@ mod lifted;
 mod margins;
 pub mod modes;
 pub mod plant;
+pub mod step;
 
 pub use design::{design, DesignReport, DesignTargets, Scenario};
 pub use lifted::Lifted;
@@ -244,7 +245,7 @@ impl StateLayout {
             + if self.rotor_states { 2 } else { 0 }
             + 2 * self.servo_loop.len()
     }
-    fn servo(&self) -> usize {
+    pub(crate) fn servo(&self) -> usize {
         self.rotor() + if self.rotor_states { 2 } else { 0 }
     }
     pub fn is_empty(&self) -> bool {
@@ -276,6 +277,11 @@ pub struct Linearised {
     pub names: Vec<String>,
     /// The plant's rigid pitch inertia about the system CoM at the point [kg m²].
     pub locked_pitch_inertia: f64,
+    /// The operating state X the loop is linearised about (its rotor and servo states
+    /// included): where a step test's [`step::predict`] starts from and goes to.
+    pub x0: DVector<f64>,
+    /// The controller's output there, U = [u_t, u_r, joint commands].
+    pub u0: DVector<f64>,
 }
 
 /// Checks the gains against the vehicle: finite, non-negative, one per joint (the gains file's
@@ -424,6 +430,8 @@ pub fn linearise(
         names: coordinate_names(vehicle),
         locked_pitch_inertia: plant.locked_pitch_inertia(&q),
         layout,
+        x0,
+        u0,
     })
 }
 

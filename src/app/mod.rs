@@ -1102,6 +1102,7 @@ impl StationApp {
                                 &self.session,
                                 &self.vehicle,
                                 &task,
+                                (&self.tuning.edit, self.tuning.margins.model),
                             );
                             ui.separator();
                             thrust_estimate_ui(

@@ -286,24 +286,22 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
     });
     step_until(&mut h, Duration::from_secs(6), "the step's rise", |a| {
         let st = &a.tuning.step;
-        st.started.is_some_and(|(_, y0)| {
-            tuning::step_metrics(&st.t, &st.y, y0, 0.1)
-                .rise_time
-                .is_some()
-        }) && st.t.last().is_some_and(|t| *t > 3.0)
+        st.measured_metrics().is_some_and(|m| m.rise_time.is_some())
+            && st.t.last().is_some_and(|t| *t > 3.0)
     });
     h.run_steps(1);
     let st = &h.state().tuning.step;
     let (_, y0) = st.started.expect("started");
-    let m = tuning::step_metrics(&st.t, &st.y, y0, 0.1);
-    let r = tuning::step_metrics(&st.t, &st.y_ref, y0, 0.1);
+    let m = st.measured_metrics().expect("a response");
+    let dref: Vec<f64> = st.y_ref.iter().map(|v| v - y0).collect();
+    let r = pam_station::analysis::step::metrics(&st.t, &dref, 0.1);
     // The vehicle follows the smoothed step: a rise close to the reference's, little overshoot.
     let (rise, rise_ref) = (
         m.rise_time.unwrap_or(f64::NAN),
         r.rise_time.unwrap_or(f64::NAN),
     );
     assert!(
-        (rise - rise_ref).abs() < 0.5 && m.overshoot_pct < 30.0,
+        (rise - rise_ref).abs() < 0.5 && m.overshoot < 0.3,
         "{m:?} vs {r:?}"
     );
     h.get_by_label_contains("Response: rise time");

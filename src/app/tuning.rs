@@ -4,6 +4,7 @@
 
 use super::session::Session;
 use egui::{DragValue, Ui};
+use pam_station::analysis::step::{self as step_model, StepMetrics, StepResponse, StepSpec};
 use pam_station::analysis::{self, Analysis, GainBound, ModeKind};
 use pam_station::flatness::FeedForwardMode;
 use pam_station::flight::OperatorCommand;
@@ -611,33 +612,12 @@ pub fn margins_ui(ui: &mut Ui, m: &Margins) {
     }
 }
 
-/// Rise time (10 % to 90 % of the step) and overshoot (beyond the target, % of the step) of a
-/// response `y(t)` to a step of `delta` from `y0`. `None` while the response has not reached 90 %.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StepMetrics {
-    pub rise_time: Option<f64>,
-    pub overshoot_pct: f64,
-}
+/// How far the window's prediction of a step test reaches [s].
+pub const PREDICTION_S: f64 = 5.0;
 
-pub fn step_metrics(t: &[f64], y: &[f64], y0: f64, delta: f64) -> StepMetrics {
-    let sign = delta.signum();
-    let frac = |v: f64| (v - y0) * sign / delta.abs();
-    let t10 = t
-        .iter()
-        .zip(y)
-        .find(|(_, v)| frac(**v) >= 0.1)
-        .map(|(t, _)| *t);
-    let t90 = t
-        .iter()
-        .zip(y)
-        .find(|(_, v)| frac(**v) >= 0.9)
-        .map(|(t, _)| *t);
-    let peak = y.iter().map(|v| frac(*v)).fold(f64::NEG_INFINITY, f64::max);
-    StepMetrics {
-        rise_time: t10.zip(t90).map(|(a, b)| b - a),
-        overshoot_pct: ((peak - 1.0) * 100.0).max(0.0),
-    }
-}
+/// What a prediction was computed for: the output, the step [SI], the gains, the model, and
+/// the hover pose (P0's altitude and the links' absolute angles).
+type PredictedFor = (usize, f64, Gains, (ModelKind, StatePath), f64, Vec<f64>);
 
 /// The step test's settings and the response collected so far.
 pub struct StepTest {
@@ -645,6 +625,7 @@ pub struct StepTest {
     pub output: usize,
     /// The step [m] for x and z, [deg] for a link angle.
     pub delta: f64,
+    /// The C⁴ transition's length [s]; 0: a reference step (what the prediction is for).
     pub duration: f64,
     pub check: Option<Result<(), String>>,
     /// Loop time of the step's start [s] and the output's value there.
@@ -653,6 +634,10 @@ pub struct StepTest {
     pub y: Vec<f64>,
     pub y_ref: Vec<f64>,
     pub last_tick: u64,
+    /// The linearised loop's response to a reference step of this size, for the gains on
+    /// screen on the session's model, delay included (`analysis::step`).
+    pub prediction: Option<Result<StepResponse, String>>,
+    predicted_for: Option<PredictedFor>,
 }
 
 impl Default for StepTest {
@@ -667,6 +652,8 @@ impl Default for StepTest {
             y: Vec::new(),
             y_ref: Vec::new(),
             last_tick: 0,
+            prediction: None,
+            predicted_for: None,
         }
     }
 }
@@ -679,6 +666,53 @@ impl StepTest {
         } else {
             self.delta
         }
+    }
+
+    /// Whether the step is a reference step (duration 0), the one the prediction is for.
+    pub fn is_reference_step(&self) -> bool {
+        self.duration == 0.0
+    }
+
+    /// The measured response's metrics, on its change since the step (`None` before a step).
+    pub fn measured_metrics(&self) -> Option<StepMetrics> {
+        let (_, y0) = self.started?;
+        let dy: Vec<f64> = self.y.iter().map(|v| v - y0).collect();
+        Some(step_model::metrics(&self.t, &dy, self.delta_si()))
+    }
+
+    /// The prediction's metrics, when there is one.
+    pub fn predicted_metrics(&self) -> Option<StepMetrics> {
+        let p = self.prediction.as_ref()?.as_ref().ok()?;
+        Some(step_model::metrics(&p.t, &p.y, self.delta_si()))
+    }
+
+    /// Keeps the prediction on the step, the gains on screen, the model and the hover pose
+    /// (`task`'s rest pose): recomputed (a few ms) only when one of them changed.
+    fn predict(
+        &mut self,
+        vehicle: &Vehicle,
+        gains: &Gains,
+        model: (ModelKind, StatePath),
+        task: &pam_station::flatness::Trajectory,
+    ) {
+        let z0 = task.z.offset;
+        let q: Vec<f64> = task.q.iter().map(|s| s.offset).collect();
+        let key = (self.output, self.delta_si(), gains.clone(), model, z0, q);
+        if self.predicted_for.as_ref() == Some(&key) {
+            return;
+        }
+        let cfg = stability::loop_config(vehicle, model.0, model.1);
+        let spec = StepSpec {
+            z0,
+            q: key.5.clone(),
+            output: self.output,
+            delta: key.1,
+        };
+        self.prediction = Some(
+            step_model::predict(vehicle, gains, &cfg, &spec, PREDICTION_S)
+                .map_err(|e| e.to_string()),
+        );
+        self.predicted_for = Some(key);
     }
 
     /// Collects the response from the samples that arrived since the last frame: those of the
@@ -725,6 +759,7 @@ pub fn step_test_ui(
     session: &Session,
     vehicle: &Vehicle,
     task: &pam_station::flatness::Trajectory,
+    (gains, model): (&Gains, (ModelKind, StatePath)),
 ) {
     ui.heading("Step test (in hover)");
     let mut names = vec!["x [m]".to_string(), "z [m]".to_string()];
@@ -743,7 +778,13 @@ pub fn step_test_ui(
             st.duration,
         ));
     }
+    st.predict(vehicle, gains, model, task);
     match &st.check {
+        Some(Ok(())) if st.is_reference_step() => {
+            ui.label(
+                "A reference step: the reference jumps, the feedback alone moves the vehicle (the step is feasible in hover).",
+            );
+        }
         Some(Ok(())) => {
             ui.label("The smoothed (C⁴) step is feasible.");
         }
@@ -787,10 +828,14 @@ fn step_settings_ui(ui: &mut Ui, st: &mut StepTest, names: &[String]) -> bool {
             .add(
                 DragValue::new(&mut st.duration)
                     .speed(0.05)
-                    .range(0.5..=10.0),
+                    .range(0.0..=10.0),
             )
             .labelled_by(l.id)
+            .on_hover_text("0: a reference step, the one the prediction is for; otherwise a C⁴ transition at least 0.5 s long")
             .changed();
+        if st.duration > 0.0 && st.duration < 0.5 {
+            st.duration = 0.5;
+        }
     });
     changed
 }
@@ -838,29 +883,74 @@ fn step_buttons_ui(ui: &mut Ui, st: &mut StepTest, session: &Session) {
     });
 }
 
-/// Once a response has started: its rise time and overshoot against the reference's, and
-/// the plot of both (`names`: the outputs' axis labels).
+/// The prediction's metrics (a reference step) and, once a response has started, the measured
+/// ones against them (or against the reference's, for a smoothed step), with a disagreement
+/// in words; the plot of the change since the step (`names`: the outputs' axis labels).
 fn step_response_ui(ui: &mut Ui, st: &StepTest, names: &[String]) {
-    let Some((_, y0)) = st.started else {
-        return;
+    let text = |m: &StepMetrics| {
+        let time = |t: Option<f64>| t.map_or("–".to_string(), |t| format!("{t:.2} s"));
+        format!(
+            "rise time (10–90 %) {}, overshoot {:.1} %, settling (±{:.0} %) {}",
+            time(m.rise_time),
+            m.overshoot * 100.0,
+            step_model::SETTLING_BAND * 100.0,
+            time(m.settling_time)
+        )
     };
-    let m = step_metrics(&st.t, &st.y, y0, st.delta_si());
-    let r = step_metrics(&st.t, &st.y_ref, y0, st.delta_si());
+    let predicted = if st.is_reference_step() {
+        match &st.prediction {
+            Some(Ok(_)) => st.predicted_metrics(),
+            Some(Err(e)) => {
+                ui.colored_label(ui.visuals().warn_fg_color, format!("No prediction: {e}"));
+                None
+            }
+            None => None,
+        }
+    } else {
+        ui.label("The prediction is for a reference step (duration 0).");
+        None
+    };
+    if let Some(p) = &predicted {
+        ui.label(format!("Predicted: {}", text(p)));
+    }
+    let measured = st.measured_metrics();
+    if let (Some(m), Some((_, y0))) = (&measured, st.started) {
+        let dref: Vec<f64> = st.y_ref.iter().map(|v| v - y0).collect();
+        let r = step_model::metrics(&st.t, &dref, st.delta_si());
+        ui.label(format!(
+            "Response: {} (reference rise {})",
+            text(m),
+            r.rise_time.map_or("–".into(), |t| format!("{t:.2} s"))
+        ));
+        if let Some(p) = &predicted {
+            match step_model::disagreement(p, m) {
+                Some(d) if st.t.last().is_some_and(|t| *t >= PREDICTION_S) => {
+                    ui.colored_label(ui.visuals().warn_fg_color, d);
+                }
+                Some(_) => {
+                    ui.label(format!(
+                        "Measuring: {PREDICTION_S:.0} s of response are compared."
+                    ));
+                }
+                None => {
+                    ui.label("The flight agrees with the prediction.");
+                }
+            }
+        }
+    }
+    if predicted.is_none() && measured.is_none() {
+        return;
+    }
     let scale = if st.output >= 2 {
         180.0 / std::f64::consts::PI
     } else {
         1.0
     };
-    ui.label(format!(
-        "Response: rise time (10–90 %) {} (reference {}), overshoot {:.1} %",
-        m.rise_time.map_or("–".into(), |t| format!("{t:.2} s")),
-        r.rise_time.map_or("–".into(), |t| format!("{t:.2} s")),
-        m.overshoot_pct
-    ));
-    let pts = |v: &[f64]| -> egui_plot::PlotPoints<'static> {
-        st.t.iter()
+    let y0 = st.started.map_or(0.0, |(_, y0)| y0);
+    let pts = |t: &[f64], v: &[f64], base: f64| -> egui_plot::PlotPoints<'static> {
+        t.iter()
             .zip(v)
-            .map(|(t, y)| [*t, y * scale])
+            .map(|(t, y)| [*t, (y - base) * scale])
             .collect::<Vec<_>>()
             .into()
     };
@@ -868,43 +958,14 @@ fn step_response_ui(ui: &mut Ui, st: &StepTest, names: &[String]) {
         .height(180.0)
         .legend(super::legend())
         .x_axis_label("t − step start [s]")
-        .y_axis_label(names[st.output].clone())
+        .y_axis_label(format!("change of {}", names[st.output]))
         .show(ui, |pu| {
-            pu.line(egui_plot::Line::new("reference", pts(&st.y_ref)));
-            pu.line(egui_plot::Line::new("measured", pts(&st.y)));
+            if measured.is_some() {
+                pu.line(egui_plot::Line::new("reference", pts(&st.t, &st.y_ref, y0)));
+                pu.line(egui_plot::Line::new("measured", pts(&st.t, &st.y, y0)));
+            }
+            if let (Some(_), Some(Ok(p))) = (&predicted, &st.prediction) {
+                pu.line(egui_plot::Line::new("predicted", pts(&p.t, &p.y, 0.0)));
+            }
         });
-}
-
-#[cfg(test)]
-mod step_tests {
-    use super::step_metrics;
-
-    #[test]
-    fn rise_time_and_overshoot_of_a_second_order_response() {
-        // y = 1 − e^{−ζωt}(cos ω_d t + ζ/√(1−ζ²) sin ω_d t), ζ = 0.5, ω = 4 rad/s.
-        let (z, w) = (0.5f64, 4.0f64);
-        let wd = w * (1.0 - z * z).sqrt();
-        let t: Vec<f64> = (0..4000).map(|i| i as f64 * 1e-3).collect();
-        let y: Vec<f64> = t
-            .iter()
-            .map(|t| {
-                2.0 + 0.2
-                    * (1.0
-                        - (-z * w * t).exp()
-                            * ((wd * t).cos() + z / (1.0 - z * z).sqrt() * (wd * t).sin()))
-            })
-            .collect();
-        let m = step_metrics(&t, &y, 2.0, 0.2);
-        // Overshoot e^{−πζ/√(1−ζ²)} = 16.3 %; rise time 10–90 % ≈ 1.64/ω for ζ = 0.5.
-        assert!((m.overshoot_pct - 16.30).abs() < 0.1, "{m:?}");
-        let rise = m.rise_time.expect("reaches 90 %");
-        assert!((rise - 1.64 / w).abs() < 0.02, "{m:?}");
-        // The same step downwards.
-        let down: Vec<f64> = y.iter().map(|v| 4.0 - v).collect();
-        let d = step_metrics(&t, &down, 2.0, -0.2);
-        assert!((d.overshoot_pct - m.overshoot_pct).abs() < 1e-9);
-        // A response that never gets there.
-        let slow: Vec<f64> = t.iter().map(|t| 2.0 + 0.01 * t).collect();
-        assert_eq!(step_metrics(&t, &slow, 2.0, 0.2).rise_time, None);
-    }
 }

@@ -1,10 +1,14 @@
 //! `pam-station tune`: the closed loop's modes and margins, and gain design.
 
 use super::{load_trajectory, load_vehicle, refuse_overwrite, Fail, Output};
+use pam_station::analysis::step::{StepMetrics, SETTLING_BAND};
 use pam_station::analysis::{Analysis, LoopConfig, Margins};
-use pam_station::link::StatePath;
-use pam_station::sim::ModelKind;
-use pam_station::station::{self, stability};
+use pam_station::flatness::{FeedForwardMode, Plan, Pose};
+use pam_station::sim::{Imperfections, ModelKind};
+use pam_station::station::step::{self, StepLoop, StepReport};
+use pam_station::station::{
+    self, stability, FlightRequest, IdentifiedInput, Input, JointsInput, Source, TaskInput,
+};
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -22,9 +26,6 @@ pub struct TuneArgs {
     /// the state latency; `ideal` none.
     #[arg(long, value_enum, default_value = "realistic")]
     pub model: super::sim::Model,
-    /// The state path's latency with `--model realistic`: `sim` 5 ms, `mocap` 8 ms.
-    #[arg(long, value_enum, default_value = "sim")]
-    pub state: StatePath,
     /// Hover in this trajectory's start pose (preset a, b, c or a file), and also report the
     /// task's least damped instant [default: hover with the arm straight down].
     #[arg(long, short = 't', value_name = "T")]
@@ -36,6 +37,49 @@ pub struct TuneArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// A step of one loop's reference, from a hover at 1 m with the links hanging down: `x` or
+    /// `z` (5 cm), or a link's absolute angle `q1`, `q2` … (10°). Prints the response that the
+    /// linearised loop of `--model` and `--state` predicts (delay included): rise time,
+    /// overshoot, settling time. With `--fly`, flies it and compares (`docs/control.md`, "Step
+    /// tests"). `pitch` is not flown yet.
+    #[arg(long, value_name = "LOOP", conflicts_with_all = ["out", "trajectory"])]
+    pub step: Option<String>,
+    /// The step's size: metres for x and z, degrees for a link angle [default: 0.05 m, 10°].
+    #[arg(
+        long,
+        value_name = "V",
+        requires = "step",
+        allow_negative_numbers = true
+    )]
+    pub size: Option<f64>,
+    /// Fly the step (with `--step`) on `--link` and measure it: take off, hover, step, hold 5 s,
+    /// land. Flown with the paper's controller alone (no lag compensation, no thrust estimate),
+    /// the loop the prediction models. Exit 1 when the step was not flown or the flight ended
+    /// in a failsafe.
+    #[arg(long, requires = "step")]
+    pub fly: bool,
+    #[command(flatten)]
+    pub links: super::link_args::LinkArgs,
+    /// The simulator's seed (with `--fly`).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Identified parameters for the station's model (with `--fly`) [default: the vehicle's
+    /// file, when identified on this link].
+    #[arg(long, value_name = "F", conflicts_with = "no_identified")]
+    pub identified: Option<PathBuf>,
+    /// Fly the vehicle file's values, even when identified ones exist (with `--fly`).
+    #[arg(long)]
+    pub no_identified: bool,
+    /// Keep the step flight's record here (`F.rrd`: also a Rerun recording) [default: a
+    /// scratch file, removed after].
+    #[arg(long, value_name = "F", requires = "fly")]
+    pub record: Option<PathBuf>,
+    /// Stream the step flight to a live viewer (`spawn` starts one).
+    #[arg(long, value_name = "URL", requires = "fly", num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+    pub viewer: Option<String>,
+    /// Site file (geofence) for the step flight [default: assets/sites/lab.toml].
+    #[arg(long, value_name = "F")]
+    pub site: Option<PathBuf>,
 }
 
 fn num(v: f64) -> String {
@@ -217,6 +261,9 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
         None => None,
     };
     let model = ModelKind::from(args.model);
+    if let Some(name) = args.step.clone() {
+        return run_step(&args, &name, (vehicle, vsource), (gains, gsource), model);
+    }
     let analysis_err =
         |e: pam_station::analysis::AnalysisError| Fail::BadInput(format!("{}: {e}", gsource.name));
     if let Some(out) = &args.out {
@@ -301,8 +348,9 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
         return Ok(0);
     }
     let t0 = Instant::now();
-    let (a, cfg, op) = stability::analyse_hover(&vehicle, &gains, model, args.state, task.as_ref())
-        .map_err(analysis_err)?;
+    let (a, cfg, op) =
+        stability::analyse_hover(&vehicle, &gains, model, args.links.state(), task.as_ref())
+            .map_err(analysis_err)?;
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     let m = if a.stable {
         Some(pam_station::analysis::margins(&vehicle, &gains, &cfg, &op).map_err(analysis_err)?)
@@ -358,4 +406,190 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
         return Err(Fail::BadInput(format!("{}: {v}", gsource.name)));
     }
     Ok(0)
+}
+
+/// `tune --step LOOP`: the prediction, and with `--fly` the flown step against it.
+fn run_step(
+    args: &TuneArgs,
+    name: &str,
+    (vehicle, vsource): (Vehicle, Source),
+    (gains, gsource): (Gains, Source),
+    model: ModelKind,
+) -> Result<i32, Fail> {
+    let which =
+        StepLoop::parse(name, &vehicle).map_err(|e| Fail::BadInput(format!("--step: {e}")))?;
+    let delta = match args.size {
+        None => which.default_step(),
+        Some(v) => {
+            let (limit, unit) = if which.is_angle() {
+                (30.0, "°")
+            } else {
+                (0.5, " m")
+            };
+            if !(v.is_finite() && v != 0.0 && v.abs() <= limit) {
+                return Err(Fail::BadInput(format!(
+                    "--size: {v} is not a step: a non-zero number of at most {limit}{unit}"
+                )));
+            }
+            if which.is_angle() {
+                v.to_radians()
+            } else {
+                v
+            }
+        }
+    };
+    let state = args.links.state();
+    let cfg = stability::loop_config(&vehicle, model, state);
+    let predicted = step::prediction(&vehicle, &gains, &cfg, which, delta)
+        .map_err(|e| Fail::BadInput(format!("{}: {e}", gsource.name)))?;
+    if !args.fly {
+        let report = StepReport::new(which, delta, &predicted, None);
+        print_step(args, &report, &cfg, None);
+        return Ok(0);
+    }
+    let choice = args
+        .links
+        .choice(&vehicle, model, args.seed, Imperfections::default())?;
+    let mut request = FlightRequest::new(
+        TaskInput::Given(
+            step::hover_task(&vehicle),
+            Source::in_memory("the step test's hover"),
+        ),
+        FeedForwardMode::Dynamic,
+        choice,
+    );
+    let mut ground = Pose::rest(&vehicle, 0.0);
+    ground.z0 = vehicle.rest.z0;
+    let plan = Plan::flight(
+        &vehicle,
+        step::hover_task(&vehicle),
+        &ground,
+        &request.pacing.plan,
+    )
+    .map_err(|e| Fail::BadInput(format!("the step test's hover: {e}")))?;
+    let (schedule, _) = step::schedule(
+        &plan,
+        request.pacing.spool_up,
+        request.rates.0,
+        which,
+        delta,
+    );
+    request.vehicle = Input::Given(vehicle.clone(), vsource);
+    request.gains = Input::Given(gains.clone(), gsource);
+    request.site = Input::File(args.site.clone());
+    request.identified = match (&args.identified, args.no_identified) {
+        (_, true) => IdentifiedInput::Off,
+        (Some(p), false) => IdentifiedInput::File(p.clone()),
+        (None, false) => IdentifiedInput::Auto,
+    };
+    request.joints = JointsInput::File(args.links.calibration.clone());
+    // The response is read back from the record: the operator's, or one of this run's own.
+    let scratch = std::env::temp_dir().join(format!("pam-step-{}.rec", std::process::id()));
+    let record = args.record.clone().unwrap_or_else(|| scratch.clone());
+    request.record = Some(record.clone());
+    request.viewer = args.viewer.clone();
+    // The loop the prediction models: the paper's controller, without the station's additions.
+    request.lag_compensation = Some(pam_station::flight::LagCompensation::NONE);
+    request.run.thrust_estimator = false;
+    request.run.autostart = false;
+    request.run.schedule = schedule;
+    // A serial vehicle flies in real time; the simulator as fast as it computes.
+    request.run.clock = if args.links.is_serial() {
+        pam_station::flight::runner::Clock::Wall
+    } else {
+        pam_station::flight::runner::Clock::Virtual
+    };
+    request.run.max_time = Some(step::ARM_AT_S + plan.duration() + step::WINDOW_S + 30.0);
+    let prepared = station::prepare(request)?;
+    for w in &prepared.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(u) = &prepared.identified {
+        eprintln!("identified: flying the values of {}", u.source.name);
+    }
+    // The prediction on the station's model of the vehicle, as flown (identified values
+    // applied), with the gains flown.
+    let flown_vehicle = prepared.setup.vehicle.clone();
+    let cfg = stability::loop_config(&flown_vehicle, model, state);
+    let predicted = step::prediction(&flown_vehicle, &prepared.setup.gains, &cfg, which, delta)
+        .map_err(|e| Fail::BadInput(format!("the flown vehicle: {e}")))?;
+    let outcome = prepared.fly()?;
+    let read = outcome
+        .record
+        .as_deref()
+        .map(pam_station::telemetry::read_record_file);
+    if args.record.is_none() {
+        let _ = std::fs::remove_file(&scratch);
+    }
+    let record = match read {
+        Some(Ok(r)) => r,
+        Some(Err(e)) => {
+            return Err(Fail::Runtime(format!("{}: {e}", record.display())));
+        }
+        None => {
+            return Err(Fail::Runtime(format!(
+                "the flight's record was not written: {}",
+                outcome.record_error.as_deref().unwrap_or("no reason given")
+            )))
+        }
+    };
+    let measured = step::measured(&record, &flown_vehicle, which);
+    let report = StepReport::new(which, delta, &predicted, measured.as_ref());
+    print_step(args, &report, &cfg, Some(&outcome.outcome()));
+    if measured.is_none() {
+        eprintln!(
+            "tune: the step was not flown: no step-test phase in the record (the flight {})",
+            outcome.outcome()
+        );
+        return Ok(1);
+    }
+    if let Some(f) = &outcome.report.failsafe {
+        eprintln!(
+            "tune: the flight ended in a failsafe: {}",
+            f.reason.as_str()
+        );
+        return Ok(1);
+    }
+    Ok(0)
+}
+
+/// The step report: JSON, or a table of predicted against measured with the disagreement in
+/// words.
+fn print_step(args: &TuneArgs, r: &StepReport, cfg: &LoopConfig, outcome: Option<&str>) {
+    if args.json {
+        println!("{}", r.json());
+        return;
+    }
+    let (scale, unit) = if r.which.is_angle() {
+        (1f64.to_degrees(), "°")
+    } else {
+        (1.0, " m")
+    };
+    println!(
+        "step of {} by {:+.3}{unit} from a hover at 1 m; prediction on {}",
+        r.which.name(),
+        r.delta * scale,
+        stability::describe_config(cfg)
+    );
+    let time = |t: Option<f64>| t.map_or("not reached".to_string(), |t| format!("{t:.3} s"));
+    let row = |what: &str, m: &StepMetrics| {
+        println!(
+            "  {what:<9} rise time (10–90 %) {:>12}   overshoot {:>5.1} %   settling (±{:.0} %) {:>12}",
+            time(m.rise_time),
+            m.overshoot * 100.0,
+            SETTLING_BAND * 100.0,
+            time(m.settling_time)
+        )
+    };
+    row("predicted", &r.predicted);
+    if let Some(m) = &r.measured {
+        row("measured", m);
+        match &r.disagreement {
+            Some(d) => println!("{d}"),
+            None => println!("the flight agrees with the prediction"),
+        }
+    }
+    if let Some(o) = outcome {
+        println!("the flight {o}");
+    }
 }

@@ -27,8 +27,10 @@ pub enum OperatorCommand {
     FeedForward(FeedForwardMode),
     /// A step test while holding in hover: move flat output `output` (0 = x, 1 = z, 2 + k =
     /// link k's absolute angle) by `delta` [m or rad] through a C⁴ transition of `duration` [s],
-    /// then hold. Refused unless holding in hover and feasible (see [`check_step`]). `Stop`
-    /// returns to the hover pose.
+    /// or at once when `duration` is 0 (a reference step: the feed-forward is the hover's at the
+    /// new pose, the feedback alone moves the vehicle, as `tune --step` predicts), then hold.
+    /// Refused unless holding in hover and feasible (see [`check_step`]). `Stop` returns to the
+    /// hover pose.
     Step {
         output: usize,
         delta: f64,
@@ -175,8 +177,11 @@ pub fn check_step(
             "output {output} does not exist (x, z and {n} link angles)"
         ));
     }
-    if !(delta.is_finite() && duration.is_finite() && duration > 0.0) {
-        return Err("the step and its duration must be finite, the duration positive".into());
+    if !(delta.is_finite() && duration.is_finite() && duration >= 0.0) {
+        return Err(
+            "the step and its duration must be finite, the duration positive or 0 (a reference step)"
+                .into(),
+        );
     }
     let rest = stop::rest_targets(task);
     let mut target = rest;
@@ -244,7 +249,7 @@ impl Flight {
                     && output < 2 + n
                     && delta.is_finite()
                     && duration.is_finite()
-                    && duration > 0.0
+                    && duration >= 0.0
                 {
                     let mut target = stop::rest_targets(self.plan.task());
                     target[output] += delta;

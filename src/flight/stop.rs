@@ -90,7 +90,8 @@ impl Transition {
     }
 
     /// Plans the transition from the remembered start to `targets` (x, z, then each link's
-    /// absolute angle), at rest there.
+    /// absolute angle), at rest there. A `duration` of 0 is a reference step: at `t0` the
+    /// outputs jump to `targets`, every derivative zero (the step test's, `tune --step`).
     pub fn plan_to(&mut self, t0: f64, duration: f64, targets: &[f64; OUTPUTS]) {
         self.t0 = t0;
         self.duration = duration;
@@ -150,10 +151,13 @@ impl Transition {
     }
 
     fn eval_jets<const N: usize>(&self, t: f64, p: &mut [JetN<N>; 2], q: &mut [JetN<N>]) {
-        let s = ((t - self.t0) / self.duration).clamp(0.0, 1.0);
         let sj = if t - self.t0 >= self.duration {
             JetN::constant(1.0)
+        } else if self.duration <= 0.0 {
+            // A reference step, before its instant: still at the start.
+            JetN::constant(0.0)
         } else {
+            let s = ((t - self.t0) / self.duration).clamp(0.0, 1.0);
             JetN::affine(s, 1.0 / self.duration)
         };
         for k in 0..self.count {
@@ -174,6 +178,30 @@ impl Transition {
 #[cfg(test)]
 mod tests {
     use super::Transition;
+
+    #[test]
+    fn a_zero_duration_is_a_reference_step() {
+        let mut tr = Transition::new();
+        let mut pose = [0.0; super::OUTPUTS];
+        pose[1] = -1.0;
+        tr.set_start_at_rest(crate::flatness::Form::Base, &pose, 2);
+        let mut target = pose;
+        target[1] += 0.05;
+        target[3] = 0.2;
+        tr.plan_to(4.0, 0.0, &target);
+        let mut out = crate::flatness::FlatOutputs::new(2);
+        tr.eval(3.999, &mut out);
+        assert_eq!((out.p[1].v(), out.q[1].v()), (-1.0, 0.0), "before the step");
+        for t in [4.0, 4.5, 100.0] {
+            tr.eval(t, &mut out);
+            assert!((out.p[1].v() + 0.95).abs() < 1e-12 && (out.q[1].v() - 0.2).abs() < 1e-12);
+            for j in out.p.iter().chain(&out.q) {
+                for d in 1..5 {
+                    assert_eq!(j.d(d), 0.0, "derivative {d} at {t}");
+                }
+            }
+        }
+    }
     use crate::flatness::{Envelope, FlatOutputs, Form, Sinusoid, Trajectory};
 
     #[test]

@@ -41,6 +41,7 @@ pub mod request;
 pub mod run;
 pub mod setup;
 pub mod stability;
+pub mod step;
 pub mod sweep;
 pub mod workflows;
 

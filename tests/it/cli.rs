@@ -1177,3 +1177,77 @@ fn goto_bad_input_names_the_flag_or_the_file_and_field() {
         assert_bad_input(&o, &[name, field]);
     }
 }
+
+/// `tune --step L --fly --json` as a JSON object.
+fn step_json(args: &[&str]) -> serde_json::Value {
+    let mut all = vec!["tune", "--fly", "--json"];
+    all.extend_from_slice(args);
+    let o = run(&all);
+    assert_eq!(o.status.code(), Some(0), "{all:?}: {}", stderr(&o));
+    serde_json::from_slice(&o.stdout).expect("one JSON object")
+}
+
+/// A reference step flown on the simulator against the linearised loop's prediction (issue
+/// 30): on the ideal model the two are the same loop (to the sampling and the linearisation),
+/// on the realistic one (lags, latency, the +6 cm offset, noise, seed 1) they still agree.
+#[test]
+fn a_flown_step_agrees_with_its_prediction() {
+    let metric = |v: &serde_json::Value, side: &str, key: &str| {
+        v[side][key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{side}.{key} in {v}"))
+    };
+    for (model, loop_, rise_tol, over_tol) in [
+        ("ideal", "x", 0.01, 0.005),
+        ("ideal", "q1", 0.01, 0.005),
+        ("realistic", "x", 0.05, 0.03),
+        ("realistic", "z", 0.05, 0.03),
+    ] {
+        let v = step_json(&["--step", loop_, "--model", model]);
+        assert_eq!(v["loop"], loop_);
+        let (rp, rm) = (
+            metric(&v, "predicted", "rise_time_s"),
+            metric(&v, "measured", "rise_time_s"),
+        );
+        assert!(
+            (rm - rp).abs() <= rise_tol * rp,
+            "{model} {loop_}: rise {rm} s against {rp} s predicted"
+        );
+        let (op, om) = (
+            metric(&v, "predicted", "overshoot"),
+            metric(&v, "measured", "overshoot"),
+        );
+        assert!(
+            (om - op).abs() <= over_tol,
+            "{model} {loop_}: overshoot {om} against {op} predicted"
+        );
+        assert!(metric(&v, "measured", "settling_time_s") > 0.0);
+        assert_eq!(v["agrees"], true, "{v}");
+    }
+    // The x loop of the flying gains overshoots, the z loop barely: the ordering the
+    // analysis gives, measured.
+    let x = step_json(&["--step", "x"]);
+    let z = step_json(&["--step", "z"]);
+    assert!(metric(&x, "measured", "overshoot") > metric(&z, "measured", "overshoot") + 0.1);
+    // The step is said in the loop's unit: 10° for a link, 5 cm for a position.
+    assert_eq!(step_json(&["--step", "q2"])["step"], 10.0);
+    assert_eq!(z["step"], 0.05);
+}
+
+#[test]
+fn tune_step_refuses_what_it_cannot_fly() {
+    for (args, says) in [
+        (&["tune", "--step", "pitch"][..], "pitch step"),
+        (&["tune", "--step", "q3"][..], "x, z or q1 … q2"),
+        (&["tune", "--step", "y"][..], "not a loop of this vehicle"),
+        (&["tune", "--step", "z", "--size", "0"][..], "--size"),
+        (&["tune", "--step", "z", "--size", "nan"][..], "--size"),
+        (&["tune", "--step", "q1", "--size", "45"][..], "at most 30°"),
+        (&["tune", "--fly"][..], "--step"),
+        (&["tune", "--step", "z", "--out", "g.toml"][..], "--out"),
+    ] {
+        let o = run(args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+    }
+}
