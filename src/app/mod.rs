@@ -49,6 +49,7 @@ use vehicle_panel::{vehicle_panel_ui, VehicleAction, VehiclePanel};
 
 /// `pam-station gui` (also what a bare `pam-station` opens).
 #[derive(clap::Args, Debug, Default)]
+#[command(allow_negative_numbers = true)]
 pub struct GuiArgs {
     /// Flight records to open in the inspector.
     #[arg(long, value_name = "RECORD", num_args = 1..)]
@@ -84,6 +85,9 @@ pub struct GuiArgs {
     #[arg(long)]
     pub frame_report: bool,
 }
+
+/// The longest `--exit-after` [s]: a week.
+pub const MAX_EXIT_AFTER_S: f64 = 604_800.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Tab {
@@ -239,6 +243,13 @@ const ARMED_MESSAGE: &str = "armed: the rotors spool up";
 
 impl StationApp {
     pub fn new(args: &GuiArgs) -> Result<Self, Fail> {
+        if let Some(s) = args.exit_after {
+            if !(s.is_finite() && (0.0..=MAX_EXIT_AFTER_S).contains(&s)) {
+                return Err(Fail::BadInput(format!(
+                    "--exit-after: a number of seconds from 0 to {MAX_EXIT_AFTER_S} (got {s})"
+                )));
+            }
+        }
         let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
         let (gains, gsource) = load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
         let (task, _) = load_trajectory(&args.trajectory, &vehicle)?;
@@ -292,7 +303,7 @@ impl StationApp {
             land_sent: false,
             exit_at: args
                 .exit_after
-                .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0))),
+                .map(|s| Instant::now() + Duration::from_secs_f64(s)),
             frame_report: args.frame_report,
             killed_at: None,
             close_warned: false,

@@ -115,6 +115,7 @@ pub struct FlyArgs {
 }
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct CompareArgs {
     /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
     #[arg(long, value_name = "F")]

@@ -13,6 +13,7 @@ use std::path::PathBuf;
 pub const MAX_MOCAP_GAP_S: f64 = 60.0;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct HilArgs {
     /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
     #[arg(long, value_name = "F")]
@@ -136,6 +137,23 @@ pub fn run(args: HilArgs) -> Result<(), Fail> {
             )));
         }
         options.board_faults.fail_motor = n;
+    }
+    if let Some(r) = args.reverse_rotor {
+        if r == 0 || r > rotors as u64 {
+            return Err(Fail::BadInput(format!(
+                "--reverse-rotor: a rotor from 1 to {rotors} (got {r})"
+            )));
+        }
+    }
+    if let Some(id) = args.overload_servo {
+        let (ids, _) = pam_station::link::serial::bus_ids_and_limits(&vehicle);
+        if !ids.contains(&id) {
+            let list: Vec<String> = ids.iter().map(u8::to_string).collect();
+            return Err(Fail::BadInput(format!(
+                "--overload-servo: {id} is not a servo on this vehicle's bus (IDs {})",
+                list.join(", ")
+            )));
+        }
     }
     if let Some(f) = args.imu_rate_factor {
         let f = super::check_flag("imu-rate-factor", f, 0.0, true)?;

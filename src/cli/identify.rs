@@ -9,6 +9,7 @@ use pam_station::vehicle::Vehicle;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct IdentifyArgs {
     /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
     #[arg(long, value_name = "F")]
@@ -54,7 +55,13 @@ pub fn run(args: IdentifyArgs) -> Result<i32, Fail> {
     let (gains, gsource) = load_gains(args.gains.as_deref(), &vehicle, &vsource)?;
     let site = super::load_site(None)?;
     let task = match &args.excitation {
-        Some(t) => load_trajectory(t, &vehicle)?.0,
+        Some(t) => {
+            let (task, source) = load_trajectory(t, &vehicle)?;
+            // The operator's excitation: a refusal names its file.
+            ident::check_feasible(&vehicle, &task)
+                .map_err(|e| Fail::BadInput(format!("--excitation {}: {e}", source.name)))?;
+            task
+        }
         None => ident::excitation(&vehicle, args.links.state()),
     };
     let model = ModelKind::from(args.model);

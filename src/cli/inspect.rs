@@ -39,18 +39,16 @@ pub fn run(args: InspectArgs) -> Result<(), Fail> {
             records[0]
                 .1
                 .export_csv(out)
-                .map_err(|e| Fail::Runtime(format!("{}: {e}", out.display())))?;
+                .map_err(|e| csv_error(out, e))?;
         } else {
             let names = csv_names(&args.records);
             let files: Vec<PathBuf> = names.iter().map(|n| out.join(n)).collect();
             for f in &files {
                 super::refuse_overwrite("--csv", f, &inputs)?;
             }
-            std::fs::create_dir_all(out)
-                .map_err(|e| Fail::Runtime(format!("{}: {e}", out.display())))?;
+            std::fs::create_dir_all(out).map_err(|e| csv_error(out, e))?;
             for ((_, r), f) in records.iter().zip(&files) {
-                r.export_csv(f)
-                    .map_err(|e| Fail::Runtime(format!("{}: {e}", f.display())))?;
+                r.export_csv(f).map_err(|e| csv_error(f, e))?;
             }
         }
     }
@@ -81,6 +79,17 @@ pub fn run(args: InspectArgs) -> Result<(), Fail> {
 
 /// One CSV name per record, all different: the stem; where stems repeat, `FOLDER-STEM`; where
 /// those still repeat, a counter (`STEM-2`, `STEM-3`, …).
+/// A CSV that cannot be written: bad input naming `--csv` when the path is the operator's to
+/// mend (a missing folder, a directory, no permission), a runtime failure otherwise.
+fn csv_error(out: &std::path::Path, e: std::io::Error) -> Fail {
+    use std::io::ErrorKind::{IsADirectory, NotADirectory, NotFound, PermissionDenied};
+    let text = format!("--csv {}: cannot write: {e}", out.display());
+    match e.kind() {
+        NotFound | IsADirectory | NotADirectory | PermissionDenied => Fail::BadInput(text),
+        _ => Fail::Runtime(text),
+    }
+}
+
 pub fn csv_names(records: &[PathBuf]) -> Vec<String> {
     let stem = |p: &PathBuf| {
         p.file_stem()

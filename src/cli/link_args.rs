@@ -99,6 +99,7 @@ impl LinkArgs {
                     ("--vtol-aux", self.vtol_aux.is_some()),
                     ("--arm", self.arm.is_some()),
                     ("--truth", self.truth.is_some()),
+                    ("--calibration", self.calibration.is_some()),
                 ] {
                     if given {
                         return Err(Fail::BadInput(format!(

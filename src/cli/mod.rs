@@ -77,10 +77,7 @@ pub fn check_flag(flag: &str, v: f64, min: f64, strict: bool) -> Result<f64, Fai
     }
 }
 
-/// The slowest rate a `--rate`, `--vtol-rate` or `--arm-rate` may ask for [Hz].
-pub const MIN_RATE_HZ: f64 = 1.0;
-/// The fastest: 2 kHz, four times the paper's 500 Hz loop (`docs/safety.md`).
-pub const MAX_RATE_HZ: f64 = 2000.0;
+pub use pam_station::station::setup::{MAX_RATE_HZ, MIN_RATE_HZ};
 
 /// Checks a rate flag [Hz]: finite and within [[`MIN_RATE_HZ`], [`MAX_RATE_HZ`]].
 pub fn check_rate(flag: &str, v: f64) -> Result<f64, Fail> {
@@ -129,6 +126,12 @@ impl Output {
         match path {
             None => Ok(Output::Stdout(std::io::BufWriter::new(std::io::stdout()))),
             Some(p) => {
+                if p.is_dir() {
+                    return Err(Fail::BadInput(format!(
+                        "--out {}: is a directory; name a file",
+                        p.display()
+                    )));
+                }
                 let mut partial = p.clone().into_os_string();
                 partial.push(".partial");
                 let partial = PathBuf::from(partial);
@@ -186,11 +189,19 @@ impl Output {
                 self.check(r)
             }
             Output::File { w, partial, path } => {
-                w.flush()
+                let done = w
+                    .flush()
                     .and_then(|()| w.get_ref().sync_all())
-                    .map_err(|e| Fail::Runtime(format!("{}: {e}", partial.display())))?;
-                std::fs::rename(&*partial, &*path)
-                    .map_err(|e| Fail::Runtime(format!("{}: {e}", path.display())))
+                    .map_err(|e| Fail::Runtime(format!("{}: {e}", partial.display())))
+                    .and_then(|()| {
+                        std::fs::rename(&*partial, &*path)
+                            .map_err(|e| Fail::Runtime(format!("--out {}: {e}", path.display())))
+                    });
+                if done.is_err() {
+                    // Nothing half-written is left behind; the final name was never touched.
+                    let _ = std::fs::remove_file(&*partial);
+                }
+                done
             }
             Output::Closed => Ok(()),
         }

@@ -21,6 +21,7 @@ pub enum KindArg {
 }
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct PlotArgs {
     /// Flight records written by `fly --record` (or by the GUI); with `--kind sweep`, sweep
     /// folders (or their summary.json).

@@ -6,6 +6,7 @@ use pam_station::station::{self, replay, RunSummary};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct ReplayArgs {
     /// The record to fly again (`.rec`, or an `.rrd` beside its `.rec`). It must come from the
     /// simulated vehicle and carry event lines (records from this version on do).

@@ -7,6 +7,7 @@ use pam_station::vehicle::Vehicle;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct SimArgs {
     /// Nominal CSV to replay (the output of `pam-station nominal`): u_t, u_r and tau_i_j are
     /// applied as ideal inputs, linearly interpolated between rows; the first row's state is

@@ -6,6 +6,7 @@ use pam_station::station::sweep::{self, Loaded, Manifest, Row, RowsFile, Sweep};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct SweepArgs {
     /// Sweep file (TOML, `docs/sweeps.md`): the trajectory, mode and model, the seeds, the
     /// varied parameters and how they are sampled, and optionally `[pacing]`: how briskly each

@@ -14,6 +14,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct TuneArgs {
     /// Vehicle file [default: assets/vehicles/paper-2dof.toml, built in if absent].
     #[arg(long, value_name = "F")]

@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct CalibrateArgs {
     /// The arm bus's serial port.
     #[arg(long, value_name = "PATH")]
@@ -34,6 +35,7 @@ pub struct CalibrateArgs {
 }
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct MotorTestArgs {
     /// The VTOL's serial port: a path, or `usb:SERIAL`.
     #[arg(long, value_name = "PATH")]
@@ -55,6 +57,7 @@ pub struct MotorTestArgs {
 }
 
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct ArmScanArgs {
     /// The arm bus's serial port.
     #[arg(long, value_name = "PATH")]

@@ -3,7 +3,7 @@
 //! at the tick it took effect (the record's event lines), so that the replay's rows are the
 //! record's (`pam-station replay RECORD`).
 
-use super::setup::key;
+use super::setup::{key, MAX_RATE_HZ, MIN_RATE_HZ};
 use super::{
     parse_fault, FlightRequest, IdentifiedInput, Input, LinkChoice, Source, StationError,
     TaskInput, DEFAULT_RATES,
@@ -144,6 +144,13 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequ
     let duration: f64 = get(key::DURATION)?
         .parse()
         .map_err(|_| bad(path, key::DURATION, "not a number"))?;
+    if !(duration.is_finite() && duration >= 0.0) {
+        return Err(bad(
+            path,
+            key::DURATION,
+            format!("{duration} is not a duration in seconds"),
+        ));
+    }
     if (duration - task.envelope.duration).abs() > 1e-12 {
         task = task
             .with_duration(duration)
@@ -181,6 +188,20 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequ
         .map_err(|_| bad(path, key::VTOL_RATE, "not a number"))?;
     // The arm's rate is not recorded: the default, which every front-end flies.
     let rates = (vtol_rate, DEFAULT_RATES.1);
+    let every = vtol_rate / rates.1;
+    if !((MIN_RATE_HZ..=MAX_RATE_HZ).contains(&vtol_rate)
+        && every >= 1.0
+        && (every - every.round()).abs() < 1e-9)
+    {
+        return Err(bad(
+            path,
+            key::VTOL_RATE,
+            format!(
+                "{vtol_rate} Hz is not a propeller rate from {MIN_RATE_HZ} to {MAX_RATE_HZ} Hz that the arm's {} Hz divides",
+                rates.1
+            ),
+        ));
+    }
     // As written: the flight's request parses them (and leaves the kills to the schedule,
     // where they are operator commands at their ticks). Checked here, naming the field.
     let faults: Vec<String> = record

@@ -152,6 +152,8 @@ pub struct PreparedFlight {
     /// What the operator should know before it flies (a calibration's defaults, an identified
     /// file of another link, …).
     pub warnings: Vec<String>,
+    /// The files a refusal to arm comes from, in words: "trajectory T, gains G, site S".
+    pub inputs: String,
 }
 
 fn bad(msg: String) -> StationError {
@@ -295,10 +297,36 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         stability_check,
         run,
     } = request;
+    let site_name = match &site {
+        Input::File(Some(p)) => p.display().to_string(),
+        Input::File(None) => super::DEFAULT_SITE.to_string(),
+        Input::Given(_, s) => s.name.clone(),
+    };
+    let site_file = match &site {
+        Input::File(p) => p.clone(),
+        Input::Given(..) => None,
+    };
+    let calibration_file = match &joints {
+        JointsInput::File(p) => p.clone(),
+        JointsInput::Given(_) => None,
+    };
     let files = Files::load(vehicle, gains, task, site)?;
     let mut warnings = Vec::new();
     let identified = files.identified(identified, &choice, &mut warnings)?;
     let joints = files.joints(joints, &choice, &mut warnings)?;
+    if let Some(path) = &record {
+        // The record is written over whatever is at its path: never over one of the inputs.
+        let mut inputs: Vec<PathBuf> = [&files.vehicle, &files.gains.1, &files.task.1]
+            .iter()
+            .map(|s| PathBuf::from(&s.name))
+            .collect();
+        inputs.extend(identified.as_ref().map(|u| PathBuf::from(&u.source.name)));
+        inputs.extend(site_file);
+        inputs.extend(calibration_file);
+        for out in [path.clone(), super::text_record_path(path)] {
+            super::refuse_overwrite("--record", &out, &inputs)?;
+        }
+    }
     let parsed_faults = parse_faults(&faults, &files.plant, &choice)?;
     let Files {
         plant,
@@ -307,6 +335,10 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         task: (task, task_source),
         site,
     } = files;
+    let inputs = format!(
+        "trajectory {}, gains {}, site {site_name}",
+        task_source.name, gains_source.name
+    );
     let meta = record.as_ref().map(|_| {
         let mut meta = RecordMeta::for_flight(
             &task,
@@ -355,6 +387,7 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         joints,
         identified,
         warnings,
+        inputs,
     })
 }
 

@@ -196,8 +196,9 @@ pub(super) fn start<P: Plant + 'static>(
     let not_ready = prepared.refusals(ready.not_ready.clone());
     if !not_ready.is_empty() {
         fail!(StationError::BadInput(format!(
-            "not ready because {}",
-            not_ready.join("; ")
+            "not ready because {} ({})",
+            not_ready.join("; "),
+            prepared.inputs
         )));
     }
     let PreparedFlight { setup, options, .. } = prepared;

@@ -114,6 +114,11 @@ impl Default for Pacing {
 /// The propeller and arm command rates of CONVENTIONS §2 [Hz].
 pub const DEFAULT_RATES: (f64, f64) = (500.0, 250.0);
 
+/// The slowest rate a `--rate`, `--vtol-rate` or `--arm-rate` (or a record's) may ask for [Hz].
+pub const MIN_RATE_HZ: f64 = 1.0;
+/// The fastest: 2 kHz, four times the paper's 500 Hz loop (`docs/safety.md`).
+pub const MAX_RATE_HZ: f64 = 2000.0;
+
 /// Which vehicle flew.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinkKind {

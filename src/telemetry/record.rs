@@ -337,6 +337,29 @@ pub enum Series {
     },
 }
 
+/// Writes `out` through `OUT.partial`, renamed onto `out` once complete: a failure leaves
+/// whatever was at `out` as it was, and no partial file behind.
+pub fn write_replacing(
+    out: &std::path::Path,
+    body: impl FnOnce(&mut BufWriter<std::fs::File>) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    let mut partial = out.as_os_str().to_owned();
+    partial.push(".partial");
+    let partial = std::path::PathBuf::from(partial);
+    let done = (|| {
+        let mut w = BufWriter::new(std::fs::File::create(&partial)?);
+        body(&mut w)?;
+        w.flush()?;
+        w.get_ref().sync_all()?;
+        drop(w);
+        std::fs::rename(&partial, out)
+    })();
+    if done.is_err() {
+        let _ = std::fs::remove_file(&partial);
+    }
+    done
+}
+
 /// A record read back, column by column: 8 bytes per number, so an hour at 500 Hz (1.8 million
 /// rows of 65 columns) takes under 1 GB.
 #[derive(Debug, Clone, Default)]
@@ -430,6 +453,8 @@ fn read_lines(mut input: impl std::io::BufRead) -> Result<Record, RecordError> {
     // half-written last line, and the rows before it stand.
     let mut pending: Option<RecordError> = None;
     let mut nums: Vec<f64> = Vec::new();
+    // The time column, which every row must have finite.
+    let mut t_col = None;
     // Each text column's labels by name, so that a row's lookup does not grow with them.
     let mut codes_of: Vec<std::collections::HashMap<String, u32>> = Vec::new();
     let mut buf = Vec::new();
@@ -477,6 +502,7 @@ fn read_lines(mut input: impl std::io::BufRead) -> Result<Record, RecordError> {
         }
         if rec.columns.is_empty() {
             rec.columns = line.split(',').map(String::from).collect();
+            t_col = rec.columns.iter().position(|c| c == "t");
             rec.series = rec
                 .columns
                 .iter()
@@ -512,10 +538,17 @@ fn read_lines(mut input: impl std::io::BufRead) -> Result<Record, RecordError> {
         let mut bad = None;
         for (c, f) in line.split(',').enumerate() {
             if let Series::Num(_) = rec.series[c] {
-                let v = if f.is_empty() {
+                let v = if f.is_empty() && Some(c) != t_col {
                     f64::NAN
                 } else {
                     match f.parse::<f64>() {
+                        Ok(v) if Some(c) == t_col && !v.is_finite() => {
+                            bad = Some(RecordError {
+                                line: i + 1,
+                                reason: format!("column `t`: `{f}` is not a finite time"),
+                            });
+                            break;
+                        }
                         Ok(v) => v,
                         Err(_) => {
                             bad = Some(RecordError {
@@ -719,17 +752,13 @@ impl Record {
     /// Writes the time series without the metadata, as plain CSV: the header and the rows read,
     /// copied from the record file as written (exact), a line at a time.
     pub fn export_csv(&self, out: &std::path::Path) -> std::io::Result<()> {
-        let mut w = BufWriter::new(std::fs::File::create(out)?);
-        self.each_line(|_, line| writeln!(w, "{line}"))?;
-        w.flush()
+        write_replacing(out, |w| self.each_line(|_, line| writeln!(w, "{line}")))
     }
 
     /// The same CSV with every column's unit in its header (`x0 [m]`, `t [s]`,
     /// [`super::columns::with_unit`]); the rows as written.
     pub fn export_csv_with_units(&self, out: &std::path::Path) -> std::io::Result<()> {
-        let mut w = BufWriter::new(std::fs::File::create(out)?);
-        self.write_csv_with_units(&mut w, None)?;
-        w.flush()
+        write_replacing(out, |w| self.write_csv_with_units(w, None))
     }
 
     /// Writes the header with units and the rows as written to `w`. With `record`, each line

@@ -1251,3 +1251,145 @@ fn tune_step_refuses_what_it_cannot_fly() {
         assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
     }
 }
+
+/// Inputs a bad-input sweep found accepted, destroyed or misnamed (issue 29): each is refused
+/// with exit 2 in one line naming the flag, the file or the field, and nothing is destroyed.
+#[test]
+fn a_record_never_overwrites_an_input_and_odd_flags_name_themselves() {
+    let vehicle = scratch("own-vehicle.toml", PAPER);
+    let gains = scratch("own-gains.toml", PAPER_GAINS);
+    let v = vehicle.to_str().unwrap();
+    // The vehicle names its gains relative to its folder: point it at the scratch copy.
+    std::fs::write(
+        &vehicle,
+        PAPER.replace("\"../gains/paper-robust.toml\"", "\"own-gains.toml\""),
+    )
+    .unwrap();
+    let before = std::fs::read(&vehicle).unwrap();
+    for over in [v, gains.to_str().unwrap()] {
+        let o = run(&[
+            "fly",
+            "-t",
+            "a",
+            "--duration",
+            "0",
+            "--vehicle",
+            v,
+            "--record",
+            over,
+        ]);
+        assert_bad_input(&o, &["--record", "destroy"]);
+    }
+    assert_eq!(
+        std::fs::read(&vehicle).unwrap(),
+        before,
+        "the vehicle file was written"
+    );
+    // A record's metadata is read back with the same care as a flag.
+    let rec = scratch("rate.rec", "");
+    let o = run(&[
+        "fly",
+        "-t",
+        "a",
+        "--duration",
+        "0",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&rec).unwrap();
+    for (field, from, to) in [
+        (
+            "vtol_rate_hz",
+            "# vtol_rate_hz: 500.0",
+            "# vtol_rate_hz: 1e9",
+        ),
+        (
+            "vtol_rate_hz",
+            "# vtol_rate_hz: 500.0",
+            "# vtol_rate_hz: NaN",
+        ),
+        ("duration_s", "# duration_s: 0.0", "# duration_s: NaN"),
+    ] {
+        assert!(text.contains(from), "{from} not in the record");
+        let bad = scratch("bad-meta.rec", &text.replacen(from, to, 1));
+        let out = rec.with_file_name("replayed.rec");
+        let o = run(&[
+            "replay",
+            bad.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_bad_input(&o, &["bad-meta.rec", field]);
+    }
+    // A record whose time is not finite.
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let header = lines.iter().position(|l| !l.starts_with('#')).unwrap();
+    assert!(lines[header].starts_with("tick,t,"), "{}", lines[header]);
+    for l in lines
+        .iter_mut()
+        .skip(header + 1)
+        .filter(|l| !l.starts_with('#'))
+    {
+        let mut fields: Vec<&str> = l.split(',').collect();
+        fields[1] = "NaN";
+        *l = fields.join(",");
+    }
+    let nan_t = scratch("nan-t.rec", &(lines.join("\n") + "\n"));
+    assert_bad_input(
+        &run(&["inspect", nan_t.to_str().unwrap()]),
+        &["nan-t.rec", "`t`"],
+    );
+    // Outputs that cannot be written are the operator's to mend, and leave nothing behind.
+    let dir = rec.with_file_name("a-folder");
+    std::fs::create_dir_all(&dir).unwrap();
+    let d = dir.to_str().unwrap();
+    assert_bad_input(
+        &run(&["nominal", "-t", "a", "--out", d]),
+        &["--out", "directory"],
+    );
+    assert!(!rec.with_file_name("a-folder.partial").exists());
+    let missing = dir.join("missing/x.csv");
+    assert_bad_input(
+        &run(&[
+            "inspect",
+            rec.to_str().unwrap(),
+            "--csv",
+            missing.to_str().unwrap(),
+        ]),
+        &["--csv"],
+    );
+    // Flags that did not name themselves, or were taken without a word.
+    assert_bad_input(&run(&["gui", "--exit-after", "inf"]), &["--exit-after"]);
+    assert_bad_input(&run(&["gui", "--exit-after", "1e30"]), &["--exit-after"]);
+    assert_bad_input(
+        &run(&["hil", "--reverse-rotor", "99"]),
+        &["--reverse-rotor"],
+    );
+    assert_bad_input(
+        &run(&["hil", "--overload-servo", "99"]),
+        &["--overload-servo"],
+    );
+    assert_bad_input(
+        &run(&["fly", "-t", "a", "--calibration", "/nonexistent.toml"]),
+        &["--calibration", "--link serial"],
+    );
+    for args in [
+        &["identify", "--seed", "-1"][..],
+        &["sim", "--inputs", "x.csv", "--seed", "-1"][..],
+        &[
+            "sweep",
+            "assets/sweeps/robustness-paper.toml",
+            "--threads",
+            "-1",
+        ][..],
+    ] {
+        let o = run(args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(
+            e.contains(args[args.len() - 2]),
+            "{args:?}: the flag is not named: {e}"
+        );
+    }
+}
