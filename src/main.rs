@@ -66,11 +66,14 @@ enum Command {
     /// `--waypoints`, each rest to rest (C⁴: derivatives 1–4 zero at both ends) in the shortest
     /// duration for which every limit of the feasibility check, the site's geofence and the
     /// ground clearance (0.05 m, every point of the vehicle) hold. Prints each one's duration and binding limit, and the whole
-    /// flight (take-off, unfold, the transfers, hold 2 s, fold, land). It plans only.
+    /// flight (take-off, unfold, the transfers, hold 2 s, fold, land). With `--fly`, flies it
+    /// (`fly`'s `--link`, `--model`, `--seed`, `--identified` …) and prints the end effector's
+    /// distance to the target over the hold.
     ///
     /// Exit 2 when a target is refused: the message names the split and the binding constraint
     /// (out of reach, a joint limit, the site's geofence, the ground, or a limit no duration
-    /// satisfies), and for a waypoint file the file and the waypoint's field.
+    /// satisfies), and for a waypoint file the file and the waypoint's field. Exit 1 when a
+    /// flown target was not reached (within 2 cm, slower than 1 cm/s, for 0.5 s of the hold).
     Goto(cli::goto::GotoArgs),
     /// The paper's Table II in simulation: trajectories (a), (b), (c) × the three feed-forward
     /// modes, 30 s of oscillation each with a 3 s ramp; the realistic model averages seeds 1–5.
@@ -151,7 +154,7 @@ fn main() {
         Some(Command::Nominal(args)) => cli::nominal::run(args),
         Some(Command::Sim(args)) => cli::sim::run(args),
         Some(Command::Fly(args)) => cli::fly::run_fly(args).map(exit_with),
-        Some(Command::Goto(args)) => cli::goto::run(args),
+        Some(Command::Goto(args)) => cli::goto::run(args).map(exit_with),
         Some(Command::Compare(args)) => cli::fly::run_compare(args).map(exit_with),
         Some(Command::Sweep(args)) => cli::sweep::run(args),
         Some(Command::Plot(args)) => cli::plot::run(args),

@@ -1,5 +1,6 @@
 //! `pam-station goto`: plans the transfer to a target (or a queue of waypoints) and prints
-//! each one's shortest duration and binding limit (issue 30). It plans only.
+//! each one's shortest duration and binding limit (issue 30); with `--fly`, flies it and says
+//! whether the target was reached.
 
 use super::{load_site, load_vehicle, Fail};
 use pam_station::flatness::transfer::{
@@ -48,6 +49,44 @@ pub struct GotoArgs {
     /// ground, geofence, or shortest (nothing binds above the 0.1 s shortest transfer).
     #[arg(long)]
     pub json: bool,
+    /// Fly it: take off below the start, unfold, fly the transfers, hold 2 s at the last
+    /// pose, fold and land, on `--link` (default the simulator). Prints the end effector's
+    /// distance to the target averaged over the hold (JSON: `final_ee_error_m`, from the
+    /// ground truth where the link has it). Exit 1 when the target was not reached: within
+    /// 2 cm, slower than 1 cm/s, for 0.5 s of the hold.
+    #[arg(long)]
+    pub fly: bool,
+    /// Gains file (with `--fly`) [default: the one the vehicle file names].
+    #[arg(long, value_name = "G", requires = "fly")]
+    pub gains: Option<PathBuf>,
+    /// The simulated vehicle (with `--fly`): `ideal` or `realistic` (lags, latency, offset,
+    /// noise).
+    #[arg(long, value_enum, default_value = "ideal", requires = "fly")]
+    pub model: super::sim::Model,
+    /// The simulator's seed (with `--fly`).
+    #[arg(long, default_value_t = 1, requires = "fly")]
+    pub seed: u64,
+    #[command(flatten)]
+    pub links: super::link_args::LinkArgs,
+    /// Identified parameters for the station's model (with `--fly`) [default: the vehicle's
+    /// file, when identified on this link].
+    #[arg(
+        long,
+        value_name = "F",
+        conflicts_with = "no_identified",
+        requires = "fly"
+    )]
+    pub identified: Option<PathBuf>,
+    /// Fly the vehicle file's values, even when identified ones exist (with `--fly`).
+    #[arg(long, requires = "fly")]
+    pub no_identified: bool,
+    /// Keep the flight's record here (`F.rrd`: also a Rerun recording) [default: a scratch
+    /// file, removed after].
+    #[arg(long, value_name = "F", requires = "fly")]
+    pub record: Option<PathBuf>,
+    /// Stream the flight to a live viewer (`spawn` starts one).
+    #[arg(long, value_name = "URL", requires = "fly", num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+    pub viewer: Option<String>,
 }
 
 /// `--split`'s values.
@@ -82,8 +121,8 @@ fn point(flag: &str, text: &str) -> Result<[f64; 2], Fail> {
     }
 }
 
-pub fn run(args: GotoArgs) -> Result<(), Fail> {
-    let (vehicle, _) = load_vehicle(args.vehicle.as_deref())?;
+pub fn run(args: GotoArgs) -> Result<i32, Fail> {
+    let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
     let site = load_site(args.site.as_deref())?;
     let p0 = match &args.from {
         Some(f) => point("from", f)?,
@@ -136,13 +175,21 @@ pub fn run(args: GotoArgs) -> Result<(), Fail> {
         &TransferOptions::default(),
         where_.as_deref(),
     )?;
+    let arrival = if args.fly {
+        Some(fly(&args, &vehicle, vsource, &plan)?)
+    } else {
+        None
+    };
     if args.json {
-        let rows: Vec<GotoRow> = plan.transfers.iter().map(GotoRow::new).collect();
+        let mut rows: Vec<GotoRow> = plan.transfers.iter().map(GotoRow::new).collect();
+        if let (Some(a), Some(last)) = (&arrival, rows.last_mut()) {
+            last.final_ee_error_m = Some(a.mean_error_m);
+        }
         match (many, rows.first()) {
             (false, Some(row)) => println!("{}", to_json_line(row)),
             _ => println!("{}", to_json_line(&rows)),
         }
-        return Ok(());
+        return Ok(exit_of(arrival.as_ref()));
     }
     println!(
         "goto: {} from the hover at P0 ({:.3}, {:.3}) m, every link hanging straight down; both's cost is |ΔP0|²/({BASE_COST_SCALE_M} m)² + Σ Δθ²/({JOINT_COST_SCALE_RAD} rad)²",
@@ -161,5 +208,115 @@ pub fn run(args: GotoArgs) -> Result<(), Fail> {
         }
     }
     println!("flight: {}", goto::describe_flight(&plan));
-    Ok(())
+    if let Some(a) = &arrival {
+        println!(
+            "flown: the end effector ({}) was {:.1} mm from the target on average over the {:.0} s hold; {}",
+            if a.from_truth { "ground truth" } else { "the station's estimate" },
+            a.mean_error_m * 1e3,
+            pam_station::flatness::transfer::HOLD_S,
+            if a.reached {
+                format!(
+                    "reached (within {:.0} cm, slower than {:.0} cm/s, for {} s)",
+                    goto::REACHED_WITHIN_M * 100.0,
+                    goto::REACHED_SLOWER_THAN_M_S * 100.0,
+                    goto::REACHED_FOR_S
+                )
+            } else {
+                "NOT reached".to_string()
+            }
+        );
+    }
+    Ok(exit_of(arrival.as_ref()))
+}
+
+/// 1 when a flown target was not reached, else 0.
+fn exit_of(arrival: Option<&goto::Arrival>) -> i32 {
+    match arrival {
+        Some(a) if !a.reached => {
+            eprintln!("goto: the target was not reached");
+            1
+        }
+        _ => 0,
+    }
+}
+
+/// Flies `plan` through the station's request, as `fly` does, and reads the arrival back from
+/// the flight's record (the operator's, or a scratch one).
+fn fly(
+    args: &GotoArgs,
+    vehicle: &pam_station::vehicle::Vehicle,
+    vsource: pam_station::station::Source,
+    plan: &goto::GotoPlan,
+) -> Result<goto::Arrival, Fail> {
+    use pam_station::station::{
+        self, FlightRequest, IdentifiedInput, Input, JointsInput, TaskInput,
+    };
+    let model = pam_station::sim::ModelKind::from(args.model);
+    let choice = args.links.choice(
+        vehicle,
+        model,
+        args.seed,
+        pam_station::sim::Imperfections::default(),
+    )?;
+    let target = goto::final_ee_target(vehicle, plan)
+        .ok_or_else(|| Fail::BadInput("goto: no target".into()))?;
+    let mut request = FlightRequest::new(
+        TaskInput::Given(
+            plan.flight.task().clone(),
+            pam_station::station::Source::in_memory("the goto's final hold"),
+        ),
+        pam_station::flatness::FeedForwardMode::Dynamic,
+        choice,
+    );
+    request.vehicle = Input::Given(vehicle.clone(), vsource);
+    request.gains = Input::File(args.gains.clone());
+    request.site = Input::File(args.site.clone());
+    request.identified = match (&args.identified, args.no_identified) {
+        (_, true) => IdentifiedInput::Off,
+        (Some(p), false) => IdentifiedInput::File(p.clone()),
+        (None, false) => IdentifiedInput::Auto,
+    };
+    request.joints = JointsInput::File(args.links.calibration.clone());
+    request.goto = Some(plan.transfers.clone());
+    request.station = Some(pam_station::station::replay::GOTO_STATION.to_string());
+    let scratch = std::env::temp_dir().join(format!("pam-goto-{}.rec", std::process::id()));
+    let record = args.record.clone().unwrap_or_else(|| scratch.clone());
+    request.record = Some(record.clone());
+    request.viewer = args.viewer.clone();
+    request.run.clock = if args.links.is_serial() {
+        pam_station::flight::runner::Clock::Wall
+    } else {
+        pam_station::flight::runner::Clock::Virtual
+    };
+    let prepared = station::prepare(request)?;
+    for w in &prepared.warnings {
+        eprintln!("warning: {w}");
+    }
+    let outcome = prepared.fly()?;
+    let read = outcome
+        .record
+        .as_deref()
+        .map(pam_station::telemetry::read_record_file);
+    if args.record.is_none() {
+        let _ = std::fs::remove_file(&scratch);
+    }
+    eprintln!("the flight {}", outcome.outcome());
+    let record = match read {
+        Some(Ok(r)) => r,
+        Some(Err(e)) => return Err(Fail::Runtime(format!("{}: {e}", record.display()))),
+        None => {
+            return Err(Fail::Runtime(format!(
+                "the flight's record was not written: {}",
+                outcome.record_error.as_deref().unwrap_or("no reason given")
+            )))
+        }
+    };
+    match goto::arrival(&record, target) {
+        Some(a) => Ok(a),
+        None => Ok(goto::Arrival {
+            mean_error_m: f64::NAN,
+            reached: false,
+            from_truth: false,
+        }),
+    }
 }

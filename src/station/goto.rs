@@ -1,7 +1,7 @@
 //! Click to fly, planned (issue 30): the targets a front-end gives (a click, `goto --ee`, a
 //! waypoint file), planned into transfers ([`crate::flatness::transfer`]) and one whole flight
 //! (take-off, unfold, the transfers, hold, fold, land), checked as the arming checks check a
-//! task. Nothing here flies.
+//! task, and how a flown goto arrived, read from its record.
 
 use super::{read_source, StationError};
 use crate::flatness::transfer::{
@@ -347,4 +347,94 @@ mod tests {
             assert!(e.field.starts_with(field), "{text:?}: {e}");
         }
     }
+}
+
+/// A goto target is reached when the end effector stays within this distance of it [m]…
+pub const REACHED_WITHIN_M: f64 = 0.02;
+/// …slower than this [m/s]…
+pub const REACHED_SLOWER_THAN_M_S: f64 = 0.01;
+/// …for this long [s] (issue 30).
+pub const REACHED_FOR_S: f64 = 0.5;
+
+/// How a flown goto ended at its last target, read from the flight's record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Arrival {
+    /// The end effector's distance to the target averaged over the final hold [m].
+    pub mean_error_m: f64,
+    /// Whether it was within [`REACHED_WITHIN_M`], slower than [`REACHED_SLOWER_THAN_M_S`],
+    /// for [`REACHED_FOR_S`] during the hold.
+    pub reached: bool,
+    /// Whether the ground truth measured it (the simulator, the HIL's truth), or the station's
+    /// estimate.
+    pub from_truth: bool,
+}
+
+/// Where arm 1's end effector should be at the end of `plan`'s last transfer: the target
+/// itself, or for a base target, where the held arm puts it.
+pub fn final_ee_target(vehicle: &Vehicle, plan: &GotoPlan) -> Option<[f64; 2]> {
+    let last = plan.transfers.last()?;
+    Some(match last.target {
+        Target::EndEffector(p) => p,
+        Target::Base(_) => transfer::end_effector(vehicle, &last.to),
+    })
+}
+
+/// The arrival at `target` (arm 1's end effector [m]) over the record's final hold: the
+/// `hover` rows after the last `transfer` row. `None` when the record has no such hold (the
+/// flight ended before it).
+pub fn arrival(record: &crate::telemetry::Record, target: [f64; 2]) -> Option<Arrival> {
+    let t = record.values("t")?;
+    let phase = |k: usize| record.text("phase", k).unwrap_or("");
+    let last_transfer = (0..record.len()).rev().find(|&k| phase(k) == "transfer")?;
+    let hold: Vec<usize> = (last_transfer + 1..record.len())
+        .take_while(|&k| phase(k) == "hover")
+        .collect();
+    let first = *hold.first()?;
+    let truth = record
+        .values("true_ee_x_1")
+        .is_some_and(|v| v[first].is_finite());
+    let (xs, zs) = if truth {
+        (record.values("true_ee_x_1")?, record.values("true_ee_z_1")?)
+    } else {
+        (record.values("ee_x_1")?, record.values("ee_z_1")?)
+    };
+    let error = |k: usize| ((xs[k] - target[0]).powi(2) + (zs[k] - target[1]).powi(2)).sqrt();
+    let errors: Vec<f64> = hold
+        .iter()
+        .map(|&k| error(k))
+        .filter(|e| e.is_finite())
+        .collect();
+    if errors.is_empty() {
+        return None;
+    }
+    let mean_error_m = errors.iter().sum::<f64>() / errors.len() as f64;
+    // Speed over 0.1 s (a central difference of the rows in the hold), so that a sample's
+    // noise does not pass for motion.
+    let speed = |i: usize| {
+        let (a, b) = (hold[i.saturating_sub(5)], hold[(i + 5).min(hold.len() - 1)]);
+        let dt = t[b] - t[a];
+        if dt > 0.0 {
+            ((xs[b] - xs[a]).powi(2) + (zs[b] - zs[a]).powi(2)).sqrt() / dt
+        } else {
+            f64::INFINITY
+        }
+    };
+    let mut since: Option<f64> = None;
+    let mut reached = false;
+    for (i, &k) in hold.iter().enumerate() {
+        if error(k) <= REACHED_WITHIN_M && speed(i) <= REACHED_SLOWER_THAN_M_S {
+            let t0 = *since.get_or_insert(t[k]);
+            if t[k] - t0 >= REACHED_FOR_S {
+                reached = true;
+                break;
+            }
+        } else {
+            since = None;
+        }
+    }
+    Some(Arrival {
+        mean_error_m,
+        reached,
+        from_truth: truth,
+    })
 }

@@ -60,6 +60,7 @@ pub fn readiness<P: Plant>(
 pub struct PlanChecks {
     vehicle: Vehicle,
     task: Trajectory,
+    goto: Option<Vec<crate::flatness::transfer::Transfer>>,
     site: crate::vehicle::Site,
     plan_params: PlanParams,
     ground_cm: i64,
@@ -98,16 +99,16 @@ pub fn readiness_cached<P: Plant>(
         c.ground_cm == ground_cm
             && c.vehicle == *v
             && c.task == setup.task
+            && c.goto == setup.goto
             && c.site == setup.site
             && c.plan_params == setup.pacing.plan
     });
     if !fresh {
         let mut ground = Pose::rest(v, base.p0_in_world.x);
         ground.z0 = v.rest.z0;
-        let plan =
-            Plan::flight(v, setup.task.clone(), &ground, &setup.pacing.plan).map_err(|e| {
-                StationError::BadInput(format!("trajectory `{}`: {e}", setup.task.name))
-            })?;
+        let plan = setup.plan(&ground).map_err(|e| {
+            StationError::BadInput(format!("trajectory `{}`: {e}", setup.task.name))
+        })?;
         // Arming checks: the whole plan must be feasible and stay inside the geofence.
         let (feasibility, outside) = check_in_site(v, &plan, &setup.site, 100.0).map_err(|e| {
             StationError::BadInput(format!("trajectory `{}`: {e}", setup.task.name))
@@ -115,6 +116,7 @@ pub fn readiness_cached<P: Plant>(
         *cache = Some(PlanChecks {
             vehicle: v.clone(),
             task: setup.task.clone(),
+            goto: setup.goto.clone(),
             site: setup.site.clone(),
             plan_params: setup.pacing.plan,
             ground_cm,

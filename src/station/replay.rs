@@ -95,6 +95,9 @@ pub fn parse_gains_event(detail: &str, base: &Gains, vehicle: &Vehicle) -> Resul
     Ok(g)
 }
 
+/// The record's `station` of a flown `goto` (`goto --fly`).
+pub const GOTO_STATION: &str = "goto --fly";
+
 /// The request that flies `record` (read from `path`) again, with every command at the tick it
 /// took effect and the record's own compensation; it records nothing unless the caller sets
 /// `record`. A record of a flight over the
@@ -105,6 +108,16 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequ
             .meta(k)
             .ok_or_else(|| bad(path, k, "missing: this record cannot be replayed"))
     };
+    if record
+        .meta(key::STATION)
+        .is_some_and(|s| s.starts_with(GOTO_STATION))
+    {
+        return Err(bad(
+            path,
+            key::STATION,
+            "a goto flight: the record keeps its final hold, not its transfers, so it cannot be replayed yet",
+        ));
+    }
     if get(key::LINK)? != "sim" {
         return Err(bad(
             path,

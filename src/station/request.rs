@@ -98,6 +98,9 @@ pub struct FlightRequest {
     /// model and state path (`fly`, `identify`, the window). `compare` and `sweep` fly the
     /// published gains as the paper did, without it.
     pub stability_check: bool,
+    /// Fly these transfers (`goto --fly`) in place of the task, whose hold they end in (the
+    /// task should then be that hold, [`crate::flatness::Plan::task`] of the goto's plan).
+    pub goto: Option<Vec<crate::flatness::transfer::Transfer>>,
     /// How the loop runs: its clock, time limit, autostart, readiness wait, live samples,
     /// headlessness, thrust estimate and replay schedule. Its `faults`, `stability_check`,
     /// `lag_compensation` and `plant_vehicle` are derived by [`prepare`] from the fields above.
@@ -126,6 +129,7 @@ impl FlightRequest {
             viewer: None,
             lag_compensation: None,
             stability_check: true,
+            goto: None,
             run: StartOptions::default(),
         }
     }
@@ -295,6 +299,7 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         viewer,
         lag_compensation,
         stability_check,
+        goto,
         run,
     } = request;
     let site_name = match &site {
@@ -365,6 +370,7 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
     setup.pacing = pacing;
     setup.viewer = viewer;
     setup.record = record.zip(meta);
+    setup.goto = goto;
     let replaying = !run.schedule.is_empty();
     let options = StartOptions {
         faults: parsed_faults

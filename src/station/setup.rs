@@ -1,7 +1,8 @@
 //! What one flight is: the vehicle, its gains, the task, the site, the rates, and where it is
 //! recorded, with the metadata that reproduces it.
 
-use crate::flatness::{FeedForwardMode, Trajectory};
+use crate::flatness::transfer::Transfer;
+use crate::flatness::{FeedForwardMode, Plan, PlanError, Pose, Trajectory};
 use crate::link::StatePath;
 use crate::sim::ModelKind;
 use crate::telemetry::Record;
@@ -26,6 +27,10 @@ pub struct FlightSetup {
     /// on the ground before take-off and after touchdown. The default everywhere but a sweep
     /// file's `[pacing]` (`docs/sweeps.md`).
     pub pacing: Pacing,
+    /// A `goto` flight's transfers, flown in place of the task (`goto --fly`): from the first
+    /// transfer's start, each rest to rest, then [`crate::flatness::transfer::HOLD_S`] of hold
+    /// at the last pose (the task, then, is that hold). `None`: the task's flight.
+    pub goto: Option<Vec<Transfer>>,
 }
 
 impl FlightSetup {
@@ -41,6 +46,25 @@ impl FlightSetup {
             record: None,
             viewer: None,
             pacing: Pacing::default(),
+            goto: None,
+        }
+    }
+
+    /// The whole flight from `ground`: take-off, the task (or the goto's transfers and hold),
+    /// landing, paced by [`FlightSetup::pacing`].
+    pub fn plan(&self, ground: &Pose) -> Result<Plan, PlanError> {
+        match &self.goto {
+            Some(transfers) => match transfers.first() {
+                Some(first) => crate::flatness::transfer::flight_plan(
+                    &self.vehicle,
+                    ground,
+                    &first.from,
+                    transfers,
+                    &self.pacing.plan,
+                ),
+                None => Err(PlanError::NoTransfer),
+            },
+            None => Plan::flight(&self.vehicle, self.task.clone(), ground, &self.pacing.plan),
         }
     }
 }

@@ -1393,3 +1393,72 @@ fn a_record_never_overwrites_an_input_and_odd_flags_name_themselves() {
         );
     }
 }
+
+/// `goto --fly` (issue 30): the plan flown through the station's request, the arrival read
+/// from the record. On the ideal model the end effector ends within a millimetre of the
+/// target. On the realistic one, unidentified, it misses by the arm's +6 cm attachment offset
+/// that the station's model does not know: not reached, exit 1, and the JSON says by how much.
+#[test]
+fn a_flown_goto_reaches_its_target() {
+    let o = run(&["goto", "--ee", "0.3,-0.7", "--fly", "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    let e = v["final_ee_error_m"]
+        .as_f64()
+        .expect("final_ee_error_m after a flight");
+    assert!((0.0..0.002).contains(&e), "ideal: {e} m from the target");
+    assert_eq!(v["split"], "both");
+    let o = run(&[
+        "goto",
+        "--ee",
+        "0.3,-0.7",
+        "--fly",
+        "--model",
+        "realistic",
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("not reached"), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    let e = v["final_ee_error_m"]
+        .as_f64()
+        .expect("final_ee_error_m after a flight");
+    assert!(
+        (0.04..0.08).contains(&e),
+        "realistic: {e} m, not the 6 cm offset"
+    );
+    // A queue: the last waypoint's row carries the arrival.
+    let w = scratch(
+        "fly-waypoints.toml",
+        "[[waypoint]]\nee = [0.3, -0.7]\n\n[[waypoint]]\nbase = [0.2, -1.1]\n",
+    );
+    let o = run(&[
+        "goto",
+        "--waypoints",
+        w.to_str().unwrap(),
+        "--fly",
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = v.as_array().expect("an array");
+    assert!(rows[0].get("final_ee_error_m").is_none(), "{v}");
+    assert!(
+        rows[1]["final_ee_error_m"]
+            .as_f64()
+            .is_some_and(|e| e < 0.002),
+        "{v}"
+    );
+    // The text says it in words.
+    let o = run(&["goto", "--base", "0.2,-1.1", "--fly"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("flown: the end effector (ground truth)") && out.contains("reached"),
+        "{out}"
+    );
+    // Fly options without --fly are refused, naming the flag.
+    let o = run(&["goto", "--ee", "0.3,-0.7", "--seed", "3"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--fly"), "{}", stderr(&o));
+}
