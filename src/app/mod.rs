@@ -212,14 +212,6 @@ pub fn tick_label(mark: egui_plot::GridMark, _range: &std::ops::RangeInclusive<f
     }
 }
 
-/// The plots' legend: small, top left, see-through.
-pub fn legend() -> egui_plot::Legend {
-    egui_plot::Legend::default()
-        .position(egui_plot::Corner::LeftTop)
-        .background_alpha(0.5)
-        .text_style(egui::TextStyle::Small)
-}
-
 /// `dir/stem-N.ext` for the smallest N from 1 whose `.ext` and `.rec` companion are both free
 /// (a record is an `.rrd` beside its `.rec`).
 pub fn unique_path(dir: &std::path::Path, stem: &str, ext: &str) -> PathBuf {

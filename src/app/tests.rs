@@ -310,6 +310,61 @@ fn fly_tune_stall_land_inspect_then_kill_from_another_tab() {
         phase(a) == Some(Phase::Plan(SegmentKind::Hover))
     });
     h.run_steps(1);
+    // A reference step (duration 0): its prediction is on screen before it flies, for the
+    // gains on screen, and the flown response is compared with it.
+    h.get_by_label("Duration [s]").set_value_accesskit(0.0);
+    h.run_steps(2);
+    assert!(h.query_by_label_contains("A reference step").is_some());
+    assert!(h.query_by_label_contains("Predicted: rise time").is_some());
+    let predicted = h
+        .state()
+        .tuning
+        .step
+        .predicted_metrics()
+        .expect("a prediction");
+    h.get_by_label("Step").click();
+    h.run_steps(1);
+    step_until(&mut h, Duration::from_secs(2), "the reference step", |a| {
+        phase(a) == Some(Phase::StepTest)
+    });
+    step_until(
+        &mut h,
+        Duration::from_secs(12),
+        "its 5 s of response",
+        |a| {
+            a.tuning
+                .step
+                .t
+                .last()
+                .is_some_and(|t| *t > tuning::PREDICTION_S)
+        },
+    );
+    h.run_steps(1);
+    let m = h
+        .state()
+        .tuning
+        .step
+        .measured_metrics()
+        .expect("a response");
+    let (rp, rm) = (
+        predicted.rise_time.expect("a predicted rise"),
+        m.rise_time.expect("a measured rise"),
+    );
+    assert!(
+        (rm - rp).abs() < 0.15 * rp,
+        "rise {rm} s flown against {rp} s predicted: {m:?} vs {predicted:?}"
+    );
+    assert!(
+        h.query_by_label_contains("agrees with the prediction")
+            .is_some()
+            || h.query_by_label_contains("disagrees with the prediction")
+                .is_some()
+    );
+    h.get_by_label("Step back").click();
+    step_until(&mut h, Duration::from_secs(10), "back in hover", |a| {
+        phase(a) == Some(Phase::Plan(SegmentKind::Hover))
+    });
+    h.run_steps(1);
     h.get_by_label("Land").click();
     h.run_steps(1);
     step_until(

@@ -954,18 +954,41 @@ fn step_response_ui(ui: &mut Ui, st: &StepTest, names: &[String]) {
             .collect::<Vec<_>>()
             .into()
     };
+    let shown = |name: &str| match name {
+        "predicted" => predicted.is_some(),
+        _ => measured.is_some(),
+    };
+    let lines: Vec<(&str, egui::Color32)> = ["reference", "measured", "predicted"]
+        .into_iter()
+        .enumerate()
+        .filter(|(_, n)| shown(n))
+        .map(|(i, n)| (n, super::plots::color(i)))
+        .collect();
     egui_plot::Plot::new("step-response")
         .height(180.0)
-        .legend(super::legend())
         .x_axis_label("t − step start [s]")
         .y_axis_label(format!("change of {}", names[st.output]))
         .show(ui, |pu| {
-            if measured.is_some() {
-                pu.line(egui_plot::Line::new("reference", pts(&st.t, &st.y_ref, y0)));
-                pu.line(egui_plot::Line::new("measured", pts(&st.t, &st.y, y0)));
-            }
-            if let (Some(_), Some(Ok(p))) = (&predicted, &st.prediction) {
-                pu.line(egui_plot::Line::new("predicted", pts(&p.t, &p.y, 0.0)));
+            for (name, color) in &lines {
+                let points = match *name {
+                    "reference" => pts(&st.t, &st.y_ref, y0),
+                    "measured" => pts(&st.t, &st.y, y0),
+                    _ => match &st.prediction {
+                        Some(Ok(p)) => pts(&p.t, &p.y, 0.0),
+                        _ => continue,
+                    },
+                };
+                pu.line(egui_plot::Line::new(*name, points).color(*color));
             }
         });
+    // The legend under the plot, never on its data.
+    super::plots::legend_row_ui(
+        ui,
+        lines.iter().map(|(name, color)| super::plots::Entry {
+            name,
+            color: *color,
+            dashed: false,
+        }),
+        None,
+    );
 }

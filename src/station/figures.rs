@@ -318,11 +318,8 @@ fn ee_panel<DB: DrawingBackend>(
         } else {
             "flown (measured)"
         };
-        let label = if all.len() > 1 {
-            format!("{what}: {}", s.mode)
-        } else {
-            what.to_string()
-        };
+        // Each run's own mode, whatever the number of runs: a figure is read on its own.
+        let label = format!("{what}: {}", s.mode);
         chart
             .draw_series(LineSeries::new(tracked_points(s, &s.ee), c.stroke_width(1)))
             .map_err(draw_err)?
@@ -414,13 +411,8 @@ fn draw_records<DB: DrawingBackend>(
             let t_range = span(all.iter().flat_map(|s| s.t.iter().copied()));
             let t_range = (t_range.0.max(0.0), t_range.1);
             let panels = root.split_evenly((3, 1));
-            let name = |s: &Series, what: &str| {
-                if all.len() > 1 {
-                    format!("{what} ({})", s.mode)
-                } else {
-                    what.to_string()
-                }
-            };
+            // Each run's own mode in every legend entry, one run or several.
+            let name = |s: &Series, what: &str| format!("{what} ({})", s.mode);
             let mut pitch = Vec::new();
             let mut joints = Vec::new();
             let mut err = Vec::new();
