@@ -169,7 +169,6 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
         composed_ui(ui, composer, columns, &src);
         return;
     }
-    let n = vehicle.link_count();
     bounds.clear();
     // Every plot spans the same window, whatever its own data covers (the end-effector error
     // has none outside the task): the time axes line up without relying on a link.
@@ -189,49 +188,54 @@ pub fn live_plots_ui(ui: &mut Ui, lp: &mut LivePlots, session: &Session, vehicle
         .id_salt("live-page")
         .auto_shrink([false, false])
         .show(ui, |ui| {
-            ui.columns(2, |cols| {
-                f.plot(
-                    &mut cols[0],
-                    "live-pos",
-                    "x0, altitude −z0 [m]",
-                    POSITION_SPAN,
-                    vec![
-                        series("x0 ref [m]", data, |s| s.p0_d[0]),
-                        series("x0 [m]", data, |s| s.p0[0]),
-                        series("altitude ref [m]", data, |s| -s.p0_d[2]),
-                        series("altitude [m]", data, |s| -s.p0[2]),
-                    ],
-                    vec![],
-                );
-                f.plot(
-                    &mut cols[1],
-                    "live-pitch",
-                    "pitch θ0 [deg]",
-                    ANGLE_SPAN,
-                    vec![
-                        series("θ0 ref [deg]", data, |s| s.theta0_d.to_degrees()),
-                        series("θ0 [deg]", data, |s| s.theta0.to_degrees()),
-                    ],
-                    vec![],
-                );
-                joints_plot_ui(&mut cols[0], &mut f, data, n);
-                ee_plot_ui(&mut cols[1], &mut f, data, vehicle.arms.len());
-                f.plot(
-                    &mut cols[0],
-                    "live-thrust",
-                    "total thrust u_t [N]",
-                    THRUST_SPAN,
-                    vec![
-                        series("u_t nominal [N]", data, |s| s.u_t_d),
-                        series("u_t commanded [N]", data, |s| s.u_t),
-                    ],
-                    vec![],
-                );
-                rotors_plot_ui(&mut cols[1], &mut f, data, vehicle);
-                torques_plot_ui(&mut cols[0], &mut f, data, n);
-            });
+            ui.columns(2, |cols| page_ui(cols, &mut f, data, vehicle));
         });
     *scroll = out.state.clamped_offset().y;
+}
+
+/// The live plots' page, in two columns: position, pitch, joints, end effector, thrust, rotors
+/// and torques.
+fn page_ui(cols: &mut [Ui], f: &mut PlotFrame<'_>, data: &[Sample], vehicle: &Vehicle) {
+    let n = vehicle.link_count();
+    f.plot(
+        &mut cols[0],
+        "live-pos",
+        "x0, altitude −z0 [m]",
+        POSITION_SPAN,
+        vec![
+            series("x0 ref [m]", data, |s| s.p0_d[0]),
+            series("x0 [m]", data, |s| s.p0[0]),
+            series("altitude ref [m]", data, |s| -s.p0_d[2]),
+            series("altitude [m]", data, |s| -s.p0[2]),
+        ],
+        vec![],
+    );
+    f.plot(
+        &mut cols[1],
+        "live-pitch",
+        "pitch θ0 [deg]",
+        ANGLE_SPAN,
+        vec![
+            series("θ0 ref [deg]", data, |s| s.theta0_d.to_degrees()),
+            series("θ0 [deg]", data, |s| s.theta0.to_degrees()),
+        ],
+        vec![],
+    );
+    joints_plot_ui(&mut cols[0], f, data, n);
+    ee_plot_ui(&mut cols[1], f, data, vehicle.arms.len());
+    f.plot(
+        &mut cols[0],
+        "live-thrust",
+        "total thrust u_t [N]",
+        THRUST_SPAN,
+        vec![
+            series("u_t nominal [N]", data, |s| s.u_t_d),
+            series("u_t commanded [N]", data, |s| s.u_t),
+        ],
+        vec![],
+    );
+    rotors_plot_ui(&mut cols[1], f, data, vehicle);
+    torques_plot_ui(&mut cols[0], f, data, n);
 }
 
 /// The record columns of `vehicle` and their fields, resolved again only when the vehicle's

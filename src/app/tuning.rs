@@ -938,9 +938,14 @@ fn step_response_ui(ui: &mut Ui, st: &StepTest, names: &[String]) {
             }
         }
     }
-    if predicted.is_none() && measured.is_none() {
-        return;
+    if predicted.is_some() || measured.is_some() {
+        step_plot_ui(ui, st, names, predicted.is_some(), measured.is_some());
     }
+}
+
+/// The step test's plot: the change since the step of the reference and the measured response
+/// (once `measured`), and of the prediction (when `predicted`), with the legend under it.
+fn step_plot_ui(ui: &mut Ui, st: &StepTest, names: &[String], predicted: bool, measured: bool) {
     let scale = if st.output >= 2 {
         180.0 / std::f64::consts::PI
     } else {
@@ -955,8 +960,8 @@ fn step_response_ui(ui: &mut Ui, st: &StepTest, names: &[String]) {
             .into()
     };
     let shown = |name: &str| match name {
-        "predicted" => predicted.is_some(),
-        _ => measured.is_some(),
+        "predicted" => predicted,
+        _ => measured,
     };
     let lines: Vec<(&str, egui::Color32)> = ["reference", "measured", "predicted"]
         .into_iter()

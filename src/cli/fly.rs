@@ -6,7 +6,7 @@ use pam_station::flight::runner::Clock;
 use pam_station::link::StatePath;
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::{
-    self, compare::Table, FlightRequest, IdentifiedInput, Input, JointsInput, RunSummary, TaskInput,
+    self, compare::Table, FlightRequest, Input, JointsInput, RunSummary, TaskInput,
 };
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
@@ -248,11 +248,7 @@ fn fly_request(args: &FlyArgs) -> Result<FlightRequest, Fail> {
     request.vehicle = Input::Given(vehicle, vsource);
     request.gains = Input::File(args.gains.clone());
     request.site = Input::File(args.site.clone());
-    request.identified = match (&args.identified, args.no_identified) {
-        (_, true) => IdentifiedInput::Off,
-        (Some(p), false) => IdentifiedInput::File(p.clone()),
-        (None, false) => IdentifiedInput::Auto,
-    };
+    request.identified = super::identified_input(&args.identified, args.no_identified);
     request.joints = JointsInput::File(args.links.calibration.clone());
     request.faults = args.fault.clone();
     request.rates = rates;

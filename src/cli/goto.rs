@@ -248,9 +248,7 @@ fn fly(
     vsource: pam_station::station::Source,
     plan: &goto::GotoPlan,
 ) -> Result<goto::Arrival, Fail> {
-    use pam_station::station::{
-        self, FlightRequest, IdentifiedInput, Input, JointsInput, TaskInput,
-    };
+    use pam_station::station::{FlightRequest, Input, JointsInput, TaskInput};
     let model = pam_station::sim::ModelKind::from(args.model);
     let choice = args.links.choice(
         vehicle,
@@ -271,46 +269,14 @@ fn fly(
     request.vehicle = Input::Given(vehicle.clone(), vsource);
     request.gains = Input::File(args.gains.clone());
     request.site = Input::File(args.site.clone());
-    request.identified = match (&args.identified, args.no_identified) {
-        (_, true) => IdentifiedInput::Off,
-        (Some(p), false) => IdentifiedInput::File(p.clone()),
-        (None, false) => IdentifiedInput::Auto,
-    };
+    request.identified = super::identified_input(&args.identified, args.no_identified);
     request.joints = JointsInput::File(args.links.calibration.clone());
     request.goto = Some(plan.transfers.clone());
     request.station = Some(pam_station::station::replay::GOTO_STATION.to_string());
-    let scratch = std::env::temp_dir().join(format!("pam-goto-{}.rec", std::process::id()));
-    let record = args.record.clone().unwrap_or_else(|| scratch.clone());
-    request.record = Some(record.clone());
     request.viewer = args.viewer.clone();
-    request.run.clock = if args.links.is_serial() {
-        pam_station::flight::runner::Clock::Wall
-    } else {
-        pam_station::flight::runner::Clock::Virtual
-    };
-    let prepared = station::prepare(request)?;
-    for w in &prepared.warnings {
-        eprintln!("warning: {w}");
-    }
-    let outcome = prepared.fly()?;
-    let read = outcome
-        .record
-        .as_deref()
-        .map(pam_station::telemetry::read_record_file);
-    if args.record.is_none() {
-        let _ = std::fs::remove_file(&scratch);
-    }
+    request.run.clock = args.links.clock();
+    let (_, outcome, record) = super::fly_recorded(request, args.record.as_deref(), "goto")?;
     eprintln!("the flight {}", outcome.outcome());
-    let record = match read {
-        Some(Ok(r)) => r,
-        Some(Err(e)) => return Err(Fail::Runtime(format!("{}: {e}", record.display()))),
-        None => {
-            return Err(Fail::Runtime(format!(
-                "the flight's record was not written: {}",
-                outcome.record_error.as_deref().unwrap_or("no reason given")
-            )))
-        }
-    };
     match goto::arrival(&record, target) {
         Some(a) => Ok(a),
         None => Ok(goto::Arrival {

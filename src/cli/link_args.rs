@@ -77,6 +77,15 @@ impl LinkArgs {
         self.link == LinkArg::Serial
     }
 
+    /// The loop's clock for this link: a serial vehicle flies in real time, the simulator as
+    /// fast as it computes.
+    pub fn clock(&self) -> pam_station::flight::runner::Clock {
+        match self.link {
+            LinkArg::Serial => pam_station::flight::runner::Clock::Wall,
+            LinkArg::Sim => pam_station::flight::runner::Clock::Virtual,
+        }
+    }
+
     /// The link these flags choose, every flag checked before anything opens: the simulated
     /// vehicle (`model`, `seed`, `without`), or the serial ports with the state path's receiver.
     pub fn choice(

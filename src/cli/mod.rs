@@ -103,6 +103,65 @@ pub fn check_time(flag: &str, v: f64, max: f64) -> Result<f64, Fail> {
 
 pub use pam_station::station::refuse_overwrite;
 
+/// `--identified F` / `--no-identified` as the request takes them.
+pub fn identified_input(
+    file: &Option<PathBuf>,
+    off: bool,
+) -> pam_station::station::IdentifiedInput {
+    use pam_station::station::IdentifiedInput;
+    match (file, off) {
+        (_, true) => IdentifiedInput::Off,
+        (Some(p), false) => IdentifiedInput::File(p.clone()),
+        (None, false) => IdentifiedInput::Auto,
+    }
+}
+
+/// Flies `request` recorded to `keep` (the operator's `--record`) or to a scratch record named
+/// for `tag` and removed after, and reads the record back: what `goto --fly` and `tune --step
+/// --fly` measure from. Warnings go to standard error.
+pub fn fly_recorded(
+    mut request: pam_station::station::FlightRequest,
+    keep: Option<&std::path::Path>,
+    tag: &str,
+) -> Result<
+    (
+        pam_station::station::PreparedFlight,
+        pam_station::station::FlightOutcome,
+        pam_station::telemetry::Record,
+    ),
+    Fail,
+> {
+    let scratch = std::env::temp_dir().join(format!("pam-{tag}-{}.rec", std::process::id()));
+    let path = keep.map_or_else(|| scratch.clone(), std::path::Path::to_path_buf);
+    request.record = Some(path.clone());
+    let prepared = pam_station::station::prepare(request)?;
+    for w in &prepared.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(u) = &prepared.identified {
+        eprintln!("identified: flying the values of {}", u.source.name);
+    }
+    let outcome = prepared.clone().fly()?;
+    let read = outcome
+        .record
+        .as_deref()
+        .map(pam_station::telemetry::read_record_file);
+    if keep.is_none() {
+        let _ = std::fs::remove_file(&scratch);
+    }
+    let record = match read {
+        Some(Ok(r)) => r,
+        Some(Err(e)) => return Err(Fail::Runtime(format!("{}: {e}", path.display()))),
+        None => {
+            return Err(Fail::Runtime(format!(
+                "the flight's record was not written: {}",
+                outcome.record_error.as_deref().unwrap_or("no reason given")
+            )))
+        }
+    };
+    Ok((prepared, outcome, record))
+}
+
 /// Formats an f64 so that it parses back to the same value (shortest round-trip form).
 pub fn push_num(out: &mut String, v: f64) {
     use std::fmt::Write;

@@ -6,9 +6,7 @@ use pam_station::analysis::{Analysis, LoopConfig, Margins};
 use pam_station::flatness::{FeedForwardMode, Plan, Pose};
 use pam_station::sim::{Imperfections, ModelKind};
 use pam_station::station::step::{self, StepLoop, StepReport};
-use pam_station::station::{
-    self, stability, FlightRequest, IdentifiedInput, Input, JointsInput, Source, TaskInput,
-};
+use pam_station::station::{self, stability, FlightRequest, Input, JointsInput, Source, TaskInput};
 use pam_station::vehicle::{Gains, Vehicle};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -409,17 +407,9 @@ pub fn run(args: TuneArgs) -> Result<i32, Fail> {
     Ok(0)
 }
 
-/// `tune --step LOOP`: the prediction, and with `--fly` the flown step against it.
-fn run_step(
-    args: &TuneArgs,
-    name: &str,
-    (vehicle, vsource): (Vehicle, Source),
-    (gains, gsource): (Gains, Source),
-    model: ModelKind,
-) -> Result<i32, Fail> {
-    let which =
-        StepLoop::parse(name, &vehicle).map_err(|e| Fail::BadInput(format!("--step: {e}")))?;
-    let delta = match args.size {
+/// `--size` in SI units (radians for an angle), checked: the loop's default step without it.
+fn step_size(size: Option<f64>, which: StepLoop) -> Result<f64, Fail> {
+    Ok(match size {
         None => which.default_step(),
         Some(v) => {
             let (limit, unit) = if which.is_angle() {
@@ -438,7 +428,20 @@ fn run_step(
                 v
             }
         }
-    };
+    })
+}
+
+/// `tune --step LOOP`: the prediction, and with `--fly` the flown step against it.
+fn run_step(
+    args: &TuneArgs,
+    name: &str,
+    (vehicle, vsource): (Vehicle, Source),
+    (gains, gsource): (Gains, Source),
+    model: ModelKind,
+) -> Result<i32, Fail> {
+    let which =
+        StepLoop::parse(name, &vehicle).map_err(|e| Fail::BadInput(format!("--step: {e}")))?;
+    let delta = step_size(args.size, which)?;
     let state = args.links.state();
     let cfg = stability::loop_config(&vehicle, model, state);
     let predicted = step::prediction(&vehicle, &gains, &cfg, which, delta)
@@ -478,62 +481,24 @@ fn run_step(
     request.vehicle = Input::Given(vehicle.clone(), vsource);
     request.gains = Input::Given(gains.clone(), gsource);
     request.site = Input::File(args.site.clone());
-    request.identified = match (&args.identified, args.no_identified) {
-        (_, true) => IdentifiedInput::Off,
-        (Some(p), false) => IdentifiedInput::File(p.clone()),
-        (None, false) => IdentifiedInput::Auto,
-    };
+    request.identified = super::identified_input(&args.identified, args.no_identified);
     request.joints = JointsInput::File(args.links.calibration.clone());
-    // The response is read back from the record: the operator's, or one of this run's own.
-    let scratch = std::env::temp_dir().join(format!("pam-step-{}.rec", std::process::id()));
-    let record = args.record.clone().unwrap_or_else(|| scratch.clone());
-    request.record = Some(record.clone());
     request.viewer = args.viewer.clone();
     // The loop the prediction models: the paper's controller, without the station's additions.
     request.lag_compensation = Some(pam_station::flight::LagCompensation::NONE);
     request.run.thrust_estimator = false;
     request.run.autostart = false;
     request.run.schedule = schedule;
-    // A serial vehicle flies in real time; the simulator as fast as it computes.
-    request.run.clock = if args.links.is_serial() {
-        pam_station::flight::runner::Clock::Wall
-    } else {
-        pam_station::flight::runner::Clock::Virtual
-    };
+    request.run.clock = args.links.clock();
     request.run.max_time = Some(step::ARM_AT_S + plan.duration() + step::WINDOW_S + 30.0);
-    let prepared = station::prepare(request)?;
-    for w in &prepared.warnings {
-        eprintln!("warning: {w}");
-    }
-    if let Some(u) = &prepared.identified {
-        eprintln!("identified: flying the values of {}", u.source.name);
-    }
+    // The response is read back from the record: the operator's, or one of this run's own.
+    let (prepared, outcome, record) = super::fly_recorded(request, args.record.as_deref(), "step")?;
     // The prediction on the station's model of the vehicle, as flown (identified values
     // applied), with the gains flown.
-    let flown_vehicle = prepared.setup.vehicle.clone();
+    let flown_vehicle = prepared.setup.vehicle;
     let cfg = stability::loop_config(&flown_vehicle, model, state);
     let predicted = step::prediction(&flown_vehicle, &prepared.setup.gains, &cfg, which, delta)
         .map_err(|e| Fail::BadInput(format!("the flown vehicle: {e}")))?;
-    let outcome = prepared.fly()?;
-    let read = outcome
-        .record
-        .as_deref()
-        .map(pam_station::telemetry::read_record_file);
-    if args.record.is_none() {
-        let _ = std::fs::remove_file(&scratch);
-    }
-    let record = match read {
-        Some(Ok(r)) => r,
-        Some(Err(e)) => {
-            return Err(Fail::Runtime(format!("{}: {e}", record.display())));
-        }
-        None => {
-            return Err(Fail::Runtime(format!(
-                "the flight's record was not written: {}",
-                outcome.record_error.as_deref().unwrap_or("no reason given")
-            )))
-        }
-    };
     let measured = step::measured(&record, &flown_vehicle, which);
     let report = StepReport::new(which, delta, &predicted, measured.as_ref());
     print_step(args, &report, &cfg, Some(&outcome.outcome()));
