@@ -275,8 +275,10 @@ impl Flight {
                     self.phases.clock_mut().request_land();
                     self.phases.clock_mut().fold_now();
                 }
+                // A transfer (a goto's) ends at rest by itself: finish it, then fold and land.
                 Phase::Plan(SegmentKind::Takeoff)
                 | Phase::Plan(SegmentKind::Unfold)
+                | Phase::Plan(SegmentKind::Transfer)
                 | Phase::Stopping
                 | Phase::Plan(SegmentKind::Hover) => {
                     self.phases.clock_mut().request_land();

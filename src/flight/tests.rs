@@ -55,6 +55,18 @@ impl Rig {
         config: FlightConfig,
     ) -> Self {
         let plan = Plan::flight(&v, task, &Pose::rest(&v, 0.0), &PlanParams::default()).unwrap();
+        Self::with_plan(v, g, plan, model, seed, config)
+    }
+
+    /// A flight of `plan` with `gains` on `model` (`seed`) under `config`.
+    fn with_plan(
+        v: Vehicle,
+        g: Gains,
+        plan: Plan,
+        model: ModelKind,
+        seed: u64,
+        config: FlightConfig,
+    ) -> Self {
         let sim = Sim::new(&v, SimConfig::seeded(model, seed));
         let link = SimLink::new(&v, sim);
         let flight = Flight::new(v, g, plan, config).unwrap();
@@ -179,6 +191,46 @@ fn land_while_holding_before_the_task_folds_and_lands() {
     r.run(20.0);
     r.command(OperatorCommand::Land);
     r.run(45.0);
+    assert_eq!(r.flight.phase(), Phase::Disarmed);
+    assert!(r.flight.failsafe().is_none());
+}
+
+#[test]
+fn land_during_a_transfer_lands_along_the_plan() {
+    // A manual goto flight: take off, start the transfers, Land while one moves. It finishes
+    // its rest-to-rest transfer, then folds and lands, as Land in the hover does; it used to be
+    // ignored, and the manual clock then held in the hover for good.
+    let v = Vehicle::from_toml(PAPER).unwrap();
+    let g = Gains::from_toml(GAINS, &v).unwrap();
+    let start = Pose {
+        x0: 0.0,
+        z0: -1.0,
+        q: vec![0.0, 0.0],
+    };
+    let to = Pose {
+        x0: 0.3,
+        ..start.clone()
+    };
+    let plan = Plan::transfers(
+        &v,
+        &Pose::rest(&v, 0.0),
+        &start,
+        &[(to, 3.0)],
+        2.0,
+        &PlanParams::default(),
+    )
+    .unwrap();
+    let transfer_at = plan.task_start();
+    let mut r = Rig::with_plan(v, g, plan, ModelKind::Ideal, 1, FlightConfig::default());
+    r.command(OperatorCommand::Arm);
+    r.run(1.5);
+    r.command(OperatorCommand::TakeOff);
+    r.run(1.5 + transfer_at + 1.0);
+    r.command(OperatorCommand::StartTask);
+    r.run(r.t() + 1.0);
+    assert_eq!(r.flight.phase(), Phase::Plan(SegmentKind::Transfer));
+    r.command(OperatorCommand::Land);
+    r.run(r.t() + 40.0);
     assert_eq!(r.flight.phase(), Phase::Disarmed);
     assert!(r.flight.failsafe().is_none());
 }
