@@ -628,12 +628,14 @@ pub struct StepTest {
     /// The C⁴ transition's length [s]; 0: a reference step (what the prediction is for).
     pub duration: f64,
     pub check: Option<Result<(), String>>,
-    /// Loop time of the step's start [s] and the output's value there.
+    /// Loop time of the step's start [s] and the output's reference just before it.
     pub started: Option<(f64, f64)>,
     pub t: Vec<f64>,
     pub y: Vec<f64>,
     pub y_ref: Vec<f64>,
     pub last_tick: u64,
+    /// The stepped output's reference on the last sample before the step test.
+    before: Option<f64>,
     /// The linearised loop's response to a reference step of this size, for the gains on
     /// screen on the session's model, delay included (`analysis::step`).
     pub prediction: Option<Result<StepResponse, String>>,
@@ -652,6 +654,7 @@ impl Default for StepTest {
             y: Vec::new(),
             y_ref: Vec::new(),
             last_tick: 0,
+            before: None,
             prediction: None,
             predicted_for: None,
         }
@@ -721,9 +724,14 @@ impl StepTest {
         let since = self.last_tick;
         for s in session.history.iter().filter(|s| s.tick > since) {
             self.last_tick = s.tick;
-            if s.phase == pam_station::flight::Phase::StepTest {
-                let (y, r) = output_of(vehicle, s, self.output);
-                let (t0, _) = *self.started.get_or_insert((s.t, r));
+            let (y, r) = output_of(vehicle, s, self.output);
+            if s.phase != pam_station::flight::Phase::StepTest {
+                // The reference before the step: where a reference step starts from (its first
+                // sample already has the stepped reference).
+                self.before = Some(r);
+            } else {
+                let y0 = self.before.unwrap_or(r);
+                let (t0, _) = *self.started.get_or_insert((s.t, y0));
                 self.t.push(s.t - t0);
                 self.y.push(y);
                 self.y_ref.push(r);
