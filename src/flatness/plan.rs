@@ -439,22 +439,34 @@ fn check_pose(vehicle: &Vehicle, pose: &Pose) -> Result<(), PlanError> {
 /// The stationary "task" of a plan without one: `pose` held for `duration` [s], every
 /// amplitude zero.
 fn hold_task(pose: &Pose, duration: f64) -> Trajectory {
-    let still = |offset: f64| Sinusoid {
-        offset,
-        amplitude: 0.0,
-        omega: 0.0,
-        phase: 0.0,
-    };
-    Trajectory {
-        name: "hold".into(),
-        form: Form::Base,
-        envelope: Envelope {
+    Trajectory::still(
+        "hold",
+        pose,
+        Envelope {
             ramp: 0.0,
             duration,
         },
-        x: still(pose.x0),
-        z: still(pose.z0),
-        q: pose.q.iter().map(|q| still(*q)).collect(),
+    )
+}
+
+impl Trajectory {
+    /// A task that holds `pose` (every amplitude zero) over `envelope`: a goto's final hold, a
+    /// step test's hover.
+    pub fn still(name: &str, pose: &Pose, envelope: Envelope) -> Self {
+        let still = |offset: f64| Sinusoid {
+            offset,
+            amplitude: 0.0,
+            omega: 0.0,
+            phase: 0.0,
+        };
+        Trajectory {
+            name: name.into(),
+            form: Form::Base,
+            envelope,
+            x: still(pose.x0),
+            z: still(pose.z0),
+            q: pose.q.iter().map(|q| still(*q)).collect(),
+        }
     }
 }
 

@@ -5,7 +5,7 @@
 
 use crate::analysis::step::{self as predict, StepMetrics, StepResponse, StepSpec};
 use crate::analysis::{AnalysisError, LoopConfig};
-use crate::flatness::{Envelope, Form, Sinusoid, Trajectory};
+use crate::flatness::{Envelope, Trajectory};
 use crate::flight::OperatorCommand;
 use crate::telemetry::Record;
 use crate::vehicle::{Gains, Vehicle};
@@ -96,23 +96,16 @@ impl StepLoop {
 /// The hover a step starts from: P0 at (0, [`HOVER_Z`]), every link hanging straight down
 /// (as [`super::stability::hover_point`]), held for [`SETTLE_BEFORE_S`] after its ramp.
 pub fn hover_task(vehicle: &Vehicle) -> Trajectory {
-    let still = |offset: f64| Sinusoid {
-        offset,
-        amplitude: 0.0,
-        omega: 0.0,
-        phase: 0.0,
+    let pose = crate::flatness::Pose {
+        x0: 0.0,
+        z0: HOVER_Z,
+        q: vec![0.0; vehicle.link_count()],
     };
-    Trajectory {
-        name: "step-hover".into(),
-        form: Form::Base,
-        envelope: Envelope {
-            ramp: 0.5,
-            duration: SETTLE_BEFORE_S,
-        },
-        x: still(0.0),
-        z: still(HOVER_Z),
-        q: vec![still(0.0); vehicle.link_count()],
-    }
+    let envelope = Envelope {
+        ramp: 0.5,
+        duration: SETTLE_BEFORE_S,
+    };
+    Trajectory::still("step-hover", &pose, envelope)
 }
 
 /// The step the flight and the prediction share: from [`hover_task`]'s pose.
