@@ -118,14 +118,15 @@ pub fn identified_input(
 
 /// Flies `request` recorded to `keep` (the operator's `--record`) or to a scratch record named
 /// for `tag` and removed after, and reads the record back: what `goto --fly` and `tune --step
-/// --fly` measure from. Warnings go to standard error.
+/// --fly` measure from, with the station's model of the vehicle and the gains as flown.
+/// Warnings go to standard error.
 pub fn fly_recorded(
     mut request: pam_station::station::FlightRequest,
     keep: Option<&std::path::Path>,
     tag: &str,
 ) -> Result<
     (
-        pam_station::station::PreparedFlight,
+        (pam_station::vehicle::Vehicle, pam_station::vehicle::Gains),
         pam_station::station::FlightOutcome,
         pam_station::telemetry::Record,
     ),
@@ -141,7 +142,8 @@ pub fn fly_recorded(
     if let Some(u) = &prepared.identified {
         eprintln!("identified: flying the values of {}", u.source.name);
     }
-    let outcome = prepared.clone().fly()?;
+    let flown = (prepared.setup.vehicle.clone(), prepared.setup.gains.clone());
+    let outcome = prepared.fly()?;
     let read = outcome
         .record
         .as_deref()
@@ -159,7 +161,7 @@ pub fn fly_recorded(
             )))
         }
     };
-    Ok((prepared, outcome, record))
+    Ok((flown, outcome, record))
 }
 
 /// Formats an f64 so that it parses back to the same value (shortest round-trip form).

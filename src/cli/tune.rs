@@ -443,10 +443,10 @@ fn run_step(
         StepLoop::parse(name, &vehicle).map_err(|e| Fail::BadInput(format!("--step: {e}")))?;
     let delta = step_size(args.size, which)?;
     let state = args.links.state();
-    let cfg = stability::loop_config(&vehicle, model, state);
-    let predicted = step::prediction(&vehicle, &gains, &cfg, which, delta)
-        .map_err(|e| Fail::BadInput(format!("{}: {e}", gsource.name)))?;
     if !args.fly {
+        let cfg = stability::loop_config(&vehicle, model, state);
+        let predicted = step::prediction(&vehicle, &gains, &cfg, which, delta)
+            .map_err(|e| Fail::BadInput(format!("{}: {e}", gsource.name)))?;
         let report = StepReport::new(which, delta, &predicted, None);
         print_step(args, &report, &cfg, None);
         return Ok(0);
@@ -492,12 +492,12 @@ fn run_step(
     request.run.clock = args.links.clock();
     request.run.max_time = Some(step::ARM_AT_S + plan.duration() + step::WINDOW_S + 30.0);
     // The response is read back from the record: the operator's, or one of this run's own.
-    let (prepared, outcome, record) = super::fly_recorded(request, args.record.as_deref(), "step")?;
+    let ((flown_vehicle, flown_gains), outcome, record) =
+        super::fly_recorded(request, args.record.as_deref(), "step")?;
     // The prediction on the station's model of the vehicle, as flown (identified values
     // applied), with the gains flown.
-    let flown_vehicle = prepared.setup.vehicle;
     let cfg = stability::loop_config(&flown_vehicle, model, state);
-    let predicted = step::prediction(&flown_vehicle, &prepared.setup.gains, &cfg, which, delta)
+    let predicted = step::prediction(&flown_vehicle, &flown_gains, &cfg, which, delta)
         .map_err(|e| Fail::BadInput(format!("the flown vehicle: {e}")))?;
     let measured = step::measured(&record, &flown_vehicle, which);
     let report = StepReport::new(which, delta, &predicted, measured.as_ref());

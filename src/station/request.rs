@@ -302,14 +302,11 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         goto,
         run,
     } = request;
-    let site_name = match &site {
-        Input::File(Some(p)) => p.display().to_string(),
-        Input::File(None) => super::DEFAULT_SITE.to_string(),
-        Input::Given(_, s) => s.name.clone(),
-    };
-    let site_file = match &site {
-        Input::File(p) => p.clone(),
-        Input::Given(..) => None,
+    // The site's file (when the operator named one) and its name in a refusal.
+    let (site_file, site_name) = match &site {
+        Input::File(Some(p)) => (Some(p.clone()), p.display().to_string()),
+        Input::File(None) => (None, super::DEFAULT_SITE.to_string()),
+        Input::Given(_, s) => (None, s.name.clone()),
     };
     let calibration_file = match &joints {
         JointsInput::File(p) => p.clone(),
