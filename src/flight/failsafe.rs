@@ -12,6 +12,10 @@ pub enum FailsafeReason {
     ArmLinkLost,
     Tilt,
     NotANumber,
+    /// The nominal (eq. 9–17) could not be computed at a tick of the plan, the state sound: a
+    /// base pitch that stopped converging with the arms attached off P0, between the samples
+    /// the plan was checked at. `nominal`.
+    Nominal,
     Kill,
     Geofence,
     LowBattery,
@@ -66,6 +70,7 @@ impl FailsafeReason {
             Self::ArmLinkLost => "arm-link-lost",
             Self::Tilt => "tilt",
             Self::NotANumber => "nan",
+            Self::Nominal => "nominal",
             Self::Kill => "kill",
             Self::Geofence => "geofence",
             Self::LowBattery => "low-battery",
@@ -189,6 +194,9 @@ impl FailsafeReason {
             // state holds (a state that goes stale on the way becomes the blind descent); the
             // landing's disarm is the `x`.
             Self::StreamRate(_) => Phase::EmergencyLand,
+            // The feed-forward is lost, not the vehicle: land from where it is, arm held
+            // (the descent needs no nominal).
+            Self::Nominal => Phase::EmergencyLand,
             Self::StateStale => Phase::BlindDescent,
             // Nothing reaches the vehicle: its board's own watchdog drops the motors to their
             // slowest speed, still spinning (CONVENTIONS §6.1), and the vehicle falls. We cut,

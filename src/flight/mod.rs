@@ -60,6 +60,12 @@ use crate::vehicle::{MAX_LINKS, MAX_ROTORS};
 /// the rest of its state.
 pub struct Flight {
     vehicle: Vehicle,
+    /// The vehicle with every arm attached at P0: the nominal a tick falls back to when the
+    /// offset's pitch does not converge there (eq. 10 is then explicit, and always exists
+    /// while the vehicle is not in free fall).
+    protocentric: Vehicle,
+    /// Ticks whose nominal fell back to the protocentric one.
+    nominal_fallbacks: u32,
     plan: Plan,
     config: FlightConfig,
     /// Preallocated flatness workspace: the nominal's links (read with it), and scratch for the
@@ -111,6 +117,14 @@ impl Flight {
             safety: Safety::new(gains),
             intake: Intake::new(&vehicle, config.thrust_estimator),
             counters: Counters::new(ratio.round() as u64),
+            protocentric: {
+                let mut p = vehicle.clone();
+                for arm in &mut p.arms {
+                    arm.attachment = [0.0, 0.0];
+                }
+                p
+            },
+            nominal_fallbacks: 0,
             vehicle,
             plan,
             config,
@@ -122,6 +136,12 @@ impl Flight {
     }
     pub fn failsafe(&self) -> Option<FailsafeEvent> {
         self.safety.failsafe()
+    }
+    /// How many ticks flew the protocentric nominal because the vehicle's own (its arms
+    /// attached off P0) could not be computed there: a plan checked at its samples whose
+    /// pitch stopped converging between them.
+    pub fn nominal_fallbacks(&self) -> u32 {
+        self.nominal_fallbacks
     }
     /// The divergence alarms raised so far (the first [`divergence::MAX_ALARMS`]).
     pub fn alarms(&self) -> &[Alarm] {

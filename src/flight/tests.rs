@@ -236,6 +236,55 @@ fn land_during_a_transfer_lands_along_the_plan() {
 }
 
 #[test]
+fn a_nominal_that_fails_between_the_checked_samples_falls_back_and_flies_on() {
+    // The paper's vehicle with its arm attached 6 cm below P0 and a transfer planned too fast
+    // for the offset (1.0 s, where 1.28 s is the shortest whose pitch converges at every
+    // instant): the nominal fails at ticks of the transfer. Those ticks fly the protocentric
+    // nominal of the same flat outputs, and the flight goes on to land. It used to cut: a fall.
+    let mut v = Vehicle::from_toml(PAPER).unwrap();
+    v.arms[0].attachment = [0.0, 0.06];
+    let g = Gains::from_toml(GAINS, &v).unwrap();
+    let start = Pose {
+        x0: 0.0,
+        z0: -1.0,
+        q: vec![0.0, 0.0],
+    };
+    let to = Pose {
+        x0: -0.048,
+        z0: -1.049,
+        q: vec![0.349, 1.5],
+    };
+    let plan = Plan::transfers(
+        &v,
+        &Pose::rest(&v, 0.0),
+        &start,
+        &[(to, 1.0)],
+        2.0,
+        &PlanParams::default(),
+    )
+    .unwrap();
+    let end = plan.duration();
+    let mut r = Rig::with_plan(v, g, plan, ModelKind::Ideal, 1, FlightConfig::default());
+    r.command(OperatorCommand::Fly);
+    r.run(end + 10.0);
+    assert!(r.flight.failsafe().is_none(), "{:?}", r.flight.failsafe());
+    // About a fifth of the 1 s transfer's 500 ticks (797 of 4000 instants fail offline).
+    let n = r.flight.nominal_fallbacks();
+    assert!((20..=200).contains(&n), "{n} ticks fell back");
+    assert_eq!(r.flight.phase(), Phase::Disarmed);
+    let events: Vec<_> = r.link.sim().events().collect();
+    assert!(
+        !events.iter().any(|e| matches!(
+            e,
+            crate::sim::SimEvent::HardLanding { .. }
+                | crate::sim::SimEvent::Crash { .. }
+                | crate::sim::SimEvent::ArmStrike { .. }
+        )),
+        "{events:?}"
+    );
+}
+
+#[test]
 fn nan_in_the_state_cuts() {
     let mut r = Rig::new(ModelKind::Ideal);
     r.command(OperatorCommand::Fly);

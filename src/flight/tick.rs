@@ -427,17 +427,29 @@ impl Flight {
                 t
             }
         };
-        match crate::flatness::from_flat_outputs(&self.vehicle, at, self.config.mode, &mut self.ws)
-        {
+        let mode = self.config.mode;
+        let nominal =
+            match crate::flatness::from_flat_outputs(&self.vehicle, at, mode, &mut self.ws) {
+                Ok(n) => Ok(n),
+                // A plan checked at its samples whose offset pitch stopped converging between them:
+                // this tick flies the protocentric nominal of the same flat outputs (the offset's
+                // correction is a few per cent of the pitch), and says so.
+                Err(_) => {
+                    self.nominal_fallbacks = self.nominal_fallbacks.saturating_add(1);
+                    crate::flatness::from_flat_outputs(&self.protocentric, at, mode, &mut self.ws)
+                }
+            };
+        match nominal {
             Ok(nominal) => {
                 let saturation = self.control(&nominal, (at, tau.is_some()), dt, arm_due, cmd);
                 self.reference.set_nominal(Some(nominal));
                 saturation
             }
-            // A plan that passed its checks cannot fail here; if it does, cut rather than guess.
+            // Not even that (free fall): the state is sound, the feed-forward is lost. Land
+            // from here, this tick already.
             Err(_) => {
-                self.fire(FailsafeReason::NotANumber, t);
-                Saturation::default()
+                self.fire(FailsafeReason::Nominal, t);
+                self.descend(t, self.config.descent_rate, dt, arm_due, cmd)
             }
         }
     }
