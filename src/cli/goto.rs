@@ -46,7 +46,10 @@ pub struct GotoArgs {
     /// "split", "duration_s", "binding_limit": {"kind", "subject", "text"}}; for
     /// `--waypoints` an array of such objects, in order. A base target's split is "base". The
     /// kind is thrust_high, thrust_low, joint_angle, joint_velocity, joint_torque, pitch,
-    /// ground, geofence, or shortest (nothing binds above the 0.1 s shortest transfer).
+    /// ground, geofence, nominal (with the arms attached off P0, as identified, the base
+    /// pitch's nominal does not converge for a faster transfer), or shortest (nothing binds
+    /// above the 0.1 s shortest transfer). With `--fly` the transfers are planned on the
+    /// station's model of the vehicle, identified values applied.
     #[arg(long)]
     pub json: bool,
     /// Fly it: take off below the start, unfold, fly the transfers, hold 2 s at the last
@@ -123,7 +126,6 @@ fn point(flag: &str, text: &str) -> Result<[f64; 2], Fail> {
 
 pub fn run(args: GotoArgs) -> Result<i32, Fail> {
     let (vehicle, vsource) = load_vehicle(args.vehicle.as_deref())?;
-    let site = load_site(args.site.as_deref())?;
     let p0 = match &args.from {
         Some(f) => point("from", f)?,
         None => [0.0, DEFAULT_HOVER_Z0],
@@ -166,19 +168,21 @@ pub fn run(args: GotoArgs) -> Result<i32, Fail> {
             ))
         }
     };
-    let start = goto::start_pose(&vehicle, p0);
-    let plan = goto::plan_goto(
-        &vehicle,
-        &site,
-        &start,
-        &waypoints,
-        &TransferOptions::default(),
-        where_.as_deref(),
-    )?;
-    let arrival = if args.fly {
-        Some(fly(&args, &vehicle, vsource, &plan)?)
+    let request = goto::GotoRequest {
+        from: p0,
+        waypoints,
+        options: TransferOptions::default(),
+        file: where_,
+    };
+    // Flown, the station plans on its model of the vehicle (identified values applied);
+    // otherwise on the vehicle file's values.
+    let (vehicle, plan, arrival) = if args.fly {
+        let (model, plan, arrival) = fly(&args, vehicle, vsource, request)?;
+        (model, plan, Some(arrival))
     } else {
-        None
+        let site = load_site(args.site.as_deref())?;
+        let plan = request.plan(&vehicle, &site)?;
+        (vehicle, plan, None)
     };
     if args.json {
         let mut rows: Vec<GotoRow> = plan.transfers.iter().map(GotoRow::new).collect();
@@ -240,49 +244,47 @@ fn exit_of(arrival: Option<&goto::Arrival>) -> i32 {
     }
 }
 
-/// Flies `plan` through the station's request, as `fly` does, and reads the arrival back from
-/// the flight's record (the operator's, or a scratch one).
+/// Flies the goto through the station's request, as `fly` does: the station plans it on its
+/// model of the vehicle. Returns that model, its plan, and the arrival read back from the
+/// flight's record (the operator's, or a scratch one).
 fn fly(
     args: &GotoArgs,
-    vehicle: &pam_station::vehicle::Vehicle,
+    vehicle: pam_station::vehicle::Vehicle,
     vsource: pam_station::station::Source,
-    plan: &goto::GotoPlan,
-) -> Result<goto::Arrival, Fail> {
+    goto_request: goto::GotoRequest,
+) -> Result<(pam_station::vehicle::Vehicle, goto::GotoPlan, goto::Arrival), Fail> {
     use pam_station::station::{FlightRequest, Input, JointsInput, TaskInput};
     let model = pam_station::sim::ModelKind::from(args.model);
     let choice = args.links.choice(
-        vehicle,
+        &vehicle,
         model,
         args.seed,
         pam_station::sim::Imperfections::default(),
     )?;
-    let target = goto::final_ee_target(vehicle, plan)
-        .ok_or_else(|| Fail::BadInput("goto: no target".into()))?;
     let mut request = FlightRequest::new(
-        TaskInput::Given(
-            plan.flight.task().clone(),
-            pam_station::station::Source::in_memory("the goto's final hold"),
-        ),
+        TaskInput::Goto(goto_request),
         pam_station::flatness::FeedForwardMode::Dynamic,
         choice,
     );
-    request.vehicle = Input::Given(vehicle.clone(), vsource);
+    request.vehicle = Input::Given(vehicle, vsource);
     request.gains = Input::File(args.gains.clone());
     request.site = Input::File(args.site.clone());
     request.identified = super::identified_input(&args.identified, args.no_identified);
     request.joints = JointsInput::File(args.links.calibration.clone());
-    request.goto = Some(plan.transfers.clone());
     request.station = Some(pam_station::station::replay::GOTO_STATION.to_string());
     request.viewer = args.viewer.clone();
     request.run.clock = args.links.clock();
-    let (_, outcome, record) = super::fly_recorded(request, args.record.as_deref(), "goto")?;
-    eprintln!("the flight {}", outcome.outcome());
-    match goto::arrival(&record, target) {
-        Some(a) => Ok(a),
-        None => Ok(goto::Arrival {
-            mean_error_m: f64::NAN,
-            reached: false,
-            from_truth: false,
-        }),
-    }
+    let flown = super::fly_recorded(request, args.record.as_deref(), "goto")?;
+    eprintln!("the flight {}", flown.outcome.outcome());
+    let plan = flown
+        .goto
+        .ok_or_else(|| Fail::Runtime("goto: the flight had no goto plan".into()))?;
+    let target = goto::final_ee_target(&flown.vehicle, &plan)
+        .ok_or_else(|| Fail::BadInput("goto: no target".into()))?;
+    let arrival = goto::arrival(&flown.record, target).unwrap_or(goto::Arrival {
+        mean_error_m: f64::NAN,
+        reached: false,
+        from_truth: false,
+    });
+    Ok((flown.vehicle, plan, arrival))
 }

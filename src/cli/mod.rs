@@ -116,6 +116,17 @@ pub fn identified_input(
     }
 }
 
+/// A flight flown by [`fly_recorded`], read back.
+pub struct Flown {
+    /// The station's model of the vehicle as flown (identified values applied).
+    pub vehicle: pam_station::vehicle::Vehicle,
+    pub gains: pam_station::vehicle::Gains,
+    /// A goto's plan, on that model ([`pam_station::station::TaskInput::Goto`]).
+    pub goto: Option<pam_station::station::goto::GotoPlan>,
+    pub outcome: pam_station::station::FlightOutcome,
+    pub record: pam_station::telemetry::Record,
+}
+
 /// Flies `request` recorded to `keep` (the operator's `--record`) or to a scratch record named
 /// for `tag` and removed after, and reads the record back: what `goto --fly` and `tune --step
 /// --fly` measure from, with the station's model of the vehicle and the gains as flown.
@@ -124,25 +135,19 @@ pub fn fly_recorded(
     mut request: pam_station::station::FlightRequest,
     keep: Option<&std::path::Path>,
     tag: &str,
-) -> Result<
-    (
-        (pam_station::vehicle::Vehicle, pam_station::vehicle::Gains),
-        pam_station::station::FlightOutcome,
-        pam_station::telemetry::Record,
-    ),
-    Fail,
-> {
+) -> Result<Flown, Fail> {
     let scratch = std::env::temp_dir().join(format!("pam-{tag}-{}.rec", std::process::id()));
     let path = keep.map_or_else(|| scratch.clone(), std::path::Path::to_path_buf);
     request.record = Some(path.clone());
-    let prepared = pam_station::station::prepare(request)?;
+    let mut prepared = pam_station::station::prepare(request)?;
     for w in &prepared.warnings {
         eprintln!("warning: {w}");
     }
     if let Some(u) = &prepared.identified {
         eprintln!("identified: flying the values of {}", u.source.name);
     }
-    let flown = (prepared.setup.vehicle.clone(), prepared.setup.gains.clone());
+    let goto = prepared.goto.take();
+    let (vehicle, gains) = (prepared.setup.vehicle.clone(), prepared.setup.gains.clone());
     let outcome = prepared.fly()?;
     let read = outcome
         .record
@@ -161,7 +166,13 @@ pub fn fly_recorded(
             )))
         }
     };
-    Ok((flown, outcome, record))
+    Ok(Flown {
+        vehicle,
+        gains,
+        goto,
+        outcome,
+        record,
+    })
 }
 
 /// Formats an f64 so that it parses back to the same value (shortest round-trip form).

@@ -492,8 +492,13 @@ fn run_step(
     request.run.clock = args.links.clock();
     request.run.max_time = Some(step::ARM_AT_S + plan.duration() + step::WINDOW_S + 30.0);
     // The response is read back from the record: the operator's, or one of this run's own.
-    let ((flown_vehicle, flown_gains), outcome, record) =
-        super::fly_recorded(request, args.record.as_deref(), "step")?;
+    let super::Flown {
+        vehicle: flown_vehicle,
+        gains: flown_gains,
+        outcome,
+        record,
+        ..
+    } = super::fly_recorded(request, args.record.as_deref(), "step")?;
     // The prediction on the station's model of the vehicle, as flown (identified values
     // applied), with the gains flown.
     let cfg = stability::loop_config(&flown_vehicle, model, state);

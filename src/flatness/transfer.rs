@@ -269,7 +269,13 @@ impl TransferCheck {
                 Binding::Geofence(self.geofence.clone()),
             );
         }
-        out.map(|(_, b)| b)
+        // A nominal that cannot be computed binds only when nothing else is violated: the
+        // limits, where they are, say more.
+        match (out, &self.nominal_error) {
+            (Some((_, b)), _) => Some(b),
+            (None, Some(e)) => Some(Binding::Nominal(e.clone())),
+            (None, None) => None,
+        }
     }
 
     /// The constraint `b` names, as this check saw it (its values at this duration).
@@ -283,7 +289,7 @@ impl TransferCheck {
                 .map_or_else(|| b.clone(), |d| Binding::Limit(d.clone())),
             Binding::Ground(_) => Binding::Ground(self.ground.clone()),
             Binding::Geofence(_) => Binding::Geofence(self.geofence.clone()),
-            Binding::Shortest(_) => b.clone(),
+            Binding::Shortest(_) | Binding::Nominal(_) => b.clone(),
         }
     }
 }
@@ -299,11 +305,14 @@ pub enum Binding {
     Geofence(Clearance),
     /// Nothing binds: the transfer takes the planner's shortest duration [s].
     Shortest(f64),
+    /// The dynamic nominal cannot be computed any faster: with the arms attached off P0 the
+    /// base pitch's fixed point (eq. 9–10) stops contracting, or the vehicle would fall freely.
+    Nominal(FlatnessError),
 }
 
 impl Binding {
     /// A short machine name: `thrust_high`, `thrust_low`, `joint_angle`, `joint_velocity`,
-    /// `joint_torque`, `pitch`, `ground`, `geofence` or `shortest`.
+    /// `joint_torque`, `pitch`, `ground`, `geofence`, `nominal` or `shortest`.
     pub fn kind(&self) -> &'static str {
         match self {
             Self::Limit(c) => match c.limit {
@@ -317,6 +326,7 @@ impl Binding {
             },
             Self::Ground(_) => "ground",
             Self::Geofence(_) => "geofence",
+            Self::Nominal(_) => "nominal",
             Self::Shortest(_) => "shortest",
         }
     }
@@ -327,6 +337,7 @@ impl Binding {
         match self {
             Self::Limit(c) => &c.subject,
             Self::Ground(c) | Self::Geofence(c) => &c.subject,
+            Self::Nominal(_) => "the base pitch",
             Self::Shortest(_) => "",
         }
     }
@@ -376,6 +387,10 @@ impl Binding {
             Self::Geofence(c) => format!(
                 "{} at the site's geofence, {:.2} to {:.2} m (worst {:.3} m at t = {:.2} s)",
                 c.subject, c.lo, c.hi, c.value, c.t
+            ),
+            Self::Nominal(e) => format!(
+                "the nominal, which a transfer {:.0} % shorter cannot have: {e}",
+                (1.0 - 1.0 / NOMINAL_MARGIN) * 100.0
             ),
             Self::Shortest(t) => format!("none: the planner's shortest transfer, {t:.2} s"),
         }
@@ -768,8 +783,15 @@ pub fn solve_pose(
     Ok(ok)
 }
 
+/// How much longer than the shortest duration at which its nominal can be computed a transfer
+/// takes when that is what binds ([`Binding::Nominal`]): at 1.278 s instead of 1.27 s the
+/// paper's vehicle with a 6 cm attachment offset lost its nominal 0.57 s into a transfer,
+/// at a tick between the check's samples.
+pub const NOMINAL_MARGIN: f64 = 1.1;
+
 /// The shortest duration [s] of the transfer `from` → `to` for which [`check_transfer`] is
-/// feasible, what binds there, and the check at that duration.
+/// feasible, what binds there, and the check at that duration ([`NOMINAL_MARGIN`] longer when
+/// the nominal binds).
 ///
 /// Halves (or doubles) from 1 s to bracket it, then bisects until the bracket is narrower than
 /// `opts.tolerance` of it. The binding constraint is the one violated worst at the infeasible
@@ -841,6 +863,16 @@ pub fn shortest_duration(
         .as_ref()
         .and_then(|(_, c)| c.worst_violation())
         .map_or(Binding::Shortest(hi.0), |b| hi.1.same(&b));
+    // Where the nominal binds, the instants whose pitch fails to converge form a band that
+    // narrows to nothing at the bracket's edge, so the loop's ticks, which fall between the
+    // check's samples, can still land in it there: take the margin.
+    if let Binding::Nominal(_) = binding {
+        let t = (hi.0 * NOMINAL_MARGIN).min(t_max);
+        let c = check(t);
+        if c.is_feasible() {
+            return Ok((t, binding, c));
+        }
+    }
     Ok((hi.0, binding, hi.1))
 }
 
@@ -1024,6 +1056,7 @@ fn refusal_of(c: &TransferCheck, t_max: f64) -> Refusal {
             check: Box::new(check),
             max_duration: t_max,
         },
+        Some(Binding::Nominal(e)) => Refusal::Nominal(e),
         Some(Binding::Shortest(_)) | None => match &c.nominal_error {
             Some(e) => Refusal::Nominal(e.clone()),
             None => Refusal::Nominal(FlatnessError::FreeFall {

@@ -126,6 +126,35 @@ pub fn start_pose(vehicle: &Vehicle, p0: [f64; 2]) -> Pose {
     transfer::hover_pose(vehicle, p0)
 }
 
+/// A `goto` flight as the operator asks for it ([`super::TaskInput::Goto`]): the hover it
+/// starts from and the queue of targets. [`super::prepare`] plans it on the station's model of
+/// the vehicle (the identified values applied), so that the transfers, their durations and the
+/// final pose are those of the vehicle the loop believes it flies.
+#[derive(Debug, Clone)]
+pub struct GotoRequest {
+    /// P0 of the hover the transfers start from [m], every link hanging straight down.
+    pub from: [f64; 2],
+    pub waypoints: Vec<Waypoint>,
+    pub options: TransferOptions,
+    /// The waypoint file, named in a refusal (`None`: a single target from the command line or
+    /// a click).
+    pub file: Option<String>,
+}
+
+impl GotoRequest {
+    /// Plans the request on `vehicle` in `site` ([`plan_goto`]).
+    pub fn plan(&self, vehicle: &Vehicle, site: &Site) -> Result<GotoPlan, StationError> {
+        plan_goto(
+            vehicle,
+            site,
+            &start_pose(vehicle, self.from),
+            &self.waypoints,
+            &self.options,
+            self.file.as_deref(),
+        )
+    }
+}
+
 /// A planned `goto`: the transfers, and the whole flight that flies them.
 #[derive(Debug, Clone)]
 pub struct GotoPlan {
@@ -351,7 +380,7 @@ mod tests {
 
 /// A goto target is reached when the end effector stays within this distance of it [m]…
 pub const REACHED_WITHIN_M: f64 = 0.02;
-/// …slower than this [m/s]…
+/// …moving slower than this [m/s] (its mean velocity over [`REACHED_FOR_S`])…
 pub const REACHED_SLOWER_THAN_M_S: f64 = 0.01;
 /// …for this long [s] (issue 30).
 pub const REACHED_FOR_S: f64 = 0.5;
@@ -377,6 +406,17 @@ pub fn final_ee_target(vehicle: &Vehicle, plan: &GotoPlan) -> Option<[f64; 2]> {
         Target::EndEffector(p) => p,
         Target::Base(_) => transfer::end_effector(vehicle, &last.to),
     })
+}
+
+/// How many of the `rows` of a record span `dt` [s] (at least 1), from their mean period.
+fn rows_in(t: &[f64], rows: &[usize], dt: f64) -> usize {
+    match (rows.first(), rows.last()) {
+        (Some(&a), Some(&b)) if b > a && t[b] > t[a] => {
+            let period = (t[b] - t[a]) / (b - a) as f64;
+            ((dt / period).round() as usize).max(1)
+        }
+        _ => 1,
+    }
 }
 
 /// The arrival at `target` (arm 1's end effector [m]) over the record's final hold: the
@@ -408,10 +448,15 @@ pub fn arrival(record: &crate::telemetry::Record, target: [f64; 2]) -> Option<Ar
         return None;
     }
     let mean_error_m = errors.iter().sum::<f64>() / errors.len() as f64;
-    // Speed over 0.1 s (a central difference of the rows in the hold), so that a sample's
-    // noise does not pass for motion.
+    // Speed as the mean velocity over [`REACHED_FOR_S`] (a central difference of the rows
+    // in the hold, ±0.25 s), so that a millimetre's wobble (noise, the servos' settling) does
+    // not pass for motion, while a drift of 1 cm/s moves it 5 mm.
+    let half = rows_in(t, &hold, REACHED_FOR_S / 2.0);
     let speed = |i: usize| {
-        let (a, b) = (hold[i.saturating_sub(5)], hold[(i + 5).min(hold.len() - 1)]);
+        let (a, b) = (
+            hold[i.saturating_sub(half)],
+            hold[(i + half).min(hold.len() - 1)],
+        );
         let dt = t[b] - t[a];
         if dt > 0.0 {
             ((xs[b] - xs[a]).powi(2) + (zs[b] - zs[a]).powi(2)).sqrt() / dt

@@ -41,6 +41,9 @@ pub enum TaskInput {
     Named { spec: String, duration: Option<f64> },
     /// Already in memory (the window's designer, identification's excitation, a record).
     Given(Trajectory, Source),
+    /// A `goto` flight: its transfers, planned by [`prepare`] on the station's model of the
+    /// vehicle (identified values applied), then the hold at the last pose, which is the task.
+    Goto(super::goto::GotoRequest),
 }
 
 /// Which identified values (`pam-station identify`) the station's model of the vehicle takes.
@@ -98,9 +101,6 @@ pub struct FlightRequest {
     /// model and state path (`fly`, `identify`, the window). `compare` and `sweep` fly the
     /// published gains as the paper did, without it.
     pub stability_check: bool,
-    /// Fly these transfers (`goto --fly`) in place of the task, whose hold they end in (the
-    /// task should then be that hold, [`crate::flatness::Plan::task`] of the goto's plan).
-    pub goto: Option<Vec<crate::flatness::transfer::Transfer>>,
     /// How the loop runs: its clock, time limit, autostart, readiness wait, live samples,
     /// headlessness, thrust estimate and replay schedule. Its `faults`, `stability_check`,
     /// `lag_compensation` and `plant_vehicle` are derived by [`prepare`] from the fields above.
@@ -129,7 +129,6 @@ impl FlightRequest {
             viewer: None,
             lag_compensation: None,
             stability_check: true,
-            goto: None,
             run: StartOptions::default(),
         }
     }
@@ -158,6 +157,8 @@ pub struct PreparedFlight {
     pub warnings: Vec<String>,
     /// The files a refusal to arm comes from, in words: "trajectory T, gains G, site S".
     pub inputs: String,
+    /// A `goto` flight's plan ([`TaskInput::Goto`]), on the station's model: what flies.
+    pub goto: Option<super::goto::GotoPlan>,
 }
 
 fn bad(msg: String) -> StationError {
@@ -170,8 +171,14 @@ struct Files {
     plant: Vehicle,
     vehicle: Source,
     gains: (Gains, Source),
-    task: (Trajectory, Source),
+    task: LoadedTask,
     site: Site,
+}
+
+/// The task as read: a trajectory, or a goto that waits for the station's model to be planned.
+enum LoadedTask {
+    Task(Trajectory, Source),
+    Goto(super::goto::GotoRequest),
 }
 
 impl Files {
@@ -197,9 +204,10 @@ impl Files {
                         .with_duration(d)
                         .map_err(|e| bad(format!("--duration: {e}")))?;
                 }
-                (t, s)
+                LoadedTask::Task(t, s)
             }
-            TaskInput::Given(t, s) => (t, s),
+            TaskInput::Given(t, s) => LoadedTask::Task(t, s),
+            TaskInput::Goto(g) => LoadedTask::Goto(g),
         };
         let site = match site {
             Input::File(path) => super::load_site(path.as_deref())?,
@@ -299,7 +307,6 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         viewer,
         lag_compensation,
         stability_check,
-        goto,
         run,
     } = request;
     // The site's file (when the operator named one) and its name in a refusal.
@@ -318,9 +325,14 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
     let joints = files.joints(joints, &choice, &mut warnings)?;
     if let Some(path) = &record {
         // The record is written over whatever is at its path: never over one of the inputs.
-        let mut inputs: Vec<PathBuf> = [&files.vehicle, &files.gains.1, &files.task.1]
-            .iter()
-            .map(|s| PathBuf::from(&s.name))
+        let task_file = match &files.task {
+            LoadedTask::Task(_, s) => Some(s.name.clone()),
+            LoadedTask::Goto(g) => g.file.clone(),
+        };
+        let mut inputs: Vec<PathBuf> = [files.vehicle.name.clone(), files.gains.1.name.clone()]
+            .into_iter()
+            .chain(task_file)
+            .map(PathBuf::from)
             .collect();
         inputs.extend(identified.as_ref().map(|u| PathBuf::from(&u.source.name)));
         inputs.extend(site_file);
@@ -334,9 +346,27 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         plant,
         vehicle: vehicle_source,
         gains: (gains, gains_source),
-        task: (task, task_source),
+        task,
         site,
     } = files;
+    // The station's model of the vehicle takes the identified values; the plant keeps its own.
+    let model = match &identified {
+        Some(u) => u.params.apply(&plant),
+        None => plant.clone(),
+    };
+    // A goto is planned on that model: its transfers end where the model puts the target.
+    let (task, task_source, goto) = match task {
+        LoadedTask::Task(t, s) => (t, s, None),
+        LoadedTask::Goto(g) => {
+            let plan = g.plan(&model, &site)?;
+            let name = g
+                .file
+                .clone()
+                .unwrap_or_else(|| "the goto's final hold".into());
+            let source = Source::in_memory(&name);
+            (plan.flight.task().clone(), source, Some(plan))
+        }
+    };
     let inputs = format!(
         "trajectory {}, gains {}, site {site_name}",
         task_source.name, gains_source.name
@@ -357,17 +387,12 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         meta.station = station;
         meta
     });
-    // The station's model of the vehicle takes the identified values; the plant keeps its own.
-    let model = match &identified {
-        Some(u) => u.params.apply(&plant),
-        None => plant.clone(),
-    };
     let mut setup = FlightSetup::new(model, gains, task, site);
     setup.rates = rates;
     setup.pacing = pacing;
     setup.viewer = viewer;
     setup.record = record.zip(meta);
-    setup.goto = goto;
+    setup.goto = goto.as_ref().map(|p| p.transfers.clone());
     let replaying = !run.schedule.is_empty();
     let options = StartOptions {
         faults: parsed_faults
@@ -391,6 +416,7 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         identified,
         warnings,
         inputs,
+        goto,
     })
 }
 

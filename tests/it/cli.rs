@@ -1427,6 +1427,38 @@ fn a_flown_goto_reaches_its_target() {
         (0.04..0.08).contains(&e),
         "realistic: {e} m, not the 6 cm offset"
     );
+    // Identified, the station plans on its model (the offset and the masses known): the same
+    // target is reached within the 2 cm the issue allows, the transfer longer, bound by the
+    // offset's nominal (its pitch must converge).
+    let id = scratch("goto-identified.toml", "");
+    let o = run(&[
+        "identify",
+        "--model",
+        "realistic",
+        "--out",
+        id.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let o = run(&[
+        "goto",
+        "--ee",
+        "0.3,-0.7",
+        "--fly",
+        "--model",
+        "realistic",
+        "--identified",
+        id.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    let e = v["final_ee_error_m"].as_f64().expect("final_ee_error_m");
+    assert!(
+        (0.0..0.02).contains(&e),
+        "identified: {e} m from the target"
+    );
+    assert_eq!(v["binding_limit"]["kind"], "nominal", "{v}");
+    assert!(v["duration_s"].as_f64().is_some_and(|d| d > 0.585), "{v}");
     // A queue: the last waypoint's row carries the arrival.
     let w = scratch(
         "fly-waypoints.toml",
