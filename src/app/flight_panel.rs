@@ -22,6 +22,8 @@ pub struct FlightControls {
     pub slide: f64,
     /// What the operator asked for last, with the loop's answer.
     pub message: Option<String>,
+    /// The armed flight flies click to fly's targets: Start task reads "Go".
+    pub goto: bool,
 }
 
 /// What the panel wants the app to do (the app owns the flight setup).
@@ -263,12 +265,21 @@ fn commands_ui(ui: &mut Ui, fc: &mut FlightControls, session: &Session) {
             OperatorCommand::TakeOff,
             "Climb, unfold the arm, hold at the task's start",
         ),
-        (
-            phase == Phase::Plan(SegmentKind::Unfold),
-            "Start task",
-            OperatorCommand::StartTask,
-            "Fly the trajectory from its start pose",
-        ),
+        if fc.goto {
+            (
+                phase == Phase::Plan(SegmentKind::Unfold),
+                "Go",
+                OperatorCommand::StartTask,
+                "Fly the transfers to the targets from the hover, hold the last 2 s, fold, land",
+            )
+        } else {
+            (
+                phase == Phase::Plan(SegmentKind::Unfold),
+                "Start task",
+                OperatorCommand::StartTask,
+                "Fly the trajectory from its start pose",
+            )
+        },
         (
             phase == Phase::Plan(SegmentKind::Task),
             "Stop",

@@ -7,6 +7,7 @@
 pub mod designer;
 pub mod file_dialog;
 pub mod flight_panel;
+pub mod goto;
 pub mod identify;
 pub mod inspector;
 pub mod live;
@@ -137,6 +138,8 @@ pub struct StationApp {
     pub vehicle_panel: VehiclePanel,
     pub designer: Designer,
     pub flight: FlightControls,
+    /// Click to fly: the side view's targets and the armed goto flight's arrival.
+    pub goto: goto::GotoPanel,
     pub live: LivePlots,
     pub tuning: Tuning,
     pub inspector: Inspector,
@@ -230,6 +233,12 @@ pub fn default_flights_dir() -> PathBuf {
     base.join("pam-station").join("flights")
 }
 
+/// What a flight flies: a trajectory, or click to fly's targets.
+enum FlightTask {
+    Task(pam_station::flatness::Trajectory),
+    Goto(pam_station::station::goto::GotoRequest),
+}
+
 /// The flight bar's answer to Arm, shown until the rotors have spooled up.
 const ARMED_MESSAGE: &str = "armed: the rotors spool up";
 
@@ -277,6 +286,7 @@ impl StationApp {
             vehicle_panel: VehiclePanel::new(vsource.name.clone(), gsource.name.clone()),
             designer: Designer::new(&vehicle, &task),
             flight: FlightControls::default(),
+            goto: goto::GotoPanel::default(),
             live: LivePlots::default(),
             tuning: Tuning::new(gains, FeedForwardMode::Dynamic, tuned_path),
             inspector,
@@ -362,14 +372,20 @@ impl StationApp {
             Some(u) => u.params.apply(&self.vehicle),
             None => self.vehicle.clone(),
         };
+        // The targets are planned on the model flown.
+        self.goto.replan(&self.flight_vehicle, &self.site);
         self.session.verdict.checked_at = None;
     }
 
     /// The flight as it would be armed now, prepared by the station: the designer's task, the
     /// tuned gains, the identified values when flown, a record in the flights folder.
     pub fn prepared(&self, record: bool) -> Result<PreparedFlight, Fail> {
+        let task = match self.goto.request().filter(|_| self.goto.fly_queue) {
+            Some(g) => FlightTask::Goto(g),
+            None => FlightTask::Task(self.designer.task()),
+        };
         self.prepare(
-            self.designer.task(),
+            task,
             self.tuning.mode,
             self.identified.clone(),
             ("gui", "(the GUI's designer)"),
@@ -381,7 +397,10 @@ impl StationApp {
     /// is identified is the file's error), dynamic mode, recorded.
     pub fn prepared_identification(&self) -> Result<PreparedFlight, Fail> {
         self.prepare(
-            ident::excitation(&self.vehicle, self.session.choice.state()),
+            FlightTask::Task(ident::excitation(
+                &self.vehicle,
+                self.session.choice.state(),
+            )),
             FeedForwardMode::Dynamic,
             None,
             ("identify", "(identify's excitation)"),
@@ -394,28 +413,31 @@ impl StationApp {
     /// operator's Take off, live plots), `tag` the record's station and trajectory file.
     fn prepare(
         &self,
-        task: pam_station::flatness::Trajectory,
+        task: FlightTask,
         mode: FeedForwardMode,
         identified: Option<UsedIdentified>,
         tag: (&str, &str),
         record: bool,
     ) -> Result<PreparedFlight, Fail> {
-        let record = record.then(|| self.record_path(&task, mode));
-        let task_source = Source {
-            name: tag.1.to_string(),
-            dir: None,
-            text: task.to_toml(&self.vehicle),
+        let (task, name) = match task {
+            FlightTask::Task(task) => {
+                let name = task.name.clone();
+                let source = Source {
+                    name: tag.1.to_string(),
+                    dir: None,
+                    text: task.to_toml(&self.vehicle),
+                };
+                (TaskInput::Given(task, source), name)
+            }
+            FlightTask::Goto(g) => (TaskInput::Goto(g), "goto".to_string()),
         };
+        let record = record.then(|| self.record_path(&name, mode));
         let gains_source = Source {
             name: format!("{} (as tuned at arming)", self.gains_file),
             dir: None,
             text: Tuning::to_toml(&self.tuning.edit, &self.vehicle),
         };
-        let mut request = FlightRequest::new(
-            TaskInput::Given(task, task_source),
-            mode,
-            self.session.choice.clone(),
-        );
+        let mut request = FlightRequest::new(task, mode, self.session.choice.clone());
         request.vehicle = Input::Given(self.vehicle.clone(), self.vehicle_source());
         request.gains = Input::Given(self.tuning.edit.clone(), gains_source);
         request.site = Input::Given(self.site.clone(), Source::in_memory("the window's site"));
@@ -430,11 +452,7 @@ impl StationApp {
     /// A new record's path in the flights folder: the trajectory, the mode, the gains file;
     /// then the time and a suffix that makes the name unique even for two flights armed within
     /// the same second.
-    fn record_path(
-        &self,
-        task: &pam_station::flatness::Trajectory,
-        mode: FeedForwardMode,
-    ) -> PathBuf {
+    fn record_path(&self, task: &str, mode: FeedForwardMode) -> PathBuf {
         let date = pam_station::telemetry::record::utc_now();
         let stamp: String = date
             .chars()
@@ -456,12 +474,7 @@ impl StationApp {
             .map_or_else(|| "gains".to_string(), |s| s.to_string_lossy().into_owned());
         unique_path(
             &self.flights_dir,
-            &format!(
-                "{}_{}_{}_{stamp}",
-                safe(&task.name),
-                mode.as_str(),
-                safe(&gains)
-            ),
+            &format!("{}_{}_{}_{stamp}", safe(task), mode.as_str(), safe(&gains)),
             "rrd",
         )
     }
@@ -471,13 +484,23 @@ impl StationApp {
         if self.session.alarm.is_some() && !self.session.is_flying() {
             return vec![ACKNOWLEDGE_FIRST.to_string()];
         }
-        let mut why: Vec<String> = self
-            .designer
-            .preview
-            .problems()
-            .into_iter()
-            .map(|p| format!("the trajectory is infeasible: {p}"))
-            .collect();
+        let mut why: Vec<String> = if self.goto.fly_queue {
+            match (&self.goto.plan, self.goto.queue.is_empty()) {
+                (_, true) => vec!["no targets: click in the Fly tab's side view".into()],
+                (None, false) => vec![format!(
+                    "the targets have no plan: {}",
+                    self.goto.refusal.as_deref().unwrap_or("not planned")
+                )],
+                (Some(_), false) => Vec::new(),
+            }
+        } else {
+            self.designer
+                .preview
+                .problems()
+                .into_iter()
+                .map(|p| format!("the trajectory is infeasible: {p}"))
+                .collect()
+        };
         if why.is_empty() {
             why.extend(self.session.verdict.not_ready.iter().cloned());
         }
@@ -498,10 +521,18 @@ impl StationApp {
             ));
             return;
         }
+        let mut goto = None;
         let armed = self
             .prepared(true)
             .map_err(|e| e.to_string())
-            .and_then(|p| self.session.arm(p));
+            .and_then(|p| {
+                goto = p.goto.clone().map(|g| (p.setup.vehicle.clone(), g));
+                self.session.arm(p)
+            });
+        self.goto.flying = None;
+        if let (Ok(()), Some((v, g))) = (&armed, &goto) {
+            self.goto.armed(v, g);
+        }
         self.flight.message = Some(match armed {
             Ok(()) => {
                 self.tab = Tab::Fly;
@@ -905,6 +936,8 @@ impl StationApp {
             self.refresh_preview();
         }
         self.session.poll(&self.vehicle);
+        self.flight.goto = self.goto.fly_queue;
+        self.goto.follow(self.session.history.iter());
         self.watch_identification();
         if self.session.flights_ended != self.retention_at {
             // A flight ended: its record is complete; keep the folder under its size.
@@ -1116,10 +1149,21 @@ impl StationApp {
                             );
                         });
                     });
+                egui::CollapsingHeader::new("Click to fly: the side view and its targets")
+                    .default_open(true)
+                    .show(ui, |ui| self.click_to_fly_ui(ui));
                 live_plots_ui(ui, &mut self.live, &self.session, &self.vehicle);
             }
             Tab::Inspect => inspector_ui(ui, &mut self.inspector),
         });
+    }
+
+    /// The Fly tab's side view, then the queue of targets under it.
+    fn click_to_fly_ui(&mut self, ui: &mut Ui) {
+        let flying = self.session.is_flying();
+        let latest = self.session.latest.as_ref().filter(|_| flying);
+        goto::side_view_ui(ui, &mut self.goto, latest, &self.flight_vehicle, &self.site);
+        goto::queue_ui(ui, &mut self.goto, &self.flight_vehicle, &self.site, flying);
     }
 
     /// The frame-time statistics as a JSON object.

@@ -649,12 +649,7 @@ pub fn draw_vehicle(ui: &mut Ui, vehicle: &Vehicle, p0: [f64; 2], theta0: f64, q
         ],
         Stroke::new(2.0, Color32::from_rgb(120, 100, 80)),
     );
-    let span = vehicle
-        .rotors
-        .positions
-        .iter()
-        .map(|r| r.x.abs())
-        .fold(0.1, f64::max);
+    let span = super::goto::half_span(vehicle);
     let a = rotate_xz(theta0, [-span, 0.0]);
     let b = rotate_xz(theta0, [span, 0.0]);
     let body = Stroke::new(4.0, Color32::from_rgb(70, 130, 200));

@@ -1874,3 +1874,114 @@ fn the_live_plots_take_any_signal_from_the_browser() {
     assert!(h.state().live.standard);
     assert!(h.state().live.bounds.iter().any(|b| b.0 == "live-rotors"));
 }
+
+/// A click at world `(x, z)` [m] in the Fly tab's side view, with `modifiers`.
+fn click_side_view(h: &mut Harness<'static, StationApp>, at: [f64; 2], modifiers: egui::Modifiers) {
+    let view = h.state().goto.view.expect("the side view is drawn");
+    let pos = view.to_screen(at);
+    h.hover_at(pos);
+    h.event(egui::Event::ModifiersChanged(modifiers));
+    h.run_steps(1);
+    for pressed in [true, false] {
+        h.event(egui::Event::PointerButton {
+            pos,
+            button: egui::PointerButton::Primary,
+            pressed,
+            modifiers,
+        });
+    }
+    h.run_steps(1);
+    h.event(egui::Event::ModifiersChanged(egui::Modifiers::NONE));
+    h.run_steps(1);
+}
+
+/// Issue 30, click to fly, as an operator at 1280×720: a click in the side view places an
+/// end-effector target, planned at once (duration and binding limit on screen); a target
+/// under the ground is refused at the click, naming the split and the ground; a Shift-click
+/// is a base target, removable. Arm flies the queue: Take off, Go, and the marker reads
+/// "reached", the end effector (truth) within 2 cm of the target; Land lands.
+#[test]
+fn a_clicked_target_is_planned_flown_and_reached() {
+    let mut h = harness_sized("click-to-fly", egui::vec2(1280.0, 720.0));
+    // The ideal vehicle is its model: the true end effector goes where the station plans.
+    h.get_by_label("Disconnect").click();
+    h.run_steps(2);
+    h.get_by_label("ideal").click();
+    h.run_steps(2);
+    h.get_by_label("Connect").click();
+    h.run_steps(2);
+    assert_eq!(h.state().vehicle_panel.model, ModelKind::Ideal);
+    assert!(h.state().session.is_connected());
+    h.get_by_label("Fly").click();
+    h.run_steps(3);
+    let target = [0.3, -0.7];
+    click_side_view(&mut h, target, egui::Modifiers::NONE);
+    let gp = &h.state().goto;
+    assert_eq!(gp.queue.len(), 1, "refusal: {:?}", gp.refusal);
+    let plan = gp.plan.as_ref().expect("the click is planned");
+    let t = &plan.transfers[0];
+    // The view's pixel rounds the target by at most a pixel: a few millimetres.
+    let placed = gp.queue[0].target.point();
+    assert!((placed[0] - target[0]).hypot(placed[1] - target[1]) < 0.01);
+    assert!(t.duration > 0.2 && t.duration < 5.0, "{} s", t.duration);
+    h.get_by_label_contains("1. end-effector target (");
+    h.get_by_label_contains(&format!("{:.3} s, bound by ", t.duration));
+
+    // Under the ground: refused, the queue unchanged.
+    click_side_view(&mut h, [0.7, 0.04], egui::Modifiers::NONE);
+    let gp = &h.state().goto;
+    assert_eq!(gp.queue.len(), 1);
+    let why = gp.refusal.clone().expect("the click is refused");
+    assert!(
+        why.starts_with("refused at the click")
+            && why.contains("split `both`")
+            && why.contains("ground"),
+        "{why}"
+    );
+    h.get_by_label_contains("refused at the click");
+
+    // A Shift-click is a base target; its remove button takes it out again.
+    click_side_view(&mut h, [0.2, -1.1], egui::Modifiers::SHIFT);
+    assert_eq!(h.state().goto.queue.len(), 2);
+    assert!(matches!(
+        h.state().goto.queue[1].target,
+        pam_station::flatness::transfer::Target::Base(_)
+    ));
+    h.get_all_by_label("remove")
+        .nth(1)
+        .expect("two remove buttons")
+        .click();
+    h.run_steps(2);
+    assert_eq!(h.state().goto.queue.len(), 1);
+    assert!(h.state().goto.plan.is_some());
+
+    h.get_by_label("Arm flies the targets (Take off, then Go)")
+        .click();
+    h.run_steps(2);
+    assert!(h.state().goto.fly_queue);
+    take_off(&mut h);
+    step_until(&mut h, Duration::from_secs(30), "the hold before Go", |a| {
+        flight_panel::holding_before_task(&a.session)
+    });
+    h.get_by_label("Go").click();
+    step_until(&mut h, Duration::from_secs(20), "the target reached", |a| {
+        a.goto.flying.is_some_and(|f| f.reached)
+    });
+    h.run_steps(2);
+    h.get_by_label_contains(") m reached by the true end effector: within 2 cm");
+    let a = h.state().goto.flying.expect("followed");
+    let s = h.state().session.latest.expect("a sample");
+    let truth = (s.true_ee[0][0] - a.target[0]).hypot(s.true_ee[0][1] - a.target[1]);
+    assert!(
+        a.distance < 0.02 && truth < 0.02,
+        "estimate {} m, truth {truth} m",
+        a.distance
+    );
+    // A manual flight holds the last pose until Land; the marker stays reached.
+    h.get_by_label("Land").click();
+    h.run_steps(1);
+    step_until(&mut h, Duration::from_secs(60), "the end", |a| {
+        !a.session.is_flying() && a.session.last_flight.is_some()
+    });
+    assert!(h.state().goto.flying.is_some_and(|a| a.reached));
+}
