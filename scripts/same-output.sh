@@ -26,8 +26,11 @@ for who in old new; do
   "$bin" inspect "$dir/$who-flight.rrd" --json >"$dir/$who.inspect"
   # The record without its software and date lines and without the measured compute time.
   python3 - "$dir/$who-flight.rec" >"$dir/$who.record" <<'PY'
-import csv, sys
-rows = [l for l in open(sys.argv[1]) if not l.startswith(("# software:", "# date:"))]
+import csv, gzip, sys
+# A record is gzip text since 2026-12-25, plain text before.
+raw = open(sys.argv[1], "rb").read()
+text = gzip.decompress(raw).decode() if raw[:2] == b"\x1f\x8b" else raw.decode()
+rows = [l for l in text.splitlines(True) if not l.startswith(("# software:", "# date:"))]
 body = [l for l in rows if not l.startswith("#")]
 head = [l for l in rows if l.startswith("#")]
 sys.stdout.writelines(head)

@@ -156,6 +156,9 @@ pub struct StationApp {
     /// Test hook: sleep this long inside the next frame (a stalled GUI).
     pub stall_next_frame: Option<Duration>,
     pub viewer_url: String,
+    /// Each flight also writes a Rerun recording beside its text record (off by default: the
+    /// `.rrd` is about 1 MB/s, 4 times the compressed record, which has every tick).
+    pub save_rrd: bool,
     pub viewer_message: Option<(bool, String)>,
     /// `--demo`: the next command the demo sends, once each.
     demo: Option<DemoStep>,
@@ -299,6 +302,7 @@ impl StationApp {
             frame_started: None,
             stall_next_frame: None,
             viewer_url: pam_station::telemetry::LOOPBACK_VIEWER.into(),
+            save_rrd: false,
             viewer_message: None,
             demo: args.demo.then_some(DemoStep::Arm),
             closing: false,
@@ -475,7 +479,7 @@ impl StationApp {
         unique_path(
             &self.flights_dir,
             &format!("{}_{}_{}_{stamp}", safe(task), mode.as_str(), safe(&gains)),
-            "rrd",
+            if self.save_rrd { "rrd" } else { "rec" },
         )
     }
 
@@ -817,6 +821,15 @@ impl StationApp {
             ui.add(egui::TextEdit::singleline(&mut self.viewer_url).desired_width(260.0))
                 .accessible_name("Viewer address");
         });
+        ui.add_enabled(
+            !self.session.is_flying(),
+            egui::Checkbox::new(&mut self.save_rrd, "Also save a Rerun recording (.rrd)"),
+        )
+        .on_hover_text(
+            "The next flights write F.rrd beside their record F.rec, for Rerun's viewer: about \
+             1 MB/s, where the compressed record (every tick, every digit) is about 0.23 MB/s. \
+             The record alone is what Inspect and replay read.",
+        );
         // Below the row and wrapped to the panel's width: a long error never widens the tab
         // and pushes the gains column off the window.
         if let Some((ok, m)) = &self.viewer_message {

@@ -33,7 +33,7 @@ pub fn peek(path: &Path) -> std::io::Result<FlightEntry> {
     let meta = f.metadata()?;
     let mut head = std::collections::HashMap::new();
     {
-        let reader = std::io::BufReader::new(&mut f);
+        let reader = crate::telemetry::record::open_text(path)?;
         for line in reader.lines().take(HEAD_LINES) {
             let line = line?;
             // The metadata lines come first; the header row ends them.
@@ -49,13 +49,11 @@ pub fn peek(path: &Path) -> std::io::Result<FlightEntry> {
     f.seek(SeekFrom::Start(len.saturating_sub(TAIL_BYTES)))?;
     let mut tail = Vec::new();
     f.take(TAIL_BYTES).read_to_end(&mut tail)?;
-    let tail = String::from_utf8_lossy(&tail);
+    let tail = crate::telemetry::record::summary_in_tail(&tail).unwrap_or_default();
     let summary: Vec<(&str, &str)> = tail
-        .lines()
-        .rev()
-        .find_map(|l| l.strip_prefix("# summary: "))
-        .map(|s| s.split(' ').filter_map(|kv| kv.split_once('=')).collect())
-        .unwrap_or_default();
+        .split(' ')
+        .filter_map(|kv| kv.split_once('='))
+        .collect();
     let get = |k: &str| summary.iter().find(|(key, _)| *key == k).map(|(_, v)| *v);
     let rate = head
         .get(key::VTOL_RATE)

@@ -320,7 +320,7 @@ mod tests {
         let path = dir.join("h.rec");
         let w = crate::telemetry::RecordWriter::create(&path, &v, &[]).unwrap();
         drop(w);
-        let text = std::fs::read_to_string(&path).unwrap();
+        let text = crate::telemetry::record::read_text(&path).unwrap();
         let header = text.lines().find(|l| l.starts_with("tick,")).unwrap();
         for c in header.split(',') {
             assert_ne!(unit(c), "?", "{c}");

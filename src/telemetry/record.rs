@@ -3,11 +3,15 @@
 use crate::flight::stats::{Histogram, Running};
 use crate::flight::Sample;
 use crate::vehicle::Vehicle;
+use flate2::write::GzEncoder;
 use std::io::{BufWriter, Write};
 
-/// Writes a record as the samples arrive.
+/// Writes a record as the samples arrive: the text, gzip-compressed as it is written (a
+/// minute at 500 Hz is about 31 MB of text, 13 MB on disk). Each flush is a deflate
+/// sync flush, so that what was flushed decodes even if the station is killed. The summary
+/// line is a gzip member of its own, so that listing a folder finds it in the file's tail.
 pub struct RecordWriter {
-    out: BufWriter<std::fs::File>,
+    out: GzEncoder<BufWriter<std::fs::File>>,
     line: String,
     n: usize,
     r: usize,
@@ -131,7 +135,7 @@ impl RecordWriter {
         metadata: &[(&str, &str)],
     ) -> std::io::Result<Self> {
         let f = std::fs::File::create(path)?;
-        let mut out = BufWriter::new(f);
+        let mut out = GzEncoder::new(BufWriter::new(f), RECORD_COMPRESSION);
         writeln!(out, "# pam-station flight record, format 1")?;
         writeln!(out, "# software: {}", super::SOFTWARE)?;
         writeln!(out, "# date: {}", utc_now())?;
@@ -310,17 +314,95 @@ impl RecordWriter {
         Ok(())
     }
 
+    /// Writes out everything so far (a deflate sync flush) and syncs the file.
     pub fn flush(&mut self) -> std::io::Result<()> {
         self.out.flush()?;
-        self.out.get_ref().sync_data()
+        self.out.get_ref().get_ref().sync_data()
     }
 
-    /// Appends the summary line (what only the loop knows) and syncs the file.
-    pub fn finish(mut self, summary: &[(&str, String)]) -> std::io::Result<()> {
+    /// Ends the rows' gzip member, appends the summary line (what only the loop knows) as a
+    /// member of its own, and syncs the file.
+    pub fn finish(self, summary: &[(&str, String)]) -> std::io::Result<()> {
         let parts: Vec<String> = summary.iter().map(|(k, v)| format!("{k}={v}")).collect();
-        writeln!(self.out, "# summary: {}", parts.join(" "))?;
-        self.flush()
+        let file = self.out.finish()?;
+        let mut tail = GzEncoder::new(file, RECORD_COMPRESSION);
+        writeln!(tail, "# summary: {}", parts.join(" "))?;
+        let mut file = tail.finish()?;
+        file.flush()?;
+        file.get_ref().sync_data()
     }
+}
+
+/// Level 1 of 9: a flight of (c) on the realistic model, 29.9 MB of text, is 13.0 MB (2.3 times
+/// smaller); level 6 gives 2.6 times at about 4 times the CPU, on the telemetry thread.
+const RECORD_COMPRESSION: flate2::Compression = flate2::Compression::fast();
+
+/// The first bytes of a gzip member (RFC 1952): a record that starts with them is compressed.
+pub const GZIP_MAGIC: [u8; 3] = [0x1f, 0x8b, 0x08];
+
+/// A reader that ends where a gzip stream was cut short (the station killed while writing): the
+/// lines before the cut stand, as in a cut plain-text record.
+struct EndsAtCut<R>(R);
+
+impl<R: std::io::Read> std::io::Read for EndsAtCut<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match self.0.read(buf) {
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => Ok(0),
+            r => r,
+        }
+    }
+}
+
+/// Opens a record's text for reading: a gzip-compressed record (this version's) through its
+/// decoder, a plain-text one (earlier versions') as it is.
+pub fn open_text(path: &std::path::Path) -> std::io::Result<Box<dyn std::io::BufRead>> {
+    use std::io::BufRead;
+    let mut f = std::io::BufReader::with_capacity(1 << 16, std::fs::File::open(path)?);
+    let compressed = f.fill_buf()?.starts_with(&GZIP_MAGIC);
+    Ok(if compressed {
+        let gz = flate2::bufread::MultiGzDecoder::new(f);
+        Box::new(std::io::BufReader::with_capacity(1 << 16, EndsAtCut(gz)))
+    } else {
+        Box::new(f)
+    })
+}
+
+/// A record file's whole text, compressed or not (for tools and tests; readers of a flight
+/// use [`read_record_file`], which never holds the text whole).
+pub fn read_text(path: &std::path::Path) -> std::io::Result<String> {
+    use std::io::Read;
+    let mut text = String::new();
+    open_text(path)?.read_to_string(&mut text)?;
+    Ok(text)
+}
+
+/// The summary line's text (after `# summary: `) from a record file's `tail` bytes: the last
+/// line of plain text, or the last gzip member of a compressed record.
+pub fn summary_in_tail(tail: &[u8]) -> Option<String> {
+    use std::io::Read;
+    let find = |text: &str| {
+        text.lines()
+            .rev()
+            .find_map(|l| l.strip_prefix("# summary: "))
+            .map(String::from)
+    };
+    if let Some(s) = find(&String::from_utf8_lossy(tail)) {
+        return Some(s);
+    }
+    // The summary's member is the last one: try each gzip header from the end.
+    let starts = (0..tail.len().saturating_sub(GZIP_MAGIC.len()))
+        .rev()
+        .filter(|&i| tail[i..].starts_with(&GZIP_MAGIC));
+    for i in starts {
+        let mut text = String::new();
+        let mut gz = flate2::read::GzDecoder::new(&tail[i..]);
+        if gz.read_to_string(&mut text).is_ok() {
+            if let Some(s) = find(&text) {
+                return Some(s);
+            }
+        }
+    }
+    None
 }
 
 /// The record's text columns; every other column is a number (an empty field reads as NaN).
@@ -396,11 +478,11 @@ pub fn read_record(text: &str) -> Result<Record, RecordError> {
 
 /// Reads a record file line by line (the file is never held whole in memory).
 pub fn read_record_file(path: &std::path::Path) -> Result<Record, RecordError> {
-    let f = std::fs::File::open(path).map_err(|e| RecordError {
+    let f = open_text(path).map_err(|e| RecordError {
         line: 0,
         reason: format!("cannot read: {e}"),
     })?;
-    let mut rec = read_lines(std::io::BufReader::with_capacity(1 << 16, f))?;
+    let mut rec = read_lines(f)?;
     rec.source = Some(path.to_path_buf());
     Ok(rec)
 }
@@ -796,7 +878,7 @@ impl Record {
                 "this record was not read from a file",
             ));
         };
-        let input = std::io::BufReader::new(std::fs::File::open(src)?);
+        let input = open_text(src)?;
         let mut rows = 0usize;
         let mut header = false;
         for line in input.lines() {
@@ -894,6 +976,73 @@ mod tests {
         );
         let e = read_record_file(&dir.join("absent.rec")).unwrap_err();
         assert!(e.to_string().starts_with("cannot read: "), "{e}");
+    }
+
+    /// The record is written gzip-compressed: it reads back to the digit, a standard gzip
+    /// reader sees its whole text with the summary last, the summary is found in the file's
+    /// tail, and a record cut after a flush (the station killed) keeps every flushed row.
+    #[test]
+    fn a_compressed_record_reads_back_exactly_and_survives_a_cut() {
+        use std::io::Read;
+        let v = Vehicle::from_toml(include_str!("../../assets/vehicles/paper-2dof.toml")).unwrap();
+        let dir = std::env::temp_dir().join(format!("pam-record-gz-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("gz.rec");
+        let mut w = RecordWriter::create(&path, &v, &[("trajectory", "b")]).unwrap();
+        let mut s = Sample::empty();
+        let rows = 1000;
+        for k in 0..rows {
+            s.tick = k;
+            s.t = k as f64 / 500.0;
+            // Digits that a rounding would lose.
+            s.p0[0] = (k as f64 * 0.1).sin() / 3.0;
+            s.theta0 = 1e-300 * (k as f64 + 0.5);
+            w.row(&s).unwrap();
+        }
+        w.flush().unwrap();
+        let flushed = std::fs::read(&path).unwrap();
+        w.finish(&[("ticks", rows.to_string())]).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(bytes.starts_with(&GZIP_MAGIC));
+        let r = read_record_file(&path).unwrap();
+        assert_eq!(r.len(), rows as usize);
+        assert_eq!(r.meta("trajectory"), Some("b"));
+        assert_eq!(r.summary, [("ticks".to_string(), rows.to_string())]);
+        let x0 = r.values("x0").unwrap();
+        let th = r.values("theta0").unwrap();
+        for k in 0..rows as usize {
+            assert_eq!(x0[k], (k as f64 * 0.1).sin() / 3.0);
+            assert_eq!(th[k], 1e-300 * (k as f64 + 0.5));
+        }
+        let mut text = String::new();
+        flate2::read::MultiGzDecoder::new(&bytes[..])
+            .read_to_string(&mut text)
+            .unwrap();
+        assert!(text.starts_with(FORMAT_LINE));
+        assert_eq!(text.lines().last(), Some("# summary: ticks=1000"));
+        assert_eq!(read_text(&path).unwrap(), text);
+        // At least twice smaller than the text (3 times on a real flight's varied columns).
+        assert!(
+            bytes.len() * 2 < text.len(),
+            "{} of {}",
+            bytes.len(),
+            text.len()
+        );
+        let tail = &bytes[bytes.len().saturating_sub(16 * 1024)..];
+        assert_eq!(summary_in_tail(tail).as_deref(), Some("ticks=1000"));
+
+        // Killed after the flush: no gzip trailer, maybe a half-written block after it.
+        let cut = dir.join("cut.rec");
+        for extra in [0, 7] {
+            let mut b = flushed.clone();
+            b.extend(&bytes[flushed.len()..(flushed.len() + extra).min(bytes.len())]);
+            std::fs::write(&cut, &b).unwrap();
+            let r = read_record_file(&cut).unwrap();
+            assert_eq!(r.len(), rows as usize, "cut with {extra} bytes more");
+            assert!(r.summary.is_empty());
+            assert_eq!(summary_in_tail(&b), None);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

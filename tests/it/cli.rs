@@ -997,7 +997,7 @@ fn plot_draws_each_kind_and_names_a_missing_series() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(&std::fs::read(&png).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
     // A record whose desired end effector was not written.
-    let text = read(std::path::Path::new(&recs[1]));
+    let text = pam_station::telemetry::record::read_text(std::path::Path::new(&recs[1])).unwrap();
     let broken = dir.join("broken.rec");
     std::fs::write(&broken, text.replacen(",ee_x_d_1,", ",ee_x_wanted_1,", 1)).unwrap();
     assert_bad_input(
@@ -1297,7 +1297,7 @@ fn a_record_never_overwrites_an_input_and_odd_flags_name_themselves() {
         rec.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&rec).unwrap();
+    let text = pam_station::telemetry::record::read_text(&rec).unwrap();
     for (field, from, to) in [
         (
             "vtol_rate_hz",

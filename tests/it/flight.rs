@@ -256,7 +256,7 @@ fn the_estimator_chain_flies_in_process() {
     // The last pose is captured within one camera period (8.3 ms) before 20 s.
     let t = num(&j, "t_s");
     assert!((20.14..=20.16).contains(&t), "fired at {t}");
-    let text = std::fs::read_to_string(&rec).unwrap();
+    let text = pam_station::telemetry::record::read_text(&rec).unwrap();
     let mut lines = text.lines().filter(|l| !l.starts_with('#'));
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
@@ -479,7 +479,7 @@ fn records_reproduce_the_flight_metrics_exactly() {
         let (code, ins, err) = pam(&["inspect", "--json", rec.to_str().unwrap()]);
         assert_eq!(code, Some(0), "{err}");
         assert_eq!(ins.trim(), fly.trim(), "{name}: inspect differs from fly");
-        let text = std::fs::read_to_string(&rec).unwrap();
+        let text = pam_station::telemetry::record::read_text(&rec).unwrap();
         let rows = text.lines().filter(|l| !l.starts_with('#')).count() - 1;
         assert_eq!(rows as f64, num(&fly, "ticks"));
         assert!(
@@ -553,7 +553,7 @@ fn rerun_recordings_come_with_their_companion_record() {
     let (code, ins, err) = pam(&["inspect", "--json", rrd.to_str().unwrap()]);
     assert_eq!(code, Some(0), "{err}");
     assert_eq!(ins.trim(), fly.trim());
-    let companion = std::fs::read_to_string(dir.join("flight.rec")).unwrap();
+    let companion = pam_station::telemetry::record::read_text(&dir.join("flight.rec")).unwrap();
     assert!(
         companion.contains("rerun_errors=0"),
         "{}",

@@ -211,7 +211,7 @@ fn an_identified_file_is_applied_and_recorded() {
         rec.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&rec).unwrap();
+    let text = pam_station::telemetry::record::read_text(&rec).unwrap();
     assert!(
         text.contains(&format!("# identified_file: {}", f.display()))
             && text.contains("# identified: total_mass_kg = 1.5661"),
@@ -229,7 +229,7 @@ fn an_identified_file_is_applied_and_recorded() {
         rec.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&rec).unwrap();
+    let text = pam_station::telemetry::record::read_text(&rec).unwrap();
     assert!(text.contains("# identified_file: none"));
 }
 

@@ -152,7 +152,7 @@ fn the_record_names_the_compensation_and_replay_repeats_it() {
     );
     // A record from before the compensation existed (no `lag_compensation` line) replays
     // without it, and the replay's record says so.
-    let text = std::fs::read_to_string(&rec).unwrap();
+    let text = pam_station::telemetry::record::read_text(&rec).unwrap();
     let old: String = text
         .lines()
         .filter(|l| !l.contains("lag_compensation"))

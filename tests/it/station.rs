@@ -386,7 +386,7 @@ fn an_older_record_replays_at_its_1_khz_physics() {
     };
     prepared(old, options).fly().expect("flies");
     // As an older record: without the key.
-    let text = std::fs::read_to_string(&rec).expect("the record");
+    let text = pam_station::telemetry::record::read_text(&rec).expect("the record");
     assert!(text.contains("# physics_rate_hz: 1000.0\n"));
     std::fs::write(&rec, text.replace("# physics_rate_hz: 1000.0\n", "")).expect("rewritten");
     let original = station::load_record(&rec).expect("the record");

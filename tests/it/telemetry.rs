@@ -71,7 +71,7 @@ fn a_stalled_live_viewer_drops_and_counts_while_the_record_stays_complete() {
     assert_eq!(report.telemetry_dropped, 0);
     assert_eq!(stats.loop_dropped, 0);
     assert_eq!(stats.written, report.ticks);
-    let text = std::fs::read_to_string(&rec).unwrap();
+    let text = pam_station::telemetry::record::read_text(&rec).unwrap();
     let r = read_record(&text).unwrap();
     assert_eq!(r.len() as u64, report.ticks);
     for (i, tick) in r.values("tick").unwrap().iter().enumerate() {
@@ -117,7 +117,9 @@ fn an_rrd_recording_decodes_back_to_what_the_loop_produced() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let record = read_record(&std::fs::read_to_string(dir.join("flight.rec")).unwrap()).unwrap();
+    let record =
+        read_record(&pam_station::telemetry::record::read_text(&dir.join("flight.rec")).unwrap())
+            .unwrap();
     let ticks = record.len();
 
     let mut rows: HashMap<String, usize> = HashMap::new();
@@ -299,7 +301,7 @@ fn fly_with_slow_rrd(
     let (stats, writer) = drain.join().expect("the telemetry thread ends");
     let shutdown = ended.elapsed();
     writer.expect("the writer").finish(&[]).unwrap();
-    let record = read_record(&std::fs::read_to_string(&rec).unwrap()).unwrap();
+    let record = read_record(&pam_station::telemetry::record::read_text(&rec).unwrap()).unwrap();
     let rows = rrd_rows(&rrd, "/state/x0");
     SlowRrd {
         report,
