@@ -302,8 +302,9 @@ pub fn side_view_ui(
     planning: &Vehicle,
     site: &Site,
 ) {
-    let w = ui.available_width().clamp(240.0, 640.0);
-    let (rect, response) = ui.allocate_exact_size(egui::vec2(w, w * 2.0 / 3.0), Sense::click());
+    // 2 : 1, at most 480 px wide: the live plots stay on a 720-pixel screen.
+    let w = ui.available_width().clamp(240.0, 480.0);
+    let (rect, response) = ui.allocate_exact_size(egui::vec2(w, w / 2.0), Sense::click());
     let response = response.on_hover_text(
         "The flight's x–z plane to scale. Click: an end-effector target (arm 1's tip); \
          Shift-click: a base target (P0).",

@@ -1858,6 +1858,10 @@ fn the_live_plots_take_any_signal_from_the_browser() {
     let mut h = harness_sized("live-browser", egui::vec2(1280.0, 720.0));
     h.get_by_label("Fly").click();
     h.run_steps(2);
+    // Folded, the side view leaves the plots the height of the window.
+    h.get_by_label("Click to fly: the side view and its targets")
+        .click();
+    h.run_steps(2);
     h.get_by_label("New plot").click();
     h.run_steps(3);
     assert!(!h.state().live.standard);
