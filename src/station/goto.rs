@@ -40,6 +40,23 @@ struct WaypointEntry {
     split: Option<String>,
 }
 
+/// The waypoint file of `waypoints` ([`parse_waypoints`] reads it back to the bit): what a
+/// goto flight's record keeps, so that it can be planned and flown again.
+pub fn waypoints_toml(waypoints: &[Waypoint]) -> String {
+    let mut s = String::new();
+    for w in waypoints {
+        let [x, z] = w.target.point();
+        s.push_str(&format!(
+            "[[waypoint]]\n{} = [{x:?}, {z:?}]\n",
+            w.target.key()
+        ));
+        if matches!(w.target, Target::EndEffector(_)) {
+            s.push_str(&format!("split = \"{}\"\n", w.split.as_str()));
+        }
+    }
+    s
+}
+
 /// Parses a waypoint file: `[[waypoint]]` tables, each with `ee = [x, z]` (arm 1's end
 /// effector) or `base = [x, z]` (P0), in metres, world frame (NED: z negative above the
 /// ground), and for `ee` an optional `split = "arm" | "base" | "both"` (default `both`). Each

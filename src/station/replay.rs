@@ -3,6 +3,7 @@
 //! at the tick it took effect (the record's event lines), so that the replay's rows are the
 //! record's (`pam-station replay RECORD`).
 
+use super::goto::{parse_waypoints, GotoRequest};
 use super::setup::{key, MAX_RATE_HZ, MIN_RATE_HZ};
 use super::{
     parse_fault, FlightRequest, IdentifiedInput, Input, LinkChoice, Source, StationError,
@@ -98,26 +99,105 @@ pub fn parse_gains_event(detail: &str, base: &Gains, vehicle: &Vehicle) -> Resul
 /// The record's `station` of a flown `goto` (`goto --fly`).
 pub const GOTO_STATION: &str = "goto --fly";
 
+/// The metadata value `k`, which a replay needs.
+fn required<'a>(
+    path: &std::path::Path,
+    record: &'a Record,
+    k: &str,
+) -> Result<&'a str, StationError> {
+    record
+        .meta(k)
+        .ok_or_else(|| bad(path, k, "missing: this record cannot be replayed"))
+}
+
+/// The goto a record flew (`goto_from` and `goto`), planned again when it is replayed; `None`
+/// for a record of a designed trajectory. A goto record from before its targets were written is
+/// refused: it keeps its final hold, not its transfers.
+fn goto_request(
+    path: &std::path::Path,
+    record: &Record,
+) -> Result<Option<GotoRequest>, StationError> {
+    let Some(from) = record.meta(key::GOTO_FROM) else {
+        if record
+            .meta(key::STATION)
+            .is_some_and(|s| s.starts_with(GOTO_STATION))
+        {
+            return Err(bad(
+                path,
+                key::GOTO_FROM,
+                "missing: a goto flight from before its targets were recorded keeps its final hold, not its transfers, so it cannot be replayed",
+            ));
+        }
+        return Ok(None);
+    };
+    let xz: Vec<f64> = from
+        .split_whitespace()
+        .map(str::parse)
+        .collect::<Result<_, _>>()
+        .map_err(|_| {
+            bad(
+                path,
+                key::GOTO_FROM,
+                format!("`{from}` is not `x z` in metres"),
+            )
+        })?;
+    let from = match xz[..] {
+        [x, z] if x.is_finite() && z.is_finite() => [x, z],
+        _ => {
+            return Err(bad(
+                path,
+                key::GOTO_FROM,
+                format!("`{from}` is not `x z` in metres"),
+            ))
+        }
+    };
+    let text = text(record, key::GOTO).ok_or_else(|| bad(path, key::GOTO, "missing"))?;
+    let waypoints = parse_waypoints(&text).map_err(|e| bad(path, key::GOTO, e))?;
+    Ok(Some(GotoRequest {
+        from,
+        waypoints,
+        options: crate::flatness::transfer::TransferOptions::default(),
+        file: None,
+    }))
+}
+
+/// The designed trajectory a record flew (`trajectory_text`, at the record's `duration_s`),
+/// and its text.
+fn designed_task(
+    path: &std::path::Path,
+    record: &Record,
+    vehicle: &Vehicle,
+) -> Result<(Trajectory, String), StationError> {
+    let get = |k: &str| required(path, record, k);
+    let task_text = text(record, key::TRAJECTORY_TEXT)
+        .ok_or_else(|| bad(path, key::TRAJECTORY_TEXT, "missing"))?;
+    let mut task = Trajectory::from_toml(&task_text, vehicle)
+        .map_err(|e| bad(path, key::TRAJECTORY_TEXT, e))?;
+    let duration: f64 = get(key::DURATION)?
+        .parse()
+        .map_err(|_| bad(path, key::DURATION, "not a number"))?;
+    if !(duration.is_finite() && duration >= 0.0) {
+        return Err(bad(
+            path,
+            key::DURATION,
+            format!("{duration} is not a duration in seconds"),
+        ));
+    }
+    if (duration - task.envelope.duration).abs() > 1e-12 {
+        task = task
+            .with_duration(duration)
+            .map_err(|e| bad(path, key::DURATION, e))?;
+    }
+    Ok((task, task_text))
+}
+
 /// The request that flies `record` (read from `path`) again, with every command at the tick it
 /// took effect and the record's own compensation; it records nothing unless the caller sets
 /// `record`. A record of a flight over the
 /// serial links, or one without the metadata (an older format), is refused naming the field.
 pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequest, StationError> {
-    let get = |k: &str| {
-        record
-            .meta(k)
-            .ok_or_else(|| bad(path, k, "missing: this record cannot be replayed"))
-    };
-    if record
-        .meta(key::STATION)
-        .is_some_and(|s| s.starts_with(GOTO_STATION))
-    {
-        return Err(bad(
-            path,
-            key::STATION,
-            "a goto flight: the record keeps its final hold, not its transfers, so it cannot be replayed yet",
-        ));
-    }
+    let get = |k: &str| required(path, record, k);
+    let goto = goto_request(path, record)?;
     if get(key::LINK)? != "sim" {
         return Err(bad(
             path,
@@ -150,25 +230,6 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequ
     };
     let gains_text = text(record, key::GAINS).ok_or_else(|| bad(path, key::GAINS, "missing"))?;
     let gains = Gains::from_toml(&gains_text, &vehicle).map_err(|e| bad(path, key::GAINS, e))?;
-    let task_text = text(record, key::TRAJECTORY_TEXT)
-        .ok_or_else(|| bad(path, key::TRAJECTORY_TEXT, "missing"))?;
-    let mut task = Trajectory::from_toml(&task_text, &vehicle)
-        .map_err(|e| bad(path, key::TRAJECTORY_TEXT, e))?;
-    let duration: f64 = get(key::DURATION)?
-        .parse()
-        .map_err(|_| bad(path, key::DURATION, "not a number"))?;
-    if !(duration.is_finite() && duration >= 0.0) {
-        return Err(bad(
-            path,
-            key::DURATION,
-            format!("{duration} is not a duration in seconds"),
-        ));
-    }
-    if (duration - task.envelope.duration).abs() > 1e-12 {
-        task = task
-            .with_duration(duration)
-            .map_err(|e| bad(path, key::DURATION, e))?;
-    }
     let mode: FeedForwardMode = get(key::FEEDFORWARD)?
         .parse()
         .map_err(|e| bad(path, key::FEEDFORWARD, e))?;
@@ -281,6 +342,8 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequ
                 })?;
                 OperatorCommand::Gains(Box::new(current.clone()))
             }
+            // A goto's target, written as its transfer starts: what the plan flies, not a command.
+            "target" => continue,
             other => return Err(bad(path, "event", format!("unknown kind `{other}`"))),
         };
         schedule.push((e.tick, cmd));
@@ -304,11 +367,15 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequ
         dir: None,
         text,
     };
-    let mut request = FlightRequest::new(
-        TaskInput::Given(task, named(key::TRAJECTORY_FILE, task_text)),
-        mode,
-        choice,
-    );
+    let task = match goto {
+        // Planned again on the same model (the record's vehicle and identified values).
+        Some(g) => TaskInput::Goto(g),
+        None => {
+            let (task, task_text) = designed_task(path, record, &vehicle)?;
+            TaskInput::Given(task, named(key::TRAJECTORY_FILE, task_text))
+        }
+    };
+    let mut request = FlightRequest::new(task, mode, choice);
     request.vehicle = Input::Given(file_vehicle, named(key::VEHICLE_FILE, vehicle_text));
     request.gains = Input::Given(gains, named(key::GAINS_FILE, gains_text));
     request.identified = identified.map_or(IdentifiedInput::Off, IdentifiedInput::Given);

@@ -471,6 +471,10 @@ pub fn describe(path: &std::path::Path, rec: &Record) -> Vec<String> {
                 "  event at t = {:.3} s (tick {}): operator command {}",
                 e.t, e.tick, e.detail
             ),
+            "target" => format!(
+                "  event at t = {:.3} s (tick {}): transfer to target {}",
+                e.t, e.tick, e.detail
+            ),
             _ => format!(
                 "  event at t = {:.3} s (tick {}): gains changed to {}",
                 e.t, e.tick, e.detail

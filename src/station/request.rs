@@ -355,10 +355,12 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         None => plant.clone(),
     };
     // A goto is planned on that model: its transfers end where the model puts the target.
+    let mut goto_meta = None;
     let (task, task_source, goto) = match task {
         LoadedTask::Task(t, s) => (t, s, None),
         LoadedTask::Goto(g) => {
             let plan = g.plan(&model, &site)?;
+            goto_meta = Some((g.from, super::goto::waypoints_toml(&g.waypoints)));
             let name = g
                 .file
                 .clone()
@@ -385,6 +387,7 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         meta.vtol_rate_hz = rates.0;
         meta.faults = faults;
         meta.station = station;
+        meta.goto = goto_meta;
         meta
     });
     let mut setup = FlightSetup::new(model, gains, task, site);

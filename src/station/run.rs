@@ -457,6 +457,19 @@ pub fn record_sinks(
                     rec_path.display()
                 ))
             })?;
+            // A goto's transfers follow each other: each starts where the last ends.
+            let mut start = 0.0;
+            let targets = setup
+                .goto
+                .iter()
+                .flatten()
+                .map(|t| {
+                    let at = start;
+                    start += t.duration;
+                    (at, super::goto::describe(t))
+                })
+                .collect();
+            let writer = writer.with_targets(targets);
             let rerun = if super::is_rrd(path) {
                 Some(RerunSink::to_file(path, v, &pairs).map_err(|e| {
                     StationError::BadInput(format!("--record {}: {e}", path.display()))

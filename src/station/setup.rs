@@ -200,6 +200,8 @@ pub struct RecordMeta {
     /// The simulated vehicle's physics rate [Hz]; `None`: the flight's default for its state
     /// path ([`super::connect::flight_physics_rate`]). Written for simulated flights only.
     pub physics_rate_hz: Option<f64>,
+    /// A goto flight's hover P0 [m] and its waypoint file ([`super::goto::waypoints_toml`]).
+    pub goto: Option<([f64; 2], String)>,
 }
 
 /// The metadata keys, as written in a record.
@@ -230,6 +232,10 @@ pub mod key {
     /// The simulated vehicle's physics rate [Hz] (absent in older records, which stepped at
     /// 1 kHz).
     pub const PHYSICS_RATE: &str = "physics_rate_hz";
+    /// A goto flight's hover P0 `x z` [m] and its waypoint file (`goto --waypoints`'s format),
+    /// from which `replay` plans its transfers again.
+    pub const GOTO_FROM: &str = "goto_from";
+    pub const GOTO: &str = "goto";
     pub const IDENTIFIED_FILE: &str = "identified_file";
     pub const IDENTIFIED: &str = "identified";
     /// Written by the record writer itself.
@@ -350,6 +356,7 @@ impl RecordMeta {
             without,
             identified,
             physics_rate_hz,
+            goto: None,
         }
     }
 
@@ -386,6 +393,10 @@ impl RecordMeta {
         }
         if let Some(s) = &self.station {
             p.push((key::STATION, s.clone()));
+        }
+        if let Some(([x, z], waypoints)) = &self.goto {
+            p.push((key::GOTO_FROM, format!("{x:?} {z:?}")));
+            p.push((key::GOTO, waypoints.clone()));
         }
         if !self.without.is_empty() {
             p.push((key::WITHOUT, self.without.clone()));
@@ -455,6 +466,7 @@ mod tests {
             without: String::new(),
             identified: None,
             physics_rate_hz: None,
+            goto: None,
         };
         let pairs = meta.pairs();
         assert_eq!(pairs[0], ("trajectory", "c".to_string()));

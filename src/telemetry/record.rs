@@ -24,6 +24,11 @@ pub struct RecordWriter {
     last_mode: Option<crate::flatness::FeedForwardMode>,
     /// Operator commands written so far.
     commands: u32,
+    /// A goto flight's targets: each transfer's start [s] after the first's, and its words.
+    targets: Vec<(f64, String)>,
+    /// Targets written so far, and the plan time of the first transfer's first row [s].
+    targets_written: usize,
+    first_transfer: Option<f64>,
 }
 
 /// The key of a record's event lines, written before the row of the tick that changed it:
@@ -36,12 +41,13 @@ pub const EVENT_KEY: &str = "event";
 /// A gain change or feed-forward switch read back from a record.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordEvent {
-    /// `gains` or `feedforward`.
+    /// `gains`, `feedforward`, `command` or `target`.
     pub kind: String,
     /// The tick it took effect at, and its time [s].
     pub tick: u64,
     pub t: f64,
-    /// The new values as written (`k_p0_p=[…] …` or the mode's name).
+    /// As written: the new values (`k_p0_p=[…] …`), the mode's name, the command, or the
+    /// target's number and words.
     pub detail: String,
 }
 
@@ -160,7 +166,44 @@ impl RecordWriter {
             last_gains: None,
             last_mode: None,
             commands: 0,
+            targets: Vec::new(),
+            targets_written: 0,
+            first_transfer: None,
         })
+    }
+
+    /// A goto flight's targets, each `(start, words)`: the transfer's start [s] of plan time
+    /// after the first transfer's, and what it flies to. Each is written as a `target` event
+    /// before the row its transfer starts at.
+    pub fn with_targets(mut self, targets: Vec<(f64, String)>) -> Self {
+        self.targets = targets;
+        self
+    }
+
+    /// The `target` events due at `s`: its transfer has begun.
+    fn target_events(&mut self, s: &Sample) -> std::io::Result<()> {
+        use crate::flatness::SegmentKind;
+        use crate::flight::Phase;
+        if self.targets_written == self.targets.len()
+            || s.phase != Phase::Plan(SegmentKind::Transfer)
+            || !s.plan_t.is_finite()
+        {
+            return Ok(());
+        }
+        let first = *self.first_transfer.get_or_insert(s.plan_t);
+        while let Some((start, words)) = self.targets.get(self.targets_written) {
+            // Half a microsecond of slack: the plan's clock adds up its ticks.
+            if s.plan_t < first + start - 5e-7 {
+                break;
+            }
+            self.targets_written += 1;
+            writeln!(
+                self.out,
+                "# {EVENT_KEY}: target {} {:?} {}. {words}",
+                s.tick, s.t, self.targets_written
+            )?;
+        }
+        Ok(())
     }
 
     /// Appends one tick, after its alarm line if it raised one.
@@ -195,6 +238,7 @@ impl RecordWriter {
             write_list(l, "k_d", &g.k_d[..self.n]);
             writeln!(self.out, "# {EVENT_KEY}: gains {} {:?}{l}", s.tick, s.t)?;
         }
+        self.target_events(s)?;
         if self.last_mode.is_some_and(|m| m != s.mode) {
             writeln!(
                 self.out,

@@ -1494,3 +1494,85 @@ fn a_flown_goto_reaches_its_target() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("--fly"), "{}", stderr(&o));
 }
+
+/// A flown goto's record holds its targets (issue 30): the request (`goto_from`, `goto`), and
+/// each transfer's target as an event at the tick it starts, in order. `inspect` names them, and
+/// `replay` plans the goto again on the same model and flies the same rows.
+#[test]
+fn a_goto_record_holds_its_targets_and_replays_them() {
+    let w = scratch(
+        "record-waypoints.toml",
+        "[[waypoint]]\nee = [0.3, -0.7]\n\n[[waypoint]]\nbase = [0.2, -1.1]\n",
+    );
+    let rec = scratch("goto.rec", "");
+    let o = run(&[
+        "goto",
+        "--waypoints",
+        w.to_str().unwrap(),
+        "--fly",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let text = pam_station::telemetry::record::read_text(&rec).unwrap();
+    assert!(text.contains("\n# goto_from: "), "no goto_from");
+    let targets: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("# event: target "))
+        .collect();
+    assert_eq!(targets.len(), 2, "{targets:?}");
+    let tick = |l: &str| -> u64 { l.split_whitespace().nth(3).unwrap().parse().unwrap() };
+    assert!(tick(targets[0]) < tick(targets[1]), "{targets:?}");
+    assert!(
+        targets[0].contains(" 1. ") && targets[1].contains(" 2. "),
+        "{targets:?}"
+    );
+    // The second starts where the first transfer ends: its duration after the first, in ticks
+    // of the 500 Hz loop.
+    let first_s: f64 = targets[0]
+        .split(": ")
+        .nth(2)
+        .and_then(|d| d.split(" s").next())
+        .and_then(|d| d.parse().ok())
+        .unwrap_or_else(|| panic!("no duration in {}", targets[0]));
+    let gap = (tick(targets[1]) - tick(targets[0])) as f64 / 500.0;
+    assert!((gap - first_s).abs() < 0.004, "{gap} s against {first_s} s");
+    let o = run(&["inspect", rec.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(out.matches("transfer to target").count(), 2, "{out}");
+    let again = rec.with_file_name("goto-again.rec");
+    let o = run(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let read = |p: &std::path::Path| pam_station::telemetry::read_record_file(p).unwrap();
+    let (original, replayed) = (read(&rec), read(&again));
+    assert!(original.len() > 1000, "{} rows", original.len());
+    crate::station::assert_same_rows(&original, &replayed);
+    let targets = |r: &pam_station::telemetry::Record| -> Vec<(u64, String)> {
+        r.events()
+            .into_iter()
+            .filter(|e| e.kind == "target")
+            .map(|e| (e.tick, e.detail))
+            .collect()
+    };
+    assert_eq!(targets(&original), targets(&replayed));
+    // A goto record from before its targets were written is refused, naming the field.
+    let old: String = text
+        .lines()
+        .filter(|l| !l.starts_with("# goto"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let old_rec = scratch("goto-old.rec", &old);
+    let o = run(&[
+        "replay",
+        old_rec.to_str().unwrap(),
+        "--out",
+        rec.with_file_name("goto-old-again.rec").to_str().unwrap(),
+    ]);
+    assert_bad_input(&o, &["goto-old.rec", "goto_from"]);
+}

@@ -335,7 +335,7 @@ fn fly_replay(
 }
 
 /// Every column of two records the same, tick for tick, but the measured compute time.
-fn assert_same_rows(
+pub(crate) fn assert_same_rows(
     original: &pam_station::telemetry::Record,
     replayed: &pam_station::telemetry::Record,
 ) {
