@@ -108,6 +108,10 @@ pub enum DemoStep {
 
 /// How often an idle window over the simulated vehicle repaints with no input [ms].
 pub const IDLE_REPAINT_MS: u64 = 2000;
+/// How often the window repaints in flight with no input [ms]: 30 Hz follows the telemetry
+/// smoothly, and the window's CPU in flight is 0.74 of what it was at 60 Hz under software GL
+/// (docs/performance.md, "The window in flight").
+pub const FLIGHT_REPAINT_MS: u64 = 33;
 
 /// Why Arm waits a moment after a gain edit on the ground.
 pub const GAIN_BOUNDS_PENDING: &str = "computing the gains' stable intervals…";
@@ -988,7 +992,8 @@ impl StationApp {
         self.central_ui(ui);
         if self.session.is_flying() {
             // Live plots and banners follow the telemetry.
-            ui.ctx().request_repaint_after(Duration::from_millis(16));
+            ui.ctx()
+                .request_repaint_after(Duration::from_millis(FLIGHT_REPAINT_MS));
         } else if self.session.is_connected() {
             // Idle costs nothing: the window repaints on input, and otherwise only as often as
             // the idle arming checks can change their verdict (a real vehicle's readings move
