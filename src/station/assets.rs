@@ -167,8 +167,14 @@ pub fn load_published_gains(
 }
 
 pub fn load_site(path: Option<&Path>) -> Result<Site, StationError> {
+    load_site_source(path).map(|(site, _)| site)
+}
+
+/// Loads a site file (`None`: [`DEFAULT_SITE`]) with its source, which a record keeps.
+pub fn load_site_source(path: Option<&Path>) -> Result<(Site, Source), StationError> {
     let source = read_source(path.unwrap_or(Path::new(DEFAULT_SITE)))?;
-    in_file(&source, Site::from_toml(&source.text))
+    let site = in_file(&source, Site::from_toml(&source.text))?;
+    Ok((site, source))
 }
 
 /// The file a trajectory spec names: a preset name (`a`, `b`, `c`) or a path.

@@ -379,8 +379,15 @@ pub fn from_record(path: &std::path::Path, record: &Record) -> Result<FlightRequ
     request.vehicle = Input::Given(file_vehicle, named(key::VEHICLE_FILE, vehicle_text));
     request.gains = Input::Given(gains, named(key::GAINS_FILE, gains_text));
     request.identified = identified.map_or(IdentifiedInput::Off, IdentifiedInput::Given);
-    // The site is not recorded: the lab's, as every front-end's default.
-    request.site = Input::File(None);
+    // The site flown in; records from before it was written flew the lab's, every front-end's
+    // default.
+    request.site = match text(record, key::SITE) {
+        Some(t) => Input::Given(
+            crate::vehicle::Site::from_toml(&t).map_err(|e| bad(path, key::SITE, e))?,
+            named(key::SITE_FILE, t),
+        ),
+        None => Input::File(None),
+    };
     request.rates = rates;
     request.faults = faults;
     request.station = Some(format!("replay of {}", path.display()));

@@ -29,7 +29,7 @@ pub enum Input<T> {
     /// Read this file; `None`: the default (the vehicle: [`super::DEFAULT_VEHICLE`]; the gains:
     /// the file the vehicle names, beside it; the site: [`super::DEFAULT_SITE`]).
     File(Option<PathBuf>),
-    /// Already in memory, with the name and text the record keeps (the site is not recorded).
+    /// Already in memory, with the name and text the record keeps.
     Given(T, Source),
 }
 
@@ -172,7 +172,7 @@ struct Files {
     vehicle: Source,
     gains: (Gains, Source),
     task: LoadedTask,
-    site: Site,
+    site: (Site, Source),
 }
 
 /// The task as read: a trajectory, or a goto that waits for the station's model to be planned.
@@ -210,8 +210,8 @@ impl Files {
             TaskInput::Goto(g) => LoadedTask::Goto(g),
         };
         let site = match site {
-            Input::File(path) => super::load_site(path.as_deref())?,
-            Input::Given(s, _) => s,
+            Input::File(path) => super::assets::load_site_source(path.as_deref())?,
+            Input::Given(s, source) => (s, source),
         };
         Ok(Self {
             plant,
@@ -347,7 +347,7 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         vehicle: vehicle_source,
         gains: (gains, gains_source),
         task,
-        site,
+        site: (site, site_source),
     } = files;
     // The station's model of the vehicle takes the identified values; the plant keeps its own.
     let model = match &identified {
@@ -388,6 +388,7 @@ pub fn prepare(request: FlightRequest) -> Result<PreparedFlight, StationError> {
         meta.faults = faults;
         meta.station = station;
         meta.goto = goto_meta;
+        meta.site = Some((site_source.name.clone(), site.to_toml()));
         meta
     });
     let mut setup = FlightSetup::new(model, gains, task, site);

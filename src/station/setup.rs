@@ -202,6 +202,9 @@ pub struct RecordMeta {
     pub physics_rate_hz: Option<f64>,
     /// A goto flight's hover P0 [m] and its waypoint file ([`super::goto::waypoints_toml`]).
     pub goto: Option<([f64; 2], String)>,
+    /// The site flown in (its geofence): its file's name and text; `None` in records from
+    /// before 2026-12-25, which a replay flies in the lab's.
+    pub site: Option<(String, String)>,
 }
 
 /// The metadata keys, as written in a record.
@@ -236,6 +239,9 @@ pub mod key {
     /// from which `replay` plans its transfers again.
     pub const GOTO_FROM: &str = "goto_from";
     pub const GOTO: &str = "goto";
+    /// The site's file and its text (the geofence the flight was checked and flown in).
+    pub const SITE_FILE: &str = "site_file";
+    pub const SITE: &str = "site";
     pub const IDENTIFIED_FILE: &str = "identified_file";
     pub const IDENTIFIED: &str = "identified";
     /// Written by the record writer itself.
@@ -357,6 +363,7 @@ impl RecordMeta {
             identified,
             physics_rate_hz,
             goto: None,
+            site: None,
         }
     }
 
@@ -397,6 +404,10 @@ impl RecordMeta {
         if let Some(([x, z], waypoints)) = &self.goto {
             p.push((key::GOTO_FROM, format!("{x:?} {z:?}")));
             p.push((key::GOTO, waypoints.clone()));
+        }
+        if let Some((file, text)) = &self.site {
+            p.push((key::SITE_FILE, file.clone()));
+            p.push((key::SITE, text.clone()));
         }
         if !self.without.is_empty() {
             p.push((key::WITHOUT, self.without.clone()));
@@ -467,6 +478,7 @@ mod tests {
             identified: None,
             physics_rate_hz: None,
             goto: None,
+            site: None,
         };
         let pairs = meta.pairs();
         assert_eq!(pairs[0], ("trajectory", "c".to_string()));

@@ -38,6 +38,16 @@ impl Site {
         })
     }
 
+    /// The site as a site file that [`Self::from_toml`] reads back exactly (what a record keeps).
+    pub fn to_toml(&self) -> String {
+        let [a, b, c] = self.geofence_min;
+        let [d, e, f] = self.geofence_max;
+        format!(
+            "name = {:?}\ngeofence_min = [{a:?}, {b:?}, {c:?}]\ngeofence_max = [{d:?}, {e:?}, {f:?}]\n",
+            self.name
+        )
+    }
+
     /// True when `p` [m] is inside the box.
     pub fn contains(&self, p: [f64; 3]) -> bool {
         (0..3).all(|k| p[k] >= self.geofence_min[k] && p[k] <= self.geofence_max[k])
@@ -55,5 +65,11 @@ mod tests {
         let bad = "name = \"x\"\ngeofence_min = [1.0, 0.0, 0.0]\ngeofence_max = [0.0, 1.0, 1.0]\n";
         let e = Site::from_toml(bad).unwrap_err();
         assert!(e.field.starts_with("geofence_min[0]"), "{e}");
+        let odd = Site {
+            name: "a \"quoted\" site".into(),
+            geofence_min: [-0.1, -1e-17, -2.5],
+            geofence_max: [1.0 / 3.0, 2.0, 0.1],
+        };
+        assert_eq!(Site::from_toml(&odd.to_toml()).unwrap(), odd);
     }
 }

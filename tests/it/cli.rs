@@ -1561,6 +1561,30 @@ fn a_goto_record_holds_its_targets_and_replays_them() {
             .collect()
     };
     assert_eq!(targets(&original), targets(&replayed));
+    // The site is in the record, and the replay flies in it: a geofence that the base target
+    // is outside of refuses the replay's plan.
+    assert!(
+        text.contains("\n# site_file: ") && text.contains("\n# site: name = \"lab\"\n"),
+        "no site"
+    );
+    let fenced = scratch(
+        "goto-fenced.rec",
+        &text.replacen(
+            "# site: geofence_max = [3.0, 3.0, 0.1]",
+            "# site: geofence_max = [0.1, 3.0, 0.1]",
+            1,
+        ),
+    );
+    let o = run(&[
+        "replay",
+        fenced.to_str().unwrap(),
+        "--out",
+        rec.with_file_name("goto-fenced-again.rec")
+            .to_str()
+            .unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("geofence"), "{}", stderr(&o));
     // A goto record from before its targets were written is refused, naming the field.
     let old: String = text
         .lines()
