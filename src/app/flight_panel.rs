@@ -280,12 +280,22 @@ fn commands_ui(ui: &mut Ui, fc: &mut FlightControls, session: &Session) {
                 "Fly the trajectory from its start pose",
             )
         },
-        (
-            phase == Phase::Plan(SegmentKind::Task),
-            "Stop",
-            OperatorCommand::Stop,
-            "Return to the task's rest pose through a C⁴ transition, then hover",
-        ),
+        if fc.goto {
+            (
+                phase == Phase::Plan(SegmentKind::Transfer),
+                "Hold",
+                OperatorCommand::Stop,
+                "Esc: brake along a C⁴ from the current reference, short of the target, and \
+                 hold there; Land then returns to the last target, folds and lands",
+            )
+        } else {
+            (
+                phase == Phase::Plan(SegmentKind::Task),
+                "Stop",
+                OperatorCommand::Stop,
+                "Esc: return to the task's rest pose through a C⁴ transition, then hover",
+            )
+        },
         // On the ground there is nothing to land: Disarm is the button.
         (
             phase.airborne_control() && phase != Phase::Landed,
@@ -303,14 +313,17 @@ fn commands_ui(ui: &mut Ui, fc: &mut FlightControls, session: &Session) {
             "Motors off (on the ground only)",
         ),
     ] {
-        if ui
+        // Esc is the stop's key (Stop, or Hold in a transfer), wherever the focus is.
+        let key =
+            matches!(cmd, OperatorCommand::Stop) && ui.input(|i| i.key_pressed(egui::Key::Escape));
+        let clicked = ui
             .add_enabled(
                 flying && enabled,
                 egui::Button::new(RichText::new(label).size(15.0)),
             )
             .on_hover_text(hint)
-            .clicked()
-        {
+            .clicked();
+        if clicked || (flying && enabled && key) {
             fc.message = Some(if session.send(cmd) {
                 format!("{label}: sent")
             } else {

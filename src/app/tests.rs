@@ -1899,15 +1899,10 @@ fn click_side_view(h: &mut Harness<'static, StationApp>, at: [f64; 2], modifiers
     h.run_steps(1);
 }
 
-/// Issue 30, click to fly, as an operator at 1280×720: a click in the side view places an
-/// end-effector target, planned at once (duration and binding limit on screen); a target
-/// under the ground is refused at the click, naming the split and the ground; a Shift-click
-/// is a base target, removable. Arm flies the queue: Take off, Go, and the marker reads
-/// "reached", the end effector (truth) within 2 cm of the target; Land lands.
-#[test]
-fn a_clicked_target_is_planned_flown_and_reached() {
-    let mut h = harness_sized("click-to-fly", egui::vec2(1280.0, 720.0));
-    // The ideal vehicle is its model: the true end effector goes where the station plans.
+/// A window at 1280×720 connected to the ideal simulated vehicle, on the Fly tab. The ideal
+/// vehicle is its model: the true end effector goes where the station plans.
+fn ideal_fly_tab(name: &str) -> Harness<'static, StationApp> {
+    let mut h = harness_sized(name, egui::vec2(1280.0, 720.0));
     h.get_by_label("Disconnect").click();
     h.run_steps(2);
     h.get_by_label("ideal").click();
@@ -1918,6 +1913,17 @@ fn a_clicked_target_is_planned_flown_and_reached() {
     assert!(h.state().session.is_connected());
     h.get_by_label("Fly").click();
     h.run_steps(3);
+    h
+}
+
+/// Issue 30, click to fly, as an operator at 1280×720: a click in the side view places an
+/// end-effector target, planned at once (duration and binding limit on screen); a target
+/// under the ground is refused at the click, naming the split and the ground; a Shift-click
+/// is a base target, removable. Arm flies the queue: Take off, Go, and the marker reads
+/// "reached", the end effector (truth) within 2 cm of the target; Land lands.
+#[test]
+fn a_clicked_target_is_planned_flown_and_reached() {
+    let mut h = ideal_fly_tab("click-to-fly");
     let target = [0.3, -0.7];
     click_side_view(&mut h, target, egui::Modifiers::NONE);
     let gp = &h.state().goto;
@@ -1988,4 +1994,61 @@ fn a_clicked_target_is_planned_flown_and_reached() {
         !a.session.is_flying() && a.session.last_flight.is_some()
     });
     assert!(h.state().goto.flying.is_some_and(|a| a.reached));
+}
+
+/// Issue 30: Esc during a transfer is the Hold (the Fly bar's Stop reads Hold in a goto). The
+/// loop brakes along a C⁴ and holds until Land, which returns to the target, folds and lands.
+#[test]
+fn esc_in_a_transfer_holds_short_of_the_target_until_land() {
+    let mut h = ideal_fly_tab("hold");
+    click_side_view(&mut h, [0.6, -1.2], egui::Modifiers::SHIFT);
+    assert_eq!(
+        h.state().goto.queue.len(),
+        1,
+        "{:?}",
+        h.state().goto.refusal
+    );
+    h.get_by_label("Arm flies the targets (Take off, then Go)")
+        .click();
+    h.run_steps(2);
+    take_off(&mut h);
+    step_until(&mut h, Duration::from_secs(30), "the hold before Go", |a| {
+        flight_panel::holding_before_task(&a.session)
+    });
+    h.get_by_label("Go").click();
+    step_until(&mut h, Duration::from_secs(10), "the transfer", |a| {
+        a.session
+            .latest
+            .is_some_and(|s| s.phase == Phase::Plan(SegmentKind::Transfer))
+    });
+    h.key_press(egui::Key::Escape);
+    step_until(&mut h, Duration::from_secs(5), "the hold", |a| {
+        a.session.latest.is_some_and(|s| s.phase == Phase::Stopping)
+    });
+    // Braked and held: 2 s later the loop still holds (a transfer flown to its end would be in
+    // the plan's hover), the vehicle at its reference. Where it stops depends on when the key
+    // came; `tests/it/station.rs` measures the brake on the virtual clock.
+    let x_stop = h
+        .state()
+        .session
+        .latest
+        .map(|s| s.p0_d[0])
+        .unwrap_or(f64::NAN);
+    let since = Instant::now();
+    step_until(&mut h, Duration::from_secs(20), "2 s of hold", |_| {
+        since.elapsed() > Duration::from_secs(2)
+    });
+    let s = h.state().session.latest.expect("a sample");
+    assert_eq!(s.phase, Phase::Stopping, "the hold ended by itself");
+    assert!(
+        (x_stop..=0.6 + 1e-9).contains(&s.p0_d[0]) && (s.p0[0] - s.p0_d[0]).abs() < 0.01,
+        "x0 {} m, its reference {} m, braked from {x_stop} m",
+        s.p0[0],
+        s.p0_d[0]
+    );
+    h.get_by_label("Hold");
+    h.get_by_label("Land").click();
+    step_until(&mut h, Duration::from_secs(60), "the end", |a| {
+        !a.session.is_flying() && a.session.last_flight.is_some()
+    });
 }

@@ -237,6 +237,8 @@ impl Flight {
             OperatorCommand::Stop => {
                 if self.phases.stoppable() {
                     self.begin_stop(t);
+                } else if self.phases.in_transfer() {
+                    self.begin_hold(t);
                 }
             }
             OperatorCommand::Step {
@@ -274,6 +276,11 @@ impl Flight {
                     // Holding at the task's start pose, which is also its end pose: fold.
                     self.phases.clock_mut().request_land();
                     self.phases.clock_mut().fold_now();
+                }
+                // Held after a Stop in a transfer: back to the last target, then fold and land.
+                Phase::Stopping if self.phases.holding() => {
+                    self.phases.clock_mut().request_land();
+                    self.leave_hold(t);
                 }
                 // A transfer (a goto's) ends at rest by itself: finish it, then fold and land.
                 Phase::Plan(SegmentKind::Takeoff)

@@ -80,6 +80,9 @@ pub(super) struct PhaseMachine {
     touchdown: Option<f64>,
     /// Emergency landing start (x, z) [m].
     descent_from: [f64; 2],
+    /// The stop is the operator's hold during a transfer: it ends at rest where it braked, and
+    /// holds there until Land (or a failsafe) returns to the plan.
+    holding: bool,
 }
 
 impl PhaseMachine {
@@ -93,6 +96,7 @@ impl PhaseMachine {
             feasibility: Feasibility::new(vehicle),
             touchdown: None,
             descent_from: [0.0; 2],
+            holding: false,
         }
     }
 
@@ -128,6 +132,7 @@ impl PhaseMachine {
     pub(super) fn restart_plan(&mut self) {
         self.clock.restart();
         self.touchdown = None;
+        self.holding = false;
     }
 
     /// The motors may spin.
@@ -138,6 +143,16 @@ impl PhaseMachine {
     /// The task or a step test runs: what the operator's Stop (and a landing) stops.
     pub(super) fn stoppable(&self) -> bool {
         matches!(self.phase, Phase::Plan(SegmentKind::Task) | Phase::StepTest)
+    }
+
+    /// A goto's transfer flies: what the operator's Stop (Esc, Hold) brakes and holds.
+    pub(super) fn in_transfer(&self) -> bool {
+        self.phase == Phase::Plan(SegmentKind::Transfer)
+    }
+
+    /// Braking or holding after a Stop during a transfer, until Land.
+    pub(super) fn holding(&self) -> bool {
+        self.holding && self.phase == Phase::Stopping
     }
 
     /// Unfolding, or holding at the task's start pose, before the task started.
@@ -244,8 +259,15 @@ impl PhaseMachine {
     /// Plans the C⁴ return at `t` [s] from the plan's reference to the task's rest pose;
     /// checks it for feasibility, lengthening it up to twice if needed (`ws` is scratch).
     pub(super) fn plan_stop(&mut self, t: f64, plan: &Plan, vehicle: &Vehicle, ws: &mut Workspace) {
+        self.holding = false;
         plan.eval(self.clock.t(), &mut ws.flat);
         self.stop.set_start(&ws.flat);
+        self.plan_return(t, plan, vehicle, ws);
+    }
+
+    /// From the remembered start at `t` [s], the return to the task's rest pose, checked for
+    /// feasibility and lengthened up to twice if needed.
+    fn plan_return(&mut self, t: f64, plan: &Plan, vehicle: &Vehicle, ws: &mut Workspace) {
         let mut duration = stop::DURATION;
         for _ in 0..3 {
             self.stop.plan(t, duration, plan.task());
@@ -254,6 +276,51 @@ impl PhaseMachine {
             }
             duration *= 1.5;
         }
+    }
+
+    /// Plans the operator's hold at `t` [s] during a transfer: a C⁴ braking transition from the
+    /// plan's reference, at rest no further than the transfer's target, as short as is feasible
+    /// ([`stop::BRAKE_DURATION`], lengthened up to three times); it holds there.
+    pub(super) fn plan_hold(&mut self, t: f64, plan: &Plan, vehicle: &Vehicle, ws: &mut Workspace) {
+        let segment = plan.segment_at(self.clock.t());
+        plan.eval(segment.t0 + segment.duration, &mut ws.flat);
+        let mut limit = [0.0; OUTPUTS];
+        for (k, jet) in ws
+            .flat
+            .p
+            .iter()
+            .chain(ws.flat.q.iter())
+            .take(OUTPUTS)
+            .enumerate()
+        {
+            limit[k] = jet.d(0);
+        }
+        plan.eval(self.clock.t(), &mut ws.flat);
+        self.stop.set_start(&ws.flat);
+        let mut duration = stop::BRAKE_DURATION;
+        for _ in 0..4 {
+            self.stop.plan_brake(t, duration, &limit);
+            if self.stop_is_feasible(vehicle, ws) {
+                break;
+            }
+            duration *= 1.5;
+        }
+        self.holding = true;
+    }
+
+    /// From the hold at `t` [s], the C⁴ return to the task's rest pose (the goto's last
+    /// target, where its fold starts) as a stop: the plan's hover follows.
+    pub(super) fn plan_leave_hold(
+        &mut self,
+        t: f64,
+        plan: &Plan,
+        vehicle: &Vehicle,
+        ws: &mut Workspace,
+    ) {
+        self.stop.eval(t, &mut ws.flat);
+        self.stop.set_start(&ws.flat);
+        self.plan_return(t, plan, vehicle, ws);
+        self.holding = false;
     }
 
     /// Plans a step test at `t` [s]: a C⁴ transition of `duration` [s] from the plan's

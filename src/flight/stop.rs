@@ -8,6 +8,10 @@ use crate::vehicle::MAX_LINKS;
 /// Default length of the stop transition [s].
 pub const DURATION: f64 = 3.0;
 
+/// Shortest length of a hold's braking transition [s], lengthened ×1.5 while infeasible, up to
+/// four tries (1.01 s).
+pub const BRAKE_DURATION: f64 = 0.3;
+
 /// Flat outputs a transition moves: x, z, and up to `MAX_LINKS` link angles.
 pub const OUTPUTS: usize = 2 + MAX_LINKS;
 
@@ -87,6 +91,23 @@ impl Transition {
     /// offset), starting at `t0` [s] and lasting `duration` [s].
     pub fn plan(&mut self, t0: f64, duration: f64, task: &Trajectory) {
         self.plan_to(t0, duration, &rest_targets(task));
+    }
+
+    /// Plans a braking transition of `duration` [s] from the remembered start, at rest where
+    /// each output's start speed carries it in half the duration (y + ẏ T/2), but never past
+    /// `limit` (the end of the motion it brakes, a transfer's target) in its direction of motion.
+    pub fn plan_brake(&mut self, t0: f64, duration: f64, limit: &[f64; OUTPUTS]) {
+        let mut targets = [0.0; OUTPUTS];
+        for k in 0..self.count {
+            let [y, v, ..] = self.start[k];
+            let coast = y + v * duration / 2.0;
+            targets[k] = if v > 0.0 {
+                coast.min(limit[k].max(y))
+            } else {
+                coast.max(limit[k].min(y))
+            };
+        }
+        self.plan_to(t0, duration, &targets);
     }
 
     /// Plans the transition from the remembered start to `targets` (x, z, then each link's

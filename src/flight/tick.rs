@@ -128,7 +128,7 @@ impl Flight {
                     self.enter(Phase::Landed, t);
                 }
             }
-            Phase::Stopping if self.phases.stop_done(t) => {
+            Phase::Stopping if self.phases.stop_done(t) && !self.phases.holding() => {
                 // Back at the task's rest pose: go on with the plan's hover.
                 self.phases.resume_after_stop(&self.plan);
             }
@@ -179,6 +179,24 @@ impl Flight {
         self.enter(Phase::Stopping, t);
     }
 
+    /// The operator's Stop during a goto's transfer: a C⁴ brake from the plan's reference, at
+    /// rest short of the transfer's target, then a hold there until Land.
+    pub(super) fn begin_hold(&mut self, t: f64) {
+        self.reference.drop_lead();
+        self.phases
+            .plan_hold(t, &self.plan, &self.vehicle, &mut self.ws);
+        self.enter(Phase::Stopping, t);
+    }
+
+    /// From the hold: the C⁴ return to the task's rest pose (the goto's last target), then on
+    /// along the plan, whose hover folds and lands once a landing is requested.
+    pub(super) fn leave_hold(&mut self, t: f64) {
+        self.reference.drop_lead();
+        self.phases
+            .plan_leave_hold(t, &self.plan, &self.vehicle, &mut self.ws);
+        self.enter(Phase::Stopping, t);
+    }
+
     /// Fires the failsafe `reason` at `t` [s]: latched (the first of the flight stays), then
     /// its response (`FailsafeReason::response`).
     pub(super) fn fire(&mut self, reason: FailsafeReason, t: f64) {
@@ -195,6 +213,8 @@ impl Flight {
                 self.phases.clock_mut().land_along_plan();
                 if self.phases.stoppable() {
                     self.begin_stop(t);
+                } else if self.phases.holding() {
+                    self.leave_hold(t);
                 } else if self.phases.before_task() {
                     self.phases.clock_mut().fold_now();
                 }

@@ -461,3 +461,100 @@ fn a_headless_flight_is_the_same_flight_without_its_samples() {
     );
     assert_eq!(read.report.failsafe, unread.report.failsafe);
 }
+
+/// Stop during a goto's transfer (the window's Esc or Hold, issue 30): the reference brakes
+/// along a C⁴ from where it was, without a jump, comes to rest short of the target and holds
+/// there, the vehicle with it, until Land returns to the last target, folds and lands.
+#[test]
+fn a_stop_in_a_transfer_brakes_holds_and_lands_on_land() {
+    use pam_station::flatness::transfer::{Split, Target, TransferOptions};
+    use pam_station::station::goto::{GotoRequest, Waypoint};
+    use pam_station::telemetry::Record;
+    let dir = temp("hold");
+    let target_x = 0.5;
+    let fly_goto = |name: &str, schedule: Vec<(u64, OperatorCommand)>| {
+        let rec = dir.join(name);
+        let mut r = request("c", Some(rec.clone()));
+        r.task = TaskInput::Goto(GotoRequest {
+            from: [0.0, -1.0],
+            waypoints: vec![Waypoint {
+                target: Target::Base([target_x, -1.2]),
+                split: Split::Both,
+            }],
+            options: TransferOptions::default(),
+            file: None,
+        });
+        let options = StartOptions {
+            autostart: false,
+            schedule,
+            ..StartOptions::default()
+        };
+        let done = prepared(r, options).fly().expect("flies");
+        assert!(done.report.failsafe.is_none(), "{:?}", done.report.failsafe);
+        station::load_record(&rec).expect("the record")
+    };
+    let rows = |r: &Record, phase: &str| -> Vec<usize> {
+        (0..r.len())
+            .filter(|&k| r.text("phase", k) == Some(phase))
+            .collect()
+    };
+    let col = |r: &Record, c: &str| -> Vec<f64> { r.values(c).expect(c).to_vec() };
+    // Flown through, for the transfer's ticks and its fastest reference.
+    let through = fly_goto("through.rec", vec![(0, OperatorCommand::Fly)]);
+    let transfer = rows(&through, "transfer");
+    assert!(transfer.len() > 100, "{} transfer rows", transfer.len());
+    let (tick, x_d) = (col(&through, "tick"), col(&through, "x0_d"));
+    let fastest = transfer
+        .windows(2)
+        .map(|w| (x_d[w[1]] - x_d[w[0]]).abs())
+        .fold(0.0, f64::max);
+    let (first, last) = (tick[transfer[0]], tick[*transfer.last().unwrap()]);
+    let stop_tick = (first + (last - first) * 0.25).round() as u64;
+    let land_tick = stop_tick + 2_500;
+    let held = fly_goto(
+        "held.rec",
+        vec![
+            (0, OperatorCommand::Fly),
+            (stop_tick, OperatorCommand::Stop),
+            (land_tick, OperatorCommand::Land),
+        ],
+    );
+    let (tick, x_d, x) = (col(&held, "tick"), col(&held, "x0_d"), col(&held, "x0"));
+    let row = |t: u64| tick.iter().position(|&k| k as u64 == t).expect("the tick");
+    let (stop_row, land_row) = (row(stop_tick), row(land_tick));
+    assert_eq!(held.text("phase", stop_row), Some("stopping"));
+    assert_eq!(held.text("phase", stop_row - 1), Some("transfer"));
+    // Braking: no jump, and never faster than the transfer was.
+    let step = (stop_row - 20..stop_row + 250)
+        .map(|k| (x_d[k + 1] - x_d[k]).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        step <= fastest * 1.001,
+        "{step} m a tick, the transfer's fastest {fastest}"
+    );
+    // At rest short of the target, held there for the last second before Land, the vehicle too.
+    let hold = x_d[land_row - 1];
+    assert!(
+        x_d[stop_row] < hold && hold < target_x - 0.02,
+        "held at {hold} m, braked from {} m",
+        x_d[stop_row]
+    );
+    for k in land_row - 500..land_row {
+        assert_eq!(x_d[k], hold, "row {k}: the reference moves in the hold");
+        assert!((x[k] - hold).abs() < 0.005, "row {k}: x0 {} m", x[k]);
+    }
+    for k in stop_row..land_row {
+        assert_eq!(held.text("phase", k), Some("stopping"), "row {k}");
+    }
+    // Land: back to the last target, then the plan's fold and landing.
+    let fold = rows(&held, "fold");
+    assert!(!fold.is_empty() && fold[0] > land_row, "no fold after Land");
+    assert!(
+        (x_d[fold[0]] - target_x).abs() < 1e-6,
+        "folds at {} m",
+        x_d[fold[0]]
+    );
+    assert!(!rows(&held, "landed").is_empty(), "never landed");
+    assert_eq!(held.text("phase", held.len() - 1), Some("disarmed"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
