@@ -270,7 +270,7 @@ fn commands_ui(ui: &mut Ui, fc: &mut FlightControls, session: &Session) {
                 phase == Phase::Plan(SegmentKind::Unfold),
                 "Go",
                 OperatorCommand::StartTask,
-                "Fly the transfers to the targets from the hover, hold the last 2 s, fold, land",
+                "Fly the transfers to the targets from the hover, then hold the last pose until Land",
             )
         } else {
             (
