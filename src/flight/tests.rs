@@ -195,6 +195,29 @@ fn land_while_holding_before_the_task_folds_and_lands() {
     assert!(r.flight.failsafe().is_none());
 }
 
+/// The hover a goto flight of the paper's vehicle starts from: P0 at (0, −1) m, the arm down.
+fn hover_start() -> Pose {
+    Pose {
+        x0: 0.0,
+        z0: -1.0,
+        q: vec![0.0, 0.0],
+    }
+}
+
+/// A goto flight of `v`: from the ground, one transfer of `duration` [s] from
+/// [`hover_start`] to `to`, a 2 s hold, fold, land.
+fn one_transfer(v: &Vehicle, to: Pose, duration: f64) -> Plan {
+    Plan::transfers(
+        v,
+        &Pose::rest(v, 0.0),
+        &hover_start(),
+        &[(to, duration)],
+        2.0,
+        &PlanParams::default(),
+    )
+    .unwrap()
+}
+
 #[test]
 fn land_during_a_transfer_lands_along_the_plan() {
     // A manual goto flight: take off, start the transfers, Land while one moves. It finishes
@@ -202,24 +225,11 @@ fn land_during_a_transfer_lands_along_the_plan() {
     // ignored, and the manual clock then held in the hover for good.
     let v = Vehicle::from_toml(PAPER).unwrap();
     let g = Gains::from_toml(GAINS, &v).unwrap();
-    let start = Pose {
-        x0: 0.0,
-        z0: -1.0,
-        q: vec![0.0, 0.0],
-    };
     let to = Pose {
         x0: 0.3,
-        ..start.clone()
+        ..hover_start()
     };
-    let plan = Plan::transfers(
-        &v,
-        &Pose::rest(&v, 0.0),
-        &start,
-        &[(to, 3.0)],
-        2.0,
-        &PlanParams::default(),
-    )
-    .unwrap();
+    let plan = one_transfer(&v, to, 3.0);
     let transfer_at = plan.task_start();
     let mut r = Rig::with_plan(v, g, plan, ModelKind::Ideal, 1, FlightConfig::default());
     r.command(OperatorCommand::Arm);
@@ -244,25 +254,12 @@ fn a_nominal_that_fails_between_the_checked_samples_falls_back_and_flies_on() {
     let mut v = Vehicle::from_toml(PAPER).unwrap();
     v.arms[0].attachment = [0.0, 0.06];
     let g = Gains::from_toml(GAINS, &v).unwrap();
-    let start = Pose {
-        x0: 0.0,
-        z0: -1.0,
-        q: vec![0.0, 0.0],
-    };
     let to = Pose {
         x0: -0.048,
         z0: -1.049,
         q: vec![0.349, 1.5],
     };
-    let plan = Plan::transfers(
-        &v,
-        &Pose::rest(&v, 0.0),
-        &start,
-        &[(to, 1.0)],
-        2.0,
-        &PlanParams::default(),
-    )
-    .unwrap();
+    let plan = one_transfer(&v, to, 1.0);
     let end = plan.duration();
     let mut r = Rig::with_plan(v, g, plan, ModelKind::Ideal, 1, FlightConfig::default());
     r.command(OperatorCommand::Fly);
