@@ -378,7 +378,8 @@ impl RecordWriter {
 }
 
 /// Level 1 of 9: a flight of (c) on the realistic model, 29.9 MB of text, is 13.0 MB (2.3 times
-/// smaller); level 6 gives 2.6 times at about 4 times the CPU, on the telemetry thread.
+/// smaller); level 6 gives 2.6 times at about 3.4 times the CPU (GNU gzip -1 against -6 on the
+/// same text: 0.69 s against 2.37 s), on the telemetry thread.
 const RECORD_COMPRESSION: flate2::Compression = flate2::Compression::fast();
 
 /// The first bytes of a gzip member (RFC 1952): a record that starts with them is compressed.
